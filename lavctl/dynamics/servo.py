@@ -1,0 +1,253 @@
+"""Leg servo model (Section 2, Eqs. 1-6), as CasADi expressions and Functions.
+
+One joint of one leg, driven by a hobby servo: a PD controller whose voltage is
+clipped to the supply (Eq. 6), a DC motor with back-EMF (Eq. 2), friction of the
+Stribeck + Coulomb + viscous kind with true stick (Eqs. 3-4), gravity, and the
+inertia of the links it turns (Eqs. 1, 5)::
+
+    v       = clip(Ksp (theta_ref - theta) + Ksd (omega_ref - omega), +-V_s)   (6)
+    L di/dt = v - R i - Ke omega                                            (2)
+    J domega/dt = Kt i + tau_g(theta) + tau_ext + tau_f                     (1), (5)
+
+Readings of the paper (DESIGN readings 1-3): the PD works in degrees (the
+parameters store it per radian, so the same numbers come out in volts); Eq. (4)
+is read as ``tau_a(omega) = -sgn(omega) (a1 exp(-|omega|/omega_s) + a2 +
+a3 |omega|)`` with ``tau_s = a1 + a2``.
+
+State ``x = (theta [rad], omega [rad/s], i [A])``; input ``u = (theta_ref [rad],
+omega_ref [rad/s], tau_ext [N*m])``. ``tau_ext`` is any torque on the joint from
+outside the servo (zero in the paper's experiments; a test load; later the
+multibody coupling).
+
+Two friction models, for two uses:
+
+* **simulation** (:attr:`LegServo.step`): Eq. (3) exactly. A joint with
+  ``omega == 0`` holds (the friction cancels the applied torque) while the
+  applied torque stays below ``tau_s``; it breaks away when the torque reaches
+  ``tau_s``. During a slip substep the friction's sign is frozen at the
+  direction of motion; if the velocity reaches or crosses zero within the
+  substep, the joint stops there (``omega`` is set to exactly 0). Stuck means
+  ``omega == 0.0`` exactly, so no extra mode state is needed and there is no
+  chatter.
+* **derivatives** (:attr:`LegServo.ode`): ``sgn`` and ``|.|`` replaced by
+  ``tanh(omega/eps)`` and ``omega tanh(omega/eps)`` (C-infinity), which equals
+  the exact law to ~1e-9 relative once ``|omega| > 10 eps``.
+
+The fixed-step integrator takes RK4 substeps no longer than half the coil's
+``L/R`` (0.25 ms for the prototype, so 8 substeps per 1 ms control period):
+an explicit step of 1 ms would be unstable on the current.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+from ..params import Servo
+
+#: Smoothing velocity of the smooth friction model, rad/s.
+DEFAULT_SMOOTHING = 0.01
+#: Periods per call of :attr:`LegServo.trajectory`.
+TRAJECTORY_CHUNK = 1000
+
+
+def pd_voltage(servo: Servo, theta, omega, theta_ref, omega_ref):
+    """Servo PD output voltage, clipped to the supply (Eq. 6), V."""
+    v = servo.ksp * (theta_ref - theta) + servo.ksd * (omega_ref - omega)  # Eq. (6)
+    return ca.fmin(ca.fmax(v, -servo.supply_voltage), servo.supply_voltage)
+
+
+def current_rate(servo: Servo, current, voltage, omega):
+    """di/dt of the motor coil, A/s (Eq. 2 in the time domain)."""
+    return (voltage - servo.resistance * current - servo.ke * omega) / servo.inductance
+
+
+def slip_friction(servo: Servo, omega, direction):
+    """Sliding friction (Eq. 4) for motion in ``direction`` (+1 or -1), N*m.
+
+    ``omega`` is assumed to move in ``direction`` (``direction * omega >= 0``).
+    """
+    speed = direction * omega
+    return -direction * (servo.a1 * ca.exp(-speed / servo.stribeck_velocity) + servo.a2) - servo.a3 * omega
+
+
+def exact_friction(servo: Servo, omega, tau_act):
+    """Friction of Eq. (3), N*m: stick, break-away, or slide.
+
+    ``tau_act`` is the sum of all other torques on the joint (motor, gravity,
+    external), as in Eq. (3).
+    """
+    tau_s = servo.static_friction
+    at_rest = omega == 0
+    holds = ca.fabs(tau_act) < tau_s
+    rest = ca.if_else(holds, -tau_act, -tau_s * ca.sign(tau_act))  # Eq. (3), first two cases
+    return ca.if_else(at_rest, rest, slip_friction(servo, omega, ca.sign(omega)))
+
+
+def smooth_friction(servo: Servo, omega, eps: float = DEFAULT_SMOOTHING):
+    """Smooth friction for derivatives, N*m: Eq. (4) with sgn -> tanh(omega/eps)."""
+    sgn = ca.tanh(omega / eps)
+    speed = omega * sgn  # a smooth |omega|
+    return -sgn * (servo.a1 * ca.exp(-speed / servo.stribeck_velocity) + servo.a2) - servo.a3 * omega
+
+
+@dataclass(frozen=True)
+class LegServo:
+    """Named CasADi Functions of one joint's servo with its load.
+
+    Attributes
+    ----------
+    ode : casadi.Function
+        ``(x, u) -> xdot`` with smooth friction: for Jacobians and linearization.
+    step : casadi.Function
+        ``(x, u) -> (x_next, v)``: one control period ``dt`` with stick-slip
+        friction and zero-order-hold input; ``v`` is the PD voltage at the start.
+    voltage : casadi.Function
+        ``(x, u) -> v``, Eq. (6).
+    friction : casadi.Function
+        ``(omega, tau_act) -> tau_f``, Eq. (3).
+    friction_smooth : casadi.Function
+        ``omega -> tau_f``, the smooth variant.
+    inertia, gravity_moment, dt : float
+        J (kg*m^2), the gravity moment (N*m, see :func:`build_leg_servo`) and the
+        control period (s) the Functions were built for.
+    n_substeps : int
+        RK4 substeps per control period.
+    trajectory : casadi.Function
+        ``(x0, U) -> (X, V)``: :attr:`step` run over the columns of ``U``
+        (3 x ``TRAJECTORY_CHUNK``) as one ``mapaccum``; ``X`` holds the state
+        after each period.
+    """
+
+    servo: Servo
+    axis: str
+    inertia: float
+    gravity_moment: float
+    dt: float
+    n_substeps: int
+    ode: ca.Function
+    step: ca.Function
+    voltage: ca.Function
+    friction: ca.Function
+    friction_smooth: ca.Function
+    trajectory: ca.Function
+
+
+def _rk4(f, x, h):
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def build_leg_servo(
+    servo: Servo,
+    *,
+    axis: str,
+    inertia: float,
+    gravity_moment: float = 0.0,
+    dt: float = 1e-3,
+    eps: float = DEFAULT_SMOOTHING,
+) -> LegServo:
+    """Build the Functions of one leg joint driven by its servo.
+
+    Parameters
+    ----------
+    servo : Servo
+        Servo parameters (SI).
+    axis : {"yaw", "roll"}
+        Which joint; only used for the Functions' names.
+    inertia : float
+        J_leg of Eq. (5), kg*m^2: the links' inertia about the joint axis plus
+        the servo's armature inertia.
+    gravity_moment : float
+        ``g * sum(m_j L_j)`` of the links the joint lifts, N*m; the gravity torque
+        is ``-gravity_moment * cos(theta)`` (roll axis in level flight). Zero for
+        the yaw axis, whose links turn in the horizontal plane.
+    dt : float
+        Control period of :attr:`LegServo.step`, s (the paper's 1 kHz: 1e-3).
+    eps : float
+        Smoothing velocity of :attr:`LegServo.ode`'s friction, rad/s.
+
+    Returns
+    -------
+    LegServo
+    """
+    if axis not in ("yaw", "roll"):
+        raise ValueError(f"axis must be 'yaw' or 'roll', got {axis!r}")
+    for name, value in (("inertia", inertia), ("dt", dt), ("eps", eps)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    if not math.isfinite(gravity_moment):
+        raise ValueError(f"gravity_moment must be finite, got {gravity_moment!r}")
+
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 3)
+    theta_ref, omega_ref, tau_ext = u[0], u[1], u[2]
+
+    def gravity(theta):
+        return -gravity_moment * ca.cos(theta)
+
+    def volts(state):
+        return pd_voltage(servo, state[0], state[1], theta_ref, omega_ref)
+
+    def rates(state, tau_f):
+        theta, omega, current = state[0], state[1], state[2]
+        alpha = (servo.kt * current + gravity(theta) + tau_ext + tau_f) / inertia  # Eqs. (1), (5)
+        return ca.vertcat(omega, alpha, current_rate(servo, current, volts(state), omega))
+
+    xdot_smooth = rates(x, smooth_friction(servo, x[1], eps))
+
+    # --- one RK4 substep with stick-slip ---------------------------------
+    n_sub = max(1, math.ceil(dt / (0.5 * servo.inductance / servo.resistance)))
+    h = dt / n_sub
+    xs = ca.SX.sym("xs", 3)
+    theta, omega, current = xs[0], xs[1], xs[2]
+    tau_act = servo.kt * current + gravity(theta) + tau_ext
+    stuck = omega == 0
+    holds = ca.logic_and(stuck, ca.fabs(tau_act) < servo.static_friction)
+    direction = ca.if_else(stuck, ca.sign(tau_act), ca.sign(omega))
+
+    def slip_rates(state):
+        return rates(state, slip_friction(servo, state[1], direction))
+
+    def stick_rates(state):
+        # Joint held: angle and rate stay, the coil current still evolves.
+        v = pd_voltage(servo, state[0], 0.0, theta_ref, omega_ref)
+        return ca.vertcat(0.0, 0.0, current_rate(servo, state[2], v, 0.0))
+
+    slid = _rk4(slip_rates, xs, h)
+    stopped = direction * slid[1] <= 0  # velocity reached or crossed zero: stick here
+    slid = ca.vertcat(slid[0], ca.if_else(stopped, 0.0, slid[1]), slid[2])
+    held = _rk4(stick_rates, xs, h)
+    substep = ca.Function("substep", [xs, u], [ca.if_else(holds, held, slid)])
+
+    x_next = x
+    for _ in range(n_sub):
+        x_next = substep(x_next, u)
+
+    omega_s = ca.SX.sym("omega")
+    tau_s = ca.SX.sym("tau_act")
+    name = f"servo_{axis}"
+    step = ca.Function(f"{name}_step", [x, u], [x_next, volts(x)], ["x", "u"], ["x_next", "v"])
+    return LegServo(
+        servo=servo,
+        axis=axis,
+        inertia=float(inertia),
+        gravity_moment=float(gravity_moment),
+        dt=float(dt),
+        n_substeps=n_sub,
+        ode=ca.Function(f"{name}_ode", [x, u], [xdot_smooth], ["x", "u"], ["xdot"]),
+        step=step,
+        voltage=ca.Function(f"{name}_voltage", [x, u], [volts(x)], ["x", "u"], ["v"]),
+        friction=ca.Function(
+            f"{name}_friction", [omega_s, tau_s], [exact_friction(servo, omega_s, tau_s)], ["omega", "tau_act"], ["tau_f"]
+        ),
+        friction_smooth=ca.Function(
+            f"{name}_friction_smooth", [omega_s], [smooth_friction(servo, omega_s, eps)], ["omega"], ["tau_f"]
+        ),
+        trajectory=step.mapaccum(f"{name}_trajectory", TRAJECTORY_CHUNK),
+    )

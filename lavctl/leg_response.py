@@ -1,0 +1,238 @@
+"""Single-leg servo simulation: the leg's response to a reference angle profile.
+
+The experiment of the paper's Section 2 (Figs. 4-7): one joint, driven by its
+servo through the reference angle, the rest of the vehicle held still. The
+plant is :attr:`lavctl.dynamics.servo.LegServo.step` (stick-slip friction, RK4
+substeps), run as one CasADi ``mapaccum`` per chunk of samples so no Python
+code runs per time step.
+
+Also here: :func:`rest_offset_band`, the steady-state error a PD servo
+without integral action can be left with. At rest the coil current is v/R
+(no back-EMF), so the servo's torque is ``Kt Ksp e / R`` for an error
+``e = theta_ref - theta``; the leg can stay at rest wherever that torque, plus
+gravity and any external torque, stays inside the static friction ``tau_s``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .dynamics.servo import TRAJECTORY_CHUNK as _CHUNK
+from .dynamics.servo import LegServo
+
+
+@dataclass(frozen=True)
+class LegResponse:
+    """Time response of one leg joint.
+
+    All arrays have one entry per sample ``t[k] = k * dt``; the reference at
+    sample k is held over ``[t[k], t[k+1])``.
+
+    Attributes
+    ----------
+    axis : str
+        ``"yaw"`` or ``"roll"``.
+    t : ndarray
+        Time, s.
+    theta, omega, current, voltage : ndarray
+        Joint angle (rad), rate (rad/s), coil current (A), PD voltage (V).
+    theta_ref, omega_ref : ndarray
+        Reference angle (rad) and rate (rad/s).
+    """
+
+    axis: str
+    t: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+    current: np.ndarray
+    voltage: np.ndarray
+    theta_ref: np.ndarray
+    omega_ref: np.ndarray
+    dt: float = field(default=1e-3)
+
+    @property
+    def stuck(self) -> np.ndarray:
+        """True where the joint is held by static friction (omega exactly 0)."""
+        return self.omega == 0.0
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``theta_ref - theta``, rad."""
+        return self.theta_ref - self.theta
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Signals by name with their units, degrees for angles (user interface)."""
+        return {
+            "t_s": self.t,
+            f"theta_ref_{self.axis}_deg": np.degrees(self.theta_ref),
+            f"theta_{self.axis}_deg": np.degrees(self.theta),
+            f"omega_{self.axis}_deg_s": np.degrees(self.omega),
+            "current_A": self.current,
+            "voltage_V": self.voltage,
+        }
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {name: values.tolist() for name, values in self.columns().items()}
+
+    def to_csv(self, path) -> Path:
+        """Write the response as CSV (header names each column with its unit).
+
+        The file is written to a temporary name and moved into place, so an
+        existing file is never left half written.
+        """
+        path = Path(path)
+        cols = self.columns()
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+        try:
+            with os.fdopen(fd, "w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(cols)
+                writer.writerows(np.column_stack(list(cols.values())).tolist())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    def plot(self, ax=None):
+        """Plot reference and response in degrees (the shape of Figs. 6-7).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Axes to draw on; a new figure is made if omitted.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6.4, 3.6))
+        ax.plot(self.t, np.degrees(self.theta_ref), "k--", lw=1.0, label="reference")
+        ax.plot(self.t, np.degrees(self.theta), lw=1.5, label=f"{self.axis} angle (model)")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"{self.axis} angle [deg]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best")
+        return ax.figure
+
+
+def _as_profile(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def simulate_leg(
+    model: LegServo,
+    *,
+    theta_ref,
+    omega_ref=0.0,
+    tau_ext=0.0,
+    theta0: float = 0.0,
+) -> LegResponse:
+    """Fly one joint's servo through a reference profile sampled at ``model.dt``.
+
+    Parameters
+    ----------
+    model : LegServo
+        From :meth:`lavctl.Vehicle.leg_servo`.
+    theta_ref : array_like, shape (n,)
+        Reference angle at each sample, rad (held between samples).
+    omega_ref : float or array_like, shape (n,)
+        Reference rate, rad/s (Eq. 6's omega_ref; 0 for plain steps).
+    tau_ext : float or array_like, shape (n,)
+        External torque on the joint, N*m.
+    theta0 : float
+        Initial angle, rad. The leg starts at rest (stuck) with no current.
+
+    Returns
+    -------
+    LegResponse
+        ``n + 1`` samples: the initial state and the state after each period.
+    """
+    ref = np.asarray(theta_ref, dtype=float)
+    if ref.ndim != 1 or ref.size == 0:
+        raise ValueError(f"theta_ref must be a non-empty 1-D array, got shape {ref.shape}")
+    n = ref.size
+    ref = _as_profile("theta_ref", ref, n)
+    rate = _as_profile("omega_ref", omega_ref, n)
+    load = _as_profile("tau_ext", tau_ext, n)
+    if not math.isfinite(theta0):
+        raise ValueError(f"theta0 must be finite, got {theta0!r}")
+
+    inputs = np.vstack([ref, rate, load])
+    n_pad = -n % _CHUNK
+    if n_pad:
+        inputs = np.hstack([inputs, np.repeat(inputs[:, -1:], n_pad, axis=1)])
+    states = np.empty((3, n + 1))
+    volts = np.empty(n + 1)
+    states[:, 0] = (theta0, 0.0, 0.0)
+    x = states[:, :1]
+    for start in range(0, n, _CHUNK):
+        stop = min(start + _CHUNK, n)
+        xs, vs = model.trajectory(x, inputs[:, start : start + _CHUNK])
+        xs, vs = np.asarray(xs), np.asarray(vs).ravel()
+        states[:, start + 1 : stop + 1] = xs[:, : stop - start]
+        volts[start:stop] = vs[: stop - start]
+        x = xs[:, stop - start - 1 : stop - start]
+    volts[n] = float(model.voltage(states[:, n], inputs[:, n - 1]))
+    ref_full = np.append(ref, ref[-1])
+    rate_full = np.append(rate, rate[-1])
+    return LegResponse(
+        axis=model.axis,
+        t=np.arange(n + 1) * model.dt,
+        theta=states[0],
+        omega=states[1],
+        current=states[2],
+        voltage=volts,
+        theta_ref=ref_full,
+        omega_ref=rate_full,
+        dt=model.dt,
+    )
+
+
+def rest_offset_band(model: LegServo, theta_ref: float, tau_ext: float = 0.0) -> tuple[float, float]:
+    """Errors ``theta_ref - theta`` (rad) at which the joint can stay at rest.
+
+    At rest the PD voltage is ``Ksp e`` (clipped), the current ``v / R`` and the
+    servo torque ``Kt v / R``; the joint holds while
+    ``|Kt v / R + tau_g(theta) + tau_ext| < tau_s``. Without an integral term
+    nothing pulls the error out of this band, so a step settles inside it, and
+    at its near edge when the leg creeps in without overshoot.
+
+    Returns
+    -------
+    (e_low, e_high) : tuple of float
+        Band edges, rad; ``e_low < 0 < e_high`` when gravity and load are
+        within the friction.
+    """
+    s = model.servo
+
+    def net_torque(e: float) -> float:
+        v = min(max(s.ksp * e, -s.supply_voltage), s.supply_voltage)
+        gravity = -model.gravity_moment * math.cos(theta_ref - e)
+        return s.kt * v / s.resistance + gravity + tau_ext
+
+    span = s.supply_voltage / s.ksp  # beyond this the voltage is clipped
+    tau_s = s.static_friction
+    if not (net_torque(-span) < -tau_s and net_torque(span) > tau_s):
+        raise ValueError("the servo cannot overcome static friction plus load at full voltage")
+    e_low = brentq(lambda e: net_torque(e) + tau_s, -span, span, xtol=1e-14)
+    e_high = brentq(lambda e: net_torque(e) - tau_s, -span, span, xtol=1e-14)
+    return e_low, e_high

@@ -1,0 +1,414 @@
+"""Vehicle parameters: immutable typed objects and their strict TOML loader.
+
+A vehicle description file (``models/*.toml``) holds one entry per physical
+parameter, written as an inline table with its value, its unit and its source::
+
+    [servo.roll]
+    ksp = { value = 0.912, unit = "V/deg", source = "Table 2 (Ksp); deg per DESIGN reading 1" }
+
+The loader is strict: an unknown key (with a suggestion for a near miss), a
+missing key, a value of the wrong type, a non-finite value, a unit that is not
+one of its kind (see :mod:`lavctl.units`), a non-positive mass or length, or
+crossing joint limits all raise :class:`~lavctl.errors.ModelFileError` naming
+the file and the dotted key. Values are converted to SI (angles in radians) on
+loading, so every attribute of the objects below is SI; the file's own value,
+unit and source are kept in :attr:`VehicleParams.records` for the parameter
+table.
+
+The schema *is* the dataclasses: each numeric field declares its unit kind and
+its constraint in the field's metadata, so a new parameter is added in one place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from . import units
+from .errors import ModelFileError
+
+# ---------------------------------------------------------------------------
+# field helpers
+
+
+def _param(kind: str, check: str = "any", doc: str = ""):
+    """A numeric parameter field: ``kind`` names its unit kind, ``check`` its constraint."""
+    return field(metadata={"kind": kind, "check": check, "doc": doc})
+
+
+_CHECKS = {
+    "any": (lambda v: True, "any finite number"),
+    "positive": (lambda v: v > 0.0, "must be positive"),
+    "nonnegative": (lambda v: v >= 0.0, "must not be negative"),
+    "spin": (lambda v: v in (-1.0, 1.0), "must be +1 or -1"),
+}
+
+
+# ---------------------------------------------------------------------------
+# parameter objects (all values SI, angles in rad)
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Where the vehicle flies."""
+
+    gravity: float = _param("acceleration", "positive", "gravitational acceleration, m/s^2")
+
+
+@dataclass(frozen=True)
+class Body:
+    """The vehicle without its legs: frame, rotors, battery, yaw servos.
+
+    Its CoG is the origin of the body frame (Eq. 13); its principal axes are
+    taken along the body axes, as the vehicle is symmetric left-right and
+    fore-aft.
+    """
+
+    mass: float = _param("mass", "positive", "kg")
+    inertia_xx: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
+    inertia_yy: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
+    inertia_zz: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
+
+
+@dataclass(frozen=True)
+class Link:
+    """One link of a leg (B, U, L or F in Fig. 11).
+
+    ``cog_distance`` is measured from the joint the link turns about (the hip's
+    yaw axis for B; the roll axis for U, L, F) along the leg, as the lengths
+    L_b, L_ur, L_lr, L_fr of Eq. (14). The principal inertias are about the
+    link's CoG in the link frame: x along the roll axis, y along the leg
+    (outwards), z completing the right-handed frame.
+    """
+
+    mass: float = _param("mass", "positive", "kg")
+    cog_distance: float = _param("length", "positive", "m")
+    inertia_xx: float = _param("inertia", "positive", "kg*m^2")
+    inertia_yy: float = _param("inertia", "positive", "kg*m^2")
+    inertia_zz: float = _param("inertia", "positive", "kg*m^2")
+
+
+@dataclass(frozen=True)
+class Leg:
+    """Geometry of the front-left leg; the other three are its mirror images.
+
+    ``hip_x``, ``hip_y`` are L1 and L2 of Eq. (14); ``roll_axis_offset`` is L_r.
+    """
+
+    hip_x: float = _param("length", "positive", "L1: hip (yaw axis) forward of the body CoG, m")
+    hip_y: float = _param("length", "positive", "L2: hip left of the body CoG, m")
+    hip_z: float = _param("length", "any", "hip height above the body CoG, m")
+    roll_axis_offset: float = _param("length", "positive", "L_r: yaw axis to roll axis, m")
+    tip_distance: float = _param("length", "positive", "roll axis to the foot tip, m")
+    yaw_min: float = _param("angle", "any", "yaw joint lower limit, rad")
+    yaw_max: float = _param("angle", "any", "yaw joint upper limit, rad")
+    roll_min: float = _param("angle", "any", "roll joint lower limit, rad")
+    roll_max: float = _param("angle", "any", "roll joint upper limit, rad")
+    link_b: Link
+    link_u: Link
+    link_l: Link
+    link_f: Link
+
+    @property
+    def distal_links(self) -> tuple[Link, Link, Link]:
+        """Links U, L, F: the ones that turn with the roll joint."""
+        return (self.link_u, self.link_l, self.link_f)
+
+    @property
+    def mass(self) -> float:
+        """Mass m of one leg, kg."""
+        return self.link_b.mass + sum(link.mass for link in self.distal_links)
+
+
+@dataclass(frozen=True)
+class Servo:
+    """A leg servo (Section 2, Eqs. 1-6): DC motor, gear, PD controller, friction.
+
+    All values at the leg (gear included), SI. The PD gains of Table 2 are
+    per degree (DESIGN reading 1); they are stored here per radian.
+    """
+
+    kt: float = _param("torque_constant", "positive", "Kt, torque constant at the leg, N*m/A (Eq. 2)")
+    ke: float = _param("voltage_per_rate", "positive", "back-EMF constant at the leg, V*s/rad")
+    resistance: float = _param("resistance", "positive", "R, ohm (Eq. 2)")
+    inductance: float = _param("inductance", "positive", "L, H (Eq. 2)")
+    ksp: float = _param("voltage_per_angle", "nonnegative", "Ksp, V/rad (Eq. 6)")
+    ksd: float = _param("voltage_per_rate", "nonnegative", "Ksd, V*s/rad (Eq. 6)")
+    a1: float = _param("torque", "nonnegative", "Stribeck excess of static friction, N*m (Eq. 4)")
+    a2: float = _param("torque", "nonnegative", "Coulomb friction, N*m (Eq. 4)")
+    a3: float = _param("rotary_damping", "nonnegative", "viscous friction, N*m*s/rad (Eq. 4)")
+    stribeck_velocity: float = _param("angular_velocity", "positive", "rad/s (Eq. 4)")
+    supply_voltage: float = _param("voltage", "positive", "PD output clip, V")
+    armature_inertia: float = _param("inertia", "nonnegative", "motor and gears reflected to the leg, kg*m^2")
+
+    @property
+    def static_friction(self) -> float:
+        """tau_s = a1 + a2, N*m (Eq. 3)."""
+        return self.a1 + self.a2
+
+
+@dataclass(frozen=True)
+class RotorPlacement:
+    """Where a rotor sits and which way it turns."""
+
+    x: float = _param("length", "any", "hub forward of the body CoG, m")
+    z: float = _param("length", "any", "hub height above the body CoG, m")
+    spin: float = _param("dimensionless", "spin", "+1: turns right-handed about body z (CCW seen from above)")
+
+
+@dataclass(frozen=True)
+class Rotor:
+    """A rotor (Section 3, Eqs. 7-10): brushless motor as a DC motor, propeller, speed controller."""
+
+    thrust_coefficient: float = _param("thrust_coefficient", "positive", "T = kT*psi^2, N*s^2/rad^2 (Eq. 8)")
+    torque_coefficient: float = _param("torque_coefficient", "positive", "tau_c = kQ*psi^2, N*m*s^2/rad^2 (Eq. 9)")
+    kt: float = _param("torque_constant", "positive", "K_bt, N*m/A (Eq. 7)")
+    ke: float = _param("voltage_per_rate", "positive", "back-EMF constant, V*s/rad")
+    resistance: float = _param("resistance", "positive", "R_b, ohm (Eq. 7)")
+    inductance: float = _param("inductance", "positive", "L_b, H (Eq. 7)")
+    inertia: float = _param("inertia", "positive", "J_p, propeller and motor bell, kg*m^2 (Eq. 10)")
+    supply_voltage: float = _param("voltage", "positive", "battery voltage, V")
+    speed_gain: float = _param("voltage_per_rate", "nonnegative", "speed controller P gain, V*s/rad")
+    radius: float = _param("length", "positive", "propeller radius, m")
+    front: RotorPlacement
+    rear: RotorPlacement
+
+
+@dataclass(frozen=True)
+class AxisGains:
+    """Attitude PD gains of one axis (Eq. 18)."""
+
+    kp: float = _param("angular_stiffness", "nonnegative", "N*m/rad")
+    kd: float = _param("rotary_damping", "nonnegative", "N*m*s/rad")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The attitude controller's gains, one :class:`AxisGains` per axis (Table 3)."""
+
+    pitch: AxisGains
+    roll: AxisGains
+    yaw: AxisGains
+
+
+@dataclass(frozen=True)
+class ServoPair:
+    """The servos of the two joint axes of a leg."""
+
+    yaw: Servo
+    roll: Servo
+
+
+@dataclass(frozen=True)
+class ParameterRecord:
+    """One parameter as written in the file, with its SI value.
+
+    Attributes
+    ----------
+    name : str
+        Dotted key, e.g. ``"servo.roll.ksp"``.
+    value, unit : float, str
+        As written in the file.
+    si_value, si_unit : float, str
+        As used inside lavctl.
+    source : str
+        Where the number comes from (a table or equation of the paper, or
+        ``assumed: ...`` with its rationale).
+    """
+
+    name: str
+    value: float
+    unit: str
+    si_value: float
+    si_unit: str
+    source: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Everything a vehicle description file says, in SI units."""
+
+    name: str
+    description: str
+    environment: Environment
+    body: Body
+    leg: Leg
+    servo: ServoPair
+    rotor: Rotor
+    gains: Gains
+    path: str = ""
+    records: tuple[ParameterRecord, ...] = ()
+
+    @property
+    def total_mass(self) -> float:
+        """M: body plus four legs, kg."""
+        return self.body.mass + 4.0 * self.leg.mass
+
+    def record(self, name: str) -> ParameterRecord:
+        """The :class:`ParameterRecord` of a dotted key."""
+        for rec in self.records:
+            if rec.name == name:
+                return rec
+        raise KeyError(name)
+
+
+# Sections of the file and the class each one is loaded into.
+_TOP_SECTIONS: dict[str, type] = {
+    "environment": Environment,
+    "body": Body,
+    "leg": Leg,
+    "servo": ServoPair,
+    "rotor": Rotor,
+    "gains": Gains,
+}
+_ENTRY_KEYS = ("value", "unit", "source")
+
+
+# ---------------------------------------------------------------------------
+# loader
+
+
+def _suggest(key: str, choices) -> str:
+    close = difflib.get_close_matches(key, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _check_keys(table: dict, allowed, path: Path, prefix: str) -> None:
+    for key in table:
+        if key not in allowed:
+            dotted = f"{prefix}.{key}" if prefix else key
+            raise ModelFileError(path, dotted, f"unknown key{_suggest(key, allowed)}")
+    for key in allowed:
+        if key not in table:
+            dotted = f"{prefix}.{key}" if prefix else key
+            raise ModelFileError(path, dotted, "missing")
+
+
+def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records: list) -> float:
+    if not isinstance(entry, dict):
+        raise ModelFileError(
+            path, key, f"expected an inline table {{ value = ..., unit = ..., source = ... }}, got {type(entry).__name__}"
+        )
+    for sub in entry:
+        if sub not in _ENTRY_KEYS:
+            raise ModelFileError(path, f"{key}.{sub}", f"unknown key{_suggest(sub, _ENTRY_KEYS)}")
+    for sub in _ENTRY_KEYS:
+        if sub not in entry:
+            raise ModelFileError(path, f"{key}.{sub}", "missing")
+    value, unit, source = entry["value"], entry["unit"], entry["source"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelFileError(path, f"{key}.value", f"expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ModelFileError(path, f"{key}.value", f"must be finite, got {value!r}")
+    if not isinstance(unit, str):
+        raise ModelFileError(path, f"{key}.unit", f"expected a string, got {type(unit).__name__}")
+    if not isinstance(source, str) or not source.strip():
+        raise ModelFileError(path, f"{key}.source", "expected a non-empty string saying where the value comes from")
+    try:
+        si_value = units.to_si(float(value), unit, kind)
+    except ValueError as exc:
+        raise ModelFileError(path, f"{key}.unit", str(exc)) from None
+    ok, what = _CHECKS[check]
+    if not ok(si_value):
+        raise ModelFileError(path, f"{key}.value", f"{what}, got {value!r}")
+    records.append(
+        ParameterRecord(key, float(value), unit, si_value, units.si_unit(kind), source.strip())
+    )
+    return si_value
+
+
+def _load_section(cls: type, table: Any, path: Path, prefix: str, records: list):
+    if not isinstance(table, dict):
+        raise ModelFileError(path, prefix, f"expected a table, got {type(table).__name__}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    _check_keys(table, fields, path, prefix)
+    values = {}
+    for name, fld in fields.items():
+        key = f"{prefix}.{name}"
+        if "kind" in fld.metadata:
+            values[name] = _load_entry(
+                table[name], fld.metadata["kind"], fld.metadata["check"], path, key, records
+            )
+        else:
+            values[name] = _load_section(hints[name], table[name], path, key, records)
+    return cls(**values)
+
+
+def _check_consistency(params: VehicleParams, path: Path) -> None:
+    leg = params.leg
+    for joint in ("yaw", "roll"):
+        lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")
+        if not lo < hi:
+            raise ModelFileError(
+                path, f"leg.{joint}_min", f"must be below leg.{joint}_max ({math.degrees(lo):g} deg >= {math.degrees(hi):g} deg)"
+            )
+        if not (lo <= 0.0 <= hi):
+            raise ModelFileError(
+                path, f"leg.{joint}_min", "the joint range must contain 0 (the nominal pose of Eq. 14)"
+            )
+    for link in ("link_u", "link_l", "link_f"):
+        if getattr(leg, link).cog_distance > leg.tip_distance:
+            raise ModelFileError(path, f"leg.{link}.cog_distance", "lies beyond leg.tip_distance")
+    if params.rotor.front.x <= params.rotor.rear.x:
+        raise ModelFileError(path, "rotor.front.x", "must be forward of rotor.rear.x")
+
+
+def load_params(path) -> VehicleParams:
+    """Load a vehicle description file into :class:`VehicleParams`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A TOML file in the format of ``models/prototype.toml``.
+
+    Returns
+    -------
+    VehicleParams
+        Frozen, SI-valued parameters with the file's records.
+
+    Raises
+    ------
+    ModelFileError
+        If the file cannot be read or parsed, or any entry is wrong; the message
+        names the file and the dotted key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ModelFileError(path, None, f"cannot read the file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ModelFileError(path, None, "not a UTF-8 text file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(path, None, f"not valid TOML: {exc}") from None
+
+    allowed = ("vehicle", *_TOP_SECTIONS)
+    _check_keys(data, allowed, path, "")
+    meta = data["vehicle"]
+    if not isinstance(meta, dict):
+        raise ModelFileError(path, "vehicle", "expected a table with name and description")
+    _check_keys(meta, ("name", "description"), path, "vehicle")
+    for key in ("name", "description"):
+        if not isinstance(meta[key], str):
+            raise ModelFileError(path, f"vehicle.{key}", f"expected a string, got {type(meta[key]).__name__}")
+
+    records: list[ParameterRecord] = []
+    sections = {
+        name: _load_section(cls, data[name], path, name, records) for name, cls in _TOP_SECTIONS.items()
+    }
+    params = VehicleParams(
+        name=meta["name"], description=meta["description"], path=str(path), records=tuple(records), **sections
+    )
+    _check_consistency(params, path)
+    return params

@@ -1,0 +1,1 @@
+"""Vehicle description files shipped with lavctl (data; installed as ``lavctl._models``)."""
