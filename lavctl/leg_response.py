@@ -117,7 +117,7 @@ class LegResponse:
         import matplotlib.pyplot as plt
 
         if ax is None:
-            _, ax = plt.subplots(figsize=(6.4, 3.6))
+            _, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
         ax.plot(self.t, np.degrees(self.theta_ref), "k--", lw=1.0, label="reference")
         ax.plot(self.t, np.degrees(self.theta), lw=1.5, label=f"{self.axis} angle (model)")
         ax.set_xlabel("time [s]")

@@ -7,13 +7,14 @@ with angles in radians; the file keeps whatever unit its author chose, so the
 paper's numbers can be entered as printed (Table 2's servo gains in V/deg,
 Eqs. 8-9's rotor coefficients per rpm^2).
 
-Unit strings are compared after normalisation: spaces removed, ``·`` and ``×``
-read as ``*``, ``²`` as ``^2``, ``Ω`` as ``ohm``, ``µ`` as ``u``.
+Unit strings are compared after normalisation: spaces around operators
+removed, a space between two symbols read as a product, ``·`` and ``×`` as ``*``, ``²`` as ``^2``, ``Ω`` as ``ohm``, ``µ`` as ``u``.
 """
 
 from __future__ import annotations
 
 import math
+import re
 
 _RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 _DEG = math.pi / 180.0  # rad per degree
@@ -42,7 +43,6 @@ KINDS: dict[str, dict[str, float]] = {
 }
 
 _REPLACEMENTS = (
-    (" ", ""),
     ("·", "*"),
     ("×", "*"),
     ("⋅", "*"),
@@ -59,7 +59,8 @@ def normalize_unit(unit: str) -> str:
     out = unit.strip()
     for old, new in _REPLACEMENTS:
         out = out.replace(old, new)
-    return out
+    out = re.sub(r"\s*([*/^])\s*", r"\1", out)
+    return re.sub(r"\s+", "*", out)  # "N m" is a product, as in print
 
 
 def si_unit(kind: str) -> str:

@@ -27,10 +27,21 @@ from .params import VehicleParams, load_params
 DEFAULT_MODEL = "prototype"
 
 
+def _builtin_dir():
+    """Folder of the shipped model files.
+
+    Installed, they are the package ``lavctl._models``; imported from a source
+    checkout (tests run from the repository), the top-level ``models/`` folder.
+    """
+    try:
+        return resources.files("lavctl._models")
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "models"
+
+
 def builtin_models() -> list[str]:
     """Names of the vehicle files shipped with lavctl."""
-    root = resources.files("lavctl._models")
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
 
 
 def resolve_model_path(model=None) -> Path:
@@ -43,7 +54,7 @@ def resolve_model_path(model=None) -> Path:
     path = Path(model)
     if path.exists() or path.suffix == ".toml" or len(path.parts) > 1:
         return path
-    candidate = resources.files("lavctl._models") / f"{model}.toml"
+    candidate = _builtin_dir() / f"{model}.toml"
     if candidate.is_file():
         return Path(str(candidate))
     return path  # let the loader report it as a missing file
@@ -205,7 +216,7 @@ class Vehicle:
         torque = np.array([float(self.rotor_model.forces(s)[1]) for s in speed])
         spins = np.array([p.rotor.front.spin, p.rotor.rear.spin])
         # The motor's reaction on the body opposes the propeller's spin.
-        yaw = float(-np.sum(spins * p.rotor.kt * current))
+        yaw = float(-np.sum(spins * p.rotor.kt * current)) + 0.0  # + 0.0: no '-0'
         return HoverTrim(
             thrust=thrusts,
             speed=speed,

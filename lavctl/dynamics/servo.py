@@ -151,6 +151,7 @@ def build_leg_servo(
     gravity_moment: float = 0.0,
     dt: float = 1e-3,
     eps: float = DEFAULT_SMOOTHING,
+    substep_fraction: float = 0.5,
 ) -> LegServo:
     """Build the Functions of one leg joint driven by its servo.
 
@@ -171,6 +172,10 @@ def build_leg_servo(
         Control period of :attr:`LegServo.step`, s (the paper's 1 kHz: 1e-3).
     eps : float
         Smoothing velocity of :attr:`LegServo.ode`'s friction, rad/s.
+    substep_fraction : float
+        Longest RK4 substep as a fraction of the coil's time constant L/R.
+        0.5 keeps RK4's decay factor within 0.04 % of the exact one per substep
+        (the stability limit is 2.8).
 
     Returns
     -------
@@ -178,7 +183,7 @@ def build_leg_servo(
     """
     if axis not in ("yaw", "roll"):
         raise ValueError(f"axis must be 'yaw' or 'roll', got {axis!r}")
-    for name, value in (("inertia", inertia), ("dt", dt), ("eps", eps)):
+    for name, value in (("inertia", inertia), ("dt", dt), ("eps", eps), ("substep_fraction", substep_fraction)):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     if not math.isfinite(gravity_moment):
@@ -202,35 +207,60 @@ def build_leg_servo(
     xdot_smooth = rates(x, smooth_friction(servo, x[1], eps))
 
     # --- one RK4 substep with stick-slip ---------------------------------
-    n_sub = max(1, math.ceil(dt / (0.5 * servo.inductance / servo.resistance)))
+    n_sub = max(1, math.ceil(dt / (substep_fraction * servo.inductance / servo.resistance) - 1e-9))
     h = dt / n_sub
-    xs = ca.SX.sym("xs", 3)
-    theta, omega, current = xs[0], xs[1], xs[2]
-    tau_act = servo.kt * current + gravity(theta) + tau_ext
-    stuck = omega == 0
-    holds = ca.logic_and(stuck, ca.fabs(tau_act) < servo.static_friction)
-    direction = ca.if_else(stuck, ca.sign(tau_act), ca.sign(omega))
+    tau_s = servo.static_friction
 
-    def slip_rates(state):
-        return rates(state, slip_friction(servo, state[1], direction))
+    def applied(state):
+        return servo.kt * state[2] + gravity(state[0]) + tau_ext  # tau_act of Eq. (3)
+
+    def slip_rates(direction):
+        return lambda state: rates(state, slip_friction(servo, state[1], direction))
 
     def stick_rates(state):
         # Joint held: angle and rate stay, the coil current still evolves.
         v = pd_voltage(servo, state[0], 0.0, theta_ref, omega_ref)
         return ca.vertcat(0.0, 0.0, current_rate(servo, state[2], v, 0.0))
 
-    slid = _rk4(slip_rates, xs, h)
-    stopped = direction * slid[1] <= 0  # velocity reached or crossed zero: stick here
-    slid = ca.vertcat(slid[0], ca.if_else(stopped, 0.0, slid[1]), slid[2])
+    def at_rest(state):
+        return ca.vertcat(state[0], 0.0, state[2])
+
+    xs = ca.SX.sym("xs", 3)
+
+    # Held at the start: the joint breaks away when |tau_act| reaches tau_s; the
+    # moment is found within the substep by one secant step on |tau_act|.
     held = _rk4(stick_rates, xs, h)
-    substep = ca.Function("substep", [xs, u], [ca.if_else(holds, held, slid)])
+    tau0, tau1 = ca.fabs(applied(xs)), ca.fabs(applied(held))
+    breaks = ca.logic_or(tau0 >= tau_s, tau1 >= tau_s)
+    frac_b = ca.fmin(ca.fmax((tau_s - tau0) / ca.fmax(tau1 - tau0, 1e-300), 0.0), 1.0)
+    x_b = _rk4(stick_rates, xs, frac_b * h)
+    dir_b = ca.sign(applied(x_b))
+    after_b = _rk4(slip_rates(dir_b), x_b, (1.0 - frac_b) * h)
+    after_b = ca.if_else(dir_b * after_b[1] <= 0, at_rest(after_b), after_b)
+    from_rest = ca.if_else(breaks, after_b, held)
+
+    # Sliding at the start: if the rate reaches zero within the substep, locate the
+    # stop by one secant step on omega, then hold, or slide back at once if the
+    # applied torque there exceeds tau_s.
+    direction = ca.sign(xs[1])
+    slid = _rk4(slip_rates(direction), xs, h)
+    stops = direction * slid[1] <= 0
+    frac_s = ca.fmin(ca.fmax(xs[1] / ca.fmax(ca.fabs(xs[1] - slid[1]), 1e-300) * direction, 0.0), 1.0)
+    x_s = at_rest(_rk4(slip_rates(direction), xs, frac_s * h))
+    dir_s = ca.sign(applied(x_s))
+    back = _rk4(slip_rates(dir_s), x_s, (1.0 - frac_s) * h)
+    back = ca.if_else(dir_s * back[1] <= 0, at_rest(back), back)
+    rest = ca.if_else(ca.fabs(applied(x_s)) >= tau_s, back, _rk4(stick_rates, x_s, (1.0 - frac_s) * h))
+    moving = ca.if_else(stops, rest, slid)
+
+    substep = ca.Function("substep", [xs, u], [ca.if_else(xs[1] == 0, from_rest, moving)])
 
     x_next = x
     for _ in range(n_sub):
         x_next = substep(x_next, u)
 
     omega_s = ca.SX.sym("omega")
-    tau_s = ca.SX.sym("tau_act")
+    tau_act_s = ca.SX.sym("tau_act")
     name = f"servo_{axis}"
     step = ca.Function(f"{name}_step", [x, u], [x_next, volts(x)], ["x", "u"], ["x_next", "v"])
     return LegServo(
@@ -244,7 +274,7 @@ def build_leg_servo(
         step=step,
         voltage=ca.Function(f"{name}_voltage", [x, u], [volts(x)], ["x", "u"], ["v"]),
         friction=ca.Function(
-            f"{name}_friction", [omega_s, tau_s], [exact_friction(servo, omega_s, tau_s)], ["omega", "tau_act"], ["tau_f"]
+            f"{name}_friction", [omega_s, tau_act_s], [exact_friction(servo, omega_s, tau_act_s)], ["omega", "tau_act"], ["tau_f"]
         ),
         friction_smooth=ca.Function(
             f"{name}_friction_smooth", [omega_s], [smooth_friction(servo, omega_s, eps)], ["omega"], ["tau_f"]

@@ -1,0 +1,99 @@
+"""Plots a control engineer reads. Each function takes an optional Axes and returns the figure.
+
+Nothing here shows or saves a figure on its own; :func:`save_figure` writes one
+atomically for the scripts and the CLI that ask for it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .dynamics.rotor import RotorModel
+from .leg_response import LegResponse
+
+RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
+
+
+def plot_rotor_curves(rotor: RotorModel, *, hover_rpm=None, rpm_max: float = 8000.0, axes=None):
+    """Thrust and counter-torque against rotor speed (the paper's Figs. 8-9).
+
+    Parameters
+    ----------
+    rotor : RotorModel
+        From :attr:`lavctl.Vehicle.rotor_model`.
+    hover_rpm : float, optional
+        Marks the hover trim speed on both plots.
+    rpm_max : float
+        Upper end of the speed axis, rpm.
+    axes : sequence of two matplotlib Axes, optional
+        Where to draw thrust and counter-torque; a new figure if omitted.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), layout="constrained")
+    rpm = np.linspace(0.0, rpm_max, 201)
+    thrust, torque = (np.asarray(v).ravel() for v in rotor.forces(rpm / RPM_PER_RAD_S))
+    panels = (
+        (axes[0], thrust, "thrust [N]", "Fig. 8: thrust, Eq. (8)"),
+        (axes[1], torque, "counter-torque [N m]", "Fig. 9: counter-torque, Eq. (9)"),
+    )
+    for ax, values, ylabel, title in panels:
+        ax.plot(rpm, values, lw=1.5, label="model")
+        if hover_rpm is not None:
+            at = np.interp(hover_rpm, rpm, values)
+            ax.plot([hover_rpm], [at], "o", color="C3", label=f"hover, {hover_rpm:.0f} rpm")
+        ax.set_xlabel("rotor speed [rpm]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper left")
+    return axes[0].figure
+
+
+def plot_leg_step(response: LegResponse, *, band=None, ax=None):
+    """A leg's step response with the band where a PD servo can come to rest.
+
+    Parameters
+    ----------
+    response : LegResponse
+    band : (float, float), optional
+        ``(e_low, e_high)`` from :func:`lavctl.leg_response.rest_offset_band`, rad;
+        drawn as the angles ``theta_ref - e`` the leg can stop at.
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = response.plot(ax=ax)
+    ax = fig.axes[0] if ax is None else ax
+    if band is not None:
+        final_ref = np.degrees(response.theta_ref[-1])
+        lo, hi = np.degrees(band)
+        ax.axhspan(final_ref - hi, final_ref - lo, color="C2", alpha=0.15, label="rest band (no I action)")
+        ax.legend(loc="best")
+    return fig
+
+
+def save_figure(fig, path, **kwargs) -> Path:
+    """Save ``fig`` to ``path`` by way of a temporary file, so no half-written image is left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, **kwargs)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

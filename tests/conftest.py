@@ -1,0 +1,67 @@
+"""Shared fixtures: the prototype vehicle, model-file copies, a finite-difference Jacobian."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lavctl
+
+REPO = Path(__file__).resolve().parent.parent
+MODELS = REPO / "models"
+PROTOTYPE = MODELS / "prototype.toml"
+
+
+@pytest.fixture(scope="session")
+def vehicle() -> lavctl.Vehicle:
+    """The paper's prototype, loaded once for the whole session (its Functions are cached)."""
+    return lavctl.load_vehicle(PROTOTYPE)
+
+
+@pytest.fixture(scope="session")
+def params(vehicle):
+    return vehicle.params
+
+
+@pytest.fixture
+def model_copy(tmp_path):
+    """Write a copy of the prototype file with text replacements; returns its path.
+
+    Each ``(old, new)`` pair must occur exactly once in the file, so a test
+    cannot silently edit nothing.
+    """
+
+    def make(*replacements, name="edited.toml"):
+        text = PROTOTYPE.read_text(encoding="utf-8")
+        for old, new in replacements:
+            count = text.count(old)
+            assert count == 1, f"{old!r} occurs {count} times in the prototype file"
+            text = text.replace(old, new)
+        path = tmp_path / name
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    return make
+
+
+def central_jacobian(fun, x0, steps) -> np.ndarray:
+    """Central finite-difference Jacobian of ``fun`` (array -> array) at ``x0``.
+
+    ``steps`` gives the step per input; the truncation error is O(step^2).
+    """
+    x0 = np.asarray(x0, dtype=float)
+    f0 = np.asarray(fun(x0), dtype=float).ravel()
+    jac = np.empty((f0.size, x0.size))
+    for k in range(x0.size):
+        dx = np.zeros_like(x0)
+        dx[k] = steps[k]
+        jac[:, k] = (np.asarray(fun(x0 + dx)).ravel() - np.asarray(fun(x0 - dx)).ravel()) / (2 * steps[k])
+    return jac
+
+
+@pytest.fixture
+def rng():
+    """Seeded generator, fresh per test: every random case is reproducible on its own."""
+    return np.random.default_rng(20261213)

@@ -1,0 +1,37 @@
+"""The analysis scripts run end to end (as a user would) and say what they should."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import pytest
+
+from .conftest import REPO
+
+
+def load_script(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "analysis" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_rotor_curves_script(tmp_path):
+    result = load_script("rotor_curves").run(out_dir=tmp_path, plot=True)
+    assert result["trim"].speed_rpm[0] == pytest.approx(3667.3, abs=0.1)
+    assert [p.name for p in result["figures"]] == ["rotor_curves.png"]
+    assert result["figures"][0].stat().st_size > 10_000
+
+
+def test_leg_step_script(tmp_path):
+    result = load_script("leg_step").run(step_deg=10.0, duration=0.5, out_dir=tmp_path, plot=True)
+    for axis in ("yaw", "roll"):
+        lo, hi = result[axis]["band_deg"]
+        err = result[axis]["final_error_deg"]
+        assert lo <= err <= hi
+        assert abs(err) > 0.01, "a PD servo without I action keeps an offset"
+    assert sorted(p.name for p in result["figures"]) == ["leg_step_roll.png", "leg_step_yaw.png"]

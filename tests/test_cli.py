@@ -1,0 +1,67 @@
+"""The command line: output, JSON, and one-line errors with a non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from lavctl.cli import main
+
+from .conftest import PROTOTYPE, REPO
+
+
+def test_params_prints_every_parameter(capsys, params):
+    assert main(["params", "--model", str(PROTOTYPE)]) == 0
+    out = capsys.readouterr().out
+    for rec in params.records:
+        assert rec.name in out
+    assert "total mass M = 830.0 g" in out
+
+
+def test_params_json_is_complete(capsys, params):
+    assert main(["params", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["name"] == "prototype"
+    assert [p["name"] for p in data["parameters"]] == [r.name for r in params.records]
+    ksp = next(p for p in data["parameters"] if p["name"] == "servo.roll.ksp")
+    assert ksp["unit"] == "V/deg" and ksp["si_unit"] == "V/rad" and ksp["source"].startswith("Table 2")
+    assert data["derived"]["total_mass_kg"] == pytest.approx(0.830, abs=1e-12)
+
+
+def test_trim_json(capsys):
+    assert main(["trim", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["speed_rpm"] == pytest.approx([3667.3, 3667.3], abs=0.1)
+    assert data["rotors"] == ["front", "rear"]
+
+
+@pytest.mark.parametrize("command", ["params", "trim"])
+def test_bad_model_is_one_line_and_exit_1(capsys, model_copy, command):
+    path = model_copy(('mass = { value = 45, unit = "g"', 'mass = { value = -45, unit = "g"'))
+    assert main([command, "--model", str(path)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert lines == [f"lavctl: error: {path}: leg.link_b.mass.value: must be positive, got -45"]
+
+
+def test_installed_entry_point_has_no_traceback(tmp_path, model_copy):
+    path = model_copy(('[body]\nmass', '[body]\nmasss = 3\nmass'))
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "lavctl", "params", "--model", str(path)],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120,
+    )
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == f"lavctl: error: {path}: body.masss: unknown key (did you mean 'mass'?)"
+
+
+def test_unknown_command_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["fly"])
+    assert info.value.code == 2

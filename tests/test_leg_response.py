@@ -1,0 +1,57 @@
+"""The single-leg result object: CSV, plotting, and the rest band."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np
+import pytest
+
+from lavctl.leg_response import rest_offset_band, simulate_leg
+
+
+@pytest.fixture(scope="module")
+def response(vehicle):
+    return simulate_leg(vehicle.leg_servo("roll"), theta_ref=np.full(300, math.radians(10)))
+
+
+def test_shapes_and_time_grid(response):
+    assert response.t.shape == response.theta.shape == response.voltage.shape == (301,)
+    assert response.t[-1] == pytest.approx(0.3, abs=1e-12)
+    assert response.theta[0] == 0.0 and response.stuck[0]
+
+
+def test_csv_round_trip_in_degrees(tmp_path, response):
+    path = response.to_csv(tmp_path / "leg.csv")
+    with path.open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == ["t_s", "theta_ref_roll_deg", "theta_roll_deg", "omega_roll_deg_s", "current_A", "voltage_V"]
+    assert len(rows) == 302
+    assert float(rows[-1][2]) == pytest.approx(math.degrees(response.theta[-1]), rel=1e-12)
+    assert not list(tmp_path.glob("*.tmp")), "temporary file left behind"
+
+
+def test_plot_returns_a_figure_and_does_not_show(response):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    assert response.plot(ax=ax) is fig
+    assert len(ax.lines) == 2
+    plt.close("all")
+
+
+def test_rest_band_is_symmetric_without_gravity(vehicle):
+    lo, hi = rest_offset_band(vehicle.leg_servo("yaw"), 0.4)
+    s = vehicle.params.servo.yaw
+    edge = s.static_friction * s.resistance / (s.kt * s.ksp)
+    assert hi == pytest.approx(edge, rel=1e-12) and lo == pytest.approx(-edge, rel=1e-12)
+
+
+def test_rest_band_refuses_an_overwhelming_load(vehicle):
+    with pytest.raises(ValueError, match="cannot overcome"):
+        rest_offset_band(vehicle.leg_servo("yaw"), 0.0, tau_ext=1.0)

@@ -1,0 +1,202 @@
+"""Leg servo (Eqs. 1-6): stick-slip friction, the PD offset, derivatives, convergence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lavctl.dynamics.servo import build_leg_servo
+from lavctl.leg_response import rest_offset_band, simulate_leg
+
+from .conftest import central_jacobian
+
+AXES = ("yaw", "roll")
+
+
+@pytest.fixture(scope="module", params=AXES)
+def servo(request, vehicle):
+    return vehicle.leg_servo(request.param)
+
+
+def gravity_torque(servo, theta):
+    return -servo.gravity_moment * math.cos(theta)
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.95])
+def test_leg_held_by_friction_stays_stuck_below_static_friction(servo, fraction):
+    """Eq. (3): with |tau_act| < tau_s the leg does not move at all (not creep, not chatter)."""
+    tau_s = servo.servo.static_friction
+    theta0 = 0.3
+    load = fraction * tau_s - gravity_torque(servo, theta0)  # net applied torque fraction * tau_s
+    r = simulate_leg(servo, theta_ref=np.full(2000, theta0), tau_ext=load, theta0=theta0)
+    assert np.all(r.theta == theta0)
+    assert np.all(r.omega == 0.0)
+
+
+def test_leg_breaks_away_above_static_friction(servo):
+    tau_s = servo.servo.static_friction
+    theta0 = 0.3
+    load = 1.05 * tau_s - gravity_torque(servo, theta0)
+    r = simulate_leg(servo, theta_ref=np.full(2000, theta0), tau_ext=load, theta0=theta0)
+    assert r.omega[1] > 0.0, "must move within the first period"
+    # It gives way until the PD's restoring torque takes up the 5 % excess: the rest
+    # band's near edge, (0.05 tau_s) R / (Kt Ksp) = 0.087 deg away. It can only
+    # decelerate past that edge, and with so small an excess it stops in the band's
+    # near half (measured 0.095 deg roll, 0.109 deg yaw; the band is 3.5 deg wide).
+    lo, hi = rest_offset_band(servo, theta0, tau_ext=load)
+    assert hi < 0.0
+    assert r.omega[-1] == 0.0
+    assert lo < r.error[-1] < hi
+    assert r.error[-1] > 0.5 * (lo + hi)
+
+
+@pytest.mark.parametrize("step_deg", [5.0, 10.0, 30.0, -10.0])
+def test_step_settles_inside_the_rest_band_without_reaching_the_reference(servo, step_deg):
+    target = math.radians(step_deg)
+    r = simulate_leg(servo, theta_ref=np.full(1500, target))
+    lo, hi = rest_offset_band(servo, target)
+    assert np.all(r.stuck[-500:]), "settled and held for the last 0.5 s"
+    # The band's edges are exact (brentq to 1e-14); the leg may stop anywhere inside.
+    assert lo - 1e-12 <= r.error[-1] <= hi + 1e-12
+    # At rest the coil current is v/R exactly (no back-EMF), where v is the PD's voltage.
+    s = servo.servo
+    assert r.current[-1] == pytest.approx(s.ksp * r.error[-1] / s.resistance, rel=1e-9)
+    assert np.max(np.abs(r.voltage)) <= s.supply_voltage
+
+
+def test_slow_approach_settles_at_the_predicted_offset(servo):
+    """PD without I: approached slowly, the leg stops where the servo torque falls to tau_s.
+
+    The predicted offset is the band edge, (tau_s - tau_g) R / (Kt Ksp) to first order. A
+    leg arriving at speed v coasts a little into the band, a distance proportional to v:
+    so the gap must be small at 1 deg/s and halve when the ramp rate halves.
+    """
+    target = math.radians(10.0)
+    _, e_pred = rest_offset_band(servo, target)
+    s = servo.servo
+    first_order = (s.static_friction - gravity_torque(servo, target)) * s.resistance / (s.kt * s.ksp)
+    assert e_pred == pytest.approx(first_order, rel=0.02)  # cos(theta) varies little over the offset
+    gaps = []
+    for rate_deg in (1.0, 0.5):
+        n = int((10.0 / rate_deg + 1.0) * 1000)
+        t = np.arange(n) * 1e-3
+        ref = np.radians(np.minimum(rate_deg * t, 10.0))
+        r = simulate_leg(servo, theta_ref=ref, omega_ref=np.where(ref < target, math.radians(rate_deg), 0.0))
+        assert r.omega[-1] == 0.0
+        gaps.append(e_pred - r.error[-1])
+    assert 0.0 <= gaps[0] < math.radians(0.02)
+    assert gaps[1] == pytest.approx(gaps[0] / 2, rel=0.25)
+
+
+def test_smooth_friction_matches_exact_away_from_zero_speed(servo):
+    # |omega| >= 10 eps: tanh(10) differs from 1 by 4e-9, times tau_s = 0.08 N m.
+    omega = np.concatenate([-np.geomspace(20.0, 0.1, 200), np.geomspace(0.1, 20.0, 200)])
+    exact = np.array([float(servo.friction(w, 0.0)) for w in omega])
+    smooth = np.asarray(servo.friction_smooth(omega)).ravel()
+    assert np.max(np.abs(exact - smooth)) < 1e-9
+    # Friction always opposes the motion and is never smaller than Coulomb's.
+    assert np.all(-np.sign(omega) * exact >= servo.servo.a2)
+
+
+def test_exact_friction_cases_of_eq3(servo):
+    s = servo.servo
+    tau_s = s.static_friction
+    assert float(servo.friction(0.0, 0.5 * tau_s)) == -0.5 * tau_s  # holds
+    assert float(servo.friction(0.0, -2 * tau_s)) == pytest.approx(tau_s)  # breaks away
+    # Sliding at 1 rad/s: a1 e^-1 + a2 + a3 (Eq. 4 with the Stribeck velocity 1 rad/s).
+    assert float(servo.friction(1.0, 123.0)) == pytest.approx(-(s.a1 * math.exp(-1) + s.a2 + s.a3), rel=1e-14)
+
+
+def test_ode_jacobian_equals_finite_differences(servo, rng):
+    for _ in range(10):
+        # Away from the voltage clip (|v| < 6 V) and from omega = 0, where the model is smooth.
+        x0 = np.array([rng.uniform(-0.5, 0.5), rng.choice([-1, 1]) * rng.uniform(0.5, 3.0), rng.uniform(-1, 1)])
+        u0 = np.array([x0[0] + rng.uniform(-0.05, 0.05), rng.uniform(-1, 1), rng.uniform(-0.05, 0.05)])
+        z0 = np.concatenate([x0, u0])
+
+        def f(z):
+            return np.asarray(servo.ode(z[:3], z[3:])).ravel()
+
+        import casadi as ca
+
+        z = ca.SX.sym("z", 6)
+        jac = ca.Function("j", [z], [ca.jacobian(servo.ode(z[:3], z[3:]), z)])
+        exact = np.asarray(jac(z0))
+        steps = np.array([1e-6, 1e-6, 1e-7, 1e-6, 1e-6, 1e-7])
+        numeric = central_jacobian(f, z0, steps)
+        # Entries reach ~1e4 (the coil: R/L = 4000 1/s); FD is good to ~1e-7 relative here.
+        assert np.max(np.abs(exact - numeric) / (1.0 + np.abs(exact))) < 1e-5
+
+
+def test_step_converges_as_the_substep_shrinks(vehicle):
+    """Halving the RK4 substep shrinks the error; sliding motion at about RK4's order."""
+    base = vehicle.leg_servo("roll")
+    t = np.arange(2000) * 1e-3
+    ref = np.radians(20 * np.sin(2 * np.pi * t))
+    rate = np.radians(20 * 2 * np.pi * np.cos(2 * np.pi * t))
+    runs = []
+    for fraction in (1.0, 0.5, 0.25):
+        m = build_leg_servo(base.servo, axis="roll", inertia=base.inertia,
+                            gravity_moment=base.gravity_moment, substep_fraction=fraction)
+        runs.append(simulate_leg(m, theta_ref=ref, omega_ref=rate).theta)
+    d1 = np.max(np.abs(runs[0] - runs[1]))
+    d2 = np.max(np.abs(runs[1] - runs[2]))
+    assert d1 < math.radians(1e-3)
+    # Fourth order would give 16; stick events at the reversals bring it down (measured ~12).
+    assert d1 / d2 > 6.0
+
+
+def test_inertia_includes_the_armature(vehicle):
+    from lavctl.dynamics.cog import joint_inertias
+
+    j_yaw, j_roll = joint_inertias(vehicle.params)
+    assert vehicle.leg_servo("yaw").inertia == pytest.approx(j_yaw + vehicle.params.servo.yaw.armature_inertia)
+    assert vehicle.leg_servo("roll").inertia == pytest.approx(j_roll + vehicle.params.servo.roll.armature_inertia)
+    assert vehicle.leg_servo("yaw").gravity_moment == 0.0
+
+
+def test_bad_arguments_are_refused(vehicle):
+    m = vehicle.leg_servo("yaw")
+    with pytest.raises(ValueError, match="axis must be"):
+        vehicle.leg_servo("pitch")
+    with pytest.raises(ValueError, match="theta_ref must be finite"):
+        simulate_leg(m, theta_ref=[0.0, np.nan])
+    with pytest.raises(ValueError, match=r"omega_ref must be a scalar or have shape \(2,\)"):
+        simulate_leg(m, theta_ref=[0.0, 0.1], omega_ref=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="dt must be"):
+        build_leg_servo(m.servo, axis="yaw", inertia=1e-3, dt=0.0)
+
+
+@pytest.mark.slow
+def test_smooth_model_under_scipy_converges_to_the_stick_slip_step(servo):
+    """An independent integrator (LSODA, adaptive, rtol 1e-7) on the smooth-friction ODE.
+
+    The two models differ only near zero speed, where the smooth friction lets a leg
+    that should stick creep at a rate of order eps. So their difference must fall in
+    proportion to eps: halving eps halves it (measured 0.022 -> 0.012 deg yaw,
+    0.012 -> 0.006 deg roll over this 2 Hz, 20 deg sine with two stick events).
+    """
+    from scipy.integrate import solve_ivp
+
+    n = 250
+    t = np.arange(n) * servo.dt
+    ref = np.radians(20 * np.sin(4 * np.pi * t))
+    rate = np.radians(20 * 4 * np.pi * np.cos(4 * np.pi * t))
+    ours = simulate_leg(servo, theta_ref=ref, omega_ref=rate)
+    assert ours.stuck[1:].sum() > 5, "the case must exercise sticking"
+    inputs = np.vstack([ref, rate, np.zeros(n)])
+    gaps = []
+    for eps in (0.01, 0.005):
+        smooth = build_leg_servo(servo.servo, axis=servo.axis, inertia=servo.inertia,
+                                 gravity_moment=servo.gravity_moment, eps=eps)
+
+        def f(tt, x):
+            return np.asarray(smooth.ode(x, inputs[:, min(int(tt / servo.dt), n - 1)])).ravel()
+
+        sol = solve_ivp(f, (0.0, n * servo.dt), np.zeros(3), method="LSODA", rtol=1e-7, atol=1e-9,
+                        t_eval=ours.t, max_step=servo.dt)
+        gaps.append(np.max(np.abs(sol.y[0] - ours.theta)))
+    assert gaps[0] < math.radians(0.05)
+    assert gaps[1] / gaps[0] == pytest.approx(0.5, abs=0.1)
