@@ -23,4 +23,12 @@ class ModelFileError(LavctlError):
         self.key = key
         self.problem = problem
         where = f"{self.path}: {key}" if key else self.path
-        super().__init__(f"{where}: {problem}")
+        # One line, whatever the file's keys or the parser's message contain.
+        super().__init__(" ".join(f"{where}: {problem}".split()))
+
+
+class SimulationError(LavctlError):
+    """A simulation left the model's valid range (NaN, divergence, singular attitude).
+
+    The message names the time and the state that went wrong.
+    """

@@ -27,6 +27,7 @@ from scipy.optimize import brentq
 
 from .dynamics.servo import TRAJECTORY_CHUNK as _CHUNK
 from .dynamics.servo import LegServo
+from .errors import SimulationError
 
 
 @dataclass(frozen=True)
@@ -165,6 +166,11 @@ def simulate_leg(
     -------
     LegResponse
         ``n + 1`` samples: the initial state and the state after each period.
+
+    Raises
+    ------
+    SimulationError
+        If the state becomes NaN or infinite; the message names time and state.
     """
     ref = np.asarray(theta_ref, dtype=float)
     if ref.ndim != 1 or ref.size == 0:
@@ -188,6 +194,12 @@ def simulate_leg(
         stop = min(start + _CHUNK, n)
         xs, vs = model.trajectory(x, inputs[:, start : start + _CHUNK])
         xs, vs = np.asarray(xs), np.asarray(vs).ravel()
+        bad = ~np.all(np.isfinite(xs[:, : stop - start]), axis=0)
+        if bad.any():
+            k = start + int(np.argmax(bad))
+            names = ("theta", "omega", "current")
+            what = ", ".join(f"{nm}={val:.6g}" for nm, val in zip(names, xs[:, k - start]))
+            raise SimulationError(f"{model.axis} servo diverged at t = {(k + 1) * model.dt:.4f} s ({what})")
         states[:, start + 1 : stop + 1] = xs[:, : stop - start]
         volts[start:stop] = vs[: stop - start]
         x = xs[:, stop - start - 1 : stop - start]

@@ -281,10 +281,16 @@ def _suggest(key: str, choices) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def _show_key(key: str) -> str:
+    """A key as it may appear in a one-line message (quoted if it is not a bare key)."""
+    return key if key.replace("_", "").replace("-", "").isalnum() and key.isascii() else repr(key)
+
+
 def _check_keys(table: dict, allowed, path: Path, prefix: str) -> None:
     for key in table:
         if key not in allowed:
-            dotted = f"{prefix}.{key}" if prefix else key
+            shown = _show_key(key)
+            dotted = f"{prefix}.{shown}" if prefix else shown
             raise ModelFileError(path, dotted, f"unknown key{_suggest(key, allowed)}")
     for key in allowed:
         if key not in table:
@@ -299,29 +305,34 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
         )
     for sub in entry:
         if sub not in _ENTRY_KEYS:
-            raise ModelFileError(path, f"{key}.{sub}", f"unknown key{_suggest(sub, _ENTRY_KEYS)}")
+            raise ModelFileError(path, f"{key}.{_show_key(sub)}", f"unknown key{_suggest(sub, _ENTRY_KEYS)}")
     for sub in _ENTRY_KEYS:
         if sub not in entry:
             raise ModelFileError(path, f"{key}.{sub}", "missing")
     value, unit, source = entry["value"], entry["unit"], entry["source"]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ModelFileError(path, f"{key}.value", f"expected a number, got {type(value).__name__} {value!r}")
+    raw = value  # as written, for messages
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ModelFileError(path, f"{key}.value", "is too large for a floating-point number") from None
     if not math.isfinite(value):
-        raise ModelFileError(path, f"{key}.value", f"must be finite, got {value!r}")
+        raise ModelFileError(path, f"{key}.value", f"must be finite, got {raw!r}")
     if not isinstance(unit, str):
         raise ModelFileError(path, f"{key}.unit", f"expected a string, got {type(unit).__name__}")
     if not isinstance(source, str) or not source.strip():
         raise ModelFileError(path, f"{key}.source", "expected a non-empty string saying where the value comes from")
     try:
-        si_value = units.to_si(float(value), unit, kind)
+        si_value = units.to_si(value, unit, kind)
     except ValueError as exc:
         raise ModelFileError(path, f"{key}.unit", str(exc)) from None
+    if not math.isfinite(si_value):
+        raise ModelFileError(path, f"{key}.value", f"{raw!r} {unit} is not finite in SI units")
     ok, what = _CHECKS[check]
     if not ok(si_value):
-        raise ModelFileError(path, f"{key}.value", f"{what}, got {value!r}")
-    records.append(
-        ParameterRecord(key, float(value), unit, si_value, units.si_unit(kind), source.strip())
-    )
+        raise ModelFileError(path, f"{key}.value", f"{what}, got {raw!r}")
+    records.append(ParameterRecord(key, value, unit, si_value, units.si_unit(kind), source.strip()))
     return si_value
 
 
@@ -343,10 +354,29 @@ def _load_section(cls: type, table: Any, path: Path, prefix: str, records: list)
     return cls(**values)
 
 
+def _check_principal_inertias(obj, path: Path, key: str) -> None:
+    """Principal moments of a real body satisfy the triangle inequality (I_a + I_b >= I_c)."""
+    moments = {axis: getattr(obj, f"inertia_{axis}") for axis in ("xx", "yy", "zz")}
+    for axis, value in moments.items():
+        others = sum(v for a, v in moments.items() if a != axis)
+        if value > others * (1 + 1e-9):
+            raise ModelFileError(
+                path, f"{key}.inertia_{axis}", f"exceeds the sum of the other two principal moments ({value:g} > {others:g} kg*m^2): no rigid body has that"
+            )
+
+
 def _check_consistency(params: VehicleParams, path: Path) -> None:
     leg = params.leg
+    if not params.name.strip():
+        raise ModelFileError(path, "vehicle.name", "must not be empty")
+    _check_principal_inertias(params.body, path, "body")
+    for link in ("link_b", "link_u", "link_l", "link_f"):
+        _check_principal_inertias(getattr(leg, link), path, f"leg.{link}")
     for joint in ("yaw", "roll"):
         lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")
+        for name, value in ((f"{joint}_min", lo), (f"{joint}_max", hi)):
+            if abs(value) > math.pi:
+                raise ModelFileError(path, f"leg.{name}", f"must lie within -180..180 deg, got {math.degrees(value):g} deg")
         if not lo < hi:
             raise ModelFileError(
                 path, f"leg.{joint}_min", f"must be below leg.{joint}_max ({math.degrees(lo):g} deg >= {math.degrees(hi):g} deg)"
@@ -358,8 +388,10 @@ def _check_consistency(params: VehicleParams, path: Path) -> None:
     for link in ("link_u", "link_l", "link_f"):
         if getattr(leg, link).cog_distance > leg.tip_distance:
             raise ModelFileError(path, f"leg.{link}.cog_distance", "lies beyond leg.tip_distance")
-    if params.rotor.front.x <= params.rotor.rear.x:
-        raise ModelFileError(path, "rotor.front.x", "must be forward of rotor.rear.x")
+    if not params.rotor.rear.x < 0.0 < params.rotor.front.x:
+        raise ModelFileError(
+            path, "rotor.front.x", "the front rotor must be forward of the body CoG and the rear rotor behind it (rotor.rear.x < 0 < rotor.front.x), or the two cannot hover without a pitch torque"
+        )
 
 
 def load_params(path) -> VehicleParams:
@@ -383,7 +415,7 @@ def load_params(path) -> VehicleParams:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark
     except OSError as exc:
         raise ModelFileError(path, None, f"cannot read the file ({exc.strerror or exc})") from None
     except UnicodeDecodeError:

@@ -207,6 +207,10 @@ class Vehicle:
         # T_f + T_r = W and T_f xf + T_r xr = 0 (moments about the CoG).
         t_front = weight * -xr / (xf - xr)
         thrusts = np.array([t_front, weight - t_front])
+        if not np.all(thrusts > 0.0):
+            raise ValueError(
+                f"no hover trim: the CoG (x = {gx * 1e3:.1f} mm) is not between the rotors, so one thrust would be negative"
+            )
         trim = self.rotor_model.trim
         rows = [trim(t) for t in thrusts]
         speed = np.array([float(r[0]) for r in rows])

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -59,6 +60,24 @@ def test_installed_entry_point_has_no_traceback(tmp_path, model_copy):
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip() == f"lavctl: error: {path}: body.masss: unknown key (did you mean 'mass'?)"
+
+
+def test_installed_console_script_finds_its_builtin_model(tmp_path):
+    """The README's main job: the installed `lavctl`, run away from the source tree.
+
+    Exercises the packaged model files (lavctl._models), which tests importing the
+    source tree never touch. Skipped where lavctl is not installed as a command.
+    """
+    import shutil
+
+    exe = shutil.which("lavctl") or (str(Path(sys.executable).with_name("lavctl")) if Path(sys.executable).with_name("lavctl").exists() else None)
+    if exe is None:
+        pytest.skip("lavctl is not installed as a console script here")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([exe, "params", "--json"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["name"] == "prototype" and len(data["parameters"]) >= 80
 
 
 def test_unknown_command_is_a_usage_error(capsys):

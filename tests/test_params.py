@@ -159,6 +159,48 @@ BAD_INPUT = [
         "must be below leg.yaw_max",
     ),
     (
+        "huge integer",
+        [('mass = { value = 526, unit = "g"', 'mass = { value = 1' + '0' * 400 + ', unit = "g"')],
+        "body.mass.value",
+        "too large for a floating-point number",
+    ),
+    (
+        "finite in the file, infinite in SI",
+        [('thrust_coefficient = { value = 3.026e-7, unit = "N/rpm^2"', 'thrust_coefficient = { value = 1e307, unit = "N/rpm^2"')],
+        "rotor.thrust_coefficient.value",
+        "is not finite in SI units",
+    ),
+    (
+        "rotors on one side of the CoG",
+        [('x = { value = -198.5, unit = "mm"', 'x = { value = 100, unit = "mm"')],
+        "rotor.front.x",
+        "rotor.rear.x < 0 < rotor.front.x",
+    ),
+    (
+        "impossible principal inertias",
+        [('inertia_zz = { value = 3.9e-5, unit = "kg*m^2"', 'inertia_zz = { value = 0.39, unit = "kg*m^2"')],
+        "leg.link_b.inertia_zz",
+        "exceeds the sum of the other two principal moments",
+    ),
+    (
+        "joint limit beyond a turn",
+        [('yaw_max = { value = 30, unit = "deg"', 'yaw_max = { value = 7200, unit = "deg"')],
+        "leg.yaw_max",
+        "must lie within -180..180 deg",
+    ),
+    (
+        "empty name",
+        [('name = "prototype"', 'name = " "')],
+        "vehicle.name",
+        "must not be empty",
+    ),
+    (
+        "key with a newline",
+        [('[body]\nmass', '[body]\n"ma\\nss" = 1\nmass')],
+        "body.'ma\\nss'",
+        "unknown key",
+    ),
+    (
         "unknown section",
         [("[gains.pitch]", '[extra]\nx = 1\n\n[gains.pitch]')],
         "extra",
@@ -176,6 +218,12 @@ def test_bad_model_file_names_file_key_and_problem(model_copy, case, edits, key,
     assert message.startswith(f"{path}: {key}: "), message
     assert problem in message, message
     assert "\n" not in message
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + PROTOTYPE.read_bytes())
+    assert load_params(path).total_mass == pytest.approx(0.830, abs=1e-12)
 
 
 def test_invalid_toml_names_the_file(tmp_path):

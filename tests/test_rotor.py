@@ -88,3 +88,27 @@ def test_rotor_ode_jacobian_equals_finite_differences(vehicle, rng):
         numeric = central_jacobian(f, z0, np.array([1e-5, 1e-4, 1e-4]))
         exact = np.asarray(jac(z0))
         assert np.max(np.abs(exact - numeric) / (1.0 + np.abs(exact))) < 1e-6
+
+
+def test_yaw_reaction_opposes_the_spin(model_copy):
+    """A motor turning its propeller counter-clockwise (spin +1) pushes the body clockwise."""
+    import lavctl
+
+    both_ccw = lavctl.load_vehicle(model_copy(('spin = { value = -1, unit = "1"', 'spin = { value = 1, unit = "1"')))
+    trim = both_ccw.hover_trim()
+    kt = both_ccw.params.rotor.kt
+    assert trim.yaw_torque == pytest.approx(-kt * trim.current.sum(), rel=1e-12)
+    assert trim.yaw_torque < -0.1  # two hover counter-torques, 0.068 N m each
+
+
+def test_thrust_split_balances_pitch_about_the_cog(model_copy):
+    import lavctl
+
+    path = model_copy(('x = { value = 198.5, unit = "mm"', 'x = { value = 260, unit = "mm"'))
+    vehicle = lavctl.load_vehicle(path)
+    trim = vehicle.hover_trim()
+    gx = vehicle.cog(np.zeros((2, 4)))[0]
+    arms = np.array([0.260, -0.1985]) - gx
+    assert trim.thrust.sum() == pytest.approx(trim.weight, rel=1e-12)
+    assert abs(trim.thrust @ arms) < 1e-12  # no pitch torque about the CoG
+    assert trim.thrust[0] < trim.thrust[1]  # the rotor farther out carries less

@@ -113,7 +113,7 @@ def build_rotor(rotor: Rotor, *, dt: float = 1e-3) -> RotorModel:
     thrust_sym = ca.SX.sym("thrust")
 
     xdot = rotor_rates(rotor, x, psi_ref)
-    n_sub = max(1, math.ceil(dt / (0.5 * rotor.inductance / rotor.resistance)))
+    n_sub = max(1, math.ceil(dt / (0.5 * rotor.inductance / rotor.resistance) - 1e-9))
     h = dt / n_sub
     f = ca.Function("f", [x, psi_ref], [xdot])
     x_next = x

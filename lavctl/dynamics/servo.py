@@ -31,7 +31,18 @@ Two friction models, for two uses:
   chatter.
 * **derivatives** (:attr:`LegServo.ode`): ``sgn`` and ``|.|`` replaced by
   ``tanh(omega/eps)`` and ``omega tanh(omega/eps)`` (C-infinity), which equals
-  the exact law to ~1e-9 relative once ``|omega| > 10 eps``.
+  the exact law to ~1e-9 relative once ``|omega| > 10 eps``. At ``omega = 0``
+  its slope is ``-(a1 + a2)/eps - a3`` (-8 N*m*s/rad for the prototype): a stuck
+  leg looks like a very heavily damped one. A linearization about rest must
+  choose what it means by the servo there (stuck, or sliding with the viscous
+  slope ``-a3``); this model does not choose for it.
+
+Event location: a held joint breaks away when the applied torque crosses
+``+tau_s`` or ``-tau_s``, and a sliding joint stops when its rate crosses zero;
+both moments are located inside the substep by one secant step on the signed
+quantity, the substep is split there, and the remainder is integrated in the
+new mode. Against an event-driven solution of the same equations (scipy Radau)
+the resting angle after a step agrees to 1e-6 deg.
 
 The fixed-step integrator takes RK4 substeps no longer than half the coil's
 ``L/R`` (0.25 ms for the prototype, so 8 substeps per 1 ms control period):
@@ -67,9 +78,11 @@ def current_rate(servo: Servo, current, voltage, omega):
 def slip_friction(servo: Servo, omega, direction):
     """Sliding friction (Eq. 4) for motion in ``direction`` (+1 or -1), N*m.
 
-    ``omega`` is assumed to move in ``direction`` (``direction * omega >= 0``).
+    ``omega`` is assumed to move in ``direction``. An integration stage may
+    overshoot zero speed; the speed is then taken as zero (friction stays at its
+    static value) instead of letting ``exp(-speed)`` grow without bound.
     """
-    speed = direction * omega
+    speed = ca.fmax(direction * omega, 0.0)
     return -direction * (servo.a1 * ca.exp(-speed / servo.stribeck_velocity) + servo.a2) - servo.a3 * omega
 
 
@@ -227,14 +240,18 @@ def build_leg_servo(
 
     xs = ca.SX.sym("xs", 3)
 
-    # Held at the start: the joint breaks away when |tau_act| reaches tau_s; the
-    # moment is found within the substep by one secant step on |tau_act|.
+    # Held at the start: the joint breaks away when tau_act reaches +tau_s or -tau_s;
+    # the moment is found within the substep by one secant step on the signed
+    # torque towards the bound it crosses.
     held = _rk4(stick_rates, xs, h)
-    tau0, tau1 = ca.fabs(applied(xs)), ca.fabs(applied(held))
-    breaks = ca.logic_or(tau0 >= tau_s, tau1 >= tau_s)
-    frac_b = ca.fmin(ca.fmax((tau_s - tau0) / ca.fmax(tau1 - tau0, 1e-300), 0.0), 1.0)
+    tau0, tau1 = applied(xs), applied(held)
+    breaks = ca.logic_or(ca.fabs(tau0) >= tau_s, ca.fabs(tau1) >= tau_s)
+    bound = ca.if_else(ca.fabs(tau0) >= tau_s, ca.sign(tau0), ca.sign(tau1)) * tau_s
+    dtau = tau1 - tau0
+    safe = ca.if_else(ca.fabs(dtau) > 1e-300, dtau, 1.0)
+    frac_b = ca.if_else(ca.fabs(tau0) >= tau_s, 0.0, ca.fmin(ca.fmax((bound - tau0) / safe, 0.0), 1.0))
     x_b = _rk4(stick_rates, xs, frac_b * h)
-    dir_b = ca.sign(applied(x_b))
+    dir_b = ca.sign(bound)
     after_b = _rk4(slip_rates(dir_b), x_b, (1.0 - frac_b) * h)
     after_b = ca.if_else(dir_b * after_b[1] <= 0, at_rest(after_b), after_b)
     from_rest = ca.if_else(breaks, after_b, held)
