@@ -1,0 +1,112 @@
+"""Spatial (6-D) vector algebra for rigid-body dynamics, as CasADi expressions.
+
+Conventions of Featherstone, *Rigid Body Dynamics Algorithms* (2008): a motion
+vector is ``[omega; v]`` (angular first), a force vector ``[n; f]``; ``X`` maps
+motion vectors from a parent frame A to a child frame B, and ``X.T`` maps
+force vectors from B back to A. Everything here builds expressions and works
+for ``SX``, ``MX`` and ``DM`` alike.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+
+def skew(r):
+    """Cross-product matrix: ``skew(r) @ b == cross(r, b)``."""
+    return ca.vertcat(
+        ca.horzcat(0, -r[2], r[1]),
+        ca.horzcat(r[2], 0, -r[0]),
+        ca.horzcat(-r[1], r[0], 0),
+    )
+
+
+def crm(v):
+    """Motion cross-product operator ``v x`` (6 x 6)."""
+    w, u = skew(v[:3]), skew(v[3:])
+    return ca.vertcat(ca.horzcat(w, ca.DM.zeros(3, 3)), ca.horzcat(u, w))
+
+
+def crf(v):
+    """Force cross-product operator ``v x*`` = ``-crm(v).T`` (6 x 6)."""
+    return -crm(v).T
+
+
+def plucker(rotation, translation):
+    """Motion transform from a parent frame to a child frame.
+
+    Parameters
+    ----------
+    rotation : 3 x 3
+        Child axes expressed in the parent frame (child-to-parent rotation).
+    translation : 3-vector
+        Child origin in parent coordinates.
+    """
+    e = rotation.T
+    return ca.vertcat(
+        ca.horzcat(e, ca.DM.zeros(3, 3)),
+        ca.horzcat(-e @ skew(translation), e),
+    )
+
+
+def spatial_inertia(mass, com, inertia_com):
+    """Spatial inertia about a body's frame origin.
+
+    Parameters
+    ----------
+    mass : float
+        kg.
+    com : 3-vector
+        Centre of mass in body coordinates, m.
+    inertia_com : 3 x 3
+        Rotational inertia about the centre of mass, body axes, kg*m^2.
+    """
+    c = skew(com)
+    return ca.vertcat(
+        ca.horzcat(inertia_com + mass * c @ c.T, mass * c),
+        ca.horzcat(mass * c.T, mass * ca.DM.eye(3)),
+    )
+
+
+def quat_to_rotation(q):
+    """Rotation matrix (body to world) of a unit quaternion ``q = (w, x, y, z)``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def quat_rate(q, omega_body):
+    """``dq/dt`` for a body angular velocity given in body coordinates."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    p, r_, s = omega_body[0], omega_body[1], omega_body[2]
+    return 0.5 * ca.vertcat(
+        -x * p - y * r_ - z * s,
+        w * p + y * s - z * r_,
+        w * r_ + z * p - x * s,
+        w * s + x * r_ - y * p,
+    )
+
+
+def quat_to_euler_zyx(q):
+    """Roll, pitch, yaw (rad) of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` from a unit quaternion."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    roll = ca.atan2(2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+    pitch = ca.asin(ca.fmin(ca.fmax(2 * (w * y - x * z), -1.0), 1.0))
+    yaw = ca.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+    return ca.vertcat(roll, pitch, yaw)
+
+
+def euler_zyx_to_quat(roll, pitch, yaw):
+    """Unit quaternion of ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cr, sr = ca.cos(roll / 2), ca.sin(roll / 2)
+    cp, sp = ca.cos(pitch / 2), ca.sin(pitch / 2)
+    cy, sy = ca.cos(yaw / 2), ca.sin(yaw / 2)
+    return ca.vertcat(
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
