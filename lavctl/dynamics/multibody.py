@@ -287,7 +287,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
             pa[body.parent] = pa[body.parent] + contrib_p
 
     # --- pass 3: accelerations, root to leaves -----------------------------
-    a0 = -ca.solve(ia0, pa0)
+    a0 = -sp.solve_spd(ia0, pa0)  # the base's articulated inertia is SPD
     acc_body = []
     nu_dot = [None] * N_NU
     nu_dot[0:6] = [a0[j] for j in range(6)]

@@ -110,3 +110,23 @@ def euler_zyx_to_quat(roll, pitch, yaw):
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
+
+
+def solve_spd(a, b):
+    """Solve ``a x = b`` for a symmetric positive definite ``a`` by Cholesky (unrolled).
+
+    Cheaper as an expression graph than the general symbolic QR of ``casadi.solve``.
+    """
+    n = a.shape[0]
+    low = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j] - sum(low[i][k] * low[j][k] for k in range(j))
+            low[i][j] = ca.sqrt(acc) if i == j else acc / low[j][j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    return ca.vertcat(*x)

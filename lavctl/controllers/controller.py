@@ -1,0 +1,75 @@
+"""The sampled attitude controller of Section 4, as one CasADi Function.
+
+Per sample (1 kHz in the paper, zero-order hold in between):
+
+1. measure the attitude (pitch, roll, yaw) and its rates from the state;
+2. torque command from the attitude error (Eq. 18; yaw error the short way);
+3. rotor speed references from the yaw torque, with the thrust sum held at
+   the vehicle's weight (DESIGN reading 9);
+4. thrust and centre of thrust estimated from the rotor model at those speeds,
+   and the reference CoG (Eq. 19);
+5. leg angle references from the reference CoG through the allocation
+   (Eqs. 15-17 by default; any function ``(params, g_ref, theta_hat) ->
+   theta_ref`` plugs in), with the measured leg angles as the estimate;
+6. servo references: those angles, with zero reference rate.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import casadi as ca
+
+from ..dynamics.plant import N_STATES, OMEGA_B, QUAT, THETA
+from ..params import Gains, VehicleParams
+from .allocation_rules import rule_allocation
+from .attitude import attitude_pry, attitude_rates_pry, pd_torque, wrap_angle
+from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
+
+Allocation = Callable[[VehicleParams, object, object], object]
+
+#: Diagnostic outputs of the controller, in order.
+DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x")
+
+
+def build_controller(params: VehicleParams, *, gains: Gains | None = None,
+                     allocation: Allocation = rule_allocation) -> ca.Function:
+    """Build the controller.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    gains : Gains, optional
+        Attitude PD gains; default the model file's (Table 3).
+    allocation : callable
+        ``(params, g_ref, theta_hat) -> theta_ref`` on CasADi expressions.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, ref) -> (u, attitude_pry, rates_pry, torque_pry, g_ref, thrust, cot_x)``
+        with ``ref`` the (pitch, roll, yaw) reference in rad and ``u`` the plant
+        input of :mod:`lavctl.dynamics.plant`.
+    """
+    gains = params.gains if gains is None else gains
+    x = ca.SX.sym("x", N_STATES)
+    ref = ca.SX.sym("ref", 3)
+    quat = x[QUAT]
+    att = attitude_pry(quat)
+    rates = attitude_rates_pry(quat, x[OMEGA_B])
+    error = ca.vertcat(ref[0] - att[0], ref[1] - att[1], wrap_angle(ref[2] - att[2]))
+    torque = pd_torque(gains, error, -rates)  # Eq. (18) with a constant reference
+    weight = params.total_mass * params.environment.gravity
+    psi_ref = rotor_speeds_for(params, torque[2], weight)
+    thrust, cot = thrust_and_cot(params, psi_ref)
+    g_ref = reference_cog(torque[:2], thrust, cot)  # Eq. (19)
+    theta_ref = allocation(params, g_ref, x[THETA])
+    u = ca.vertcat(theta_ref, ca.SX.zeros(8), psi_ref)
+    return ca.Function(
+        "controller",
+        [x, ref],
+        [u, att, rates, torque, g_ref, thrust, cot[0]],
+        ["x", "ref"],
+        ["u", *DIAGNOSTICS],
+        {"cse": True},
+    )

@@ -1,0 +1,127 @@
+"""Fixed-step integration of the vehicle with stick-slip friction.
+
+**Scheme.** Exponential time differencing RK4 (Cox and Matthews, J. Comput.
+Phys. 176, 2002): the coil currents' stiff linear decay ``-R/L`` (0.25 ms for
+the servos, 0.2 ms for the rotors, far shorter than the 1 ms control period) is
+integrated exactly, everything else by a fourth-order Runge-Kutta scheme. For
+states without a stiff part the scheme is classical RK4. Stable at a 1 ms step
+where explicit RK4 needs 8 substeps. ``substeps`` splits the control period
+for extra accuracy.
+
+**Stick-slip.** Friction modes are frozen over a step (of ``dt / substeps``):
+
+1. a joint at rest (rate exactly 0) is *held* (its acceleration prescribed to
+   zero) if the friction torque holding it would take is below ``tau_s``
+   (Eq. 3), with all resting joints held together; otherwise it breaks away,
+   sliding opposite to that torque (from the second RK stage on);
+2. a sliding joint feels Eq. (4) in its direction of motion;
+3. a sliding joint whose rate reaches or crosses zero during the step is
+   stopped at the end of it by an impulse through its own joint, computed
+   from the mass matrix of the whole vehicle (so momentum is kept), and is a
+   resting joint from then on.
+
+A held joint's rate stays exactly 0 and its angle exactly constant, so legs
+truly stick and do not chatter. Events are resolved to the step, so trajectories
+converge at first order through them (at the integrator's order between them).
+Quaternion drift is removed by normalising after each step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from .dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA_DOT, Plant
+
+
+def _etd_coefficients(decay: np.ndarray, h: float) -> dict[str, ca.DM]:
+    """ETD-RK4 weights per state for ``c = decay * h`` (classical RK4 where c = 0)."""
+    out = {k: np.empty_like(decay) for k in ("e", "e2", "p2", "f1", "f2", "f3")}
+    for i, lam in enumerate(decay):
+        c = lam * h
+        if c == 0.0:
+            vals = (1.0, 1.0, 1.0, 1 / 6, 1 / 6, 1 / 6)
+        else:
+            if c > -1e-2:
+                raise ValueError("ETD weights lose precision for |decay * h| < 1e-2; the stiff part is not stiff")
+            e, e2 = math.exp(c), math.exp(c / 2)
+            vals = (
+                e,
+                e2,
+                (e2 - 1) / (c / 2),
+                (-4 - c + e * (4 - 3 * c + c * c)) / c**3,
+                (2 + c + e * (-2 + c)) / c**3,
+                (-4 - 3 * c - c * c + e * (4 - c)) / c**3,
+            )
+        for key, val in zip(out, vals):
+            out[key][i] = val
+    return {k: ca.DM(v) for k, v in out.items()}
+
+
+def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Function:
+    """One control period of the plant with zero-order-hold input.
+
+    Parameters
+    ----------
+    plant : Plant
+    dt : float
+        Control period, s.
+    substeps : int
+        Integration steps per control period.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, u) -> x_next`` (SX).
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    h = dt / substeps
+    lam = np.asarray(plant.decay).ravel()
+    w = _etd_coefficients(lam, h)
+    lin = ca.DM(lam)
+    tau_s = plant.static_friction
+
+    xs = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", N_INPUTS)
+
+    def one_step(x):
+        rate = x[THETA_DOT]
+        resting = rate == 0
+        # First stage with every resting joint held; it also gives the friction each
+        # would need, which decides break-away for the rest of the step. (A joint that
+        # breaks away is thus taken as held for the first stage only: its excess torque
+        # is just past tau_s, and events are resolved to the step anyway.)
+        xdot0, need = plant.rates(x, u, resting, ca.sign(rate))
+        held = ca.logic_and(resting, ca.fabs(need) < tau_s)
+        direction = ca.if_else(resting, -ca.sign(need), ca.sign(rate))
+
+        def nonlinear(y):
+            xdot, _ = plant.rates(y, u, held, direction)
+            return xdot - lin * y
+
+        n0 = xdot0 - lin * x
+        a = w["e2"] * x + h / 2 * w["p2"] * n0
+        na = nonlinear(a)
+        b = w["e2"] * x + h / 2 * w["p2"] * na
+        nb = nonlinear(b)
+        c = w["e2"] * a + h / 2 * w["p2"] * (2 * nb - n0)
+        nc = nonlinear(c)
+        x1 = w["e"] * x + h * (w["f1"] * n0 + 2 * w["f2"] * (na + nb) + w["f3"] * nc)
+
+        stopped = ca.logic_and(ca.logic_not(held), direction * x1[THETA_DOT] <= 0)
+        nu_plus = plant.impulse(x1, stopped, held)
+        x1 = ca.vertcat(x1[:15], nu_plus, x1[31:])
+        q = x1[QUAT]
+        return ca.vertcat(x1[:3], q / ca.norm_2(q), x1[7:])
+
+    x_next = xs
+    for _ in range(int(substeps)):
+        x_next = one_step(x_next)
+    return ca.Function("plant_step", [xs, u], [x_next], ["x", "u"], ["x_next"])
+
+

@@ -1,0 +1,377 @@
+"""The sampled-data closed loop: the paper's controller flying the vehicle at 1 kHz.
+
+Per control period ``dt`` (the paper's 1 ms): the controller samples the state
+and computes the servo and rotor references, which are held (zero-order hold)
+while the plant is integrated over the period by :mod:`lavctl.integrator`.
+Controller and plant step are one CasADi Function, run as a ``mapaccum`` over
+chunks of samples, so no Python code runs per time step.
+
+**Speed.** Where a C compiler is found (``cc``, ``gcc`` or ``clang``, or
+``$CC``), the chunk Function is generated as C, compiled once and cached by a
+hash of its source (``$LAVCTL_CACHE``, default ``~/.cache/lavctl``). A second
+run with the same model, gains, allocation and ``dt`` loads the cached library.
+Without a compiler it runs in CasADi's virtual machine, with the same numbers,
+more slowly.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .conventions import AXES, joint_signal_names
+from .controllers.controller import build_controller
+from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, build_plant
+from .dynamics.servo import pd_voltage
+from .errors import SimulationError
+from .integrator import build_step
+from .metrics import StepMetrics, step_metrics
+
+#: Table 4: reference (pitch, roll, yaw) in degrees of each simulation pattern.
+TABLE4: dict[int, tuple[float, float, float]] = {
+    1: (5.0, 0.0, 0.0),
+    2: (0.0, 5.0, 0.0),
+    3: (0.0, 0.0, 20.0),
+    4: (20.0, 0.0, 0.0),
+    5: (0.0, 20.0, 0.0),
+    6: (0.0, 25.0, 0.0),
+    7: (0.0, 0.0, 10.0),
+    8: (0.0, 0.0, 30.0),
+}
+
+#: A simulation stops with an error when |pitch| exceeds this (Z-Y-X Euler singularity at 90 deg).
+PITCH_LIMIT_RAD = math.radians(80.0)
+
+CHUNK = 1000
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("LAVCTL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "lavctl")
+    return Path(root)
+
+
+def _find_compiler() -> str | None:
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
+    """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
+
+    Returns
+    -------
+    (function, backend) : (casadi.Function, str)
+        ``backend`` is ``"compiled"`` or ``"casadi-vm"``.
+    """
+    compiler = _find_compiler()
+    if compiler is None:
+        return fun, "casadi-vm"
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "lavctl_fun.c"
+        cg = ca.CodeGenerator(src.name, {"with_header": False})
+        cg.add(fun)
+        cg.generate(tmp + os.sep)
+        code = src.read_bytes()
+        key = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:24]
+        cache = _cache_dir()
+        lib = cache / f"{fun.name()}_{key}.so"
+        if not lib.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            out = Path(tmp) / "lib.so"
+            proc = subprocess.run(
+                [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
+                capture_output=True, text=True,
+            )
+            if proc.returncode != 0:
+                return fun, "casadi-vm"
+            staged = cache / f".{lib.name}.{os.getpid()}.tmp"
+            shutil.copyfile(out, staged)
+            os.replace(staged, lib)  # atomic: a concurrent run sees all or nothing
+    return ca.external(fun.name(), str(lib)), "compiled"
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """A closed-loop flight, sampled at the control rate.
+
+    Angles in rad, rates in rad/s (the ``columns`` and ``metrics`` views give
+    degrees). Arrays have one row per sample ``t[k] = k * dt``.
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+    reference : ndarray (3,)
+        (pitch, roll, yaw) reference, rad.
+    attitude, rates : ndarray (n, 3)
+        Measured (pitch, roll, yaw) and their rates.
+    theta, theta_ref : ndarray (n, 8)
+        Leg angles and their servo references (yaw x 4, roll x 4).
+    psi, psi_ref : ndarray (n, 2)
+        Rotor speeds and references (front, rear), rad/s.
+    cog, cog_ref : ndarray (n, 3), (n, 2)
+        Actual CoG (body frame, m) and the controller's reference CoG (Eq. 19).
+    torque : ndarray (n, 3)
+        Torque command (pitch, roll, yaw), N*m (Eq. 18).
+    servo_voltage, servo_current : ndarray (n, 8)
+    states : ndarray (n, 41)
+        The full state (see :mod:`lavctl.dynamics.plant`).
+    allocation : str
+        Which allocation flew it.
+    backend : str
+        ``"compiled"`` or ``"casadi-vm"``.
+    """
+
+    t: np.ndarray
+    reference: np.ndarray
+    attitude: np.ndarray
+    rates: np.ndarray
+    theta: np.ndarray
+    theta_ref: np.ndarray
+    psi: np.ndarray
+    psi_ref: np.ndarray
+    cog: np.ndarray
+    cog_ref: np.ndarray
+    torque: np.ndarray
+    servo_voltage: np.ndarray
+    servo_current: np.ndarray
+    states: np.ndarray
+    allocation: str = "rule"
+    backend: str = "casadi-vm"
+    dt: float = field(default=1e-3)
+
+    def metrics(self, *, tail_s: float = 0.5) -> dict[str, StepMetrics]:
+        """Step metrics of every axis with a non-zero reference (degrees, seconds)."""
+        deg = np.degrees(self.attitude)
+        ref = np.degrees(self.reference)
+        out = {}
+        for k, axis in enumerate(AXES):
+            if ref[k] == 0:
+                continue
+            others = [(deg[:, j], ref[j]) for j in range(3) if j != k]
+            out[axis] = step_metrics(self.t, deg[:, k], ref[k], others, tail_s=tail_s)
+        return out
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Signals by name, each with its unit (degrees for angles)."""
+        cols = {"t_s": self.t}
+        for k, axis in enumerate(AXES):
+            cols[f"{axis}_ref_deg"] = np.full(self.t.size, math.degrees(self.reference[k]))
+            cols[f"{axis}_deg"] = np.degrees(self.attitude[:, k])
+        for k, axis in enumerate(AXES):
+            cols[f"{axis}_rate_deg_s"] = np.degrees(self.rates[:, k])
+        for j, name in enumerate(joint_signal_names()):
+            cols[f"{name}_deg"] = np.degrees(self.theta[:, j])
+            cols[f"{name.replace('theta', 'theta_ref')}_deg"] = np.degrees(self.theta_ref[:, j])
+        for k, rotor in enumerate(("front", "rear")):
+            cols[f"psi_{rotor}_rpm"] = self.psi[:, k] * 60 / (2 * math.pi)
+            cols[f"psi_ref_{rotor}_rpm"] = self.psi_ref[:, k] * 60 / (2 * math.pi)
+        for k, c in enumerate("xyz"):
+            cols[f"cog_{c}_mm"] = self.cog[:, k] * 1e3
+        for k, c in enumerate("xy"):
+            cols[f"cog_ref_{c}_mm"] = self.cog_ref[:, k] * 1e3
+        for k, axis in enumerate(AXES):
+            cols[f"torque_{axis}_N_m"] = self.torque[:, k]
+        for j, name in enumerate(joint_signal_names()):
+            leg_joint = name[len("theta_"):]
+            cols[f"voltage_{leg_joint}_V"] = self.servo_voltage[:, j]
+            cols[f"current_{leg_joint}_A"] = self.servo_current[:, j]
+        return cols
+
+    def to_csv(self, path) -> Path:
+        """Write one row per sample, to a temporary file moved into place."""
+        path = Path(path)
+        cols = self.columns()
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
+        try:
+            with os.fdopen(fd, "w", newline="") as fh:
+                writer = csv.writer(fh)
+                writer.writerow(cols)
+                writer.writerows(np.column_stack(list(cols.values())).tolist())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+
+class ClosedLoop:
+    """The controller and plant of one vehicle, built once and flown many times.
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+    dt : float
+        Control period, s.
+    substeps : int
+        Integration steps per control period.
+    allocation : str or callable
+        ``"rule"`` (Eqs. 15-17) or a function ``(params, g_ref, theta_hat) ->
+        theta_ref`` on CasADi expressions.
+    gains : lavctl.params.Gains, optional
+        Default: the model file's (Table 3).
+    compile : bool
+        Compile with the system's C compiler where there is one.
+    """
+
+    def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="rule",
+                 gains=None, compile: bool = True):
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        params = vehicle.params
+        if allocation == "rule":
+            from .controllers.allocation_rules import rule_allocation
+
+            alloc_fun, self.allocation = rule_allocation, "rule"
+        elif callable(allocation):
+            alloc_fun, self.allocation = allocation, getattr(allocation, "__name__", "custom")
+        else:
+            raise ValueError(f"allocation must be 'rule' or a callable, got {allocation!r}")
+        self.plant = build_plant(params)
+        controller = build_controller(params, gains=gains, allocation=alloc_fun)
+        step = build_step(self.plant, dt=self.dt, substeps=substeps)
+
+        x = ca.SX.sym("x", N_STATES)
+        ref = ca.SX.sym("ref", 3)
+        u, att, rates, torque, g_ref, _, _ = controller(x, ref)
+        theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
+        cog = vehicle.mass_properties.cog(theta)
+        servos = [params.servo.yaw] * 4 + [params.servo.roll] * 4
+        volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
+        diag = ca.vertcat(u, att, rates, torque, g_ref, cog, volts)
+        self.n_diag = diag.shape[0]
+        loop = ca.Function("lavctl_closed_loop", [x, ref], [step(x, u), diag], ["x", "ref"], ["x_next", "y"])
+        chunk = loop.mapaccum("lavctl_flight", CHUNK)
+        self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
+
+    def initial_state(self) -> np.ndarray:
+        """Hover trim: level, legs at 0 and at rest, rotors at their trim speed and current."""
+        trim = self.vehicle.hover_trim()
+        x0 = np.zeros(N_STATES)
+        x0[QUAT] = (1.0, 0.0, 0.0, 0.0)
+        x0[29:31] = trim.speed
+        x0[39:41] = trim.current
+        return x0
+
+    def fly(self, reference, duration: float, *, x0=None,
+            progress: Callable[[float], None] | None = None) -> FlightResult:
+        """Fly a constant attitude reference from hover.
+
+        Parameters
+        ----------
+        reference : array_like (3,)
+            (pitch, roll, yaw), rad; the step is applied at t = 0.
+        duration : float
+            s.
+        x0 : array_like (41,), optional
+            Initial state; default :meth:`initial_state`.
+        progress : callable, optional
+            Called with the fraction done after each chunk of samples.
+
+        Raises
+        ------
+        SimulationError
+            If the state becomes non-finite or the pitch nears +-90 deg.
+        """
+        ref = np.asarray(reference, dtype=float)
+        if ref.shape != (3,) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"reference must be three finite angles (pitch, roll, yaw) in rad, got {reference!r}")
+        if abs(ref[0]) >= PITCH_LIMIT_RAD:
+            raise ValueError(
+                f"pitch reference {math.degrees(ref[0]):g} deg is at or beyond the {math.degrees(PITCH_LIMIT_RAD):g} deg "
+                "limit of the Z-Y-X attitude (singular at 90 deg)"
+            )
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
+        n = max(1, int(round(duration / self.dt)))
+        x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
+        states = np.empty((n, N_STATES))
+        diags = np.empty((n, self.n_diag))
+        refs = np.tile(ref[:, None], (1, CHUNK))
+        for start in range(0, n, CHUNK):
+            stop = min(start + CHUNK, n)
+            xs, ys = self._chunk(x, refs)
+            xs, ys = np.asarray(xs), np.asarray(ys)
+            m = stop - start
+            states[start] = x
+            states[start + 1 : stop] = xs[:, : m - 1].T
+            diags[start:stop] = ys[:, :m].T
+            self._check(xs[:, :m], start)
+            x = xs[:, m - 1]
+            if progress is not None:
+                progress(stop / n)
+        return self._result(states, diags, ref)
+
+    def _check(self, xs: np.ndarray, start: int) -> None:
+        bad = ~np.all(np.isfinite(xs), axis=0)
+        if bad.any():
+            k = int(np.argmax(bad))
+            names = [STATE_NAMES[i] for i in np.flatnonzero(~np.isfinite(xs[:, k]))][:4]
+            raise SimulationError(
+                f"simulation diverged at t = {(start + k + 1) * self.dt:.3f} s: non-finite {', '.join(names)}"
+            )
+        q = xs[3:7]
+        sin_pitch = 2 * (q[0] * q[2] - q[1] * q[3])
+        over = np.abs(sin_pitch) > math.sin(PITCH_LIMIT_RAD)
+        if over.any():
+            k = int(np.argmax(over))
+            raise SimulationError(
+                f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
+                f"pitch {math.degrees(math.asin(max(-1.0, min(1.0, sin_pitch[k])))):.1f} deg is near the "
+                "Z-Y-X singularity at 90 deg"
+            )
+
+    def _result(self, states, diags, ref) -> FlightResult:
+        n = states.shape[0]
+        u = diags[:, :18]
+        return FlightResult(
+            t=np.arange(n) * self.dt,
+            reference=ref,
+            attitude=diags[:, 18:21],
+            rates=diags[:, 21:24],
+            theta=states[:, 7:15],
+            theta_ref=u[:, :8],
+            psi=states[:, 29:31],
+            psi_ref=u[:, 16:18],
+            cog=diags[:, 29:32],
+            cog_ref=diags[:, 27:29],
+            torque=diags[:, 24:27],
+            servo_voltage=diags[:, 32:40],
+            servo_current=states[:, 31:39],
+            states=states,
+            allocation=self.allocation,
+            backend=self.backend,
+            dt=self.dt,
+        )
+
+
+def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: float = 5.0,
+             dt: float = 1e-3, allocation="rule", progress=None, compile: bool = True) -> FlightResult:
+    """Fly one attitude step with the paper's controller.
+
+    Give either ``pattern`` (1-8, Table 4) or ``reference`` ((pitch, roll, yaw) in
+    rad). Builds the closed loop on every call; scripts that fly many times
+    should make one :class:`ClosedLoop` and call its ``fly``.
+    """
+    if (pattern is None) == (reference is None):
+        raise ValueError("give exactly one of pattern (1-8) or reference")
+    if pattern is not None:
+        if pattern not in TABLE4:
+            raise ValueError(f"unknown pattern {pattern!r}: Table 4 has patterns 1-8")
+        reference = np.radians(TABLE4[pattern])
+    loop = ClosedLoop(vehicle, dt=dt, allocation=allocation, compile=compile)
+    return loop.fly(reference, duration, progress=progress)

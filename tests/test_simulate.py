@@ -1,0 +1,67 @@
+"""The closed loop: signs, symmetry, compiled = interpreted, and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lavctl.simulate import TABLE4, ClosedLoop, simulate
+
+
+@pytest.fixture(scope="module")
+def loop(vehicle):
+    return ClosedLoop(vehicle)
+
+
+def test_positive_pitch_reference_pitches_positive_and_symmetrically(loop):
+    r = loop.fly(np.radians(TABLE4[1]), 2.0)
+    pitch = np.degrees(r.attitude[:, 0])
+    assert pitch[-1] > 4.0  # a 5 deg reference: on its way, the right way
+    # A pure pitch command moves the legs left-right symmetrically: no roll, no yaw at all.
+    assert np.max(np.abs(r.attitude[:, 1:])) < 1e-12
+    assert r.allocation == "rule"
+
+
+def test_positive_roll_reference_rolls_positive_on_average(loop):
+    # The roll loop limit-cycles with the assumed prototype (see README); its mean still
+    # sits on the positive side of the reference's sign.
+    r = loop.fly(np.radians(TABLE4[2]), 3.0)
+    assert np.mean(np.degrees(r.attitude[r.t > 1.0, 1])) > 1.0
+
+
+def test_compiled_and_interpreted_runs_agree(vehicle, loop):
+    if loop.backend != "compiled":
+        pytest.skip("no C compiler here")
+    interpreted = ClosedLoop(vehicle, compile=False)
+    ref = np.radians([3.0, 2.0, 5.0])
+    a, b = loop.fly(ref, 0.5), interpreted.fly(ref, 0.5)
+    # The same expression graph: agreement to rounding of compiled arithmetic.
+    assert np.max(np.abs(a.states - b.states)) < 1e-9
+
+
+def test_csv_has_a_header_with_units(tmp_path, loop):
+    r = loop.fly(np.radians(TABLE4[1]), 0.05)
+    path = r.to_csv(tmp_path / "flight.csv")
+    header = path.read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t_s", "pitch_ref_deg", "pitch_deg"]
+    assert all(any(h.endswith(suf) for suf in ("_s", "_deg", "_deg_s", "_rpm", "_mm", "_N_m", "_V", "_A")) for h in header)
+    assert len(path.read_text().splitlines()) == 51
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"pattern": 9}, "unknown pattern 9"),
+        ({"pattern": 1, "duration": float("nan")}, "duration must be"),
+        ({"pattern": 1, "duration": -1.0}, "duration must be"),
+        ({"reference": [math.radians(85), 0, 0]}, "Z-Y-X attitude"),
+        ({"reference": [0.1, float("inf"), 0]}, "three finite angles"),
+        ({"pattern": 1, "dt": 0.0}, "dt must be"),
+        ({"pattern": 1, "reference": [0, 0, 0]}, "exactly one of"),
+    ],
+)
+def test_bad_input_is_refused_before_flying(vehicle, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        simulate(vehicle, compile=False, **kwargs)
