@@ -2,16 +2,21 @@
 
 A thin layer: it parses arguments, calls the library, and does all the
 printing. Bad input becomes one line on stderr and exit status 1 (argparse's
-own usage errors exit with 2); no traceback.
+own usage errors exit with 2); no traceback. Library functions report bad
+input as ``ValueError`` (``LavctlError`` subclasses it), which is what is caught.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import shutil
 import sys
 import textwrap
+
+import numpy as np
 
 from . import __version__
 from .errors import LavctlError
@@ -103,6 +108,107 @@ def cmd_trim(args) -> int:
     return EXIT_OK
 
 
+def _parse_ref(text: str) -> tuple[float, float, float]:
+    """``pitch=DEG,roll=DEG,yaw=DEG`` (any subset; missing axes are 0) -> degrees."""
+    values = {"pitch": 0.0, "roll": 0.0, "yaw": 0.0}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, number = item.partition("=")
+        name = name.strip()
+        if not sep or name not in values:
+            raise argparse.ArgumentTypeError(f"expected pitch=DEG,roll=DEG,yaw=DEG, got {item!r}")
+        try:
+            values[name] = float(number)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {number!r} is not a number of degrees") from None
+        if not math.isfinite(values[name]):
+            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {number!r}")
+    return tuple(values[k] for k in ("pitch", "roll", "yaw"))
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr, shown only on a terminal."""
+
+    def __init__(self, label: str, enabled: bool):
+        self.label, self.enabled = label, enabled and sys.stderr.isatty()
+
+    def __call__(self, fraction: float) -> None:
+        if self.enabled:
+            filled = int(30 * fraction)
+            sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%")
+            if fraction >= 1:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def cmd_simulate(args) -> int:
+    from .simulate import TABLE4, simulate
+
+    vehicle = load_vehicle(args.model)
+    if args.out is not None:
+        _check_writable(args.out)
+    reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
+    reference = np.radians(reference_deg)
+    progress = _ProgressBar("flying", not args.json)
+    result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt, progress=progress)
+    if args.out is not None:
+        result.to_csv(args.out)
+    metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
+    final = dict(zip(AXES_ORDER, np.degrees(result.attitude[-1]).round(4).tolist()))
+    if args.json:
+        _print_json({
+            "model": vehicle.params.path,
+            "pattern": args.pattern,
+            "reference_deg": dict(zip(AXES_ORDER, reference_deg.tolist())),
+            "duration_s": args.duration,
+            "dt_s": args.dt,
+            "allocation": result.allocation,
+            "backend": result.backend,
+            "final_attitude_deg": final,
+            "metrics": metrics,
+        })
+        return EXIT_OK
+    ref_deg = ", ".join(f"{k} {v:g} deg" for k, v in zip(AXES_ORDER, reference_deg))
+    print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
+          f"allocation {result.allocation} ({result.backend})")
+    print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
+    if metrics:
+        print(f"{'axis':<6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}{'other axes [deg]':>18}")
+        for axis, m in result.metrics().items():
+            settle = "not reached" if math.isnan(m.settling_time_s) else f"{m.settling_time_s:.3f}"
+            rise = "not reached" if math.isnan(m.rise_time_s) else f"{m.rise_time_s:.3f}"
+            print(f"{axis:<6}{rise:>10}{m.overshoot_pct:>15.2f}{settle:>14}{m.steady_state_error_deg:>16.3f}{m.max_other_axes_deg:>18.3f}")
+    if args.out is not None:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _check_writable(path: str) -> None:
+    """Refuse an output path whose folder is missing or not writable, before flying."""
+    from pathlib import Path
+
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise LavctlError(f"{path}: is a directory, not a file")
+    if not folder.is_dir():
+        raise LavctlError(f"{path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise LavctlError(f"{path}: folder {folder} is not writable")
+
+
+AXES_ORDER = ("pitch", "roll", "yaw")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lavctl",
@@ -121,6 +227,21 @@ def build_parser() -> argparse.ArgumentParser:
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_trim)
+
+    p = sub.add_parser(
+        "simulate",
+        help="fly an attitude step with the paper's controller (Table 4 patterns built in)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
+    which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG", help="attitude reference")
+    p.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="flight time, s")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="control period, s")
+    _model_argument(p)
+    p.add_argument("--out", metavar="FILE.csv", default=None, help="write every sample to this CSV file")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=cmd_simulate)
     return parser
 
 
@@ -130,7 +251,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except LavctlError as exc:
+    except ValueError as exc:  # LavctlError and the library's argument checks
         print(f"lavctl: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except BrokenPipeError:  # e.g. `lavctl params | head`

@@ -122,6 +122,6 @@ def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Funct
     x_next = xs
     for _ in range(int(substeps)):
         x_next = one_step(x_next)
-    return ca.Function("plant_step", [xs, u], [x_next], ["x", "u"], ["x_next"])
+    return ca.Function("plant_step", [xs, u], [x_next], ["x", "u"], ["x_next"], {"cse": True})
 
 

@@ -35,3 +35,10 @@ def test_leg_step_script(tmp_path):
         assert lo <= err <= hi
         assert abs(err) > 0.01, "a PD servo without I action keeps an offset"
     assert sorted(p.name for p in result["figures"]) == ["leg_step_roll.png", "leg_step_yaw.png"]
+
+
+def test_table4_flights_script(tmp_path):
+    result = load_script("table4_flights").run(duration=1.0, out_dir=tmp_path, plot=True, patterns=(1, 7))
+    assert sorted(result["results"]) == [1, 7]
+    assert [p.name for p in result["figures"]] == ["pattern_1.png", "pattern_7.png"]
+    assert result["results"][1].attitude[-1, 0] > 0.05  # pitching towards its 5 deg

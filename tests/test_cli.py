@@ -84,3 +84,48 @@ def test_unknown_command_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as info:
         main(["fly"])
     assert info.value.code == 2
+
+
+def test_simulate_json_reports_metrics_and_allocation(capsys):
+    assert main(["simulate", "--pattern", "1", "--duration", "2", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["reference_deg"] == {"pitch": 5.0, "roll": 0.0, "yaw": 0.0}
+    assert data["allocation"] == "rule"
+    pitch = data["metrics"]["pitch"]
+    assert set(pitch) == {"reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
+                          "steady_state_error_deg", "max_other_axes_deg"}
+    assert 0.3 < pitch["rise_time_s"] < 2.0
+
+
+def test_simulate_writes_csv_and_a_table(capsys, tmp_path):
+    out = tmp_path / "flight.csv"
+    assert main(["simulate", "--ref", "pitch=2,yaw=5", "--duration", "0.2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "final attitude" in text and f"wrote {out}" in text
+    assert len(out.read_text().splitlines()) == 201  # header + 200 samples at 1 kHz
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["simulate", "--pattern", "1", "--out", "/nonexistent-dir/x.csv"], "folder /nonexistent-dir does not exist"),
+        (["simulate", "--ref", "pitch=85", "--duration", "1"], "Z-Y-X attitude"),
+    ],
+)
+def test_simulate_bad_input_is_one_line_and_exit_1(capsys, argv, message):
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_simulate_refuses_an_existing_directory_as_output_and_leaves_it(capsys, tmp_path):
+    assert main(["simulate", "--pattern", "1", "--duration", "0.1", "--out", str(tmp_path)]) == 1
+    assert "is a directory" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("ref", ["pitch=x", "tilt=3", "pitch=inf"])
+def test_simulate_malformed_reference_is_a_usage_error(ref):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--ref", ref])
+    assert info.value.code == 2

@@ -277,7 +277,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         pa_lock = pa[i] + ia[i] @ (cbias[i] + s * acc)
         ia_up = lock * ia_lock + (1 - lock) * ia_free
         pa_up = lock * pa_lock + (1 - lock) * pa_free
-        contrib_i = xs[i].T @ ia_up @ xs[i]
+        contrib_i = _congruence(xs[i], ia_up)
         contrib_p = xs[i].T @ pa_up
         if body.parent < 0:
             ia0 = ia0 + contrib_i
@@ -357,6 +357,17 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         ["h_lin", "h_ang_com"],
     )
     return MultibodyModel(tuple(bodies), forward, mass_matrix, kinetic, momentum)
+
+
+def _congruence(x, sym):
+    """``x.T @ sym @ x`` for a symmetric ``sym``, built from the upper triangle only."""
+    y = sym @ x
+    n = x.shape[1]
+    rows = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i, n):
+            rows[i][j] = rows[j][i] = ca.dot(x[:, i], y[:, j])
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
 
 
 def _origin_in_parent(x):

@@ -1,0 +1,100 @@
+"""Benchmark of the closed loop: 10 s of pattern 1 at 1 kHz.
+
+    python analysis/benchmark_closed_loop.py [--repeat N] [--baseline-seconds S]
+
+Times, in the same run:
+
+* lavctl compiled: controller + ETD-RK4 plant step as one mapaccum, C code
+  generated and compiled once (cached; the first call's compile time is
+  reported separately);
+* lavctl interpreted: the same Function in CasADi's virtual machine (the
+  fallback where no C compiler exists);
+* the python-control baseline: the same vehicle and controller as one
+  ``control.nlsys`` (smooth-friction plant, controller evaluated continuously)
+  integrated by ``control.input_output_response`` (scipy LSODA). It is slow,
+  so it flies ``--baseline-seconds`` (default 1 s) and its time is scaled to 10 s.
+
+A benchmark, not a test: nothing here asserts a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import lavctl
+from lavctl.controllers.controller import build_controller
+from lavctl.simulate import TABLE4, ClosedLoop
+
+DURATION = 10.0
+
+
+def _median(fun, repeat):
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fun()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float):
+    import control
+
+    controller = build_controller(vehicle.params)
+    rates = loop.plant.rates_smooth
+
+    def update(t, x, u, params):
+        u_plant = controller(x, reference)[0]
+        return np.asarray(rates(x, u_plant)).ravel()
+
+    sys = control.nlsys(update, None, states=41, inputs=0, outputs=41, name="lavctl_vehicle")
+    t = np.arange(0.0, seconds + 1e-12, loop.dt)
+    start = time.perf_counter()
+    resp = control.input_output_response(sys, t, 0, loop.initial_state(), solve_ivp_method="LSODA",
+                                         solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9, "max_step": loop.dt})
+    return time.perf_counter() - start, resp
+
+
+def run(repeat: int = 5, baseline_seconds: float = 1.0) -> dict:
+    vehicle = lavctl.load_vehicle()
+    reference = np.radians(TABLE4[1])
+    start = time.perf_counter()
+    compiled = ClosedLoop(vehicle)
+    build_compiled = time.perf_counter() - start
+    interpreted = ClosedLoop(vehicle, compile=False)
+    out = {"backend": compiled.backend, "build_and_compile_s": build_compiled}
+    out["compiled_s"] = _median(lambda: compiled.fly(reference, DURATION), repeat)
+    out["interpreted_s"] = _median(lambda: interpreted.fly(reference, DURATION), max(1, repeat // 2))
+    elapsed, resp = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
+    out["python_control_s"] = elapsed * DURATION / baseline_seconds
+    ours = compiled.fly(reference, baseline_seconds)
+    pitch_pc = np.arcsin(np.clip(2 * (resp.states[3] * resp.states[5] - resp.states[4] * resp.states[6]), -1, 1))
+    n = min(pitch_pc.size, ours.t.size)
+    out["pitch_diff_deg"] = float(np.degrees(np.max(np.abs(pitch_pc[:n] - ours.attitude[:n, 0]))))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--baseline-seconds", type=float, default=1.0)
+    args = parser.parse_args()
+    r = run(args.repeat, args.baseline_seconds)
+    base = r["compiled_s"]
+    print(f"10 s of pattern 1 at 1 kHz; closed loop built and compiled in {r['build_and_compile_s']:.1f} s ({r['backend']})")
+    print(f"{'variant':<52}{'wall [s]':>10}{'real time':>11}{'vs compiled':>13}")
+    for label, key in (
+        ("lavctl compiled (mapaccum, C)", "compiled_s"),
+        ("lavctl interpreted (CasADi VM)", "interpreted_s"),
+        (f"python-control nlsys + input_output_response (x{DURATION / args.baseline_seconds:g})", "python_control_s"),
+    ):
+        print(f"{label:<52}{r[key]:>10.3f}{DURATION / r[key]:>10.1f}x{r[key] / base:>12.1f}x")
+    print(f"pitch difference to the python-control run (smooth friction, continuous control): {r['pitch_diff_deg']:.3f} deg")
+
+
+if __name__ == "__main__":
+    main()

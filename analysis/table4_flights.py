@@ -1,0 +1,81 @@
+"""The paper's eight attitude-step flights (Table 4, Figs. 12-19), each axis against its reference.
+
+    python analysis/table4_flights.py [--model PATH] [--duration S] [--out DIR]
+
+Builds the closed loop once and flies all eight patterns; writes one figure per
+pattern (pitch, roll and yaw against their references) and prints the step
+metrics. Edit ``run`` to fly other references or gains.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+import lavctl
+from lavctl.plotting import save_figure
+from lavctl.simulate import TABLE4, ClosedLoop
+
+DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+FIGURE = {1: 12, 2: 13, 3: 14, 4: 15, 5: 16, 6: 17, 7: 18, 8: 19}
+
+
+def plot_flight(result, title, ax=None):
+    """Pitch, roll and yaw (deg) against their references; returns the figure."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
+    for k, (axis, color) in enumerate(zip(lavctl.AXES, ("C0", "C1", "C2"))):
+        ax.plot(result.t, np.degrees(result.attitude[:, k]), color=color, lw=1.3, label=axis)
+        ax.axhline(math.degrees(result.reference[k]), color=color, ls="--", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    return ax.figure
+
+
+def run(model=None, duration=30.0, out_dir=DEFAULT_OUT, plot=False, patterns=tuple(TABLE4)) -> dict:
+    """Fly the patterns; returns ``{pattern: FlightResult}`` and the figure paths."""
+    vehicle = lavctl.load_vehicle(model)
+    loop = ClosedLoop(vehicle)
+    out = {"results": {}, "figures": []}
+    for p in patterns:
+        result = loop.fly(np.radians(TABLE4[p]), duration)
+        out["results"][p] = result
+        if plot:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            pitch, roll, yaw = TABLE4[p]
+            fig = plot_flight(result, f"Pattern {p} (cf. Fig. {FIGURE[p]}): pitch {pitch:g}, roll {roll:g}, yaw {yaw:g} deg")
+            out["figures"].append(save_figure(fig, Path(out_dir) / f"pattern_{p}.png", dpi=130))
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default=None)
+    parser.add_argument("--duration", type=float, default=30.0, help="s per pattern")
+    parser.add_argument("--out", default=str(DEFAULT_OUT))
+    args = parser.parse_args()
+    result = run(args.model, args.duration, args.out, plot=True)
+    print(f"{'pattern':<8}{'axis':<6}{'ref':>6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}{'ss err [deg]':>14}{'others [deg]':>14}")
+    for p, r in result["results"].items():
+        for axis, m in r.metrics(tail_s=5.0).items():
+            print(f"{p:<8}{axis:<6}{m.reference_deg:>6g}{m.rise_time_s:>10.3f}{m.overshoot_pct:>15.1f}"
+                  f"{m.settling_time_s:>14.3f}{m.steady_state_error_deg:>14.3f}{m.max_other_axes_deg:>14.2f}")
+    for path in result["figures"]:
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
