@@ -1,0 +1,82 @@
+"""The paper's controller (Eqs. 18-19, yaw by rotor speeds): signs and edge cases."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from lavctl.controllers.controller import build_controller
+from lavctl.controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
+from lavctl.dynamics import spatial as sp
+
+
+@pytest.fixture(scope="module")
+def controller(params):
+    return build_controller(params)
+
+
+def state_at(vehicle, roll=0.0, pitch=0.0, yaw=0.0):
+    trim = vehicle.hover_trim()
+    x = np.zeros(41)
+    x[3:7] = np.asarray(sp.euler_zyx_to_quat(roll, pitch, yaw)).ravel()
+    x[29:31] = trim.speed
+    x[39:41] = trim.current
+    return x
+
+
+def outputs(controller, x, ref):
+    return [np.asarray(v).ravel() for v in controller(x, ref)]
+
+
+def test_eq19_cog_makes_the_commanded_torque(params):
+    """Torque of the thrust about the reference CoG equals the command: (CoT - G) x (0, 0, T)."""
+    for tau in ([0.02, 0.0], [0.0, 0.02], [-0.01, 0.015]):
+        psi = rotor_speeds_for(params, 0.004, params.total_mass * params.environment.gravity)
+        thrust, cot = thrust_and_cot(params, psi)
+        g = np.asarray(ca.evalf(reference_cog(ca.DM(tau), thrust, cot))).ravel()
+        lever = np.array([float(cot[0]) - g[0], float(cot[1]) - g[1], 0.0])
+        torque = np.cross(lever, [0.0, 0.0, float(thrust)])
+        # (roll, pitch) components of the thrust's torque vs (tau_r, tau_p).
+        assert torque[0] == pytest.approx(tau[1], abs=1e-15) and torque[1] == pytest.approx(tau[0], abs=1e-15)
+
+
+def test_yaw_torque_comes_from_the_rotor_speed_split(params):
+    r = params.rotor
+    weight = params.total_mass * params.environment.gravity
+    psi = np.asarray(ca.evalf(rotor_speeds_for(params, 0.01, weight))).ravel()
+    assert r.thrust_coefficient * np.sum(psi**2) == pytest.approx(weight, rel=1e-12)
+    reaction = -r.torque_coefficient * (r.front.spin * psi[0] ** 2 + r.rear.spin * psi[1] ** 2)
+    assert reaction == pytest.approx(0.01, rel=1e-12)
+
+
+def test_positive_errors_command_positive_torques(vehicle, controller):
+    x = state_at(vehicle)
+    for k in range(3):
+        ref = np.zeros(3)
+        ref[k] = math.radians(5)
+        torque = outputs(controller, x, ref)[3]
+        assert torque[k] > 0 and np.all(torque[np.arange(3) != k] == 0)
+
+
+def test_yaw_error_takes_the_short_way_round(vehicle, controller):
+    x = state_at(vehicle, yaw=math.radians(170))
+    torque = outputs(controller, x, [0.0, 0.0, math.radians(-170)])[3]
+    # The short way is +20 deg (through 180), not -340 deg.
+    assert torque[2] == pytest.approx(vehicle.params.gains.yaw.kp * math.radians(20), rel=1e-9)
+
+
+def test_eq19_does_not_divide_by_zero_thrust(params):
+    thrust, cot = thrust_and_cot(params, ca.DM([0.0, 0.0]))
+    g = np.asarray(ca.evalf(reference_cog(ca.DM([0.01, 0.01]), thrust, cot))).ravel()
+    assert np.all(np.isfinite(g))
+    assert float(thrust) == pytest.approx(0.05 * params.total_mass * params.environment.gravity)
+
+
+def test_positive_yaw_reference_turns_the_vehicle_positive(vehicle):
+    from lavctl.simulate import ClosedLoop
+
+    r = ClosedLoop(vehicle, compile=False).fly(np.radians([0.0, 0.0, 10.0]), 2.0)
+    assert r.attitude[-1, 2] > math.radians(1.0)
