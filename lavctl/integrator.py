@@ -36,25 +36,28 @@ import numpy as np
 from .dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA_DOT, Plant
 
 
+def _phi(c: float) -> tuple[float, float, float]:
+    """phi_1, phi_2, phi_3 of ``c`` (phi_k(c) = sum_n c^n / (n + k)!), accurate for any c <= 0."""
+    if abs(c) < 1.0:
+        # The closed forms cancel catastrophically near 0; the series converges fast here.
+        terms = range(30)
+        return tuple(sum(c**n / math.factorial(n + k) for n in terms) for k in (1, 2, 3))
+    e = math.exp(c)
+    return (e - 1) / c, (e - 1 - c) / c**2, (e - 1 - c - c * c / 2) / c**3
+
+
 def _etd_coefficients(decay: np.ndarray, h: float) -> dict[str, ca.DM]:
-    """ETD-RK4 weights per state for ``c = decay * h`` (classical RK4 where c = 0)."""
-    out = {k: np.empty_like(decay) for k in ("e", "e2", "p2", "f1", "f2", "f3")}
+    """ETD-RK4 weights per state for ``c = decay * h`` (classical RK4 where c = 0).
+
+    In phi-function form (Kassam and Trefethen, SIAM J. Sci. Comput. 26, 2005):
+    f1 = phi1 - 3 phi2 + 4 phi3, f2 = phi2 - 2 phi3, f3 = -phi2 + 4 phi3, and
+    p2 = phi1(c / 2) for the half steps.
+    """
+    out = {k: np.empty_like(decay, dtype=float) for k in ("e", "e2", "p2", "f1", "f2", "f3")}
     for i, lam in enumerate(decay):
-        c = lam * h
-        if c == 0.0:
-            vals = (1.0, 1.0, 1.0, 1 / 6, 1 / 6, 1 / 6)
-        else:
-            if c > -1e-2:
-                raise ValueError("ETD weights lose precision for |decay * h| < 1e-2; the stiff part is not stiff")
-            e, e2 = math.exp(c), math.exp(c / 2)
-            vals = (
-                e,
-                e2,
-                (e2 - 1) / (c / 2),
-                (-4 - c + e * (4 - 3 * c + c * c)) / c**3,
-                (2 + c + e * (-2 + c)) / c**3,
-                (-4 - 3 * c - c * c + e * (4 - c)) / c**3,
-            )
+        c = float(lam) * h
+        p1, p2, p3 = _phi(c)
+        vals = (math.exp(c), math.exp(c / 2), _phi(c / 2)[0], p1 - 3 * p2 + 4 * p3, p2 - 2 * p3, -p2 + 4 * p3)
         for key, val in zip(out, vals):
             out[key][i] = val
     return {k: ca.DM(v) for k, v in out.items()}

@@ -27,10 +27,14 @@ class StepMetrics:
     overshoot_pct : float
         Largest excursion beyond the reference, % of the reference (0 if none).
     settling_time_s : float
-        From which on the response stays within 2 % of the reference; NaN if it
-        has not settled by the end.
+        From which on the response stays within 2 % of the reference; NaN unless
+        it then stays inside for at least the final ``tail_s`` seconds.
     steady_state_error_deg : float
-        Reference minus the mean response over the last ``tail_s`` seconds.
+        Reference minus the mean response over the last ``tail_s`` seconds; NaN
+        when there is no steady state (the tail swings over more than the 2 %
+        band's width).
+    residual_oscillation_deg : float
+        Peak-to-peak of the response over the last ``tail_s`` seconds.
     max_other_axes_deg : float
         Largest excursion of the other two axes from their references.
     """
@@ -40,6 +44,7 @@ class StepMetrics:
     overshoot_pct: float
     settling_time_s: float
     steady_state_error_deg: float
+    residual_oscillation_deg: float
     max_other_axes_deg: float
 
     def to_dict(self) -> dict:
@@ -78,14 +83,16 @@ def step_metrics(t, y, reference: float, others=(), *, tail_s: float = 0.5) -> S
     yn = y / reference  # normalised: 0 -> 1
     rise = _crossing_time(t, yn, 0.9) - _crossing_time(t, yn, 0.1)
     overshoot = max(0.0, float(np.max(yn)) - 1.0) * 100.0
+    tail = t >= t[-1] - tail_s
     outside = np.flatnonzero(np.abs(yn - 1.0) > SETTLING_BAND)
     if outside.size == 0:
         settling = float(t[0])
-    elif outside[-1] == t.size - 1:
-        settling = math.nan
+    elif outside[-1] + 1 >= np.argmax(tail):
+        settling = math.nan  # still (or again) outside the band in the final window
     else:
         settling = float(t[outside[-1] + 1])
-    tail = t >= t[-1] - tail_s
-    sse = float(reference - np.mean(y[tail]))
+    swing = float(np.max(y[tail]) - np.min(y[tail]))
+    steady = swing <= 2 * SETTLING_BAND * abs(reference)
+    sse = float(reference - np.mean(y[tail])) if steady else math.nan
     other = max((float(np.max(np.abs(np.asarray(o) - r))) for o, r in others), default=0.0)
-    return StepMetrics(float(reference), float(rise), overshoot, settling, sse, other)
+    return StepMetrics(float(reference), float(rise), overshoot, settling, sse, swing, other)

@@ -20,9 +20,11 @@ import csv
 import hashlib
 import math
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -68,24 +70,38 @@ def _find_compiler() -> str | None:
     return None
 
 
+def _compiler_identity(compiler: str) -> str:
+    """What makes a compiled library valid: compiler, its version, the machine."""
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
+
+
 def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
+
+    The cache key hashes the generated C source, the flags, the compiler and its
+    version, the machine architecture and the CasADi version.
 
     Returns
     -------
     (function, backend) : (casadi.Function, str)
-        ``backend`` is ``"compiled"`` or ``"casadi-vm"``.
+        ``backend`` is ``"compiled"``, or ``"casadi-vm"`` with the reason in
+        parentheses when no library could be built.
     """
     compiler = _find_compiler()
     if compiler is None:
-        return fun, "casadi-vm"
+        return fun, "casadi-vm (no C compiler found)"
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "lavctl_fun.c"
         cg = ca.CodeGenerator(src.name, {"with_header": False})
         cg.add(fun)
         cg.generate(tmp + os.sep)
         code = src.read_bytes()
-        key = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:24]
+        identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
+        key = hashlib.sha256(code + identity).hexdigest()[:24]
         cache = _cache_dir()
         lib = cache / f"{fun.name()}_{key}.so"
         if not lib.exists():
@@ -96,8 +112,9 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
                 capture_output=True, text=True,
             )
             if proc.returncode != 0:
-                return fun, "casadi-vm"
-            staged = cache / f".{lib.name}.{os.getpid()}.tmp"
+                first = (proc.stderr.strip().splitlines() or ["unknown error"])[0][:120]
+                return fun, f"casadi-vm (compile failed: {first})"
+            staged = cache / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
             shutil.copyfile(out, staged)
             os.replace(staged, lib)  # atomic: a concurrent run sees all or nothing
     return ca.external(fun.name(), str(lib)), "compiled"
@@ -131,7 +148,7 @@ class FlightResult:
     allocation : str
         Which allocation flew it.
     backend : str
-        ``"compiled"`` or ``"casadi-vm"``.
+        ``"compiled"``, or ``"casadi-vm"`` (with the reason when compiling failed).
     """
 
     t: np.ndarray
@@ -338,10 +355,12 @@ class ClosedLoop:
     def _result(self, states, diags, ref) -> FlightResult:
         n = states.shape[0]
         u = diags[:, :18]
+        attitude = diags[:, 18:21].copy()
+        attitude[:, 2] = np.unwrap(attitude[:, 2])  # yaw is continuous across +-180 deg
         return FlightResult(
             t=np.arange(n) * self.dt,
             reference=ref,
-            attitude=diags[:, 18:21],
+            attitude=attitude,
             rates=diags[:, 21:24],
             theta=states[:, 7:15],
             theta_ref=u[:, :8],

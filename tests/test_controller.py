@@ -64,8 +64,27 @@ def test_positive_errors_command_positive_torques(vehicle, controller):
 def test_yaw_error_takes_the_short_way_round(vehicle, controller):
     x = state_at(vehicle, yaw=math.radians(170))
     torque = outputs(controller, x, [0.0, 0.0, math.radians(-170)])[3]
-    # The short way is +20 deg (through 180), not -340 deg.
-    assert torque[2] == pytest.approx(vehicle.params.gains.yaw.kp * math.radians(20), rel=1e-9)
+    # The short way is +20 deg (through 180), not -340 deg; the command is then
+    # limited to what the legs can balance (DESIGN reading 9).
+    from lavctl.controllers.allocation_rules import fore_aft_range
+    from lavctl.controllers.controller import YAW_COG_SHARE
+    from lavctl.controllers.reference_cog import yaw_torque_limit
+
+    p = vehicle.params
+    limit = yaw_torque_limit(p, fore_aft_range(p), YAW_COG_SHARE)
+    assert torque[2] == pytest.approx(min(p.gains.yaw.kp * math.radians(20), limit), rel=1e-9)
+
+
+def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller):
+    """DESIGN reading 9: the CoT shift of a yaw command stays inside half the legs' fore-aft reach."""
+    from lavctl.controllers.allocation_rules import fore_aft_range
+
+    x = state_at(vehicle)
+    _, _, _, torque, g_ref, thrust, cot_x = outputs(controller, x, [0.0, 0.0, math.radians(90)])
+    lo, hi = fore_aft_range(vehicle.params)
+    assert abs(cot_x[0]) <= 0.5 * hi * (1 + 1e-9)
+    assert abs(cot_x[0]) > 0.45 * hi  # the limit is active, not vacuous
+    assert thrust[0] == pytest.approx(vehicle.mass * vehicle.params.environment.gravity, rel=1e-12)
 
 
 def test_eq19_does_not_divide_by_zero_thrust(params):

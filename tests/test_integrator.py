@@ -36,12 +36,35 @@ def hover_state(vehicle):
 
 def test_etd_weights_reduce_to_classical_rk4_without_stiffness():
     w = _etd_coefficients(np.array([0.0, -4000.0]), 1e-3)
-    assert [float(w[k][0]) for k in ("e", "e2", "p2", "f1", "f2", "f3")] == [1, 1, 1, 1 / 6, 1 / 6, 1 / 6]
+    got = [float(w[k][0]) for k in ("e", "e2", "p2", "f1", "f2", "f3")]
+    assert got == pytest.approx([1, 1, 1, 1 / 6, 1 / 6, 1 / 6], rel=1e-15)
     # For the stiff state, c = -4: exact for constant forcing, f1 + 4 f2 + f3 = (e^c - 1)/c.
     c = -4.0
     assert float(w["e"][1]) == pytest.approx(math.exp(c), rel=1e-15)
     total = float(w["f1"][1] + 4 * w["f2"][1] + w["f3"][1])
     assert total == pytest.approx((math.exp(c) - 1) / c, rel=1e-13)
+
+
+def _weights_exact(c):
+    """Cox-Matthews closed forms in 60-digit decimal arithmetic (no cancellation trouble)."""
+    from decimal import Decimal, getcontext
+
+    getcontext().prec = 60
+    c = Decimal(c)
+    e = c.exp()
+    f1 = (-4 - c + e * (4 - 3 * c + c * c)) / c**3
+    f2 = (2 + c + e * (-2 + c)) / c**3
+    f3 = (-4 - 3 * c - c * c + e * (4 - c)) / c**3
+    return float(f1), float(f2), float(f3)
+
+
+@pytest.mark.parametrize("h", [1e-3, 1e-4, 1e-6, 1e-8, 1e-12])
+def test_etd_weights_are_accurate_for_any_step(h):
+    """The closed forms cancel catastrophically near c = 0 in doubles; lavctl's series does not."""
+    w = _etd_coefficients(np.array([-4000.0]), h)
+    exact = _weights_exact(-4000.0 * h)
+    for key, value in zip(("f1", "f2", "f3"), exact):
+        assert float(w[key][0]) == pytest.approx(value, rel=1e-13)
 
 
 def test_coil_current_of_a_held_leg_is_the_exact_exponential(vehicle, step):

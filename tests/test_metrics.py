@@ -41,3 +41,21 @@ def test_unsettled_response_reports_nan_not_a_number():
 def test_zero_reference_is_refused():
     with pytest.raises(ValueError, match="non-zero reference"):
         step_metrics([0, 1], [0, 0], 0.0)
+
+
+def test_a_limit_cycle_has_no_steady_state_and_no_settling_time():
+    """A +-8 deg, 1 Hz cycle around the reference must not pass for a settled response."""
+    t = np.linspace(0, 10.3, 10301)  # ends right at a crossing of the reference
+    y = 5.0 + 8.0 * np.sin(2 * np.pi * t) * (1 - np.exp(-5 * t))
+    m = step_metrics(t, y, 5.0, tail_s=1.0)
+    assert math.isnan(m.steady_state_error_deg)
+    assert math.isnan(m.settling_time_s)
+    assert m.residual_oscillation_deg == pytest.approx(16.0, rel=1e-3)
+
+
+def test_a_small_steady_offset_is_reported():
+    t = np.linspace(0, 10, 10001)
+    y = 4.8 * (1 - np.exp(-t / 0.3))
+    m = step_metrics(t, y, 5.0, tail_s=1.0)
+    assert m.steady_state_error_deg == pytest.approx(0.2, abs=1e-9)
+    assert m.residual_oscillation_deg < 1e-9

@@ -121,3 +121,10 @@ def rule_allocation(params: VehicleParams, g_ref, theta_hat):
     yaw = _yaw_angles(params, g_ref[0], theta_hat)
     roll = _roll_angles(params, g_ref[1], theta_hat[:4])
     return ca.vertcat(*yaw, *roll)
+
+
+def fore_aft_range(params: VehicleParams) -> tuple[float, float]:
+    """Fore-aft CoG reach of the rules (m): rear legs or front legs swung fully out, roll 0."""
+    a0, _, _ = _radial_moment(params, 0.0)
+    reach = 2 * a0 * ca.sin(params.leg.yaw_max) / params.total_mass
+    return -float(reach), float(reach)

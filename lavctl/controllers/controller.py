@@ -5,7 +5,8 @@ Per sample (1 kHz in the paper, zero-order hold in between):
 1. measure the attitude (pitch, roll, yaw) and its rates from the state;
 2. torque command from the attitude error (Eq. 18; yaw error the short way);
 3. rotor speed references from the yaw torque, with the thrust sum held at
-   the vehicle's weight (DESIGN reading 9);
+   the vehicle's weight, and the yaw torque limited so that the legs can still
+   cancel the pitch torque of the shifted centre of thrust (DESIGN reading 9);
 4. thrust and centre of thrust estimated from the rotor model at those speeds,
    and the reference CoG (Eq. 19);
 5. leg angle references from the reference CoG through the allocation
@@ -16,15 +17,16 @@ Per sample (1 kHz in the paper, zero-order hold in between):
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import casadi as ca
 
 from ..dynamics.plant import N_STATES, OMEGA_B, QUAT, THETA
 from ..params import Gains, VehicleParams
-from .allocation_rules import rule_allocation
+from .allocation_rules import fore_aft_range, rule_allocation
 from .attitude import attitude_pry, attitude_rates_pry, pd_torque, wrap_angle
-from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
+from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_torque_limit
 
 Allocation = Callable[[VehicleParams, object, object], object]
 
@@ -32,8 +34,14 @@ Allocation = Callable[[VehicleParams, object, object], object]
 DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x")
 
 
+#: Share of the fore-aft CoG reach the yaw command may use for its CoT shift.
+YAW_COG_SHARE = 0.5
+
+
 def build_controller(params: VehicleParams, *, gains: Gains | None = None,
-                     allocation: Allocation = rule_allocation) -> ca.Function:
+                     allocation: Allocation = rule_allocation,
+                     cog_x_range: tuple[float, float] | None = None,
+                     yaw_cog_share: float = YAW_COG_SHARE) -> ca.Function:
     """Build the controller.
 
     Parameters
@@ -43,6 +51,10 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
         Attitude PD gains; default the model file's (Table 3).
     allocation : callable
         ``(params, g_ref, theta_hat) -> theta_ref`` on CasADi expressions.
+    cog_x_range : (float, float), optional
+        Fore-aft CoG reach of the allocation, m; default the rules' reach.
+    yaw_cog_share : float
+        Share of that reach the yaw command's CoT shift may take (0..1).
 
     Returns
     -------
@@ -59,6 +71,11 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     rates = attitude_rates_pry(quat, x[OMEGA_B])
     error = ca.vertcat(ref[0] - att[0], ref[1] - att[1], wrap_angle(ref[2] - att[2]))
     torque = pd_torque(gains, error, -rates)  # Eq. (18) with a constant reference
+    if not 0.0 <= yaw_cog_share <= 1.0:
+        raise ValueError(f"yaw_cog_share must lie in [0, 1], got {yaw_cog_share!r}")
+    limit = yaw_torque_limit(params, cog_x_range or fore_aft_range(params), yaw_cog_share)
+    if math.isfinite(limit):
+        torque = ca.vertcat(torque[0], torque[1], ca.fmin(ca.fmax(torque[2], -limit), limit))
     weight = params.total_mass * params.environment.gravity
     psi_ref = rotor_speeds_for(params, torque[2], weight)
     thrust, cot = thrust_and_cot(params, psi_ref)

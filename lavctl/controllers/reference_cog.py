@@ -4,7 +4,12 @@
 rotor k, turning with ``spin_k``, pushes it about z by ``-spin_k kQ psi_k^2``.
 The yaw torque command and the thrust sum the flight needs fix the two squared
 speeds (a 2 x 2 linear system; the paper's "reference rotor speed is
-determined by tau_y and the reference of the sum of the thrusts").
+determined by tau_y and the reference of the sum of the thrusts"). Unequal
+speeds move the centre of thrust fore or aft, and the legs must cancel the
+pitch torque that makes: so the yaw torque is limited to what keeps the CoT
+within a share of the allocation's fore-aft CoG reach (:func:`yaw_torque_limit`).
+The thrust sum is held at the weight (the paper has no altitude loop; a tilted
+vehicle therefore sinks slowly).
 
 **Pitch and roll** (Eq. 19, signs derived for lavctl's frame). The thrust
 ``T`` acts along body z at the centre of thrust (CoT). About the CoG ``G`` it
@@ -23,6 +28,8 @@ by (near) zero.
 """
 
 from __future__ import annotations
+
+import math
 
 import casadi as ca
 
@@ -48,6 +55,29 @@ def rotor_speeds_for(params: VehicleParams, yaw_torque, thrust_sum):
         a = (moment - sr * total) / (sf - sr)
         b = total - a
     return ca.vertcat(ca.sqrt(ca.fmax(a, 0.0)), ca.sqrt(ca.fmax(b, 0.0)))
+
+
+def yaw_torque_limit(params: VehicleParams, cog_x_range: tuple[float, float], share: float) -> float:
+    """Largest yaw torque (N*m) whose CoT shift the legs can still cancel.
+
+    At hover thrust the CoT moves linearly with the yaw torque; the bound keeps it
+    within ``share`` of the reachable fore-aft CoG range ``cog_x_range`` (m), the
+    rest being left to pitch control. Infinite for co-rotating rotors (no yaw).
+    """
+    weight = params.total_mass * params.environment.gravity
+    r = params.rotor
+
+    def cot(tau):
+        psi = rotor_speeds_for(params, tau, weight)
+        return float(thrust_and_cot(params, psi)[1][0])
+
+    cot0, probe = cot(0.0), 1e-4
+    slope = (cot(probe) - cot(-probe)) / (2 * probe)
+    if r.front.spin == r.rear.spin or slope == 0.0:
+        return math.inf
+    lo, hi = cog_x_range
+    room = min(hi - cot0, cot0 - lo) * share
+    return max(room, 0.0) / abs(slope)
 
 
 def thrust_and_cot(params: VehicleParams, psi):
