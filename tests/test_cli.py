@@ -78,6 +78,11 @@ def test_installed_console_script_finds_its_builtin_model(tmp_path):
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     assert data["name"] == "prototype" and len(data["parameters"]) >= 80
+    # Every subpackage must be installed too: fly a short step with the installed copy.
+    proc = subprocess.run([exe, "simulate", "--pattern", "1", "--duration", "0.05", "--json"],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["allocation"] == "rule"
 
 
 def test_unknown_command_is_a_usage_error(capsys):
