@@ -15,10 +15,7 @@ gravity and any external torque, stays inside the static friction ``tau_s``.
 
 from __future__ import annotations
 
-import csv
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +25,7 @@ from scipy.optimize import brentq
 from .dynamics.servo import TRAJECTORY_CHUNK as _CHUNK
 from .dynamics.servo import LegServo
 from .errors import SimulationError
+from .fileio import write_columns_csv
 
 
 @dataclass(frozen=True)
@@ -84,24 +82,8 @@ class LegResponse:
         return {name: values.tolist() for name, values in self.columns().items()}
 
     def to_csv(self, path) -> Path:
-        """Write the response as CSV (header names each column with its unit).
-
-        The file is written to a temporary name and moved into place, so an
-        existing file is never left half written.
-        """
-        path = Path(path)
-        cols = self.columns()
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-        try:
-            with os.fdopen(fd, "w", newline="") as fh:
-                writer = csv.writer(fh)
-                writer.writerow(cols)
-                writer.writerows(np.column_stack(list(cols.values())).tolist())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        """Write the response as CSV (header names each column with its unit), atomically."""
+        return write_columns_csv(path, self.columns())
 
     def plot(self, ax=None):
         """Plot reference and response in degrees (the shape of Figs. 6-7).

@@ -6,13 +6,12 @@ atomically for the scripts and the CLI that ask for it.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .dynamics.rotor import RotorModel
+from .fileio import atomic_path
 from .leg_response import LegResponse
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
@@ -88,12 +87,6 @@ def save_figure(fig, path, **kwargs) -> Path:
     """Save ``fig`` to ``path`` by way of a temporary file, so no half-written image is left."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, **kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or None, **kwargs)
     return path

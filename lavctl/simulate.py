@@ -16,7 +16,6 @@ more slowly.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import math
 import os
@@ -37,6 +36,7 @@ from .controllers.controller import build_controller
 from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, build_plant
 from .dynamics.servo import pd_voltage
 from .errors import SimulationError
+from .fileio import write_columns_csv
 from .integrator import build_step
 from .metrics import StepMetrics, step_metrics
 
@@ -208,20 +208,8 @@ class FlightResult:
         return cols
 
     def to_csv(self, path) -> Path:
-        """Write one row per sample, to a temporary file moved into place."""
-        path = Path(path)
-        cols = self.columns()
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-        try:
-            with os.fdopen(fd, "w", newline="") as fh:
-                writer = csv.writer(fh)
-                writer.writerow(cols)
-                writer.writerows(np.column_stack(list(cols.values())).tolist())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        """Write one row per sample (header names each column with its unit), atomically."""
+        return write_columns_csv(path, self.columns())
 
 
 class ClosedLoop:
