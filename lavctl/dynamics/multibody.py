@@ -246,15 +246,15 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         g = e @ parent_g
         vel.append(v)
         gvec.append(g)
-        cbias.append(sp.crm(v) @ s * qd)
+        cbias.append(sp.cross_motion(v, s) * qd)
         weight = body.inertia @ ca.vertcat(0, 0, 0, g)
         f_ext = weight
         if body.name.startswith("rotor"):
             f_ext = f_ext + ca.vertcat(0, 0, n_rotor[body.nu_index - 14], 0, 0, 0)
         ia.append(body.inertia)
-        pa.append(sp.crf(v) @ body.inertia @ v - f_ext)
+        pa.append(sp.cross_force(v, body.inertia @ v) - f_ext)
     ia0 = inertia0
-    pa0 = sp.crf(v0) @ inertia0 @ v0 - inertia0 @ ca.vertcat(0, 0, 0, g0) - f_base
+    pa0 = sp.cross_force(v0, inertia0 @ v0) - inertia0 @ ca.vertcat(0, 0, 0, g0) - f_base
 
     # --- pass 2: articulated inertias, leaves to root -----------------------
     ia = list(ia)
@@ -272,9 +272,10 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         lock = prescribed[k - 6] if is_leg else 0.0
         acc = qdd[k - 6] if is_leg else 0.0
         ia_free = ia[i] - U @ U.T / D
-        pa_free = pa[i] + ia_free @ cbias[i] + U * u / D
+        ic = ia[i] @ cbias[i]  # shared: ia_free c = ic - U (U.c) / D and ia s = U
+        pa_free = pa[i] + ic + U * ((u - U.T @ cbias[i]) / D)
         ia_lock = ia[i]
-        pa_lock = pa[i] + ia[i] @ (cbias[i] + s * acc)
+        pa_lock = pa[i] + ic + U * acc
         ia_up = lock * ia_lock + (1 - lock) * ia_free
         pa_up = lock * pa_lock + (1 - lock) * pa_free
         contrib_i = _congruence(xs[i], ia_up)
@@ -303,7 +304,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
             qdd_i = lock * qdd[k - 6] + (1 - lock) * qdd_free
             a_i = a_prime + s * qdd_i
             # Torque through the joint that realises a_i (incl. the armature's share).
-            required = s.T @ (ia[i] @ a_i + pa[i]) + body.armature * qdd_i
+            required = u_vec[i].T @ a_i + s.T @ pa[i] + body.armature * qdd_i  # S^T ia = U^T
             tau_req[k - 6] = lock * required
         else:
             qdd_i = qdd_free

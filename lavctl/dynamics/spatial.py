@@ -32,6 +32,18 @@ def crf(v):
     return -crm(v).T
 
 
+def cross_motion(v, m):
+    """``v x m`` for motion vectors (``crm(v) @ m``), by cross products."""
+    w, u = v[:3], v[3:]
+    return ca.vertcat(ca.cross(w, m[:3]), ca.cross(w, m[3:]) + ca.cross(u, m[:3]))
+
+
+def cross_force(v, f):
+    """``v x* f`` for a motion ``v`` and a force ``f`` (``crf(v) @ f``), by cross products."""
+    w, u = v[:3], v[3:]
+    return ca.vertcat(ca.cross(w, f[:3]) + ca.cross(u, f[3:]), ca.cross(w, f[3:]))
+
+
 def plucker(rotation, translation):
     """Motion transform from a parent frame to a child frame.
 
