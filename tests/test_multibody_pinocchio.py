@@ -64,6 +64,13 @@ def models(params):
     return pinocchio_model(params), build_multibody(params)
 
 
+def random_pose(rng):
+    """Leg angles inside a generous range and a random unit quaternion (w, x, y, z)."""
+    theta = np.r_[rng.uniform(-0.5, 0.5, 4), rng.uniform(-1.5, 1.5, 4)]
+    quat = rng.normal(size=4)
+    return theta, quat / np.linalg.norm(quat)
+
+
 def pin_configuration(quat_wxyz, theta):
     q = np.zeros(7 + 10)
     q[3:7] = [quat_wxyz[1], quat_wxyz[2], quat_wxyz[3], quat_wxyz[0]]  # Pinocchio stores (x, y, z, w)
@@ -91,9 +98,7 @@ def test_mass_matrix_equals_pinocchio(models, rng):
     model, mb = models
     data = model.createData()
     for _ in range(10):
-        theta = np.r_[rng.uniform(-0.5, 0.5, 4), rng.uniform(-1.5, 1.5, 4)]
-        quat = rng.normal(size=4)
-        quat /= np.linalg.norm(quat)
+        theta, quat = random_pose(rng)
         m_pin = pinocchio_mass_matrix(model, data, pin_configuration(quat, theta))
         ours = np.asarray(mb.mass_matrix(theta))[np.ix_(PERM, PERM)]
         # Entries up to 0.83 kg; two independent float computations.
@@ -105,9 +110,7 @@ def test_forward_dynamics_equals_pinocchio_aba(models, rng):
     model, mb = models
     data = model.createData()
     for _ in range(10):
-        theta = np.r_[rng.uniform(-0.5, 0.5, 4), rng.uniform(-1.5, 1.5, 4)]
-        quat = rng.normal(size=4)
-        quat /= np.linalg.norm(quat)
+        theta, quat = random_pose(rng)
         nu = np.r_[rng.normal(size=6), rng.normal(size=8) * 3, 380.0, 390.0]
         tau = np.r_[np.zeros(6), rng.normal(size=8) * 0.1, 0.07, 0.06]
         ours, _ = mb.forward(quat, theta, nu, tau, np.zeros(8), np.zeros(8), np.zeros(6), np.zeros(2),

@@ -22,7 +22,8 @@ def attitude_pry(quat):
 
 def attitude_rates_pry(quat, omega_body):
     """(pitch, roll, yaw) rates from body angular velocity, rad/s (Z-Y-X kinematics)."""
-    roll, pitch = sp.quat_to_euler_zyx(quat)[0], sp.quat_to_euler_zyx(quat)[1]
+    euler = sp.quat_to_euler_zyx(quat)
+    roll, pitch = euler[0], euler[1]
     p, q, r = omega_body[0], omega_body[1], omega_body[2]
     cr, sr = ca.cos(roll), ca.sin(roll)
     cp = ca.cos(pitch)
