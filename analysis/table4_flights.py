@@ -68,11 +68,13 @@ def main() -> None:
     parser.add_argument("--out", default=str(DEFAULT_OUT))
     args = parser.parse_args()
     result = run(args.model, args.duration, args.out, plot=True)
-    print(f"{'pattern':<8}{'axis':<6}{'ref':>6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}{'ss err [deg]':>14}{'others [deg]':>14}")
+    print(f"{'pattern':<8}{'axis':<6}{'ref':>6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}"
+          f"{'ss err [deg]':>14}{'tail p-p [deg]':>16}{'tail err [deg]':>16}{'others [deg]':>14}")
     for p, r in result["results"].items():
         for axis, m in r.metrics(tail_s=5.0).items():
             print(f"{p:<8}{axis:<6}{m.reference_deg:>6g}{m.rise_time_s:>10.3f}{m.overshoot_pct:>15.1f}"
-                  f"{m.settling_time_s:>14.3f}{m.steady_state_error_deg:>14.3f}{m.max_other_axes_deg:>14.2f}")
+                  f"{m.settling_time_s:>14.3f}{m.steady_state_error_deg:>14.3f}{m.residual_oscillation_deg:>16.3f}"
+                  f"{m.max_tail_error_deg:>16.3f}{m.max_other_axes_deg:>14.2f}")
     for path in result["figures"]:
         print(f"wrote {path}")
 

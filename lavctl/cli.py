@@ -182,14 +182,22 @@ def cmd_simulate(args) -> int:
           f"allocation {result.allocation} ({result.backend})")
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
     if metrics:
-        print(f"{'axis':<6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}{'other axes [deg]':>18}")
+        print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
+              f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
         for axis, m in result.metrics().items():
-            settle = "not reached" if math.isnan(m.settling_time_s) else f"{m.settling_time_s:.3f}"
-            rise = "not reached" if math.isnan(m.rise_time_s) else f"{m.rise_time_s:.3f}"
-            print(f"{axis:<6}{rise:>10}{m.overshoot_pct:>15.2f}{settle:>14}{m.steady_state_error_deg:>16.3f}{m.max_other_axes_deg:>18.3f}")
+            rise, settle, sse = (_maybe(v, text) for v, text in ((m.rise_time_s, "not reached"),
+                                                                 (m.settling_time_s, "not reached"),
+                                                                 (m.steady_state_error_deg, "cycling")))
+            print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
+                  f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
     if args.out is not None:
         print(f"wrote {args.out}")
     return EXIT_OK
+
+
+def _maybe(value: float, missing: str) -> str:
+    """A metric to 3 decimals, or what its NaN means."""
+    return missing if math.isnan(value) else f"{value:.3f}"
 
 
 def _check_writable(path: str) -> None:

@@ -35,6 +35,10 @@ class StepMetrics:
         band's width).
     residual_oscillation_deg : float
         Peak-to-peak of the response over the last ``tail_s`` seconds.
+    max_tail_error_deg : float
+        Largest ``|reference - response|`` over the last ``tail_s`` seconds:
+        the worst error once settled, defined also when a small limit cycle
+        leaves no steady state (then ``steady_state_error_deg`` is NaN).
     max_other_axes_deg : float
         Largest excursion of the other two axes from their references.
     """
@@ -45,6 +49,7 @@ class StepMetrics:
     settling_time_s: float
     steady_state_error_deg: float
     residual_oscillation_deg: float
+    max_tail_error_deg: float
     max_other_axes_deg: float
 
     def to_dict(self) -> dict:
@@ -94,5 +99,6 @@ def step_metrics(t, y, reference: float, others=(), *, tail_s: float = 0.5) -> S
     swing = float(np.max(y[tail]) - np.min(y[tail]))
     steady = swing <= 2 * SETTLING_BAND * abs(reference)
     sse = float(reference - np.mean(y[tail])) if steady else math.nan
+    worst = float(np.max(np.abs(reference - y[tail])))
     other = max((float(np.max(np.abs(np.asarray(o) - r))) for o, r in others), default=0.0)
-    return StepMetrics(float(reference), float(rise), overshoot, settling, sse, swing, other)
+    return StepMetrics(float(reference), float(rise), overshoot, settling, sse, swing, worst, other)

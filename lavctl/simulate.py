@@ -57,6 +57,9 @@ PITCH_LIMIT_RAD = math.radians(80.0)
 
 CHUNK = 1000
 
+#: Default final window of the steady-state metrics, s.
+DEFAULT_TAIL_S = 2.0
+
 
 def _cache_dir() -> Path:
     root = os.environ.get("LAVCTL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "lavctl")
@@ -169,8 +172,15 @@ class FlightResult:
     backend: str = "casadi-vm"
     dt: float = field(default=1e-3)
 
-    def metrics(self, *, tail_s: float = 0.5) -> dict[str, StepMetrics]:
-        """Step metrics of every axis with a non-zero reference (degrees, seconds)."""
+    def metrics(self, *, tail_s: float | None = None) -> dict[str, StepMetrics]:
+        """Step metrics of every axis with a non-zero reference (degrees, seconds).
+
+        ``tail_s`` is the final window of the steady-state figures; default 2 s
+        (two periods of the slowest stick-slip cycle seen, about 1 Hz), at most a
+        quarter of the flight.
+        """
+        if tail_s is None:
+            tail_s = min(DEFAULT_TAIL_S, 0.25 * float(self.t[-1] - self.t[0]))
         deg = np.degrees(self.attitude)
         ref = np.degrees(self.reference)
         out = {}

@@ -98,7 +98,8 @@ def test_simulate_json_reports_metrics_and_allocation(capsys):
     assert data["allocation"] == "rule"
     pitch = data["metrics"]["pitch"]
     assert set(pitch) == {"reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
-                          "steady_state_error_deg", "residual_oscillation_deg", "max_other_axes_deg"}
+                          "steady_state_error_deg", "residual_oscillation_deg", "max_tail_error_deg",
+                          "max_other_axes_deg"}
     assert 0.3 < pitch["rise_time_s"] < 2.0
 
 

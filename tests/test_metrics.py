@@ -51,6 +51,7 @@ def test_a_limit_cycle_has_no_steady_state_and_no_settling_time():
     assert math.isnan(m.steady_state_error_deg)
     assert math.isnan(m.settling_time_s)
     assert m.residual_oscillation_deg == pytest.approx(16.0, rel=1e-3)
+    assert m.max_tail_error_deg == pytest.approx(8.0, rel=1e-3)  # the cycle's amplitude
 
 
 def test_a_small_steady_offset_is_reported():
@@ -59,3 +60,4 @@ def test_a_small_steady_offset_is_reported():
     m = step_metrics(t, y, 5.0, tail_s=1.0)
     assert m.steady_state_error_deg == pytest.approx(0.2, abs=1e-9)
     assert m.residual_oscillation_deg < 1e-9
+    assert m.max_tail_error_deg == pytest.approx(0.2, abs=1e-9)

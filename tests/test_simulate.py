@@ -24,11 +24,12 @@ def test_positive_pitch_reference_pitches_positive_and_symmetrically(loop):
     assert r.allocation == "rule"
 
 
-def test_positive_roll_reference_rolls_positive_on_average(loop):
-    # The roll loop limit-cycles with the assumed prototype (see README); its mean still
-    # sits on the positive side of the reference's sign.
+def test_positive_roll_reference_rolls_positive(loop):
     r = loop.fly(np.radians(TABLE4[2]), 3.0)
-    assert np.mean(np.degrees(r.attitude[r.t > 1.0, 1])) > 1.0
+    roll = np.degrees(r.attitude[:, 1])
+    # The legs' reaction turns the body the commanded way from the first sample on
+    # (rules' LOWER default); the roll never dips below zero on the way up.
+    assert roll.min() > -1e-9 and roll[-1] > 4.0
 
 
 def test_compiled_and_interpreted_runs_agree(vehicle, loop):
