@@ -63,6 +63,53 @@ def _etd_coefficients(decay: np.ndarray, h: float) -> dict[str, ca.DM]:
     return {k: ca.DM(v) for k, v in out.items()}
 
 
+def _one_step(plant: Plant, w: dict, lin: ca.DM, h: float, x, u, resting):
+    """One ETD-RK4 step with frozen friction modes, up to (not including) the stop impulse.
+
+    ``resting`` (8) flags the joints at rest at the start. Returns the state at
+    the end of the step, the joints to stop there and the joints held over it.
+    """
+    tau_s = plant.static_friction
+    rate = x[THETA_DOT]
+    # First stage with every resting joint held; it also gives the friction each
+    # would need, which decides break-away for the rest of the step. (A joint that
+    # breaks away is thus taken as held for the first stage only: its excess torque
+    # is just past tau_s, and events are resolved to the step anyway.)
+    xdot0, need = plant.rates(x, u, resting, ca.sign(rate))
+    held = ca.logic_and(resting, ca.fabs(need) < tau_s)
+    direction = ca.if_else(resting, -ca.sign(need), ca.sign(rate))
+
+    def nonlinear(y):
+        xdot, _ = plant.rates(y, u, held, direction)
+        return xdot - lin * y
+
+    n0 = xdot0 - lin * x
+    a = w["e2"] * x + h / 2 * w["p2"] * n0
+    na = nonlinear(a)
+    b = w["e2"] * x + h / 2 * w["p2"] * na
+    nb = nonlinear(b)
+    c = w["e2"] * a + h / 2 * w["p2"] * (2 * nb - n0)
+    nc = nonlinear(c)
+    x1 = w["e"] * x + h * (w["f1"] * n0 + 2 * w["f2"] * (na + nb) + w["f3"] * nc)
+    stopped = ca.logic_and(ca.logic_not(held), direction * x1[THETA_DOT] <= 0)
+    q = x1[QUAT]
+    x1 = ca.vertcat(x1[:3], q / ca.norm_2(q), x1[7:])
+    return x1, stopped, ca.fmax(stopped, held)
+
+
+def apply_stops(plant: Plant, x, stop, fixed):
+    """The state after the stop impulse: joints in ``stop`` brought to rest, ``fixed`` kept at rest."""
+    return ca.vertcat(x[:15], plant.impulse(x, stop, fixed), x[31:])
+
+
+def _check_step(dt: float, substeps) -> float:
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    return dt / substeps
+
+
 def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Function:
     """One control period of the plant with zero-order-hold input.
 
@@ -77,54 +124,46 @@ def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Funct
     Returns
     -------
     casadi.Function
-        ``(x, u) -> x_next`` (SX).
+        ``(x, u) -> x_next`` (SX). Joints at rest are those with a rate of
+        exactly 0; stops are applied at the end of every step.
     """
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    h = dt / substeps
+    h = _check_step(dt, substeps)
     lam = np.asarray(plant.decay).ravel()
-    w = _etd_coefficients(lam, h)
-    lin = ca.DM(lam)
-    tau_s = plant.static_friction
-
+    w, lin = _etd_coefficients(lam, h), ca.DM(lam)
     xs = ca.SX.sym("x", N_STATES)
     u = ca.SX.sym("u", N_INPUTS)
-
-    def one_step(x):
-        rate = x[THETA_DOT]
-        resting = rate == 0
-        # First stage with every resting joint held; it also gives the friction each
-        # would need, which decides break-away for the rest of the step. (A joint that
-        # breaks away is thus taken as held for the first stage only: its excess torque
-        # is just past tau_s, and events are resolved to the step anyway.)
-        xdot0, need = plant.rates(x, u, resting, ca.sign(rate))
-        held = ca.logic_and(resting, ca.fabs(need) < tau_s)
-        direction = ca.if_else(resting, -ca.sign(need), ca.sign(rate))
-
-        def nonlinear(y):
-            xdot, _ = plant.rates(y, u, held, direction)
-            return xdot - lin * y
-
-        n0 = xdot0 - lin * x
-        a = w["e2"] * x + h / 2 * w["p2"] * n0
-        na = nonlinear(a)
-        b = w["e2"] * x + h / 2 * w["p2"] * na
-        nb = nonlinear(b)
-        c = w["e2"] * a + h / 2 * w["p2"] * (2 * nb - n0)
-        nc = nonlinear(c)
-        x1 = w["e"] * x + h * (w["f1"] * n0 + 2 * w["f2"] * (na + nb) + w["f3"] * nc)
-
-        stopped = ca.logic_and(ca.logic_not(held), direction * x1[THETA_DOT] <= 0)
-        nu_plus = plant.impulse(x1, stopped, held)
-        x1 = ca.vertcat(x1[:15], nu_plus, x1[31:])
-        q = x1[QUAT]
-        return ca.vertcat(x1[:3], q / ca.norm_2(q), x1[7:])
-
     x_next = xs
     for _ in range(int(substeps)):
-        x_next = one_step(x_next)
+        x1, stop, fixed = _one_step(plant, w, lin, h, x_next, u, x_next[THETA_DOT] == 0)
+        x_next = apply_stops(plant, x1, stop, fixed)
     return ca.Function("plant_step", [xs, u], [x_next], ["x", "u"], ["x_next"], {"cse": True})
 
 
+def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1):
+    """The same step with the last stop impulse left to the start of the next one.
+
+    The impulse at the end of one step and the first stage of the next act at
+    the same configuration with the same joints held, so inside one expression
+    graph (with ``cse``) they share the articulated-body inertias: about 1,200
+    operations per step. The closed loop uses this form; the physics is that of
+    :func:`build_step`.
+
+    Returns
+    -------
+    callable
+        ``advance(x, fixed, u) -> (x_next, stop, fixed_next)`` on SX expressions:
+        ``x`` is a state with its stops applied, ``fixed`` its joints at rest;
+        ``x_next`` still needs :func:`apply_stops` with ``stop`` and ``fixed_next``.
+    """
+    h = _check_step(dt, substeps)
+    lam = np.asarray(plant.decay).ravel()
+    w, lin = _etd_coefficients(lam, h), ca.DM(lam)
+
+    def advance(x, fixed, u):
+        for k in range(int(substeps)):
+            if k:
+                x = apply_stops(plant, x, stop, fixed)
+            x, stop, fixed = _one_step(plant, w, lin, h, x, u, fixed)
+        return x, stop, fixed
+
+    return advance

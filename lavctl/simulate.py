@@ -33,11 +33,11 @@ import numpy as np
 
 from .conventions import AXES, joint_signal_names
 from .controllers.controller import build_controller
-from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, build_plant
+from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, THETA_DOT, build_plant
 from .dynamics.servo import pd_voltage
 from .errors import SimulationError
 from .fileio import write_columns_csv
-from .integrator import build_step
+from .integrator import apply_stops, build_deferred_step
 from .metrics import StepMetrics, step_metrics
 
 #: Table 4: reference (pitch, roll, yaw) in degrees of each simulation pattern.
@@ -56,6 +56,10 @@ TABLE4: dict[int, tuple[float, float, float]] = {
 PITCH_LIMIT_RAD = math.radians(80.0)
 
 CHUNK = 1000
+
+#: Length of the state carried between samples: the plant state, then the joints
+#: to stop and the joints at rest (see :func:`lavctl.integrator.build_deferred_step`).
+N_CARRIED = N_STATES + 16
 
 #: Default final window of the steady-state metrics, s.
 DEFAULT_TAIL_S = 2.0
@@ -258,18 +262,25 @@ class ClosedLoop:
             raise ValueError(f"allocation must be 'rule' or a callable, got {allocation!r}")
         self.plant = build_plant(params)
         controller = build_controller(params, gains=gains, allocation=alloc_fun)
-        step = build_step(self.plant, dt=self.dt, substeps=substeps)
+        advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps)
 
-        x = ca.SX.sym("x", N_STATES)
+        # Carried from sample to sample: the state before its stop impulse, and the
+        # joints to stop and to keep at rest (the impulse is deferred to share work).
+        carried = ca.SX.sym("carried", N_CARRIED)
+        stop, fixed = carried[N_STATES:N_STATES + 8], carried[N_STATES + 8:]
+        x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
         u, att, rates, torque, g_ref, _, _ = controller(x, ref)
+        x_next, stop_next, fixed_next = advance(x, fixed, u)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         cog = vehicle.mass_properties.cog(theta)
         servos = [params.servo.yaw] * 4 + [params.servo.roll] * 4
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
-        diag = ca.vertcat(u, att, rates, torque, g_ref, cog, volts)
+        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts)
         self.n_diag = diag.shape[0]
-        loop = ca.Function("lavctl_closed_loop", [x, ref], [step(x, u), diag], ["x", "ref"], ["x_next", "y"])
+        loop = ca.Function("lavctl_closed_loop", [carried, ref], [ca.vertcat(x_next, stop_next, fixed_next), diag],
+                           ["carried", "ref"], ["carried_next", "y"], {"cse": True})
+        self.step_function = loop  # one control period: (carried, ref) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
         self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
 
@@ -314,22 +325,23 @@ class ClosedLoop:
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
         n = max(1, int(round(duration / self.dt)))
         x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
-        states = np.empty((n, N_STATES))
-        diags = np.empty((n, self.n_diag))
+        if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
+        # Nothing to stop at the start; joints with a zero rate start at rest.
+        carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float)])
+        samples = np.empty((n, self.n_diag))
         refs = np.tile(ref[:, None], (1, CHUNK))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
-            xs, ys = self._chunk(x, refs)
-            xs, ys = np.asarray(xs), np.asarray(ys)
+            cs, ys = self._chunk(carried, refs)
+            cs, ys = np.asarray(cs), np.asarray(ys)
             m = stop - start
-            states[start] = x
-            states[start + 1 : stop] = xs[:, : m - 1].T
-            diags[start:stop] = ys[:, :m].T
-            self._check(xs[:, :m], start)
-            x = xs[:, m - 1]
+            samples[start:stop] = ys[:, :m].T
+            self._check(cs[:N_STATES, :m], start)
+            carried = cs[:, m - 1]
             if progress is not None:
                 progress(stop / n)
-        return self._result(states, diags, ref)
+        return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref)
 
     def _check(self, xs: np.ndarray, start: int) -> None:
         bad = ~np.all(np.isfinite(xs), axis=0)

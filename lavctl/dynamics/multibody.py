@@ -151,8 +151,11 @@ def _motion_subspace(axis: str, sign: float):
     return s
 
 
-def body_transforms(bodies, theta):
+def body_transforms(bodies, theta, *, dense: bool = True):
     """Parent-to-body motion transforms ``X_i(theta)`` for all bodies.
+
+    Dense 6 x 6 matrices, or :class:`lavctl.dynamics.spatial.Transform` objects
+    (rotation and offset) when ``dense`` is False.
 
     Rotor bodies do not turn with an angle here: a disc symmetric about its
     axis has the same inertia in every position, so its angle is not needed.
@@ -163,7 +166,7 @@ def body_transforms(bodies, theta):
             rot = body.rotation
         else:
             rot = body.rotation @ _joint_rotation(body.axis, body.sign * theta[i])
-        transforms.append(sp.plucker(rot, body.translation))
+        transforms.append(sp.plucker(rot, body.translation) if dense else sp.Transform(rot, body.translation))
     return transforms
 
 
@@ -229,6 +232,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
 
     theta_all = ca.vertcat(theta, ca.SX.zeros(N_ROTORS))
     xs = body_transforms(bodies, theta_all)
+    tf = body_transforms(bodies, theta_all, dense=False)  # block form for the passes
     rot_wb = sp.quat_to_rotation(quat)
     g0 = rot_wb.T @ ca.vertcat(0, 0, -gravity)  # gravity in base coordinates
 
@@ -241,9 +245,8 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         parent_g = g0 if body.parent < 0 else gvec[body.parent]
         s = _motion_subspace(body.axis, body.sign)
         qd = nu[body.nu_index]
-        v = xs[i] @ parent_v + s * qd
-        e = xs[i][:3, :3]
-        g = e @ parent_g
+        v = tf[i].motion(parent_v) + s * qd
+        g = tf[i].e @ parent_g
         vel.append(v)
         gvec.append(g)
         cbias.append(sp.cross_motion(v, s) * qd)
@@ -271,15 +274,13 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         is_leg = k < 6 + N_JOINTS
         lock = prescribed[k - 6] if is_leg else 0.0
         acc = qdd[k - 6] if is_leg else 0.0
-        ia_free = ia[i] - U @ U.T / D
-        ic = ia[i] @ cbias[i]  # shared: ia_free c = ic - U (U.c) / D and ia s = U
-        pa_free = pa[i] + ic + U * ((u - U.T @ cbias[i]) / D)
-        ia_lock = ia[i]
-        pa_lock = pa[i] + ic + U * acc
-        ia_up = lock * ia_lock + (1 - lock) * ia_free
-        pa_up = lock * pa_lock + (1 - lock) * pa_free
-        contrib_i = _congruence(xs[i], ia_up)
-        contrib_p = xs[i].T @ pa_up
+        ic = ia[i] @ cbias[i]
+        # Free joint: I^A - U U^T / D and p^A + I^A c + U (u - U^T c) / D; a
+        # prescribed one passes I^A unchanged and p^A + I^A c + U qdd.
+        pa_up = pa[i] + ic + U * (lock * acc + (1 - lock) * ((u - U.T @ cbias[i]) / D))
+        contrib_p = tf[i].force_to_parent(pa_up)
+        outer = ca.vertcat(*[ca.horzcat(*[U[min(r, q)] * U[max(r, q)] for q in range(6)]) for r in range(6)])
+        contrib_i = tf[i].inertia_to_parent(ia[i] - ((1 - lock) / D) * outer)
         if body.parent < 0:
             ia0 = ia0 + contrib_i
             pa0 = pa0 + contrib_p
@@ -297,7 +298,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         s = _motion_subspace(body.axis, body.sign)
         k = body.nu_index
         parent_a = a0 if body.parent < 0 else acc_body[body.parent]
-        a_prime = xs[i] @ parent_a + cbias[i]
+        a_prime = tf[i].motion(parent_a) + cbias[i]
         qdd_free = (u_val[i] - u_vec[i].T @ a_prime) / d_val[i]
         if k < 6 + N_JOINTS:
             lock = prescribed[k - 6]
@@ -358,17 +359,6 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         ["h_lin", "h_ang_com"],
     )
     return MultibodyModel(tuple(bodies), forward, mass_matrix, kinetic, momentum)
-
-
-def _congruence(x, sym):
-    """``x.T @ sym @ x`` for a symmetric ``sym``, built from the upper triangle only."""
-    y = sym @ x
-    n = x.shape[1]
-    rows = [[None] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i, n):
-            rows[i][j] = rows[j][i] = ca.dot(x[:, i], y[:, j])
-    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
 
 
 def _origin_in_parent(x):

@@ -85,9 +85,10 @@ class Plant:
     rates_smooth : casadi.Function
         ``(x, u) -> xdot`` with smooth friction, for Jacobians and trim.
     impulse : casadi.Function
-        ``(x, stop, held) -> nu_plus``: velocities after joints flagged in
+        ``(x, stop, fixed) -> nu_plus``: velocities after joints flagged in
         ``stop`` are brought to rest by an impulse through their own joint,
-        keeping the joints in ``held`` at rest and momentum unchanged.
+        keeping the joints in ``fixed`` (which includes ``stop``) at rest and
+        momentum unchanged.
     decay : casadi.DM
         Per-state rates ``-R/L`` of the coil currents (0 elsewhere): the stiff
         linear part an exponential integrator treats exactly.
@@ -173,10 +174,10 @@ def build_plant(params: VehicleParams, *, eps: float = DEFAULT_SMOOTHING) -> Pla
     # forward dynamics at zero velocity, without gravity or forces, with those joints'
     # velocity changes prescribed, is exactly the velocity-change problem M dv = S^T p.
     stop = ca.SX.sym("stop", 8)
-    fixed = ca.fmax(stop, held)
+    fixed = ca.SX.sym("fixed", 8)
     dnu, _ = mb.forward(quat, theta, ca.SX.zeros(16), ca.SX.zeros(16), fixed, -stop * theta_dot,
                         ca.SX.zeros(6), ca.SX.zeros(2), 0.0)
-    impulse = ca.Function("plant_impulse", [x, stop, held], [nu + dnu], ["x", "stop", "held"], ["nu_plus"], {"cse": True})
+    impulse = ca.Function("plant_impulse", [x, stop, fixed], [nu + dnu], ["x", "stop", "fixed"], ["nu_plus"], {"cse": True})
 
     decay = ca.DM.zeros(N_STATES)
     decay[I_SERVO] = -vec("resistance") / vec("inductance")

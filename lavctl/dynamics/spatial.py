@@ -61,6 +61,62 @@ def plucker(rotation, translation):
     )
 
 
+def _sym_congruence3(e, a):
+    """``e @ a @ e.T`` for a symmetric 3 x 3 ``a``, from its upper triangle."""
+    y = e @ a
+    out = [[None] * 3 for _ in range(3)]
+    for i in range(3):
+        for j in range(i, 3):
+            out[i][j] = out[j][i] = ca.dot(y[i, :].T, e[j, :].T)
+    return ca.vertcat(*[ca.horzcat(*row) for row in out])
+
+
+class Transform:
+    """A motion transform ``X = [[E, 0], [-E skew(r), E]]`` kept as its rotation and offset.
+
+    Products with ``X`` in this block form cost a fraction of the dense 6 x 6
+    ones (Featherstone 2008, Sec. 2.8); :meth:`matrix` gives the dense form,
+    equal to :func:`plucker` of the same rotation and translation.
+
+    Parameters
+    ----------
+    rotation : 3 x 3
+        Child axes expressed in the parent frame.
+    translation : 3-vector
+        Child origin in parent coordinates.
+    """
+
+    def __init__(self, rotation, translation):
+        self.e = rotation.T
+        self.r = translation
+
+    def matrix(self):
+        return plucker(self.e.T, self.r)
+
+    def motion(self, m):
+        """``X @ m``: a parent motion vector in child coordinates."""
+        return ca.vertcat(self.e @ m[:3], self.e @ (m[3:] - ca.cross(self.r, m[:3])))
+
+    def force_to_parent(self, f):
+        """``X.T @ f``: a child force vector in parent coordinates."""
+        et_f = self.e.T @ f[3:]
+        return ca.vertcat(self.e.T @ f[:3] + ca.cross(self.r, et_f), et_f)
+
+    def inertia_to_parent(self, inertia):
+        """``X.T @ I @ X`` for a symmetric 6 x 6 (articulated) inertia in child coordinates."""
+        et = self.e.T
+        a = _sym_congruence3(et, inertia[:3, :3])
+        b = et @ inertia[:3, 3:] @ self.e
+        c = _sym_congruence3(et, inertia[3:, 3:])
+        rx = skew(self.r)
+        k = b @ rx
+        # [[1, rx], [0, 1]] @ [[a, b], [b.T, c]] @ [[1, 0], [-rx, 1]]
+        top_left = a - k - k.T - rx @ c @ rx
+        top_left = ca.triu(top_left) + ca.triu(top_left, False).T  # exactly symmetric
+        top_right = b + rx @ c
+        return ca.vertcat(ca.horzcat(top_left, top_right), ca.horzcat(top_right.T, c))
+
+
 def spatial_inertia(mass, com, inertia_com):
     """Spatial inertia about a body's frame origin.
 
