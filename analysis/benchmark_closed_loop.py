@@ -9,10 +9,11 @@ Times, in the same run:
   reported separately);
 * lavctl interpreted: the same Function in CasADi's virtual machine (the
   fallback where no C compiler exists);
-* the python-control baseline: the same vehicle and controller as one
-  ``control.nlsys`` (smooth-friction plant, controller evaluated continuously)
-  integrated by ``control.input_output_response`` (scipy LSODA). It is slow,
-  so it flies ``--baseline-seconds`` (default 1 s) and its time is scaled to 10 s.
+* the python-control baseline: the same vehicle as one ``control.nlsys``
+  (smooth-friction plant) carried over each 1 ms period by
+  ``control.input_output_response`` (scipy LSODA) with the sampled
+  controller's input held. It is slow, so it flies ``--baseline-seconds``
+  (default 0.2 s) and its time is scaled to 10 s.
 
 A benchmark, not a test: nothing here asserts a time.
 """
@@ -42,24 +43,39 @@ def _median(fun, repeat):
 
 
 def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float):
+    """The same sampled closed loop flown with python-control; returns (wall s, pitch per sample).
+
+    The plant (smooth friction) is one ``control.nlsys``; every 1 ms the
+    controller is sampled and ``control.input_output_response`` (scipy LSODA)
+    carries the plant over the period with the input held, as lavctl does.
+    (Evaluating the controller continuously inside the ODE instead makes the
+    vector field non-Lipschitz: the rules' roll angle goes as acos(1 - d) at the
+    level pose, and LSODA then stalls in the first millisecond.)
+    """
     import control
 
     controller = build_controller(vehicle.params)
     rates = loop.plant.rates_smooth
 
     def update(t, x, u, params):
-        u_plant = controller(x, reference)[0]
-        return np.asarray(rates(x, u_plant)).ravel()
+        return np.asarray(rates(x, u)).ravel()
 
-    sys = control.nlsys(update, None, states=41, inputs=0, outputs=41, name="lavctl_vehicle")
-    t = np.arange(0.0, seconds + 1e-12, loop.dt)
+    sys = control.nlsys(update, None, states=41, inputs=18, outputs=41, name="lavctl_vehicle")
+    n = int(round(seconds / loop.dt))
+    x = loop.initial_state()
+    pitch = np.empty(n)
     start = time.perf_counter()
-    resp = control.input_output_response(sys, t, 0, loop.initial_state(), solve_ivp_method="LSODA",
-                                         solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9, "max_step": loop.dt})
-    return time.perf_counter() - start, resp
+    for k in range(n):
+        sample = controller(x, reference)
+        u, pitch[k] = np.asarray(sample[0]).ravel(), float(sample[1][0])
+        resp = control.input_output_response(
+            sys, [0.0, loop.dt], np.column_stack([u, u]), x, solve_ivp_method="LSODA",
+            solve_ivp_kwargs={"rtol": 1e-6, "atol": 1e-9})
+        x = resp.states[:, -1]
+    return time.perf_counter() - start, pitch
 
 
-def run(repeat: int = 5, baseline_seconds: float = 1.0) -> dict:
+def run(repeat: int = 5, baseline_seconds: float = 0.2) -> dict:
     vehicle = lavctl.load_vehicle()
     reference = np.radians(TABLE4[1])
     start = time.perf_counter()
@@ -69,10 +85,9 @@ def run(repeat: int = 5, baseline_seconds: float = 1.0) -> dict:
     out = {"backend": compiled.backend, "build_and_compile_s": build_compiled}
     out["compiled_s"] = _median(lambda: compiled.fly(reference, DURATION), repeat)
     out["interpreted_s"] = _median(lambda: interpreted.fly(reference, DURATION), max(1, repeat // 2))
-    elapsed, resp = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
+    elapsed, pitch_pc = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
     out["python_control_s"] = elapsed * DURATION / baseline_seconds
     ours = compiled.fly(reference, baseline_seconds)
-    pitch_pc = np.arcsin(np.clip(2 * (resp.states[3] * resp.states[5] - resp.states[4] * resp.states[6]), -1, 1))
     n = min(pitch_pc.size, ours.t.size)
     out["pitch_diff_deg"] = float(np.degrees(np.max(np.abs(pitch_pc[:n] - ours.attitude[:n, 0]))))
     return out
@@ -81,7 +96,7 @@ def run(repeat: int = 5, baseline_seconds: float = 1.0) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--baseline-seconds", type=float, default=1.0)
+    parser.add_argument("--baseline-seconds", type=float, default=0.2)
     args = parser.parse_args()
     r = run(args.repeat, args.baseline_seconds)
     base = r["compiled_s"]
@@ -93,7 +108,7 @@ def main() -> None:
         (f"python-control nlsys + input_output_response (x{DURATION / args.baseline_seconds:g})", "python_control_s"),
     ):
         print(f"{label:<52}{r[key]:>10.3f}{DURATION / r[key]:>10.1f}x{r[key] / base:>12.1f}x")
-    print(f"pitch difference to the python-control run (smooth friction, continuous control): {r['pitch_diff_deg']:.3f} deg")
+    print(f"pitch difference to the python-control run (smooth friction, same sampling): {r['pitch_diff_deg']:.3f} deg")
 
 
 if __name__ == "__main__":

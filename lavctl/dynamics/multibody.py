@@ -236,28 +236,30 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
     rot_wb = sp.quat_to_rotation(quat)
     g0 = rot_wb.T @ ca.vertcat(0, 0, -gravity)  # gravity in base coordinates
 
+    # Gravity is a uniform acceleration field: it acts on every body as a base
+    # acceleration of [0; g0] would, and propagates through the joints like one.
+    # The passes below therefore solve for a_tilde = a - [0; g] without any
+    # gravity terms (Featherstone 2008, Sec. 5.3), and the field is added back to
+    # the base's acceleration at the end; joint accelerations are unchanged by it.
+
     # --- pass 1: velocities, bias accelerations, bias forces ---------------
     v0 = nu[:6]
-    vel, cbias, gvec = [], [], []
+    vel, cbias = [], []
     ia, pa = [], []
     for i, body in enumerate(bodies):
         parent_v = v0 if body.parent < 0 else vel[body.parent]
-        parent_g = g0 if body.parent < 0 else gvec[body.parent]
         s = _motion_subspace(body.axis, body.sign)
         qd = nu[body.nu_index]
         v = tf[i].motion(parent_v) + s * qd
-        g = tf[i].e @ parent_g
         vel.append(v)
-        gvec.append(g)
         cbias.append(sp.cross_motion(v, s) * qd)
-        weight = body.inertia @ ca.vertcat(0, 0, 0, g)
-        f_ext = weight
+        bias = sp.cross_force(v, body.inertia @ v)
         if body.name.startswith("rotor"):
-            f_ext = f_ext + ca.vertcat(0, 0, n_rotor[body.nu_index - 14], 0, 0, 0)
+            bias = bias - ca.vertcat(0, 0, n_rotor[body.nu_index - 14], 0, 0, 0)
         ia.append(body.inertia)
-        pa.append(sp.cross_force(v, body.inertia @ v) - f_ext)
+        pa.append(bias)
     ia0 = inertia0
-    pa0 = sp.cross_force(v0, inertia0 @ v0) - inertia0 @ ca.vertcat(0, 0, 0, g0) - f_base
+    pa0 = sp.cross_force(v0, inertia0 @ v0) - f_base
 
     # --- pass 2: articulated inertias, leaves to root -----------------------
     ia = list(ia)
@@ -270,17 +272,18 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         U = ia[i] @ s
         D = s.T @ U + body.armature
         u = tau[k] - s.T @ pa[i]
-        u_vec[i], d_val[i], u_val[i] = U, D, u
+        u_vec[i], d_val[i], u_val[i] = U, 1 / D, u
         is_leg = k < 6 + N_JOINTS
         lock = prescribed[k - 6] if is_leg else 0.0
         acc = qdd[k - 6] if is_leg else 0.0
         ic = ia[i] @ cbias[i]
         # Free joint: I^A - U U^T / D and p^A + I^A c + U (u - U^T c) / D; a
         # prescribed one passes I^A unchanged and p^A + I^A c + U qdd.
-        pa_up = pa[i] + ic + U * (lock * acc + (1 - lock) * ((u - U.T @ cbias[i]) / D))
+        free = (1 - lock) / D
+        pa_up = pa[i] + ic + U * (lock * acc + free * (u - U.T @ cbias[i]))
         contrib_p = tf[i].force_to_parent(pa_up)
         outer = ca.vertcat(*[ca.horzcat(*[U[min(r, q)] * U[max(r, q)] for q in range(6)]) for r in range(6)])
-        contrib_i = tf[i].inertia_to_parent(ia[i] - ((1 - lock) / D) * outer)
+        contrib_i = tf[i].inertia_to_parent(ia[i] - free * outer)
         if body.parent < 0:
             ia0 = ia0 + contrib_i
             pa0 = pa0 + contrib_p
@@ -289,17 +292,18 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
             pa[body.parent] = pa[body.parent] + contrib_p
 
     # --- pass 3: accelerations, root to leaves -----------------------------
-    a0 = -sp.solve_spd(ia0, pa0)  # the base's articulated inertia is SPD
+    a0 = -sp.solve_spd(ia0, pa0)  # a_tilde of the base; its articulated inertia is SPD
     acc_body = []
     nu_dot = [None] * N_NU
-    nu_dot[0:6] = [a0[j] for j in range(6)]
+    base_acc = a0 + ca.vertcat(0, 0, 0, g0)
+    nu_dot[0:6] = [base_acc[j] for j in range(6)]
     tau_req = [ca.SX(0)] * N_JOINTS
     for i, body in enumerate(bodies):
         s = _motion_subspace(body.axis, body.sign)
         k = body.nu_index
         parent_a = a0 if body.parent < 0 else acc_body[body.parent]
         a_prime = tf[i].motion(parent_a) + cbias[i]
-        qdd_free = (u_val[i] - u_vec[i].T @ a_prime) / d_val[i]
+        qdd_free = (u_val[i] - u_vec[i].T @ a_prime) * d_val[i]  # d_val holds 1 / D
         if k < 6 + N_JOINTS:
             lock = prescribed[k - 6]
             qdd_i = lock * qdd[k - 6] + (1 - lock) * qdd_free

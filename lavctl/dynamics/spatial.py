@@ -187,14 +187,19 @@ def solve_spd(a, b):
     """
     n = a.shape[0]
     low = [[None] * n for _ in range(n)]
+    inv = [None] * n  # reciprocals of the diagonal: one division per row
     for i in range(n):
         for j in range(i + 1):
             acc = a[i, j] - sum(low[i][k] * low[j][k] for k in range(j))
-            low[i][j] = ca.sqrt(acc) if i == j else acc / low[j][j]
+            if i == j:
+                low[i][i] = ca.sqrt(acc)
+                inv[i] = 1 / low[i][i]
+            else:
+                low[i][j] = acc * inv[j]
     y = [None] * n
     for i in range(n):
-        y[i] = (b[i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+        y[i] = (b[i] - sum(low[i][k] * y[k] for k in range(i))) * inv[i]
     x = [None] * n
     for i in reversed(range(n)):
-        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) * inv[i]
     return ca.vertcat(*x)
