@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+import timeit
 
 import numpy as np
 
@@ -31,15 +32,6 @@ from lavctl.controllers.controller import build_controller
 from lavctl.simulate import TABLE4, ClosedLoop
 
 DURATION = 10.0
-
-
-def _median(fun, repeat):
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fun()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float):
@@ -83,8 +75,9 @@ def run(repeat: int = 5, baseline_seconds: float = 0.2) -> dict:
     build_compiled = time.perf_counter() - start
     interpreted = ClosedLoop(vehicle, compile=False)
     out = {"backend": compiled.backend, "build_and_compile_s": build_compiled}
-    out["compiled_s"] = _median(lambda: compiled.fly(reference, DURATION), repeat)
-    out["interpreted_s"] = _median(lambda: interpreted.fly(reference, DURATION), max(1, repeat // 2))
+    out["compiled_s"] = statistics.median(timeit.repeat(lambda: compiled.fly(reference, DURATION), number=1, repeat=repeat))
+    out["interpreted_s"] = statistics.median(
+        timeit.repeat(lambda: interpreted.fly(reference, DURATION), number=1, repeat=max(1, repeat // 2)))
     elapsed, pitch_pc = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
     out["python_control_s"] = elapsed * DURATION / baseline_seconds
     ours = compiled.fly(reference, baseline_seconds)

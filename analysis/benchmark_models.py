@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+import timeit
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -31,15 +32,6 @@ from lavctl.leg_response import simulate_leg
 
 DURATION = 10.0
 SCIPY_DURATION = 1.0  # the scipy baseline flies this much and is scaled up
-
-
-def _median_time(fun, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fun()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def run(repeat: int = 5) -> dict:
@@ -76,8 +68,8 @@ def run(repeat: int = 5) -> dict:
 
     lavctl_run()  # warm-up: Function construction is paid once per vehicle
     result = {
-        "lavctl_s": _median_time(lavctl_run, repeat),
-        "python_loop_s": _median_time(python_loop, max(1, repeat // 2)),
+        "lavctl_s": statistics.median(timeit.repeat(lavctl_run, number=1, repeat=repeat)),
+        "python_loop_s": statistics.median(timeit.repeat(python_loop, number=1, repeat=max(1, repeat // 2))),
     }
     start = time.perf_counter()
     theta_scipy = scipy_run()

@@ -155,3 +155,21 @@ def test_momentum_is_conserved_and_energy_changes_by_the_servo_work(mb, rng):
         assert abs(energy - e0 - y[31]) < 1e-8 * e0
         swing = max(swing, np.max(np.abs(y[7:15] - theta0)))
     assert swing > 0.05, "the legs must actually move for the test to mean anything"
+
+
+def test_block_form_transform_equals_the_dense_plucker_matrix(rng):
+    # The forward pass multiplies by X in block form; the energy path uses the dense X.
+    from scipy.spatial.transform import Rotation
+
+    rot, r = Rotation.random(random_state=7).as_matrix(), rng.normal(size=3)
+    tf = sp.Transform(ca.DM(rot), ca.DM(r))
+    x = np.asarray(sp.plucker(ca.DM(rot), ca.DM(r)))
+    m = rng.normal(size=6)
+    a = rng.normal(size=(6, 6))
+    inertia = a @ a.T
+    # Rounding of a few products of O(1) numbers.
+    assert np.max(np.abs(np.asarray(tf.motion(ca.DM(m))).ravel() - x @ m)) < 1e-13
+    assert np.max(np.abs(np.asarray(tf.force_to_parent(ca.DM(m))).ravel() - x.T @ m)) < 1e-13
+    out = np.asarray(tf.inertia_to_parent(ca.DM(inertia)))
+    assert np.max(np.abs(out - x.T @ inertia @ x)) < 1e-12
+    assert np.array_equal(out, out.T)
