@@ -329,18 +329,28 @@ class ClosedLoop:
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
         # Nothing to stop at the start; joints with a zero rate start at rest.
         carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float)])
-        samples = np.empty((n, self.n_diag))
-        refs = np.tile(ref[:, None], (1, CHUNK))
+        # CasADi stores matrices column-major, so an (n_out, CHUNK) output is a
+        # C-ordered (CHUNK, n_out) array: the chunk writes its samples straight
+        # into rows of `samples` through a buffer, with no DM conversion (which
+        # cost a tenth of the VM's run time).
+        n_chunks = -(-n // CHUNK)
+        samples = np.empty((n_chunks * CHUNK, self.n_diag))
+        carried_out = np.empty((CHUNK, N_CARRIED))
+        refs = np.ascontiguousarray(np.tile(ref, (CHUNK, 1)))
+        buf, evaluate = self._chunk.buffer()
+        buf.set_arg(1, memoryview(refs))
+        buf.set_res(0, memoryview(carried_out))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
-            cs, ys = self._chunk(carried, refs)
-            cs, ys = np.asarray(cs), np.asarray(ys)
+            buf.set_arg(0, memoryview(carried))
+            buf.set_res(1, memoryview(samples[start:start + CHUNK]))
+            evaluate()
             m = stop - start
-            samples[start:stop] = ys[:, :m].T
-            self._check(cs[:N_STATES, :m], start)
-            carried = cs[:, m - 1]
+            self._check(carried_out[:m, :N_STATES].T, start)
+            carried = carried_out[m - 1].copy()
             if progress is not None:
                 progress(stop / n)
+        samples = samples[:n]
         return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref)
 
     def _check(self, xs: np.ndarray, start: int) -> None:

@@ -42,6 +42,21 @@ def test_compiled_and_interpreted_runs_agree(vehicle, loop):
     assert np.max(np.abs(a.states - b.states)) < 1e-9
 
 
+def test_flights_across_chunk_boundaries_continue_exactly(loop):
+    # Samples are written chunk by chunk (1,000 at a time) into one buffer; a flight
+    # of a partial last chunk must be the same flight as a longer one up to its end,
+    # sample for sample (same arithmetic, so exactly equal).
+    ref = np.radians([2.0, -1.0, 3.0])
+    long, short = loop.fly(ref, 2.5), loop.fly(ref, 1.2345)
+    n = short.t.size
+    assert n == 1234 and long.t.size == 2500
+    np.testing.assert_array_equal(short.states, long.states[:n])
+    np.testing.assert_array_equal(short.theta_ref, long.theta_ref[:n])
+    one = loop.fly(ref, 1e-3)
+    assert one.t.size == 1
+    np.testing.assert_array_equal(one.states[0], long.states[0])
+
+
 def test_csv_has_a_header_with_units(tmp_path, loop):
     r = loop.fly(np.radians(TABLE4[1]), 0.05)
     path = r.to_csv(tmp_path / "flight.csv")
