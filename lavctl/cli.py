@@ -159,7 +159,8 @@ def cmd_simulate(args) -> int:
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
     progress = _ProgressBar("flying", not args.json)
-    result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt, progress=progress)
+    result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
+                      allocation=args.allocation, progress=progress)
     if args.out is not None:
         result.to_csv(args.out)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
@@ -172,6 +173,7 @@ def cmd_simulate(args) -> int:
             "duration_s": args.duration,
             "dt_s": args.dt,
             "allocation": result.allocation,
+            "allocation_summary": result.allocation_summary(),
             "backend": result.backend,
             "final_attitude_deg": final,
             "metrics": metrics,
@@ -181,6 +183,9 @@ def cmd_simulate(args) -> int:
     print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
           f"allocation {result.allocation} ({result.backend})")
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
+    summary = result.allocation_summary()
+    print(f"reference CoG out of reach in {100 * summary['unreachable_fraction']:.1f} % of samples "
+          f"(by up to {summary['max_shortfall_mm']:.2f} mm); allocation failures: {summary['failures']}")
     if metrics:
         print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
               f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
@@ -192,6 +197,50 @@ def cmd_simulate(args) -> int:
                   f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
     if args.out is not None:
         print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _parse_angles(text: str) -> np.ndarray:
+    """Eight comma-separated leg angles in degrees (yaw FL,FR,RL,RR then roll FL,FR,RL,RR) -> rad."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 8:
+        raise argparse.ArgumentTypeError(f"expected 8 angles in deg (yaw FL,FR,RL,RR, roll FL,FR,RL,RR), got {len(parts)}")
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if not np.all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"angles must be finite, got {text!r}")
+    return np.radians(values)
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def cmd_allocate(args) -> int:
+    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation
+
+    vehicle = load_vehicle(args.model)
+    allocation = NlpAllocation(vehicle.params)
+    result = allocation.solve((args.gx, args.gy), args.prev, solver=args.solver)
+    if args.json:
+        _print_json({"model": vehicle.params.path, **result.to_dict()})
+        return EXIT_OK
+    state = "reached" if result.reachable else f"OUT OF REACH: nearest reachable CoG, {result.residual_m * 1e3:.3f} mm short"
+    print(f"{vehicle.params.name}: reference CoG ({args.gx * 1e3:.3f}, {args.gy * 1e3:.3f}) mm; {state}")
+    print(f"achieved CoG ({result.cog[0] * 1e3:.4f}, {result.cog[1] * 1e3:.4f}) mm, residual {result.residual_m:.2e} m")
+    print(f"{'joint':<10}{'angle [deg]':>12}")
+    for name, value in zip(JOINT_NAMES, result.theta.reshape(8)):
+        print(f"{name:<10}{math.degrees(value):>12.3f}")
+    print(f"cost {result.cost:.6g}; solver {result.solver}: {result.status}, {result.iterations} iterations, "
+          f"{result.solve_time_s * 1e3:.2f} ms")
     return EXIT_OK
 
 
@@ -248,8 +297,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="control period, s")
     _model_argument(p)
     p.add_argument("--out", metavar="FILE.csv", default=None, help="write every sample to this CSV file")
+    p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
+                   help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "allocate",
+        help="leg angles for a reference CoG, by the allocation NLP",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--gx", type=_finite_float, required=True, metavar="M", help="reference CoG, forward, m")
+    p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
+    p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
+                   help="previous angles, deg: yaw FL,FR,RL,RR then roll FL,FR,RL,RR (default the nominal pose)")
+    p.add_argument("--solver", choices=("sqp", "ipopt"), default="ipopt",
+                   help="ipopt (accurate) or sqp (the closed loop's fast solver)")
+    _model_argument(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_allocate)
     return parser
 
 

@@ -32,8 +32,10 @@ import casadi as ca
 import numpy as np
 
 from .conventions import AXES, joint_signal_names
+from .controllers.allocation_nlp import NlpAllocation
+from .controllers.allocation_rules import rule_allocation
 from .controllers.controller import build_controller
-from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, THETA_DOT, build_plant
+from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.servo import pd_voltage
 from .errors import SimulationError
 from .fileio import write_columns_csv
@@ -57,9 +59,10 @@ PITCH_LIMIT_RAD = math.radians(80.0)
 
 CHUNK = 1000
 
-#: Length of the state carried between samples: the plant state, then the joints
-#: to stop and the joints at rest (see :func:`lavctl.integrator.build_deferred_step`).
-N_CARRIED = N_STATES + 16
+#: Length of the state carried between samples: the plant state, the joints to
+#: stop and the joints at rest (see :func:`lavctl.integrator.build_deferred_step`),
+#: and the last leg angle references (the allocation's warm start).
+N_CARRIED = N_STATES + 24
 
 #: Default final window of the steady-state metrics, s.
 DEFAULT_TAIL_S = 2.0
@@ -147,6 +150,11 @@ class FlightResult:
         Rotor speeds and references (front, rear), rad/s.
     cog, cog_ref : ndarray (n, 3), (n, 2)
         Actual CoG (body frame, m) and the controller's reference CoG (Eq. 19).
+    cog_alloc : ndarray (n, 2)
+        The CoG the allocated leg angles give (Eqs. 13-14), m: ``cog_ref``
+        where the reference is within reach.
+    alloc_failed : ndarray (n,) of bool
+        Samples where the allocation failed and the last angles were kept.
     torque : ndarray (n, 3)
         Torque command (pitch, roll, yaw), N*m (Eq. 18).
     servo_voltage, servo_current : ndarray (n, 8)
@@ -172,7 +180,9 @@ class FlightResult:
     servo_voltage: np.ndarray
     servo_current: np.ndarray
     states: np.ndarray
-    allocation: str = "rule"
+    cog_alloc: np.ndarray
+    alloc_failed: np.ndarray
+    allocation: str = "nlp"
     backend: str = "casadi-vm"
     dt: float = field(default=1e-3)
 
@@ -195,6 +205,25 @@ class FlightResult:
             out[axis] = step_metrics(self.t, deg[:, k], ref[k], others, tail_s=tail_s)
         return out
 
+    def allocation_summary(self) -> dict:
+        """How often, and by how much, the reference CoG was out of the allocation's reach.
+
+        Returns
+        -------
+        dict
+            ``allocation``; ``unreachable_fraction`` of the samples (CoG short of
+            the reference by more than 1e-6 m); ``max_shortfall_mm``; and
+            ``failures``, the samples where the allocation fell back to the last
+            angles.
+        """
+        short = np.linalg.norm(self.cog_alloc - self.cog_ref, axis=1)
+        return {
+            "allocation": self.allocation,
+            "unreachable_fraction": float(np.mean(short > 1e-6)),
+            "max_shortfall_mm": float(short.max() * 1e3),
+            "failures": int(np.count_nonzero(self.alloc_failed)),
+        }
+
     def columns(self) -> dict[str, np.ndarray]:
         """Signals by name, each with its unit (degrees for angles)."""
         cols = {"t_s": self.t}
@@ -213,6 +242,9 @@ class FlightResult:
             cols[f"cog_{c}_mm"] = self.cog[:, k] * 1e3
         for k, c in enumerate("xy"):
             cols[f"cog_ref_{c}_mm"] = self.cog_ref[:, k] * 1e3
+        for k, c in enumerate("xy"):
+            cols[f"cog_alloc_{c}_mm"] = self.cog_alloc[:, k] * 1e3
+        cols["alloc_failed_flag"] = self.alloc_failed.astype(float)  # 1 where the last angles were kept
         for k, axis in enumerate(AXES):
             cols[f"torque_{axis}_N_m"] = self.torque[:, k]
         for j, name in enumerate(joint_signal_names()):
@@ -236,30 +268,36 @@ class ClosedLoop:
         Control period, s.
     substeps : int
         Integration steps per control period.
-    allocation : str or callable
-        ``"rule"`` (Eqs. 15-17) or a function ``(params, g_ref, theta_hat) ->
-        theta_ref`` on CasADi expressions.
+    allocation : str, NlpAllocation or callable
+        ``"nlp"`` (default: :class:`lavctl.controllers.allocation_nlp.NlpAllocation`
+        with its default options and fast solver), ``"rule"`` (Eqs. 15-17), an
+        ``NlpAllocation`` with options of your own, or any function with the
+        allocation signature of :func:`lavctl.controllers.controller.build_controller`.
     gains : lavctl.params.Gains, optional
         Default: the model file's (Table 3).
     compile : bool
         Compile with the system's C compiler where there is one.
     """
 
-    def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="rule",
+    def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="nlp",
                  gains=None, compile: bool = True):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         self.vehicle = vehicle
         self.dt = float(dt)
         params = vehicle.params
-        if allocation == "rule":
-            from .controllers.allocation_rules import rule_allocation
-
-            alloc_fun, self.allocation = rule_allocation, "rule"
+        if isinstance(allocation, str):
+            if allocation == "rule":
+                alloc_fun = rule_allocation
+            elif allocation == "nlp":
+                alloc_fun = NlpAllocation(params)
+            else:
+                raise ValueError(f"allocation must be 'nlp', 'rule' or a callable, got {allocation!r}")
+            self.allocation = allocation
         elif callable(allocation):
             alloc_fun, self.allocation = allocation, getattr(allocation, "__name__", "custom")
         else:
-            raise ValueError(f"allocation must be 'rule' or a callable, got {allocation!r}")
+            raise ValueError(f"allocation must be 'nlp', 'rule' or a callable, got {allocation!r}")
         self.plant = build_plant(params)
         controller = build_controller(params, gains=gains, allocation=alloc_fun)
         advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps)
@@ -267,18 +305,20 @@ class ClosedLoop:
         # Carried from sample to sample: the state before its stop impulse, and the
         # joints to stop and to keep at rest (the impulse is deferred to share work).
         carried = ca.SX.sym("carried", N_CARRIED)
-        stop, fixed = carried[N_STATES:N_STATES + 8], carried[N_STATES + 8:]
+        stop, fixed = carried[N_STATES:N_STATES + 8], carried[N_STATES + 8:N_STATES + 16]
+        theta_prev = carried[N_STATES + 16:]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
-        u, att, rates, torque, g_ref, _, _ = controller(x, ref)
+        u, att, rates, torque, g_ref, _, _, g_alloc, failed = controller(x, ref, theta_prev)
         x_next, stop_next, fixed_next = advance(x, fixed, u)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         cog = vehicle.mass_properties.cog(theta)
         servos = [params.servo.yaw] * 4 + [params.servo.roll] * 4
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
-        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts)
+        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed)
         self.n_diag = diag.shape[0]
-        loop = ca.Function("lavctl_closed_loop", [carried, ref], [ca.vertcat(x_next, stop_next, fixed_next), diag],
+        carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8])
+        loop = ca.Function("lavctl_closed_loop", [carried, ref], [carried_next, diag],
                            ["carried", "ref"], ["carried_next", "y"], {"cse": True})
         self.step_function = loop  # one control period: (carried, ref) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
@@ -328,7 +368,8 @@ class ClosedLoop:
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
         # Nothing to stop at the start; joints with a zero rate start at rest.
-        carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float)])
+        # The allocation's first warm start is the legs' initial pose.
+        carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA]])
         # CasADi stores matrices column-major, so an (n_out, CHUNK) output is a
         # C-ordered (CHUNK, n_out) array: the chunk writes its samples straight
         # into rows of `samples` through a buffer, with no DM conversion (which
@@ -392,6 +433,8 @@ class ClosedLoop:
             servo_voltage=diags[:, 32:40],
             servo_current=states[:, 31:39],
             states=states,
+            cog_alloc=diags[:, 40:42],
+            alloc_failed=diags[:, 42] > 0.5,
             allocation=self.allocation,
             backend=self.backend,
             dt=self.dt,
@@ -399,7 +442,7 @@ class ClosedLoop:
 
 
 def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: float = 5.0,
-             dt: float = 1e-3, allocation="rule", progress=None, compile: bool = True) -> FlightResult:
+             dt: float = 1e-3, allocation="nlp", progress=None, compile: bool = True) -> FlightResult:
     """Fly one attitude step with the paper's controller.
 
     Give either ``pattern`` (1-8, Table 4) or ``reference`` ((pitch, roll, yaw) in

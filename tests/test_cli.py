@@ -82,7 +82,7 @@ def test_installed_console_script_finds_its_builtin_model(tmp_path):
     proc = subprocess.run([exe, "simulate", "--pattern", "1", "--duration", "0.05", "--json"],
                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["allocation"] == "rule"
+    assert json.loads(proc.stdout)["allocation"] == "nlp"  # the default
 
 
 def test_unknown_command_is_a_usage_error(capsys):
@@ -92,10 +92,15 @@ def test_unknown_command_is_a_usage_error(capsys):
 
 
 def test_simulate_json_reports_metrics_and_allocation(capsys):
-    assert main(["simulate", "--pattern", "1", "--duration", "2", "--json"]) == 0
+    assert main(["simulate", "--pattern", "1", "--duration", "2", "--json", "--allocation", "rule"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["reference_deg"] == {"pitch": 5.0, "roll": 0.0, "yaw": 0.0}
     assert data["allocation"] == "rule"
+    # A 5 deg pitch step asks the rules for more fore-aft CoG than they reach (8.7 mm)
+    # only in the first overshoot, if at all; the summary says how much.
+    summary = data["allocation_summary"]
+    assert summary["allocation"] == "rule" and summary["failures"] == 0
+    assert 0.0 <= summary["unreachable_fraction"] < 0.05
     pitch = data["metrics"]["pitch"]
     assert set(pitch) == {"reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
                           "steady_state_error_deg", "residual_oscillation_deg", "max_tail_error_deg",

@@ -28,7 +28,8 @@ def state_at(vehicle, roll=0.0, pitch=0.0, yaw=0.0):
 
 
 def outputs(controller, x, ref):
-    return [np.asarray(v).ravel() for v in controller(x, ref)]
+    # The rules ignore the previous references: zeros.
+    return [np.asarray(v).ravel() for v in controller(x, ref, np.zeros(8))]
 
 
 def test_eq19_cog_makes_the_commanded_torque(params):
@@ -80,11 +81,31 @@ def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller
     from lavctl.controllers.allocation_rules import fore_aft_range
 
     x = state_at(vehicle)
-    _, _, _, torque, g_ref, thrust, cot_x = outputs(controller, x, [0.0, 0.0, math.radians(90)])
+    _, _, _, torque, g_ref, thrust, cot_x, g_alloc, failed = outputs(controller, x, [0.0, 0.0, math.radians(90)])
     lo, hi = fore_aft_range(vehicle.params)
     assert abs(cot_x[0]) <= 0.5 * hi * (1 + 1e-9)
     assert abs(cot_x[0]) > 0.45 * hi  # the limit is active, not vacuous
     assert thrust[0] == pytest.approx(vehicle.mass * vehicle.params.environment.gravity, rel=1e-12)
+    # The legs are asked for the CoT's own position (no pitch error): the rules meet it.
+    assert g_alloc == pytest.approx(g_ref, abs=1e-12) and failed[0] == 0
+
+
+def test_nlp_allocation_lends_the_yaw_command_its_larger_reach(vehicle):
+    """With the NLP, all four legs move fore-aft: twice the rules' reach, twice the yaw bound."""
+    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.controllers.allocation_rules import fore_aft_range
+
+    nlp = NlpAllocation(vehicle.params)
+    lo, hi = nlp.fore_aft_range()
+    rule_lo, rule_hi = fore_aft_range(vehicle.params)
+    # Rules: two legs of four swung fully out; NLP: all four (same sine, same moment).
+    assert hi == pytest.approx(2 * rule_hi, rel=1e-9) and lo == pytest.approx(2 * rule_lo, rel=1e-9)
+    ctrl = build_controller(vehicle.params, allocation=nlp)
+    x = state_at(vehicle)
+    out = [np.asarray(v).ravel() for v in ctrl(x, [0.0, 0.0, math.radians(90)], np.zeros(8))]
+    cot_x, g_ref, g_alloc = out[6][0], out[4], out[7]
+    assert 0.45 * hi < abs(cot_x) <= 0.5 * hi * (1 + 1e-9)
+    assert np.linalg.norm(g_alloc - g_ref) < 1e-9  # within reach, met
 
 
 def test_eq19_does_not_divide_by_zero_thrust(params):

@@ -21,7 +21,7 @@ def test_positive_pitch_reference_pitches_positive_and_symmetrically(loop):
     assert pitch[-1] > 4.0  # a 5 deg reference: on its way, the right way
     # A pure pitch command moves the legs left-right symmetrically: no roll, no yaw at all.
     assert np.max(np.abs(r.attitude[:, 1:])) < 1e-12
-    assert r.allocation == "rule"
+    assert r.allocation == "nlp"  # the default
 
 
 def test_positive_roll_reference_rolls_positive(loop):
@@ -62,7 +62,7 @@ def test_csv_has_a_header_with_units(tmp_path, loop):
     path = r.to_csv(tmp_path / "flight.csv")
     header = path.read_text().splitlines()[0].split(",")
     assert header[:3] == ["t_s", "pitch_ref_deg", "pitch_deg"]
-    assert all(any(h.endswith(suf) for suf in ("_s", "_deg", "_deg_s", "_rpm", "_mm", "_N_m", "_V", "_A")) for h in header)
+    assert all(any(h.endswith(suf) for suf in ("_s", "_deg", "_deg_s", "_rpm", "_mm", "_N_m", "_V", "_A", "_flag")) for h in header)
     assert len(path.read_text().splitlines()) == 51
 
 

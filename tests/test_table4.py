@@ -1,6 +1,8 @@
-"""The paper's claims on Table 4 (Figs. 12-19), flown with Table 3's gains and the rules.
+"""The paper's claims on Table 4 (Figs. 12-19), flown with Table 3's gains.
 
-Each pattern is flown once for 30 s from hover. The checks are the paper's words:
+Each pattern is flown once for 30 s from hover with each allocation: the
+paper's rules (Eqs. 15-17) and the NLP (lavctl's default); both must meet the
+same checks. The checks are the paper's words:
 the commanded axis reaches its reference (every sample of the final 5 s within
 0.5 deg of it, which is stricter than a mean steady-state error under 0.5 deg),
 pattern 4 keeps roll within +-0.5 deg, pattern 5 keeps pitch within +-0.5 deg,
@@ -26,10 +28,34 @@ TAIL_S = 5.0
 TOLERANCE_DEG = 0.5  # the paper's own figure for "reaches" and "stays within"
 
 
+@pytest.fixture(scope="module", params=["rule", "nlp"])
+def flights(vehicle, request):
+    loop = ClosedLoop(vehicle, allocation=request.param)
+    out = {p: loop.fly(np.radians(TABLE4[p]), DURATION_S) for p in TABLE4}
+    assert all(r.allocation == request.param for r in out.values())  # each result says who flew it
+    return out
+
+
 @pytest.fixture(scope="module")
-def flights(vehicle):
-    loop = ClosedLoop(vehicle)
-    return {p: loop.fly(np.radians(TABLE4[p]), DURATION_S) for p in TABLE4}
+def pattern4(vehicle):
+    return {a: ClosedLoop(vehicle, allocation=a).fly(np.radians(TABLE4[4]), 5.0) for a in ("rule", "nlp")}
+
+
+def test_the_nlp_uses_more_fore_aft_cog_where_the_rules_saturate(vehicle, pattern4):
+    """Pattern 4's pitch step asks for more G_x than the rules reach (two legs: 8.66 mm).
+
+    The NLP swings all four legs and reaches twice as far (17.3 mm); the flown
+    CoG of the allocated angles must use well beyond the rules' reach.
+    """
+    from lavctl.controllers.allocation_rules import fore_aft_range
+
+    rule_reach = fore_aft_range(vehicle.params)[1]
+    used = {a: np.max(np.abs(r.cog_alloc[:, 0])) for a, r in pattern4.items()}
+    assert used["rule"] == pytest.approx(rule_reach, rel=1e-6)  # the rules saturate at their reach
+    assert used["nlp"] > 1.8 * rule_reach
+    for r in pattern4.values():
+        assert r.allocation_summary()["unreachable_fraction"] > 0  # the step does saturate both
+        assert r.allocation_summary()["failures"] == 0
 
 
 @pytest.mark.parametrize("pattern", sorted(TABLE4))

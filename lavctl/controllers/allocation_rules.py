@@ -37,8 +37,9 @@ potentiometer): ``theta_hat`` below. Angles beyond the joint limits are
 clipped; the CoG then falls short of the reference (the allocation saturates).
 
 All functions build CasADi expressions; :func:`rule_allocation` has the
-signature every allocation in lavctl has: ``(params, g_ref, theta_hat) ->
-theta_ref`` with ``theta_hat`` and ``theta_ref`` 8-vectors (yaw x 4, roll x 4).
+signature every allocation in lavctl has: ``(params, g_ref, theta_hat,
+theta_prev) -> theta_ref`` with 8-vectors (yaw x 4, roll x 4) of angles; the
+rules do not use the previous references ``theta_prev``.
 """
 
 from __future__ import annotations
@@ -135,7 +136,7 @@ def _roll_angles(params: VehicleParams, gy, yaw, direction: int):
     ]
 
 
-def rule_allocation(params: VehicleParams, g_ref, theta_hat, *, roll_direction: int = LOWER):
+def rule_allocation(params: VehicleParams, g_ref, theta_hat, theta_prev=None, *, roll_direction: int = LOWER):
     """Leg angle references (8,) for a reference CoG ``g_ref`` = (G_x, G_y), m (Eqs. 15-17).
 
     ``roll_direction`` is :data:`LOWER` (default) or :data:`LIFT`: which way a

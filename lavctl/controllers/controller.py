@@ -9,9 +9,11 @@ Per sample (1 kHz in the paper, zero-order hold in between):
    cancel the pitch torque of the shifted centre of thrust (DESIGN reading 9);
 4. thrust and centre of thrust estimated from the rotor model at those speeds,
    and the reference CoG (Eq. 19);
-5. leg angle references from the reference CoG through the allocation
-   (Eqs. 15-17 by default; any function ``(params, g_ref, theta_hat) ->
-   theta_ref`` plugs in), with the measured leg angles as the estimate;
+5. leg angle references from the reference CoG through the allocation: the
+   rules of Eqs. 15-17, the NLP of :mod:`.allocation_nlp`, or any function
+   ``(params, g_ref, theta_hat, theta_prev) -> theta_ref`` (or ``(theta_ref,
+   failed)``), given the measured leg angles and the previous sample's
+   references;
 6. servo references: those angles, with zero reference rate.
 """
 
@@ -24,6 +26,7 @@ import casadi as ca
 
 from ..dynamics.plant import N_STATES, OMEGA_B, QUAT, THETA
 from ..params import Gains, VehicleParams
+from .allocation_nlp import cog_of
 from .allocation_rules import fore_aft_range, rule_allocation
 from .attitude import attitude_pry, attitude_rates_pry, pd_torque, wrap_angle
 from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_torque_limit
@@ -31,7 +34,7 @@ from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_
 Allocation = Callable[[VehicleParams, object, object], object]
 
 #: Diagnostic outputs of the controller, in order.
-DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x")
+DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x", "g_alloc", "alloc_failed")
 
 
 #: Share of the fore-aft CoG reach the yaw command may use for its CoT shift.
@@ -50,22 +53,28 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     gains : Gains, optional
         Attitude PD gains; default the model file's (Table 3).
     allocation : callable
-        ``(params, g_ref, theta_hat) -> theta_ref`` on CasADi expressions.
+        ``(params, g_ref, theta_hat, theta_prev) -> theta_ref`` or ``(theta_ref,
+        failed)`` on CasADi expressions (8-vectors, yaw x 4 then roll x 4).
     cog_x_range : (float, float), optional
-        Fore-aft CoG reach of the allocation, m; default the rules' reach.
+        Fore-aft CoG reach of the allocation, m; default its ``fore_aft_range()``
+        where it has one, else the rules' reach.
     yaw_cog_share : float
         Share of that reach the yaw command's CoT shift may take (0..1).
 
     Returns
     -------
     casadi.Function
-        ``(x, ref) -> (u, attitude_pry, rates_pry, torque_pry, g_ref, thrust, cot_x)``
-        with ``ref`` the (pitch, roll, yaw) reference in rad and ``u`` the plant
-        input of :mod:`lavctl.dynamics.plant`.
+        ``(x, ref, theta_prev) -> (u, attitude_pry, rates_pry, torque_pry, g_ref,
+        thrust, cot_x, g_alloc, alloc_failed)`` with ``ref`` the (pitch, roll,
+        yaw) reference in rad, ``theta_prev`` the previous sample's leg angle
+        references, ``u`` the plant input of :mod:`lavctl.dynamics.plant`,
+        ``g_alloc`` the CoG the allocated angles give (Eqs. 13-14) and
+        ``alloc_failed`` 1 where the allocation fell back to ``theta_prev``.
     """
     gains = params.gains if gains is None else gains
     x = ca.SX.sym("x", N_STATES)
     ref = ca.SX.sym("ref", 3)
+    theta_prev = ca.SX.sym("theta_prev", 8)
     quat = x[QUAT]
     att = attitude_pry(quat)
     rates = attitude_rates_pry(quat, x[OMEGA_B])
@@ -73,20 +82,24 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     torque = pd_torque(gains, error, -rates)  # Eq. (18) with a constant reference
     if not 0.0 <= yaw_cog_share <= 1.0:
         raise ValueError(f"yaw_cog_share must lie in [0, 1], got {yaw_cog_share!r}")
-    limit = yaw_torque_limit(params, cog_x_range or fore_aft_range(params), yaw_cog_share)
+    if cog_x_range is None:
+        cog_x_range = allocation.fore_aft_range() if hasattr(allocation, "fore_aft_range") else fore_aft_range(params)
+    limit = yaw_torque_limit(params, cog_x_range, yaw_cog_share)
     if math.isfinite(limit):
         torque = ca.vertcat(torque[0], torque[1], ca.fmin(ca.fmax(torque[2], -limit), limit))
     weight = params.total_mass * params.environment.gravity
     psi_ref = rotor_speeds_for(params, torque[2], weight)
     thrust, cot = thrust_and_cot(params, psi_ref)
     g_ref = reference_cog(torque[:2], thrust, cot)  # Eq. (19)
-    theta_ref = allocation(params, g_ref, x[THETA])
+    out = allocation(params, g_ref, x[THETA], theta_prev)
+    theta_ref, failed = out if isinstance(out, tuple) else (out, ca.SX(0))
+    g_alloc = cog_of(params, theta_ref)
     u = ca.vertcat(theta_ref, ca.SX.zeros(8), psi_ref)
     return ca.Function(
         "controller",
-        [x, ref],
-        [u, att, rates, torque, g_ref, thrust, cot[0]],
-        ["x", "ref"],
+        [x, ref, theta_prev],
+        [u, att, rates, torque, g_ref, thrust, cot[0], g_alloc, failed],
+        ["x", "ref", "theta_prev"],
         ["u", *DIAGNOSTICS],
         {"cse": True},
     )
