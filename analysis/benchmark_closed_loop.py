@@ -2,7 +2,7 @@
 
     python analysis/benchmark_closed_loop.py [--repeat N] [--baseline-seconds S]
 
-Times, in the same run:
+Times, in the same run, with the rules (Eqs. 15-17) and with the NLP allocation:
 
 * lavctl compiled: controller + ETD-RK4 plant step as one mapaccum, C code
   generated and compiled once (cached; the first call's compile time is
@@ -13,7 +13,8 @@ Times, in the same run:
   (smooth-friction plant) carried over each 1 ms period by
   ``control.input_output_response`` (scipy LSODA) with the sampled
   controller's input held. It is slow, so it flies ``--baseline-seconds``
-  (default 0.2 s) and its time is scaled to 10 s.
+  (default 0.2 s) and its time is scaled to 10 s. It uses the rules (the NLP's
+  fast solver is a CasADi expression; python-control would only call it).
 
 A benchmark, not a test: nothing here asserts a time.
 """
@@ -46,7 +47,7 @@ def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float
     """
     import control
 
-    controller = build_controller(vehicle.params)
+    controller = build_controller(vehicle.params)  # the rules
     rates = loop.plant.rates_smooth
 
     def update(t, x, u, params):
@@ -56,9 +57,10 @@ def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float
     n = int(round(seconds / loop.dt))
     x = loop.initial_state()
     pitch = np.empty(n)
+    u = np.zeros(18)
     start = time.perf_counter()
     for k in range(n):
-        sample = controller(x, reference)
+        sample = controller(x, reference, u[:8])
         u, pitch[k] = np.asarray(sample[0]).ravel(), float(sample[1][0])
         resp = control.input_output_response(
             sys, [0.0, loop.dt], np.column_stack([u, u]), x, solve_ivp_method="LSODA",
@@ -70,14 +72,18 @@ def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float
 def run(repeat: int = 5, baseline_seconds: float = 0.2) -> dict:
     vehicle = lavctl.load_vehicle()
     reference = np.radians(TABLE4[1])
-    start = time.perf_counter()
-    compiled = ClosedLoop(vehicle)
-    build_compiled = time.perf_counter() - start
-    interpreted = ClosedLoop(vehicle, compile=False)
-    out = {"backend": compiled.backend, "build_and_compile_s": build_compiled}
-    out["compiled_s"] = statistics.median(timeit.repeat(lambda: compiled.fly(reference, DURATION), number=1, repeat=repeat))
-    out["interpreted_s"] = statistics.median(
-        timeit.repeat(lambda: interpreted.fly(reference, DURATION), number=1, repeat=max(1, repeat // 2)))
+    out = {}
+    for allocation in ("rule", "nlp"):
+        start = time.perf_counter()
+        compiled = ClosedLoop(vehicle, allocation=allocation)
+        out[f"build_{allocation}_s"] = time.perf_counter() - start
+        interpreted = ClosedLoop(vehicle, allocation=allocation, compile=False)
+        out["backend"] = compiled.backend
+        out[f"compiled_{allocation}_s"] = statistics.median(
+            timeit.repeat(lambda: compiled.fly(reference, DURATION), number=1, repeat=repeat))
+        out[f"interpreted_{allocation}_s"] = statistics.median(
+            timeit.repeat(lambda: interpreted.fly(reference, DURATION), number=1, repeat=max(1, repeat // 2)))
+    compiled = ClosedLoop(vehicle, allocation="rule")
     elapsed, pitch_pc = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
     out["python_control_s"] = elapsed * DURATION / baseline_seconds
     ours = compiled.fly(reference, baseline_seconds)
@@ -92,15 +98,19 @@ def main() -> None:
     parser.add_argument("--baseline-seconds", type=float, default=0.2)
     args = parser.parse_args()
     r = run(args.repeat, args.baseline_seconds)
-    base = r["compiled_s"]
-    print(f"10 s of pattern 1 at 1 kHz; closed loop built and compiled in {r['build_and_compile_s']:.1f} s ({r['backend']})")
-    print(f"{'variant':<52}{'wall [s]':>10}{'real time':>11}{'vs compiled':>13}")
+    base = r["compiled_rule_s"]
+    print(f"10 s of pattern 1 at 1 kHz; closed loops built and compiled in {r['build_rule_s']:.1f} s (rules), "
+          f"{r['build_nlp_s']:.1f} s (NLP) ({r['backend']}; a cached library loads in well under 1 s)")
+    print(f"{'variant':<58}{'wall [s]':>10}{'real time':>11}{'vs compiled':>13}")
     for label, key in (
-        ("lavctl compiled (mapaccum, C)", "compiled_s"),
-        ("lavctl interpreted (CasADi VM)", "interpreted_s"),
-        (f"python-control nlsys + input_output_response (x{DURATION / args.baseline_seconds:g})", "python_control_s"),
+        ("lavctl compiled (mapaccum, C), rules", "compiled_rule_s"),
+        ("lavctl compiled (mapaccum, C), NLP allocation", "compiled_nlp_s"),
+        ("lavctl interpreted (CasADi VM), rules", "interpreted_rule_s"),
+        ("lavctl interpreted (CasADi VM), NLP allocation", "interpreted_nlp_s"),
+        (f"python-control nlsys + input_output_response, rules (x{DURATION / args.baseline_seconds:g})",
+         "python_control_s"),
     ):
-        print(f"{label:<52}{r[key]:>10.3f}{DURATION / r[key]:>10.1f}x{r[key] / base:>12.1f}x")
+        print(f"{label:<58}{r[key]:>10.3f}{DURATION / r[key]:>10.1f}x{r[key] / base:>12.1f}x")
     print(f"pitch difference to the python-control run (smooth friction, same sampling): {r['pitch_diff_deg']:.3f} deg")
 
 

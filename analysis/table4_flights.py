@@ -1,6 +1,6 @@
 """The paper's eight attitude-step flights (Table 4, Figs. 12-19), each axis against its reference.
 
-    python analysis/table4_flights.py [--model PATH] [--duration S] [--out DIR]
+    python analysis/table4_flights.py [--model PATH] [--duration S] [--allocation nlp|rule] [--out DIR]
 
 Builds the closed loop once and flies all eight patterns; writes one figure per
 pattern (pitch, roll and yaw against their references) and prints the step
@@ -40,10 +40,11 @@ def plot_flight(result, title, ax=None):
     return ax.figure
 
 
-def run(model=None, duration=30.0, out_dir=DEFAULT_OUT, plot=False, patterns=tuple(TABLE4)) -> dict:
+def run(model=None, duration=30.0, out_dir=DEFAULT_OUT, plot=False, patterns=tuple(TABLE4),
+        allocation="nlp") -> dict:
     """Fly the patterns; returns ``{pattern: FlightResult}`` and the figure paths."""
     vehicle = lavctl.load_vehicle(model)
-    loop = ClosedLoop(vehicle)
+    loop = ClosedLoop(vehicle, allocation=allocation)
     out = {"results": {}, "figures": []}
     for p in patterns:
         result = loop.fly(np.radians(TABLE4[p]), duration)
@@ -53,8 +54,9 @@ def run(model=None, duration=30.0, out_dir=DEFAULT_OUT, plot=False, patterns=tup
 
             matplotlib.use("Agg")
             pitch, roll, yaw = TABLE4[p]
-            fig = plot_flight(result, f"Pattern {p} (cf. Fig. {FIGURE[p]}): pitch {pitch:g}, roll {roll:g}, yaw {yaw:g} deg")
-            out["figures"].append(save_figure(fig, Path(out_dir) / f"pattern_{p}.png", dpi=130))
+            fig = plot_flight(result, f"Pattern {p} (cf. Fig. {FIGURE[p]}): pitch {pitch:g}, roll {roll:g}, "
+                                      f"yaw {yaw:g} deg; allocation {allocation}")
+            out["figures"].append(save_figure(fig, Path(out_dir) / f"pattern_{p}_{allocation}.png", dpi=130))
             import matplotlib.pyplot as plt
 
             plt.close(fig)
@@ -65,9 +67,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=None)
     parser.add_argument("--duration", type=float, default=30.0, help="s per pattern")
+    parser.add_argument("--allocation", choices=("nlp", "rule"), default="nlp")
     parser.add_argument("--out", default=str(DEFAULT_OUT))
     args = parser.parse_args()
-    result = run(args.model, args.duration, args.out, plot=True)
+    result = run(args.model, args.duration, args.out, plot=True, allocation=args.allocation)
     print(f"{'pattern':<8}{'axis':<6}{'ref':>6}{'rise [s]':>10}{'overshoot [%]':>15}{'settling [s]':>14}"
           f"{'ss err [deg]':>14}{'tail p-p [deg]':>16}{'tail err [deg]':>16}{'others [deg]':>14}")
     for p, r in result["results"].items():

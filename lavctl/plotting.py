@@ -90,3 +90,31 @@ def save_figure(fig, path, **kwargs) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or None, **kwargs)
     return path
+
+
+def plot_reachable_sets(sets, *, paths=None, ax=None):
+    """Reachable CoG sets (boundaries, mm) on one set of axes; returns the figure.
+
+    Parameters
+    ----------
+    sets : sequence of lavctl.controllers.reachable.ReachableSet
+    paths : dict of str to ndarray (n, 2), optional
+        CoG trajectories (m) to draw over the sets, by label.
+    ax : matplotlib Axes, optional
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.6), layout="constrained")
+    for k, reach in enumerate(sets):
+        b = np.vstack([reach.boundary_m, reach.boundary_m[:1]]) * 1e3
+        ax.fill(b[:, 0], b[:, 1], color=f"C{k}", alpha=0.15)
+        ax.plot(b[:, 0], b[:, 1], color=f"C{k}", lw=1.4, label=f"{reach.label}: {reach.area_m2 * 1e6:.0f} mm$^2$")
+    for k, (label, path) in enumerate((paths or {}).items()):
+        ax.plot(path[:, 0] * 1e3, path[:, 1] * 1e3, color=f"C{k + len(sets)}", lw=0.9, ls="--", label=label)
+    ax.set_xlabel("$G_X$ [mm] (forward)")
+    ax.set_ylabel("$G_Y$ [mm] (left)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    return ax.figure

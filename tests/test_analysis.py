@@ -40,5 +40,5 @@ def test_leg_step_script(tmp_path):
 def test_table4_flights_script(tmp_path):
     result = load_script("table4_flights").run(duration=1.0, out_dir=tmp_path, plot=True, patterns=(1, 7))
     assert sorted(result["results"]) == [1, 7]
-    assert [p.name for p in result["figures"]] == ["pattern_1.png", "pattern_7.png"]
+    assert [p.name for p in result["figures"]] == ["pattern_1_nlp.png", "pattern_7_nlp.png"]
     assert result["results"][1].attitude[-1, 0] > 0.05  # pitching towards its 5 deg

@@ -78,7 +78,10 @@ REACH_TOL_M = 1e-7
 PENALTY_EPS = 1e-14
 
 #: Iterations of the fast solver inside the closed loop (warm-started from the last sample).
-LOOP_ITERATIONS = 6
+LOOP_ITERATIONS = 4
+
+#: Active-set passes per iteration inside the closed loop (a full solve takes as many as needed).
+LOOP_PASSES = 3
 
 #: Iterations of the fast solver for a single solve (cold or warm).
 SOLVE_ITERATIONS = 30
@@ -278,9 +281,13 @@ class AllocationResult:
         }
 
 
-def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, eps: float = PENALTY_EPS):
+def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, passes: int | None = None,
+                    eps: float = PENALTY_EPS):
     """The fast solver as SX expressions: ``(theta, moved)`` after ``iterations`` steps.
 
+    ``passes`` bounds the active-set passes per iteration (default: enough to
+    solve each quadratic model exactly). Fewer passes stop a step at the last
+    bound that blocked it: still feasible, still a descent, just shorter.
     ``moved`` is the size of the last step (rad, infinity norm): zero once converged.
     """
     t = ca.DM(setup.transform)
@@ -317,7 +324,7 @@ def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, ep
         # Each pass fixes one more variable or ends the search, so n_free + 1
         # passes solve it (fixed-variable steps enter the model as known shifts).
         free, y = free0, z
-        for _ in range(n_free + 1):
+        for _ in range(n_free + 1 if passes is None else min(passes, n_free + 1)):
             d = inv_w * free
             m = jz @ ca.diag(d) @ jz.T + eps * ca.DM.eye(2)
             rhs = r + jz @ ((1 - free) * (y - z)) - jz @ (free * e)
@@ -384,7 +391,8 @@ class NlpAllocation:
     def __call__(self, params, g_ref, theta_hat, theta_prev):
         if params is not self.params:
             raise ValueError("this NlpAllocation was built for another vehicle's parameters")
-        theta, moved = _sqp_iterations(params, self.setup, g_ref, theta_prev, self.loop_iterations)
+        theta, moved = _sqp_iterations(params, self.setup, g_ref, theta_prev, self.loop_iterations,
+                                       passes=LOOP_PASSES)
         # A non-finite result falls back to the last good angles (and is flagged).
         # Comparisons with NaN are false, so this catches NaN and infinity, in the
         # reference too (fmin and fmax would quietly drop a NaN on the way).
