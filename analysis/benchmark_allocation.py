@@ -91,7 +91,9 @@ def run(ipopt_every: int = 10) -> dict:
     batch = rng.uniform([-0.02, -0.006], [0.02, 0.006], size=(10_000, 2))
     mapped, _ = compile_function(nlp._sqp.map(batch.shape[0]), flags=("-O3",))
     start = time.perf_counter()
-    res = mapped(batch.T, np.zeros((8, batch.shape[0])))
+    n = batch.shape[0]
+    res = mapped(batch.T, np.zeros((8, n)), np.tile(nlp.setup.motion_weight[:, None], (1, n)),
+                 np.tile(nlp.setup.nominal_weight[:, None], (1, n)))
     out["batch_s"] = time.perf_counter() - start
     cog = np.asarray(res[2]).T
     out["batch_reachable"] = float(np.mean(np.linalg.norm(cog - batch, axis=1) < 1e-7))

@@ -136,6 +136,16 @@ def test_options_fix_tie_and_weight_the_legs(params):
     heavy = NlpAllocation(params, AllocationOptions(ties=(), nominal_weight=[1, 1, 1, 1, 1, 100, 1, 1]))
     th_heavy = heavy.solve(g).theta.reshape(8)
     assert abs(th_heavy[5]) < abs(free[5])  # FR roll weighted 100x moves less
+    # Weights are NLP parameters: the same solvers, other weights, the same answer as rebuilding.
+    free_nlp = NlpAllocation(params, AllocationOptions(ties=()))
+    w = [1, 1, 1, 1, 1, 100, 1, 1]
+    again = free_nlp.solve(g, nominal_weight=w)
+    assert np.allclose(again.theta.reshape(8), th_heavy, atol=1e-12)  # same algorithm, same numbers
+    # IPOPT may land on a mirror optimum (FR and RR trade yaw), at the same cost.
+    by_ipopt = free_nlp.solve(g, solver="ipopt", nominal_weight=w)
+    assert by_ipopt.reachable and by_ipopt.cost == pytest.approx(again.cost, abs=1e-8)
+    with pytest.raises(ValueError, match="motion_weight must not be negative"):
+        free_nlp.solve(g, motion_weight=-1.0)
     lift = NlpAllocation(params, AllocationOptions(roll_direction=LIFT)).solve((0.0, 0.003))
     assert lift.reachable and np.all(lift.theta[1] >= 0) and lift.theta[1].max() > 0.1
 

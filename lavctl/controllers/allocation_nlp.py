@@ -163,17 +163,22 @@ class _Setup:
     roll_sign: float  # -1 lowering branch, +1 lifting
 
 
-def _resolve(params: VehicleParams, options: AllocationOptions) -> _Setup:
-    if options.roll_direction not in (LOWER, LIFT):
-        raise ValueError(f"roll_direction must be LOWER (-1) or LIFT (+1), got {options.roll_direction!r}")
-    wm = _per_joint(options.motion_weight, "motion_weight")
-    wn = _per_joint(options.nominal_weight, "nominal_weight")
+def _check_weights(motion_weight, nominal_weight) -> tuple[np.ndarray, np.ndarray]:
+    wm = _per_joint(motion_weight, "motion_weight")
+    wn = _per_joint(nominal_weight, "nominal_weight")
     for name, w in (("motion_weight", wm), ("nominal_weight", wn)):
         if np.any(w < 0):
             raise ValueError(f"{name} must not be negative, got {w.tolist()}")
     if not np.all(wm + wn > 0):
         k = int(np.argmin(wm + wn))
         raise ValueError(f"joint {JOINT_NAMES[k]} has zero motion and nominal weight: its angle would be undetermined")
+    return wm, wn
+
+
+def _resolve(params: VehicleParams, options: AllocationOptions) -> _Setup:
+    if options.roll_direction not in (LOWER, LIFT):
+        raise ValueError(f"roll_direction must be LOWER (-1) or LIFT (+1), got {options.roll_direction!r}")
+    wm, wn = _check_weights(options.motion_weight, options.nominal_weight)
     nominal = _per_joint(options.nominal, "nominal")
     leg = params.leg
     if leg.yaw_min >= leg.yaw_max or leg.roll_min >= leg.roll_max:
@@ -209,13 +214,15 @@ def _resolve(params: VehicleParams, options: AllocationOptions) -> _Setup:
     return _Setup(z_lo, z_hi, transform, wm, wn, nominal, float(options.roll_direction))
 
 
-def allocation_cost(theta, theta_prev, setup_or_options, params: VehicleParams | None = None):
+def allocation_cost(theta, theta_prev, setup_or_options, params: VehicleParams | None = None, *, weights=None):
     """The NLP's cost of leg angles ``theta`` (8,) after ``theta_prev`` (8,), rad^2-weighted.
 
-    Works on numbers and on CasADi expressions.
+    ``weights`` (motion, nominal), 8 each, replaces the options' weights. Works
+    on numbers and on CasADi expressions.
     """
     setup = setup_or_options if isinstance(setup_or_options, _Setup) else _resolve(params, setup_or_options)
-    wm, wn, nom = (ca.DM(a) for a in (setup.motion_weight, setup.nominal_weight, setup.nominal))
+    wm, wn = (ca.DM(setup.motion_weight), ca.DM(setup.nominal_weight)) if weights is None else weights
+    nom = ca.DM(setup.nominal)
     d_prev, d_nom = theta - theta_prev, theta - nom
     return ca.dot(wm, d_prev * d_prev) + ca.dot(wn, d_nom * d_nom)
 
@@ -282,24 +289,25 @@ class AllocationResult:
 
 
 def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, passes: int | None = None,
-                    eps: float = PENALTY_EPS):
+                    weights=None, eps: float = PENALTY_EPS):
     """The fast solver as SX expressions: ``(theta, moved)`` after ``iterations`` steps.
 
     ``passes`` bounds the active-set passes per iteration (default: enough to
     solve each quadratic model exactly). Fewer passes stop a step at the last
     bound that blocked it: still feasible, still a descent, just shorter.
+    ``weights`` (motion, nominal), 8 each, may be expressions; default the options'.
     ``moved`` is the size of the last step (rad, infinity norm): zero once converged.
     """
     t = ca.DM(setup.transform)
-    wm, wn = setup.motion_weight, setup.nominal_weight
+    wm, wn = (ca.DM(setup.motion_weight), ca.DM(setup.nominal_weight)) if weights is None else weights
     # Per variable z_i: weight W_i and centre c_i of the diagonal quadratic cost.
     w_theta = wm + wn
-    weight_z = setup.transform.T @ w_theta
+    weight_z = t.T @ w_theta
     lo, hi = ca.DM(setup.lo), ca.DM(setup.hi)
     free0 = ca.DM((setup.hi > setup.lo).astype(float))
-    inv_w = ca.DM(np.where(setup.hi > setup.lo, 1.0 / weight_z, 0.0))
-    centre_theta = (ca.DM(wm) * theta_prev + ca.DM(wn * setup.nominal)) / ca.DM(w_theta)
-    centre = (t.T @ (ca.DM(w_theta) * centre_theta)) / ca.DM(weight_z)
+    inv_w = free0 / weight_z
+    centre_theta = (wm * theta_prev + wn * ca.DM(setup.nominal)) / w_theta
+    centre = (t.T @ (w_theta * centre_theta)) / weight_z
 
     # Start: the previous solution, read in z (the group's mean), with the roll
     # joints moved just inside their branch (the level pose is stationary).
@@ -382,9 +390,12 @@ class NlpAllocation:
         self.loop_iterations = int(loop_iterations)
         g = ca.SX.sym("g", 2)
         prev = ca.SX.sym("theta_prev", 8)
-        theta, moved = _sqp_iterations(params, self.setup, g, prev, SOLVE_ITERATIONS)
-        self._sqp = ca.Function("allocation_sqp", [g, prev], [theta, moved, cog_of(params, theta)],
-                                ["g", "theta_prev"], ["theta", "moved", "cog"], {"cse": True})
+        wm, wn = ca.SX.sym("motion_weight", 8), ca.SX.sym("nominal_weight", 8)
+        theta, moved = _sqp_iterations(params, self.setup, g, prev, SOLVE_ITERATIONS, weights=(wm, wn))
+        # The reference, previous angles and weights are parameters: built once, reused.
+        self._sqp = ca.Function("allocation_sqp", [g, prev, wm, wn], [theta, moved, cog_of(params, theta)],
+                                ["g", "theta_prev", "motion_weight", "nominal_weight"], ["theta", "moved", "cog"],
+                                {"cse": True})
         self._ipopt = self._build_ipopt()
 
     # ------------------------------------------------------------ closed loop
@@ -404,11 +415,11 @@ class NlpAllocation:
         s = self.setup
         nz = s.lo.size
         z = ca.SX.sym("z", nz)
-        p = ca.SX.sym("p", 10)  # g (2), theta_prev (8)
+        p = ca.SX.sym("p", 26)  # g (2), theta_prev (8), motion and nominal weights (8 each)
         theta = ca.DM(s.transform) @ z
         cog = cog_of(self.params, theta)
         err = cog - p[:2]
-        cost = allocation_cost(theta, p[2:], s)
+        cost = allocation_cost(theta, p[2:10], s, weights=(p[10:18], p[18:26]))
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
                 "ipopt.max_iter": 500}
         # Phase 1 scales the error to mm^2 so IPOPT's tolerances mean something.
@@ -423,6 +434,11 @@ class NlpAllocation:
         prev = self.setup.nominal.copy() if theta_prev is None else _per_joint(theta_prev, "previous angles")
         return g, prev
 
+    def _weights(self, motion_weight, nominal_weight):
+        s = self.setup
+        return _check_weights(s.motion_weight if motion_weight is None else motion_weight,
+                              s.nominal_weight if nominal_weight is None else nominal_weight)
+
     def start(self, theta_prev) -> np.ndarray:
         """The solvers' starting point in z for previous angles ``theta_prev`` (8,)."""
         s = self.setup
@@ -432,7 +448,8 @@ class NlpAllocation:
         z = np.where(roll, sign * np.maximum(sign * z, ROLL_START_RAD), z)
         return np.clip(z, s.lo, s.hi)
 
-    def solve(self, g_ref, theta_prev=None, *, solver: str = "sqp") -> AllocationResult:
+    def solve(self, g_ref, theta_prev=None, *, solver: str = "sqp", motion_weight=None,
+              nominal_weight=None) -> AllocationResult:
         """Leg angles for a reference CoG.
 
         Parameters
@@ -442,15 +459,19 @@ class NlpAllocation:
         theta_prev : array_like (8,) or (2, 4), optional
             Previous solution, rad; default the nominal pose.
         solver : {"sqp", "ipopt"}
+        motion_weight, nominal_weight : float or array_like (8,), optional
+            Weights for this solve (NLP parameters: nothing is rebuilt); default
+            the options'.
 
         Returns
         -------
         AllocationResult
         """
         g, prev = self._check_inputs(g_ref, theta_prev)
+        weights = self._weights(motion_weight, nominal_weight)
         if solver == "sqp":
             t0 = time.perf_counter()
-            theta, moved, _ = self._sqp(g, prev)
+            theta, moved, _ = self._sqp(g, prev, *weights)
             elapsed = time.perf_counter() - t0
             theta = np.asarray(theta).reshape(8)
             moved = float(moved)
@@ -458,15 +479,15 @@ class NlpAllocation:
             status = "converged" if success else f"last step {moved:.2e} rad"
             iterations = SOLVE_ITERATIONS
         elif solver == "ipopt":
-            theta, success, status, iterations, elapsed = self._solve_ipopt(g, prev)
+            theta, success, status, iterations, elapsed = self._solve_ipopt(g, prev, weights)
         else:
             raise ValueError(f"solver must be 'sqp' or 'ipopt', got {solver!r}")
-        return self._result(theta, g, prev, solver, success, status, iterations, elapsed)
+        return self._result(theta, g, prev, weights, solver, success, status, iterations, elapsed)
 
-    def _solve_ipopt(self, g, prev):
+    def _solve_ipopt(self, g, prev, weights):
         s = self.setup
         phase1, phase2 = self._ipopt
-        p = np.concatenate([g, prev])
+        p = np.concatenate([g, prev, *weights])
         t0 = time.perf_counter()
         sol1 = phase1(x0=self.start(prev), lbx=s.lo, ubx=s.hi, p=p)
         z1 = np.asarray(sol1["x"]).reshape(-1)
@@ -483,12 +504,13 @@ class NlpAllocation:
         elapsed = time.perf_counter() - t0
         return s.transform @ z1, success, status, iterations, elapsed
 
-    def _result(self, theta, g, prev, solver, success, status, iterations, elapsed) -> AllocationResult:
+    def _result(self, theta, g, prev, weights, solver, success, status, iterations, elapsed) -> AllocationResult:
         cog = np.asarray(cog_of(self.params, ca.DM(theta))).reshape(2)
         residual = float(np.linalg.norm(cog - g))
         return AllocationResult(
             theta=theta.reshape(2, 4), cog=cog, reference=g, residual_m=residual,
-            reachable=residual < REACH_TOL_M, cost=float(allocation_cost(ca.DM(theta), ca.DM(prev), self.setup)),
+            reachable=residual < REACH_TOL_M, cost=float(allocation_cost(ca.DM(theta), ca.DM(prev), self.setup,
+                                                                          weights=tuple(ca.DM(w) for w in weights))),
             solver=solver, success=success, status=status, iterations=iterations, solve_time_s=elapsed,
         )
 
@@ -503,5 +525,8 @@ class NlpAllocation:
         if g.ndim != 2 or g.shape[1] != 2 or not np.all(np.isfinite(g)):
             raise ValueError(f"references must be an (n, 2) array of finite CoGs in m, got shape {g.shape}")
         prev = self.setup.nominal if theta_prev is None else _per_joint(theta_prev, "previous angles")
-        out = self._sqp.map(g.shape[0])(g.T, np.tile(prev[:, None], (1, g.shape[0])))
+        n = g.shape[0]
+        wm, wn = self._weights(None, None)
+        out = self._sqp.map(n)(g.T, np.tile(prev[:, None], (1, n)), np.tile(wm[:, None], (1, n)),
+                               np.tile(wn[:, None], (1, n)))
         return np.asarray(out[0]).T
