@@ -1,0 +1,239 @@
+"""Hover trim and exact linear models of the vehicle, as python-control systems.
+
+The plant is linearized from its CasADi dynamics (smooth friction,
+:attr:`lavctl.dynamics.plant.Plant.rates_smooth`) by automatic differentiation:
+exact Jacobians, no finite differences. Three things are reduced on the way:
+
+* the position (3 states) is dropped: nothing depends on it;
+* the quaternion is replaced by its vector part (the scalar part is
+  ``sqrt(1 - |v|^2)``), which removes its norm, a constant with a zero
+  eigenvalue and no input or output; 41 states become 37;
+* the allocation is linearized at the trim as the steady state of the NLP: with
+  the motion cost settled (``theta_prev = theta``) the NLP returns the angles
+  nearest the nominal pose in the ``nominal_weight`` metric, whose linearization
+  is the weighted least-norm inverse ``W^-1 J^T (J W^-1 J^T)^-1`` of the CoG
+  Jacobian (its motion-cost memory relaxes in about 11 samples, far faster than
+  any loop here).
+
+**The trim pose.** At the level pose a roll joint moves the CoG only to second
+order (Eq. 14 sees ``cos(theta_r)``), so the roll loop has no small-signal gain
+there at all: the linearized allocation would need infinite angles. The linear
+analysis therefore trims the vehicle with every roll joint lowered by
+:data:`LINEAR_POSE_ROLL_DEG`, where lowering one side and raising the other
+moves the CoG linearly; the nonlinear flights that check the linear models use
+an allocation with the same nominal pose.
+
+**Friction.** Stick-slip friction has no linearization. Two stand-ins:
+
+* ``"sliding"`` (default): a leg in motion, where Coulomb and Stribeck friction
+  are constant and only the viscous term ``a3`` has a slope. This is the regime
+  in which the attitude loop does its work (the legs swing by tens of degrees).
+* ``"rest"``: the smooth (tanh) friction's slope at zero speed, ``(a1 + a2) /
+  eps``, about 8 N*m*s/rad: a leg barely creeping, heavily damped. With it the
+  servos lag so much that Table 3's pitch and roll loops come out unstable, which
+  the nonlinear flights are not: they hunt in a small stick-slip cycle instead.
+
+How far each can be trusted is what the frequency responses measured in the
+nonlinear simulation show (:mod:`lavctl.loopshaping`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import control
+import numpy as np
+
+from .conventions import AXES
+from .controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
+from .controllers.attitude import attitude_pry, attitude_rates_pry
+from .controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
+from .dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
+from .dynamics.servo import DEFAULT_SMOOTHING
+
+#: Roll joints' angle at the linearization pose, deg below level (see the module docstring).
+LINEAR_POSE_ROLL_DEG = 30.0
+
+#: Reduced state: full-state index of each entry (vector part of the quaternion for 4, 5, 6).
+REDUCED_INDEX = tuple([4, 5, 6] + list(range(7, N_STATES)))
+REDUCED_NAMES = tuple(STATE_NAMES[i] for i in REDUCED_INDEX)
+OUTPUT_NAMES = tuple([f"{a}_rad" for a in AXES] + [f"{a}_rate_rad_s" for a in AXES])
+
+
+#: Smoothing speed (rad/s) of each friction stand-in (see the module docstring).
+FRICTION_EPS = {"sliding": 1e9, "rest": DEFAULT_SMOOTHING}
+
+
+def linear_plant(params, friction: str = "sliding"):
+    """The plant whose smooth friction stands in for stick-slip in the linear models."""
+    if friction not in FRICTION_EPS:
+        raise ValueError(f"friction must be one of {', '.join(FRICTION_EPS)}, got {friction!r}")
+    return build_plant(params, eps=FRICTION_EPS[friction])
+
+
+def linear_pose(roll_deg: float = LINEAR_POSE_ROLL_DEG) -> np.ndarray:
+    """The linearization pose (8,): yaw joints at 0, roll joints lowered by ``roll_deg``, rad."""
+    return np.array([0.0] * 4 + [-math.radians(roll_deg)] * 4)
+
+
+def analysis_allocation(params, pose=None) -> NlpAllocation:
+    """The NLP allocation whose nominal pose is the linearization pose."""
+    return NlpAllocation(params, AllocationOptions(nominal=linear_pose() if pose is None else pose))
+
+
+def _full(xr):
+    """Full 41-state vector (position 0) from the reduced one (CasADi)."""
+    v = xr[0:3]
+    qw = ca.sqrt(1 - ca.dot(v, v))
+    return ca.vertcat(ca.SX.zeros(3), qw, v, xr[3:])
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A hover equilibrium: full state (41,) and input (18,)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    residual: float  # largest |xdot| of the solved equations at the trim
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """The open-loop plant linearized at a hover trim.
+
+    Attributes
+    ----------
+    sys : control.StateSpace
+        Inputs :data:`lavctl.dynamics.plant.INPUT_NAMES` (servo angle and rate
+        references, rotor speed references), states :data:`REDUCED_NAMES`,
+        outputs :data:`OUTPUT_NAMES` (attitude and its rates).
+    op : OperatingPoint
+    torque_map : ndarray (18, 3)
+        Plant input change per torque command (pitch, roll, yaw) in N*m, through
+        Eq. 19, the rotor speed split and the linearized allocation.
+    """
+
+    sys: control.StateSpace
+    op: OperatingPoint
+    torque_map: np.ndarray
+
+    def axis_plant(self, axis: str, *, dt: float = 1e-3) -> control.StateSpace:
+        """Plant of one axis: torque command (N*m) to its angle (rad) and rate (rad/s).
+
+        Sampled as the controller samples it (``dt`` s, zero-order hold), which
+        is exact for the linear model: lavctl's controller reads the state at a
+        sample and holds its output until the next. ``dt = 0`` gives the
+        continuous plant.
+        """
+        if axis not in AXES:
+            raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
+        k = AXES.index(axis)
+        s = self.sys
+        b = s.B @ self.torque_map[:, [k]]
+        siso = control.ss(s.A, b, s.C[[k, 3 + k], :], np.zeros((2, 1)), inputs=[f"torque_{axis}_N_m"],
+                          outputs=[f"{axis}_rad", f"{axis}_rate_rad_s"], name=f"{axis}_plant")
+        return control.c2d(siso, dt, "zoh") if dt > 0 else siso
+
+
+def hover_operating_point(vehicle, pose=None, *, plant=None) -> OperatingPoint:
+    """Hover equilibrium with the legs at ``pose`` (8,) (default :func:`linear_pose`).
+
+    Level, at rest, rotors at the hover trim; the servo angles, coil currents,
+    rotor speeds and motor currents solve ``xdot = 0`` (the roll servos sag
+    under the links' weight until their torque holds them).
+    """
+    params = vehicle.params
+    plant = plant or linear_plant(params)
+    pose = linear_pose() if pose is None else np.asarray(pose, dtype=float)
+    trim = vehicle.hover_trim()
+    u0 = np.concatenate([pose, np.zeros(8), trim.speed])
+    z = ca.SX.sym("z", 20)  # theta (8), servo currents (8), rotor speeds (2), rotor currents (2)
+    x = ca.vertcat(0, 0, 0, 1, 0, 0, 0, z[:8], ca.SX.zeros(14), z[16:18], z[8:16], z[18:20])
+    xdot = plant.rates_smooth(x, u0)
+    eqs = ca.vertcat(xdot[21:29], xdot[31:39], xdot[29:31], xdot[39:41])
+    solve = ca.rootfinder("hover_trim", "newton", ca.Function("eqs", [z], [eqs]), {"abstol": 1e-12})
+    z0 = np.concatenate([pose, np.zeros(8), trim.speed, trim.current])
+    sol = np.asarray(solve(z0)).ravel()
+    xs = np.asarray(ca.evalf(ca.substitute(x, z, ca.DM(sol)))).ravel()
+    residual = float(np.max(np.abs(np.asarray(ca.Function("e", [z], [eqs])(sol)))))
+    return OperatingPoint(xs, u0, residual)
+
+
+def torque_map(vehicle, op: OperatingPoint, allocation: NlpAllocation) -> np.ndarray:
+    """Linear map (18, 3) from the torque command to the plant inputs at ``op``."""
+    params = vehicle.params
+    tau = ca.SX.sym("tau", 3)
+    weight = params.total_mass * params.environment.gravity
+    psi = rotor_speeds_for(params, tau[2], weight)
+    thrust, cot = thrust_and_cot(params, psi)
+    g_ref = reference_cog(tau[:2], thrust, cot)  # Eq. (19)
+    jac_g = np.asarray(ca.Function("j", [tau], [ca.jacobian(g_ref, tau)])(np.zeros(3)))
+    jac_psi = np.asarray(ca.Function("j", [tau], [ca.jacobian(psi, tau)])(np.zeros(3)))
+    dtheta_dg = allocation_jacobian(params, allocation, op.u[:8])
+    out = np.zeros((18, 3))
+    out[:8] = dtheta_dg @ jac_g
+    out[16:18] = jac_psi
+    return out
+
+
+def allocation_jacobian(params, allocation: NlpAllocation, pose) -> np.ndarray:
+    """d theta / d g (8, 2) of the NLP's steady state at ``pose`` (weighted least norm).
+
+    Raises
+    ------
+    ValueError
+        Where the free joints cannot move the CoG in some direction to first
+        order (the level pose's roll, for one).
+    """
+    s = allocation.setup
+    th = ca.SX.sym("th", 8)
+    jac = np.asarray(ca.Function("j", [th], [ca.jacobian(cog_of(params, th), th)])(pose))
+    free = s.hi > s.lo
+    jz = (jac @ s.transform)[:, free]
+    w = (s.transform.T @ s.nominal_weight)[free]
+    m = jz @ np.diag(1 / w) @ jz.T
+    if np.linalg.cond(m) > 1e12:
+        raise ValueError(
+            "the allocation has no small-signal authority at this pose "
+            f"(CoG Jacobian singular values {np.linalg.svd(jz, compute_uv=False)}): "
+            "at the level pose a roll joint moves the CoG only to second order; lower the legs"
+        )
+    dz = np.diag(1 / w) @ jz.T @ np.linalg.inv(m)
+    out = np.zeros((s.lo.size, 2))
+    out[free] = dz
+    return s.transform @ out
+
+
+def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAllocation | None = None,
+              friction: str = "sliding", plant=None) -> LinearModel:
+    """Exact linear model of the vehicle at a hover trim (default :func:`hover_operating_point`).
+
+    ``friction`` picks the stand-in for stick-slip (module docstring); ``plant``
+    overrides it with a plant of your own.
+    """
+    params = vehicle.params
+    plant = plant or linear_plant(params, friction)
+    op = op or hover_operating_point(vehicle, plant=plant)
+    allocation = allocation or analysis_allocation(params, op.u[:8])
+    xr = ca.SX.sym("xr", len(REDUCED_INDEX))
+    u = ca.SX.sym("u", 18)
+    x = _full(xr)
+    xdot = plant.rates_smooth(x, u)
+    f = xdot[list(REDUCED_INDEX)]
+    y = ca.vertcat(attitude_pry(x[3:7]), attitude_rates_pry(x[3:7], x[15:18]))
+    jac = ca.Function("lin", [xr, u], [ca.jacobian(f, xr), ca.jacobian(f, u), ca.jacobian(y, xr), ca.jacobian(y, u)])
+    x0r = op.x[list(REDUCED_INDEX)]
+    a, b, c, d = (np.asarray(m) for m in jac(x0r, op.u))
+    sys = control.ss(a, b, c, d, states=list(REDUCED_NAMES), inputs=list(INPUT_NAMES),
+                     outputs=list(OUTPUT_NAMES), name="vehicle")
+    return LinearModel(sys, op, torque_map(vehicle, op, allocation))
+
+
+def reduced_rates(plant) -> ca.Function:
+    """``(xr, u) -> xr_dot`` of the reduced state, for checks against the linear model."""
+    xr = ca.SX.sym("xr", len(REDUCED_INDEX))
+    u = ca.SX.sym("u", 18)
+    xdot = plant.rates_smooth(_full(xr), u)
+    return ca.Function("reduced_rates", [xr, u], [xdot[list(REDUCED_INDEX)]])

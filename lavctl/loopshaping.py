@@ -1,0 +1,288 @@
+"""Loop analysis and PD tuning of the attitude axes with python-control.
+
+Per axis the plant ``P`` maps the torque command to the angle and its rate
+(:meth:`lavctl.linear.LinearModel.axis_plant`), sampled at the controller's
+1 kHz with zero-order hold: exact for the linear model, and it matters, because
+the legs' reaction torques keep the loop gain up to the servos' bandwidth, near
+the sampling frequency. Eq. 18 closes it with the static gain ``K = [kp, kd]``
+on the measured angle and rate, so the loop is ``L = K P`` and the reference
+sees ``kp P_angle / (1 + L)``.
+
+Margins come from the frequency response on a dense grid up to the Nyquist
+frequency (:data:`FREQUENCIES_RAD_S`) as a ``control.FrequencyResponseData``:
+the plants have about 40 states, and converting them to transfer functions
+loses the polynomial coefficients to rounding.
+
+**Tuning** (:func:`tune_axis`) starts from the analytic PD that puts the
+crossover at ``wc`` with phase margin ``pm``: ``C(j wc) = exp(j(pm - 180 deg)) /
+P(j wc)`` gives ``kp = Re C`` and ``kd = Im C / wc``. With a settling target, or
+none, it then minimises the linear closed loop's settling time over (kp, kd)
+subject to the phase margin and to the torque the gains ask at the pattern's
+amplitude (``kp * amplitude``) staying within what the legs can give.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+from scipy import optimize
+
+from .conventions import AXES
+
+#: Frequency grid of the margins and Bode plots, rad/s (up to 1 kHz sampling's Nyquist frequency).
+FREQUENCIES_RAD_S = np.logspace(-3, math.log10(math.pi / 1e-3) - 1e-6, 2500)
+
+#: Table 4 pattern of each axis used for its authority bound and nonlinear checks: the
+#: smallest step (pitch 5 deg, roll 5 deg, yaw 10 deg).
+AXIS_PATTERN = {"pitch": 1, "roll": 2, "yaw": 7}
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Linear figures of one axis with PD gains (kp N*m/rad, kd N*m*s/rad)."""
+
+    axis: str
+    kp: float
+    kd: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_rad_s: float
+    phase_crossover_rad_s: float
+    disk_margin: float
+    disk_phase_margin_deg: float
+    bandwidth_rad_s: float
+    step: dict
+    poles: np.ndarray = field(repr=False)
+    stable: bool = True
+
+    def to_dict(self) -> dict:
+        return {
+            "kp": self.kp, "kd": self.kd,
+            "gain_margin_db": _finite(self.gain_margin_db),
+            "phase_margin_deg": _finite(self.phase_margin_deg),
+            "crossover_rad_s": _finite(self.crossover_rad_s),
+            "phase_crossover_rad_s": _finite(self.phase_crossover_rad_s),
+            "disk_margin": _finite(self.disk_margin),
+            "disk_phase_margin_deg": _finite(self.disk_phase_margin_deg),
+            "bandwidth_rad_s": _finite(self.bandwidth_rad_s),
+            "step": {k: _finite(v) for k, v in self.step.items()},
+            "stable": self.stable,
+            "slowest_pole_rad_s": _finite(float(np.max(self.poles.real))),
+        }
+
+
+def _finite(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def loop(plant: control.StateSpace, kp: float, kd: float) -> control.StateSpace:
+    """Loop transfer ``L = [kp, kd] P`` (torque in, torque out), broken at the plant input."""
+    gain = control.ss([], [], [], [[kp, kd]], dt=plant.dt)
+    return control.series(plant, gain)
+
+
+def closed_loop(plant: control.StateSpace, kp: float, kd: float) -> control.StateSpace:
+    """Reference to angle: ``u = kp r - [kp, kd] y`` (derivative on the measurement)."""
+    gain = control.ss([], [], [], [[kp, kd]], dt=plant.dt)
+    cl = control.feedback(plant, gain)
+    return kp * cl[0, 0]
+
+
+#: A coarser grid, for the tuning's many evaluations.
+COARSE_FREQUENCIES_RAD_S = np.logspace(-3, math.log10(math.pi / 1e-3) - 1e-6, 400)
+
+
+def _step(cl: control.StateSpace, duration: float, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-step response sampled every ``stride`` periods, exactly (held input: x <- A^n x + sum A^i B)."""
+    dt = cl.dt
+    if not dt:  # continuous: sample it finely first, exactly (zero-order hold of a step is a step)
+        cl, dt = control.c2d(cl, 1e-3, "zoh"), 1e-3
+    a, b, c, d = (np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
+    a_n, b_n = np.eye(a.shape[0]), np.zeros_like(b)
+    for _ in range(stride):
+        b_n = a @ b_n + b
+        a_n = a @ a_n
+    n = int(round(duration / (dt * stride))) + 1
+    x = np.zeros(a.shape[0])
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = (c @ x + d[:, 0])[0]
+        x = a_n @ x + b_n[:, 0]
+    return np.arange(n) * dt * stride, y
+
+
+def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, step_time_s: float = 60.0,
+                 frequencies=None, stride: int = 1, disk: bool = True) -> LoopAnalysis:
+    """Margins, crossover, bandwidth, poles and step metrics of one axis.
+
+    ``frequencies`` (rad/s, default :data:`FREQUENCIES_RAD_S`) and ``stride``
+    (step response sampled every ``stride`` control periods) trade resolution
+    for speed; ``disk=False`` skips the disk margins.
+    """
+    w = FREQUENCIES_RAD_S if frequencies is None else frequencies
+    if kp < 0 or kd < 0 or not (math.isfinite(kp) and math.isfinite(kd)):
+        raise ValueError(f"{axis}: gains must be finite and non-negative, got kp={kp!r}, kd={kd!r}")
+    ell = loop(plant, kp, kd)
+    frd = control.frd(ell, w)
+    gm, pm, _, w_180, w_c, _ = control.stability_margins(frd)
+    disk_dm, _, disk_pm = control.disk_margins(ell, w) if disk else (math.nan, math.nan, math.nan)  # balanced
+    cl = closed_loop(plant, kp, kd)
+    poles = cl.poles()
+    # Stability of the sampled loop: poles inside the unit circle (integrators of
+    # the other axes, which this loop does not see, sit on it).
+    radius = np.abs(poles) if cl.dt else np.exp(poles.real * 1e-3)
+    stable = bool(np.all(radius < 1 + 1e-9))
+    poles = np.log(poles.astype(complex)) / cl.dt if cl.dt else poles  # as s-plane rates, rad/s
+    if stable:
+        t, y = _step(cl, step_time_s, stride)
+        # Against the reference (1), as lavctl's nonlinear metrics are.
+        try:
+            info = control.step_info(y, T=t, yfinal=1.0, SettlingTimeThreshold=0.02)
+            step = {k: float(info[k]) for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
+        except IndexError:  # python-control's step_info when the response never rises to 10 %
+            step = {k: math.nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
+        step["final_value"] = float(y[-1])
+        mag = np.abs(np.ravel(cl.frequency_response(w).complex))
+        below = np.flatnonzero(mag < abs(mag[0]) / math.sqrt(2))
+        bandwidth = float(w[below[0]]) if below.size else math.inf
+    else:
+        step = {k: math.nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak", "final_value")}
+        bandwidth = math.nan
+    gain_db = 20 * math.log10(gm) if math.isfinite(gm) and gm > 0 else math.inf
+    return LoopAnalysis(axis, float(kp), float(kd), gain_db, float(pm), float(w_c), float(w_180), float(disk_dm),
+                        float(disk_pm), bandwidth, step, poles, stable)
+
+
+def analyze(model, gains) -> dict[str, LoopAnalysis]:
+    """:func:`analyze_axis` for all three axes of a :class:`lavctl.params.Gains`."""
+    return {a: analyze_axis(model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
+
+
+def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float) -> tuple[float, float]:
+    """The PD putting the crossover at ``wc`` (rad/s) with phase margin ``pm_deg``.
+
+    Raises
+    ------
+    ValueError
+        If a PD with positive gains cannot do it at that frequency (the plant's
+        phase there needs a lead above 90 deg, or a lag), naming the bound.
+    """
+    if not (wc > 0 and math.isfinite(wc)):
+        raise ValueError(f"crossover must be a positive frequency in rad/s, got {wc!r}")
+    if not 0 < pm_deg < 90 + 90:
+        raise ValueError(f"phase margin must lie in (0, 180) deg, got {pm_deg!r}")
+    z = np.exp(1j * wc * plant.dt) if plant.dt else 1j * wc
+    resp = np.ravel(plant(z))
+    # Angle and rate responses: [kp, kd] P = kp P_angle + kd P_rate; the rate is j wc
+    # times the angle only in the continuous limit, so solve on the two directly.
+    p, p_rate = complex(resp[0]), complex(resp[1])
+    target = np.exp(1j * math.radians(pm_deg - 180.0))
+    # kp p + kd p_rate = target: two real equations in two real unknowns.
+    sol = np.linalg.solve(np.array([[p.real, p_rate.real], [p.imag, p_rate.imag]]), [target.real, target.imag])
+    kp, kd = float(sol[0]), float(sol[1])
+    if kp <= 0 or kd < 0:
+        phase = math.degrees(np.angle(p))
+        lo, hi = (phase + 180.0) % 360.0, (phase + 180.0) % 360.0 + 90.0
+        raise ValueError(
+            f"no PD with positive gains gives {pm_deg:g} deg of phase margin at {wc:g} rad/s: the plant's phase "
+            f"there is {phase:.1f} deg, so a PD (0 to 90 deg of lead) reaches phase margins of {lo:.1f} to "
+            f"{min(hi, 180.0):.1f} deg only"
+        )
+    return float(kp), float(kd)
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    axis: str
+    kp: float
+    kd: float
+    analysis: LoopAnalysis
+    torque_bound_N_m: float
+    amplitude_rad: float
+    notes: tuple
+
+    def to_dict(self) -> dict:
+        return {"axis": self.axis, "kp": self.kp, "kd": self.kd, "analysis": self.analysis.to_dict(),
+                "torque_bound_N_m": self.torque_bound_N_m, "amplitude_deg": math.degrees(self.amplitude_rad),
+                "notes": list(self.notes)}
+
+
+def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) -> float:
+    """Least time (s) to turn by ``amplitude_rad`` with ``|torque| <= torque_bound``: bang-bang, 2 sqrt(A I / tau)."""
+    return 2.0 * math.sqrt(amplitude_rad * inertia / torque_bound)
+
+
+def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, torque_bound: float, inertia: float,
+              pm_deg: float, wc: float | None = None, settling_s: float | None = None,
+              start: tuple[float, float] | None = None) -> TuningResult:
+    """PD gains for one axis (see the module docstring).
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        Torque command (N*m) to angle (rad).
+    amplitude_rad : float
+        Step the gains are designed for (the axis's Table 4 pattern).
+    torque_bound : float
+        Largest torque the legs (or rotors) can give on this axis, N*m.
+    inertia : float
+        The axis's moment of inertia, kg*m^2 (for the bound on settling time).
+    pm_deg : float
+        Phase margin to keep at least, deg.
+    wc : float, optional
+        Crossover to place exactly (analytic design only).
+    settling_s : float, optional
+        Settling time (2 %) to reach; an error if the torque bound makes it impossible.
+    start : (kp, kd), optional
+        Starting gains of the optimisation (default: Table 3's, from the caller).
+    """
+    notes = []
+    if settling_s is not None:
+        bound = fastest_settling(amplitude_rad, inertia, torque_bound)
+        if settling_s < bound:
+            raise ValueError(
+                f"{axis}: a {math.degrees(amplitude_rad):g} deg step cannot settle in {settling_s:g} s: with at most "
+                f"{torque_bound:.4g} N*m on an inertia of {inertia:.4g} kg*m^2 it takes at least {bound:.2f} s"
+            )
+    kp_max = torque_bound / amplitude_rad
+    if wc is not None:
+        kp, kd = analytic_pd(plant, wc, pm_deg)
+        result = analyze_axis(plant, axis, kp, kd)
+        if kp > kp_max:
+            notes.append(f"kp = {kp:.4g} asks {kp * amplitude_rad:.4g} N*m for a {math.degrees(amplitude_rad):g} deg "
+                         f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
+        return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
+
+    def cost(v):
+        kp, kd = math.exp(v[0]), math.exp(v[1])
+        a = analyze_axis(plant, axis, kp, kd, frequencies=COARSE_FREQUENCIES_RAD_S, stride=20, disk=False)
+        if not a.stable or not math.isfinite(a.step["SettlingTime"]):
+            return 1e6
+        penalty = 100.0 * max(0.0, pm_deg - a.phase_margin_deg) + 100.0 * max(0.0, kp / kp_max - 1.0)
+        return a.step["SettlingTime"] + penalty
+
+    kp0, kd0 = start if start is not None else (kp_max / 2, kp_max)
+    kp0 = min(kp0, 0.9 * kp_max)
+    best = None
+    # A coarse grid of damping ratios around the start, then Nelder-Mead from the best.
+    for scale_kd in (0.1, 0.2, 0.3, 0.5, 1.0, 2.0):
+        for scale_kp in (0.25, 0.5, 1.0):
+            v = np.log([kp0 * scale_kp, max(kd0 * scale_kd, 1e-6)])
+            c = cost(v)
+            if best is None or c < best[0]:
+                best = (c, v)
+    sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 200})
+    kp, kd = (math.exp(x) for x in sol.x)
+    result = analyze_axis(plant, axis, kp, kd)
+    if result.phase_margin_deg < pm_deg - 0.5:
+        raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
+    if settling_s is not None and result.step["SettlingTime"] > settling_s:
+        raise ValueError(
+            f"{axis}: the best PD within {pm_deg:g} deg of phase margin and {torque_bound:.4g} N*m settles the linear "
+            f"{math.degrees(amplitude_rad):g} deg step in {result.step['SettlingTime']:.2f} s, not {settling_s:g} s"
+        )
+    return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))

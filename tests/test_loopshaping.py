@@ -1,0 +1,73 @@
+"""Loop analysis: python-control's margins on a textbook plant, the analytic PD, Table 3's figures."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from lavctl.loopshaping import analytic_pd, analyze_axis
+
+
+def double_integrator(inertia=1.0, dt=0.0):
+    """Torque to (angle, rate) of a rigid body: the textbook attitude plant."""
+    sys = control.ss([[0, 1], [0, 0]], [[0], [1 / inertia]], np.eye(2), np.zeros((2, 1)))
+    return control.c2d(sys, dt, "zoh") if dt else sys
+
+
+def test_margins_of_a_pd_on_a_double_integrator_equal_their_analytic_values():
+    # L = (kp + kd s) / s^2 with kp = kd = 1: |L| = 1 at w^4 = 1 + w^2, so
+    # w_c^2 = (1 + sqrt 5) / 2 and PM = atan(w_c) (the lead of the PD zero).
+    a = analyze_axis(double_integrator(), "pitch", 1.0, 1.0, step_time_s=20.0)
+    wc = math.sqrt((1 + math.sqrt(5)) / 2)
+    assert a.crossover_rad_s == pytest.approx(wc, rel=1e-3)  # grid of 2,500 points, interpolated
+    assert a.phase_margin_deg == pytest.approx(math.degrees(math.atan(wc)), abs=0.05)
+    assert math.isinf(a.gain_margin_db)  # the phase never reaches -180 deg
+    # Closed loop 1 / (s^2 + s + 1) (derivative on the measurement): zeta = 0.5, 16.3 % overshoot.
+    assert a.step["Overshoot"] == pytest.approx(100 * math.exp(-math.pi * 0.5 / math.sqrt(0.75)), abs=0.1)
+
+
+def test_the_analytic_pd_places_crossover_and_phase_margin():
+    plant = double_integrator(inertia=0.06, dt=1e-3)
+    kp, kd = analytic_pd(plant, 5.0, 60.0)
+    a = analyze_axis(plant, "pitch", kp, kd)
+    assert a.crossover_rad_s == pytest.approx(5.0, rel=2e-3)
+    assert a.phase_margin_deg == pytest.approx(60.0, abs=0.1)
+    with pytest.raises(ValueError, match="no PD with positive gains"):
+        analytic_pd(plant, 5.0, 120.0)  # a PD gives at most 90 deg of lead on a -180 deg plant
+
+
+def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
+    """The paper's slow yaw, explained by the linear model: kp/kd = 0.18 rad/s."""
+    from lavctl.linear import linearize
+
+    g = vehicle.params.gains.yaw
+    a = analyze_axis(linearize(vehicle).axis_plant("yaw"), "yaw", g.kp, g.kd)
+    assert a.stable and a.phase_margin_deg > 90
+    # The nonlinear pattern 7 settles in 21.1 s (README, Table 4 status); the slow
+    # closed-loop pole sits near the PD zero kp/kd, 4 / 0.18 = 22 s.
+    assert a.step["SettlingTime"] == pytest.approx(21.1, abs=0.5)
+    assert a.bandwidth_rad_s == pytest.approx(g.kp / g.kd, rel=0.05)
+
+
+def test_bad_gains_are_refused():
+    with pytest.raises(ValueError, match="gains must be finite and non-negative"):
+        analyze_axis(double_integrator(), "roll", -1.0, 0.5)
+
+
+def test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible():
+    from lavctl.loopshaping import fastest_settling, tune_axis
+
+    inertia, amplitude, bound = 0.077, math.radians(10.0), 0.0059  # the prototype's yaw
+    plant = double_integrator(inertia, dt=1e-3)
+    t = tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                  start=(0.1, 0.55))
+    assert t.analysis.phase_margin_deg >= 60.0 - 0.5
+    assert t.kp * amplitude <= bound * (1 + 1e-3)  # never asks more than the legs give
+    # Faster than Table 3's yaw (21 s) by far, and no faster than bang-bang allows (3.0 s).
+    assert fastest_settling(amplitude, inertia, bound) <= t.analysis.step["SettlingTime"] < 10.0
+    with pytest.raises(ValueError, match=r"cannot settle in 2 s: .* at least 3.0\d s"):
+        tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                  settling_s=2.0)
