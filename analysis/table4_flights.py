@@ -10,34 +10,16 @@ metrics. Edit ``run`` to fly other references or gains.
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
 
 import lavctl
-from lavctl.plotting import save_figure
+from lavctl.plotting import plot_flight, save_figure
 from lavctl.simulate import TABLE4, ClosedLoop
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
 FIGURE = {1: 12, 2: 13, 3: 14, 4: 15, 5: 16, 6: 17, 7: 18, 8: 19}
-
-
-def plot_flight(result, title, ax=None):
-    """Pitch, roll and yaw (deg) against their references; returns the figure."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
-    for k, (axis, color) in enumerate(zip(lavctl.AXES, ("C0", "C1", "C2"))):
-        ax.plot(result.t, np.degrees(result.attitude[:, k]), color=color, lw=1.3, label=axis)
-        ax.axhline(math.degrees(result.reference[k]), color=color, ls="--", lw=0.8)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("angle [deg]")
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    return ax.figure
 
 
 def run(model=None, duration=30.0, out_dir=DEFAULT_OUT, plot=False, patterns=tuple(TABLE4),

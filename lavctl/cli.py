@@ -244,6 +244,57 @@ def cmd_allocate(args) -> int:
     return EXIT_OK
 
 
+def cmd_tune(args) -> int:
+    from .loopshaping import AXIS_PATTERN
+    from .tuning import Designer, nonlinear_comparison, with_axis
+
+    vehicle = load_vehicle(args.model)
+    base = vehicle.params.gains
+    designer = Designer(vehicle)
+    result = designer.tune(args.axis, pm_deg=args.pm, wc=args.wc, settling_s=args.settling)
+    tuned = with_axis(base, args.axis, result.tuned.kp, result.tuned.kd)
+    pattern = AXIS_PATTERN[args.axis]
+    flights = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned}, [pattern])
+    rows = []
+    for label, analysis in (("Table 3", result.base), ("tuned", result.tuned.analysis)):
+        m = flights[label][pattern][args.axis]
+        rows.append((label, analysis, m))
+    if args.json:
+        _print_json({
+            "model": vehicle.params.path, "axis": args.axis, "pattern": pattern,
+            "limits": result.to_dict()["limits"], "notes": list(result.tuned.notes),
+            **{label.replace(" ", "").lower(): {"linear": a.to_dict(), "nonlinear": m.to_dict()} for label, a, m in rows},
+        })
+        return EXIT_OK
+    lim = result.limits
+    print(f"{vehicle.params.name}: {args.axis} axis; torque bound {lim.torque_bound_N_m:.4g} N*m at the pattern's "
+          f"{math.degrees(lim.amplitude_rad):g} deg, rest-band floor kp >= {lim.kp_min:.4g} N*m/rad")
+    print(f"{'gains':<9}{'kp':>9}{'kd':>9}{'PM [deg]':>10}{'GM [dB]':>9}{'wc [rad/s]':>12}{'lin. settle [s]':>17}"
+          f"  | pattern {pattern}:{'rise [s]':>10}{'settle [s]':>12}{'overshoot [%]':>15}{'tail err [deg]':>16}")
+    for label, a, m in rows:
+        print(f"{label:<9}{a.kp:>9.4f}{a.kd:>9.4f}{a.phase_margin_deg:>10.1f}{_maybe(a.gain_margin_db, 'inf'):>9}"
+              f"{a.crossover_rad_s:>12.3f}{_maybe(a.step['SettlingTime'], '—'):>17}  | {'':>10}"
+              f"{_maybe(m.rise_time_s, 'not reached'):>10}{_maybe(m.settling_time_s, 'not reached'):>12}"
+              f"{m.overshoot_pct:>15.2f}{m.max_tail_error_deg:>16.3f}")
+    for note in result.tuned.notes:
+        print(f"note: {note}")
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from .report import build_report, check_output_dir
+    from .tuning import load_gains
+
+    vehicle = load_vehicle(args.model)
+    gains = load_gains(args.gains) if args.gains else None
+    check_output_dir(args.out)
+    progress = _ProgressBar("report", True)
+    result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
+                          progress=progress)
+    print(f"wrote {result.path}/index.html (figures, data/*.csv, summary.json) in {result.elapsed_s:.0f} s")
+    return EXIT_OK
+
+
 def _maybe(value: float, missing: str) -> str:
     """A metric to 3 decimals, or what its NaN means."""
     return missing if math.isnan(value) else f"{value:.3f}"
@@ -316,6 +367,31 @@ def build_parser() -> argparse.ArgumentParser:
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_allocate)
+
+    p = sub.add_parser(
+        "tune",
+        help="PD gains for one axis by loop shaping, checked in the nonlinear flight against Table 3",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--axis", choices=("pitch", "roll", "yaw"), required=True)
+    p.add_argument("--pm", type=_positive_float, default=None, metavar="DEG",
+                   help="phase margin to keep at least (default Table 3's; 45 where its sampled loop is unstable)")
+    p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S", help="crossover to place (analytic PD)")
+    p.add_argument("--settling", type=_positive_float, default=None, metavar="S", help="settling time to reach (2 %%)")
+    _model_argument(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser(
+        "report",
+        help="the whole analysis as one HTML page with figures, CSV data and summary.json",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _model_argument(p)
+    p.add_argument("--gains", metavar="FILE", default=None,
+                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
+    p.add_argument("--out", metavar="DIR", default="reports", help="output folder (replaced when complete)")
+    p.set_defaults(func=cmd_report)
     return parser
 
 

@@ -218,7 +218,7 @@ def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) 
 
 def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, torque_bound: float, inertia: float,
               pm_deg: float, wc: float | None = None, settling_s: float | None = None,
-              start: tuple[float, float] | None = None) -> TuningResult:
+              start: tuple[float, float] | None = None, kp_min: float = 0.0) -> TuningResult:
     """PD gains for one axis (see the module docstring).
 
     Parameters
@@ -239,8 +239,17 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         Settling time (2 %) to reach; an error if the torque bound makes it impossible.
     start : (kp, kd), optional
         Starting gains of the optimisation (default: Table 3's, from the caller).
+    kp_min : float
+        Least stiffness, N*m/rad (the rest-band floor of :func:`axis_limits`).
     """
     notes = []
+    kp_max = torque_bound / amplitude_rad
+    if kp_min > kp_max:
+        raise ValueError(
+            f"{axis}: no kp fits: the servos' rest band needs kp >= {kp_min:.4g} N*m/rad to hold the attitude within "
+            f"0.5 deg, but a {math.degrees(amplitude_rad):g} deg step then asks more than the {torque_bound:.4g} N*m "
+            f"the legs give (kp <= {kp_max:.4g})"
+        )
     if settling_s is not None:
         bound = fastest_settling(amplitude_rad, inertia, torque_bound)
         if settling_s < bound:
@@ -248,7 +257,6 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
                 f"{axis}: a {math.degrees(amplitude_rad):g} deg step cannot settle in {settling_s:g} s: with at most "
                 f"{torque_bound:.4g} N*m on an inertia of {inertia:.4g} kg*m^2 it takes at least {bound:.2f} s"
             )
-    kp_max = torque_bound / amplitude_rad
     if wc is not None:
         kp, kd = analytic_pd(plant, wc, pm_deg)
         result = analyze_axis(plant, axis, kp, kd)
@@ -257,32 +265,113 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
                          f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
         return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
 
+    horizon = 60.0
+
     def cost(v):
+        # The linear step's settling time (2 %), plus its ITAE / horizon, which is
+        # smooth in the gains where the settling time moves in steps of the
+        # sampling, plus penalties for the constraints.
         kp, kd = math.exp(v[0]), math.exp(v[1])
-        a = analyze_axis(plant, axis, kp, kd, frequencies=COARSE_FREQUENCIES_RAD_S, stride=20, disk=False)
-        if not a.stable or not math.isfinite(a.step["SettlingTime"]):
+        ell = loop(plant, kp, kd)
+        _, pm, *_ = control.stability_margins(control.frd(ell, COARSE_FREQUENCIES_RAD_S))
+        cl = closed_loop(plant, kp, kd)
+        if np.any(np.abs(cl.poles()) > 1 + 1e-9) or not math.isfinite(pm):
             return 1e6
-        penalty = 100.0 * max(0.0, pm_deg - a.phase_margin_deg) + 100.0 * max(0.0, kp / kp_max - 1.0)
-        return a.step["SettlingTime"] + penalty
+        t, y = _step(cl, horizon, 20)
+        outside = np.flatnonzero(np.abs(1.0 - y) > 0.02)
+        settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else (horizon if outside.size else 0.0)
+        itae = settle + float(np.sum(t * np.abs(1.0 - y)) * (t[1] - t[0])) / horizon
+        # Overshoot held to 1 %: half the 2 % band, so that the nonlinear flight's
+        # small differences (stick-slip, the yaw torque limit) do not decide settling.
+        overshoot = max(0.0, float(np.max(y)) - 1.0)
+        penalty = (100.0 * max(0.0, pm_deg - pm) + 100.0 * max(0.0, kp / kp_max - 1.0) + 1e3 * max(0.0, overshoot - 0.01)
+                   + 100.0 * max(0.0, 1.0 - kp / kp_min if kp_min > 0 else 0.0))
+        return itae + penalty
 
     kp0, kd0 = start if start is not None else (kp_max / 2, kp_max)
-    kp0 = min(kp0, 0.9 * kp_max)
+    kp0 = min(max(kp0, 1.05 * kp_min), 0.95 * kp_max)
     best = None
     # A coarse grid of damping ratios around the start, then Nelder-Mead from the best.
-    for scale_kd in (0.1, 0.2, 0.3, 0.5, 1.0, 2.0):
-        for scale_kp in (0.25, 0.5, 1.0):
+    for scale_kd in (0.1, 0.3, 1.0, 2.0):
+        for scale_kp in (0.5, 1.0):
             v = np.log([kp0 * scale_kp, max(kd0 * scale_kd, 1e-6)])
             c = cost(v)
             if best is None or c < best[0]:
                 best = (c, v)
-    sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 200})
+    sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 120})
     kp, kd = (math.exp(x) for x in sol.x)
     result = analyze_axis(plant, axis, kp, kd)
     if result.phase_margin_deg < pm_deg - 0.5:
         raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
+    if kp < kp_min * (1 - 1e-3):
+        raise ValueError(
+            f"{axis}: no stable PD keeps {pm_deg:g} deg of phase margin with kp >= {kp_min:.4g} N*m/rad (the servos' "
+            f"rest band); the best has kp = {kp:.4g}. Lower the phase margin target or the pose's roll angle."
+        )
     if settling_s is not None and result.step["SettlingTime"] > settling_s:
         raise ValueError(
             f"{axis}: the best PD within {pm_deg:g} deg of phase margin and {torque_bound:.4g} N*m settles the linear "
             f"{math.degrees(amplitude_rad):g} deg step in {result.step['SettlingTime']:.2f} s, not {settling_s:g} s"
         )
     return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
+
+
+#: The attitude error the paper allows in steady state (Table 4 claims), rad.
+STEADY_TOLERANCE_RAD = math.radians(0.5)
+
+
+@dataclass(frozen=True)
+class AxisLimits:
+    """What the vehicle allows one axis (see :func:`axis_limits`)."""
+
+    axis: str
+    amplitude_rad: float  # the axis's Table 4 step (AXIS_PATTERN)
+    torque_bound_N_m: float  # torque the legs (pitch, roll) or rotors (yaw, as limited) give
+    inertia: float  # kg*m^2
+    kp_min: float  # N*m/rad: stiffness that keeps the servos' rest band within STEADY_TOLERANCE_RAD
+    cog_band_m: float  # CoG the legs can leave unmoved while at rest in their friction band
+
+
+def axis_limits(vehicle, allocation, pose, axis: str) -> AxisLimits:
+    """The torque bound, inertia and rest-band stiffness floor of one axis.
+
+    * Torque bound: the reachable CoG range times the hover weight (pitch, roll,
+      Eq. 19), or the yaw torque the controller allows (half the fore-aft reach
+      for the centre-of-thrust shift).
+    * Stiffness floor: a servo without integral action rests anywhere within a
+      friction band around its reference (:func:`lavctl.leg_response.rest_offset_band`).
+      With every leg joint of the axis at the edge of its band the CoG is off by
+      ``dG = sum |dG/dtheta_j| band_j``, a torque error ``W dG`` that the PD meets
+      only at an attitude error ``W dG / kp``. Keeping that under 0.5 deg
+      needs ``kp >= W dG / 0.5 deg``. (Table 3's pitch kp = 1.0 sits just above
+      its floor, 0.97: why pattern 1 hunts within 0.43 deg.)
+    """
+    import casadi as ca
+
+    from .controllers.allocation_nlp import cog_of
+    from .controllers.controller import YAW_COG_SHARE
+    from .controllers.reachable import nlp_reachable_set, torque_authority
+    from .controllers.reference_cog import yaw_torque_limit
+    from .leg_response import rest_offset_band
+    from .simulate import TABLE4
+
+    params = vehicle.params
+    k = AXES.index(axis)
+    amplitude = math.radians(abs(TABLE4[AXIS_PATTERN[axis]][k]))
+    weight = params.total_mass * params.environment.gravity
+    inertia = float(np.diag(vehicle.inertia(np.asarray(pose).reshape(2, 4)))[[1, 0, 2][k]])
+    if axis == "yaw":
+        bound = yaw_torque_limit(params, allocation.fore_aft_range(), YAW_COG_SHARE)
+        return AxisLimits(axis, amplitude, bound, inertia, 0.0, 0.0)
+    authority = torque_authority(params, nlp_reachable_set(allocation))
+    bound = authority["pitch_N_m" if axis == "pitch" else "roll_N_m"][1]
+    th = ca.SX.sym("th", 8)
+    jac = np.asarray(ca.Function("j", [th], [ca.jacobian(cog_of(params, th), th)])(pose))
+    band = []
+    for j in range(8):
+        servo = vehicle.leg_servo("yaw" if j < 4 else "roll")
+        lo, hi = rest_offset_band(servo, float(pose[j]))
+        band.append(max(-lo, hi))
+    row = 0 if axis == "pitch" else 1
+    cog_band = float(np.sum(np.abs(jac[row]) * np.array(band)))
+    return AxisLimits(axis, amplitude, bound, inertia, weight * cog_band / STEADY_TOLERANCE_RAD, cog_band)

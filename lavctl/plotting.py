@@ -118,3 +118,87 @@ def plot_reachable_sets(sets, *, paths=None, ax=None):
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     return ax.figure
+
+
+def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, axes=None):
+    """Bode plot of one axis: loop gain with its margins, and the closed loop with measured points.
+
+    Parameters
+    ----------
+    analysis_sets : dict of str to LoopAnalysis
+        By label (e.g. "Table 3", "tuned"); their margins are marked.
+    frequencies : ndarray
+        rad/s.
+    loops, closed : dict of str to ndarray (complex)
+        Loop ``L(jw)`` and closed-loop ``T(jw)`` responses by the same labels.
+    measured : (ndarray, ndarray), optional
+        Frequencies and complex closed-loop responses measured in the nonlinear simulation.
+    axes : sequence of 2 Axes, optional
+    """
+    import matplotlib.pyplot as plt
+
+    if axes is None:
+        _, axes = plt.subplots(2, 1, figsize=(7.0, 5.6), sharex=True, layout="constrained")
+    mag_ax, ph_ax = axes
+    for k, (label, a) in enumerate(analysis_sets.items()):
+        color = f"C{k}"
+        mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(loops[label])), color=color,
+                        label=f"L, {label}: PM {a.phase_margin_deg:.1f} deg at {a.crossover_rad_s:.2f} rad/s")
+        mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(closed[label])), color=color, ls="--", lw=0.9,
+                        label=f"T (reference to angle), {label}")
+        ph_ax.semilogx(frequencies, np.degrees(np.unwrap(np.angle(loops[label]))), color=color)
+        ph_ax.semilogx(frequencies, np.degrees(np.unwrap(np.angle(closed[label]))), color=color, ls="--", lw=0.9)
+        if np.isfinite(a.crossover_rad_s):
+            mag_ax.axvline(a.crossover_rad_s, color=color, lw=0.6, ls=":")
+            ph_ax.axvline(a.crossover_rad_s, color=color, lw=0.6, ls=":")
+    if measured is not None:
+        w, resp = measured
+        mag_ax.semilogx(w, 20 * np.log10(np.abs(resp)), "ko", ms=4, label="T measured in the nonlinear flight")
+        ph_ax.semilogx(w, np.degrees(np.angle(resp)), "ko", ms=4)
+    ph_ax.axhline(-180, color="0.5", lw=0.6)
+    mag_ax.axhline(0, color="0.5", lw=0.6)
+    mag_ax.set_ylabel("magnitude [dB]")
+    ph_ax.set_ylabel("phase [deg]")
+    ph_ax.set_xlabel("frequency [rad/s]")
+    mag_ax.set_ylim(-80, 80)
+    mag_ax.legend(fontsize=7, loc="lower left")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+    return mag_ax.figure
+
+
+def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):
+    """Step responses (deg) against time (s): ``curves`` maps labels to arrays."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.2), layout="constrained")
+    for label, y in curves.items():
+        ax.plot(t, y, lw=1.2, label=label)
+    ax.axhline(reference_deg, color="0.4", ls="--", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax.figure
+
+
+def plot_flight(result, title, ax=None):
+    """Pitch, roll and yaw (deg) of a flight against their references; returns the figure."""
+    import math
+
+    import matplotlib.pyplot as plt
+
+    from .conventions import AXES
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
+    for k, (axis, color) in enumerate(zip(AXES, ("C0", "C1", "C2"))):
+        ax.plot(result.t, np.degrees(result.attitude[:, k]), color=color, lw=1.3, label=axis)
+        ax.axhline(math.degrees(result.reference[k]), color=color, ls="--", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    return ax.figure

@@ -183,6 +183,7 @@ class FlightResult:
     cog_alloc: np.ndarray
     alloc_failed: np.ndarray
     allocation: str = "nlp"
+    reference_samples: np.ndarray | None = None
     backend: str = "casadi-vm"
     dt: float = field(default=1e-3)
 
@@ -364,6 +365,32 @@ class ClosedLoop:
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
         n = max(1, int(round(duration / self.dt)))
+        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref)
+
+    def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None) -> FlightResult:
+        """Fly a reference that changes from sample to sample.
+
+        Parameters
+        ----------
+        references : array_like (n, 3)
+            (pitch, roll, yaw) reference of each sample, rad; one sample per ``dt``.
+
+        Returns
+        -------
+        FlightResult
+            With ``reference`` the last sample's and ``reference_samples`` all of them.
+        """
+        refs = np.asarray(references, dtype=float)
+        if refs.ndim != 2 or refs.shape[1] != 3 or refs.shape[0] < 1 or not np.all(np.isfinite(refs)):
+            raise ValueError(f"references must be an (n, 3) array of finite angles in rad, got shape {refs.shape}")
+        if np.max(np.abs(refs[:, 0])) >= PITCH_LIMIT_RAD:
+            raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
+        result = self._fly(refs, x0, progress, refs[-1].copy())
+        object.__setattr__(result, "reference_samples", refs.copy())
+        return result
+
+    def _fly(self, refs_all: np.ndarray, x0, progress, ref) -> FlightResult:
+        n = refs_all.shape[0]
         x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
@@ -377,12 +404,13 @@ class ClosedLoop:
         n_chunks = -(-n // CHUNK)
         samples = np.empty((n_chunks * CHUNK, self.n_diag))
         carried_out = np.empty((CHUNK, N_CARRIED))
-        refs = np.ascontiguousarray(np.tile(ref, (CHUNK, 1)))
+        refs = np.zeros((CHUNK, 3))
         buf, evaluate = self._chunk.buffer()
         buf.set_arg(1, memoryview(refs))
         buf.set_res(0, memoryview(carried_out))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
+            refs[: stop - start] = refs_all[start:stop]
             buf.set_arg(0, memoryview(carried))
             buf.set_res(1, memoryview(samples[start:start + CHUNK]))
             evaluate()

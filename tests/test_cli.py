@@ -140,3 +140,19 @@ def test_simulate_malformed_reference_is_a_usage_error(ref):
     with pytest.raises(SystemExit) as info:
         main(["simulate", "--ref", ref])
     assert info.value.code == 2
+
+
+def test_allocate_prints_angles_and_reachability(capsys):
+    assert main(["allocate", "--gx", "0.01", "--gy", "0.003", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["reachable"] is True and data["residual_m"] < 1e-9
+    assert main(["allocate", "--gx", "0.05", "--gy", "0", "--solver", "sqp", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["reachable"] is False and abs(data["cog_m"][0] - 0.017325) < 1e-5  # the NLP's fore-aft reach
+
+
+def test_tune_refuses_an_impossible_target_with_its_bound(capsys):
+    assert main(["tune", "--axis", "yaw", "--settling", "1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("lavctl: error: yaw: a 10 deg step cannot settle in 1 s") and "at least 3.0" in err
+    assert "Traceback" not in err

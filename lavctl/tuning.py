@@ -1,0 +1,181 @@
+"""Tuning the attitude gains of a vehicle, checked in the nonlinear closed loop.
+
+:func:`tune` linearizes the vehicle (:mod:`lavctl.linear`), finds the axis's
+limits (torque bound, rest-band stiffness floor; :func:`lavctl.loopshaping.axis_limits`)
+and runs :func:`lavctl.loopshaping.tune_axis`. By default it keeps at least Table
+3's phase margin (45 deg where Table 3's sampled loop is unstable: roll) and
+minimises the linear settling time. :func:`nonlinear_comparison` then flies the
+axis's Table 4 patterns with both gain sets.
+
+:func:`measured_response` measures the closed loop's frequency response in the
+nonlinear simulation: a 1 deg sine reference at each frequency, amplitude and
+phase of the attitude fitted over the last cycles by least squares.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .conventions import AXES
+from .errors import LavctlError
+from .linear import analysis_allocation, linear_pose, linearize
+from .loopshaping import AXIS_PATTERN, analyze_axis, axis_limits, tune_axis
+from .params import AxisGains, Gains
+
+#: Phase margin kept where Table 3's own sampled loop is unstable, deg.
+FALLBACK_PM_DEG = 45.0
+
+
+def load_gains(path) -> Gains:
+    """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp`` and ``kd``.
+
+    Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18). Errors name the file and key.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise LavctlError(f"{path}: no such gains file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise LavctlError(f"{path}: not a TOML file ({exc})") from None
+    axes = {}
+    for axis in AXES:
+        table = data.get(axis)
+        if not isinstance(table, dict):
+            raise LavctlError(f"{path}: [{axis}]: missing (a gains file needs [pitch], [roll] and [yaw])")
+        values = {}
+        for key in ("kp", "kd"):
+            v = table.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise LavctlError(f"{path}: {axis}.{key}: missing or not a number")
+            if not math.isfinite(v) or v < 0:
+                raise LavctlError(f"{path}: {axis}.{key}: must be a finite non-negative number, got {v}")
+            values[key] = float(v)
+        axes[axis] = AxisGains(**values)
+    return Gains(**axes)
+
+
+def gains_to_toml(gains: Gains) -> str:
+    return "".join(f"[{a}]\nkp = {getattr(gains, a).kp!r}  # N*m/rad\nkd = {getattr(gains, a).kd!r}  # N*m*s/rad\n\n"
+                   for a in AXES)
+
+
+@dataclass(frozen=True)
+class AxisTuning:
+    """Table 3 (or given) gains against tuned ones on one axis."""
+
+    axis: str
+    base: object  # LoopAnalysis of the starting gains
+    tuned: object  # TuningResult, or None when the target is impossible
+    limits: object  # AxisLimits
+    error: str | None  # why there is no tuned result
+
+    def to_dict(self) -> dict:
+        return {
+            "axis": self.axis,
+            "table3": self.base.to_dict(),
+            "tuned": None if self.tuned is None else self.tuned.to_dict(),
+            "limits": {"torque_bound_N_m": self.limits.torque_bound_N_m, "kp_min": self.limits.kp_min,
+                       "amplitude_deg": math.degrees(self.limits.amplitude_rad), "inertia_kg_m2": self.limits.inertia},
+            "error": self.error,
+        }
+
+
+class Designer:
+    """A vehicle's linear model, limits and analysis allocation, built once for tuning."""
+
+    def __init__(self, vehicle):
+        self.vehicle = vehicle
+        self.pose = linear_pose()
+        self.allocation = analysis_allocation(vehicle.params, self.pose)
+        self.model = linearize(vehicle, allocation=self.allocation)
+        self._limits = {}
+
+    def limits(self, axis):
+        if axis not in self._limits:
+            self._limits[axis] = axis_limits(self.vehicle, self.allocation, self.pose, axis)
+        return self._limits[axis]
+
+    def analyze(self, gains: Gains) -> dict:
+        return {a: analyze_axis(self.model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
+
+    def tune(self, axis: str, *, base: Gains | None = None, pm_deg: float | None = None, wc: float | None = None,
+             settling_s: float | None = None, raise_on_impossible: bool = True) -> AxisTuning:
+        """Tune one axis; ``pm_deg`` defaults to the base gains' margin (or 45 deg if their loop is unstable)."""
+        if axis not in AXES:
+            raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
+        base = base or self.vehicle.params.gains
+        g = getattr(base, axis)
+        plant = self.model.axis_plant(axis)
+        base_analysis = analyze_axis(plant, axis, g.kp, g.kd)
+        if pm_deg is None:
+            pm_deg = base_analysis.phase_margin_deg if base_analysis.stable else FALLBACK_PM_DEG
+        lim = self.limits(axis)
+        try:
+            tuned = tune_axis(plant, axis, amplitude_rad=lim.amplitude_rad, torque_bound=lim.torque_bound_N_m,
+                              inertia=lim.inertia, pm_deg=pm_deg, wc=wc, settling_s=settling_s, start=(g.kp, g.kd),
+                              kp_min=lim.kp_min)
+            return AxisTuning(axis, base_analysis, tuned, lim, None)
+        except ValueError as exc:
+            if raise_on_impossible:
+                raise
+            return AxisTuning(axis, base_analysis, None, lim, str(exc))
+
+
+def with_axis(gains: Gains, axis: str, kp: float, kd: float) -> Gains:
+    return replace(gains, **{axis: AxisGains(kp=kp, kd=kd)})
+
+
+def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float = 30.0, progress=None) -> dict:
+    """Step metrics of Table 4 patterns flown with each gain set (default allocation).
+
+    Returns ``{label: {pattern: {axis: StepMetrics}}}``.
+    """
+    from .simulate import TABLE4, ClosedLoop
+
+    out = {}
+    total = len(gain_sets) * len(patterns)
+    done = 0
+    for label, gains in gain_sets.items():
+        loop = ClosedLoop(vehicle, gains=gains)
+        out[label] = {}
+        for p in patterns:
+            r = loop.fly(np.radians(TABLE4[p]), duration)
+            out[label][p] = r.metrics(tail_s=5.0)
+            done += 1
+            if progress is not None:
+                progress(done / total)
+    return out
+
+
+def measured_response(loop, axis: str, frequencies_rad_s, *, amplitude_rad: float = math.radians(1.0),
+                      x0=None, cycles: int = 3, settle_cycles: int = 2) -> np.ndarray:
+    """Closed-loop response (reference to angle) measured in the nonlinear simulation, complex per frequency."""
+    k = AXES.index(axis)
+    out = []
+    for w in frequencies_rad_s:
+        period = 2 * math.pi / w
+        n = int(round((cycles + settle_cycles) * period / loop.dt))
+        t = np.arange(n) * loop.dt
+        refs = np.zeros((n, 3))
+        refs[:, k] = amplitude_rad * np.sin(w * t)
+        r = loop.fly_trajectory(refs, x0=x0)
+        keep = t >= settle_cycles * period
+        basis = np.column_stack([np.sin(w * t[keep]), np.cos(w * t[keep]), np.ones(keep.sum())])
+        coef, *_ = np.linalg.lstsq(basis, r.attitude[keep, k], rcond=None)
+        out.append(complex(coef[0], coef[1]) / amplitude_rad)
+    return np.array(out)
+
+
+def axis_frequencies(axis: str) -> np.ndarray:
+    """A handful of frequencies around the axis's bandwidth, rad/s."""
+    return np.array([0.05, 0.1, 0.2, 0.5, 1.0]) if axis == "yaw" else np.array([0.5, 1.0, 2.0, 4.0, 8.0])
+
+
+def pattern_of(axis: str) -> int:
+    return AXIS_PATTERN[axis]

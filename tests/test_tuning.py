@@ -1,0 +1,94 @@
+"""Tuning on the vehicle: gains files, targets, and the nonlinear flights the tuned gains fly."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from lavctl.errors import LavctlError
+from lavctl.tuning import Designer, load_gains, measured_response, nonlinear_comparison, with_axis
+
+
+@pytest.fixture(scope="module")
+def designer(vehicle):
+    return Designer(vehicle)
+
+
+def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
+    from lavctl.tuning import gains_to_toml
+
+    good = tmp_path / "gains.toml"
+    good.write_text(gains_to_toml(params.gains))
+    assert load_gains(good) == params.gains
+    cases = [
+        ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n", r"\[yaw\]: missing"),
+        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must be a finite non-negative"),
+        ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kd: missing or not a number"),
+        ("[pitch\n", "not a TOML file"),
+    ]
+    for text, message in cases:
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(LavctlError, match=message):
+            load_gains(bad)
+    with pytest.raises(LavctlError, match="no such gains file"):
+        load_gains(tmp_path / "missing.toml")
+
+
+@pytest.fixture(scope="module")
+def yaw_tuning(vehicle, designer):
+    t = designer.tune("yaw")
+    tuned = with_axis(vehicle.params.gains, "yaw", t.tuned.kp, t.tuned.kd)
+    flights = nonlinear_comparison(vehicle, {"Table 3": vehicle.params.gains, "tuned": tuned}, [7])
+    return t, flights
+
+
+def test_tuned_yaw_settles_pattern_7_twice_as_fast_with_at_least_table3s_margin(yaw_tuning):
+    t, flights = yaw_tuning
+    assert t.tuned.analysis.phase_margin_deg >= t.base.phase_margin_deg
+    before, after = flights["Table 3"][7]["yaw"], flights["tuned"][7]["yaw"]
+    # Measured: 21.5 s with Table 3, 6.9 s tuned (3.1x); the issue asks for 2x.
+    assert after.settling_time_s < 0.5 * before.settling_time_s
+    assert after.max_tail_error_deg < 0.5
+    # The gains ask no more yaw torque than the controller allows at 10 deg.
+    assert t.tuned.kp * t.limits.amplitude_rad <= t.limits.torque_bound_N_m * (1 + 1e-3)
+
+
+def test_pitch_tuning_is_no_worse_than_table3(vehicle, designer):
+    t = designer.tune("pitch")
+    assert t.tuned.analysis.phase_margin_deg >= t.base.phase_margin_deg - 0.5
+    assert t.tuned.analysis.step["SettlingTime"] <= t.base.step["SettlingTime"] + 1e-9
+    # Table 3's pitch kp sits just above the rest-band floor (0.95 N*m/rad); tuning keeps to it.
+    assert 0.9 < t.limits.kp_min < 1.0 and t.tuned.kp >= t.limits.kp_min * (1 - 1e-3)
+    tuned = with_axis(vehicle.params.gains, "pitch", t.tuned.kp, t.tuned.kd)
+    f = nonlinear_comparison(vehicle, {"Table 3": vehicle.params.gains, "tuned": tuned}, [1])
+    assert f["tuned"][1]["pitch"].max_tail_error_deg <= f["Table 3"][1]["pitch"].max_tail_error_deg + 0.02
+
+
+def test_roll_tuning_says_why_it_cannot_and_with_what_bound(designer):
+    with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad"):
+        designer.tune("roll")
+    kept = designer.tune("roll", raise_on_impossible=False)
+    assert kept.tuned is None and "rest band" in kept.error
+
+
+def test_an_unreachable_settling_target_names_the_bound(designer):
+    with pytest.raises(ValueError, match=r"cannot settle in 1 s: .* at least 3\.0\d s"):
+        designer.tune("yaw", settling_s=1.0)
+
+
+def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(vehicle, designer):
+    from lavctl.loopshaping import closed_loop
+    from lavctl.simulate import ClosedLoop
+
+    loop = ClosedLoop(vehicle, allocation=designer.allocation)
+    w = np.array([0.2, 1.0])
+    measured = measured_response(loop, "yaw", w, x0=designer.model.op.x)
+    g = vehicle.params.gains.yaw
+    lin = np.ravel(closed_loop(designer.model.axis_plant("yaw"), g.kp, g.kd).frequency_response(w).complex)
+    # Measured 0.1 % apart in magnitude, 0.6 deg in phase (yaw has no stick-slip joint in its path).
+    assert np.allclose(np.abs(measured), np.abs(lin), rtol=0.01)
+    assert np.max(np.abs(np.degrees(np.angle(measured / lin)))) < 1.5
