@@ -269,7 +269,9 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .loopshaping import AXIS_PATTERN
 
     patterns = sorted(set(AXIS_PATTERN.values()))
-    comparison = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned_gains}, patterns, duration=flight_s)
+    default_loop = ClosedLoop(vehicle, gains=base)  # also flies Table 4 below
+    comparison = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned_gains}, patterns, duration=flight_s,
+                                      loops={"Table 3": default_loop})
     tuning_rows, tuning_notes = [], []
     summary["tuning"] = {}
     for k, axis in enumerate(AXES):
@@ -293,7 +295,6 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     tick(0.7)
 
     # 5. Table 4.
-    default_loop = ClosedLoop(vehicle, gains=base)
     table4_rows, table4_figures = [], []
     summary["table4"] = {}
     metric_rows = []

@@ -131,9 +131,11 @@ def with_axis(gains: Gains, axis: str, kp: float, kd: float) -> Gains:
     return replace(gains, **{axis: AxisGains(kp=kp, kd=kd)})
 
 
-def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float = 30.0, progress=None) -> dict:
+def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float = 30.0, progress=None,
+                         loops: dict | None = None) -> dict:
     """Step metrics of Table 4 patterns flown with each gain set (default allocation).
 
+    ``loops`` may give a built :class:`lavctl.simulate.ClosedLoop` per label to reuse.
     Returns ``{label: {pattern: {axis: StepMetrics}}}``.
     """
     from .simulate import TABLE4, ClosedLoop
@@ -142,7 +144,7 @@ def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float 
     total = len(gain_sets) * len(patterns)
     done = 0
     for label, gains in gain_sets.items():
-        loop = ClosedLoop(vehicle, gains=gains)
+        loop = (loops or {}).get(label) or ClosedLoop(vehicle, gains=gains)
         out[label] = {}
         for p in patterns:
             r = loop.fly(np.radians(TABLE4[p]), duration)
@@ -174,7 +176,7 @@ def measured_response(loop, axis: str, frequencies_rad_s, *, amplitude_rad: floa
 
 def axis_frequencies(axis: str) -> np.ndarray:
     """A handful of frequencies around the axis's bandwidth, rad/s."""
-    return np.array([0.05, 0.1, 0.2, 0.5, 1.0]) if axis == "yaw" else np.array([0.5, 1.0, 2.0, 4.0, 8.0])
+    return np.array([0.1, 0.2, 0.5, 1.0, 2.0]) if axis == "yaw" else np.array([0.5, 1.0, 2.0, 4.0, 8.0])
 
 
 def pattern_of(axis: str) -> int:
