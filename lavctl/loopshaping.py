@@ -218,7 +218,8 @@ def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) 
 
 def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, torque_bound: float, inertia: float,
               pm_deg: float, wc: float | None = None, settling_s: float | None = None,
-              start: tuple[float, float] | None = None, kp_min: float = 0.0) -> TuningResult:
+              start: tuple[float, float] | None = None, kp_min: float = 0.0,
+              horizon_s: float = 60.0) -> TuningResult:
     """PD gains for one axis (see the module docstring).
 
     Parameters
@@ -241,6 +242,8 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         Starting gains of the optimisation (default: Table 3's, from the caller).
     kp_min : float
         Least stiffness, N*m/rad (the rest-band floor of :func:`axis_limits`).
+    horizon_s : float
+        Length of the linear steps the optimisation compares, s.
     """
     notes = []
     kp_max = torque_bound / amplitude_rad
@@ -265,7 +268,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
                          f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
         return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
 
-    horizon = 60.0
+    horizon = float(horizon_s)
 
     def cost(v):
         # The linear step's settling time (2 %), plus its ITAE / horizon, which is
@@ -332,7 +335,7 @@ class AxisLimits:
     cog_band_m: float  # CoG the legs can leave unmoved while at rest in their friction band
 
 
-def axis_limits(vehicle, allocation, pose, axis: str) -> AxisLimits:
+def axis_limits(vehicle, allocation, pose, axis: str, *, reach=None) -> AxisLimits:
     """The torque bound, inertia and rest-band stiffness floor of one axis.
 
     * Torque bound: the reachable CoG range times the hover weight (pitch, roll,
@@ -344,7 +347,9 @@ def axis_limits(vehicle, allocation, pose, axis: str) -> AxisLimits:
       ``dG = sum |dG/dtheta_j| band_j``, a torque error ``W dG`` that the PD meets
       only at an attitude error ``W dG / kp``. Keeping that under 0.5 deg
       needs ``kp >= W dG / 0.5 deg``. (Table 3's pitch kp = 1.0 sits just above
-      its floor, 0.97: why pattern 1 hunts within 0.43 deg.)
+      its floor, 0.95: why pattern 1 hunts within 0.43 deg.)
+
+    ``reach`` is the allocation's reachable set if already computed.
     """
     import casadi as ca
 
@@ -363,7 +368,7 @@ def axis_limits(vehicle, allocation, pose, axis: str) -> AxisLimits:
     if axis == "yaw":
         bound = yaw_torque_limit(params, allocation.fore_aft_range(), YAW_COG_SHARE)
         return AxisLimits(axis, amplitude, bound, inertia, 0.0, 0.0)
-    authority = torque_authority(params, nlp_reachable_set(allocation))
+    authority = torque_authority(params, reach if reach is not None else nlp_reachable_set(allocation))
     bound = authority["pitch_N_m" if axis == "pitch" else "roll_N_m"][1]
     th = ca.SX.sym("th", 8)
     jac = np.asarray(ca.Function("j", [th], [ca.jacobian(cog_of(params, th), th)])(pose))

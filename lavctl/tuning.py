@@ -98,7 +98,11 @@ class Designer:
 
     def limits(self, axis):
         if axis not in self._limits:
-            self._limits[axis] = axis_limits(self.vehicle, self.allocation, self.pose, axis)
+            if not hasattr(self, "_reach"):
+                from .controllers.reachable import nlp_reachable_set
+
+                self._reach = nlp_reachable_set(self.allocation)
+            self._limits[axis] = axis_limits(self.vehicle, self.allocation, self.pose, axis, reach=self._reach)
         return self._limits[axis]
 
     def analyze(self, gains: Gains) -> dict:
@@ -119,12 +123,19 @@ class Designer:
         try:
             tuned = tune_axis(plant, axis, amplitude_rad=lim.amplitude_rad, torque_bound=lim.torque_bound_N_m,
                               inertia=lim.inertia, pm_deg=pm_deg, wc=wc, settling_s=settling_s, start=(g.kp, g.kd),
-                              kp_min=lim.kp_min)
+                              kp_min=lim.kp_min, horizon_s=_horizon(base_analysis, settling_s))
             return AxisTuning(axis, base_analysis, tuned, lim, None)
         except ValueError as exc:
             if raise_on_impossible:
                 raise
             return AxisTuning(axis, base_analysis, None, lim, str(exc))
+
+
+def _horizon(base, settling_s) -> float:
+    """Step length for the tuning's comparisons: three of the base gains' settling times, at least 20 s."""
+    ts = base.step.get("SettlingTime", math.nan)
+    longest = max(ts if math.isfinite(ts) else 0.0, settling_s or 0.0)
+    return max(20.0, 3.0 * longest)
 
 
 def with_axis(gains: Gains, axis: str, kp: float, kd: float) -> Gains:
