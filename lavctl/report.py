@@ -128,9 +128,19 @@ def _json_default(v):
 
 
 def _swap_into_place(tmp: Path, out: Path) -> None:
-    """Replace ``out`` by ``tmp``: the old report is moved aside first and removed last."""
+    """Replace ``out`` by ``tmp``: the old report is moved aside first and removed last.
+
+    Whatever else the folder holds (``reports/README.md``, a user's notes) is
+    copied into the new one first: only the report's own files are replaced.
+    """
     old = None
     if out.exists():
+        for entry in out.iterdir():
+            if not (tmp / entry.name).exists():
+                if entry.is_dir():
+                    shutil.copytree(entry, tmp / entry.name, symlinks=True)
+                else:
+                    shutil.copy2(entry, tmp / entry.name)
         old = out.with_name(f".{out.name}-old-{os.getpid()}")
         os.replace(out, old)
     os.replace(tmp, out)

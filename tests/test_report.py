@@ -74,3 +74,23 @@ def test_a_failed_run_leaves_the_good_report_as_it_was(tmp_path, monkeypatch, ve
         rep.build_report(vehicle, out)
     assert (out / "index.html").read_text() == "the good report"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["reports"]  # no temporary folder left behind
+
+
+def test_a_new_report_keeps_what_else_the_folder_holds(tmp_path, monkeypatch, vehicle):
+    import lavctl.report as rep
+
+    out = tmp_path / "reports"
+    out.mkdir()
+    (out / "README.md").write_text("generated reports land here")
+    (out / "index.html").write_text("the old report")
+
+    def quick(vehicle, writer, *args):
+        (writer.folder / "figures" / "x.png").write_bytes(b"png")
+        return {}, {}
+
+    monkeypatch.setattr(rep, "_write_all", quick)
+    monkeypatch.setattr(rep, "_render", lambda context: "the new report")
+    rep.build_report(vehicle, out)
+    assert (out / "index.html").read_text() == "the new report"
+    assert (out / "README.md").read_text() == "generated reports land here"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["reports"]
