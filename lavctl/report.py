@@ -135,17 +135,25 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
     """
     old = None
     if out.exists():
-        for entry in out.iterdir():
-            if not (tmp / entry.name).exists():
-                if entry.is_dir():
-                    shutil.copytree(entry, tmp / entry.name, symlinks=True)
-                else:
-                    shutil.copy2(entry, tmp / entry.name)
+        _copy_missing(out, tmp)
         old = out.with_name(f".{out.name}-old-{os.getpid()}")
         os.replace(out, old)
     os.replace(tmp, out)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def _copy_missing(src: Path, dst: Path) -> None:
+    """Copy into ``dst`` every file of ``src`` that ``dst`` lacks (folders merged, e.g. the analysis scripts' figures)."""
+    for entry in src.iterdir():
+        target = dst / entry.name
+        if entry.is_dir() and not entry.is_symlink():
+            if target.is_dir():
+                _copy_missing(entry, target)
+            elif not target.exists():
+                shutil.copytree(entry, target, symlinks=True)
+        elif not target.exists():
+            shutil.copy2(entry, target, follow_symlinks=False)
 
 
 def _render(context: dict) -> str:

@@ -83,6 +83,9 @@ def test_a_new_report_keeps_what_else_the_folder_holds(tmp_path, monkeypatch, ve
     out.mkdir()
     (out / "README.md").write_text("generated reports land here")
     (out / "index.html").write_text("the old report")
+    (out / "figures").mkdir()
+    (out / "figures" / "pattern_1_nlp.png").write_bytes(b"from analysis/table4_flights.py")
+    (out / "figures" / "x.png").write_bytes(b"the old report's figure")
 
     def quick(vehicle, writer, *args):
         (writer.folder / "figures" / "x.png").write_bytes(b"png")
@@ -93,4 +96,6 @@ def test_a_new_report_keeps_what_else_the_folder_holds(tmp_path, monkeypatch, ve
     rep.build_report(vehicle, out)
     assert (out / "index.html").read_text() == "the new report"
     assert (out / "README.md").read_text() == "generated reports land here"
+    assert (out / "figures" / "pattern_1_nlp.png").read_bytes() == b"from analysis/table4_flights.py"
+    assert (out / "figures" / "x.png").read_bytes() == b"png"  # the report's own file is replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["reports"]
