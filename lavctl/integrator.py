@@ -160,10 +160,9 @@ def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1):
     w, lin = _etd_coefficients(lam, h), ca.DM(lam)
 
     def advance(x, fixed, u):
-        for k in range(int(substeps)):
-            if k:
-                x = apply_stops(plant, x, stop, fixed)
-            x, stop, fixed = _one_step(plant, w, lin, h, x, u, fixed)
+        x, stop, fixed = _one_step(plant, w, lin, h, x, u, fixed)
+        for _ in range(int(substeps) - 1):  # stops between substeps are applied at once
+            x, stop, fixed = _one_step(plant, w, lin, h, apply_stops(plant, x, stop, fixed), u, fixed)
         return x, stop, fixed
 
     return advance

@@ -153,11 +153,12 @@ def hover_operating_point(vehicle, pose=None, *, plant=None) -> OperatingPoint:
     x = ca.vertcat(0, 0, 0, 1, 0, 0, 0, z[:8], ca.SX.zeros(14), z[16:18], z[8:16], z[18:20])
     xdot = plant.rates_smooth(x, u0)
     eqs = ca.vertcat(xdot[21:29], xdot[31:39], xdot[29:31], xdot[39:41])
-    solve = ca.rootfinder("hover_trim", "newton", ca.Function("eqs", [z], [eqs]), {"abstol": 1e-12})
+    equations = ca.Function("eqs", [z], [eqs])
+    solve = ca.rootfinder("hover_trim", "newton", equations, {"abstol": 1e-12})
     z0 = np.concatenate([pose, np.zeros(8), trim.speed, trim.current])
     sol = np.asarray(solve(z0)).ravel()
     xs = np.asarray(ca.evalf(ca.substitute(x, z, ca.DM(sol)))).ravel()
-    residual = float(np.max(np.abs(np.asarray(ca.Function("e", [z], [eqs])(sol)))))
+    residual = float(np.max(np.abs(np.asarray(equations(sol)))))
     return OperatingPoint(xs, u0, residual)
 
 

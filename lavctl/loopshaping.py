@@ -173,7 +173,7 @@ def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float) -> tuple[fl
     """
     if not (wc > 0 and math.isfinite(wc)):
         raise ValueError(f"crossover must be a positive frequency in rad/s, got {wc!r}")
-    if not 0 < pm_deg < 90 + 90:
+    if not 0 < pm_deg < 180:
         raise ValueError(f"phase margin must lie in (0, 180) deg, got {pm_deg!r}")
     z = np.exp(1j * wc * plant.dt) if plant.dt else 1j * wc
     resp = np.ravel(plant(z))
@@ -266,6 +266,9 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         if kp > kp_max:
             notes.append(f"kp = {kp:.4g} asks {kp * amplitude_rad:.4g} N*m for a {math.degrees(amplitude_rad):g} deg "
                          f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
+        if kp < kp_min:
+            notes.append(f"kp = {kp:.4g} is below the servos' rest-band floor {kp_min:.4g} N*m/rad: the attitude can "
+                         "rest more than 0.5 deg off")
         return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
 
     horizon = float(horizon_s)

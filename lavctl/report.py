@@ -179,6 +179,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .simulate import TABLE4, ClosedLoop
     from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, nonlinear_comparison, with_axis
 
+    import control
+
     def tick(f):
         if progress is not None:
             progress(f)
@@ -225,12 +227,14 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         plant = designer.model.axis_plant(axis)
         g, gt = getattr(base, axis), getattr(tuned_gains, axis)
         sets = {"Table 3": tunings[axis].base, "tuned": tuned_analysis[axis]}
-        loops = {"Table 3": np.ravel(loop(plant, g.kp, g.kd).frequency_response(FREQUENCIES_RAD_S).complex),
-                 "tuned": np.ravel(loop(plant, gt.kp, gt.kd).frequency_response(FREQUENCIES_RAD_S).complex)}
-        closed = {"Table 3": np.ravel(closed_loop(plant, g.kp, g.kd).frequency_response(FREQUENCIES_RAD_S).complex),
-                  "tuned": np.ravel(closed_loop(plant, gt.kp, gt.kd).frequency_response(FREQUENCIES_RAD_S).complex)}
+        gain_pairs = {"Table 3": g, "tuned": gt}
+        loop_sys = {label: loop(plant, a.kp, a.kd) for label, a in gain_pairs.items()}
+        closed_sys = {label: closed_loop(plant, a.kp, a.kd) for label, a in gain_pairs.items()}
+        loops = {label: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for label, s in loop_sys.items()}
+        closed = {label: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for label, s in closed_sys.items()}
         wm = axis_frequencies(axis)
         measured = measured_response(analysis_loop, axis, wm, x0=x0)
+        linear_at_wm = np.ravel(closed_sys["Table 3"].frequency_response(wm).complex)
         bode = plot_loop_bode(sets, FREQUENCIES_RAD_S, loops, closed, measured=(wm, measured))
         bode.axes[0].set_title(f"{axis}: loop L = [kp, kd] P and closed loop T", fontsize=10)
         figs = [w.figure(bode, f"bode_{axis}")]
@@ -238,17 +242,14 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
               zip(FREQUENCIES_RAD_S, loops["Table 3"].real, loops["Table 3"].imag, closed["Table 3"].real,
                   closed["Table 3"].imag))
         w.csv(f"measured_response_{axis}", ["omega_rad_s", "T_re", "T_im", "T_linear_re", "T_linear_im"],
-              zip(wm, measured.real, measured.imag,
-                  *(lambda z: (z.real, z.imag))(np.ravel(closed_loop(plant, g.kp, g.kd).frequency_response(wm).complex))))
+              zip(wm, measured.real, measured.imag, linear_at_wm.real, linear_at_wm.imag))
         # Linear against nonlinear 1 deg step.
         duration = 25.0 if axis == "yaw" else 5.0
         ref = np.zeros(3)
         ref[k] = math.radians(1.0)
         flight = analysis_loop.fly(ref, duration, x0=x0)
-        import control
-
         if tunings[axis].base.stable:
-            lin = np.ravel(control.step_response(closed_loop(plant, g.kp, g.kd), T=flight.t).outputs)
+            lin = np.ravel(control.step_response(closed_sys["Table 3"], T=flight.t).outputs)
         else:  # a diverging linear step says nothing a plot could show
             lin = np.full(flight.t.size, np.nan)
         nonlin = np.degrees(flight.attitude[:, k])

@@ -385,11 +385,9 @@ class ClosedLoop:
             raise ValueError(f"references must be an (n, 3) array of finite angles in rad, got shape {refs.shape}")
         if np.max(np.abs(refs[:, 0])) >= PITCH_LIMIT_RAD:
             raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
-        result = self._fly(refs, x0, progress, refs[-1].copy())
-        object.__setattr__(result, "reference_samples", refs.copy())
-        return result
+        return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy())
 
-    def _fly(self, refs_all: np.ndarray, x0, progress, ref) -> FlightResult:
+    def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None) -> FlightResult:
         n = refs_all.shape[0]
         x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
@@ -420,7 +418,7 @@ class ClosedLoop:
             if progress is not None:
                 progress(stop / n)
         samples = samples[:n]
-        return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref)
+        return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples)
 
     def _check(self, xs: np.ndarray, start: int) -> None:
         bad = ~np.all(np.isfinite(xs), axis=0)
@@ -441,7 +439,7 @@ class ClosedLoop:
                 "Z-Y-X singularity at 90 deg"
             )
 
-    def _result(self, states, diags, ref) -> FlightResult:
+    def _result(self, states, diags, ref, reference_samples=None) -> FlightResult:
         n = states.shape[0]
         u = diags[:, :18]
         attitude = diags[:, 18:21].copy()
@@ -463,6 +461,7 @@ class ClosedLoop:
             states=states,
             cog_alloc=diags[:, 40:42],
             alloc_failed=diags[:, 42] > 0.5,
+            reference_samples=reference_samples,
             allocation=self.allocation,
             backend=self.backend,
             dt=self.dt,

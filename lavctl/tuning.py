@@ -24,7 +24,7 @@ import numpy as np
 from .conventions import AXES
 from .errors import LavctlError
 from .linear import analysis_allocation, linear_pose, linearize
-from .loopshaping import AXIS_PATTERN, analyze_axis, axis_limits, tune_axis
+from .loopshaping import analyze_axis, axis_limits, tune_axis
 from .params import AxisGains, Gains
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
@@ -189,6 +189,3 @@ def axis_frequencies(axis: str) -> np.ndarray:
     """A handful of frequencies around the axis's bandwidth, rad/s."""
     return np.array([0.1, 0.2, 0.5, 1.0, 2.0]) if axis == "yaw" else np.array([0.5, 1.0, 2.0, 4.0, 8.0])
 
-
-def pattern_of(axis: str) -> int:
-    return AXIS_PATTERN[axis]

@@ -9,7 +9,6 @@ return numpy arrays or result objects.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources

@@ -41,9 +41,17 @@ def test_the_report_has_its_page_figures_data_and_summary(report):
     assert t["tuned_nonlinear"]["settling_time_s"] < 0.5 * t["table3_nonlinear"]["settling_time_s"]
 
 
-def test_html_is_escaped(report):
-    html = (report / "index.html").read_text()
-    assert "N*m*s/rad" in html and "<script" not in html
+def test_text_from_the_model_file_is_escaped_in_the_page():
+    from types import SimpleNamespace
+
+    from lavctl.report import _render
+
+    hostile = "<script>alert(1)</script> & co"
+    record = SimpleNamespace(name="leg.hip_x", value=0.345, unit="m", source=hostile)
+    html = _render({"vehicle": hostile, "description": hostile, "elapsed_s": 1.0, "pose_roll_deg": 30.0,
+                    "parameters": [record]})
+    assert "<script>" not in html
+    assert html.count("&lt;script&gt;alert(1)&lt;/script&gt; &amp; co") == 4  # title, heading, description, table
 
 
 def test_bad_output_and_gains_fail_cleanly(tmp_path, capsys):

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
-import control
 import numpy as np
 import pytest
 

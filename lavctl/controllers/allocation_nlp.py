@@ -61,12 +61,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from ..conventions import LEGS, joint_signal_names
+from ..conventions import LEGS
 from ..dynamics.cog import eq13_cog
 from ..params import VehicleParams
 from .allocation_rules import LIFT, LOWER
@@ -288,6 +288,17 @@ class AllocationResult:
         }
 
 
+def _start(setup: _Setup, theta_prev):
+    """Both solvers' starting point in z: the previous solution, read in z (the
+    group's mean), with the roll joints moved just inside their branch (the level
+    pose is stationary). Numbers or CasADi expressions."""
+    z = (ca.DM(setup.transform).T @ theta_prev) / ca.DM(setup.transform.sum(axis=0))
+    roll_var = ca.DM((setup.transform[4:].sum(axis=0) > 0).astype(float))
+    sign = setup.roll_sign
+    z = ca.if_else(roll_var, sign * ca.fmax(sign * z, ROLL_START_RAD), z)
+    return ca.fmin(ca.fmax(z, ca.DM(setup.lo)), ca.DM(setup.hi))
+
+
 def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, passes: int | None = None,
                     weights=None, eps: float = PENALTY_EPS):
     """The fast solver as SX expressions: ``(theta, moved)`` after ``iterations`` steps.
@@ -309,13 +320,7 @@ def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, pa
     centre_theta = (wm * theta_prev + wn * ca.DM(setup.nominal)) / w_theta
     centre = (t.T @ (w_theta * centre_theta)) / weight_z
 
-    # Start: the previous solution, read in z (the group's mean), with the roll
-    # joints moved just inside their branch (the level pose is stationary).
-    z = (t.T @ theta_prev) / ca.DM(setup.transform.sum(axis=0))
-    roll_var = ca.DM((setup.transform[4:].sum(axis=0) > 0).astype(float))
-    sign = setup.roll_sign
-    z = ca.if_else(roll_var, sign * ca.fmax(sign * z, ROLL_START_RAD), z)
-    z = ca.fmin(ca.fmax(z, lo), hi)
+    z = _start(setup, theta_prev)
 
     zs = ca.SX.sym("z", z.shape[0])
     gz = cog_of(params, t @ zs)
@@ -439,15 +444,6 @@ class NlpAllocation:
         return _check_weights(s.motion_weight if motion_weight is None else motion_weight,
                               s.nominal_weight if nominal_weight is None else nominal_weight)
 
-    def start(self, theta_prev) -> np.ndarray:
-        """The solvers' starting point in z for previous angles ``theta_prev`` (8,)."""
-        s = self.setup
-        z = s.transform.T @ theta_prev / s.transform.sum(axis=0)
-        roll = s.transform[4:].sum(axis=0) > 0
-        sign = s.roll_sign
-        z = np.where(roll, sign * np.maximum(sign * z, ROLL_START_RAD), z)
-        return np.clip(z, s.lo, s.hi)
-
     def solve(self, g_ref, theta_prev=None, *, solver: str = "sqp", motion_weight=None,
               nominal_weight=None) -> AllocationResult:
         """Leg angles for a reference CoG.
@@ -489,7 +485,7 @@ class NlpAllocation:
         phase1, phase2 = self._ipopt
         p = np.concatenate([g, prev, *weights])
         t0 = time.perf_counter()
-        sol1 = phase1(x0=self.start(prev), lbx=s.lo, ubx=s.hi, p=p)
+        sol1 = phase1(x0=_start(s, ca.DM(prev)), lbx=s.lo, ubx=s.hi, p=p)
         z1 = np.asarray(sol1["x"]).reshape(-1)
         stats = phase1.stats()
         iterations = int(stats.get("iter_count", 0))

@@ -114,7 +114,7 @@ def _roll_angles(params: VehicleParams, gy, yaw, direction: int):
         needed = s * mass / m * gy + reach0[other[0]] + reach0[other[1]]
         r1, r2 = reach0[side[0]], reach0[side[1]]
         far_is_first = r1 >= r2
-        far, near = ca.if_else(far_is_first, r1, r2), ca.if_else(far_is_first, r2, r1)
+        near = ca.if_else(far_is_first, r2, r1)
         # The far leg alone, down to the near leg's reach; then both equally.
         alone = needed >= 2 * near
         far_target = ca.if_else(alone, needed - near, needed / 2)
