@@ -57,6 +57,15 @@ class LegResponse:
     omega_ref: np.ndarray
     dt: float = field(default=1e-3)
 
+    def angle_at(self, times) -> np.ndarray:
+        """The simulated angle at arbitrary times within the response, rad.
+
+        Cubic Hermite interpolation of the 1 kHz states (angle and rate): the
+        model's own reconstruction between control periods, for sampling at
+        camera frame times.
+        """
+        return hermite_at(times, self.dt, self.theta, self.omega)
+
     @property
     def stuck(self) -> np.ndarray:
         """True where the joint is held by static friction (omega exactly 0)."""
@@ -108,6 +117,40 @@ class LegResponse:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best")
         return ax.figure
+
+
+def hermite_at(times, dt: float, values, slopes) -> np.ndarray:
+    """Cubic Hermite interpolation of samples ``values[k]`` at ``k dt`` with slopes ``slopes[k]``.
+
+    Parameters
+    ----------
+    times : array_like
+        Where to interpolate, s from the first sample; within the samples.
+    dt : float
+        Sample spacing, s.
+    values, slopes : ndarray, shape (n,) or (..., n)
+        Samples along the last axis and their time derivatives.
+
+    Returns
+    -------
+    ndarray
+        Shape ``values.shape[:-1] + times.shape``. Exact at the samples;
+        O(dt^4) for smooth signals between them.
+    """
+    tau = np.asarray(times, dtype=float) / dt
+    k = np.floor(tau + 1e-9).astype(int)
+    n = np.shape(values)[-1]
+    if k.size and (k.min() < 0 or k.max() > n - 1 or (k.max() == n - 1 and np.max(tau - k) > 1e-9)):
+        raise ValueError("times outside the sampled interval")
+    k = np.minimum(k, n - 2)
+    s = np.clip(tau - k, 0.0, 1.0)
+    y0, y1 = np.take(values, k, axis=-1), np.take(values, k + 1, axis=-1)
+    v0, v1 = np.take(slopes, k, axis=-1), np.take(slopes, k + 1, axis=-1)
+    h00 = (1 + 2 * s) * (1 - s) ** 2
+    h10 = s * (1 - s) ** 2
+    h01 = s * s * (3 - 2 * s)
+    h11 = s * s * (s - 1)
+    return h00 * y0 + h10 * dt * v0 + h01 * y1 + h11 * dt * v1
 
 
 def _as_profile(name: str, value, n: int) -> np.ndarray:

@@ -51,6 +51,7 @@ an explicit step of 1 ms would be unstable on the current.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -156,6 +157,113 @@ def _rk4(f, x, h):
     return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def substeps_per_period(servo: Servo, dt: float, substep_fraction: float = 0.5) -> int:
+    """RK4 substeps per control period: none longer than ``substep_fraction * L / R``."""
+    return max(1, math.ceil(dt / (substep_fraction * servo.inductance / servo.resistance) - 1e-9))
+
+
+def _joint_rates(servo, inertia, gravity_moment, u):
+    """``(state, tau_f) -> xdot`` of Eqs. (1), (2), (5), (6) for the input ``u``."""
+    theta_ref, omega_ref, tau_ext = u[0], u[1], u[2]
+
+    def rates(state, tau_f):
+        theta, omega, current = state[0], state[1], state[2]
+        volts = pd_voltage(servo, theta, omega, theta_ref, omega_ref)
+        alpha = (servo.kt * current - gravity_moment * ca.cos(theta) + tau_ext + tau_f) / inertia  # Eqs. (1), (5)
+        return ca.vertcat(omega, alpha, current_rate(servo, current, volts, omega))
+
+    return rates
+
+
+def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_substeps: int):
+    """The state after one control period with stick-slip friction, as an SX expression.
+
+    ``servo`` is a :class:`~lavctl.params.Servo`, or one whose fields are CasADi
+    symbols (``dataclasses.replace(servo, kt=p[0], ...)``): the identification
+    differentiates the same period with respect to the servo's parameters. The
+    inertia and gravity moment may be symbols too; the substep count is fixed.
+
+    Parameters
+    ----------
+    servo : Servo
+        Numbers or SX symbols in its fields, SI.
+    inertia, gravity_moment : float or casadi.SX
+        J_leg (kg*m^2) and the gravity moment (N*m) of :func:`build_leg_servo`.
+    x, u : casadi.SX
+        State ``(theta, omega, i)`` and zero-order-hold input
+        ``(theta_ref, omega_ref, tau_ext)``.
+    dt : float
+        Control period, s.
+    n_substeps : int
+        RK4 substeps (:func:`substeps_per_period`).
+
+    Returns
+    -------
+    casadi.SX
+        The state at the end of the period.
+    """
+    u_in = ca.SX.sym("u", 3)
+    rates = _joint_rates(servo, inertia, gravity_moment, u_in)
+    h = dt / n_substeps
+    tau_s = servo.static_friction
+
+    def applied(state):
+        return servo.kt * state[2] - gravity_moment * ca.cos(state[0]) + u_in[2]  # tau_act of Eq. (3)
+
+    def slip_rates(direction):
+        return lambda state: rates(state, slip_friction(servo, state[1], direction))
+
+    def stick_rates(state):
+        # Joint held: angle and rate stay, the coil current still evolves.
+        v = pd_voltage(servo, state[0], 0.0, u_in[0], u_in[1])
+        return ca.vertcat(0.0, 0.0, current_rate(servo, state[2], v, 0.0))
+
+    def at_rest(state):
+        return ca.vertcat(state[0], 0.0, state[2])
+
+    xs = ca.SX.sym("xs", 3)
+
+    # Held at the start: the joint breaks away when tau_act reaches +tau_s or -tau_s;
+    # the moment is found within the substep by one secant step on the signed
+    # torque towards the bound it crosses.
+    held = _rk4(stick_rates, xs, h)
+    tau0, tau1 = applied(xs), applied(held)
+    breaks = ca.logic_or(ca.fabs(tau0) >= tau_s, ca.fabs(tau1) >= tau_s)
+    bound = ca.if_else(ca.fabs(tau0) >= tau_s, ca.sign(tau0), ca.sign(tau1)) * tau_s
+    dtau = tau1 - tau0
+    safe = ca.if_else(ca.fabs(dtau) > 1e-300, dtau, 1.0)
+    frac_b = ca.if_else(ca.fabs(tau0) >= tau_s, 0.0, ca.fmin(ca.fmax((bound - tau0) / safe, 0.0), 1.0))
+    x_b = _rk4(stick_rates, xs, frac_b * h)
+    dir_b = ca.sign(bound)
+    after_b = _rk4(slip_rates(dir_b), x_b, (1.0 - frac_b) * h)
+    after_b = ca.if_else(dir_b * after_b[1] <= 0, at_rest(after_b), after_b)
+    from_rest = ca.if_else(breaks, after_b, held)
+
+    # Sliding at the start: if the rate reaches zero within the substep, locate the
+    # stop by one secant step on omega, then hold, or slide back at once if the
+    # applied torque there exceeds tau_s.
+    direction = ca.sign(xs[1])
+    slid = _rk4(slip_rates(direction), xs, h)
+    stops = direction * slid[1] <= 0
+    frac_s = ca.fmin(ca.fmax(xs[1] / ca.fmax(ca.fabs(xs[1] - slid[1]), 1e-300) * direction, 0.0), 1.0)
+    x_s = at_rest(_rk4(slip_rates(direction), xs, frac_s * h))
+    dir_s = ca.sign(applied(x_s))
+    back = _rk4(slip_rates(dir_s), x_s, (1.0 - frac_s) * h)
+    back = ca.if_else(dir_s * back[1] <= 0, at_rest(back), back)
+    rest = ca.if_else(ca.fabs(applied(x_s)) >= tau_s, back, _rk4(stick_rates, x_s, (1.0 - frac_s) * h))
+    moving = ca.if_else(stops, rest, slid)
+
+    # Built once and called n_substeps times; symbolic parameters enter as inputs.
+    fields = [getattr(servo, f.name) for f in dataclasses.fields(servo)]
+    symbolic = [v for v in (*fields, inertia, gravity_moment) if isinstance(v, ca.SX)]
+    free = ca.symvar(ca.vertcat(*symbolic)) if symbolic else []
+    substep = ca.Function("substep", [xs, u_in, *free], [ca.if_else(xs[1] == 0, from_rest, moving)])
+    x_next = x
+    for _ in range(int(n_substeps)):
+        x_next = substep(x_next, u, *free)
+    return x_next
+
+
 def build_leg_servo(
     servo: Servo,
     *,
@@ -204,82 +312,16 @@ def build_leg_servo(
 
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 3)
-    theta_ref, omega_ref, tau_ext = u[0], u[1], u[2]
-
-    def gravity(theta):
-        return -gravity_moment * ca.cos(theta)
-
-    def volts(state):
-        return pd_voltage(servo, state[0], state[1], theta_ref, omega_ref)
-
-    def rates(state, tau_f):
-        theta, omega, current = state[0], state[1], state[2]
-        alpha = (servo.kt * current + gravity(theta) + tau_ext + tau_f) / inertia  # Eqs. (1), (5)
-        return ca.vertcat(omega, alpha, current_rate(servo, current, volts(state), omega))
-
+    rates = _joint_rates(servo, inertia, gravity_moment, u)
     xdot_smooth = rates(x, smooth_friction(servo, x[1], eps))
-
-    # --- one RK4 substep with stick-slip ---------------------------------
-    n_sub = max(1, math.ceil(dt / (substep_fraction * servo.inductance / servo.resistance) - 1e-9))
-    h = dt / n_sub
-    tau_s = servo.static_friction
-
-    def applied(state):
-        return servo.kt * state[2] + gravity(state[0]) + tau_ext  # tau_act of Eq. (3)
-
-    def slip_rates(direction):
-        return lambda state: rates(state, slip_friction(servo, state[1], direction))
-
-    def stick_rates(state):
-        # Joint held: angle and rate stay, the coil current still evolves.
-        v = pd_voltage(servo, state[0], 0.0, theta_ref, omega_ref)
-        return ca.vertcat(0.0, 0.0, current_rate(servo, state[2], v, 0.0))
-
-    def at_rest(state):
-        return ca.vertcat(state[0], 0.0, state[2])
-
-    xs = ca.SX.sym("xs", 3)
-
-    # Held at the start: the joint breaks away when tau_act reaches +tau_s or -tau_s;
-    # the moment is found within the substep by one secant step on the signed
-    # torque towards the bound it crosses.
-    held = _rk4(stick_rates, xs, h)
-    tau0, tau1 = applied(xs), applied(held)
-    breaks = ca.logic_or(ca.fabs(tau0) >= tau_s, ca.fabs(tau1) >= tau_s)
-    bound = ca.if_else(ca.fabs(tau0) >= tau_s, ca.sign(tau0), ca.sign(tau1)) * tau_s
-    dtau = tau1 - tau0
-    safe = ca.if_else(ca.fabs(dtau) > 1e-300, dtau, 1.0)
-    frac_b = ca.if_else(ca.fabs(tau0) >= tau_s, 0.0, ca.fmin(ca.fmax((bound - tau0) / safe, 0.0), 1.0))
-    x_b = _rk4(stick_rates, xs, frac_b * h)
-    dir_b = ca.sign(bound)
-    after_b = _rk4(slip_rates(dir_b), x_b, (1.0 - frac_b) * h)
-    after_b = ca.if_else(dir_b * after_b[1] <= 0, at_rest(after_b), after_b)
-    from_rest = ca.if_else(breaks, after_b, held)
-
-    # Sliding at the start: if the rate reaches zero within the substep, locate the
-    # stop by one secant step on omega, then hold, or slide back at once if the
-    # applied torque there exceeds tau_s.
-    direction = ca.sign(xs[1])
-    slid = _rk4(slip_rates(direction), xs, h)
-    stops = direction * slid[1] <= 0
-    frac_s = ca.fmin(ca.fmax(xs[1] / ca.fmax(ca.fabs(xs[1] - slid[1]), 1e-300) * direction, 0.0), 1.0)
-    x_s = at_rest(_rk4(slip_rates(direction), xs, frac_s * h))
-    dir_s = ca.sign(applied(x_s))
-    back = _rk4(slip_rates(dir_s), x_s, (1.0 - frac_s) * h)
-    back = ca.if_else(dir_s * back[1] <= 0, at_rest(back), back)
-    rest = ca.if_else(ca.fabs(applied(x_s)) >= tau_s, back, _rk4(stick_rates, x_s, (1.0 - frac_s) * h))
-    moving = ca.if_else(stops, rest, slid)
-
-    substep = ca.Function("substep", [xs, u], [ca.if_else(xs[1] == 0, from_rest, moving)])
-
-    x_next = x
-    for _ in range(n_sub):
-        x_next = substep(x_next, u)
+    n_sub = substeps_per_period(servo, dt, substep_fraction)
+    x_next = period_expression(servo, inertia=inertia, gravity_moment=gravity_moment, x=x, u=u, dt=dt, n_substeps=n_sub)
+    volts = pd_voltage(servo, x[0], x[1], u[0], u[1])
 
     omega_s = ca.SX.sym("omega")
     tau_act_s = ca.SX.sym("tau_act")
     name = f"servo_{axis}"
-    step = ca.Function(f"{name}_step", [x, u], [x_next, volts(x)], ["x", "u"], ["x_next", "v"])
+    step = ca.Function(f"{name}_step", [x, u], [x_next, volts], ["x", "u"], ["x_next", "v"])
     return LegServo(
         servo=servo,
         axis=axis,
@@ -289,7 +331,7 @@ def build_leg_servo(
         n_substeps=n_sub,
         ode=ca.Function(f"{name}_ode", [x, u], [xdot_smooth], ["x", "u"], ["xdot"]),
         step=step,
-        voltage=ca.Function(f"{name}_voltage", [x, u], [volts(x)], ["x", "u"], ["v"]),
+        voltage=ca.Function(f"{name}_voltage", [x, u], [volts], ["x", "u"], ["v"]),
         friction=ca.Function(
             f"{name}_friction", [omega_s, tau_act_s], [exact_friction(servo, omega_s, tau_act_s)], ["omega", "tau_act"], ["tau_f"]
         ),
