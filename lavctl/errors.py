@@ -32,3 +32,23 @@ class SimulationError(LavctlError):
 
     The message names the time and the state that went wrong.
     """
+
+
+class DataFileError(LavctlError):
+    """A measurement file (CSV) is unreadable or has a bad row or column.
+
+    The message names the file, then the row (the line number, the header
+    being line 1) and the column where there is one, then what is wrong.
+    """
+
+    def __init__(self, path, problem: str, *, row: int | None = None, column: str | None = None):
+        self.path = str(path)
+        self.row = row
+        self.column = column
+        self.problem = problem
+        where = [self.path]
+        if row is not None:
+            where.append(f"row {row}")
+        if column is not None:
+            where.append(f"column {column!r}")
+        super().__init__(" ".join(f"{': '.join(where)}: {problem}".split()))

@@ -1,0 +1,327 @@
+"""Leg motion experiments: the measurement files of the paper's Section 2.
+
+The paper films two LEDs on a leg at 30 fps while a micro computer logs the
+reference angle, computes the leg angle in every frame from the LEDs' image
+coordinates, and fits the servo model to it. One experiment is one CSV file
+with a header row; the columns, in any order:
+
+==================  =========================================================
+``t_s``             time, s; strictly increasing
+``theta_ref_deg``   reference angle, deg; held from its row until the next row
+``omega_ref_deg_s`` optional: reference rate of Eq. (6), deg/s, held likewise
+                    (0 when the column is absent, as for plain steps)
+``theta_deg``       measured leg angle, deg, **or**
+``led1_x_px`` ...   the LEDs' image coordinates, px: ``led1_x_px, led1_y_px,
+                    led2_x_px, led2_y_px``, LED 1 nearer the joint
+==================  =========================================================
+
+Every row is a sample of the reference. A row whose measurement cells are all
+empty is a reference sample only (for example the command log between two
+frames, or a dropped frame); every other row is a camera frame. So the
+reference can be given at the rate the servo received it while the angle is
+known only at the frames, and the fit never interpolates the measurement.
+Clocks are taken as one: the video's frame times and the log's times are on
+the same time base. The leg is taken to be at rest at the first row.
+
+Angles from the LEDs (Section 2, step 4): the direction from LED 1 to LED 2
+in the image, counter-clockwise from the image's +x axis with image y
+pointing down, less the direction at which the leg angle is zero, times
+:attr:`LedCamera.sense`; unwrapped along the frames.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DataFileError
+from .fileio import atomic_path
+
+TIME = "t_s"
+REFERENCE = "theta_ref_deg"
+REFERENCE_RATE = "omega_ref_deg_s"
+ANGLE = "theta_deg"
+LED_COLUMNS = ("led1_x_px", "led1_y_px", "led2_x_px", "led2_y_px")
+COLUMNS = (TIME, REFERENCE, REFERENCE_RATE, ANGLE, *LED_COLUMNS)
+
+#: Two row times closer than this are taken as one instant on the control grid, s.
+TIME_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class LedCamera:
+    """How LED image coordinates map to the leg angle, and back (for synthetic data).
+
+    Attributes
+    ----------
+    zero_deg : float
+        Image direction of LED 1 -> LED 2 when the leg angle is zero, deg,
+        counter-clockwise from the image's +x axis (image y down).
+    sense : {+1, -1}
+        +1 if the leg angle grows counter-clockwise in the image, -1 if the
+        camera looks at the joint from the other side.
+    center_px : (float, float)
+        Image position of the joint axis, px (projection only).
+    scale_px_per_m : float
+        Image scale at the LEDs' depth, px/m (projection only).
+    led_radii_m : (float, float)
+        Distances of LED 1 and LED 2 from the joint axis, m (projection only).
+    """
+
+    zero_deg: float = 0.0
+    sense: int = 1
+    center_px: tuple[float, float] = (640.0, 360.0)
+    scale_px_per_m: float = 5000.0
+    led_radii_m: tuple[float, float] = (0.015, 0.075)
+
+    def __post_init__(self):
+        if self.sense not in (1, -1):
+            raise ValueError(f"LED camera sense must be +1 or -1, got {self.sense!r}")
+        if not math.isfinite(self.zero_deg):
+            raise ValueError(f"LED camera zero must be finite, got {self.zero_deg!r}")
+        r1, r2 = self.led_radii_m
+        if not (self.scale_px_per_m > 0 and 0 <= r1 < r2):
+            raise ValueError("LED camera needs a positive scale and LED 1 nearer the joint than LED 2")
+
+    def angle(self, led) -> np.ndarray:
+        """Leg angle of each frame from the LED coordinates, rad.
+
+        Parameters
+        ----------
+        led : array_like, shape (n, 4)
+            ``x1, y1, x2, y2`` per frame, px.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            Unwrapped along the frames, the first within (-pi, pi].
+        """
+        led = np.asarray(led, dtype=float).reshape(-1, 4)
+        direction = np.arctan2(-(led[:, 3] - led[:, 1]), led[:, 2] - led[:, 0])
+        angle = np.unwrap(self.sense * (direction - math.radians(self.zero_deg)))
+        if angle.size:
+            angle -= 2 * math.pi * np.round(angle[0] / (2 * math.pi))
+        return angle
+
+    def project(self, theta) -> np.ndarray:
+        """LED image coordinates of the leg at angles ``theta`` (rad), shape (n, 4), px."""
+        theta = np.asarray(theta, dtype=float).ravel()
+        direction = self.sense * theta + math.radians(self.zero_deg)
+        cx, cy = self.center_px
+        cols = []
+        for r in self.led_radii_m:
+            cols += [cx + self.scale_px_per_m * r * np.cos(direction), cy - self.scale_px_per_m * r * np.sin(direction)]
+        return np.column_stack(cols)
+
+
+@dataclass(frozen=True)
+class LegExperiment:
+    """One experiment: the reference given to a leg servo and the leg angle measured.
+
+    Arrays have one entry per row of the file. Angles in rad inside.
+
+    Attributes
+    ----------
+    name : str
+        Where the data came from (the file's path).
+    t : ndarray
+        Row times, s, strictly increasing.
+    theta_ref, omega_ref : ndarray
+        Reference angle (rad) and rate (rad/s), each held until the next row.
+    is_frame : ndarray of bool
+        Rows that are camera frames.
+    theta : ndarray
+        Measured angle, rad; NaN on reference-only rows.
+    led : ndarray, shape (n, 4) or None
+        LED coordinates (px) when the angle was computed from them.
+    has_rate : bool
+        Whether the reference rate was given (``omega_ref_deg_s``).
+    """
+
+    name: str
+    t: np.ndarray
+    theta_ref: np.ndarray
+    omega_ref: np.ndarray
+    is_frame: np.ndarray
+    theta: np.ndarray
+    led: np.ndarray | None = None
+    has_rate: bool = False
+
+    @property
+    def t_frames(self) -> np.ndarray:
+        """Frame times, s."""
+        return self.t[self.is_frame]
+
+    @property
+    def theta_frames(self) -> np.ndarray:
+        """Measured angle at the frames, rad."""
+        return self.theta[self.is_frame]
+
+    @property
+    def n_frames(self) -> int:
+        return int(np.count_nonzero(self.is_frame))
+
+    def reference_on_grid(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The reference as the servo's controller sees it: sampled every ``dt`` from the first row.
+
+        Sample k is the last row at or before ``t[0] + k dt`` and covers
+        ``[t[0] + k dt, t[0] + (k + 1) dt)``. The grid reaches one sample past
+        the last frame.
+
+        Returns
+        -------
+        (theta_ref, omega_ref) : ndarrays
+            rad and rad/s per control period.
+        """
+        t_end = self.t_frames[-1] - self.t[0]
+        n = int(math.floor(t_end / dt + TIME_TOLERANCE / dt)) + 2
+        grid = self.t[0] + np.arange(n) * dt
+        row = np.searchsorted(self.t, grid + TIME_TOLERANCE, side="right") - 1
+        return self.theta_ref[row], self.omega_ref[row]
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The file's columns by header name (user units; NaN where a cell is empty)."""
+        cols = {TIME: self.t, REFERENCE: np.degrees(self.theta_ref)}
+        if self.has_rate:
+            cols[REFERENCE_RATE] = np.degrees(self.omega_ref)
+        if self.led is not None:
+            cols.update({name: self.led[:, k] for k, name in enumerate(LED_COLUMNS)})
+        else:
+            cols[ANGLE] = np.degrees(self.theta)
+        return cols
+
+    def to_csv(self, path) -> Path:
+        """Write the experiment in the file format above, atomically."""
+        path = Path(path)
+        cols = self.columns()
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(cols)
+            for values in zip(*cols.values()):
+                writer.writerow(["" if math.isnan(v) else repr(float(v)) for v in values])
+        return path
+
+
+def _number(cell: str, path, row: int, column: str) -> float:
+    text = cell.strip()
+    if not text:
+        raise DataFileError(path, "empty cell", row=row, column=column)
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataFileError(path, f"not a number: {text[:40]!r}", row=row, column=column) from None
+    if math.isnan(value):
+        raise DataFileError(path, "NaN (leave the measurement cells empty for a row without a frame)", row=row, column=column)
+    if not math.isfinite(value):
+        raise DataFileError(path, f"not finite: {text[:40]!r}", row=row, column=column)
+    return value
+
+
+def _header(names: list[str], path) -> dict[str, int]:
+    index: dict[str, int] = {}
+    for k, raw in enumerate(names):
+        name = raw.strip()
+        if name not in COLUMNS:
+            close = difflib.get_close_matches(name, COLUMNS, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (expected: {', '.join(COLUMNS)})"
+            raise DataFileError(path, f"unknown column{hint}", row=1, column=name)
+        if name in index:
+            raise DataFileError(path, "appears twice in the header", row=1, column=name)
+        index[name] = k
+    for name in (TIME, REFERENCE):
+        if name not in index:
+            raise DataFileError(path, "missing from the header", row=1, column=name)
+    leds = [c for c in LED_COLUMNS if c in index]
+    if ANGLE in index and leds:
+        raise DataFileError(path, f"give either {ANGLE} or the LED columns, not both", row=1, column=leds[0])
+    if ANGLE not in index:
+        if not leds:
+            raise DataFileError(
+                path, f"no measurement: the header needs {ANGLE} or the LED columns {', '.join(LED_COLUMNS)}", row=1
+            )
+        missing = [c for c in LED_COLUMNS if c not in index]
+        if missing:
+            raise DataFileError(path, "missing from the header (the LED coordinates come as four)", row=1, column=missing[0])
+    return index
+
+
+def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
+    """Read one experiment file (format in the module docstring).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+    camera : LedCamera, optional
+        Turns LED coordinates into angles; the default camera's zero is the
+        image's +x axis, counter-clockwise positive.
+
+    Returns
+    -------
+    LegExperiment
+
+    Raises
+    ------
+    DataFileError
+        Naming the file, row and column: unreadable file, unknown, missing or
+        repeated column, empty or non-numeric cell, NaN, time not increasing,
+        a frame with some coordinates missing, no frames at all.
+    """
+    path = Path(path)
+    camera = camera or LedCamera()
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise DataFileError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise DataFileError(path, "not a UTF-8 text file") from None
+    except csv.Error as exc:
+        raise DataFileError(path, f"not a valid CSV file ({exc})") from None
+    if not rows:
+        raise DataFileError(path, "empty file: no header row")
+    index = _header(rows[0], path)
+    measured = [ANGLE] if ANGLE in index else list(LED_COLUMNS)
+    t, ref, rate, meas, frame = [], [], [], [], []
+    for line, cells in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in cells):
+            continue  # a blank line
+        if len(cells) != len(rows[0]):
+            raise DataFileError(path, f"has {len(cells)} cells, the header has {len(rows[0])}", row=line)
+        time = _number(cells[index[TIME]], path, line, TIME)
+        if t and time <= t[-1] + TIME_TOLERANCE:
+            raise DataFileError(path, f"time not increasing ({time:g} s after {t[-1]:g} s)", row=line, column=TIME)
+        t.append(time)
+        ref.append(_number(cells[index[REFERENCE]], path, line, REFERENCE))
+        rate.append(_number(cells[index[REFERENCE_RATE]], path, line, REFERENCE_RATE) if REFERENCE_RATE in index else 0.0)
+        given = [bool(cells[index[c]].strip()) for c in measured]
+        if any(given) and not all(given):
+            column = measured[given.index(False)]
+            raise DataFileError(path, "empty cell in a frame (leave all measurement cells empty for a row without a frame)", row=line, column=column)
+        frame.append(all(given))
+        meas.append([_number(cells[index[c]], path, line, c) for c in measured] if all(given) else [math.nan] * len(measured))
+    if not any(frame):
+        raise DataFileError(path, "no measured frames (every row's measurement cells are empty)")
+    is_frame = np.array(frame)
+    values = np.array(meas, dtype=float)
+    led = None
+    if measured == [ANGLE]:
+        theta = np.radians(values[:, 0])
+    else:
+        led = values
+        theta = np.full(len(t), math.nan)
+        theta[is_frame] = camera.angle(values[is_frame])
+    return LegExperiment(
+        name=str(path),
+        t=np.array(t),
+        theta_ref=np.radians(ref),
+        omega_ref=np.radians(rate),
+        is_frame=is_frame,
+        theta=theta,
+        led=led,
+        has_rate=REFERENCE_RATE in index,
+    )
