@@ -444,3 +444,83 @@ def load_params(path) -> VehicleParams:
     )
     _check_consistency(params, path)
     return params
+
+
+# ---------------------------------------------------------------------------
+# writer
+
+
+def _field_kind(dotted: str) -> str:
+    """Unit kind of the parameter at a dotted key (``"servo.roll.ksp"`` -> ``"voltage_per_angle"``)."""
+    head, *rest = dotted.split(".")
+    cls = _TOP_SECTIONS.get(head)
+    for part in rest:
+        fields = {f.name: f for f in dataclasses.fields(cls)} if cls else {}
+        if part not in fields:
+            raise KeyError(dotted)
+        if "kind" in fields[part].metadata:
+            return fields[part].metadata["kind"]
+        cls = get_type_hints(cls)[part]
+    raise KeyError(dotted)
+
+
+def _toml_string(text: str) -> str:
+    # JSON's escapes are TOML basic-string escapes; DEL must be escaped in TOML too.
+    import json
+
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def write_params(params: VehicleParams, path, overrides: dict[str, tuple[float, str]] | None = None) -> Path:
+    """Write ``params`` as a vehicle description file, with some values replaced.
+
+    Every entry keeps the unit its record was written in; comments of the
+    original file are not kept. The file is written to a temporary path,
+    loaded back with :func:`load_params` as a check, and moved into place.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Loaded parameters (their :attr:`VehicleParams.records` are written).
+    path : str or pathlib.Path
+        Where to write.
+    overrides : dict, optional
+        ``{dotted key: (SI value, source)}``: new values (SI) with the text
+        for their ``source`` field.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from .fileio import atomic_path
+
+    overrides = dict(overrides or {})
+    known = {r.name for r in params.records}
+    for key in overrides:
+        if key not in known:
+            raise KeyError(f"no parameter {key!r} in {params.path}")
+    sections: dict[str, list[str]] = {}
+    for rec in params.records:
+        prefix, name = rec.name.rsplit(".", 1)
+        value, source = rec.value, rec.source
+        if rec.name in overrides:
+            si, source = overrides[rec.name]
+            value = si / units.to_si(1.0, rec.unit, _field_kind(rec.name))
+        sections.setdefault(prefix, []).append(
+            f"{name} = {{ value = {float(value)!r}, unit = {_toml_string(rec.unit)}, source = {_toml_string(source)} }}"
+        )
+    origin = " ".join(str(params.path).split())
+    lines = [
+        f"# Vehicle description written by lavctl from {origin}; units as in that file.",
+        "",
+        "[vehicle]",
+        f"name = {_toml_string(params.name)}",
+        f"description = {_toml_string(params.description)}",
+    ]
+    for prefix, entries in sections.items():
+        lines += ["", f"[{prefix}]", *entries]
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        load_params(tmp)  # what we wrote must load back
+    return path

@@ -1,0 +1,177 @@
+"""Synthetic leg experiments: what the paper's Section 2 set-up would record from a known servo.
+
+A reference profile is given to the 1 kHz single-leg servo model (exactly as
+:func:`lavctl.leg_response.simulate_leg` flies it), the leg is filmed at
+``fps`` frames per second (the angle at the frame times, from the model's own
+states by cubic Hermite interpolation), two LEDs on the leg are projected into
+the image and their coordinates get Gaussian pixel noise. The files carry the
+reference wherever it changes on the 1 kHz grid and the LED coordinates (or
+the angle computed from them) at the frames; see :mod:`lavctl.leg_data`.
+
+Profiles (all start at rest at 0 with a 0.5 s hold; steps hold each level
+0.4 s, going through their list and then through it mirrored):
+
+``steps``
+    Steps between levels up to the reach (90 % of the joint's nearer limit:
+    27 deg for yaw, 81 deg for roll), in both directions; most of them clip
+    the servo voltage (errors beyond Vs/Ksp = 6.6 deg for the prototype) and
+    so show the stall torque, and the leg brakes from full speed.
+``sines``
+    A chirp from 0.2 to 3 Hz, 25 deg amplitude (or the reach), with its exact
+    rate as the reference rate of Eq. (6): tracking with feedforward, and
+    clipping at the fast end.
+``small-steps``
+    The paper-style plain steps of 1-5 deg, within the linear range (no
+    voltage clipping, zero reference rate).
+``stick``
+    Steps of 0.5 deg, inside the rest band: the leg never moves.
+
+The default set, ``steps`` and ``sines`` of 20 s each, identifies all five
+Table 2 parameters; ``small-steps`` alone identifies only the combinations
+Kt Ksp/R, Kt (Ksd + Ke)/R + a3 and a1 + a2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .leg_data import LedCamera, LegExperiment
+from .leg_response import simulate_leg
+
+PROFILES = ("steps", "sines", "small-steps", "stick")
+DEFAULT_SET = ("steps", "sines")
+#: Standard deviation of an LED centroid in the image, px. Sub-pixel centroiding of a
+#: bright LED blob gives a few tenths of a pixel.
+DEFAULT_PIXEL_NOISE = 0.5
+DEFAULT_FPS = 30.0
+DEFAULT_DURATION = 20.0
+
+#: Step levels: "steps" as fractions of the reach (90 % of the joint's nearer limit),
+#: the others in degrees.
+_LEVELS = {
+    "steps": (0, 0.35, -0.2, 1, -1, -0.85, 0.1, -0.45, 0.8, 0.7, -1, 0.5, 0.15, 0.95, -0.6, 0.3, -0.3, 1, 0.6, -0.7, -0.15, 0.4, -1, 0),
+    "small-steps": (0, 4, 1, -3, -4, 1, 5, 3, -2, 2, -1, 3, -2, -5, -3, 0, 2, 5, 4, 0, -4, -1, 1, 0),
+    "stick": (0, 0.5, 0, -0.5, 0, 0.5, -0.5, 0, 0.5, 0, -0.5, 0),
+}
+_LEAD_S = 0.5
+#: Hold of each step level, s: the leg settles in 0.2-0.3 s.
+_HOLD_S = 0.4
+
+
+def reference_profile(kind: str, duration: float, dt: float = 1e-3, *, reach: float = math.radians(27.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Reference angle (rad) and rate (rad/s) of a profile at every control period.
+
+    Parameters
+    ----------
+    kind : {"steps", "sines", "small-steps", "stick"}
+    duration : float
+        Length of the experiment, s.
+    dt : float
+        Control period, s.
+    reach : float
+        Largest reference angle of ``steps`` and ``sines``, rad (at most 25
+        deg for ``sines``).
+    """
+    if kind not in PROFILES:
+        raise ValueError(f"unknown profile {kind!r}: choose from {', '.join(PROFILES)}")
+    if not (math.isfinite(duration) and duration > 2 * _LEAD_S):
+        raise ValueError(f"duration must exceed {2 * _LEAD_S:g} s, got {duration!r}")
+    n = int(round(duration / dt))
+    t = np.arange(n) * dt
+    after = t >= _LEAD_S
+    if kind == "sines":
+        # Linear chirp f(t) = f0 + (f1 - f0) t / T after the lead, phase = 2 pi integral of f.
+        f0, f1, amp = 0.2, 3.0, min(reach, math.radians(25.0))
+        tau = np.clip(t - _LEAD_S, 0.0, None)
+        span = duration - _LEAD_S
+        phase = 2 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau**2 / span)
+        freq = f0 + (f1 - f0) * tau / span
+        return np.where(after, amp * np.sin(phase), 0.0), np.where(after, amp * 2 * math.pi * freq * np.cos(phase), 0.0)
+    levels = np.asarray(_LEVELS[kind], dtype=float)
+    levels = levels * reach if kind == "steps" else np.radians(levels)
+    # One level per hold, through the list and then through it mirrored, and so on.
+    count = np.where(after, np.floor((t - _LEAD_S) / _HOLD_S).astype(int) + 1, 0)
+    sign = np.where((count // levels.size) % 2 == 0, 1.0, -1.0)
+    return sign * levels[count % levels.size], np.zeros(n)
+
+
+def synthesize_experiment(
+    vehicle,
+    axis: str,
+    kind: str,
+    *,
+    duration: float = DEFAULT_DURATION,
+    fps: float = DEFAULT_FPS,
+    pixel_noise: float = DEFAULT_PIXEL_NOISE,
+    camera: LedCamera | None = None,
+    measure: str = "led",
+    drop_fraction: float = 0.0,
+    rng=None,
+    name: str | None = None,
+) -> LegExperiment:
+    """One synthetic experiment from the vehicle's servo model.
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+        Its model file's servo is the truth.
+    axis : {"yaw", "roll"}
+    kind : str
+        A profile of :data:`PROFILES`.
+    duration, fps : float
+        Length (s) and camera frame rate (Hz). Frames fall mid-way between
+        the frame period's multiples, so not on the 1 kHz grid.
+    pixel_noise : float
+        Standard deviation of each LED coordinate, px.
+    camera : LedCamera, optional
+    measure : {"led", "angle"}
+        Write the LED coordinates, or the angle computed from them.
+    drop_fraction : float
+        Share of frames dropped at random (uneven frame times).
+    rng : numpy.random.Generator, optional
+    name : str, optional
+        The experiment's name (default ``"<axis>_<kind>"``).
+    """
+    if measure not in ("led", "angle"):
+        raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
+    if not (fps > 0 and pixel_noise >= 0 and 0 <= drop_fraction < 1):
+        raise ValueError("need fps > 0, pixel_noise >= 0 and 0 <= drop_fraction < 1")
+    rng = np.random.default_rng() if rng is None else rng
+    camera = camera or LedCamera()
+    leg = vehicle.leg_servo(axis)
+    leg_params = vehicle.params.leg
+    lo, hi = getattr(leg_params, f"{axis}_min"), getattr(leg_params, f"{axis}_max")
+    theta_ref, omega_ref = reference_profile(kind, duration, leg.dt, reach=0.9 * min(-lo, hi))
+    response = simulate_leg(leg, theta_ref=theta_ref, omega_ref=omega_ref)
+
+    dt = leg.dt
+    t_frames = (np.arange(int(math.floor(duration * fps - 0.5))) + 0.5) / fps
+    if drop_fraction:
+        t_frames = np.sort(rng.choice(t_frames, size=int(round(t_frames.size * (1 - drop_fraction))), replace=False))
+    on_grid = np.abs(t_frames / dt - np.rint(t_frames / dt)) < 1e-6
+    t_frames[on_grid] = np.rint(t_frames[on_grid] / dt) * dt  # one row for a frame on a grid instant
+    led = camera.project(response.angle_at(t_frames)) + rng.normal(0.0, pixel_noise, (t_frames.size, 4))
+
+    # Reference rows where the reference changes on the grid (the micro computer's log);
+    # every row carries the reference held at its time.
+    change = np.ones(theta_ref.size, dtype=bool)
+    change[1:] = (np.diff(theta_ref) != 0) | (np.diff(omega_ref) != 0)
+    t = np.union1d(np.flatnonzero(change) * dt, t_frames)
+    grid = np.floor(t / dt + 1e-6).astype(int)
+    is_frame = np.isin(t, t_frames)
+    leds = np.full((t.size, 4), math.nan)
+    leds[is_frame] = led
+    theta = np.full(t.size, math.nan)
+    theta[is_frame] = camera.angle(led)
+    return LegExperiment(
+        name=name or f"{axis}_{kind}",
+        t=t,
+        theta_ref=theta_ref[grid],
+        omega_ref=omega_ref[grid],
+        is_frame=is_frame,
+        theta=theta,
+        led=leds if measure == "led" else None,
+        has_rate=bool(np.any(omega_ref != 0)),
+    )
