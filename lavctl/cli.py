@@ -35,6 +35,13 @@ def _model_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _led_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--led-zero", type=_finite_float, default=0.0, metavar="DEG",
+                        help="image direction LED 1 -> LED 2 at zero leg angle, deg counter-clockwise from +x")
+    parser.add_argument("--led-sense", type=int, choices=(1, -1), default=1,
+                        help="+1 if the leg angle grows counter-clockwise in the image")
+
+
 def _print_json(data) -> None:
     json.dump(data, sys.stdout, indent=2)
     sys.stdout.write("\n")
@@ -125,14 +132,35 @@ def _parse_ref(text: str) -> tuple[float, float, float]:
     return tuple(values[k] for k in ("pitch", "roll", "yaw"))
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-    return value
+def _number_type(test, what: str):
+    """An argparse type: a finite float passing ``test``, else a message saying it must be ``what``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and test(value)):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_float = _number_type(lambda v: v > 0, "a positive finite number")
+_nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
+_finite_float = _number_type(lambda v: True, "finite")
+_fraction = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
+
+
+def _parse_profiles(text: str) -> list[str]:
+    from .leg_synth import PROFILES
+
+    names = _parse_names(text)
+    for name in names:
+        if name not in PROFILES:
+            raise argparse.ArgumentTypeError(f"unknown profile {name!r}: choose from {', '.join(PROFILES)}")
+    return names
 
 
 class _ProgressBar:
@@ -214,16 +242,6 @@ def _parse_angles(text: str) -> np.ndarray:
     return np.radians(values)
 
 
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
-
-
 def cmd_allocate(args) -> int:
     from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation
 
@@ -292,6 +310,144 @@ def cmd_report(args) -> int:
     result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
                           progress=progress)
     print(f"wrote {result.path}/index.html (figures, data/*.csv, summary.json) in {result.elapsed_s:.0f} s")
+    return EXIT_OK
+
+
+def _parse_names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of names")
+    return names
+
+
+def _parse_initial(text: str) -> dict[str, float]:
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {item.strip()!r}")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name.strip()}: not a number: {value.strip()!r}") from None
+    return out
+
+
+def _initial_si(vehicle, axis: str, initial: dict[str, float]) -> dict[str, float]:
+    """Starting values given in the model file's units -> SI."""
+    from .identification import SYMBOLS, parse_free
+
+    out = {}
+    for raw, value in initial.items():
+        key = parse_free([raw])[0]
+        rec = vehicle.params.record(f"servo.{axis}.{key}")
+        if not math.isfinite(value):
+            raise LavctlError(f"--initial {SYMBOLS[key]}: must be finite, got {value!r}")
+        out[key] = value * (rec.si_value / rec.value if rec.value else 1.0)
+    return out
+
+
+def cmd_identify(args) -> int:
+    from .identification import identify, parse_free, write_identified_model
+    from .leg_data import LedCamera, read_leg_experiment
+    from .plotting import save_figure
+
+    vehicle = load_vehicle(args.model)
+    free = parse_free(args.free)
+    initial = _initial_si(vehicle, args.axis, args.initial or {})
+    for path in (args.write_model, args.plot):
+        if path:
+            _check_writable(path)
+    camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
+    experiments = [read_leg_experiment(path, camera) for path in args.data]
+    result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit)
+    written = None
+    if args.write_model:
+        written = write_identified_model(result, vehicle.params, args.write_model, force=args.force)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        save_figure(result.plot(), args.plot, dpi=120)
+    if args.json:
+        _print_json({"model": vehicle.params.path, "data": list(args.data), **result.to_dict(),
+                     "wrote_model": str(written) if written else None})
+    else:
+        print(format_identification(result, vehicle.params.name))
+        if written:
+            print(f"wrote {written} (the fitted values, their source the data files)")
+        if args.plot:
+            print(f"wrote {args.plot}")
+    for line in result.warnings:
+        print(f"lavctl: warning: {line}", file=sys.stderr)
+    return EXIT_OK
+
+
+def format_identification(result, name: str = "") -> str:
+    """The fit as text: estimates, correlations, combinations, experiments, then what to do next."""
+    lines = [
+        f"{name + ': ' if name else ''}{result.axis} servo, {len(result.experiments)} experiment(s), {result.n_frames} frames, "
+        f"{result.n_unknowns} unknowns; Levenberg-Marquardt {result.nfev} evaluations: {result.message}"
+    ]
+    lines.append(f"{'parameter':<10}{'initial':>12}{'estimate':>12}{'SE':>11}{'rel. SE':>10}  {'identifiable':<13}unit")
+    for p in result.parameters:
+        rel = "inf" if not math.isfinite(p.rel_se) else f"{100 * p.rel_se:.2f} %"
+        lines.append(
+            f"{p.symbol:<10}{p.initial / p.per_unit:>12.5g}{p.value / p.per_unit:>12.5g}{p.se / p.per_unit:>11.3g}"
+            f"{rel:>10}  {'yes' if p.identifiable else 'NO':<13}{p.unit}"
+        )
+    symbols = [p.symbol for p in result.parameters]
+    lines.append("correlation: " + " ".join(f"{s:>7}" for s in symbols))
+    for s, row in zip(symbols, result.correlation):
+        lines.append(f"{s:>12} " + " ".join(f"{c:>7.3f}" for c in row))
+    cond = "inf" if not math.isfinite(result.condition_number) else f"{result.condition_number:.3g}"
+    lines.append(
+        "singular values (noise-scaled, per unit relative change): "
+        + ", ".join(f"{s:.3g}" for s in result.singular_values) + f"; condition number {cond}"
+    )
+    for direction in result.weak_directions():
+        lines.append("undetermined direction (relative changes): " + ", ".join(f"{k} {v:+.3f}" for k, v in direction.items()))
+    lines.append("combinations the angle data see:")
+    for c in result.combinations:
+        rel = "inf" if not math.isfinite(c.rel_se) else f"{100 * c.rel_se:.2f} %"
+        lines.append(f"  {c.name:<17}{c.expression:<24}{c.value:>11.5g} {c.unit:<10} SE {rel:>9}  "
+                     f"{'determined' if c.determined else 'NOT determined'}")
+    for e in result.experiments:
+        lines.append(
+            f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
+            f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
+            f"reference rate {100 * e.rate_fraction:.0f} %"
+        )
+    lines.append(f"residual RMS {result.residual_rms_deg:.4f} deg (noise estimate {result.noise_deg:.4f} deg)")
+    lines.extend(f"to determine the rest: {s}" for s in result.suggestions)
+    return "\n".join(lines)
+
+
+def cmd_synth_leg_data(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from .leg_data import LedCamera
+    from .leg_synth import synthesize_experiment
+
+    vehicle = load_vehicle(args.model)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise LavctlError(f"{out}: exists and is not a directory")
+    rng = np.random.default_rng(args.seed)
+    camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
+    experiments = [
+        synthesize_experiment(
+            vehicle, args.axis, kind, duration=args.duration, fps=args.fps, pixel_noise=args.pixel_noise,
+            camera=camera, measure=args.measure, drop_fraction=args.drop, rng=rng, name=f"{args.axis}_{kind}",
+        )
+        for kind in args.profiles
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    for exp in experiments:
+        path = exp.to_csv(out / f"{exp.name}.csv")
+        print(f"wrote {path}: {exp.n_frames} frames, {exp.t.size} rows")
     return EXIT_OK
 
 
@@ -392,6 +548,48 @@ def build_parser() -> argparse.ArgumentParser:
                    help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
     p.add_argument("--out", metavar="DIR", default="reports", help="output folder (replaced when complete)")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "identify",
+        help="fit the leg servo's parameters (Table 2) to measured leg motion by Levenberg-Marquardt",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
+    p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
+    p.add_argument("--free", type=_parse_names, default=["Kt", "a3", "Ksp", "Ksd", "a2"], metavar="NAME,...",
+                   help="parameters to fit, of Kt, Ke, Ksp, Ksd, a1, a2, a3")
+    p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
+                   help="starting values in the model file's units (default the model file's values)")
+    _model_argument(p)
+    p.add_argument("--write-model", metavar="OUT.toml", default=None,
+                   help="write a copy of the model with the fitted values (never the input model)")
+    p.add_argument("--force", action="store_true", help="write the model even if a parameter is not identifiable")
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="measured against simulated angle (Figs. 6-7)")
+    p.add_argument("--rel-se-limit", type=_positive_float, default=0.10, metavar="X",
+                   help="relative standard error above which a parameter is reported as not identifiable")
+    _led_arguments(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser(
+        "synth-leg-data",
+        help="synthetic leg experiments (30 fps LED coordinates with pixel noise) from the model's servo",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
+    p.add_argument("--axis", choices=("yaw", "roll"), required=True)
+    p.add_argument("--profiles", type=_parse_profiles, default=["steps", "sines"], metavar="NAME,...",
+                   help="reference profiles, of steps, sines, small-steps, stick; the default set identifies all five")
+    p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")
+    p.add_argument("--fps", type=_positive_float, default=30.0, help="camera frame rate, Hz")
+    p.add_argument("--pixel-noise", type=_nonnegative_float, default=0.5, metavar="PX",
+                   help="standard deviation of each LED coordinate, px")
+    p.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="fraction of frames dropped at random")
+    p.add_argument("--measure", choices=("led", "angle"), default="led", help="write LED coordinates or angles")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh)")
+    _led_arguments(p)
+    _model_argument(p)
+    p.set_defaults(func=cmd_synth_leg_data)
     return parser
 
 
