@@ -358,6 +358,13 @@ def cmd_identify(args) -> int:
     for path in (args.write_model, args.plot):
         if path:
             _check_writable(path)
+    if args.write_model:
+        from pathlib import Path
+
+        target = Path(args.write_model)
+        for source in (vehicle.params.path, *args.data):
+            if target.exists() and Path(source).exists() and target.resolve() == Path(source).resolve():
+                raise LavctlError(f"{target}: refusing to overwrite an input file (write the fitted model to a new path)")
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit)

@@ -112,7 +112,7 @@ def parse_free(names) -> tuple[str, ...]:
 
 
 @functools.lru_cache(maxsize=None)
-def _sensitivity_chunk(n_substeps: int, dt: float, free: tuple[int, ...], flags: tuple[str, ...] = ("-O2",)) -> tuple[ca.Function, str]:
+def _sensitivity_chunk(n_substeps: int, dt: float, free: tuple[int, ...], compiled: bool = True) -> tuple[ca.Function, str]:
     """``(z0, U, p) -> Z``: ``_CHUNK`` control periods of the state and its sensitivities.
 
     ``z = (x, vec(S))`` with ``S = dx/dw`` (3 x (len(free) + 1)): the first
@@ -140,7 +140,11 @@ def _sensitivity_chunk(n_substeps: int, dt: float, free: tuple[int, ...], flags:
     step = ca.Function("servo_sensitivity_step", [z, u, p], [ca.vertcat(x_next, ca.vec(s_next))], {"cse": True})
     tag = "".join(f"{k:x}" for k in free)
     name = f"servo_sensitivity_{n_substeps}_{round(dt * 1e6)}us_{tag}"
-    return compile_function(step.mapaccum(name, _CHUNK), flags=flags)
+    chunk = step.mapaccum(name, _CHUNK)
+    if not compiled:
+        return chunk, "casadi-vm (asked for)"
+    # -O2: compiles in about 16 s (once; cached on disk), runs 1.3x faster than -O1.
+    return compile_function(chunk, flags=("-O2",))
 
 
 def _simulate(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
@@ -486,7 +490,8 @@ class ServoFitProblem:
         How the model runs (``"compiled"`` or CasADi's virtual machine).
     """
 
-    def __init__(self, vehicle, axis: str, experiments, *, free=DEFAULT_FREE, initial: dict[str, float] | None = None):
+    def __init__(self, vehicle, axis: str, experiments, *, free=DEFAULT_FREE, initial: dict[str, float] | None = None,
+                 compiled: bool = True):
         if axis not in ("yaw", "roll"):
             raise LavctlError(f"unknown axis {axis!r}: choose yaw or roll")
         self.experiments = tuple(experiments)
@@ -520,7 +525,9 @@ class ServoFitProblem:
                 f"({nf} servo parameters and {ne} initial angle{'s' if ne > 1 else ''})"
             )
         self._index = [_MODEL_INPUTS.index(n) for n in names]
-        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(base, self.dt), self.dt, tuple(self._index))
+        self._chunk, self.backend = _sensitivity_chunk(
+            substeps_per_period(base, self.dt), self.dt, tuple(self._index), compiled
+        )
         self._p = np.array([getattr(base, f) for f in _SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
         self.grids = [e.reference_on_grid(self.dt) for e in self.experiments]
         self._times = [e.t_frames - e.t[0] for e in self.experiments]
@@ -587,6 +594,7 @@ def identify(
     initial: dict[str, float] | None = None,
     rel_se_limit: float = DEFAULT_REL_SE_LIMIT,
     max_nfev: int = 200,
+    compiled: bool = True,
 ) -> IdentificationResult:
     """Fit the leg servo's parameters to measured leg angles by Levenberg-Marquardt.
 
@@ -608,6 +616,10 @@ def identify(
         reported as not identifiable.
     max_nfev : int
         Limit on residual evaluations.
+    compiled : bool
+        Run the model as compiled C (generated once per free-parameter set and
+        cached on disk; needs a C compiler, else CasADi's virtual machine is
+        used anyway); False forces the virtual machine, same numbers, slower.
 
     Returns
     -------
@@ -621,7 +633,7 @@ def identify(
     """
     if not (math.isfinite(rel_se_limit) and rel_se_limit > 0):
         raise LavctlError(f"rel_se_limit must be a positive number, got {rel_se_limit!r}")
-    problem = ServoFitProblem(vehicle, axis, experiments, free=free, initial=initial)
+    problem = ServoFitProblem(vehicle, axis, experiments, free=free, initial=initial, compiled=compiled)
     sol, held = _solve(problem.evaluate, problem.z0, len(problem.names), rel_se_limit, max_nfev)
     return _assemble(problem, sol, held, rel_se_limit)
 

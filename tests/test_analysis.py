@@ -42,3 +42,10 @@ def test_table4_flights_script(tmp_path):
     assert sorted(result["results"]) == [1, 7]
     assert [p.name for p in result["figures"]] == ["pattern_1_nlp.png", "pattern_7_nlp.png"]
     assert result["results"][1].attitude[-1, 0] > 0.05  # pitching towards its 5 deg
+
+
+def test_identification_study_script(tmp_path):
+    result = load_script("identification_study").run(duration=4.0, axes=("roll",), cases=("rich", "stick"), out_dir=tmp_path)
+    assert result["results"][("roll", "rich")].success
+    assert not any(p.identifiable for p in result["results"][("roll", "stick")].parameters)
+    assert [p.name for p in result["figures"]] == ["identification_roll.png"]

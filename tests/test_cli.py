@@ -156,3 +156,91 @@ def test_tune_refuses_an_impossible_target_with_its_bound(capsys):
     err = capsys.readouterr().err
     assert err.startswith("lavctl: error: yaw: a 10 deg step cannot settle in 1 s") and "at least 3.0" in err
     assert "Traceback" not in err
+
+
+EXAMPLE = REPO / "tests" / "data" / "roll_steps_example.csv"
+
+
+def test_synth_then_identify_writes_a_model_and_a_plot(capsys, tmp_path):
+    """The demo path: synthetic files, a joint fit, a new model file; the inputs stay as they were."""
+    assert main(["synth-leg-data", str(tmp_path / "data"), "--axis", "roll", "--duration", "6", "--seed", "3"]) == 0
+    files = sorted((tmp_path / "data").glob("*.csv"))
+    assert [f.name for f in files] == ["roll_sines.csv", "roll_steps.csv"]
+    before = {f: f.read_bytes() for f in files}
+    capsys.readouterr()
+    out_model, plot = tmp_path / "fitted.toml", tmp_path / "fit.png"
+    argv = ["identify", *map(str, files), "--axis", "roll", "--initial", "Kt=0.25,Ksp=0.7",
+            "--write-model", str(out_model), "--plot", str(plot)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "Ksp" in captured.out and "stiffness" in captured.out and f"wrote {out_model}" in captured.out
+    assert captured.err == ""  # identifiable: no warnings
+    import lavctl
+
+    fitted = lavctl.load_params(out_model)
+    assert fitted.servo.roll.ksp == pytest.approx(lavctl.load_params(PROTOTYPE).servo.roll.ksp, rel=0.05)
+    assert plot.stat().st_size > 10_000
+    assert {f: f.read_bytes() for f in files} == before
+
+
+def test_identify_json_and_warnings_for_unidentifiable_data(capsys, tmp_path):
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "stick", "--duration", "3",
+                 "--seed", "1", "--measure", "angle"]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(tmp_path / "roll_stick.csv"), "--axis", "roll", "--json"]) == 0
+    captured = capsys.readouterr()
+    data = json.loads(captured.out)
+    assert data["identifiable"] is False and all(not p["identifiable"] for p in data["parameters"])
+    assert "lavctl: warning: not identifiable from these data" in captured.err
+    assert any("never leaves stick" in s for s in data["suggestions"])
+
+
+def test_identify_refuses_to_write_an_unidentifiable_model(capsys, tmp_path):
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "stick", "--duration", "3", "--seed", "1"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "m.toml"
+    assert main(["identify", str(tmp_path / "roll_stick.csv"), "--axis", "roll", "--write-model", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not written" in err[0] and not out.exists()
+
+
+def test_identify_never_overwrites_the_input_model(capsys, tmp_path):
+    model = tmp_path / "model.toml"
+    model.write_bytes(PROTOTYPE.read_bytes())
+    before = model.read_bytes()
+    assert main(["identify", str(EXAMPLE), "--axis", "roll", "--model", str(model), "--write-model", str(model)]) == 1
+    assert "refusing to overwrite an input file" in capsys.readouterr().err
+    assert model.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "content, argv_extra, message",
+    [
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,x,1\n", [], "row 3: column 'theta_ref_deg': not a number: 'x'"),
+        ("t_s,theta_ref_deg\n0,0\n", [], "row 1: no measurement"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,nan\n", [], "row 3: column 'theta_deg': NaN"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n0.05,0,1\n", [], "row 4: column 't_s': time not increasing"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", [], "fewer frames than unknowns: 2 frames"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--free", "Kt,Rm"], "unknown servo parameter 'Rm'"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--initial", "Ksd=-1"], "must be positive"),
+    ],
+)
+def test_identify_bad_input_is_one_line_and_exit_1(capsys, tmp_path, content, argv_extra, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(content, encoding="utf-8")
+    before = path.read_bytes()
+    assert main(["identify", str(path), "--axis", "roll", *argv_extra]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert captured.out == "" and len(lines) == 1, captured.err
+    assert lines[0].startswith("lavctl: error: ") and message in lines[0]
+    if "row" in message:
+        assert str(path) in lines[0]
+    assert path.read_bytes() == before
+
+
+def test_identify_unknown_axis_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["identify", str(EXAMPLE), "--axis", "pitch"])
+    assert info.value.code == 2
+    assert "invalid choice: 'pitch'" in capsys.readouterr().err

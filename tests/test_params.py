@@ -245,3 +245,29 @@ def test_loading_does_not_modify_the_file(model_copy):
         load_params(path)
     assert path.read_bytes() == before
     assert PROTOTYPE.read_bytes() != before
+
+
+def test_write_params_round_trips_every_value(tmp_path, params):
+    from lavctl.params import write_params
+
+    out = write_params(params, tmp_path / "copy.toml")
+    back = load_params(out)
+    assert dataclasses.replace(back, path="", records=()) == dataclasses.replace(params, path="", records=())
+    for a, b in zip(back.records, params.records):
+        assert (a.name, a.unit, a.source) == (b.name, b.unit, b.source)
+        assert a.value == b.value  # repr of a float is exact
+
+
+def test_write_params_overrides_in_the_file_unit_and_escapes_text(tmp_path, params):
+    from lavctl.params import write_params
+
+    hostile = 'from "a\\b.csv"\n\ttab \x7f del, ] } = [x]'
+    out = write_params(params, tmp_path / "edit.toml", {"servo.roll.ksp": (50.0, hostile)})
+    back = load_params(out)
+    rec = back.record("servo.roll.ksp")
+    assert rec.unit == "V/deg" and rec.value == pytest.approx(50.0 * math.pi / 180, rel=1e-15)
+    assert back.servo.roll.ksp == pytest.approx(50.0, rel=1e-15)
+    assert rec.source == hostile.strip()  # quotes, backslash, control characters survive TOML
+    with pytest.raises(KeyError):
+        write_params(params, tmp_path / "bad.toml", {"servo.roll.nope": (1.0, "x")})
+    assert not (tmp_path / "bad.toml").exists()
