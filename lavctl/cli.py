@@ -423,7 +423,7 @@ def format_identification(result, name: str = "") -> str:
         lines.append(
             f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
             f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
-            f"reference rate {100 * e.rate_fraction:.0f} %"
+            f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p {e.whiteness_p:.2g}"
         )
     lines.append(f"residual RMS {result.residual_rms_deg:.4f} deg (noise estimate {result.noise_deg:.4f} deg)")
     lines.extend(f"to determine the rest: {s}" for s in result.suggestions)

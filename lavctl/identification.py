@@ -6,9 +6,9 @@ Levenberg-Marquardt. Here:
 * **Model.** The single-leg servo of :mod:`lavctl.dynamics.servo` (Eqs. 1-6,
   stick-slip friction with located break-away and stop), run at the control
   rate on the experiment's reference. Its 12 servo parameters, J_leg and the
-  gravity moment are inputs of one CasADi Function, compiled once per substep
-  count and number of free parameters and reused for every model file,
-  experiment and iteration.
+  gravity moment are inputs of one CasADi Function, compiled once per set of
+  free parameters (and cached on disk) and reused for every model file,
+  starting point, experiment and iteration.
 * **Residual.** The simulated angle at each frame time minus the measured
   one, deg. The simulation is sampled at the frames by cubic Hermite
   interpolation of its own 1 kHz states (angle and rate), so frames need not
@@ -76,6 +76,9 @@ _MODEL_INPUTS = (*_SERVO_FIELDS, "inertia", "gravity_moment")
 _CHUNK = 1000
 #: Largest relative spread (1 sigma) taken along a direction the data do not determine.
 WEAK_SPREAD = 1.0
+#: Lags of the residual whiteness test, and the p-value below which it warns.
+WHITENESS_LAGS = 10
+WHITENESS_ALARM = 1e-3
 #: Evaluations before a fit that has not converged goes on in the determined subspace.
 FIRST_STAGE_NFEV = 30
 #: Weight of the pull towards the starting values, per unit log-parameter (see :func:`identify`).
@@ -246,6 +249,11 @@ class ExperimentFit:
         Share of the control periods with the leg sliding, with the PD
         voltage clipped, with a nonzero reference rate: what the data can
         tell apart (see the module docstring).
+    whiteness_p : float
+        Ljung-Box p-value of the residuals in frame order over
+        :data:`WHITENESS_LAGS` lags: small when they are correlated, i.e.
+        when the model misses something the data show (the standard errors
+        then cover the noise only).
     """
 
     name: str
@@ -261,6 +269,7 @@ class ExperimentFit:
     moving_fraction: float
     saturated_fraction: float
     rate_fraction: float
+    whiteness_p: float
 
     @property
     def residual(self) -> np.ndarray:
@@ -277,6 +286,7 @@ class ExperimentFit:
             "moving_fraction": self.moving_fraction,
             "saturated_fraction": self.saturated_fraction,
             "rate_fraction": self.rate_fraction,
+            "whiteness_p": self.whiteness_p,
         }
         if series:
             d.update(
@@ -297,7 +307,9 @@ class IdentificationResult:
     parameters : tuple of ParameterEstimate
         The free parameters, in the order asked for.
     covariance : ndarray
-        Covariance of the log-parameters (relative), initial angles marginalised out.
+        Covariance of the log-parameters (relative), initial angles marginalised
+        out; along a direction the data do not determine the spread is capped
+        at :data:`WEAK_SPREAD`.
     correlation : ndarray
         Their correlation matrix.
     singular_values : ndarray
@@ -731,9 +743,8 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
     spread = np.minimum(1.0 / np.maximum(sv, tiny), WEAK_SPREAD)
     inv = spread**2
     cov = (vt.T * inv) @ vt
-    sd = np.sqrt(np.diag(cov))
-    rel_se = sd
-    corr = np.clip(cov / np.outer(sd, sd), -1.0, 1.0)
+    rel_se = np.sqrt(np.diag(cov))
+    corr = np.clip(cov / np.outer(rel_se, rel_se), -1.0, 1.0)
     cond = float(sv[0] / sv[-1]) if sv[-1] > tiny else math.inf
 
     # Initial angles' standard errors from the full covariance.
@@ -776,6 +787,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
                 moving_fraction=float(np.mean(omega[1:] != 0.0)),
                 saturated_fraction=float(np.mean(np.abs(volts) >= servo.supply_voltage)),
                 rate_fraction=float(np.mean(rate != 0.0)),
+                whiteness_p=ljung_box(residual[row : row + nfr]),
             )
         )
         row += nfr
@@ -796,12 +808,40 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
     )
 
 
+def ljung_box(residual, lags: int | None = None) -> float:
+    """Ljung-Box p-value that ``residual`` (in order) is white (Ljung and Box, Biometrika 65, 1978).
+
+    ``Q = n (n + 2) sum_k r_k^2 / (n - k)`` over the first ``lags``
+    autocorrelations ``r_k``, against chi-square with ``lags`` degrees of
+    freedom. NaN for fewer than ``4 lags`` samples.
+    """
+    from scipy.stats import chi2
+
+    lags = WHITENESS_LAGS if lags is None else lags
+    r = np.asarray(residual, dtype=float)
+    r = r - r.mean()
+    n = r.size
+    c0 = float(r @ r)
+    if n < 4 * lags or c0 == 0.0:
+        return math.nan
+    k = np.arange(1, lags + 1)
+    acf = np.array([r[:-j] @ r[j:] for j in k]) / c0
+    q = n * (n + 2) * float(np.sum(acf**2 / (n - k)))
+    return float(chi2.sf(q, lags))
+
+
 def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit):
     """Warnings about the fit, and what would make the undetermined parameters determined."""
     warnings: list[str] = []
     suggestions: list[str] = []
     if not sol.success:
         warnings.append(f"the fit did not converge: {sol.message}")
+    for f in fits:
+        if f.whiteness_p < WHITENESS_ALARM:
+            warnings.append(
+                f"the residuals of {f.name} are correlated (Ljung-Box p = {f.whiteness_p:.2g}): the model misses "
+                "something these data show, and the standard errors cover the noise only"
+            )
     lost = [p for p in estimates if not p.identifiable]
     if lost:
         what = ", ".join(f"{p.symbol} (relative SE {_percent(p.rel_se)})" for p in lost)

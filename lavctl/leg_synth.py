@@ -110,6 +110,7 @@ def synthesize_experiment(
     drop_fraction: float = 0.0,
     rng=None,
     name: str | None = None,
+    truth_dt: float = 1e-3,
 ) -> LegExperiment:
     """One synthetic experiment from the vehicle's servo model.
 
@@ -133,6 +134,11 @@ def synthesize_experiment(
     rng : numpy.random.Generator, optional
     name : str, optional
         The experiment's name (default ``"<axis>_<kind>"``).
+    truth_dt : float
+        Control period of the servo that makes the data, s. The default is
+        the fit's own 1 kHz model; a shorter one (a servo nearer to a
+        continuous PD, logging its reference that often) gives data the
+        1 kHz model only approximates: a check of model error, not noise.
     """
     if measure not in ("led", "angle"):
         raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
@@ -140,7 +146,7 @@ def synthesize_experiment(
         raise ValueError("need fps > 0, pixel_noise >= 0 and 0 <= drop_fraction < 1")
     rng = np.random.default_rng() if rng is None else rng
     camera = camera or LedCamera()
-    leg = vehicle.leg_servo(axis)
+    leg = vehicle.leg_servo(axis, dt=truth_dt)
     leg_params = vehicle.params.leg
     lo, hi = getattr(leg_params, f"{axis}_min"), getattr(leg_params, f"{axis}_max")
     theta_ref, omega_ref = reference_profile(kind, duration, leg.dt, reach=0.9 * min(-lo, hi))

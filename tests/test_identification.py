@@ -24,6 +24,7 @@ from lavctl.identification import (
     DEFAULT_FREE,
     ServoFitProblem,
     identify,
+    ljung_box,
     parse_free,
     write_identified_model,
 )
@@ -209,6 +210,30 @@ def test_a_leg_that_never_leaves_stick_identifies_nothing(vehicle):
     assert all(p.rel_se >= 0.5 for p in result.parameters)  # no confident number
     assert not any(c.determined for c in result.combinations)
     assert "never leaves stick" in " ".join(result.suggestions)
+
+
+def test_ljung_box_tells_white_from_correlated(rng):
+    """White noise passes (p spread uniformly; this draw is not extreme), AR(1) with phi = 0.2 fails."""
+    white = rng.standard_normal(600)
+    ar = np.zeros(600)
+    for k in range(1, 600):
+        ar[k] = 0.2 * ar[k - 1] + white[k]
+    assert ljung_box(white) > 0.01
+    assert ljung_box(ar) < 1e-3
+    assert math.isnan(ljung_box(white[:20]))
+
+
+def test_model_error_shows_in_the_residuals_not_in_the_standard_errors(vehicle):
+    """Data from a servo whose PD runs at 4 kHz, fitted with the 1 kHz model.
+
+    The 1 kHz model's extra half-period delay is absorbed by Ksd (+8 %, eight
+    of its standard errors): the SEs cover the noise, not the model error.
+    What shows it is the residuals' correlation, which the fit reports.
+    """
+    exp = synthesize_experiment(vehicle, "roll", "steps", rng=np.random.default_rng(7), truth_dt=2.5e-4)
+    result = identify(vehicle, "roll", [exp])
+    assert result.experiments[0].whiteness_p < 1e-3
+    assert any("residuals of roll_steps are correlated" in w for w in result.warnings)
 
 
 def test_bad_arguments(vehicle):
