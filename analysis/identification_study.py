@@ -45,6 +45,10 @@ def truth_of(servo, name: str) -> float:
     return combos[name] if name in combos else getattr(s, name)
 
 
+def _se(rel: float) -> str:
+    return f"{100 * rel:.2f}%" if np.isfinite(rel) else "unbounded"
+
+
 def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=tuple(CASES), out_dir=OUT, plot: bool = True) -> dict:
     vehicle = lavctl.load_vehicle()
     results, figures = {}, []
@@ -58,13 +62,13 @@ def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=tuple
             results[(axis, case)] = result
             print(f"\n{axis}, {case} ({' + '.join(CASES[case])}, {duration:g} s each): "
                   f"{result.nfev} evaluations, residual RMS {result.residual_rms_deg:.3f} deg")
-            print(f"  {'parameter':<18}{'error':>9}{'rel. SE':>10}  identifiable")
+            print(f"  {'parameter':<18}{'error':>9}{'rel. SE':>11}  identifiable")
             for p in result.parameters:
                 err = p.value / getattr(servo, p.name) - 1
-                print(f"  {p.symbol:<18}{100 * err:>8.2f}%{100 * min(p.rel_se, 9.99):>9.2f}%  {'yes' if p.identifiable else 'no'}")
+                print(f"  {p.symbol:<18}{100 * err:>8.2f}%{_se(p.rel_se):>11}  {'yes' if p.identifiable else 'no'}")
             for c in result.combinations:
                 err = c.value / truth_of(servo, c.name) - 1
-                print(f"  {c.name:<18}{100 * err:>8.2f}%{100 * min(c.rel_se, 9.99):>9.2f}%  {'determined' if c.determined else 'no'}")
+                print(f"  {c.name:<18}{100 * err:>8.2f}%{_se(c.rel_se):>11}  {'determined' if c.determined else 'no'}")
             if plot and case == "rich" and axis == "roll":
                 import matplotlib
 

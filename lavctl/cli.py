@@ -43,7 +43,9 @@ def _led_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _print_json(data) -> None:
-    json.dump(data, sys.stdout, indent=2)
+    from .fileio import json_ready
+
+    json.dump(json_ready(data), sys.stdout, indent=2, allow_nan=False)
     sys.stdout.write("\n")
 
 
@@ -320,31 +322,59 @@ def _parse_names(text: str) -> list[str]:
     return names
 
 
-def _parse_initial(text: str) -> dict[str, float]:
-    out = {}
+def _parse_initial(text: str) -> list[tuple[str, float]]:
+    out = []
     for item in text.split(","):
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
             raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {item.strip()!r}")
         try:
-            out[name.strip()] = float(value)
+            out.append((name.strip(), float(value)))
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name.strip()}: not a number: {value.strip()!r}") from None
     return out
 
 
-def _initial_si(vehicle, axis: str, initial: dict[str, float]) -> dict[str, float]:
+def _initial_si(vehicle, axis: str, initial: list[tuple[str, float]]) -> dict[str, float]:
     """Starting values given in the model file's units -> SI."""
     from .identification import SYMBOLS, parse_free
 
     out = {}
-    for raw, value in initial.items():
+    for raw, value in initial:
         key = parse_free([raw])[0]
+        if key in out:
+            raise LavctlError(f"--initial {SYMBOLS[key]}: given twice")
         rec = vehicle.params.record(f"servo.{axis}.{key}")
         if not math.isfinite(value):
             raise LavctlError(f"--initial {SYMBOLS[key]}: must be finite, got {value!r}")
         out[key] = value * (rec.si_value / rec.value if rec.value else 1.0)
     return out
+
+
+def _check_identify_paths(args, model_path: str) -> None:
+    """Before fitting: outputs writable, of a known kind, and none of them an input."""
+    from pathlib import Path
+
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    for path in (args.write_model, args.plot):
+        if path:
+            _check_writable(path)
+    if args.plot:
+        kind = Path(args.plot).suffix.lstrip(".").lower()
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if kind not in formats:
+            raise LavctlError(f"{args.plot}: unknown image format {kind!r} (use one of: {', '.join(sorted(formats))})")
+    seen = {}
+    for data in args.data:
+        key = Path(data).resolve()
+        if key in seen:
+            raise LavctlError(f"{data}: given twice (the same data fitted twice would halve its standard errors)")
+        seen[key] = data
+    inputs = [Path(model_path), *map(Path, args.data)]
+    for out in (args.write_model, args.plot):
+        if out and Path(out).exists() and any(p.exists() and Path(out).resolve() == p.resolve() for p in inputs):
+            raise LavctlError(f"{out}: refusing to overwrite an input file (write to a new path)")
 
 
 def cmd_identify(args) -> int:
@@ -354,23 +384,18 @@ def cmd_identify(args) -> int:
 
     vehicle = load_vehicle(args.model)
     free = parse_free(args.free)
-    initial = _initial_si(vehicle, args.axis, args.initial or {})
-    for path in (args.write_model, args.plot):
-        if path:
-            _check_writable(path)
-    if args.write_model:
-        from pathlib import Path
-
-        target = Path(args.write_model)
-        for source in (vehicle.params.path, *args.data):
-            if target.exists() and Path(source).exists() and target.resolve() == Path(source).resolve():
-                raise LavctlError(f"{target}: refusing to overwrite an input file (write the fitted model to a new path)")
+    initial = _initial_si(vehicle, args.axis, args.initial or [])
+    _check_identify_paths(args, vehicle.params.path)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
-    result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit)
-    written = None
+    result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,
+                      dt=args.dt)
+    written, refused = None, None
     if args.write_model:
-        written = write_identified_model(result, vehicle.params, args.write_model, force=args.force)
+        try:
+            written = write_identified_model(result, vehicle.params, args.write_model, force=args.force)
+        except LavctlError as exc:  # still show the fit that was refused, then fail
+            refused = exc
     if args.plot:
         import matplotlib
 
@@ -387,6 +412,8 @@ def cmd_identify(args) -> int:
             print(f"wrote {args.plot}")
     for line in result.warnings:
         print(f"lavctl: warning: {line}", file=sys.stderr)
+    if refused is not None:
+        raise refused
     return EXIT_OK
 
 
@@ -451,6 +478,10 @@ def cmd_synth_leg_data(args) -> int:
         )
         for kind in args.profiles
     ]
+    targets = [out / f"{exp.name}.csv" for exp in experiments]
+    existing = [str(t) for t in targets if t.exists()]
+    if existing and not args.force:
+        raise LavctlError(f"{existing[0]}: exists (may be measured data); choose another folder or pass --force")
     out.mkdir(parents=True, exist_ok=True)
     for exp in experiments:
         path = exp.to_csv(out / f"{exp.name}.csv")
@@ -574,6 +605,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", default=None, help="measured against simulated angle (Figs. 6-7)")
     p.add_argument("--rel-se-limit", type=_positive_float, default=0.10, metavar="X",
                    help="relative standard error above which a parameter is reported as not identifiable")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S",
+                   help="control period of the servo model (the paper's 1 kHz, or the servo's own rate)")
     _led_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_identify)
@@ -594,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="fraction of frames dropped at random")
     p.add_argument("--measure", choices=("led", "angle"), default="led", help="write LED coordinates or angles")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh)")
+    p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")
     _led_arguments(p)
     _model_argument(p)
     p.set_defaults(func=cmd_synth_leg_data)

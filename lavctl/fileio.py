@@ -7,6 +7,7 @@ moved into place with :func:`os.replace` (atomic on POSIX and Windows).
 from __future__ import annotations
 
 import csv
+import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -41,3 +42,22 @@ def write_columns_csv(path, columns: dict) -> Path:
         writer.writerow(columns)
         writer.writerows(np.column_stack(list(columns.values())).tolist())
     return path
+
+
+def json_ready(obj):
+    """``obj`` with numpy scalars and arrays made Python, and NaN and infinities made ``None``.
+
+    Strict JSON has no NaN or Infinity (Python's ``json`` writes them anyway and
+    other parsers reject the file); a metric that is not defined is ``null``.
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -58,6 +58,7 @@ from scipy.optimize import least_squares
 
 from .dynamics.servo import period_expression, substeps_per_period
 from .errors import LavctlError
+from .fileio import json_ready
 from .leg_response import hermite_at
 from .params import Servo, VehicleParams, write_params
 
@@ -74,8 +75,11 @@ _SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
 #: Inputs of the model Function: the servo's fields, then J_leg and the gravity moment.
 _MODEL_INPUTS = (*_SERVO_FIELDS, "inertia", "gravity_moment")
 _CHUNK = 1000
-#: Largest relative spread (1 sigma) taken along a direction the data do not determine.
+#: Relative spread (1 sigma) from which a direction counts as unbounded by the data.
 WEAK_SPREAD = 1.0
+#: Largest change per unit log along an unbounded direction of a quantity that still
+#: gets a standard error (rounding and curvature of the undetermined manifold).
+WEAK_COUPLING = 0.01
 #: Lags of the residual whiteness test, and the p-value below which it warns.
 WHITENESS_LAGS = 10
 WHITENESS_ALARM = 1e-3
@@ -181,8 +185,8 @@ class ParameterEstimate:
     value, initial, se : float
         Estimate, starting value and standard error, SI.
     rel_se : float
-        Standard error of ``log(value)``: the relative standard error (inf if
-        the data carry no information on it).
+        Standard error of ``log(value)``: the relative standard error; inf if
+        it moves along a direction the data do not bound.
     identifiable : bool
         ``rel_se <= rel_se_limit`` of the fit.
     unit : str
@@ -214,7 +218,8 @@ class Combination:
     name, expression, unit : str
         What it is, its formula in the paper's symbols, its SI unit.
     value, rel_se : float
-        At the estimate; relative standard error (1 sigma).
+        At the estimate; relative standard error (1 sigma; inf if it moves
+        along a direction the data do not bound).
     determined : bool
         ``rel_se <= rel_se_limit``.
     """
@@ -308,8 +313,9 @@ class IdentificationResult:
         The free parameters, in the order asked for.
     covariance : ndarray
         Covariance of the log-parameters (relative), initial angles marginalised
-        out; along a direction the data do not determine the spread is capped
-        at :data:`WEAK_SPREAD`.
+        out; along a direction the data do not bound the spread is capped at
+        :data:`WEAK_SPREAD` (so the correlations stay defined; the standard
+        errors of quantities moving along such a direction are inf).
     correlation : ndarray
         Their correlation matrix.
     singular_values : ndarray
@@ -392,7 +398,8 @@ class IdentificationResult:
         return dataclasses.replace(self.base_servo, **{p.name: p.value for p in self.parameters})
 
     def to_dict(self, *, series: bool = False) -> dict:
-        return {
+        """Everything as JSON-ready Python (undefined numbers, such as an unbounded SE, as None)."""
+        return json_ready({
             "axis": self.axis,
             "identifiable": self.identifiable,
             "success": self.success,
@@ -400,7 +407,7 @@ class IdentificationResult:
             "parameters": [p.to_dict() for p in self.parameters],
             "correlation": self.correlation.tolist(),
             "singular_values": [float(s) for s in self.singular_values],
-            "condition_number": self.condition_number if math.isfinite(self.condition_number) else None,
+            "condition_number": self.condition_number,
             "weak_directions": self.weak_directions(),
             "combinations": [c.to_dict() for c in self.combinations],
             "experiments": [e.to_dict(series=series) for e in self.experiments],
@@ -414,7 +421,7 @@ class IdentificationResult:
             "warnings": list(self.warnings),
             "suggestions": list(self.suggestions),
             "backend": self.backend,
-        }
+        })
 
     def plot(self, axes=None):
         """Measured against simulated angle per experiment (the shape of Figs. 6-7), residual below.
@@ -503,7 +510,7 @@ class ServoFitProblem:
     """
 
     def __init__(self, vehicle, axis: str, experiments, *, free=DEFAULT_FREE, initial: dict[str, float] | None = None,
-                 compiled: bool = True):
+                 dt: float = 1e-3, compiled: bool = True):
         if axis not in ("yaw", "roll"):
             raise LavctlError(f"unknown axis {axis!r}: choose yaw or roll")
         self.experiments = tuple(experiments)
@@ -525,7 +532,9 @@ class ServoFitProblem:
                     f"the starting value of {SYMBOLS[key]} must be positive (the fit works on its logarithm), got {value!r}"
                 )
         self.q0 = np.array([start[n] for n in names])
-        leg = vehicle.leg_servo(axis)
+        if not (math.isfinite(dt) and dt > 0):
+            raise LavctlError(f"the control period dt must be a positive number of seconds, got {dt!r}")
+        leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         nf, ne = len(names), len(self.experiments)
         self.n_unknowns = nf + ne
@@ -606,6 +615,7 @@ def identify(
     initial: dict[str, float] | None = None,
     rel_se_limit: float = DEFAULT_REL_SE_LIMIT,
     max_nfev: int = 200,
+    dt: float = 1e-3,
     compiled: bool = True,
 ) -> IdentificationResult:
     """Fit the leg servo's parameters to measured leg angles by Levenberg-Marquardt.
@@ -628,6 +638,10 @@ def identify(
         reported as not identifiable.
     max_nfev : int
         Limit on residual evaluations.
+    dt : float
+        Control period of the servo model, s: the paper's 1 kHz, or the
+        servo's own rate where it is known (the model's sampling delay is
+        otherwise absorbed by Ksd; see the README).
     compiled : bool
         Run the model as compiled C (generated once per free-parameter set and
         cached on disk; needs a C compiler, else CasADi's virtual machine is
@@ -643,9 +657,9 @@ def identify(
         Unknown axis or parameter, non-positive starting value, no
         experiments, or fewer frames than unknowns.
     """
-    if not (math.isfinite(rel_se_limit) and rel_se_limit > 0):
-        raise LavctlError(f"rel_se_limit must be a positive number, got {rel_se_limit!r}")
-    problem = ServoFitProblem(vehicle, axis, experiments, free=free, initial=initial, compiled=compiled)
+    if not (math.isfinite(rel_se_limit) and 0 < rel_se_limit < WEAK_SPREAD):
+        raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), got {rel_se_limit!r}")
+    problem = ServoFitProblem(vehicle, axis, experiments, free=free, initial=initial, dt=dt, compiled=compiled)
     sol, held = _solve(problem.evaluate, problem.z0, len(problem.names), rel_se_limit, max_nfev)
     return _assemble(problem, sol, held, rel_se_limit)
 
@@ -736,21 +750,33 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
     rss = float(residual @ residual)
     sigma, sv, vt = _servo_svd(residual, jac, nf)
     tiny = max(sv[0] * 1e-12, 1e-300)
-    # Spread along each right singular vector, capped at WEAK_SPREAD: beyond a
-    # relative change of order one the linearization says nothing, and without the
-    # cap a combination the data do determine would inherit rounding-level parts of
-    # the undetermined directions times their huge (or infinite) spread.
-    spread = np.minimum(1.0 / np.maximum(sv, tiny), WEAK_SPREAD)
-    inv = spread**2
-    cov = (vt.T * inv) @ vt
-    rel_se = np.sqrt(np.diag(cov))
-    corr = np.clip(cov / np.outer(rel_se, rel_se), -1.0, 1.0)
+    # Spread (relative, 1 sigma) along each right singular vector. Where it reaches
+    # WEAK_SPREAD the linearization no longer bounds anything: such a direction is
+    # unbounded, and a quantity that moves along it by more than WEAK_COUPLING per
+    # unit log has no standard error (inf). A quantity that does not (to rounding
+    # and curvature level) keeps the spread of the directions it does move along.
+    spread = 1.0 / np.maximum(sv, tiny)
+    unbounded = spread >= WEAK_SPREAD
+    spread = np.minimum(spread, WEAK_SPREAD)
+    cov = (vt.T * spread**2) @ vt  # capped: for the correlations only
+
+    def rel_se_of(g):
+        proj = vt @ g
+        if unbounded.any() and np.linalg.norm(proj[unbounded]) > WEAK_COUPLING:
+            return math.inf
+        return float(math.sqrt(np.sum(proj[~unbounded] ** 2 * spread[~unbounded] ** 2)))
+
+    rel_se = np.array([rel_se_of(g) for g in np.eye(nf)])
+    sd = np.sqrt(np.diag(cov))
+    corr = np.clip(cov / np.outer(sd, sd), -1.0, 1.0)
     cond = float(sv[0] / sv[-1]) if sv[-1] > tiny else math.inf
 
-    # Initial angles' standard errors from the full covariance.
-    _, full_s, full_vt = np.linalg.svd(jac, full_matrices=False)
-    full_inv = 1.0 / np.maximum(full_s, max(full_s[0] * 1e-12, 1e-300)) ** 2
-    var_full = sigma**2 * np.einsum("ij,j,ij->i", full_vt.T, full_inv, full_vt.T)
+    # Initial angles' standard errors with the unbounded directions held: from the
+    # Jacobian in the bounded servo directions and the initial angles.
+    j_red = np.hstack([jac[:, :nf] @ vt[~unbounded].T, jac[:, nf:]])
+    _, red_s, red_vt = np.linalg.svd(j_red, full_matrices=False)
+    red_inv = 1.0 / np.maximum(red_s, max(red_s[0] * 1e-12, 1e-300)) ** 2
+    var_theta0 = sigma**2 * np.einsum("ij,j,ij->i", red_vt.T, red_inv, red_vt.T)[-(n - nf):]
 
     estimates = []
     for k, name in enumerate(names):
@@ -766,8 +792,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
     servo = dataclasses.replace(base, **dict(zip(names, map(float, q))))
     combos = []
     for cname, expr, unit, value, g in _combinations(servo, names):
-        # Sum of non-negative terms: no cancellation against the floor's huge spreads.
-        rse = float(math.sqrt(np.sum((vt @ g) ** 2 * inv)))
+        rse = rel_se_of(g)
         combos.append(Combination(cname, expr, unit, value, rse, bool(rse <= rel_se_limit)))
 
     fits, row = [], 0
@@ -782,7 +807,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
             ExperimentFit(
                 name=exp.name, t_frames=exp.t_frames, measured=exp.theta_frames, simulated=sim,
                 t=exp.t[0] + np.arange(theta.size) * dt, theta=theta, theta_ref=np.append(ref, ref[-1]),
-                theta0=float(z[j]), theta0_se=float(math.sqrt(var_full[j])),
+                theta0=float(z[j]), theta0_se=float(math.sqrt(var_theta0[j - nf])),
                 rms_deg=float(np.sqrt(np.mean(residual[row : row + nfr] ** 2))),
                 moving_fraction=float(np.mean(omega[1:] != 0.0)),
                 saturated_fraction=float(np.mean(np.abs(volts) >= servo.supply_voltage)),

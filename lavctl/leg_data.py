@@ -51,6 +51,10 @@ COLUMNS = (TIME, REFERENCE, REFERENCE_RATE, ANGLE, *LED_COLUMNS)
 
 #: Two row times closer than this are taken as one instant on the control grid, s.
 TIME_TOLERANCE = 1e-9
+#: Longest experiment a file may span, s (the fit holds its 1 kHz states in memory).
+MAX_SPAN_S = 600.0
+#: LEDs closer than this in the image give no angle, px.
+MIN_LED_SEPARATION_PX = 1.0
 
 
 @dataclass(frozen=True)
@@ -286,7 +290,7 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         raise DataFileError(path, "empty file: no header row")
     index = _header(rows[0], path)
     measured = [ANGLE] if ANGLE in index else list(LED_COLUMNS)
-    t, ref, rate, meas, frame = [], [], [], [], []
+    t, ref, rate, meas, frame, lines = [], [], [], [], [], []
     for line, cells in enumerate(rows[1:], start=2):
         if not any(c.strip() for c in cells):
             continue  # a blank line
@@ -303,9 +307,13 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
             column = measured[given.index(False)]
             raise DataFileError(path, "empty cell in a frame (leave all measurement cells empty for a row without a frame)", row=line, column=column)
         frame.append(all(given))
+        lines.append(line)
         meas.append([_number(cells[index[c]], path, line, c) for c in measured] if all(given) else [math.nan] * len(measured))
     if not any(frame):
         raise DataFileError(path, "no measured frames (every row's measurement cells are empty)")
+    span = t[-1] - t[0]
+    if not (math.isfinite(span) and span <= MAX_SPAN_S):
+        raise DataFileError(path, f"the rows span {span:g} s, more than {MAX_SPAN_S:g} s for one experiment (is it in seconds?)", column=TIME)
     is_frame = np.array(frame)
     values = np.array(meas, dtype=float)
     led = None
@@ -313,6 +321,11 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         theta = np.radians(values[:, 0])
     else:
         led = values
+        gap = np.hypot(values[:, 2] - values[:, 0], values[:, 3] - values[:, 1])
+        close = is_frame & ~(gap >= MIN_LED_SEPARATION_PX)
+        if close.any():
+            k = int(np.argmax(close))
+            raise DataFileError(path, f"the two LEDs are {gap[k]:.3g} px apart: no angle", row=lines[k], column=LED_COLUMNS[2])
         theta = np.full(len(t), math.nan)
         theta[is_frame] = camera.angle(values[is_frame])
     return LegExperiment(

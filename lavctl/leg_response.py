@@ -140,7 +140,7 @@ def hermite_at(times, dt: float, values, slopes) -> np.ndarray:
     tau = np.asarray(times, dtype=float) / dt
     k = np.floor(tau + 1e-9).astype(int)
     n = np.shape(values)[-1]
-    if k.size and (k.min() < 0 or k.max() > n - 1 or (k.max() == n - 1 and np.max(tau - k) > 1e-9)):
+    if k.size and (k.min() < 0 or k.max() > n - 1 or np.any((k == n - 1) & (tau - k > 1e-9))):
         raise ValueError("times outside the sampled interval")
     k = np.minimum(k, n - 2)
     s = np.clip(tau - k, 0.0, 1.0)

@@ -123,7 +123,8 @@ def synthesize_experiment(
         A profile of :data:`PROFILES`.
     duration, fps : float
         Length (s) and camera frame rate (Hz). Frames fall mid-way between
-        the frame period's multiples, so not on the 1 kHz grid.
+        the frame period's multiples: at 30 fps two in three lie between
+        control instants.
     pixel_noise : float
         Standard deviation of each LED coordinate, px.
     camera : LedCamera, optional
@@ -154,6 +155,8 @@ def synthesize_experiment(
 
     dt = leg.dt
     t_frames = (np.arange(int(math.floor(duration * fps - 0.5))) + 0.5) / fps
+    if t_frames.size < 2:
+        raise ValueError(f"{duration:g} s at {fps:g} fps gives {t_frames.size} frames; need at least 2")
     if drop_fraction:
         t_frames = np.sort(rng.choice(t_frames, size=int(round(t_frames.size * (1 - drop_fraction))), replace=False))
     on_grid = np.abs(t_frames / dt - np.rint(t_frames / dt)) < 1e-6

@@ -30,6 +30,7 @@ import numpy as np
 
 from .conventions import AXES
 from .errors import LavctlError
+from .fileio import json_ready
 
 DEFAULT_OUT = Path("reports")
 
@@ -110,7 +111,7 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         elapsed = time.perf_counter() - start
         context["elapsed_s"] = elapsed
         summary["elapsed_s"] = elapsed
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
+        (tmp / "summary.json").write_text(json.dumps(json_ready(summary), indent=2, allow_nan=False), encoding="utf-8")
         (tmp / "index.html").write_text(_render(context), encoding="utf-8")
         _swap_into_place(tmp, out)
     except BaseException:
@@ -119,12 +120,6 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     if progress is not None:
         progress(1.0)
     return ReportResult(out, summary, elapsed)
-
-
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    raise TypeError(f"not JSON serialisable: {type(v)}")
 
 
 def _swap_into_place(tmp: Path, out: Path) -> None:

@@ -189,7 +189,7 @@ def test_identify_json_and_warnings_for_unidentifiable_data(capsys, tmp_path):
     capsys.readouterr()
     assert main(["identify", str(tmp_path / "roll_stick.csv"), "--axis", "roll", "--json"]) == 0
     captured = capsys.readouterr()
-    data = json.loads(captured.out)
+    data = json.loads(captured.out, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))  # strict
     assert data["identifiable"] is False and all(not p["identifiable"] for p in data["parameters"])
     assert "lavctl: warning: not identifiable from these data" in captured.err
     assert any("never leaves stick" in s for s in data["suggestions"])
@@ -200,8 +200,11 @@ def test_identify_refuses_to_write_an_unidentifiable_model(capsys, tmp_path):
     capsys.readouterr()
     out = tmp_path / "m.toml"
     assert main(["identify", str(tmp_path / "roll_stick.csv"), "--axis", "roll", "--write-model", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not written" in err[0] and not out.exists()
+    captured = capsys.readouterr()
+    assert "to determine the rest:" in captured.out  # the refused fit is still shown
+    err = captured.err.strip().splitlines()
+    assert err[-1].startswith("lavctl: error: ") and "not written" in err[-1] and not out.exists()
+    assert all(line.startswith("lavctl: warning: ") for line in err[:-1])
 
 
 def test_identify_never_overwrites_the_input_model(capsys, tmp_path):
@@ -223,12 +226,21 @@ def test_identify_never_overwrites_the_input_model(capsys, tmp_path):
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", [], "fewer frames than unknowns: 2 frames"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--free", "Kt,Rm"], "unknown servo parameter 'Rm'"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--initial", "Ksd=-1"], "must be positive"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--initial", "Kt=0.2,kt=0.3"], "Kt: given twice"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--plot", "fit.xyz"], "unknown image format 'xyz'"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--rel-se-limit", "2"], "rel_se_limit must lie between"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n2000000,0,1\n", [], "column 't_s': the rows span 2e+06 s"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n1e308,0,1\n", [], "column 't_s': the rows span"),
+        ("t_s,theta_ref_deg,led1_x_px,led1_y_px,led2_x_px,led2_y_px\n0,0,1,2,3,4\n0.1,0,5,5,5.2,5\n", [],
+         "row 3: column 'led2_x_px': the two LEDs are 0.2 px apart"),
     ],
 )
 def test_identify_bad_input_is_one_line_and_exit_1(capsys, tmp_path, content, argv_extra, message):
     path = tmp_path / "bad.csv"
     path.write_text(content, encoding="utf-8")
     before = path.read_bytes()
+    if "--plot" in argv_extra:
+        argv_extra = [str(tmp_path / a) if a.startswith("fit.") else a for a in argv_extra]
     assert main(["identify", str(path), "--axis", "roll", *argv_extra]) == 1
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
@@ -244,3 +256,20 @@ def test_identify_unknown_axis_is_a_usage_error(capsys):
         main(["identify", str(EXAMPLE), "--axis", "pitch"])
     assert info.value.code == 2
     assert "invalid choice: 'pitch'" in capsys.readouterr().err
+
+
+def test_identify_refuses_the_same_file_twice(capsys):
+    assert main(["identify", str(EXAMPLE), str(EXAMPLE), "--axis", "roll"]) == 1
+    assert "given twice" in capsys.readouterr().err
+
+
+def test_synth_leg_data_never_overwrites_without_force(capsys, tmp_path):
+    argv = ["synth-leg-data", str(tmp_path), "--axis", "yaw", "--profiles", "steps", "--duration", "2", "--seed", "1"]
+    assert main(argv) == 0
+    path = tmp_path / "yaw_steps.csv"
+    path.write_text("my measurement\n", encoding="utf-8")
+    capsys.readouterr()
+    assert main(argv) == 1
+    assert "exists (may be measured data)" in capsys.readouterr().err
+    assert path.read_text(encoding="utf-8") == "my measurement\n"
+    assert main([*argv, "--force"]) == 0 and path.read_text(encoding="utf-8").startswith("t_s,")

@@ -207,9 +207,14 @@ def test_a_leg_that_never_leaves_stick_identifies_nothing(vehicle):
     result = identify(vehicle, "roll", [exp])
     assert result.experiments[0].moving_fraction == 0.0
     assert not any(p.identifiable for p in result.parameters)
-    assert all(p.rel_se >= 0.5 for p in result.parameters)  # no confident number
+    assert all(math.isinf(p.rel_se) for p in result.parameters)  # no number at all, let alone a confident one
     assert not any(c.determined for c in result.combinations)
     assert "never leaves stick" in " ".join(result.suggestions)
+    # However loose the limit, nothing the data do not bound becomes identifiable.
+    loose = identify(vehicle, "roll", [exp], rel_se_limit=0.9)
+    assert not any(p.identifiable for p in loose.parameters) and not any(c.determined for c in loose.combinations)
+    with pytest.raises(LavctlError, match="rel_se_limit must lie between 0 and 1"):
+        identify(vehicle, "roll", [exp], rel_se_limit=1.0)
 
 
 def test_ljung_box_tells_white_from_correlated(rng):
@@ -287,10 +292,12 @@ def test_plot_has_two_axes_per_experiment(roll_fit):
     plt.close(fig)
 
 
-def test_to_dict_is_json_ready(roll_fit):
+def test_to_dict_is_strict_json(roll_fit, step_fit):
     import json
 
     _, result = roll_fit
-    data = json.loads(json.dumps(result.to_dict()))
+    strict = json.dumps(step_fit.to_dict(), allow_nan=False)  # unbounded SEs are null, not Infinity
+    assert json.loads(strict)["parameters"][0]["rel_se"] is None
+    data = json.loads(json.dumps(result.to_dict(), allow_nan=False))
     assert [p["symbol"] for p in data["parameters"]] == ["Kt", "a3", "Ksp", "Ksd", "a2"]
     assert data["identifiable"] is True and len(data["correlation"]) == 5

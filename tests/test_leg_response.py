@@ -55,3 +55,19 @@ def test_rest_band_is_symmetric_without_gravity(vehicle):
 def test_rest_band_refuses_an_overwhelming_load(vehicle):
     with pytest.raises(ValueError, match="cannot overcome"):
         rest_offset_band(vehicle.leg_servo("yaw"), 0.0, tau_ext=1.0)
+
+
+def test_hermite_is_exact_for_cubics_and_checks_its_interval():
+    """Cubic Hermite reproduces any cubic from values and slopes; times past the last sample are refused."""
+    from lavctl.leg_response import hermite_at
+
+    dt = 1e-3
+    t = np.arange(6) * dt
+    f = lambda x: 3 * x**3 - 2e3 * x**2 + x + 0.5  # noqa: E731
+    df = lambda x: 9 * x**2 - 4e3 * x + 1  # noqa: E731
+    times = np.array([0.0, 0.0005, 0.0021, 0.0049999, 0.005])
+    assert hermite_at(times, dt, f(t), df(t)) == pytest.approx(f(times), rel=1e-12, abs=1e-15)
+    with pytest.raises(ValueError, match="outside"):
+        hermite_at([0.0051], dt, f(t), df(t))
+    with pytest.raises(ValueError, match="outside"):
+        hermite_at([-0.001], dt, f(t), df(t))
