@@ -86,6 +86,17 @@ def test_sensitivities_match_central_differences(vehicle):
     assert np.max(np.abs(exact - fd) / scale) < 1e-5
 
 
+def test_virtual_machine_and_compiled_model_agree(vehicle):
+    """Without a C compiler the fit runs in CasADi's VM: the same residuals and Jacobian."""
+    exp = synthesize_experiment(vehicle, "yaw", "steps", duration=1.5, rng=np.random.default_rng(2))
+    compiled = ServoFitProblem(vehicle, "yaw", [exp])
+    vm = ServoFitProblem(vehicle, "yaw", [exp], compiled=False)
+    assert vm.backend.startswith("casadi-vm")
+    z = compiled.z0 + 0.05
+    assert vm.residual(z) == pytest.approx(compiled.residual(z), abs=1e-12)
+    assert vm.jacobian(z) == pytest.approx(compiled.jacobian(z), rel=1e-9, abs=1e-12)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("axis", ["roll", "yaw"])
 def test_recovers_table2_from_30_percent_off(vehicle, axis):
