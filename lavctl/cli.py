@@ -410,6 +410,7 @@ def cmd_identify(args) -> int:
             print(f"wrote {written} (the fitted values, their source the data files)")
         if args.plot:
             print(f"wrote {args.plot}")
+    sys.stdout.flush()  # the report before the warnings about it
     for line in result.warnings:
         print(f"lavctl: warning: {line}", file=sys.stderr)
     if refused is not None:
@@ -446,6 +447,7 @@ def format_identification(result, name: str = "") -> str:
         rel = "inf" if not math.isfinite(c.rel_se) else f"{100 * c.rel_se:.2f} %"
         lines.append(f"  {c.name:<17}{c.expression:<24}{c.value:>11.5g} {c.unit:<10} SE {rel:>9}  "
                      f"{'determined' if c.determined else 'NOT determined'}")
+    lines.append("experiments:")
     for e in result.experiments:
         lines.append(
             f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "

@@ -902,12 +902,6 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit):
         suggestions.append("steps of several amplitudes in both directions, each coming to rest, determine the friction")
     if unseen & {"stiffness", "damping"}:
         suggestions.append("more or longer experiments with the leg in motion determine the stiffness and damping")
-    determined = [c for c in combos if c.determined]
-    if determined:
-        suggestions.append(
-            "determined by these data: "
-            + ", ".join(f"{c.name} {c.expression} = {c.value:.4g} {c.unit} (SE {_percent(c.rel_se)})" for c in determined)
-        )
     suggestions.append("or fix the parameters of each weak direction at known values (leave them out of --free)")
     return warnings, suggestions
 

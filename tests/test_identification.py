@@ -86,6 +86,30 @@ def test_sensitivities_match_central_differences(vehicle):
     assert np.max(np.abs(exact - fd) / scale) < 1e-5
 
 
+def test_the_fit_is_continuous_through_stick_events(vehicle):
+    """Well posed with true stick: scanning a2 (which moves every stop and break-away)
+    over +-3 %, the frames' angles change continuously and as the exact Jacobian says.
+
+    Over each of 30 steps of 0.2 % the change of every frame's angle matches
+    the average of the Jacobians at the two ends to within 2 % of the largest
+    change (it is 0.12 % here: second-order terms); a mode switch that
+    jumped, or a stop the sensitivities did not see, would break it.
+    """
+    rng = np.random.default_rng(8)
+    exp = synthesize_experiment(vehicle, "roll", "steps", duration=3.0, rng=rng)
+    problem = ServoFitProblem(vehicle, "roll", [exp])
+    k = DEFAULT_FREE.index("a2")
+    zs = [problem.z0 + np.eye(problem.n_unknowns)[k] * x for x in np.linspace(-0.03, 0.03, 31)]
+    sims = [problem.residual(z).copy() for z in zs]
+    jacs = [problem.jacobian(z)[:, k].copy() for z in zs]
+    step = zs[1][k] - zs[0][k]
+    changes = [b - a for a, b in zip(sims, sims[1:])]
+    predicted = [0.5 * (ja + jb) * step for ja, jb in zip(jacs, jacs[1:])]
+    largest = max(np.max(np.abs(c)) for c in changes)
+    assert largest > 1e-4  # a2 matters to these frames
+    assert max(np.max(np.abs(c - p)) for c, p in zip(changes, predicted)) < 0.02 * largest
+
+
 def test_virtual_machine_and_compiled_model_agree(vehicle):
     """Without a C compiler the fit runs in CasADi's VM: the same residuals and Jacobian."""
     exp = synthesize_experiment(vehicle, "yaw", "steps", duration=1.5, rng=np.random.default_rng(2))
