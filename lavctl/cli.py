@@ -389,7 +389,7 @@ def cmd_identify(args) -> int:
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,
-                      dt=args.dt)
+                      dt=args.dt, fit_delay=args.fit_delay)
     written, refused = None, None
     if args.write_model:
         try:
@@ -453,6 +453,7 @@ def format_identification(result, name: str = "") -> str:
             f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
             f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
             f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p {e.whiteness_p:.2g}"
+            + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})" if math.isfinite(e.delay_s) else "")
         )
     lines.append(f"residual RMS {result.residual_rms_deg:.4f} deg (noise estimate {result.noise_deg:.4f} deg)")
     lines.extend(f"to determine the rest: {s}" for s in result.suggestions)
@@ -477,6 +478,7 @@ def cmd_synth_leg_data(args) -> int:
         synthesize_experiment(
             vehicle, args.axis, kind, duration=args.duration, fps=args.fps, pixel_noise=args.pixel_noise,
             camera=camera, measure=args.measure, drop_fraction=args.drop, rng=rng, name=f"{args.axis}_{kind}",
+            clock_offset=args.clock_offset,
         )
         for kind in args.profiles
     ]
@@ -609,6 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relative standard error above which a parameter is reported as not identifiable")
     p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S",
                    help="control period of the servo model (the paper's 1 kHz, or the servo's own rate)")
+    p.add_argument("--fit-delay", action="store_true",
+                   help="also fit each experiment's clock offset between video and log (up to 0.2 s)")
     _led_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_identify)
@@ -628,6 +632,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="standard deviation of each LED coordinate, px")
     p.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="fraction of frames dropped at random")
     p.add_argument("--measure", choices=("led", "angle"), default="led", help="write LED coordinates or angles")
+    p.add_argument("--clock-offset", type=_finite_float, default=0.0, metavar="S",
+                   help="video clock behind the log: a frame stamped t shows the leg at t + S")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh)")
     p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")
     _led_arguments(p)

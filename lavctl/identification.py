@@ -80,6 +80,8 @@ WEAK_SPREAD = 1.0
 #: Largest change per unit log along an unbounded direction of a quantity that still
 #: gets a standard error (rounding and curvature of the undetermined manifold).
 WEAK_COUPLING = 0.01
+#: Largest clock offset between video and log a fit with ``fit_delay`` can represent, s.
+MAX_DELAY_S = 0.2
 #: Lags of the residual whiteness test, and the p-value below which it warns.
 WHITENESS_LAGS = 10
 WHITENESS_ALARM = 1e-3
@@ -254,6 +256,9 @@ class ExperimentFit:
         Share of the control periods with the leg sliding, with the PD
         voltage clipped, with a nonzero reference rate: what the data can
         tell apart (see the module docstring).
+    delay_s, delay_se_s : float
+        Fitted clock offset of the video against the log and its standard
+        error, s (NaN unless the fit was asked for it).
     whiteness_p : float
         Ljung-Box p-value of the residuals in frame order over
         :data:`WHITENESS_LAGS` lags: small when they are correlated, i.e.
@@ -275,6 +280,8 @@ class ExperimentFit:
     saturated_fraction: float
     rate_fraction: float
     whiteness_p: float
+    delay_s: float = math.nan
+    delay_se_s: float = math.nan
 
     @property
     def residual(self) -> np.ndarray:
@@ -292,6 +299,8 @@ class ExperimentFit:
             "saturated_fraction": self.saturated_fraction,
             "rate_fraction": self.rate_fraction,
             "whiteness_p": self.whiteness_p,
+            "delay_s": self.delay_s,
+            "delay_se_s": self.delay_se_s,
         }
         if series:
             d.update(
@@ -448,12 +457,13 @@ class IdentificationResult:
             top, bottom = axes[2 * k], axes[2 * k + 1]
             top.plot(exp.t, np.degrees(exp.theta_ref), "k--", lw=0.8, label="reference")
             top.plot(exp.t, np.degrees(exp.theta), lw=1.4, label="simulation, identified")
-            top.plot(exp.t_frames, np.degrees(exp.measured), ".", ms=3, color="C1", label="measured")
+            shown = exp.t_frames + (exp.delay_s if math.isfinite(exp.delay_s) else 0.0)  # on the log's clock
+            top.plot(shown, np.degrees(exp.measured), ".", ms=3, color="C1", label="measured")
             top.set_ylabel(f"{self.axis} angle [deg]")
             top.set_title(f"{Path(exp.name).name}: RMS {exp.rms_deg:.3f} deg", fontsize=10)
             top.grid(True, alpha=0.3)
             top.legend(loc="best", fontsize=8)
-            bottom.plot(exp.t_frames, np.degrees(exp.residual), ".", ms=2, color="C3")
+            bottom.plot(shown, np.degrees(exp.residual), ".", ms=2, color="C3")
             bottom.axhline(0.0, color="k", lw=0.6)
             bottom.set_ylabel("sim - meas [deg]")
             bottom.set_xlabel("time [s]")
@@ -493,8 +503,9 @@ class ServoFitProblem:
     """The least-squares problem of one fit, for :func:`identify` and for checking it.
 
     Unknowns ``z = (log(q / q0) for the free parameters, initial angle of each
-    experiment in rad)``; residuals, simulated minus measured angle at every
-    frame, deg. See :func:`identify` for the arguments.
+    experiment in rad[, clock offset of each experiment in s])``; residuals,
+    simulated minus measured angle at every frame, deg. See :func:`identify`
+    for the arguments.
 
     Attributes
     ----------
@@ -510,7 +521,7 @@ class ServoFitProblem:
     """
 
     def __init__(self, vehicle, axis: str, experiments, *, free=DEFAULT_FREE, initial: dict[str, float] | None = None,
-                 dt: float = 1e-3, compiled: bool = True):
+                 dt: float = 1e-3, fit_delay: bool = False, compiled: bool = True):
         if axis not in ("yaw", "roll"):
             raise LavctlError(f"unknown axis {axis!r}: choose yaw or roll")
         self.experiments = tuple(experiments)
@@ -537,7 +548,8 @@ class ServoFitProblem:
         leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         nf, ne = len(names), len(self.experiments)
-        self.n_unknowns = nf + ne
+        self.fit_delay = bool(fit_delay)
+        self.n_unknowns = nf + ne * (2 if self.fit_delay else 1)
         self.n_frames = sum(e.n_frames for e in self.experiments)
         if self.n_frames <= self.n_unknowns:
             counts = ", ".join(f"{Path(e.name).name}: {e.n_frames}" for e in self.experiments)
@@ -551,9 +563,14 @@ class ServoFitProblem:
         )
         self._p = np.array([getattr(base, f) for f in _SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
         self.grids = [e.reference_on_grid(self.dt) for e in self.experiments]
+        if self.fit_delay:  # room for frames that show the leg up to MAX_DELAY_S later
+            pad = int(math.ceil(MAX_DELAY_S / self.dt))
+            self.grids = [(np.pad(r, (0, pad), mode="edge"), np.pad(w, (0, pad), mode="edge")) for r, w in self.grids]
         self._times = [e.t_frames - e.t[0] for e in self.experiments]
         self._measured_deg = np.concatenate([np.degrees(e.theta_frames) for e in self.experiments])
-        self.z0 = np.concatenate([np.zeros(nf), [e.theta_frames[0] for e in self.experiments]])
+        self.z0 = np.concatenate(
+            [np.zeros(nf), [e.theta_frames[0] for e in self.experiments], np.zeros(ne if self.fit_delay else 0)]
+        )
         self._last: tuple = (None, None)
 
     def values(self, z) -> np.ndarray:
@@ -577,17 +594,27 @@ class ServoFitProblem:
         p = self._p.copy()
         p[self._index] = q
         sims, sim_theta, jac = [], [], np.zeros((self.n_frames, self.n_unknowns))
-        row = 0
+        row, ne = 0, len(self.experiments)
         for j, ((ref, rate), times) in enumerate(zip(self.grids, self._times)):
             z0 = np.zeros(3 + 3 * n_dir)
             z0[0] = z[nf + j]
             z0[3 + 3 * nf] = 1.0  # the last direction is the initial angle
             traj = _simulate(self._chunk, p, z0, ref, rate)
             sims.append(traj)
-            sim_theta.append(hermite_at(times, dt, traj[0], traj[1]))
+            rows = slice(row, row + times.size)
+            if self.fit_delay:
+                # A frame stamped t shows the leg at log time t + delay; before the first
+                # row the leg was at rest (the clip), so there the delay has no effect.
+                shifted = times + z[nf + ne + j]
+                inside = (shifted >= 0.0) & (shifted <= ref.size * dt)
+                times = np.clip(shifted, 0.0, ref.size * dt)
+            theta, theta_rate = hermite_at(times, dt, traj[0], traj[1], rate=True)
+            sim_theta.append(theta)
             sens = hermite_at(times, dt, traj[3::3], traj[4::3]).T
-            jac[row : row + times.size, :nf] = sens[:, :nf] * q  # d/d log q
-            jac[row : row + times.size, nf + j] = sens[:, nf]
+            jac[rows, :nf] = sens[:, :nf] * q  # d/d log q
+            jac[rows, nf + j] = sens[:, nf]
+            if self.fit_delay:
+                jac[rows, nf + ne + j] = np.where(inside, theta_rate, 0.0)
             row += times.size
         sim = np.degrees(np.concatenate(sim_theta))
         if not np.all(np.isfinite(sim)):
@@ -602,7 +629,7 @@ class ServoFitProblem:
         return self.evaluate(z)[0]
 
     def jacobian(self, z) -> np.ndarray:
-        """d residual / d z, deg per unit log (free parameters) and deg per rad (initial angles)."""
+        """d residual / d z: deg per unit log (free parameters), per rad (initial angles), per s (delays)."""
         return self.evaluate(z)[1]
 
 
@@ -616,6 +643,7 @@ def identify(
     rel_se_limit: float = DEFAULT_REL_SE_LIMIT,
     max_nfev: int = 200,
     dt: float = 1e-3,
+    fit_delay: bool = False,
     compiled: bool = True,
 ) -> IdentificationResult:
     """Fit the leg servo's parameters to measured leg angles by Levenberg-Marquardt.
@@ -642,6 +670,10 @@ def identify(
         Control period of the servo model, s: the paper's 1 kHz, or the
         servo's own rate where it is known (the model's sampling delay is
         otherwise absorbed by Ksd; see the README).
+    fit_delay : bool
+        Also fit, per experiment, the offset between the video's clock and the
+        log's (s; a frame stamped t shows the leg at log time t + delay, within
+        +-MAX_DELAY_S). For recordings synchronised by hand.
     compiled : bool
         Run the model as compiled C (generated once per free-parameter set and
         cached on disk; needs a C compiler, else CasADi's virtual machine is
@@ -659,7 +691,9 @@ def identify(
     """
     if not (math.isfinite(rel_se_limit) and 0 < rel_se_limit < WEAK_SPREAD):
         raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), got {rel_se_limit!r}")
-    problem = ServoFitProblem(vehicle, axis, experiments, free=free, initial=initial, dt=dt, compiled=compiled)
+    problem = ServoFitProblem(
+        vehicle, axis, experiments, free=free, initial=initial, dt=dt, fit_delay=fit_delay, compiled=compiled
+    )
     sol, held = _solve(problem.evaluate, problem.z0, len(problem.names), rel_se_limit, max_nfev)
     return _assemble(problem, sol, held, rel_se_limit)
 
@@ -771,12 +805,12 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
     corr = np.clip(cov / np.outer(sd, sd), -1.0, 1.0)
     cond = float(sv[0] / sv[-1]) if sv[-1] > tiny else math.inf
 
-    # Initial angles' standard errors with the unbounded directions held: from the
-    # Jacobian in the bounded servo directions and the initial angles.
+    # Nuisances' standard errors (initial angles, clock offsets) with the unbounded
+    # directions held: from the Jacobian in the bounded servo directions and theirs.
     j_red = np.hstack([jac[:, :nf] @ vt[~unbounded].T, jac[:, nf:]])
     _, red_s, red_vt = np.linalg.svd(j_red, full_matrices=False)
     red_inv = 1.0 / np.maximum(red_s, max(red_s[0] * 1e-12, 1e-300)) ** 2
-    var_theta0 = sigma**2 * np.einsum("ij,j,ij->i", red_vt.T, red_inv, red_vt.T)[-(n - nf):]
+    var_nuisance = sigma**2 * np.einsum("ij,j,ij->i", red_vt.T, red_inv, red_vt.T)[-(n - nf):]
 
     estimates = []
     for k, name in enumerate(names):
@@ -795,6 +829,13 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
         rse = rel_se_of(g)
         combos.append(Combination(cname, expr, unit, value, rse, bool(rse <= rel_se_limit)))
 
+    ne = len(experiments)
+
+    def delay_of(j):
+        if not problem.fit_delay:
+            return {}
+        return {"delay_s": float(z[nf + ne + j]), "delay_se_s": float(math.sqrt(var_nuisance[ne + j]))}
+
     fits, row = [], 0
     for exp, traj, (ref, rate) in zip(experiments, sims, grids):
         nfr = exp.n_frames
@@ -807,12 +848,13 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float) -> 
             ExperimentFit(
                 name=exp.name, t_frames=exp.t_frames, measured=exp.theta_frames, simulated=sim,
                 t=exp.t[0] + np.arange(theta.size) * dt, theta=theta, theta_ref=np.append(ref, ref[-1]),
-                theta0=float(z[j]), theta0_se=float(math.sqrt(var_theta0[j - nf])),
+                theta0=float(z[j]), theta0_se=float(math.sqrt(var_nuisance[j - nf])),
                 rms_deg=float(np.sqrt(np.mean(residual[row : row + nfr] ** 2))),
                 moving_fraction=float(np.mean(omega[1:] != 0.0)),
                 saturated_fraction=float(np.mean(np.abs(volts) >= servo.supply_voltage)),
                 rate_fraction=float(np.mean(rate != 0.0)),
                 whiteness_p=ljung_box(residual[row : row + nfr]),
+                **delay_of(len(fits)),
             )
         )
         row += nfr

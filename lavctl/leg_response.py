@@ -119,7 +119,7 @@ class LegResponse:
         return ax.figure
 
 
-def hermite_at(times, dt: float, values, slopes) -> np.ndarray:
+def hermite_at(times, dt: float, values, slopes, *, rate: bool = False):
     """Cubic Hermite interpolation of samples ``values[k]`` at ``k dt`` with slopes ``slopes[k]``.
 
     Parameters
@@ -130,10 +130,12 @@ def hermite_at(times, dt: float, values, slopes) -> np.ndarray:
         Sample spacing, s.
     values, slopes : ndarray, shape (n,) or (..., n)
         Samples along the last axis and their time derivatives.
+    rate : bool
+        Also return the interpolant's time derivative.
 
     Returns
     -------
-    ndarray
+    ndarray, or (ndarray, ndarray) with ``rate``
         Shape ``values.shape[:-1] + times.shape``. Exact at the samples;
         O(dt^4) for smooth signals between them.
     """
@@ -150,7 +152,11 @@ def hermite_at(times, dt: float, values, slopes) -> np.ndarray:
     h10 = s * (1 - s) ** 2
     h01 = s * s * (3 - 2 * s)
     h11 = s * s * (s - 1)
-    return h00 * y0 + h10 * dt * v0 + h01 * y1 + h11 * dt * v1
+    value = h00 * y0 + h10 * dt * v0 + h01 * y1 + h11 * dt * v1
+    if not rate:
+        return value
+    d00, d10, d01, d11 = 6 * s * (s - 1), (3 * s - 1) * (s - 1), 6 * s * (1 - s), s * (3 * s - 2)
+    return value, (d00 * y0 + d01 * y1) / dt + d10 * v0 + d11 * v1
 
 
 def _as_profile(name: str, value, n: int) -> np.ndarray:

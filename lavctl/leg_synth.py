@@ -111,6 +111,7 @@ def synthesize_experiment(
     rng=None,
     name: str | None = None,
     truth_dt: float = 1e-3,
+    clock_offset: float = 0.0,
 ) -> LegExperiment:
     """One synthetic experiment from the vehicle's servo model.
 
@@ -140,6 +141,9 @@ def synthesize_experiment(
         the fit's own 1 kHz model; a shorter one (a servo nearer to a
         continuous PD, logging its reference that often) gives data the
         1 kHz model only approximates: a check of model error, not noise.
+    clock_offset : float
+        Video clock behind the log, s: the frame stamped t shows the leg at
+        log time t + clock_offset (before the first row it was at rest).
     """
     if measure not in ("led", "angle"):
         raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
@@ -161,7 +165,10 @@ def synthesize_experiment(
         t_frames = np.sort(rng.choice(t_frames, size=int(round(t_frames.size * (1 - drop_fraction))), replace=False))
     on_grid = np.abs(t_frames / dt - np.rint(t_frames / dt)) < 1e-6
     t_frames[on_grid] = np.rint(t_frames[on_grid] / dt) * dt  # one row for a frame on a grid instant
-    led = camera.project(response.angle_at(t_frames)) + rng.normal(0.0, pixel_noise, (t_frames.size, 4))
+    seen = np.clip(t_frames + clock_offset, 0.0, response.t[-1])
+    if np.any(t_frames + clock_offset > response.t[-1]):
+        raise ValueError(f"clock_offset {clock_offset:g} s puts frames past the {duration:g} s simulated")
+    led = camera.project(response.angle_at(seen)) + rng.normal(0.0, pixel_noise, (t_frames.size, 4))
 
     # Reference rows where the reference changes on the grid (the micro computer's log);
     # every row carries the reference held at its time.

@@ -273,3 +273,14 @@ def test_synth_leg_data_never_overwrites_without_force(capsys, tmp_path):
     assert "exists (may be measured data)" in capsys.readouterr().err
     assert path.read_text(encoding="utf-8") == "my measurement\n"
     assert main([*argv, "--force"]) == 0 and path.read_text(encoding="utf-8").startswith("t_s,")
+
+
+def test_identify_fits_a_clock_offset(capsys, tmp_path):
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--duration", "6", "--seed", "5",
+                 "--clock-offset", "0.01"]) == 0
+    capsys.readouterr()
+    files = [str(tmp_path / "roll_steps.csv"), str(tmp_path / "roll_sines.csv")]
+    assert main(["identify", *files, "--axis", "roll", "--fit-delay", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for exp in data["experiments"]:
+        assert exp["delay_s"] == pytest.approx(0.01, abs=3 * exp["delay_se_s"])

@@ -110,6 +110,40 @@ def test_the_fit_is_continuous_through_stick_events(vehicle):
     assert max(np.max(np.abs(c - p)) for c, p in zip(changes, predicted)) < 0.02 * largest
 
 
+def test_clock_offset_between_video_and_log_is_fitted(vehicle):
+    """The frames show the leg 12 ms after their stamps (video and log synchronised by hand).
+
+    Ignored, the offset wrecks the fit (Kt +70 %, Ksd +200 % here) and the
+    residuals say so. Fitted (fit_delay), it comes out within 3 of its standard
+    errors (under 0.3 ms) and every parameter within 3.5 of its own; Ksd's SE
+    grows from 1 % to 4 %, since a delay and the rate feedforward both shift
+    the phase.
+    """
+    s = truth(vehicle, "roll")
+    experiments = rich_set(vehicle, "roll", 21, duration=10.0, clock_offset=0.012)
+    ignored = identify(vehicle, "roll", experiments)
+    worst = max(abs(math.log(p.value / getattr(s, p.name))) / p.rel_se for p in ignored.parameters)
+    assert worst > 5.0  # biased by many standard errors
+    assert any("are correlated (Ljung-Box" in w for w in ignored.warnings)
+    fitted = identify(vehicle, "roll", experiments, fit_delay=True)
+    for exp in fitted.experiments:
+        assert exp.delay_s == pytest.approx(0.012, abs=3 * exp.delay_se_s) and exp.delay_se_s < 1e-3
+    for p in fitted.parameters:
+        assert abs(math.log(p.value / getattr(s, p.name))) < 3.5 * p.rel_se, p.symbol
+    assert fitted.identifiable and not fitted.warnings
+
+
+def test_delay_column_is_the_derivative(vehicle):
+    """The clock-offset column of the Jacobian against central differences (1e-5 of its scale)."""
+    exp = synthesize_experiment(vehicle, "roll", "steps", duration=3.0, rng=np.random.default_rng(6), clock_offset=-0.01)
+    problem = ServoFitProblem(vehicle, "roll", [exp], fit_delay=True)
+    z = problem.z0.copy()
+    z[-1] = -0.008
+    col = problem.jacobian(z)[:, -1]
+    fd = central_jacobian(problem.residual, z, [1e-8] * z.size)[:, -1]
+    assert np.max(np.abs(col - fd)) < 1e-5 * np.max(np.abs(fd))
+
+
 def test_virtual_machine_and_compiled_model_agree(vehicle):
     """Without a C compiler the fit runs in CasADi's VM: the same residuals and Jacobian."""
     exp = synthesize_experiment(vehicle, "yaw", "steps", duration=1.5, rng=np.random.default_rng(2))
