@@ -904,6 +904,11 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit):
     if not sol.success:
         warnings.append(f"the fit did not converge: {sol.message}")
     for f in fits:
+        if abs(f.delay_s) >= 0.95 * MAX_DELAY_S:
+            warnings.append(
+                f"the clock offset of {f.name} ran to {1e3 * f.delay_s:.0f} ms, the edge of the "
+                f"+-{1e3 * MAX_DELAY_S:.0f} ms the fit can represent: check the two clocks"
+            )
         if f.whiteness_p < WHITENESS_ALARM:
             warnings.append(
                 f"the residuals of {f.name} are correlated (Ljung-Box p = {f.whiteness_p:.2g}): the model misses "
