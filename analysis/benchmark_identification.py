@@ -34,10 +34,9 @@ from scipy.optimize import least_squares
 
 import lavctl
 from lavctl import identification as ident
-from lavctl.dynamics.servo import period_expression, substeps_per_period
+from lavctl.dynamics.servo import substeps_per_period
 from lavctl.leg_response import hermite_at
 from lavctl.leg_synth import synthesize_experiment
-from lavctl.params import Servo
 from lavctl.simulate import compile_function
 
 AXIS = "roll"
@@ -46,11 +45,7 @@ OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3}
 
 def forward_chunk(n_substeps: int, dt: float) -> ca.Function:
     """The servo model alone (no sensitivities), all parameters as inputs, compiled."""
-    n_p = len(ident._MODEL_INPUTS)
-    p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(ident._SERVO_FIELDS)})
-    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 3)
-    x_next = period_expression(servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps)
+    p, x, u, x_next = ident.symbolic_period(n_substeps, dt)
     step = ca.Function("servo_forward_step", [x, u, p], [x_next], {"cse": True})
     return compile_function(step.mapaccum("servo_forward_bench", ident._CHUNK), flags=("-O2",))[0]
 

@@ -516,6 +516,9 @@ AXES_ORDER = ("pitch", "roll", "yaw")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
+    from .leg_synth import DEFAULT_SET, PROFILES
+
     parser = argparse.ArgumentParser(
         prog="lavctl",
         description="Control design for a legged aerial vehicle that steers by moving its centre of gravity.",
@@ -598,8 +601,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
-    p.add_argument("--free", type=_parse_names, default=["Kt", "a3", "Ksp", "Ksd", "a2"], metavar="NAME,...",
-                   help="parameters to fit, of Kt, Ke, Ksp, Ksd, a1, a2, a3")
+    p.add_argument("--free", type=_parse_names, default=[SYMBOLS[n] for n in DEFAULT_FREE], metavar="NAME,...",
+                   help=f"parameters to fit, of {', '.join(SYMBOLS.values())}")
     p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
                    help="starting values in the model file's units (default the model file's values)")
     _model_argument(p)
@@ -612,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S",
                    help="control period of the servo model (the paper's 1 kHz, or the servo's own rate)")
     p.add_argument("--fit-delay", action="store_true",
-                   help="also fit each experiment's clock offset between video and log (up to 0.2 s)")
+                   help=f"also fit each experiment's clock offset between video and log (up to {MAX_DELAY_S:g} s)")
     _led_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_identify)
@@ -624,8 +627,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True)
-    p.add_argument("--profiles", type=_parse_profiles, default=["steps", "sines"], metavar="NAME,...",
-                   help="reference profiles, of steps, sines, small-steps, stick; the default set identifies all five")
+    p.add_argument("--profiles", type=_parse_profiles, default=list(DEFAULT_SET), metavar="NAME,...",
+                   help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies all five")
     p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")
     p.add_argument("--fps", type=_positive_float, default=30.0, help="camera frame rate, Hz")
     p.add_argument("--pixel-noise", type=_nonnegative_float, default=0.5, metavar="PX",

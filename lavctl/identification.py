@@ -120,6 +120,23 @@ def parse_free(names) -> tuple[str, ...]:
 # the model with its sensitivities (symbolic construction, built once)
 
 
+def symbolic_period(n_substeps: int, dt: float):
+    """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
+
+    ``p`` holds the servo's fields, then J_leg and the gravity moment
+    (``_MODEL_INPUTS``); ``x_next`` is :func:`period_expression` of them.
+    """
+    n_p = len(_MODEL_INPUTS)
+    p = ca.SX.sym("p", n_p)
+    servo = Servo(**{name: p[k] for k, name in enumerate(_SERVO_FIELDS)})
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 3)
+    x_next = period_expression(
+        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
+    )
+    return p, x, u, x_next
+
+
 @functools.lru_cache(maxsize=None)
 def _sensitivity_chunk(n_substeps: int, dt: float, free: tuple[int, ...], compiled: bool = True) -> tuple[ca.Function, str]:
     """``(z0, U, p) -> Z``: ``_CHUNK`` control periods of the state and its sensitivities.
@@ -132,18 +149,11 @@ def _sensitivity_chunk(n_substeps: int, dt: float, free: tuple[int, ...], compil
     """
     from .simulate import compile_function
 
-    n_p = len(_MODEL_INPUTS)
     n_dir = len(free) + 1
-    p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(_SERVO_FIELDS)})
-    x = ca.SX.sym("x", 3)
+    p, x, u, x_next = symbolic_period(n_substeps, dt)
     s = ca.SX.sym("S", 3, n_dir)
-    u = ca.SX.sym("u", 3)
-    seeds = np.zeros((n_p, n_dir))
+    seeds = np.zeros((p.numel(), n_dir))
     seeds[list(free), range(len(free))] = 1.0
-    x_next = period_expression(
-        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
-    )
     s_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(s, ca.DM(seeds)))  # forward sensitivities
     z = ca.vertcat(x, ca.vec(s))
     step = ca.Function("servo_sensitivity_step", [z, u, p], [ca.vertcat(x_next, ca.vec(s_next))], {"cse": True})
@@ -475,11 +485,9 @@ class IdentificationResult:
 # the fit
 
 
-def _combinations(servo: Servo, free: tuple[str, ...]):
-    """Named combinations (Eqs. 2, 6) with their gradients w.r.t. the free log-parameters."""
-    sym = {name: ca.SX.sym(name) for name in _SERVO_FIELDS}
-    s = Servo(**sym)
-    table = (
+def _combination_table(s: Servo):
+    """Combinations of Eqs. 2, 6 the angle data see: (name, formula, SI unit, expression of ``s``)."""
+    return (
         ("stiffness", "Kt Ksp / R", "N*m/rad", s.kt * s.ksp / s.resistance),
         ("damping", "Kt (Ksd + Ke) / R + a3", "N*m*s/rad", s.kt * (s.ksd + s.ke) / s.resistance + s.a3),
         ("rate feedforward", "Kt Ksd / R", "N*m*s/rad", s.kt * s.ksd / s.resistance),
@@ -487,15 +495,27 @@ def _combinations(servo: Servo, free: tuple[str, ...]):
         ("back-EMF damping", "Kt Ke / R", "N*m*s/rad", s.kt * s.ke / s.resistance),
         ("static friction", "a1 + a2", "N*m", s.a1 + s.a2),
     )
-    values = [getattr(servo, name) for name in _SERVO_FIELDS]
-    free_syms = ca.vertcat(*[sym[name] for name in free])
+
+
+@functools.lru_cache(maxsize=None)
+def _combination_function(free: tuple[str, ...]) -> ca.Function:
+    """``servo fields -> (values, d values / d free)`` of all combinations, built once per free set."""
+    sym = ca.SX.sym("s", len(_SERVO_FIELDS))
+    exprs = ca.vertcat(*[e for *_, e in _combination_table(Servo(*ca.vertsplit(sym)))])
+    free_syms = ca.vertcat(*[sym[_SERVO_FIELDS.index(n)] for n in free])
+    return ca.Function("servo_combinations", [sym], [exprs, ca.jacobian(exprs, free_syms)])
+
+
+def _combinations(servo: Servo, free: tuple[str, ...]):
+    """Named combinations (Eqs. 2, 6) with their relative gradients w.r.t. the free log-parameters."""
+    values, jac = _combination_function(tuple(free))([getattr(servo, n) for n in _SERVO_FIELDS])
+    values, jac = np.asarray(values).ravel(), np.asarray(jac)
+    q = np.array([getattr(servo, n) for n in free])
     out = []
-    for name, expr, unit, e in table:
-        grad = ca.Function("g", list(sym.values()), [e, ca.jacobian(e, free_syms)])
-        val, jac = grad(*values)
-        g_log = np.asarray(jac).ravel() * np.array([getattr(servo, n) for n in free])
+    for (name, expr, unit, _), value, row in zip(_combination_table(servo), values, jac):
+        g_log = row * q / value
         if np.any(g_log != 0):
-            out.append((name, expr, unit, float(val), g_log / float(val)))
+            out.append((name, expr, unit, float(value), g_log))
     return out
 
 
