@@ -60,7 +60,7 @@ def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float
     u = np.zeros(18)
     start = time.perf_counter()
     for k in range(n):
-        sample = controller(x, reference, u[:8])
+        sample = controller(x, reference, u[:8], np.zeros(3))  # no derivative filter: its state is unused
         u, pitch[k] = np.asarray(sample[0]).ravel(), float(sample[1][0])
         resp = control.input_output_response(
             sys, [0.0, loop.dt], np.column_stack([u, u]), x, solve_ivp_method="LSODA",

@@ -36,9 +36,13 @@ from .errors import ModelFileError
 # field helpers
 
 
-def _param(kind: str, check: str = "any", doc: str = ""):
-    """A numeric parameter field: ``kind`` names its unit kind, ``check`` its constraint."""
-    return field(metadata={"kind": kind, "check": check, "doc": doc})
+def _param(kind: str, check: str = "any", doc: str = "", **default):
+    """A numeric parameter field: ``kind`` names its unit kind, ``check`` its constraint.
+
+    ``default=value`` gives the Python constructor a default; the model file
+    must still state the value (the loader is strict).
+    """
+    return field(metadata={"kind": kind, "check": check, "doc": doc}, **default)
 
 
 _CHECKS = {
@@ -181,10 +185,16 @@ class Rotor:
 
 @dataclass(frozen=True)
 class AxisGains:
-    """Attitude PD gains of one axis (Eq. 18)."""
+    """Attitude PD gains of one axis (Eq. 18), with an optional filter on the measured rate.
+
+    ``tf`` is the time constant of a first-order low-pass on the rate that
+    the ``kd`` term acts on, s; 0 (the paper) is no filter. See
+    :mod:`lavctl.controllers.controller` for its discrete form.
+    """
 
     kp: float = _param("angular_stiffness", "nonnegative", "N*m/rad")
     kd: float = _param("rotary_damping", "nonnegative", "N*m*s/rad")
+    tf: float = _param("time", "nonnegative", "derivative filter time constant, s (0: none)", default=0.0)
 
 
 @dataclass(frozen=True)

@@ -34,8 +34,9 @@ import numpy as np
 from .conventions import AXES, joint_signal_names
 from .controllers.allocation_nlp import NlpAllocation
 from .controllers.allocation_rules import rule_allocation
+from .controllers.attitude import attitude_rates_pry
 from .controllers.controller import build_controller
-from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
+from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.servo import pd_voltage
 from .errors import SimulationError
 from .fileio import write_columns_csv
@@ -61,8 +62,9 @@ CHUNK = 1000
 
 #: Length of the state carried between samples: the plant state, the joints to
 #: stop and the joints at rest (see :func:`lavctl.integrator.build_deferred_step`),
-#: and the last leg angle references (the allocation's warm start).
-N_CARRIED = N_STATES + 24
+#: the last leg angle references (the allocation's warm start and the servo
+#: reference rate's memory) and the derivative filters' states (3).
+N_CARRIED = N_STATES + 27
 
 #: Default final window of the steady-state metrics, s.
 DEFAULT_TAIL_S = 2.0
@@ -278,10 +280,13 @@ class ClosedLoop:
         Default: the model file's (Table 3).
     compile : bool
         Compile with the system's C compiler where there is one.
+    servo_rate_reference : bool
+        Send the servos Eq. 6's reference rate from the change of the allocated
+        angles (default: zero, as the paper).
     """
 
     def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="nlp",
-                 gains=None, compile: bool = True):
+                 gains=None, compile: bool = True, servo_rate_reference: bool = False):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         self.vehicle = vehicle
@@ -300,17 +305,21 @@ class ClosedLoop:
         else:
             raise ValueError(f"allocation must be 'nlp', 'rule' or a callable, got {allocation!r}")
         self.plant = build_plant(params)
-        controller = build_controller(params, gains=gains, allocation=alloc_fun)
+        self.gains = params.gains if gains is None else gains
+        self.servo_rate_reference = bool(servo_rate_reference)
+        controller = build_controller(params, gains=self.gains, allocation=alloc_fun, dt=self.dt,
+                                      servo_rate_reference=self.servo_rate_reference)
         advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps)
 
         # Carried from sample to sample: the state before its stop impulse, and the
         # joints to stop and to keep at rest (the impulse is deferred to share work).
         carried = ca.SX.sym("carried", N_CARRIED)
         stop, fixed = carried[N_STATES:N_STATES + 8], carried[N_STATES + 8:N_STATES + 16]
-        theta_prev = carried[N_STATES + 16:]
+        theta_prev = carried[N_STATES + 16:N_STATES + 24]
+        rates_prev = carried[N_STATES + 24:]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
-        u, att, rates, torque, g_ref, _, _, g_alloc, failed = controller(x, ref, theta_prev)
+        u, att, rates, torque, g_ref, _, _, g_alloc, failed, rates_f = controller(x, ref, theta_prev, rates_prev)
         x_next, stop_next, fixed_next = advance(x, fixed, u)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         cog = vehicle.mass_properties.cog(theta)
@@ -318,9 +327,11 @@ class ClosedLoop:
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
         diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed)
         self.n_diag = diag.shape[0]
-        carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8])
+        carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f)
         loop = ca.Function("lavctl_closed_loop", [carried, ref], [carried_next, diag],
                            ["carried", "ref"], ["carried_next", "y"], {"cse": True})
+        xs = ca.SX.sym("x", N_STATES)
+        self._rates = ca.Function("rates_pry", [xs], [attitude_rates_pry(xs[QUAT], xs[OMEGA_B])])
         self.step_function = loop  # one control period: (carried, ref) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
         self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
@@ -393,8 +404,10 @@ class ClosedLoop:
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
         # Nothing to stop at the start; joints with a zero rate start at rest.
-        # The allocation's first warm start is the legs' initial pose.
-        carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA]])
+        # The allocation's first warm start is the legs' initial pose; the
+        # derivative filters start settled at the initial rates.
+        rates0 = np.asarray(self._rates(x)).ravel()
+        carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0])
         # CasADi stores matrices column-major, so an (n_out, CHUNK) output is a
         # C-ordered (CHUNK, n_out) array: the chunk writes its samples straight
         # into rows of `samples` through a buffer, with no DM conversion (which

@@ -31,38 +31,59 @@ from .params import AxisGains, Gains
 FALLBACK_PM_DEG = 45.0
 
 
-def load_gains(path) -> Gains:
-    """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp`` and ``kd``.
+#: Keys of a gains file's axis table, with their units; ``tf`` may be left out (no filter).
+GAIN_KEYS = {"kp": "N*m/rad", "kd": "N*m*s/rad", "tf": "s"}
 
-    Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18). Errors name the file and key.
+
+def load_gains(path) -> Gains:
+    """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp``, ``kd`` and ``tf``.
+
+    Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18), tf (the derivative
+    filter's time constant, optional, default 0: none) in s. Errors name the
+    file and key.
     """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise LavctlError(f"{path}: no such gains file") from None
+    except IsADirectoryError:
+        raise LavctlError(f"{path}: is a folder, not a gains file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise LavctlError(f"{path}: not a TOML file ({exc})") from None
+    unknown = sorted(set(data) - set(AXES))
+    if unknown:
+        raise LavctlError(f"{path}: [{unknown[0]}]: unknown table (a gains file has [pitch], [roll] and [yaw])")
     axes = {}
     for axis in AXES:
         table = data.get(axis)
         if not isinstance(table, dict):
             raise LavctlError(f"{path}: [{axis}]: missing (a gains file needs [pitch], [roll] and [yaw])")
+        extra = sorted(set(table) - set(GAIN_KEYS))
+        if extra:
+            raise LavctlError(f"{path}: {axis}.{extra[0]}: unknown key (expected {', '.join(GAIN_KEYS)})")
         values = {}
-        for key in ("kp", "kd"):
+        for key, unit in GAIN_KEYS.items():
+            if key == "tf" and key not in table:
+                continue
             v = table.get(key)
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise LavctlError(f"{path}: {axis}.{key}: missing or not a number")
+                raise LavctlError(f"{path}: {axis}.{key}: missing or not a number ({unit})")
             if not math.isfinite(v) or v < 0:
-                raise LavctlError(f"{path}: {axis}.{key}: must be a finite non-negative number, got {v}")
+                raise LavctlError(f"{path}: {axis}.{key}: must be a finite non-negative number of {unit}, got {v}")
             values[key] = float(v)
         axes[axis] = AxisGains(**values)
     return Gains(**axes)
 
 
-def gains_to_toml(gains: Gains) -> str:
-    return "".join(f"[{a}]\nkp = {getattr(gains, a).kp!r}  # N*m/rad\nkd = {getattr(gains, a).kd!r}  # N*m*s/rad\n\n"
-                   for a in AXES)
+def gains_to_toml(gains: Gains, header: str = "") -> str:
+    """A gains file (the format :func:`load_gains` reads), with an optional comment header."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    for a in AXES:
+        g = getattr(gains, a)
+        lines += [f"[{a}]", f"kp = {g.kp!r}  # N*m/rad", f"kd = {g.kd!r}  # N*m*s/rad",
+                  f"tf = {g.tf!r}  # s, derivative filter time constant (0: none)", ""]
+    return "\n".join(lines) + "\n"
 
 
 @dataclass(frozen=True)
@@ -138,8 +159,9 @@ def _horizon(base, settling_s) -> float:
     return max(20.0, 3.0 * longest)
 
 
-def with_axis(gains: Gains, axis: str, kp: float, kd: float) -> Gains:
-    return replace(gains, **{axis: AxisGains(kp=kp, kd=kd)})
+def with_axis(gains: Gains, axis: str, kp: float, kd: float, tf: float = 0.0) -> Gains:
+    """``gains`` with one axis replaced."""
+    return replace(gains, **{axis: AxisGains(kp=kp, kd=kd, tf=tf)})
 
 
 def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float = 30.0, progress=None,

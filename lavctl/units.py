@@ -40,6 +40,7 @@ KINDS: dict[str, dict[str, float]] = {
     "thrust_coefficient": {"N*s^2/rad^2": 1.0, "N/rpm^2": 1.0 / _RPM**2},
     "torque_coefficient": {"N*m*s^2/rad^2": 1.0, "N*m/rpm^2": 1.0 / _RPM**2},
     "angular_stiffness": {"N*m/rad": 1.0, "N*m/deg": 1.0 / _DEG},
+    "time": {"s": 1.0, "ms": 1e-3},
 }
 
 _REPLACEMENTS = (

@@ -29,7 +29,7 @@ def state_at(vehicle, roll=0.0, pitch=0.0, yaw=0.0):
 
 def outputs(controller, x, ref):
     # The rules ignore the previous references: zeros.
-    return [np.asarray(v).ravel() for v in controller(x, ref, np.zeros(8))]
+    return [np.asarray(v).ravel() for v in controller(x, ref, np.zeros(8), np.zeros(3))]
 
 
 def test_eq19_cog_makes_the_commanded_torque(params):
@@ -81,7 +81,7 @@ def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller
     from lavctl.controllers.allocation_rules import fore_aft_range
 
     x = state_at(vehicle)
-    _, _, _, torque, g_ref, thrust, cot_x, g_alloc, failed = outputs(controller, x, [0.0, 0.0, math.radians(90)])
+    _, _, _, torque, g_ref, thrust, cot_x, g_alloc, failed, _ = outputs(controller, x, [0.0, 0.0, math.radians(90)])
     lo, hi = fore_aft_range(vehicle.params)
     assert abs(cot_x[0]) <= 0.5 * hi * (1 + 1e-9)
     assert abs(cot_x[0]) > 0.45 * hi  # the limit is active, not vacuous
@@ -102,7 +102,7 @@ def test_nlp_allocation_lends_the_yaw_command_its_larger_reach(vehicle):
     assert hi == pytest.approx(2 * rule_hi, rel=1e-9) and lo == pytest.approx(2 * rule_lo, rel=1e-9)
     ctrl = build_controller(vehicle.params, allocation=nlp)
     x = state_at(vehicle)
-    out = [np.asarray(v).ravel() for v in ctrl(x, [0.0, 0.0, math.radians(90)], np.zeros(8))]
+    out = [np.asarray(v).ravel() for v in ctrl(x, [0.0, 0.0, math.radians(90)], np.zeros(8), np.zeros(3))]
     cot_x, g_ref, g_alloc = out[6][0], out[4], out[7]
     assert 0.45 * hi < abs(cot_x) <= 0.5 * hi * (1 + 1e-9)
     assert np.linalg.norm(g_alloc - g_ref) < 1e-9  # within reach, met
@@ -120,3 +120,48 @@ def test_positive_yaw_reference_turns_the_vehicle_positive(vehicle):
 
     r = ClosedLoop(vehicle, compile=False).fly(np.radians([0.0, 0.0, 10.0]), 2.0)
     assert r.attitude[-1, 2] > math.radians(1.0)
+
+
+def test_derivative_filter_is_the_exact_first_order_discrete_low_pass(vehicle):
+    """The kd term sees r_f[k] = a r_f[k-1] + (1 - a) r[k], a = exp(-dt/tf): scipy's lfilter is the reference."""
+    from scipy.signal import lfilter
+
+    from lavctl.controllers.controller import filter_coefficient
+    from lavctl.tuning import with_axis
+
+    dt, tf = 1e-3, 0.02
+    gains = with_axis(vehicle.params.gains, "roll", 0.2, 0.3, tf)
+    ctrl = build_controller(vehicle.params, gains=gains, dt=dt)
+    rng = np.random.default_rng(3)
+    roll_rates = rng.normal(0.0, 0.5, 50)  # rad/s, one per sample
+    filtered, prev = [], np.zeros(3)
+    for rate in roll_rates:
+        x = state_at(vehicle)
+        x[15] = rate  # body roll rate p = roll rate at the level attitude
+        out = ctrl(x, np.zeros(3), np.zeros(8), prev)
+        prev = np.asarray(out[9]).ravel()
+        filtered.append(prev[1])
+        # Eq. 18 with the filtered rate: torque = -kd r_f at zero attitude error.
+        assert float(out[3][1]) == pytest.approx(-0.3 * prev[1], rel=1e-12, abs=1e-15)
+    a = filter_coefficient(tf, dt)
+    # Round-off only: the same recursion in two codes.
+    np.testing.assert_allclose(filtered, lfilter([1 - a], [1, -a], roll_rates), rtol=1e-12, atol=1e-15)
+    assert prev[0] == 0.0 and prev[2] == 0.0  # the other axes' rates were zero
+
+
+def test_no_filter_passes_the_rate_and_the_servo_rate_reference_is_the_angle_change(vehicle):
+    dt = 1e-3
+    ctrl = build_controller(vehicle.params, dt=dt, servo_rate_reference=True)
+    x = state_at(vehicle, roll=math.radians(2.0))
+    x[15] = 0.3
+    theta_prev = np.full(8, 0.01)
+    out = [np.asarray(v).ravel() for v in ctrl(x, np.zeros(3), theta_prev, np.full(3, 7.0))]
+    assert out[9][1] == pytest.approx(out[2][1], abs=1e-15)  # tf = 0 (Table 3): F = 1, the old state ignored
+    u = out[0]
+    np.testing.assert_allclose(u[8:16], (u[:8] - theta_prev) / dt, rtol=1e-12)
+    plain = np.asarray(build_controller(vehicle.params, dt=dt)(x, np.zeros(3), theta_prev, np.zeros(3))[0]).ravel()
+    assert np.all(plain[8:16] == 0.0)  # the paper: zero reference rate
+    with pytest.raises(ValueError, match="time constant must be finite and non-negative"):
+        from lavctl.controllers.controller import filter_coefficient
+
+        filter_coefficient(-0.1, dt)

@@ -25,6 +25,13 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
         ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must be a finite non-negative"),
         ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kd: missing or not a number"),
         ("[pitch\n", "not a TOML file"),
+        # The derivative filter's time constant: optional, but never negative or non-finite.
+        ("[pitch]\nkp = 1\nkd = 0.5\ntf = -0.01\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.tf: must be a finite non-negative number of s, got -0.01"),
+        ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\ntf = inf\n[yaw]\nkp = 1\nkd = 1\n",
+         r"roll.tf: must be a finite non-negative number of s, got inf"),
+        ("[pitch]\nkp = 1\nkd = 0.5\nTf = 0.1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.Tf: unknown key"),
     ]
     for text, message in cases:
         bad = tmp_path / "bad.toml"
@@ -33,6 +40,12 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
             load_gains(bad)
     with pytest.raises(LavctlError, match="no such gains file"):
         load_gains(tmp_path / "missing.toml")
+    with pytest.raises(LavctlError, match="is a folder"):
+        load_gains(tmp_path)
+    filtered = tmp_path / "filtered.toml"
+    filtered.write_text("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 0.2\nkd = 0.3\ntf = 0.05\n[yaw]\nkp = 1\nkd = 1\n")
+    g = load_gains(filtered)
+    assert (g.roll.tf, g.pitch.tf) == (0.05, 0.0)  # tf left out: no filter
 
 
 @pytest.fixture(scope="module")

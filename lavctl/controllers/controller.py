@@ -14,7 +14,17 @@ Per sample (1 kHz in the paper, zero-order hold in between):
    ``(params, g_ref, theta_hat, theta_prev) -> theta_ref`` (or ``(theta_ref,
    failed)``), given the measured leg angles and the previous sample's
    references;
-6. servo references: those angles, with zero reference rate.
+6. servo references: those angles, with zero reference rate (the paper), or
+   optionally with the reference rate of Eq. 6 taken from the change of the
+   allocated angles over the period, ``omega_ref = (theta_ref - theta_prev) / dt``.
+
+**Derivative filter.** Eq. 18 uses the measured attitude rate as it is. An
+optional first-order low-pass per axis (time constant ``tf`` of
+:class:`lavctl.params.AxisGains`) filters it first, with the exact discrete
+update ``r_f[k] = a r_f[k-1] + (1 - a) r[k]``, ``a = exp(-dt / tf)``: the
+transfer ``F(z) = (1 - a) z / (z - a)`` that the linear analysis uses
+(:func:`lavctl.loopshaping.loop`). ``tf = 0`` gives ``F = 1`` exactly. The
+filter's state is carried by the caller from sample to sample.
 """
 
 from __future__ import annotations
@@ -34,7 +44,15 @@ from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_
 Allocation = Callable[[VehicleParams, object, object], object]
 
 #: Diagnostic outputs of the controller, in order.
-DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x", "g_alloc", "alloc_failed")
+DIAGNOSTICS = ("attitude_pry", "rates_pry", "torque_pry", "g_ref", "thrust", "cot_x", "g_alloc", "alloc_failed",
+               "rates_filtered")
+
+
+def filter_coefficient(tf: float, dt: float) -> float:
+    """Pole ``a = exp(-dt / tf)`` of the discrete derivative filter (0 for ``tf = 0``: no filter)."""
+    if not (math.isfinite(tf) and tf >= 0):
+        raise ValueError(f"derivative filter time constant must be finite and non-negative, got {tf!r} s")
+    return math.exp(-dt / tf) if tf > 0 else 0.0
 
 
 #: Share of the fore-aft CoG reach the yaw command may use for its CoT shift.
@@ -44,7 +62,8 @@ YAW_COG_SHARE = 0.5
 def build_controller(params: VehicleParams, *, gains: Gains | None = None,
                      allocation: Allocation = rule_allocation,
                      cog_x_range: tuple[float, float] | None = None,
-                     yaw_cog_share: float = YAW_COG_SHARE) -> ca.Function:
+                     yaw_cog_share: float = YAW_COG_SHARE, dt: float = 1e-3,
+                     servo_rate_reference: bool = False) -> ca.Function:
     """Build the controller.
 
     Parameters
@@ -60,26 +79,39 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
         where it has one, else the rules' reach.
     yaw_cog_share : float
         Share of that reach the yaw command's CoT shift may take (0..1).
+    dt : float
+        Control period, s (the derivative filter's and the reference rate's step).
+    servo_rate_reference : bool
+        Send the servos the reference rate ``(theta_ref - theta_prev) / dt``
+        (Eq. 6's omega_ref) instead of zero.
 
     Returns
     -------
     casadi.Function
-        ``(x, ref, theta_prev) -> (u, attitude_pry, rates_pry, torque_pry, g_ref,
-        thrust, cot_x, g_alloc, alloc_failed)`` with ``ref`` the (pitch, roll,
-        yaw) reference in rad, ``theta_prev`` the previous sample's leg angle
-        references, ``u`` the plant input of :mod:`lavctl.dynamics.plant`,
-        ``g_alloc`` the CoG the allocated angles give (Eqs. 13-14) and
-        ``alloc_failed`` 1 where the allocation fell back to ``theta_prev``.
+        ``(x, ref, theta_prev, rates_filtered_prev) -> (u, attitude_pry,
+        rates_pry, torque_pry, g_ref, thrust, cot_x, g_alloc, alloc_failed,
+        rates_filtered)`` with ``ref`` the (pitch, roll, yaw) reference in rad,
+        ``theta_prev`` the previous sample's leg angle references,
+        ``rates_filtered_prev`` the previous sample's filtered rates (rad/s;
+        unused where no axis has a filter), ``u`` the plant input of
+        :mod:`lavctl.dynamics.plant`, ``g_alloc`` the CoG the allocated angles
+        give (Eqs. 13-14) and ``alloc_failed`` 1 where the allocation fell back
+        to ``theta_prev``.
     """
     gains = params.gains if gains is None else gains
     x = ca.SX.sym("x", N_STATES)
     ref = ca.SX.sym("ref", 3)
     theta_prev = ca.SX.sym("theta_prev", 8)
+    rates_prev = ca.SX.sym("rates_filtered_prev", 3)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
     quat = x[QUAT]
     att = attitude_pry(quat)
     rates = attitude_rates_pry(quat, x[OMEGA_B])
+    pole = ca.DM([filter_coefficient(getattr(gains, a).tf, dt) for a in ("pitch", "roll", "yaw")])
+    rates_f = pole * rates_prev + (1 - pole) * rates
     error = ca.vertcat(ref[0] - att[0], ref[1] - att[1], wrap_angle(ref[2] - att[2]))
-    torque = pd_torque(gains, error, -rates)  # Eq. (18) with a constant reference
+    torque = pd_torque(gains, error, -rates_f)  # Eq. (18) with a constant reference
     if not 0.0 <= yaw_cog_share <= 1.0:
         raise ValueError(f"yaw_cog_share must lie in [0, 1], got {yaw_cog_share!r}")
     if cog_x_range is None:
@@ -94,12 +126,13 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     out = allocation(params, g_ref, x[THETA], theta_prev)
     theta_ref, failed = out if isinstance(out, tuple) else (out, ca.SX(0))
     g_alloc = cog_of(params, theta_ref)
-    u = ca.vertcat(theta_ref, ca.SX.zeros(8), psi_ref)
+    omega_ref = (theta_ref - theta_prev) / dt if servo_rate_reference else ca.SX.zeros(8)
+    u = ca.vertcat(theta_ref, omega_ref, psi_ref)
     return ca.Function(
         "controller",
-        [x, ref, theta_prev],
-        [u, att, rates, torque, g_ref, thrust, cot[0], g_alloc, failed],
-        ["x", "ref", "theta_prev"],
+        [x, ref, theta_prev, rates_prev],
+        [u, att, rates, torque, g_ref, thrust, cot[0], g_alloc, failed, rates_f],
+        ["x", "ref", "theta_prev", "rates_filtered_prev"],
         ["u", *DIAGNOSTICS],
         {"cse": True},
     )
