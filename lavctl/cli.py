@@ -180,20 +180,43 @@ class _ProgressBar:
             sys.stderr.flush()
 
 
+def format_actuator_table(actuators) -> str:
+    """Servo and rotor effort (:class:`lavctl.metrics.ActuatorMetrics`) as fixed-width text."""
+    lines = [f"actuators over the last {actuators.window_s:.3g} s:",
+             f"{'servo':<9}{'RMS [A]':>9}{'peak [A]':>10}{'heat [W]':>10}{'at V limit':>12}{'reversals/s':>13}"
+             f"{'travel [deg]':>14}{'peak/limit [deg]':>20}"]
+    for s in actuators.servos:
+        frac = "—" if math.isnan(s.limit_fraction) else f"{100 * s.limit_fraction:.0f} %"
+        rate = "—" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f}"
+        lines.append(f"{s.name:<9}{s.rms_current_A:>9.3f}{s.peak_current_A:>10.3f}{s.heat_W:>10.2f}"
+                     f"{100 * s.voltage_limit_fraction:>10.1f} %{rate:>13}{s.travel_deg:>14.2f}"
+                     f"{f'{s.peak_angle_deg:.1f}/{s.limit_deg:.0f} ({frac})':>20}")
+    for r in actuators.rotors:
+        lines.append(f"rotor {r.name}: {r.min_speed_rpm:.1f} to {r.max_speed_rpm:.1f} rpm (range {r.speed_range_rpm:.1f}); "
+                     f"at the voltage limit {100 * r.voltage_limit_fraction:.1f} % of the window")
+    lines.append(actuators.saturation().message)
+    return "\n".join(lines)
+
+
 def cmd_simulate(args) -> int:
     from .simulate import TABLE4, simulate
+    from .tuning import load_gains
 
     vehicle = load_vehicle(args.model)
+    # A bad gains file is refused before anything is flown.
+    gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
+    gains_source = f"file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
     if args.out is not None:
         _check_writable(args.out)
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
     progress = _ProgressBar("flying", not args.json)
     result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
-                      allocation=args.allocation, progress=progress)
+                      allocation=args.allocation, gains=gains, progress=progress)
     if args.out is not None:
         result.to_csv(args.out)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
+    actuators = result.actuator_metrics()
     final = dict(zip(AXES_ORDER, np.degrees(result.attitude[-1]).round(4).tolist()))
     if args.json:
         _print_json({
@@ -202,16 +225,21 @@ def cmd_simulate(args) -> int:
             "reference_deg": dict(zip(AXES_ORDER, reference_deg.tolist())),
             "duration_s": args.duration,
             "dt_s": args.dt,
+            "gains": {"source": gains_source,
+                      **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd} for a in AXES_ORDER}},
             "allocation": result.allocation,
             "allocation_summary": result.allocation_summary(),
             "backend": result.backend,
             "final_attitude_deg": final,
             "metrics": metrics,
+            "actuators": actuators.to_dict(),
         })
         return EXIT_OK
     ref_deg = ", ".join(f"{k} {v:g} deg" for k, v in zip(AXES_ORDER, reference_deg))
     print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
           f"allocation {result.allocation} ({result.backend})")
+    print(f"gains: {gains_source}; " + ", ".join(
+        f"{a} kp {getattr(gains, a).kp:.4g} N*m/rad kd {getattr(gains, a).kd:.4g} N*m*s/rad" for a in AXES_ORDER))
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
     summary = result.allocation_summary()
     print(f"reference CoG out of reach in {100 * summary['unreachable_fraction']:.1f} % of samples "
@@ -225,6 +253,7 @@ def cmd_simulate(args) -> int:
                                                                  (m.steady_state_error_deg, "cycling")))
             print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
                   f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
+    print(format_actuator_table(actuators))
     if args.out is not None:
         print(f"wrote {args.out}")
     return EXIT_OK
@@ -551,6 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE.csv", default=None, help="write every sample to this CSV file")
     p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
+    p.add_argument("--gains", metavar="FILE", default=None,
+                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=cmd_simulate)
 

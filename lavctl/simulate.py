@@ -36,11 +36,12 @@ from .controllers.allocation_nlp import NlpAllocation
 from .controllers.allocation_rules import rule_allocation
 from .controllers.controller import build_controller
 from .dynamics.plant import N_STATES, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
+from .dynamics.rotor import speed_controller_voltage
 from .dynamics.servo import pd_voltage
 from .errors import SimulationError
 from .fileio import write_columns_csv
 from .integrator import apply_stops, build_deferred_step
-from .metrics import StepMetrics, step_metrics
+from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
 
 #: Table 4: reference (pitch, roll, yaw) in degrees of each simulation pattern.
 TABLE4: dict[int, tuple[float, float, float]] = {
@@ -158,12 +159,17 @@ class FlightResult:
     torque : ndarray (n, 3)
         Torque command (pitch, roll, yaw), N*m (Eq. 18).
     servo_voltage, servo_current : ndarray (n, 8)
+    rotor_voltage : ndarray (n, 2), optional
+        The rotor speed controllers' output at each sample, V.
     states : ndarray (n, 41)
         The full state (see :mod:`lavctl.dynamics.plant`).
     allocation : str
         Which allocation flew it.
     backend : str
         ``"compiled"``, or ``"casadi-vm"`` (with the reason when compiling failed).
+    params : lavctl.params.VehicleParams, optional
+        The vehicle flown: its servo resistances, supply voltages and joint
+        limits are what :meth:`actuator_metrics` measures against.
     """
 
     t: np.ndarray
@@ -186,6 +192,17 @@ class FlightResult:
     reference_samples: np.ndarray | None = None
     backend: str = "casadi-vm"
     dt: float = field(default=1e-3)
+    rotor_voltage: np.ndarray | None = None
+    params: object = None
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        """Joint rates (n, 8), rad/s; exactly 0 where a joint is held at rest."""
+        return self.states[:, THETA_DOT]
+
+    def default_tail_s(self) -> float:
+        """The steady-state window: 2 s (:data:`DEFAULT_TAIL_S`), at most a quarter of the flight."""
+        return min(DEFAULT_TAIL_S, 0.25 * float(self.t[-1] - self.t[0]))
 
     def metrics(self, *, tail_s: float | None = None) -> dict[str, StepMetrics]:
         """Step metrics of every axis with a non-zero reference (degrees, seconds).
@@ -195,7 +212,7 @@ class FlightResult:
         quarter of the flight.
         """
         if tail_s is None:
-            tail_s = min(DEFAULT_TAIL_S, 0.25 * float(self.t[-1] - self.t[0]))
+            tail_s = self.default_tail_s()
         deg = np.degrees(self.attitude)
         ref = np.degrees(self.reference)
         out = {}
@@ -205,6 +222,30 @@ class FlightResult:
             others = [(deg[:, j], ref[j]) for j in range(3) if j != k]
             out[axis] = step_metrics(self.t, deg[:, k], ref[k], others, tail_s=tail_s)
         return out
+
+    def actuator_metrics(self, *, tail_s: float | None = None) -> ActuatorMetrics:
+        """Servo and rotor effort over the steady-state window (:func:`lavctl.metrics.actuator_metrics`).
+
+        ``tail_s`` defaults to the window of :meth:`metrics`; whole-flight peaks come with it.
+
+        Raises
+        ------
+        ValueError
+            If the result does not carry the vehicle's parameters (``params``).
+        """
+        if self.params is None:
+            raise ValueError("actuator_metrics needs the FlightResult's params (the vehicle flown)")
+        p = self.params
+        servos = [p.servo.yaw] * 4 + [p.servo.roll] * 4
+        leg = p.leg
+        rotor = {} if self.rotor_voltage is None else {
+            "psi": self.psi, "rotor_voltage": self.rotor_voltage, "rotor_supply_voltage": p.rotor.supply_voltage}
+        return actuator_metrics(
+            self.t, self.theta, self.theta_dot, self.servo_current, self.servo_voltage,
+            resistance=[s.resistance for s in servos], supply_voltage=[s.supply_voltage for s in servos],
+            lower_limit=[leg.yaw_min] * 4 + [leg.roll_min] * 4, upper_limit=[leg.yaw_max] * 4 + [leg.roll_max] * 4,
+            tail_s=self.default_tail_s() if tail_s is None else tail_s, **rotor,
+        )
 
     def allocation_summary(self) -> dict:
         """How often, and by how much, the reference CoG was out of the allocation's reach.
@@ -252,6 +293,9 @@ class FlightResult:
             leg_joint = name[len("theta_"):]
             cols[f"voltage_{leg_joint}_V"] = self.servo_voltage[:, j]
             cols[f"current_{leg_joint}_A"] = self.servo_current[:, j]
+        if self.rotor_voltage is not None:
+            for k, rotor in enumerate(("front", "rear")):
+                cols[f"voltage_rotor_{rotor}_V"] = self.rotor_voltage[:, k]
         return cols
 
     def to_csv(self, path) -> Path:
@@ -444,6 +488,10 @@ class ClosedLoop:
         u = diags[:, :18]
         attitude = diags[:, 18:21].copy()
         attitude[:, 2] = np.unwrap(attitude[:, 2])  # yaw is continuous across +-180 deg
+        psi, psi_ref = states[:, 29:31], u[:, 16:18]
+        # The speed controller's voltage at the sample, as the plant's first stage sees it
+        # (derived here rather than carried through the compiled step).
+        rotor_voltage = np.array(speed_controller_voltage(self.vehicle.params.rotor, ca.DM(psi_ref), ca.DM(psi)))
         return FlightResult(
             t=np.arange(n) * self.dt,
             reference=ref,
@@ -451,8 +499,8 @@ class ClosedLoop:
             rates=diags[:, 21:24],
             theta=states[:, 7:15],
             theta_ref=u[:, :8],
-            psi=states[:, 29:31],
-            psi_ref=u[:, 16:18],
+            psi=psi,
+            psi_ref=psi_ref,
             cog=diags[:, 29:32],
             cog_ref=diags[:, 27:29],
             torque=diags[:, 24:27],
@@ -465,16 +513,19 @@ class ClosedLoop:
             allocation=self.allocation,
             backend=self.backend,
             dt=self.dt,
+            rotor_voltage=rotor_voltage,
+            params=self.vehicle.params,
         )
 
 
 def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: float = 5.0,
-             dt: float = 1e-3, allocation="nlp", progress=None, compile: bool = True) -> FlightResult:
+             dt: float = 1e-3, allocation="nlp", gains=None, progress=None, compile: bool = True) -> FlightResult:
     """Fly one attitude step with the paper's controller.
 
     Give either ``pattern`` (1-8, Table 4) or ``reference`` ((pitch, roll, yaw) in
     rad). Builds the closed loop on every call; scripts that fly many times
-    should make one :class:`ClosedLoop` and call its ``fly``.
+    should make one :class:`ClosedLoop` and call its ``fly``. ``gains``
+    (:class:`lavctl.params.Gains`) default to the model file's (Table 3).
     """
     if (pattern is None) == (reference is None):
         raise ValueError("give exactly one of pattern (1-8) or reference")
@@ -482,5 +533,5 @@ def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: f
         if pattern not in TABLE4:
             raise ValueError(f"unknown pattern {pattern!r}: Table 4 has patterns 1-8")
         reference = np.radians(TABLE4[pattern])
-    loop = ClosedLoop(vehicle, dt=dt, allocation=allocation, compile=compile)
+    loop = ClosedLoop(vehicle, dt=dt, allocation=allocation, gains=gains, compile=compile)
     return loop.fly(reference, duration, progress=progress)
