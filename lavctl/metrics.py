@@ -151,7 +151,7 @@ class ServoMetrics:
         exactly 0, as a stuck joint is held) are skipped: a joint that stops and
         moves on the same way has not reversed; one that stops and goes back has.
     reversals_per_s : float
-        ``reversals`` over the window's length; NaN for a one-sample window.
+        ``reversals`` over the window's length; NaN for a one-sample record.
     travel_deg : float
         Peak-to-peak joint angle over the window, deg.
     peak_angle_deg, limit_deg, limit_fraction : float
@@ -249,7 +249,8 @@ class ActuatorMetrics:
     Attributes
     ----------
     window_s : float
-        Length of the window (first to last sample), s.
+        Length of the window, s: its samples times the sample interval (each
+        sample holds until the next); 0 for a one-sample record.
     servos : tuple of ServoMetrics
     rotors : tuple of RotorMetrics
         Empty when no rotor signals were given.
@@ -325,9 +326,10 @@ def _as_series(name, a, n, m=None):
 
 
 def _per_actuator(name, value, m):
-    a = np.broadcast_to(np.asarray(value, dtype=float), (m,)) if np.ndim(value) <= 1 else None
-    if a is None or a.shape != (m,):
+    a = np.asarray(value, dtype=float)
+    if a.shape not in ((), (m,)):
         raise ValueError(f"{name} must be a number or {m} numbers, got {value!r}")
+    a = np.broadcast_to(a, (m,))
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return a
@@ -389,7 +391,9 @@ def actuator_metrics(t, theta, theta_dot, current, voltage, *, resistance, suppl
         window = t >= t[-1] - tail_s
     else:
         raise ValueError(f"tail_s must be a positive finite number of seconds, got {tail_s!r}")
-    span = float(t[-1] - t[window][0])
+    # Each sample stands for the interval up to the next (zero-order hold), so the
+    # window lasts from its first sample to one interval past its last.
+    span = float(t[-1] - t[window][0] + (t[-1] - t[-2] if n > 1 else 0.0))
 
     servos = []
     for j in range(m):

@@ -284,3 +284,62 @@ def test_identify_fits_a_clock_offset(capsys, tmp_path):
     data = json.loads(capsys.readouterr().out)
     for exp in data["experiments"]:
         assert exp["delay_s"] == pytest.approx(0.01, abs=3 * exp["delay_se_s"])
+
+
+ACTUATOR_KEYS = {"rms_current_A", "peak_current_A", "heat_W", "voltage_limit_fraction", "reversals",
+                 "reversals_per_s", "travel_deg", "peak_angle_deg", "limit_deg", "limit_fraction"}
+
+
+def test_simulate_reports_actuator_effort_in_json_and_text(capsys):
+    argv = ["simulate", "--pattern", "2", "--duration", "2", "--model", str(PROTOTYPE)]
+    assert main([*argv, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    act = data["actuators"]
+    assert list(act["servos"]) == ["FL_yaw", "FR_yaw", "RL_yaw", "RR_yaw", "FL_roll", "FR_roll", "RL_roll", "RR_roll"]
+    assert ACTUATOR_KEYS <= set(act["servos"]["FL_roll"])
+    assert set(act["rotors"]) == {"front", "rear"} and "speed_range_rpm" in act["rotors"]["front"]
+    # Table 3's roll loop is already at the voltage limit in the second second of pattern 2.
+    assert act["saturation"]["saturated"] and act["servos"]["FL_roll"]["voltage_limit_fraction"] > 0.3
+    assert data["gains"]["source"].startswith("Table 3") and data["gains"]["roll"] == {"kp": 2.0, "kd": 1.3}
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "gains: Table 3" in text and "heat [W]" in text and "at V limit" in text
+    assert sum(line.startswith(("FL_", "FR_", "RL_", "RR_")) for line in text.splitlines()) == 8
+    assert "saturated: " in text
+
+
+def test_simulate_flies_a_gains_file_and_names_it(capsys, tmp_path):
+    # Roll gains of zero: no roll torque, so a roll step leaves the roll servos alone.
+    gains = tmp_path / "gains.toml"
+    gains.write_text("[pitch]\nkp = 1.0\nkd = 0.5\n[roll]\nkp = 0.0\nkd = 0.0\n[yaw]\nkp = 0.1\nkd = 0.55\n")
+    assert main(["simulate", "--pattern", "2", "--duration", "0.5", "--model", str(PROTOTYPE),
+                 "--gains", str(gains), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["gains"]["source"] == f"file {gains}" and data["gains"]["roll"] == {"kp": 0.0, "kd": 0.0}
+    assert abs(data["final_attitude_deg"]["roll"]) < 1e-6
+    for leg in ("FL", "FR", "RL", "RR"):
+        assert data["actuators"]["servos"][f"{leg}_roll"]["travel_deg"] < 1e-6
+    assert not data["actuators"]["saturation"]["saturated"]
+
+
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        ("[pitch]\nkp = 1.0\nkd = 0.5\n[roll]\nkp = 2.0\n[yaw]\nkp = 0.1\nkd = 0.55\n", "roll.kd: missing"),
+        ("[pitch]\nkp = -1.0\nkd = 0.5\n[roll]\nkp = 2.0\nkd = 1\n[yaw]\nkp = 0.1\nkd = 0.55\n", "pitch.kp: must be"),
+        ("[pitch\n", "not a TOML file"),
+    ],
+)
+def test_simulate_bad_gains_file_is_one_line_naming_the_file_and_key(capsys, tmp_path, content, message):
+    gains = tmp_path / "bad.toml"
+    gains.write_text(content)
+    assert main(["simulate", "--pattern", "1", "--model", str(PROTOTYPE), "--gains", str(gains)]) == 1
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and str(gains) in err[0] and message in err[0]
+    assert captured.out == ""  # refused before flying
+
+
+def test_simulate_missing_gains_file(capsys, tmp_path):
+    assert main(["simulate", "--pattern", "1", "--model", str(PROTOTYPE), "--gains", str(tmp_path / "none.toml")]) == 1
+    assert "no such gains file" in capsys.readouterr().err

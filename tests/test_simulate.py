@@ -107,3 +107,42 @@ def test_mass_matrix_stays_positive_definite_along_a_flight(vehicle, loop):
         m = np.asarray(mb.mass_matrix(r.theta[k]))
         assert np.max(np.abs(m - m.T)) < 1e-15
         assert np.linalg.eigvalsh(m).min() > 1e-4
+
+
+def test_rotor_voltage_is_the_speed_controllers_and_holds_trim_at_hover(vehicle, loop):
+    # A pure pitch step leaves the rotor references at trim (the thrust split is set by
+    # the rotor positions, not the legs): the speed controller's output must stay the
+    # trim voltage of Eq. 7 at rest, R i + Ke psi, from the rotor model's own trim.
+    r = loop.fly(np.radians(TABLE4[1]), 0.5)
+    trim = vehicle.hover_trim()
+    np.testing.assert_allclose(r.rotor_voltage, np.broadcast_to(trim.voltage, r.rotor_voltage.shape), rtol=1e-9)
+    a = r.actuator_metrics()
+    assert [q.name for q in a.rotors] == ["front", "rear"]
+    assert all(q.voltage_limit_fraction == 0.0 for q in a.rotors)
+    np.testing.assert_allclose([q.min_speed_rpm for q in a.rotors], trim.speed_rpm, rtol=1e-9)
+
+
+def test_actuator_metrics_use_the_step_metrics_window_and_the_vehicles_limits(loop, params):
+    import dataclasses
+    import json
+
+    r = loop.fly(np.radians(TABLE4[2]), 2.0)
+    a = r.actuator_metrics()
+    # Default window: a quarter of a 2 s flight (the step metrics' rule), 500 samples.
+    assert r.default_tail_s() == pytest.approx(0.25 * 1.999)
+    assert a.window_s == pytest.approx(0.5, abs=1.5e-3)  # whole samples of 1 ms
+    assert [s.name for s in a.servos] == ["FL_yaw", "FR_yaw", "RL_yaw", "RR_yaw", "FL_roll", "FR_roll", "RL_roll", "RR_roll"]
+    roll = a.servo("FL_roll")
+    assert roll.limit_deg == pytest.approx(math.degrees(params.leg.roll_min))  # the legs lower on a roll step
+    tail = r.t >= r.t[-1] - r.default_tail_s()
+    assert roll.rms_current_A == pytest.approx(np.sqrt(np.mean(r.servo_current[tail, 4] ** 2)), rel=1e-12)
+    assert roll.heat_W == pytest.approx(params.servo.roll.resistance * roll.rms_current_A**2, rel=1e-12)
+    json.dumps(a.to_dict(), allow_nan=False)
+    with pytest.raises(ValueError, match="params"):
+        dataclasses.replace(r, params=None).actuator_metrics()
+
+
+def test_csv_has_the_rotor_voltages(tmp_path, loop):
+    r = loop.fly(np.radians(TABLE4[3]), 0.05)
+    header = r.to_csv(tmp_path / "flight.csv").read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["voltage_rotor_front_V", "voltage_rotor_rear_V"]

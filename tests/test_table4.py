@@ -100,3 +100,103 @@ def test_lifting_the_legs_makes_roll_limit_cycle(vehicle):
     loop = ClosedLoop(vehicle, allocation=partial(rule_allocation, roll_direction=LIFT))
     m = loop.fly(np.radians(TABLE4[2]), 10.0).metrics(tail_s=TAIL_S)["roll"]
     assert m.residual_oscillation_deg > 5.0
+
+
+# ---------------------------------------------------------------------------
+# Actuator effort over the same final 5 s (issue 12: a loop that tracks by
+# saturating its servos has not succeeded).
+
+ROLL_SERVOS = ("FL_roll", "FR_roll", "RL_roll", "RR_roll")
+STALL_A = 1.5  # supply / coil resistance: 6 V / 4 ohm
+
+# Reversals of each roll servo in pattern 2's final 5 s. The issue measured 137 on
+# FL_roll with the NLP; the four roll servos of one flight, which ride the same
+# limit cycle, count 137-172 (NLP) and 38-62 (rules), so a count pins the cycle's
+# frequency to no better than about +-20 %: the ranges allow that around each.
+PATTERN2_REVERSALS = {"nlp": (110, 200), "rule": (30, 75)}
+
+
+def test_pattern_2_holds_the_roll_servos_at_the_voltage_limit(flights):
+    """The roll step "passes" by a saturated limit cycle (issue 12's figures, last 5 s of 30 s).
+
+    Issue: 1.33 A RMS per roll servo (stall 1.5 A), at the voltage limit 77 % of
+    the time, about 7 W of heat. The two allocations swing the legs differently
+    (NLP: all four legs over 25 deg; rules: over 55 deg) yet agree on the current
+    within 0.03 A and on the time at the limit within 3 points, since the clip, not
+    the allocation, sets the cycle: the tolerances (0.05 A, 4 points, 0.4 W, which
+    is 2 x 0.05 / 1.33 of 7 W plus rounding) cover both with room for a different
+    compiler's rounding to cut the cycle differently.
+    """
+    r = flights[2]
+    a = r.actuator_metrics(tail_s=TAIL_S)
+    assert a.window_s == pytest.approx(TAIL_S, abs=1.5e-3)  # whole samples: 5,000 or 5,001 of 1 ms
+    lo, hi = PATTERN2_REVERSALS[r.allocation]
+    for name in ROLL_SERVOS:
+        s = a.servo(name)
+        assert s.rms_current_A == pytest.approx(1.31, abs=0.05), s
+        assert s.voltage_limit_fraction == pytest.approx(0.775, abs=0.04), s
+        assert s.heat_W == pytest.approx(6.9, abs=0.4), s
+        assert lo <= s.reversals <= hi, s
+        assert s.peak_current_A > STALL_A  # back-EMF adds to the clip when the servo reverses
+    verdict = a.saturation()
+    assert verdict.saturated and set(ROLL_SERVOS) <= set(verdict.actuators)
+    assert verdict.worst in ROLL_SERVOS and "saturated" in verdict.message
+
+
+def test_pattern_7_pure_yaw_saturates_the_roll_servos_too(flights):
+    # Issue: "pattern 7 (pure yaw) the same". With the NLP the roll servos sit at the
+    # limit 81-85 % of the time at 1.32-1.34 A; with the rules 34 % at 0.94-1.06 A.
+    # The common claim: more than 30 % at the limit and over 60 % of stall current.
+    a = flights[7].actuator_metrics(tail_s=TAIL_S)
+    assert a.saturation().saturated
+    for name in ROLL_SERVOS:
+        s = a.servo(name)
+        assert s.voltage_limit_fraction > 0.30 and s.rms_current_A > 0.6 * STALL_A, s
+
+
+def test_pattern_1_pitch_costs_the_servos_far_less(flights):
+    # Pitch moves the legs fore-aft with the yaw joints only; they end at rest inside
+    # the friction band, holding 0.3-0.35 A and reversing a few times in 5 s. The
+    # roll servos never move (a pure pitch command is left-right symmetric; the rules'
+    # roll references are zero to rounding, which leaves them microamps).
+    a = flights[1].actuator_metrics(tail_s=TAIL_S)
+    verdict = a.saturation()
+    assert not verdict.saturated and verdict.message.startswith("not saturated")
+    for s in a.servos:
+        assert s.voltage_limit_fraction < 0.01, s
+        assert s.rms_current_A < 0.4 and s.reversals_per_s < 1.0, s
+    for name in ROLL_SERVOS:
+        s = a.servo(name)
+        assert s.flight_peak_current_A < 1e-3 and abs(s.flight_peak_angle_deg) < 1e-6, s
+    for rotor in a.rotors:
+        assert rotor.voltage_limit_fraction == 0.0 and rotor.speed_range_rpm < 1.0
+
+
+def test_a_servo_held_at_rest_draws_its_voltage_over_its_resistance(flights, params):
+    """Eq. 2 at rest: with omega = 0 and the coil settled (L/R = 0.25 ms), i = v / R.
+
+    Pattern 4 ends with every yaw joint stuck for the whole window (travel and
+    reversals 0), so its copper loss must equal mean(v^2) / R, from the voltage
+    column alone; 1e-6 relative allows the coil's lag behind a reference that
+    still drifts by microvolts.
+    """
+    r = flights[4]
+    a = r.actuator_metrics(tail_s=TAIL_S)
+    tail = r.t >= r.t[-1] - TAIL_S
+    stuck = [j for j, s in enumerate(a.servos[:4]) if s.travel_deg == 0.0]
+    assert len(stuck) == 4  # all yaw joints at rest
+    resistance = params.servo.yaw.resistance
+    for j in stuck:
+        s = a.servos[j]
+        assert s.reversals == 0 and s.heat_W > 0.5  # held, but not for free
+        assert s.heat_W == pytest.approx(np.mean(r.servo_voltage[tail, j] ** 2) / resistance, rel=1e-6)
+
+
+def test_pattern_4_drives_the_yaw_joints_to_their_limit(flights, params):
+    # The 20 deg pitch step saturates the allocation at the yaw joints' 30 deg bound
+    # (the allocation's bound is the joint limit); the servos then overshoot their
+    # reference by their tracking error, 0.2-0.4 deg: 1.00-1.02 of the limit.
+    a = flights[4].actuator_metrics(tail_s=TAIL_S)
+    worst = max(s.flight_limit_fraction for s in a.servos[:4])
+    assert 0.99 < worst < 1.05
+    assert math.degrees(params.leg.yaw_max) == pytest.approx(30.0)
