@@ -42,6 +42,7 @@ from .errors import SimulationError
 from .fileio import write_columns_csv
 from .integrator import apply_stops, build_deferred_step
 from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
+from .params import VehicleParams
 
 #: Table 4: reference (pitch, roll, yaw) in degrees of each simulation pattern.
 TABLE4: dict[int, tuple[float, float, float]] = {
@@ -193,7 +194,7 @@ class FlightResult:
     backend: str = "casadi-vm"
     dt: float = field(default=1e-3)
     rotor_voltage: np.ndarray | None = None
-    params: object = None
+    params: VehicleParams | None = None
 
     @property
     def theta_dot(self) -> np.ndarray:
