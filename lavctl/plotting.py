@@ -202,3 +202,66 @@ def plot_flight(result, title, ax=None):
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     return ax.figure
+
+
+#: One colour per gain set, the same in every figure of the report.
+GAIN_SET_COLORS = {"Table 3": "C0", "tuned": "C1", "file": "C2"}
+
+
+def gain_set_color(label: str) -> str:
+    """The colour of a gain set's curves: Table 3 blue, tuned orange, anything else green."""
+    for key, color in GAIN_SET_COLORS.items():
+        if label.startswith(key):
+            return color
+    return GAIN_SET_COLORS["file"]
+
+
+def plot_control_chain(ax=None):
+    """Block diagram of the attitude control chain (Section 4), with the equations that implement it.
+
+    PD (Eq. 18) -> torque -> reference CoG (Eq. 19) -> allocation (NLP or Eqs. 15-17)
+    -> leg servos (Eq. 6) -> CoG (Eqs. 13-14) -> vehicle; the yaw torque goes to
+    the rotor speed split, whose centre-of-thrust shift Eq. 19 subtracts.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import FancyBboxPatch
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(9.0, 3.0), layout="constrained")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(0, 34)
+    ax.axis("off")
+    boxes = {
+        "ref": (1, 18, 9, "reference\npitch, roll, yaw"),
+        "pd": (14, 18, 13, "attitude PD\nEq. 18 (kp, kd, tf)"),
+        "cog": (31, 18, 14, "reference CoG\nEq. 19"),
+        "alloc": (49, 18, 14, "allocation\nNLP / Eqs. 15-17"),
+        "servo": (67, 18, 13, "8 leg servos\nEq. 6, friction"),
+        "body": (85, 10, 14, "vehicle\nmultibody"),
+        "rotor": (49, 2, 14, "rotor speeds\nyaw split, Eqs. 7-9"),
+    }
+    centre = {}
+    for key, (x, y, w, text) in boxes.items():
+        ax.add_patch(FancyBboxPatch((x, y), w, 9, boxstyle="round,pad=0.4", fc="#eef3fa", ec="#335", lw=1.0))
+        ax.text(x + w / 2, y + 4.5, text, ha="center", va="center", fontsize=8)
+        centre[key] = (x, y, w)
+
+    def arrow(x0, y0, x1, y1, label=None, dy=1.2):
+        ax.annotate("", xy=(x1, y1), xytext=(x0, y0), arrowprops=dict(arrowstyle="->", color="#335", lw=1.0))
+        if label:
+            ax.text((x0 + x1) / 2, (y0 + y1) / 2 + dy, label, ha="center", va="bottom", fontsize=7, color="#335")
+
+    arrow(10.4, 22.5, 13.6, 22.5)
+    arrow(27.4, 22.5, 30.6, 22.5, "torque")
+    arrow(45.4, 22.5, 48.6, 22.5, "$G_{ref}$")
+    arrow(63.4, 22.5, 66.6, 22.5, r"$\theta_{ref}$")
+    arrow(80.4, 22.5, 86, 19.6)
+    ax.text(80.8, 25.0, "leg\nangles", ha="left", va="bottom", fontsize=7, color="#335")
+    arrow(20.5, 17.6, 48.6, 6.5, "yaw torque", dy=-3.5)
+    arrow(63.4, 6.5, 84.6, 12.5, "thrust, counter-torque", dy=-3.5)
+    arrow(56, 11.0, 40, 17.6, "centre of thrust", dy=-3.2)
+    # The measured attitude feeds back to the PD.
+    ax.annotate("", xy=(20.5, 27.8), xytext=(92, 19.6),
+                arrowprops=dict(arrowstyle="->", color="#933", lw=1.0, connectionstyle="angle,angleA=90,angleB=0"))
+    ax.text(60, 31.2, "measured attitude and rates (1 kHz, zero-order hold)", ha="center", fontsize=7, color="#933")
+    return ax.figure
