@@ -95,8 +95,8 @@ def _cog_jacobian_numeric(params, theta, h=1e-6):
 
 @pytest.fixture(scope="module")
 def sweep(vehicle):
-    # Two points: the analysis pose, and the same pose holding the CoG 2 mm left.
-    return sweep_poses(vehicle, roll_deg=(30.0,), cog_offset_mm=((0.0, 0.0), (0.0, 2.0)))
+    # The analysis pose, the same pose holding the CoG 2 mm left, and 20 mm forward (out of reach).
+    return sweep_poses(vehicle, roll_deg=(30.0,), cog_offset_mm=((0.0, 0.0), (0.0, 2.0), (20.0, 0.0)))
 
 
 def test_the_sweep_at_the_analysis_pose_is_the_one_point_analysis(vehicle, sweep, params):
@@ -137,6 +137,14 @@ def test_an_offset_is_held_by_the_pose_and_balanced_by_a_moment(vehicle, sweep, 
     assert roll.zero_rad_s > sweep.point(30.0).axes["roll"].zero_rad_s * 1.2
 
 
+def test_an_offset_out_of_reach_is_reported_not_linearized(sweep, allocation):
+    point = sweep.point(30.0, (20.0, 0.0))
+    # The allocation's own fore-aft reach, independently of the sweep.
+    reach_mm = 1e3 * max(abs(v) for v in allocation.fore_aft_range())
+    assert reach_mm < 20.0
+    assert point.status.startswith("unreachable") and point.axes == {}
+
+
 def test_the_sweep_is_json_ready_and_plots(sweep):
     text = json.dumps(sweep.to_dict(), allow_nan=False)
     assert "Infinity" not in text and "NaN" not in text
@@ -148,9 +156,11 @@ def test_the_sweep_is_json_ready_and_plots(sweep):
     fig = plot_pose_sweep(sweep)
     try:
         assert len(fig.axes) == 3
-        labels = [line.get_label() for line in fig.axes[1].get_lines()]
-        assert any(label.startswith("unstable loop") for label in labels)  # Table 3's roll
-        assert not any(label.startswith("crossover") for label in labels)  # drawn only for stable loops
+        roll = fig.axes[1].get_lines()
+        assert any(line.get_label() == "unstable loop" for line in roll)  # Table 3's roll
+        assert not any(line.get_linestyle() == "--" for line in roll)  # crossovers drawn for stable loops only
+        legend = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert "CoG offset (0, 2) mm" in legend and "sqrt(T c / k)" in legend
     finally:
         plt.close(fig)
 

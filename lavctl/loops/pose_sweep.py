@@ -46,7 +46,10 @@ the pair, which caps the attitude loop's crossover below ``w_z``.
 
 Off a symmetric pose (a CoG offset) the servos on ``d`` no longer move in exact
 proportion and the axes couple, so ``w_z`` is an estimate there; the sweep
-reports it beside the numeric zeros so the difference is seen.
+reports it beside the numeric zeros so the difference is seen. It reports each
+plant's slowest right-half-plane zero too: the plants are loop-at-a-time (the
+other axes open), and an asymmetric pose couples yaw's rotor split to the legs'
+swing.
 
 **CoG offsets.** A hover with the CoG off the centre of thrust needs a moment
 to balance the thrust's: :func:`sweep_poses` realises an offset ``(x, y)`` as
@@ -94,11 +97,18 @@ REACTION_AXES = {"pitch": (0, 1, 1.0), "roll": (1, 0, -1.0)}
 #: Default roll poses of a sweep, deg below level (the level pose has no roll authority).
 DEFAULT_ROLL_DEG = (5.0, 15.0, LINEAR_POSE_ROLL_DEG, 45.0, 60.0)
 
-#: Default CoG offsets of a sweep, (forward, left) mm: centred, 2 mm left, 10 mm forward.
-DEFAULT_COG_OFFSET_MM = ((0.0, 0.0), (0.0, 2.0), (10.0, 0.0))
+#: Default CoG offsets of a sweep, (forward, left) mm: centred, 1 mm left, 10 mm forward.
+#: Sideways the legs have little reach: 1 mm takes the roll joints of the 30 deg pose to
+#: -22 deg on one side and -45 deg on the other; fore-aft they reach about 17 mm.
+DEFAULT_COG_OFFSET_MM = ((0.0, 0.0), (0.0, 1.0), (10.0, 0.0))
 
 #: A zero whose damping ratio is below this counts as on the imaginary axis.
 IMAGINARY_DAMPING = 0.02
+
+#: Zeros counted, |z| in rad/s: from two decades below the slowest crossover (about 2
+#: rad/s) to far beyond the 1 kHz loop's Nyquist frequency (3142). Below, yaw's triple zero
+#: at the origin, which rounding scatters over a few 1e-4 rad/s.
+ZERO_BAND_RAD_S = (1e-2, 1e6)
 
 #: Base angular acceleration (rad/s^2) below which a trim counts as balanced.
 BALANCE_TOL = 1e-9
@@ -291,22 +301,27 @@ def reaction_zero(vehicle, pose, axis: str, **kwargs) -> float:
 # -------------------------------------------------------- the numeric zeros
 
 
-def _imaginary_zero_pair(plant: control.StateSpace) -> tuple[float, float] | None:
-    """(frequency rad/s, damping ratio) of the least damped zero pair of a continuous SISO plant.
+def _plant_zeros(plant: control.StateSpace) -> np.ndarray:
+    """Zeros of a continuous SISO plant, cancelled modes removed.
 
-    Invariant zeros of the minimal realization (cancelled modes removed), with
-    the zeros that still sit on a pole (near-cancellations ``minreal`` leaves)
-    dropped; ``None`` if no complex pair lies within :data:`IMAGINARY_DAMPING`
-    of the imaginary axis. One small function, to swap for a general
-    transmission-zero routine.
+    Invariant zeros of the minimal realization, less the zeros that still sit
+    on one of its poles (near-cancellations ``minreal`` leaves, as on pitch),
+    at the origin or numerically at infinity (outside :data:`ZERO_BAND_RAD_S`). One small function, to swap for a general transmission-zero routine.
     """
     reduced = control.minreal(plant, tol=1e-7, verbose=False)
     zeros, poles = reduced.zeros(), reduced.poles()
-    if zeros.size == 0:
-        return None
-    if poles.size:
+    if zeros.size and poles.size:
         gap = np.min(np.abs(zeros[:, None] - poles[None, :]), axis=1)
         zeros = zeros[gap > 1e-6 * np.maximum(1.0, np.abs(zeros))]
+    lo, hi = ZERO_BAND_RAD_S
+    return zeros[(np.abs(zeros) > lo) & (np.abs(zeros) < hi)]
+
+
+def _imaginary_pair(zeros: np.ndarray) -> tuple[float, float] | None:
+    """(frequency rad/s, damping ratio) of the least damped complex zero pair.
+
+    ``None`` if no pair lies within :data:`IMAGINARY_DAMPING` of the imaginary axis.
+    """
     upper = zeros[zeros.imag > 1e-9]
     if upper.size == 0:
         return None
@@ -317,6 +332,12 @@ def _imaginary_zero_pair(plant: control.StateSpace) -> tuple[float, float] | Non
     return float(np.abs(upper[best])), float(damping[best])
 
 
+def _slowest_rhp(zeros: np.ndarray) -> float | None:
+    """|z| (rad/s) of the slowest right-half-plane zero, or None (the imaginary axis excluded)."""
+    rhp = zeros[zeros.real > IMAGINARY_DAMPING * np.abs(zeros)]
+    return float(np.min(np.abs(rhp))) if rhp.size else None
+
+
 # ---------------------------------------------------------------- the sweep
 
 
@@ -324,17 +345,33 @@ def _imaginary_zero_pair(plant: control.StateSpace) -> tuple[float, float] | Non
 class AxisPoint:
     """One axis at one sweep point.
 
-    ``zero_rad_s`` / ``zero_damping``: the numeric imaginary-axis zero pair of
-    the continuous plant (None: none found); ``analytic_zero_rad_s`` /
-    ``analytic_imaginary``: :func:`reaction_terms`'s (None for yaw). Loop
-    figures from :func:`lavctl.loopshaping.analyze_axis` on the sampled plant;
-    margins are None where the loop is unstable (they would mean nothing) or
-    infinite.
+    Attributes
+    ----------
+    axis : str
+    zero_rad_s, zero_damping : float or None
+        The numeric zero pair on (within :data:`IMAGINARY_DAMPING` of) the
+        imaginary axis of the continuous torque-to-angle plant: frequency,
+        rad/s, and damping ratio. None: no such pair.
+    rhp_zero_rad_s : float or None
+        |z| of the plant's slowest right-half-plane zero, rad/s (None: none). A
+        non-minimum-phase zero caps a loop's crossover below about |z| / 2.
+        The plant is loop-at-a-time: the other axes open.
+    analytic_zero_rad_s : float or None
+        :func:`reaction_terms`'s ``sqrt(|T c / k|)`` (None for yaw).
+    analytic_imaginary : bool or None
+        Whether the analytic pair is imaginary.
+    stable : bool
+        The sampled loop with the sweep's gains, from
+        :func:`lavctl.loopshaping.analyze_axis`.
+    crossover_rad_s, phase_margin_deg, gain_margin_db : float or None
+        analyze_axis's figures; the margins are None where the loop is
+        unstable (they would mean nothing) or infinite.
     """
 
     axis: str
     zero_rad_s: float | None
     zero_damping: float | None
+    rhp_zero_rad_s: float | None
     analytic_zero_rad_s: float | None
     analytic_imaginary: bool | None
     stable: bool
@@ -344,7 +381,7 @@ class AxisPoint:
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        for key in ("zero_rad_s", "zero_damping", "analytic_zero_rad_s", "crossover_rad_s", "phase_margin_deg",
+        for key in ("zero_rad_s", "zero_damping", "rhp_zero_rad_s", "analytic_zero_rad_s", "crossover_rad_s", "phase_margin_deg",
                     "gain_margin_db"):
             out[key] = _finite(out[key])
         if not self.stable:
@@ -365,7 +402,7 @@ class PosePoint:
     status : str
         ``"ok"``, or why the point was not linearized (an unreachable offset).
     pose : ndarray (8,)
-        The servo reference pose of the trim, rad (NaN-free; zeros if not ok).
+        The servo reference pose of the trim, rad (zeros where the offset is out of reach).
     moment_N_m : ndarray (3,)
         The body moment that balances the trim, N*m.
     imbalance_rad_s2 : float
@@ -517,7 +554,8 @@ def sweep_poses(vehicle, *, roll_deg=DEFAULT_ROLL_DEG, cog_offset_mm=DEFAULT_COG
 
 
 def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) -> AxisPoint:
-    zero = _imaginary_zero_pair(model.axis_plant(axis, dt=0)[0, 0])
+    zeros = _plant_zeros(model.axis_plant(axis, dt=0)[0, 0])
+    zero = _imaginary_pair(zeros)
     analytic = (_reaction_terms(params, plant, trim.op, allocation, axis, jac) if axis in REACTION_AXES else None)
     # The step response is not used here: a short, coarse one keeps the call cheap.
     loop = analyze_axis(model.axis_plant(axis, dt=dt), axis, *gains, step_time_s=1.0, stride=50, disk=False)
@@ -526,6 +564,7 @@ def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) ->
         axis=axis,
         zero_rad_s=None if zero is None else zero[0],
         zero_damping=None if zero is None else zero[1],
+        rhp_zero_rad_s=_slowest_rhp(zeros),
         analytic_zero_rad_s=None if analytic is None else analytic.frequency_rad_s,
         analytic_imaginary=None if analytic is None else analytic.imaginary,
         stable=stable,
@@ -541,41 +580,70 @@ def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) ->
 def plot_pose_sweep(sweep: PoseSweep, axes=None):
     """Zeros and crossover against roll pose, one panel per axis; returns the figure.
 
-    Per CoG offset (one colour each): the numeric zero pair (filled circles),
-    the analytic ``sqrt(T c / k)`` (crosses), the crossover of the stable loops
-    (line, squares); unstable loops are marked with red rings at their
+    Per CoG offset (one colour each): the numeric imaginary-axis zero pair
+    (filled circles), the analytic ``sqrt(T c / k)`` (crosses), the slowest
+    right-half-plane zero (open triangles), the crossover of the stable loops
+    (dashed, open squares); unstable loops are marked with red rings at their
     crossover, with no margin shown.
+
+    Parameters
+    ----------
+    sweep : PoseSweep
+    axes : sequence of three matplotlib Axes, optional
+        Panels for pitch, roll and yaw; a new figure if omitted.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     if axes is None:
-        _, axes = plt.subplots(1, len(AXES), figsize=(12.0, 3.8), layout="constrained")
+        _, axes = plt.subplots(1, len(AXES), figsize=(12.0, 4.4), layout="constrained")
+    # What each marker means, in black; which offset, by colour: one legend for the figure.
+    styles = {
+        "zero": dict(marker="o", ls="-"),
+        "analytic": dict(marker="x", ls="none", ms=9),
+        "rhp": dict(marker="^", ls="none", mfc="none", ms=8),
+        "crossover": dict(marker="s", ls="--", mfc="none"),
+    }
+    names = {"zero": "imaginary-axis zero pair", "analytic": "sqrt(T c / k)", "rhp": "slowest RHP zero |z|",
+             "crossover": "crossover (stable loop)"}
+    used, unstable_seen = set(), False
     for ax, axis in zip(axes, AXES):
         for i, offset in enumerate(sweep.cog_offset_mm):
-            colour = f"C{i}"
             pts = [p for p in sweep.points if p.cog_offset_mm == offset and p.status == "ok"]
             if not pts:
                 continue
             r = np.array([p.roll_deg for p in pts])
             a = [p.axes[axis] for p in pts]
-            label = f"offset ({offset[0]:g}, {offset[1]:g}) mm"
-            zero = np.array([np.nan if q.zero_rad_s is None else q.zero_rad_s for q in a])
-            if np.any(np.isfinite(zero)):
-                ax.plot(r, zero, "o-", color=colour, label=f"zero, {label}")
-            analytic = np.array([np.nan if q.analytic_zero_rad_s is None else q.analytic_zero_rad_s for q in a])
-            if np.any(np.isfinite(analytic)):
-                ax.plot(r, analytic, "x", color=colour, ms=9, label=f"sqrt(Tc/k), {label}")
-            wc = np.array([np.nan if q.crossover_rad_s is None or not q.stable else q.crossover_rad_s for q in a])
-            if np.any(np.isfinite(wc)):
-                ax.plot(r, wc, "s--", color=colour, mfc="none", label=f"crossover, {label}")
+            series = {
+                "zero": [q.zero_rad_s for q in a],
+                "analytic": [q.analytic_zero_rad_s for q in a],
+                "rhp": [q.rhp_zero_rad_s for q in a],
+                "crossover": [q.crossover_rad_s if q.stable else None for q in a],
+            }
+            for key, values in series.items():
+                y = np.array([np.nan if v is None else v for v in values], dtype=float)
+                if np.any(np.isfinite(y)):
+                    ax.plot(r, y, color=f"C{i}", **styles[key])
+                    used.add(key)
             bad = [(p.roll_deg, q.crossover_rad_s) for p, q in zip(pts, a) if not q.stable and q.crossover_rad_s]
             if bad:
-                ax.plot(*zip(*bad), "o", ms=11, mfc="none", mec="red", mew=1.5,
-                        label=f"unstable loop, {label}")
+                ax.plot(*zip(*bad), "o", ms=11, mfc="none", mec="red", mew=1.5, label="unstable loop")
+                unstable_seen = True
         ax.set_yscale("log")
         ax.set_xlabel("roll joints lowered [deg]")
         ax.set_ylabel("frequency [rad/s]")
         ax.set_title(axis, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    return axes[0].figure
+    handles = [Line2D([], [], color="k", label=names[k], **styles[k]) for k in styles if k in used]
+    if unstable_seen:
+        handles.append(Line2D([], [], marker="o", ls="none", ms=11, mfc="none", mec="red", mew=1.5,
+                              label="unstable loop, at its crossover (no margins)"))
+    handles += [Line2D([], [], color=f"C{i}", lw=3, label=f"CoG offset ({o[0]:g}, {o[1]:g}) mm")
+                for i, o in enumerate(sweep.cog_offset_mm)]
+    fig = axes[0].figure
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 4), fontsize=8)
+    return fig
