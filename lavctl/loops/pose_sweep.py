@@ -306,7 +306,8 @@ def _plant_zeros(plant: control.StateSpace) -> np.ndarray:
 
     Invariant zeros of the minimal realization, less the zeros that still sit
     on one of its poles (near-cancellations ``minreal`` leaves, as on pitch),
-    at the origin or numerically at infinity (outside :data:`ZERO_BAND_RAD_S`). One small function, to swap for a general transmission-zero routine.
+    at the origin or numerically at infinity (outside :data:`ZERO_BAND_RAD_S`).
+    One small function, to swap for a general transmission-zero routine.
     """
     reduced = control.minreal(plant, tol=1e-7, verbose=False)
     zeros, poles = reduced.zeros(), reduced.poles()
@@ -381,8 +382,8 @@ class AxisPoint:
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        for key in ("zero_rad_s", "zero_damping", "rhp_zero_rad_s", "analytic_zero_rad_s", "crossover_rad_s", "phase_margin_deg",
-                    "gain_margin_db"):
+        for key in ("zero_rad_s", "zero_damping", "rhp_zero_rad_s", "analytic_zero_rad_s", "crossover_rad_s",
+                    "phase_margin_deg", "gain_margin_db"):
             out[key] = _finite(out[key])
         if not self.stable:
             out["margin_status"] = "unstable loop: no margins"
