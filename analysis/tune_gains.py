@@ -51,7 +51,7 @@ def main() -> None:
     for axis, t in r["tunings"].items():
         p = AXIS_PATTERN[axis]
         for label, a in (("Table 3", t.base), ("tuned", t.tuned.analysis if t.tuned else t.base)):
-            m = r["flights"][label][p][axis]
+            m = r["flights"][label][p].metrics(tail_s=5.0)[axis]
             print(f"{axis:<6}{label:<9}{a.kp:>9.4f}{a.kd:>9.4f}{a.phase_margin_deg:>10.1f}"
                   f"{a.step['SettlingTime']:>17.2f}{p:>9}{m.settling_time_s:>12.2f}{m.max_tail_error_deg:>16.3f}")
         if t.error:

@@ -306,7 +306,7 @@ def cmd_tune(args) -> int:
     flights = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned}, [pattern])
     rows = []
     for label, analysis in (("Table 3", result.base), ("tuned", result.tuned.analysis)):
-        m = flights[label][pattern][args.axis]
+        m = flights[label][pattern].metrics(tail_s=5.0)[args.axis]
         rows.append((label, analysis, m))
     if args.json:
         _print_json({

@@ -291,7 +291,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     for k, axis in enumerate(AXES):
         p = AXIS_PATTERN[axis]
         for label, gset in (("Table 3", base), ("tuned", tuned_gains)):
-            m = comparison[label][p][axis]
+            m = comparison[label][p].metrics(tail_s=5.0)[axis]
             a = tunings[axis].base if label == "Table 3" else tuned_analysis[axis]
             tuning_rows.append({"axis": axis, "label": label, "kp": _fmt(getattr(gset, axis).kp, 4),
                                 "kd": _fmt(getattr(gset, axis).kd, 4), "pm": _fmt(a.phase_margin_deg, 1),
@@ -302,8 +302,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
             "table3_gains": {"kp": getattr(base, axis).kp, "kd": getattr(base, axis).kd},
             "tuned_gains": {"kp": getattr(tuned_gains, axis).kp, "kd": getattr(tuned_gains, axis).kd},
             "pattern": p,
-            "table3_nonlinear": comparison["Table 3"][p][axis].to_dict(),
-            "tuned_nonlinear": comparison["tuned"][p][axis].to_dict(),
+            "table3_nonlinear": comparison["Table 3"][p].metrics(tail_s=5.0)[axis].to_dict(),
+            "tuned_nonlinear": comparison["tuned"][p].metrics(tail_s=5.0)[axis].to_dict(),
             "error": tunings[axis].error,
         }
     tick(0.7)

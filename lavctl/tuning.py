@@ -117,6 +117,15 @@ class Designer:
         self.model = linearize(vehicle, allocation=self.allocation)
         self._limits = {}
 
+    def flight_setup(self) -> dict:
+        """Keyword arguments that make a flight fly the analysis's operating point.
+
+        The same pose (the analysis allocation's nominal) and the trim the
+        linear models are taken at: ``ClosedLoop(vehicle, allocation=...)`` and
+        ``fly(..., x0=...)``.
+        """
+        return {"allocation": self.allocation, "x0": self.model.op.x}
+
     def limits(self, axis):
         if axis not in self._limits:
             if not hasattr(self, "_reach"):
@@ -165,11 +174,14 @@ def with_axis(gains: Gains, axis: str, kp: float, kd: float, tf: float = 0.0) ->
 
 
 def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float = 30.0, progress=None,
-                         loops: dict | None = None) -> dict:
-    """Step metrics of Table 4 patterns flown with each gain set (default allocation).
+                         loops: dict | None = None, allocation="nlp", x0=None) -> dict:
+    """Step metrics of Table 4 patterns flown with each gain set.
 
-    ``loops`` may give a built :class:`lavctl.simulate.ClosedLoop` per label to reuse.
-    Returns ``{label: {pattern: {axis: StepMetrics}}}``.
+    ``allocation`` and ``x0`` give the flights' operating point: by default the
+    paper's (NLP allocation with the level nominal pose, from hover with the legs
+    at 0); :meth:`Designer.flight_setup` gives the linear analysis's. ``loops``
+    may give a built :class:`lavctl.simulate.ClosedLoop` per label to reuse.
+    Returns ``{label: {pattern: FlightResult}}``.
     """
     from .simulate import TABLE4, ClosedLoop
 
@@ -177,11 +189,10 @@ def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float 
     total = len(gain_sets) * len(patterns)
     done = 0
     for label, gains in gain_sets.items():
-        loop = (loops or {}).get(label) or ClosedLoop(vehicle, gains=gains)
+        loop = (loops or {}).get(label) or ClosedLoop(vehicle, gains=gains, allocation=allocation)
         out[label] = {}
         for p in patterns:
-            r = loop.fly(np.radians(TABLE4[p]), duration)
-            out[label][p] = r.metrics(tail_s=5.0)
+            out[label][p] = loop.fly(np.radians(TABLE4[p]), duration, x0=x0)
             done += 1
             if progress is not None:
                 progress(done / total)

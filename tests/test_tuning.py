@@ -59,7 +59,7 @@ def yaw_tuning(vehicle, designer):
 def test_tuned_yaw_settles_pattern_7_twice_as_fast_with_at_least_table3s_margin(yaw_tuning):
     t, flights = yaw_tuning
     assert t.tuned.analysis.phase_margin_deg >= t.base.phase_margin_deg
-    before, after = flights["Table 3"][7]["yaw"], flights["tuned"][7]["yaw"]
+    before, after = (flights[k][7].metrics(tail_s=5.0)["yaw"] for k in ("Table 3", "tuned"))
     # Measured: 21.5 s with Table 3, 6.9 s tuned (3.1x); the issue asks for 2x.
     assert after.settling_time_s < 0.5 * before.settling_time_s
     assert after.max_tail_error_deg < 0.5
@@ -75,7 +75,8 @@ def test_pitch_tuning_is_no_worse_than_table3(vehicle, designer):
     assert 0.9 < t.limits.kp_min < 1.0 and t.tuned.kp >= t.limits.kp_min * (1 - 1e-3)
     tuned = with_axis(vehicle.params.gains, "pitch", t.tuned.kp, t.tuned.kd)
     f = nonlinear_comparison(vehicle, {"Table 3": vehicle.params.gains, "tuned": tuned}, [1])
-    assert f["tuned"][1]["pitch"].max_tail_error_deg <= f["Table 3"][1]["pitch"].max_tail_error_deg + 0.02
+    tail = {k: f[k][1].metrics(tail_s=5.0)["pitch"].max_tail_error_deg for k in f}
+    assert tail["tuned"] <= tail["Table 3"] + 0.02
 
 
 def test_roll_tuning_says_why_it_cannot_and_with_what_bound(designer):
