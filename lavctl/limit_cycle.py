@@ -55,19 +55,20 @@ from .loopshaping import closed_loop, loop
 LEG_AXES = ("pitch", "roll")
 
 #: Frequency grid of the Nyquist curve searched for intersections, rad/s.
-SEARCH_FREQUENCIES_RAD_S = np.logspace(-1.5, 2.0, 3000)
+SEARCH_FREQUENCIES_RAD_S = np.logspace(-1.5, 2.0, 1000)
 
 #: Default window at the end of a flight over which a cycle is measured, s: four periods
 #: of the pitch cycle (about 2.5 s), so that two full periods are found wherever it starts.
 DEFAULT_TAIL_S = 10.0
 
 
-def backlash_df(amplitude, half_width):
-    """Describing function of a backlash of half-width ``half_width`` (python-control's), complex.
+def backlash_df(amplitude: float, half_width: float) -> complex:
+    """Describing function of a backlash of half-width ``half_width`` (python-control's) at one amplitude.
 
     Zero below the band (the output never moves).
     """
-    return control.describing_function(control.friction_backlash_nonlinearity(2.0 * half_width), amplitude)
+    df = control.describing_function(control.friction_backlash_nonlinearity(2.0 * half_width), float(amplitude))
+    return complex(np.ravel(df)[0])
 
 
 class LegFrictionBands(control.DescribingFunctionNonlinearity):
@@ -126,7 +127,7 @@ class LegFrictionBands(control.DescribingFunctionNonlinearity):
         a = float(amplitude)
         if a < 0:
             raise ValueError(f"amplitude must be non-negative, got {amplitude!r}")
-        return complex(sum(w * complex(backlash_df(a, h)) for w, h in zip(self.weights, self.half_widths)))
+        return complex(sum(w * backlash_df(a, h) for w, h in zip(self.weights, self.half_widths)))
 
 
 def leg_friction_bands(vehicle, model, axis: str) -> LegFrictionBands:
@@ -170,9 +171,9 @@ def leg_friction_bands(vehicle, model, axis: str) -> LegFrictionBands:
 def sampled_response(system, omega, dt: float):
     """Frequency response of a sampled (``dt`` > 0) or continuous system at ``omega`` rad/s, complex."""
     omega = np.asarray(omega, dtype=float)
-    z = np.exp(1j * omega * dt) if dt else 1j * omega
-    out = np.array([complex(np.ravel(system(zi))[0]) for zi in np.atleast_1d(z)])
-    return out if omega.ndim else out[0]
+    if omega.ndim:
+        return np.ravel(system.frequency_response(omega).complex)
+    return complex(np.ravel(system(np.exp(1j * omega * dt) if dt else 1j * omega))[0])
 
 
 def amplitude_growth(df, response, amplitude: float, omega: float, *, rel_step: float = 1e-4) -> float:
@@ -292,7 +293,7 @@ class LimitCyclePrediction:
 
 
 def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=None, frequencies=None,
-                        n_amplitudes: int = 400) -> LimitCyclePrediction:
+                        n_amplitudes: int = 200) -> LimitCyclePrediction:
     """Predict the friction-band limit cycle of one axis (module docstring).
 
     Parameters
