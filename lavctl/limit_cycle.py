@@ -202,6 +202,33 @@ def amplitude_growth(df, response, amplitude: float, omega: float, *, rel_step: 
     return float((dn / (n0 ** 2 * (-1j * dl))).real)
 
 
+def phase_sensitivity(df, response, amplitude: float, omega: float, *, rel_step: float = 1e-5) -> tuple[float, float]:
+    """How far the harmonic balance moves for one degree of extra phase lag in ``N``: ``(d ln a, d ln omega)``.
+
+    The balance ``ln N(a) + ln L(j omega) = ln(-1)`` is two real equations; a lag
+    ``delta`` added to ``N`` moves the solution by ``-J^-1 (0, -delta)``. Where
+    the loop's phase changes slowly with frequency (a PD on a near double
+    integrator), a small phase error of the first-harmonic approximation moves
+    the predicted frequency a lot; this is the figure that says how much.
+
+    Returns
+    -------
+    (float, float)
+        Relative change of amplitude and of frequency per degree of extra lag.
+    """
+    la, lw, e = math.log(amplitude), math.log(omega), rel_step
+    nominal = complex(df(amplitude)) * complex(response(omega))  # -1 at a balance: the log's branch cut
+
+    def balance(log_a, log_w):
+        z = np.log(complex(df(math.exp(log_a))) * complex(response(math.exp(log_w))) / nominal)
+        return np.array([z.real, z.imag])
+
+    jac = np.column_stack([(balance(la + e, lw) - balance(la - e, lw)) / (2 * e),
+                           (balance(la, lw + e) - balance(la, lw - e)) / (2 * e)])
+    d_log_a, d_log_w = np.linalg.solve(jac, [0.0, math.radians(1.0)])
+    return float(d_log_a), float(d_log_w)
+
+
 @dataclass(frozen=True)
 class CycleCandidate:
     """One solution of the harmonic balance: torque amplitude (N*m), frequency (rad/s), stability."""
@@ -211,12 +238,16 @@ class CycleCandidate:
     attitude_amplitude_deg: float
     growth: float
     stable: bool
+    amplitude_pct_per_deg: float = 0.0  # change per degree of extra phase lag in N (phase_sensitivity)
+    frequency_pct_per_deg: float = 0.0
     nyquist_point: complex = field(default=0j, repr=False)  # -1/N(a) = L(j w) there
 
     def to_dict(self) -> dict:
         return {"torque_amplitude_N_m": self.torque_amplitude_N_m, "frequency_rad_s": self.frequency_rad_s,
                 "period_s": 2 * math.pi / self.frequency_rad_s, "attitude_amplitude_deg": self.attitude_amplitude_deg,
-                "amplitude_growth": self.growth, "stable": self.stable}
+                "amplitude_growth": self.growth, "stable": self.stable,
+                "amplitude_pct_per_deg_of_lag": self.amplitude_pct_per_deg,
+                "frequency_pct_per_deg_of_lag": self.frequency_pct_per_deg}
 
 
 @dataclass(frozen=True)
@@ -360,8 +391,9 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
         n = bands.describing_function(a)
         p_angle = complex(sampled_response(plant[0, 0], om, dt))
         growth = amplitude_growth(bands.describing_function, response, a, om)
+        d_a, d_w = phase_sensitivity(bands.describing_function, response, a, om)
         candidates.append(CycleCandidate(float(a), float(om), math.degrees(a * abs(n * p_angle)), growth, growth < 0,
-                                         complex(-1.0 / n)))
+                                         100 * d_a, 100 * d_w, complex(-1.0 / n)))
     candidates.sort(key=lambda c: c.torque_amplitude_N_m)
     stable = [c for c in candidates if c.stable]
     # N(a) -> 1 as the amplitude grows: if the loop is unstable with N = 1, nothing in
@@ -400,7 +432,8 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
     legs = tuple(float(math.degrees(best.torque_amplitude_N_m * abs(c_all[j]))) for j in bands.joints)
     msg = (f"{axis}: stable cycle of {best.attitude_amplitude_deg:.3f} deg at {best.frequency_rad_s:.3f} rad/s "
            f"(period {2 * math.pi / best.frequency_rad_s:.2f} s); torque command {best.torque_amplitude_N_m:.4g} N*m "
-           f"against a dead band of {h:.4g} N*m")
+           f"against a dead band of {h:.4g} N*m; one degree of extra lag in N would move the frequency by "
+           f"{best.frequency_pct_per_deg:+.1f} % and the amplitude by {best.amplitude_pct_per_deg:+.1f} %")
     return LimitCyclePrediction(amplitude_deg=best.attitude_amplitude_deg, frequency_rad_s=best.frequency_rad_s,
                                 period_s=2 * math.pi / best.frequency_rad_s, torque_amplitude_N_m=best.torque_amplitude_N_m,
                                 leg_reference_amplitude_deg=legs, stable=True, linear_stable=True, message=msg,
@@ -576,24 +609,25 @@ def plot_limit_cycle(prediction: LimitCyclePrediction, flight=None, *, measured=
     else:
         nyq, tail = (ax, None) if flight is None else ax
     p = prediction
-    best = [c for c in p.candidates if c.stable]
-    a_ref = best[-1].torque_amplitude_N_m if best else p.locus_amplitudes_N_m[len(p.locus_amplitudes_N_m) // 2]
+    shown = [c for c in p.candidates if p.linear_stable]  # with an unstable linear part no crossing is a cycle
+    best = [c for c in shown if c.stable]
     w_ref = best[-1].frequency_rad_s if best else 1.0
-    # Show the neighbourhood of the cycle: L between a tenth and ten times its frequency.
+    # The neighbourhood of the cycle: L between a tenth and ten times its frequency.
     near = (p.loop_frequencies_rad_s > w_ref / 10) & (p.loop_frequencies_rad_s < w_ref * 10)
     lw = p.loop_response[near]
     nyq.plot(lw.real, lw.imag, color="C0", lw=1.4, label=f"L(jw), {p.axis}: kp {p.kp:g}, kd {p.kd:g}")
-    on = p.locus_amplitudes_N_m <= 30 * a_ref
-    nyq.plot(p.locus[on].real, p.locus[on].imag, color="C3", lw=1.4, label="-1/N(a), leg friction bands")
-    for c in p.candidates:
+    nyq.plot(p.locus.real, p.locus.imag, color="C3", lw=1.4, label="-1/N(a), leg friction bands")
+    for c in shown:
         z = c.nyquist_point
         nyq.plot([z.real], [z.imag], "ko" if c.stable else "kx", ms=7,
                  label=f"{'stable' if c.stable else 'unstable'} cycle: {c.attitude_amplitude_deg:.3f} deg, "
                        f"{c.frequency_rad_s:.2f} rad/s")
     nyq.plot([-1], [0], "k+", ms=8)
-    span = max(4.0, 2.0 * float(np.max(np.abs(lw[np.abs(lw) < 50]))) if np.any(np.abs(lw) < 50) else 4.0)
+    span = 3.0 * max([abs(c.nyquist_point) for c in best] or [2.0])
     nyq.set_xlim(-span, 0.5 * span)
     nyq.set_ylim(-span, 0.5 * span)
+    if not p.linear_stable:
+        nyq.text(0.02, 0.98, "linear part unstable: no cycle predicted", transform=nyq.transAxes, va="top", fontsize=8)
     nyq.set_xlabel("Re")
     nyq.set_ylabel("Im")
     nyq.set_title("harmonic balance L = -1/N(a)", fontsize=10)
@@ -609,11 +643,17 @@ def plot_limit_cycle(prediction: LimitCyclePrediction, flight=None, *, measured=
                         + (f", {m.frequency_rad_s:.2f} rad/s" if m.frequency_rad_s else ", no cycle"))
         if p.amplitude_deg is not None:
             tail.axhspan(m.mean_deg - p.amplitude_deg, m.mean_deg + p.amplitude_deg, color="C3", alpha=0.15,
-                         label=f"predicted: +-{p.amplitude_deg:.3f} deg, {p.frequency_rad_s:.2f} rad/s")
-        tail.axhline(m.mean_deg, color="0.4", ls="--", lw=0.8)
+                         label=f"predicted band: $\\pm${p.amplitude_deg:.3f} deg")
+            # The predicted sine, in phase with the flight at its first peak in the window:
+            # how far the two drift apart shows the frequency's miss.
+            tk = t[keep]
+            t_peak = tk[int(np.argmax(y[keep]))] if m.period_s is None else tk[int(np.argmax(y[keep][tk < tk[0] + m.period_s]))]
+            tail.plot(tk, m.mean_deg + p.amplitude_deg * np.cos(p.frequency_rad_s * (tk - t_peak)), color="C3", ls="--",
+                      lw=1.0, label=f"predicted sine: {p.frequency_rad_s:.2f} rad/s")
+        tail.axhline(m.mean_deg, color="0.4", ls=":", lw=0.8)
         tail.set_xlabel("time [s]")
         tail.set_ylabel(f"{p.axis} [deg]")
         tail.set_title("flight's last seconds against the prediction", fontsize=10)
         tail.grid(True, alpha=0.3)
-        tail.legend(fontsize=7, loc="lower right")
+        tail.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3)
     return nyq.figure

@@ -19,6 +19,7 @@ from lavctl.limit_cycle import (
     backlash_df,
     leg_friction_bands,
     measure_limit_cycle,
+    phase_sensitivity,
     plot_limit_cycle,
     predict_limit_cycle,
     simulate_backlash_loop,
@@ -147,6 +148,20 @@ def test_loeb_unstable_dead_zone_cycle():
     assert growth > 0
 
 
+def test_phase_sensitivity_relay_analytic():
+    # A relay (real N = 4M/(pi a)) before K/(s (s+1)^2): the cycle sits where the phase
+    # is -180 deg, at w = 1, and a = 4 M |L| / pi. One degree of extra lag d in N moves
+    # it to -2 atan(w) = -90 deg + d: d ln w = -d / 1 (d arg L/dw = -1 at w = 1), and
+    # d ln a = d ln|L| = (d ln|L|/d ln w) d ln w = -2 * -d = 2 d.
+    m, k = 1.0, 3.0
+    h = control.tf([k], [1, 2, 1, 0])
+    a = 4 * m * k / 2 / math.pi  # |L(j1)| = k / 2
+    d_a, d_w = phase_sensitivity(lambda x: 4 * m / (math.pi * x), lambda om: complex(h(1j * om)), a, 1.0)
+    # Central differences of step 1e-5: errors ~1e-10; 1e-6 is rounding headroom.
+    assert d_w == pytest.approx(-math.radians(1.0), abs=1e-6)
+    assert d_a == pytest.approx(2 * math.radians(1.0), abs=1e-6)
+
+
 def test_measure_synthetic_sine(rng):
     t = np.arange(0, 20, 1e-3)
     w, amp, mean = 2.5, 0.36, 1.0
@@ -228,6 +243,10 @@ def test_pitch_prediction_against_flight(vehicle, designer, pitch_flight):
     p = predict_limit_cycle(vehicle, "pitch", designer=designer)
     assert p.stable and p.linear_stable
     assert len(p.candidates) == 1 and p.candidates[0].growth < 0
+    # The frequency is ill-conditioned: a degree of phase in N moves it by about 2 %
+    # (L's phase changes by 3 deg between 2.53 and 2.84 rad/s), so the miss below is
+    # what some 6 deg of phase error in the first-harmonic balance gives.
+    assert 1.0 < p.candidates[0].frequency_pct_per_deg < 3.0
     flown = measure_limit_cycle(pitch_flight.t, pitch_flight.attitude[:, 0])
     assert flown.cycling
     # Amplitude: the describing function gets it within 0.5 %; 3 % is the cycle-to-cycle
@@ -258,6 +277,19 @@ def test_pitch_prediction_against_flight(vehicle, designer, pitch_flight):
     fig = plot_limit_cycle(p, pitch_flight, measured=flown)
     assert len(fig.axes) == 2
     assert any("predicted" in text.get_text() for text in fig.axes[1].get_legend().get_texts())
+
+
+def test_analysis_script(tmp_path):
+    from .conftest import PROTOTYPE
+    from .test_analysis import load_script
+
+    result = load_script("limit_cycle").run(PROTOTYPE, duration=20.0, axes=("pitch", "yaw"), out_dir=tmp_path, plot=True)
+    pitch = result["results"]["pitch"]
+    # The same figures as the library gives (test_pitch_prediction_against_flight).
+    assert pitch["prediction"].amplitude_deg == pytest.approx(pitch["measured"].amplitude_deg, rel=0.03)
+    assert pitch["exact"].frequency_rad_s == pytest.approx(pitch["measured"].frequency_rad_s, rel=0.02)
+    assert result["results"]["yaw"]["prediction"] is None
+    assert [p.name for p in result["figures"]] == ["limit_cycle_pitch.png"]
 
 
 def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
