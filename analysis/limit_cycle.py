@@ -9,7 +9,9 @@ and sets beside it the describing-function prediction of
 backlashes, the sampled linear loop as the rest) and the same decomposition
 flown exactly (:func:`lavctl.limit_cycle.simulate_backlash_loop`), which
 separates the describing function's own error from the decomposition's.
-``--sweep`` repeats the pitch comparison over a few other gain pairs.
+``--sweep`` repeats the comparison over a few other gain pairs: pitch around
+Table 3's, and roll with a derivative gain low enough (kd <= 0.2) for its
+sampled linear loop to be stable, which Table 3's roll loop is not.
 """
 
 from __future__ import annotations
@@ -34,8 +36,9 @@ from lavctl.limit_cycle import (
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
 
-#: Pitch gains (kp N*m/rad, kd N*m*s/rad) of ``--sweep``, Table 3's first.
-SWEEP = ((1.0, 0.5), (2.0, 0.5), (1.0, 1.0), (0.5, 0.25), (3.0, 2.0))
+#: (axis, kp N*m/rad, kd N*m*s/rad) of ``--sweep``: Table 3's pitch first; roll with stable sampled loops.
+SWEEP = (("pitch", 1.0, 0.5), ("pitch", 2.0, 0.5), ("pitch", 1.0, 1.0), ("pitch", 0.5, 0.25), ("pitch", 3.0, 2.0),
+         ("roll", 1.0, 0.2), ("roll", 2.0, 0.2), ("roll", 2.0, 0.1))
 
 
 def _compare(vehicle, designer, axis, gains, duration, tail_s, loop=None):
@@ -75,7 +78,7 @@ def run(model=None, duration=30.0, tail_s=10.0, axes=AXES, sweep=(), out_dir=DEF
         (MeasuredLimitCycle), ``prediction`` (LimitCyclePrediction or None),
         ``exact`` (MeasuredLimitCycle of the decomposition flown exactly, or
         None) and ``exact_error`` (why not); ``sweep``: the same per
-        ``(kp, kd)``; ``figures``: paths written when ``plot``.
+        ``(axis, kp, kd)``; ``figures``: paths written when ``plot``.
     """
     from lavctl.simulate import ClosedLoop
     from lavctl.tuning import Designer, with_axis
@@ -87,10 +90,10 @@ def run(model=None, duration=30.0, tail_s=10.0, axes=AXES, sweep=(), out_dir=DEF
     out = {"results": {}, "sweep": {}, "figures": []}
     for axis in axes:
         out["results"][axis] = _compare(vehicle, designer, axis, gains, duration, tail_s, loop)
-    for kp, kd in sweep:
-        g = with_axis(gains, "pitch", kp, kd)
-        same = (kp, kd) == (gains.pitch.kp, gains.pitch.kd)
-        out["sweep"][(kp, kd)] = _compare(vehicle, designer, "pitch", g, duration, tail_s, loop if same else None)
+    for axis, kp, kd in sweep:
+        g = with_axis(gains, axis, kp, kd)
+        same = (kp, kd) == (getattr(gains, axis).kp, getattr(gains, axis).kd)
+        out["sweep"][(axis, kp, kd)] = _compare(vehicle, designer, axis, g, duration, tail_s, loop if same else None)
     if plot:
         import matplotlib
 
@@ -113,7 +116,7 @@ def _row(label, r) -> str:
     def cycle(amp, w):
         return f"{amp:6.3f} deg {w:6.3f} rad/s" if w is not None else f"{amp:6.3f} deg   no cycle  "
 
-    text = f"{label:<18} flight {cycle(m.amplitude_deg, m.frequency_rad_s)}"
+    text = f"{label:<20} flight {cycle(m.amplitude_deg, m.frequency_rad_s)}"
     if p is not None and p.amplitude_deg is not None:
         text += f" | DF {cycle(p.amplitude_deg, p.frequency_rad_s)}"
         if m.frequency_rad_s:
@@ -131,17 +134,19 @@ def _row(label, r) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=None, help="vehicle file (default: the built-in prototype)")
-    parser.add_argument("--duration", type=float, default=30.0, help="flight length, s")
+    parser.add_argument("--duration", type=float, default=60.0,
+                        help="flight length, s (the roll cycles take tens of seconds to settle)")
+    parser.add_argument("--tail", type=float, default=20.0, help="final window the cycles are measured over, s")
     parser.add_argument("--sweep", action="store_true", help="also compare pitch over a few other gain pairs")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the figures")
     args = parser.parse_args()
-    result = run(args.model, args.duration, sweep=SWEEP if args.sweep else (), out_dir=args.out, plot=True)
+    result = run(args.model, args.duration, args.tail, sweep=SWEEP if args.sweep else (), out_dir=args.out, plot=True)
     for axis, r in result["results"].items():
         print(_row(f"{axis} (Table 3)", r))
         if r["measured"].cycling and "clean" in r["measured"].message:
-            print(f"{'':<18} ({r['measured'].message})")
-    for (kp, kd), r in result["sweep"].items():
-        print(_row(f"pitch kp {kp:g} kd {kd:g}", r))
+            print(f"{'':<20} ({r['measured'].message})")
+    for (axis, kp, kd), r in result["sweep"].items():
+        print(_row(f"{axis} kp {kp:g} kd {kd:g}", r))
     for path in result["figures"]:
         print(f"wrote {path}")
 

@@ -308,6 +308,30 @@ def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
                                reference_rad=math.radians(1.0), duration=2.0)
 
 
+@pytest.mark.slow
+def test_roll_prediction_with_a_stable_roll_loop(vehicle, designer):
+    # With kd = 0.2 the sampled roll loop is stable and the friction cycle appears, just
+    # below the plant's imaginary-axis zeros (4.4 rad/s at this pose), where L's phase
+    # turns fast: the frequency is well conditioned (0.4 % per degree of phase in N) and
+    # the describing function gets it within 5 % (flight 3.89 rad/s, DF 3.77). The
+    # amplitude is not (2.8 % per degree), and the roll servos carry gravity, whose
+    # Stribeck jump makes them less of a pure backlash: the documented miss is -18 %
+    # (DF 0.101 deg, flight 0.124 deg), asserted within -25 % to -10 %.
+    from lavctl.simulate import ClosedLoop
+    from lavctl.tuning import with_axis
+
+    gains = with_axis(vehicle.params.gains, "roll", 1.0, 0.2)
+    p = predict_limit_cycle(vehicle, "roll", gains, designer=designer)
+    assert p.linear_stable and p.stable
+    assert p.candidates[-1].frequency_pct_per_deg < 1.0
+    flight = ClosedLoop(vehicle, allocation=designer.allocation, gains=gains).fly(
+        np.radians([0.0, 1.0, 0.0]), 60.0, x0=designer.model.op.x)
+    flown = measure_limit_cycle(flight.t, flight.attitude[:, 1], tail_s=20.0)
+    assert flown.cycling
+    assert p.frequency_rad_s == pytest.approx(flown.frequency_rad_s, rel=0.05)
+    assert -0.25 < p.amplitude_deg / flown.amplitude_deg - 1 < -0.10
+
+
 def test_bad_input(vehicle, designer):
     with pytest.raises(ValueError, match="axis"):
         predict_limit_cycle(vehicle, "yaw", designer=designer)
