@@ -45,9 +45,9 @@ import control
 import numpy as np
 from scipy import optimize
 
+from .controllers.allocation_nlp import cog_of
 from .conventions import AXES
 from .errors import SimulationError
-from .controllers.allocation_nlp import cog_of
 from .leg_response import rest_offset_band
 from .loopshaping import closed_loop, loop
 
@@ -362,8 +362,10 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
     if w.ndim != 1 or w.size < 10 or np.any(w <= 0) or (dt and w.max() >= math.pi / dt):
         raise ValueError("frequencies must be at least 10 positive values in rad/s below the Nyquist frequency")
     resp = sampled_response(ell, w, dt)
-    # An FRD of the sampled loop: python-control evaluates (and refines on) H(j w) as a
-    # continuous-time response, which a discrete system would take for z = j w.
+    # An FRD of the sampled loop: python-control's search evaluates H on the contour j w,
+    # which a discrete system would take for z = j w. Its own refinement does the same,
+    # so it is off (the crossings are refined below on the sampled loop itself); the FRD
+    # interpolates, for the crossing's position between grid points.
     frd = control.frd(resp, w, smooth=True)
     bands = leg_friction_bands(vehicle, model, axis)
     h = bands.dead_band
@@ -404,7 +406,8 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
         "joints": tuple(int(j) for j in bands.joints),
         "weights": tuple(float(x) for x in bands.weights),
         "half_width_N_m": tuple(float(x) for x in bands.half_widths),
-        "half_width_deg": tuple(float(math.degrees(hw * abs(c_all[j]))) for hw, j in zip(bands.half_widths, bands.joints)),
+        "half_width_deg": tuple(float(math.degrees(hw * abs(c_all[j])))
+                                for hw, j in zip(bands.half_widths, bands.joints)),
     }
     linear = (f"sampled ({1 / dt:g} Hz) loop L = [kp, kd] P of the {axis} axis, torque command to torque command, "
               "from the sliding-friction linear model at the analysis pose (servos without Coulomb and Stribeck "
@@ -435,7 +438,8 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
            f"against a dead band of {h:.4g} N*m; one degree of extra lag in N would move the frequency by "
            f"{best.frequency_pct_per_deg:+.1f} % and the amplitude by {best.amplitude_pct_per_deg:+.1f} %")
     return LimitCyclePrediction(amplitude_deg=best.attitude_amplitude_deg, frequency_rad_s=best.frequency_rad_s,
-                                period_s=2 * math.pi / best.frequency_rad_s, torque_amplitude_N_m=best.torque_amplitude_N_m,
+                                period_s=2 * math.pi / best.frequency_rad_s,
+                                torque_amplitude_N_m=best.torque_amplitude_N_m,
                                 leg_reference_amplitude_deg=legs, stable=True, linear_stable=True, message=msg,
                                 **common)
 
@@ -646,8 +650,9 @@ def plot_limit_cycle(prediction: LimitCyclePrediction, flight=None, *, measured=
                          label=f"predicted band: $\\pm${p.amplitude_deg:.3f} deg")
             # The predicted sine, in phase with the flight at its first peak in the window:
             # how far the two drift apart shows the frequency's miss.
-            tk = t[keep]
-            t_peak = tk[int(np.argmax(y[keep]))] if m.period_s is None else tk[int(np.argmax(y[keep][tk < tk[0] + m.period_s]))]
+            tk, yk = t[keep], y[keep]
+            first = tk < tk[0] + (m.period_s or tk[-1] - tk[0])
+            t_peak = tk[int(np.argmax(yk[first]))]
             tail.plot(tk, m.mean_deg + p.amplitude_deg * np.cos(p.frequency_rad_s * (tk - t_peak)), color="C3", ls="--",
                       lw=1.0, label=f"predicted sine: {p.frequency_rad_s:.2f} rad/s")
         tail.axhline(m.mean_deg, color="0.4", ls=":", lw=0.8)

@@ -126,7 +126,8 @@ def test_loeb_stable_saturation_cycle():
     (a, w), = res.intersections
     # At the phase crossover of the cubic (-180 deg at w = sqrt 2), exact.
     assert w == pytest.approx(math.sqrt(2), rel=1e-4)
-    growth = amplitude_growth(lambda x: scalar(control.describing_function(sat, x)), lambda om: complex(h(1j * om)), a, w)
+    growth = amplitude_growth(lambda x: scalar(control.describing_function(sat, x)),
+                              lambda om: complex(h(1j * om)), a, w)
     assert growth < 0
 
 
@@ -283,7 +284,8 @@ def test_analysis_script(tmp_path):
     from .conftest import PROTOTYPE
     from .test_analysis import load_script
 
-    result = load_script("limit_cycle").run(PROTOTYPE, duration=20.0, axes=("pitch", "yaw"), out_dir=tmp_path, plot=True)
+    result = load_script("limit_cycle").run(PROTOTYPE, duration=20.0, axes=("pitch", "yaw"), out_dir=tmp_path,
+                                            plot=True)
     pitch = result["results"]["pitch"]
     # The same figures as the library gives (test_pitch_prediction_against_flight).
     assert pitch["prediction"].amplitude_deg == pytest.approx(pitch["measured"].amplitude_deg, rel=0.03)
