@@ -27,6 +27,7 @@ from lavctl.conventions import AXES
 from lavctl.errors import SimulationError
 from lavctl.limit_cycle import (
     LEG_AXES,
+    compare_limit_cycle,
     leg_friction_bands,
     measure_limit_cycle,
     plot_limit_cycle,
@@ -119,9 +120,9 @@ def _row(label, r) -> str:
     text = f"{label:<20} flight {cycle(m.amplitude_deg, m.frequency_rad_s)}"
     if p is not None and p.amplitude_deg is not None:
         text += f" | DF {cycle(p.amplitude_deg, p.frequency_rad_s)}"
-        if m.frequency_rad_s:
-            text += (f" ({100 * (p.amplitude_deg / m.amplitude_deg - 1):+.1f} %, "
-                     f"{100 * (p.frequency_rad_s / m.frequency_rad_s - 1):+.1f} %)")
+        c = compare_limit_cycle(p, m)
+        if c.amplitude_error_pct is not None:
+            text += f" ({c.amplitude_error_pct:+.1f} %, {c.frequency_error_pct:+.1f} %)"
     elif p is not None:
         text += f" | DF: {p.message}"
     if e is not None:
@@ -145,6 +146,8 @@ def main() -> None:
         print(_row(f"{axis} (Table 3)", r))
         if r["measured"].cycling and "clean" in r["measured"].message:
             print(f"{'':<20} ({r['measured'].message})")
+        if r["prediction"] is not None and r["prediction"].amplitude_deg is not None:
+            print(f"{'':<20} {compare_limit_cycle(r['prediction'], r['measured']).message}")
     for (axis, kp, kd), r in result["sweep"].items():
         print(_row(f"{axis} kp {kp:g} kd {kd:g}", r))
     for path in result["figures"]:

@@ -542,6 +542,55 @@ def measure_limit_cycle(t, y, *, tail_s: float = DEFAULT_TAIL_S, min_amplitude_d
     return MeasuredLimitCycle(True, amp, mean, 2 * math.pi / period, period, fft_w, cycles, float(tail_s), msg)
 
 
+@dataclass(frozen=True)
+class LimitCycleComparison:
+    """A prediction beside a measured cycle: by how much it misses.
+
+    Attributes
+    ----------
+    predicted, measured : dict
+        ``amplitude_deg`` and ``frequency_rad_s`` of each (None where undefined).
+    amplitude_error_pct, frequency_error_pct : float or None
+        ``100 (predicted / measured - 1)``; None when either side has no cycle.
+    equivalent_phase_deg : float or None
+        The extra lag in ``N`` (deg; negative: less lag) that would move the
+        predicted frequency onto the measured one, to first order (the miss
+        over :attr:`CycleCandidate.frequency_pct_per_deg`).
+    message : str
+    """
+
+    predicted: dict
+    measured: dict
+    amplitude_error_pct: float | None
+    frequency_error_pct: float | None
+    equivalent_phase_deg: float | None
+    message: str
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def compare_limit_cycle(prediction: LimitCyclePrediction, measured: MeasuredLimitCycle) -> LimitCycleComparison:
+    """How far ``prediction`` is from the cycle ``measured`` in a flight (or in :func:`simulate_backlash_loop`)."""
+    pred = {"amplitude_deg": prediction.amplitude_deg, "frequency_rad_s": prediction.frequency_rad_s}
+    meas = {"amplitude_deg": measured.amplitude_deg if measured.cycling else None,
+            "frequency_rad_s": measured.frequency_rad_s}
+    if prediction.amplitude_deg is None or not measured.cycling:
+        why = prediction.message if prediction.amplitude_deg is None else f"the flight has {measured.message}"
+        return LimitCycleComparison(pred, meas, None, None, None, f"nothing to compare: {why}")
+    amp = 100 * (prediction.amplitude_deg / measured.amplitude_deg - 1)
+    freq = 100 * (prediction.frequency_rad_s / measured.frequency_rad_s - 1)
+    best = [c for c in prediction.candidates if c.stable][-1]
+    phase = -freq / best.frequency_pct_per_deg if best.frequency_pct_per_deg else None
+    msg = (f"{prediction.axis}: predicted {prediction.amplitude_deg:.3f} deg at {prediction.frequency_rad_s:.3f} rad/s, "
+           f"measured {measured.amplitude_deg:.3f} deg at {measured.frequency_rad_s:.3f} rad/s: amplitude {amp:+.1f} %, "
+           f"frequency {freq:+.1f} %")
+    if phase is not None:
+        msg += (f" (the balance's frequency moves {best.frequency_pct_per_deg:+.2f} % per degree of lag in N, so the "
+                f"miss amounts to {phase:+.1f} deg of phase in the describing function)")
+    return LimitCycleComparison(pred, meas, amp, freq, phase, msg)
+
+
 def simulate_backlash_loop(plant, kp: float, kd: float, nonlinearity, *, reference_rad: float, duration: float):
     """The decomposition flown exactly: the sampled linear plant behind the nonlinearity, PD on angle and rate.
 

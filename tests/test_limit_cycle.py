@@ -18,6 +18,7 @@ from lavctl.limit_cycle import (
     amplitude_growth,
     backlash_df,
     leg_friction_bands,
+    compare_limit_cycle,
     measure_limit_cycle,
     phase_sensitivity,
     plot_limit_cycle,
@@ -257,8 +258,10 @@ def test_pitch_prediction_against_flight(vehicle, designer, pitch_flight):
     # flight cycles at 2.53: 12.5 % high. The miss is the first-harmonic approximation's,
     # not the decomposition's (next assertions): the legs stick three quarters of the time,
     # so the torque is a staircase, far from the sine the approximation assumes.
-    miss = p.frequency_rad_s / flown.frequency_rad_s - 1
-    assert 0.10 < miss < 0.15
+    c = compare_limit_cycle(p, flown)
+    assert 10.0 < c.frequency_error_pct < 15.0
+    # ... which, at about 2 % per degree, is 5 to 8 deg less lag than the DF's.
+    assert -8.0 < c.equivalent_phase_deg < -5.0
     # The decomposition flown exactly (linear plant with exact backlashes) cycles like the
     # flight within 2 % in amplitude and frequency: the crossing count over 10 s resolves
     # the period to about 1 %.
@@ -301,6 +304,7 @@ def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
     assert p.amplitude_deg is None and p.frequency_rad_s is None
     assert not p.linear_stable and p.stable is False
     assert "unstable" in p.message
+    assert compare_limit_cycle(p, measure_limit_cycle(np.arange(101) * 0.1, np.zeros(101))).amplitude_error_pct is None
     g = vehicle.params.gains.roll
     from lavctl.errors import SimulationError
 
