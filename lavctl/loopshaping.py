@@ -8,10 +8,19 @@ the sampling frequency. Eq. 18 closes it with the static gain ``K = [kp, kd]``
 on the measured angle and rate, so the loop is ``L = K P`` and the reference
 sees ``kp P_angle / (1 + L)``.
 
-Margins come from the frequency response on a dense grid up to the Nyquist
-frequency (:data:`FREQUENCIES_RAD_S`) as a ``control.FrequencyResponseData``:
-the plants have about 40 states, and converting them to transfer functions
-loses the polynomial coefficients to rounding.
+An optional first-order low-pass filter on the measured rate (time constant
+``derivative_filter_s``, none by default as in the paper) is applied exactly as
+the controller applies it each sample, ``rate_f[k] = a rate_f[k-1] + (1 - a)
+rate[k]`` with ``a = exp(-dt / tf)``: ``F(z) = (1 - a) z / (z - a)`` (``1 /
+(tf s + 1)`` for a continuous plant), so ``L = kp P_angle + kd F P_rate``.
+
+Stability and margins come from :func:`lavctl.loops.loop_margins`: stability
+from the closed-loop poles, then every gain crossover and phase crossing,
+the Nyquist frequency of the sampled loop included (where the loop gain is
+real, and where the vehicle's loops have their smallest gain margin), with
+the root scan of the gain scale as the independent check. An unstable loop
+has no margins (NaN here, None in :meth:`LoopAnalysis.to_dict`), only the
+range of gain scales that would stabilise it.
 
 **Tuning** (:func:`tune_axis`) starts from the analytic PD that puts the
 crossover at ``wc`` with phase margin ``pm``: ``C(j wc) = exp(j(pm - 180 deg)) /
@@ -31,6 +40,7 @@ import numpy as np
 from scipy import optimize
 
 from .conventions import AXES
+from .loops import GainRange, LoopMargins, PoleSummary, loop_margins, pole_summary, to_s, transmission_zeros
 
 #: Frequency grid of the margins and Bode plots, rad/s (up to 1 kHz sampling's Nyquist frequency).
 FREQUENCIES_RAD_S = np.logspace(-3, math.log10(math.pi / 1e-3) - 1e-6, 2500)
@@ -42,7 +52,13 @@ AXIS_PATTERN = {"pitch": 1, "roll": 2, "yaw": 7}
 
 @dataclass(frozen=True)
 class LoopAnalysis:
-    """Linear figures of one axis with PD gains (kp N*m/rad, kd N*m*s/rad)."""
+    """Linear figures of one axis with PD gains (kp N*m/rad, kd N*m*s/rad).
+
+    The margin fields (dB, deg, rad/s) are NaN when the loop is unstable, and
+    ``gain_margin_db`` is inf when no phase crossing bounds it; ``to_dict``
+    gives None with a message instead. ``margins`` holds everything
+    :func:`lavctl.loops.loop_margins` found (every crossover and crossing).
+    """
 
     axis: str
     kp: float
@@ -57,38 +73,88 @@ class LoopAnalysis:
     step: dict
     poles: np.ndarray = field(repr=False)
     stable: bool = True
+    margins: LoopMargins | None = field(default=None, repr=False)
+    downward_gain_margin_db: float = math.nan  # NaN: none (no gain reduction destabilises), or unstable
+    delay_margin_s: float = math.nan
+    delay_margin_samples: float = math.nan
+    stabilizing_range: GainRange | None = field(default=None, repr=False)
+    zeros_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0, complex), repr=False)  # angle plant's, s-plane
+    pole_summary: PoleSummary | None = field(default=None, repr=False)
+    derivative_filter_s: float = 0.0
+
+    def summary(self) -> str:
+        """One line of plain English on the loop's stability and margins."""
+        return self.margins.summary() if self.margins is not None else ("stable" if self.stable else "unstable")
 
     def to_dict(self) -> dict:
-        return {
-            "kp": self.kp, "kd": self.kd,
+        m = self.margins
+        out = {
+            "kp": self.kp, "kd": self.kd, "derivative_filter_s": self.derivative_filter_s,
             "gain_margin_db": _finite(self.gain_margin_db),
             "phase_margin_deg": _finite(self.phase_margin_deg),
             "crossover_rad_s": _finite(self.crossover_rad_s),
             "phase_crossover_rad_s": _finite(self.phase_crossover_rad_s),
+            "downward_gain_margin_db": _finite(self.downward_gain_margin_db),
+            "delay_margin_s": _finite(self.delay_margin_s),
+            "delay_margin_samples": _finite(self.delay_margin_samples),
             "disk_margin": _finite(self.disk_margin),
             "disk_phase_margin_deg": _finite(self.disk_phase_margin_deg),
             "bandwidth_rad_s": _finite(self.bandwidth_rad_s),
             "step": {k: _finite(v) for k, v in self.step.items()},
             "stable": self.stable,
-            "slowest_pole_rad_s": _finite(float(np.max(self.poles.real))),
+            "slowest_pole_rad_s": _slowest(self.pole_summary),
+            "summary": self.summary(),
+            "messages": [] if m is None else list(m.messages),
+            "zeros_rad_s": [{"real": float(z.real), "imag": float(z.imag)} for z in self.zeros_rad_s],
+            "stabilizing_gain_range": None if self.stabilizing_range is None else self.stabilizing_range.to_dict(),
+            "margins": None if m is None else m.to_dict(),
+            "pole_summary": None if self.pole_summary is None else self.pole_summary.to_dict(),
         }
+        if self.stable and math.isinf(self.gain_margin_db):
+            out["messages"].append("gain margin unbounded: no phase crossing above unit gain")
+        return out
 
 
-def _finite(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
+def _slowest(summary):
+    """Real part of the slowest loop pole (rad/s): the growing one if any; None without a summary."""
+    if summary is None:
+        return None
+    if summary.unstable:
+        return float(max(p.s.real for p in summary.unstable))
+    return float(summary.poles[0].s.real) if summary.poles else None
 
 
-def loop(plant: control.StateSpace, kp: float, kd: float) -> control.StateSpace:
-    """Loop transfer ``L = [kp, kd] P`` (torque in, torque out), broken at the plant input."""
-    gain = control.ss([], [], [], [[kp, kd]], dt=plant.dt)
-    return control.series(plant, gain)
+def _check_filter(derivative_filter_s) -> float:
+    try:
+        tf = float(derivative_filter_s)
+    except (TypeError, ValueError):
+        tf = math.nan
+    if not (math.isfinite(tf) and tf >= 0):
+        raise ValueError(f"derivative_filter_s must be a finite time constant >= 0 s, got {derivative_filter_s!r}")
+    return tf
 
 
-def closed_loop(plant: control.StateSpace, kp: float, kd: float) -> control.StateSpace:
-    """Reference to angle: ``u = kp r - [kp, kd] y`` (derivative on the measurement)."""
-    gain = control.ss([], [], [], [[kp, kd]], dt=plant.dt)
-    cl = control.feedback(plant, gain)
+def controller(kp: float, kd: float, dt: float, derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Eq. 18 as a system, (angle, rate) in, torque out: ``[kp, kd F]`` (``F``: see the module docstring)."""
+    tf = _check_filter(derivative_filter_s)
+    if tf == 0:
+        return control.ss([], [], [], [[kp, kd]], dt=dt)
+    if dt:
+        a = math.exp(-dt / tf)
+        # F(z) = (1 - a) z / (z - a) = (1 - a) + (1 - a) a / (z - a)
+        return control.ss([[a]], [[0.0, 1.0]], [[kd * (1 - a) * a]], [[kp, kd * (1 - a)]], dt=dt)
+    return control.ss([[-1.0 / tf]], [[0.0, 1.0]], [[kd / tf]], [[kp, 0.0]])
+
+
+def loop(plant: control.StateSpace, kp: float, kd: float, *, derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Loop transfer ``L = [kp, kd F] P`` (torque in, torque out), broken at the plant input."""
+    return control.series(plant, controller(kp, kd, plant.dt, derivative_filter_s))
+
+
+def closed_loop(plant: control.StateSpace, kp: float, kd: float, *,
+                derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Reference to angle: ``u = kp r - [kp, kd F] y`` (derivative on the measurement)."""
+    cl = control.feedback(plant, controller(kp, kd, plant.dt, derivative_filter_s))
     return kp * cl[0, 0]
 
 
@@ -116,27 +182,29 @@ def _step(cl: control.StateSpace, duration: float, stride: int) -> tuple[np.ndar
 
 
 def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, step_time_s: float = 60.0,
-                 frequencies=None, stride: int = 1, disk: bool = True) -> LoopAnalysis:
-    """Margins, crossover, bandwidth, poles and step metrics of one axis.
+                 frequencies=None, stride: int = 1, disk: bool = True,
+                 derivative_filter_s: float = 0.0) -> LoopAnalysis:
+    """Stability, margins, crossover, bandwidth, poles, zeros and step metrics of one axis.
 
-    ``frequencies`` (rad/s, default :data:`FREQUENCIES_RAD_S`) and ``stride``
-    (step response sampled every ``stride`` control periods) trade resolution
-    for speed; ``disk=False`` skips the disk margins.
+    ``frequencies`` (rad/s) is the grid on which crossings are bracketed (then
+    refined exactly), of the disk margin and of the bandwidth (default: the
+    loop's own grid from :func:`lavctl.loops.loop_margins`, and
+    :data:`FREQUENCIES_RAD_S` for the bandwidth); ``stride`` (step response
+    sampled every ``stride`` control periods) trades resolution for speed;
+    ``disk=False`` skips the disk margins; ``derivative_filter_s`` is the rate
+    filter's time constant, s (0: none).
     """
-    w = FREQUENCIES_RAD_S if frequencies is None else frequencies
+    w = FREQUENCIES_RAD_S if frequencies is None else np.asarray(frequencies, dtype=float)
     if kp < 0 or kd < 0 or not (math.isfinite(kp) and math.isfinite(kd)):
         raise ValueError(f"{axis}: gains must be finite and non-negative, got kp={kp!r}, kd={kd!r}")
-    ell = loop(plant, kp, kd)
-    frd = control.frd(ell, w)
-    gm, pm, _, w_180, w_c, _ = control.stability_margins(frd)
-    disk_dm, _, disk_pm = control.disk_margins(ell, w) if disk else (math.nan, math.nan, math.nan)  # balanced
-    cl = closed_loop(plant, kp, kd)
+    tf = _check_filter(derivative_filter_s)
+    ell = loop(plant, kp, kd, derivative_filter_s=tf)
+    m = loop_margins(ell, frequencies=frequencies, disk=disk)
+    cl = closed_loop(plant, kp, kd, derivative_filter_s=tf)
     poles = cl.poles()
-    # Stability of the sampled loop: poles inside the unit circle (integrators of
-    # the other axes, which this loop does not see, sit on it).
-    radius = np.abs(poles) if cl.dt else np.exp(poles.real * 1e-3)
-    stable = bool(np.all(radius < 1 + 1e-9))
     poles = np.log(poles.astype(complex)) / cl.dt if cl.dt else poles  # as s-plane rates, rad/s
+    stable = m.stable
+    nan = math.nan
     if stable:
         t, y = _step(cl, step_time_s, stride)
         # Against the reference (1), as lavctl's nonlinear metrics are.
@@ -144,17 +212,28 @@ def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, 
             info = control.step_info(y, T=t, yfinal=1.0, SettlingTimeThreshold=0.02)
             step = {k: float(info[k]) for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
         except IndexError:  # python-control's step_info when the response never rises to 10 %
-            step = {k: math.nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
+            step = {k: nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
         step["final_value"] = float(y[-1])
         mag = np.abs(np.ravel(cl.frequency_response(w).complex))
         below = np.flatnonzero(mag < abs(mag[0]) / math.sqrt(2))
         bandwidth = float(w[below[0]]) if below.size else math.inf
+        gain_db = m.gain_margin_db if m.gain_margin is not None else math.inf
+        w_180 = m.gain_margin_rad_s if m.gain_margin is not None else nan
+        pm = m.phase_margin_deg if m.phase_margin_deg is not None else nan
+        w_c = m.crossover_rad_s if m.crossover_rad_s is not None else nan
     else:
-        step = {k: math.nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak", "final_value")}
-        bandwidth = math.nan
-    gain_db = 20 * math.log10(gm) if math.isfinite(gm) and gm > 0 else math.inf
-    return LoopAnalysis(axis, float(kp), float(kd), gain_db, float(pm), float(w_c), float(w_180), float(disk_dm),
-                        float(disk_pm), bandwidth, step, poles, stable)
+        step = {k: nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak", "final_value")}
+        bandwidth = gain_db = w_180 = pm = w_c = nan
+
+    def num(v):
+        return nan if v is None else float(v)
+
+    zeros = to_s(transmission_zeros(plant[0, 0]), plant.dt or 0.0)
+    return LoopAnalysis(axis, float(kp), float(kd), gain_db, pm, w_c, w_180, num(m.disk_margin),
+                        num(m.disk_phase_margin_deg), bandwidth, step, poles, stable, margins=m,
+                        downward_gain_margin_db=num(m.downward_gain_margin_db), delay_margin_s=num(m.delay_margin_s),
+                        delay_margin_samples=num(m.delay_margin_samples), stabilizing_range=m.gain_range,
+                        zeros_rad_s=zeros, pole_summary=pole_summary(cl), derivative_filter_s=tf)
 
 
 def analyze(model, gains) -> dict[str, LoopAnalysis]:
@@ -162,8 +241,11 @@ def analyze(model, gains) -> dict[str, LoopAnalysis]:
     return {a: analyze_axis(model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
 
 
-def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float) -> tuple[float, float]:
+def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float, *,
+                derivative_filter_s: float = 0.0) -> tuple[float, float]:
     """The PD putting the crossover at ``wc`` (rad/s) with phase margin ``pm_deg``.
+
+    With ``derivative_filter_s`` the rate path includes the filter ``F``.
 
     Raises
     ------
@@ -180,6 +262,10 @@ def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float) -> tuple[fl
     # Angle and rate responses: [kp, kd] P = kp P_angle + kd P_rate; the rate is j wc
     # times the angle only in the continuous limit, so solve on the two directly.
     p, p_rate = complex(resp[0]), complex(resp[1])
+    tf = _check_filter(derivative_filter_s)
+    if tf > 0:
+        f = controller(0.0, 1.0, plant.dt, tf)
+        p_rate *= complex(np.ravel(f(z))[1])
     target = np.exp(1j * math.radians(pm_deg - 180.0))
     # kp p + kd p_rate = target: two real equations in two real unknowns.
     sol = np.linalg.solve(np.array([[p.real, p_rate.real], [p.imag, p_rate.imag]]), [target.real, target.imag])
@@ -219,7 +305,7 @@ def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) 
 def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, torque_bound: float, inertia: float,
               pm_deg: float, wc: float | None = None, settling_s: float | None = None,
               start: tuple[float, float] | None = None, kp_min: float = 0.0,
-              horizon_s: float = 60.0) -> TuningResult:
+              horizon_s: float = 60.0, derivative_filter_s: float = 0.0) -> TuningResult:
     """PD gains for one axis (see the module docstring).
 
     Parameters
@@ -244,8 +330,11 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         Least stiffness, N*m/rad (the rest-band floor of :func:`axis_limits`).
     horizon_s : float
         Length of the linear steps the optimisation compares, s.
+    derivative_filter_s : float
+        Time constant of the rate filter the gains are designed with, s (0: none).
     """
     notes = []
+    tf = _check_filter(derivative_filter_s)
     kp_max = torque_bound / amplitude_rad
     if kp_min > kp_max:
         raise ValueError(
@@ -261,8 +350,8 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
                 f"{torque_bound:.4g} N*m on an inertia of {inertia:.4g} kg*m^2 it takes at least {bound:.2f} s"
             )
     if wc is not None:
-        kp, kd = analytic_pd(plant, wc, pm_deg)
-        result = analyze_axis(plant, axis, kp, kd)
+        kp, kd = analytic_pd(plant, wc, pm_deg, derivative_filter_s=tf)
+        result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
         if kp > kp_max:
             notes.append(f"kp = {kp:.4g} asks {kp * amplitude_rad:.4g} N*m for a {math.degrees(amplitude_rad):g} deg "
                          f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
@@ -278,11 +367,14 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         # smooth in the gains where the settling time moves in steps of the
         # sampling, plus penalties for the constraints.
         kp, kd = math.exp(v[0]), math.exp(v[1])
-        ell = loop(plant, kp, kd)
-        _, pm, *_ = control.stability_margins(control.frd(ell, COARSE_FREQUENCIES_RAD_S))
-        cl = closed_loop(plant, kp, kd)
-        if np.any(np.abs(cl.poles()) > 1 + 1e-9) or not math.isfinite(pm):
+        # Stability from the closed-loop poles and the worst phase margin over every
+        # gain crossover (the cross-checks are left to the final analysis).
+        m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+                         disk=False, check=False)
+        if not m.stable or m.phase_margin_deg is None:
             return 1e6
+        pm = m.phase_margin_deg
+        cl = closed_loop(plant, kp, kd, derivative_filter_s=tf)
         t, y = _step(cl, horizon, 20)
         outside = np.flatnonzero(np.abs(1.0 - y) > 0.02)
         settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else (horizon if outside.size else 0.0)
@@ -306,7 +398,9 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
                 best = (c, v)
     sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 120})
     kp, kd = (math.exp(x) for x in sol.x)
-    result = analyze_axis(plant, axis, kp, kd)
+    result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
+    if not result.stable:
+        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin")
     if result.phase_margin_deg < pm_deg - 0.5:
         raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
     if kp < kp_min * (1 - 1e-3):
