@@ -115,6 +115,11 @@ class LoopAnalysis:
         return out
 
 
+def _finite(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
 def _slowest(summary):
     """Real part of the slowest loop pole (rad/s): the growing one if any; None without a summary."""
     if summary is None:

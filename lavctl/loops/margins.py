@@ -291,7 +291,9 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
     ks = np.geomspace(lo, hi, max(2, int(round(per_decade * math.log10(hi / lo))) + 1))
 
     def stable(k):
-        return _spectral_rate(r, k) < -MARGINAL_RATE
+        # The boundary itself (rate 0), not the marginal band of the verdict: a boundary
+        # found with a band would sit off the margin by the band over the poles' speed.
+        return _spectral_rate(r, k) < 0.0
 
     flags = np.array([stable(k) for k in ks])
 

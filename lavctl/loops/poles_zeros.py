@@ -138,6 +138,10 @@ class Pole:
         return 1.0 / self.decay_rate_s if self.decay_rate_s > 0 else None
 
     def describe(self) -> str:
+        if self.z is not None and self.z.imag == 0 and self.z.real < 0:
+            # log(z) / dt of a negative z has Im s = pi / dt: a mode that flips sign each sample.
+            change = "growing" if abs(self.z) > 1 else "decaying"
+            return f"z = {self.z.real:.4g}: sign alternating each sample, {change} by {abs(self.z):.4g} per sample"
         if self.s.imag == 0:
             tau = self.time_constant_s
             head = f"real, {self.decay_rate_s:+.4g} /s"
@@ -201,7 +205,8 @@ def _poles(x, dt) -> list:
     for xi, si in zip(x, s):
         if si.imag < 0 and not (dt and abs(abs(si.imag) - math.pi / dt) < 1e-9 / dt):
             continue  # the lower half of a pair
-        out.append(Pole(complex(si), complex(xi) if dt else None, bool(si.imag != 0)))
+        pair = xi.imag != 0  # a negative real z has Im s = pi / dt but is one pole
+        out.append(Pole(complex(si), complex(xi) if dt else None, bool(pair)))
     return out
 
 

@@ -44,6 +44,9 @@ RANK_TOL = 1e-10
 #: Relative distance within which eigenvalues are treated as one cluster.
 CLUSTER_TOL = 1e-3
 
+#: Largest relative frequency-response difference a reduction may make.
+CHECK_TOL = 1e-7
+
 
 @dataclass(frozen=True)
 class Realization:
@@ -162,6 +165,11 @@ def minimal_realization(a, b, c, d, dt: float = 0.0, *, tol: float = RANK_TOL,
         Relative rank tolerance of the controllability and observability tests.
     cluster_tol : float
         Relative distance within which eigenvalues are split off together.
+
+    The reduction is checked against the original frequency response; when it
+    is off by more than :data:`CHECK_TOL`, it is redone without the scaling
+    (which rounding-level entries of ``a`` can make extreme), and failing that
+    the original (scaled) realisation is returned, with nothing removed.
     """
     a, b, c = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (a, b, c))
     d = np.atleast_2d(np.asarray(d, dtype=float))
@@ -169,7 +177,27 @@ def minimal_realization(a, b, c, d, dt: float = 0.0, *, tol: float = RANK_TOL,
     if n == 0:
         return Realization(np.zeros((0, 0), complex), np.zeros((0, d.shape[1]), complex),
                            np.zeros((d.shape[0], 0), complex), d.astype(complex), dt, np.zeros(0, complex), 0.0)
-    _, (scale, _) = sl.matrix_balance(a, permute=False, separate=True)
+    # Rounding-level entries (a transfer function's realisation has them) would steer the scaling.
+    a = np.where(np.abs(a) > 8 * np.finfo(float).eps * np.abs(a).max(), a, 0.0)
+    best = None
+    for balance in (True, False):
+        r = _reduce(a, b, c, d, dt, tol, cluster_tol, balance)
+        if best is None or r.check_error < best.check_error:
+            best = r
+        if r.check_error <= CHECK_TOL:
+            return r
+    if best.check_error <= CHECK_TOL:
+        return best
+    return Realization(a.astype(complex), b.astype(complex), c.astype(complex), d.astype(complex), dt,
+                       np.zeros(0, complex), 0.0)
+
+
+def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
+    n = a.shape[0]
+    if balance:
+        _, (scale, _) = sl.matrix_balance(a, permute=False, separate=True)
+    else:
+        scale = np.ones(n)
     a_s = a * scale[None, :] / scale[:, None]
     b_s, c_s = b / scale[:, None], c * scale[None, :]
     ev = sl.eigvals(a_s)
@@ -195,12 +223,16 @@ def minimal_realization(a, b, c, d, dt: float = 0.0, *, tol: float = RANK_TOL,
         a_k = p @ ac @ x - centre * np.eye(n_r)
         b_k = p @ b_s / (size_p * norm_b)
         c_k = c_s @ x / norm_c
+        # Controllability of (a_k, b_k) is that of (a_k / |a_k|, b_k): normalised, the
+        # Krylov vectors' sizes measure their independence, not the cluster's spread.
+        size_a = max(np.linalg.norm(a_k, 2), 1e-300)
+        a_k = a_k / size_a
         vc = _krylov_basis(a_k, b_k, tol)
         a1, b1, c1 = vc.conj().T @ a_k @ vc, vc.conj().T @ b_k, c_k @ vc
         vo = _krylov_basis(a1.conj().T, c1.conj().T, tol)
         a2, b2, c2 = vo.conj().T @ a1 @ vo, vo.conj().T @ b1, c1 @ vo
         kept = np.linalg.eigvals(a2) + centre if a2.size else np.zeros(0, complex)
-        blocks.append((a2 + centre * np.eye(a2.shape[0]), b2 * size_p * norm_b, c2 * norm_c))
+        blocks.append((a2 * size_a + centre * np.eye(a2.shape[0]), b2 * size_p * norm_b, c2 * norm_c))
         hidden.extend(_unmatched(members, kept))
     if any(blk is None for blk in blocks):
         # Fall back to keeping everything: a valid, if not minimal, realisation.
