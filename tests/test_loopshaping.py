@@ -24,7 +24,8 @@ def test_margins_of_a_pd_on_a_double_integrator_equal_their_analytic_values():
     wc = math.sqrt((1 + math.sqrt(5)) / 2)
     assert a.crossover_rad_s == pytest.approx(wc, rel=1e-3)  # grid of 2,500 points, interpolated
     assert a.phase_margin_deg == pytest.approx(math.degrees(math.atan(wc)), abs=0.05)
-    assert math.isinf(a.gain_margin_db)  # the phase never reaches -180 deg
+    assert math.isinf(a.gain_margin_db)  # continuous: the phase never reaches -180 deg
+    assert a.to_dict()["gain_margin_db"] is None and "gain margin unbounded" in " ".join(a.to_dict()["messages"])
     # Closed loop 1 / (s^2 + s + 1) (derivative on the measurement): zeta = 0.5, 16.3 % overshoot.
     assert a.step["Overshoot"] == pytest.approx(100 * math.exp(-math.pi * 0.5 / math.sqrt(0.75)), abs=0.1)
 
@@ -37,6 +38,21 @@ def test_the_analytic_pd_places_crossover_and_phase_margin():
     assert a.phase_margin_deg == pytest.approx(60.0, abs=0.1)
     with pytest.raises(ValueError, match="no PD with positive gains"):
         analytic_pd(plant, 5.0, 120.0)  # a PD gives at most 90 deg of lead on a -180 deg plant
+
+
+def test_the_analytic_pd_with_a_rate_filter_places_crossover_and_phase_margin():
+    # The filter's lag at 5 rad/s (tf = 20 ms: 5.7 deg) is paid by the PD's lead: the design
+    # solves with F(z) in the rate path, the analysis closes the loop with the same F.
+    plant = double_integrator(inertia=0.06, dt=1e-3)
+    kp, kd = analytic_pd(plant, 5.0, 60.0, derivative_filter_s=0.02)
+    a = analyze_axis(plant, "pitch", kp, kd, derivative_filter_s=0.02, step_time_s=5.0, stride=10)
+    assert a.crossover_rad_s == pytest.approx(5.0, rel=1e-6)  # refined by root-finding, not read off a grid
+    assert a.phase_margin_deg == pytest.approx(60.0, abs=1e-4)
+    assert (kp, kd) != pytest.approx(analytic_pd(plant, 5.0, 60.0), rel=1e-3)  # the filter changed the design
+    # The sampled loop's gain margin is finite (the old analysis said inf) and where the root scan
+    # of the gain first loses stability (the filter's lag moves its phase crossing below Nyquist).
+    assert math.isfinite(a.gain_margin_db)
+    assert 10 ** (a.gain_margin_db / 20) == pytest.approx(a.stabilizing_range.upper_limit(1.0), rel=1e-5)
 
 
 def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
@@ -68,6 +84,11 @@ def test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible
     assert t.kp * amplitude <= bound * (1 + 1e-3)  # never asks more than the legs give
     # Faster than Table 3's yaw (21 s) by far, and no faster than bang-bang allows (3.0 s).
     assert fastest_settling(amplitude, inertia, bound) <= t.analysis.step["SettlingTime"] < 10.0
+    # With a rate filter the tuner designs for the filtered loop, and keeps the margin in it.
+    tf = tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                   start=(0.1, 0.55), derivative_filter_s=0.05)
+    assert tf.analysis.derivative_filter_s == 0.05 and tf.analysis.stable
+    assert tf.analysis.phase_margin_deg >= 60.0 - 0.5
     with pytest.raises(ValueError, match=r"cannot settle in 2 s: .* at least 3.0\d s"):
         tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
                   settling_s=2.0)
