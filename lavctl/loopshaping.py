@@ -404,15 +404,15 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
     sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 120})
     kp, kd = (math.exp(x) for x in sol.x)
     result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
-    if not result.stable:
-        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin")
-    if result.phase_margin_deg < pm_deg - 0.5:
+    if result.stable and result.phase_margin_deg < pm_deg - 0.5:
         raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
     if kp < kp_min * (1 - 1e-3):
         raise ValueError(
             f"{axis}: no stable PD keeps {pm_deg:g} deg of phase margin with kp >= {kp_min:.4g} N*m/rad (the servos' "
             f"rest band); the best has kp = {kp:.4g}. Lower the phase margin target or the pose's roll angle."
         )
+    if not result.stable:
+        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin")
     if settling_s is not None and result.step["SettlingTime"] > settling_s:
         raise ValueError(
             f"{axis}: the best PD within {pm_deg:g} deg of phase margin and {torque_bound:.4g} N*m settles the linear "

@@ -131,15 +131,16 @@ class GainRange:
         return None
 
     def describe(self) -> str:
+        lo_scan, hi_scan = self.scan
         if not self.intervals:
-            return f"no gain scale from {self.scan[0]:g} to {self.scan[1]:g} stabilises the loop"
+            return f"no gain scale from {lo_scan:g} to {hi_scan:g} stabilises the loop"
         parts = []
+        last = len(self.intervals) - 1
         for i, (lo, hi) in enumerate(self.intervals):
-            a = f"below {hi:.4g}" if (i == 0 and self.open_below) else None
-            if i == len(self.intervals) - 1 and self.open_above:
-                parts.append("any scale" if a else f"above {lo:.4g}")
-            else:
-                parts.append(a or f"{lo:.4g} to {hi:.4g}")
+            below, above = i == 0 and self.open_below, i == last and self.open_above
+            if below and above:
+                return f"stable for every gain scale from {lo_scan:g} to {hi_scan:g}"
+            parts.append(f"below {hi:.4g}" if below else f"above {lo:.4g}" if above else f"{lo:.4g} to {hi:.4g}")
         return "stable for gain scales " + ", ".join(parts)
 
     def to_dict(self) -> dict:
