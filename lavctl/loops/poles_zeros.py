@@ -141,11 +141,12 @@ class Pole:
         if self.z is not None and self.z.imag == 0 and self.z.real < 0:
             # log(z) / dt of a negative z has Im s = pi / dt: a mode that flips sign each sample.
             change = "growing" if abs(self.z) > 1 else "decaying"
-            return f"z = {self.z.real:.4g}: sign alternating each sample, {change} by {abs(self.z):.4g} per sample"
+            return f"z = {self.z.real:.4g}: sign alternating each sample, {change} (x{abs(self.z):.4g} a sample)"
         if self.s.imag == 0:
             tau = self.time_constant_s
-            head = f"real, {self.decay_rate_s:+.4g} /s"
-            return head + (f" (time constant {tau:.3g} s)" if tau is not None else " (growing)")
+            if tau is None:
+                return f"real, growing at {-self.decay_rate_s:.4g} /s"
+            return f"real, decay {self.decay_rate_s:.4g} /s (time constant {tau:.3g} s)"
         zeta = self.damping_ratio
         return f"{self.natural_frequency_rad_s:.4g} rad/s, damping {zeta:.3g}" + (
             f", time constant {self.time_constant_s:.3g} s" if self.time_constant_s is not None else " (growing)")
@@ -189,6 +190,9 @@ class PoleSummary:
         if self.hidden_integrators:
             parts.append(f"{self.hidden_integrators} integrator(s) of the other axes left out (not controllable or "
                          "not observable from this loop)")
+        if self.hidden_other:
+            parts.append(f"{self.hidden_other} other mode(s) this loop neither moves nor sees left out"
+                         + (f", {len(self.hidden_unstable)} of them growing" if self.hidden_unstable else ""))
         return ". ".join(parts)
 
     def to_dict(self) -> dict:
