@@ -265,3 +265,21 @@ def test_a_conditionally_stable_loop_has_both_gain_margins_and_the_root_scan_agr
     assert 20 * math.log10(m.downward_gain_margin) == pytest.approx(m.downward_gain_margin_db)
     with pytest.raises(ValueError, match="scan"):
         stabilizing_gain_range(ell, scan=(1.0, 0.5))
+
+
+def test_a_negative_dc_gain_is_a_phase_crossing_at_zero_frequency_and_undamped_loops_are_not_stable():
+    # L = -0.5 / (s + 1): closed loop s + 1 - 0.5 k, unstable beyond k = 2; L(0) = -0.5 is
+    # the crossing (w = 0), and |L| < 1 everywhere: no crossover, no phase margin.
+    for dt in (0.0, 0.1):
+        ell = control.ss(control.tf([-0.5], [1.0, 1.0]))
+        ell = control.c2d(ell, dt, "zoh") if dt else ell
+        m = loop_margins(ell)
+        assert m.stable and m.gain_margin_where == "dc" and m.gain_margin_rad_s == 0.0
+        assert m.gain_margin == pytest.approx(2.0, rel=1e-9)  # ZOH keeps the DC gain
+        assert m.phase_margin_deg is None and not m.gain_crossovers
+        assert m.gain_range.upper_limit(1.0) == pytest.approx(2.0, rel=1e-6)
+    # 1 / (s^2 + 1) closed: s^2 + 2, poles on the axis: marginal, so no margin is reported.
+    m = loop_margins(control.ss(control.tf([1.0], [1.0, 0.0, 1.0])))
+    assert not m.stable and m.closed_loop_unstable == 0 and m.phase_margin_deg is None
+    assert "marginally stable" in m.summary()
+    json.dumps(m.to_dict(), allow_nan=False)

@@ -265,15 +265,6 @@ def _closed_poles(r: Realization, k: float) -> np.ndarray:
     return np.linalg.eigvals(r.A - (k / den) * (r.B @ r.C)) if r.order else np.zeros(0, complex)
 
 
-def _spectral_rate(r: Realization, k: float) -> float:
-    p = _closed_poles(r, k)
-    if p.size == 0:
-        return -math.inf
-    if not np.all(np.isfinite(p)):
-        return math.inf
-    return float(np.max(_rates(p, r.dt)))
-
-
 def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECADE, rtol: float = 1e-7,
                            realization: Realization | None = None) -> GainRange:
     """Intervals of ``k`` in ``scan`` for which ``feedback(k L)`` is stable, by a root scan.
@@ -292,9 +283,14 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
     ks = np.geomspace(lo, hi, max(2, int(round(per_decade * math.log10(hi / lo))) + 1))
 
     def stable(k):
-        # The boundary itself (rate 0), not the marginal band of the verdict: a boundary
-        # found with a band would sit off the margin by the band over the poles' speed.
-        return _spectral_rate(r, k) < 0.0
+        # The boundary itself, not the marginal band of the verdict (a boundary found with
+        # a band would sit off the margin by the band over the poles' speed), less only
+        # the rounding of an undamped pole's real part.
+        p = _closed_poles(r, k)
+        if not np.all(np.isfinite(p)):
+            return False
+        s = to_s(p, r.dt)
+        return bool(np.all(s.real < -1e-9 * np.maximum(1.0, np.abs(s))))
 
     flags = np.array([stable(k) for k in ks])
 
@@ -539,7 +535,7 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
             wd = wd[(wd > 0) & ((wd < math.pi / dt) if dt else True)]
             dmar, dgm, dpm = (float(v) for v in control.disk_margins(L, wd))
     else:
-        messages.append("unstable: no phase, gain, delay or disk margin"
+        messages.append("not stable: no phase, gain, delay or disk margin"
                         + ("; " + gain_range.describe() if check else ""))
     return LoopMargins(
         dt=dt, stable=stable, closed_loop_unstable=z_unstable + hidden_unstable,

@@ -96,7 +96,16 @@ class Realization:
             chunk = x[start:start + 256]
             if n:
                 m = chunk[:, None, None] * eye - self.A
-                sol = np.linalg.solve(m, np.broadcast_to(self.B, (chunk.size,) + self.B.shape))
+                rhs = np.broadcast_to(self.B, (chunk.size,) + self.B.shape)
+                try:
+                    sol = np.linalg.solve(m, rhs)
+                except np.linalg.LinAlgError:  # a point on a pole: infinite there, the others solved one by one
+                    sol = np.empty(rhs.shape, complex)
+                    for i in range(chunk.size):
+                        try:
+                            sol[i] = np.linalg.solve(m[i], rhs[i])
+                        except np.linalg.LinAlgError:
+                            sol[i] = np.inf
                 out[start:start + 256] = self.C @ sol + self.D
             else:
                 out[start:start + 256] = self.D
@@ -266,10 +275,15 @@ def _check(full: Realization, reduced: Realization, ev) -> float:
     lo, hi = (mags.min() / 3, mags.max() * 3) if mags.size else (1e-2, 1e2)
     if full.dt:
         hi = min(hi, 0.99 * math.pi / full.dt)
-    w = np.geomspace(max(lo, 1e-3), max(hi, 2 * max(lo, 1e-3)), 17)
-    g_full, g_red = full.response(w), reduced.response(w)
-    scale = np.maximum(np.abs(g_full), 1e-12 * np.max(np.abs(g_full)) + 1e-300)
-    return float(np.max(np.abs(g_full - g_red) / scale))
+    # Off round numbers (an undamped pole at exactly 1 rad/s would be hit).
+    w = np.geomspace(max(lo, 1e-3), max(hi, 2 * max(lo, 1e-3)), 17) * (1 + math.pi * 1e-4)
+    with np.errstate(all="ignore"):
+        g_full, g_red = full.response(w), reduced.response(w)
+        ok = np.isfinite(g_full) & np.isfinite(g_red)
+        if not ok.any():
+            return math.inf
+        scale = np.maximum(np.abs(g_full[ok]), 1e-12 * np.max(np.abs(g_full[ok])) + 1e-300)
+        return float(np.max(np.abs(g_full[ok] - g_red[ok]) / scale))
 
 
 def realization_of(sys, **kwargs) -> Realization:
