@@ -108,11 +108,12 @@ def test_the_sweep_at_the_analysis_pose_is_the_one_point_analysis(vehicle, sweep
         got = point.axes[axis]
         assert got.stable == ref.stable
         # Same plant, same frequency grid, same routine: equal to rounding.
-        assert got.crossover_rad_s == pytest.approx(ref.crossover_rad_s, rel=1e-9)
         if ref.stable:
+            assert got.crossover_rad_s == pytest.approx(ref.crossover_rad_s, rel=1e-9)
             assert got.phase_margin_deg == pytest.approx(ref.phase_margin_deg, rel=1e-9)
-        else:
+        else:  # an unstable loop has no margins to report; its lowest |L| = 1 crossing is still drawn
             assert got.phase_margin_deg is None and got.gain_margin_db is None
+            assert got.crossover_rad_s == pytest.approx(ref.margins.gain_crossovers[0].frequency_rad_s, rel=1e-9)
     # Table 3's roll loop is unstable here, and its crossover sits just below the zero pair.
     roll = point.axes["roll"]
     assert not roll.stable

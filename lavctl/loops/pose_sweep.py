@@ -569,10 +569,17 @@ def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) ->
         analytic_zero_rad_s=None if analytic is None else analytic.frequency_rad_s,
         analytic_imaginary=None if analytic is None else analytic.imaginary,
         stable=stable,
-        crossover_rad_s=_finite(loop.crossover_rad_s),
+        # An unstable loop has no headline crossover; its lowest |L| = 1 crossing still
+        # shows where it sits against the zeros.
+        crossover_rad_s=_finite(loop.crossover_rad_s) if stable else _lowest_crossover(loop),
         phase_margin_deg=_finite(loop.phase_margin_deg) if stable else None,
         gain_margin_db=_finite(loop.gain_margin_db) if stable else None,
     )
+
+
+def _lowest_crossover(loop):
+    crossings = loop.margins.gain_crossovers if loop.margins is not None else ()
+    return float(crossings[0].frequency_rad_s) if crossings else None
 
 
 # ------------------------------------------------------------------- plot
