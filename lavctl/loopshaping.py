@@ -295,11 +295,30 @@ class TuningResult:
     torque_bound_N_m: float
     amplitude_rad: float
     notes: tuple
+    tf: float = 0.0  # derivative filter time constant, s
 
     def to_dict(self) -> dict:
-        return {"axis": self.axis, "kp": self.kp, "kd": self.kd, "analysis": self.analysis.to_dict(),
+        return {"axis": self.axis, "kp": self.kp, "kd": self.kd, "tf": self.tf, "analysis": self.analysis.to_dict(),
                 "torque_bound_N_m": self.torque_bound_N_m, "amplitude_deg": math.degrees(self.amplitude_rad),
                 "notes": list(self.notes)}
+
+
+#: Gain margin a tuned loop keeps by default, dB (both ways).
+DEFAULT_GM_DB = 6.0
+
+#: Range of the rate filter's time constant when the tuner designs it, s, and its starting points.
+FILTER_RANGE_S = (1e-3, 1.0)
+FILTER_STARTS_S = (0.01, 0.05, 0.2)
+
+
+def _gain_margin_shortfall(m, gm_db: float) -> float:
+    """How many dB the loop's gain margins (upward, and downward where there is one) fall short of ``gm_db``."""
+    short = 0.0
+    if m.gain_margin is not None:
+        short = max(short, gm_db - 20 * math.log10(m.gain_margin))
+    if m.downward_gain_margin is not None:
+        short = max(short, gm_db + 20 * math.log10(m.downward_gain_margin))
+    return short
 
 
 def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) -> float:
@@ -310,8 +329,9 @@ def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) 
 def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, torque_bound: float, inertia: float,
               pm_deg: float, wc: float | None = None, settling_s: float | None = None,
               start: tuple[float, float] | None = None, kp_min: float = 0.0,
-              horizon_s: float = 60.0, derivative_filter_s: float = 0.0) -> TuningResult:
-    """PD gains for one axis (see the module docstring).
+              horizon_s: float = 60.0, derivative_filter_s: float | None = 0.0,
+              gm_db: float = DEFAULT_GM_DB) -> TuningResult:
+    """PD gains (and the rate filter) for one axis (see the module docstring).
 
     Parameters
     ----------
@@ -335,11 +355,18 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         Least stiffness, N*m/rad (the rest-band floor of :func:`axis_limits`).
     horizon_s : float
         Length of the linear steps the optimisation compares, s.
-    derivative_filter_s : float
-        Time constant of the rate filter the gains are designed with, s (0: none).
+    derivative_filter_s : float or None
+        Time constant of the rate filter the gains are designed with, s (0:
+        none); None designs it too, within :data:`FILTER_RANGE_S`.
+    gm_db : float
+        Gain margin to keep at least, dB, both ways: the loop must stay stable
+        with its gain raised, or (where a phase crossing bounds it from below)
+        lowered, by this much.
     """
     notes = []
-    tf = _check_filter(derivative_filter_s)
+    if not (math.isfinite(gm_db) and gm_db >= 0):
+        raise ValueError(f"gm_db must be a finite non-negative number of dB, got {gm_db!r}")
+    tf = 0.0 if derivative_filter_s is None else _check_filter(derivative_filter_s)
     kp_max = torque_bound / amplitude_rad
     if kp_min > kp_max:
         raise ValueError(
@@ -363,23 +390,30 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         if kp < kp_min:
             notes.append(f"kp = {kp:.4g} is below the servos' rest-band floor {kp_min:.4g} N*m/rad: the attitude can "
                          "rest more than 0.5 deg off")
-        return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
+        return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes), tf)
 
     horizon = float(horizon_s)
+
+    design_filter = derivative_filter_s is None
+
+    def unpack(v):
+        return math.exp(v[0]), math.exp(v[1]), (math.exp(v[2]) if design_filter else tf)
 
     def cost(v):
         # The linear step's settling time (2 %), plus its ITAE / horizon, which is
         # smooth in the gains where the settling time moves in steps of the
         # sampling, plus penalties for the constraints.
-        kp, kd = math.exp(v[0]), math.exp(v[1])
+        kp, kd, tf_v = unpack(v)
+        if design_filter and not FILTER_RANGE_S[0] <= tf_v <= FILTER_RANGE_S[1]:
+            return 1e6
         # Stability from the closed-loop poles and the worst phase margin over every
         # gain crossover (the cross-checks are left to the final analysis).
-        m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+        m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf_v), frequencies=COARSE_FREQUENCIES_RAD_S,
                          disk=False, check=False)
         if not m.stable or m.phase_margin_deg is None:
             return 1e6
         pm = m.phase_margin_deg
-        cl = closed_loop(plant, kp, kd, derivative_filter_s=tf)
+        cl = closed_loop(plant, kp, kd, derivative_filter_s=tf_v)
         t, y = _step(cl, horizon, 20)
         outside = np.flatnonzero(np.abs(1.0 - y) > 0.02)
         settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else (horizon if outside.size else 0.0)
@@ -388,37 +422,43 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         # small differences (stick-slip, the yaw torque limit) do not decide settling.
         overshoot = max(0.0, float(np.max(y)) - 1.0)
         penalty = (100.0 * max(0.0, pm_deg - pm) + 100.0 * max(0.0, kp / kp_max - 1.0) + 1e3 * max(0.0, overshoot - 0.01)
-                   + 100.0 * max(0.0, 1.0 - kp / kp_min if kp_min > 0 else 0.0))
+                   + 100.0 * max(0.0, 1.0 - kp / kp_min if kp_min > 0 else 0.0) + 100.0 * _gain_margin_shortfall(m, gm_db))
         return itae + penalty
 
     kp0, kd0 = start if start is not None else (kp_max / 2, kp_max)
     kp0 = min(max(kp0, 1.05 * kp_min), 0.95 * kp_max)
     best = None
-    # A coarse grid of damping ratios around the start, then Nelder-Mead from the best.
-    for scale_kd in (0.1, 0.3, 1.0, 2.0):
+    # A coarse grid of damping ratios (and filters) around the start, then Nelder-Mead from the best.
+    for scale_kd in (0.03, 0.1, 0.3, 1.0, 2.0):
         for scale_kp in (0.5, 1.0):
-            v = np.log([kp0 * scale_kp, max(kd0 * scale_kd, 1e-6)])
-            c = cost(v)
-            if best is None or c < best[0]:
-                best = (c, v)
-    sol = optimize.minimize(cost, best[1], method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 120})
-    kp, kd = (math.exp(x) for x in sol.x)
+            for tf0 in (FILTER_STARTS_S if design_filter else (None,)):
+                v = np.log([kp0 * scale_kp, max(kd0 * scale_kd, 1e-6)] + ([tf0] if design_filter else []))
+                c = cost(v)
+                if best is None or c < best[0]:
+                    best = (c, v)
+    sol = optimize.minimize(cost, best[1], method="Nelder-Mead",
+                            options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 200 if design_filter else 120})
+    kp, kd, tf = unpack(sol.x)
     result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
-    if result.stable and result.phase_margin_deg < pm_deg - 0.5:
+    if not result.stable:
+        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin and {gm_db:g} dB of gain margin")
+    if result.phase_margin_deg < pm_deg - 0.5:
         raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
+    shortfall = _gain_margin_shortfall(result.margins, gm_db)
+    if shortfall > 0.1:
+        raise ValueError(f"{axis}: no PD found with {gm_db:g} dB of gain margin and {pm_deg:g} deg of phase margin "
+                         f"(the best falls {shortfall:.1f} dB short)")
     if kp < kp_min * (1 - 1e-3):
         raise ValueError(
             f"{axis}: no stable PD keeps {pm_deg:g} deg of phase margin with kp >= {kp_min:.4g} N*m/rad (the servos' "
             f"rest band); the best has kp = {kp:.4g}. Lower the phase margin target or the pose's roll angle."
         )
-    if not result.stable:
-        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin")
     if settling_s is not None and result.step["SettlingTime"] > settling_s:
         raise ValueError(
             f"{axis}: the best PD within {pm_deg:g} deg of phase margin and {torque_bound:.4g} N*m settles the linear "
             f"{math.degrees(amplitude_rad):g} deg step in {result.step['SettlingTime']:.2f} s, not {settling_s:g} s"
         )
-    return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes))
+    return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes), tf)
 
 
 #: The attitude error the paper allows in steady state (Table 4 claims), rad.

@@ -24,11 +24,16 @@ import numpy as np
 from .conventions import AXES
 from .errors import LavctlError
 from .linear import analysis_allocation, linear_pose, linearize
-from .loopshaping import analyze_axis, axis_limits, tune_axis
+from .loops import loop_margins
+from .loopshaping import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, analyze_axis, axis_limits,
+                          loop, tune_axis)
 from .params import AxisGains, Gains
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
 FALLBACK_PM_DEG = 45.0
+
+#: The most phase margin the tuner asks by default (Table 3's yaw has 100 deg, which would forbid any speed-up).
+MAX_DEFAULT_PM_DEG = 60.0
 
 
 #: Keys of a gains file's axis table, with their units; ``tf`` may be left out (no filter).
@@ -136,29 +141,172 @@ class Designer:
         return self._limits[axis]
 
     def analyze(self, gains: Gains) -> dict:
-        return {a: analyze_axis(self.model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
+        return {a: analyze_axis(self.model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd,
+                                derivative_filter_s=getattr(gains, a).tf) for a in AXES}
 
     def tune(self, axis: str, *, base: Gains | None = None, pm_deg: float | None = None, wc: float | None = None,
-             settling_s: float | None = None, raise_on_impossible: bool = True) -> AxisTuning:
-        """Tune one axis; ``pm_deg`` defaults to the base gains' margin (or 45 deg if their loop is unstable)."""
+             settling_s: float | None = None, gm_db: float = DEFAULT_GM_DB, design_filter: bool = True,
+             raise_on_impossible: bool = True) -> AxisTuning:
+        """Tune one axis's kp, kd and (with ``design_filter``) derivative filter on the linear model.
+
+        ``pm_deg`` defaults to the base gains' margin where their loop is stable
+        (at most 60 deg), else 45 deg; ``gm_db`` is the gain margin kept both ways.
+        """
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
         base = base or self.vehicle.params.gains
         g = getattr(base, axis)
         plant = self.model.axis_plant(axis)
-        base_analysis = analyze_axis(plant, axis, g.kp, g.kd)
+        base_analysis = analyze_axis(plant, axis, g.kp, g.kd, derivative_filter_s=g.tf)
         if pm_deg is None:
-            pm_deg = base_analysis.phase_margin_deg if base_analysis.stable else FALLBACK_PM_DEG
+            pm_deg = min(base_analysis.phase_margin_deg, MAX_DEFAULT_PM_DEG) if base_analysis.stable else FALLBACK_PM_DEG
         lim = self.limits(axis)
         try:
             tuned = tune_axis(plant, axis, amplitude_rad=lim.amplitude_rad, torque_bound=lim.torque_bound_N_m,
                               inertia=lim.inertia, pm_deg=pm_deg, wc=wc, settling_s=settling_s, start=(g.kp, g.kd),
-                              kp_min=lim.kp_min, horizon_s=_horizon(base_analysis, settling_s))
+                              kp_min=lim.kp_min, horizon_s=_horizon(base_analysis, settling_s),
+                              derivative_filter_s=None if design_filter and wc is None else g.tf, gm_db=gm_db)
             return AxisTuning(axis, base_analysis, tuned, lim, None)
         except ValueError as exc:
             if raise_on_impossible:
                 raise
             return AxisTuning(axis, base_analysis, None, lim, str(exc))
+
+
+    def tune_in_flight(self, axis: str, *, base: Gains | None = None, linear: AxisTuning | None = None,
+                       patterns=None, duration_s: float = 25.0, tail_s: float = 5.0, max_flights: int = 6,
+                       pm_deg: float | None = None, gm_db: float = DEFAULT_GM_DB, compile: bool = False,
+                       progress=None) -> "FlightTuning":
+        """The linear design refined in the nonlinear flight: least friction limit cycle within the margins.
+
+        The linear tuner (:meth:`tune`) cannot see the servos' stick-slip, which
+        leaves a limit cycle whose size the linear model does not predict
+        (:mod:`lavctl.limit_cycle`; it shrinks as the loop gains phase lead at
+        the cycle's frequency). So: candidates around the linear design (kp,
+        kd and tf scaled), each checked on the linear model first (stable,
+        ``pm_deg`` and ``gm_db`` kept, kp within the torque bound); up to
+        ``max_flights`` of those that pass, spread over kd, are flown on the
+        axis's patterns at the analysis's operating point; the one with the
+        smallest residual oscillation whose actuators are not saturated
+        (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. The linear
+        design is always among those flown, and so are the starting gains where
+        they meet the same margins.
+        """
+        from .simulate import TABLE4, ClosedLoop
+
+        base = base or self.vehicle.params.gains
+        linear = linear or self.tune(axis, base=base, pm_deg=pm_deg, gm_db=gm_db, raise_on_impossible=False)
+        if linear.tuned is None:
+            raise ValueError(f"{axis}: no linear design to refine: {linear.error}")
+        pm = linear.tuned.analysis.phase_margin_deg if pm_deg is None else pm_deg
+        pm = min(pm, FALLBACK_PM_DEG) if pm_deg is None else pm
+        patterns = tuple(patterns or FLIGHT_PATTERNS[axis])
+        lim = self.limits(axis)
+        kp_max = lim.torque_bound_N_m / lim.amplitude_rad
+        plant = self.model.axis_plant(axis)
+        t0 = linear.tuned
+        # More kd is what shrinks the cycle; the margins then ask for less kp or more filtering.
+        tf0 = t0.tf if t0.tf > 0 else 0.01
+        grid = sorted({(t0.kp * a, t0.kd * b, tf0 * c) for a in (0.2, 0.33, 0.67, 1.0) for b in (1.0, 1.25, 1.5, 2.0, 3.0)
+                       for c in (0.5, 1.0, 1.5, 2.0, 3.0)} | {(t0.kp, t0.kd, t0.tf)})
+        feasible = []
+        for kp, kd, tf in grid:
+            if kp > kp_max * (1 + 1e-9):
+                continue
+            m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+                             disk=False, check=False)
+            if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
+                    and _gain_margin_shortfall(m, gm_db) <= 0.1:
+                feasible.append((kp, kd, tf))
+        chosen = [(t0.kp, t0.kd, t0.tf)]
+        g = getattr(base, axis)
+        m = loop_margins(loop(plant, g.kp, g.kd, derivative_filter_s=g.tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+                         disk=False, check=False)
+        if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
+                and _gain_margin_shortfall(m, gm_db) <= 0.1 and g.kp <= kp_max * (1 + 1e-9):
+            chosen.append((g.kp, g.kd, g.tf))  # the starting gains compete too: tuning never makes the flight worse
+        rest = sorted((c for c in feasible if c not in chosen), key=lambda c: (-c[1], -c[0]))
+        room = max_flights - len(chosen)
+        if rest and room > 0:
+            chosen += rest[::max(1, len(rest) // room)][:room]
+        setup = self.flight_setup()
+        candidates = []
+        for i, (kp, kd, tf) in enumerate(chosen):
+            gains = with_axis(base, axis, kp, kd, tf)
+            loop_ = ClosedLoop(self.vehicle, gains=gains, allocation=setup["allocation"], compile=compile)
+            flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"]) for p in patterns]
+            candidates.append(_candidate(axis, kp, kd, tf, flights, patterns, tail_s))
+            if progress is not None:
+                progress((i + 1) / len(chosen))
+        ok = [c for c in candidates if not c.saturated]
+        pool = ok or candidates
+        best = min(pool, key=lambda c: (c.residual_oscillation_deg, c.settling_time_s if math.isfinite(c.settling_time_s)
+                                          else math.inf))
+        analysis = analyze_axis(plant, axis, best.kp, best.kd, derivative_filter_s=best.tf)
+        message = (f"{axis}: {len(grid)} candidates around the linear design, {len(feasible)} within {pm:g} deg and "
+                   f"{gm_db:g} dB, {len(candidates)} flown on pattern{'s' if len(patterns) > 1 else ''} "
+                   f"{', '.join(map(str, patterns))}; chosen kp {best.kp:.4g}, kd {best.kd:.4g}, tf {best.tf:.4g} s: "
+                   f"residual oscillation {best.residual_oscillation_deg:.3f} deg peak to peak"
+                   + ("" if ok else "; every candidate saturates its actuators"))
+        return FlightTuning(axis, best, analysis, tuple(candidates), linear, patterns, duration_s, tail_s, message)
+
+
+#: Patterns an axis's in-flight refinement flies: the step the axis is designed for (AXIS_PATTERN).
+FLIGHT_PATTERNS = {"pitch": (1,), "roll": (2,), "yaw": (7,)}
+
+
+@dataclass(frozen=True)
+class FlightCandidate:
+    """One gain set flown by :meth:`Designer.tune_in_flight` (worst over its patterns)."""
+
+    kp: float
+    kd: float
+    tf: float
+    residual_oscillation_deg: float  # peak to peak over the tail
+    max_tail_error_deg: float
+    settling_time_s: float  # NaN if a pattern did not settle
+    voltage_limit_fraction: float  # the most-saturated servo's share of the tail at its voltage limit
+    rms_current_A: float  # the largest servo RMS current over the tail
+    saturated: bool
+
+    def to_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class FlightTuning:
+    """The outcome of :meth:`Designer.tune_in_flight`."""
+
+    axis: str
+    chosen: FlightCandidate
+    analysis: object  # LoopAnalysis of the chosen gains
+    candidates: tuple
+    linear: AxisTuning
+    patterns: tuple
+    duration_s: float
+    tail_s: float
+    message: str
+
+    def to_dict(self) -> dict:
+        return {"axis": self.axis, "chosen": self.chosen.to_dict(), "analysis": self.analysis.to_dict(),
+                "candidates": [c.to_dict() for c in self.candidates], "patterns": list(self.patterns),
+                "duration_s": self.duration_s, "tail_s": self.tail_s, "message": self.message}
+
+
+def _candidate(axis, kp, kd, tf, flights, patterns, tail_s) -> FlightCandidate:
+    osc, tail, settle, vlim, current, saturated = [], [], [], [], [], False
+    for r in flights:
+        m = r.metrics(tail_s=tail_s)[axis]
+        a = r.actuator_metrics(tail_s=tail_s)
+        osc.append(m.residual_oscillation_deg)
+        tail.append(m.max_tail_error_deg)
+        settle.append(m.settling_time_s)
+        vlim.append(max(s.voltage_limit_fraction for s in a.servos))
+        current.append(max(s.rms_current_A for s in a.servos))
+        saturated |= a.saturation().saturated
+    return FlightCandidate(float(kp), float(kd), float(tf), max(osc), max(tail),
+                           max(settle) if all(math.isfinite(x) for x in settle) else math.nan,
+                           max(vlim), max(current), bool(saturated))
 
 
 def _horizon(base, settling_s) -> float:

@@ -51,14 +51,20 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
 @pytest.fixture(scope="module")
 def yaw_tuning(vehicle, designer):
     t = designer.tune("yaw")
-    tuned = with_axis(vehicle.params.gains, "yaw", t.tuned.kp, t.tuned.kd)
+    tuned = with_axis(vehicle.params.gains, "yaw", t.tuned.kp, t.tuned.kd, t.tuned.tf)
     flights = nonlinear_comparison(vehicle, {"Table 3": vehicle.params.gains, "tuned": tuned}, [7])
     return t, flights
 
 
-def test_tuned_yaw_settles_pattern_7_twice_as_fast_with_at_least_table3s_margin(yaw_tuning):
+def test_tuned_yaw_settles_pattern_7_twice_as_fast_and_keeps_its_margins(yaw_tuning):
+    from lavctl.tuning import MAX_DEFAULT_PM_DEG
+
     t, flights = yaw_tuning
-    assert t.tuned.analysis.phase_margin_deg >= t.base.phase_margin_deg
+    a, base = t.tuned.analysis, t.base
+    # Table 3's 100 deg sits at the 149 rad/s reaction crossover; the tuner asks 60 deg at every crossover.
+    assert a.stable and a.phase_margin_deg >= MAX_DEFAULT_PM_DEG - 0.5
+    assert a.gain_margin_db >= max(6.0, base.gain_margin_db) and a.delay_margin_s > base.delay_margin_s
+    assert abs(t.tuned.kp / base.kp - 1) > 0.1  # an improvement is claimed, so the gains must have moved
     before, after = (flights[k][7].metrics(tail_s=5.0)["yaw"] for k in ("Table 3", "tuned"))
     # Measured: 21.5 s with Table 3, 6.9 s tuned (3.1x); the issue asks for 2x.
     assert after.settling_time_s < 0.5 * before.settling_time_s
@@ -67,23 +73,30 @@ def test_tuned_yaw_settles_pattern_7_twice_as_fast_with_at_least_table3s_margin(
     assert t.tuned.kp * t.limits.amplitude_rad <= t.limits.torque_bound_N_m * (1 + 1e-3)
 
 
-def test_pitch_tuning_is_no_worse_than_table3(vehicle, designer):
+def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(vehicle, designer):
     t = designer.tune("pitch")
-    assert t.tuned.analysis.phase_margin_deg >= t.base.phase_margin_deg - 0.5
-    assert t.tuned.analysis.step["SettlingTime"] <= t.base.step["SettlingTime"] + 1e-9
+    a = t.tuned.analysis
+    assert a.phase_margin_deg >= min(t.base.phase_margin_deg, 60.0) - 0.5 and a.gain_margin_db >= 6.0
+    assert a.step["SettlingTime"] <= t.base.step["SettlingTime"] + 1e-9
     # Table 3's pitch kp sits just above the rest-band floor (0.95 N*m/rad); tuning keeps to it.
     assert 0.9 < t.limits.kp_min < 1.0 and t.tuned.kp >= t.limits.kp_min * (1 - 1e-3)
-    tuned = with_axis(vehicle.params.gains, "pitch", t.tuned.kp, t.tuned.kd)
-    f = nonlinear_comparison(vehicle, {"Table 3": vehicle.params.gains, "tuned": tuned}, [1])
-    tail = {k: f[k][1].metrics(tail_s=5.0)["pitch"].max_tail_error_deg for k in f}
-    assert tail["tuned"] <= tail["Table 3"] + 0.02
+    # The linear design settles faster with less kd, and that lets the friction cycle grow:
+    # the in-flight refinement, where Table 3's gains compete too, is never worse in flight.
+    f = designer.tune_in_flight("pitch", linear=t, max_flights=3)
+    table3 = [c for c in f.candidates if (c.kp, c.kd) == (1.0, 0.5)]
+    assert len(table3) == 1
+    assert f.chosen.residual_oscillation_deg <= table3[0].residual_oscillation_deg
+    assert not f.chosen.saturated and f.analysis.stable and f.analysis.gain_margin_db >= 6.0
 
 
-def test_roll_tuning_says_why_it_cannot_and_with_what_bound(designer):
-    with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad"):
-        designer.tune("roll")
-    kept = designer.tune("roll", raise_on_impossible=False)
-    assert kept.tuned is None and "rest band" in kept.error
+def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_bound(designer):
+    t = designer.tune("roll", gm_db=20.0, design_filter=True)
+    assert t.tuned.analysis.gain_margin_db >= 20.0 - 0.1
+    # 60 dB is bought only with gains far below the servos' rest-band floor: the error names that bound.
+    with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
+        designer.tune("roll", gm_db=60.0)
+    with pytest.raises(ValueError, match="gm_db must be a finite non-negative number of dB"):
+        designer.tune("roll", gm_db=-1.0)
 
 
 def test_an_unreachable_settling_target_names_the_bound(designer):
