@@ -121,12 +121,16 @@ def plot_reachable_sets(sets, *, paths=None, ax=None):
 
 
 def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, axes=None):
-    """Bode plot of one axis: loop gain with its margins, and the closed loop with measured points.
+    """Bode plot of one axis: loop gain with its margins marked, and the closed loop with measured points.
 
     Parameters
     ----------
     analysis_sets : dict of str to LoopAnalysis
-        By label (e.g. "Table 3", "tuned"); their margins are marked.
+        By label (e.g. "Table 3", "tuned"). A stable loop's gain margin is drawn
+        as an arrow from its loop gain up to 0 dB at the phase crossing, and its
+        phase margin as an arrow from -180 deg at the gain crossover; an
+        unstable loop is labelled so, with no margins, and its closed loop is
+        not drawn (it has no frequency response).
     frequencies : ndarray
         rad/s.
     loops, closed : dict of str to ndarray (complex)
@@ -138,33 +142,96 @@ def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, 
     import matplotlib.pyplot as plt
 
     if axes is None:
-        _, axes = plt.subplots(2, 1, figsize=(7.0, 5.6), sharex=True, layout="constrained")
+        _, axes = plt.subplots(2, 1, figsize=(7.2, 6.0), sharex=True, layout="constrained")
     mag_ax, ph_ax = axes
-    for k, (label, a) in enumerate(analysis_sets.items()):
-        color = f"C{k}"
-        mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(loops[label])), color=color,
-                        label=f"L, {label}: PM {a.phase_margin_deg:.1f} deg at {a.crossover_rad_s:.2f} rad/s")
-        mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(closed[label])), color=color, ls="--", lw=0.9,
-                        label=f"T (reference to angle), {label}")
-        ph_ax.semilogx(frequencies, np.degrees(np.unwrap(np.angle(loops[label]))), color=color)
-        ph_ax.semilogx(frequencies, np.degrees(np.unwrap(np.angle(closed[label]))), color=color, ls="--", lw=0.9)
-        if np.isfinite(a.crossover_rad_s):
-            mag_ax.axvline(a.crossover_rad_s, color=color, lw=0.6, ls=":")
-            ph_ax.axvline(a.crossover_rad_s, color=color, lw=0.6, ls=":")
+    for label, a in analysis_sets.items():
+        color = gain_set_color(label)
+        m = a.margins
+        if a.stable and m is not None:
+            gm = "GM unbounded" if m.gain_margin is None else f"GM {m.gain_margin_db:.1f} dB"
+            pm = "no crossover" if m.phase_margin_deg is None else f"PM {m.phase_margin_deg:.1f} deg"
+            text = f"L, {label}: {gm}, {pm}"
+        else:
+            text = f"L, {label}: closed loop UNSTABLE (no margins)"
+        mag = 20 * np.log10(np.abs(loops[label]))
+        phase = np.degrees(np.unwrap(np.angle(loops[label])))
+        # Wrap the unwrapped phase so that it starts within (-360, 0]: -180 deg crossings read as such.
+        phase -= 360.0 * np.ceil(phase[0] / 360.0)
+        mag_ax.semilogx(frequencies, mag, color=color, label=text)
+        ph_ax.semilogx(frequencies, phase, color=color)
+        if a.stable:
+            mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(closed[label])), color=color, ls="--", lw=0.9,
+                            label=f"T (reference to angle), {label}")
+        if a.stable and m is not None:
+            if m.gain_margin is not None and np.isfinite(m.gain_margin_rad_s):
+                w = m.gain_margin_rad_s
+                mag_ax.annotate("", xy=(w, 0.0), xytext=(w, -m.gain_margin_db),
+                                arrowprops=dict(arrowstyle="->", color=color, lw=1.2))
+                mag_ax.plot([w], [-m.gain_margin_db], "v", color=color, ms=5)
+            if m.phase_margin_deg is not None:
+                w = m.crossover_rad_s
+                at = float(np.interp(np.log(w), np.log(frequencies), phase))
+                floor = -180.0 + 360.0 * round((at + 180.0 - m.phase_margin_deg) / 360.0)
+                ph_ax.annotate("", xy=(w, floor + m.phase_margin_deg), xytext=(w, floor),
+                               arrowprops=dict(arrowstyle="->", color=color, lw=1.2))
+                mag_ax.axvline(w, color=color, lw=0.6, ls=":")
     if measured is not None:
         w, resp = measured
         mag_ax.semilogx(w, 20 * np.log10(np.abs(resp)), "ko", ms=4, label="T measured in the nonlinear flight")
         ph_ax.semilogx(w, np.degrees(np.angle(resp)), "ko", ms=4)
-    ph_ax.axhline(-180, color="0.5", lw=0.6)
+    for k in (-540, -180, 180):
+        ph_ax.axhline(k, color="0.6", lw=0.6)
     mag_ax.axhline(0, color="0.5", lw=0.6)
     mag_ax.set_ylabel("magnitude [dB]")
     ph_ax.set_ylabel("phase [deg]")
-    ph_ax.set_xlabel("frequency [rad/s]")
+    ph_ax.set_xlabel("frequency [rad/s] (Nyquist frequency at the right edge)")
     mag_ax.set_ylim(-80, 80)
-    mag_ax.legend(fontsize=7, loc="lower left")
+    handles, labels = mag_ax.get_legend_handles_labels()
+    mag_ax.figure.legend(handles, labels, loc="outside lower center", fontsize=7, ncol=2)
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
     return mag_ax.figure
+
+
+def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, ax=None):
+    """Pole-zero map in the s-plane (rad/s): the plant's zeros and each gain set's closed-loop poles.
+
+    Parameters
+    ----------
+    zeros_rad_s : array_like of complex
+        The torque-to-angle plant's transmission zeros (continuous), rad/s.
+    poles_by_label : dict of str to PoleSummary
+        Closed-loop poles (the other axes' integrators left out); unstable
+        poles are ringed in red.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
+    z = np.asarray(zeros_rad_s, dtype=complex)
+    shown = z[np.abs(z) < 1e3]
+    ax.plot(shown.real, shown.imag, "o", mfc="none", mec="k", ms=7, label="plant zeros (torque to angle)")
+    for label, summary in poles_by_label.items():
+        color = gain_set_color(label)
+        pts = []
+        for p in summary.poles + list(summary.unstable):
+            pts += [p.s, p.s.conjugate()] if p.pair else [p.s]
+        pts = np.array(pts, dtype=complex)
+        pts = pts[np.abs(pts) < 1e3]
+        ax.plot(pts.real, pts.imag, "x", color=color, ms=6, label=f"closed-loop poles, {label}")
+        bad = [p.s for p in summary.unstable if abs(p.s) < 1e3]
+        if bad:
+            bad = np.array(bad + [b.conjugate() for b in bad])
+            ax.plot(bad.real, bad.imag, "o", mfc="none", mec="r", ms=12, label=f"unstable, {label}")
+    ax.axvline(0, color="0.5", lw=0.6)
+    ax.axhline(0, color="0.5", lw=0.6)
+    ax.set_xlabel("Re s [1/s]")
+    ax.set_ylabel("Im s [rad/s]")
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    return ax.figure
 
 
 def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):
@@ -173,8 +240,9 @@ def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):
 
     if ax is None:
         _, ax = plt.subplots(figsize=(7.0, 3.2), layout="constrained")
-    for label, y in curves.items():
-        ax.plot(t, y, lw=1.2, label=label)
+    for k, (label, y) in enumerate(curves.items()):
+        style = {"color": gain_set_color(label)} if any(label.startswith(g) for g in GAIN_SET_COLORS) else {}
+        ax.plot(t, y, lw=1.2, label=label, ls="-" if k % 2 == 0 else "--", **style)
     ax.axhline(reference_deg, color="0.4", ls="--", lw=0.8)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
