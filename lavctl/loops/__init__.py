@@ -1,0 +1,1 @@
+"""Loop analysis of the sampled attitude loop: margins, zeros, actuator-level loops."""

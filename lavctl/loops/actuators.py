@@ -1,0 +1,801 @@
+"""The attitude loop broken at the actuators: loop-at-a-time and disk margins, command noise.
+
+The per-axis analysis (:mod:`lavctl.loopshaping`) breaks each loop at its
+torque command with the other axes open. A control engineer also breaks the
+loop where the signals leave the computer: at each physical actuator
+reference, with every other loop closed. Ten actuators carry the paper's
+controller: the eight servo angle references and the two rotor speed
+references (its servo rate references are 0).
+
+**The loop.** With ``P`` the linear plant (:func:`lavctl.linear.linearize`)
+from those ten inputs to the six measurements (pitch, roll, yaw angles, then
+their rates), sampled at ``dt`` with zero-order hold, the controller of Eq. 18
+is, in the negative-feedback convention ``u = -K y`` (references at 0),
+
+    ``K = M [diag(kp), diag(kd) F]``
+
+with ``M`` (10 x 3) the rows of :attr:`lavctl.linear.LinearModel.torque_map`
+for the ten actuators (Eq. 19, the rotor split and the linearized
+allocation) and ``F(z) = (1 - a) z / (z - a)``, ``a = exp(-dt / tf)``, the
+optional first-order filter on the measured rate (``tf = 0`` or none:
+``F = 1``, the paper). The plant's velocity states are dropped first: nothing
+the loop measures depends on them, and their integrators would sit on the
+unit circle of every closed loop.
+
+* **Loop at a time** (:class:`ChannelMargins`): ``L_i`` is the transfer from a
+  signal injected at actuator ``i`` to the controller's command for that
+  actuator (sign of the negative-feedback convention), with the other nine
+  loops closed. Closing it closes the whole loop, so every ``L_i`` has the
+  same closed-loop poles; stability is decided once, from them, and an
+  unstable loop gets no margins at all.
+* **Multiloop disk margin** (:class:`DiskMargin`): python-control's
+  ``disk_margins`` of ``L_in = K P`` (10 x 10, broken at all plant inputs at
+  once), the structured singular value of the balanced sensitivity over a
+  diagonal complex perturbation, one per actuator, all at the same time
+  (needs slycot's ``ab13md``).
+* **Command noise** (:func:`command_noise`): white gyro-rate and angle
+  measurement noise through the closed loop to the actuator commands, by the
+  discrete H2 norm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import control
+import numpy as np
+from scipy import linalg, optimize
+
+from ..conventions import AXES
+from ..dynamics.plant import INPUT_NAMES
+
+#: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
+ACTUATOR_INPUTS = tuple(range(8)) + (16, 17)
+#: Their names without the unit suffix (servo angles in rad, rotor speeds in rad/s).
+ACTUATORS = tuple(INPUT_NAMES[i].removesuffix("_rad_s").removesuffix("_rad") for i in ACTUATOR_INPUTS)
+#: Measurement names (angles rad, then rates rad/s), the controller's inputs.
+MEASUREMENTS = tuple(f"{a}_angle" for a in AXES) + tuple(f"{a}_rate" for a in AXES)
+
+#: Gyro rate noise density of an MPU-6000-class MEMS gyro (InvenSense MPU-6000 datasheet,
+#: "rate noise spectral density", 0.005 deg/s/sqrt(Hz)), one-sided.
+GYRO_NOISE_DENSITY_DEG_S = 0.005
+
+#: Poles this close to the unit circle count as on it (not asymptotically stable).
+_UNIT_CIRCLE_TOL = 1e-9
+
+
+def _json(v):
+    """A float for JSON: None where it is infinite or undefined (the message says which)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _db(factor: float) -> float:
+    return 20.0 * math.log10(factor) if factor > 0 else -math.inf
+
+
+# --------------------------------------------------------------------------------------------
+# SISO margins of a sampled loop (private: lavctl.loops.margins.loop_margins will replace it).
+
+
+@dataclass(frozen=True)
+class _SisoMargins:
+    """Margins of a SISO discrete loop whose closed loop is known to be stable."""
+
+    gain_margin: float  # upward factor; inf: no phase crossing needs a gain above 1
+    gain_margin_rad_s: float  # its phase crossing (nan if none)
+    lower_gain_margin: float  # downward factor; 0: the gain can drop to 0 with no crossing
+    lower_gain_margin_rad_s: float
+    phase_margin_deg: float  # of the crossover with the smallest |PM| (< 0: a lead); nan: no gain crossover
+    crossover_rad_s: float
+    delay_margin_s: float  # least over the crossovers; inf: no crossover
+    crossovers_rad_s: tuple
+    phase_crossings_rad_s: tuple
+
+
+def frequency_grid(dt: float, *, n_log: int = 3000, n_lin: int = 2000) -> np.ndarray:
+    """Frequencies strictly inside (0, pi/dt), rad/s: a log grid and a linear one merged.
+
+    The log grid resolves the low frequencies, the linear one the decade below
+    the Nyquist frequency, where the log grid's steps are widest. Two phase or
+    gain crossings closer than one step can hide from each other; the ends
+    (DC and Nyquist, where a real loop is real) are treated exactly apart.
+    """
+    nyquist = math.pi / dt
+    w = np.concatenate([np.logspace(-4, math.log10(nyquist), n_log), np.linspace(0, nyquist, n_lin + 1)])
+    w = np.unique(w)
+    return w[(w > 0) & (w < nyquist * (1 - 1e-9))]
+
+
+def _response(a, b, c, d, z) -> np.ndarray:
+    """SISO ``C (zI - A)^-1 B + D`` at the points ``z`` (array), in chunks to bound memory."""
+    z = np.atleast_1d(np.asarray(z, dtype=complex))
+    n = a.shape[0]
+    out = np.empty(z.size, dtype=complex)
+    if n == 0:
+        out[:] = d[0, 0]
+        return out
+    eye = np.eye(n)
+    for s in range(0, z.size, 256):
+        zz = z[s:s + 256]
+        x = np.linalg.solve(zz[:, None, None] * eye - a, np.broadcast_to(b, (zz.size, n, 1)))
+        out[s:s + 256] = (c @ x)[:, 0, 0] + d[0, 0]
+    return out
+
+
+def _roots(f, w, values) -> list[float]:
+    """Roots of the real function ``f`` bracketed by sign changes of ``values`` on the grid ``w``."""
+    roots = []
+    s = np.sign(values)
+    for k in np.flatnonzero(s[:-1] * s[1:] < 0):
+        roots.append(optimize.brentq(f, w[k], w[k + 1], xtol=1e-12 * w[k + 1], rtol=1e-12))
+    return roots
+
+
+def _siso_margins(ell: control.StateSpace, omega: np.ndarray) -> _SisoMargins:
+    """All gain and phase crossings of the discrete SISO loop ``ell`` (negative feedback).
+
+    The closed loop ``1 / (1 + ell)`` must be stable (the caller checks its
+    poles). Phase crossings (``ell`` real and negative) are the zeros of
+    ``Im ell(e^{jwT})``, found by bracketing on ``omega`` and refined by Brent's
+    method; DC (``z = 1``) and the Nyquist frequency (``z = -1``), where a real
+    loop is real, are evaluated exactly. At a crossing with ``ell = -1/k`` the
+    loop scaled by ``k`` has a closed-loop pole on the unit circle, so the
+    upward margin is the least ``k > 1`` and the downward the largest
+    ``k < 1``. Gain crossovers (``|ell| = 1``) are found the same way on
+    ``log |ell|``.
+    """
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (ell.A, ell.B, ell.C, ell.D))
+    dt = float(ell.dt)
+    nyquist = math.pi / dt
+
+    def at(w):
+        return _response(a, b, c, d, np.exp(1j * np.asarray(w) * dt))
+
+    values = at(omega)
+    crossings = []  # (frequency, gain factor k with k * ell = -1)
+    for w0 in _roots(lambda w: float(at(w)[0].imag), omega, values.imag):
+        v = complex(at(w0)[0])
+        # A bracket across a pole on the unit circle also changes sign: keep true zeros only.
+        if v.real < 0 and abs(v.imag) <= 1e-6 * abs(v):
+            crossings.append((w0, -1.0 / v.real))
+    for w0, z0 in ((0.0, 1.0), (nyquist, -1.0)):
+        if a.shape[0] == 0 or np.min(np.abs(np.linalg.eigvals(a) - z0)) > 1e-12:
+            v = complex(_response(a, b, c, d, [z0])[0])
+            if v.real < 0:
+                crossings.append((w0, -1.0 / v.real))
+    up = [(k, w0) for w0, k in crossings if k > 1]
+    down = [(k, w0) for w0, k in crossings if k < 1]
+    gm, gm_w = min(up) if up else (math.inf, math.nan)
+    lgm, lgm_w = max(down) if down else (0.0, math.nan)
+
+    logmag = np.log(np.abs(values))
+    wcs = _roots(lambda w: float(np.log(abs(at(w)[0]))), omega, logmag)
+    # 180 deg + phase, wrapped to (-180, 180]: a negative margin is the phase lead that reaches -1.
+    pms = [(math.degrees(np.angle(-complex(at(w0)[0]))), w0) for w0 in wcs]
+    pm, wc = min(pms, key=lambda p: abs(p[0])) if pms else (math.nan, math.nan)
+    # A delay only lags: it reaches -1 after the lag (PM mod 360 deg) at each crossover.
+    delay = min((math.radians(p % 360.0) / w0 for p, w0 in pms), default=math.inf)
+    return _SisoMargins(gm, gm_w, lgm, lgm_w, pm, wc, delay, tuple(wcs), tuple(w0 for w0, _ in crossings))
+
+
+def _disk(alpha: float) -> tuple[float, float, float]:
+    """Balanced (skew 0) disk margin ``alpha`` as (lower gain, upper gain, phase deg).
+
+    The disk ``|S - 1/2| < 1/alpha`` meets the real axis at the gain factors
+    ``(2 - alpha)/(2 + alpha)`` and its inverse, and allows a phase change of
+    ``2 atan(alpha / 2)`` (beyond ``alpha = 2``: any gain increase).
+    """
+    if alpha >= 2:
+        return 0.0, math.inf, math.degrees(2 * math.atan(alpha / 2))
+    return (2 - alpha) / (2 + alpha), (2 + alpha) / (2 - alpha), math.degrees(2 * math.atan(alpha / 2))
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass(frozen=True)
+class ChannelMargins:
+    """Loop-at-a-time margins at one actuator (the other nine loops closed).
+
+    Gain factors are multipliers of the loop gain at that actuator; an
+    infinite upward margin means no phase crossing asks a gain above 1, a
+    lower margin of 0 that none lies below 1. A negative phase margin is a
+    phase lead that reaches -1 (the loop tolerates lag there up to its delay
+    margin). The disk figures are the SISO balanced disk margin of this loop.
+    """
+
+    actuator: str
+    gain_margin: float
+    gain_margin_rad_s: float
+    lower_gain_margin: float
+    lower_gain_margin_rad_s: float
+    phase_margin_deg: float
+    crossover_rad_s: float
+    delay_margin_s: float
+    delay_margin_samples: float
+    disk_margin: float
+    disk_gain_range: tuple  # (lower, upper) factor
+    disk_phase_margin_deg: float
+    disk_frequency_rad_s: float
+    message: str
+
+    @property
+    def gain_margin_db(self) -> float:
+        return _db(self.gain_margin)
+
+    @property
+    def lower_gain_margin_db(self) -> float:
+        return _db(self.lower_gain_margin)
+
+    def to_dict(self) -> dict:
+        return {
+            "actuator": self.actuator,
+            "gain_margin": _json(self.gain_margin), "gain_margin_db": _json(self.gain_margin_db),
+            "gain_margin_rad_s": _json(self.gain_margin_rad_s),
+            "lower_gain_margin": _json(self.lower_gain_margin), "lower_gain_margin_db": _json(self.lower_gain_margin_db),
+            "lower_gain_margin_rad_s": _json(self.lower_gain_margin_rad_s),
+            "phase_margin_deg": _json(self.phase_margin_deg), "crossover_rad_s": _json(self.crossover_rad_s),
+            "delay_margin_s": _json(self.delay_margin_s), "delay_margin_samples": _json(self.delay_margin_samples),
+            "disk_margin": _json(self.disk_margin),
+            "disk_gain_range": [_json(v) for v in self.disk_gain_range],
+            "disk_phase_margin_deg": _json(self.disk_phase_margin_deg),
+            "disk_frequency_rad_s": _json(self.disk_frequency_rad_s),
+            "message": self.message,
+        }
+
+
+@dataclass(frozen=True)
+class DiskMargin:
+    """Multiloop (balanced) disk margin at the plant input: all ten actuators perturbed at once.
+
+    Each actuator's gain may change by any factor in ``gain_range`` and its
+    phase by up to ``phase_margin_deg``, all at the same time, independently,
+    and the loop stays stable. ``alpha`` is the smallest over the frequency
+    grid (an upper bound of the structured singular value, so a lower bound of
+    the true margin), at ``frequency_rad_s``; the true margin on the grid lies
+    between it and ``alpha_upper_bound``.
+    """
+
+    alpha: float
+    gain_range: tuple  # (lower, upper) factor
+    phase_margin_deg: float
+    frequency_rad_s: float
+    alpha_upper_bound: float  # from mu's lower bound (spectral radius, diagonal) on the grid
+    message: str
+
+    @property
+    def gain_margin_db(self) -> float:
+        return _db(self.gain_range[1])
+
+    def to_dict(self) -> dict:
+        return {"alpha": _json(self.alpha), "alpha_upper_bound": _json(self.alpha_upper_bound),
+                "gain_range": [_json(v) for v in self.gain_range],
+                "gain_margin_db": _json(self.gain_margin_db), "phase_margin_deg": _json(self.phase_margin_deg),
+                "frequency_rad_s": _json(self.frequency_rad_s), "message": self.message}
+
+
+@dataclass(frozen=True)
+class ActuatorLoops:
+    """The sampled attitude loop at its ten actuators (see the module docstring).
+
+    Attributes
+    ----------
+    kp, kd : tuple of float
+        Gains per axis (pitch, roll, yaw), N*m/rad and N*m*s/rad.
+    derivative_filter_s : tuple of float
+        Rate filter time constant per axis, s (0: none).
+    dt : float
+        Sampling period, s.
+    actuators : tuple of str
+        :data:`ACTUATORS`.
+    plant : control.StateSpace
+        Discrete plant, the ten actuator inputs to :data:`MEASUREMENTS`.
+    controller : control.StateSpace
+        Discrete ``K``, measurements to the ten actuator commands, ``u = -K y``.
+    stable : bool
+        Closed-loop poles all strictly inside the unit circle.
+    poles : ndarray
+        Closed-loop poles (z-plane).
+    spectral_radius : float
+        Largest ``|z|`` of them.
+    channels : tuple of ChannelMargins
+        One per actuator; empty when the loop is unstable.
+    disk : DiskMargin or None
+        Multiloop disk margin (None when unstable or not computed).
+    message : str
+        What the figures mean, or why there are none.
+    """
+
+    kp: tuple
+    kd: tuple
+    derivative_filter_s: tuple
+    dt: float
+    actuators: tuple
+    plant: control.StateSpace = field(repr=False)
+    controller: control.StateSpace = field(repr=False)
+    stable: bool
+    poles: np.ndarray = field(repr=False)
+    spectral_radius: float
+    channels: tuple
+    disk: DiskMargin | None
+    message: str
+
+    def channel(self, actuator: str) -> ChannelMargins:
+        """The margins at the actuator named ``actuator`` (one of :data:`ACTUATORS`)."""
+        for c in self.channels:
+            if c.actuator == actuator:
+                return c
+        raise ValueError(f"actuator must be one of {', '.join(ACTUATORS)}, got {actuator!r}"
+                         + ("" if self.stable else " (the loop is unstable: no channel margins)"))
+
+    def to_dict(self) -> dict:
+        unstable = self.poles[np.abs(self.poles) >= 1 - _UNIT_CIRCLE_TOL]
+        return {
+            "gains": {a: {"kp": self.kp[k], "kd": self.kd[k], "derivative_filter_s": self.derivative_filter_s[k]}
+                      for k, a in enumerate(AXES)},
+            "dt_s": self.dt,
+            "stable": self.stable,
+            "spectral_radius": self.spectral_radius,
+            "unstable_poles": [{"re": float(p.real), "im": float(p.imag), "abs": float(abs(p)),
+                                "frequency_rad_s": float(abs(np.angle(p)) / self.dt)} for p in unstable],
+            "channels": [c.to_dict() for c in self.channels],
+            "disk_margin": self.disk.to_dict() if self.disk is not None else None,
+            "message": self.message,
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# The loop
+
+
+def _axis_values(value, name: str, default: float) -> np.ndarray:
+    """A per-axis (pitch, roll, yaw) array from a scalar, a sequence of 3 or a mapping by axis."""
+    if value is None:
+        out = np.full(3, default)
+    elif isinstance(value, Mapping):
+        unknown = set(value) - set(AXES)
+        if unknown:
+            raise ValueError(f"{name}: unknown axis {sorted(unknown)[0]!r}; axes are {', '.join(AXES)}")
+        out = np.array([default if value.get(a) is None else value[a] for a in AXES], dtype=float)
+    elif np.ndim(value) == 0:
+        out = np.full(3, float(value))
+    else:
+        out = np.asarray(value, dtype=float)
+        if out.shape != (3,):
+            raise ValueError(f"{name} must be a number, 3 values (pitch, roll, yaw) or a mapping by axis, got {value!r}")
+    return out
+
+
+def _gain_arrays(gains) -> tuple[np.ndarray, np.ndarray]:
+    """(kp, kd) per axis from a :class:`lavctl.params.Gains` or a mapping ``{axis: (kp, kd)}``."""
+    try:
+        if isinstance(gains, Mapping):
+            pairs = [tuple(gains[a]) for a in AXES]
+        else:
+            pairs = [(getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES]
+        kp, kd = (np.array(v, dtype=float) for v in zip(*pairs))
+    except (KeyError, AttributeError, TypeError, ValueError) as exc:
+        raise ValueError(f"gains must give kp and kd for each of {', '.join(AXES)}, got {gains!r}") from exc
+    for name, v in (("kp", kp), ("kd", kd)):
+        bad = ~np.isfinite(v) | (v < 0)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"gains: {AXES[k]} {name} must be finite and non-negative, got {v[k]!r}")
+    return kp, kd
+
+
+def measured_plant(model, dt: float) -> control.StateSpace:
+    """The ten actuator inputs to the six measurements, sampled at ``dt`` with zero-order hold.
+
+    States nothing measured depends on (the three velocities: no drag feeds
+    them back) are removed first, by the structure of the exact Jacobians.
+    """
+    s = model.sys
+    a, c = np.asarray(s.A), np.asarray(s.C)
+    seen = np.any(c != 0, axis=0)
+    while True:  # states that feed, through A, a state the outputs see
+        grown = seen | np.any(a[seen] != 0, axis=0)
+        if np.array_equal(grown, seen):
+            break
+        seen = grown
+    keep = np.flatnonzero(seen)
+    b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
+    sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
+                     inputs=list(ACTUATORS), outputs=list(MEASUREMENTS), name="vehicle_at_actuators")
+    return control.c2d(sub, dt, "zoh")
+
+
+def pd_controller(torque_map: np.ndarray, kp, kd, tf, dt: float) -> control.StateSpace:
+    """Eq. 18 with the rate filter as a discrete system: measurements (6) to actuator commands, ``u = -K y``.
+
+    ``torque_map`` is (n_commands, 3): command per torque; ``tf`` per axis in s (0: no filter).
+    The filter ``F(z) = (1 - a) z / (z - a)`` is realised as ``x+ = a x + r``,
+    ``F r = a (1 - a) x + (1 - a) r``: unit DC gain, and the measured rate of
+    the current sample enters the command at once, as in the paper's loop.
+    """
+    kp, kd, tf = (np.asarray(v, dtype=float) for v in (kp, kd, tf))
+    filtered = np.flatnonzero(tf > 0)
+    a = np.exp(-dt / tf[filtered])
+    fd = np.ones(3)
+    fd[filtered] = 1 - a
+    d_tau = np.hstack([np.diag(kp), np.diag(kd * fd)])  # torque (3) from measurements (6)
+    m = np.asarray(torque_map, dtype=float)
+    n = filtered.size
+    af = np.diag(a)
+    bf = np.zeros((n, 6))
+    bf[np.arange(n), 3 + filtered] = 1.0
+    cf = np.zeros((3, n))
+    cf[filtered, np.arange(n)] = kd[filtered] * a * (1 - a)
+    return control.ss(af, bf, m @ cf, m @ d_tau, dt, inputs=list(MEASUREMENTS), name="pd")
+
+
+def _matrices(sys):
+    return tuple(np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
+
+
+def _closed_a(plant, controller, closed: np.ndarray) -> np.ndarray:
+    """Closed-loop A with the loops at the actuators where ``closed`` (10,) is 1, open where 0."""
+    ap, bp, cp, _ = _matrices(plant)
+    ak, bk, ck, dk = _matrices(controller)
+    bm = bp * closed  # the plant sees the controller's command only where the loop is closed
+    return np.block([[ap - bm @ dk @ cp, -bm @ ck], [bk @ cp, ak]])
+
+
+def channel_loop(loops: ActuatorLoops, actuator) -> control.StateSpace:
+    """``L_i``: injection at actuator ``i`` to the command for it, the other loops closed.
+
+    ``actuator`` is an index (0-9) or a name from :data:`ACTUATORS`. Negative
+    feedback convention: closing it (``1 / (1 + L_i)``) closes the whole loop.
+    """
+    i = _actuator_index(actuator)
+    closed = np.ones(len(ACTUATORS))
+    closed[i] = 0.0
+    a = _closed_a(loops.plant, loops.controller, closed)
+    ap, bp, cp, _ = _matrices(loops.plant)
+    ak, _, ck, dk = _matrices(loops.controller)
+    b = np.concatenate([bp[:, [i]], np.zeros((ak.shape[0], 1))])
+    c = np.hstack([dk[[i]] @ cp, ck[[i]]])
+    return control.ss(a, b, c, np.zeros((1, 1)), loops.dt, inputs=[f"{ACTUATORS[i]}_in"],
+                      outputs=[f"{ACTUATORS[i]}_return"], name=f"L_{ACTUATORS[i]}")
+
+
+def input_loop(loops: ActuatorLoops) -> control.StateSpace:
+    """``L_in = K P`` (10 x 10), the loop broken at all actuator inputs at once."""
+    return control.series(loops.plant, loops.controller)
+
+
+def _actuator_index(actuator) -> int:
+    if isinstance(actuator, str):
+        if actuator not in ACTUATORS:
+            raise ValueError(f"actuator must be one of {', '.join(ACTUATORS)}, got {actuator!r}")
+        return ACTUATORS.index(actuator)
+    if not (isinstance(actuator, (int, np.integer)) and 0 <= actuator < len(ACTUATORS)):
+        raise ValueError(f"actuator index must be an integer in 0..{len(ACTUATORS) - 1}, got {actuator!r}")
+    return int(actuator)
+
+
+def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray) -> ChannelMargins:
+    """The one place the SISO margin routine is called (swap in ``loop_margins`` here)."""
+    m = _siso_margins(ell, omega)
+    a, b, c, d = _matrices(ell)
+    s = 1.0 / (1.0 + _response(a, b, c, d, np.exp(1j * omega * ell.dt)))
+    dist = np.abs(s - 0.5)  # balanced sensitivity (S - T) / 2 = S - 1/2
+    k = int(np.argmax(dist))
+    alpha = 1.0 / dist[k]
+    lo, hi, dpm = _disk(alpha)
+    notes = []
+    if math.isinf(m.gain_margin):
+        notes.append("no phase crossing above gain 1: the gain at this actuator can rise without bound")
+    if m.lower_gain_margin == 0.0:
+        notes.append("no phase crossing below gain 1: the gain can drop to 0 (loop opened) and stay stable")
+    if not m.crossovers_rad_s:
+        notes.append("|L| never crosses 1: no phase or delay margin")
+    elif m.phase_margin_deg < 0:
+        notes.append(f"negative phase margin: a phase lead of {-m.phase_margin_deg:.1f} deg at "
+                     f"{m.crossover_rad_s:.4g} rad/s reaches -1 (the loop tolerates lag there)")
+    return ChannelMargins(name, m.gain_margin, m.gain_margin_rad_s, m.lower_gain_margin, m.lower_gain_margin_rad_s,
+                          m.phase_margin_deg, m.crossover_rad_s, m.delay_margin_s, m.delay_margin_s / ell.dt,
+                          alpha, (lo, hi), dpm, float(omega[k]), "; ".join(notes))
+
+
+def _unstable_message(poles, plant, controller, dt) -> str:
+    """Which poles are outside and which measurement their mode shows in most."""
+    bad = poles[np.abs(poles) >= 1 - _UNIT_CIRCLE_TOL]
+    a = _closed_a(plant, controller, np.ones(len(ACTUATORS)))
+    vals, vecs = np.linalg.eig(a)
+    cp = np.asarray(plant.C)
+    parts = []
+    for p in sorted(bad, key=lambda p: -abs(p))[:4]:
+        v = vecs[:, int(np.argmin(np.abs(vals - p)))]
+        y = np.abs(cp @ v[:cp.shape[1]])
+        parts.append(f"|z| = {abs(p):.5f} at {abs(np.angle(p)) / dt:.4g} rad/s (mostly {MEASUREMENTS[int(np.argmax(y[:3]))].removesuffix('_angle')})")
+    return (f"closed loop unstable: {bad.size} pole(s) on or outside the unit circle, " + ", ".join(parts)
+            + ". No margins: they describe a stable loop only.")
+
+
+def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, omega=None,
+                   disk: bool = True) -> ActuatorLoops:
+    """Loop-at-a-time margins at each actuator and the multiloop disk margin at the plant input.
+
+    Parameters
+    ----------
+    model : lavctl.linear.LinearModel
+        From :func:`lavctl.linear.linearize`.
+    gains : lavctl.params.Gains or mapping
+        PD gains per axis: a ``Gains`` (``.pitch.kp`` ...) or ``{axis: (kp, kd)}``,
+        N*m/rad and N*m*s/rad.
+    dt : float
+        Sampling period, s (zero-order hold).
+    derivative_filter_s : float, sequence of 3, mapping by axis, or None
+        Time constant of the filter on the measured rate, s; 0 or None: none.
+    omega : array, optional
+        Frequency grid for the crossings (rad/s, inside (0, pi/dt)); default
+        :func:`frequency_grid`.
+    disk : bool
+        Compute the multiloop disk margin (slycot; a few seconds).
+    """
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive period in s, got {dt!r}")
+    kp, kd = _gain_arrays(gains)
+    tf = _axis_values(derivative_filter_s, "derivative_filter_s", 0.0)
+    if not np.all(np.isfinite(tf) & (tf >= 0)):
+        raise ValueError(f"derivative_filter_s must be finite and non-negative, s, got {derivative_filter_s!r}")
+    plant = measured_plant(model, dt)
+    controller = pd_controller(np.asarray(model.torque_map)[list(ACTUATOR_INPUTS)], kp, kd, tf, dt)
+    poles = np.linalg.eigvals(_closed_a(plant, controller, np.ones(len(ACTUATORS))))
+    radius = float(np.max(np.abs(poles)))
+    stable = radius < 1 - _UNIT_CIRCLE_TOL
+    common = dict(kp=tuple(map(float, kp)), kd=tuple(map(float, kd)), derivative_filter_s=tuple(map(float, tf)),
+                  dt=float(dt), actuators=ACTUATORS, plant=plant, controller=controller, poles=poles,
+                  spectral_radius=radius, stable=stable)
+    if not stable:
+        return ActuatorLoops(**common, channels=(), disk=None,
+                             message=_unstable_message(poles, plant, controller, dt))
+    w = frequency_grid(dt) if omega is None else np.asarray(omega, dtype=float)
+    shell = ActuatorLoops(**common, channels=(), disk=None, message="")
+    channels = tuple(_channel_margins(name, channel_loop(shell, i), w) for i, name in enumerate(ACTUATORS))
+    dm = multiloop_disk_margin(input_loop(shell), dt) if disk else None
+    message = (f"closed loop stable (spectral radius {radius:.6f}); margins per actuator with the other nine "
+               "loops closed" + ("" if disk else "; multiloop disk margin not computed"))
+    return ActuatorLoops(**common, channels=channels, disk=dm, message=message)
+
+
+def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> DiskMargin:
+    """python-control's balanced ``disk_margins`` of a square loop, minimised over frequency.
+
+    ``disk_margins`` bounds the structured singular value ``mu`` of ``S - I/2``
+    from above (slycot's ``ab13md``), which costs up to minutes per frequency
+    where ``S - I/2`` is nearly scalar (low frequencies, ``S`` near 0). So it
+    is called only where it can matter: ``mu`` lies between the spectral
+    radius (and the largest diagonal entry) and the largest singular value of
+    the Osborne-balanced matrix, so a frequency whose upper bound is below the
+    grid's largest lower bound cannot hold the worst ``mu``, exactly. The
+    survivors of ``omega`` (default :func:`frequency_grid` with 600 points),
+    then a finer grid between the neighbours of the worst, go to
+    ``disk_margins``. The loop's closed loop must be stable (the caller checks).
+    """
+    w = frequency_grid(dt, n_log=400, n_lin=200) if omega is None else np.asarray(omega, dtype=float)
+    n = ell.ninputs
+
+    def bounds(freqs):
+        resp = ell.frequency_response(freqs).complex  # (n, n, len(freqs))
+        m = np.linalg.inv(np.eye(n) + np.moveaxis(resp, 2, 0)) - 0.5 * np.eye(n)
+        lower = np.maximum(np.max(np.abs(np.linalg.eigvals(m)), axis=1),
+                           np.max(np.abs(np.diagonal(m, axis1=1, axis2=2)), axis=1))
+        upper = np.array([np.linalg.norm(linalg.matrix_balance(mk, permute=False)[0], 2) for mk in m])
+        return lower, np.maximum(upper, lower)
+
+    def worst(freqs, floor):
+        lower, upper = bounds(freqs)
+        mu_low = float(np.max(lower))
+        keep = np.flatnonzero(upper >= max(floor, mu_low))
+        if keep.size == 0:  # nothing here can beat the floor
+            return math.inf, 0, mu_low
+        alpha, _, _ = control.disk_margins(ell, freqs[keep], returnall=True)
+        k = int(np.argmin(alpha))
+        return float(alpha[k]), int(keep[k]), mu_low
+
+    alpha, k, mu_low = worst(w, 0.0)
+    fine = np.linspace(w[max(k - 1, 0)], w[min(k + 1, w.size - 1)], 41)
+    alpha_f, j, mu_low_f = worst(fine, 1.0 / alpha)
+    best, wbest = (alpha_f, float(fine[j])) if alpha_f < alpha else (alpha, float(w[k]))
+    lo, hi, dpm = _disk(best)
+    return DiskMargin(best, (lo, hi), dpm, wbest, 1.0 / max(mu_low, mu_low_f),
+                      f"every one of the {n} loop gains may change within [{lo:.3g}, "
+                      + (f"{hi:.3g}]" if math.isfinite(hi) else "inf)")
+                      + f" or its phase by {dpm:.1f} deg, simultaneously (worst at {wbest:.4g} rad/s)")
+
+
+# --------------------------------------------------------------------------------------------
+# Command noise
+
+
+@dataclass(frozen=True)
+class CommandNoise:
+    """Predicted RMS actuator-command noise from white measurement noise (:func:`command_noise`).
+
+    Angles in rad (servo commands), rad/s (rotor commands), N*m (torque
+    commands); ``*_by_source`` columns follow :data:`MEASUREMENTS`, rows the
+    actuators (servos: the first eight of :data:`ACTUATORS`).
+
+    Attributes
+    ----------
+    gyro_noise_density_deg_s, angle_noise_density_deg : float
+        One-sided densities assumed, deg/s/sqrt(Hz) and deg/sqrt(Hz).
+    rate_sample_std_rad_s, angle_sample_std_rad : float
+        Per-sample standard deviation they give at the sampling rate.
+    gain_per_density : ndarray (13, 6)
+        RMS of each command (10 actuators, then the 3 torques) per unit
+        one-sided density of each measurement's noise (per rad/s/sqrt(Hz) or
+        rad/sqrt(Hz)): scale by any density.
+    servo_rms_rad : ndarray (8,)
+        Total, all sources together (independent: variances add).
+    servo_rms_by_source_rad : ndarray (8, 6)
+    servo_rms_by_axis_rad : ndarray (3, 8)
+        From each axis's sensors (its angle and rate noise) alone.
+    rotor_rms_rad_s : ndarray (2,)
+    torque_rms_N_m : ndarray (3,)
+        The PD's torque command noise per axis.
+    """
+
+    gyro_noise_density_deg_s: float
+    angle_noise_density_deg: float
+    rate_sample_std_rad_s: float
+    angle_sample_std_rad: float
+    gain_per_density: np.ndarray = field(repr=False)
+    servo_rms_rad: np.ndarray
+    servo_rms_by_source_rad: np.ndarray = field(repr=False)
+    servo_rms_by_axis_rad: np.ndarray = field(repr=False)
+    rotor_rms_rad_s: np.ndarray
+    torque_rms_N_m: np.ndarray
+    message: str
+
+    def to_dict(self) -> dict:
+        servos = ACTUATORS[:8]
+        return {
+            "gyro_noise_density_deg_s_per_sqrt_hz": self.gyro_noise_density_deg_s,
+            "angle_noise_density_deg_per_sqrt_hz": self.angle_noise_density_deg,
+            "rate_sample_std_deg_s": math.degrees(self.rate_sample_std_rad_s),
+            "angle_sample_std_deg": math.degrees(self.angle_sample_std_rad),
+            "servo_rms_deg": {s: math.degrees(v) for s, v in zip(servos, self.servo_rms_rad)},
+            "servo_rms_by_axis_deg": {a: {s: math.degrees(v) for s, v in zip(servos, row)}
+                                      for a, row in zip(AXES, self.servo_rms_by_axis_rad)},
+            "servo_rms_by_source_deg": {s: {m: math.degrees(v) for m, v in zip(MEASUREMENTS, row)}
+                                        for s, row in zip(servos, self.servo_rms_by_source_rad)},
+            "rotor_rms_rad_s": {s: float(v) for s, v in zip(ACTUATORS[8:], self.rotor_rms_rad_s)},
+            "torque_rms_N_m": {a: float(v) for a, v in zip(AXES, self.torque_rms_N_m)},
+            "message": self.message,
+        }
+
+
+def noise_transfer(loops: ActuatorLoops) -> control.StateSpace:
+    """Closed loop from measurement noise (6: angles rad, rates rad/s) to the commands.
+
+    Outputs: the ten actuator commands (:data:`ACTUATORS`), then the three
+    torque commands (N*m). Noise ``n`` adds to the measurement: ``u = -K (y + n)``.
+    """
+    ap, bp, cp, _ = _matrices(loops.plant)
+    ak, bk, ck, dk = _matrices(loops.controller)
+    a = _closed_a(loops.plant, loops.controller, np.ones(len(ACTUATORS)))
+    b = np.vstack([-bp @ dk, bk])
+    c = -np.hstack([dk @ cp, ck])
+    d = -dk
+    # The torque is the controller before the torque map: rebuild that 3-output part.
+    tau = pd_controller(np.eye(3), loops.kp, loops.kd, loops.derivative_filter_s, loops.dt)
+    _, _, ct, dt_ = _matrices(tau)
+    c = np.vstack([c, -np.hstack([dt_ @ cp, ct])])
+    d = np.vstack([d, -dt_])
+    return control.ss(a, b, c, d, loops.dt, inputs=[f"{m}_noise" for m in MEASUREMENTS],
+                      outputs=list(ACTUATORS) + [f"torque_{ax}" for ax in AXES], name="noise_to_commands")
+
+
+def h2_variances(sys: control.StateSpace) -> np.ndarray:
+    """Output variance of a stable discrete system per unit-variance white input, (outputs, inputs).
+
+    Entry (i, j) is ``sum_k h_ij[k]^2`` over the impulse response, from the
+    discrete Lyapunov equation ``W = A W A^T + b_j b_j^T``:
+    ``C W C^T + D D^T`` taken per input column.
+    """
+    a, b, c, d = _matrices(sys)
+    out = np.empty((c.shape[0], b.shape[1]))
+    for j in range(b.shape[1]):
+        w = linalg.solve_discrete_lyapunov(a, np.outer(b[:, j], b[:, j]))
+        out[:, j] = np.einsum("ij,jk,ik->i", c, w, c) + d[:, j] ** 2
+    # Paths that are structurally absent come out as +-1e-13 round-off, not as negative variances.
+    return np.maximum(out, 0.0)
+
+
+def command_noise(loops: ActuatorLoops, *, gyro_noise_density_deg_s: float = GYRO_NOISE_DENSITY_DEG_S,
+                  angle_noise_density_deg: float = 0.0) -> CommandNoise:
+    """Predicted RMS command noise for white gyro-rate and angle noise of given densities.
+
+    Convention: a density ``d`` is the one-sided spectral density of the
+    continuous noise, in units/sqrt(Hz), so that its variance in a band ``B``
+    is ``d^2 B``. The sensor sampled at ``fs = 1/dt`` keeps the band up to the
+    Nyquist frequency ``fs / 2`` (anti-alias filter), so each sample has
+    variance ``d^2 fs / 2`` and successive samples are independent: discrete
+    white noise. (The MPU-6000's 0.005 deg/s/sqrt(Hz) gives 0.11 deg/s per
+    sample at 1 kHz.) Each command's variance is then the sum over sources of
+    that variance times the squared discrete H2 norm of the path
+    (:func:`h2_variances`).
+
+    Parameters
+    ----------
+    loops : ActuatorLoops
+        A stable loop (the noise of an unstable one grows without bound).
+    gyro_noise_density_deg_s : float
+        Rate noise density of each of the three rate measurements,
+        deg/s/sqrt(Hz); default :data:`GYRO_NOISE_DENSITY_DEG_S`.
+    angle_noise_density_deg : float
+        Angle noise density, deg/sqrt(Hz), modelled as white. Default 0: the
+        paper's controller reads the attitude itself, and an estimator's angle
+        error is not white (it integrates the gyro noise at high frequency);
+        pass a value for a white-noise bound, or scale ``gain_per_density``.
+    """
+    for name, v in (("gyro_noise_density_deg_s", gyro_noise_density_deg_s),
+                    ("angle_noise_density_deg", angle_noise_density_deg)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite non-negative density, got {v!r}")
+    if not loops.stable:
+        raise ValueError("command_noise: the closed loop is unstable, so its noise grows without bound: "
+                         + loops.message)
+    fs = 1.0 / loops.dt
+    gain = np.sqrt(h2_variances(noise_transfer(loops)) * fs / 2)  # RMS per unit density
+    density = np.array([math.radians(angle_noise_density_deg)] * 3 + [math.radians(gyro_noise_density_deg_s)] * 3)
+    by_source = gain * density  # RMS of each output from each source alone (0 for a silent source)
+    total = np.sqrt(np.sum(by_source ** 2, axis=1))
+    servo_src = by_source[:8]
+    by_axis = np.sqrt(np.stack([servo_src[:, k] ** 2 + servo_src[:, 3 + k] ** 2 for k in range(3)]))
+    msg = (f"white measurement noise sampled at {fs:g} Hz (per-sample std = density * sqrt(fs / 2)); "
+           f"gyro {gyro_noise_density_deg_s:g} deg/s/sqrt(Hz), angle {angle_noise_density_deg:g} deg/sqrt(Hz)")
+    return CommandNoise(float(gyro_noise_density_deg_s), float(angle_noise_density_deg),
+                        float(density[3] * math.sqrt(fs / 2)), float(density[0] * math.sqrt(fs / 2)),
+                        gain, total[:8], servo_src, by_axis, total[8:10], total[10:13], msg)
+
+
+# --------------------------------------------------------------------------------------------
+# Plot
+
+
+def plot_actuator_margins(loops: ActuatorLoops, *, ax=None):
+    """Bar chart of the upward gain margin (dB) per actuator, loop at a time; returns the figure.
+
+    Bars without a finite margin are drawn to the top and labelled; an
+    unstable loop gets a note and no bars.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.4), layout="constrained")
+    fig = ax.figure
+    labels = [a.removeprefix("theta_ref_").removeprefix("psi_ref_") for a in loops.actuators]
+    ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right")
+    ax.set_ylabel("gain margin, dB")
+    ax.set_title("Loop at a time at each actuator (other loops closed)")
+    if not loops.stable:
+        ax.text(0.5, 0.5, "closed loop unstable: no margins", ha="center", va="center", transform=ax.transAxes)
+        ax.set_yticks([])
+        return fig
+    gm = np.array([c.gain_margin_db for c in loops.channels])
+    finite = np.isfinite(gm)
+    top = (np.max(gm[finite]) * 1.15 if finite.any() else 40.0) or 10.0
+    heights = np.where(finite, gm, top)
+    bars = ax.bar(range(len(labels)), heights, color=["C0" if f else "0.8" for f in finite])
+    for k, (bar, c) in enumerate(zip(bars, loops.channels)):
+        text = f"{gm[k]:.1f}\nPM {c.phase_margin_deg:.0f}°" if finite[k] else "no limit"
+        if finite[k] and not math.isfinite(c.phase_margin_deg):
+            text = f"{gm[k]:.1f}"
+        ax.annotate(text, (bar.get_x() + bar.get_width() / 2, bar.get_height()), ha="center", va="bottom",
+                    fontsize=7, xytext=(0, 2), textcoords="offset points")
+    if loops.disk is not None:
+        ax.axhline(loops.disk.gain_margin_db if math.isfinite(loops.disk.gain_margin_db) else top, color="C3", ls="--",
+                   label=f"multiloop disk margin, all at once: {loops.disk.gain_margin_db:.1f} dB")
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_ylim(0, top * 1.2)
+    return fig
