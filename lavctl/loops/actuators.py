@@ -173,7 +173,8 @@ def _siso_margins(ell: control.StateSpace, omega: np.ndarray) -> _SisoMargins:
     gm, gm_w = min(up) if up else (math.inf, math.nan)
     lgm, lgm_w = max(down) if down else (0.0, math.nan)
 
-    logmag = np.log(np.abs(values))
+    with np.errstate(divide="ignore"):  # |L| = 0 (an actuator that drives nothing): -inf, no crossing
+        logmag = np.log(np.abs(values))
     wcs = _roots(lambda w: float(np.log(abs(at(w)[0]))), omega, logmag)
     # 180 deg + phase, wrapped to (-180, 180]: a negative margin is the phase lead that reaches -1.
     pms = [(math.degrees(np.angle(-complex(at(w0)[0]))), w0) for w0 in wcs]

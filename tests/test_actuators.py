@@ -1,0 +1,340 @@
+"""Loops broken at the actuators: known SISO answers, root scans, python-control, simulated noise."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import control
+import numpy as np
+import pytest
+from scipy import linalg
+
+from lavctl.loops import actuators as act
+from lavctl.loops.actuators import (ACTUATORS, actuator_loops, channel_loop, command_noise, frequency_grid,
+                                    input_loop, noise_transfer, plot_actuator_margins)
+
+DT = 1e-3
+INERTIA = (0.06, 0.08, 0.1)  # pitch, roll, yaw, kg*m^2
+GAINS = {"pitch": (1.0, 1.0), "roll": (2.0, 0.8), "yaw": (0.5, 1.5)}
+
+
+def decoupled_model(split_pitch=False):
+    """Three decoupled rigid axes (double integrators), stand-in for a LinearModel.
+
+    Pitch is driven by actuator 0 (and, with ``split_pitch``, half by each of
+    actuators 0 and 1), roll by actuator 4, yaw by the front rotor (16); the
+    other actuators do nothing.
+    """
+    a = np.zeros((6, 6))
+    a[0:3, 3:6] = np.eye(3)
+    b = np.zeros((6, 18))
+    tmap = np.zeros((18, 3))
+    for axis, inputs in ((0, [0, 1] if split_pitch else [0]), (1, [4]), (2, [16])):
+        for i in inputs:
+            b[3 + axis, i] = 1.0 / INERTIA[axis]
+            tmap[i, axis] = 1.0 / len(inputs)
+    return SimpleNamespace(sys=control.ss(a, b, np.eye(6), np.zeros((6, 18))), torque_map=tmap)
+
+
+def siso_loop(axis, kp, kd):
+    """The textbook sampled PD loop of one rigid axis: [kp, kd] P, built with python-control alone."""
+    j = INERTIA[axis]
+    plant = control.c2d(control.ss([[0, 1], [0, 0]], [[0], [1 / j]], np.eye(2), np.zeros((2, 1))), DT, "zoh")
+    return control.series(plant, control.ss([], [], [], [[kp, kd]], dt=DT))
+
+
+def analytic_loop(axis, kp, kd, tf, z):
+    """The same loop in closed form, with the rate filter F(z) = (1 - a) z / (z - a).
+
+    ZOH double integrator: angle T^2 (z + 1) / (2 J (z - 1)^2), rate T / (J (z - 1)).
+    """
+    j, a = INERTIA[axis], math.exp(-DT / tf)
+    return kp * DT ** 2 * (z + 1) / (2 * j * (z - 1) ** 2) + kd * (1 - a) * z / (z - a) * DT / (j * (z - 1))
+
+
+def root_scan_gain(ell, *, lo=1.0, hi=1e4):
+    """Least gain factor k > lo that puts a pole of 1/(1 + k L) on or outside the unit circle (bisection)."""
+    a, b, c, _ = (np.asarray(m) for m in (ell.A, ell.B, ell.C, ell.D))
+
+    def unstable(k):
+        return np.max(np.abs(np.linalg.eigvals(a - k * b @ c))) >= 1.0
+
+    grid = np.geomspace(lo, hi, 400)
+    bad = [k for k in grid[1:] if unstable(k)]
+    if not bad:
+        return math.inf
+    top = bad[0]
+    bottom = grid[np.flatnonzero(grid == top)[0] - 1]
+    for _ in range(60):
+        mid = math.sqrt(bottom * top)
+        bottom, top = (bottom, mid) if unstable(mid) else (mid, top)
+    return top
+
+
+# --- the textbook case ----------------------------------------------------------------------
+
+
+def test_a_decoupled_loop_at_its_actuator_has_the_siso_margins():
+    loops = actuator_loops(decoupled_model(), GAINS, disk=False)
+    assert loops.stable
+    for axis, i in ((0, 0), (1, 4), (2, 8)):
+        kp, kd = GAINS[("pitch", "roll", "yaw")[axis]]
+        c = loops.channels[i]
+        # Analytic: at z = -1 the ZOH double integrator's angle path is 0 and its rate
+        # path -T / (2 J), so L(-1) = -kd T / (2 J): GM = 2 J / (kd T). The Nyquist point
+        # is evaluated exactly, so only rounding separates them.
+        assert c.gain_margin == pytest.approx(2 * INERTIA[axis] / (kd * DT), rel=1e-9)
+        assert c.gain_margin_rad_s == pytest.approx(math.pi / DT, rel=1e-12)
+        # python-control's margins of the SISO loop, built with python-control alone, give the
+        # same crossover and phase margin; both refine the crossing, so the tolerance is the
+        # root-finders' (1e-6 relative, far below any use).
+        _, pm, _, _, wc, _ = control.stability_margins(control.ss2tf(siso_loop(axis, kp, kd)))
+        assert c.crossover_rad_s == pytest.approx(wc, rel=1e-6)
+        assert c.phase_margin_deg == pytest.approx(pm, abs=1e-4)
+        assert c.delay_margin_s == pytest.approx(math.radians(pm) / wc, rel=1e-6)
+        # And a root scan of the gain finds the instability where the margin says (bisection to 1e-9).
+        assert root_scan_gain(channel_loop(loops, i)) == pytest.approx(c.gain_margin, rel=1e-6)
+
+
+def test_an_actuator_sharing_an_axis_sees_the_other_loop_closed():
+    """Pitch split evenly over two actuators: breaking one, the other stays closed.
+
+    Then L_0 = (L/2) / (1 + L/2), and k L_0 reaches -1 where (k + 1) L / 2 = -1:
+    GM_0 = 2 GM - 1 with GM = 2 J / (kd T) the whole axis's margin (textbook, above).
+    """
+    loops = actuator_loops(decoupled_model(split_pitch=True), GAINS, disk=False)
+    gm = 2 * INERTIA[0] / (GAINS["pitch"][1] * DT)
+    for i in (0, 1):
+        assert loops.channels[i].gain_margin == pytest.approx(2 * gm - 1, rel=1e-9)  # exact at z = -1
+    w = np.array([0.3, 3.0, 300.0])
+    z = np.exp(1j * w * DT)
+    half = 0.5 * np.ravel(siso_loop(0, *GAINS["pitch"])(z))
+    # Two discretizations of the same plant: near the double pole at z = 1 (|z - 1| = 3e-4 at
+    # 0.3 rad/s) their rounding is amplified by about 1 / |z - 1|^2, hence 1e-6.
+    np.testing.assert_allclose(np.ravel(channel_loop(loops, 0)(z)), half / (1 + half), rtol=1e-6)
+
+
+def test_an_actuator_that_drives_nothing_has_no_crossings_and_says_so():
+    loops = actuator_loops(decoupled_model(), GAINS, disk=False)
+    c = loops.channel(ACTUATORS[2])
+    assert math.isinf(c.gain_margin) and c.lower_gain_margin == 0.0 and math.isnan(c.phase_margin_deg)
+    d = c.to_dict()
+    assert d["gain_margin"] is None and d["phase_margin_deg"] is None and "no phase crossing" in d["message"]
+    json.dumps(loops.to_dict(), allow_nan=False)  # JSON-ready: None, never inf or nan
+
+
+def test_the_derivative_filter_is_the_stated_first_order_lag():
+    tf = 0.05  # long enough that its lag crosses -180 deg below Nyquist (at 573 rad/s)
+    loops = actuator_loops(decoupled_model(), GAINS, derivative_filter_s=tf, disk=False)
+    z = np.exp(1j * np.array([0.1, 1.0, 50.0, 2000.0]) * DT)
+    # Against the closed form: rounding only (the state-space evaluation is well conditioned).
+    np.testing.assert_allclose(np.ravel(channel_loop(loops, 4)(z)), analytic_loop(1, *GAINS["roll"], tf, z),
+                               rtol=1e-9)
+    c = loops.channels[4]
+    # The filter's lag brings the phase crossing below Nyquist: found by bracketing and
+    # Brent's method, checked against a root scan (bisection to 1e-9).
+    assert c.gain_margin_rad_s < math.pi / DT * 0.99
+    assert root_scan_gain(channel_loop(loops, 4)) == pytest.approx(c.gain_margin, rel=1e-6)
+
+
+def test_the_multiloop_disk_margin_of_decoupled_loops_is_the_worst_siso_one():
+    """With L diagonal, mu over a diagonal perturbation is the largest SISO |S - 1/2|."""
+    loops = actuator_loops(decoupled_model(), GAINS)
+    w = np.logspace(-2, math.log10(math.pi / DT * (1 - 1e-9)), 20000)
+    siso = [control.disk_margins(siso_loop(axis, *GAINS[name]), w)[0]
+            for axis, name in enumerate(("pitch", "roll", "yaw"))]
+    # Both minimise over grids: the reference's 20,000 points against lavctl's 600 refined
+    # to a 41-point step around the worst; a smooth minimum leaves a 1e-4 difference at most.
+    assert loops.disk.alpha == pytest.approx(min(siso), rel=1e-4)
+    # Each loop-at-a-time disk margin is python-control's SISO disk margin of that loop (same grid).
+    for i in (0, 4, 8):
+        grid = frequency_grid(DT)
+        assert loops.channels[i].disk_margin == pytest.approx(
+            control.disk_margins(channel_loop(loops, i), grid)[0], rel=1e-9)
+    lo, hi = loops.disk.gain_range
+    assert lo * hi == pytest.approx(1.0)  # balanced disk: symmetric in dB
+    assert loops.disk.alpha <= loops.disk.alpha_upper_bound * (1 + 1e-9)
+
+
+# --- noise ----------------------------------------------------------------------------------
+
+
+def simulated_rms(sys, sigma, n_samples, rng):
+    """RMS of each output of a stable discrete system driven by white noise of std ``sigma`` (per input).
+
+    Starts from a draw of the stationary state distribution, so there is no transient.
+    """
+    a, b, c, d = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
+    cov = linalg.solve_discrete_lyapunov(a, b @ np.diag(sigma ** 2) @ b.T)
+    vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
+    x = vecs @ (np.sqrt(np.clip(vals, 0, None)) * rng.standard_normal(a.shape[0]))
+    noise = rng.standard_normal((n_samples, b.shape[1])) * sigma
+    drive = noise @ b.T
+    states = np.empty((n_samples, a.shape[0]))
+    for k in range(n_samples):
+        states[k] = x
+        x = a @ x + drive[k]
+    y = states @ c.T + noise @ d.T
+    return np.sqrt(np.mean(y ** 2, axis=0)), cov
+
+
+def rms_standard_error(sys, sigma, cov, out, n_samples, lags):
+    """Standard error of the sample RMS of output ``out`` (zero-mean stationary Gaussian process).
+
+    The sample variance of N correlated samples has variance (2/N) sum_tau gamma(tau)^2
+    (Bartlett); gamma(0) = c W c' + d S d', gamma(tau) = c A^(tau-1) (A W c' + B S d'); the
+    RMS's relative error is half the variance's.
+    """
+    a, b, c, d = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
+    s = np.diag(sigma ** 2)
+    ci, di = c[out], d[out]
+    g0 = ci @ cov @ ci + di @ s @ di
+    v = a @ cov @ ci + b @ s @ di
+    total = g0 ** 2
+    for _ in range(lags):
+        g = ci @ v
+        total += 2 * g ** 2
+        v = a @ v
+    return 0.5 * math.sqrt(2 * total / n_samples) / g0
+
+
+def test_h2_noise_equals_the_simulated_rms(rng):
+    loops = actuator_loops(decoupled_model(), GAINS, derivative_filter_s=0.005, disk=False)
+    noise = command_noise(loops, gyro_noise_density_deg_s=0.005, angle_noise_density_deg=0.002)
+    sys = noise_transfer(loops)
+    sigma = np.array([noise.angle_sample_std_rad] * 3 + [noise.rate_sample_std_rad_s] * 3)
+    assert noise.rate_sample_std_rad_s == pytest.approx(math.radians(0.005) * math.sqrt(500.0))  # d sqrt(fs/2)
+    n = 60000
+    rms, cov = simulated_rms(sys, sigma, n, rng)
+    predicted = np.concatenate([noise.servo_rms_rad, noise.rotor_rms_rad_s, noise.torque_rms_N_m])
+    for out in (0, 4, 8, 10, 11, 12):  # the driven commands and the three torques
+        # 60,000 seeded samples: the sample RMS scatters by its standard error (from the
+        # process's own autocorrelation, above), about 0.3 %; 4 standard errors fail by
+        # chance once in 16,000.
+        se = rms_standard_error(sys, sigma, cov, out, n, 5000)
+        assert rms[out] == pytest.approx(predicted[out], rel=4 * se)
+    # Idle actuators get no noise.
+    assert noise.servo_rms_rad[2] == 0.0
+
+
+def test_noise_densities_and_actuators_are_checked():
+    loops = actuator_loops(decoupled_model(), GAINS, disk=False)
+    with pytest.raises(ValueError, match="gyro_noise_density_deg_s"):
+        command_noise(loops, gyro_noise_density_deg_s=-1.0)
+    with pytest.raises(ValueError, match="angle_noise_density_deg"):
+        command_noise(loops, angle_noise_density_deg=math.nan)
+    with pytest.raises(ValueError, match="actuator must be one of"):
+        loops.channel("theta_ref_XX_roll")
+    with pytest.raises(ValueError, match="roll kd must be finite and non-negative"):
+        actuator_loops(decoupled_model(), {**GAINS, "roll": (1.0, -0.1)})
+    with pytest.raises(ValueError, match="derivative_filter_s must be finite and non-negative"):
+        actuator_loops(decoupled_model(), GAINS, derivative_filter_s={"yaw": -0.01})
+    with pytest.raises(ValueError, match="unknown axis 'heave'"):
+        actuator_loops(decoupled_model(), GAINS, derivative_filter_s={"heave": 0.01})
+
+
+# --- the vehicle ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def model(vehicle):
+    from lavctl.linear import linearize
+
+    return linearize(vehicle)
+
+
+def scaled_roll(gains, factor=0.1):
+    return {"pitch": (gains.pitch.kp, gains.pitch.kd), "roll": (factor * gains.roll.kp, factor * gains.roll.kd),
+            "yaw": (gains.yaw.kp, gains.yaw.kd)}
+
+
+@pytest.fixture(scope="module")
+def stable_loops(model, vehicle):
+    return actuator_loops(model, scaled_roll(vehicle.params.gains))
+
+
+def test_table3_loop_is_unstable_and_reports_no_margins(model, vehicle):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    loops = actuator_loops(model, vehicle.params.gains)
+    assert not loops.stable and loops.channels == () and loops.disk is None
+    # The unstable pole: real, beyond z = -1 (the Nyquist frequency), in the roll loop.
+    worst = loops.poles[np.argmax(np.abs(loops.poles))]
+    assert worst.real < -1 and abs(worst.imag) < 1e-9
+    assert "unstable" in loops.message and "roll" in loops.message
+    d = loops.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert d["channels"] == [] and d["disk_margin"] is None and d["unstable_poles"]
+    with pytest.raises(ValueError, match="unstable"):
+        command_noise(loops)
+    fig = plot_actuator_margins(loops)
+    assert "no margins" in " ".join(t.get_text() for t in fig.axes[0].texts)
+
+
+def test_the_closed_loop_poles_equal_python_controls_feedback(stable_loops):
+    cl = control.feedback(stable_loops.plant, stable_loops.controller)  # u = -K y, the same convention
+    ours = np.sort_complex(stable_loops.poles)
+    theirs = np.sort_complex(cl.poles())
+    # Same eigenproblem, built two ways: eigenvalues agree to rounding (the slow yaw
+    # pole sits 2e-4 inside the circle, far above that).
+    np.testing.assert_allclose(ours, theirs, atol=1e-9)
+    assert stable_loops.stable and stable_loops.spectral_radius < 1
+
+
+def test_vehicle_gain_margins_equal_a_root_scan(stable_loops):
+    for i, c in enumerate(stable_loops.channels):
+        # The issue's criterion: the reported margin is where a root scan first puts a pole
+        # outside the unit circle, within 1 % (the bisection resolves far finer).
+        assert root_scan_gain(channel_loop(stable_loops, i)) == pytest.approx(c.gain_margin, rel=1e-2)
+
+
+def test_rotor_and_roll_actuators_match_the_per_axis_loops(stable_loops, model, vehicle):
+    """The rotors drive only yaw, and roll is decoupled at this pose: the actuator loop
+    is the axis loop's share through that actuator over one plus the rest of the axis loop."""
+    gains = scaled_roll(vehicle.params.gains)
+    s = model.sys
+    w = np.array([0.05, 0.5, 5.0, 50.0, 500.0, math.pi / DT])
+    z = np.exp(1j * w * DT)
+
+    def axis_loop(axis, rows):
+        k = ("pitch", "roll", "yaw").index(axis)
+        tmap = np.zeros((18, 1))
+        tmap[rows, 0] = model.torque_map[rows, k]
+        plant = control.c2d(control.ss(s.A, s.B @ tmap, s.C[[k, 3 + k]], np.zeros((2, 1))), DT, "zoh")
+        return control.series(plant, control.ss([], [], [], [list(gains[axis])], dt=DT))
+
+    for axis, rows, inputs in (("yaw", [0, 1, 2, 3, 16, 17], (16, 17)), ("roll", [4, 5, 6, 7], (4, 5, 6, 7))):
+        for i in inputs:
+            own = np.ravel(axis_loop(axis, [i])(z))
+            rest = np.ravel(axis_loop(axis, [r for r in rows if r != i])(z))
+            got = np.ravel(channel_loop(stable_loops, list(act.ACTUATOR_INPUTS).index(i))(z))
+            # Two constructions of the same transfer (rounding only: 1e-6 relative).
+            np.testing.assert_allclose(got, own / (1 + rest), rtol=1e-6)
+    # At Nyquist each rotor carries half the yaw loop, so its margin is 2 GM_yaw - 1 with
+    # GM_yaw the yaw axis's own margin there (the per-axis picture, exactly).
+    yaw_full = complex(np.ravel(axis_loop("yaw", [0, 1, 2, 3, 16, 17])(-1.0))[0]).real
+    gm_yaw = -1.0 / yaw_full
+    assert stable_loops.channel("psi_ref_front").gain_margin == pytest.approx(2 * gm_yaw - 1, rel=1e-6)
+
+
+def test_vehicle_noise_equals_a_simulation_and_the_plot_draws(stable_loops, rng):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    noise = command_noise(stable_loops)
+    sys = noise_transfer(stable_loops)
+    sigma = np.array([0.0] * 3 + [noise.rate_sample_std_rad_s] * 3)
+    n = 40000
+    rms, cov = simulated_rms(sys, sigma, n, rng)
+    for out in (0, 1, 4, 8):
+        se = rms_standard_error(sys, sigma, cov, out, n, 30000)  # the slow yaw pole: 5,000-sample memory
+        assert rms[out] == pytest.approx(noise.servo_rms_rad[out] if out < 8 else noise.rotor_rms_rad_s[out - 8],
+                                         rel=4 * se)  # 4 standard errors, as above
+    json.dumps(noise.to_dict(), allow_nan=False)
+    json.dumps(stable_loops.to_dict(), allow_nan=False)
+    fig = plot_actuator_margins(stable_loops)
+    assert len(fig.axes[0].patches) == len(ACTUATORS)
+    assert input_loop(stable_loops).ninputs == 10
