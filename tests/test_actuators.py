@@ -87,10 +87,10 @@ def test_a_decoupled_loop_at_its_actuator_has_the_siso_margins():
         # is evaluated exactly, so only rounding separates them.
         assert c.gain_margin == pytest.approx(2 * INERTIA[axis] / (kd * DT), rel=1e-9)
         assert c.gain_margin_rad_s == pytest.approx(math.pi / DT, rel=1e-12)
-        # python-control's margins of the SISO loop, built with python-control alone, give the
-        # same crossover and phase margin; both refine the crossing, so the tolerance is the
-        # root-finders' (1e-6 relative, far below any use).
-        _, pm, _, _, wc, _ = control.stability_margins(control.ss2tf(siso_loop(axis, kp, kd)))
+        # python-control's margins of the SISO loop, built with python-control alone, from the
+        # roots of its (second-order) transfer function's polynomials, give the same crossover
+        # and phase margin; both are roots, so the tolerance is the root-finders' (1e-6).
+        _, pm, _, _, wc, _ = control.stability_margins(control.ss2tf(siso_loop(axis, kp, kd)), method="poly")
         assert c.crossover_rad_s == pytest.approx(wc, rel=1e-6)
         assert c.phase_margin_deg == pytest.approx(pm, abs=1e-4)
         assert c.delay_margin_s == pytest.approx(math.radians(pm) / wc, rel=1e-6)
@@ -282,6 +282,30 @@ def test_the_closed_loop_poles_equal_python_controls_feedback(stable_loops):
     # pole sits 2e-4 inside the circle, far above that).
     np.testing.assert_allclose(ours, theirs, atol=1e-9)
     assert stable_loops.stable and stable_loops.spectral_radius < 1
+
+
+def test_no_simultaneous_gain_change_inside_the_disk_destabilises(stable_loops):
+    """The disk margin promises stability for all gains within its range at once: the
+    worst real pattern found here (left yaw servos up, right ones down, by the same dB)
+    must need more than that."""
+    ap, bp, cp, _ = (np.asarray(m) for m in (stable_loops.plant.A, stable_loops.plant.B, stable_loops.plant.C,
+                                              stable_loops.plant.D))
+    ak, bk, ck, dk = (np.asarray(m) for m in (stable_loops.controller.A, stable_loops.controller.B,
+                                              stable_loops.controller.C, stable_loops.controller.D))
+    pattern = np.array([1, -1, 1, -1, 0, 0, 0, 0, 0, 0], dtype=float)
+
+    def radius(db):
+        g = np.diag(10 ** (db * pattern / 20))
+        return np.max(np.abs(np.linalg.eigvals(np.block([[ap - bp @ g @ dk @ cp, -bp @ g @ ck], [bk @ cp, ak]]))))
+
+    lo, hi = 0.0, 6.0
+    assert radius(hi) >= 1 > radius(lo)
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if radius(mid) >= 1 else (mid, hi)
+    assert hi >= stable_loops.disk.gain_margin_db
+    # Loop at a time no single servo is this fragile: the MIMO margin is what shows it.
+    assert min(c.gain_margin_db for c in stable_loops.channels) > hi
 
 
 def test_vehicle_gain_margins_equal_a_root_scan(stable_loops):

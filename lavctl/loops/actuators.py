@@ -94,7 +94,9 @@ class _SisoMargins:
     crossover_rad_s: float
     delay_margin_s: float  # least over the crossovers; inf: no crossover
     crossovers_rad_s: tuple
+    phase_margins_deg: tuple  # one per crossover
     phase_crossings_rad_s: tuple
+    phase_crossing_gains: tuple  # the factor k with k * ell = -1 at each
 
 
 def frequency_grid(dt: float, *, n_log: int = 3000, n_lin: int = 2000) -> np.ndarray:
@@ -181,7 +183,8 @@ def _siso_margins(ell: control.StateSpace, omega: np.ndarray) -> _SisoMargins:
     pm, wc = min(pms, key=lambda p: abs(p[0])) if pms else (math.nan, math.nan)
     # A delay only lags: it reaches -1 after the lag (PM mod 360 deg) at each crossover.
     delay = min((math.radians(p % 360.0) / w0 for p, w0 in pms), default=math.inf)
-    return _SisoMargins(gm, gm_w, lgm, lgm_w, pm, wc, delay, tuple(wcs), tuple(w0 for w0, _ in crossings))
+    return _SisoMargins(gm, gm_w, lgm, lgm_w, pm, wc, delay, tuple(wcs), tuple(p for p, _ in pms),
+                        tuple(w0 for w0, _ in crossings), tuple(k for _, k in crossings))
 
 
 def _disk(alpha: float) -> tuple[float, float, float]:
@@ -224,6 +227,9 @@ class ChannelMargins:
     disk_gain_range: tuple  # (lower, upper) factor
     disk_phase_margin_deg: float
     disk_frequency_rad_s: float
+    crossovers_rad_s: tuple  # every gain crossover
+    phase_margins_deg: tuple  # the phase margin at each
+    phase_crossings_rad_s: tuple  # every phase crossing (-180 deg), DC and Nyquist included
     message: str
 
     @property
@@ -247,6 +253,9 @@ class ChannelMargins:
             "disk_gain_range": [_json(v) for v in self.disk_gain_range],
             "disk_phase_margin_deg": _json(self.disk_phase_margin_deg),
             "disk_frequency_rad_s": _json(self.disk_frequency_rad_s),
+            "crossovers_rad_s": [_json(v) for v in self.crossovers_rad_s],
+            "phase_margins_deg": [_json(v) for v in self.phase_margins_deg],
+            "phase_crossings_rad_s": [_json(v) for v in self.phase_crossings_rad_s],
             "message": self.message,
         }
 
@@ -502,7 +511,8 @@ def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray) -> C
                      f"{m.crossover_rad_s:.4g} rad/s reaches -1 (the loop tolerates lag there)")
     return ChannelMargins(name, m.gain_margin, m.gain_margin_rad_s, m.lower_gain_margin, m.lower_gain_margin_rad_s,
                           m.phase_margin_deg, m.crossover_rad_s, m.delay_margin_s, m.delay_margin_s / ell.dt,
-                          alpha, (lo, hi), dpm, float(omega[k]), "; ".join(notes))
+                          alpha, (lo, hi), dpm, float(omega[k]), m.crossovers_rad_s, m.phase_margins_deg,
+                          m.phase_crossings_rad_s, "; ".join(notes))
 
 
 def _unstable_message(poles, plant, controller, dt) -> str:
@@ -785,18 +795,24 @@ def plot_actuator_margins(loops: ActuatorLoops, *, ax=None):
         return fig
     gm = np.array([c.gain_margin_db for c in loops.channels])
     finite = np.isfinite(gm)
-    top = (np.max(gm[finite]) * 1.15 if finite.any() else 40.0) or 10.0
+    # Unbounded margins get a grey bar to the top of the finite ones, labelled as such.
+    top = max(float(np.max(gm[finite])) * 1.15 if finite.any() else 40.0, 1.0)
     heights = np.where(finite, gm, top)
     bars = ax.bar(range(len(labels)), heights, color=["C0" if f else "0.8" for f in finite])
     for k, (bar, c) in enumerate(zip(bars, loops.channels)):
-        text = f"{gm[k]:.1f}\nPM {c.phase_margin_deg:.0f}°" if finite[k] else "no limit"
-        if finite[k] and not math.isfinite(c.phase_margin_deg):
+        if not finite[k]:
+            text = "no limit"
+        elif math.isfinite(c.phase_margin_deg):
+            text = f"{gm[k]:.1f}\nPM {c.phase_margin_deg:.0f}°"
+        else:  # |L| < 1 everywhere: no phase margin to show
             text = f"{gm[k]:.1f}"
         ax.annotate(text, (bar.get_x() + bar.get_width() / 2, bar.get_height()), ha="center", va="bottom",
                     fontsize=7, xytext=(0, 2), textcoords="offset points")
     if loops.disk is not None:
-        ax.axhline(loops.disk.gain_margin_db if math.isfinite(loops.disk.gain_margin_db) else top, color="C3", ls="--",
-                   label=f"multiloop disk margin, all at once: {loops.disk.gain_margin_db:.1f} dB")
-        ax.legend(loc="lower right", fontsize=8)
+        dgm = loops.disk.gain_margin_db
+        ax.axhline(dgm if math.isfinite(dgm) else top, color="C3", ls="--",
+                   label="multiloop disk margin, all gains at once: "
+                   + (f"±{dgm:.2f} dB" if math.isfinite(dgm) else "any gain increase"))
+        ax.legend(loc="upper left", fontsize=8)
     ax.set_ylim(0, top * 1.2)
     return fig
