@@ -161,26 +161,28 @@ def test_the_multiloop_disk_margin_of_decoupled_loops_is_the_worst_siso_one():
 # --- noise ----------------------------------------------------------------------------------
 
 
-def simulated_rms(sys, sigma, n_samples, rng):
-    """RMS of each output of a stable discrete system driven by white noise of std ``sigma`` (per input).
+def simulated_commands_rms(loops, sigma, n_samples, rng, *, burn_in):
+    """RMS of the actuator commands of the loop simulated sample by sample, noise on the measurements.
 
-    Starts from a draw of the stationary state distribution, so there is no transient.
+    The plant and the controller run as the two systems of the loop (``u = -K (y + n)``),
+    not through :func:`noise_transfer`, from rest; the first ``burn_in`` samples, many
+    times the slowest closed-loop time constant, are dropped.
     """
-    a, b, c, d = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
-    cov = linalg.solve_discrete_lyapunov(a, b @ np.diag(sigma ** 2) @ b.T)
-    vals, vecs = np.linalg.eigh((cov + cov.T) / 2)
-    x = vecs @ (np.sqrt(np.clip(vals, 0, None)) * rng.standard_normal(a.shape[0]))
-    noise = rng.standard_normal((n_samples, b.shape[1])) * sigma
-    drive = noise @ b.T
-    states = np.empty((n_samples, a.shape[0]))
-    for k in range(n_samples):
-        states[k] = x
-        x = a @ x + drive[k]
-    y = states @ c.T + noise @ d.T
-    return np.sqrt(np.mean(y ** 2, axis=0)), cov
+    ap, bp, cp, _ = (np.asarray(m) for m in (loops.plant.A, loops.plant.B, loops.plant.C, loops.plant.D))
+    ak, bk, ck, dk = (np.asarray(m) for m in (loops.controller.A, loops.controller.B, loops.controller.C,
+                                              loops.controller.D))
+    xp, xk = np.zeros(ap.shape[0]), np.zeros(ak.shape[0])
+    noise = rng.standard_normal((burn_in + n_samples, cp.shape[0])) * sigma
+    u = np.empty((burn_in + n_samples, bp.shape[1]))
+    for k in range(burn_in + n_samples):
+        m = cp @ xp + noise[k]
+        u[k] = -(ck @ xk + dk @ m)
+        xk = ak @ xk + bk @ m
+        xp = ap @ xp + bp @ u[k]
+    return np.sqrt(np.mean(u[burn_in:] ** 2, axis=0))
 
 
-def rms_standard_error(sys, sigma, cov, out, n_samples, lags):
+def rms_standard_error(sys, sigma, out, n_samples, lags):
     """Standard error of the sample RMS of output ``out`` (zero-mean stationary Gaussian process).
 
     The sample variance of N correlated samples has variance (2/N) sum_tau gamma(tau)^2
@@ -189,6 +191,7 @@ def rms_standard_error(sys, sigma, cov, out, n_samples, lags):
     """
     a, b, c, d = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
     s = np.diag(sigma ** 2)
+    cov = linalg.solve_discrete_lyapunov(a, b @ s @ b.T)
     ci, di = c[out], d[out]
     g0 = ci @ cov @ ci + di @ s @ di
     v = a @ cov @ ci + b @ s @ di
@@ -203,20 +206,23 @@ def rms_standard_error(sys, sigma, cov, out, n_samples, lags):
 def test_h2_noise_equals_the_simulated_rms(rng):
     loops = actuator_loops(decoupled_model(), GAINS, derivative_filter_s=0.005, disk=False)
     noise = command_noise(loops, gyro_noise_density_deg_s=0.005, angle_noise_density_deg=0.002)
-    sys = noise_transfer(loops)
     sigma = np.array([noise.angle_sample_std_rad] * 3 + [noise.rate_sample_std_rad_s] * 3)
     assert noise.rate_sample_std_rad_s == pytest.approx(math.radians(0.005) * math.sqrt(500.0))  # d sqrt(fs/2)
     n = 60000
-    rms, cov = simulated_rms(sys, sigma, n, rng)
-    predicted = np.concatenate([noise.servo_rms_rad, noise.rotor_rms_rad_s, noise.torque_rms_N_m])
-    for out in (0, 4, 8, 10, 11, 12):  # the driven commands and the three torques
+    # Slowest closed-loop pole: yaw, 3 s (3,000 samples); 20,000 of burn-in leave 1e-6 of it.
+    rms = simulated_commands_rms(loops, sigma, n, rng, burn_in=20000)
+    predicted = np.concatenate([noise.servo_rms_rad, noise.rotor_rms_rad_s])
+    sys = noise_transfer(loops)
+    for out in (0, 4, 8):  # the three driven actuators
         # 60,000 seeded samples: the sample RMS scatters by its standard error (from the
-        # process's own autocorrelation, above), about 0.3 %; 4 standard errors fail by
-        # chance once in 16,000.
-        se = rms_standard_error(sys, sigma, cov, out, n, 5000)
+        # process's own autocorrelation, above), 0.3 to 0.6 %; 4 standard errors fail by
+        # chance once in 16,000, and a wrong density convention (sqrt(fs) for sqrt(fs/2))
+        # would be 41 % off.
+        se = rms_standard_error(sys, sigma, out, n, 5000)
         assert rms[out] == pytest.approx(predicted[out], rel=4 * se)
-    # Idle actuators get no noise.
-    assert noise.servo_rms_rad[2] == 0.0
+    # Torque commands: the actuators' here (the torque map is the identity on them).
+    np.testing.assert_allclose(noise.torque_rms_N_m, predicted[[0, 4, 8]], rtol=1e-9)
+    assert noise.servo_rms_rad[2] == 0.0  # an idle actuator gets no noise
 
 
 def test_noise_densities_and_actuators_are_checked():
@@ -352,11 +358,12 @@ def test_vehicle_noise_equals_a_simulation_and_the_plot_draws(stable_loops, rng)
     sys = noise_transfer(stable_loops)
     sigma = np.array([0.0] * 3 + [noise.rate_sample_std_rad_s] * 3)
     n = 40000
-    rms, cov = simulated_rms(sys, sigma, n, rng)
+    # Slowest closed-loop pole: yaw, 5,300 samples; 60,000 of burn-in leave 1e-10 of it.
+    rms = simulated_commands_rms(stable_loops, sigma, n, rng, burn_in=60000)
+    predicted = np.concatenate([noise.servo_rms_rad, noise.rotor_rms_rad_s])
     for out in (0, 1, 4, 8):
-        se = rms_standard_error(sys, sigma, cov, out, n, 30000)  # the slow yaw pole: 5,000-sample memory
-        assert rms[out] == pytest.approx(noise.servo_rms_rad[out] if out < 8 else noise.rotor_rms_rad_s[out - 8],
-                                         rel=4 * se)  # 4 standard errors, as above
+        se = rms_standard_error(sys, sigma, out, n, 30000)  # 30,000 lags: the slow pole's memory
+        assert rms[out] == pytest.approx(predicted[out], rel=4 * se)  # 4 standard errors, as above
     json.dumps(noise.to_dict(), allow_nan=False)
     json.dumps(stable_loops.to_dict(), allow_nan=False)
     fig = plot_actuator_margins(stable_loops)

@@ -525,8 +525,11 @@ def _unstable_message(poles, plant, controller, dt) -> str:
     for p in sorted(bad, key=lambda p: -abs(p))[:4]:
         v = vecs[:, int(np.argmin(np.abs(vals - p)))]
         y = np.abs(cp @ v[:cp.shape[1]])
-        parts.append(f"|z| = {abs(p):.5f} at {abs(np.angle(p)) / dt:.4g} rad/s (mostly {MEASUREMENTS[int(np.argmax(y[:3]))].removesuffix('_angle')})")
-    return (f"closed loop unstable: {bad.size} pole(s) on or outside the unit circle, " + ", ".join(parts)
+        where = ("real, beyond z = -1 (the Nyquist frequency)" if p.real < 0 and abs(p.imag) < 1e-12
+                 else f"at {abs(np.angle(p)) / dt:.4g} rad/s")
+        axis = MEASUREMENTS[int(np.argmax(y[:3]))].removesuffix("_angle")
+        parts.append(f"|z| = {abs(p):.5f}, {where}, mostly in {axis}")
+    return (f"closed loop unstable: {bad.size} pole(s) on or outside the unit circle: " + "; ".join(parts)
             + ". No margins: they describe a stable loop only.")
 
 
@@ -727,14 +730,24 @@ def command_noise(loops: ActuatorLoops, *, gyro_noise_density_deg_s: float = GYR
     """Predicted RMS command noise for white gyro-rate and angle noise of given densities.
 
     Convention: a density ``d`` is the one-sided spectral density of the
-    continuous noise, in units/sqrt(Hz), so that its variance in a band ``B``
-    is ``d^2 B``. The sensor sampled at ``fs = 1/dt`` keeps the band up to the
-    Nyquist frequency ``fs / 2`` (anti-alias filter), so each sample has
-    variance ``d^2 fs / 2`` and successive samples are independent: discrete
-    white noise. (The MPU-6000's 0.005 deg/s/sqrt(Hz) gives 0.11 deg/s per
-    sample at 1 kHz.) Each command's variance is then the sum over sources of
-    that variance times the squared discrete H2 norm of the path
-    (:func:`h2_variances`).
+    continuous noise, in units/sqrt(Hz): its variance in a band from 0 to
+    ``B`` is ``d^2 B``, so ``d sqrt(B)`` is the RMS in that band. (The
+    MPU-6000's datasheet pairs its 0.005 deg/s/sqrt(Hz) with about 0.05 deg/s
+    RMS in its 100 Hz filter setting: the same convention.) A sensor sampled
+    at ``fs = 1/dt`` behind an anti-alias filter at the Nyquist frequency
+    keeps the band 0 to ``fs / 2``, so
+
+        per-sample variance ``sigma^2 = d^2 fs / 2``
+
+    (the two-sided density ``d^2 / 2`` over ``-fs/2 .. fs/2`` gives the same),
+    and successive samples are uncorrelated: discrete white noise. At 1 kHz
+    the MPU-6000 figure is 0.11 deg/s per sample. A sensor whose own filter
+    cuts at ``B < fs / 2`` has ``sigma^2 = d^2 B`` and correlated samples;
+    the white model then overstates the noise.
+
+    Each command's variance is the sum over the (independent) sources of
+    ``sigma^2`` times the squared discrete H2 norm of that path, ``sum_k
+    h[k]^2`` over its impulse response (:func:`h2_variances`).
 
     Parameters
     ----------
