@@ -13,6 +13,10 @@ Entry points:
   axes' integrators left out and counted.
 * :func:`minimal_realization` -> :class:`Realization`: the cluster-wise
   minimal realisation all of these work on.
+* :func:`lavctl.loops.actuators.actuator_loops` -> :class:`~lavctl.loops.actuators.ActuatorLoops`:
+  the loops broken at each of the 10 actuators, the multiloop disk margin at
+  the plant input, and (:func:`~lavctl.loops.actuators.command_noise`) the
+  servo command noise a gyro's noise density predicts.
 * :func:`lavctl.loops.pose_sweep.sweep_poses` -> :class:`~lavctl.loops.pose_sweep.PoseSweep`:
   zeros, crossover and margins across leg poses and CoG offsets, with the
   reaction zeros ``sqrt(T c / k)`` from first principles.
