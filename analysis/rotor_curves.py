@@ -2,7 +2,7 @@
 
     python analysis/rotor_curves.py [--model PATH] [--out DIR]
 
-Draws Eqs. (8)-(9) as lavctl reads them (DESIGN reading 4) with the hover trim
+Draws Eqs. (8)-(9) as lavctl reads them (reading 4 of docs/readings.md) with the hover trim
 marked, and prints the trim. Edit ``run`` to compare another propeller.
 """
 

@@ -20,7 +20,7 @@ Legs
     joints, columns in ``LEGS`` order.
 
     Eq. (14) is written for the front-left leg; the other three follow by
-    mirror symmetry (DESIGN reading 6). For every leg:
+    mirror symmetry (reading 6 of docs/readings.md). For every leg:
 
     * at ``theta_yaw = 0`` the leg points straight outwards (+y for left legs,
       -y for right legs); a positive yaw angle swings it towards its own end of

@@ -4,7 +4,7 @@ A vehicle description file (``models/*.toml``) holds one entry per physical
 parameter, written as an inline table with its value, its unit and its source::
 
     [servo.roll]
-    ksp = { value = 0.912, unit = "V/deg", source = "Table 2 (Ksp); deg per DESIGN reading 1" }
+    ksp = { value = 0.912, unit = "V/deg", source = "Table 2 (Ksp); per degree, reading 1 of docs/readings.md" }
 
 The loader is strict: an unknown key (with a suggestion for a near miss), a
 missing key, a value of the wrong type, a non-finite value, a unit that is not
@@ -134,7 +134,7 @@ class Servo:
     """A leg servo (Section 2, Eqs. 1-6): DC motor, gear, PD controller, friction.
 
     All values at the leg (gear included), SI. The PD gains of Table 2 are
-    per degree (DESIGN reading 1); they are stored here per radian.
+    per degree (reading 1 of docs/readings.md); they are stored here per radian.
     """
 
     kt: float = _param("torque_constant", "positive", "Kt, torque constant at the leg, N*m/A (Eq. 2)")

@@ -66,7 +66,7 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
     x = state_at(vehicle, yaw=math.radians(170))
     torque = outputs(controller, x, [0.0, 0.0, math.radians(-170)])[3]
     # The short way is +20 deg (through 180), not -340 deg; the command is then
-    # limited to what the legs can balance (DESIGN reading 9).
+    # limited to what the legs can balance (reading 9 of docs/readings.md).
     from lavctl.controllers.allocation_rules import fore_aft_range
     from lavctl.controllers.controller import YAW_COG_SHARE
     from lavctl.controllers.reference_cog import yaw_torque_limit
@@ -77,7 +77,7 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
 
 
 def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller):
-    """DESIGN reading 9: the CoT shift of a yaw command stays inside half the legs' fore-aft reach."""
+    """Reading 9 of docs/readings.md: the CoT shift of a yaw command stays inside half the legs' fore-aft reach."""
     from lavctl.controllers.allocation_rules import fore_aft_range
 
     x = state_at(vehicle)

@@ -23,10 +23,10 @@ def test_total_mass_is_table_1(params):
 
 
 def test_paper_values_arrive_in_si(params):
-    # Table 2's PD gains are per degree (DESIGN reading 1); inside they are per radian.
+    # Table 2's PD gains are per degree (reading 1 of docs/readings.md); inside they are per radian.
     assert params.servo.roll.ksp == pytest.approx(0.912 * 180 / math.pi, rel=1e-14)
     assert params.servo.yaw.ksd == pytest.approx(0.005 * 180 / math.pi, rel=1e-14)
-    # Eqs. 8-9 per rpm^2 (DESIGN reading 4), stored per (rad/s)^2.
+    # Eqs. 8-9 per rpm^2 (reading 4 of docs/readings.md), stored per (rad/s)^2.
     assert params.rotor.thrust_coefficient == pytest.approx(3.026e-7 / RPM**2, rel=1e-14)
     assert params.rotor.torque_coefficient == pytest.approx(5.039e-9 / RPM**2, rel=1e-14)
     assert params.leg.yaw_max == pytest.approx(math.radians(30), rel=1e-15)
@@ -37,7 +37,7 @@ def test_every_parameter_has_a_source(params):
     assert len(params.records) >= 80
     for rec in params.records:
         src = rec.source.lower()
-        cited = any(tag in src for tag in ("table", "eq.", "design reading", "standard gravity"))
+        cited = any(tag in src for tag in ("table", "eq.", "docs/readings.md", "standard gravity"))
         assert cited or src.startswith("assumed:"), f"{rec.name}: source {rec.source!r} neither cites nor says 'assumed:'"
         if src.startswith("assumed:"):
             assert len(src) > len("assumed: ") + 10, f"{rec.name}: an assumption needs its rationale"
@@ -141,7 +141,7 @@ BAD_INPUT = [
     ),
     (
         "bare number instead of an entry",
-        [('[gains.pitch]\nkp = { value = 1.0, unit = "N*m/rad", source = "Table 3; rad and N*m per DESIGN reading 8" }',
+        [('[gains.pitch]\nkp = { value = 1.0, unit = "N*m/rad", source = "Table 3; rad and N*m per reading 8 of docs/readings.md" }',
           "[gains.pitch]\nkp = 1.0")],
         "gains.pitch.kp",
         "expected an inline table",

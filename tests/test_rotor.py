@@ -21,9 +21,9 @@ def test_two_rotors_at_trim_carry_the_vehicle(vehicle):
     assert thrust == pytest.approx(0.830 * 9.80665, rel=1e-3)  # Table 1's 830 g, to 0.1 %
 
 
-def test_trim_matches_design_reading_4(vehicle):
+def test_trim_matches_reading_4(vehicle):
     trim = vehicle.hover_trim()
-    # DESIGN reading 4 quotes about 3,670 rpm, 0.068 N m and 26 W, rounded to 2-3 digits.
+    # Reading 4 of docs/readings.md: about 3,670 rpm, 0.068 N m and 26 W, rounded to 2-3 digits.
     assert trim.speed_rpm == pytest.approx([3670, 3670], rel=2e-3)
     assert trim.counter_torque == pytest.approx([0.068, 0.068], rel=5e-3)
     assert trim.shaft_power == pytest.approx([26.0, 26.0], rel=5e-3)

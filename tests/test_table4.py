@@ -9,7 +9,7 @@ pattern 4 keeps roll within +-0.5 deg, pattern 5 keeps pitch within +-0.5 deg,
 and pattern 6 converges (settles into the 2 % band and stays there).
 
 Yaw is slow, as the paper reports: its torque is bounded by the fore-aft CoG reach
-the legs keep for cancelling the centre-of-thrust shift (DESIGN reading 9), and
+the legs keep for cancelling the centre-of-thrust shift (reading 9 of docs/readings.md), and
 the prototype's yaw settles in about 21-22 s. So the yaw patterns are judged on
 the final 5 s of the 30 s flight, like the others.
 """

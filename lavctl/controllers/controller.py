@@ -6,7 +6,7 @@ Per sample (1 kHz in the paper, zero-order hold in between):
 2. torque command from the attitude error (Eq. 18; yaw error the short way);
 3. rotor speed references from the yaw torque, with the thrust sum held at
    the vehicle's weight, and the yaw torque limited so that the legs can still
-   cancel the pitch torque of the shifted centre of thrust (DESIGN reading 9);
+   cancel the pitch torque of the shifted centre of thrust (reading 9 of docs/readings.md);
 4. thrust and centre of thrust estimated from the rotor model at those speeds,
    and the reference CoG (Eq. 19);
 5. leg angle references from the reference CoG through the allocation: the

@@ -1,6 +1,6 @@
 """From a torque command to rotor speeds and a reference CoG (Section 4.2, Eq. 19).
 
-**Yaw** (DESIGN reading 9). The rotors' counter-torques react on the body:
+**Yaw** (reading 9 of docs/readings.md). The rotors' counter-torques react on the body:
 rotor k, turning with ``spin_k``, pushes it about z by ``-spin_k kQ psi_k^2``.
 The yaw torque command and the thrust sum the flight needs fix the two squared
 speeds (a 2 x 2 linear system; the paper's "reference rotor speed is

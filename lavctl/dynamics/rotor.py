@@ -9,7 +9,7 @@ thrust (Eq. 8)::
     T           = k_T psi^2,  tau_c = k_Q psi^2       (8), (9)
 
 with psi the rotor speed in rad/s (n = 60 psi / (2 pi) rpm). Eqs. (8)-(9) are
-read with the powers of ten of DESIGN reading 4 (3.026e-7 N/rpm^2 and
+read with the powers of ten of docs/readings.md, reading 4 (3.026e-7 N/rpm^2 and
 5.039e-9 N*m/rpm^2); the model file stores them per (rad/s)^2.
 
 The speed controller (the paper's "reference rotor speed") is a proportional

@@ -9,7 +9,7 @@ inertia of the links it turns (Eqs. 1, 5)::
     L di/dt = v - R i - Ke omega                                            (2)
     J domega/dt = Kt i + tau_g(theta) + tau_ext + tau_f                     (1), (5)
 
-Readings of the paper (DESIGN readings 1-3): the PD works in degrees (the
+Readings of the paper (readings 1-3 of docs/readings.md): the PD works in degrees (the
 parameters store it per radian, so the same numbers come out in volts); Eq. (4)
 is read as ``tau_a(omega) = -sgn(omega) (a1 exp(-|omega|/omega_s) + a2 +
 a3 |omega|)`` with ``tau_s = a1 + a2``.
