@@ -162,6 +162,7 @@ def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, 
         if a.stable:
             mag_ax.semilogx(frequencies, 20 * np.log10(np.abs(closed[label])), color=color, ls="--", lw=0.9,
                             label=f"T (reference to angle), {label}")
+            ph_ax.semilogx(frequencies, np.degrees(np.unwrap(np.angle(closed[label]))), color=color, ls="--", lw=0.9)
         if a.stable and m is not None:
             if m.gain_margin is not None and np.isfinite(m.gain_margin_rad_s):
                 w = m.gain_margin_rad_s
@@ -179,8 +180,7 @@ def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, 
         w, resp = measured
         mag_ax.semilogx(w, 20 * np.log10(np.abs(resp)), "ko", ms=4, label="T measured in the nonlinear flight")
         ph_ax.semilogx(w, np.degrees(np.angle(resp)), "ko", ms=4)
-    for k in (-540, -180, 180):
-        ph_ax.axhline(k, color="0.6", lw=0.6)
+    ph_ax.axhline(-180, color="0.6", lw=0.6)
     mag_ax.axhline(0, color="0.5", lw=0.6)
     mag_ax.set_ylabel("magnitude [dB]")
     ph_ax.set_ylabel("phase [deg]")
@@ -193,7 +193,7 @@ def plot_loop_bode(analysis_sets, frequencies, loops, closed, *, measured=None, 
     return mag_ax.figure
 
 
-def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, ax=None):
+def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: float = 60.0, ax=None):
     """Pole-zero map in the s-plane (rad/s): the plant's zeros and each gain set's closed-loop poles.
 
     Parameters
@@ -203,34 +203,45 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, ax=None):
     poles_by_label : dict of str to PoleSummary
         Closed-loop poles (the other axes' integrators left out); unstable
         poles are ringed in red.
+    radius_rad_s : float
+        The map shows ``|s| <= radius_rad_s`` (where the attitude loop's poles and
+        the reaction zeros are); poles and zeros beyond it are counted in the legend.
     """
     import matplotlib.pyplot as plt
 
     if ax is None:
-        _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
+        _, ax = plt.subplots(figsize=(7.0, 4.0), layout="constrained")
     z = np.asarray(zeros_rad_s, dtype=complex)
-    shown = z[np.abs(z) < 1e3]
-    ax.plot(shown.real, shown.imag, "o", mfc="none", mec="k", ms=7, label="plant zeros (torque to angle)")
+    near = np.abs(z) <= radius_rad_s
+    far = int(np.count_nonzero(~near))
+    ax.plot(z[near].real, z[near].imag, "o", mfc="none", mec="k", ms=8,
+            label="plant zeros (torque to angle)" + (f"; {far} beyond {radius_rad_s:g} rad/s" if far else ""))
     for label, summary in poles_by_label.items():
         color = gain_set_color(label)
         pts = []
-        for p in summary.poles + list(summary.unstable):
+        for p in list(summary.poles) + list(summary.unstable):
             pts += [p.s, p.s.conjugate()] if p.pair else [p.s]
         pts = np.array(pts, dtype=complex)
-        pts = pts[np.abs(pts) < 1e3]
-        ax.plot(pts.real, pts.imag, "x", color=color, ms=6, label=f"closed-loop poles, {label}")
-        bad = [p.s for p in summary.unstable if abs(p.s) < 1e3]
-        if bad:
-            bad = np.array(bad + [b.conjugate() for b in bad])
-            ax.plot(bad.real, bad.imag, "o", mfc="none", mec="r", ms=12, label=f"unstable, {label}")
+        near = np.abs(pts) <= radius_rad_s
+        far = int(np.count_nonzero(~near))
+        ax.plot(pts[near].real, pts[near].imag, "x", color=color, ms=7,
+                label=f"closed-loop poles, {label}" + (f"; {far} beyond {radius_rad_s:g} rad/s" if far else ""))
+        for p in summary.unstable:
+            if abs(p.s) <= radius_rad_s:
+                ax.plot([p.s.real], [p.s.imag], "o", mfc="none", mec="r", ms=13)
+        if summary.unstable:
+            ax.text(0.02, 0.95, f"{label}: UNSTABLE, " + "; ".join(p.describe() for p in summary.unstable),
+                    transform=ax.transAxes, fontsize=7, color="r", va="top")
     ax.axvline(0, color="0.5", lw=0.6)
     ax.axhline(0, color="0.5", lw=0.6)
+    ax.set_xlim(-radius_rad_s, 0.2 * radius_rad_s)
+    ax.set_ylim(-radius_rad_s, radius_rad_s)
     ax.set_xlabel("Re s [1/s]")
     ax.set_ylabel("Im s [rad/s]")
     if title:
         ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="lower left")
     return ax.figure
 
 

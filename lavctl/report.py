@@ -4,12 +4,19 @@
 moves it into place only when everything is written, so an interrupted or
 failed run never leaves a half report over a good one.
 
-Contents: the parameter table with sources; rotor curves (Figs. 8-9); servo
-steps (Figs. 6-7); per axis the loop and closed-loop Bode plots with margins
-and the frequency response measured in the nonlinear simulation, the linear
-against the nonlinear 1 deg step, and the poles; Table 3 against tuned gains,
-linear figures and nonlinear flights side by side; the eight Table 4 patterns
-(Figs. 12-19) with metrics; the reachable CoG sets of the NLP and the rules.
+Contents, in reading order: the findings (what the numbers below say about
+the paper's gains on this model, with the figures); the control chain as a
+block diagram and the operating point every linear figure and its checking
+flight share; the parameter table with sources; rotor curves (Figs. 8-9) and
+servo steps (Figs. 6-7); per axis the sampled-loop margins (every crossover and
+phase crossing, stability from the closed-loop poles, the root scan as the
+check), the Bode plot with the margins marked, the pole-zero map, the linear
+against the nonlinear 1 deg step, and the frequency response measured in the
+nonlinear simulation; the pitch limit cycle against its describing-function
+prediction; the loops across leg poses; the loops broken at each actuator, the
+multiloop disk margin and the command noise; the given against the tuned gains
+in flight, with actuator effort; the eight Table 4 patterns (Figs. 12-19) with
+actuator effort; the reachable CoG sets.
 """
 
 from __future__ import annotations
@@ -158,9 +165,68 @@ def _render(context: dict) -> str:
     return env.get_template("report.html").render(**context)
 
 
+def _num(v, digits=3, *, none="none"):
+    """A number for the page; ``none`` (a word saying what a missing value means) where it is not finite."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return none
+    return f"{v:.{digits}f}"
+
+
 def _metric_row(m):
-    return {"rise": _fmt(m.rise_time_s, 2), "os": _fmt(m.overshoot_pct, 1), "settle": _fmt(m.settling_time_s, 2),
-            "tail": _fmt(m.max_tail_error_deg, 3), "other": _fmt(m.max_other_axes_deg, 2)}
+    return {"rise": _num(m.rise_time_s, 2, none="not reached"), "os": _num(m.overshoot_pct, 1),
+            "settle": _num(m.settling_time_s, 2, none="not settled"), "tail": _num(m.max_tail_error_deg, 3),
+            "osc": _num(m.residual_oscillation_deg, 3), "other": _num(m.max_other_axes_deg, 2)}
+
+
+def _effort_row(a):
+    """Worst servo of a flight's window: what the actuators paid for the tracking."""
+    worst = max(a.servos, key=lambda s: s.voltage_limit_fraction)
+    hot = max(a.servos, key=lambda s: s.rms_current_A)
+    sat = a.saturation()
+    return {"vlim": f"{100 * worst.voltage_limit_fraction:.0f} % ({worst.name})",
+            "rms": f"{hot.rms_current_A:.2f} A ({hot.name})", "heat": f"{max(s.heat_W for s in a.servos):.2f}",
+            "rev": f"{max(s.reversals_per_s for s in a.servos):.1f}",
+            "travel": f"{max(s.travel_deg for s in a.servos):.1f}",
+            "verdict": "saturated" if sat.saturated else "not saturated", "saturated": sat.saturated}
+
+
+def _margin_rows(label, a):
+    """The allmargin-style rows of one gain set on one axis (see :func:`lavctl.loops.loop_margins`)."""
+    m = a.margins
+    g = {"label": label, "kp": f"{a.kp:.4g}", "kd": f"{a.kd:.4g}",
+         "tf": "none" if a.derivative_filter_s == 0 else f"{a.derivative_filter_s:.3g} s"}
+    if not a.stable:
+        scan = a.stabilizing_range.describe() if a.stabilizing_range is not None else "no root scan"
+        return {**g, "stable": False, "text": f"UNSTABLE: {m.closed_loop_unstable} closed-loop pole(s) outside the unit "
+                f"circle; {scan}. No gain, phase or disk margin: they would describe a loop that does not exist.",
+                "gm": "unstable", "gm_down": "unstable", "pm": "unstable", "dm": "unstable", "delay": "unstable",
+                "disk": "unstable", "bw": "unstable", "ts": "unstable", "crossings": []}
+    if m.gain_margin is None:
+        gm = "unbounded (no phase crossing)"
+    else:
+        where = " (Nyquist, z = -1)" if m.gain_margin_where == "nyquist" else ""
+        gm = f"{m.gain_margin_db:.1f} dB at {m.gain_margin_rad_s:.4g} rad/s{where}"
+    gm_down = "none (no gain reduction destabilises)" if m.downward_gain_margin is None else \
+        f"{m.downward_gain_margin_db:.1f} dB at {m.downward_gain_margin_rad_s:.4g} rad/s"
+    pm = "no gain crossover" if m.phase_margin_deg is None else \
+        f"{m.phase_margin_deg:.1f} deg at {m.crossover_rad_s:.4g} rad/s"
+    delay = "none" if m.delay_margin_s is None else \
+        f"{m.delay_margin_s * 1e3:.1f} ms ({m.delay_margin_samples:.0f} samples)"
+    disk = "not computed" if m.disk_margin is None else \
+        f"{m.disk_margin:.3g} (gain {m.disk_gain_margin_db:.1f} dB, phase {m.disk_phase_margin_deg:.1f} deg)"
+    crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg" for c in m.gain_crossovers]
+    crossings += [f"L real at {c.frequency_rad_s:.4g} rad/s ({c.where}): gain x{c.factor:.4g} ({c.db:+.1f} dB) reaches -1"
+                  for c in m.phase_crossings if math.isfinite(c.frequency_rad_s)]
+    return {**g, "stable": True, "text": m.summary(), "gm": gm, "gm_down": gm_down, "pm": pm, "delay": delay,
+            "disk": disk, "bw": _num(a.bandwidth_rad_s, 3, none="above Nyquist"),
+            "ts": _num(a.step.get("SettlingTime"), 2, none="not settled"), "crossings": crossings}
+
+
+def _reaction_pair(zeros):
+    """The imaginary-axis zero pair (rad/s) of a torque-to-angle plant, or None."""
+    z = np.asarray(zeros, dtype=complex)
+    imag = z[(np.abs(z.real) < 1e-6 * np.maximum(1.0, np.abs(z))) & (z.imag > 1e-3)]
+    return float(np.min(imag.imag)) if imag.size else None
 
 
 def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
@@ -168,11 +234,16 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .controllers.allocation_nlp import NlpAllocation
     from .controllers.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
     from .leg_response import rest_offset_band, simulate_leg
+    from .limit_cycle import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
     from .linear import LINEAR_POSE_ROLL_DEG
-    from .loopshaping import FREQUENCIES_RAD_S, closed_loop, loop
-    from .plotting import plot_flight, plot_leg_step, plot_loop_bode, plot_reachable_sets, plot_rotor_curves, plot_steps
+    from .loops import transmission_zeros
+    from .loops.actuators import ACTUATORS, actuator_loops, command_noise, plot_actuator_margins
+    from .loops.pose_sweep import plot_pose_sweep, sweep_poses
+    from .loopshaping import AXIS_PATTERN, FREQUENCIES_RAD_S, closed_loop, loop
+    from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
+                           plot_reachable_sets, plot_rotor_curves, plot_steps)
     from .simulate import TABLE4, ClosedLoop
-    from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, nonlinear_comparison, with_axis
+    from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, with_axis
 
     import control
 
@@ -183,6 +254,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     params = vehicle.params
     base = gains or params.gains
     source = gains_source or "Table 3 (model file)"
+    base_label = "Table 3" if gains is None else (gains_source or "given gains")
     summary = {"model": str(params.path), "vehicle": params.name, "gains_source": source, "lavctl": __version__}
 
     # 1. Parameters.
@@ -191,6 +263,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["parameters"] = [r.to_dict() for r in records]
 
     # 2. Components.
+    chain = [w.figure(plot_control_chain(), "control_chain")]
     component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model, hover_rpm=float(vehicle.hover_trim().speed_rpm[0])),
                                   "rotor_curves")]
     for axis in ("yaw", "roll"):
@@ -200,115 +273,198 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         fig = plot_leg_step(response, band=rest_offset_band(servo, target))
         fig.axes[0].set_title(f"{axis} servo, 10 deg step (cf. Fig. {7 if axis == 'yaw' else 6})")
         component_figures.append(w.figure(fig, f"servo_step_{axis}"))
-    tick(0.05)
+    tick(0.03)
 
-    # 3. Linear loops, tuning.
+    # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
+    #    refined in flight (their friction limit cycles are what the linear model misses).
     designer = Designer(vehicle)
-    tick(0.12)
+    setup = designer.flight_setup()
     tunings = {a: designer.tune(a, base=base, raise_on_impossible=False) for a in AXES}
+    tick(0.15)
+    in_flight = {}
     tuned_gains = base
-    for a, t in tunings.items():
-        if t.tuned is not None:
-            tuned_gains = with_axis(tuned_gains, a, t.tuned.kp, t.tuned.kd)
-    (w.folder / "data" / "tuned_gains.toml").write_text(gains_to_toml(tuned_gains), encoding="utf-8")
+    for k, a in enumerate(AXES):
+        t = tunings[a]
+        if t.tuned is None:
+            continue
+        if a in ("pitch", "roll"):
+            in_flight[a] = designer.tune_in_flight(a, base=base, linear=t, max_flights=4)
+            c = in_flight[a].chosen
+            tuned_gains = with_axis(tuned_gains, a, c.kp, c.kd, c.tf)
+        else:
+            tuned_gains = with_axis(tuned_gains, a, t.tuned.kp, t.tuned.kd, t.tuned.tf)
+        tick(0.15 + 0.15 * (k + 1) / 3)
+    changed = [a for a in AXES if getattr(tuned_gains, a) != getattr(base, a)]
+    header = (f"Tuned by lavctl {__version__} from {source} on {params.path}: linear design at the analysis pose "
+              f"(roll joints lowered {LINEAR_POSE_ROLL_DEG:g} deg), pitch and roll refined in flight.\n"
+              f"kp in N*m/rad, kd in N*m*s/rad, tf in s. Fly it: lavctl simulate --gains tuned_gains.toml")
+    (w.folder / "data" / "tuned_gains.toml").write_text(gains_to_toml(tuned_gains, header), encoding="utf-8")
+    base_analysis = designer.analyze(base)
     tuned_analysis = designer.analyze(tuned_gains)
-    tick(0.35)
 
-    analysis_loop = ClosedLoop(vehicle, allocation=designer.allocation, gains=base)
-    x0 = designer.model.op.x
-    axes_ctx, loop_rows = [], []
+    # 4. Per axis: margins, Bode, poles and zeros, linear against nonlinear.
+    base_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=base)
+    x0 = setup["x0"]
+    axes_ctx = []
     summary["axes"] = {}
+    flights_1deg = {}
     for k, axis in enumerate(AXES):
         plant = designer.model.axis_plant(axis)
-        g, gt = getattr(base, axis), getattr(tuned_gains, axis)
-        sets = {"Table 3": tunings[axis].base, "tuned": tuned_analysis[axis]}
-        gain_pairs = {"Table 3": g, "tuned": gt}
-        loop_sys = {label: loop(plant, a.kp, a.kd) for label, a in gain_pairs.items()}
-        closed_sys = {label: closed_loop(plant, a.kp, a.kd) for label, a in gain_pairs.items()}
-        loops = {label: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for label, s in loop_sys.items()}
-        closed = {label: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for label, s in closed_sys.items()}
+        sets = {base_label: base_analysis[axis]}
+        gain_pairs = {base_label: getattr(base, axis)}
+        if axis in changed:
+            sets["tuned"] = tuned_analysis[axis]
+            gain_pairs["tuned"] = getattr(tuned_gains, axis)
+        loop_sys = {lb: loop(plant, g.kp, g.kd, derivative_filter_s=g.tf) for lb, g in gain_pairs.items()}
+        closed_sys = {lb: closed_loop(plant, g.kp, g.kd, derivative_filter_s=g.tf) for lb, g in gain_pairs.items()}
+        loops = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in loop_sys.items()}
+        closed = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in closed_sys.items()}
         wm = axis_frequencies(axis)
-        measured = measured_response(analysis_loop, axis, wm, x0=x0)
-        linear_at_wm = np.ravel(closed_sys["Table 3"].frequency_response(wm).complex)
+        measured = measured_response(base_loop, axis, wm, x0=x0)
         bode = plot_loop_bode(sets, FREQUENCIES_RAD_S, loops, closed, measured=(wm, measured))
-        bode.axes[0].set_title(f"{axis}: loop L = [kp, kd] P and closed loop T", fontsize=10)
+        bode.axes[0].set_title(f"{axis}: loop L = [kp, kd F] P and closed loop T (black: measured in flight, "
+                               f"{base_label})", fontsize=9)
         figs = [w.figure(bode, f"bode_{axis}")]
-        w.csv(f"bode_{axis}", ["omega_rad_s", "L_table3_re", "L_table3_im", "T_table3_re", "T_table3_im"],
-              zip(FREQUENCIES_RAD_S, loops["Table 3"].real, loops["Table 3"].imag, closed["Table 3"].real,
-                  closed["Table 3"].imag))
+        zeros = transmission_zeros(designer.model.axis_plant(axis, dt=0)[0, 0])
+        figs.append(w.figure(plot_pole_zero(zeros, {lb: a.pole_summary for lb, a in sets.items()},
+                                            title=f"{axis}: plant zeros and closed-loop poles (s-plane)"),
+                             f"pole_zero_{axis}"))
+        w.csv(f"bode_{axis}", ["omega_rad_s", "L_re", "L_im", "T_re", "T_im"],
+              zip(FREQUENCIES_RAD_S, loops[base_label].real, loops[base_label].imag, closed[base_label].real,
+                  closed[base_label].imag))
+        linear_at_wm = np.ravel(closed_sys[base_label].frequency_response(wm).complex)
         w.csv(f"measured_response_{axis}", ["omega_rad_s", "T_re", "T_im", "T_linear_re", "T_linear_im"],
               zip(wm, measured.real, measured.imag, linear_at_wm.real, linear_at_wm.imag))
-        # Linear against nonlinear 1 deg step.
-        duration = 25.0 if axis == "yaw" else 5.0
+        # Linear against nonlinear 1 deg step, at the analysis's operating point.
+        duration = {"pitch": 30.0, "roll": 10.0, "yaw": 25.0}[axis]
         ref = np.zeros(3)
         ref[k] = math.radians(1.0)
-        flight = analysis_loop.fly(ref, duration, x0=x0)
-        if tunings[axis].base.stable:
-            lin = np.ravel(control.step_response(closed_sys["Table 3"], T=flight.t).outputs)
+        flight = base_loop.fly(ref, duration, x0=x0)
+        flights_1deg[axis] = flight
+        nonlin = np.degrees(flight.attitude[:, k])
+        curves = {f"{base_label}: nonlinear flight": nonlin}
+        if base_analysis[axis].stable:
+            lin = np.ravel(control.step_response(closed_sys[base_label], T=flight.t).outputs)
+            curves[f"{base_label}: linear model"] = lin
+            diff = float(np.max(np.abs(lin - nonlin)))
         else:  # a diverging linear step says nothing a plot could show
             lin = np.full(flight.t.size, np.nan)
-        nonlin = np.degrees(flight.attitude[:, k])
-        finite = np.isfinite(lin) & (np.abs(lin) < 1e3)
-        diff = float(np.max(np.abs(lin[finite] - nonlin[finite]))) if finite.all() else math.inf
-        curves = {"nonlinear flight": nonlin}
-        if finite.all():
-            curves["linear model"] = lin
+            diff = None
         figs.append(w.figure(plot_steps(flight.t, curves, reference_deg=1.0, ylabel=f"{axis} [deg]"), f"step_{axis}"))
         w.csv(f"step_{axis}", ["t_s", "nonlinear_deg", "linear_deg"], zip(flight.t, nonlin, lin))
-        poles = tunings[axis].base.poles
-        slow = poles[np.argsort(-poles.real)][:4]
-        note = None
-        if not tunings[axis].base.stable:
-            note = (f"The sampled linear {axis} loop with these gains is unstable: a closed-loop pole beyond z = -1 "
-                    "(a sign-alternating mode at the 500 Hz Nyquist rate; the legs' reaction torque answers within "
-                    "one sample). The nonlinear flight is stable: the servos' voltage limit and friction cap the legs' "
-                    "acceleration. Below a few rad/s the linear and measured responses still agree.")
-        axes_ctx.append({"name": axis, "figures": figs, "step_diff_deg": diff, "note": note,
-                         "poles": ", ".join(f"{p.real:.3g}{p.imag:+.3g}j" for p in slow)})
-        for label, a in sets.items():
-            loop_rows.append({"axis": axis, "label": label, "kp": _fmt(a.kp, 4), "kd": _fmt(a.kd, 4),
-                              "gm": _fmt(a.gain_margin_db, 1), "pm": _fmt(a.phase_margin_deg, 1),
-                              "wc": _fmt(a.crossover_rad_s, 3), "dm": _fmt(a.disk_margin, 3),
-                              "bw": _fmt(a.bandwidth_rad_s, 3), "ts": _fmt(a.step.get("SettlingTime"), 2),
-                              "stable": "yes" if a.stable else "no"})
+        pair = _reaction_pair(zeros)
+        rows = [_margin_rows(lb, a) for lb, a in sets.items()]
+        gm_scan = {}
+        for lb, a in sets.items():
+            rng = a.stabilizing_range
+            # The root scan's own answer, beside the frequency-domain margins: the gain scale at
+            # which a closed-loop pole first leaves the unit circle (stable loops).
+            gm_scan[lb] = None if rng is None else {"first_unstable_scale": rng.upper_limit(1.0) if a.stable else None,
+                                                    **rng.to_dict()}
+        step_note = None
+        if diff is None:
+            step_note = (f"The sampled linear loop with {base_label}'s gains is unstable, so its step diverges and is "
+                         "not drawn. The nonlinear flight stays bounded only because the servos' voltage limit and "
+                         "friction cap the legs' motion: see the actuator effort in the flights below.")
+        else:
+            step_note = f"Largest difference between the linear and the nonlinear 1 deg step: {diff:.3f} deg."
+        bound = None
+        if pair is not None:
+            crossing = min((c.frequency_rad_s for c in base_analysis[axis].margins.gain_crossovers), default=None)
+            bound = (f"The {axis} plant has zeros on the imaginary axis at +-j{pair:.3g} rad/s: there the legs' "
+                     "reaction torque cancels the CoG torque, the loop has no gain, and its phase turns by 180 deg. "
+                     f"The crossover must stay below {pair:.3g} rad/s"
+                     + (f"; {base_label}'s lowest gain crossover is at {crossing:.3g} rad/s." if crossing else "."))
+        axes_ctx.append({"name": axis, "figures": figs, "rows": rows, "step_note": step_note, "bound": bound,
+                         "zeros": ", ".join(_complex(z) for z in zeros if abs(z) < 1e3) or "none below 1000 rad/s",
+                         "poles": {lb: a.pole_summary.describe() for lb, a in sets.items()}})
         summary["axes"][axis] = {
-            "table3": tunings[axis].base.to_dict(), "tuned": tuned_analysis[axis].to_dict(),
+            "gains_label": base_label, "table3": base_analysis[axis].to_dict(), "tuned": tuned_analysis[axis].to_dict(),
+            "root_scan": gm_scan, "reaction_zero_rad_s": pair,
+            "plant_zeros": [{"real": float(z.real), "imag": float(z.imag)} for z in zeros],
             "tuning_error": tunings[axis].error, "linear_vs_nonlinear_step_max_diff_deg": diff,
             "measured_response": [{"omega_rad_s": float(om), "magnitude": float(abs(z)),
                                    "phase_deg": float(np.degrees(np.angle(z)))} for om, z in zip(wm, measured)],
         }
-        tick(0.35 + 0.2 * (k + 1) / 3)
+        tick(0.30 + 0.15 * (k + 1) / 3)
 
-    # 4. Table 3 against tuned, in the nonlinear flight.
-    from .loopshaping import AXIS_PATTERN
+    # 5. The pitch friction limit cycle against its describing-function prediction.
+    prediction = predict_limit_cycle(vehicle, "pitch", base, designer=designer)
+    measured_cycle = measure_limit_cycle(flights_1deg["pitch"].t, flights_1deg["pitch"].attitude[:, 0])
+    comparison_cycle = compare_limit_cycle(prediction, measured_cycle)
+    cycle_figures = [w.figure(plot_limit_cycle(prediction, flights_1deg["pitch"], measured=measured_cycle),
+                              "limit_cycle_pitch")]
+    summary["limit_cycle_pitch"] = {"prediction": prediction.to_dict(), "measured": measured_cycle.to_dict(),
+                                    "comparison": comparison_cycle.to_dict()}
+    tick(0.5)
 
-    patterns = sorted(set(AXIS_PATTERN.values()))
-    default_loop = ClosedLoop(vehicle, gains=base)  # also flies Table 4 below
-    comparison = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned_gains}, patterns, duration=flight_s,
-                                      loops={"Table 3": default_loop})
-    tuning_rows, tuning_notes = [], []
+    # 6. Across poses.
+    sweep = sweep_poses(vehicle, cog_offset_mm=((0.0, 0.0), (0.0, 1.0)), gains=base)
+    pose_figures = [w.figure(plot_pose_sweep(sweep), "pose_sweep")]
+    summary["pose_sweep"] = sweep.to_dict()
+    tick(0.55)
+
+    # 7. At the actuators.
+    actuator_ctx = []
+    summary["actuators"] = {}
+    actuator_figures = []
+    for lb, g in ((base_label, base), ("tuned", tuned_gains)):
+        if lb == "tuned" and not changed:
+            continue
+        al = actuator_loops(designer.model, g)
+        noise = command_noise(al) if al.stable else None
+        actuator_figures.append(w.figure(plot_actuator_margins(al), f"actuator_margins_{'tuned' if lb == 'tuned' else 'base'}"))
+        rows = []
+        for c in al.channels:
+            rows.append({"name": c.actuator,
+                         "gm": _num(c.gain_margin_db, 1, none="unbounded") + (f" at {c.gain_margin_rad_s:.4g}" if math.isfinite(c.gain_margin_rad_s) else ""),
+                         "gm_down": _num(c.lower_gain_margin_db, 1, none="none"),
+                         "pm": _num(c.phase_margin_deg, 1, none="no crossover") + (f" at {c.crossover_rad_s:.4g}" if math.isfinite(c.crossover_rad_s) else ""),
+                         "delay": "none" if not math.isfinite(c.delay_margin_s) else f"{c.delay_margin_s * 1e3:.2f} ms",
+                         "noise": "" if noise is None else (f"{math.degrees(noise.servo_rms_rad[ACTUATORS.index(c.actuator)]):.3f} deg"
+                                                            if ACTUATORS.index(c.actuator) < 8 else
+                                                            f"{noise.rotor_rms_rad_s[ACTUATORS.index(c.actuator) - 8]:.3f} rad/s")})
+        disk = None if al.disk is None else al.disk.message
+        actuator_ctx.append({"label": lb, "stable": al.stable, "message": al.message, "rows": rows, "disk": disk,
+                             "noise": None if noise is None else noise.message})
+        summary["actuators"][lb] = {"loops": al.to_dict(), "noise": None if noise is None else noise.to_dict()}
+    tick(0.6)
+
+    # 8. Given against tuned gains in flight, at the analysis's operating point; only axes that changed.
+    compare_patterns = {"pitch": (1,), "roll": (2, 5, 6), "yaw": (7,)}
+    tuned_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=tuned_gains) if changed else None
+    tuning_rows, tuning_figures = [], []
     summary["tuning"] = {}
-    for k, axis in enumerate(AXES):
-        p = AXIS_PATTERN[axis]
-        for label, gset in (("Table 3", base), ("tuned", tuned_gains)):
-            m = comparison[label][p].metrics(tail_s=5.0)[axis]
-            a = tunings[axis].base if label == "Table 3" else tuned_analysis[axis]
-            tuning_rows.append({"axis": axis, "label": label, "kp": _fmt(getattr(gset, axis).kp, 4),
-                                "kd": _fmt(getattr(gset, axis).kd, 4), "pm": _fmt(a.phase_margin_deg, 1),
-                                "pattern": p, **_metric_row(m)})
-        if tunings[axis].error:
-            tuning_notes.append(f"{axis}: Table 3's gains kept. {tunings[axis].error}")
-        summary["tuning"][axis] = {
-            "table3_gains": {"kp": getattr(base, axis).kp, "kd": getattr(base, axis).kd},
-            "tuned_gains": {"kp": getattr(tuned_gains, axis).kp, "kd": getattr(tuned_gains, axis).kd},
-            "pattern": p,
-            "table3_nonlinear": comparison["Table 3"][p].metrics(tail_s=5.0)[axis].to_dict(),
-            "tuned_nonlinear": comparison["tuned"][p].metrics(tail_s=5.0)[axis].to_dict(),
-            "error": tunings[axis].error,
-        }
-    tick(0.7)
+    for axis in AXES:
+        t = tunings[axis]
+        entry = {"gains": {lb: {"kp": getattr(g, axis).kp, "kd": getattr(g, axis).kd, "tf": getattr(g, axis).tf}
+                           for lb, g in ((base_label, base), ("tuned", tuned_gains))},
+                 "changed": axis in changed, "error": t.error,
+                 "in_flight": None if axis not in in_flight else in_flight[axis].to_dict(), "flights": {}}
+        if axis in changed:
+            for p in compare_patterns[axis]:
+                curves, flown = {}, {}
+                for lb, lp in ((base_label, base_loop), ("tuned", tuned_loop)):
+                    r = lp.fly(np.radians(TABLE4[p]), flight_s, x0=x0)
+                    m = r.metrics(tail_s=5.0)[axis]
+                    eff = r.actuator_metrics(tail_s=5.0)
+                    g = getattr(base if lb == base_label else tuned_gains, axis)
+                    a = base_analysis[axis] if lb == base_label else tuned_analysis[axis]
+                    tuning_rows.append({"axis": axis, "label": lb, "kp": f"{g.kp:.4g}", "kd": f"{g.kd:.4g}",
+                                        "tf": "none" if g.tf == 0 else f"{g.tf:.3g}", "pattern": p,
+                                        "linear": "stable" if a.stable else "unstable",
+                                        **_metric_row(m), **_effort_row(eff)})
+                    curves[lb] = np.degrees(r.attitude[:, AXES.index(axis)])
+                    flown[lb] = {"metrics": m.to_dict(), "actuators": eff.to_dict()}
+                    t_axis = r.t
+                entry["flights"][str(p)] = flown
+                tuning_figures.append(w.figure(plot_steps(t_axis, curves, reference_deg=TABLE4[p][AXES.index(axis)],
+                                                          ylabel=f"{axis} [deg], pattern {p}"), f"tuning_{axis}_{p}"))
+        summary["tuning"][axis] = entry
+    tick(0.75)
 
-    # 5. Table 4.
+    # 9. Table 4, as the paper flies it: the model's gains, NLP allocation, level nominal pose.
+    default_loop = ClosedLoop(vehicle, gains=base)
     table4_rows, table4_figures = [], []
     summary["table4"] = {}
     metric_rows = []
@@ -316,35 +472,120 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         r = default_loop.fly(np.radians(TABLE4[p]), flight_s)
         pitch, roll, yaw = TABLE4[p]
         table4_figures.append(w.figure(plot_flight(r, f"Pattern {p} (cf. Fig. {11 + p}): pitch {pitch:g}, roll {roll:g}, "
-                                                      f"yaw {yaw:g} deg; allocation {r.allocation}"), f"pattern_{p}"))
+                                                      f"yaw {yaw:g} deg; {base_label}, allocation {r.allocation}"),
+                                       f"pattern_{p}"))
         metrics = r.metrics(tail_s=5.0)
+        eff = r.actuator_metrics(tail_s=5.0)
         summary["table4"][str(p)] = {"reference_deg": dict(zip(AXES, TABLE4[p])),
                                      "metrics": {a: m.to_dict() for a, m in metrics.items()},
-                                     "allocation": r.allocation_summary()}
+                                     "allocation": r.allocation_summary(), "actuators": eff.to_dict()}
         for axis, m in metrics.items():
-            table4_rows.append({"pattern": p, "axis": axis, "ref": _fmt(m.reference_deg, 0), **_metric_row(m)})
+            table4_rows.append({"pattern": p, "axis": axis, "ref": f"{m.reference_deg:.0f}", **_metric_row(m),
+                                **_effort_row(eff)})
             metric_rows.append([p, axis, m.reference_deg, m.rise_time_s, m.overshoot_pct, m.settling_time_s,
                                 m.steady_state_error_deg, m.max_tail_error_deg, m.max_other_axes_deg])
-        tick(0.7 + 0.2 * (i + 1) / len(TABLE4))
+        tick(0.75 + 0.2 * (i + 1) / len(TABLE4))
     w.csv("table4_metrics", ["pattern", "axis", "reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
                              "steady_state_error_deg", "max_tail_error_deg", "max_other_axes_deg"], metric_rows)
 
-    # 6. Reachable CoG set.
+    # 10. Reachable CoG set.
     nlp = NlpAllocation(params)
-    sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]
-    reach_figures = [w.figure(plot_reachable_sets(sets), "reachable_cog")]
-    reach_rows = [{"label": s.label, "area": _fmt(s.area_m2 * 1e6, 1),
+    reach_sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]
+    reach_figures = [w.figure(plot_reachable_sets(reach_sets), "reachable_cog")]
+    reach_rows = [{"label": s.label, "area": f"{s.area_m2 * 1e6:.1f}",
                    "x": f"{s.x_range_m[0] * 1e3:.2f} to {s.x_range_m[1] * 1e3:.2f}",
-                   "y": f"{s.y_range_m[0] * 1e3:.2f} to {s.y_range_m[1] * 1e3:.2f}"} for s in sets]
-    summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)} for s in sets}
+                   "y": f"{s.y_range_m[0] * 1e3:.2f} to {s.y_range_m[1] * 1e3:.2f}"} for s in reach_sets]
+    summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)} for s in reach_sets}
     tick(0.97)
 
+    findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
+                         comparison_cycle, prediction, measured_cycle)
+    summary["findings"] = findings
     context = {
         "vehicle": params.name, "description": params.description, "model_path": str(params.path),
-        "gains_source": source, "version": __version__, "parameters": records,
-        "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG, "loop_rows": loop_rows,
-        "axes": axes_ctx, "tuning_rows": tuning_rows, "tuning_notes": tuning_notes, "allocation": "nlp",
+        "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
+        "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
+        "axes": axes_ctx, "findings": findings, "cycle_figures": cycle_figures,
+        "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
+                  "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
+        "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,
+        "changed": changed, "tuning_rows": tuning_rows, "tuning_figures": tuning_figures,
+        "in_flight": [f.message for f in in_flight.values()],
+        "tuning_notes": [f"{a}: {base_label}'s gains kept. {tunings[a].error}" for a in AXES if tunings[a].error],
+        "unchanged": [a for a in AXES if a not in changed], "allocation": "nlp",
         "table4_rows": table4_rows, "table4_figures": table4_figures, "reach_rows": reach_rows,
         "reach_figures": reach_figures,
     }
     return summary, context
+
+
+def _complex(z) -> str:
+    z = complex(z)
+    if abs(z.imag) < 1e-9 * max(1.0, abs(z)):
+        return f"{z.real:.4g}"
+    if abs(z.real) < 1e-6 * abs(z):
+        return f"+-{abs(z.imag):.4g}j" if z.imag > 0 else ""
+    return f"{z.real:.4g} +- {abs(z.imag):.4g}j" if z.imag > 0 else ""
+
+
+def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cycle, prediction, measured) -> list:
+    """What the numbers of the report say, in sentences with their figures (the page's first section)."""
+    out = []
+    for axis in AXES:
+        a = base[axis]
+        if a.stable:
+            out.append(f"{axis}, {base_label}: the sampled 1 kHz loop is stable; {a.summary()}.")
+        else:
+            out.append(f"{axis}, {base_label}: the sampled 1 kHz loop is UNSTABLE "
+                       f"({a.margins.closed_loop_unstable} closed-loop pole outside the unit circle); "
+                       f"{a.stabilizing_range.describe() if a.stabilizing_range is not None else ''}. "
+                       "No margin of it is quoted.")
+    for ctx in axes_ctx:
+        if ctx["bound"]:
+            out.append(ctx["bound"])
+    for axis in changed:
+        flights = summary["tuning"][axis]["flights"]
+        parts = []
+        for p, flown in flights.items():
+            row = []
+            for lb, f in flown.items():
+                sat = f["actuators"]["saturation"]
+                worst_v = max(s["voltage_limit_fraction"] for s in f["actuators"]["servos"].values())
+                worst_i = max(s["rms_current_A"] for s in f["actuators"]["servos"].values())
+                osc = f["metrics"]["residual_oscillation_deg"]
+                row.append(f"{lb}: residual oscillation {osc:.2f} deg peak to peak, servos at the voltage limit "
+                           f"{100 * worst_v:.0f} % of the time, {worst_i:.2f} A RMS"
+                           + (" (saturated)" if sat["saturated"] else ""))
+            parts.append(f"pattern {p}: " + "; ".join(row))
+        t = tuned[axis]
+        out.append(f"{axis}, tuned (kp {t.kp:.4g}, kd {t.kd:.4g}, tf {t.derivative_filter_s:.3g} s): {t.summary()}. "
+                   "In flight at the analysis pose, last 5 s of each: " + " | ".join(parts) + ".")
+    if "roll" in in_flight:
+        c = in_flight["roll"].chosen
+        if c.residual_oscillation_deg > 0.1:
+            out.append(f"roll: no candidate within the margins got the servos' friction limit cycle below "
+                       f"{c.residual_oscillation_deg:.2f} deg peak to peak (target 0.1 deg). The cycle is the legs "
+                       "sticking within their rest band (Table 2's Coulomb friction a2); it shrinks with more "
+                       "derivative action, which the margins cap through the legs' reaction torque above the "
+                       "reaction zero.")
+    for lb, entry in summary.get("actuators", {}).items():
+        loops = entry["loops"]
+        if not loops["stable"]:
+            out.append(f"At the actuators, {lb}: the ten-actuator loop is unstable, so no actuator margin is quoted.")
+            continue
+        gms = [(c["gain_margin_db"], c["actuator"]) for c in loops["channels"] if c["gain_margin_db"] is not None]
+        low = min(gms) if gms else None
+        disk = loops["disk_margin"]
+        text = f"At the actuators, {lb}: "
+        if low is not None:
+            text += f"the smallest loop-at-a-time gain margin is {low[0]:.1f} dB ({low[1]})"
+        if disk is not None and disk.get("gain_margin_db") is not None:
+            text += (f"; the multiloop disk margin allows only +-{disk['gain_margin_db']:.2f} dB (or "
+                     f"{disk['phase_margin_deg']:.1f} deg) on every input at once, far less than any single loop: "
+                     "the servos' loops couple through the body")
+        out.append(text + ".")
+    if measured.cycling and prediction.amplitude_deg is not None:
+        out.append(f"pitch 1 deg step: the flight cycles with amplitude {measured.amplitude_deg:.3f} deg at "
+                   f"{measured.frequency_rad_s:.3g} rad/s; the describing function of the legs' rest bands predicts "
+                   f"{prediction.amplitude_deg:.3f} deg at {prediction.frequency_rad_s:.3g} rad/s.")
+    return out
