@@ -319,6 +319,9 @@ def test_vehicle_gain_margins_equal_a_root_scan(stable_loops):
         # The issue's criterion: the reported margin is where a root scan first puts a pole
         # outside the unit circle, within 1 % (the bisection resolves far finer).
         assert root_scan_gain(channel_loop(stable_loops, i)) == pytest.approx(c.gain_margin, rel=1e-2)
+        # loop_margins' own cross-checks ran and agreed: the Nyquist count with the poles, and its
+        # root scan (bisected to 1e-7) with the crossing's margin within its 1e-3 (else a message).
+        assert c.margins.nyquist_agrees is True and "disagree" not in c.message
 
 
 def test_rotor_and_roll_actuators_match_the_per_axis_loops(stable_loops, model, vehicle):

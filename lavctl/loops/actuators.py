@@ -27,7 +27,9 @@ unit circle of every closed loop.
   actuator (sign of the negative-feedback convention), with the other nine
   loops closed. Closing it closes the whole loop, so every ``L_i`` has the
   same closed-loop poles; stability is decided once, from them, and an
-  unstable loop gets no margins at all.
+  unstable loop gets no margins at all. The margins of each ``L_i`` are
+  :func:`lavctl.loops.margins.loop_margins` (with its root-scan and Nyquist
+  cross-checks unless ``check=False``).
 * **Multiloop disk margin** (:class:`DiskMargin`): python-control's
   ``disk_margins`` of ``L_in = K P`` (10 x 10, broken at all plant inputs at
   once), the structured singular value of the balanced sensitivity over a
@@ -46,10 +48,11 @@ from typing import Mapping
 
 import control
 import numpy as np
-from scipy import linalg, optimize
+from scipy import linalg
 
 from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES
+from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 
 #: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
 ACTUATOR_INPUTS = tuple(range(8)) + (16, 17)
@@ -75,28 +78,13 @@ def _json(v):
 
 
 def _db(factor: float) -> float:
+    if math.isnan(factor):
+        return math.nan
     return 20.0 * math.log10(factor) if factor > 0 else -math.inf
 
 
 # --------------------------------------------------------------------------------------------
-# SISO margins of a sampled loop (private: lavctl.loops.margins.loop_margins will replace it).
-
-
-@dataclass(frozen=True)
-class _SisoMargins:
-    """Margins of a SISO discrete loop whose closed loop is known to be stable."""
-
-    gain_margin: float  # upward factor; inf: no phase crossing needs a gain above 1
-    gain_margin_rad_s: float  # its phase crossing (nan if none)
-    lower_gain_margin: float  # downward factor; 0: the gain can drop to 0 with no crossing
-    lower_gain_margin_rad_s: float
-    phase_margin_deg: float  # of the crossover with the smallest |PM| (< 0: a lead); nan: no gain crossover
-    crossover_rad_s: float
-    delay_margin_s: float  # least over the crossovers; inf: no crossover
-    crossovers_rad_s: tuple
-    phase_margins_deg: tuple  # one per crossover
-    phase_crossings_rad_s: tuple
-    phase_crossing_gains: tuple  # the factor k with k * ell = -1 at each
+# Frequencies
 
 
 def frequency_grid(dt: float, *, n_log: int = 3000, n_lin: int = 2000) -> np.ndarray:
@@ -105,86 +93,13 @@ def frequency_grid(dt: float, *, n_log: int = 3000, n_lin: int = 2000) -> np.nda
     The log grid resolves the low frequencies, the linear one the decade below
     the Nyquist frequency, where the log grid's steps are widest. Two phase or
     gain crossings closer than one step can hide from each other; the ends
-    (DC and Nyquist, where a real loop is real) are treated exactly apart.
+    (DC and Nyquist, where a real loop is real) are treated exactly apart
+    (by :func:`lavctl.loops.margins.loop_margins`).
     """
     nyquist = math.pi / dt
     w = np.concatenate([np.logspace(-4, math.log10(nyquist), n_log), np.linspace(0, nyquist, n_lin + 1)])
     w = np.unique(w)
     return w[(w > 0) & (w < nyquist * (1 - 1e-9))]
-
-
-def _response(a, b, c, d, z) -> np.ndarray:
-    """SISO ``C (zI - A)^-1 B + D`` at the points ``z`` (array), in chunks to bound memory."""
-    z = np.atleast_1d(np.asarray(z, dtype=complex))
-    n = a.shape[0]
-    out = np.empty(z.size, dtype=complex)
-    if n == 0:
-        out[:] = d[0, 0]
-        return out
-    eye = np.eye(n)
-    for s in range(0, z.size, 256):
-        zz = z[s:s + 256]
-        x = np.linalg.solve(zz[:, None, None] * eye - a, np.broadcast_to(b, (zz.size, n, 1)))
-        out[s:s + 256] = (c @ x)[:, 0, 0] + d[0, 0]
-    return out
-
-
-def _roots(f, w, values) -> list[float]:
-    """Roots of the real function ``f`` bracketed by sign changes of ``values`` on the grid ``w``."""
-    roots = []
-    s = np.sign(values)
-    for k in np.flatnonzero(s[:-1] * s[1:] < 0):
-        roots.append(optimize.brentq(f, w[k], w[k + 1], xtol=1e-12 * w[k + 1], rtol=1e-12))
-    return roots
-
-
-def _siso_margins(ell: control.StateSpace, omega: np.ndarray) -> _SisoMargins:
-    """All gain and phase crossings of the discrete SISO loop ``ell`` (negative feedback).
-
-    The closed loop ``1 / (1 + ell)`` must be stable (the caller checks its
-    poles). Phase crossings (``ell`` real and negative) are the zeros of
-    ``Im ell(e^{jwT})``, found by bracketing on ``omega`` and refined by Brent's
-    method; DC (``z = 1``) and the Nyquist frequency (``z = -1``), where a real
-    loop is real, are evaluated exactly. At a crossing with ``ell = -1/k`` the
-    loop scaled by ``k`` has a closed-loop pole on the unit circle, so the
-    upward margin is the least ``k > 1`` and the downward the largest
-    ``k < 1``. Gain crossovers (``|ell| = 1``) are found the same way on
-    ``log |ell|``.
-    """
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (ell.A, ell.B, ell.C, ell.D))
-    dt = float(ell.dt)
-    nyquist = math.pi / dt
-
-    def at(w):
-        return _response(a, b, c, d, np.exp(1j * np.asarray(w) * dt))
-
-    values = at(omega)
-    crossings = []  # (frequency, gain factor k with k * ell = -1)
-    for w0 in _roots(lambda w: float(at(w)[0].imag), omega, values.imag):
-        v = complex(at(w0)[0])
-        # A bracket across a pole on the unit circle also changes sign: keep true zeros only.
-        if v.real < 0 and abs(v.imag) <= 1e-6 * abs(v):
-            crossings.append((w0, -1.0 / v.real))
-    for w0, z0 in ((0.0, 1.0), (nyquist, -1.0)):
-        if a.shape[0] == 0 or np.min(np.abs(np.linalg.eigvals(a) - z0)) > 1e-12:
-            v = complex(_response(a, b, c, d, [z0])[0])
-            if v.real < 0:
-                crossings.append((w0, -1.0 / v.real))
-    up = [(k, w0) for w0, k in crossings if k > 1]
-    down = [(k, w0) for w0, k in crossings if k < 1]
-    gm, gm_w = min(up) if up else (math.inf, math.nan)
-    lgm, lgm_w = max(down) if down else (0.0, math.nan)
-
-    with np.errstate(divide="ignore"):  # |L| = 0 (an actuator that drives nothing): -inf, no crossing
-        logmag = np.log(np.abs(values))
-    wcs = _roots(lambda w: float(np.log(abs(at(w)[0]))), omega, logmag)
-    # 180 deg + phase, wrapped to (-180, 180]: a negative margin is the phase lead that reaches -1.
-    pms = [(math.degrees(np.angle(-complex(at(w0)[0]))), w0) for w0 in wcs]
-    pm, wc = min(pms, key=lambda p: abs(p[0])) if pms else (math.nan, math.nan)
-    # A delay only lags: it reaches -1 after the lag (PM mod 360 deg) at each crossover.
-    delay = min((math.radians(p % 360.0) / w0 for p, w0 in pms), default=math.inf)
-    return _SisoMargins(gm, gm_w, lgm, lgm_w, pm, wc, delay, tuple(wcs), tuple(p for p, _ in pms),
-                        tuple(w0 for w0, _ in crossings), tuple(k for _, k in crossings))
 
 
 def _disk(alpha: float) -> tuple[float, float, float]:
@@ -207,30 +122,78 @@ def _disk(alpha: float) -> tuple[float, float, float]:
 class ChannelMargins:
     """Loop-at-a-time margins at one actuator (the other nine loops closed).
 
-    Gain factors are multipliers of the loop gain at that actuator; an
+    ``margins`` is :func:`lavctl.loops.margins.loop_margins` of that loop
+    (crossings, phase crossings at DC and Nyquist, root-scan and Nyquist
+    cross-checks); the flat fields below are read from it, with the
+    conventions of this module's plots and tables instead of None: an
     infinite upward margin means no phase crossing asks a gain above 1, a
-    lower margin of 0 that none lies below 1. A negative phase margin is a
-    phase lead that reaches -1 (the loop tolerates lag there up to its delay
-    margin). The disk figures are the SISO balanced disk margin of this loop.
+    lower margin of 0 that none lies below 1, nan a frequency or phase margin
+    that does not exist. A negative phase margin is a phase lead that reaches
+    -1 (the loop tolerates lag there up to its delay margin). The disk figures
+    are the SISO balanced disk margin of this loop, with the frequency where
+    it is least.
     """
 
     actuator: str
-    gain_margin: float
-    gain_margin_rad_s: float
-    lower_gain_margin: float
-    lower_gain_margin_rad_s: float
-    phase_margin_deg: float
-    crossover_rad_s: float
-    delay_margin_s: float
-    delay_margin_samples: float
+    margins: LoopMargins = field(repr=False)
     disk_margin: float
     disk_gain_range: tuple  # (lower, upper) factor
     disk_phase_margin_deg: float
     disk_frequency_rad_s: float
-    crossovers_rad_s: tuple  # every gain crossover
-    phase_margins_deg: tuple  # the phase margin at each
-    phase_crossings_rad_s: tuple  # every phase crossing (-180 deg), DC and Nyquist included
     message: str
+
+    def _read(self, v, default: float) -> float:
+        # nan for every figure if loop_margins did not find the loop stable (see the message).
+        return (default if v is None else float(v)) if self.margins.stable else math.nan
+
+    @property
+    def gain_margin(self) -> float:
+        return self._read(self.margins.gain_margin, math.inf)
+
+    @property
+    def gain_margin_rad_s(self) -> float:
+        return self._read(self.margins.gain_margin_rad_s, math.nan)
+
+    @property
+    def lower_gain_margin(self) -> float:
+        return self._read(self.margins.downward_gain_margin, 0.0)
+
+    @property
+    def lower_gain_margin_rad_s(self) -> float:
+        return self._read(self.margins.downward_gain_margin_rad_s, math.nan)
+
+    @property
+    def phase_margin_deg(self) -> float:
+        """Of the crossover with the smallest ``|PM|``; nan: no gain crossover."""
+        return self._read(self.margins.phase_margin_deg, math.nan)
+
+    @property
+    def crossover_rad_s(self) -> float:
+        return self._read(self.margins.crossover_rad_s, math.nan)
+
+    @property
+    def delay_margin_s(self) -> float:
+        """Least over the crossovers; inf: no crossover."""
+        return self._read(self.margins.delay_margin_s, math.inf)
+
+    @property
+    def delay_margin_samples(self) -> float:
+        return self._read(self.margins.delay_margin_samples, math.inf)
+
+    @property
+    def crossovers_rad_s(self) -> tuple:
+        """Every gain crossover."""
+        return tuple(c.frequency_rad_s for c in self.margins.gain_crossovers)
+
+    @property
+    def phase_margins_deg(self) -> tuple:
+        """The phase margin at each crossover."""
+        return tuple(self._read(c.phase_margin_deg, math.nan) for c in self.margins.gain_crossovers)
+
+    @property
+    def phase_crossings_rad_s(self) -> tuple:
+        """Every phase crossing (-180 deg), DC and Nyquist included."""
+        return tuple(c.frequency_rad_s for c in self.margins.phase_crossings)
 
     @property
     def gain_margin_db(self) -> float:
@@ -256,6 +219,9 @@ class ChannelMargins:
             "crossovers_rad_s": [_json(v) for v in self.crossovers_rad_s],
             "phase_margins_deg": [_json(v) for v in self.phase_margins_deg],
             "phase_crossings_rad_s": [_json(v) for v in self.phase_crossings_rad_s],
+            "nyquist_agrees": self.margins.nyquist_agrees,
+            "stabilizing_gain_range": (None if self.margins.gain_range is None
+                                       else self.margins.gain_range.to_dict()),
             "message": self.message,
         }
 
@@ -490,29 +456,26 @@ def _actuator_index(actuator) -> int:
     return int(actuator)
 
 
-def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray) -> ChannelMargins:
-    """The one place the SISO margin routine is called (swap in ``loop_margins`` here)."""
-    m = _siso_margins(ell, omega)
-    a, b, c, d = _matrices(ell)
-    s = 1.0 / (1.0 + _response(a, b, c, d, np.exp(1j * omega * ell.dt)))
+def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray, *, check: bool) -> ChannelMargins:
+    """:func:`~lavctl.loops.margins.loop_margins` of ``L_i`` on ``omega``, and its disk margin with its frequency."""
+    m = loop_margins(ell, frequencies=omega, disk=False, check=check)
+    # The disk margin here rather than loop_margins': the same 1 / max |S - 1/2| on the same
+    # grid, but the frequency where it is reached is wanted too.
+    s = 1.0 / (1.0 + ell.frequency_response(omega).complex.ravel())
     dist = np.abs(s - 0.5)  # balanced sensitivity (S - T) / 2 = S - 1/2
     k = int(np.argmax(dist))
     alpha = 1.0 / dist[k]
     lo, hi, dpm = _disk(alpha)
-    notes = []
-    if math.isinf(m.gain_margin):
-        notes.append("no phase crossing above gain 1: the gain at this actuator can rise without bound")
-    if m.lower_gain_margin == 0.0:
+    notes = list(m.messages)
+    if not m.stable:  # the whole loop passed actuator_loops' test, only just: say so, never a margin
+        notes.insert(0, f"loop_margins counts a closed-loop pole as on the unit circle (decay under "
+                        f"{MARGINAL_RATE:g} /s): no margins")
+    if m.stable and m.downward_gain_margin is None:
         notes.append("no phase crossing below gain 1: the gain can drop to 0 (loop opened) and stay stable")
-    if not m.crossovers_rad_s:
-        notes.append("|L| never crosses 1: no phase or delay margin")
-    elif m.phase_margin_deg < 0:
+    if m.phase_margin_deg is not None and m.phase_margin_deg < 0:
         notes.append(f"negative phase margin: a phase lead of {-m.phase_margin_deg:.1f} deg at "
                      f"{m.crossover_rad_s:.4g} rad/s reaches -1 (the loop tolerates lag there)")
-    return ChannelMargins(name, m.gain_margin, m.gain_margin_rad_s, m.lower_gain_margin, m.lower_gain_margin_rad_s,
-                          m.phase_margin_deg, m.crossover_rad_s, m.delay_margin_s, m.delay_margin_s / ell.dt,
-                          alpha, (lo, hi), dpm, float(omega[k]), m.crossovers_rad_s, m.phase_margins_deg,
-                          m.phase_crossings_rad_s, "; ".join(notes))
+    return ChannelMargins(name, m, alpha, (lo, hi), dpm, float(omega[k]), "; ".join(notes))
 
 
 def _unstable_message(poles, plant, controller, dt) -> str:
@@ -534,7 +497,7 @@ def _unstable_message(poles, plant, controller, dt) -> str:
 
 
 def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, omega=None,
-                   disk: bool = True) -> ActuatorLoops:
+                   disk: bool = True, check: bool = True) -> ActuatorLoops:
     """Loop-at-a-time margins at each actuator and the multiloop disk margin at the plant input.
 
     Parameters
@@ -553,6 +516,10 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, 
         :func:`frequency_grid`.
     disk : bool
         Compute the multiloop disk margin (slycot; a few seconds).
+    check : bool
+        Cross-check each channel's margins by a root scan of its gain and the
+        Nyquist count (``loop_margins(check=True)``); a disagreement shows in
+        the channel's message.
     """
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive period in s, got {dt!r}")
@@ -573,7 +540,8 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, 
                              message=_unstable_message(poles, plant, controller, dt))
     w = frequency_grid(dt) if omega is None else np.asarray(omega, dtype=float)
     shell = ActuatorLoops(**common, channels=(), disk=None, message="")
-    channels = tuple(_channel_margins(name, channel_loop(shell, i), w) for i, name in enumerate(ACTUATORS))
+    channels = tuple(_channel_margins(name, channel_loop(shell, i), w, check=check)
+                     for i, name in enumerate(ACTUATORS))
     dm = multiloop_disk_margin(input_loop(shell), dt) if disk else None
     message = (f"closed loop stable (spectral radius {radius:.6f}); margins per actuator with the other nine "
                "loops closed" + ("" if disk else "; multiloop disk margin not computed"))
@@ -814,7 +782,7 @@ def plot_actuator_margins(loops: ActuatorLoops, *, ax=None):
     bars = ax.bar(range(len(labels)), heights, color=["C0" if f else "0.8" for f in finite])
     for k, (bar, c) in enumerate(zip(bars, loops.channels)):
         if not finite[k]:
-            text = "no limit"
+            text = "no limit" if gm[k] == math.inf else "no margin"
         elif math.isfinite(c.phase_margin_deg):
             text = f"{gm[k]:.1f}\nPM {c.phase_margin_deg:.0f}°"
         else:  # |L| < 1 everywhere: no phase margin to show
