@@ -118,6 +118,11 @@ def _disk(alpha: float) -> tuple[float, float, float]:
 # Results
 
 
+def _from_margins(name: str, default: float, doc: str) -> property:
+    """A :class:`ChannelMargins` figure read from its ``LoopMargins`` field ``name`` (None: ``default``)."""
+    return property(lambda self: self._read(getattr(self.margins, name), default), doc=doc)
+
+
 @dataclass(frozen=True)
 class ChannelMargins:
     """Loop-at-a-time margins at one actuator (the other nine loops closed).
@@ -146,39 +151,15 @@ class ChannelMargins:
         # nan for every figure if loop_margins did not find the loop stable (see the message).
         return (default if v is None else float(v)) if self.margins.stable else math.nan
 
-    @property
-    def gain_margin(self) -> float:
-        return self._read(self.margins.gain_margin, math.inf)
-
-    @property
-    def gain_margin_rad_s(self) -> float:
-        return self._read(self.margins.gain_margin_rad_s, math.nan)
-
-    @property
-    def lower_gain_margin(self) -> float:
-        return self._read(self.margins.downward_gain_margin, 0.0)
-
-    @property
-    def lower_gain_margin_rad_s(self) -> float:
-        return self._read(self.margins.downward_gain_margin_rad_s, math.nan)
-
-    @property
-    def phase_margin_deg(self) -> float:
-        """Of the crossover with the smallest ``|PM|``; nan: no gain crossover."""
-        return self._read(self.margins.phase_margin_deg, math.nan)
-
-    @property
-    def crossover_rad_s(self) -> float:
-        return self._read(self.margins.crossover_rad_s, math.nan)
-
-    @property
-    def delay_margin_s(self) -> float:
-        """Least over the crossovers; inf: no crossover."""
-        return self._read(self.margins.delay_margin_s, math.inf)
-
-    @property
-    def delay_margin_samples(self) -> float:
-        return self._read(self.margins.delay_margin_samples, math.inf)
+    gain_margin = _from_margins("gain_margin", math.inf, "Upward factor; inf: no phase crossing above gain 1.")
+    gain_margin_rad_s = _from_margins("gain_margin_rad_s", math.nan, "Its phase crossing, rad/s.")
+    lower_gain_margin = _from_margins("downward_gain_margin", 0.0, "Downward factor; 0: none below gain 1.")
+    lower_gain_margin_rad_s = _from_margins("downward_gain_margin_rad_s", math.nan, "Its phase crossing, rad/s.")
+    phase_margin_deg = _from_margins("phase_margin_deg", math.nan,
+                                     "Of the crossover with the smallest ``|PM|``; nan: no gain crossover.")
+    crossover_rad_s = _from_margins("crossover_rad_s", math.nan, "That crossover, rad/s.")
+    delay_margin_s = _from_margins("delay_margin_s", math.inf, "Least over the crossovers, s; inf: no crossover.")
+    delay_margin_samples = _from_margins("delay_margin_samples", math.inf, "The same in samples.")
 
     @property
     def crossovers_rad_s(self) -> tuple:
