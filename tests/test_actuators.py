@@ -372,3 +372,72 @@ def test_vehicle_noise_equals_a_simulation_and_the_plot_draws(stable_loops, rng)
     fig = plot_actuator_margins(stable_loops)
     assert len(fig.axes[0].patches) == len(ACTUATORS)
     assert input_loop(stable_loops).ninputs == 10
+
+
+# --- left and right yaw servos ----------------------------------------------------------------
+
+
+def _mirror(labels, odd):
+    """Permutation-with-signs of the reflection y -> -y on named signals: FL <-> FR, RL <-> RR,
+    and a sign change for the names in ``odd`` (roll and yaw angles and rates, lateral velocity)."""
+    swap = {"FL": "FR", "FR": "FL", "RL": "RR", "RR": "RL"}
+    labels = list(labels)
+    s = np.zeros((len(labels), len(labels)))
+    for i, name in enumerate(labels):
+        leg = next((k for k in swap if k in name), None)
+        s[labels.index(name.replace(leg, swap[leg]) if leg else name), i] = -1.0 if name in odd else 1.0
+    return s
+
+
+def test_left_and_right_yaw_servos_differ_only_by_the_rotors_spin(model, vehicle, model_copy):
+    """The reflection y -> -y maps the vehicle onto itself with the rotors' spins swapped.
+
+    So the left yaw servos' small gain margin is no sign error: the linear model, its
+    input columns and the torque map are exact mirror images once the spins are swapped,
+    and then the left and right servos exchange their margins. (The mechanism, with
+    numbers, is in :mod:`lavctl.loops.actuators`.)
+    """
+    from lavctl import load_vehicle
+    from lavctl.linear import REDUCED_NAMES, linearize
+
+    swapped = linearize(load_vehicle(model_copy(
+        ('spin = { value = 1, unit = "1", source = "assumed: front rotor turns counter-clockwise seen from above" }',
+         'spin = { value = -1, unit = "1", source = "test: swapped" }'),
+        ('spin = { value = -1, unit = "1", source = "assumed: counter-rotating to the front rotor (tandem)" }',
+         'spin = { value = 1, unit = "1", source = "test: swapped" }'))))
+    sx = _mirror(REDUCED_NAMES, {"qx", "qz", "p_rad_s", "r_rad_s", "v_m_s"})
+    su = _mirror(model.sys.input_labels, set())
+    sy = _mirror(model.sys.output_labels, {n for n in model.sys.output_labels if n.startswith(("roll", "yaw"))})
+    a, b, c = (np.asarray(m) for m in (model.sys.A, model.sys.B, model.sys.C))
+    a_s, b_s, c_s = (np.asarray(m) for m in (swapped.sys.A, swapped.sys.B, swapped.sys.C))
+    scale = np.max(np.abs(a))
+    # The same Jacobians of mirrored trims: equal to rounding (1e-12 of the largest entry).
+    np.testing.assert_allclose(sx @ a @ sx.T, a_s, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(sx @ b @ su.T, b_s, rtol=0, atol=1e-12 * np.max(np.abs(b)))
+    np.testing.assert_allclose(sy @ c @ sx.T, c_s, rtol=0, atol=1e-12)
+    # The torque map too (torques mirror as pitch +, roll -, yaw -), while unswapped it is not.
+    t_mirror = su @ model.torque_map @ np.diag([1.0, -1.0, -1.0])
+    np.testing.assert_allclose(t_mirror, swapped.torque_map, rtol=1e-9, atol=1e-9)
+    assert np.max(np.abs(t_mirror - model.torque_map)) > 1.0  # the servos' yaw column flips
+    # Without the swap the model is not its own mirror image, but only where the spin enters:
+    # nothing in the roll and pitch rate rows (the counter-rotating rotors' momenta cancel at
+    # the trim, equal speeds, so there is no gyroscopic coupling to first order).
+    odd = (a - sx @ a @ sx.T) / 2
+    # (The odd part is there: the rotors' reaction torque in the yaw row, 0.16 (rad/s^2)/A, and
+    # their speeds' response to the servos, 3.4 (rad/s^2)/A; in those two rows rounding, 1e-17.)
+    names = list(REDUCED_NAMES)
+    assert np.max(np.abs(odd[[names.index("p_rad_s"), names.index("q_rad_s")]])) <= 1e-9 * np.max(np.abs(odd))
+    assert np.max(np.abs(odd[names.index("r_rad_s")])) > 0.1
+
+    gains = scaled_roll(vehicle.params.gains)
+    ours, theirs = (actuator_loops(m, gains, disk=False) for m in (model, swapped))
+    for left, right in (("FL", "FR"), ("RL", "RR")):
+        ours_l, ours_r = (ours.channel(f"theta_ref_{s}_yaw") for s in (left, right))
+        theirs_l, theirs_r = (theirs.channel(f"theta_ref_{s}_yaw") for s in (left, right))
+        # Mirror-image loops: the same transfer function, so the same margins up to the
+        # root finders' refinement (1e-9 relative).
+        assert theirs_r.gain_margin == pytest.approx(ours_l.gain_margin, rel=1e-9)
+        assert theirs_l.gain_margin == pytest.approx(ours_r.gain_margin, rel=1e-9)
+        assert theirs_r.phase_margin_deg == pytest.approx(ours_l.phase_margin_deg, abs=1e-7)
+        # And the asymmetry is real and large (2.1 against 12.7 dB at these gains).
+        assert ours_r.gain_margin_db - ours_l.gain_margin_db > 6.0

@@ -38,6 +38,33 @@ unit circle of every closed loop.
 * **Command noise** (:func:`command_noise`): white gyro-rate and angle
   measurement noise through the closed loop to the actuator commands, by the
   discrete H2 norm.
+
+**Left and right yaw servos differ, by physics.** On the prototype at hover
+(roll gains 0.2, 0.13 so that the loop is stable) the left yaw servos (FL, RL)
+have a gain margin of 2.06 dB (at 111 rad/s, phase margin -48.6 deg) and the
+right ones (FR, RR) 12.71 dB (at Nyquist, phase margin 24.4 deg), although
+their torque-map rows are equal. It is no sign error: the reflection
+``y -> -y`` maps the linear model (A to 3e-21 relative, B, C exactly) and the
+torque map exactly onto those of the vehicle with the rotors' spins swapped,
+and with the spins swapped the left and right margins exchange to 1e-9
+(tests/test_actuators.py). The spin is the only thing that tells the sides
+apart, and not through the rotors' angular momentum: the two rotors turn at
+the same 384.04 rad/s at the trim, so their momenta cancel and the spin enters
+no roll or pitch rate equation to first order (no gyroscopic coupling), and
+with the rotor inertia 100 times smaller the margins are still 0.83 against
+12.72 dB. What the spin sets is the fore-aft side effect of a yaw torque: it
+is made by speeding up the rotor turning against it and slowing the other, so
+its thrust moves the centre of thrust fore or aft, and Eq. 19 moves the CoG
+after it with all four yaw servos (the torque map's yaw column, -43.8 rad per
+N*m at FL and FR). A yaw servo's swing reacts on the base about z with
+opposite signs on the two sides, while that fore-aft answer of the yaw loop
+has the same sign for all four legs, so the path "swing, reaction torque, yaw
+loop, rotor split and CoG shift, the same servo" enters the left and right
+loops with opposite signs. Without the CoG shift (yaw column zeroed) the
+margins are 5.93 against 46.79 dB, without the thrust's pitch and heave
+terms 2.02 against 9.12 dB: both paths carry it; the rotors' relative-speed
+kinematics hardly (without their spin-odd terms FR is 12.7097 dB instead of
+12.7093).
 """
 
 from __future__ import annotations
