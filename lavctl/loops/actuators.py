@@ -58,9 +58,9 @@ its thrust moves the centre of thrust fore or aft, and Eq. 19 moves the CoG
 after it with all four yaw servos (the torque map's yaw column, -43.8 rad per
 N*m at FL and FR). A yaw servo's swing reacts on the base about z with
 opposite signs on the two sides, while that fore-aft answer of the yaw loop
-moves all four legs the same way fore or aft, so the path "swing, reaction torque, yaw
-loop, rotor split and CoG shift, the same servo" enters the left and right
-loops with opposite signs. Without the CoG shift (yaw column zeroed) the
+moves all four legs the same way, fore or aft, so the path "swing, reaction
+torque, yaw loop, rotor split and CoG shift, the same servo" enters the left
+and right loops with opposite signs. Without the CoG shift (yaw column zeroed) the
 margins are 5.93 against 46.79 dB, without the thrust's pitch and heave
 terms 2.02 against 9.12 dB: both paths carry it; the rotors' relative-speed
 kinematics hardly (without their spin-odd terms FR is 12.7097 dB instead of
