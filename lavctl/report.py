@@ -376,7 +376,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                      f"The crossover must stay below {pair:.3g} rad/s"
                      + (f"; {base_label}'s lowest gain crossover is at {crossing:.3g} rad/s." if crossing else "."))
         axes_ctx.append({"name": axis, "figures": figs, "rows": rows, "step_note": step_note, "bound": bound,
-                         "zeros": ", ".join(_complex(z) for z in zeros if abs(z) < 1e3) or "none below 1000 rad/s",
+                         "zeros": ", ".join(filter(None, (_complex(z) for z in zeros if abs(z) < 1e3)))
+                         or "none below 1000 rad/s",
                          "poles": {lb: a.pole_summary.describe() for lb, a in sets.items()}})
         summary["axes"][axis] = {
             "gains_label": base_label, "table3": base_analysis[axis].to_dict(), "tuned": tuned_analysis[axis].to_dict(),
@@ -534,7 +535,7 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
     for axis in AXES:
         a = base[axis]
         if a.stable:
-            out.append(f"{axis}, {base_label}: the sampled 1 kHz loop is stable; {a.summary()}.")
+            out.append(f"{axis}, {base_label}, sampled 1 kHz loop: {a.summary()}.")
         else:
             out.append(f"{axis}, {base_label}: the sampled 1 kHz loop is UNSTABLE "
                        f"({a.margins.closed_loop_unstable} closed-loop pole outside the unit circle); "
