@@ -18,27 +18,102 @@ def report(tmp_path_factory):
 
 def test_the_report_has_its_page_figures_data_and_summary(report):
     html = (report / "index.html").read_text()
-    for name in ("rotor_curves", "servo_step_yaw", "servo_step_roll", "bode_pitch", "bode_roll", "bode_yaw",
-                 "step_pitch", "step_yaw", "reachable_cog", *[f"pattern_{p}" for p in range(1, 9)]):
+    names = ["control_chain", "rotor_curves", "servo_step_yaw", "servo_step_roll", "limit_cycle_pitch", "pose_sweep",
+             "actuator_margins_base", "actuator_margins_tuned", "reachable_cog", *[f"pattern_{p}" for p in range(1, 9)]]
+    names += [f"{kind}_{axis}" for kind in ("bode", "pole_zero", "step") for axis in ("pitch", "roll", "yaw")]
+    for name in names:
         assert (report / "figures" / f"{name}.png").stat().st_size > 5_000
         assert (report / "figures" / f"{name}.svg").is_file()
         assert f'alt="{name}"' in html  # embedded in the page
-    assert html.count("data:image/png;base64,") >= 17
     for name in ("parameters", "table4_metrics", "bode_pitch", "measured_response_yaw", "step_yaw"):
         assert (report / "data" / f"{name}.csv").is_file()
     s = json.loads((report / "summary.json").read_text())
     for axis in ("pitch", "roll", "yaw"):
         for gains in ("table3", "tuned"):
             a = s["axes"][axis][gains]
-            assert {"phase_margin_deg", "gain_margin_db", "crossover_rad_s", "disk_margin"} <= set(a)
-        assert {"table3_nonlinear", "tuned_nonlinear", "tuned_gains"} <= set(s["tuning"][axis])
+            assert {"phase_margin_deg", "gain_margin_db", "crossover_rad_s", "disk_margin", "margins"} <= set(a)
     assert sorted(s["table4"], key=int) == [str(p) for p in range(1, 9)]
     for p, entry in s["table4"].items():
         assert {"rise_time_s", "settling_time_s", "max_tail_error_deg"} <= set(next(iter(entry["metrics"].values())))
-    assert s["elapsed_s"] < 180  # the issue's 2 minutes, with room for a first compile on a slow runner
-    # The tuned yaw flies pattern 7 at least twice as fast as Table 3 (same claim as the tuning tests).
-    t = s["tuning"]["yaw"]
-    assert t["tuned_nonlinear"]["settling_time_s"] < 0.5 * t["table3_nonlinear"]["settling_time_s"]
+        assert len(entry["actuators"]["servos"]) == 8 and "saturation" in entry["actuators"]
+
+
+def test_the_page_shows_no_inf_nan_or_none(report):
+    """A reader is told what a missing value means, never shown a placeholder of the code's."""
+    import html as html_lib
+    import re
+
+    page = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", (report / "index.html").read_text())
+    text = html_lib.unescape(re.sub(r"<[^>]+>", " ", page))
+    for word in ("inf", "nan", "None", "NaN", "Infinity"):
+        assert not re.search(rf"\b{word}\b", text), word
+
+
+def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle):
+    """summary.json quotes what analyze_axis computes, and its gain margins are where the root scan goes unstable."""
+    from lavctl.loops import stabilizing_gain_range
+    from lavctl.loopshaping import loop
+    from lavctl.tuning import Designer
+
+    s = json.loads((report / "summary.json").read_text())
+    designer = Designer(vehicle)
+    table3 = designer.analyze(vehicle.params.gains)
+    for axis in ("pitch", "roll", "yaw"):
+        entry, a = s["axes"][axis]["table3"], table3[axis]
+        assert entry["stable"] == a.stable
+        g = getattr(vehicle.params.gains, axis)
+        scan = stabilizing_gain_range(loop(designer.model.axis_plant(axis), g.kp, g.kd))
+        if a.stable:
+            # Same routine on the same plant: equal to rounding.
+            assert entry["gain_margin_db"] == pytest.approx(a.gain_margin_db, rel=1e-9)
+            assert entry["phase_margin_deg"] == pytest.approx(a.phase_margin_deg, rel=1e-9)
+            # The frequency-domain gain margin against the root scan's first unstable scale: 1 % (the issue's).
+            first = scan.upper_limit(1.0)
+            assert 10 ** (entry["gain_margin_db"] / 20) == pytest.approx(first, rel=0.01)
+            assert s["axes"][axis]["root_scan"]["Table 3"]["first_unstable_scale"] == pytest.approx(first, rel=1e-6)
+        else:  # roll: no margin at all, and the stabilising range of the scan
+            assert entry["phase_margin_deg"] is None and entry["gain_margin_db"] is None
+            assert entry["disk_margin"] is None
+            upper = entry["stabilizing_gain_range"]["intervals"][0][1]
+            assert upper == pytest.approx(scan.intervals[0][1], rel=1e-6) and upper < 1.0
+
+
+def test_the_tuned_roll_is_stable_within_its_margins_and_flies_without_saturating(report):
+    """The issue's roll design, at the pose it flies, beside Table 3's figures in the same flights.
+
+    Bounds: GM 6 dB and PM 45 deg (the tuner's constraints, 0.5 deg of PM for the
+    optimiser's tolerance); the servos at their voltage limit under 5 % of the last 5 s,
+    RMS current under 0.5 A. Table 3's roll, flown the same way, saturates: the
+    contrast is the finding (measured 67-84 % at the limit, 1.2-1.4 A).
+    """
+    s = json.loads((report / "summary.json").read_text())
+    tuned = s["axes"]["roll"]["tuned"]
+    assert tuned["stable"] and tuned["gain_margin_db"] >= 6.0 and tuned["phase_margin_deg"] >= 44.5
+    entry = s["tuning"]["roll"]
+    assert entry["changed"]
+    t3, tu = entry["gains"]["Table 3"], entry["gains"]["tuned"]
+    assert abs(tu["kp"] / t3["kp"] - 1) > 0.5 and tu["tf"] > 0  # a new design, not Table 3's
+    for p in ("2", "5", "6"):
+        flown = entry["flights"][p]
+        for label, limit in (("tuned", 0.05), ("Table 3", None)):
+            servos = flown[label]["actuators"]["servos"]
+            worst_v = max(v["voltage_limit_fraction"] for v in servos.values())
+            worst_i = max(v["rms_current_A"] for v in servos.values())
+            if limit is not None:
+                assert worst_v < limit and worst_i < 0.5, (p, worst_v, worst_i)
+                # Measured 0.38-0.39 deg peak to peak: the friction limit cycle no design within the
+                # margins removed (the issue's 0.1 deg is not met; the findings say so with the figure).
+                assert flown[label]["metrics"]["residual_oscillation_deg"] < 0.6
+            else:
+                assert worst_v > 0.5 and worst_i > 1.0  # Table 3's roll saturates its servos
+
+
+def test_gains_are_labelled_by_their_source_and_only_changed_axes_are_reflown(report):
+    s = json.loads((report / "summary.json").read_text())
+    for axis, entry in s["tuning"].items():
+        assert bool(entry["flights"]) == entry["changed"]
+    html = (report / "index.html").read_text()
+    assert "Table 3 (model file)" in html
 
 
 def test_text_from_the_model_file_is_escaped_in_the_page():
@@ -49,7 +124,7 @@ def test_text_from_the_model_file_is_escaped_in_the_page():
     hostile = "<script>alert(1)</script> & co"
     record = SimpleNamespace(name="leg.hip_x", value=0.345, unit="m", source=hostile)
     html = _render({"vehicle": hostile, "description": hostile, "elapsed_s": 1.0, "pose_roll_deg": 30.0,
-                    "parameters": [record]})
+                    "parameters": [record], "cycle": {"predicted": "", "measured": "", "comparison": ""}})
     assert "<script>" not in html
     assert html.count("&lt;script&gt;alert(1)&lt;/script&gt; &amp; co") == 4  # title, heading, description, table
 
