@@ -187,7 +187,8 @@ class Designer:
         ``pm_deg`` and ``gm_db`` kept, kp within the torque bound); up to
         ``max_flights`` of those that pass, spread over kd, are flown on the
         axis's patterns at the analysis's operating point; the one with the
-        smallest residual oscillation whose actuators are not saturated
+        smallest worst tail error (a limit cycle's swing or a leg stuck off
+        target) whose actuators are not saturated
         (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. The linear
         design is always among those flown, and so are the starting gains where
         they meet the same margins.
@@ -240,13 +241,16 @@ class Designer:
                 progress((i + 1) / len(chosen))
         ok = [c for c in candidates if not c.saturated]
         pool = ok or candidates
-        best = min(pool, key=lambda c: (c.residual_oscillation_deg, c.settling_time_s if math.isfinite(c.settling_time_s)
-                                          else math.inf))
+        # The worst error over the tail holds both a limit cycle's swing and a leg stuck off its
+        # target (the rest band); settling breaks ties.
+        best = min(pool, key=lambda c: (round(c.max_tail_error_deg, 3),
+                                        c.settling_time_s if math.isfinite(c.settling_time_s) else math.inf))
         analysis = analyze_axis(plant, axis, best.kp, best.kd, derivative_filter_s=best.tf)
         message = (f"{axis}: {len(grid)} candidates around the linear design, {len(feasible)} within {pm:g} deg and "
                    f"{gm_db:g} dB, {len(candidates)} flown on pattern{'s' if len(patterns) > 1 else ''} "
                    f"{', '.join(map(str, patterns))}; chosen kp {best.kp:.4g}, kd {best.kd:.4g}, tf {best.tf:.4g} s: "
-                   f"residual oscillation {best.residual_oscillation_deg:.3f} deg peak to peak"
+                   f"worst tail error {best.max_tail_error_deg:.3f} deg, residual oscillation "
+                   f"{best.residual_oscillation_deg:.3f} deg peak to peak"
                    + ("" if ok else "; every candidate saturates its actuators"))
         return FlightTuning(axis, best, analysis, tuple(candidates), linear, patterns, duration_s, tail_s, message)
 
