@@ -293,40 +293,381 @@ def cmd_allocate(args) -> int:
     return EXIT_OK
 
 
-def cmd_tune(args) -> int:
-    from .loopshaping import AXIS_PATTERN
-    from .tuning import Designer, nonlinear_comparison, with_axis
+def _pose_text(pose) -> str:
+    """The linearization pose in words, e.g. ``roll joints lowered 30 deg``."""
+    deg = np.degrees(np.asarray(pose, dtype=float))
+    yaw, roll = deg[:4], deg[4:]
+    if np.allclose(yaw, 0.0, atol=1e-9) and np.allclose(roll, roll[0], atol=1e-9):
+        r = float(roll[0])
+        if abs(r) < 1e-9:
+            return "level pose: every joint at 0 deg"
+        return f"roll joints {'lowered' if r < 0 else 'raised'} {abs(r):g} deg, yaw joints at 0"
+    return ("joints (yaw FL,FR,RL,RR, roll FL,FR,RL,RR) at " + ", ".join(f"{v:g}" for v in deg) + " deg")
 
+
+def _pose_dict(pose) -> dict:
+    deg = np.degrees(np.asarray(pose, dtype=float))
+    return {"description": _pose_text(pose), "yaw_joints_deg": deg[:4].tolist(), "roll_joints_deg": deg[4:].tolist()}
+
+
+def _tf_text(tf: float) -> str:
+    return "none" if tf == 0 else f"{tf:.4g}"
+
+
+def _settling_text(analysis) -> str:
+    """The linear loop's 2 % settling time, or why there is none."""
+    if not analysis.stable:
+        return "none: the sampled loop is unstable"
+    ts = analysis.step.get("SettlingTime", math.nan)
+    return "not within the step's horizon" if math.isnan(ts) else f"{ts:.3f} s"
+
+
+def _seconds(value: float, missing: str) -> str:
+    """A time in s to 3 decimals, or what its NaN means."""
+    return missing if math.isnan(value) else f"{value:.3f} s"
+
+
+def _worst_servo(actuators):
+    """The servo longest at its voltage limit (ties: the larger RMS current)."""
+    return max(actuators.servos, key=lambda s: (s.voltage_limit_fraction, s.rms_current_A))
+
+
+def _flight_lines(flight, axis: str, tail_s: float) -> list[str]:
+    m = flight.metrics(tail_s=tail_s)[axis]
+    act = flight.actuator_metrics(tail_s=tail_s)
+    s = _worst_servo(act)
+    rate = "no reversals counted (one sample)" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f} reversals/s"
+    return [
+        f"  flight: rise {_seconds(m.rise_time_s, 'not reached')}, settling {_seconds(m.settling_time_s, 'not reached')},"
+        f" overshoot {m.overshoot_pct:.2f} %, residual oscillation {m.residual_oscillation_deg:.3f} deg peak to peak, "
+        f"tail error {m.max_tail_error_deg:.3f} deg",
+        f"  effort over the last {act.window_s:.3g} s: worst servo {s.name} {s.rms_current_A:.3f} A RMS, "
+        f"at the voltage limit {100 * s.voltage_limit_fraction:.1f} % of the time, {rate}",
+        f"  {act.saturation().message}",
+    ]
+
+
+def _flight_dict(flight, axis: str, tail_s: float) -> dict:
+    act = flight.actuator_metrics(tail_s=tail_s)
+    return {"metrics": flight.metrics(tail_s=tail_s)[axis].to_dict(), "worst_servo": _worst_servo(act).to_dict(),
+            "actuators": act.to_dict()}
+
+
+def _candidates_table(ft) -> list[str]:
+    """The in-flight refinement's candidates, one line each."""
+    lines = [f"  {'kp':>9}{'kd':>9}{'tf [s]':>9}{'osc. [deg]':>12}{'tail err [deg]':>16}{'settle [s]':>12}"
+             f"{'at V limit':>12}{'RMS [A]':>9}  saturated"]
+    for c in ft.candidates:
+        mark = " <- chosen" if c is ft.chosen else ""
+        lines.append(f"  {c.kp:>9.4g}{c.kd:>9.4g}{_tf_text(c.tf):>9}{c.residual_oscillation_deg:>12.3f}"
+                     f"{c.max_tail_error_deg:>16.3f}{_maybe(c.settling_time_s, 'not reached'):>12}"
+                     f"{100 * c.voltage_limit_fraction:>10.1f} %{c.rms_current_A:>9.3f}  "
+                     f"{'yes' if c.saturated else 'no'}{mark}")
+    return lines
+
+
+def _axis_name(args) -> str:
+    if args.axis_opt is not None and args.axis is not None and args.axis_opt != args.axis:
+        raise LavctlError(f"axis given twice: {args.axis} and --axis {args.axis_opt}")
+    axis = args.axis or args.axis_opt
+    if axis is None:
+        raise LavctlError("tune: name the axis: lavctl tune pitch|roll|yaw")
+    return axis
+
+
+#: Tail of a flight over which oscillation and effort are measured, s.
+TAIL_S = 5.0
+
+
+def cmd_tune(args) -> int:
+    from .fileio import atomic_path
+    from .loopshaping import AXIS_PATTERN, analyze_axis
+    from .simulate import TABLE4, ClosedLoop
+    from .tuning import Designer, gains_to_toml, load_gains, with_axis
+
+    axis = _axis_name(args)
     vehicle = load_vehicle(args.model)
-    base = vehicle.params.gains
+    table3 = vehicle.params.gains
+    file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
+    if args.out is not None:
+        _check_writable(args.out)
+    base = file_gains or table3
     designer = Designer(vehicle)
-    result = designer.tune(args.axis, pm_deg=args.pm, wc=args.wc, settling_s=args.settling)
-    tuned = with_axis(base, args.axis, result.tuned.kp, result.tuned.kd)
-    pattern = AXIS_PATTERN[args.axis]
-    flights = nonlinear_comparison(vehicle, {"Table 3": base, "tuned": tuned}, [pattern])
-    rows = []
-    for label, analysis in (("Table 3", result.base), ("tuned", result.tuned.analysis)):
-        m = flights[label][pattern].metrics(tail_s=5.0)[args.axis]
-        rows.append((label, analysis, m))
+    result = designer.tune(axis, base=base, pm_deg=args.pm, wc=args.wc, settling_s=args.settling, gm_db=args.gm,
+                           design_filter=not args.no_filter)
+    t = result.tuned
+    kp, kd, tf, tuned_analysis = t.kp, t.kd, t.tf, t.analysis
+    in_flight = None
+    if args.in_flight:
+        in_flight = designer.tune_in_flight(axis, base=base, linear=result, pm_deg=args.pm, gm_db=args.gm,
+                                            progress=_ProgressBar("flying candidates", not args.json))
+        c = in_flight.chosen
+        kp, kd, tf, tuned_analysis = c.kp, c.kd, c.tf, in_flight.analysis
+    tuned = with_axis(base, axis, kp, kd, tf)
+    plant = designer.model.axis_plant(axis)
+
+    def analysis_of(gains):
+        g = getattr(gains, axis)
+        return analyze_axis(plant, axis, g.kp, g.kd, derivative_filter_s=g.tf)
+
+    sets = [("Table 3", "the model file's Table 3", table3,
+             result.base if file_gains is None else analysis_of(table3))]
+    if file_gains is not None:
+        sets.append((f"file {args.gains}", f"gains file {args.gains}", file_gains, result.base))
+    sets.append(("tuned" + (" in flight" if in_flight else ""),
+                 "tuned " + ("in flight" if in_flight else "on the linear model"), tuned, tuned_analysis))
+
+    pattern = AXIS_PATTERN[axis]
+    setup = designer.flight_setup()
+    flights, same_as = {}, {}
+    for label, _, gains, _ in sets:
+        twin = next((other for other, _, g, _ in sets if other in flights and g == gains), None)
+        if twin is not None:  # identical gains fly the identical flight
+            flights[label], same_as[label] = flights[twin], twin
+            continue
+        # One flight per gain set: uncompiled is quicker than a fresh C build here.
+        loop = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)
+        flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"])
+    pose = _pose_text(designer.pose)
+    wrote = None
+    if args.out is not None:
+        header = (f"lavctl tune {axis} ({vehicle.params.name}): {axis} tuned for GM >= {args.gm:g} dB both ways"
+                  + (f", PM >= {args.pm:g} deg" if args.pm is not None else "")
+                  + f" at the analysis pose ({pose}); the other axes from {sets[-2][1]}")
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(gains_to_toml(tuned, header=header), encoding="utf-8")
+        wrote = args.out
+    lim = result.limits
     if args.json:
         _print_json({
-            "model": vehicle.params.path, "axis": args.axis, "pattern": pattern,
-            "limits": result.to_dict()["limits"], "notes": list(result.tuned.notes),
-            **{label.replace(" ", "").lower(): {"linear": a.to_dict(), "nonlinear": m.to_dict()} for label, a, m in rows},
+            "model": vehicle.params.path, "axis": axis, "pattern": pattern, "duration_s": args.duration,
+            "tail_s": TAIL_S, "pose": _pose_dict(designer.pose),
+            "targets": {"gm_db": args.gm, "pm_deg": args.pm, "design_filter": not args.no_filter},
+            "limits": result.to_dict()["limits"], "notes": list(t.notes),
+            "gain_sets": [{"label": label, "source": source,
+                           "kp": getattr(g, axis).kp, "kd": getattr(g, axis).kd, "tf": getattr(g, axis).tf,
+                           "linear": a.to_dict(), "flight": _flight_dict(flights[label], axis, TAIL_S),
+                           "same_flight_as": same_as.get(label)} for label, source, g, a in sets],
+            "in_flight": None if in_flight is None else in_flight.to_dict(),
+            "wrote": wrote,
         })
         return EXIT_OK
-    lim = result.limits
-    print(f"{vehicle.params.name}: {args.axis} axis; torque bound {lim.torque_bound_N_m:.4g} N*m at the pattern's "
-          f"{math.degrees(lim.amplitude_rad):g} deg, rest-band floor kp >= {lim.kp_min:.4g} N*m/rad")
-    print(f"{'gains':<9}{'kp':>9}{'kd':>9}{'PM [deg]':>10}{'GM [dB]':>9}{'wc [rad/s]':>12}{'lin. settle [s]':>17}"
-          f"  | pattern {pattern}:{'rise [s]':>10}{'settle [s]':>12}{'overshoot [%]':>15}{'tail err [deg]':>16}")
-    for label, a, m in rows:
-        print(f"{label:<9}{a.kp:>9.4f}{a.kd:>9.4f}{a.phase_margin_deg:>10.1f}{_maybe(a.gain_margin_db, 'inf'):>9}"
-              f"{a.crossover_rad_s:>12.3f}{_maybe(a.step['SettlingTime'], '—'):>17}  | {'':>10}"
-              f"{_maybe(m.rise_time_s, 'not reached'):>10}{_maybe(m.settling_time_s, 'not reached'):>12}"
-              f"{m.overshoot_pct:>15.2f}{m.max_tail_error_deg:>16.3f}")
-    for note in result.tuned.notes:
+    ref = ", ".join(f"{a} {v:g} deg" for a, v in zip(AXES_ORDER, TABLE4[pattern]) if v)
+    print(f"{vehicle.params.name}: {axis} axis; torque bound {lim.torque_bound_N_m:.4g} N*m at the pattern's "
+          f"{math.degrees(lim.amplitude_rad):g} deg, rest-band floor kp >= {lim.kp_min:.4g} N*m/rad; "
+          f"targets GM >= {args.gm:g} dB both ways, PM >= "
+          + (f"{args.pm:g} deg" if args.pm is not None else "the starting gains' (45 deg where their loop is unstable)")
+          + ("" if not args.no_filter else "; derivative filter kept as given"))
+    print(f"linear analysis at the analysis pose ({pose}); pattern {pattern} ({ref}, {args.duration:g} s) "
+          f"flown at the analysis pose: {pose}, from its hover trim")
+    for label, source, g, a in sets:
+        ga = getattr(g, axis)
+        print(f"{label}: kp {ga.kp:.4g} N*m/rad, kd {ga.kd:.4g} N*m*s/rad, derivative filter "
+              + ("none" if ga.tf == 0 else f"{ga.tf:.4g} s"))
+        print(f"  linear: {a.summary()}")
+        print(f"  linear settling (2 %): {_settling_text(a)}")
+        if label in same_as:
+            print(f"  flight: the same gains as {same_as[label]}, so the same flight:")
+        print("\n".join(_flight_lines(flights[label], axis, TAIL_S)))
+    for note in t.notes:
         print(f"note: {note}")
+    if in_flight is not None:
+        print(f"in-flight refinement: {in_flight.message}")
+        print("\n".join(_candidates_table(in_flight)))
+    if wrote:
+        print(f"wrote {wrote}")
+    return EXIT_OK
+
+
+#: A zero this close to the imaginary axis (relative to its size) is on it: rounding, not damping.
+IMAGINARY_AXIS_TOL = 1e-6
+
+
+def _root_text(z: complex) -> str:
+    if abs(z.real) <= IMAGINARY_AXIS_TOL * abs(z):  # on the axis to rounding
+        z = complex(0.0, z.imag)
+    if z.imag == 0:
+        return f"{z.real:.4g}"
+    re = "0" if z.real == 0 else f"{z.real:.4g}"
+    return f"{re} ± {abs(z.imag):.4g}j"
+
+
+def _roots_text(roots) -> str:
+    """Roots listed once per conjugate pair, rad/s."""
+    shown = [z for z in roots if z.imag >= 0]
+    return ", ".join(_root_text(complex(z)) for z in shown) if shown else "none"
+
+
+def _bandwidth_limits(zeros) -> dict:
+    """What the continuous plant's zeros say about the reachable crossover (rad/s)."""
+    scale = np.maximum(np.abs(zeros), 1e-300)
+    on_axis = sorted(float(abs(z.imag)) for z in zeros if abs(z.real) <= IMAGINARY_AXIS_TOL * abs(z) and z.imag > 0)
+    rhp = sorted(float(abs(z)) for z, s in zip(zeros, scale) if z.real > IMAGINARY_AXIS_TOL * s and z.imag >= 0)
+    return {"imaginary_axis_zeros_rad_s": on_axis, "right_half_plane_zeros_rad_s": rhp,
+            "crossover_bound_rad_s": min(on_axis + rhp) if on_axis or rhp else None}
+
+
+def _factor_text(factor) -> str:
+    return f"{factor:.4g} ({20 * math.log10(factor):+.1f} dB)"
+
+
+def _where_text(where: str) -> str:
+    return {"nyquist": " (Nyquist frequency, z = -1)", "dc": " (dc)", "infinity": " (w -> infinity)"}.get(where, "")
+
+
+def _frequency_text(w) -> str:
+    return "infinity" if not math.isfinite(w) else f"{w:.4g} rad/s"
+
+
+def _axis_lines(axis: str, g, a, czeros) -> list[str]:
+    m = a.margins
+    lines = [f"{axis}: kp {g.kp:.4g} N*m/rad, kd {g.kd:.4g} N*m*s/rad, derivative filter "
+             + ("none" if g.tf == 0 else f"{g.tf:.4g} s")]
+    boundary = "outside the unit circle" if m.dt else "in the right half-plane"
+    verdict = "stable" if m.stable else ("marginally stable" if m.closed_loop_unstable == 0 else "unstable")
+    lines.append(f"  stability: {verdict}: {m.closed_loop_unstable} closed-loop pole(s) {boundary}")
+    if m.nyquist_encirclements is None:
+        lines.append("  Nyquist cross-check: the encirclements could not be counted")
+    else:
+        lines.append(f"  Nyquist cross-check: P = {m.open_loop_unstable} open-loop pole(s) {boundary}, "
+                     f"N = {m.nyquist_encirclements} clockwise encirclement(s) of -1, Z = P + N = "
+                     f"{m.open_loop_unstable + m.nyquist_encirclements}: "
+                     + ("agrees with the poles" if m.nyquist_agrees else "DISAGREES with the poles"))
+    if m.stable:
+        for c in m.gain_crossovers:
+            worst = " (the phase margin quoted)" if c.frequency_rad_s == m.crossover_rad_s else ""
+            samples = f" ({c.delay_margin_samples:.1f} samples)" if c.delay_margin_samples is not None else ""
+            lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg, "
+                         f"delay margin {c.delay_margin_s:.4g} s{samples}{worst}")
+        if not m.gain_crossovers:
+            lines.append("  no gain crossover (|L| never crosses 1): no phase or delay margin")
+        for c in m.phase_crossings:
+            lines.append(f"  phase crossing {_frequency_text(c.frequency_rad_s)}{_where_text(c.where)}: "
+                         f"gain factor {_factor_text(c.factor)} puts L on -1")
+        up = ("unbounded (no phase crossing above unit gain)" if m.gain_margin is None else
+              f"{_factor_text(m.gain_margin)} at {_frequency_text(m.gain_margin_rad_s)}")
+        down = ("none (no gain reduction destabilises the loop)" if m.downward_gain_margin is None else
+                f"{_factor_text(m.downward_gain_margin)} at {_frequency_text(m.downward_gain_margin_rad_s)}")
+        lines.append(f"  gain margin: upward {up}; downward {down}")
+        if m.delay_margin_s is not None:
+            samples = f" ({m.delay_margin_samples:.1f} samples)" if m.delay_margin_samples is not None else ""
+            lines.append(f"  delay margin (least): {m.delay_margin_s:.4g} s{samples} at {m.delay_margin_rad_s:.4g} rad/s")
+        if m.disk_margin is not None:
+            gain = ("gain unbounded above" if m.disk_gain_margin_db is None else f"gain ±{m.disk_gain_margin_db:.1f} dB")
+            lines.append(f"  disk margin {m.disk_margin:.3g}: {gain} and phase ±{m.disk_phase_margin_deg:.1f} deg at once")
+        if m.gain_range is not None:
+            lines.append(f"  root scan: {m.gain_range.describe()}")
+    else:
+        lines.append(f"  no phase, gain, delay or disk margin (they describe a stable loop); root scan: "
+                     + (m.gain_range.describe() if m.gain_range is not None else "not run"))
+        if m.gain_crossovers:
+            lines.append("  |L| = 1 at " + ", ".join(f"{c.frequency_rad_s:.4g}" for c in m.gain_crossovers) + " rad/s")
+    lines.extend(f"  note: {msg}" for msg in m.messages if "disagree" in msg)
+    limits = _bandwidth_limits(czeros)
+    lines.append(f"  plant zeros (continuous, torque to angle): {_roots_text(czeros)} rad/s")
+    bound = limits["crossover_bound_rad_s"]
+    if limits["imaginary_axis_zeros_rad_s"]:
+        w0 = limits["imaginary_axis_zeros_rad_s"][0]
+        lines.append(f"  bandwidth limit: crossover must stay below the reaction zero at {w0:.4g} rad/s "
+                     "(the imaginary-axis pair: the plant does not respond there)")
+    if limits["right_half_plane_zeros_rad_s"]:
+        lines.append(f"  bandwidth limit: a right-half-plane zero at {limits['right_half_plane_zeros_rad_s'][0]:.4g}"
+                     " rad/s: crossover well below it")
+    if bound is None:
+        lines.append("  bandwidth limit: no zero on or right of the imaginary axis")
+    elif m.gain_crossovers:
+        wc = max(c.frequency_rad_s for c in m.gain_crossovers if c.frequency_rad_s < bound) \
+            if any(c.frequency_rad_s < bound for c in m.gain_crossovers) else None
+        if wc is not None:
+            lines.append(f"  this loop crosses over at {wc:.4g} rad/s, {wc / bound:.2f} of the bound")
+    lines.append(f"  closed-loop poles by decay rate: {a.pole_summary.describe()}")
+    return lines
+
+
+def _actuator_lines(loops, noise, density) -> list[str]:
+    lines = ["actuator loops (broken at one actuator, the other nine closed):"]
+    if not loops.stable:
+        lines.append(f"  unstable: no margins. {loops.message}")
+    else:
+        lines.append(f"  {'actuator':<18}{'GM up [dB]':>12}{'GM down [dB]':>14}{'PM [deg]':>10}{'at [rad/s]':>12}"
+                     f"{'delay [s]':>11}{'disk':>7}")
+        for c in loops.channels:
+            up = "unbounded" if math.isinf(c.gain_margin) else f"{c.gain_margin_db:+.1f}"
+            down = "none" if c.lower_gain_margin == 0 else f"{c.lower_gain_margin_db:+.1f}"
+            if math.isnan(c.phase_margin_deg):
+                pm, wc, dm = "none", "", ""  # |L| never crosses 1 at this actuator
+            else:
+                pm, wc = f"{c.phase_margin_deg:.1f}", f"{c.crossover_rad_s:.4g}"
+                dm = f"{c.delay_margin_s:.3g}" if math.isfinite(c.delay_margin_s) else ""
+            lines.append(f"  {c.actuator:<18}{up:>12}{down:>14}{pm:>10}{wc:>12}{dm:>11}{c.disk_margin:>7.3g}")
+        if any(math.isnan(c.phase_margin_deg) for c in loops.channels):
+            lines.append("  PM none: |L| never crosses 1 at that actuator (no phase or delay margin)")
+        d = loops.disk
+        if d is not None:
+            hi = "unbounded" if not math.isfinite(d.gain_range[1]) else f"{d.gain_range[1]:.3g}"
+            lines.append(f"  multiloop disk margin at the plant input: {d.alpha:.3g} (at most {d.alpha_upper_bound:.3g}) "
+                         f"at {d.frequency_rad_s:.4g} rad/s: every actuator's gain by {d.gain_range[0]:.3g} to {hi} "
+                         f"and phase ±{d.phase_margin_deg:.1f} deg, all at once")
+    if noise is None:
+        lines.append(f"command noise for gyro noise {density:g} deg/s/sqrt(Hz): unbounded (the closed loop is unstable)")
+    else:
+        from .loops.actuators import ACTUATORS
+
+        servos = ACTUATORS[:8]
+        lines.append(f"predicted RMS command noise for gyro noise {density:g} deg/s/sqrt(Hz) "
+                     f"({math.degrees(noise.rate_sample_std_rad_s):.3g} deg/s per sample):")
+        for k, ax in enumerate(AXES_ORDER):
+            row = noise.servo_rms_by_axis_rad[k]
+            j = int(np.argmax(row))
+            lines.append(f"  from the {ax} gyro: worst servo {servos[j]} {math.degrees(row[j]):.3g} deg RMS; "
+                         f"{ax} torque command {noise.torque_rms_N_m[k]:.3g} N*m RMS")
+        lines.append("  servos, all sources: " + ", ".join(f"{s} {math.degrees(v):.3g}" for s, v in
+                                                          zip(servos, noise.servo_rms_rad)) + " deg RMS")
+        lines.append("  rotors: " + ", ".join(f"{r} {v:.3g} rad/s" for r, v in zip(ACTUATORS[8:], noise.rotor_rms_rad_s))
+                     + " RMS")
+    return lines
+
+
+def cmd_analyze(args) -> int:
+    from .loops import transmission_zeros
+    from .loops.actuators import actuator_loops, command_noise
+    from .loopshaping import analyze_axis
+    from .tuning import Designer, load_gains
+
+    vehicle = load_vehicle(args.model)
+    gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
+    source = f"gains file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
+    designer = Designer(vehicle)
+    model = designer.model
+    axes = {}
+    for axis in AXES_ORDER:
+        g = getattr(gains, axis)
+        a = analyze_axis(model.axis_plant(axis), axis, g.kp, g.kd, derivative_filter_s=g.tf)
+        czeros = transmission_zeros(model.axis_plant(axis, dt=0)[0, 0])
+        axes[axis] = (g, a, czeros)
+    loops = actuator_loops(model, gains, derivative_filter_s=tuple(getattr(gains, a).tf for a in AXES_ORDER))
+    noise = command_noise(loops, gyro_noise_density_deg_s=args.gyro_noise) if loops.stable else None
+    pose = _pose_text(designer.pose)
+    if args.json:
+        _print_json({
+            "model": vehicle.params.path, "gains_source": source, "pose": _pose_dict(designer.pose),
+            "sampling_period_s": model.axis_plant("pitch").dt,
+            "axes": {axis: {**a.to_dict(),
+                            "continuous_zeros_rad_s": [{"real": float(z.real), "imag": float(z.imag)} for z in czeros],
+                            "bandwidth_limit": _bandwidth_limits(czeros)}
+                     for axis, (g, a, czeros) in axes.items()},
+            "actuator_loops": loops.to_dict(),
+            "command_noise": None if noise is None else noise.to_dict(),
+            "command_noise_message": (noise.message if noise is not None else
+                                      "closed loop unstable: the command noise grows without bound"),
+        })
+        return EXIT_OK
+    dt = model.axis_plant("pitch").dt
+    print(f"{vehicle.params.name}: linear analysis at the analysis pose: {pose} (NLP allocation about that pose, "
+          f"hover trim); gains: {source}; loops sampled at {1 / dt:g} Hz, zero-order hold")
+    for axis, (g, a, czeros) in axes.items():
+        print("\n".join(_axis_lines(axis, g, a, czeros)))
+    print("\n".join(_actuator_lines(loops, noise, args.gyro_noise)))
     return EXIT_OK
 
 
@@ -547,6 +888,7 @@ AXES_ORDER = ("pitch", "roll", "yaw")
 def build_parser() -> argparse.ArgumentParser:
     from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
     from .leg_synth import DEFAULT_SET, PROFILES
+    from .loops.actuators import GYRO_NOISE_DENSITY_DEG_S
 
     parser = argparse.ArgumentParser(
         prog="lavctl",
@@ -602,17 +944,45 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "tune",
-        help="PD gains for one axis by loop shaping, checked in the nonlinear flight against Table 3",
+        help="kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--axis", choices=("pitch", "roll", "yaw"), required=True)
+    p.add_argument("axis", nargs="?", choices=("pitch", "roll", "yaw"), default=None, metavar="AXIS",
+                   help="pitch, roll or yaw")
+    p.add_argument("--axis", dest="axis_opt", choices=("pitch", "roll", "yaw"), default=None,
+                   help="the axis (the older spelling of AXIS)")
+    p.add_argument("--gains", metavar="FILE", default=None,
+                   help="start from this gains file (TOML [pitch], [roll], [yaw] of kp, kd, tf) instead of Table 3")
+    p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
+                   help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
     p.add_argument("--pm", type=_positive_float, default=None, metavar="DEG",
-                   help="phase margin to keep at least (default Table 3's; 45 where its sampled loop is unstable)")
+                   help="phase margin to keep at every crossover (default the starting gains', at most 60; "
+                        "45 where their sampled loop is unstable)")
     p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S", help="crossover to place (analytic PD)")
     p.add_argument("--settling", type=_positive_float, default=None, metavar="S", help="settling time to reach (2 %%)")
+    p.add_argument("--no-filter", action="store_true",
+                   help="keep the starting gains' derivative filter instead of designing one")
+    p.add_argument("--in-flight", action="store_true",
+                   help="refine the linear design in nonlinear flights (least limit cycle, actuators not saturated)")
+    p.add_argument("--duration", type=_positive_float, default=30.0, metavar="S", help="length of each check flight, s")
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="write the tuned gains (all three axes) as a gains file")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser(
+        "analyze",
+        help="the linear analysis per axis and per actuator: stability, every margin, zeros, poles, command noise",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--gains", metavar="FILE", default=None,
+                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd, tf (default the model file's Table 3)")
+    p.add_argument("--gyro-noise", type=_nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
+                   metavar="DEG_S_SQRT_HZ", help="gyro rate noise density, deg/s/sqrt(Hz), for the command noise")
+    _model_argument(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser(
         "report",
