@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -152,7 +153,7 @@ def test_allocate_prints_angles_and_reachability(capsys):
 
 
 def test_tune_refuses_an_impossible_target_with_its_bound(capsys):
-    assert main(["tune", "--axis", "yaw", "--settling", "1"]) == 1
+    assert main(["tune", "--axis", "yaw", "--settling", "1"]) == 1  # the older --axis spelling still works
     err = capsys.readouterr().err
     assert err.startswith("lavctl: error: yaw: a 10 deg step cannot settle in 1 s") and "at least 3.0" in err
     assert "Traceback" not in err
@@ -343,3 +344,194 @@ def test_simulate_bad_gains_file_is_one_line_naming_the_file_and_key(capsys, tmp
 def test_simulate_missing_gains_file(capsys, tmp_path):
     assert main(["simulate", "--pattern", "1", "--model", str(PROTOTYPE), "--gains", str(tmp_path / "none.toml")]) == 1
     assert "no such gains file" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ analyze and tune
+
+STABLE_GAINS = ("[pitch]\nkp = 1.0\nkd = 0.5\n[roll]\nkp = 0.157\nkd = 0.1347\ntf = 0.1279\n"
+                "[yaw]\nkp = 0.1\nkd = 0.55\n")  # Table 3 with a roll design whose sampled loop is stable
+
+WORDS_A_READER_SHOULD_NOT_SEE = ("nan", "inf", "None")
+
+
+def _run(argv) -> tuple[int, str]:
+    """main() with stdout captured, for module-scoped fixtures (capsys is per test)."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(argv)
+    return code, buf.getvalue()
+
+
+def _assert_plain(text: str) -> None:
+    import re
+
+    for word in WORDS_A_READER_SHOULD_NOT_SEE:
+        # Whole words only ("inf" is not "information"); Python's None exactly, since
+        # the plain word "none" is how the output says a figure does not exist.
+        flags = 0 if word == "None" else re.IGNORECASE
+        hits = re.findall(rf"(?<![A-Za-z]){word}(?![A-Za-z])", text, flags=flags)
+        assert not hits, f"{word!r} in the output:\n{text}"
+
+
+@pytest.fixture(scope="module")
+def designer(vehicle):
+    from lavctl.tuning import Designer
+
+    return Designer(vehicle)
+
+
+@pytest.fixture(scope="module")
+def analyze_table3():
+    code, out = _run(["analyze", "--model", str(PROTOTYPE), "--json"])
+    assert code == 0
+    return json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))
+
+
+@pytest.fixture(scope="module")
+def stable_gains_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("gains") / "stable.toml"
+    path.write_text(STABLE_GAINS, encoding="utf-8")
+    return path
+
+
+def test_analyze_json_roll_of_table3_is_unstable_with_the_root_scans_range(analyze_table3, designer, params):
+    from lavctl.loops import stabilizing_gain_range
+    from lavctl.loopshaping import loop
+
+    roll = analyze_table3["axes"]["roll"]
+    assert roll["stable"] is False
+    # An unstable loop has no margins at all, only the range that would stabilise it.
+    for key in ("phase_margin_deg", "gain_margin_db", "downward_gain_margin_db", "delay_margin_s", "disk_margin"):
+        assert roll[key] is None, key
+    g = params.gains.roll
+    scan = stabilizing_gain_range(loop(designer.model.axis_plant("roll"), g.kp, g.kd))
+    upper = roll["stabilizing_gain_range"]["intervals"][-1][1]
+    # The same root scan on the same loop: equal to rounding (the bisection is deterministic).
+    assert upper == pytest.approx(scan.upper_limit(scan.intervals[-1][0]), rel=1e-9)
+    assert upper < 1  # Table 3's gain must come down to stabilise roll
+    # Independent: the frequency domain puts the Nyquist-frequency crossing at the same
+    # factor (brentq against a 1e-7 bisection: agreement to 1e-5 leaves room for both).
+    nyquist = [c for c in roll["margins"]["phase_crossings"] if c["where"] == "nyquist"]
+    assert nyquist and nyquist[0]["factor"] == pytest.approx(upper, rel=1e-5)
+    # The actuator-level loop is the same closed loop: unstable too, and so no noise figure.
+    assert analyze_table3["actuator_loops"]["stable"] is False
+    assert analyze_table3["actuator_loops"]["channels"] == [] and analyze_table3["command_noise"] is None
+    assert analyze_table3["pose"]["roll_joints_deg"] == pytest.approx([-30.0] * 4, abs=1e-9)
+
+
+def test_analyze_json_pitch_margins_equal_loop_margins_and_the_root_scan(analyze_table3, designer, params):
+    from lavctl.loops import loop_margins
+    from lavctl.loopshaping import loop
+
+    pitch = analyze_table3["axes"]["pitch"]
+    g = params.gains.pitch
+    m = loop_margins(loop(designer.model.axis_plant("pitch"), g.kp, g.kd))
+    assert pitch["stable"] and m.stable
+    assert pitch["gain_margin_db"] == pytest.approx(m.gain_margin_db, rel=1e-9)  # same computation
+    assert pitch["phase_margin_deg"] == pytest.approx(m.phase_margin_deg, rel=1e-9)
+    # The issue's check: the gain margin is where the root scan first loses stability (1 %).
+    upper = pitch["stabilizing_gain_range"]["intervals"][-1][1]
+    assert 10 ** (pitch["gain_margin_db"] / 20) == pytest.approx(upper, rel=0.01)
+    assert pitch["margins"]["gain_margin_where"] == "nyquist"
+    # Delay margin in samples is the seconds over the 1 ms period.
+    assert pitch["delay_margin_samples"] == pytest.approx(pitch["delay_margin_s"] / 1e-3, rel=1e-9)
+
+
+def test_analyze_json_roll_zero_is_the_reaction_zero(analyze_table3, vehicle):
+    from lavctl.linear import linear_pose
+    from lavctl.loops.pose_sweep import reaction_zero
+
+    limit = analyze_table3["axes"]["roll"]["bandwidth_limit"]
+    # sqrt(T c / k) from the physical terms, independent of the zero computation; the
+    # issue asks 1 %, the derivation is exact at a symmetric pose (see test_pose_sweep).
+    assert limit["imaginary_axis_zeros_rad_s"][0] == pytest.approx(reaction_zero(vehicle, linear_pose(30.0), "roll"),
+                                                                   rel=1e-6)
+    assert limit["crossover_bound_rad_s"] == limit["imaginary_axis_zeros_rad_s"][0]
+    assert analyze_table3["axes"]["yaw"]["bandwidth_limit"]["crossover_bound_rad_s"] is None
+
+
+def test_analyze_text_says_what_undefined_figures_mean(capsys):
+    assert main(["analyze", "--model", str(PROTOTYPE)]) == 0
+    text = capsys.readouterr().out
+    _assert_plain(text)
+    assert "analysis pose: roll joints lowered 30 deg" in text.splitlines()[0]
+    roll = text[text.index("\nroll:"):text.index("\nyaw:")]
+    assert "unstable" in roll and "PM" not in roll and "stable for gain scales below 0.178" in roll
+    assert "crossover must stay below the reaction zero at 4.421 rad/s" in roll
+    assert "integrator(s) of the other axes left out" in roll and "0+0j" not in roll
+    assert "unstable: no margins" in text and "command noise" in text and "unbounded" in text
+
+
+def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, stable_gains_file, designer):
+    from lavctl.loops.actuators import actuator_loops, command_noise
+    from lavctl.tuning import load_gains
+
+    assert main(["analyze", "--model", str(PROTOTYPE), "--gains", str(stable_gains_file), "--gyro-noise", "0.01"]) == 0
+    text = capsys.readouterr().out
+    _assert_plain(text)
+    assert "gains: gains file" in text and "multiloop disk margin at the plant input" in text
+    assert text.count("theta_ref_") == 8 + 8  # the margin table's rows and the noise line's servos
+    assert "gyro noise 0.01 deg/s/sqrt(Hz)" in text
+    # The angle noise is 0 by default, so the command noise scales with the gyro's
+    # density: twice the default density, twice the default's RMS (printed to 3 figures).
+    gains = load_gains(stable_gains_file)
+    loops = actuator_loops(designer.model, gains, derivative_filter_s=(0.0, gains.roll.tf, 0.0), disk=False)
+    default = command_noise(loops)
+    line = next(line for line in text.splitlines() if line.startswith("  servos, all sources:"))
+    printed = float(line.split(":")[1].split(",")[0].split()[1])
+    assert printed == pytest.approx(2 * math.degrees(default.servo_rms_rad[0]), rel=5e-3)
+
+
+@pytest.mark.parametrize("value,command", [("-0.01", "analyze"), ("nan", "analyze"), ("inf", "tune")])
+def test_a_bad_derivative_filter_in_a_gains_file_is_refused_naming_the_key(capsys, tmp_path, value, command):
+    path = tmp_path / "bad.toml"
+    path.write_text(STABLE_GAINS.replace("tf = 0.1279", f"tf = {value}"), encoding="utf-8")
+    argv = [command, "--model", str(PROTOTYPE), "--gains", str(path)] + (["roll"] if command == "tune" else [])
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert captured.out == "" and len(err) == 1
+    assert str(path) in err[0] and "roll.tf" in err[0] and "finite non-negative" in err[0]
+
+
+def test_tune_names_the_axis_or_says_it_is_missing(capsys):
+    assert main(["tune"]) == 1
+    assert "name the axis" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["tune", "tilt"])
+    assert info.value.code == 2
+
+
+def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
+    assert main(["tune", "roll", "--gm", "200", "--model", str(PROTOTYPE)]) == 1
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert captured.out == "" and len(err) == 1 and "Traceback" not in captured.err
+    assert err[0].startswith("lavctl: error: roll: ") and "200 dB of gain margin" in err[0]
+
+
+def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
+    from lavctl.loopshaping import analyze_axis
+    from lavctl.tuning import load_gains
+
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "yaw", "--model", str(PROTOTYPE), "--duration", "8", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    _assert_plain(text)
+    assert "flown at the analysis pose: roll joints lowered 30 deg" in text and f"wrote {out}" in text
+    for label in ("Table 3: kp 0.1 ", "tuned: kp "):
+        assert label in text
+    assert text.count("  linear: stable, GM") == 2 and text.count("worst servo") == 2
+    assert text.count("saturated") >= 2  # a verdict per flight
+    tuned = load_gains(out)
+    assert tuned.pitch == params.gains.pitch and tuned.roll == params.gains.roll  # only yaw tuned
+    y = tuned.yaw
+    line = next(line for line in text.splitlines() if line.startswith("tuned: kp "))
+    assert f"kp {y.kp:.4g} N*m/rad, kd {y.kd:.4g} N*m*s/rad" in line
+    assert (y.kp, y.kd) != (params.gains.yaw.kp, params.gains.yaw.kd)  # a design, not the start echoed
+    # The file's gains meet the targets asked (6 dB both ways, a filter designed) on the model.
+    a = analyze_axis(designer.model.axis_plant("yaw"), "yaw", y.kp, y.kd, derivative_filter_s=y.tf)
+    assert a.stable and a.gain_margin_db >= 6.0 - 0.1 and y.tf > 0
