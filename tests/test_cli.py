@@ -473,7 +473,8 @@ def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, 
     text = capsys.readouterr().out
     _assert_plain(text)
     assert "gains: gains file" in text and "multiloop disk margin at the plant input" in text
-    assert text.count("theta_ref_") == 8 + 8  # the margin table's rows and the noise line's servos
+    rows = [line.split()[0] for line in text.splitlines() if line.startswith(("  theta_ref_", "  psi_ref_"))]
+    assert len(rows) == 10 and len(set(rows)) == 10  # one margin row per actuator
     assert "gyro noise 0.01 deg/s/sqrt(Hz)" in text
     # The angle noise is 0 by default, so the command noise scales with the gyro's
     # density: twice the default density, twice the default's RMS (printed to 3 figures).
