@@ -355,7 +355,9 @@ def _flight_dict(flight, axis: str, tail_s: float) -> dict:
 
 def _candidates_table(ft) -> list[str]:
     """The in-flight refinement's candidates, one line each."""
-    lines = [f"  {'kp':>9}{'kd':>9}{'tf [s]':>9}{'osc. [deg]':>12}{'tail err [deg]':>16}{'settle [s]':>12}"
+    lines = [f"  candidates flown {ft.duration_s:g} s on pattern {', '.join(map(str, ft.patterns))}, measured over the "
+             f"last {ft.tail_s:g} s (worst over the patterns):",
+             f"  {'kp':>9}{'kd':>9}{'tf [s]':>9}{'osc. [deg]':>12}{'tail err [deg]':>16}{'settle [s]':>12}"
              f"{'at V limit':>12}{'RMS [A]':>9}  saturated"]
     for c in ft.candidates:
         mark = " <- chosen" if c is ft.chosen else ""
@@ -458,8 +460,8 @@ def cmd_tune(args) -> int:
           f"targets GM >= {args.gm:g} dB both ways, PM >= "
           + (f"{args.pm:g} deg" if args.pm is not None else "the starting gains' (45 deg where their loop is unstable)")
           + ("" if not args.no_filter else "; derivative filter kept as given"))
-    print(f"linear analysis at the analysis pose ({pose}); pattern {pattern} ({ref}, {args.duration:g} s) "
-          f"flown at the analysis pose: {pose}, from its hover trim")
+    print(f"pattern {pattern} ({ref}, {args.duration:g} s) flown at the analysis pose: {pose}, from the hover trim "
+          "and with the allocation the linear analysis uses")
     for label, source, g, a in sets:
         ga = getattr(g, axis)
         print(f"{label}: kp {ga.kp:.4g} N*m/rad, kd {ga.kd:.4g} N*m*s/rad, derivative filter "

@@ -514,6 +514,7 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
     assert err[0].startswith("lavctl: error: roll: ") and "200 dB of gain margin" in err[0]
 
 
+@pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
 def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
     from lavctl.loopshaping import analyze_axis
     from lavctl.tuning import load_gains
