@@ -339,8 +339,8 @@ def _flight_lines(flight, axis: str, tail_s: float) -> list[str]:
     rate = "no reversals counted (one sample)" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f} reversals/s"
     return [
         f"  flight: rise {_seconds(m.rise_time_s, 'not reached')}, settling {_seconds(m.settling_time_s, 'not reached')},"
-        f" overshoot {m.overshoot_pct:.2f} %, residual oscillation {m.residual_oscillation_deg:.3f} deg peak to peak, "
-        f"tail error {m.max_tail_error_deg:.3f} deg",
+        f" overshoot {m.overshoot_pct:.2f} %; over the last {tail_s:.3g} s: residual oscillation "
+        f"{m.residual_oscillation_deg:.3f} deg peak to peak, largest error {m.max_tail_error_deg:.3f} deg",
         f"  effort over the last {act.window_s:.3g} s: worst servo {s.name} {s.rms_current_A:.3f} A RMS, "
         f"at the voltage limit {100 * s.voltage_limit_fraction:.1f} % of the time, {rate}",
         f"  {act.saturation().message}",
@@ -377,8 +377,13 @@ def _axis_name(args) -> str:
     return axis
 
 
-#: Tail of a flight over which oscillation and effort are measured, s.
+#: Tail of a flight over which oscillation and effort are measured, s (at most a third of the flight).
 TAIL_S = 5.0
+
+
+def _tail(duration_s: float) -> float:
+    """The measuring window: :data:`TAIL_S`, or a third of a shorter flight (the step itself stays out)."""
+    return min(TAIL_S, duration_s / 3.0)
 
 
 def cmd_tune(args) -> int:
@@ -431,6 +436,7 @@ def cmd_tune(args) -> int:
         loop = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)
         flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"])
     pose = _pose_text(designer.pose)
+    tail = _tail(args.duration)
     wrote = None
     if args.out is not None:
         header = (f"lavctl tune {axis} ({vehicle.params.name}): {axis} tuned for GM >= {args.gm:g} dB both ways"
@@ -443,12 +449,12 @@ def cmd_tune(args) -> int:
     if args.json:
         _print_json({
             "model": vehicle.params.path, "axis": axis, "pattern": pattern, "duration_s": args.duration,
-            "tail_s": TAIL_S, "pose": _pose_dict(designer.pose),
+            "tail_s": tail, "pose": _pose_dict(designer.pose),
             "targets": {"gm_db": args.gm, "pm_deg": args.pm, "design_filter": not args.no_filter},
             "limits": result.to_dict()["limits"], "notes": list(t.notes),
             "gain_sets": [{"label": label, "source": source,
                            "kp": getattr(g, axis).kp, "kd": getattr(g, axis).kd, "tf": getattr(g, axis).tf,
-                           "linear": a.to_dict(), "flight": _flight_dict(flights[label], axis, TAIL_S),
+                           "linear": a.to_dict(), "flight": _flight_dict(flights[label], axis, tail),
                            "same_flight_as": same_as.get(label)} for label, source, g, a in sets],
             "in_flight": None if in_flight is None else in_flight.to_dict(),
             "wrote": wrote,
@@ -470,7 +476,7 @@ def cmd_tune(args) -> int:
         print(f"  linear settling (2 %): {_settling_text(a)}")
         if label in same_as:
             print(f"  flight: the same gains as {same_as[label]}, so the same flight:")
-        print("\n".join(_flight_lines(flights[label], axis, TAIL_S)))
+        print("\n".join(_flight_lines(flights[label], axis, tail)))
     for note in t.notes:
         print(f"note: {note}")
     if in_flight is not None:
@@ -514,7 +520,8 @@ def _factor_text(factor) -> str:
 
 
 def _where_text(where: str) -> str:
-    return {"nyquist": " (Nyquist frequency, z = -1)", "dc": " (dc)", "infinity": " (w -> infinity)"}.get(where, "")
+    return {"nyquist": " (Nyquist frequency, z = -1)", "dc": " (dc)", "infinity": " (w -> infinity)",
+            "between": " (between dc and Nyquist)"}.get(where, f" ({where})")
 
 
 def _frequency_text(w) -> str:
@@ -539,7 +546,10 @@ def _axis_lines(axis: str, g, a, czeros) -> list[str]:
         for c in m.gain_crossovers:
             worst = " (the phase margin quoted)" if c.frequency_rad_s == m.crossover_rad_s else ""
             samples = f" ({c.delay_margin_samples:.1f} samples)" if c.delay_margin_samples is not None else ""
-            lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg, "
+            pm = c.phase_margin_deg
+            # A negative margin: L sits past -180 deg there, so -1 is a lead of |PM| or a lag of 360 - |PM| away.
+            sign = f" (-1 is a lead of {-pm:.1f} or a lag of {360 + pm:.1f} deg away)" if pm < 0 else ""
+            lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: PM {pm:.1f} deg{sign}, "
                          f"delay margin {c.delay_margin_s:.4g} s{samples}{worst}")
         if not m.gain_crossovers:
             lines.append("  no gain crossover (|L| never crosses 1): no phase or delay margin")
