@@ -26,6 +26,15 @@ EXIT_OK = 0
 EXIT_INPUT = 1
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults shown in the help, except the empty ones ("default: None" tells a reader nothing)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _model_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
@@ -905,7 +914,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lavctl",
         description="Control design for a legged aerial vehicle that steers by moving its centre of gravity.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"lavctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -923,7 +932,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "simulate",
         help="fly an attitude step with the paper's controller (Table 4 patterns built in)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
@@ -942,7 +951,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "allocate",
         help="leg angles for a reference CoG, by the allocation NLP",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("--gx", type=_finite_float, required=True, metavar="M", help="reference CoG, forward, m")
     p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
@@ -957,7 +966,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "tune",
         help="kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("axis", nargs="?", choices=("pitch", "roll", "yaw"), default=None, metavar="AXIS",
                    help="pitch, roll or yaw")
@@ -986,7 +995,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "analyze",
         help="the linear analysis per axis and per actuator: stability, every margin, zeros, poles, command noise",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("--gains", metavar="FILE", default=None,
                    help="TOML file with [pitch], [roll], [yaw] tables of kp, kd, tf (default the model file's Table 3)")
@@ -999,7 +1008,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "report",
         help="the whole analysis as one HTML page with figures, CSV data and summary.json",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     _model_argument(p)
     p.add_argument("--gains", metavar="FILE", default=None,
@@ -1010,7 +1019,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "identify",
         help="fit the leg servo's parameters (Table 2) to measured leg motion by Levenberg-Marquardt",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
@@ -1036,7 +1045,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "synth-leg-data",
         help="synthetic leg experiments (30 fps LED coordinates with pixel noise) from the model's servo",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True)

@@ -537,3 +537,13 @@ def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_p
     # The file's gains meet the targets asked (6 dB both ways, a filter designed) on the model.
     a = analyze_axis(designer.model.axis_plant("yaw"), "yaw", y.kp, y.kd, derivative_filter_s=y.tf)
     assert a.stable and a.gain_margin_db >= 6.0 - 0.1 and y.tf > 0
+
+
+@pytest.mark.parametrize("command", ["tune", "analyze"])
+def test_help_shows_defaults_but_no_empty_ones(capsys, command):
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    _assert_plain(text)
+    assert "(default: " in text  # the real defaults are still shown
