@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 
 import matplotlib
 
@@ -49,3 +50,17 @@ def test_identification_study_script(tmp_path):
     assert result["results"][("roll", "rich")].success
     assert not any(p.identifiable for p in result["results"][("roll", "stick")].parameters)
     assert [p.name for p in result["figures"]] == ["identification_roll.png"]
+
+
+def test_benchmark_margins_script():
+    # Structure only, never timings: the machine is shared. One axis, no tuning (seconds each).
+    result = load_script("benchmark_margins").run(repeat=1, actuator_repeat=1, axes=("pitch",), tune_axes=())
+    assert list(result["loops"]) == ["pitch"]
+    pitch = result["loops"]["pitch"]
+    assert set(pitch["ms"]) == {"python_control", "full", "coarse", "analyze_axis"}
+    assert all(math.isfinite(t) and t > 0 for t in pitch["ms"].values())
+    assert pitch["stable"] and pitch["gm"]["full"]["where"] == "nyquist"
+    # The tuner's coarse grid brackets the same crossing; the refinement is exact, so to brentq's precision.
+    assert pitch["gm"]["coarse"]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
+    assert result["actuator_loops"]["stable"] and result["actuator_loops"]["channels"] == 10
+    assert math.isfinite(result["actuator_loops"]["ms"]) and result["tune"] == {}
