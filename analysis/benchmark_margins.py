@@ -24,9 +24,10 @@ Times are medians of ``timeit.repeat`` (one call per repeat); ratios are
 against the baseline on the same loop. Each method's gain margin is printed
 beside its time: python-control's ``stability_margins`` searches its frequency
 grid only, so it misses the phase crossing at the Nyquist frequency
-``pi / dt`` (where a sampled ``L`` is real), and it does not check that the
-loop is stable, so it reports a margin for Table 3's roll, whose sampled loop
-is unstable.
+``pi / dt`` (where a sampled ``L`` is real) and reports instead where the
+curve passes next to the origin at a lightly damped zero pair (the phase jumps
+by 180 deg there); and it does not check that the loop is stable, so it
+reports a margin for Table 3's roll, whose sampled loop is unstable.
 
 A benchmark, not a test: nothing here asserts a time.
 """
