@@ -416,6 +416,7 @@ def cmd_tune(args) -> int:
     in_flight = None
     if args.in_flight:
         in_flight = designer.tune_in_flight(axis, base=base, linear=result, pm_deg=args.pm, gm_db=args.gm,
+                                            design_filter=not args.no_filter,
                                             progress=_ProgressBar("flying candidates", not args.json))
         c = in_flight.chosen
         kp, kd, tf, tuned_analysis = c.kp, c.kd, c.tf, in_flight.analysis

@@ -176,7 +176,7 @@ class Designer:
     def tune_in_flight(self, axis: str, *, base: Gains | None = None, linear: AxisTuning | None = None,
                        patterns=None, duration_s: float = 25.0, tail_s: float = 5.0, max_flights: int = 6,
                        pm_deg: float | None = None, gm_db: float = DEFAULT_GM_DB, compile: bool = False,
-                       progress=None) -> "FlightTuning":
+                       design_filter: bool = True, progress=None) -> "FlightTuning":
         """The linear design refined in the nonlinear flight: least friction limit cycle within the margins.
 
         The linear tuner (:meth:`tune`) cannot see the servos' stick-slip, which
@@ -191,12 +191,14 @@ class Designer:
         target) whose actuators are not saturated
         (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. The linear
         design is always among those flown, and so are the starting gains where
-        they meet the same margins.
+        they meet the same margins. ``design_filter=False`` keeps the linear
+        design's filter time constant in every candidate.
         """
         from .simulate import TABLE4, ClosedLoop
 
         base = base or self.vehicle.params.gains
-        linear = linear or self.tune(axis, base=base, pm_deg=pm_deg, gm_db=gm_db, raise_on_impossible=False)
+        linear = linear or self.tune(axis, base=base, pm_deg=pm_deg, gm_db=gm_db, design_filter=design_filter,
+                                     raise_on_impossible=False)
         if linear.tuned is None:
             raise ValueError(f"{axis}: no linear design to refine: {linear.error}")
         pm = linear.tuned.analysis.phase_margin_deg if pm_deg is None else pm_deg
@@ -207,9 +209,10 @@ class Designer:
         plant = self.model.axis_plant(axis)
         t0 = linear.tuned
         # More kd is what shrinks the cycle; the margins then ask for less kp or more filtering.
-        tf0 = t0.tf if t0.tf > 0 else 0.01
+        tf0 = t0.tf if t0.tf > 0 or not design_filter else 0.01
+        scales_tf = (0.5, 1.0, 1.5, 2.0, 3.0) if design_filter else (1.0,)
         grid = sorted({(t0.kp * a, t0.kd * b, tf0 * c) for a in (0.2, 0.33, 0.67, 1.0) for b in (1.0, 1.25, 1.5, 2.0, 3.0)
-                       for c in (0.5, 1.0, 1.5, 2.0, 3.0)} | {(t0.kp, t0.kd, t0.tf)})
+                       for c in scales_tf} | {(t0.kp, t0.kd, t0.tf)})
         feasible = []
         for kp, kd, tf in grid:
             if kp > kp_max * (1 + 1e-9):
