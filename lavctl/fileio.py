@@ -44,6 +44,14 @@ def write_columns_csv(path, columns: dict) -> Path:
     return path
 
 
+def finite_or_none(v):
+    """``v`` as a float, or None where it is None, infinite or undefined (JSON has no NaN)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
 def json_ready(obj):
     """``obj`` with numpy scalars and arrays made Python, and NaN and infinities made ``None``.
 

@@ -40,6 +40,7 @@ import numpy as np
 from scipy import optimize
 
 from .conventions import AXES
+from .fileio import finite_or_none
 from .loops import GainRange, LoopMargins, PoleSummary, loop_margins, pole_summary, to_s, transmission_zeros
 
 #: Frequency grid of the margins and Bode plots, rad/s (up to 1 kHz sampling's Nyquist frequency).
@@ -90,17 +91,17 @@ class LoopAnalysis:
         m = self.margins
         out = {
             "kp": self.kp, "kd": self.kd, "derivative_filter_s": self.derivative_filter_s,
-            "gain_margin_db": _finite(self.gain_margin_db),
-            "phase_margin_deg": _finite(self.phase_margin_deg),
-            "crossover_rad_s": _finite(self.crossover_rad_s),
-            "phase_crossover_rad_s": _finite(self.phase_crossover_rad_s),
-            "downward_gain_margin_db": _finite(self.downward_gain_margin_db),
-            "delay_margin_s": _finite(self.delay_margin_s),
-            "delay_margin_samples": _finite(self.delay_margin_samples),
-            "disk_margin": _finite(self.disk_margin),
-            "disk_phase_margin_deg": _finite(self.disk_phase_margin_deg),
-            "bandwidth_rad_s": _finite(self.bandwidth_rad_s),
-            "step": {k: _finite(v) for k, v in self.step.items()},
+            "gain_margin_db": finite_or_none(self.gain_margin_db),
+            "phase_margin_deg": finite_or_none(self.phase_margin_deg),
+            "crossover_rad_s": finite_or_none(self.crossover_rad_s),
+            "phase_crossover_rad_s": finite_or_none(self.phase_crossover_rad_s),
+            "downward_gain_margin_db": finite_or_none(self.downward_gain_margin_db),
+            "delay_margin_s": finite_or_none(self.delay_margin_s),
+            "delay_margin_samples": finite_or_none(self.delay_margin_samples),
+            "disk_margin": finite_or_none(self.disk_margin),
+            "disk_phase_margin_deg": finite_or_none(self.disk_phase_margin_deg),
+            "bandwidth_rad_s": finite_or_none(self.bandwidth_rad_s),
+            "step": {k: finite_or_none(v) for k, v in self.step.items()},
             "stable": self.stable,
             "slowest_pole_rad_s": _slowest(self.pole_summary),
             "summary": self.summary(),
@@ -113,11 +114,6 @@ class LoopAnalysis:
         if self.stable and math.isinf(self.gain_margin_db):
             out["messages"].append("gain margin unbounded: no phase crossing above unit gain")
         return out
-
-
-def _finite(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 def _slowest(summary):

@@ -62,12 +62,6 @@ def check_output_dir(out_dir) -> Path:
     return out
 
 
-def _fmt(v, digits=3):
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "—"
-    return f"{v:.{digits}f}"
-
-
 class _Writer:
     """Collects figures (PNG and SVG files, base64 for the page) and CSV files in a folder."""
 

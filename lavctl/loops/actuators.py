@@ -79,6 +79,7 @@ from scipy import linalg
 
 from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES
+from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 
 #: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
@@ -94,14 +95,6 @@ GYRO_NOISE_DENSITY_DEG_S = 0.005
 
 #: Poles this close to the unit circle count as on it (not asymptotically stable).
 _UNIT_CIRCLE_TOL = 1e-9
-
-
-def _json(v):
-    """A float for JSON: None where it is infinite or undefined (the message says which)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 def _db(factor: float) -> float:
@@ -214,19 +207,19 @@ class ChannelMargins:
     def to_dict(self) -> dict:
         return {
             "actuator": self.actuator,
-            "gain_margin": _json(self.gain_margin), "gain_margin_db": _json(self.gain_margin_db),
-            "gain_margin_rad_s": _json(self.gain_margin_rad_s),
-            "lower_gain_margin": _json(self.lower_gain_margin), "lower_gain_margin_db": _json(self.lower_gain_margin_db),
-            "lower_gain_margin_rad_s": _json(self.lower_gain_margin_rad_s),
-            "phase_margin_deg": _json(self.phase_margin_deg), "crossover_rad_s": _json(self.crossover_rad_s),
-            "delay_margin_s": _json(self.delay_margin_s), "delay_margin_samples": _json(self.delay_margin_samples),
-            "disk_margin": _json(self.disk_margin),
-            "disk_gain_range": [_json(v) for v in self.disk_gain_range],
-            "disk_phase_margin_deg": _json(self.disk_phase_margin_deg),
-            "disk_frequency_rad_s": _json(self.disk_frequency_rad_s),
-            "crossovers_rad_s": [_json(v) for v in self.crossovers_rad_s],
-            "phase_margins_deg": [_json(v) for v in self.phase_margins_deg],
-            "phase_crossings_rad_s": [_json(v) for v in self.phase_crossings_rad_s],
+            "gain_margin": finite_or_none(self.gain_margin), "gain_margin_db": finite_or_none(self.gain_margin_db),
+            "gain_margin_rad_s": finite_or_none(self.gain_margin_rad_s),
+            "lower_gain_margin": finite_or_none(self.lower_gain_margin), "lower_gain_margin_db": finite_or_none(self.lower_gain_margin_db),
+            "lower_gain_margin_rad_s": finite_or_none(self.lower_gain_margin_rad_s),
+            "phase_margin_deg": finite_or_none(self.phase_margin_deg), "crossover_rad_s": finite_or_none(self.crossover_rad_s),
+            "delay_margin_s": finite_or_none(self.delay_margin_s), "delay_margin_samples": finite_or_none(self.delay_margin_samples),
+            "disk_margin": finite_or_none(self.disk_margin),
+            "disk_gain_range": [finite_or_none(v) for v in self.disk_gain_range],
+            "disk_phase_margin_deg": finite_or_none(self.disk_phase_margin_deg),
+            "disk_frequency_rad_s": finite_or_none(self.disk_frequency_rad_s),
+            "crossovers_rad_s": [finite_or_none(v) for v in self.crossovers_rad_s],
+            "phase_margins_deg": [finite_or_none(v) for v in self.phase_margins_deg],
+            "phase_crossings_rad_s": [finite_or_none(v) for v in self.phase_crossings_rad_s],
             "nyquist_agrees": self.margins.nyquist_agrees,
             "stabilizing_gain_range": (None if self.margins.gain_range is None
                                        else self.margins.gain_range.to_dict()),
@@ -258,10 +251,10 @@ class DiskMargin:
         return _db(self.gain_range[1])
 
     def to_dict(self) -> dict:
-        return {"alpha": _json(self.alpha), "alpha_upper_bound": _json(self.alpha_upper_bound),
-                "gain_range": [_json(v) for v in self.gain_range],
-                "gain_margin_db": _json(self.gain_margin_db), "phase_margin_deg": _json(self.phase_margin_deg),
-                "frequency_rad_s": _json(self.frequency_rad_s), "message": self.message}
+        return {"alpha": finite_or_none(self.alpha), "alpha_upper_bound": finite_or_none(self.alpha_upper_bound),
+                "gain_range": [finite_or_none(v) for v in self.gain_range],
+                "gain_margin_db": finite_or_none(self.gain_margin_db), "phase_margin_deg": finite_or_none(self.phase_margin_deg),
+                "frequency_rad_s": finite_or_none(self.frequency_rad_s), "message": self.message}
 
 
 @dataclass(frozen=True)

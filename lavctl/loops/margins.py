@@ -40,6 +40,7 @@ import control
 import numpy as np
 from scipy import optimize
 
+from ..fileio import finite_or_none
 from .realization import Realization, realization_of, to_s
 
 #: Decay rate (1/s) within which a pole counts as on the stability boundary (integrators).
@@ -60,14 +61,6 @@ def _db(factor):
     return None if factor is None else 20.0 * math.log10(factor)
 
 
-def _num(v):
-    """JSON-ready number: None for None, inf or nan."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 @dataclass(frozen=True)
 class GainCrossover:
     """A frequency where ``|L| = 1``; margins are None when the loop is not stable."""
@@ -78,7 +71,7 @@ class GainCrossover:
     delay_margin_samples: float | None  # sampled loops only
 
     def to_dict(self) -> dict:
-        return {k: _num(getattr(self, k)) for k in
+        return {k: finite_or_none(getattr(self, k)) for k in
                 ("frequency_rad_s", "phase_margin_deg", "delay_margin_s", "delay_margin_samples")}
 
 
@@ -95,7 +88,7 @@ class PhaseCrossing:
         return 20.0 * math.log10(self.factor)
 
     def to_dict(self) -> dict:
-        return {"frequency_rad_s": _num(self.frequency_rad_s), "factor": _num(self.factor), "db": _num(self.db),
+        return {"frequency_rad_s": finite_or_none(self.frequency_rad_s), "factor": finite_or_none(self.factor), "db": finite_or_none(self.db),
                 "where": self.where}
 
 
@@ -229,7 +222,7 @@ class LoopMargins:
                   "downward_gain_margin", "downward_gain_margin_db", "downward_gain_margin_rad_s", "delay_margin_s",
                   "delay_margin_samples", "delay_margin_rad_s", "disk_margin", "disk_gain_margin_db",
                   "disk_phase_margin_deg"):
-            d[k] = _num(getattr(self, k))
+            d[k] = finite_or_none(getattr(self, k))
         d["gain_margin_where"] = self.gain_margin_where
         d["stabilizing_gain_range"] = None if self.gain_range is None else self.gain_range.to_dict()
         d["hidden_modes"], d["hidden_integrators"] = self.hidden_modes, self.hidden_integrators

@@ -78,6 +78,7 @@ import numpy as np
 from ..controllers.allocation_nlp import NlpAllocation, cog_of
 from ..conventions import AXES
 from ..dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA
+from ..fileio import finite_or_none
 from ..linear import (
     LINEAR_POSE_ROLL_DEG,
     OperatingPoint,
@@ -112,13 +113,6 @@ ZERO_BAND_RAD_S = (1e-2, 1e6)
 
 #: Base angular acceleration (rad/s^2) below which a trim counts as balanced.
 BALANCE_TOL = 1e-9
-
-
-def _finite(v):
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 # ---------------------------------------------------------------- the trim
@@ -226,7 +220,7 @@ class ReactionZero:
     direction: np.ndarray
 
     def to_dict(self) -> dict:
-        return {"axis": self.axis, "frequency_rad_s": _finite(self.frequency_rad_s), "imaginary": self.imaginary,
+        return {"axis": self.axis, "frequency_rad_s": finite_or_none(self.frequency_rad_s), "imaginary": self.imaginary,
                 "thrust_N": self.thrust_N, "cog_shift_m_per_rad": self.cog_shift_m_per_rad,
                 "reaction_N_m_s2": self.reaction_N_m_s2, "direction": self.direction.tolist()}
 
@@ -384,7 +378,7 @@ class AxisPoint:
         out = dataclasses.asdict(self)
         for key in ("zero_rad_s", "zero_damping", "rhp_zero_rad_s", "analytic_zero_rad_s", "crossover_rad_s",
                     "phase_margin_deg", "gain_margin_db"):
-            out[key] = _finite(out[key])
+            out[key] = finite_or_none(out[key])
         if not self.stable:
             out["margin_status"] = "unstable loop: no margins"
         return out
@@ -571,9 +565,9 @@ def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) ->
         stable=stable,
         # An unstable loop has no headline crossover; its lowest |L| = 1 crossing still
         # shows where it sits against the zeros.
-        crossover_rad_s=_finite(loop.crossover_rad_s) if stable else _lowest_crossover(loop),
-        phase_margin_deg=_finite(loop.phase_margin_deg) if stable else None,
-        gain_margin_db=_finite(loop.gain_margin_db) if stable else None,
+        crossover_rad_s=finite_or_none(loop.crossover_rad_s) if stable else _lowest_crossover(loop),
+        phase_margin_deg=finite_or_none(loop.phase_margin_deg) if stable else None,
+        gain_margin_db=finite_or_none(loop.gain_margin_db) if stable else None,
     )
 
 
