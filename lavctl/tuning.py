@@ -1,15 +1,27 @@
 """Tuning the attitude gains of a vehicle, checked in the nonlinear closed loop.
 
-:func:`tune` linearizes the vehicle (:mod:`lavctl.linear`), finds the axis's
-limits (torque bound, rest-band stiffness floor; :func:`lavctl.loopshaping.axis_limits`)
-and runs :func:`lavctl.loopshaping.tune_axis`. By default it keeps at least Table
-3's phase margin (45 deg where Table 3's sampled loop is unstable: roll) and
-minimises the linear settling time. :func:`nonlinear_comparison` then flies the
-axis's Table 4 patterns with both gain sets.
+:class:`Designer` linearizes the vehicle once at the analysis's operating point
+(:mod:`lavctl.linear`: roll joints lowered, the NLP allocation about that pose),
+finds each axis's limits (torque bound, rest-band stiffness floor;
+:func:`lavctl.loopshaping.axis_limits`) and tunes:
 
-:func:`measured_response` measures the closed loop's frequency response in the
-nonlinear simulation: a 1 deg sine reference at each frequency, amplitude and
-phase of the attitude fitted over the last cycles by least squares.
+* :meth:`Designer.tune` designs kp, kd and the derivative filter's time
+  constant on the linear model (:func:`lavctl.loopshaping.tune_axis`): the
+  fastest linear step that keeps the loop stable, a gain margin both ways and a
+  phase margin at every crossover (Table 3's where its loop is stable, at most
+  60 deg; 45 deg where it is not);
+* :meth:`Designer.tune_in_flight` refines that design where the linear model
+  is blind: the servos' stick-slip leaves a friction limit cycle
+  (:mod:`lavctl.limit_cycle`) that only a flight measures. Candidates within the
+  same margins are flown at the analysis pose and the one with the least worst
+  tail error, actuators unsaturated, wins.
+
+:meth:`Designer.flight_setup` gives the allocation and trim that make a flight
+fly the analysis's operating point; :func:`nonlinear_comparison` flies Table 4
+patterns with several gain sets. :func:`measured_response` measures the closed
+loop's frequency response in the nonlinear simulation: a 1 deg sine reference at
+each frequency, amplitude and phase of the attitude fitted over the last cycles
+by least squares.
 """
 
 from __future__ import annotations
