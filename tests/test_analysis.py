@@ -49,3 +49,32 @@ def test_identification_study_script(tmp_path):
     assert result["results"][("roll", "rich")].success
     assert not any(p.identifiable for p in result["results"][("roll", "stick")].parameters)
     assert [p.name for p in result["figures"]] == ["identification_roll.png"]
+
+
+def test_roll_design_script(tmp_path):
+    import csv
+
+    result = load_script("roll_design").run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0,
+                                            duration=2.0, tail_s=1.0, out_dir=tmp_path, plot=True)
+    assert len(result["grid"]) == 2 * 3
+    for row in result["grid"]:
+        # Feasible means stable with both margins kept at every crossover.
+        kept = row["stable"] and row["pm_worst_deg"] is not None and row["pm_worst_deg"] >= 45.0 \
+            and (row["gm_up_db"] is None or row["gm_up_db"] >= 6.0) \
+            and (row["gm_down_db"] is None or row["gm_down_db"] <= -6.0)
+        assert row["feasible"] == kept
+        assert row["kp"] <= result["kp_max"] * (1 + 1e-9)
+    assert [f["feasible"] for f in result["flights"]] == [True, False]  # one of each side, feasible first
+    assert all(f["pattern"] == 2 for f in result["flights"])
+    best = result["best_feasible"]
+    assert best is not None and best["feasible"] and not best["saturated"]
+    (fr,) = result["friction"]
+    assert fr["a2_N_m"] == pytest.approx(0.5 * fr["a2_nominal_N_m"])
+    assert fr["a2_nominal_N_m"] == pytest.approx(0.070)  # models/prototype.toml's [servo.roll] a2
+    assert (fr["flight"]["kp"], fr["flight"]["kd"]) == (best["kp"], best["kd"])
+    front = result["front"]
+    assert front and all(not any(g["residual_pp_deg"] < f["residual_pp_deg"] and g["pm_worst_deg"] > f["pm_worst_deg"]
+                                 for g in result["flights"] if not g["saturated"]) for f in front)
+    with open(tmp_path / "roll_design_flights.csv", encoding="utf-8") as fh:
+        assert len(list(csv.DictReader(fh))) == len(result["flights"]) + 1  # + the friction flight
+    assert [p.name for p in result["figures"]] == ["roll_design.png"]
