@@ -76,12 +76,34 @@ def margins_of(plant, kp, kd, tf) -> dict:
     return row
 
 
-def grid_margins(plant, kp_max, n_kp=7, n_kd=12, tf_values=TF_VALUES) -> list[dict]:
-    """Margins of every (kp, kd, tf) of the grid."""
+def grid_margins(plant, kp_max, n_kp=9, n_kd=12, tf_values=TF_VALUES, extra_kp=()) -> list[dict]:
+    """Margins of every (kp, kd, tf) of the grid (kp: ``n_kp`` values from KP_MIN to ``kp_max`` and ``extra_kp``)."""
+    kps = sorted(set(np.geomspace(KP_MIN, kp_max, n_kp).tolist()) | {float(k) for k in extra_kp if k <= kp_max})
     return [margins_of(plant, float(kp), float(kd), float(tf))
-            for kp in np.geomspace(KP_MIN, kp_max, n_kp)
+            for kp in kps
             for kd in np.geomspace(*KD_RANGE, n_kd)
             for tf in tf_values]
+
+
+def _select(feasible, outside, budget, n_infeasible, per_kp=3):
+    """The designs to fly: within the margins, up to ``budget``; outside them, ``n_infeasible``.
+
+    Within: for every kp the ``per_kp`` with the most kd (where the cycle is
+    least), the rest of the budget spread over the others. Outside: the stable
+    designs with more kd than any feasible one; for each such kd the one with
+    the best worst phase margin (the nearest to feasible), spread over kd.
+    """
+    top = []
+    for kp in sorted({r["kp"] for r in feasible}):
+        top += sorted((r for r in feasible if r["kp"] == kp), key=lambda r: (-r["kd"], r["tf_s"]))[:per_kp]
+    top = sorted(top, key=lambda r: -r["kd"])[:budget]
+    within = top + _spread([r for r in feasible if r not in top], budget - len(top))
+    kd_max = max((r["kd"] for r in feasible), default=0.0)
+    nearest = []
+    for kd in sorted({r["kd"] for r in outside if r["kd"] > kd_max}):
+        same = [r for r in outside if r["kd"] == kd and r["pm_worst_deg"] is not None]
+        nearest += sorted(same, key=lambda r: -r["pm_worst_deg"])[:2]
+    return within, (_spread(nearest, n_infeasible) if n_infeasible else [])
 
 
 def _spread(rows, n):
@@ -143,24 +165,34 @@ def _csv(path, rows, keys):
     return Path(path)
 
 
-FLIGHT_KEYS = ("kp", "kd", "tf_s", "below_kp_floor", "feasible", "violation", "gm_up_db", "gm_down_db", "pm_worst_deg", "pm_worst_rad_s",
+FLIGHT_KEYS = ("source", "kp", "kd", "tf_s", "below_kp_floor", "feasible", "violation", "gm_up_db", "gm_down_db", "pm_worst_deg", "pm_worst_rad_s",
                "pattern", "residual_pp_deg", "max_tail_error_deg", "settling_time_s", "saturated",
                "worst_voltage_limit_fraction", "roll_rms_current_A")
 GRID_KEYS = ("kp", "kd", "tf_s", "stable", "feasible", "violation", "gm_up_db", "gm_down_db", "pm_worst_deg",
              "pm_worst_rad_s")
 
 
-def plot_trade_off(flights, front):
-    """Residual oscillation against the worst phase margin and against kd; returns the figure."""
+def plot_trade_off(flights, front, kp_floor=0.0):
+    """Residual oscillation against the worst phase margin and against kd; returns the figure.
+
+    Crosses are outside the margins, circles within; small markers have kp
+    below ``kp_floor`` (the rest band's stiffness floor, N*m/rad); the star is
+    the tuner's design; red rings are saturated flights.
+    """
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), sharey=True, layout="constrained")
     for ax, key, label in ((axes[0], "pm_worst_deg", "worst phase margin over the crossovers [deg]"),
                            (axes[1], "kd", "kd [N m s/rad]")):
         for feas, marker, name in ((True, "o", "within the margins"), (False, "x", "outside the margins")):
-            pts = [f for f in flights if f["feasible"] == feas and f[key] is not None]
-            ax.scatter([f[key] for f in pts], [f["residual_pp_deg"] for f in pts], marker=marker,
-                       c=[f["tf_s"] for f in pts], cmap="viridis", vmin=0, vmax=max(TF_VALUES), label=name)
+            pts = [f for f in flights if f["feasible"] == feas and f[key] is not None and f["source"] == "grid"]
+            sc = ax.scatter([f[key] for f in pts], [f["residual_pp_deg"] for f in pts], marker=marker,
+                            s=[14 if f["kp"] < kp_floor else 44 for f in pts], c=[f["tf_s"] for f in pts],
+                            cmap="viridis", vmin=0, vmax=max(TF_VALUES), label=name)
+        tuned = [f for f in flights if f["source"] == "tuner" and f[key] is not None]
+        if tuned:
+            ax.scatter([f[key] for f in tuned], [f["residual_pp_deg"] for f in tuned], marker="*", s=160,
+                       color="tab:orange", edgecolors="k", label="tuner's linear design")
         sat = [f for f in flights if f["saturated"] and f[key] is not None]
         if sat:
             ax.scatter([f[key] for f in sat], [f["residual_pp_deg"] for f in sat], s=120, facecolors="none",
@@ -173,22 +205,41 @@ def plot_trade_off(flights, front):
     axes[0].set_ylabel("roll residual oscillation, pattern 2 tail [deg pp]")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)
+    fig.colorbar(sc, ax=axes, label="tf [s]", shrink=0.8)
     fig.suptitle(f"Roll PD + filter at the analysis pose: friction cycle against margins "
-                 f"(PM >= {PM_DEG:g} deg, GM >= {GM_DB:g} dB; colour: tf, s)")
-    fig.tight_layout()
+                 f"(PM >= {PM_DEG:g} deg, GM >= {GM_DB:g} dB)\n"
+                 f"small markers: kp below the rest-band floor {kp_floor:.3g} N m/rad", fontsize=10)
     return fig
 
 
 def _summary(f):
-    return None if f is None else {k: f[k] for k in ("kp", "kd", "tf_s", "feasible", "violation", "gm_up_db",
+    return None if f is None else {k: f[k] for k in ("source", "kp", "kd", "tf_s", "feasible", "violation", "gm_up_db",
                                                       "gm_down_db", "pm_worst_deg", "pm_worst_rad_s",
                                                       "residual_pp_deg", "max_tail_error_deg", "settling_time_s",
                                                       "saturated", "roll_rms_current_A")}
 
 
-def run(model=None, *, n_kp=7, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=8, n_best=3,
+def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=10, n_best=3, include_tuner=True,
         duration=30.0, tail_s=5.0, friction_factors=(0.5,), out_dir=DEFAULT_OUT, plot=False, progress=None) -> dict:
     """Map the roll design trade-off (see the module docstring).
+
+    Parameters
+    ----------
+    model : str or Path, optional
+        Vehicle file; default the prototype.
+    n_kp, n_kd, tf_values
+        The grid: ``n_kp`` kp from KP_MIN to the torque bound (and the
+        rest-band floor), ``n_kd`` kd over KD_RANGE, filter time constants, s.
+    budget, n_infeasible
+        How many designs within the margins (at most) and outside them to fly.
+    n_best : int
+        How many of the best feasible designs also fly pattern 6.
+    include_tuner : bool
+        Also fly the tuner's linear design (``Designer.tune``).
+    duration, tail_s : float
+        Flight length and the final window the metrics are taken over, s.
+    friction_factors : sequence of float
+        Factors on the roll servos' ``a2`` the best feasible design flies with.
 
     Returns
     -------
@@ -211,14 +262,14 @@ def run(model=None, *, n_kp=7, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
     plant = designer.model.axis_plant(AXIS)
     lim = designer.limits(AXIS)
     kp_max = lim.torque_bound_N_m / lim.amplitude_rad
-    grid = grid_margins(plant, kp_max, n_kp, n_kd, tf_values)
+    grid = grid_margins(plant, kp_max, n_kp, n_kd, tf_values, extra_kp=(lim.kp_min,))
     feasible = [r for r in grid if r["feasible"]]
     # The other side of the front: stable but outside the margins, with the most kd.
-    outside = [r for r in grid if r["stable"] and not r["feasible"]]
-    outside = _spread(sorted(outside, key=lambda r: -r["kd"])[:max(3 * n_infeasible, 1)], n_infeasible) if n_infeasible else []
-    # Half the budget on the feasible designs with the most kd (where the cycle is least), half spread over the rest.
-    top = sorted(feasible, key=lambda r: (-r["kd"], -r["kp"], r["tf_s"]))[:budget // 2]
-    chosen = top + _spread([r for r in feasible if r not in top], budget - len(top)) + outside
+    within, outside = _select(feasible, [r for r in grid if r["stable"] and not r["feasible"]], budget, n_infeasible)
+    chosen = [r | {"source": "grid"} for r in within + outside]
+    if include_tuner:
+        t = designer.tune(AXIS).tuned
+        chosen.append(margins_of(plant, t.kp, t.kd, t.tf) | {"source": "tuner"})
     setup = designer.flight_setup()
     base = vehicle.params.gains
     flights = []
@@ -261,6 +312,10 @@ def run(model=None, *, n_kp=7, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
         parts.append(f"least of all {best_overall['residual_pp_deg']:.3f} deg pp "
                      f"(kp {best_overall['kp']:.3g}, kd {best_overall['kd']:.3g}, tf {best_overall['tf_s']:.3g} s; "
                      + (best_overall["violation"] or "within the margins") + ")")
+    for f in flights:
+        if f["source"] == "tuner":
+            parts.append(f"the tuner's design (kp {f['kp']:.3g}, kd {f['kd']:.3g}, tf {f['tf_s']:.3g} s): "
+                         f"{f['residual_pp_deg']:.3f} deg pp")
     for fr in friction:
         parts.append(f"a2 x{fr['factor']:g}: {fr['flight']['residual_pp_deg']:.3f} deg pp")
     out = {"grid": grid, "flights": flights, "front": front, "best_feasible": _summary(best_feasible),
@@ -281,21 +336,21 @@ def run(model=None, *, n_kp=7, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
 
         from lavctl.plotting import save_figure
 
-        fig = plot_trade_off(flights, front)
+        fig = plot_trade_off(flights, front, lim.kp_min)
         out["figures"].append(save_figure(fig, out_dir / "roll_design.png", dpi=130))
         plt.close(fig)
     return out
 
 
 def _fmt(v, spec):
-    return "-" if v is None else format(v, spec)
+    return format("-", ">" + spec.split(".")[0]) if v is None else format(v, spec)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=None, help="vehicle file (default: the built-in prototype)")
     parser.add_argument("--budget", type=int, default=40, help="most designs within the margins to fly")
-    parser.add_argument("--infeasible", type=int, default=8, help="designs outside the margins to fly")
+    parser.add_argument("--infeasible", type=int, default=10, help="designs outside the margins to fly")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="folder for the table and the figure")
     args = parser.parse_args()
     r = run(args.model, budget=args.budget, n_infeasible=args.infeasible, out_dir=args.out, plot=True,
