@@ -85,13 +85,54 @@ def grid_margins(plant, kp_max, n_kp=9, n_kd=12, tf_values=TF_VALUES, extra_kp=(
             for tf in tf_values]
 
 
-def _select(feasible, outside, budget, n_infeasible, per_kp=3):
+#: Filter time constants (s) the margins' edge is searched over: finer than the grid's.
+EDGE_TF_VALUES = (0.0, *np.geomspace(0.02, 0.5, 11).tolist())
+
+
+def boundary_designs(plant, kp_values, tf_values=EDGE_TF_VALUES, n_kd=12, iterations=10) -> list[dict]:
+    """For every kp, the design on the margins' upper kd edge with the most kd (over ``tf_values``).
+
+    The feasible kd of a (kp, tf) is an interval at best (too little kd fails
+    the low-frequency crossover's phase margin, too much the high one's), so
+    for each (kp, tf) kd is scanned at ``n_kd`` points over KD_RANGE, and from
+    the largest feasible one bisected (geometrically) towards the next point up.
+    The bisection keeps the feasible end, so every design returned meets the
+    margins. Of each kp's edges the one with the most kd is kept.
+    """
+    kds = np.geomspace(*KD_RANGE, n_kd)
+    out = []
+    for kp in sorted(set(kp_values)):
+        best = None
+        for tf in tf_values:
+            scan = [margins_of(plant, kp, float(kd), tf) for kd in kds]
+            ok = [i for i, r in enumerate(scan) if r["feasible"]]
+            if not ok:
+                continue
+            edge = scan[ok[-1]]
+            if ok[-1] + 1 < n_kd:
+                top = float(kds[ok[-1] + 1])
+                for _ in range(iterations):
+                    row = margins_of(plant, kp, math.sqrt(edge["kd"] * top), tf)
+                    if row["feasible"]:
+                        edge = row
+                    else:
+                        top = row["kd"]
+            if best is None or edge["kd"] > best["kd"]:
+                best = edge
+        if best is not None:
+            out.append(best)
+    return out
+
+
+def _select(feasible, outside, budget, n_infeasible, kp_floor, per_kp=3):
     """The designs to fly: within the margins, up to ``budget``; outside them, ``n_infeasible``.
 
     Within: for every kp the ``per_kp`` with the most kd (where the cycle is
     least), the rest of the budget spread over the others. Outside: the stable
-    designs with more kd than any feasible one; for each such kd the one with
-    the best worst phase margin (the nearest to feasible), spread over kd.
+    designs with more kd than any feasible one, for each (kp, kd) the filter
+    with the best worst phase margin (the nearest to feasible); two thirds
+    spread over those with kp at least ``kp_floor`` (as the tuner keeps it),
+    a third over the rest.
     """
     top = []
     for kp in sorted({r["kp"] for r in feasible}):
@@ -100,10 +141,12 @@ def _select(feasible, outside, budget, n_infeasible, per_kp=3):
     within = top + _spread([r for r in feasible if r not in top], budget - len(top))
     kd_max = max((r["kd"] for r in feasible), default=0.0)
     nearest = []
-    for kd in sorted({r["kd"] for r in outside if r["kd"] > kd_max}):
-        same = [r for r in outside if r["kd"] == kd and r["pm_worst_deg"] is not None]
-        nearest += sorted(same, key=lambda r: -r["pm_worst_deg"])[:2]
-    return within, (_spread(nearest, n_infeasible) if n_infeasible else [])
+    for kp, kd in sorted({(r["kp"], r["kd"]) for r in outside if r["kd"] > kd_max}):
+        same = [r for r in outside if (r["kp"], r["kd"]) == (kp, kd) and r["pm_worst_deg"] is not None]
+        nearest += sorted(same, key=lambda r: -r["pm_worst_deg"])[:1]
+    held = [r for r in nearest if r["kp"] >= kp_floor]
+    n_held = min(len(held), n_infeasible - n_infeasible // 3)
+    return within, _spread(held, n_held) + _spread([r for r in nearest if r["kp"] < kp_floor], n_infeasible - n_held)
 
 
 def _spread(rows, n):
@@ -175,7 +218,8 @@ GRID_KEYS = ("kp", "kd", "tf_s", "stable", "feasible", "violation", "gm_up_db", 
 def plot_trade_off(flights, front, kp_floor=0.0):
     """Residual oscillation against the worst phase margin and against kd; returns the figure.
 
-    Crosses are outside the margins, circles within; small markers have kp
+    Crosses are outside the margins, circles within (grid designs and those
+    on the margins' edge); small markers have kp
     below ``kp_floor`` (the rest band's stiffness floor, N*m/rad); the star is
     the tuner's design; red rings are saturated flights.
     """
@@ -185,7 +229,7 @@ def plot_trade_off(flights, front, kp_floor=0.0):
     for ax, key, label in ((axes[0], "pm_worst_deg", "worst phase margin over the crossovers [deg]"),
                            (axes[1], "kd", "kd [N m s/rad]")):
         for feas, marker, name in ((True, "o", "within the margins"), (False, "x", "outside the margins")):
-            pts = [f for f in flights if f["feasible"] == feas and f[key] is not None and f["source"] == "grid"]
+            pts = [f for f in flights if f["feasible"] == feas and f[key] is not None and f["source"] != "tuner"]
             sc = ax.scatter([f[key] for f in pts], [f["residual_pp_deg"] for f in pts], marker=marker,
                             s=[14 if f["kp"] < kp_floor else 44 for f in pts], c=[f["tf_s"] for f in pts],
                             cmap="viridis", vmin=0, vmax=max(TF_VALUES), label=name)
@@ -219,8 +263,8 @@ def _summary(f):
                                                       "saturated", "roll_rms_current_A")}
 
 
-def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=10, n_best=3, include_tuner=True,
-        duration=30.0, tail_s=5.0, friction_factors=(0.5,), out_dir=DEFAULT_OUT, plot=False, progress=None) -> dict:
+def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=10, n_best=3, include_tuner=True, boundary=True,
+        duration=30.0, tail_s=5.0, friction_factors=(0.5, 0.25), out_dir=DEFAULT_OUT, plot=False, progress=None) -> dict:
     """Map the roll design trade-off (see the module docstring).
 
     Parameters
@@ -236,6 +280,9 @@ def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
         How many of the best feasible designs also fly pattern 6.
     include_tuner : bool
         Also fly the tuner's linear design (``Designer.tune``).
+    boundary : bool
+        Also fly, for every kp, the design on the margins' edge with the most
+        kd (:func:`boundary_designs`; outside the budget).
     duration, tail_s : float
         Flight length and the final window the metrics are taken over, s.
     friction_factors : sequence of float
@@ -265,8 +312,11 @@ def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
     grid = grid_margins(plant, kp_max, n_kp, n_kd, tf_values, extra_kp=(lim.kp_min,))
     feasible = [r for r in grid if r["feasible"]]
     # The other side of the front: stable but outside the margins, with the most kd.
-    within, outside = _select(feasible, [r for r in grid if r["stable"] and not r["feasible"]], budget, n_infeasible)
+    within, outside = _select(feasible, [r for r in grid if r["stable"] and not r["feasible"]], budget, n_infeasible,
+                              lim.kp_min)
     chosen = [r | {"source": "grid"} for r in within + outside]
+    edges = boundary_designs(plant, {r["kp"] for r in grid}) if boundary else []
+    chosen += [r | {"source": "edge"} for r in edges]
     if include_tuner:
         t = designer.tune(AXIS).tuned
         chosen.append(margins_of(plant, t.kp, t.kd, t.tf) | {"source": "tuner"})

@@ -54,7 +54,7 @@ def test_identification_study_script(tmp_path):
 def test_roll_design_script(tmp_path):
     import csv
 
-    result = load_script("roll_design").run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False,
+    result = load_script("roll_design").run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False, boundary=False, friction_factors=(0.5,),
                                             duration=2.0, tail_s=1.0, out_dir=tmp_path, plot=True)
     assert len(result["grid"]) == 3 * 3  # the rest band's kp floor joins the two grid kp
     for row in result["grid"]:
