@@ -89,28 +89,61 @@ def grid_margins(plant, kp_max, n_kp=9, n_kd=12, tf_values=TF_VALUES, extra_kp=(
 EDGE_TF_VALUES = (0.0, *np.geomspace(0.02, 0.5, 11).tolist())
 
 
+def _pm_score(row) -> float:
+    """The worst phase margin of a stable design that keeps the gain margins, else -inf (for a search)."""
+    gm_ok = (row["gm_up_db"] is None or row["gm_up_db"] >= GM_DB) and \
+        (row["gm_down_db"] is None or row["gm_down_db"] <= -GM_DB)
+    return row["pm_worst_deg"] if row["stable"] and gm_ok and row["pm_worst_deg"] is not None else -math.inf
+
+
 def boundary_designs(plant, kp_values, tf_values=EDGE_TF_VALUES, n_kd=12, iterations=10) -> list[dict]:
     """For every kp, the design on the margins' upper kd edge with the most kd (over ``tf_values``).
 
     The feasible kd of a (kp, tf) is an interval at best (too little kd fails
-    the low-frequency crossover's phase margin, too much the high one's), so
-    for each (kp, tf) kd is scanned at ``n_kd`` points over KD_RANGE, and from
-    the largest feasible one bisected (geometrically) towards the next point up.
-    The bisection keeps the feasible end, so every design returned meets the
-    margins. Of each kp's edges the one with the most kd is kept.
+    the low-frequency crossover's phase margin, too much the high one's), and
+    can be narrower than a grid step. So for each (kp, tf): kd scanned at
+    ``n_kd`` points over KD_RANGE; around the scan's best worst phase margin a
+    golden-section search for the peak; if the peak meets the margins, kd
+    bisected (geometrically) from it, or from the last feasible scan point
+    above it, towards the first infeasible one. The bisection keeps the
+    feasible end, so every design returned meets the margins. Of each kp's
+    edges the one with the most kd is kept.
     """
     kds = np.geomspace(*KD_RANGE, n_kd)
+    golden = (math.sqrt(5) - 1) / 2
     out = []
     for kp in sorted(set(kp_values)):
         best = None
         for tf in tf_values:
             scan = [margins_of(plant, kp, float(kd), tf) for kd in kds]
-            ok = [i for i, r in enumerate(scan) if r["feasible"]]
-            if not ok:
+            scores = [_pm_score(r) for r in scan]
+            i = int(np.argmax(scores))
+            if scores[i] == -math.inf:
                 continue
-            edge = scan[ok[-1]]
-            if ok[-1] + 1 < n_kd:
-                top = float(kds[ok[-1] + 1])
+            a, b = math.log(kds[max(i - 1, 0)]), math.log(kds[min(i + 1, n_kd - 1)])
+            peak = scan[i]
+            c, d = b - golden * (b - a), a + golden * (b - a)
+            rc, rd = margins_of(plant, kp, math.exp(c), tf), margins_of(plant, kp, math.exp(d), tf)
+            for _ in range(iterations):
+                if _pm_score(rc) >= _pm_score(rd):
+                    b, d, rd = d, c, rc
+                    c = b - golden * (b - a)
+                    rc = margins_of(plant, kp, math.exp(c), tf)
+                else:
+                    a, c, rc = c, d, rd
+                    d = a + golden * (b - a)
+                    rd = margins_of(plant, kp, math.exp(d), tf)
+                peak = max((peak, rc, rd), key=_pm_score)
+            if not peak["feasible"]:
+                continue
+            above = [j for j in range(n_kd) if kds[j] > peak["kd"]]
+            bad = [j for j in above if not scan[j]["feasible"]]
+            if not bad:
+                edge = scan[-1] if above else peak
+            else:
+                j = bad[0]
+                edge = scan[j - 1] if kds[j - 1] > peak["kd"] else peak
+                top = float(kds[j])
                 for _ in range(iterations):
                     row = margins_of(plant, kp, math.sqrt(edge["kd"] * top), tf)
                     if row["feasible"]:
@@ -315,7 +348,9 @@ def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
     within, outside = _select(feasible, [r for r in grid if r["stable"] and not r["feasible"]], budget, n_infeasible,
                               lim.kp_min)
     chosen = [r | {"source": "grid"} for r in within + outside]
-    edges = boundary_designs(plant, {r["kp"] for r in grid}) if boundary else []
+    # The tuner lands just above the rest band's floor: the edge there, finer.
+    edge_kp = {r["kp"] for r in grid} | {lim.kp_min * f for f in (1.05, 1.1, 1.2)}
+    edges = boundary_designs(plant, {k for k in edge_kp if k <= kp_max}) if boundary else []
     chosen += [r | {"source": "edge"} for r in edges]
     if include_tuner:
         t = designer.tune(AXIS).tuned
