@@ -202,7 +202,9 @@ def fly(vehicle, setup, base, row, pattern, duration, tail_s) -> dict:
     sat = a.saturation()
     roll_servos = [s for s in a.servos if s.name.endswith("_roll")]
     return {**row, "pattern": pattern, "residual_pp_deg": m.residual_oscillation_deg,
-            "max_tail_error_deg": m.max_tail_error_deg, "settling_time_s": m.settling_time_s,
+            "max_tail_error_deg": m.max_tail_error_deg,
+            # None: never settled within the band (a cycle wider than the band keeps it out).
+            "settling_time_s": m.settling_time_s if math.isfinite(m.settling_time_s) else None,
             "saturated": sat.saturated, "worst_voltage_limit_fraction": sat.worst_fraction,
             "roll_rms_current_A": max(s.rms_current_A for s in roll_servos)}
 
@@ -440,10 +442,10 @@ def main() -> None:
     args = parser.parse_args()
     r = run(args.model, budget=args.budget, n_infeasible=args.infeasible, out_dir=args.out, plot=True,
             progress=lambda s: print(s, flush=True))
-    print(f"{'kp':>7}{'kd':>7}{'tf':>6}{'feas':>6}{'GM up':>7}{'GM dn':>7}{'PM':>7}{'@rad/s':>8}{'pp deg':>8}"
+    print(f"{'design':<7}{'kp':>7}{'kd':>7}{'tf':>7}{'feas':>6}{'GM up':>7}{'GM dn':>7}{'PM':>7}{'@rad/s':>8}{'pp deg':>8}"
           f"{'tail':>7}{'sat':>5}")
     for f in sorted(r["flights"], key=lambda f: f["residual_pp_deg"]):
-        print(f"{f['kp']:>7.3f}{f['kd']:>7.3f}{f['tf_s']:>6.2f}{'yes' if f['feasible'] else 'no':>6}"
+        print(f"{f['source']:<7}{f['kp']:>7.3f}{f['kd']:>7.3f}{f['tf_s']:>7.3f}{'yes' if f['feasible'] else 'no':>6}"
               f"{_fmt(f['gm_up_db'], '7.1f')}{_fmt(f['gm_down_db'], '7.1f')}{_fmt(f['pm_worst_deg'], '7.1f')}"
               f"{_fmt(f['pm_worst_rad_s'], '8.1f')}{f['residual_pp_deg']:>8.3f}{f['max_tail_error_deg']:>7.3f}"
               f"{'yes' if f['saturated'] else 'no':>5}")
