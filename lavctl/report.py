@@ -558,8 +558,9 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
     if "roll" in in_flight:
         c = in_flight["roll"].chosen
         if c.residual_oscillation_deg > 0.1:
-            out.append(f"roll: no candidate within the margins got the servos' friction limit cycle below "
-                       f"{c.residual_oscillation_deg:.2f} deg peak to peak (target 0.1 deg). The cycle is the legs "
+            out.append(f"roll: none of the tuner's candidates within the margins got the servos' friction limit "
+                       f"cycle below {c.residual_oscillation_deg:.2f} deg peak to peak (target 0.1 deg; a wider scan, "
+                       "analysis/roll_design.py, finds 0.33 deg at best). The cycle is the legs "
                        "sticking within their rest band (Table 2's Coulomb friction a2); it shrinks with more "
                        "derivative action, which the margins cap through the legs' reaction torque above the "
                        "reaction zero.")

@@ -64,3 +64,40 @@ def test_benchmark_margins_script():
     assert pitch["gm"]["coarse"]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
     assert result["actuator_loops"]["stable"] and result["actuator_loops"]["channels"] == 10
     assert math.isfinite(result["actuator_loops"]["ms"]) and result["tune"] == {}
+
+
+def test_roll_design_script(tmp_path, vehicle):
+    import csv
+
+    from lavctl.tuning import Designer
+
+    script = load_script("roll_design")
+    result = script.run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False, boundary=False, friction_factors=(0.5,),
+                                            duration=2.0, tail_s=1.0, out_dir=tmp_path, plot=True)
+    assert len(result["grid"]) == 3 * 3  # the rest band's kp floor joins the two grid kp
+    for row in result["grid"]:
+        # Feasible means stable with both margins kept at every crossover.
+        kept = row["stable"] and row["pm_worst_deg"] is not None and row["pm_worst_deg"] >= 45.0 \
+            and (row["gm_up_db"] is None or row["gm_up_db"] >= 6.0) \
+            and (row["gm_down_db"] is None or row["gm_down_db"] <= -6.0)
+        assert row["feasible"] == kept
+        assert row["kp"] <= result["kp_max"] * (1 + 1e-9)
+    assert [f["feasible"] for f in result["flights"]] == [True, False]  # one of each side, feasible first
+    assert all(f["pattern"] == 2 for f in result["flights"])
+    best = result["best_feasible"]
+    assert best is not None and best["feasible"] and not best["saturated"]
+    (fr,) = result["friction"]
+    assert fr["a2_N_m"] == pytest.approx(0.5 * fr["a2_nominal_N_m"])
+    assert fr["a2_nominal_N_m"] == pytest.approx(0.070)  # models/prototype.toml's [servo.roll] a2
+    assert (fr["flight"]["kp"], fr["flight"]["kd"]) == (best["kp"], best["kd"])
+    front = result["front"]
+    assert front and all(not any(g["residual_pp_deg"] < f["residual_pp_deg"] and g["pm_worst_deg"] > f["pm_worst_deg"]
+                                 for g in result["flights"] if not g["saturated"]) for f in front)
+    with open(tmp_path / "roll_design_flights.csv", encoding="utf-8") as fh:
+        assert len(list(csv.DictReader(fh))) == len(result["flights"]) + 1  # + the friction flight
+    assert [p.name for p in result["figures"]] == ["roll_design.png"]
+    # The margins' edge: feasible, and 1 % more kd (10 bisections of a 25 % step leave < 0.03 %) is not.
+    plant = Designer(vehicle).model.axis_plant("roll")
+    (edge,) = script.boundary_designs(plant, [0.05], tf_values=(0.19,))
+    assert edge["feasible"] and edge["pm_worst_deg"] == pytest.approx(45.0, abs=0.5)
+    assert not script.margins_of(plant, 0.05, edge["kd"] * 1.01, 0.19)["feasible"]
