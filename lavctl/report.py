@@ -577,8 +577,9 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
             text += f"the smallest loop-at-a-time gain margin is {low[0]:.1f} dB ({low[1]})"
         if disk is not None and disk.get("gain_margin_db") is not None:
             text += (f"; the multiloop disk margin allows only +-{disk['gain_margin_db']:.2f} dB (or "
-                     f"{disk['phase_margin_deg']:.1f} deg) on every input at once, far less than any single loop: "
-                     "the servos' loops couple through the body")
+                     f"{disk['phase_margin_deg']:.1f} deg) on every input at once, at "
+                     f"{disk['frequency_rad_s']:.4g} rad/s: far less than any single loop, and near the Nyquist "
+                     "frequency, where the linear model's sliding legs answer within a sample")
         out.append(text + ".")
     if measured.cycling and prediction.amplitude_deg is not None:
         out.append(f"pitch 1 deg step: the flight cycles with amplitude {measured.amplitude_deg:.3f} deg at "
