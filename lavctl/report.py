@@ -293,7 +293,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
               f"(roll joints lowered {LINEAR_POSE_ROLL_DEG:g} deg), pitch and roll refined in flight.\n"
               f"kp in N*m/rad, kd in N*m*s/rad, tf in s. Fly it: lavctl simulate --gains tuned_gains.toml")
     (w.folder / "data" / "tuned_gains.toml").write_text(gains_to_toml(tuned_gains, header), encoding="utf-8")
-    base_analysis = designer.analyze(base)
+    base_analysis = {a: tunings[a].base for a in AXES}  # analyze_axis of the given gains, done by the tuner
     tuned_analysis = designer.analyze(tuned_gains)
 
     # 4. Per axis: margins, Bode, poles and zeros, linear against nonlinear.

@@ -112,10 +112,12 @@ class AxisTuning:
     tuned: object  # TuningResult, or None when the target is impossible
     limits: object  # AxisLimits
     error: str | None  # why there is no tuned result
+    pm_deg: float = FALLBACK_PM_DEG  # the phase margin the design kept, deg
+    gm_db: float = DEFAULT_GM_DB  # the gain margin the design kept (both ways), dB
 
     def to_dict(self) -> dict:
         return {
-            "axis": self.axis,
+            "axis": self.axis, "pm_deg": self.pm_deg, "gm_db": self.gm_db,
             "table3": self.base.to_dict(),
             "tuned": None if self.tuned is None else self.tuned.to_dict(),
             "limits": {"torque_bound_N_m": self.limits.torque_bound_N_m, "kp_min": self.limits.kp_min,
@@ -178,11 +180,11 @@ class Designer:
                               inertia=lim.inertia, pm_deg=pm_deg, wc=wc, settling_s=settling_s, start=(g.kp, g.kd),
                               kp_min=lim.kp_min, horizon_s=_horizon(base_analysis, settling_s),
                               derivative_filter_s=None if design_filter and wc is None else g.tf, gm_db=gm_db)
-            return AxisTuning(axis, base_analysis, tuned, lim, None)
+            return AxisTuning(axis, base_analysis, tuned, lim, None, pm_deg, gm_db)
         except ValueError as exc:
             if raise_on_impossible:
                 raise
-            return AxisTuning(axis, base_analysis, None, lim, str(exc))
+            return AxisTuning(axis, base_analysis, None, lim, str(exc), pm_deg, gm_db)
 
 
     def tune_in_flight(self, axis: str, *, base: Gains | None = None, linear: AxisTuning | None = None,
@@ -213,8 +215,7 @@ class Designer:
                                      raise_on_impossible=False)
         if linear.tuned is None:
             raise ValueError(f"{axis}: no linear design to refine: {linear.error}")
-        pm = linear.tuned.analysis.phase_margin_deg if pm_deg is None else pm_deg
-        pm = min(pm, FALLBACK_PM_DEG) if pm_deg is None else pm
+        pm = linear.pm_deg if pm_deg is None else pm_deg  # the margins the linear design kept
         patterns = tuple(patterns or FLIGHT_PATTERNS[axis])
         lim = self.limits(axis)
         kp_max = lim.torque_bound_N_m / lim.amplitude_rad
