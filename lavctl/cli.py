@@ -958,8 +958,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
     p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
                    help="previous angles, deg: yaw FL,FR,RL,RR then roll FL,FR,RL,RR (default the nominal pose)")
-    p.add_argument("--solver", choices=("sqp", "ipopt"), default="ipopt",
-                   help="ipopt (accurate) or sqp (the closed loop's fast solver)")
+    p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
+                   help="ipopt (the reference) or fast (the closed loop's solver)")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_allocate)

@@ -52,7 +52,7 @@ def random_reachable(params, nlp, n, seed):
     return [np.asarray(cog_of(params, ca.DM(t))).ravel() for t in theta]
 
 
-@pytest.mark.parametrize("solver", ["sqp", "ipopt"])
+@pytest.mark.parametrize("solver", ["fast", "ipopt"])
 def test_random_reachable_references_are_met_within_bounds(params, nlp, solver):
     s = nlp.setup
     lo, hi = s.transform @ s.lo, s.transform @ s.hi  # per joint (ties share bounds)
@@ -100,7 +100,7 @@ def test_the_nlp_never_costs_more_than_the_rules_where_they_are_valid(params):
                 continue  # beyond the rules' reach: they are not valid here
             assert np.all(th_rule >= lo - 1e-12) and np.all(th_rule <= hi + 1e-12)  # feasible
             rule_cost = float(allocation_cost(ca.DM(th_rule), ca.DM.zeros(8), nlp.setup))
-            for solver in ("sqp", "ipopt"):
+            for solver in ("fast", "ipopt"):
                 r = nlp.solve(g, solver=solver)
                 assert r.residual_m < MEET_M
                 # 1e-9 of cost: the solvers' own tolerance on a cost of order 1.

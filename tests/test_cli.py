@@ -147,7 +147,7 @@ def test_allocate_prints_angles_and_reachability(capsys):
     assert main(["allocate", "--gx", "0.01", "--gy", "0.003", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["reachable"] is True and data["residual_m"] < 1e-9
-    assert main(["allocate", "--gx", "0.05", "--gy", "0", "--solver", "sqp", "--json"]) == 0
+    assert main(["allocate", "--gx", "0.05", "--gy", "0", "--solver", "fast", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["reachable"] is False and abs(data["cog_m"][0] - 0.017325) < 1e-5  # the NLP's fore-aft reach
 

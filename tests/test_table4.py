@@ -109,33 +109,38 @@ def test_lifting_the_legs_makes_roll_limit_cycle(vehicle):
 ROLL_SERVOS = ("FL_roll", "FR_roll", "RL_roll", "RR_roll")
 STALL_A = 1.5  # supply / coil resistance: 6 V / 4 ohm
 
-# Reversals of each roll servo in pattern 2's final 5 s. The issue measured 137 on
-# FL_roll with the NLP; the four roll servos of one flight, which ride the same
-# limit cycle, count 137-172 (NLP) and 38-62 (rules), so a count pins the cycle's
-# frequency to no better than about +-20 %: the ranges allow that around each.
-PATTERN2_REVERSALS = {"nlp": (110, 200), "rule": (30, 75)}
+# Pattern 2's roll servos over the final 5 s, per allocation: RMS current (A),
+# fraction of the time at the voltage limit, heat (W), and the range of each
+# servo's reversal count.
+# - Rules: issue 12's figures (1.30-1.32 A, 76-79 % at the limit, 6.7-7.0 W, 38-62
+#   reversals).
+# - NLP: issue 13 made the loop solver converge, so the NLP now delivers its whole
+#   lateral reach (before, it gave away a third to a half of it), and Table 3's
+#   unstable roll loop (issue 12: a pole at z = -14) drives the servos harder:
+#   measured 1.41 A, 90-91 % at the limit, 7.9-8.0 W, 29-51 reversals (issue 12
+#   measured 1.33 A, 77 %, 137-172 with the old solver).
+# Tolerances: 0.05 A and 4 points, and 0.4 W (2 x 0.05 / 1.33 of 7 W plus
+# rounding), room for a different compiler's rounding to cut the cycle
+# differently; a reversal count pins the cycle's frequency to no better than about
+# +-20 %, so the ranges allow that around the measured counts.
+PATTERN2 = {
+    "nlp": {"rms_A": 1.41, "limit": 0.905, "heat_W": 7.9, "reversals": (22, 62)},
+    "rule": {"rms_A": 1.31, "limit": 0.775, "heat_W": 6.9, "reversals": (30, 75)},
+}
 
 
 def test_pattern_2_holds_the_roll_servos_at_the_voltage_limit(flights):
-    """The roll step "passes" by a saturated limit cycle (issue 12's figures, last 5 s of 30 s).
-
-    Issue: 1.33 A RMS per roll servo (stall 1.5 A), at the voltage limit 77 % of
-    the time, about 7 W of heat. The two allocations swing the legs differently
-    (NLP: all four legs over 25 deg; rules: over 55 deg) yet agree on the current
-    within 0.03 A and on the time at the limit within 3 points, since the clip, not
-    the allocation, sets the cycle: the tolerances (0.05 A, 4 points, 0.4 W, which
-    is 2 x 0.05 / 1.33 of 7 W plus rounding) cover both with room for a different
-    compiler's rounding to cut the cycle differently.
-    """
+    """The roll step "passes" by a saturated limit cycle (last 5 s of 30 s; figures above)."""
     r = flights[2]
     a = r.actuator_metrics(tail_s=TAIL_S)
     assert a.window_s == pytest.approx(TAIL_S, abs=1.5e-3)  # whole samples: 5,000 or 5,001 of 1 ms
-    lo, hi = PATTERN2_REVERSALS[r.allocation]
+    want = PATTERN2[r.allocation]
+    lo, hi = want["reversals"]
     for name in ROLL_SERVOS:
         s = a.servo(name)
-        assert s.rms_current_A == pytest.approx(1.31, abs=0.05), s
-        assert s.voltage_limit_fraction == pytest.approx(0.775, abs=0.04), s
-        assert s.heat_W == pytest.approx(6.9, abs=0.4), s
+        assert s.rms_current_A == pytest.approx(want["rms_A"], abs=0.05), s
+        assert s.voltage_limit_fraction == pytest.approx(want["limit"], abs=0.04), s
+        assert s.heat_W == pytest.approx(want["heat_W"], abs=0.4), s
         assert lo <= s.reversals <= hi, s
         assert s.peak_current_A > STALL_A  # back-EMF adds to the clip when the servo reverses
     verdict = a.saturation()

@@ -24,21 +24,27 @@ are ``[roll_min, 0]``, and the solvers start the roll joints just inside it.
 
 **Solvers.** Both solve the same problem.
 
-* ``"ipopt"`` (accurate, for analysis): CasADi's IPOPT in two phases. Phase 1
-  minimises the CoG error over the box; if it reaches the reference (to
+* ``"ipopt"`` (the reference, for analysis): CasADi's IPOPT in two phases.
+  Phase 1 minimises the CoG error over the box; if it reaches the reference (to
   :data:`REACH_TOL_M`), phase 2 minimises the cost with the CoG as an equality
   constraint, else phase 1's nearest point is the answer.
-* ``"sqp"`` (fast, the closed loop's default): a projected Gauss-Newton SQP,
-  unrolled for a fixed number of iterations into one CasADi SX expression, so
-  it compiles into the 1 kHz step with the rest of the controller. Each
-  iteration solves the quadratic model of the penalised problem ``cost +
-  |G - g|^2 / eps`` in closed form: the cost's Hessian is diagonal and the
-  constraint has rank 2, so the KKT system reduces to a 2 x 2 solve for the
-  multiplier ``mu = (G - g) / eps``. The joint limits are kept by a primal
-  active set inside each iteration: step towards the model's minimiser until
-  the first limit blocks, fix that joint, and repeat.
-  With ``eps`` = :data:`PENALTY_EPS` a reachable reference is met to ``eps |mu|``,
-  about 1e-12 m; an unreachable one lands on the nearest point of the boundary.
+* ``"fast"`` (the closed loop's, unrolled into CasADi SX so that it compiles
+  into the 1 kHz step with the rest of the controller):
+
+  - with the default options, the exact solution on the mirror-symmetric
+    family (:mod:`.allocation_symmetric`: the reachable set is convex and
+    known in closed form, a reachable reference costs one scalar Newton
+    iteration, an outside one gets the set's nearest point), then
+    :data:`LOOP_POLISH` Newton steps in the full joint space
+    (:mod:`.allocation_newton`) for warm starts that are not symmetric, kept
+    only where they lower the cost without missing the reference;
+  - with other options (free or fixed joints, other ties, asymmetric limits),
+    a projected Gauss-Newton SQP: each iteration solves the quadratic model of
+    ``cost + |G - g|^2 / eps`` in closed form (diagonal cost Hessian, rank-2
+    constraint: a 2 x 2 solve for the multiplier), keeping the joint limits by a
+    primal active set. It ignores the constraint's curvature, so from a warm
+    start far from the solution it may stop short; ``simulate
+    --verify-allocation`` measures by how much.
 
 **Yaw joints move left-right symmetrically by default** (``ties =
 SYMMETRIC_YAW``: FL with FR, RL with RR). Left free, the NLP also shifts the CoG
@@ -69,21 +75,30 @@ import numpy as np
 from ..conventions import LEGS
 from ..dynamics.cog import eq13_cog
 from ..params import VehicleParams
+from .allocation_newton import newton_polish
 from .allocation_rules import LIFT, LOWER
+from .allocation_symmetric import SymmetricSolver, symmetric_geometry
 
 #: A reference whose nearest reachable CoG is farther than this is unreachable, m.
 REACH_TOL_M = 1e-7
 
-#: Penalty parameter of the fast solver, m^2 per unit of cost (see the module docstring).
+#: Penalty parameter of the Gauss-Newton solver, m^2 per unit of cost (see the module docstring).
 PENALTY_EPS = 1e-14
 
-#: Iterations of the fast solver inside the closed loop (warm-started from the last sample).
+#: Full-space Newton steps after the symmetric solve inside the closed loop (for warm
+#: starts that are not mirror-symmetric; in flight the warm start is the last solution).
+LOOP_POLISH = 1
+
+#: The same for a single solve, whose warm start may be anything.
+SOLVE_POLISH = 6
+
+#: Gauss-Newton iterations inside the closed loop (options without the symmetric structure).
 LOOP_ITERATIONS = 4
 
-#: Active-set passes per iteration inside the closed loop (a full solve takes as many as needed).
+#: Active-set passes per Gauss-Newton iteration inside the closed loop (a full solve takes as many as needed).
 LOOP_PASSES = 3
 
-#: Iterations of the fast solver for a single solve (cold or warm).
+#: Gauss-Newton iterations for a single solve (cold or warm).
 SOLVE_ITERATIONS = 30
 
 #: How far inside the roll branch the iterations start, rad (the level pose is stationary).
@@ -251,9 +266,11 @@ class AllocationResult:
     cost : float
         The NLP's cost at ``theta``.
     solver : str
-        ``"sqp"`` or ``"ipopt"``.
+        ``"fast"`` or ``"ipopt"``.
     success : bool
-        The solver converged (IPOPT's own status; the SQP's last step under 1e-10 rad).
+        The solver converged: IPOPT's own status; for the fast solver, a finite
+        result that meets a reference the symmetric solve found reachable (to
+        :data:`REACH_TOL_M`), or the Gauss-Newton iteration's last step under 1e-10 rad.
     status : str
     iterations : int
     solve_time_s : float
@@ -299,9 +316,9 @@ def _start(setup: _Setup, theta_prev):
     return ca.fmin(ca.fmax(z, ca.DM(setup.lo)), ca.DM(setup.hi))
 
 
-def _sqp_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, passes: int | None = None,
-                    weights=None, eps: float = PENALTY_EPS):
-    """The fast solver as SX expressions: ``(theta, moved)`` after ``iterations`` steps.
+def _gauss_newton_iterations(params, setup: _Setup, g, theta_prev, iterations: int, *, passes: int | None = None,
+                             weights=None, eps: float = PENALTY_EPS):
+    """The Gauss-Newton solver as SX expressions: ``(theta, moved)`` after ``iterations`` steps.
 
     ``passes`` bounds the active-set passes per iteration (default: enough to
     solve each quadratic model exactly). Fewer passes stop a step at the last
@@ -393,22 +410,57 @@ class NlpAllocation:
         if int(loop_iterations) != loop_iterations or loop_iterations < 1:
             raise ValueError(f"loop_iterations must be a positive integer, got {loop_iterations!r}")
         self.loop_iterations = int(loop_iterations)
+        #: The mirror-symmetric family's constants, or None where the options break it.
+        self.geometry = symmetric_geometry(params, self.setup)
+        self._symmetric = None if self.geometry is None else SymmetricSolver(self.geometry, self.setup.nominal)
         g = ca.SX.sym("g", 2)
         prev = ca.SX.sym("theta_prev", 8)
         wm, wn = ca.SX.sym("motion_weight", 8), ca.SX.sym("nominal_weight", 8)
-        theta, moved = _sqp_iterations(params, self.setup, g, prev, SOLVE_ITERATIONS, weights=(wm, wn))
+        theta, moved, reachable = self._fast(g, prev, wm, wn, polish=SOLVE_POLISH, iterations=SOLVE_ITERATIONS)
         # The reference, previous angles and weights are parameters: built once, reused.
-        self._sqp = ca.Function("allocation_sqp", [g, prev, wm, wn], [theta, moved, cog_of(params, theta)],
-                                ["g", "theta_prev", "motion_weight", "nominal_weight"], ["theta", "moved", "cog"],
-                                {"cse": True})
+        self._fast_fun = ca.Function("allocation_fast", [g, prev, wm, wn],
+                                     [theta, moved, cog_of(params, theta), reachable],
+                                     ["g", "theta_prev", "motion_weight", "nominal_weight"],
+                                     ["theta", "moved", "cog", "reachable"], {"cse": True})
         self._ipopt = self._build_ipopt()
+
+    @property
+    def method(self) -> str:
+        """Which fast solver these options get (module docstring)."""
+        return "symmetric" if self._symmetric is not None else "gauss-newton"
+
+    def _fast(self, g, prev, wm, wn, *, polish: int, iterations: int, passes: int | None = None):
+        """The fast solver as SX expressions: ``(theta, moved, reachable)``.
+
+        ``moved`` is the Gauss-Newton iteration's last step (0 for the symmetric
+        solve, which has no iteration left to converge); ``reachable`` whether
+        the reference is inside the reachable set (the symmetric solve's exact
+        test; for Gauss-Newton, its own residual under :data:`REACH_TOL_M`).
+        """
+        if self._symmetric is None:
+            theta, moved = _gauss_newton_iterations(self.params, self.setup, g, prev, iterations, passes=passes,
+                                                    weights=(wm, wn))
+            return theta, moved, ca.norm_2(cog_of(self.params, theta) - g) < REACH_TOL_M
+        theta, reachable = self._symmetric(g, prev, wm, wn)
+        if polish:
+            polished = newton_polish(lambda th: cog_of(self.params, th), self.setup, g, prev, theta, polish,
+                                     motion_weight=wm, nominal_weight=wn)
+            # Kept only where it lowers the cost without missing the reference more.
+            miss = ca.norm_2(cog_of(self.params, theta) - g)
+            miss_p = ca.norm_2(cog_of(self.params, polished) - g)
+            better = allocation_cost(polished, prev, self.setup, weights=(wm, wn)) < allocation_cost(
+                theta, prev, self.setup, weights=(wm, wn))
+            keep = ca.logic_and(reachable, ca.logic_and(better, miss_p <= ca.fmax(miss, 1e-10)))
+            theta = ca.if_else(keep, polished, theta)
+        return theta, ca.SX(0), reachable
 
     # ------------------------------------------------------------ closed loop
     def __call__(self, params, g_ref, theta_hat, theta_prev):
         if params is not self.params:
             raise ValueError("this NlpAllocation was built for another vehicle's parameters")
-        theta, moved = _sqp_iterations(params, self.setup, g_ref, theta_prev, self.loop_iterations,
-                                       passes=LOOP_PASSES)
+        s = self.setup
+        theta, _, _ = self._fast(g_ref, theta_prev, ca.DM(s.motion_weight), ca.DM(s.nominal_weight),
+                                 polish=LOOP_POLISH, iterations=self.loop_iterations, passes=LOOP_PASSES)
         # A non-finite result falls back to the last good angles (and is flagged).
         # Comparisons with NaN are false, so this catches NaN and infinity, in the
         # reference too (fmin and fmax would quietly drop a NaN on the way).
@@ -444,7 +496,7 @@ class NlpAllocation:
         return _check_weights(s.motion_weight if motion_weight is None else motion_weight,
                               s.nominal_weight if nominal_weight is None else nominal_weight)
 
-    def solve(self, g_ref, theta_prev=None, *, solver: str = "sqp", motion_weight=None,
+    def solve(self, g_ref, theta_prev=None, *, solver: str = "fast", motion_weight=None,
               nominal_weight=None) -> AllocationResult:
         """Leg angles for a reference CoG.
 
@@ -454,7 +506,7 @@ class NlpAllocation:
             (G_x, G_y), m, body frame.
         theta_prev : array_like (8,) or (2, 4), optional
             Previous solution, rad; default the nominal pose.
-        solver : {"sqp", "ipopt"}
+        solver : {"fast", "ipopt"}
         motion_weight, nominal_weight : float or array_like (8,), optional
             Weights for this solve (NLP parameters: nothing is rebuilt); default
             the options'.
@@ -465,19 +517,27 @@ class NlpAllocation:
         """
         g, prev = self._check_inputs(g_ref, theta_prev)
         weights = self._weights(motion_weight, nominal_weight)
-        if solver == "sqp":
+        if solver == "fast":
             t0 = time.perf_counter()
-            theta, moved, _ = self._sqp(g, prev, *weights)
+            theta, moved, cog, reachable = self._fast_fun(g, prev, *weights)
             elapsed = time.perf_counter() - t0
             theta = np.asarray(theta).reshape(8)
             moved = float(moved)
-            success = bool(np.all(np.isfinite(theta)) and moved < 1e-10)
-            status = "converged" if success else f"last step {moved:.2e} rad"
-            iterations = SOLVE_ITERATIONS
+            miss = float(np.linalg.norm(np.asarray(cog).reshape(2) - g))
+            finite = bool(np.all(np.isfinite(theta)))
+            if self._symmetric is not None:
+                inside = bool(float(reachable) > 0.5)
+                success = finite and (miss < REACH_TOL_M or not inside)
+                status = ("exact (symmetric family)" if success else f"missed a reachable reference by {miss:.2e} m")
+                iterations = SOLVE_POLISH
+            else:
+                success = finite and moved < 1e-10
+                status = "converged" if success else f"last step {moved:.2e} rad"
+                iterations = SOLVE_ITERATIONS
         elif solver == "ipopt":
             theta, success, status, iterations, elapsed = self._solve_ipopt(g, prev, weights)
         else:
-            raise ValueError(f"solver must be 'sqp' or 'ipopt', got {solver!r}")
+            raise ValueError(f"solver must be 'fast' or 'ipopt', got {solver!r}")
         return self._result(theta, g, prev, weights, solver, success, status, iterations, elapsed)
 
     def _solve_ipopt(self, g, prev, weights):
@@ -523,6 +583,6 @@ class NlpAllocation:
         prev = self.setup.nominal if theta_prev is None else _per_joint(theta_prev, "previous angles")
         n = g.shape[0]
         wm, wn = self._weights(None, None)
-        out = self._sqp.map(n)(g.T, np.tile(prev[:, None], (1, n)), np.tile(wm[:, None], (1, n)),
+        out = self._fast_fun.map(n)(g.T, np.tile(prev[:, None], (1, n)), np.tile(wm[:, None], (1, n)),
                                np.tile(wn[:, None], (1, n)))
         return np.asarray(out[0]).T

@@ -121,7 +121,8 @@ def nlp_reachable_set(allocation: NlpAllocation, *, n_directions: int = 360) -> 
     """Reachable CoG set of an NLP allocation (its joint limits, ties and fixed joints)."""
     g = ca.SX.sym("g", 2)
     setup = allocation.setup
-    theta, _, cog = allocation._sqp(g, ca.DM(setup.nominal), ca.DM(setup.motion_weight), ca.DM(setup.nominal_weight))
+    theta, _, cog, _ = allocation._fast_fun(g, ca.DM(setup.nominal), ca.DM(setup.motion_weight),
+                                            ca.DM(setup.nominal_weight))
     meets = ca.Function("nlp_meets", [g], [ca.norm_2(cog - g)])
     return _bisect(meets, n_directions, "NLP allocation")
 
