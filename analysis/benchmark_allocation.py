@@ -1,44 +1,61 @@
-"""Benchmark of the CoG-to-leg-angle allocations.
+"""Benchmark of the CoG-to-leg-angle allocations: convergence against IPOPT, and speed.
 
-    python analysis/benchmark_allocation.py [--ipopt-samples N]
+    python analysis/benchmark_allocation.py [--every K] [--random N] [--workers W]
 
-Records a 5 s pattern-4 closed loop (pitch 20 deg, the pattern that drives the
-allocation into its limits) flown with the NLP allocation, then replays its
-reference CoGs, each warm-started from the angles of the sample before, through:
+Inputs (the loop solver's inputs, recorded as the closed loop sees them):
 
-* the loop solver: the fast SQP as the closed loop runs it (``LOOP_ITERATIONS``
-  iterations), compiled to C (cached), and the same in CasADi's VM;
-* IPOPT (two phases, through ``nlpsol``), on every k-th sample;
-* the rules of Eqs. 15-17, compiled.
+* **flights**: 10 s of Table 4's roll-active patterns 2, 5, 6, 7 and 8 with
+  Table 3 gains and the NLP allocation; each sample's reference CoG with the
+  angles it is warm-started from (the previous sample's references);
+* **random references** over and beyond the reachable set (a box 1.3 times
+  its reach), warm-started as in flight: each from the loop solver's own
+  answer to the reference before;
+* the same random references warm-started from random joint poses (not
+  mirror-symmetric), the case the loop solver's Newton polish is for.
 
-Each solve is timed on its own (``time.perf_counter_ns`` around one call
-through a ``Function.buffer``, so the figures include about 1 us of Python call
-overhead); median and 99th percentile are printed. Then the throughput of a
-batch of 10,000 random references through the fast solver (``SOLVE_ITERATIONS``
-iterations from the nominal pose, one compiled mapped call).
+Each input is solved by the loop solver (compiled, as the loop runs it) and by
+IPOPT warm-started from the same angles (two phases, to 1e-12), and the
+reference is classified inside or outside the reachable set by the exact
+closed form of :mod:`lavctl.controllers.allocation_symmetric` and by IPOPT
+(phase 1's distance under 1e-7 m). Printed per input set: the fraction of
+samples whose CoG is within 1e-6 m of IPOPT's, the largest CoG difference, the
+largest cost excess over IPOPT's on reachable samples (relative), and both
+outside fractions.
 
-A benchmark, not a test: nothing here asserts a time.
+Speed: each solve timed on its own (``time.perf_counter_ns`` around one call
+through a ``Function.buffer``, about 0.2 us of call overhead included), median
+and 99th percentile, against the previous loop solver (Gauss-Newton, 4
+iterations, which the options without the symmetric structure still use) and
+the rules in the same run; then 10 s of flight with each allocation.
+
+A benchmark, not a test: nothing here asserts.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
 
 import casadi as ca
 import numpy as np
 
 import lavctl
-from lavctl.controllers.allocation_nlp import LOOP_ITERATIONS, SOLVE_ITERATIONS, NlpAllocation
+from lavctl.controllers.allocation_nlp import (LOOP_ITERATIONS, LOOP_PASSES, REACH_TOL_M, NlpAllocation,
+                                               _gauss_newton_iterations, allocation_cost)
 from lavctl.controllers.allocation_rules import rule_allocation
 from lavctl.simulate import TABLE4, ClosedLoop, compile_function
 
+PATTERNS = (2, 5, 6, 7, 8)
+
 
 def per_call_times(fun: ca.Function, columns: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Time one call per column set; returns (times in s, first output per call)."""
+    """Time one call per row of the columns; returns (times in s, first output per call)."""
     buf, evaluate = fun.buffer()
     n = columns[0].shape[0]
-    args = [np.ascontiguousarray(c[0]) for c in columns]
+    # Own buffers: a row of a C-contiguous array would be a view, and filling it
+    # would overwrite the caller's first row.
+    args = [np.array(c[0], dtype=float, copy=True) for c in columns]
     out = np.zeros(fun.nnz_out(0))
     buf.set_res(0, memoryview(out))
     times, results = np.empty(n), np.empty((n, out.size))
@@ -53,77 +70,172 @@ def per_call_times(fun: ca.Function, columns: list[np.ndarray]) -> tuple[np.ndar
     return times, results
 
 
-def run(ipopt_every: int = 10) -> dict:
+def loop_functions(params, nlp):
+    """The loop solver, the Gauss-Newton solver and the rules as compiled ``(g, theta_prev) -> theta``."""
+    g, p = ca.SX.sym("g", 2), ca.SX.sym("prev", 8)
+    fast = ca.Function("alloc_fast", [g, p], [nlp(params, g, ca.SX.zeros(8), p)[0]], {"cse": True})
+    gn_theta, _ = _gauss_newton_iterations(params, nlp.setup, g, p, LOOP_ITERATIONS, passes=LOOP_PASSES)
+    gn = ca.Function("alloc_gn", [g, p], [gn_theta], {"cse": True})
+    rules = ca.Function("alloc_rule", [g, p], [rule_allocation(params, g, p)], {"cse": True})
+    return {name: compile_function(f, flags=("-O3",))[0] for name, f in
+            (("fast", fast), ("gauss-newton", gn), ("rules", rules))}
+
+
+def _ipopt_worker(args):
+    g, prev = args
+    nlp = _WORKER["nlp"]
+    out = []
+    for gk, pk in zip(g, prev):
+        r = nlp.solve(gk, pk, solver="ipopt")
+        out.append(np.concatenate([r.theta.reshape(8), r.cog, [r.cost, float(r.reachable)]]))
+    return np.array(out)
+
+
+_WORKER: dict = {}
+
+
+def _init_worker():
+    _WORKER["nlp"] = NlpAllocation(lavctl.load_vehicle().params)
+
+
+def ipopt_solutions(g: np.ndarray, prev: np.ndarray, workers: int) -> np.ndarray:
+    """IPOPT, warm-started from ``prev``: rows of theta (8), cog (2), cost, reachable."""
+    chunks = np.array_split(np.arange(g.shape[0]), max(1, 4 * workers))
+    jobs = [(g[c], prev[c]) for c in chunks if c.size]
+    with multiprocessing.get_context("fork").Pool(workers, initializer=_init_worker) as pool:
+        return np.vstack(pool.map(_ipopt_worker, jobs))
+
+
+def compare(nlp, geometry_inside, g, prev, theta, ref) -> dict:
+    """Agreement figures of loop-solver angles ``theta`` with IPOPT's rows ``ref`` on inputs (g, prev)."""
+    params, s = nlp.params, nlp.setup
+    th = ca.SX.sym("th", 8)
+    cog_map = ca.Function("cog", [th], [nlp_cog(params, th)]).map(g.shape[0])
+    cog = np.asarray(cog_map(theta.T)).T
+    d_cog = np.linalg.norm(cog - ref[:, 8:10], axis=1)
+    reach = ref[:, 11] > 0.5
+    w = (ca.DM(s.motion_weight), ca.DM(s.nominal_weight))
+    cost = np.array([float(allocation_cost(ca.DM(t), ca.DM(p), s, weights=w)) for t, p in zip(theta, prev)])
+    excess = (cost - ref[:, 10]) / np.maximum(ref[:, 10], 1e-12)
+    return {
+        "samples": g.shape[0],
+        "within_1um": float(np.mean(d_cog < 1e-6)),
+        "max_cog_diff_m": float(d_cog.max()),
+        "max_cost_excess": float(excess[reach].max()) if reach.any() else 0.0,
+        "cost_worse_1e-6": float(np.mean(excess[reach] > 1e-6)) if reach.any() else 0.0,
+        "max_shortfall_m": float(np.max(np.linalg.norm(cog - g, axis=1) - np.linalg.norm(ref[:, 8:10] - g, axis=1))),
+        "outside_ipopt": float(np.mean(~reach)),
+        "outside_exact": float(np.mean(~geometry_inside)),
+        "classes_disagree": float(np.mean(reach != geometry_inside)),
+    }
+
+
+def nlp_cog(params, theta):
+    from lavctl.controllers.allocation_nlp import cog_of
+    return cog_of(params, theta)
+
+
+def exact_inside(nlp, g: np.ndarray) -> np.ndarray:
+    """Inside the reachable set by the closed form (the symmetric family's feasible interval)."""
+    from lavctl.controllers.allocation_symmetric import _feasible_interval
+    gs = ca.SX.sym("g", 2)
+    lo, hi = _feasible_interval(nlp.geometry, gs)
+    test = ca.Function("inside", [gs], [lo <= hi]).map(g.shape[0])
+    return np.asarray(test(g.T)).ravel() > 0.5
+
+
+def run(every: int, n_random: int, workers: int) -> dict:
     vehicle = lavctl.load_vehicle()
     params = vehicle.params
     nlp = NlpAllocation(params)
-    flight = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[4]), 5.0)
-    g_refs = flight.cog_ref
-    prev = np.vstack([flight.theta[:1], flight.theta_ref[:-1]])  # the angles each sample starts from
+    funs = loop_functions(params, nlp)
+    out: dict = {"method": nlp.method}
 
-    g, p = ca.SX.sym("g", 2), ca.SX.sym("prev", 8)
-    theta, _ = nlp(params, g, ca.SX.zeros(8), p)
-    loop_fun = ca.Function("alloc_loop", [g, p], [theta], {"cse": True})
-    loop_c, backend = compile_function(loop_fun, flags=("-O3",))
-    rule_fun = ca.Function("alloc_rule", [g, p], [rule_allocation(params, g, p)], {"cse": True})
-    rule_c, _ = compile_function(rule_fun, flags=("-O3",))
-
-    out = {"backend": backend, "samples": g_refs.shape[0]}
-    # Agreement of the replay with the flown references, a check the replay is the loop's.
-    times, angles = per_call_times(loop_c, [g_refs, prev])
-    out["replay_max_diff_rad"] = float(np.max(np.abs(angles - flight.theta_ref)))
-    out["loop_c"] = times
-    out["loop_vm"], _ = per_call_times(loop_fun, [g_refs, prev])
-    out["rule_c"], _ = per_call_times(rule_c, [g_refs, flight.theta])
-    ipopt = [nlp.solve(g_refs[k], prev[k], solver="ipopt") for k in range(0, g_refs.shape[0], ipopt_every)]
-    out["ipopt"] = np.array([r.solve_time_s for r in ipopt])
-    fast_at = [nlp.solve(g_refs[k], prev[k]) for k in range(0, g_refs.shape[0], ipopt_every)]
-    out["ipopt_vs_fast_cog_m"] = float(max(np.linalg.norm(a.cog - b.cog) for a, b in zip(ipopt, fast_at)))
-    out["unreachable_fraction"] = flight.allocation_summary()["unreachable_fraction"]
-    # The loop's few iterations against a full solve: how much farther its CoG lands.
-    picks = range(0, g_refs.shape[0], ipopt_every)
-    loop_miss = np.linalg.norm(flight.cog_alloc[list(picks)] - g_refs[list(picks)], axis=1)
-    full_miss = np.array([r.residual_m for r in fast_at])
-    out["loop_extra_miss_m"] = float(np.max(loop_miss - full_miss))
-    out["loop_exact_fraction"] = float(np.mean(loop_miss - full_miss < 1e-9))
+    inputs = {}
+    loop = ClosedLoop(vehicle, allocation=nlp)
+    for k in PATTERNS:
+        f = loop.fly(np.radians(TABLE4[k]), 10.0)
+        prev = np.vstack([f.theta[:1], f.theta_ref[:-1]])
+        inputs[f"pattern {k}"] = (f.cog_ref, prev, f.theta_ref)
 
     rng = np.random.default_rng(0)
-    batch = rng.uniform([-0.02, -0.006], [0.02, 0.006], size=(10_000, 2))
-    mapped, _ = compile_function(nlp._sqp.map(batch.shape[0]), flags=("-O3",))
-    start = time.perf_counter()
-    n = batch.shape[0]
-    res = mapped(batch.T, np.zeros((8, n)), np.tile(nlp.setup.motion_weight[:, None], (1, n)),
-                 np.tile(nlp.setup.nominal_weight[:, None], (1, n)))
-    out["batch_s"] = time.perf_counter() - start
-    cog = np.asarray(res[2]).T
-    out["batch_reachable"] = float(np.mean(np.linalg.norm(cog - batch, axis=1) < 1e-7))
+    reach_x = nlp.geometry.corner_x_m
+    reach_y = nlp.geometry.arc_axes_m[1]
+    g_rand = rng.uniform([-1.3 * reach_x, -1.3 * reach_y], [1.3 * reach_x, 1.3 * reach_y], size=(n_random, 2))
+    # As in flight: each warm start is the loop solver's answer to the reference before.
+    prev_chain = np.empty((n_random, 8))
+    theta_chain = np.empty((n_random, 8))
+    last = nlp.setup.nominal.copy()
+    _, answers = per_call_times(funs["fast"], [g_rand[:1], last[None, :]])
+    for k in range(n_random):
+        prev_chain[k] = last
+        _, answers = per_call_times(funs["fast"], [g_rand[k:k + 1], last[None, :]])
+        theta_chain[k] = answers[0]
+        last = answers[0]
+    inputs["random, warm-started as in flight"] = (g_rand, prev_chain, theta_chain)
+    s = nlp.setup
+    prev_rand = rng.uniform(s.lo, s.hi, size=(n_random, s.lo.size)) @ s.transform.T
+    _, theta_rand = per_call_times(funs["fast"], [g_rand, prev_rand])
+    inputs["random, from random poses"] = (g_rand, prev_rand, theta_rand)
+
+    out["agreement"] = {}
+    for name, (g, prev, theta) in inputs.items():
+        pick = np.arange(0, g.shape[0], every if name.startswith("pattern") else 1)
+        ref = ipopt_solutions(g[pick], prev[pick], workers)
+        out["agreement"][name] = compare(nlp, exact_inside(nlp, g[pick]), g[pick], prev[pick], theta[pick], ref)
+
+    flight_g = np.vstack([inputs[f"pattern {k}"][0] for k in PATTERNS])
+    flight_prev = np.vstack([inputs[f"pattern {k}"][1] for k in PATTERNS])
+    out["times"] = {name: per_call_times(f, [flight_g, flight_prev])[0] for name, f in funs.items()}
+    out["times_random"] = per_call_times(funs["fast"], [g_rand, prev_rand])[0]
+
+    flights = {}
+    for alloc in ("rule", "nlp"):
+        cl = ClosedLoop(vehicle, allocation=alloc)
+        cl.fly(np.radians(TABLE4[2]), 1.0)  # load the library, warm the caches
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            cl.fly(np.radians(TABLE4[2]), 10.0)
+            best = min(best, time.perf_counter() - t0)
+        flights[alloc] = best
+    out["flight_s"] = flights
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--ipopt-every", type=int, default=10, help="solve every k-th sample with IPOPT")
+    parser.add_argument("--every", type=int, default=4, help="IPOPT on every k-th flight sample (default 4)")
+    parser.add_argument("--random", type=int, default=10_000, help="random references (default 10,000)")
+    parser.add_argument("--workers", type=int, default=2, help="processes for the IPOPT solves")
     args = parser.parse_args()
-    r = run(args.ipopt_every)
-    print(f"pattern 4 (pitch 20 deg), {r['samples']} samples at 1 kHz, NLP allocation; reference out of reach in "
-          f"{100 * r['unreachable_fraction']:.1f} % of them; backend {r['backend']}")
-    print(f"replayed loop solver vs the flown references: {r['replay_max_diff_rad']:.1e} rad")
-    print(f"{'allocation':<52}{'median [us]':>13}{'99th pct [us]':>15}{'vs loop':>9}")
-    base = np.median(r["loop_c"])
-    for label, key in (
-        (f"loop solver: SQP, {LOOP_ITERATIONS} iterations, compiled C", "loop_c"),
-        (f"loop solver: SQP, {LOOP_ITERATIONS} iterations, CasADi VM", "loop_vm"),
-        (f"IPOPT, two phases (every {args.ipopt_every}th sample)", "ipopt"),
-        ("rules (Eqs. 15-17), compiled C", "rule_c"),
-    ):
-        t = r[key] * 1e6
-        print(f"{label:<52}{np.median(t):>13.2f}{np.percentile(t, 99):>15.2f}{np.median(t) / (base * 1e6):>8.1f}x")
-    print(f"IPOPT vs the fast solver (full solve) on the achieved CoG: {r['ipopt_vs_fast_cog_m']:.1e} m")
-    print(f"loop solver vs a full solve: within 1e-9 m in {100 * r['loop_exact_fraction']:.1f} % of the samples, "
-          f"at most {r['loop_extra_miss_m'] * 1e3:.3f} mm farther from the reference")
-    n = 10_000
-    print(f"batch of {n} random references, SQP {SOLVE_ITERATIONS} iterations from the nominal pose, one compiled "
-          f"call: {r['batch_s'] * 1e3:.1f} ms ({n / r['batch_s']:,.0f} solves/s; {100 * r['batch_reachable']:.1f} % reachable)")
+    if args.every < 1 or args.random < 1 or args.workers < 1:
+        parser.error("--every, --random and --workers must be positive integers")
+    r = run(args.every, args.random, args.workers)
+    print(f"loop solver: {r['method']} (default options)")
+    print(f"{'input':<36}{'samples':>8}{'CoG <1um':>10}{'max dCoG':>11}{'cost excess':>12}"
+          f"{'>1e-6':>7}{'short':>10}{'out IPOPT':>10}{'out exact':>10}{'disagree':>9}")
+    for name, a in r["agreement"].items():
+        print(f"{name:<36}{a['samples']:>8}{100 * a['within_1um']:>9.2f}%{a['max_cog_diff_m'] * 1e3:>9.1e}mm"
+              f"{a['max_cost_excess']:>12.1e}{100 * a['cost_worse_1e-6']:>6.2f}%{a['max_shortfall_m'] * 1e3:>8.1e}mm"
+              f"{100 * a['outside_ipopt']:>9.2f}%{100 * a['outside_exact']:>9.2f}%{100 * a['classes_disagree']:>8.2f}%")
+    print("(cost excess: largest (cost - IPOPT's) / IPOPT's on reachable samples; >1e-6: share of them above 1e-6; "
+          "short: largest extra distance from the reference beyond IPOPT's)")
+    t = r["times"]
+    base = np.median(t["gauss-newton"])
+    print(f"\nper solve, {t['fast'].size} flight samples, compiled C:")
+    print(f"{'allocation':<48}{'median [us]':>13}{'99th pct [us]':>15}{'vs GN':>8}")
+    for label, key in (("loop solver (symmetric family, exact)", "fast"),
+                       (f"Gauss-Newton, {LOOP_ITERATIONS} iterations (previous loop solver)", "gauss-newton"),
+                       ("rules (Eqs. 15-17)", "rules")):
+        print(f"{label:<48}{np.median(t[key]) * 1e6:>13.2f}{np.percentile(t[key], 99) * 1e6:>15.2f}"
+              f"{np.median(t[key]) / base:>7.2f}x")
+    tr = r["times_random"] * 1e6
+    print(f"{'loop solver, random references from random poses':<48}{np.median(tr):>13.2f}{np.percentile(tr, 99):>15.2f}")
+    fl = r["flight_s"]
+    print(f"\n10 s of flight (pattern 2), best of 3: rules {fl['rule'] * 1e3:.1f} ms, NLP {fl['nlp'] * 1e3:.1f} ms "
+          f"({fl['nlp'] / fl['rule']:.2f}x the rules)")
+    print(f"classification tolerance: IPOPT reachable when its phase-1 distance is under {REACH_TOL_M:g} m")
 
 
 if __name__ == "__main__":

@@ -34,10 +34,11 @@ are ``[roll_min, 0]``, and the solvers start the roll joints just inside it.
   - with the default options, the exact solution on the mirror-symmetric
     family (:mod:`.allocation_symmetric`: the reachable set is convex and
     known in closed form, a reachable reference costs one scalar Newton
-    iteration, an outside one gets the set's nearest point), then
-    :data:`LOOP_POLISH` Newton steps in the full joint space
-    (:mod:`.allocation_newton`) for warm starts that are not symmetric, kept
-    only where they lower the cost without missing the reference;
+    iteration, an outside one gets the set's nearest point). A single solve
+    (:meth:`NlpAllocation.solve`) follows it with :data:`SOLVE_POLISH` Newton
+    steps in the full joint space (:mod:`.allocation_newton`) for warm starts
+    that are not mirror-symmetric, kept only where they lower the cost without
+    missing the reference; the loop needs none (:data:`LOOP_POLISH`);
   - with other options (free or fixed joints, other ties, asymmetric limits),
     a projected Gauss-Newton SQP: each iteration solves the quadratic model of
     ``cost + |G - g|^2 / eps`` in closed form (diagonal cost Hessian, rank-2
@@ -85,9 +86,11 @@ REACH_TOL_M = 1e-7
 #: Penalty parameter of the Gauss-Newton solver, m^2 per unit of cost (see the module docstring).
 PENALTY_EPS = 1e-14
 
-#: Full-space Newton steps after the symmetric solve inside the closed loop (for warm
-#: starts that are not mirror-symmetric; in flight the warm start is the last solution).
-LOOP_POLISH = 1
+#: Full-space Newton steps after the symmetric solve inside the closed loop. None: in
+#: flight the warm start is the last sample's solution, mirror-symmetric by
+#: construction, so the symmetric solve is the NLP's solution (a non-symmetric
+#: initial pose gets the best symmetric pose at the first sample).
+LOOP_POLISH = 0
 
 #: The same for a single solve, whose warm start may be anything.
 SOLVE_POLISH = 6
@@ -477,8 +480,11 @@ class NlpAllocation:
         cog = cog_of(self.params, theta)
         err = cog - p[:2]
         cost = allocation_cost(theta, p[2:10], s, weights=(p[10:18], p[18:26]))
+        # bound_relax_factor 0: IPOPT by default widens the bounds by 1e-8, which at
+        # the roll limit reaches a few 1e-8 m farther than the joints can (the
+        # reference must not).
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
-                "ipopt.max_iter": 500}
+                "ipopt.max_iter": 500, "ipopt.bound_relax_factor": 0.0}
         # Phase 1 scales the error to mm^2 so IPOPT's tolerances mean something.
         phase1 = ca.nlpsol("allocation_phase1", "ipopt", {"x": z, "p": p, "f": 1e6 * ca.dot(err, err)}, opts)
         phase2 = ca.nlpsol("allocation_phase2", "ipopt", {"x": z, "p": p, "f": cost, "g": 1e3 * err}, opts)

@@ -61,9 +61,13 @@ from ..params import VehicleParams
 #: the bracket's middle; the tests check the result against IPOPT to 1e-6 relative).
 COST_NEWTON = 8
 
-#: Fixed-point iterations for the ends of the feasible interval of S (a contraction:
-#: D depends on S only through cos(phi)).
-INTERVAL_ITERATIONS = 3
+#: Where the family's cost is probed next to the level end, in tau = sqrt(S_hi - S).
+TAU_PROBE = 1e-4
+
+#: Fixed-point iterations for the ends of the feasible interval of S. A contraction:
+#: D depends on S only through cos(phi), at a rate |D| tan(phi)^2 beta / (alpha + beta S),
+#: at most 0.05 for the prototype (at the yaw limit), so 8 iterations leave 4e-11.
+INTERVAL_ITERATIONS = 8
 
 #: Newton iterations for the nearest point on an ellipse arc.
 ARC_NEWTON = 6
@@ -251,12 +255,13 @@ class SymmetricSolver:
         reachable = s_lo <= s_hi
         s_hi = ca.fmax(s_hi, s_lo)
         t_max = ca.sqrt(s_hi - s_lo)
-        # The ends are probed just inside: at tau = 0 a leg is exactly level and
-        # d theta_r / du is infinite there.
-        a = ca.fmin(1e-6, 0.5 * t_max)
-        b = t_max
-        d_lo = self._cost(b, s_hi, centre, weight, g)[0]  # tau = t_max is S = s_lo
-        d_hi = self._cost(a, s_hi, centre, weight, g)[0]  # tau ~ 0 is S = s_hi
+        # tau = 0 is the end where a leg reaches the level pose: there d theta_r / du
+        # is infinite and the cost's derivative in tau is computed as 0 * inf. It is
+        # probed at TAU_PROBE instead.
+        probe = ca.fmin(TAU_PROBE, 0.5 * t_max)
+        d_end, d2_end, _ = self._cost(probe, s_hi, centre, weight, g)
+        d_lo = self._cost(t_max, s_hi, centre, weight, g)[0]  # tau = t_max is S = s_lo
+        a, b = probe, t_max
         tau = 0.5 * (a + b)
         for _ in range(COST_NEWTON):
             d1, d2, _ = self._cost(tau, s_hi, centre, weight, g)
@@ -264,7 +269,11 @@ class SymmetricSolver:
             b = ca.if_else(d1 > 0, tau, b)
             step = tau - d1 / ca.fmax(d2, 1e-300)
             tau = ca.if_else(ca.logic_and(ca.logic_and(step >= a, step <= b), d2 > 0), step, 0.5 * (a + b))
-        # A minimum at an end of the interval: the cost rises (in tau) from there.
-        tau = ca.if_else(d_hi >= 0, 0.0, ca.if_else(d_lo <= 0, t_max, tau))
+        # A minimum between the level end and the probe (the cost rises at the probe):
+        # one Newton step back from the probe, which lands on it where the cost is
+        # quadratic there, as it is when the leg's centre is level; or the end itself.
+        # A minimum at the other end: the cost falls all the way to it.
+        near_end = ca.fmin(ca.fmax(probe - d_end / ca.fmax(d2_end, 1e-300), 0.0), probe)
+        tau = ca.if_else(d_end >= 0, ca.if_else(d2_end > 0, near_end, 0.0), ca.if_else(d_lo <= 0, t_max, tau))
         inside = self._cost(tau, s_hi, centre, weight, g)[2]
         return ca.if_else(reachable, inside, _nearest_outside(self.geometry, g)), reachable
