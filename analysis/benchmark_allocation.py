@@ -13,8 +13,9 @@ Inputs (the loop solver's inputs, recorded as the closed loop sees them):
 * the same random references warm-started from random joint poses (not
   mirror-symmetric), the case the loop solver's Newton polish is for.
 
-Each input is solved by the loop solver (compiled, as the loop runs it) and by
-IPOPT warm-started from the same angles (two phases, to 1e-12), and the
+Each input is solved by the loop solver (compiled, as the loop runs it), by the
+previous loop solver (Gauss-Newton, which options without the symmetric structure
+still use) on the same inputs, and by IPOPT warm-started from the same angles (two phases, to 1e-12), and the
 reference is classified inside or outside the reachable set by the exact
 closed form of :mod:`lavctl.controllers.allocation_symmetric` and by IPOPT
 (phase 1's distance under 1e-7 m). Printed per input set: the fraction of
@@ -182,23 +183,29 @@ def run(every: int, n_random: int, workers: int) -> dict:
     for name, (g, prev, theta) in inputs.items():
         pick = np.arange(0, g.shape[0], every if name.startswith("pattern") else 1)
         ref = ipopt_solutions(g[pick], prev[pick], workers)
-        out["agreement"][name] = compare(nlp, exact_inside(nlp, g[pick]), g[pick], prev[pick], theta[pick], ref)
+        inside = exact_inside(nlp, g[pick])
+        out["agreement"][name] = compare(nlp, inside, g[pick], prev[pick], theta[pick], ref)
+        # The previous loop solver on the same inputs, against the same IPOPT solutions.
+        _, theta_gn = per_call_times(funs["gauss-newton"], [g[pick], prev[pick]])
+        out["agreement"][f"  Gauss-Newton on the same"] = compare(nlp, inside, g[pick], prev[pick], theta_gn, ref)
+        out["agreement"] = dict(out["agreement"])
+        out.setdefault("previous", {})[name] = out["agreement"].pop("  Gauss-Newton on the same")
 
     flight_g = np.vstack([inputs[f"pattern {k}"][0] for k in PATTERNS])
     flight_prev = np.vstack([inputs[f"pattern {k}"][1] for k in PATTERNS])
     out["times"] = {name: per_call_times(f, [flight_g, flight_prev])[0] for name, f in funs.items()}
     out["times_random"] = per_call_times(funs["fast"], [g_rand, prev_rand])[0]
 
-    flights = {}
-    for alloc in ("rule", "nlp"):
-        cl = ClosedLoop(vehicle, allocation=alloc)
+    # Interleaved, best of 7 each: the machine's other load hits both alike.
+    loops = {alloc: ClosedLoop(vehicle, allocation=alloc) for alloc in ("rule", "nlp")}
+    flights = {alloc: np.inf for alloc in loops}
+    for cl in loops.values():
         cl.fly(np.radians(TABLE4[2]), 1.0)  # load the library, warm the caches
-        best = np.inf
-        for _ in range(3):
+    for _ in range(7):
+        for alloc, cl in loops.items():
             t0 = time.perf_counter()
             cl.fly(np.radians(TABLE4[2]), 10.0)
-            best = min(best, time.perf_counter() - t0)
-        flights[alloc] = best
+            flights[alloc] = min(flights[alloc], time.perf_counter() - t0)
     out["flight_s"] = flights
     return out
 
@@ -216,9 +223,11 @@ def main() -> None:
     print(f"{'input':<36}{'samples':>8}{'CoG <1um':>10}{'max dCoG':>11}{'cost excess':>12}"
           f"{'>1e-6':>7}{'short':>10}{'out IPOPT':>10}{'out exact':>10}{'disagree':>9}")
     for name, a in r["agreement"].items():
-        print(f"{name:<36}{a['samples']:>8}{100 * a['within_1um']:>9.2f}%{a['max_cog_diff_m'] * 1e3:>9.1e}mm"
-              f"{a['max_cost_excess']:>12.1e}{100 * a['cost_worse_1e-6']:>6.2f}%{a['max_shortfall_m'] * 1e3:>8.1e}mm"
-              f"{100 * a['outside_ipopt']:>9.2f}%{100 * a['outside_exact']:>9.2f}%{100 * a['classes_disagree']:>8.2f}%")
+        for label, row in ((name, a), ("  previous solver (Gauss-Newton)", r["previous"][name])):
+            print(f"{label:<36}{row['samples']:>8}{100 * row['within_1um']:>9.2f}%{row['max_cog_diff_m'] * 1e3:>9.1e}mm"
+                  f"{row['max_cost_excess']:>12.1e}{100 * row['cost_worse_1e-6']:>6.2f}%"
+                  f"{row['max_shortfall_m'] * 1e3:>8.1e}mm{100 * row['outside_ipopt']:>9.2f}%"
+                  f"{100 * row['outside_exact']:>9.2f}%{100 * row['classes_disagree']:>8.2f}%")
     print("(cost excess: largest (cost - IPOPT's) / IPOPT's on reachable samples; >1e-6: share of them above 1e-6; "
           "short: largest extra distance from the reference beyond IPOPT's)")
     t = r["times"]
@@ -233,7 +242,7 @@ def main() -> None:
     tr = r["times_random"] * 1e6
     print(f"{'loop solver, random references from random poses':<48}{np.median(tr):>13.2f}{np.percentile(tr, 99):>15.2f}")
     fl = r["flight_s"]
-    print(f"\n10 s of flight (pattern 2), best of 3: rules {fl['rule'] * 1e3:.1f} ms, NLP {fl['nlp'] * 1e3:.1f} ms "
+    print(f"\n10 s of flight (pattern 2), best of 7, interleaved: rules {fl['rule'] * 1e3:.1f} ms, NLP {fl['nlp'] * 1e3:.1f} ms "
           f"({fl['nlp'] / fl['rule']:.2f}x the rules)")
     print(f"classification tolerance: IPOPT reachable when its phase-1 distance is under {REACH_TOL_M:g} m")
 
