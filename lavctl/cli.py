@@ -159,6 +159,17 @@ def _number_type(test, what: str):
 
 
 _positive_float = _number_type(lambda v: v > 0, "a positive finite number")
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: a whole number of at least 1, written as one ("3", not "3.0")."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
 _nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
 _finite_float = _number_type(lambda v: True, "finite")
 _fraction = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
@@ -207,6 +218,42 @@ def format_actuator_table(actuators) -> str:
     return "\n".join(lines)
 
 
+def _pct(fraction: float) -> str:
+    return f"{100 * fraction:.1f} %"
+
+
+def format_allocation_summary(summary: dict) -> list[str]:
+    """The allocation's outcome classes, one line each (mm and %)."""
+    if summary.get("outside_fraction") is None:
+        return [f"reference CoG: {summary['classification']}; the allocated CoG missed it in "
+                f"{_pct(summary['miss_fraction'])} of samples (by up to {summary['max_shortfall_mm']:.3f} mm)",
+                f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})"]
+    tol = summary["tol_mm"]
+    return [
+        f"reference CoG outside the reachable set: {_pct(summary['outside_fraction'])} of samples "
+        f"(farthest {summary['max_outside_mm']:.3f} mm out; tolerance {tol * 1e3:.2f} um)",
+        f"allocation not converged: {_pct(summary['not_converged_fraction'])} of samples with a reachable reference "
+        f"(largest miss {summary['max_not_converged_mm']:.3f} mm); outside and short of the nearest reachable CoG: "
+        f"{_pct(summary['outside_not_converged_fraction'])} "
+        f"(by up to {summary['max_outside_not_converged_mm']:.3f} mm)",
+        f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})",
+    ]
+
+
+def format_verification(verification) -> list[str]:
+    """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.verify.verify_allocation`)."""
+    v = verification.to_dict()
+    rel = v["max_relative_cost_difference"]
+    cost = "no sample reachable" if rel is None else f"{100 * rel:+.4f} % (positive: the flight's angles cost more)"
+    return [
+        f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
+        f"largest CoG difference {v['max_cog_difference_mm']:.3f} mm",
+        f"  largest relative cost difference on the {v['ipopt_reachable_samples']} samples IPOPT reaches: {cost}",
+        f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "
+        f"{_pct(v['flight_outside_fraction'])} by the flight's classification (exact reachable set)",
+    ]
+
+
 def cmd_simulate(args) -> int:
     from .simulate import TABLE4, simulate
     from .tuning import load_gains
@@ -219,9 +266,17 @@ def cmd_simulate(args) -> int:
         _check_writable(args.out)
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
+    if args.verify_allocation is not None and args.allocation != "nlp":
+        raise ValueError(f"--verify-allocation checks the NLP allocation against IPOPT; "
+                         f"--allocation {args.allocation} has no NLP to check")
     progress = _ProgressBar("flying", not args.json)
     result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
                       allocation=args.allocation, gains=gains, progress=progress)
+    verification = None
+    if args.verify_allocation is not None:
+        from .controllers.verify import verify_allocation
+
+        verification = verify_allocation(result, args.verify_allocation)
     if args.out is not None:
         result.to_csv(args.out)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
@@ -238,6 +293,7 @@ def cmd_simulate(args) -> int:
                       **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd} for a in AXES_ORDER}},
             "allocation": result.allocation,
             "allocation_summary": result.allocation_summary(),
+            **({} if verification is None else {"allocation_verification": verification.to_dict()}),
             "backend": result.backend,
             "final_attitude_deg": final,
             "metrics": metrics,
@@ -250,9 +306,11 @@ def cmd_simulate(args) -> int:
     print(f"gains: {gains_source}; " + ", ".join(
         f"{a} kp {getattr(gains, a).kp:.4g} N*m/rad kd {getattr(gains, a).kd:.4g} N*m*s/rad" for a in AXES_ORDER))
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
-    summary = result.allocation_summary()
-    print(f"reference CoG out of reach in {100 * summary['unreachable_fraction']:.1f} % of samples "
-          f"(by up to {summary['max_shortfall_mm']:.2f} mm); allocation failures: {summary['failures']}")
+    for line in format_allocation_summary(result.allocation_summary()):
+        print(line)
+    if verification is not None:
+        for line in format_verification(verification):
+            print(line)
     if metrics:
         print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
               f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
@@ -946,6 +1004,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
     p.add_argument("--gains", metavar="FILE", default=None,
                    help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
+    p.add_argument("--verify-allocation", type=_positive_int, default=None, metavar="N",
+                   help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=cmd_simulate)
 

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from .conventions import AXES, joint_signal_names
-from .controllers.allocation_nlp import NlpAllocation
+from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
 from .controllers.allocation_rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
 from .controllers.controller import build_controller
@@ -134,6 +134,147 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
     return ca.external(fun.name(), str(lib)), "compiled"
 
 
+#: Labels of :func:`classify_allocation`, by code.
+ALLOCATION_LABELS: tuple[str, ...] = ("met", "outside", "outside_not_converged", "not_converged", "invalid")
+MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, NOT_CONVERGED, INVALID = range(len(ALLOCATION_LABELS))
+
+
+@dataclass(frozen=True)
+class AllocationClassification:
+    """Why each sample's allocated CoG missed its reference, decided by the exact reachable set.
+
+    Attributes
+    ----------
+    labels : ndarray (n,) of int
+        Codes into :data:`ALLOCATION_LABELS`: ``met`` (the allocated CoG is within
+        ``tol_m`` of the reference, which is therefore reachable); ``outside``
+        (the reference is farther than ``tol_m`` from the reachable set and the
+        allocation landed within ``tol_m`` of as close as it can get);
+        ``outside_not_converged`` (outside, and the allocation landed more than
+        ``tol_m`` farther than the nearest reachable point); ``not_converged``
+        (the reference is reachable, the allocation missed it by more than
+        ``tol_m``); ``invalid`` (a non-finite reference or allocated CoG).
+    failed : ndarray (n,) of bool
+        Where the allocation fell back to the last angles (``alloc_failed``); a
+        sample is labelled independently of this flag.
+    distance_m : ndarray (n,)
+        Distance of the reference from the reachable set, m (0 where it was met,
+        NaN where invalid).
+    excess_m : ndarray (n,)
+        How much farther the allocated CoG is from the reference than the nearest
+        reachable point, m (the solver's miss beyond what the set allows).
+    tol_m : float
+    """
+
+    labels: np.ndarray
+    failed: np.ndarray
+    distance_m: np.ndarray
+    excess_m: np.ndarray
+    tol_m: float
+
+    def fraction(self, *labels: int) -> float:
+        """Fraction of the samples with any of the given label codes."""
+        return float(np.mean(np.isin(self.labels, labels))) if self.labels.size else 0.0
+
+    def _largest(self, values, *labels) -> float:
+        on = np.isin(self.labels, labels)
+        return float(values[on].max()) if on.any() else 0.0
+
+    @property
+    def outside_fraction(self) -> float:
+        """Samples whose reference is outside the reachable set (wherever the allocation landed)."""
+        return self.fraction(OUTSIDE, OUTSIDE_NOT_CONVERGED)
+
+    @property
+    def not_converged_fraction(self) -> float:
+        """Samples whose reference is reachable but was missed by more than ``tol_m``."""
+        return self.fraction(NOT_CONVERGED)
+
+    @property
+    def outside_not_converged_fraction(self) -> float:
+        """Outside samples where the allocation stopped more than ``tol_m`` short of the nearest point."""
+        return self.fraction(OUTSIDE_NOT_CONVERGED)
+
+    @property
+    def failure_fraction(self) -> float:
+        return float(np.mean(self.failed)) if self.failed.size else 0.0
+
+    @property
+    def max_outside_m(self) -> float:
+        """Largest distance of an outside reference from the reachable set, m."""
+        return self._largest(self.distance_m, OUTSIDE, OUTSIDE_NOT_CONVERGED)
+
+    @property
+    def max_not_converged_m(self) -> float:
+        """Largest miss of a reachable reference (beyond the nearest point, which is within ``tol_m``), m."""
+        return self._largest(self.excess_m, NOT_CONVERGED)
+
+    @property
+    def max_outside_not_converged_m(self) -> float:
+        """Largest distance beyond the nearest reachable point where an outside reference was missed, m."""
+        return self._largest(self.excess_m, OUTSIDE_NOT_CONVERGED)
+
+    def to_dict(self) -> dict:
+        return {
+            "tol_mm": self.tol_m * 1e3,
+            "outside_fraction": self.outside_fraction,
+            "max_outside_mm": self.max_outside_m * 1e3,
+            "not_converged_fraction": self.not_converged_fraction,
+            "max_not_converged_mm": self.max_not_converged_m * 1e3,
+            "outside_not_converged_fraction": self.outside_not_converged_fraction,
+            "max_outside_not_converged_mm": self.max_outside_not_converged_m * 1e3,
+            "failure_fraction": self.failure_fraction,
+            "invalid_fraction": self.fraction(INVALID),
+        }
+
+
+def classify_allocation(region, cog_ref, cog_alloc, failed, tol_m: float = REACH_TOL_M) -> AllocationClassification:
+    """Label every sample of a flight by why its allocated CoG missed the reference.
+
+    Only the samples missed by more than ``tol_m`` are looked up in the
+    region: a reference met within ``tol_m`` is reachable by witness (the
+    allocated angles), so flights where the allocation meets its references
+    cost no region queries.
+
+    Parameters
+    ----------
+    region : lavctl.controllers.reachable.ReachableRegion
+        The allocation's exact reachable set (:func:`lavctl.controllers.reachable.exact_reachable_set`).
+    cog_ref, cog_alloc : array_like (n, 2)
+        Reference CoG and the CoG of the allocated angles, m.
+    failed : array_like (n,) of bool
+    tol_m : float
+        m; default :data:`lavctl.controllers.allocation_nlp.REACH_TOL_M`.
+
+    Returns
+    -------
+    AllocationClassification
+    """
+    ref = np.asarray(cog_ref, dtype=float)
+    alloc = np.asarray(cog_alloc, dtype=float)
+    failed = np.asarray(failed, dtype=bool).reshape(-1)
+    if ref.ndim != 2 or ref.shape[1] != 2 or alloc.shape != ref.shape or failed.shape != (ref.shape[0],):
+        raise ValueError(f"cog_ref and cog_alloc must be (n, 2) and failed (n,), got {ref.shape}, {alloc.shape}, "
+                         f"{failed.shape}")
+    if not (math.isfinite(tol_m) and tol_m > 0):
+        raise ValueError(f"tol_m must be a positive finite distance in m, got {tol_m!r}")
+    n = ref.shape[0]
+    miss = np.linalg.norm(alloc - ref, axis=1)
+    valid = np.isfinite(miss)
+    labels = np.full(n, MET, dtype=np.int8)
+    labels[~valid] = INVALID
+    distance = np.where(valid, 0.0, np.nan)
+    excess = np.where(valid, miss, np.nan)
+    ask = np.flatnonzero(valid & (miss > tol_m))
+    if ask.size:
+        dist, _ = region.nearest(ref[ask])
+        distance[ask] = dist
+        excess[ask] = miss[ask] - dist
+        outside = dist > tol_m
+        labels[ask] = np.where(outside, np.where(excess[ask] > tol_m, OUTSIDE_NOT_CONVERGED, OUTSIDE), NOT_CONVERGED)
+    return AllocationClassification(labels, failed.copy(), distance, excess, float(tol_m))
+
+
 @dataclass(frozen=True)
 class FlightResult:
     """A closed-loop flight, sampled at the control rate.
@@ -173,6 +314,10 @@ class FlightResult:
     params : lavctl.params.VehicleParams, optional
         The vehicle flown: its servo resistances, supply voltages and joint
         limits are what :meth:`actuator_metrics` measures against.
+    nlp_allocation : NlpAllocation, optional
+        The NLP allocation that flew it (None for the rules or a custom
+        function): its exact reachable set classifies the samples
+        (:meth:`classify_allocation`).
     """
 
     t: np.ndarray
@@ -197,6 +342,7 @@ class FlightResult:
     dt: float = field(default=1e-3)
     rotor_voltage: np.ndarray | None = None
     params: VehicleParams | None = None
+    nlp_allocation: NlpAllocation | None = field(default=None, repr=False, compare=False)
 
     @property
     def theta_dot(self) -> np.ndarray:
@@ -250,24 +396,66 @@ class FlightResult:
             tail_s=self.default_tail_s() if tail_s is None else tail_s, **rotor,
         )
 
+    def classify_allocation(self, tol_m: float = REACH_TOL_M) -> AllocationClassification | None:
+        """Each sample's allocation outcome (:func:`classify_allocation`), or None without an NLP allocation.
+
+        The allocation's exact reachable set is built on the first call (well
+        under a second; then cached per allocation).
+        """
+        if self.nlp_allocation is None:
+            return None
+        from .controllers.reachable import exact_reachable_set
+
+        region = exact_reachable_set(self.nlp_allocation)
+        return classify_allocation(region, self.cog_ref, self.cog_alloc, self.alloc_failed, tol_m)
+
     def allocation_summary(self) -> dict:
-        """How often, and by how much, the reference CoG was out of the allocation's reach.
+        """How often, why and by how much the allocated CoG missed the reference.
 
         Returns
         -------
         dict
-            ``allocation``; ``unreachable_fraction`` of the samples (CoG short of
-            the reference by more than 1e-6 m); ``max_shortfall_mm``; and
-            ``failures``, the samples where the allocation fell back to the last
-            angles.
+            ``allocation``; ``failures`` (samples where the allocation fell back to
+            the last angles) and ``failure_fraction``; ``miss_fraction`` (allocated
+            CoG more than :data:`REACH_TOL_M` from the reference, whatever the
+            reason) and ``max_shortfall_mm`` (the largest such miss);
+            ``classification``. For an NLP allocation, decided by its exact
+            reachable set (:meth:`classify_allocation`): ``outside_fraction``
+            and ``max_outside_mm`` (references out of reach, and how far),
+            ``not_converged_fraction`` and ``max_not_converged_mm`` (reachable
+            references missed), ``outside_not_converged_fraction`` and
+            ``max_outside_not_converged_mm`` (out of reach, and the allocation
+            stopped short of the nearest point), and ``unreachable_fraction`` =
+            ``outside_fraction``. Without one (the rules, a custom function)
+            ``classification`` says so, those keys are None and
+            ``unreachable_fraction`` is the ``miss_fraction``.
         """
         short = np.linalg.norm(self.cog_alloc - self.cog_ref, axis=1)
-        return {
+        summary = {
             "allocation": self.allocation,
-            "unreachable_fraction": float(np.mean(short > 1e-6)),
-            "max_shortfall_mm": float(short.max() * 1e3),
             "failures": int(np.count_nonzero(self.alloc_failed)),
+            "failure_fraction": float(np.mean(self.alloc_failed)),
+            "miss_fraction": float(np.mean(short > REACH_TOL_M)),
+            "max_shortfall_mm": float(np.nanmax(short) * 1e3) if np.isfinite(short).any() else float("nan"),
         }
+        c = self.classify_allocation()
+        if c is None:
+            keys = ("outside_fraction", "max_outside_mm", "not_converged_fraction", "max_not_converged_mm",
+                    "outside_not_converged_fraction", "max_outside_not_converged_mm")
+            summary.update({
+                "classification": f"not available: the {self.allocation!r} allocation has no exact reachable set "
+                                  "(an NLP allocation has)",
+                "unreachable_fraction": summary["miss_fraction"],
+                **{k: None for k in keys},
+            })
+            return summary
+        figures = c.to_dict()
+        summary.update({
+            "classification": "exact reachable set",
+            "unreachable_fraction": figures["outside_fraction"],
+            **{k: v for k, v in figures.items() if k not in ("failure_fraction",)},
+        })
+        return summary
 
     def columns(self) -> dict[str, np.ndarray]:
         """Signals by name, each with its unit (degrees for angles)."""
@@ -337,11 +525,12 @@ class ClosedLoop:
         self.vehicle = vehicle
         self.dt = float(dt)
         params = vehicle.params
+        self.nlp_allocation = allocation if isinstance(allocation, NlpAllocation) else None
         if isinstance(allocation, str):
             if allocation == "rule":
                 alloc_fun = rule_allocation
             elif allocation == "nlp":
-                alloc_fun = NlpAllocation(params)
+                alloc_fun = self.nlp_allocation = NlpAllocation(params)
             else:
                 raise ValueError(f"allocation must be 'nlp', 'rule' or a callable, got {allocation!r}")
             self.allocation = allocation
@@ -529,6 +718,7 @@ class ClosedLoop:
             dt=self.dt,
             rotor_voltage=rotor_voltage,
             params=self.vehicle.params,
+            nlp_allocation=self.nlp_allocation,
         )
 
 

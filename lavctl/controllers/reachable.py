@@ -495,7 +495,8 @@ def _trace_hull(zg: _Zonogons) -> _Hull:
         lb = np.linalg.norm(xm - x[nxt[todo]], axis=-1)
         L = length[todo]
         jumpish = (L > JUMP_MIN_M) & (np.maximum(la, lb) > 0.65 * L)
-        split = (h[todo] > BOUNDARY_TOL_M) | ((L > MAX_CHORD_M) & ~jumpish) | (jumpish & (dtheta[todo] > JUMP_ANGLE_RAD))
+        split = ((h[todo] > BOUNDARY_TOL_M) | ((L > MAX_CHORD_M) & ~jumpish)
+                 | (jumpish & (dtheta[todo] > JUMP_ANGLE_RAD)))
         done = todo[~split]
         settled[done] = True
         bridge[done] = jumpish[~split]
