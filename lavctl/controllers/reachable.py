@@ -184,15 +184,18 @@ SAME_YAW_RAD = 1e-7
 #: Branch and bound: stop when the best bound is within this of the best reached radius, m.
 BNB_GAP_M = 1e-10
 
-#: Along a pocket of the set (where it is not convex), rays are added until the chord between
-#: two is within this of the reach half-way, m.
+#: Along a pocket of the set (where it is not convex), rays are added until each chord is
+#: estimated within this of the boundary, m.
 POCKET_TOL_M = 1e-8
 
 #: Most rays in one pocket.
 POCKET_MAX_RAYS = 20_000
 
-#: Branch and bound: most live boxes over all rays at once (memory, and a runaway guard).
+#: Branch and bound: most live boxes over all rays at once (memory).
 BNB_MAX_BOXES = 400_000
+
+#: Branch and bound: most live boxes along one ray (a ray that grazes the boundary needs ever more).
+BNB_RAY_BOXES = 20_000
 
 #: The nearest-point search works on a copy of the polygon with edges at most this long, m.
 DENSIFY_M = 5e-5
@@ -577,14 +580,24 @@ def _ray_radii(zg: _Zonogons, origin, phi, y_guess=None):
     cells = np.stack(np.meshgrid(*[np.arange(e.size - 1) for e in edges], indexing="ij"), -1).reshape(-1, ny)
     lo0 = np.stack([edges[v][cells[:, v]] for v in range(ny)], -1)
     hi0 = np.stack([edges[v][cells[:, v] + 1] for v in range(ny)], -1)
-    chunk = max(1, 40_000 // len(cells))
     out = [np.empty(phi.size), np.empty(phi.size), np.empty((phi.size, ny))]
-    for start in range(0, phi.size, chunk):
-        sl = slice(start, min(start + chunk, phi.size))
+    # Batches of rays as large as the box budget allows: halved when a batch outgrows it.
+    pending = [slice(s, min(s + 512, phi.size)) for s in range(0, phi.size, 512)]
+    while pending:
+        sl = pending.pop()
         guess = None if y_guess is None else np.asarray(y_guess, float)[sl]
-        r, g, y = _bnb(zg, np.asarray(origin, float), phi[sl], lo0, hi0, guess)
+        try:
+            r, g, y = _bnb(zg, np.asarray(origin, float), phi[sl], lo0, hi0, guess)
+        except _TooManyBoxes:
+            mid = (sl.start + sl.stop) // 2
+            pending += [slice(sl.start, mid), slice(mid, sl.stop)]
+            continue
         out[0][sl], out[1][sl], out[2][sl] = r, g, y
     return tuple(out)
+
+
+class _TooManyBoxes(RuntimeError):
+    """A batch of branch and bound outgrew :data:`BNB_MAX_BOXES` (one ray cannot: :data:`BNB_RAY_BOXES`)."""
 
 
 def _bnb(zg: _Zonogons, origin, phi, lo0, hi0, y_guess):
@@ -605,7 +618,7 @@ def _bnb(zg: _Zonogons, origin, phi, lo0, hi0, y_guess):
         if ray.size == 0:
             break
         if ray.size > BNB_MAX_BOXES:
-            raise RuntimeError(f"branch and bound over the yaw box needs more than {BNB_MAX_BOXES} boxes")
+            raise _TooManyBoxes
         d, dperp = d_all[ray], dperp_all[ray]
         o = np.broadcast_to(origin, (ray.size, 2))
         centre = 0.5 * (lo + hi)
@@ -629,6 +642,11 @@ def _bnb(zg: _Zonogons, origin, phi, lo0, hi0, y_guess):
         # What the dropped boxes could still hold: at most BNB_GAP_M above the best.
         np.maximum.at(bound, ray[~keep], np.minimum(ub[~keep], best[ray[~keep]] + BNB_GAP_M))
         ray, lo, hi, psi, dpsi = ray[keep], lo[keep], hi[keep], psi[keep], dpsi[keep]
+        if ray.size:
+            crowd = np.bincount(ray, minlength=k)
+            if crowd.max() > BNB_RAY_BOXES:
+                raise RuntimeError(f"branch and bound over the yaw box needs more than {BNB_RAY_BOXES} boxes "
+                                   f"along the ray at {math.degrees(phi[crowd.argmax()]):.3f} deg")
         # Halve each box along its widest free yaw variable (relative to its range).
         rel = np.where(free, (hi - lo) / np.where(free, span, 1.0), -1.0)
         v = rel.argmax(1)
@@ -656,6 +674,11 @@ def _chord_radius(phi, pa, pb, origin):
 def _pocket(zg: _Zonogons, origin, xa, xb, ya, yb):
     """Boundary of the set under a hull edge ``xa -> xb`` that may bridge a pocket, by rays.
 
+    Every ray's reach is certified by branch and bound (:func:`_ray_radii`).
+    Rays are added where the chord between two is estimated to stray more than
+    :data:`POCKET_TOL_M` from the boundary: ``L^2 kappa / 8`` with the curvature
+    ``kappa`` of the circle through each chord's ends and a neighbour.
+
     Returns
     -------
     (points, gap) : ndarray (k, 2), float
@@ -666,35 +689,45 @@ def _pocket(zg: _Zonogons, origin, xa, xb, ya, yb):
     phi_b = math.atan2(*(xb - origin)[::-1])
     if phi_b <= phi_a:
         phi_b += 2 * np.pi
-    phi = np.linspace(phi_a, phi_b, 17)
-    guess = np.vstack([np.tile(ya, (8, 1)), np.tile(yb, (7, 1))])
+    phi = np.linspace(phi_a, phi_b, 33)
+    half = (phi.size - 2) // 2
+    guess = np.vstack([np.tile(ya, (half, 1)), np.tile(yb, (phi.size - 2 - half, 1))])
     r_in, gap_in, y_in = _ray_radii(zg, origin, phi[1:-1], guess)
     radius = np.concatenate([[np.linalg.norm(xa - origin)], r_in, [np.linalg.norm(xb - origin)]])
     yaw = np.vstack([ya, y_in, yb])
     gaps = [gap_in.max()]
-    settled = np.zeros(phi.size - 1, bool)
-    while not settled.all():
+    while True:
         if phi.size > POCKET_MAX_RAYS:
             raise RuntimeError(f"a pocket of the reachable set needs more than {POCKET_MAX_RAYS} rays")
-        todo = np.flatnonzero(~settled)
-        mid = 0.5 * (phi[todo] + phi[todo + 1])
-        r_mid, gap_mid, y_mid = _ray_radii(zg, origin, mid, yaw[todo])
-        gaps.append(gap_mid.max())
-        pa = origin + radius[todo, None] * _unit(phi[todo])
-        pb = origin + radius[todo + 1, None] * _unit(phi[todo + 1])
-        ok = np.abs(r_mid - _chord_radius(mid, pa, pb, origin)) <= POCKET_TOL_M
-        # Keep every reach computed; the two halves of a good chord are good too.
-        at = todo + 1
-        phi = np.insert(phi, at, mid)
-        radius = np.insert(radius, at, r_mid)
-        yaw = np.insert(yaw, at, y_mid, axis=0)
-        halves = np.repeat(ok, 2)
-        new_settled = settled.copy()
-        settled = np.insert(new_settled, at, False)
-        idx = np.concatenate([todo + np.arange(todo.size), todo + np.arange(todo.size) + 1])
-        settled[np.sort(idx)] = halves
+        pts = origin + radius[:, None] * _unit(phi)
+        kappa = _menger_curvature(pts)  # at the interior points; the ends take their neighbour's
+        kappa = np.concatenate([kappa[:1], kappa, kappa[-1:]])
+        length = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        sag = length ** 2 * np.maximum(kappa[:-1], kappa[1:]) / 8
+        pieces = np.where(sag > POCKET_TOL_M, np.ceil(np.sqrt(sag / POCKET_TOL_M) * 1.25), 1).astype(int)
+        if np.all(pieces == 1):
+            break
+        pieces = np.minimum(pieces, 64)
+        chord = np.repeat(np.arange(phi.size - 1), pieces - 1)
+        frac = np.concatenate([np.arange(1, p) / p for p in pieces])
+        new_phi = phi[chord] + frac * (phi[chord + 1] - phi[chord])
+        r_new, g_new, y_new = _ray_radii(zg, origin, new_phi, yaw[chord])
+        gaps.append(g_new.max())
+        order = np.argsort(np.concatenate([phi, new_phi]), kind="stable")
+        phi = np.concatenate([phi, new_phi])[order]
+        radius = np.concatenate([radius, r_new])[order]
+        yaw = np.vstack([yaw, y_new])[order]
     points = origin + radius[1:-1, None] * _unit(phi[1:-1])
     return points, float(max(gaps))
+
+
+def _menger_curvature(p):
+    """Curvature (1/m) of the circle through each interior point of a polyline and its neighbours."""
+    a, b, c = p[:-2], p[1:-1], p[2:]
+    ab, bc, ca_ = np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    den = ab * bc * ca_
+    return np.where(den > 0, 2 * np.abs(cross) / np.where(den > 0, den, 1.0), 0.0)
 
 
 @dataclass(frozen=True)
@@ -889,7 +922,9 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     ------
     ValueError
         Options the structure does not cover: a tie between a yaw and a roll
-        joint, every roll joint fixed, or a set without interior.
+        joint, every roll joint fixed, a set without interior, or one whose
+        pockets the rays from its centre cannot resolve (they graze the
+        boundary: all yaw joints tied, or one or two legs of four free yaws).
     """
     cached = _REGIONS.get(allocation)
     if cached is not None:
@@ -920,7 +955,13 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     for i in open_edges:
         chains_p.append(pts[start:i + 1])
         chains_z.append(witness[start:i + 1])
-        dip, gap = _pocket(zg, centre, pts[i], pts[nxt[i]], hull.yaw[i], hull.yaw[nxt[i]])
+        try:
+            dip, gap = _pocket(zg, centre, pts[i], pts[nxt[i]], hull.yaw[i], hull.yaw[nxt[i]])
+        except RuntimeError as exc:
+            # Typically rays from the centre that graze the set's boundary in a pocket:
+            # the set is then (nearly) not star-shaped about it, which the polygon needs.
+            raise ValueError(f"the reachable set of these allocation options has a pocket the exact region "
+                             f"cannot describe: {exc}") from None
         chains_p.append(dip)
         chains_z.append(np.full((dip.shape[0], witness.shape[1]), np.nan))
         accuracy = max(accuracy, gap + POCKET_TOL_M)
@@ -936,7 +977,8 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     first = int(np.argmin(angles))
     boundary, witness, angles = (np.roll(a, -first, axis=0) for a in (boundary, witness, angles))
     if np.any(np.diff(angles) <= 0):
-        raise RuntimeError("the reachable set's boundary is not star-shaped about its centre")
+        raise ValueError("the reachable set of these allocation options is not star-shaped about its centre: "
+                         "the exact region cannot describe it")
     # A dense copy of the boundary for nearest-point queries (edges at most DENSIFY_M long).
     b_next = np.roll(boundary, -1, axis=0)
     pieces = np.maximum(1, np.ceil(np.linalg.norm(b_next - boundary, axis=1) / DENSIFY_M).astype(int))
