@@ -547,3 +547,44 @@ def test_help_shows_defaults_but_no_empty_ones(capsys, command):
     text = capsys.readouterr().out
     _assert_plain(text)
     assert "(default: " in text  # the real defaults are still shown
+
+
+def test_simulate_prints_the_allocation_classes_and_the_ipopt_check(capsys):
+    assert main(["simulate", "--pattern", "2", "--duration", "0.3", "--verify-allocation", "3"]) == 0
+    out = capsys.readouterr().out
+    for start in ("reference CoG outside the reachable set: ", "allocation not converged: ", "allocation failures: ",
+                  "IPOPT check of 3 samples", "  reference outside: "):
+        assert sum(line.startswith(start) for line in out.splitlines()) == 1, start
+
+
+def test_simulate_json_has_the_classification_and_the_verification(capsys):
+    assert main(["simulate", "--pattern", "2", "--duration", "0.3", "--verify-allocation", "4", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    s, v = data["allocation_summary"], data["allocation_verification"]
+    assert s["classification"] == "exact reachable set"
+    assert s["unreachable_fraction"] == s["outside_fraction"]
+    assert 0 <= s["not_converged_fraction"] <= 1 and s["max_outside_mm"] >= 0
+    assert v["samples"] == 4 and v["ipopt_failures"] == 0
+    # IPOPT and the exact region decide "out of reach" alike on the same samples.
+    assert v["ipopt_outside_fraction"] == v["flight_outside_fraction"]
+    assert v["max_cog_difference_mm"] >= 0
+
+
+@pytest.mark.parametrize("count", ["0", "-3", "2.5", "x"])
+def test_verify_allocation_refuses_a_count_that_is_not_a_positive_integer(capsys, count):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--pattern", "1", "--duration", "0.1", f"--verify-allocation={count}"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (
+        f"lavctl simulate: error: argument --verify-allocation: must be a positive integer, got {count!r}")
+
+
+def test_verify_allocation_refuses_the_rules(capsys):
+    assert main(["simulate", "--pattern", "1", "--duration", "0.1", "--verify-allocation", "2",
+                 "--allocation", "rule"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lavctl: error: --verify-allocation checks the NLP allocation")

@@ -146,3 +146,129 @@ def test_csv_has_the_rotor_voltages(tmp_path, loop):
     r = loop.fly(np.radians(TABLE4[3]), 0.05)
     header = r.to_csv(tmp_path / "flight.csv").read_text().splitlines()[0].split(",")
     assert header[-2:] == ["voltage_rotor_front_V", "voltage_rotor_rear_V"]
+
+
+# ---------------------------------------------------------------- allocation classification
+
+def test_classify_allocation_labels_each_kind_of_miss(params):
+    """Hand-made samples on the default NLP's set, whose fore-aft reach is 2 (A + B) / M = 17.3253 mm.
+
+    Distances come from the exact region (accurate to 1e-10 m), so 1e-9 m.
+    """
+    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.controllers.reachable import exact_reachable_set
+    from lavctl.simulate import (ALLOCATION_LABELS, INVALID, MET, NOT_CONVERGED, OUTSIDE, OUTSIDE_NOT_CONVERGED,
+                                 classify_allocation)
+
+    region = exact_reachable_set(NlpAllocation(params))
+    reach = region.x_range_m[1]
+    assert reach == pytest.approx(0.0173253012, abs=1e-10)
+    cases = [  # reference, allocated CoG, failed, expected label
+        ((0.010, 0.001), (0.010, 0.001), False, MET),
+        ((0.018, 0.0), (reach, 0.0), False, OUTSIDE),
+        ((0.018, 0.0), (0.017, 0.0), False, OUTSIDE_NOT_CONVERGED),
+        ((0.010, 0.0), (0.0099, 0.0), True, NOT_CONVERGED),
+        ((0.010, 0.0), (0.010 + 5e-8, 0.0), False, MET),  # within tol: met
+        ((reach + 5e-8, 0.0), (reach, 0.0), False, MET),  # a miss within tol needs no lookup
+        ((reach + 2e-7, 0.0), (reach, 0.0), False, OUTSIDE),
+        ((np.nan, 0.0), (0.0, 0.0), False, INVALID),
+    ]
+    ref, alloc, failed, expected = (np.array(v) for v in zip(*cases))
+    c = classify_allocation(region, ref, alloc, failed)
+    assert [ALLOCATION_LABELS[k] for k in c.labels] == [ALLOCATION_LABELS[k] for k in expected]
+    assert c.outside_fraction == 3 / 8 and c.not_converged_fraction == 1 / 8
+    assert c.outside_not_converged_fraction == 1 / 8 and c.failure_fraction == 1 / 8
+    assert c.max_outside_m == pytest.approx(0.018 - reach, abs=1e-9)
+    assert c.max_not_converged_m == pytest.approx(1e-4, abs=1e-9)
+    assert c.max_outside_not_converged_m == pytest.approx(1e-3 - (0.018 - reach), abs=1e-9)
+    assert c.distance_m[6] == pytest.approx(2e-7, abs=1e-9) and c.excess_m[6] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="tol_m"):
+        classify_allocation(region, ref, alloc, failed, tol_m=0.0)
+    with pytest.raises(ValueError, match=r"\(n, 2\)"):
+        classify_allocation(region, ref[:, :1], alloc, failed)
+
+
+@pytest.fixture(scope="module")
+def roll_flight(loop):
+    """Pattern 2 (roll 5 deg) for 0.5 s: references out of reach, and the fast solver behind."""
+    return loop.fly(np.radians(TABLE4[2]), 0.5)
+
+
+def test_the_allocation_summary_classifies_an_nlp_flight(roll_flight, monkeypatch):
+    import lavctl.controllers.reachable as reachable
+    from lavctl.controllers.allocation_nlp import REACH_TOL_M
+
+    calls = []
+    build = reachable.exact_reachable_set
+    monkeypatch.setattr(reachable, "exact_reachable_set", lambda a: calls.append(a) or build(a))
+    s = roll_flight.allocation_summary()
+    assert calls == [roll_flight.nlp_allocation]  # built when the summary is asked, not when flown
+    c = roll_flight.classify_allocation()
+    assert s["classification"] == "exact reachable set"
+    assert s["unreachable_fraction"] == s["outside_fraction"] == c.outside_fraction
+    assert s["not_converged_fraction"] == c.not_converged_fraction
+    assert s["max_outside_mm"] == pytest.approx(1e3 * c.max_outside_m, rel=1e-12)
+    assert s["failures"] == 0 and s["failure_fraction"] == 0.0
+    # Every sample is in exactly one class, and the classes add up to the samples missed.
+    miss = np.linalg.norm(roll_flight.cog_alloc - roll_flight.cog_ref, axis=1) > REACH_TOL_M
+    assert s["miss_fraction"] == pytest.approx(s["outside_fraction"] + s["not_converged_fraction"], abs=1e-12)
+    assert s["miss_fraction"] == np.mean(miss)
+    # This flight has all three (measured: 17 % outside, 43 % not converged, 14 % outside and short).
+    assert s["outside_fraction"] > 0.05 and s["not_converged_fraction"] > 0.05
+    assert 0 < s["outside_not_converged_fraction"] <= s["outside_fraction"]
+    assert s["max_shortfall_mm"] == pytest.approx(s["max_outside_mm"], rel=1e-9)  # the farthest reference
+
+
+def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
+    """IPOPT, re-solving samples from the loop's previous angles, finds out of reach exactly the samples
+    the exact region does; and never a CoG nearer the reference than the flight's by more than its tolerance."""
+    from lavctl.controllers.verify import verify_allocation
+
+    v = verify_allocation(roll_flight, 12)
+    assert v.indices[0] == 0 and v.indices[-1] == roll_flight.t.size - 1 and v.indices.size == 12
+    assert np.array_equal(~v.ipopt_reachable, v.flight_outside)
+    assert v.flight_outside.any() and not v.flight_outside.all()
+    assert np.all(v.ipopt_success)
+    ref = roll_flight.cog_ref[v.indices]
+    miss_ipopt = np.linalg.norm(v.cog_ipopt - ref, axis=1)
+    miss_flight = np.linalg.norm(v.cog_flight - ref, axis=1)
+    assert np.all(miss_ipopt <= miss_flight + 1e-9)  # IPOPT's is the nearest reachable CoG
+    d = v.to_dict()
+    assert d["samples"] == 12 and d["ipopt_outside_fraction"] == d["flight_outside_fraction"]
+    assert d["max_cog_difference_mm"] == pytest.approx(1e3 * v.cog_difference_m.max(), rel=1e-12)
+
+
+def test_flights_without_an_nlp_have_no_classification(vehicle):
+    from lavctl.controllers.verify import verify_allocation
+
+    r = ClosedLoop(vehicle, allocation="rule").fly(np.radians(TABLE4[2]), 0.2)
+    assert r.nlp_allocation is None and r.classify_allocation() is None
+    s = r.allocation_summary()
+    assert s["classification"].startswith("not available")
+    assert s["outside_fraction"] is None and s["not_converged_fraction"] is None
+    assert s["unreachable_fraction"] == s["miss_fraction"]
+    with pytest.raises(ValueError, match="needs an NLP allocation"):
+        verify_allocation(r, 3)
+
+
+@pytest.mark.parametrize("samples", [0, -3, 2.5, "4", True])
+def test_verify_allocation_refuses_a_sample_count_that_is_not_a_positive_integer(roll_flight, samples):
+    from lavctl.controllers.verify import verify_allocation
+
+    with pytest.raises(ValueError, match="positive integer"):
+        verify_allocation(roll_flight, samples)
+
+
+def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
+    from lavctl.controllers.allocation_nlp import AllocationOptions, NlpAllocation
+    from lavctl.controllers.reachable import exact_reachable_set
+    from lavctl.simulate import OUTSIDE, OUTSIDE_NOT_CONVERGED
+
+    nlp = NlpAllocation(vehicle.params, AllocationOptions(fixed=("RR",)))
+    r = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[2]), 0.1)
+    assert r.nlp_allocation is nlp
+    c = r.classify_allocation()
+    region = exact_reachable_set(nlp)
+    outside = np.isin(c.labels, [OUTSIDE, OUTSIDE_NOT_CONVERGED])
+    d, _ = region.nearest(r.cog_ref)
+    assert np.array_equal(outside, d > c.tol_m)
