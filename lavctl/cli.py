@@ -232,7 +232,7 @@ def format_allocation_summary(summary: dict) -> list[str]:
     return [
         f"reference CoG outside the reachable set: {_pct(summary['outside_fraction'])} of samples "
         f"(farthest {summary['max_outside_mm']:.3f} mm out; tolerance {tol * 1e3:.2f} um)",
-        f"allocation not converged: {_pct(summary['not_converged_fraction'])} of samples with a reachable reference "
+        f"allocation not converged (reference reachable, missed): {_pct(summary['not_converged_fraction'])} of samples "
         f"(largest miss {summary['max_not_converged_mm']:.3f} mm); outside and short of the nearest reachable CoG: "
         f"{_pct(summary['outside_not_converged_fraction'])} "
         f"(by up to {summary['max_outside_not_converged_mm']:.3f} mm)",
@@ -243,12 +243,15 @@ def format_allocation_summary(summary: dict) -> list[str]:
 def format_verification(verification) -> list[str]:
     """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.verify.verify_allocation`)."""
     v = verification.to_dict()
-    rel = v["max_relative_cost_difference"]
-    cost = "no sample reachable" if rel is None else f"{100 * rel:+.4f} % (positive: the flight's angles cost more)"
+    def pct(rel):
+        return "none" if rel is None else f"{100 * rel:+.4f} %"
+
     return [
         f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
         f"largest CoG difference {v['max_cog_difference_mm']:.3f} mm",
-        f"  largest relative cost difference on the {v['ipopt_reachable_samples']} samples IPOPT reaches: {cost}",
+        f"  largest relative cost difference (positive: the flight's angles cost more) on the "
+        f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {pct(v['max_relative_cost_difference'])}; "
+        f"on the {v['flight_met_samples']} the flight met too: {pct(v['max_relative_cost_difference_met'])}",
         f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "
         f"{_pct(v['flight_outside_fraction'])} by the flight's classification (exact reachable set)",
     ]

@@ -516,6 +516,13 @@ class ClosedLoop:
     servo_rate_reference : bool
         Send the servos Eq. 6's reference rate from the change of the allocated
         angles (default: zero, as the paper).
+
+    Attributes
+    ----------
+    nlp_allocation : NlpAllocation or None
+        The NLP allocation flown (None for the rules or a custom function); its
+        flights carry it, for their classification
+        (:meth:`FlightResult.classify_allocation`).
     """
 
     def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="nlp",

@@ -552,7 +552,7 @@ def test_help_shows_defaults_but_no_empty_ones(capsys, command):
 def test_simulate_prints_the_allocation_classes_and_the_ipopt_check(capsys):
     assert main(["simulate", "--pattern", "2", "--duration", "0.3", "--verify-allocation", "3"]) == 0
     out = capsys.readouterr().out
-    for start in ("reference CoG outside the reachable set: ", "allocation not converged: ", "allocation failures: ",
+    for start in ("reference CoG outside the reachable set: ", "allocation not converged (", "allocation failures: ",
                   "IPOPT check of 3 samples", "  reference outside: "):
         assert sum(line.startswith(start) for line in out.splitlines()) == 1, start
 

@@ -233,6 +233,10 @@ def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
     miss_ipopt = np.linalg.norm(v.cog_ipopt - ref, axis=1)
     miss_flight = np.linalg.norm(v.cog_flight - ref, axis=1)
     assert np.all(miss_ipopt <= miss_flight + 1e-9)  # IPOPT's is the nearest reachable CoG
+    # Where the flight met its reference it solved the same problem as IPOPT: the same cost
+    # (measured 1e-8 relative, IPOPT's tolerance being 1e-12 on costs of 0.3 to 7).
+    assert (v.flight_met & v.ipopt_reachable).sum() >= 3
+    assert abs(v.max_relative_cost_difference_met) < 1e-6
     d = v.to_dict()
     assert d["samples"] == 12 and d["ipopt_outside_fraction"] == d["flight_outside_fraction"]
     assert d["max_cog_difference_mm"] == pytest.approx(1e3 * v.cog_difference_m.max(), rel=1e-12)

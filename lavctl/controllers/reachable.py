@@ -1,18 +1,38 @@
 """The reachable CoG set of an allocation, and the torque authority it gives.
 
 The CoG the legs can reach is the image of the joint-limit box under Eqs.
-(13)-(14). Its boundary is found along rays from the level pose's CoG (the
-origin): along each direction the largest radius the allocation still meets
-exactly, by bisection, all directions at once through one mapped CasADi call.
-This assumes the set is star-shaped about the origin; the tests check the
-result against a dense random sampling of the joint box. Rays miss the thin
-spikes the set has at its corners (a yaw limit with two legs fully lowered): by
-under 1 % of the radius at the default 360 rays, 0.04 % of the area.
+(13)-(14). Two descriptions of it live here.
 
-The same is done for the rules of Eqs. (15)-(17), whose angles depend on the
-measured roll angles (Eq. 15 divides by a leg's current radial moment): their
-CoG is taken at the rules' fixed point, where the legs have reached the angles
-the rules ask for.
+**Exact, from the CoG map's structure** (:func:`exact_reachable_set`, for an
+NLP allocation; no solver involved). Per leg ``j`` the radial first moment is
+``rho_j = A + B cos(roll_j)``, so for fixed yaw angles the CoG is affine in
+``u_j = cos(roll_j)`` over a box: the CoGs reachable with those yaws form a
+zonogon, and the set is the union of these zonogons over the yaw box. Its
+support function has a closed form (per vertex of the generator box, a sum of
+``alpha sin(yaw) + beta cos(yaw)`` terms, each maximised on its interval), so
+the convex hull is traced exactly, every chord certified within
+:data:`BOUNDARY_TOL_M`. A straight hull edge whose two ends come from the same
+yaw angles is an edge of one zonogon and lies in the set. Any other may bridge
+a pocket where the set is not convex (four free yaw joints make some); there
+the boundary is found along rays from the set's centre, each reach certified
+by branch and bound over the yaw box (upper bounds from the support function of
+the union over a yaw sub-box, lower bounds from zonogons that reach the ray).
+The result, a :class:`ReachableRegion`, answers distance and nearest-point
+queries for many points at once. It assumes the set is star-shaped about its
+centre (checked in the tests against IPOPT and a dense sampling of the joint
+box) and refuses, with a ValueError, options whose pockets rays cannot resolve.
+
+**Along rays, by the fast solver** (:func:`nlp_reachable_set`, and
+:func:`rule_reachable_set` for the rules). Along each direction from the level
+pose's CoG (the origin), the largest radius the allocation still meets, by
+bisection on the solver's residual, all directions at once through one mapped
+CasADi call. It reaches what the solver reaches (within :data:`MEET_TOL_M`,
+which it overshoots the boundary by), and its chords between rays cut the
+set's corners: the tests measure 0.03 % of the area at 360 rays.
+
+The rules of Eqs. (15)-(17) depend on the measured roll angles (Eq. 15 divides
+by a leg's current radial moment): their CoG is taken at the rules' fixed
+point, where the legs have reached the angles the rules ask for.
 
 Torque authority follows from Eq. (19): at hover the thrust equals the weight
 W and the centre of thrust sits at the origin, so the pitch torque is ``W G_x``
@@ -747,7 +767,10 @@ class ReachableRegion:
     boundary_m : ndarray (n, 2)
         Polygon vertices, counter-clockwise, every one a reachable CoG, m.
     accuracy_m : float
-        Bound on the distance between the polygon and the set's boundary, m.
+        Bound on the distance between the polygon and the set's boundary, m:
+        certified on the convex hull's parts (:data:`BOUNDARY_TOL_M`); in
+        pockets, the branch-and-bound gap plus the chords' estimated
+        :data:`POCKET_TOL_M`.
     witness_z : ndarray (n, nz)
         The allocation's variables that reach each vertex (NaN for vertices found
         along rays in pockets, whose reach is certified by branch and bound).

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..simulate import OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
+from ..simulate import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
 from .allocation_nlp import NlpAllocation, allocation_cost
 from .reachable import exact_reachable_set
 
@@ -46,6 +46,8 @@ class AllocationVerification:
     flight_outside : ndarray (N,) of bool
         The flight's classification of the same samples: reference outside the
         exact reachable set (:func:`lavctl.simulate.classify_allocation`).
+    flight_met : ndarray (N,) of bool
+        Samples where the flight's allocated CoG met the reference (within ``REACH_TOL_M``).
     ipopt_time_s : float
         Wall time of the IPOPT solves, s.
     """
@@ -58,6 +60,7 @@ class AllocationVerification:
     ipopt_reachable: np.ndarray
     ipopt_success: np.ndarray
     flight_outside: np.ndarray
+    flight_met: np.ndarray
     ipopt_time_s: float
 
     @property
@@ -74,11 +77,23 @@ class AllocationVerification:
     def max_cog_difference_m(self) -> float:
         return float(self.cog_difference_m.max())
 
+    def _largest_relative(self, on) -> float | None:
+        rel = self.relative_cost_difference[on]
+        return float(rel[np.argmax(np.abs(rel))]) if rel.size else None
+
     @property
     def max_relative_cost_difference(self) -> float | None:
-        """The relative cost difference largest in size (sign kept) over the samples IPOPT reaches; None if none."""
-        rel = self.relative_cost_difference[self.ipopt_reachable]
-        return float(rel[np.argmax(np.abs(rel))]) if rel.size else None
+        """The relative cost difference largest in size (sign kept) over the samples IPOPT reaches; None if none.
+
+        Where the flight missed a reachable reference its angles do not meet the
+        constraint, and may cost less than IPOPT's (a negative difference).
+        """
+        return self._largest_relative(self.ipopt_reachable)
+
+    @property
+    def max_relative_cost_difference_met(self) -> float | None:
+        """The same over the samples both the flight and IPOPT met: the cost of the same CoG."""
+        return self._largest_relative(self.ipopt_reachable & self.flight_met)
 
     @property
     def ipopt_outside_fraction(self) -> float:
@@ -93,6 +108,8 @@ class AllocationVerification:
             "samples": int(self.indices.size),
             "max_cog_difference_mm": self.max_cog_difference_m * 1e3,
             "max_relative_cost_difference": self.max_relative_cost_difference,
+            "max_relative_cost_difference_met": self.max_relative_cost_difference_met,
+            "flight_met_samples": int(np.count_nonzero(self.flight_met & self.ipopt_reachable)),
             "cost_floor": COST_FLOOR,
             "ipopt_reachable_samples": int(np.count_nonzero(self.ipopt_reachable)),
             "ipopt_outside_fraction": self.ipopt_outside_fraction,
@@ -150,8 +167,9 @@ def verify_allocation(flight, samples: int, allocation: NlpAllocation | None = N
     c = classify_allocation(exact_reachable_set(allocation), flight.cog_ref[idx], flight.cog_alloc[idx],
                             flight.alloc_failed[idx])
     outside = np.isin(c.labels, (OUTSIDE, OUTSIDE_NOT_CONVERGED))
+    met = c.labels == MET
     return AllocationVerification(
         indices=idx, cog_flight=flight.cog_alloc[idx].copy(), cog_ipopt=np.array(cog_i), cost_flight=cost_f,
         cost_ipopt=np.array(cost_i), ipopt_reachable=np.array(reach_i), ipopt_success=np.array(ok_i),
-        flight_outside=outside, ipopt_time_s=elapsed,
+        flight_outside=outside, flight_met=met, ipopt_time_s=elapsed,
     )
