@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from lavctl.controllers.allocation_nlp import NlpAllocation
 from lavctl.simulate import TABLE4, ClosedLoop, simulate
 
 
@@ -213,10 +214,28 @@ def test_the_allocation_summary_classifies_an_nlp_flight(roll_flight, monkeypatc
     miss = np.linalg.norm(roll_flight.cog_alloc - roll_flight.cog_ref, axis=1) > REACH_TOL_M
     assert s["miss_fraction"] == pytest.approx(s["outside_fraction"] + s["not_converged_fraction"], abs=1e-12)
     assert s["miss_fraction"] == np.mean(miss)
-    # This flight has all three (measured: 17 % outside, 43 % not converged, 14 % outside and short).
+    # The loop's solver meets every reachable reference and lands on the nearest point of
+    # every other (issue 13): no sample is missed for the solver's sake.
+    assert s["outside_fraction"] > 0.05
+    assert s["not_converged_fraction"] == 0.0 and s["outside_not_converged_fraction"] == 0.0
+    assert s["max_shortfall_mm"] == pytest.approx(s["max_outside_mm"], rel=1e-9)  # the farthest reference
+
+
+def test_the_classification_finds_a_solver_that_stops_short(vehicle):
+    """The previous loop solver (Gauss-Newton, 4 iterations), kept for options without the
+    symmetric structure, forced onto the default options: pattern 2's first 0.5 s. Measured
+    with it before issue 13: 17 % outside, 43 % not converged, 14 % outside and short."""
+
+    class GaussNewton(NlpAllocation):
+        def __init__(self, params):
+            super().__init__(params)
+            self._symmetric = None  # the default options through the Gauss-Newton path
+
+    flight = ClosedLoop(vehicle, allocation=GaussNewton(vehicle.params)).fly(np.radians(TABLE4[2]), 0.5)
+    s = flight.allocation_summary()
     assert s["outside_fraction"] > 0.05 and s["not_converged_fraction"] > 0.05
     assert 0 < s["outside_not_converged_fraction"] <= s["outside_fraction"]
-    assert s["max_shortfall_mm"] == pytest.approx(s["max_outside_mm"], rel=1e-9)  # the farthest reference
+    assert s["max_not_converged_mm"] > 0.1  # the issue's figure: up to 1.59 mm short
 
 
 def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
