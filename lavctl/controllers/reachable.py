@@ -781,9 +781,9 @@ class ReachableRegion:
 
     label: str
     centre_m: np.ndarray
-    boundary_m: np.ndarray
+    boundary_m: np.ndarray = field(repr=False)
     accuracy_m: float
-    witness_z: np.ndarray
+    witness_z: np.ndarray = field(repr=False)
     pockets: int
     build_time_s: float
     _angles: np.ndarray = field(repr=False)
