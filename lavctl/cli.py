@@ -244,12 +244,12 @@ def format_verification(verification) -> list[str]:
     """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.verify.verify_allocation`)."""
     v = verification.to_dict()
     def pct(rel):
-        return "none" if rel is None else f"{100 * rel:+.4f} %"
+        return "none" if rel is None else f"{rel:+.2e}"
 
     return [
         f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
-        f"largest CoG difference {v['max_cog_difference_mm']:.3f} mm",
-        f"  largest relative cost difference (positive: the flight's angles cost more) on the "
+        f"largest CoG difference {v['max_cog_difference_mm'] * 1e3:.3g} um",
+        f"  largest relative cost difference, (flight - IPOPT) / IPOPT (positive: the flight's angles cost more), on the "
         f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {pct(v['max_relative_cost_difference'])}; "
         f"on the {v['flight_met_samples']} the flight met too: {pct(v['max_relative_cost_difference_met'])}",
         f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "

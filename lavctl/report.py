@@ -184,6 +184,14 @@ def _effort_row(a):
             "verdict": "saturated" if sat.saturated else "not saturated", "saturated": sat.saturated}
 
 
+def _allocation_row(alloc: dict) -> dict:
+    """A flight's allocation classes (:meth:`lavctl.simulate.FlightResult.allocation_summary`), in % and mm."""
+    if alloc.get("outside_fraction") is None:
+        return {"outside": "n/a", "not_converged": "n/a"}
+    return {"outside": f"{100 * alloc['outside_fraction']:.1f} ({alloc['max_outside_mm']:.2f})",
+            "not_converged": f"{100 * alloc['not_converged_fraction']:.1f} ({alloc['max_not_converged_mm']:.2g})"}
+
+
 def _margin_rows(label, a):
     """The allmargin-style rows of one gain set on one axis (see :func:`lavctl.loops.loop_margins`)."""
     m = a.margins
@@ -226,7 +234,7 @@ def _reaction_pair(zeros):
 def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from . import __version__
     from .controllers.allocation_nlp import NlpAllocation
-    from .controllers.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
+    from .controllers.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
     from .leg_response import rest_offset_band, simulate_leg
     from .limit_cycle import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
     from .linear import LINEAR_POSE_ROLL_DEG
@@ -471,12 +479,13 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                                        f"pattern_{p}"))
         metrics = r.metrics(tail_s=5.0)
         eff = r.actuator_metrics(tail_s=5.0)
+        alloc = r.allocation_summary()
         summary["table4"][str(p)] = {"reference_deg": dict(zip(AXES, TABLE4[p])),
                                      "metrics": {a: m.to_dict() for a, m in metrics.items()},
-                                     "allocation": r.allocation_summary(), "actuators": eff.to_dict()}
+                                     "allocation": alloc, "actuators": eff.to_dict()}
         for axis, m in metrics.items():
             table4_rows.append({"pattern": p, "axis": axis, "ref": f"{m.reference_deg:.0f}", **_metric_row(m),
-                                **_effort_row(eff)})
+                                **_effort_row(eff), **_allocation_row(alloc)})
             metric_rows.append([p, axis, m.reference_deg, m.rise_time_s, m.overshoot_pct, m.settling_time_s,
                                 m.steady_state_error_deg, m.max_tail_error_deg, m.max_other_axes_deg])
         tick(0.75 + 0.2 * (i + 1) / len(TABLE4))
@@ -485,12 +494,15 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
 
     # 10. Reachable CoG set.
     nlp = NlpAllocation(params)
-    reach_sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]
+    reach_sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]  # the NLP's: the exact set along rays
     reach_figures = [w.figure(plot_reachable_sets(reach_sets), "reachable_cog")]
     reach_rows = [{"label": s.label, "area": f"{s.area_m2 * 1e6:.1f}",
                    "x": f"{s.x_range_m[0] * 1e3:.2f} to {s.x_range_m[1] * 1e3:.2f}",
                    "y": f"{s.y_range_m[0] * 1e3:.2f} to {s.y_range_m[1] * 1e3:.2f}"} for s in reach_sets]
     summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)} for s in reach_sets}
+    exact = exact_reachable_set(nlp)
+    summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
+    reach_rows[0]["area"] = f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon {reach_sets[0].area_m2 * 1e6:.1f})"
     tick(0.97)
 
     findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
@@ -564,6 +576,17 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
                        "sticking within their rest band (Table 2's Coulomb friction a2); it shrinks with more "
                        "derivative action, which the margins cap through the legs' reaction torque above the "
                        "reaction zero.")
+    t4 = [(p, e["allocation"]) for p, e in summary.get("table4", {}).items() if e["allocation"].get("outside_fraction")
+          is not None]
+    if t4:
+        worst_nc = max(t4, key=lambda pe: pe[1]["not_converged_fraction"])
+        worst_out = max(t4, key=lambda pe: pe[1]["outside_fraction"])
+        out.append(f"Allocation in the Table 4 flights, classified by the exact reachable set: reachable references "
+                   f"missed in at most {100 * worst_nc[1]['not_converged_fraction']:.2f} % of the samples "
+                   f"(pattern {worst_nc[0]}); references outside the set in up to "
+                   f"{100 * worst_out[1]['outside_fraction']:.1f} % (pattern {worst_out[0]}, up to "
+                   f"{worst_out[1]['max_outside_mm']:.1f} mm beyond it), where the controller asks for more CoG than "
+                   "the legs can give.")
     for lb, entry in summary.get("actuators", {}).items():
         loops = entry["loops"]
         if not loops["stable"]:

@@ -17,7 +17,7 @@ from lavctl.controllers.allocation_nlp import (
     cog_of,
 )
 from lavctl.controllers.allocation_rules import LIFT, rule_allocation
-from lavctl.controllers.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
+from lavctl.controllers.reachable import MEET_TOL_M, exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
 
 # Penalty solver: a reachable CoG is met to eps |mu| ~ 1e-12 m (module docstring);
 # 1e-9 m leaves three decades for the Jacobian's rounding and is still 1,000x
@@ -201,24 +201,32 @@ def test_bad_references_and_crossing_bounds_are_refused(nlp, model_copy):
 
 def test_reachable_sets_nlp_contains_the_rules_and_the_samples(params, nlp, dense):
     mine, rules = nlp_reachable_set(nlp), rule_reachable_set(params)
-    # The sampled reachable CoGs lie inside the NLP's boundary, except near the
-    # set's corners (a yaw limit with two legs fully lowered), where the set has
-    # thin spikes that rays 1 deg apart step over: there by at most 1 % of the
-    # radius (measured 0.85 % at 360 rays, 0.56 % at 720; area 273.2 vs 273.3 mm^2).
+    # The ray form's points lie on the exact set's boundary (tests/test_reachable.py
+    # checks the exact set; 1e-9 m is ten times its certified accuracy).
+    region = exact_reachable_set(nlp)
+    dist, nearest = region.nearest(mine.boundary_m * (1 + 1e-6))
+    assert np.all(dist < 1.1e-6 * np.linalg.norm(mine.boundary_m, axis=1) + 1e-9)
+    # Sampled CoGs outside the ray polygon are cut off by the chords between rays 1 deg
+    # apart, at the set's corners (a turn of 55 deg at (+-15.11, +-3.84) mm, where an arc
+    # of one side level and the other lowered meets the segment at the yaw limit): by at
+    # most 1.4 % of the radius (measured 1.33 %), all of them inside the exact set.
     inside = mine.contains(dense)
     assert np.mean(~inside) < 0.005
     out = dense[~inside]
     phi = np.mod(np.arctan2(out[:, 1], out[:, 0]), 2 * np.pi)
     bound = np.interp(phi, np.append(mine.directions_rad, 2 * np.pi), np.append(mine.radius_m, mine.radius_m[0]))
-    assert np.all(np.hypot(out[:, 0], out[:, 1]) < 1.01 * bound)
-    # The boundary points are reached (bisection keeps the reached side).
+    assert np.all(np.hypot(out[:, 0], out[:, 1]) < 1.014 * bound)
+    assert np.all(region.nearest(out)[0] < 1e-9)
+    # The boundary points are reached.
     for p in mine.boundary_m[::15]:
-        assert nlp.solve(p).residual_m < 1e-7
+        assert nlp.solve(p * (1 - 1e-9)).residual_m < 1e-9
     # The rules reach a subset; the NLP reaches every point of the rules' boundary.
     assert np.all(mine.contains(rules.boundary_m * (1 - 1e-9)))
     assert mine.area_m2 > 3 * rules.area_m2
-    assert mine.x_range_m[1] == pytest.approx(2 * rules.x_range_m[1], rel=1e-6)
-    assert mine.y_range_m[1] == pytest.approx(rules.y_range_m[1], rel=1e-6)  # sideways: roll joints only
+    # The rules' rays are bisected to a CoG met within MEET_TOL_M (1e-8 m), so they may
+    # overshoot by about that (measured 1e-8 m; twice that fore-aft, doubled): 3x it.
+    assert mine.x_range_m[1] == pytest.approx(2 * rules.x_range_m[1], abs=3 * MEET_TOL_M)
+    assert mine.y_range_m[1] == pytest.approx(rules.y_range_m[1], abs=3 * MEET_TOL_M)  # sideways: roll joints only
     authority = torque_authority(params, mine)
     weight = params.total_mass * params.environment.gravity
     assert authority["pitch_N_m"][1] == pytest.approx(weight * mine.x_range_m[1], rel=1e-9)

@@ -140,13 +140,12 @@ def _bisect(meets: ca.Function, n_directions: int, label: str) -> ReachableSet:
 
 
 def nlp_reachable_set(allocation: NlpAllocation, *, n_directions: int = 360) -> ReachableSet:
-    """Reachable CoG set of an NLP allocation (its joint limits, ties and fixed joints)."""
-    g = ca.SX.sym("g", 2)
-    setup = allocation.setup
-    theta, _, cog, _ = allocation._fast_fun(g, ca.DM(setup.nominal), ca.DM(setup.motion_weight),
-                                            ca.DM(setup.nominal_weight))
-    meets = ca.Function("nlp_meets", [g], [ca.norm_2(cog - g)])
-    return _bisect(meets, n_directions, "NLP allocation")
+    """Reachable CoG set of an NLP allocation (its joint limits, ties and fixed joints), along rays.
+
+    The ray form of :func:`exact_reachable_set`: decided by the set's structure,
+    not by any solver meeting the points.
+    """
+    return exact_reachable_set(allocation).to_reachable_set(n_directions)
 
 
 def rule_reachable_set(params: VehicleParams, *, n_directions: int = 360, **rule_options) -> ReachableSet:
