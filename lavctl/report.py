@@ -581,12 +581,13 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
     if t4:
         worst_nc = max(t4, key=lambda pe: pe[1]["not_converged_fraction"])
         worst_out = max(t4, key=lambda pe: pe[1]["outside_fraction"])
-        out.append(f"Allocation in the Table 4 flights, classified by the exact reachable set: reachable references "
-                   f"missed in at most {100 * worst_nc[1]['not_converged_fraction']:.2f} % of the samples "
-                   f"(pattern {worst_nc[0]}); references outside the set in up to "
-                   f"{100 * worst_out[1]['outside_fraction']:.1f} % (pattern {worst_out[0]}, up to "
-                   f"{worst_out[1]['max_outside_mm']:.1f} mm beyond it), where the controller asks for more CoG than "
-                   "the legs can give.")
+        missed = (f"reachable references missed in up to {100 * worst_nc[1]['not_converged_fraction']:.2f} % of "
+                  f"the samples (pattern {worst_nc[0]}, by up to {worst_nc[1]['max_not_converged_mm']:.3g} mm)"
+                  if worst_nc[1]["not_converged_fraction"] > 0 else "no reachable reference missed in any flight")
+        out.append(f"Allocation in the Table 4 flights, classified by the exact reachable set: {missed}; references "
+                   f"outside the set in up to {100 * worst_out[1]['outside_fraction']:.1f} % of the samples "
+                   f"(pattern {worst_out[0]}, up to {worst_out[1]['max_outside_mm']:.1f} mm beyond it), where the "
+                   "controller asks for more CoG than the legs can give and gets the nearest reachable one.")
     for lb, entry in summary.get("actuators", {}).items():
         loops = entry["loops"]
         if not loops["stable"]:

@@ -57,8 +57,10 @@ import numpy as np
 from ..dynamics.cog import leg_first_moment
 from ..params import VehicleParams
 
-#: Bracketed Newton iterations on the family's cost (quadratic convergence from
-#: the bracket's middle; the tests check the result against IPOPT to 1e-6 relative).
+#: Bracketed Newton iterations on the family's cost, from the bracket's middle. Chosen
+#: by measurement (analysis/benchmark_allocation.py against IPOPT): 8 left no sample of
+#: 12,500 flight and 10,000 random ones above 1e-6 of IPOPT's cost; 7 left 1 in 1,000
+#: random ones at 1.7e-6, 5 up to 7e-5 (warm-started or chord-started, no better).
 COST_NEWTON = 8
 
 #: Where the family's cost is probed next to the level end, in tau = sqrt(S_hi - S).
