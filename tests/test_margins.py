@@ -158,11 +158,14 @@ def test_table3_roll_is_unstable_and_reports_no_margin_but_its_stabilising_range
 
 
 def test_roll_and_pitch_zeros_sit_on_the_imaginary_axis_where_minreal_puts_them(model):
-    # control.minreal is clean on roll (order 5): its zeros are the reference.
+    # control.minreal is nearly clean on roll: its finite zeros are the reference. With the
+    # exact symmetric allocation (issue 13) it also leaves one at -9.5e16 rad/s, the root of
+    # a numerator coefficient that should be 0 (a zero at infinity it did not cancel); zeros
+    # beyond 1e6 rad/s, a thousand times the sampling rate, are dropped from the reference.
     roll = model.axis_plant("roll", dt=0)[0, 0]
-    ref = control.minreal(roll, verbose=False).zeros()
+    ref = [x for x in control.minreal(roll, verbose=False).zeros() if abs(x) < 1e6]
     z = transmission_zeros(roll)
-    assert z.size == ref.size == 2
+    assert z.size == len(ref) == 2
     for x in ref:
         assert np.min(np.abs(z - x)) < 1e-3 * abs(x)  # the brief's 1e-3 relative
     assert np.allclose(z.real, 0.0, atol=1e-6) and abs(z[0].imag) == pytest.approx(4.421, rel=1e-3)

@@ -248,7 +248,7 @@ def test_nearest_is_the_projection_on_the_polygon(regions):
 
 
 def test_the_rays_of_the_solver_bisection_agree_with_the_exact_set(allocations, regions):
-    """The older ray form (nlp_reachable_set, bisection on the fast solver's residual) against the exact one.
+    """nlp_reachable_set is the exact set along rays; a bisection on the fast solver's residual agrees.
 
     The bisection takes a ray point as reached when the solver lands within
     MEET_TOL_M = 1e-8 m of it, so it overshoots the boundary by MEET_TOL_M
@@ -256,10 +256,18 @@ def test_the_rays_of_the_solver_bisection_agree_with_the_exact_set(allocations, 
     with the same rays, the two polygons then differ by that in area, and both
     miss the corners between rays, which the exact polygon keeps.
     """
-    from lavctl.controllers.reachable import MEET_TOL_M
+    import casadi as ca
 
-    old = nlp_reachable_set(allocations["default"])
-    exact = regions["default"].to_reachable_set(len(old.radius_m))
+    from lavctl.controllers.reachable import MEET_TOL_M, _bisect
+
+    nlp = allocations["default"]
+    exact = regions["default"].to_reachable_set(360)
+    rays = nlp_reachable_set(nlp)
+    assert np.array_equal(rays.radius_m, exact.radius_m)
+    s = nlp.setup
+    g = ca.SX.sym("g", 2)
+    _, _, cog, _ = nlp._fast_fun(g, ca.DM(s.nominal), ca.DM(s.motion_weight), ca.DM(s.nominal_weight))
+    old = _bisect(ca.Function("meets", [g], [ca.norm_2(cog - g)]), 360, "bisection")
     over = old.radius_m - exact.radius_m
     assert np.all(over >= MEET_TOL_M * (1 - 1e-3)) and np.all(over < 4 * MEET_TOL_M)
     assert exact.area_m2 == pytest.approx(old.area_m2, rel=1e-5)

@@ -117,14 +117,17 @@ STALL_A = 1.5  # supply / coil resistance: 6 V / 4 ohm
 # - NLP: issue 13 made the loop solver converge, so the NLP now delivers its whole
 #   lateral reach (before, it gave away a third to a half of it), and Table 3's
 #   unstable roll loop (issue 12: a pole at z = -14) drives the servos harder:
-#   measured 1.41 A, 90-91 % at the limit, 7.9-8.0 W, 29-51 reversals (issue 12
-#   measured 1.33 A, 77 %, 137-172 with the old solver).
+#   1.38-1.41 A, 88-91 % at the limit, 7.6-8.0 W (issue 12 measured 1.33 A, 77 % with
+#   the old solver). Its reversal count is not pinned: changing the allocation's
+#   answers by less than 1e-7 of their cost (the symmetric solve's Newton start) moved
+#   it from 29-51 to 88-106, so the saturated cycle's reversals are chaotic; the test
+#   asks only that the servos cycle (at least 20 reversals in 5 s).
 # Tolerances: 0.05 A and 4 points, and 0.4 W (2 x 0.05 / 1.33 of 7 W plus
 # rounding), room for a different compiler's rounding to cut the cycle
-# differently; a reversal count pins the cycle's frequency to no better than about
-# +-20 %, so the ranges allow that around the measured counts.
+# differently; for the rules a reversal count pins the cycle's frequency to no
+# better than about +-20 %, so the range allows that around the measured counts.
 PATTERN2 = {
-    "nlp": {"rms_A": 1.41, "limit": 0.905, "heat_W": 7.9, "reversals": (22, 62)},
+    "nlp": {"rms_A": 1.395, "limit": 0.90, "heat_W": 7.8, "reversals": (20, 10_000)},
     "rule": {"rms_A": 1.31, "limit": 0.775, "heat_W": 6.9, "reversals": (30, 75)},
 }
 
