@@ -43,7 +43,8 @@ import numpy as np
 
 import lavctl
 from lavctl.controllers.allocation_nlp import (LOOP_ITERATIONS, LOOP_PASSES, REACH_TOL_M, NlpAllocation,
-                                               _gauss_newton_iterations, allocation_cost)
+                                               _gauss_newton_iterations, allocation_cost, cog_of)
+from lavctl.controllers.allocation_symmetric import _feasible_interval
 from lavctl.controllers.allocation_rules import rule_allocation
 from lavctl.simulate import TABLE4, ClosedLoop, compile_function
 
@@ -111,7 +112,7 @@ def compare(nlp, geometry_inside, g, prev, theta, ref) -> dict:
     """Agreement figures of loop-solver angles ``theta`` with IPOPT's rows ``ref`` on inputs (g, prev)."""
     params, s = nlp.params, nlp.setup
     th = ca.SX.sym("th", 8)
-    cog_map = ca.Function("cog", [th], [nlp_cog(params, th)]).map(g.shape[0])
+    cog_map = ca.Function("cog", [th], [cog_of(params, th)]).map(g.shape[0])
     cog = np.asarray(cog_map(theta.T)).T
     d_cog = np.linalg.norm(cog - ref[:, 8:10], axis=1)
     reach = ref[:, 11] > 0.5
@@ -131,14 +132,8 @@ def compare(nlp, geometry_inside, g, prev, theta, ref) -> dict:
     }
 
 
-def nlp_cog(params, theta):
-    from lavctl.controllers.allocation_nlp import cog_of
-    return cog_of(params, theta)
-
-
 def exact_inside(nlp, g: np.ndarray) -> np.ndarray:
     """Inside the reachable set by the closed form (the symmetric family's feasible interval)."""
-    from lavctl.controllers.allocation_symmetric import _feasible_interval
     gs = ca.SX.sym("g", 2)
     lo, hi = _feasible_interval(nlp.geometry, gs)
     test = ca.Function("inside", [gs], [lo <= hi]).map(g.shape[0])
@@ -167,7 +162,6 @@ def run(every: int, n_random: int, workers: int) -> dict:
     prev_chain = np.empty((n_random, 8))
     theta_chain = np.empty((n_random, 8))
     last = nlp.setup.nominal.copy()
-    _, answers = per_call_times(funs["fast"], [g_rand[:1], last[None, :]])
     for k in range(n_random):
         prev_chain[k] = last
         _, answers = per_call_times(funs["fast"], [g_rand[k:k + 1], last[None, :]])
@@ -179,7 +173,7 @@ def run(every: int, n_random: int, workers: int) -> dict:
     _, theta_rand = per_call_times(funs["fast"], [g_rand, prev_rand])
     inputs["random, from random poses"] = (g_rand, prev_rand, theta_rand)
 
-    out["agreement"] = {}
+    out["agreement"], out["previous"] = {}, {}
     for name, (g, prev, theta) in inputs.items():
         pick = np.arange(0, g.shape[0], every if name.startswith("pattern") else 1)
         ref = ipopt_solutions(g[pick], prev[pick], workers)
@@ -187,9 +181,7 @@ def run(every: int, n_random: int, workers: int) -> dict:
         out["agreement"][name] = compare(nlp, inside, g[pick], prev[pick], theta[pick], ref)
         # The previous loop solver on the same inputs, against the same IPOPT solutions.
         _, theta_gn = per_call_times(funs["gauss-newton"], [g[pick], prev[pick]])
-        out["agreement"][f"  Gauss-Newton on the same"] = compare(nlp, inside, g[pick], prev[pick], theta_gn, ref)
-        out["agreement"] = dict(out["agreement"])
-        out.setdefault("previous", {})[name] = out["agreement"].pop("  Gauss-Newton on the same")
+        out["previous"][name] = compare(nlp, inside, g[pick], prev[pick], theta_gn, ref)
 
     flight_g = np.vstack([inputs[f"pattern {k}"][0] for k in PATTERNS])
     flight_prev = np.vstack([inputs[f"pattern {k}"][1] for k in PATTERNS])

@@ -68,8 +68,26 @@ RULE_FIXED_POINT = 8
 MEET_TOL_M = 1e-8
 
 
+class _PolygonMeasures:
+    """Area and extent of a set described by a closed polygon ``boundary_m`` (k, 2), m."""
+
+    @property
+    def area_m2(self) -> float:
+        """Area inside the boundary polygon (shoelace formula), m^2."""
+        x, y = self.boundary_m[:, 0], self.boundary_m[:, 1]
+        return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+    @property
+    def x_range_m(self) -> tuple[float, float]:
+        return float(self.boundary_m[:, 0].min()), float(self.boundary_m[:, 0].max())
+
+    @property
+    def y_range_m(self) -> tuple[float, float]:
+        return float(self.boundary_m[:, 1].min()), float(self.boundary_m[:, 1].max())
+
+
 @dataclass(frozen=True)
-class ReachableSet:
+class ReachableSet(_PolygonMeasures):
     """Boundary of a reachable CoG set.
 
     Attributes
@@ -86,20 +104,6 @@ class ReachableSet:
     directions_rad: np.ndarray
     radius_m: np.ndarray
     boundary_m: np.ndarray
-
-    @property
-    def area_m2(self) -> float:
-        """Area inside the boundary polygon (shoelace formula), m^2."""
-        x, y = self.boundary_m[:, 0], self.boundary_m[:, 1]
-        return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-    @property
-    def x_range_m(self) -> tuple[float, float]:
-        return float(self.boundary_m[:, 0].min()), float(self.boundary_m[:, 0].max())
-
-    @property
-    def y_range_m(self) -> tuple[float, float]:
-        return float(self.boundary_m[:, 1].min()), float(self.boundary_m[:, 1].max())
 
     def contains(self, points) -> np.ndarray:
         """Whether points (m, shape (k, 2)) lie within the boundary's radius in their direction."""
@@ -751,7 +755,7 @@ def _menger_curvature(p):
 
 
 @dataclass(frozen=True)
-class ReachableRegion:
+class ReachableRegion(_PolygonMeasures):
     """The exact reachable CoG set of an NLP allocation, as a polygon, with fast queries.
 
     Built by :func:`exact_reachable_set` from the zonogon structure of Eqs.
@@ -790,20 +794,6 @@ class ReachableRegion:
     _dense: np.ndarray = field(repr=False)
     _tree: object = field(repr=False)
     _step: float = field(repr=False)
-
-    @property
-    def area_m2(self) -> float:
-        """Area of the set (shoelace formula on the polygon), m^2."""
-        x, y = self.boundary_m[:, 0], self.boundary_m[:, 1]
-        return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-    @property
-    def x_range_m(self) -> tuple[float, float]:
-        return float(self.boundary_m[:, 0].min()), float(self.boundary_m[:, 0].max())
-
-    @property
-    def y_range_m(self) -> tuple[float, float]:
-        return float(self.boundary_m[:, 1].min()), float(self.boundary_m[:, 1].max())
 
     def _inside(self, p: np.ndarray) -> np.ndarray:
         """Whether points lie in the polygon (on its boundary counts), by the edge their direction crosses."""

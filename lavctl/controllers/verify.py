@@ -1,7 +1,7 @@
 """Checking a flight's allocation against IPOPT, sample by sample.
 
-The closed loop allocates with the fast solver, a few warm-started iterations
-per 1 ms sample. :func:`verify_allocation` re-solves evenly spaced samples of
+The closed loop allocates with the fast solver, compiled into its 1 kHz step.
+:func:`verify_allocation` re-solves evenly spaced samples of
 a flight with IPOPT (:meth:`.allocation_nlp.NlpAllocation.solve`, ``solver =
 "ipopt"``) from the same previous angles the loop used, and compares: the
 CoG each reached, the NLP's cost on the samples IPOPT finds reachable, and
