@@ -5,15 +5,24 @@ reference angle, computes the leg angle in every frame from the LEDs' image
 coordinates, and fits the servo model to it. One experiment is one CSV file
 with a header row; the columns, in any order:
 
-==================  =========================================================
-``t_s``             time, s; strictly increasing
-``theta_ref_deg``   reference angle, deg; held from its row until the next row
-``omega_ref_deg_s`` optional: reference rate of Eq. (6), deg/s, held likewise
-                    (0 when the column is absent, as for plain steps)
-``theta_deg``       measured leg angle, deg, **or**
-``led1_x_px`` ...   the LEDs' image coordinates, px: ``led1_x_px, led1_y_px,
-                    led2_x_px, led2_y_px``, LED 1 nearer the joint
-==================  =========================================================
+============================  ===============================================
+``t_s``                       time, s; strictly increasing
+``theta_ref_deg``             reference angle, deg; held from its row until
+                              the next row
+``omega_ref_deg_s``           optional: reference rate of Eq. (6), deg/s, held
+                              likewise (0 when the column is absent, as for
+                              plain steps)
+``theta_deg``                 measured leg angle, deg, **or**
+``led1_x_px`` ...             the LEDs' image coordinates, px: ``led1_x_px,
+                              led1_y_px, led2_x_px, led2_y_px``, LED 1 nearer
+                              the joint
+``added_inertia_kg_m2``       optional, calibration: a known inertia added
+                              about the joint axis for this experiment,
+                              kg*m^2, >= 0 (0 when absent)
+``added_gravity_moment_N_m``  optional, calibration: a known gravity moment
+                              added, N*m, any sign; its torque is
+                              ``-value * cos(theta)`` (0 when absent)
+============================  ===============================================
 
 Every row is a sample of the reference. A row whose measurement cells are all
 empty is a reference sample only (for example the command log between two
@@ -22,6 +31,14 @@ reference can be given at the rate the servo received it while the angle is
 known only at the frames, and the fit never interpolates the measurement.
 Clocks are taken as one: the video's frame times and the log's times are on
 the same time base. The leg is taken to be at rest at the first row.
+
+Calibration experiments: angle data alone fix the servo's torques only as
+ratios to the leg inertia J, so a calibration experiment runs with a known
+load on the leg: a balanced added inertia (a dumbbell bar across the joint),
+or, on the roll joint, a hanging mass, which adds its gravity moment
+``m g r`` and its inertia ``m r^2``. Its file gives the load in the two
+calibration columns, one value for the whole file: every row carries the
+same number.
 
 Angles from the LEDs (Section 2, step 4): the direction from LED 1 to LED 2
 in the image, counter-clockwise from the image's +x axis with image y
@@ -47,7 +64,14 @@ REFERENCE = "theta_ref_deg"
 REFERENCE_RATE = "omega_ref_deg_s"
 ANGLE = "theta_deg"
 LED_COLUMNS = ("led1_x_px", "led1_y_px", "led2_x_px", "led2_y_px")
-COLUMNS = (TIME, REFERENCE, REFERENCE_RATE, ANGLE, *LED_COLUMNS)
+ADDED_INERTIA = "added_inertia_kg_m2"
+ADDED_GRAVITY_MOMENT = "added_gravity_moment_N_m"
+#: Per-file constants: (column, what a message calls the experiment, what it calls the value).
+_CONSTANTS = (
+    (ADDED_INERTIA, "an added-inertia", "added inertia"),
+    (ADDED_GRAVITY_MOMENT, "a hanging-mass", "added gravity moment"),
+)
+COLUMNS = (TIME, REFERENCE, REFERENCE_RATE, ANGLE, *LED_COLUMNS, ADDED_INERTIA, ADDED_GRAVITY_MOMENT)
 
 #: Two row times closer than this are taken as one instant on the control grid, s.
 TIME_TOLERANCE = 1e-9
@@ -145,6 +169,12 @@ class LegExperiment:
         LED coordinates (px) when the angle was computed from them.
     has_rate : bool
         Whether the reference rate was given (``omega_ref_deg_s``).
+    added_inertia : float
+        Known inertia added about the joint axis for a calibration
+        experiment, kg*m^2 (>= 0; 0 for a plain experiment).
+    added_gravity_moment : float
+        Known gravity moment added, N*m: the torque ``-added_gravity_moment *
+        cos(theta)`` on the joint (0 for a plain experiment).
     """
 
     name: str
@@ -155,6 +185,22 @@ class LegExperiment:
     theta: np.ndarray
     led: np.ndarray | None = None
     has_rate: bool = False
+    added_inertia: float = 0.0
+    added_gravity_moment: float = 0.0
+
+    def __post_init__(self):
+        # Checked here too so that to_csv never writes a file read_leg_experiment refuses.
+        if not (math.isfinite(self.added_inertia) and self.added_inertia >= 0):
+            raise ValueError(f"added_inertia must be a finite number >= 0, kg*m^2, got {self.added_inertia!r}")
+        if not math.isfinite(self.added_gravity_moment):
+            raise ValueError(f"added_gravity_moment must be finite, N*m, got {self.added_gravity_moment!r}")
+
+    @property
+    def calibration(self) -> str:
+        """What kind of experiment this is, for messages: "", "added inertia" or "hanging mass"."""
+        if self.added_gravity_moment != 0:
+            return "hanging mass"
+        return "added inertia" if self.added_inertia != 0 else ""
 
     @property
     def t_frames(self) -> np.ndarray:
@@ -197,6 +243,10 @@ class LegExperiment:
             cols.update({name: self.led[:, k] for k, name in enumerate(LED_COLUMNS)})
         else:
             cols[ANGLE] = np.degrees(self.theta)
+        # Written only when there is a load, so that a plain experiment's file stays as it was.
+        for column, value in ((ADDED_INERTIA, self.added_inertia), (ADDED_GRAVITY_MOMENT, self.added_gravity_moment)):
+            if value != 0:
+                cols[column] = np.full(self.t.size, float(value))
         return cols
 
     def to_csv(self, path) -> Path:
@@ -220,10 +270,34 @@ def _number(cell: str, path, row: int, column: str) -> float:
     except ValueError:
         raise DataFileError(path, f"not a number: {text[:40]!r}", row=row, column=column) from None
     if math.isnan(value):
-        raise DataFileError(path, "NaN (leave the measurement cells empty for a row without a frame)", row=row, column=column)
+        measured = column in (ANGLE, *LED_COLUMNS)
+        hint = " (leave the measurement cells empty for a row without a frame)" if measured else ""
+        raise DataFileError(path, f"NaN{hint}", row=row, column=column)
     if not math.isfinite(value):
         raise DataFileError(path, f"not finite: {text[:40]!r}", row=row, column=column)
     return value
+
+
+def _constant(cells: list[str], index: dict[str, int], path, line: int, seen: dict[str, tuple[float, int]]) -> None:
+    """Check one row's calibration cells; ``seen`` keeps each column's first value and its row."""
+    for column, experiment, quantity in _CONSTANTS:
+        if column not in index:
+            continue
+        if not cells[index[column]].strip():
+            raise DataFileError(
+                path, f"empty cell: {experiment} experiment needs its {quantity} in every row", row=line, column=column
+            )
+        value = _number(cells[index[column]], path, line, column)
+        if column == ADDED_INERTIA and value < 0:
+            raise DataFileError(path, f"negative added inertia ({value:g} kg*m^2)", row=line, column=column)
+        first = seen.setdefault(column, (value, line))
+        if value != first[0]:
+            raise DataFileError(
+                path,
+                f"{value!r} differs from {first[0]!r} in row {first[1]}: the {quantity} is one value per file",
+                row=line,
+                column=column,
+            )
 
 
 def _header(names: list[str], path) -> dict[str, int]:
@@ -273,7 +347,9 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     DataFileError
         Naming the file, row and column: unreadable file, unknown, missing or
         repeated column, empty or non-numeric cell, NaN, time not increasing,
-        a frame with some coordinates missing, no frames at all.
+        a frame with some coordinates missing, no frames at all; a
+        calibration column with an empty cell, a negative added inertia or
+        values differing between rows.
     """
     path = Path(path)
     camera = camera or LedCamera()
@@ -291,6 +367,7 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     index = _header(rows[0], path)
     measured = [ANGLE] if ANGLE in index else list(LED_COLUMNS)
     t, ref, rate, meas, frame, lines = [], [], [], [], [], []
+    constants: dict[str, tuple[float, int]] = {}
     for line, cells in enumerate(rows[1:], start=2):
         if not any(c.strip() for c in cells):
             continue  # a blank line
@@ -309,6 +386,7 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         frame.append(all(given))
         lines.append(line)
         meas.append([_number(cells[index[c]], path, line, c) for c in measured] if all(given) else [math.nan] * len(measured))
+        _constant(cells, index, path, line, constants)
     if not any(frame):
         raise DataFileError(path, "no measured frames (every row's measurement cells are empty)")
     span = t[-1] - t[0]
@@ -337,4 +415,6 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         theta=theta,
         led=led,
         has_rate=REFERENCE_RATE in index,
+        added_inertia=constants.get(ADDED_INERTIA, (0.0,))[0],
+        added_gravity_moment=constants.get(ADDED_GRAVITY_MOMENT, (0.0,))[0],
     )
