@@ -29,6 +29,18 @@ Profiles (all start at rest at 0 with a 0.5 s hold; steps hold each level
 The default set, ``steps`` and ``sines`` of 20 s each, identifies all five
 Table 2 parameters; ``small-steps`` alone identifies only the combinations
 Kt Ksp/R, Kt (Ksd + Ke)/R + a3 and a1 + a2.
+
+Calibration twins: the same experiment with a known load on the leg
+(:func:`calibration_load`), which the angle needs to fix J and the torques
+absolutely rather than as ratios to J:
+
+``added-inertia``
+    A dumbbell bar across the joint: two masses ``m`` at radius ``r`` either
+    side, adding ``2 m r^2`` and, being balanced, no gravity moment.
+``hanging-mass``
+    On the roll joint, a mass ``m`` hung on the leg at radius ``r``: a point
+    mass adding ``m r^2`` and the gravity moment ``m g r`` (its torque
+    ``-m g r cos(theta)``, the law of the leg's own weight).
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ import math
 
 import numpy as np
 
+from .dynamics.servo import build_leg_servo
 from .leg_data import LedCamera, LegExperiment
 from .leg_response import simulate_leg
 
@@ -47,6 +60,18 @@ DEFAULT_SET = ("steps", "sines")
 DEFAULT_PIXEL_NOISE = 0.5
 DEFAULT_FPS = 30.0
 DEFAULT_DURATION = 20.0
+
+CALIBRATIONS = ("added-inertia", "hanging-mass")
+#: Calibration mass (each of the dumbbell's two) and its radius from the joint axis, kg and m.
+#: At the foot tip's 80 mm, 40 g adds 2 m r^2 = 5.1e-4 kg*m^2 as a dumbbell: 35 % of the
+#: prototype's yaw J (1.46e-3) and 81 % of its roll J (6.35e-4), sizeable on both axes so the
+#: twin's slower motion fixes J, yet not so much that the load swamps the leg's own. Hung on the
+#: roll leg it adds m r^2 = 2.6e-4 kg*m^2 (40 % of J) and m g r = 0.031 N*m, 1.7 times the
+#: leg's own 0.018 N*m and a tenth of the 0.30 N*m stall torque, so the steps still reach.
+DEFAULT_CALIBRATION_MASS_KG = 0.04
+DEFAULT_CALIBRATION_RADIUS_M = 0.08
+#: Standard gravity, m/s^2 (the prototype model's value); pass the vehicle's own where known.
+STANDARD_GRAVITY = 9.80665
 
 #: Step levels: "steps" as fractions of the reach (90 % of the joint's nearer limit),
 #: the others in degrees.
@@ -97,6 +122,47 @@ def reference_profile(kind: str, duration: float, dt: float = 1e-3, *, reach: fl
     return sign * levels[count % levels.size], np.zeros(n)
 
 
+def calibration_load(
+    kind: str, axis: str, mass_kg: float, radius_m: float, *, gravity: float = STANDARD_GRAVITY
+) -> tuple[float, float]:
+    """The load a calibration experiment adds to the leg.
+
+    Parameters
+    ----------
+    kind : {"added-inertia", "hanging-mass"}
+        A balanced dumbbell (two masses ``mass_kg`` at ``radius_m`` either
+        side of the joint), or one point mass hung on the leg at ``radius_m``.
+    axis : {"yaw", "roll"}
+        The joint; a hanging mass needs the roll joint (the yaw axis is
+        vertical: no gravity moment about it).
+    mass_kg : float
+        Each mass, kg (> 0).
+    radius_m : float
+        Its distance from the joint axis, m (> 0).
+    gravity : float
+        Gravitational acceleration, m/s^2 (the vehicle's
+        ``params.environment.gravity``).
+
+    Returns
+    -------
+    (added_inertia, added_gravity_moment) : (float, float)
+        kg*m^2 and N*m, for :func:`synthesize_experiment` and the files'
+        calibration columns.
+    """
+    if kind not in CALIBRATIONS:
+        raise ValueError(f"unknown calibration {kind!r}: choose from {', '.join(CALIBRATIONS)}")
+    if axis not in ("yaw", "roll"):
+        raise ValueError(f"axis must be 'yaw' or 'roll', got {axis!r}")
+    for label, value in (("mass_kg", mass_kg), ("radius_m", radius_m), ("gravity", gravity)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{label} must be a positive finite number, got {value!r}")
+    if kind == "added-inertia":
+        return 2 * mass_kg * radius_m**2, 0.0
+    if axis == "yaw":
+        raise ValueError("a hanging mass needs the roll joint: the yaw axis is vertical, a mass adds no gravity moment")
+    return mass_kg * radius_m**2, mass_kg * gravity * radius_m
+
+
 def synthesize_experiment(
     vehicle,
     axis: str,
@@ -112,6 +178,8 @@ def synthesize_experiment(
     name: str | None = None,
     truth_dt: float = 1e-3,
     clock_offset: float = 0.0,
+    added_inertia: float = 0.0,
+    added_gravity_moment: float = 0.0,
 ) -> LegExperiment:
     """One synthetic experiment from the vehicle's servo model.
 
@@ -144,14 +212,29 @@ def synthesize_experiment(
     clock_offset : float
         Video clock behind the log, s: the frame stamped t shows the leg at
         log time t + clock_offset (before the first row it was at rest).
+    added_inertia, added_gravity_moment : float
+        A calibration load (:func:`calibration_load`): the truth servo's J
+        and gravity moment are the leg's plus these, kg*m^2 and N*m, and the
+        experiment carries them. A gravity moment needs the roll axis.
     """
     if measure not in ("led", "angle"):
         raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
     if not (fps > 0 and pixel_noise >= 0 and 0 <= drop_fraction < 1):
         raise ValueError("need fps > 0, pixel_noise >= 0 and 0 <= drop_fraction < 1")
+    if not (math.isfinite(added_inertia) and added_inertia >= 0):
+        raise ValueError(f"added_inertia must be a finite number >= 0, kg*m^2, got {added_inertia!r}")
+    if not math.isfinite(added_gravity_moment):
+        raise ValueError(f"added_gravity_moment must be finite, N*m, got {added_gravity_moment!r}")
+    if axis == "yaw" and added_gravity_moment != 0:
+        raise ValueError("the yaw axis is vertical: a load on it adds no gravity moment")
     rng = np.random.default_rng() if rng is None else rng
     camera = camera or LedCamera()
     leg = vehicle.leg_servo(axis, dt=truth_dt)
+    if added_inertia or added_gravity_moment:
+        leg = build_leg_servo(
+            leg.servo, axis=axis, inertia=leg.inertia + added_inertia,
+            gravity_moment=leg.gravity_moment + added_gravity_moment, dt=leg.dt,
+        )
     leg_params = vehicle.params.leg
     lo, hi = getattr(leg_params, f"{axis}_min"), getattr(leg_params, f"{axis}_max")
     theta_ref, omega_ref = reference_profile(kind, duration, leg.dt, reach=0.9 * min(-lo, hi))
@@ -190,4 +273,6 @@ def synthesize_experiment(
         theta=theta,
         led=leds if measure == "led" else None,
         has_rate=bool(np.any(omega_ref != 0)),
+        added_inertia=float(added_inertia),
+        added_gravity_moment=float(added_gravity_moment),
     )
