@@ -919,12 +919,28 @@ def cmd_synth_leg_data(args) -> int:
     import numpy as np
 
     from .leg_data import LedCamera
-    from .leg_synth import synthesize_experiment
+    from .leg_synth import (
+        DEFAULT_CALIBRATION_MASS_KG,
+        DEFAULT_CALIBRATION_RADIUS_M,
+        calibration_load,
+        synthesize_experiment,
+    )
 
+    if args.calibration is None and (args.calibration_mass is not None or args.calibration_radius is not None):
+        raise LavctlError("--calibration-mass and --calibration-radius need --calibration")
     vehicle = load_vehicle(args.model)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise LavctlError(f"{out}: exists and is not a directory")
+    load = None
+    if args.calibration is not None:
+        mass = DEFAULT_CALIBRATION_MASS_KG if args.calibration_mass is None else args.calibration_mass
+        radius = DEFAULT_CALIBRATION_RADIUS_M if args.calibration_radius is None else args.calibration_radius
+        try:
+            gravity = vehicle.params.environment.gravity
+            load = calibration_load(args.calibration, args.axis, mass, radius, gravity=gravity)
+        except ValueError as exc:
+            raise LavctlError(f"--calibration {args.calibration} on --axis {args.axis}: {exc}") from None
     rng = np.random.default_rng(args.seed)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [
@@ -935,6 +951,17 @@ def cmd_synth_leg_data(args) -> int:
         )
         for kind in args.profiles
     ]
+    if load is not None:
+        # The twin of the first profile: same reference and camera, the calibration load on the leg.
+        kind = args.profiles[0]
+        experiments.append(
+            synthesize_experiment(
+                vehicle, args.axis, kind, duration=args.duration, fps=args.fps, pixel_noise=args.pixel_noise,
+                camera=camera, measure=args.measure, drop_fraction=args.drop, rng=rng,
+                name=f"{args.axis}_{kind}_{args.calibration}", clock_offset=args.clock_offset,
+                added_inertia=load[0], added_gravity_moment=load[1],
+            )
+        )
     targets = [out / f"{exp.name}.csv" for exp in experiments]
     existing = [str(t) for t in targets if t.exists()]
     if existing and not args.force:
@@ -942,7 +969,11 @@ def cmd_synth_leg_data(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for exp in experiments:
         path = exp.to_csv(out / f"{exp.name}.csv")
-        print(f"wrote {path}: {exp.n_frames} frames, {exp.t.size} rows")
+        extra = ""
+        if exp.calibration:
+            extra = (f", {exp.calibration} ({mass:g} kg at {radius:g} m): added inertia "
+                     f"{exp.added_inertia:.4g} kg*m^2, added gravity moment {exp.added_gravity_moment:.4g} N*m")
+        print(f"wrote {path}: {exp.n_frames} frames, {exp.t.size} rows{extra}")
     return EXIT_OK
 
 
@@ -970,6 +1001,7 @@ AXES_ORDER = ("pitch", "roll", "yaw")
 
 def build_parser() -> argparse.ArgumentParser:
     from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
+    from .leg_synth import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
     from .leg_synth import DEFAULT_SET, PROFILES
     from .loops.actuators import GYRO_NOISE_DENSITY_DEG_S
 
@@ -1124,6 +1156,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock-offset", type=_finite_float, default=0.0, metavar="S",
                    help="video clock behind the log: a frame stamped t shows the leg at t + S")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh)")
+    p.add_argument("--calibration", choices=CALIBRATIONS, default=None,
+                   help="also write a calibration twin of the first profile, <axis>_<profile>_<calibration>.csv, "
+                        "with a dumbbell (added-inertia: 2 m r^2) or, on roll, a hung mass (hanging-mass: m r^2 "
+                        "and gravity moment m g r) on the leg")
+    p.add_argument("--calibration-mass", type=_positive_float, default=None, metavar="KG",
+                   help=f"calibration mass m, kg (each of the dumbbell's two; default {DEFAULT_CALIBRATION_MASS_KG:g})")
+    p.add_argument("--calibration-radius", type=_positive_float, default=None, metavar="M",
+                   help=f"its distance r from the joint axis, m (default {DEFAULT_CALIBRATION_RADIUS_M:g})")
     p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")
     _led_arguments(p)
     _model_argument(p)
