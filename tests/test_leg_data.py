@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from lavctl.errors import DataFileError
-from lavctl.leg_data import LedCamera, read_leg_experiment
+from lavctl.leg_data import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, LedCamera, read_leg_experiment
 
 from .conftest import REPO
 
@@ -84,6 +85,43 @@ def test_csv_round_trip(tmp_path):
     assert np.array_equal(back.led[exp.is_frame], exp.led[exp.is_frame])
 
 
+def test_calibration_columns_round_trip_exactly(tmp_path):
+    """A load written by to_csv reads back bit for bit; a plain experiment's file gains no columns."""
+    plain = read_leg_experiment(EXAMPLE)
+    assert plain.added_inertia == 0.0 and plain.added_gravity_moment == 0.0 and plain.calibration == ""
+    header = plain.to_csv(tmp_path / "plain.csv").read_text(encoding="utf-8").splitlines()[0]
+    assert ADDED_INERTIA not in header and ADDED_GRAVITY_MOMENT not in header
+    # Values with no short decimal form, and a negative moment (a mass hung on the other side).
+    loads = ((2 * 0.04 * 0.08**2, 0.0, "added inertia"), (0.04 * 0.08**2, -0.04 * 9.80665 * 0.08, "hanging mass"))
+    for inertia, moment, label in loads:
+        exp = dataclasses.replace(plain, added_inertia=inertia, added_gravity_moment=moment)
+        back = read_leg_experiment(exp.to_csv(tmp_path / "calib.csv"))
+        assert back.added_inertia == inertia and back.added_gravity_moment == moment
+        assert back.calibration == label
+        assert np.array_equal(back.t, exp.t) and np.array_equal(back.led[exp.is_frame], exp.led[exp.is_frame])
+
+
+def test_calibration_columns_read_from_hand_written_files(tmp_path):
+    text = (
+        "t_s,added_gravity_moment_N_m,theta_ref_deg,theta_deg,added_inertia_kg_m2\n"
+        "0,-0.0314,0,0,0\n0.05,-0.0314,10,,0\n0.1,-0.0314,10,4,0\n"
+    )
+    exp = read_leg_experiment(write(tmp_path, text))
+    assert exp.added_gravity_moment == -0.0314 and exp.added_inertia == 0.0  # zero inertia is allowed
+    assert exp.calibration == "hanging mass" and exp.n_frames == 2
+
+
+def test_an_experiment_refuses_a_load_it_could_not_write():
+    plain = read_leg_experiment(EXAMPLE)
+    with pytest.raises(ValueError, match="added_inertia"):
+        dataclasses.replace(plain, added_inertia=-1e-4)
+    with pytest.raises(ValueError, match="added_gravity_moment"):
+        dataclasses.replace(plain, added_gravity_moment=math.inf)
+
+
+CAL = "t_s,theta_ref_deg,theta_deg,"
+
+
 @pytest.mark.parametrize(
     "text, row, column, problem",
     [
@@ -102,6 +140,18 @@ def test_csv_round_trip(tmp_path):
         ("t_s,theta_ref_deg,led1_x_px,led1_y_px,led2_x_px,led2_y_px\n0,1,1,2,3,4\n0.1,1,1,,3,4\n", 3, "led1_y_px", "empty cell in a frame"),
         ("t_s,theta_ref_deg,theta_deg\n0,1,\n0.1,1,\n", None, None, "no measured frames"),
         ("", None, None, "empty file"),
+        (CAL + "added_inertia_kg_m2\n0,1,1,5e-4\n0.1,1,,\n", 3, ADDED_INERTIA,
+         "empty cell: an added-inertia experiment needs its added inertia in every row"),
+        (CAL + "added_gravity_moment_N_m\n0,1,1,\n0.1,1,2,0.03\n", 2, ADDED_GRAVITY_MOMENT,
+         "empty cell: a hanging-mass experiment needs its added gravity moment in every row"),
+        (CAL + "added_inertia_kg_m2\n0,1,1,-5e-4\n", 2, ADDED_INERTIA, "negative added inertia (-0.0005 kg*m^2)"),
+        (CAL + "added_inertia_kg_m2\n0,1,1,5e-4\n0.1,1,2,5e-4\n0.2,1,2,6e-4\n0.3,1,2,7e-4\n", 4, ADDED_INERTIA,
+         "0.0006 differs from 0.0005 in row 2: the added inertia is one value per file"),
+        (CAL + "added_gravity_moment_N_m\n0,1,1,0.03\n0.1,1,2,-0.03\n", 3, ADDED_GRAVITY_MOMENT,
+         "differs from 0.03 in row 2"),
+        (CAL + "added_inertia_kg_m2\n0,1,1,5e-4 kg\n", 2, ADDED_INERTIA, "not a number: '5e-4 kg'"),
+        (CAL + "added_gravity_moment_N_m\n0,1,1,nan\n", 2, ADDED_GRAVITY_MOMENT, "NaN"),
+        (CAL + "added_gravity_moment_N_m\n0,1,1,-inf\n", 2, ADDED_GRAVITY_MOMENT, "not finite"),
     ],
 )
 def test_bad_files_name_the_file_row_and_column(tmp_path, text, row, column, problem):
