@@ -276,6 +276,68 @@ def test_synth_leg_data_never_overwrites_without_force(capsys, tmp_path):
     assert main([*argv, "--force"]) == 0 and path.read_text(encoding="utf-8").startswith("t_s,")
 
 
+def test_synth_leg_data_writes_a_calibration_twin_of_the_first_profile(capsys, tmp_path):
+    from lavctl.leg_data import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, read_leg_experiment
+    from lavctl.leg_synth import DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
+
+    argv = ["synth-leg-data", str(tmp_path), "--axis", "yaw", "--profiles", "steps,stick", "--duration", "2",
+            "--seed", "1", "--calibration", "added-inertia"]
+    assert main(argv) == 0
+    names = sorted(f.name for f in tmp_path.glob("*.csv"))
+    assert names == ["yaw_steps.csv", "yaw_steps_added-inertia.csv", "yaw_stick.csv"]
+    plain_header = (tmp_path / "yaw_steps.csv").read_text(encoding="utf-8").splitlines()[0]
+    assert ADDED_INERTIA not in plain_header and ADDED_GRAVITY_MOMENT not in plain_header
+    twin = read_leg_experiment(tmp_path / "yaw_steps_added-inertia.csv")
+    expected = 2 * DEFAULT_CALIBRATION_MASS_KG * DEFAULT_CALIBRATION_RADIUS_M**2
+    # Written with repr and read back: the same float as 2 m r^2 up to the product's rounding.
+    assert twin.added_inertia == pytest.approx(expected, rel=1e-15) and twin.added_gravity_moment == 0.0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 3 and "yaw_steps_added-inertia.csv" in out[-1]
+    assert f"added inertia {expected:.4g} kg*m^2" in out[-1] and "added gravity moment 0 N*m" in out[-1]
+
+
+def test_synth_leg_data_hanging_mass_with_its_mass_and_radius(capsys, tmp_path, params):
+    from lavctl.leg_data import read_leg_experiment
+
+    argv = ["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "small-steps", "--duration", "2",
+            "--seed", "1", "--measure", "angle", "--calibration", "hanging-mass", "--calibration-mass", "0.1",
+            "--calibration-radius", "0.05"]
+    assert main(argv) == 0
+    twin = read_leg_experiment(tmp_path / "roll_small-steps_hanging-mass.csv")
+    g = params.environment.gravity
+    # The model file's gravity, not a rounded 9.81: equal to m r^2 and m g r up to the products' rounding.
+    assert twin.added_inertia == pytest.approx(0.1 * 0.05**2, rel=1e-15)
+    assert twin.added_gravity_moment == pytest.approx(0.1 * g * 0.05, rel=1e-15)
+    assert "hanging mass (0.1 kg at 0.05 m)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--axis", "yaw", "--calibration", "hanging-mass"],
+         "hanging-mass on --axis yaw: a hanging mass needs the roll joint"),
+        (["--axis", "roll", "--calibration-mass", "0.1"],
+         "--calibration-mass and --calibration-radius need --calibration"),
+    ],
+)
+def test_synth_leg_data_bad_calibration_is_one_line_and_exit_1(capsys, tmp_path, extra, message):
+    out = tmp_path / "data"
+    assert main(["synth-leg-data", str(out), "--duration", "2", *extra]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert captured.out == "" and len(lines) == 1 and lines[0].startswith("lavctl: error: ") and message in lines[0]
+    assert not out.exists()  # refused before anything was synthesized or written
+
+
+@pytest.mark.parametrize("option, value", [("--calibration-mass", "0"), ("--calibration-radius", "-0.08")])
+def test_synth_leg_data_calibration_size_must_be_positive(capsys, tmp_path, option, value):
+    with pytest.raises(SystemExit) as info:
+        main(["synth-leg-data", str(tmp_path / "data"), "--axis", "roll", "--calibration", "added-inertia",
+              option, value])
+    assert info.value.code == 2 and "positive" in capsys.readouterr().err
+    assert not (tmp_path / "data").exists()
+
+
 def test_identify_fits_a_clock_offset(capsys, tmp_path):
     assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--duration", "6", "--seed", "5",
                  "--clock-offset", "0.01"]) == 0
