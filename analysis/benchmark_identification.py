@@ -4,10 +4,11 @@
 
 A synthetic 10 s roll experiment (the ``steps`` profile: 30 fps, LED
 coordinates with 0.5 px noise) is fitted from every Table 2 parameter 30 % off,
-the default five free, by:
+Table 2's five free and J known, by:
 
 * ``lavctl.identification.identify``: Levenberg-Marquardt with the exact
-  forward sensitivities, the model compiled to C (cache warm);
+  forward sensitivities, the model compiled to C (cache warm); it also
+  carries J's sensitivity, to say what J's value does to the rest;
 * the same with the cache cold: the sensitivity Function is generated and
   compiled first (a one-off per free-parameter set, then cached on disk);
 * the same in CasADi's virtual machine (``--vm``; a machine without a C
@@ -41,6 +42,7 @@ from lavctl.simulate import compile_function
 
 AXIS = "roll"
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3}
+FREE = tuple(OFF)
 
 
 def forward_chunk(n_substeps: int, dt: float) -> ca.Function:
@@ -54,10 +56,11 @@ def finite_difference_fit(vehicle, experiment, initial):
     """Levenberg-Marquardt with a 2-point Jacobian over the compiled forward model."""
     base = vehicle.params.servo.roll
     leg = vehicle.leg_servo(AXIS)
-    names = ident.DEFAULT_FREE
+    names = FREE
     chunk = forward_chunk(substeps_per_period(base, leg.dt), leg.dt)
     p0 = np.array([getattr(base, f) for f in ident._SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
     index = [ident._MODEL_INPUTS.index(n) for n in names]
+    ke = ident._MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
     q0 = np.array([initial[n] for n in names])
     ref, rate = experiment.reference_on_grid(leg.dt)
     times = experiment.t_frames - experiment.t[0]
@@ -69,6 +72,7 @@ def finite_difference_fit(vehicle, experiment, initial):
         nfev += 1
         p = p0.copy()
         p[index] = q0 * np.exp(z[: len(names)])
+        p[ke] = p[index[0]]
         traj = ident._simulate(chunk, p, np.array([z[-1], 0.0, 0.0]), ref, rate)
         return np.degrees(hermite_at(times, leg.dt, traj[0], traj[1])) - measured
 
@@ -88,7 +92,7 @@ def run(vm: bool = False) -> dict:
     servo = getattr(vehicle.params.servo, AXIS)
     experiment = synthesize_experiment(vehicle, AXIS, "steps", duration=10.0, rng=np.random.default_rng(1))
     initial = {name: getattr(servo, name) * f for name, f in OFF.items()}
-    true = np.array([getattr(servo, n) for n in ident.DEFAULT_FREE])
+    true = np.array([getattr(servo, n) for n in FREE])
 
     rows = []
     # Cold: a fresh cache folder, so the sensitivity Function is generated and compiled.
@@ -97,7 +101,7 @@ def run(vm: bool = False) -> dict:
         os.environ["LAVCTL_CACHE"] = cache
         ident._sensitivity_chunk.cache_clear()
         try:
-            result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], initial=initial))
+            result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial))
         finally:
             if old is None:
                 os.environ.pop("LAVCTL_CACHE")
@@ -105,11 +109,12 @@ def run(vm: bool = False) -> dict:
                 os.environ["LAVCTL_CACHE"] = old
             ident._sensitivity_chunk.cache_clear()
     rows.append(("identify, cold cache (compiles first)", wall, result.nfev, result))
-    ident.identify(vehicle, AXIS, [experiment], initial=initial)  # fill the default cache
-    result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], initial=initial))
+    ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial)  # fill the default cache
+    result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial))
     rows.append(("identify, compiled (warm cache)", wall, result.nfev, result))
     if vm:
-        result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], initial=initial, compiled=False))
+        result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial,
+                                                    compiled=False))
         rows.append(("identify, CasADi VM", wall, result.nfev, result))
     forward_chunk(substeps_per_period(servo, 1e-3), 1e-3)  # compile the baseline's model outside its timing
     (q_fd, nfev_fd), wall_fd = timed(lambda: finite_difference_fit(vehicle, experiment, initial))
@@ -117,7 +122,7 @@ def run(vm: bool = False) -> dict:
     print(f"one fit of a 10 s {AXIS} experiment ({experiment.n_frames} frames at 30 fps), five parameters 30 % off")
     print(f"{'method':<42}{'wall [s]':>10}{'evaluations':>13}{'max |error|':>13}{'vs baseline':>13}")
     for label, wall, nfev, res in rows:
-        err = np.max(np.abs(np.array([p.value for p in res.parameters]) / true - 1))
+        err = np.max(np.abs(np.array([p.value_si for p in res.parameters]) / true - 1))
         print(f"{label:<42}{wall:>10.2f}{nfev:>13}{100 * err:>12.2f}%{wall / wall_fd:>12.3f}x")
     err_fd = np.max(np.abs(q_fd / true - 1))
     print(f"{'baseline: LM, 2-point Jacobian, compiled':<42}{wall_fd:>10.2f}{nfev_fd:>13}{100 * err_fd:>12.2f}%{1.0:>12.3f}x")

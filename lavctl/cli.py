@@ -797,9 +797,12 @@ def _initial_si(vehicle, axis: str, initial: list[tuple[str, float]]) -> dict[st
         key = parse_free([raw])[0]
         if key in out:
             raise LavctlError(f"--initial {SYMBOLS[key]}: given twice")
-        rec = vehicle.params.record(f"servo.{axis}.{key}")
         if not math.isfinite(value):
             raise LavctlError(f"--initial {SYMBOLS[key]}: must be finite, got {value!r}")
+        if key in ("inertia", "gravity_moment"):  # not model-file keys: kg*m^2 and N*m
+            out[key] = value
+            continue
+        rec = vehicle.params.record(f"servo.{axis}.{key}")
         out[key] = value * (rec.si_value / rec.value if rec.value else 1.0)
     return out
 
@@ -842,7 +845,7 @@ def cmd_identify(args) -> int:
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,
-                      dt=args.dt, fit_delay=args.fit_delay)
+                      dt=args.dt, fit_delay=args.fit_delay, tie_ke=not args.untie_ke)
     written, refused = None, None
     if args.write_model:
         try:
@@ -872,18 +875,49 @@ def cmd_identify(args) -> int:
 
 
 def format_identification(result, name: str = "") -> str:
-    """The fit as text: estimates, correlations, combinations, experiments, then what to do next."""
+    """The fit as text: estimates, J and the scaling direction, correlations, combinations, experiments, next steps."""
+    from pathlib import Path
+
+    def rel(x: float) -> str:
+        return "inf" if not math.isfinite(x) else f"{100 * x:.2f} %"
+
     lines = [
         f"{name + ': ' if name else ''}{result.axis} servo, {len(result.experiments)} experiment(s), {result.n_frames} frames, "
         f"{result.n_unknowns} unknowns; Levenberg-Marquardt {result.nfev} evaluations: {result.message}"
     ]
-    lines.append(f"{'parameter':<10}{'initial':>12}{'estimate':>12}{'SE':>11}{'rel. SE':>10}  {'identifiable':<13}unit")
+    lines.append(f"{'parameter':<10}{'initial':>12}{'estimate':>12}{'SE':>11}{'rel. SE':>10}  {'identifiable':<14}"
+                 f"{'per unit J':>11}  unit")
     for p in result.parameters:
-        rel = "inf" if not math.isfinite(p.rel_se) else f"{100 * p.rel_se:.2f} %"
+        status = "yes" if p.identifiable else ("per unit J" if p.identifiable_per_j and not result.inertia.determined
+                                              else "NO")
+        se = f"{p.se:>11.3g}" if math.isfinite(p.se) else f"{'-':>11}"
+        # Per unit J only where it is news: J undetermined and the parameter on its scaling direction.
+        per_j = rel(p.rel_se_per_j) if (not result.inertia.determined and p.name != "inertia"
+                                        and p.symbol in result.inertia.direction) else ""
         lines.append(
-            f"{p.symbol:<10}{p.initial / p.per_unit:>12.5g}{p.value / p.per_unit:>12.5g}{p.se / p.per_unit:>11.3g}"
-            f"{rel:>10}  {'yes' if p.identifiable else 'NO':<13}{p.unit}"
+            f"{p.symbol:<10}{p.initial:>12.5g}{p.value:>12.5g}{se}{rel(p.rel_se):>10}  {status:<14}"
+            f"{per_j:>11}  {p.unit}"
         )
+    j = result.inertia
+    if j.determined:
+        basis = (f"from the calibration experiment{'s' if len(j.calibrated) > 1 else ''} "
+                 + ", ".join(Path(c).name for c in j.calibrated)) if j.calibrated else (
+            f"through the joint's gravity moment G (the model file's masses): as certain as G"
+            if result.axis == "roll" else "from these data")
+        lines.append(f"J_leg = {j.value_kg_m2:.5g} kg*m^2 (relative SE {rel(j.rel_se)}), determined {basis}; "
+                     f"a 10 % change of J moves the angles by {j.angle_change_deg:.2g} deg RMS")
+    else:
+        from .identification import J_PRIOR_FACTOR
+
+        held = f"held at its start, taken as known within a factor {J_PRIOR_FACTOR:g}" if j.free else "fixed"
+        lines.append(
+            f"J_leg = {j.value_kg_m2:.5g} kg*m^2 {held}: NOT determined by these data (a 10 % change of J with the "
+            f"rest following moves the angles by {j.angle_change_deg:.2g} deg RMS; noise {j.noise_deg:.2g} deg)"
+        )
+        lines.append("  scaling direction (relative changes per relative change of J): "
+                     + ", ".join(f"{k} {v:+.3f}" for k, v in j.direction.items()))
+    if result.tie_ke:
+        lines.append("Ke = Kt (tied, SI; --untie-ke holds Ke at the model file's value)")
     symbols = [p.symbol for p in result.parameters]
     lines.append("correlation: " + " ".join(f"{s:>7}" for s in symbols))
     for s, row in zip(symbols, result.correlation):
@@ -897,16 +931,20 @@ def format_identification(result, name: str = "") -> str:
         lines.append("undetermined direction (relative changes): " + ", ".join(f"{k} {v:+.3f}" for k, v in direction.items()))
     lines.append("combinations the angle data see:")
     for c in result.combinations:
-        rel = "inf" if not math.isfinite(c.rel_se) else f"{100 * c.rel_se:.2f} %"
-        lines.append(f"  {c.name:<17}{c.expression:<24}{c.value:>11.5g} {c.unit:<10} SE {rel:>9}  "
+        lines.append(f"  {c.name:<22}{c.expression:<30}{c.value:>11.5g} {c.unit:<10} SE {rel(c.rel_se):>9}  "
                      f"{'determined' if c.determined else 'NOT determined'}")
     lines.append("experiments:")
     for e in result.experiments:
+        load = ""
+        if e.added_inertia or e.added_gravity_moment:
+            load = (f", added inertia {e.added_inertia:.4g} kg*m^2"
+                    + (f" and gravity moment {e.added_gravity_moment:.4g} N*m" if e.added_gravity_moment else ""))
         lines.append(
             f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
             f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
             f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p {e.whiteness_p:.2g}"
             + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})" if math.isfinite(e.delay_s) else "")
+            + load
         )
     lines.append(f"residual RMS {result.residual_rms_deg:.4f} deg (noise estimate {result.noise_deg:.4f} deg)")
     lines.extend(f"to determine the rest: {s}" for s in result.suggestions)
@@ -1120,13 +1158,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
     p.add_argument("--free", type=_parse_names, default=[SYMBOLS[n] for n in DEFAULT_FREE], metavar="NAME,...",
-                   help=f"parameters to fit, of {', '.join(SYMBOLS.values())}")
+                   help=f"parameters to fit, of {', '.join(SYMBOLS.values())} (J: J_leg; G: the roll joint's gravity "
+                        "moment); leaving J out declares the model file's J exact")
     p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
-                   help="starting values in the model file's units (default the model file's values)")
+                   help="starting values in the model file's units, J in kg*m^2, G in N*m (default the model file's)")
     _model_argument(p)
     p.add_argument("--write-model", metavar="OUT.toml", default=None,
                    help="write a copy of the model with the fitted values (never the input model)")
-    p.add_argument("--force", action="store_true", help="write the model even if a parameter is not identifiable")
+    p.add_argument("--force", action="store_true",
+                   help="write the model even if a parameter is determined neither alone, per unit J, nor in a combination")
+    p.add_argument("--untie-ke", action="store_true",
+                   help="hold Ke at the model file's value while Kt is fitted (by default Ke = Kt, an ideal motor)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="measured against simulated angle (Figs. 6-7)")
     p.add_argument("--rel-se-limit", type=_positive_float, default=0.10, metavar="X",
                    help="relative standard error above which a parameter is reported as not identifiable")
@@ -1146,7 +1188,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True)
     p.add_argument("--profiles", type=_parse_profiles, default=list(DEFAULT_SET), metavar="NAME,...",
-                   help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies all five")
+                   help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies Table 2 "
+                        "relative to J (add --calibration for J itself)")
     p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")
     p.add_argument("--fps", type=_positive_float, default=30.0, help="camera frame rate, Hz")
     p.add_argument("--pixel-noise", type=_nonnegative_float, default=0.5, metavar="PX",

@@ -170,11 +170,14 @@ def test_synth_then_identify_writes_a_model_and_a_plot(capsys, tmp_path):
     before = {f: f.read_bytes() for f in files}
     capsys.readouterr()
     out_model, plot = tmp_path / "fitted.toml", tmp_path / "fit.png"
-    argv = ["identify", *map(str, files), "--axis", "roll", "--initial", "Kt=0.25,Ksp=0.7",
-            "--write-model", str(out_model), "--plot", str(plot)]
+    # Table 2's five and J (a1 fixed: its SE on 6 s is 40 %); J from the roll joint's gravity moment.
+    argv = ["identify", *map(str, files), "--axis", "roll", "--initial", "Kt=0.25,Ksp=0.7,J=0.0005",
+            "--free", "Kt,a3,Ksp,Ksd,a2,J", "--write-model", str(out_model), "--plot", str(plot)]
     assert main(argv) == 0
     captured = capsys.readouterr()
     assert "Ksp" in captured.out and "stiffness" in captured.out and f"wrote {out_model}" in captured.out
+    assert "J_leg = " in captured.out and "through the joint's gravity moment G" in captured.out
+    assert "Ke = Kt (tied" in captured.out
     assert captured.err == ""  # identifiable: no warnings
     import lavctl
 
@@ -182,6 +185,62 @@ def test_synth_then_identify_writes_a_model_and_a_plot(capsys, tmp_path):
     assert fitted.servo.roll.ksp == pytest.approx(lavctl.load_params(PROTOTYPE).servo.roll.ksp, rel=0.05)
     assert plot.stat().st_size > 10_000
     assert {f: f.read_bytes() for f in files} == before
+
+
+def test_identify_prints_the_model_files_units_and_untie_ke_keeps_ke(capsys, tmp_path):
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--duration", "4", "--seed", "5"]) == 0
+    files = [str(f) for f in sorted(tmp_path.glob("*.csv"))]
+    capsys.readouterr()
+    out = tmp_path / "untied.toml"
+    assert main(["identify", *files, "--axis", "roll", "--free", "Kt,a3,Ksp,Ksd,a2,J", "--untie-ke", "--json",
+                 "--write-model", str(out), "--force"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["tie_ke"] is False
+    ksp = next(p for p in data["parameters"] if p["symbol"] == "Ksp")
+    assert ksp["unit"] == "V/deg" and ksp["value"] == pytest.approx(0.912, rel=0.05)  # Table 2's number
+    assert ksp["value_si"] == pytest.approx(ksp["value"] * 180 / math.pi, rel=1e-12)
+    import lavctl
+
+    assert lavctl.load_params(out).servo.roll.ke == lavctl.load_params(PROTOTYPE).servo.roll.ke
+
+
+def test_identify_refuses_a_gravity_moment_on_the_yaw_axis(capsys, tmp_path):
+    """A hanging-mass file fitted as yaw: one line naming the file and the column, exit 1, nothing written."""
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "steps", "--duration", "2",
+                 "--seed", "1", "--calibration", "hanging-mass"]) == 0
+    hung = tmp_path / "roll_steps_hanging-mass.csv"
+    capsys.readouterr()
+    assert main(["identify", str(hung), "--axis", "yaw", "--write-model", str(tmp_path / "x.toml")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"lavctl: error: {hung}: column 'added_gravity_moment_N_m': ") and "\n" not in err
+    assert not (tmp_path / "x.toml").exists()
+
+
+@pytest.mark.slow
+def test_readme_identification_examples_run_as_written(tmp_path):
+    """The README's identification commands, then its Python example, in one fresh folder, as a user would."""
+    import re
+    import shlex
+
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## Servo identification"):]
+    commands = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    python = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "from lavctl.identification" in b)
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    for line in commands.replace("\\\n", " ").splitlines():
+        argv = shlex.split(line, comments=True)
+        assert argv[0] == "lavctl"
+        proc = subprocess.run([sys.executable, "-m", "lavctl", *argv[1:]], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, (line, proc.stderr)
+    script = tmp_path / "example.py"
+    script.write_text(python, encoding="utf-8")
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    first = proc.stdout.splitlines()[0].split()
+    assert first[1] == "V*s/deg" and float(first[0]) == pytest.approx(0.005, rel=0.05)  # Table 2's Ksd, per deg
+    assert (tmp_path / "fitted_py.toml").exists() and (tmp_path / "fit_py.png").exists()
 
 
 def test_identify_json_and_warnings_for_unidentifiable_data(capsys, tmp_path):
