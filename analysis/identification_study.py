@@ -10,6 +10,8 @@ off. The cases:
   with J known (the model file's, which is the truth);
 * ``heavy``: the rich set from a leg whose J is 1.5 times the model file's,
   the default fit (J free, from the file's J): what angle data alone fix;
+  ``heavy, G free`` (roll only): the same with the roll joint's gravity
+  moment free too, so that the model file's masses do not fix J;
 * ``calibrated``: the same leg with a calibration twin of ``steps`` in the
   set (yaw: a 40 g dumbbell at 80 mm; roll: a 40 g mass hung at 80 mm, with
   the gravity moment G free too), from 30 % off: J and the torques;
@@ -39,7 +41,7 @@ from lavctl.leg_synth import DEFAULT_SET, calibration_load, synthesize_experimen
 
 TABLE2 = ("kt", "a3", "ksp", "ksd", "a2")
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3, "a1": 1.3, "inertia": 0.7, "gravity_moment": 1.3}
-CASES = ("rich", "heavy", "calibrated", "plain steps", "stick")
+CASES = ("rich", "heavy", "heavy, G free", "calibrated", "plain steps", "stick")
 #: The heavier leg of the J cases, and the calibration loads (mass, radius).
 HEAVY = 1.5
 CALIBRATION = {"yaw": ("added-inertia", 0.04, 0.08), "roll": ("hanging-mass", 0.04, 0.08)}
@@ -71,7 +73,7 @@ def _se(rel: float) -> str:
 def fit_case(vehicle, axis: str, case: str, duration: float, seed: int):
     """(truth vehicle, result) of one case."""
     rng = np.random.default_rng(seed)
-    truth = heavier(vehicle, axis) if case in ("heavy", "calibrated") else vehicle
+    truth = heavier(vehicle, axis) if case.startswith("heavy") or case == "calibrated" else vehicle
     kinds = {"plain steps": ("small-steps",), "stick": ("stick",)}.get(case, DEFAULT_SET)
     experiments = [synthesize_experiment(truth, axis, kind, duration=duration, rng=rng) for kind in kinds]
     free = TABLE2 if case in ("rich", "plain steps", "stick") else DEFAULT_FREE
@@ -80,10 +82,10 @@ def fit_case(vehicle, axis: str, case: str, duration: float, seed: int):
         d_inertia, d_gravity = calibration_load(kind, axis, mass, radius)
         experiments.append(synthesize_experiment(truth, axis, "steps", duration=duration, rng=rng, name=f"{axis}_{kind}",
                                                  added_inertia=d_inertia, added_gravity_moment=d_gravity))
-        if axis == "roll":
-            free = (*free, "gravity_moment")
+    if axis == "roll" and case in ("calibrated", "heavy, G free"):
+        free = (*free, "gravity_moment")
     true = truths(truth, axis)
-    initial = {n: true[n] * OFF[n] for n in free} if case != "heavy" else None  # heavy: from the file's J
+    initial = None if case.startswith("heavy") else {n: true[n] * OFF[n] for n in free}  # heavy: from the file's J
     return truth, identify(vehicle, axis, experiments, free=free, initial=initial)
 
 
@@ -92,6 +94,8 @@ def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=CASES
     results, figures = {}, []
     for axis in axes:
         for case in cases:
+            if case == "heavy, G free" and axis != "roll":
+                continue
             truth, result = fit_case(vehicle, axis, case, duration, seed)
             results[(axis, case)] = result
             true = truths(truth, axis)

@@ -879,7 +879,7 @@ def format_identification(result, name: str = "") -> str:
     from pathlib import Path
 
     def rel(x: float) -> str:
-        return "inf" if not math.isfinite(x) else f"{100 * x:.2f} %"
+        return "-" if math.isnan(x) else "inf" if not math.isfinite(x) else f"{100 * x:.2f} %"
 
     lines = [
         f"{name + ': ' if name else ''}{result.axis} servo, {len(result.experiments)} experiment(s), {result.n_frames} frames, "
@@ -899,11 +899,15 @@ def format_identification(result, name: str = "") -> str:
             f"{per_j:>11}  {p.unit}"
         )
     j = result.inertia
-    if j.determined:
-        basis = (f"from the calibration experiment{'s' if len(j.calibrated) > 1 else ''} "
-                 + ", ".join(Path(c).name for c in j.calibrated)) if j.calibrated else (
-            f"through the joint's gravity moment G (the model file's masses): as certain as G"
-            if result.axis == "roll" else "from these data")
+    if j.determined and not j.free:
+        lines.append(f"J_leg = {j.value_kg_m2:.5g} kg*m^2 fixed (not fitted); these data would fix it to "
+                     f"{rel(j.noise_rel_se)} (a 10 % change moves the angles by {j.angle_change_deg:.2g} deg RMS)")
+    elif j.determined:
+        basis = {
+            "calibration": "from the calibration experiment(s) " + ", ".join(Path(c).name for c in j.calibrated),
+            "gravity moment": "through the roll joint's gravity moment G of the model file's masses: as certain as G",
+            "fixed parameters": "through the fixed parameters on its scaling direction: as certain as they are",
+        }[j.basis]
         lines.append(f"J_leg = {j.value_kg_m2:.5g} kg*m^2 (relative SE {rel(j.rel_se)}), determined {basis}; "
                      f"a 10 % change of J moves the angles by {j.angle_change_deg:.2g} deg RMS")
     else:
@@ -942,7 +946,8 @@ def format_identification(result, name: str = "") -> str:
         lines.append(
             f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
             f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
-            f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p {e.whiteness_p:.2g}"
+            f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p "
+            + ("n/a (too few frames)" if math.isnan(e.whiteness_p) else f"{e.whiteness_p:.2g}")
             + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})" if math.isfinite(e.delay_s) else "")
             + load
         )

@@ -110,6 +110,8 @@ J_PRIOR_FACTOR = 1.5
 #: Parameters whose ratio to J is reported: the torques that scale with J along the valley
 #: (a2 nearly, where a1 is fixed: a2 keeps a1 + a2 per J), and a3 where Ke is not tied.
 _RATIOS = ("kt", "a1", "a2", GRAVITY)
+#: SI units of those ratios to J.
+_PER_J_UNITS = {"kt": "1/(A*s^2)", "a1": "1/s^2", "a2": "1/s^2", "a3": "1/s", GRAVITY: "1/s^2"}
 #: Table 2's five, and J: angle data fix the torques only relative to J (see the module
 #: docstring). a1 (the Stribeck excess) stays at the model file's value: the data give it
 #: a relative SE of 20-40 %, and free it wanders to zero on some data sets.
@@ -349,6 +351,11 @@ class InertiaScale:
         Experiments with a known added inertia or gravity moment.
     links_kg_m2 : float
         The links' part of J from the model file's masses (J less the armature).
+    basis : str
+        What determines J: ``"calibration"`` (experiments with a known load),
+        ``"gravity moment"`` (the roll joint's G from the model file's masses,
+        fixed: J is as certain as G), ``"fixed parameters"`` (a fixed torque
+        parameter such as Kt pins it); ``""`` where J is not determined.
     """
 
     value_kg_m2: float
@@ -363,6 +370,7 @@ class InertiaScale:
     noise_rel_se: float
     calibrated: tuple[str, ...]
     links_kg_m2: float
+    basis: str = ""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -581,10 +589,13 @@ class IdentificationResult:
 
     @property
     def servo(self) -> Servo:
-        """The servo with the fitted values in place of the initial ones (Ke = Kt where tied)."""
-        values = {p.name: p.value_si for p in self.parameters if p.name != INERTIA}
+        """The servo with the fitted values in place of the initial ones (Ke = Kt where tied; a
+        determined J as the armature inertia, J less the links'; G is the leg's, not the servo's)."""
+        values = {p.name: p.value_si for p in self.parameters if p.name not in (INERTIA, GRAVITY)}
         if self.tie_ke:
             values["ke"] = values["kt"]
+        if self.inertia.free and self.inertia.determined:  # J less the links: the armature
+            values["armature_inertia"] = self.inertia.value_kg_m2 - self.inertia.links_kg_m2
         return dataclasses.replace(self.base_servo, **values)
 
     def to_dict(self, *, series: bool = False) -> dict:
@@ -838,26 +849,25 @@ class ServoFitProblem:
         return dataclasses.replace(self.base, **fields), load[INERTIA], load[GRAVITY]
 
     def valley(self, q, c: float) -> np.ndarray:
-        """Column values after scaling J by ``c`` along the exact valley of equal fits.
+        """Column values after scaling J by ``c`` along the scaling direction, not linearized.
 
-        Every torque scales with J (Kt, a1, G where they are columns), Ksp and
-        Ksd stay, and a2 and a3 take what keeps the static friction and the
-        damping per unit J (Eqs. 4, 6) as they were: with a1 fixed, or with the
-        back-EMF tied to Kt, they are not pure ratios to J. Ke untied stays.
+        The columns move as ``c`` to their exponents of :meth:`scaling_exponents`
+        (the torques with J; Ksp and Ksd stay, or scale where Kt is fixed),
+        except a2 and a3, which take exactly what keeps the static friction and
+        the damping per unit J (Eqs. 4, 6) as they were: with a1 fixed, or the
+        back-EMF tied to Kt, they are no ratios to J. Where a fixed parameter
+        lies on the direction (a1, G) this is not quite a valley of equal fits;
+        the fit adds the rest linearly (see :func:`_assemble`).
         """
         servo, inertia, gravity = self.servo_at(q)
-        out = dict(zip(self.columns, map(float, q)))
-        kt = c * servo.kt if "kt" in out else servo.kt
-        ke = kt if self.tie_ke else servo.ke
-        out[INERTIA] = c * inertia
-        for name in ("kt", "a1", GRAVITY):
-            if name in out:
-                out[name] *= c
+        exponents = self.scaling_exponents(q)
+        out = {n: float(v) * c ** float(e) for n, v, e in zip(self.columns, q, exponents)}
+        moved, _, _ = self.servo_at(np.array([out[n] for n in self.columns]))
         if "a2" in out:
-            out["a2"] = c * (servo.a1 + servo.a2) - out.get("a1", servo.a1)
+            out["a2"] = c * (servo.a1 + servo.a2) - moved.a1
         if "a3" in out:
             damping = servo.kt * (servo.ksd + servo.ke) / servo.resistance + servo.a3
-            out["a3"] = c * damping - kt * (servo.ksd + ke) / servo.resistance
+            out["a3"] = c * damping - moved.kt * (moved.ksd + moved.ke) / moved.resistance
         return np.array([out[n] for n in self.columns])
 
     def quantities(self, q) -> dict[str, float]:
@@ -1296,10 +1306,9 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
         if not np.any(g[others]):
             return math.inf  # J's assumed spread alone (G / J with G fixed): nothing the data say
         # J held where the data do not determine it, known within J_PRIOR_FACTOR (1 sigma):
-        # the estimate moves along the valley of equal fits as J does (exactly, not
-        # linearized: a3 is not a ratio to J), and with the rest refitted by what the
-        # fixed parameters on the scaling direction add (the refit exponent beyond the
-        # valley's, linear).
+        # the estimate moves along the scaling direction as J does (not linearized: a3 is
+        # no ratio to J), and with the rest refitted by what the fixed parameters on the
+        # direction add (the refit exponent beyond the direction's, linear).
         along = valley.get(name)
         if along is None:  # J fixed: linear in the refit exponent
             return math.hypot(se, float(g @ scale.refit_exponents) * j_prior)
@@ -1310,6 +1319,11 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
     # free is the last column, so cond's columns are the free ones).
     shown = aug if j_free else cond
     rel_se = np.array([rel_se_of(g, name) for g, name in zip(np.eye(nc)[:nf], names)])
+
+    def follows_j(g) -> bool:
+        """On the scaling direction of a J the data do not determine: never 'determined',
+        whatever the limit (its SE is then J's assumed spread, not the data's)."""
+        return j_free and not j_determined and abs(float(np.asarray(g) @ scale.exponents)) > WEAK_COUPLING
     sd = np.sqrt(np.diag(shown.covariance))
     corr = np.clip(shown.covariance / np.outer(sd, sd), -1.0, 1.0)
     tiny = max(shown.sv[0] * 1e-12, 1e-300)
@@ -1345,7 +1359,8 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
             ParameterEstimate(
                 name=name, symbol=SYMBOLS[name], value=float(q[k]) / per_unit, initial=float(q0[k]) / per_unit,
                 se=float(q[k] * rse) / per_unit, value_si=float(q[k]), initial_si=float(q0[k]), se_si=float(q[k] * rse),
-                rel_se=rse, identifiable=bool(rse <= rel_se_limit and (name != INERTIA or j_determined)),
+                rel_se=rse, identifiable=bool(rse <= rel_se_limit and (name != INERTIA or j_determined)
+                                              and not follows_j(np.eye(nc)[k])),
                 unit=unit, per_unit=per_unit,
                 rel_se_per_j=per_j_rse, identifiable_per_j=bool(per_j_rse <= rel_se_limit),
                 j_exponent=math.nan if j_determined else float(scale.refit_exponents[k]),
@@ -1355,8 +1370,10 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
     servo, j_value, g_value = problem.servo_at(q)
     combos = []
     for cname, expr, unit, value, g in _combinations(servo, j_value, g_value, columns, q, problem.tie_ke):
+        if not np.any(g[:nf]):
+            continue  # of fixed values only (G / J with J declared exact): nothing was fitted
         rse = rel_se_of(g, cname)
-        combos.append(Combination(cname, expr, unit, value, rse, bool(rse <= rel_se_limit),
+        combos.append(Combination(cname, expr, unit, value, rse, bool(rse <= rel_se_limit and not follows_j(g)),
                                   j_exponent=math.nan if j_determined else float(g @ scale.refit_exponents),
                                   parameters=tuple(SYMBOLS[n] for n, gk in zip(columns, g) if gk != 0)))
     inertia = InertiaScale(
@@ -1366,10 +1383,15 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
         angle_change_deg=scale.angle_change_deg, noise_deg=sigma, noise_rel_se=scale.rel_se,
         calibrated=tuple(e.name for e, load in zip(experiments, problem._loads) if any(load)),
         links_kg_m2=problem.links_inertia,
+        basis="" if not j_determined else (
+            "calibration" if any(any(load) for load in problem._loads)
+            else "gravity moment" if problem.gravity_moment != 0.0 and GRAVITY not in columns
+            else "fixed parameters"),
     )
 
     ne = len(experiments)
     n_fitted_servo = n_moving - ne * (2 if problem.fit_delay else 1)
+    n_frames_all = sum(e.n_frames for e in experiments)
 
     def delay_of(j):
         if not problem.fit_delay:
@@ -1383,9 +1405,10 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
         theta, omega = traj[0], traj[1]
         n_steps = ref.size
         volts = servo.ksp * (ref - theta[:n_steps]) + servo.ksd * (rate - omega[:n_steps])
-        # The residuals of one experiment were fitted with the shared servo parameters
-        # and its own nuisances; the whiteness test's degrees of freedom exclude them.
-        fitted = n_fitted_servo + (2 if problem.fit_delay else 1)
+        # The residuals of one experiment were fitted with its own nuisances and its share
+        # (by frames) of the shared servo parameters; the whiteness test's degrees of
+        # freedom exclude them.
+        fitted = round(n_fitted_servo * nfr / n_frames_all) + (2 if problem.fit_delay else 1)
         fits.append(
             ExperimentFit(
                 name=exp.name, t_frames=exp.t_frames, measured=exp.theta_frames, simulated=sim,
@@ -1490,6 +1513,13 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, p
                 f"{lead}: J is fixed at {inertia.value_kg_m2:.4g} kg*m^2, and the standard errors of {moved} "
                 "hold only if that J is exact"
             )
+    if inertia.free and inertia.basis == "gravity moment":
+        warnings.append(
+            f"J is determined through the roll joint's gravity moment G = {problem.gravity_moment:.4g} N*m of the model "
+            f"file's masses (a 10 % change of J moves the angles by {inertia.angle_change_deg:.2g} deg RMS): J and the "
+            "torques are as certain as G, which the standard errors take as exact; a hanging-mass experiment with G "
+            "free (--free ...,G) checks it"
+        )
     # Those the J warning covers (known relative to J) are not listed again.
     per_j = inertia.free and not inertia.determined and bool(follows)
     lost = [p for p in estimates if not p.identifiable and not (per_j and (p.identifiable_per_j or p.name == INERTIA))]
@@ -1506,18 +1536,19 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, p
                 continue  # the scaling direction, reported above
             if abs(corr[a, b]) > CORRELATION_WARNING:
                 warnings.append(f"{estimates[a].symbol} and {estimates[b].symbol} are correlated ({corr[a, b]:+.4f})")
+    scaled = ", ".join(p.symbol for p in follows)
     if not inertia.determined and follows:
         if problem.axis == "yaw":
             suggestions.append(
                 "an experiment with a known added inertia (a balanced calibration mass at a known radius: the "
                 "added_inertia_kg_m2 column; `lavctl synth-leg-data --calibration added-inertia` makes one) "
-                "determines J and with it Kt, a1, a2 and a3"
+                f"determines J and with it {scaled}"
             )
         else:
             suggestions.append(
                 "an experiment with a known hanging mass (its gravity moment m g r and inertia m r^2: the "
                 "added_gravity_moment_N_m and added_inertia_kg_m2 columns; `lavctl synth-leg-data --calibration "
-                "hanging-mass` makes one) or a known added inertia determines J and with it Kt, a1, a2 and a3"
+                f"hanging-mass` makes one) or a known added inertia determines J and with it {scaled}"
             )
     lost = [p for p in lost if not (p.identifiable_per_j and not inertia.determined) and p.name != INERTIA]
     if not lost:
@@ -1597,7 +1628,8 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
         seen[p.name] = [c for c in result.combinations if c.determined and p.symbol in c.parameters]
     # Determined at the fit's J, and moving with a J the data do not determine.
     relative = {p.name for p in result.parameters
-                if not inertia.determined and p.symbol in inertia.direction and p.rel_se_given_j <= 1.0}
+                if inertia.free and not inertia.determined and p.symbol in inertia.direction
+                and p.rel_se_given_j <= 1.0}
     # Unbounded: a direction the data do not see moves it, other than the J scaling.
     lost = [p for p in result.parameters
             if not math.isfinite(p.rel_se) and p.name not in relative and p.name not in (INERTIA, GRAVITY)]
@@ -1632,10 +1664,12 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
             )
             continue
         if p.identifiable:
-            text = f"identified {where}), relative SE {_percent(p.rel_se)}"
+            text = f"identified {where}), relative SE {_percent(p.rel_se)}" + (
+                "; J through the roll joint's gravity moment of the model's masses, taken as exact"
+                if inertia.basis == "gravity moment" and p.symbol in inertia.direction else "")
         elif p.name in relative:
-            ratio = (f"{p.symbol}/J = {p.value_si / j:.6g} SI, relative SE {_percent(p.rel_se_per_j)}"
-                     if math.isfinite(p.rel_se_per_j) else "")
+            ratio = (f"{p.symbol}/J = {p.value_si / j:.6g} {_PER_J_UNITS.get(p.name, 'SI')}, "
+                     f"relative SE {_percent(p.rel_se_per_j)}" if math.isfinite(p.rel_se_per_j) else "")
             text = "; ".join(t for t in (
                 f"fitted at J_leg = {j:.6g} kg*m^2 {where}), which these data do not determine: no SE of its own; "
                 f"it scales as J^{p.j_exponent:.2f}", ratio, determined_text(p)) if t)
@@ -1643,8 +1677,14 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
             text = (f"fitted {where}), relative SE {_percent(p.rel_se)}, above the {_percent(result.rel_se_limit)} "
                     "limit: not identifiable" + (f"; the data determined {determined_text(p)}" if seen[p.name] else ""))
         else:
-            text = f"fitted {where}) but not identifiable from these data: no standard error"
+            text = f"fitted {where}) but not identifiable from these data: no standard error" + (
+                f"; the data determined {determined_text(p)}" if seen[p.name] else "")
         overrides[key] = (p.value_si, text)
         if p.name == "kt" and result.tie_ke:
             overrides[f"servo.{result.axis}.ke"] = (p.value_si, "equal to Kt in SI units (ideal motor and gear), as Kt: " + text)
+        elif p.name == "kt" and "ke" not in result.names:
+            ke = params.record(f"servo.{result.axis}.ke")
+            overrides[f"servo.{result.axis}.ke"] = (
+                ke.si_value, f"held at the model file's value while Kt was fitted (untied) {where}); the file said: "
+                + ke.source)
     return write_params(params, path, overrides)

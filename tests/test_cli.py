@@ -176,9 +176,11 @@ def test_synth_then_identify_writes_a_model_and_a_plot(capsys, tmp_path):
     assert main(argv) == 0
     captured = capsys.readouterr()
     assert "Ksp" in captured.out and "stiffness" in captured.out and f"wrote {out_model}" in captured.out
-    assert "J_leg = " in captured.out and "through the joint's gravity moment G" in captured.out
+    assert "J_leg = " in captured.out and "through the roll joint's gravity moment G" in captured.out
     assert "Ke = Kt (tied" in captured.out
-    assert captured.err == ""  # identifiable: no warnings
+    # Identifiable: the one warning says what J rests on (the model's masses).
+    assert captured.err.startswith("lavctl: warning: J is determined through the roll joint's gravity moment")
+    assert captured.err.count("\n") == 1
     import lavctl
 
     fitted = lavctl.load_params(out_model)

@@ -139,7 +139,8 @@ def test_clock_offset_between_video_and_log_is_fitted(vehicle):
         assert exp.delay_s == pytest.approx(0.012, abs=3 * exp.delay_se_s) and exp.delay_se_s < 1e-3
     for p in fitted.parameters:
         assert abs(math.log(p.value_si / true_value(vehicle, "roll", p.name))) < 3.5 * p.rel_se, p.symbol
-    assert fitted.identifiable and not fitted.warnings
+    assert fitted.identifiable
+    assert [w for w in fitted.warnings if not w.startswith("J is determined through the roll joint's gravity")] == []
 
 
 def test_delay_column_is_the_derivative(vehicle):
@@ -381,7 +382,9 @@ def test_untied_ke_stays_at_the_model_files_value(vehicle, tmp_path):
     assert not result.tie_ke and result.servo.ke == truth(vehicle, "roll").ke
     fitted = load_params(write_identified_model(result, vehicle.params, tmp_path / "untied.toml", force=True))
     assert fitted.servo.roll.ke == truth(vehicle, "roll").ke
-    assert fitted.record("servo.roll.ke").source == vehicle.params.record("servo.roll.ke").source
+    source = fitted.record("servo.roll.ke").source
+    assert source.startswith("held at the model file's value while Kt was fitted (untied)")
+    assert source.endswith(vehicle.params.record("servo.roll.ke").source)
     assert fitted.servo.roll.kt == pytest.approx(result["Kt"].value_si, rel=1e-12)
 
 
@@ -631,3 +634,25 @@ def test_ljung_box_degrees_of_freedom_are_the_lags_less_the_fitted(rng):
     assert 0.45 < np.mean(p_fitted) < 0.55
     assert np.mean(p_naive) > np.mean(p_fitted) + 0.05
     assert math.isnan(ljung_box(rng.standard_normal(600), lags=5, fitted=5))  # no degree of freedom left
+
+
+def test_a_loose_limit_never_makes_what_follows_an_undetermined_j_identifiable(vehicle, tmp_path):
+    """With --rel-se-limit 0.5 Kt's 41 % (J's assumed spread) is under the limit, yet not from the data."""
+    result = identify(vehicle, "yaw", rich_set(vehicle, "yaw", 4, duration=6.0), rel_se_limit=0.5)
+    kt = result["Kt"]
+    assert kt.rel_se < 0.5 and not kt.identifiable and kt.identifiable_per_j
+    assert result["Ksp"].identifiable  # Ksp does not follow J
+    fitted = load_params(write_identified_model(result, vehicle.params, tmp_path / "loose.toml"))
+    assert "which these data do not determine: no SE of its own" in fitted.record("servo.yaw.kt").source
+
+
+def test_the_scaling_direction_with_kt_fixed_moves_the_gains(vehicle):
+    """Kt fixed: the torques per J stay only if Ksp and Ksd scale with J; plain steps (no clipping)
+    cannot tell, so Ksp follows J and only the combinations per unit J are determined."""
+    exp = synthesize_experiment(vehicle, "yaw", "small-steps", duration=10.0, rng=np.random.default_rng(3))
+    result = identify(vehicle, "yaw", [exp], free=["Ksp", "Ksd", "a3", "a2", "J"])
+    assert not result.inertia.determined
+    assert result.inertia.direction["Ksp"] == pytest.approx(1.0, abs=1e-6)
+    assert not result["Ksp"].identifiable and result["Ksp"].rel_se >= 0.95 * math.log(J_PRIOR_FACTOR)
+    combos = {c.name: c for c in result.combinations}
+    assert combos["stiffness / J"].determined and not combos["stiffness"].determined
