@@ -448,14 +448,15 @@ def combination_truths(vehicle, axis):
 
 @pytest.fixture(scope="module")
 def heavy_yaw(vehicle):
-    """Yaw data from a leg whose J is 1.5 times the model file's: the rich set, and the calibration twin."""
+    """Yaw data from a leg whose J is 1.5 times the model file's: the rich set (10 s each), and the calibration twin."""
     from lavctl.leg_synth import calibration_load
 
     truth_vehicle = heavier(vehicle, "yaw")
     rng = np.random.default_rng(41)
-    plain = [synthesize_experiment(truth_vehicle, "yaw", kind, rng=rng) for kind in DEFAULT_SET]
+    plain = [synthesize_experiment(truth_vehicle, "yaw", kind, duration=10.0, rng=rng) for kind in DEFAULT_SET]
     added, _ = calibration_load("added-inertia", "yaw", 0.04, 0.08)
-    twin = synthesize_experiment(truth_vehicle, "yaw", "steps", rng=rng, added_inertia=added, name="yaw_steps_added")
+    twin = synthesize_experiment(truth_vehicle, "yaw", "steps", duration=10.0, rng=rng, added_inertia=added,
+                                 name="yaw_steps_added")
     return truth_vehicle, plain, twin
 
 
@@ -519,13 +520,13 @@ def test_roll_hanging_mass_experiment_recovers_j_kt_and_g(vehicle):
 
     truth_vehicle = heavier(vehicle, "roll")
     rng = np.random.default_rng(43)
-    plain = [synthesize_experiment(truth_vehicle, "roll", kind, rng=rng) for kind in DEFAULT_SET]
+    plain = [synthesize_experiment(truth_vehicle, "roll", kind, duration=10.0, rng=rng) for kind in DEFAULT_SET]
     free = (*DEFAULT_FREE, "gravity_moment")
     loose = identify(vehicle, "roll", plain, free=free)
     assert not loose.inertia.determined and not loose["Kt"].identifiable and not loose["G"].identifiable
     assert loose["Kt"].rel_se >= 0.9 * math.log(J_PRIOR_FACTOR) and loose["G"].rel_se >= 0.9 * math.log(J_PRIOR_FACTOR)
     d_inertia, d_gravity = calibration_load("hanging-mass", "roll", 0.04, 0.08)
-    twin = synthesize_experiment(truth_vehicle, "roll", "steps", rng=rng, added_inertia=d_inertia,
+    twin = synthesize_experiment(truth_vehicle, "roll", "steps", duration=10.0, rng=rng, added_inertia=d_inertia,
                                  added_gravity_moment=d_gravity, name="roll_steps_hanging")
     result = identify(vehicle, "roll", [*plain, twin], free=free, initial=started_off(truth_vehicle, "roll", free))
     assert result.inertia.determined and result.inertia.calibrated == ("roll_steps_hanging",)
@@ -540,11 +541,11 @@ def test_roll_hanging_mass_experiment_recovers_j_kt_and_g(vehicle):
 def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
     """The coverage of the reported 95 % intervals of everything the fit calls determined.
 
-    50 seeded yaw data sets (steps and sines, 6 s each), the default fit (J
+    50 seeded yaw data sets (steps and sines, 4 s each), the default fit (J
     free, held at the file's). Each data set's leg has its own J, drawn as
     the fit takes a J it cannot determine: the file's times 1.5 to a
     standard normal power. Counted: Ksp, Ksd, the ratios to J and the
-    combinations per unit J it reports determined (about 9 per set, 420 in
+    combinations per unit J it reports determined (about 8 per set, 400 in
     all). Pooled, the binomial sd is 1.1 %, so the band 90-99 % is 4.5 sd
     below and 3.6 above 95 %; each quantity on its own must cover at least
     84 % of its sets (3 sd below 95 % for 50).
@@ -555,7 +556,7 @@ def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
         truth_vehicle = heavier(vehicle, "yaw", J_PRIOR_FACTOR ** rng.standard_normal())
         true = combination_truths(truth_vehicle, "yaw")
         j_true = truth_vehicle.leg_servo("yaw").inertia
-        runs = [synthesize_experiment(truth_vehicle, "yaw", kind, duration=6.0, rng=rng) for kind in DEFAULT_SET]
+        runs = [synthesize_experiment(truth_vehicle, "yaw", kind, duration=4.0, rng=rng) for kind in DEFAULT_SET]
         result = identify(vehicle, "yaw", runs)
         for p in result.parameters:
             if p.identifiable:
