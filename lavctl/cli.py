@@ -831,6 +831,8 @@ def _check_identify_paths(args, model_path: str) -> None:
     for out in (args.write_model, args.plot):
         if out and Path(out).exists() and any(p.exists() and Path(out).resolve() == p.resolve() for p in inputs):
             raise LavctlError(f"{out}: refusing to overwrite an input file (write to a new path)")
+    if args.write_model and Path(args.write_model).exists() and not args.force:
+        raise LavctlError(f"{args.write_model}: exists; choose a new path, or pass --force to replace it")
 
 
 def cmd_identify(args) -> int:
@@ -1162,7 +1164,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
-    p.add_argument("--free", type=_parse_names, default=[SYMBOLS[n] for n in DEFAULT_FREE], metavar="NAME,...",
+    p.add_argument("--free", type=_parse_names, default=",".join(SYMBOLS[n] for n in DEFAULT_FREE), metavar="NAME,...",
                    help=f"parameters to fit, of {', '.join(SYMBOLS.values())} (J: J_leg; G: the roll joint's gravity "
                         "moment); leaving J out declares the model file's J exact")
     p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
@@ -1171,7 +1173,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--write-model", metavar="OUT.toml", default=None,
                    help="write a copy of the model with the fitted values (never the input model)")
     p.add_argument("--force", action="store_true",
-                   help="write the model even if a parameter is determined neither alone, per unit J, nor in a combination")
+                   help="replace an existing --write-model file, and write it even where a direction the data do not "
+                        "bound moves a parameter")
     p.add_argument("--untie-ke", action="store_true",
                    help="hold Ke at the model file's value while Kt is fitted (by default Ke = Kt, an ideal motor)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="measured against simulated angle (Figs. 6-7)")
@@ -1192,7 +1195,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True)
-    p.add_argument("--profiles", type=_parse_profiles, default=list(DEFAULT_SET), metavar="NAME,...",
+    # A string default: argparse parses it like a typed one, and the help shows it as typed.
+    p.add_argument("--profiles", type=_parse_profiles, default=",".join(DEFAULT_SET), metavar="NAME,...",
                    help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies Table 2 "
                         "relative to J (add --calibration for J itself)")
     p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")

@@ -356,6 +356,9 @@ class FlightResult:
     def metrics(self, *, tail_s: float | None = None) -> dict[str, StepMetrics]:
         """Step metrics of every axis with a non-zero reference (degrees, seconds).
 
+        A yaw reference counts as its equivalent within 180 deg of the start
+        (350 deg is the -10 deg the vehicle flies to).
+
         ``tail_s`` is the final window of the steady-state figures; default 2 s
         (two periods of the slowest stick-slip cycle seen, about 1 Hz), at most a
         quarter of the flight.
@@ -363,10 +366,13 @@ class FlightResult:
         if tail_s is None:
             tail_s = self.default_tail_s()
         deg = np.degrees(self.attitude)
-        ref = np.degrees(self.reference)
+        ref = np.degrees(np.asarray(self.reference, dtype=float))
+        # Yaw is flown the short way round (the controller wraps its error, and the attitude
+        # here is unwrapped): the target is the reference's equivalent nearest the start.
+        ref[2] = deg[0, 2] + (ref[2] - deg[0, 2] + 180.0) % 360.0 - 180.0
         out = {}
         for k, axis in enumerate(AXES):
-            if ref[k] == 0:
+            if self.reference[k] == 0:
                 continue
             others = [(deg[:, j], ref[j]) for j in range(3) if j != k]
             out[axis] = step_metrics(self.t, deg[:, k], ref[k], others, tail_s=tail_s)

@@ -206,6 +206,32 @@ def test_identify_prints_the_model_files_units_and_untie_ke_keeps_ke(capsys, tmp
     assert lavctl.load_params(out).servo.roll.ke == lavctl.load_params(PROTOTYPE).servo.roll.ke
 
 
+def test_identify_does_not_replace_an_existing_model_without_force(capsys, tmp_path):
+    """The check runs before the fit; the file is untouched; --force replaces it."""
+    out = tmp_path / "fitted.toml"
+    out.write_text("# a model someone wrote\n", encoding="utf-8")
+    argv = ["identify", str(EXAMPLE), "--axis", "roll", "--write-model", str(out)]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"lavctl: error: {out}: exists; choose a new path, or pass --force to replace it"
+    assert out.read_text(encoding="utf-8") == "# a model someone wrote\n"
+    assert main([*argv, "--force", "--free", "Ksp,a2"]) == 0
+    import lavctl
+
+    assert lavctl.load_params(out).name  # a model file now
+
+
+def test_identify_and_synth_help_show_lists_as_typed(capsys):
+    for command in ("identify", "synth-leg-data"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = capsys.readouterr().out
+        assert "['" not in text and "(default: None)" not in text, command
+    with pytest.raises(SystemExit):
+        main(["identify", "--help"])
+    assert "(default: Kt,a3,Ksp,Ksd,a2,J)" in " ".join(capsys.readouterr().out.split())
+
+
 def test_identify_refuses_a_gravity_moment_on_the_yaw_axis(capsys, tmp_path):
     """A hanging-mass file fitted as yaw: one line naming the file and the column, exit 1, nothing written."""
     assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "steps", "--duration", "2",

@@ -211,7 +211,7 @@ def test_standard_errors_cover_the_truth(vehicle):
     """Repeated seeded runs: the SEs are right, neither too small nor too large.
 
     12 runs x 6 parameters (Table 2's five and J, which the roll joint's
-    gravity moment determines; 10 s experiments). Two checks: the 95 %
+    gravity moment determines; 6 s experiments). Two checks: the 95 %
     intervals hold the truth at least 63 times of 72 (expected 68.4, binomial
     sd 1.85, so 63 is 3 sd below), and sum over runs of (error' Cov^-1 error),
     which is chi-square with 72 degrees of freedom if the covariance is right,
@@ -221,7 +221,7 @@ def test_standard_errors_cover_the_truth(vehicle):
     inside, chi2 = 0, 0.0
     runs = 12
     for seed in range(runs):
-        result = identify(vehicle, "roll", rich_set(vehicle, "roll", 100 + seed, duration=10.0))
+        result = identify(vehicle, "roll", rich_set(vehicle, "roll", 100 + seed, duration=6.0))
         err = np.array([math.log(p.value_si / true_value(vehicle, "roll", p.name)) for p in result.parameters])
         inside += int(np.sum(np.abs(err) <= 1.96 * np.sqrt(np.diag(result.covariance))))
         chi2 += float(err @ np.linalg.solve(result.covariance, err))
@@ -541,7 +541,7 @@ def test_roll_hanging_mass_experiment_recovers_j_kt_and_g(vehicle):
 def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
     """The coverage of the reported 95 % intervals of everything the fit calls determined.
 
-    50 seeded yaw data sets (steps and sines, 4 s each), the default fit (J
+    50 seeded yaw data sets (steps and sines, 3 s each), the default fit (J
     free, held at the file's). Each data set's leg has its own J, drawn as
     the fit takes a J it cannot determine: the file's times 1.5 to a
     standard normal power. Counted: Ksp, Ksd, the ratios to J and the
@@ -556,7 +556,7 @@ def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
         truth_vehicle = heavier(vehicle, "yaw", J_PRIOR_FACTOR ** rng.standard_normal())
         true = combination_truths(truth_vehicle, "yaw")
         j_true = truth_vehicle.leg_servo("yaw").inertia
-        runs = [synthesize_experiment(truth_vehicle, "yaw", kind, duration=4.0, rng=rng) for kind in DEFAULT_SET]
+        runs = [synthesize_experiment(truth_vehicle, "yaw", kind, duration=3.0, rng=rng) for kind in DEFAULT_SET]
         result = identify(vehicle, "yaw", runs)
         for p in result.parameters:
             if p.identifiable:

@@ -295,3 +295,24 @@ def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
     outside = np.isin(c.labels, [OUTSIDE, OUTSIDE_NOT_CONVERGED])
     d, _ = region.nearest(r.cog_ref)
     assert np.array_equal(outside, d > c.tol_m)
+
+
+def test_yaw_metrics_use_the_equivalent_reference_the_vehicle_flies_to(loop):
+    """350 deg is flown as -10 deg (the controller wraps its error), so it gets the -10 deg flight's metrics;
+    measured against the raw 350 the steady-state error would be about 360 deg.
+
+    The two flights differ by the wrap's rounding, which the legs' stick-slip
+    amplifies in pitch and roll (0.3 deg); yaw stays within 1e-4 rad, so the
+    yaw metrics agree to 0.05 deg and 0.01 s.
+    """
+    a = loop.fly(np.radians([0.0, 0.0, 350.0]), 4.0)
+    b = loop.fly(np.radians([0.0, 0.0, -10.0]), 4.0)
+    assert np.allclose(a.attitude[:, 2], b.attitude[:, 2], atol=1e-4)
+    ma, mb = a.metrics()["yaw"], b.metrics()["yaw"]
+    assert ma.reference_deg == pytest.approx(-10.0, abs=1e-9)
+    for key in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg",
+                "residual_oscillation_deg", "max_tail_error_deg"):
+        tol = 0.01 if key.endswith("_s") else 0.05
+        assert getattr(ma, key) == pytest.approx(getattr(mb, key), abs=tol, nan_ok=True), key
+    # Yaw is slow (5.9 deg still to go after 4 s): within the 10 deg step, not 355 deg off as the raw 350 says.
+    assert ma.max_tail_error_deg < 10.0
