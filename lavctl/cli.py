@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import textwrap
@@ -24,6 +25,9 @@ from .vehicle import DEFAULT_MODEL, load_vehicle
 
 EXIT_OK = 0
 EXIT_INPUT = 1
+
+
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -129,11 +133,18 @@ def cmd_trim(args) -> int:
 def _parse_ref(text: str) -> tuple[float, float, float]:
     """``pitch=DEG,roll=DEG,yaw=DEG`` (any subset; missing axes are 0) -> degrees."""
     values = {"pitch": 0.0, "roll": 0.0, "yaw": 0.0}
-    for item in filter(None, (part.strip() for part in text.split(","))):
+    items = [part.strip() for part in text.split(",") if part.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError("empty: give at least one of pitch=DEG,roll=DEG,yaw=DEG")
+    seen = set()
+    for item in items:
         name, sep, number = item.partition("=")
         name = name.strip()
         if not sep or name not in values:
             raise argparse.ArgumentTypeError(f"expected pitch=DEG,roll=DEG,yaw=DEG, got {item!r}")
+        if name in seen:
+            raise argparse.ArgumentTypeError(f"{name}: given twice")
+        seen.add(name)
         try:
             values[name] = float(number)
         except ValueError:
@@ -261,6 +272,8 @@ def cmd_simulate(args) -> int:
     from .simulate import TABLE4, simulate
     from .tuning import load_gains
 
+    if args.duration < args.dt * (1 - 1e-9):
+        raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -1220,6 +1233,11 @@ def build_parser() -> argparse.ArgumentParser:
     _led_arguments(p)
     _model_argument(p)
     p.set_defaults(func=cmd_synth_leg_data)
+    for each in (parser, *sub.choices.values()):
+        # No prefix abbreviations (--dur for --duration breaks when an option is added), and
+        # negative numbers in e-notation are numbers, not options (argparse knows only -1 and -.5).
+        each.allow_abbrev = False
+        each._negative_number_matcher = _NEGATIVE_NUMBER
     return parser
 
 

@@ -622,6 +622,8 @@ class ClosedLoop:
             )
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
+        if duration < self.dt * (1 - 1e-9):
+            raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")
         n = max(1, int(round(duration / self.dt)))
         return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref)
 

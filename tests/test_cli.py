@@ -737,3 +737,31 @@ def test_verify_allocation_refuses_the_rules(capsys):
     assert captured.out == ""
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("lavctl: error: --verify-allocation checks the NLP allocation")
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["simulate", "--pattern", "1", "--duration", "0.0005"],
+         "--duration 0.0005 s is shorter than one control period (--dt 0.001 s)"),
+        (["simulate", "--ref", ""], "argument --ref: empty: give at least one of pitch=DEG,roll=DEG,yaw=DEG"),
+        (["simulate", "--ref", "yaw=5,yaw=6"], "argument --ref: yaw: given twice"),
+    ],
+)
+def test_simulate_refuses_before_flying(capsys, argv, message):
+    """One line naming the option, exit 1 (our check) or 2 (argparse's usage error), no traceback."""
+    try:
+        status = main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    err = capsys.readouterr().err
+    assert status in (1, 2) and message in err and "Traceback" not in err
+
+
+def test_options_are_not_abbreviated_and_negative_e_notation_is_a_number(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--pattern", "1", "--dur", "1"])  # --duration, abbreviated
+    assert info.value.code == 2 and "unrecognized arguments: --dur" in capsys.readouterr().err
+    # -1e-3 is a number of degrees, not an option.
+    assert main(["allocate", "--gx", "-1e-3", "--gy", "0", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)
