@@ -27,6 +27,9 @@ EXIT_OK = 0
 EXIT_INPUT = 1
 
 
+#: Largest |CoG reference| `allocate` takes, m: the prototype reaches 17 mm; beyond a metre a
+#: number is in the wrong unit, and its square overflows the NLP long before 1e300.
+MAX_COG_REFERENCE_M = 1.0
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
@@ -359,9 +362,18 @@ def _parse_angles(text: str) -> np.ndarray:
 def cmd_allocate(args) -> int:
     from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation
 
+    for name, value in (("--gx", args.gx), ("--gy", args.gy)):
+        if abs(value) > MAX_COG_REFERENCE_M:
+            raise LavctlError(f"{name} {value:g} m: beyond {MAX_COG_REFERENCE_M:g} m of the body's centre, no CoG of "
+                              "a legged flyer (metres, not millimetres?)")
     vehicle = load_vehicle(args.model)
     allocation = NlpAllocation(vehicle.params)
     result = allocation.solve((args.gx, args.gy), args.prev, solver=args.solver)
+    if not result.success:  # never printed as an answer
+        raise LavctlError(
+            f"the {result.solver} solve failed for the reference CoG ({args.gx:g}, {args.gy:g}) m: {result.status}"
+            f" after {result.iterations} iterations; no pose"
+        )
     if args.json:
         _print_json({"model": vehicle.params.path, **result.to_dict()})
         return EXIT_OK

@@ -765,3 +765,30 @@ def test_options_are_not_abbreviated_and_negative_e_notation_is_a_number(capsys)
     # -1e-3 is a number of degrees, not an option.
     assert main(["allocate", "--gx", "-1e-3", "--gy", "0", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)
+
+
+def test_allocate_a_failed_solve_is_an_error_not_an_answer(capsys, monkeypatch):
+    """A solve that reports failure: one line, exit 1, and no pose printed (the solver made to fail)."""
+    import dataclasses
+
+    from lavctl.controllers.allocation_nlp import NlpAllocation
+
+    solve = NlpAllocation.solve
+
+    def failing(self, *args, **kwargs):
+        return dataclasses.replace(solve(self, *args, **kwargs), success=False, status="Invalid_Number_Detected")
+
+    monkeypatch.setattr(NlpAllocation, "solve", failing)
+    assert main(["allocate", "--gx", "0.005", "--gy", "0"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.strip().startswith("lavctl: error: the ")
+    assert "solve failed for the reference CoG (0.005, 0) m: Invalid_Number_Detected" in captured.err
+
+
+def test_allocate_refuses_an_absurd_reference_before_solving(capsys):
+    assert main(["allocate", "--gx", "1e300", "--gy", "0"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.strip() == (
+        "lavctl: error: --gx 1e+300 m: beyond 1 m of the body's centre, no CoG of a legged flyer "
+        "(metres, not millimetres?)")
