@@ -848,7 +848,7 @@ class ServoFitProblem:
             fields["ke"] = fields["kt"]
         return dataclasses.replace(self.base, **fields), load[INERTIA], load[GRAVITY]
 
-    def valley(self, q, c: float) -> np.ndarray:
+    def valley(self, q, c: float, exponents=None) -> np.ndarray:
         """Column values after scaling J by ``c`` along the scaling direction, not linearized.
 
         The columns move as ``c`` to their exponents of :meth:`scaling_exponents`
@@ -860,7 +860,8 @@ class ServoFitProblem:
         the fit adds the rest linearly (see :func:`_assemble`).
         """
         servo, inertia, gravity = self.servo_at(q)
-        exponents = self.scaling_exponents(q)
+        if exponents is None:
+            exponents = self.scaling_exponents(q)
         out = {n: float(v) * c ** float(e) for n, v, e in zip(self.columns, q, exponents)}
         moved, _, _ = self.servo_at(np.array([out[n] for n in self.columns]))
         if "a2" in out:
@@ -878,14 +879,16 @@ class ServoFitProblem:
         out.update({name: value for name, _, _, value in _combination_table(servo, inertia, gravity)})
         return out
 
-    def valley_spread(self, q, factor: float) -> dict[str, float]:
+    def valley_spread(self, q, factor: float, exponents=None) -> dict[str, float]:
         """Relative change of each quantity when J moves by one ``factor`` along the valley: the
         largest of the changes at one factor either way and half those at two; inf where the
         valley leaves the model's domain within two."""
         base = self.quantities(q)
         spread = dict.fromkeys(base, 0.0)
+        if exponents is None:  # the same direction at every step: derived once
+            exponents = self.scaling_exponents(q)
         for c in (1 / factor**2, 1 / factor, factor, factor**2):
-            values = self.quantities(self.valley(q, c))  # a parameter may turn negative there
+            values = self.quantities(self.valley(q, c, exponents))  # a parameter may turn negative there
             # One sigma of J, or half of two: where a quantity bends away along the valley
             # (a3 is linear in c, not in log c), the two-sigma point says more.
             sigmas = round(abs(math.log(c)) / math.log(factor))
@@ -1288,7 +1291,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
 
     j_prior = math.log(J_PRIOR_FACTOR)
 
-    valley = problem.valley_spread(q, J_PRIOR_FACTOR) if j_free and not j_determined else {}
+    valley = problem.valley_spread(q, J_PRIOR_FACTOR, scale.exponents) if j_free and not j_determined else {}
 
     def rel_se_of(g, name: str, per_j: bool = False) -> float:
         """Relative SE of the quantity ``name`` with relative gradient ``g`` over the columns.
