@@ -819,7 +819,10 @@ def _initial_si(vehicle, axis: str, initial: list[tuple[str, float]]) -> dict[st
 
     out = {}
     for raw, value in initial:
-        key = parse_free([raw])[0]
+        try:
+            key = parse_free([raw])[0]
+        except LavctlError as exc:
+            raise LavctlError(f"--initial: {exc}") from None
         if key in out:
             raise LavctlError(f"--initial {SYMBOLS[key]}: given twice")
         if not math.isfinite(value):
@@ -866,7 +869,10 @@ def cmd_identify(args) -> int:
     from .plotting import save_figure
 
     vehicle = load_vehicle(args.model)
-    free = parse_free(args.free)
+    try:
+        free = parse_free(args.free)
+    except LavctlError as exc:
+        raise LavctlError(f"--free: {exc}") from None
     initial = _initial_si(vehicle, args.axis, args.initial or [])
     _check_identify_paths(args, vehicle.params.path)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
