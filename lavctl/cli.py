@@ -33,8 +33,12 @@ MAX_COG_REFERENCE_M = 1.0
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown in the help, except the empty ones ("default: None" tells a reader nothing)."""
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults shown once, except the empty ones ("default: None" tells a reader nothing).
+
+    Descriptions and epilogs are printed as written (RawDescription), so that the examples
+    and the exit-code table keep their lines; option help is still wrapped to the terminal.
+    """
 
     def _get_help_string(self, action):
         if action.default is None or action.default is False:
@@ -1069,6 +1073,29 @@ def _check_writable(path: str) -> None:
 AXES_ORDER = ("pitch", "roll", "yaw")
 
 
+#: Exit statuses, listed in the top-level help and in docs/cli.md.
+EXIT_CODES_HELP = """\
+exit status:
+  0    success
+  1    bad input or a runtime error: one line "lavctl: error: <what and where>" on stderr
+  2    usage error (an unknown option, a missing or malformed argument), from argparse
+  130  interrupted (Ctrl-C, SIGINT)
+  143  terminated (SIGTERM)
+"""
+
+
+def _subcommand(sub, name: str, summary: str, description: str, examples: str) -> argparse.ArgumentParser:
+    """A subparser whose --help opens with ``description`` and ends with an "example:" section."""
+    return sub.add_parser(
+        name,
+        help=summary,
+        description=textwrap.dedent(description).strip("\n"),
+        epilog="example:\n" + textwrap.indent(textwrap.dedent(examples).strip("\n"), "  ")
+        + "\n\nreference: docs/cli.md",
+        formatter_class=_HelpFormatter,
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
     from .leg_synth import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
@@ -1077,63 +1104,86 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog="lavctl",
-        description="Control design for a legged aerial vehicle that steers by moving its centre of gravity.",
+        description="Control design for a legged aerial vehicle that steers by moving its centre of gravity.\n"
+                    "Run `lavctl COMMAND --help` for a command's options and an example.",
+        epilog=EXIT_CODES_HELP + "\nmanual: docs/README.md (the CLI reference is docs/cli.md)",
         formatter_class=_HelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"lavctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("params", help="print the vehicle's parameter table with units and sources")
+    p = _subcommand(sub, "params", "print the vehicle's parameter table with units and sources", """
+        Print every parameter of the vehicle file: name, value in the file's unit, the SI
+        value and the source (a table or equation of the paper, or "assumed: why").
+        """, """
+        lavctl params
+        lavctl params --model my_vehicle.toml --json""")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_params)
 
-    p = sub.add_parser("trim", help="print the hover trim: rotor speeds, voltages, currents")
+    p = _subcommand(sub, "trim", "print the hover trim: rotor speeds, voltages, currents", """
+        Hover trim at the nominal pose: each rotor's speed, voltage, current and power.
+        """, """
+        lavctl trim
+        lavctl trim --json""")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_trim)
 
-    p = sub.add_parser(
-        "simulate",
-        help="fly an attitude step with the paper's controller (Table 4 patterns built in)",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "simulate", "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
+        Fly one of Table 4's patterns, or any attitude reference, from hover trim in the
+        1 kHz sampled closed loop. Prints step metrics per commanded axis, how the
+        allocation did against the exact reachable set, and what the flight cost the
+        actuators.
+        """, """
+        lavctl simulate --pattern 2 --duration 10
+        lavctl simulate --ref pitch=5,yaw=-10 --allocation rule --out flight.csv""")
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
-    which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG", help="attitude reference")
+    which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG",
+                       help="attitude reference, deg; any subset of the three axes, the others 0")
     p.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="flight time, s")
     p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="control period, s")
     _model_argument(p)
-    p.add_argument("--out", metavar="FILE.csv", default=None, help="write every sample to this CSV file")
+    p.add_argument("--out", metavar="FILE.csv", default=None,
+                   help="write every sample to this CSV file (its header names each column with its unit)")
     p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
     p.add_argument("--gains", metavar="FILE", default=None,
-                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
+                   help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
+                        "(default: the model file's Table 3)")
     p.add_argument("--verify-allocation", type=_positive_int, default=None, metavar="N",
                    help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser(
-        "allocate",
-        help="leg angles for a reference CoG, by the allocation NLP",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "allocate", "leg angles for a reference CoG, by the allocation NLP", """
+        The eight leg angles for a reference CoG (G_x, G_y) in the body frame (x forward,
+        y left), the CoG they reach, and whether the reference was reachable (if not, the
+        nearest reachable CoG is allocated).
+        """, """
+        lavctl allocate --gx 0.010 --gy 0.003
+        lavctl allocate --gx 0.005 --gy -0.002 --prev=0,0,0,0,-10,-10,-10,-10 --solver fast""")
     p.add_argument("--gx", type=_finite_float, required=True, metavar="M", help="reference CoG, forward, m")
     p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
     p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
-                   help="previous angles, deg: yaw FL,FR,RL,RR then roll FL,FR,RL,RR (default the nominal pose)")
+                   help="previous angles the motion cost is measured from, deg: yaw FL,FR,RL,RR then roll "
+                        "FL,FR,RL,RR; write --prev=-5,... when the first is negative (default: the nominal pose)")
     p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
                    help="ipopt (the reference) or fast (the closed loop's solver)")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_allocate)
 
-    p = sub.add_parser(
-        "tune",
-        help="kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "tune", "kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
+                    """
+        Design kp, kd and a first-order rate filter for one axis on the sampled linear
+        model (gain margin both ways, phase margin at every crossover), then fly the
+        axis's Table 4 pattern at the analysis pose with the starting and the tuned gains.
+        """, """
+        lavctl tune roll
+        lavctl tune pitch --gm 10 --pm 50 --out pitch_gains.toml""")
     p.add_argument("axis", nargs="?", choices=("pitch", "roll", "yaw"), default=None, metavar="AXIS",
                    help="pitch, roll or yaw")
     p.add_argument("--axis", dest="axis_opt", choices=("pitch", "roll", "yaw"), default=None,
@@ -1143,10 +1193,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
                    help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
     p.add_argument("--pm", type=_positive_float, default=None, metavar="DEG",
-                   help="phase margin to keep at every crossover (default the starting gains', at most 60; "
+                   help="phase margin to keep at every crossover, deg (default: the starting gains', at most 60; "
                         "45 where their sampled loop is unstable)")
-    p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S", help="crossover to place (analytic PD)")
-    p.add_argument("--settling", type=_positive_float, default=None, metavar="S", help="settling time to reach (2 %%)")
+    p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S",
+                   help="crossover frequency to place, rad/s (analytic PD)")
+    p.add_argument("--settling", type=_positive_float, default=None, metavar="S",
+                   help="settling time (2 %% band) to reach, s")
     p.add_argument("--no-filter", action="store_true",
                    help="keep the starting gains' derivative filter instead of designing one")
     p.add_argument("--in-flight", action="store_true",
@@ -1158,42 +1210,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_tune)
 
-    p = sub.add_parser(
-        "analyze",
-        help="the linear analysis per axis and per actuator: stability, every margin, zeros, poles, command noise",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "analyze", "the linear analysis per axis and per actuator: stability, every margin, zeros, "
+                                    "poles, command noise", """
+        The sampled (1 kHz) loops at the analysis pose (roll joints lowered 30 deg): per
+        axis, stability, every gain and phase crossing with its margin (the Nyquist
+        frequency included), the disk margin, the zeros that bound the bandwidth and the
+        slowest poles; then the loops broken at each actuator and the command noise.
+        """, """
+        lavctl analyze
+        lavctl analyze --gains reports/data/tuned_gains.toml --gyro-noise 0.01 --json""")
     p.add_argument("--gains", metavar="FILE", default=None,
-                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd, tf (default the model file's Table 3)")
+                   help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
+                        "(default: the model file's Table 3)")
     p.add_argument("--gyro-noise", type=_nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
                    metavar="DEG_S_SQRT_HZ", help="gyro rate noise density, deg/s/sqrt(Hz), for the command noise")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_analyze)
 
-    p = sub.add_parser(
-        "report",
-        help="the whole analysis as one HTML page with figures, CSV data and summary.json",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "report", "the whole analysis as one HTML page with figures, CSV data and summary.json", """
+        The whole analysis (about 2.5 minutes): DIR/index.html (self-contained), figures/
+        (PNG and SVG), data/ (CSV and tuned_gains.toml) and summary.json. It is built in a
+        temporary folder beside DIR and swapped in only when complete.
+        """, """
+        lavctl report
+        lavctl report --gains my_gains.toml --out my_report""")
     _model_argument(p)
     p.add_argument("--gains", metavar="FILE", default=None,
-                   help="TOML file with [pitch], [roll], [yaw] tables of kp, kd (default the model file's Table 3)")
+                   help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
+                        "(default: the model file's Table 3)")
     p.add_argument("--out", metavar="DIR", default="reports", help="output folder (replaced when complete)")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser(
-        "identify",
-        help="fit the leg servo's parameters (Table 2) to measured leg motion by Levenberg-Marquardt",
-        formatter_class=_HelpFormatter,
-    )
-    p.add_argument("data", nargs="+", metavar="DATA.csv", help="experiment files (fitted jointly); format in the README")
+    p = _subcommand(sub, "identify", "fit the leg servo's parameters (Table 2) to measured leg motion by "
+                                     "Levenberg-Marquardt", """
+        Fit the leg servo's parameters (Table 2: Kt, a3, Ksp, Ksd, a2) and the leg's inertia J
+        to filmed leg motion, and say how far to trust each: standard errors, what is
+        identifiable, what the data cannot separate and which experiment would.
+        """, """
+        lavctl synth-leg-data data --axis roll --seed 1
+        lavctl identify data/roll_steps.csv data/roll_sines.csv --axis roll \\
+            --initial Kt=0.26,Ksp=0.7 --write-model fitted.toml --plot fit.png""")
+    p.add_argument("data", nargs="+", metavar="DATA.csv",
+                   help="experiment files (fitted jointly); format in docs/identification.md")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
     p.add_argument("--free", type=_parse_names, default=",".join(SYMBOLS[n] for n in DEFAULT_FREE), metavar="NAME,...",
                    help=f"parameters to fit, of {', '.join(SYMBOLS.values())} (J: J_leg; G: the roll joint's gravity "
                         "moment); leaving J out declares the model file's J exact")
     p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
-                   help="starting values in the model file's units, J in kg*m^2, G in N*m (default the model file's)")
+                   help="starting values in the model file's units, J in kg*m^2, G in N*m "
+                        "(default: the model file's)")
     _model_argument(p)
     p.add_argument("--write-model", metavar="OUT.toml", default=None,
                    help="write a copy of the model with the fitted values (never the input model)")
@@ -1202,45 +1268,50 @@ def build_parser() -> argparse.ArgumentParser:
                         "bound moves a parameter")
     p.add_argument("--untie-ke", action="store_true",
                    help="hold Ke at the model file's value while Kt is fitted (by default Ke = Kt, an ideal motor)")
-    p.add_argument("--plot", metavar="FILE.png", default=None, help="measured against simulated angle (Figs. 6-7)")
+    p.add_argument("--plot", metavar="FILE.png", default=None,
+                   help="draw measured against simulated angle, with the residual (Figs. 6-7), to this image file")
     p.add_argument("--rel-se-limit", type=_positive_float, default=0.10, metavar="X",
                    help="relative standard error above which a parameter is reported as not identifiable")
     p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S",
-                   help="control period of the servo model (the paper's 1 kHz, or the servo's own rate)")
+                   help="control period of the servo model, s (the paper's 1 kHz, or the servo's own rate)")
     p.add_argument("--fit-delay", action="store_true",
                    help=f"also fit each experiment's clock offset between video and log (up to {MAX_DELAY_S:g} s)")
     _led_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_identify)
 
-    p = sub.add_parser(
-        "synth-leg-data",
-        help="synthetic leg experiments (30 fps LED coordinates with pixel noise) from the model's servo",
-        formatter_class=_HelpFormatter,
-    )
+    p = _subcommand(sub, "synth-leg-data", "synthetic leg experiments (30 fps LED coordinates with pixel noise) from "
+                                           "the model's servo", """
+        Simulate leg experiments with the model's servo and write them as experiment files
+        (the format `identify` reads): one <axis>_<profile>.csv per profile, LED image
+        coordinates (or angles) at the camera's frame rate with pixel noise.
+        """, """
+        lavctl synth-leg-data data --axis roll --seed 1
+        lavctl synth-leg-data data --axis yaw --profiles steps --duration 6 --calibration added-inertia""")
     p.add_argument("out", metavar="DIR", help="folder for the CSV files (<axis>_<profile>.csv)")
-    p.add_argument("--axis", choices=("yaw", "roll"), required=True)
+    p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drive")
     # A string default: argparse parses it like a typed one, and the help shows it as typed.
     p.add_argument("--profiles", type=_parse_profiles, default=",".join(DEFAULT_SET), metavar="NAME,...",
                    help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies Table 2 "
                         "relative to J (add --calibration for J itself)")
     p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")
-    p.add_argument("--fps", type=_positive_float, default=30.0, help="camera frame rate, Hz")
+    p.add_argument("--fps", type=_positive_float, default=30.0, metavar="HZ", help="camera frame rate, Hz")
     p.add_argument("--pixel-noise", type=_nonnegative_float, default=0.5, metavar="PX",
                    help="standard deviation of each LED coordinate, px")
     p.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="fraction of frames dropped at random")
     p.add_argument("--measure", choices=("led", "angle"), default="led", help="write LED coordinates or angles")
     p.add_argument("--clock-offset", type=_finite_float, default=0.0, metavar="S",
                    help="video clock behind the log: a frame stamped t shows the leg at t + S")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh)")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="random seed, for repeatable files (default: a fresh seed each run)")
     p.add_argument("--calibration", choices=CALIBRATIONS, default=None,
                    help="also write a calibration twin of the first profile, <axis>_<profile>_<calibration>.csv, "
                         "with a dumbbell (added-inertia: 2 m r^2) or, on roll, a hung mass (hanging-mass: m r^2 "
                         "and gravity moment m g r) on the leg")
     p.add_argument("--calibration-mass", type=_positive_float, default=None, metavar="KG",
-                   help=f"calibration mass m, kg (each of the dumbbell's two; default {DEFAULT_CALIBRATION_MASS_KG:g})")
+                   help=f"calibration mass m, kg, each of the dumbbell's two (default: {DEFAULT_CALIBRATION_MASS_KG:g})")
     p.add_argument("--calibration-radius", type=_positive_float, default=None, metavar="M",
-                   help=f"its distance r from the joint axis, m (default {DEFAULT_CALIBRATION_RADIUS_M:g})")
+                   help=f"its distance r from the joint axis, m (default: {DEFAULT_CALIBRATION_RADIUS_M:g})")
     p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")
     _led_arguments(p)
     _model_argument(p)
