@@ -1,0 +1,221 @@
+"""The README and docs/ as a user reads them: every Python block runs as written, every link resolves.
+
+A page's blocks run in order in one fresh folder, in one subprocess: its ```python blocks
+share one namespace (a page may build on an earlier block), and its ```bash / ```console
+blocks run where they stand, so a Python block that needs a file a command writes finds
+it. A block preceded by ``<!-- no-run: reason -->`` is skipped; pages without Python
+blocks are not run (their commands are covered by the CLI tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from .conftest import REPO
+
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+#: Pages whose blocks fly, fit or compile for more than a few seconds.
+SLOW_PAGES = {"python.md", "identification.md"}
+FENCE = re.compile(r"^```(\w*)\n(.*?)^```\s*$", re.S | re.M)
+NO_RUN = re.compile(r"<!--\s*no-run:(.*?)-->\s*$", re.S)
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+
+
+@dataclass
+class Block:
+    language: str
+    code: str
+    line: int
+    no_run: str | None  # the reason, when the page marks the block not to run
+
+
+def blocks(page: Path) -> list[Block]:
+    text = page.read_text(encoding="utf-8")
+    found = []
+    for m in FENCE.finditer(text):
+        before = text[:m.start()].rstrip("\n")
+        marker = NO_RUN.search(before.rsplit("\n", 1)[-1])
+        found.append(Block(m.group(1), m.group(2), text.count("\n", 0, m.start()) + 1,
+                           marker.group(1).strip() if marker else None))
+    return found
+
+
+def _commands(block: Block) -> str:
+    """Shell text of a bash block, or of a console block's ``$ `` lines."""
+    if block.language == "bash":
+        return block.code
+    return "\n".join(line[2:] for line in block.code.splitlines() if line.startswith("$ "))
+
+
+def page_script(page: Path) -> str:
+    """One Python script that runs the page's blocks in order, naming each block as it starts."""
+    parts = ["import subprocess, sys", "namespace = {'__name__': '__main__'}"]
+    for b in blocks(page):
+        if b.no_run is not None:
+            continue
+        where = f"{page.name}, block at line {b.line}"
+        if b.language == "python":
+            parts.append(f"print({where!r}, file=sys.stderr, flush=True)")
+            parts.append(f"exec(compile({b.code!r}, {where!r}, 'exec'), namespace)")
+        elif b.language in ("bash", "console"):
+            # The commands' own output goes to stderr: stdout is the Python blocks' prints.
+            parts.append(f"print({where!r}, file=sys.stderr, flush=True)")
+            parts.append(f"subprocess.run(['bash', '-euo', 'pipefail', '-c', {_commands(b)!r}], check=True, "
+                         "stdout=sys.stderr)")
+    return "\n".join(parts) + "\n"
+
+
+def runnable(page: Path) -> bool:
+    return any(b.language == "python" and b.no_run is None for b in blocks(page))
+
+
+def run_page(page: Path, folder: Path) -> subprocess.CompletedProcess:
+    # `lavctl` in a page's commands is this checkout's, whatever is installed.
+    bin_dir = folder / ".bin"
+    bin_dir.mkdir()
+    shim = bin_dir / "lavctl"
+    shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m lavctl "$@"\n', encoding="utf-8")
+    shim.chmod(0o755)
+    env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(REPO),
+           "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"}
+    script = folder / ".page.py"
+    script.write_text(page_script(page), encoding="utf-8")
+    return subprocess.run([sys.executable, str(script)], cwd=folder, env=env, capture_output=True, text=True,
+                          timeout=900)
+
+
+def _page_params():
+    for page in PAGES:
+        if runnable(page):
+            marks = [pytest.mark.slow] if page.name in SLOW_PAGES else []
+            yield pytest.param(page, marks=marks, id=str(page.relative_to(REPO)))
+
+
+@pytest.mark.parametrize("page", list(_page_params()))
+def test_python_blocks_run_as_written(page, tmp_path):
+    proc = run_page(page, tmp_path)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    if page.name == "identification.md":
+        # The fit from Python prints Ksd first: Table 2's 0.005 V*s/deg, per degree as the
+        # model file has it (a per-rad value would be 57 times larger). 5 %: the fit's
+        # relative SE on these 2 x 20 s of noisy synthetic data is about 1 %.
+        first = proc.stdout.splitlines()[0].split()
+        assert first[1] == "V*s/deg" and float(first[0]) == pytest.approx(0.005, rel=0.05)
+        assert (tmp_path / "fitted_py.toml").exists() and (tmp_path / "fit_py.png").exists()
+        assert (tmp_path / "fitted.toml").exists() and (tmp_path / "fit.png").exists()  # the CLI's
+
+
+def test_the_pages_with_code_are_run():
+    # Guards the runner itself: a page regex that found no block would pass every page.
+    names = {p.name for p in PAGES if runnable(p)}
+    assert {"README.md", "python.md", "identification.md"} <= names
+
+
+def test_no_run_markers_give_a_reason():
+    marked = [(p.name, b.line, b.no_run) for p in PAGES for b in blocks(p) if b.no_run is not None]
+    assert all(reason for _, _, reason in marked), marked
+    assert len(marked) <= 4, marked  # sparingly: each one is a block nobody checks
+
+
+def test_page_script_keeps_order_and_honours_no_run(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text(textwrap.dedent("""\
+        ```python
+        x = 1
+        ```
+        <!-- no-run: would fail -->
+        ```python
+        raise SystemExit(3)
+        ```
+        ```bash
+        echo hello > made.txt
+        ```
+        ```python
+        print(x, open("made.txt").read().strip())
+        ```
+        """), encoding="utf-8")
+    assert [b.no_run for b in blocks(page)] == [None, "would fail", None, None]
+    proc = run_page(page, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "1 hello"
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor for a heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(page: Path) -> set[str]:
+    text = FENCE.sub("", page.read_text(encoding="utf-8"))
+    return {_slug(m.group(1)) for m in re.finditer(r"^#+ (.*)$", text, re.M)}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(REPO)))
+def test_relative_links_point_to_existing_files_and_headings(page):
+    text = FENCE.sub("", page.read_text(encoding="utf-8"))
+    links = [m.group(1) for m in LINK.finditer(text)]
+    for link in links:
+        if re.match(r"^[a-z]+:", link):  # http:, https:, mailto:
+            continue
+        path, _, anchor = link.partition("#")
+        target = (page.parent / path).resolve() if path else page
+        assert target.exists(), f"{page.name}: link {link!r}: no such file"
+        if anchor and target.suffix == ".md":
+            assert anchor in _anchors(target), f"{page.name}: link {link!r}: no such heading in {target.name}"
+
+
+def test_readme_figure_is_small_and_exists():
+    image = REPO / "docs" / "images" / "table4_flights.png"
+    assert "docs/images/table4_flights.png" in (REPO / "README.md").read_text(encoding="utf-8")
+    assert 0 < image.stat().st_size < 100_000
+
+
+def test_readme_keeps_the_two_setup_commands():
+    # .ci/run runs the second one; the first is the main job.
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    assert "python3 -m venv .venv && . .venv/bin/activate && pip install . && lavctl report" in text
+    assert 'python3 -m venv .venv && . .venv/bin/activate && pip install ".[test]" && python -m pytest' in text
+    ci = (REPO / ".ci" / "run").read_text(encoding="utf-8")
+    assert re.search(r'^pip install (--quiet )?"\.\[test\]" && python -m pytest$', ci, re.M)
+
+
+def _cli_sections() -> dict[str, str]:
+    text = (REPO / "docs" / "cli.md").read_text(encoding="utf-8")
+    return {m.group(1): m.group(2) for m in re.finditer(r"^## ([^\n]+)\n(.*?)(?=^## |\Z)", text, re.S | re.M)}
+
+
+def test_cli_reference_covers_every_command_and_option():
+    from lavctl.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    sections = _cli_sections()
+    for name, sp in sub.items():
+        assert name in sections, f"docs/cli.md has no section '## {name}'"
+        section = sections[name]
+        for action in sp._actions:
+            for option in action.option_strings:
+                if option not in ("-h", "--help"):
+                    assert f"`{option}" in section, f"docs/cli.md, {name}: {option} not documented"
+        assert re.search(rf"^(\$ )?lavctl {re.escape(name)}\b", section, re.M), f"docs/cli.md, {name}: no example"
+
+
+def test_cli_reference_gains_example_loads(tmp_path):
+    from lavctl.tuning import load_gains
+
+    section = _cli_sections()["Gains files"]
+    toml = FENCE.search(section)
+    assert toml and toml.group(1) == "toml"
+    path = tmp_path / "gains.toml"
+    path.write_text(toml.group(2), encoding="utf-8")
+    gains = load_gains(path)
+    assert gains.roll.tf == pytest.approx(0.167, abs=1e-12)  # read back exactly as written
