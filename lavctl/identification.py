@@ -1018,7 +1018,7 @@ def identify(
     dt : float
         Control period of the servo model, s: the paper's 1 kHz, or the
         servo's own rate where it is known (the model's sampling delay is
-        otherwise absorbed by Ksd; see the README).
+        otherwise absorbed by Ksd; see docs/identification.md).
     fit_delay : bool
         Also fit, per experiment, the offset between the video's clock and the
         log's (s; a frame stamped t shows the leg at log time t + delay, within

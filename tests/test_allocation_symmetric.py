@@ -63,7 +63,7 @@ def test_the_reachable_set_is_the_closed_form_convex_set(params, nlp, cog_map, i
     # Every sampled CoG of the whole joint box (asymmetric poses included) is inside
     # the family's set; the interval's end is exact to its fixed point (4e-11).
     assert margin.min() > -1e-9
-    # The set's extent and area (README: +-17.3 mm, +-4.43 mm, 273 mm^2).
+    # The set's extent and area (docs/allocation.md: +-17.3 mm, +-4.43 mm, 273 mm^2).
     assert np.abs(dense[:, 0]).max() <= geo.corner_x_m * (1 + 1e-12)
     assert geo.corner_x_m == pytest.approx(0.0173, abs=1e-4)
     assert geo.arc_axes_m[1] == pytest.approx(0.00443, abs=1e-5)

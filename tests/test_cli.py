@@ -244,31 +244,8 @@ def test_identify_refuses_a_gravity_moment_on_the_yaw_axis(capsys, tmp_path):
     assert not (tmp_path / "x.toml").exists()
 
 
-@pytest.mark.slow
-def test_readme_identification_examples_run_as_written(tmp_path):
-    """The README's identification commands, then its Python example, in one fresh folder, as a user would."""
-    import re
-    import shlex
-
-    text = (REPO / "README.md").read_text(encoding="utf-8")
-    section = text[text.index("## Servo identification"):]
-    commands = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
-    python = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "from lavctl.identification" in b)
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    for line in commands.replace("\\\n", " ").splitlines():
-        argv = shlex.split(line, comments=True)
-        assert argv[0] == "lavctl"
-        proc = subprocess.run([sys.executable, "-m", "lavctl", *argv[1:]], cwd=tmp_path, env=env,
-                              capture_output=True, text=True, timeout=600)
-        assert proc.returncode == 0, (line, proc.stderr)
-    script = tmp_path / "example.py"
-    script.write_text(python, encoding="utf-8")
-    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    first = proc.stdout.splitlines()[0].split()
-    assert first[1] == "V*s/deg" and float(first[0]) == pytest.approx(0.005, rel=0.05)  # Table 2's Ksd, per deg
-    assert (tmp_path / "fitted_py.toml").exists() and (tmp_path / "fit_py.png").exists()
+# The identification commands and their Python counterpart, as documented, run in
+# tests/test_docs.py (docs/identification.md), which checks the fit's Ksd and the files.
 
 
 def test_identify_json_and_warnings_for_unidentifiable_data(capsys, tmp_path):

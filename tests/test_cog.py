@@ -116,7 +116,7 @@ def test_mirrored_angles_give_mirrored_mass_properties(vehicle, params, rng, swa
 
 
 def test_sign_conventions_of_the_leg_angles(vehicle):
-    """Positive yaw swings each leg towards its end; positive roll lifts it (README, conventions)."""
+    """Positive yaw swings each leg towards its end; positive roll lifts it (docs/conventions.md)."""
     base = vehicle.cog(np.zeros((2, 4)))
     for j, name in enumerate(LEGS):
         sx, sy = leg_signs(name)

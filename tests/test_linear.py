@@ -91,7 +91,7 @@ def test_linear_yaw_step_matches_the_nonlinear_flight(steps):
 
 def test_linear_pitch_step_is_within_the_stick_slip_band_of_the_flight(steps):
     # Pitch moves the yaw joints a few tenths of a degree: static friction holds
-    # them inside +-1.7 deg of their references (README), so the flight overshoots
+    # them inside +-1.7 deg of their references (docs/closed-loop.md), so the flight overshoots
     # to 1.23 deg and sticks near 0.87 deg where the linear loop settles at 1.
     # Measured 0.36 deg apart; the bound is the rest band's 0.5 deg of attitude.
     lin, nonlinear = steps["pitch"]

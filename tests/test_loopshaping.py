@@ -62,7 +62,7 @@ def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
     g = vehicle.params.gains.yaw
     a = analyze_axis(linearize(vehicle).axis_plant("yaw"), "yaw", g.kp, g.kd)
     assert a.stable and a.phase_margin_deg > 90
-    # The nonlinear pattern 7 settles in 21.1 s (README, Table 4 status); the slow
+    # The nonlinear pattern 7 settles in 21.1 s (docs/closed-loop.md, Table 4 status); the slow
     # closed-loop pole sits near the PD zero kp/kd, 4 / 0.18 = 22 s.
     assert a.step["SettlingTime"] == pytest.approx(21.1, abs=0.5)
     assert a.bandwidth_rad_s == pytest.approx(g.kp / g.kd, rel=0.05)

@@ -88,7 +88,7 @@ def test_yaw_is_slow_but_gets_there(flights, pattern):
 
 
 def test_lifting_the_legs_makes_roll_limit_cycle(vehicle):
-    """The finding behind the rules' LOWER default (README, allocation_rules).
+    """The finding behind the rules' LOWER default (docs/closed-loop.md, allocation_rules).
 
     Lifting legs turns the body against the command by their angular momentum;
     with Table 3's roll gains pattern 2 then cycles over many degrees.

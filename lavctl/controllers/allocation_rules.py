@@ -30,7 +30,7 @@ joints move the CoG fore-aft and the roll joints sideways, using only some legs:
   90 deg lift. The whole CoG torque the legs can give in roll is only 0.036 N*m
   (4.4 mm of CoG shift). Lifting therefore makes Table 3's roll loop
   limit-cycle (about 16 deg peak to peak at 1 Hz in pattern 2). Lowering leaves
-  a 0.8 deg peak-to-peak stick-slip cycle (see the README).
+  a 0.8 deg peak-to-peak stick-slip cycle (see docs/closed-loop.md, Table 4 status).
 
 "Estimated angles" in the paper are the measured ones (the servo's own
 potentiometer): ``theta_hat`` below. Angles beyond the joint limits are
