@@ -123,7 +123,7 @@ def test_the_pages_with_code_are_run():
 def test_no_run_markers_give_a_reason():
     marked = [(p.name, b.line, b.no_run) for p in PAGES for b in blocks(p) if b.no_run is not None]
     assert all(reason for _, _, reason in marked), marked
-    assert len(marked) <= 4, marked  # sparingly: each one is a block nobody checks
+    assert len(marked) <= 3, marked  # sparingly: each one is a block nobody checks
 
 
 def test_page_script_keeps_order_and_honours_no_run(tmp_path):
