@@ -30,7 +30,9 @@ EXIT_INPUT = 1
 #: Largest |CoG reference| `allocate` takes, m: the prototype reaches 17 mm; beyond a metre a
 #: number is in the wrong unit, and its square overflows the NLP long before 1e300.
 MAX_COG_REFERENCE_M = 1.0
-_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+_NUMBER = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
+# A negative number, or a comma list of numbers starting with one (--prev -5,0,...).
+_NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(,\s*[-+]?{_NUMBER})*$")
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -1175,7 +1177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
     p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
                    help="previous angles the motion cost is measured from, deg: yaw FL,FR,RL,RR then roll "
-                        "FL,FR,RL,RR; write --prev=-5,... when the first is negative (default: the nominal pose)")
+                        "FL,FR,RL,RR (default: the nominal pose)")
     p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
                    help="ipopt (the reference) or fast (the closed loop's solver)")
     _model_argument(p)

@@ -742,6 +742,10 @@ def test_options_are_not_abbreviated_and_negative_e_notation_is_a_number(capsys)
     # -1e-3 is a number of degrees, not an option.
     assert main(["allocate", "--gx", "-1e-3", "--gy", "0", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)
+    # A comma list that starts with a negative number is a value too (--prev -5,...).
+    assert main(["allocate", "--gx", "0", "--gy", "0", "--solver", "fast", "--json",
+                 "--prev", "-5,0,0,0,-1e1,0,0,0"]) == 0
+    assert json.loads(capsys.readouterr().out)
 
 
 def test_allocate_a_failed_solve_is_an_error_not_an_answer(capsys, monkeypatch):
