@@ -360,13 +360,15 @@ def _parse_angles(text: str) -> np.ndarray:
 
 
 def cmd_allocate(args) -> int:
-    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation
+    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation, check_joint_range
 
     for name, value in (("--gx", args.gx), ("--gy", args.gy)):
         if abs(value) > MAX_COG_REFERENCE_M:
             raise LavctlError(f"{name} {value:g} m: beyond {MAX_COG_REFERENCE_M:g} m of the body's centre, no CoG of "
                               "a legged flyer (metres, not millimetres?)")
     vehicle = load_vehicle(args.model)
+    if args.prev is not None:
+        check_joint_range(vehicle.params, args.prev, "--prev")
     allocation = NlpAllocation(vehicle.params)
     result = allocation.solve((args.gx, args.gy), args.prev, solver=args.solver)
     if not result.success:  # never printed as an answer

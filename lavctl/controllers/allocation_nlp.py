@@ -75,6 +75,7 @@ import numpy as np
 
 from ..conventions import LEGS
 from ..dynamics.cog import eq13_cog
+from ..errors import LavctlError
 from ..params import VehicleParams
 from .allocation_newton import newton_polish
 from .allocation_rules import LIFT, LOWER
@@ -124,6 +125,38 @@ def _joint_index(name: str, what: str) -> list[int]:
         f"{what}: unknown leg or joint {name!r}: expected a leg ({', '.join(LEGS)}) "
         f"or a joint such as FL_yaw or RR_roll"
     )
+
+
+#: Slack on the joint limits a previous pose is checked against, rad: a pose the solver returned on a
+#: bound, written out in degrees to 6 digits and read back, lands within ~1e-7 rad of it.
+JOINT_LIMIT_SLACK_RAD = 1e-6
+
+
+def check_joint_range(params, theta, what: str) -> None:
+    """Refuse leg angles outside the joints' ranges, naming the first joint out.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle whose ``leg.yaw_min`` .. ``leg.roll_max`` are the ranges, rad.
+    theta : array_like (8,)
+        Angles, rad, in the order of :data:`JOINT_NAMES`.
+    what : str
+        How the caller's input is named in the message (``"--prev"``, ``"theta_prev"``).
+
+    Raises
+    ------
+    LavctlError
+        ``"<what>: yaw FR = 40 deg is outside the yaw joint's range [-30, 30] deg"``.
+    """
+    leg = params.leg
+    theta = np.asarray(theta, dtype=float).reshape(8)
+    for k, name in enumerate(JOINT_NAMES):
+        corner, joint = name.split("_")
+        lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")
+        if not lo - JOINT_LIMIT_SLACK_RAD <= theta[k] <= hi + JOINT_LIMIT_SLACK_RAD:
+            raise LavctlError(f"{what}: {joint} {corner} = {math.degrees(theta[k]):.6g} deg is outside the {joint} "
+                              f"joint's range [{math.degrees(lo):.6g}, {math.degrees(hi):.6g}] deg")
 
 
 def _per_joint(value, what: str) -> np.ndarray:
@@ -495,6 +528,8 @@ class NlpAllocation:
         if g.shape != (2,) or not np.all(np.isfinite(g)):
             raise ValueError(f"reference CoG must be two finite numbers (G_x, G_y) in m, got {g_ref!r}")
         prev = self.setup.nominal.copy() if theta_prev is None else _per_joint(theta_prev, "previous angles")
+        if theta_prev is not None:
+            check_joint_range(self.params, prev, "theta_prev")
         return g, prev
 
     def _weights(self, motion_weight, nominal_weight):
@@ -587,6 +622,8 @@ class NlpAllocation:
         if g.ndim != 2 or g.shape[1] != 2 or not np.all(np.isfinite(g)):
             raise ValueError(f"references must be an (n, 2) array of finite CoGs in m, got shape {g.shape}")
         prev = self.setup.nominal if theta_prev is None else _per_joint(theta_prev, "previous angles")
+        if theta_prev is not None:
+            check_joint_range(self.params, prev, "theta_prev")
         n = g.shape[0]
         wm, wn = self._weights(None, None)
         out = self._fast_fun.map(n)(g.T, np.tile(prev[:, None], (1, n)), np.tile(wm[:, None], (1, n)),
