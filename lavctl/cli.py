@@ -786,10 +786,10 @@ def cmd_report(args) -> int:
     from .tuning import load_gains
 
     vehicle = load_vehicle(args.model)
-    gains = load_gains(args.gains) if args.gains else None
+    gains = load_gains(args.gains) if args.gains is not None else None
     check_output_dir(args.out)
     progress = _ProgressBar("report", True)
-    result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
+    result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains is not None else None),
                           progress=progress)
     print(f"wrote {result.path}/index.html (figures, data/*.csv, summary.json) in {result.elapsed_s:.0f} s")
     return EXIT_OK

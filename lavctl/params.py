@@ -287,7 +287,9 @@ _ENTRY_KEYS = ("value", "unit", "source")
 
 
 def _suggest(key: str, choices) -> str:
-    close = difflib.get_close_matches(key, list(choices), n=1, cutoff=0.6)
+    # A key differing only in case ("Tf") is too short for difflib's ratio to catch.
+    close = [c for c in choices if c.lower() == key.lower()] or difflib.get_close_matches(key, list(choices), n=1,
+                                                                                          cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 

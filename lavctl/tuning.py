@@ -39,7 +39,7 @@ from .linear import analysis_allocation, linear_pose, linearize
 from .loops import loop_margins
 from .loopshaping import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, analyze_axis, axis_limits,
                           loop, tune_axis)
-from .params import AxisGains, Gains
+from .params import AxisGains, Gains, _show_key, _suggest
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
 FALLBACK_PM_DEG = 45.0
@@ -55,39 +55,74 @@ GAIN_KEYS = {"kp": "N*m/rad", "kd": "N*m*s/rad", "tf": "s"}
 def load_gains(path) -> Gains:
     """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp``, ``kd`` and ``tf``.
 
-    Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18), tf (the derivative
-    filter's time constant, optional, default 0: none) in s. Errors name the
-    file and key.
+    As strict as the model file's loader (:func:`lavctl.params.load_params`): an
+    unknown table or key is refused with a suggestion for a near miss, a missing
+    table or key, a value that is not a number, not finite or negative are
+    refused; a UTF-8 byte-order mark is accepted.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The gains file. Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18), tf (the
+        derivative filter's time constant, optional, default 0: none) in s.
+
+    Returns
+    -------
+    Gains
+
+    Raises
+    ------
+    LavctlError
+        One line naming the file and the dotted key (``roll.kd``) or, for a
+        file that is not TOML, the line.
     """
+    if isinstance(path, str) and not path.strip():
+        raise LavctlError("gains file: the path is empty")  # Path("") would be the current folder
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark, as the model loader does
     except FileNotFoundError:
         raise LavctlError(f"{path}: no such gains file") from None
     except IsADirectoryError:
         raise LavctlError(f"{path}: is a folder, not a gains file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise LavctlError(f"{path}: not a TOML file ({exc})") from None
-    unknown = sorted(set(data) - set(AXES))
-    if unknown:
-        raise LavctlError(f"{path}: [{unknown[0]}]: unknown table (a gains file has [pitch], [roll] and [yaw])")
+    except UnicodeDecodeError:
+        raise LavctlError(f"{path}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise LavctlError(f"{path}: cannot read the gains file ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        # tomllib's message ends with "(at line N, column M)": the line is named.
+        raise LavctlError(" ".join(f"{path}: not valid TOML: {exc}".split())) from None
+    for name, value in data.items():
+        if name not in AXES:
+            shown, what = (f"[{_show_key(name)}]", "table") if isinstance(value, dict) else (_show_key(name), "key")
+            raise LavctlError(f"{path}: {shown}: unknown {what}{_suggest(name, AXES)} "
+                              "(a gains file has [pitch], [roll] and [yaw])")
     axes = {}
     for axis in AXES:
-        table = data.get(axis)
-        if not isinstance(table, dict):
+        if axis not in data:
             raise LavctlError(f"{path}: [{axis}]: missing (a gains file needs [pitch], [roll] and [yaw])")
-        extra = sorted(set(table) - set(GAIN_KEYS))
-        if extra:
-            raise LavctlError(f"{path}: {axis}.{extra[0]}: unknown key (expected {', '.join(GAIN_KEYS)})")
+        table = data[axis]
+        if not isinstance(table, dict):
+            raise LavctlError(f"{path}: {axis}: expected a table [{axis}] of kp, kd, tf, got {type(table).__name__}")
+        for key in table:
+            if key not in GAIN_KEYS:
+                raise LavctlError(f"{path}: {axis}.{_show_key(key)}: unknown key{_suggest(key, GAIN_KEYS)} "
+                                  f"(expected {', '.join(GAIN_KEYS)})")
         values = {}
         for key, unit in GAIN_KEYS.items():
-            if key == "tf" and key not in table:
-                continue
-            v = table.get(key)
+            if key not in table:
+                if key == "tf":  # optional: no filter
+                    continue
+                raise LavctlError(f"{path}: {axis}.{key}: missing ({unit})")
+            v = table[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise LavctlError(f"{path}: {axis}.{key}: missing or not a number ({unit})")
-            if not math.isfinite(v) or v < 0:
-                raise LavctlError(f"{path}: {axis}.{key}: must be a finite non-negative number of {unit}, got {v}")
+                raise LavctlError(f"{path}: {axis}.{key}: expected a number of {unit}, got {type(v).__name__} {v!r}")
+            if not math.isfinite(v):
+                raise LavctlError(f"{path}: {axis}.{key}: must be finite, got {v!r}")
+            if v < 0:
+                raise LavctlError(f"{path}: {axis}.{key}: must not be negative, got {v!r} {unit}")
             values[key] = float(v)
         axes[axis] = AxisGains(**values)
     return Gains(**axes)

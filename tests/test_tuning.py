@@ -22,16 +22,25 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
     assert load_gains(good) == params.gains
     cases = [
         ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n", r"\[yaw\]: missing"),
-        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must be a finite non-negative"),
-        ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kd: missing or not a number"),
-        ("[pitch\n", "not a TOML file"),
+        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must not be negative, got -1"),
+        ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", r"pitch.kd: missing \(N\*m\*s/rad\)"),
+        ("[pitch\n", r"not valid TOML: .*\(at line 1, column 7\)"),
         # The derivative filter's time constant: optional, but never negative or non-finite.
         ("[pitch]\nkp = 1\nkd = 0.5\ntf = -0.01\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
-         r"pitch.tf: must be a finite non-negative number of s, got -0.01"),
+         r"pitch.tf: must not be negative, got -0.01 s"),
         ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\ntf = inf\n[yaw]\nkp = 1\nkd = 1\n",
-         r"roll.tf: must be a finite non-negative number of s, got inf"),
+         r"roll.tf: must be finite, got inf"),
         ("[pitch]\nkp = 1\nkd = 0.5\nTf = 0.1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
-         r"pitch.Tf: unknown key"),
+         r"pitch.Tf: unknown key \(did you mean 'tf'\?\)"),
+        # Strict like the model file: near misses suggested, types named.
+        ("[pitch]\nkp = 1\nkd = 0.5\n[rol]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"\[rol\]: unknown table \(did you mean 'roll'\?\)"),
+        ("[pitch]\nkp = '1'\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.kp: expected a number of N\*m/rad, got str '1'"),
+        ("[pitch]\nkp = true\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.kp: expected a number of N\*m/rad, got bool True"),
+        ("yaw = 3\n[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n",
+         r"yaw: expected a table \[yaw\] of kp, kd, tf, got int"),
     ]
     for text, message in cases:
         bad = tmp_path / "bad.toml"
@@ -42,6 +51,11 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
         load_gains(tmp_path / "missing.toml")
     with pytest.raises(LavctlError, match="is a folder"):
         load_gains(tmp_path)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + gains_to_toml(params.gains).encode())  # as Windows editors save
+    assert load_gains(bom) == params.gains
+    with pytest.raises(LavctlError, match="the path is empty"):
+        load_gains("")
     filtered = tmp_path / "filtered.toml"
     filtered.write_text("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 0.2\nkd = 0.3\ntf = 0.05\n[yaw]\nkp = 1\nkd = 1\n")
     g = load_gains(filtered)
