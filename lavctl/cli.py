@@ -187,6 +187,7 @@ def _positive_int(text: str) -> int:
 _nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
 _finite_float = _number_type(lambda v: True, "finite")
 _fraction = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
+_phase_margin = _number_type(lambda v: 0 < v < 180, "a phase margin in (0, 180) deg")
 
 
 def _parse_profiles(text: str) -> list[str]:
@@ -1144,7 +1145,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start from this gains file (TOML [pitch], [roll], [yaw] of kp, kd, tf) instead of Table 3")
     p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
                    help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
-    p.add_argument("--pm", type=_positive_float, default=None, metavar="DEG",
+    p.add_argument("--pm", type=_phase_margin, default=None, metavar="DEG",
                    help="phase margin to keep at every crossover (default the starting gains', at most 60; "
                         "45 where their sampled loop is unstable)")
     p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S", help="crossover to place (analytic PD)")

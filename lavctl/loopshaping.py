@@ -40,6 +40,7 @@ import numpy as np
 from scipy import optimize
 
 from .conventions import AXES
+from .errors import LavctlError
 from .fileio import finite_or_none
 from .loops import GainRange, LoopMargins, PoleSummary, loop_margins, pole_summary, to_s, transmission_zeros
 
@@ -317,6 +318,39 @@ def _gain_margin_shortfall(m, gm_db: float) -> float:
     return short
 
 
+def check_targets(*, pm_deg: float | None = None, wc: float | None = None, settling_s: float | None = None,
+                  gm_db: float | None = None) -> None:
+    """Refuse tuning targets no loop can have, naming the argument (None: not given).
+
+    Parameters
+    ----------
+    pm_deg : float, optional
+        Phase margin, deg: within (0, 180) (0 is the stability boundary, 180 a loop with no lag at all).
+    wc : float, optional
+        Crossover, rad/s: positive.
+    settling_s : float, optional
+        Settling time, s: positive.
+    gm_db : float, optional
+        Gain margin both ways, dB: not negative (0 dB keeps only stability).
+
+    Raises
+    ------
+    LavctlError
+        ``"pm_deg must lie in (0, 180) deg, got nan"``; NaN and infinities are never targets.
+    """
+    tests = (("pm_deg", pm_deg, lambda v: 0 < v < 180, "lie in (0, 180) deg"),
+             ("wc", wc, lambda v: v > 0, "be a positive frequency in rad/s"),
+             ("settling_s", settling_s, lambda v: v > 0, "be a positive time in s"),
+             ("gm_db", gm_db, lambda v: v >= 0, "be a non-negative number of dB"))
+    for name, value, ok, what in tests:
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise LavctlError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+        if not (math.isfinite(value) and ok(value)):
+            raise LavctlError(f"{name} must {what}, got {value!r}")
+
+
 def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) -> float:
     """Least time (s) to turn by ``amplitude_rad`` with ``|torque| <= torque_bound``: bang-bang, 2 sqrt(A I / tau)."""
     return 2.0 * math.sqrt(amplitude_rad * inertia / torque_bound)
@@ -360,8 +394,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         lowered, by this much.
     """
     notes = []
-    if not (math.isfinite(gm_db) and gm_db >= 0):
-        raise ValueError(f"gm_db must be a finite non-negative number of dB, got {gm_db!r}")
+    check_targets(pm_deg=pm_deg, wc=wc, settling_s=settling_s, gm_db=gm_db)
     tf = 0.0 if derivative_filter_s is None else _check_filter(derivative_filter_s)
     kp_max = torque_bound / amplitude_rad
     if kp_min > kp_max:

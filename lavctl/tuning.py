@@ -38,7 +38,7 @@ from .errors import LavctlError
 from .linear import analysis_allocation, linear_pose, linearize
 from .loops import loop_margins
 from .loopshaping import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, analyze_axis, axis_limits,
-                          loop, tune_axis)
+                          check_targets, loop, tune_axis)
 from .params import AxisGains, Gains, _show_key, _suggest
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
@@ -203,6 +203,7 @@ class Designer:
         """
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
+        check_targets(pm_deg=pm_deg, wc=wc, settling_s=settling_s, gm_db=gm_db)  # before the costly limits
         base = base or self.vehicle.params.gains
         g = getattr(base, axis)
         plant = self.model.axis_plant(axis)
@@ -245,6 +246,16 @@ class Designer:
         """
         from .simulate import TABLE4, ClosedLoop
 
+        if axis not in AXES:
+            raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
+        check_targets(pm_deg=pm_deg, gm_db=gm_db)
+        for name, value in (("duration_s", duration_s), ("tail_s", tail_s)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise LavctlError(f"{name} must be a positive time in s, got {value!r}")
+        if tail_s > duration_s:
+            raise LavctlError(f"tail_s {tail_s:g} s is longer than the flight (duration_s {duration_s:g} s)")
+        if isinstance(max_flights, bool) or not isinstance(max_flights, int) or max_flights < 1:
+            raise LavctlError(f"max_flights must be a positive integer, got {max_flights!r}")
         base = base or self.vehicle.params.gains
         linear = linear or self.tune(axis, base=base, pm_deg=pm_deg, gm_db=gm_db, design_filter=design_filter,
                                      raise_on_impossible=False)

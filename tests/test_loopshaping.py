@@ -73,6 +73,17 @@ def test_bad_gains_are_refused():
         analyze_axis(double_integrator(), "roll", -1.0, 0.5)
 
 
+@pytest.mark.parametrize("target, value", [("pm_deg", -10.0), ("pm_deg", float("nan")), ("settling_s", 0.0),
+                                           ("settling_s", float("inf")), ("wc", -1.0), ("gm_db", float("-inf"))])
+def test_tune_axis_refuses_targets_no_loop_can_have_naming_the_argument(target, value):
+    from lavctl.errors import LavctlError
+    from lavctl.loopshaping import tune_axis
+
+    args = {"amplitude_rad": math.radians(10.0), "torque_bound": 0.0059, "inertia": 0.077, "pm_deg": 45.0}
+    with pytest.raises(LavctlError, match=f"^{target} must "):
+        tune_axis(double_integrator(0.077, dt=1e-3), "yaw", **{**args, target: value})
+
+
 def test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible():
     from lavctl.loopshaping import fastest_settling, tune_axis
 

@@ -109,8 +109,39 @@ def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_
     # 60 dB is bought only with gains far below the servos' rest-band floor: the error names that bound.
     with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
         designer.tune("roll", gm_db=60.0)
-    with pytest.raises(ValueError, match="gm_db must be a finite non-negative number of dB"):
+    with pytest.raises(LavctlError, match="gm_db must be a non-negative number of dB, got -1.0"):
         designer.tune("roll", gm_db=-1.0)
+
+
+@pytest.mark.parametrize("target, value, message", [
+    ("pm_deg", -5.0, r"pm_deg must lie in \(0, 180\) deg, got -5.0"),
+    ("pm_deg", 0.0, r"pm_deg must lie in \(0, 180\) deg, got 0.0"),
+    ("pm_deg", 180.0, r"pm_deg must lie in \(0, 180\) deg, got 180.0"),
+    ("pm_deg", float("nan"), r"pm_deg must lie in \(0, 180\) deg, got nan"),
+    ("pm_deg", "45", r"pm_deg must be a number, got str '45'"),
+    ("wc", 0.0, "wc must be a positive frequency in rad/s, got 0.0"),
+    ("wc", float("inf"), "wc must be a positive frequency in rad/s, got inf"),
+    ("settling_s", -1.0, "settling_s must be a positive time in s, got -1.0"),
+    ("settling_s", float("nan"), "settling_s must be a positive time in s, got nan"),
+    ("gm_db", float("nan"), "gm_db must be a non-negative number of dB, got nan"),
+])
+def test_tuning_targets_no_loop_can_have_are_refused_naming_the_argument(designer, target, value, message):
+    # A NaN target used to pass every comparison silently (settling_s) or fail deep in the optimiser.
+    with pytest.raises(LavctlError, match=message):
+        designer.tune("roll", **{target: value})
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"pm_deg": float("-inf")}, r"pm_deg must lie in \(0, 180\) deg"),
+    ({"gm_db": -3.0}, "gm_db must be a non-negative number of dB"),
+    ({"duration_s": 0.0}, "duration_s must be a positive time in s, got 0.0"),
+    ({"tail_s": float("nan")}, "tail_s must be a positive time in s, got nan"),
+    ({"tail_s": 30.0}, r"tail_s 30 s is longer than the flight \(duration_s 25 s\)"),
+    ({"max_flights": 0}, "max_flights must be a positive integer, got 0"),
+])
+def test_in_flight_tuning_refuses_bad_targets_before_flying(designer, kwargs, message):
+    with pytest.raises(LavctlError, match=message):
+        designer.tune_in_flight("roll", **kwargs)
 
 
 def test_an_unreachable_settling_target_names_the_bound(designer):
