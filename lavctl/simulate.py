@@ -60,6 +60,13 @@ TABLE4: dict[int, tuple[float, float, float]] = {
 #: A simulation stops with an error when |pitch| exceeds this (Z-Y-X Euler singularity at 90 deg).
 PITCH_LIMIT_RAD = math.radians(80.0)
 
+#: A simulation stops with an error when |roll| exceeds this. Roll has no Euler singularity; the bound is
+#: where the flight is lost: the rotors thrust along body z, and at 80 deg only cos(80 deg) = 17 % of the
+#: thrust holds the height, which would ask 5.8 times the hover thrust; the prototype's rotors give at
+#: most about (11.1 V / 5.03 V)^2 = 4.9 times it (supply over hover voltage, thrust ~ speed^2 ~ voltage^2).
+#: The same bound as pitch keeps the envelope symmetric; Table 4 flies at most 25 deg.
+ROLL_LIMIT_RAD = math.radians(80.0)
+
 CHUNK = 1000
 
 #: Length of the state carried between samples: the plant state, the joints to
@@ -610,7 +617,8 @@ class ClosedLoop:
         Raises
         ------
         SimulationError
-            If the state becomes non-finite or the pitch nears +-90 deg.
+            If the state becomes non-finite, the pitch nears +-90 deg or the roll
+            passes +-80 deg (:data:`PITCH_LIMIT_RAD`, :data:`ROLL_LIMIT_RAD`).
         """
         ref = np.asarray(reference, dtype=float)
         if ref.shape != (3,) or not np.all(np.isfinite(ref)):
@@ -619,6 +627,11 @@ class ClosedLoop:
             raise ValueError(
                 f"pitch reference {math.degrees(ref[0]):g} deg is at or beyond the {math.degrees(PITCH_LIMIT_RAD):g} deg "
                 "limit of the Z-Y-X attitude (singular at 90 deg)"
+            )
+        if abs(ref[1]) >= ROLL_LIMIT_RAD:
+            raise ValueError(
+                f"roll reference {math.degrees(ref[1]):g} deg is at or beyond the {math.degrees(ROLL_LIMIT_RAD):g} deg "
+                "limit of the flight envelope (the thrust no longer holds the height)"
             )
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
@@ -645,6 +658,8 @@ class ClosedLoop:
             raise ValueError(f"references must be an (n, 3) array of finite angles in rad, got shape {refs.shape}")
         if np.max(np.abs(refs[:, 0])) >= PITCH_LIMIT_RAD:
             raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
+        if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
+            raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
         return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy())
 
     def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None) -> FlightResult:
@@ -699,6 +714,15 @@ class ClosedLoop:
                 f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
                 f"pitch {math.degrees(math.asin(max(-1.0, min(1.0, sin_pitch[k])))):.1f} deg is near the "
                 "Z-Y-X singularity at 90 deg"
+            )
+        roll = np.arctan2(2 * (q[2] * q[3] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+        over = np.abs(roll) > ROLL_LIMIT_RAD
+        if over.any():
+            k = int(np.argmax(over))
+            raise SimulationError(
+                f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
+                f"roll {math.degrees(roll[k]):.1f} deg is beyond {math.degrees(ROLL_LIMIT_RAD):g} deg "
+                "(the thrust no longer holds the height)"
             )
 
     def _result(self, states, diags, ref, reference_samples=None) -> FlightResult:

@@ -74,6 +74,7 @@ def test_csv_has_a_header_with_units(tmp_path, loop):
         ({"pattern": 1, "duration": float("nan")}, "duration must be"),
         ({"pattern": 1, "duration": -1.0}, "duration must be"),
         ({"reference": [math.radians(85), 0, 0]}, "Z-Y-X attitude"),
+        ({"reference": [0, math.radians(-80), 0]}, r"roll reference -80 deg is at or beyond the 80 deg limit"),
         ({"reference": [0.1, float("inf"), 0]}, "three finite angles"),
         ({"pattern": 1, "dt": 0.0}, "dt must be"),
         ({"pattern": 1, "reference": [0, 0, 0]}, "exactly one of"),
@@ -82,6 +83,34 @@ def test_csv_has_a_header_with_units(tmp_path, loop):
 def test_bad_input_is_refused_before_flying(vehicle, kwargs, message):
     with pytest.raises(ValueError, match=message):
         simulate(vehicle, compile=False, **kwargs)
+
+
+def test_a_flight_diverging_in_roll_stops_at_the_envelope_naming_roll_and_time(vehicle):
+    import re
+
+    from lavctl.errors import SimulationError
+    from lavctl.simulate import ROLL_LIMIT_RAD
+    from lavctl.tuning import with_axis
+
+    # A roll kp with the wrong sign: positive feedback, the legs push the roll away at full torque.
+    gains = with_axis(vehicle.params.gains, "roll", -1.0, 0.0)
+    with pytest.raises(SimulationError, match="left the flight envelope") as info:
+        ClosedLoop(vehicle, gains=gains, compile=False).fly(np.radians(TABLE4[2]), 10.0)
+    found = re.search(r"at t = ([\d.]+) s: roll (-?[\d.]+) deg is beyond 80 deg", str(info.value))
+    assert found, str(info.value)
+    t, roll = float(found[1]), float(found[2])
+    # Measured 1.199 s. Bounds: the divergence cannot leave 5 deg and reach 80 within 0.2 s on the legs'
+    # torque, and the 10 s flight must stop well before its end.
+    assert 0.2 < t < 5.0
+    # The stop fires at the first sample past the bound; at a few rad/s that is within 0.5 deg of it.
+    assert math.degrees(ROLL_LIMIT_RAD) <= abs(roll) < math.degrees(ROLL_LIMIT_RAD) + 0.5
+
+
+def test_a_trajectory_with_a_roll_reference_beyond_the_envelope_is_refused(loop):
+    refs = np.zeros((10, 3))
+    refs[5, 1] = math.radians(90.0)
+    with pytest.raises(ValueError, match="a roll reference reaches the 80 deg limit"):
+        loop.fly_trajectory(refs)
 
 
 def test_halving_the_integration_step_converges(vehicle):
