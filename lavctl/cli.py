@@ -865,13 +865,14 @@ def _check_identify_paths(args, model_path: str) -> None:
 
 def cmd_identify(args) -> int:
     from .identification import identify, parse_free, write_identified_model
-    from .leg_data import LedCamera, read_leg_experiment
+    from .leg_data import LedCamera, check_distinct_files, read_leg_experiment
     from .plotting import save_figure
 
     vehicle = load_vehicle(args.model)
     free = parse_free(args.free)
     initial = _initial_si(vehicle, args.axis, args.initial or [])
     _check_identify_paths(args, vehicle.params.path)
+    check_distinct_files(args.data)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,

@@ -1039,11 +1039,14 @@ def identify(
     ------
     LavctlError
         Unknown axis or parameter, non-positive starting value, no
-        experiments, fewer frames than unknowns, or a gravity moment added
-        on the yaw axis.
+        experiments, the same experiment twice, fewer frames than unknowns,
+        or a gravity moment added on the yaw axis.
     """
     if not (math.isfinite(rel_se_limit) and 0 < rel_se_limit < WEAK_SPREAD):
         raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), got {rel_se_limit!r}")
+    from .leg_data import check_distinct_experiments
+
+    check_distinct_experiments(list(experiments))
     problem = ServoFitProblem(
         vehicle, axis, experiments, free=free, initial=initial, dt=dt, fit_delay=fit_delay, compiled=compiled,
         tie_ke=tie_ke,

@@ -79,6 +79,22 @@ TIME_TOLERANCE = 1e-9
 MAX_SPAN_S = 600.0
 #: LEDs closer than this in the image give no angle, px.
 MIN_LED_SEPARATION_PX = 1.0
+#: A frame whose angle leaves both neighbours by more than this, and comes back, is a bad frame, rad.
+#: A leg moves at most a few hundred deg/s (a hobby servo's no-load speed is about 600 deg/s): 90 deg
+#: out and back within two frame periods (67 ms at 30 fps) is 2700 deg/s, no leg's; an exchange of the
+#: two LEDs in one row reads as 180 deg out and back.
+SPIKE_RAD = math.radians(90.0)
+#: A jump between two frames this close in time that no leg makes (150 deg in 0.1 s is 1500 deg/s), s and rad.
+JUMP_WINDOW_S = 0.1
+JUMP_RAD = math.radians(150.0)
+#: Jumps nearer 180 deg than this are called a swap of the LEDs in messages, rad.
+SWAP_RAD = math.radians(30.0)
+#: The LEDs are rigid on the leg, and the camera looks along the joint axis: their image separation
+#: stays within a few per cent of its median (perspective, pixel noise). A frame at half or twice the
+#: median has a wrong coordinate.
+LED_SEPARATION_RATIO = 2.0
+#: Largest |angle| a file may give, deg: no leg joint turns more than a full turn from its zero.
+MAX_ANGLE_DEG = 360.0
 
 
 @dataclass(frozen=True)
@@ -328,6 +344,75 @@ def _header(names: list[str], path) -> dict[str, int]:
     return index
 
 
+def _wrap(angle):
+    """Angles within (-pi, pi], rad."""
+    return np.pi - np.mod(np.pi - angle, 2 * np.pi)
+
+
+def _check_frames(path, t, theta, rows, *, leds: bool) -> None:
+    """Refuse a frame no moving leg gives: a spike out and back (one bad or LED-swapped row) or a jump.
+
+    ``t``, ``theta`` and ``rows`` are the frames' times (s), angles (rad) and line numbers. With LED
+    data the angle's branch is arbitrary, so differences are wrapped; an angle column is taken as written.
+    """
+    if theta.size < 2:
+        return
+    d = np.diff(theta)
+    if leds:
+        d = _wrap(d)
+
+    def what(jump):
+        if leds and abs(abs(jump) - math.pi) < SWAP_RAD:
+            return f"the angle jumps by {math.degrees(jump):+.0f} deg: LED 1 and LED 2 swapped"
+        return f"the angle jumps by {math.degrees(jump):+.4g} deg"
+
+    # Spikes: out of the neighbours' path and back in the next frame.
+    for k in range(1, theta.size - 1):
+        bridge = theta[k + 1] - theta[k - 1]
+        bridge = _wrap(bridge) if leds else bridge
+        if abs(d[k - 1]) > SPIKE_RAD and abs(d[k]) > SPIKE_RAD and abs(bridge) < SPIKE_RAD:
+            raise DataFileError(path, f"{what(d[k - 1])} in this frame and back in the next (row {rows[k + 1]}): "
+                                "a bad frame, no leg moves so", row=rows[k])
+    # Jumps: fast enough to be no leg's, at the first or last frame or a stretch that stays off.
+    for k in np.flatnonzero((np.abs(d) > JUMP_RAD) & (np.diff(t) <= JUMP_WINDOW_S)):
+        raise DataFileError(path, f"{what(d[k])} in {1e3 * (t[k + 1] - t[k]):.0f} ms since the frame in row "
+                            f"{rows[k]}: no leg moves so", row=rows[k + 1])
+
+
+def check_distinct_files(paths) -> None:
+    """Refuse two experiment files with the same bytes under different names, naming both.
+
+    The same experiment fitted twice would pass for twice the data and halve its standard
+    errors. Unreadable files are left to :func:`read_leg_experiment`, which names them.
+    """
+    import hashlib
+
+    seen: dict[str, str] = {}
+    for path in paths:
+        try:
+            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        except OSError:
+            continue
+        if digest in seen:
+            raise DataFileError(path, f"byte-identical to {seen[digest]}: the same experiment given twice "
+                                "(fitting it twice would halve its standard errors)")
+        seen[digest] = str(path)
+
+
+def check_distinct_experiments(experiments) -> None:
+    """Refuse two :class:`LegExperiment` with the same samples under different names, naming both."""
+    experiments = [e for e in experiments if isinstance(e, LegExperiment)]  # others are refused by the fit
+    for i, a in enumerate(experiments):
+        for b in experiments[:i]:
+            same = (a.t.shape == b.t.shape and np.array_equal(a.t, b.t) and np.array_equal(a.theta_ref, b.theta_ref)
+                    and np.array_equal(a.omega_ref, b.omega_ref) and np.array_equal(a.is_frame, b.is_frame)
+                    and np.array_equal(a.theta, b.theta, equal_nan=True)
+                    and (a.added_inertia, a.added_gravity_moment) == (b.added_inertia, b.added_gravity_moment))
+            if same:
+                raise DataFileError(a.name, f"the same samples as {b.name}: the same experiment given twice "
+                                    "(fitting it twice would halve its standard errors)")
+
+
 def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     """Read one experiment file (format in the module docstring).
 
@@ -347,8 +432,11 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     DataFileError
         Naming the file, row and column: unreadable file, unknown, missing or
         repeated column, empty or non-numeric cell, NaN, time not increasing,
-        a frame with some coordinates missing, no frames at all; a
-        calibration column with an empty cell, a negative added inertia or
+        a frame with some coordinates missing, no frames at all; a frame no
+        moving leg gives (the angle out by more than 90 deg and back: the two
+        LEDs exchanged in one row, or a wrong cell; a jump of 150 deg within
+        0.1 s), LEDs whose separation is off the file's median by a factor 2,
+        an angle beyond a full turn; a calibration column with an empty cell, a negative added inertia or
         values differing between rows.
     """
     path = Path(path)
@@ -404,8 +492,25 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         if close.any():
             k = int(np.argmax(close))
             raise DataFileError(path, f"the two LEDs are {gap[k]:.3g} px apart: no angle", row=lines[k], column=LED_COLUMNS[2])
+        frame_gap = gap[is_frame]
+        median = float(np.median(frame_gap))
+        odd = (frame_gap > LED_SEPARATION_RATIO * median) | (frame_gap < median / LED_SEPARATION_RATIO)
+        if odd.any():
+            k = int(np.argmax(odd))
+            row = np.asarray(lines)[is_frame][k]
+            raise DataFileError(path, f"the two LEDs are {frame_gap[k]:.4g} px apart against {median:.4g} px in the "
+                                "file's other frames: a coordinate is wrong (the LEDs are fixed on the leg)", row=row)
         theta = np.full(len(t), math.nan)
         theta[is_frame] = camera.angle(values[is_frame])
+    _check_frames(path, np.array(t)[is_frame], theta[is_frame], np.asarray(lines)[is_frame], leds=led is not None)
+    for name, values_deg in ((ANGLE, None if led is not None else values[:, 0]), (REFERENCE, np.array(ref))):
+        if values_deg is None:
+            continue
+        far = np.abs(values_deg) > MAX_ANGLE_DEG
+        if far.any():
+            k = int(np.argmax(far))
+            raise DataFileError(path, f"{values_deg[k]:g} deg is more than a full turn: no leg angle",
+                                row=lines[k], column=name)
     return LegExperiment(
         name=str(path),
         t=np.array(t),

@@ -181,3 +181,90 @@ def test_reading_never_modifies_the_file(tmp_path):
     before = hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_mtime_ns
     read_leg_experiment(path)
     assert (hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_mtime_ns) == before
+
+
+def _example_rows():
+    import csv
+
+    with EXAMPLE.open(newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def _write_rows(tmp_path, rows, name="bad.csv"):
+    import csv
+
+    path = tmp_path / name
+    with path.open("w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    return path
+
+
+def _frame_line(rows, after: int) -> int:
+    """Index (0-based, header 0) of the first frame row at or after ``after``: its line number is that + 1."""
+    return next(i for i in range(after, len(rows)) if rows[i][2].strip())
+
+
+def test_the_example_file_passes_the_frame_checks():
+    # The checks refuse no real-looking data: 0.5 px noise, 30 fps steps (the example's own frames).
+    assert read_leg_experiment(EXAMPLE).n_frames > 50
+
+
+def test_a_one_frame_led_swap_is_refused_with_its_row(tmp_path):
+    rows = _example_rows()
+    k = _frame_line(rows, 60)
+    r = rows[k]
+    r[2], r[3], r[4], r[5] = r[4], r[5], r[2], r[3]  # LED 1 and LED 2 exchanged in this row only
+    with pytest.raises(DataFileError, match=rf"bad\.csv: row {k + 1}: the angle jumps by [+-]1[5-8]\d deg: LED 1 and "
+                                            "LED 2 swapped in this frame and back in the next"):
+        read_leg_experiment(_write_rows(tmp_path, rows))
+
+
+def test_leds_swapped_from_a_row_on_are_refused_at_that_row(tmp_path):
+    rows = _example_rows()
+    k = _frame_line(rows, 60)
+    for r in rows[k:]:
+        if r[2].strip():
+            r[2], r[3], r[4], r[5] = r[4], r[5], r[2], r[3]
+    with pytest.raises(DataFileError, match=rf"row {k + 1}: the angle jumps by [+-]1[5-8]\d deg: LED 1 and LED 2 "
+                                            r"swapped in \d+ ms since the frame in row \d+"):
+        read_leg_experiment(_write_rows(tmp_path, rows))
+
+
+@pytest.mark.parametrize("cell, value", [(4, "1e7"), (4, "-1e300"), (3, "0.5")])
+def test_an_absurd_led_coordinate_is_refused_with_its_row(tmp_path, cell, value):
+    rows = _example_rows()
+    k = _frame_line(rows, 80)
+    rows[k][cell] = value  # far outside the image, or LED 1 moved onto LED 2's side at y = 0
+    with pytest.raises(DataFileError, match=rf"row {k + 1}: the two LEDs are .* px apart against .* px in the file's "
+                                            "other frames: a coordinate is wrong"):
+        read_leg_experiment(_write_rows(tmp_path, rows))
+
+
+def test_an_angle_spike_and_an_angle_beyond_a_turn_are_refused_with_their_row(tmp_path):
+    text = GOOD.replace("0.0667,10.0,3.5", "0.0667,10.0,1e300")
+    with pytest.raises(DataFileError, match=r"row 5: the angle jumps by \+1e\+300 deg in this frame and back"):
+        read_leg_experiment(write(tmp_path, text))
+    text = GOOD.replace("0.1,10.0,8.9", "0.1,10.0,400")  # the last frame: a jump, not a spike
+    with pytest.raises(DataFileError, match=r"row 6: the angle jumps by \+396.5 deg in 33 ms"):
+        read_leg_experiment(write(tmp_path, text))
+    slow = "t_s,theta_ref_deg,theta_deg\n0,0,0\n1,0,200\n2,0,400\n"  # slow enough for a leg, but beyond a turn
+    with pytest.raises(DataFileError, match=r"row 4: column 'theta_deg': 400 deg is more than a full turn"):
+        read_leg_experiment(write(tmp_path, slow))
+    ref = GOOD.replace("0.05,10.0,", "0.05,1e9,")
+    with pytest.raises(DataFileError, match=r"row 4: column 'theta_ref_deg': 1e\+09 deg is more than a full turn"):
+        read_leg_experiment(write(tmp_path, ref))
+
+
+def test_byte_identical_files_and_identical_experiments_are_refused_naming_both(tmp_path):
+    from lavctl.leg_data import check_distinct_experiments, check_distinct_files
+
+    a = write(tmp_path, GOOD, "a.csv")
+    b = write(tmp_path, GOOD, "b.csv")
+    c = write(tmp_path, GOOD.replace("8.9", "8.8"), "c.csv")
+    check_distinct_files([a, c])  # differing bytes pass
+    with pytest.raises(DataFileError, match=rf"^{b}: byte-identical to {a}: the same experiment given twice"):
+        check_distinct_files([a, c, b])
+    exps = [read_leg_experiment(p) for p in (a, c)]
+    check_distinct_experiments(exps)
+    with pytest.raises(DataFileError, match=rf"^{b}: the same samples as {a}"):
+        check_distinct_experiments([*exps, read_leg_experiment(b)])
