@@ -23,7 +23,7 @@ error and whether the tool calls it identifiable, then the combinations.
 ``--coverage N`` also fits N seeded yaw data sets (6 s each, the default fit)
 and counts how often the 95 % intervals of what the fit calls determined hold
 the truth. The rich roll fit is drawn in the shape of Figs. 6-7 into
-``reports/figures/identification_roll.png``.
+``analysis/out/identification_study/identification_roll.png``.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ CASES = ("rich", "heavy", "heavy, G free", "calibrated", "plain steps", "stick")
 #: The heavier leg of the J cases, and the calibration loads (mass, radius).
 HEAVY = 1.5
 CALIBRATION = {"yaw": ("added-inertia", 0.04, 0.08), "roll": ("hanging-mass", 0.04, 0.08)}
-OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 
 
 def heavier(vehicle, axis: str, factor: float = HEAVY):

@@ -18,7 +18,8 @@ import lavctl
 from lavctl.leg_response import rest_offset_band, simulate_leg
 from lavctl.plotting import plot_leg_step, save_figure
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 
 
 def run(model=None, step_deg=10.0, duration=1.0, out_dir=DEFAULT_OUT, plot=False) -> dict:

@@ -35,7 +35,8 @@ from lavctl.limit_cycle import (
     simulate_backlash_loop,
 )
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 
 #: (axis, kp N*m/rad, kd N*m*s/rad) of ``--sweep``: Table 3's pitch first; roll with stable sampled loops.
 SWEEP = (("pitch", 1.0, 0.5), ("pitch", 2.0, 0.5), ("pitch", 1.0, 1.0), ("pitch", 0.5, 0.25), ("pitch", 3.0, 2.0),

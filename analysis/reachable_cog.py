@@ -22,7 +22,8 @@ from lavctl.controllers.reachable import nlp_reachable_set, rule_reachable_set, 
 from lavctl.plotting import plot_reachable_sets, save_figure
 from lavctl.simulate import TABLE4, ClosedLoop
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 
 
 def run(model=None, out_dir=DEFAULT_OUT, plot=False, flight_s: float = 5.0) -> dict:

@@ -38,7 +38,8 @@ from lavctl.simulate import TABLE4
 from lavctl.tuning import Designer, with_axis
 from lavctl.vehicle import resolve_model_path
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 AXIS = "roll"
 
 #: The margins every crossover keeps (as the tuner's): phase margin deg, gain margin dB both ways.

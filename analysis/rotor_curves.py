@@ -14,7 +14,8 @@ from pathlib import Path
 import lavctl
 from lavctl.plotting import plot_rotor_curves, save_figure
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 
 
 def run(model=None, out_dir=DEFAULT_OUT, plot=False) -> dict:

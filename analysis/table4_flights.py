@@ -18,7 +18,8 @@ import lavctl
 from lavctl.plotting import plot_flight, save_figure
 from lavctl.simulate import TABLE4, ClosedLoop
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "reports" / "figures"
+#: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
+DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
 FIGURE = {1: 12, 2: 13, 3: 14, 4: 15, 5: 16, 6: 17, 7: 18, 8: 19}
 
 

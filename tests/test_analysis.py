@@ -101,3 +101,22 @@ def test_roll_design_script(tmp_path, vehicle):
     (edge,) = script.boundary_designs(plant, [0.05], tf_values=(0.19,))
     assert edge["feasible"] and edge["pm_worst_deg"] == pytest.approx(45.0, abs=0.5)
     assert not script.margins_of(plant, 0.05, edge["kd"] * 1.01, 0.19)["feasible"]
+
+
+FIGURE_SCRIPTS = ("identification_study", "leg_step", "limit_cycle", "reachable_cog", "roll_design", "rotor_curves",
+                  "table4_flights")
+
+
+@pytest.mark.parametrize("name", FIGURE_SCRIPTS)
+def test_each_script_writes_into_its_own_folder_never_the_reports(name):
+    module = load_script(name)
+    out = getattr(module, "DEFAULT_OUT", None) or module.OUT
+    assert out == REPO / "analysis" / "out" / name
+    # The folder is ignored by git, so a run leaves the checkout clean.
+    assert "analysis/out/" in (REPO / ".gitignore").read_text().splitlines()
+
+
+def test_no_script_names_the_reports_folder_as_an_output():
+    for path in (REPO / "analysis").glob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        assert '"reports" / "figures"' not in text and "reports/figures/identification" not in text, path.name
