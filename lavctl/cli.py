@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import re
@@ -201,18 +202,52 @@ def _parse_profiles(text: str) -> list[str]:
 
 
 class _ProgressBar:
-    """A one-line progress bar on stderr, shown only on a terminal."""
+    """Progress on stderr: a one-line bar with the stage's name on a terminal, else one line per stage.
+
+    Called as ``bar(fraction)`` or ``bar(fraction, stage)``. Without a terminal (a log, a pipe) only named
+    stages are printed, once each ("report: flying Table 4 patterns (3/8)"): a bar's carriage returns
+    would fill a log with one line per update.
+    """
 
     def __init__(self, label: str, enabled: bool):
-        self.label, self.enabled = label, enabled and sys.stderr.isatty()
+        self.label, self.enabled = label, enabled
+        self.stage = None
 
-    def __call__(self, fraction: float) -> None:
-        if self.enabled:
-            filled = int(30 * fraction)
-            sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%")
-            if fraction >= 1:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
+    def __call__(self, fraction: float, stage: str | None = None) -> None:
+        if not self.enabled:
+            return
+        if not sys.stderr.isatty():
+            if stage is not None and stage != self.stage and stage != "done":
+                sys.stderr.write(f"{self.label}: {stage}\n")
+                sys.stderr.flush()
+            self.stage = stage if stage is not None else self.stage
+            return
+        self.stage = stage if stage is not None else self.stage
+        filled = int(30 * fraction)
+        name = f" {self.stage}" if self.stage and self.stage != "done" else ""
+        width = shutil.get_terminal_size((80, 24)).columns
+        line = f"{self.label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%{name}"[:width - 1]
+        sys.stderr.write(f"\r{line}\x1b[K")  # clear what a longer stage name left
+        if fraction >= 1:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+class _CompileNotice(logging.Handler):
+    """Shows the library's "compiling ..." records (:data:`lavctl.simulate.COMPILE_LOG`) as one stderr line."""
+
+    def emit(self, record) -> None:
+        sys.stderr.write(f"lavctl: {record.getMessage()}\n")
+        sys.stderr.flush()
+
+
+def _announce_compiles() -> None:
+    """Before a command that may compile: say when a compile is about to happen (once per process)."""
+    log = logging.getLogger("lavctl.compile")
+    if not any(isinstance(h, _CompileNotice) for h in log.handlers):
+        log.addHandler(_CompileNotice())
+        log.setLevel(logging.INFO)
+        log.propagate = False
 
 
 def format_actuator_table(actuators) -> str:
@@ -278,6 +313,7 @@ def cmd_simulate(args) -> int:
 
     if args.duration < args.dt * (1 - 1e-9):
         raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -491,6 +527,7 @@ def cmd_tune(args) -> int:
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
 
     axis = _axis_name(args)
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -786,6 +823,7 @@ def cmd_report(args) -> int:
     from .report import build_report, check_output_dir
     from .tuning import load_gains
 
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     gains = load_gains(args.gains) if args.gains is not None else None
     check_output_dir(args.out)
@@ -868,6 +906,7 @@ def cmd_identify(args) -> int:
     from .leg_data import LedCamera, check_distinct_files, read_leg_experiment
     from .plotting import save_figure
 
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     free = parse_free(args.free)
     initial = _initial_si(vehicle, args.axis, args.initial or [])

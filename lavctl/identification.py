@@ -558,6 +558,12 @@ class IdentificationResult:
     backend: str
     base_servo: Servo = field(repr=False)
 
+    def __repr__(self) -> str:
+        est = ", ".join(f"{p.symbol} {p.value:.4g} {p.unit}" for p in self.parameters)
+        return (f"<IdentificationResult: {self.axis} servo, {len(self.experiments)} experiment(s), {self.n_frames} frames, "
+                f"{self.n_unknowns} unknowns; residual {self.residual_rms_deg:.3g} deg RMS; "
+                f"{'converged' if self.success else 'not converged'}; {est}>")
+
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parameters)

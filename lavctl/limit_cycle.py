@@ -308,6 +308,14 @@ class LimitCyclePrediction:
     locus_amplitudes_N_m: np.ndarray = field(repr=False)
     locus: np.ndarray = field(repr=False)
 
+    def __repr__(self) -> str:
+        if self.amplitude_deg is None:
+            what = "no cycle predicted"
+        else:
+            what = f"{self.amplitude_deg:.3g} deg at {self.frequency_rad_s:.3g} rad/s ({'stable' if self.stable else 'unstable'})"
+        return (f"<LimitCyclePrediction: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}: {what}; "
+                f"{len(self.candidates)} candidate(s)>")
+
     def to_dict(self) -> dict:
         return {
             "axis": self.axis, "kp": self.kp, "kd": self.kd, "amplitude_deg": self.amplitude_deg,

@@ -119,6 +119,10 @@ class LinearModel:
     op: OperatingPoint
     torque_map: np.ndarray
 
+    def __repr__(self) -> str:
+        return (f"<LinearModel: {self.sys.ninputs} inputs, {self.sys.nstates} states, {self.sys.noutputs} outputs; "
+                f"trim residual {self.op.residual:.2e}>")
+
     def axis_plant(self, axis: str, *, dt: float = 1e-3) -> control.StateSpace:
         """Plant of one axis: torque command (N*m) to its angle (rad) and rate (rad/s).
 

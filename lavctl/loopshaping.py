@@ -84,6 +84,13 @@ class LoopAnalysis:
     pole_summary: PoleSummary | None = field(default=None, repr=False)
     derivative_filter_s: float = 0.0
 
+    def __repr__(self) -> str:
+        if not self.stable:
+            return f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s: unstable>"
+        return (f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s: "
+                f"GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at {self.crossover_rad_s:.3g} rad/s, "
+                f"settling {self.step.get('SettlingTime', math.nan):.3g} s>")
+
     def summary(self) -> str:
         """One line of plain English on the loop's stability and margins."""
         return self.margins.summary() if self.margins is not None else ("stable" if self.stable else "unstable")
@@ -293,6 +300,9 @@ class TuningResult:
     amplitude_rad: float
     notes: tuple
     tf: float = 0.0  # derivative filter time constant, s
+
+    def __repr__(self) -> str:
+        return f"<TuningResult: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.tf:.3g} s; {self.analysis!r}>"
 
     def to_dict(self) -> dict:
         return {"axis": self.axis, "kp": self.kp, "kd": self.kd, "tf": self.tf, "analysis": self.analysis.to_dict(),

@@ -44,9 +44,16 @@ DEFAULT_OUT = Path("reports")
 
 @dataclass(frozen=True)
 class ReportResult:
+    """A built report: its folder, the contents of its ``summary.json``, and how long it took, s."""
+
     path: Path
     summary: dict
     elapsed_s: float
+
+    def __repr__(self) -> str:
+        # The summary holds every figure's numbers (25,000 characters): the repr says where to look.
+        return (f"<ReportResult: {self.summary.get('vehicle', '?')} at {self.path}/index.html "
+                f"(summary.json: {len(self.summary)} sections), built in {self.elapsed_s:.0f} s>")
 
 
 def check_output_dir(out_dir) -> Path:
@@ -96,7 +103,9 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     gains : lavctl.params.Gains, optional
         The gains to analyse and to start tuning from; default the model file's (Table 3).
     progress : callable, optional
-        Called with the fraction done.
+        Called as ``progress(fraction, stage)`` when a stage starts: the fraction of the
+        work done (0 to 1) and the stage's name ("flying Table 4 patterns (3/8)");
+        ``progress(1.0, "done")`` at the end.
     flight_s : float
         Length of each Table 4 flight, s.
     """
@@ -119,7 +128,7 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if progress is not None:
-        progress(1.0)
+        progress(1.0, "done")
     return ReportResult(out, summary, elapsed)
 
 
@@ -249,9 +258,9 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
 
     import control
 
-    def tick(f):
+    def tick(f, stage):
         if progress is not None:
-            progress(f)
+            progress(f, stage)
 
     params = vehicle.params
     base = gains or params.gains
@@ -265,6 +274,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["parameters"] = [r.to_dict() for r in records]
 
     # 2. Components.
+    tick(0.0, "servo and rotor components")
     chain = [w.figure(plot_control_chain(), "control_chain")]
     component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model, hover_rpm=float(vehicle.hover_trim().speed_rpm[0])),
                                   "rotor_curves")]
@@ -275,18 +285,18 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         fig = plot_leg_step(response, band=rest_offset_band(servo, target))
         fig.axes[0].set_title(f"{axis} servo, 10 deg step (cf. Fig. {7 if axis == 'yaw' else 6})")
         component_figures.append(w.figure(fig, f"servo_step_{axis}"))
-    tick(0.03)
+    tick(0.03, "tuning the gains on the linear model")
 
     # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
     #    refined in flight (their friction limit cycles are what the linear model misses).
     designer = Designer(vehicle)
     setup = designer.flight_setup()
     tunings = {a: designer.tune(a, base=base, raise_on_impossible=False) for a in AXES}
-    tick(0.15)
     in_flight = {}
     tuned_gains = base
     for k, a in enumerate(AXES):
         t = tunings[a]
+        tick(0.15 + 0.15 * k / 3, f"tuning {a}" + (" in flight" if a in ("pitch", "roll") else "") + f" ({k + 1}/3)")
         if t.tuned is None:
             continue
         if a in ("pitch", "roll"):
@@ -295,7 +305,6 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
             tuned_gains = with_axis(tuned_gains, a, c.kp, c.kd, c.tf)
         else:
             tuned_gains = with_axis(tuned_gains, a, t.tuned.kp, t.tuned.kd, t.tuned.tf)
-        tick(0.15 + 0.15 * (k + 1) / 3)
     changed = [a for a in AXES if getattr(tuned_gains, a) != getattr(base, a)]
     header = (f"Tuned by lavctl {__version__} from {source} on {params.path}: linear design at the analysis pose "
               f"(roll joints lowered {LINEAR_POSE_ROLL_DEG:g} deg), pitch and roll refined in flight.\n"
@@ -311,6 +320,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["axes"] = {}
     flights_1deg = {}
     for k, axis in enumerate(AXES):
+        tick(0.30 + 0.15 * k / 3, f"analysing the {axis} loop: margins, frequency response, 1 deg step ({k + 1}/3)")
         plant = designer.model.axis_plant(axis)
         sets = {base_label: base_analysis[axis]}
         gain_pairs = {base_label: getattr(base, axis)}
@@ -389,9 +399,9 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
             "measured_response": [{"omega_rad_s": float(om), "magnitude": float(abs(z)),
                                    "phase_deg": float(np.degrees(np.angle(z)))} for om, z in zip(wm, measured)],
         }
-        tick(0.30 + 0.15 * (k + 1) / 3)
 
     # 5. The pitch friction limit cycle against its describing-function prediction.
+    tick(0.45, "the pitch friction limit cycle")
     prediction = predict_limit_cycle(vehicle, "pitch", base, designer=designer)
     measured_cycle = measure_limit_cycle(flights_1deg["pitch"].t, flights_1deg["pitch"].attitude[:, 0])
     comparison_cycle = compare_limit_cycle(prediction, measured_cycle)
@@ -399,13 +409,13 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                               "limit_cycle_pitch")]
     summary["limit_cycle_pitch"] = {"prediction": prediction.to_dict(), "measured": measured_cycle.to_dict(),
                                     "comparison": comparison_cycle.to_dict()}
-    tick(0.5)
+    tick(0.5, "linear analysis across poses")
 
     # 6. Across poses.
     sweep = sweep_poses(vehicle, cog_offset_mm=((0.0, 0.0), (0.0, 1.0)), gains=base)
     pose_figures = [w.figure(plot_pose_sweep(sweep), "pose_sweep")]
     summary["pose_sweep"] = sweep.to_dict()
-    tick(0.55)
+    tick(0.55, "actuator loops and command noise")
 
     # 7. At the actuators.
     actuator_ctx = []
@@ -431,7 +441,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         actuator_ctx.append({"label": lb, "stable": al.stable, "message": al.message, "rows": rows, "disk": disk,
                              "noise": None if noise is None else noise.message})
         summary["actuators"][lb] = {"loops": al.to_dict(), "noise": None if noise is None else noise.to_dict()}
-    tick(0.6)
+    tick(0.6, "given against tuned gains in flight")
 
     # 8. Given against tuned gains in flight, at the analysis's operating point; only axes that changed.
     compare_patterns = {"pitch": (1,), "roll": (2, 5, 6), "yaw": (7,)}
@@ -464,7 +474,6 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                 tuning_figures.append(w.figure(plot_steps(t_axis, curves, reference_deg=TABLE4[p][AXES.index(axis)],
                                                           ylabel=f"{axis} [deg], pattern {p}"), f"tuning_{axis}_{p}"))
         summary["tuning"][axis] = entry
-    tick(0.75)
 
     # 9. Table 4, as the paper flies it: the model's gains, NLP allocation, level nominal pose.
     default_loop = ClosedLoop(vehicle, gains=base)
@@ -472,6 +481,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["table4"] = {}
     metric_rows = []
     for i, p in enumerate(sorted(TABLE4)):
+        tick(0.75 + 0.2 * i / len(TABLE4), f"flying Table 4 patterns ({i + 1}/{len(TABLE4)})")
         r = default_loop.fly(np.radians(TABLE4[p]), flight_s)
         pitch, roll, yaw = TABLE4[p]
         table4_figures.append(w.figure(plot_flight(r, f"Pattern {p} (cf. Fig. {11 + p}): pitch {pitch:g}, roll {roll:g}, "
@@ -488,11 +498,11 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                                 **_effort_row(eff), **_allocation_row(alloc)})
             metric_rows.append([p, axis, m.reference_deg, m.rise_time_s, m.overshoot_pct, m.settling_time_s,
                                 m.steady_state_error_deg, m.max_tail_error_deg, m.max_other_axes_deg])
-        tick(0.75 + 0.2 * (i + 1) / len(TABLE4))
     w.csv("table4_metrics", ["pattern", "axis", "reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
                              "steady_state_error_deg", "max_tail_error_deg", "max_other_axes_deg"], metric_rows)
 
     # 10. Reachable CoG set.
+    tick(0.95, "the reachable CoG set")
     nlp = NlpAllocation(params)
     reach_sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]  # the NLP's: the exact set along rays
     reach_figures = [w.figure(plot_reachable_sets(reach_sets), "reachable_cog")]
@@ -503,7 +513,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     exact = exact_reachable_set(nlp)
     summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
     reach_rows[0]["area"] = f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon {reach_sets[0].area_m2 * 1e6:.1f})"
-    tick(0.97)
+    tick(0.97, "writing the page")
 
     findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
                          comparison_cycle, prediction, measured_cycle)

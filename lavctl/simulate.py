@@ -17,6 +17,7 @@ more slowly.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import platform
@@ -100,11 +101,24 @@ def _compiler_identity(compiler: str) -> str:
     return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
 
 
+#: Where a compile about to happen is announced (INFO): the library never prints; the CLI shows it.
+COMPILE_LOG = logging.getLogger("lavctl.compile")
+
+#: Generated C the compiler gets through per second at -O2, bytes/s: the closed loop's 340 kB took 2.7 s
+#: on the 2-core reference machine. Only for the announced estimate.
+COMPILE_BYTES_PER_S = 125e3
+
+#: How a compile is announced, by the start of the function's name.
+_COMPILE_WHAT = {"lavctl_closed_loop": "the closed loop", "servo_sensitivity": "the servo model for the fit"}
+
+
 def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
 
     The cache key hashes the generated C source, the flags, the compiler and its
-    version, the machine architecture and the CasADi version.
+    version, the machine architecture and the CasADi version. When no cached
+    library exists, an INFO record on :data:`COMPILE_LOG` says so before the
+    compiler runs ("compiling the closed loop (once, about 3 s)...").
 
     Returns
     -------
@@ -126,6 +140,8 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
         cache = _cache_dir()
         lib = cache / f"{fun.name()}_{key}.so"
         if not lib.exists():
+            what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
+            COMPILE_LOG.info("compiling %s (once, about %.0f s)...", what, max(1.0, len(code) / COMPILE_BYTES_PER_S))
             cache.mkdir(parents=True, exist_ok=True)
             out = Path(tmp) / "lib.so"
             proc = subprocess.run(
@@ -350,6 +366,13 @@ class FlightResult:
     rotor_voltage: np.ndarray | None = None
     params: VehicleParams | None = None
     nlp_allocation: NlpAllocation | None = field(default=None, repr=False, compare=False)
+
+    def __repr__(self) -> str:
+        # The arrays run to tens of thousands of numbers: a repr says what the flight was and where it ended.
+        ref = ", ".join(f"{a} {v:g}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.reference)))
+        end = ", ".join(f"{a} {v:+.3f}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.attitude[-1])))
+        return (f"<FlightResult: {self.t.size} samples over {self.t.size * self.dt:g} s at dt = {self.dt:g} s; "
+                f"reference {ref} deg; final {end} deg; allocation {self.allocation} ({self.backend})>")
 
     @property
     def theta_dot(self) -> np.ndarray:

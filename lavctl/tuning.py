@@ -150,6 +150,13 @@ class AxisTuning:
     pm_deg: float = FALLBACK_PM_DEG  # the phase margin the design kept, deg
     gm_db: float = DEFAULT_GM_DB  # the gain margin the design kept (both ways), dB
 
+    def __repr__(self) -> str:
+        g = self.base
+        outcome = (f"tuned kp {self.tuned.kp:.4g}, kd {self.tuned.kd:.4g}, tf {self.tuned.tf:.3g} s"
+                   if self.tuned is not None else f"not tuned: {self.error[:200]}")
+        return (f"<AxisTuning: {self.axis} for PM {self.pm_deg:g} deg, GM {self.gm_db:g} dB; from kp {g.kp:.4g}, "
+                f"kd {g.kd:.4g}; {outcome}>")
+
     def to_dict(self) -> dict:
         return {
             "axis": self.axis, "pm_deg": self.pm_deg, "gm_db": self.gm_db,
@@ -352,6 +359,11 @@ class FlightTuning:
     duration_s: float
     tail_s: float
     message: str
+
+    def __repr__(self) -> str:
+        c = self.chosen
+        return (f"<FlightTuning: {self.axis}, {len(self.candidates)} candidates flown {self.duration_s:g} s; chosen kp "
+                f"{c.kp:.4g}, kd {c.kd:.4g}, tf {c.tf:.3g} s, worst tail error {c.max_tail_error_deg:.3f} deg>")
 
     def to_dict(self) -> dict:
         return {"axis": self.axis, "chosen": self.chosen.to_dict(), "analysis": self.analysis.to_dict(),

@@ -237,3 +237,11 @@ def test_joint_names_match_the_signal_order():
     from lavctl.conventions import joint_signal_names
 
     assert [f"theta_{n}" for n in JOINT_NAMES] == joint_signal_names()
+
+
+def test_an_allocation_result_has_a_short_repr(params):
+    from lavctl.controllers.allocation_nlp import NlpAllocation
+
+    text = repr(NlpAllocation(params).solve((0.005, 0.0)))
+    # One line: solver, outcome, reference, residual and the eight angles; 500 characters is ample.
+    assert len(text) < 500 and "\n" not in text and text.startswith("<AllocationResult: fast succeeded"), text

@@ -476,8 +476,8 @@ def test_simulate_flies_a_gains_file_and_names_it(capsys, tmp_path):
     "content,message",
     [
         ("[pitch]\nkp = 1.0\nkd = 0.5\n[roll]\nkp = 2.0\n[yaw]\nkp = 0.1\nkd = 0.55\n", "roll.kd: missing"),
-        ("[pitch]\nkp = -1.0\nkd = 0.5\n[roll]\nkp = 2.0\nkd = 1\n[yaw]\nkp = 0.1\nkd = 0.55\n", "pitch.kp: must be"),
-        ("[pitch\n", "not a TOML file"),
+        ("[pitch]\nkp = -1.0\nkd = 0.5\n[roll]\nkp = 2.0\nkd = 1\n[yaw]\nkp = 0.1\nkd = 0.55\n", "pitch.kp: must not be negative"),
+        ("[pitch\n", "not valid TOML"),
     ],
 )
 def test_simulate_bad_gains_file_is_one_line_naming_the_file_and_key(capsys, tmp_path, content, message):
@@ -644,7 +644,8 @@ def test_a_bad_derivative_filter_in_a_gains_file_is_refused_naming_the_key(capsy
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
     assert captured.out == "" and len(err) == 1
-    assert str(path) in err[0] and "roll.tf" in err[0] and "finite non-negative" in err[0]
+    assert str(path) in err[0] and "roll.tf" in err[0]
+    assert ("must not be negative" if value == "-0.01" else f"must be finite, got {value}") in err[0]
 
 
 def test_tune_names_the_axis_or_says_it_is_missing(capsys):
@@ -792,3 +793,21 @@ def test_allocate_refuses_an_absurd_reference_before_solving(capsys):
     assert captured.out == "" and captured.err.strip() == (
         "lavctl: error: --gx 1e+300 m: beyond 1 m of the body's centre, no CoG of a legged flyer "
         "(metres, not millimetres?)")
+
+
+def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_stage_otherwise(monkeypatch, capsys):
+    import sys
+
+    from lavctl.cli import _ProgressBar
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    bar = _ProgressBar("report", True)
+    for f, stage in ((0.0, "tuning"), (0.1, "tuning"), (0.5, "flying Table 4 patterns (1/8)"), (1.0, "done")):
+        bar(f, stage)
+    bar(0.7)  # a fraction alone (simulate's flights) prints nothing off a terminal
+    assert capsys.readouterr().err == "report: tuning\nreport: flying Table 4 patterns (1/8)\n"
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    bar = _ProgressBar("report", True)
+    bar(0.5, "flying Table 4 patterns (3/8)")
+    err = capsys.readouterr().err
+    assert err.startswith("\rreport [###############...............]  50.0% flying Table 4 patterns (3/8)")

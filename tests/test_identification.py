@@ -657,3 +657,12 @@ def test_the_scaling_direction_with_kt_fixed_moves_the_gains(vehicle):
     assert not result["Ksp"].identifiable and result["Ksp"].rel_se >= 0.95 * math.log(J_PRIOR_FACTOR)
     combos = {c.name: c for c in result.combinations}
     assert combos["stiffness / J"].determined and not combos["stiffness"].determined
+
+
+def test_the_identification_result_has_a_short_repr(roll_fit):
+    result = roll_fit[1]
+    text = repr(result)
+    # The covariance, correlation and per-frame residuals ran to thousands of characters; a repr is a few
+    # figures on one line. 500 holds eight parameters with their units.
+    assert len(text) < 500 and "\n" not in text, text
+    assert text.startswith("<IdentificationResult: roll servo") and "deg RMS" in text

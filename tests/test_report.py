@@ -10,10 +10,44 @@ from lavctl.cli import main
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report_run(tmp_path_factory):
+    """The report built once through the CLI, with what it wrote on stderr (not a terminal here)."""
+    import contextlib
+    import io
+
     out = tmp_path_factory.mktemp("r") / "report"
-    assert main(["report", "--out", str(out)]) == 0
-    return out
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["report", "--out", str(out)]) == 0
+    return out, err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def report(report_run):
+    return report_run[0]
+
+
+def test_report_progress_off_a_terminal_is_one_line_per_named_stage(report_run):
+    lines = [line for line in report_run[1].splitlines() if line.startswith("report: ")]
+    assert lines[0] == "report: servo and rotor components"
+    assert [f"report: flying Table 4 patterns ({i}/8)" for i in range(1, 9)] == [
+        line for line in lines if "Table 4" in line]
+    assert "report: tuning pitch in flight (1/3)" in lines and lines[-1] == "report: writing the page"
+    assert len(lines) == len(set(lines))  # each stage once
+    assert "\r" not in report_run[1]  # no bar's carriage returns in a log
+
+
+def test_the_report_result_has_a_short_repr(report):
+    from pathlib import Path
+
+    from lavctl.report import ReportResult
+
+    summary = json.loads((report / "summary.json").read_text())
+    assert len(json.dumps(summary)) > 10_000  # what the dataclass repr used to print in full
+    text = repr(ReportResult(Path(report), summary, 41.7))
+    # One line: what, where, how long. 500 characters holds any path a user would type.
+    assert len(text) < 500 and "\n" not in text
+    assert f"{report}/index.html" in text and "42 s" in text
 
 
 def test_the_report_has_its_page_figures_data_and_summary(report):
@@ -137,7 +171,7 @@ def test_bad_output_and_gains_fail_cleanly(tmp_path, capsys):
     bad = tmp_path / "gains.toml"
     bad.write_text("[pitch]\nkp = 1\nkd = -2\n[roll]\nkp = 1\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n")
     assert main(["report", "--gains", str(bad), "--out", str(tmp_path / "r")]) == 1
-    assert "pitch.kd: must be a finite non-negative number" in capsys.readouterr().err
+    assert "pitch.kd: must not be negative, got -2 N*m*s/rad" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 

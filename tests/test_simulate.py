@@ -345,3 +345,44 @@ def test_yaw_metrics_use_the_equivalent_reference_the_vehicle_flies_to(loop):
         assert getattr(ma, key) == pytest.approx(getattr(mb, key), abs=tol, nan_ok=True), key
     # Yaw is slow (5.9 deg still to go after 4 s): within the 10 deg step, not 355 deg off as the raw 350 says.
     assert ma.max_tail_error_deg < 10.0
+
+
+def test_a_flight_result_has_a_short_repr(vehicle):
+    r = ClosedLoop(vehicle, compile=False).fly(np.radians(TABLE4[1]), 2.0)
+    assert len(repr(r.attitude.tolist())) > 10_000  # the arrays a dataclass repr used to print
+    text = repr(r)
+    # One line of what was flown and where it ended; 500 characters is ample for it.
+    assert len(text) < 500 and "\n" not in text, text
+    assert text.startswith("<FlightResult: 2000 samples over 2 s") and "reference pitch 5" in text
+
+
+def test_a_compile_is_announced_only_when_no_cached_library_exists(tmp_path, monkeypatch, caplog):
+    import logging
+
+    import casadi as ca
+
+    from lavctl.simulate import _find_compiler, compile_function
+
+    if _find_compiler() is None:
+        pytest.skip("no C compiler: nothing is compiled, nothing announced")
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path / "cache"))
+    x = ca.SX.sym("x")
+    fun = ca.Function("lavctl_closed_loop_test", [x], [2 * x])
+    with caplog.at_level(logging.INFO, logger="lavctl.compile"):
+        compile_function(fun)
+        first = [r.getMessage() for r in caplog.records]
+        caplog.clear()
+        compiled, backend = compile_function(fun)  # now cached: silent
+    assert first == ["compiling the closed loop (once, about 1 s)..."]
+    assert caplog.records == [] and backend == "compiled" and float(compiled(3.0)) == 6.0
+
+
+def test_the_cli_shows_a_compile_notice_as_one_line(capsys):
+    import logging
+
+    from lavctl.cli import _announce_compiles
+
+    _announce_compiles()
+    _announce_compiles()  # once per process, however many commands ask
+    logging.getLogger("lavctl.compile").info("compiling %s (once, about %.0f s)...", "the closed loop", 3.0)
+    assert capsys.readouterr().err == "lavctl: compiling the closed loop (once, about 3 s)...\n"

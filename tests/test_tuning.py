@@ -161,3 +161,12 @@ def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(
     # Measured 0.1 % apart in magnitude, 0.6 deg in phase (yaw has no stick-slip joint in its path).
     assert np.allclose(np.abs(measured), np.abs(lin), rtol=0.01)
     assert np.max(np.abs(np.degrees(np.angle(measured / lin)))) < 1.5
+
+
+def test_tuning_and_analysis_results_have_short_reprs(designer):
+    t = designer.tune("yaw")
+    objects = {"AxisTuning": t, "TuningResult": t.tuned, "LoopAnalysis": t.base, "LinearModel": designer.model}
+    for name, obj in objects.items():
+        text = repr(obj)
+        # A line of key figures; the poles, margins and state-space matrices stay out. 500 characters is ample.
+        assert len(text) < 500 and "\n" not in text and text.startswith(f"<{name}: "), text

@@ -325,6 +325,12 @@ class AllocationResult:
     iterations: int
     solve_time_s: float
 
+    def __repr__(self) -> str:
+        deg = ", ".join(f"{v:.2f}" for v in np.degrees(np.asarray(self.theta).reshape(8)))
+        return (f"<AllocationResult: {self.solver} {'succeeded' if self.success else 'failed'}; reference "
+                f"({1e3 * self.reference[0]:.3f}, {1e3 * self.reference[1]:.3f}) mm, residual {self.residual_m:.2e} m; "
+                f"angles {deg} deg>")
+
     def to_dict(self) -> dict:
         return {
             "theta_deg": {name: math.degrees(v) for name, v in zip(JOINT_NAMES, self.theta.reshape(8))},

@@ -442,6 +442,10 @@ class PoseSweep:
     seconds_per_linearization: float
     setup_s: float
 
+    def __repr__(self) -> str:
+        return (f"<PoseSweep: {len(self.points)} points, roll {', '.join(f'{r:g}' for r in self.roll_deg)} deg, "
+                f"{len(self.cog_offset_mm)} CoG offset(s); {self.seconds_per_linearization:.2g} s per linearization>")
+
     def point(self, roll_deg: float, cog_offset_mm=(0.0, 0.0)) -> PosePoint:
         """The point at a roll pose and offset of the grid."""
         for p in self.points:
