@@ -245,3 +245,20 @@ def test_an_allocation_result_has_a_short_repr(params):
     text = repr(NlpAllocation(params).solve((0.005, 0.0)))
     # One line: solver, outcome, reference, residual and the eight angles; 500 characters is ample.
     assert len(text) < 500 and "\n" not in text and text.startswith("<AllocationResult: fast succeeded"), text
+
+
+def test_previous_angles_beyond_a_joint_range_are_refused_naming_the_joint(params):
+    import math
+
+    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.errors import LavctlError
+
+    nlp = NlpAllocation(params)
+    prev = np.zeros(8)
+    prev[1] = math.radians(40.0)  # FR yaw; the prototype's yaw joints turn -30..30 deg
+    with pytest.raises(LavctlError, match=r"^theta_prev: yaw FR = 40 deg is outside the yaw joint's range \[-30, 30\]"):
+        nlp.solve((0.0, 0.0), prev)
+    with pytest.raises(LavctlError, match=r"^theta_prev: yaw FR = 40 deg"):
+        nlp.solve_batch(np.zeros((2, 2)), prev)
+    prev[1] = params.leg.yaw_max  # on the bound is inside: a solution there is a valid previous pose
+    assert nlp.solve((0.0, 0.0), prev).success
