@@ -828,7 +828,8 @@ def cmd_report(args) -> int:
     gains = load_gains(args.gains) if args.gains is not None else None
     check_output_dir(args.out)
     progress = _ProgressBar("report", True)
-    result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains is not None else None),
+    source = f"file {args.gains}" if args.gains is not None else None
+    result = build_report(vehicle, args.out, gains=gains, gains_source=source,
                           progress=progress)
     print(f"wrote {result.path}/index.html (figures, data/*.csv, summary.json) in {result.elapsed_s:.0f} s")
     return EXIT_OK

@@ -560,7 +560,8 @@ class IdentificationResult:
 
     def __repr__(self) -> str:
         est = ", ".join(f"{p.symbol} {p.value:.4g} {p.unit}" for p in self.parameters)
-        return (f"<IdentificationResult: {self.axis} servo, {len(self.experiments)} experiment(s), {self.n_frames} frames, "
+        return (f"<IdentificationResult: {self.axis} servo, {len(self.experiments)} experiment(s), "
+                f"{self.n_frames} frames, "
                 f"{self.n_unknowns} unknowns; residual {self.residual_rms_deg:.3g} deg RMS; "
                 f"{'converged' if self.success else 'not converged'}; {est}>")
 

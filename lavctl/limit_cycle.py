@@ -312,7 +312,8 @@ class LimitCyclePrediction:
         if self.amplitude_deg is None:
             what = "no cycle predicted"
         else:
-            what = f"{self.amplitude_deg:.3g} deg at {self.frequency_rad_s:.3g} rad/s ({'stable' if self.stable else 'unstable'})"
+            what = (f"{self.amplitude_deg:.3g} deg at {self.frequency_rad_s:.3g} rad/s "
+                    f"({'stable' if self.stable else 'unstable'})")
         return (f"<LimitCyclePrediction: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}: {what}; "
                 f"{len(self.candidates)} candidate(s)>")
 

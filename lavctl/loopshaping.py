@@ -85,11 +85,11 @@ class LoopAnalysis:
     derivative_filter_s: float = 0.0
 
     def __repr__(self) -> str:
+        head = f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s"
         if not self.stable:
-            return f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s: unstable>"
-        return (f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s: "
-                f"GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at {self.crossover_rad_s:.3g} rad/s, "
-                f"settling {self.step.get('SettlingTime', math.nan):.3g} s>")
+            return f"{head}: unstable>"
+        return (f"{head}: GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at "
+                f"{self.crossover_rad_s:.3g} rad/s, settling {self.step.get('SettlingTime', math.nan):.3g} s>")
 
     def summary(self) -> str:
         """One line of plain English on the loop's stability and margins."""
