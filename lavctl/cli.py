@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import re
@@ -193,6 +194,7 @@ def _positive_int(text: str) -> int:
 _nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
 _finite_float = _number_type(lambda v: True, "finite")
 _fraction = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
+_phase_margin = _number_type(lambda v: 0 < v < 180, "a phase margin in (0, 180) deg")
 
 
 def _parse_profiles(text: str) -> list[str]:
@@ -206,18 +208,52 @@ def _parse_profiles(text: str) -> list[str]:
 
 
 class _ProgressBar:
-    """A one-line progress bar on stderr, shown only on a terminal."""
+    """Progress on stderr: a one-line bar with the stage's name on a terminal, else one line per stage.
+
+    Called as ``bar(fraction)`` or ``bar(fraction, stage)``. Without a terminal (a log, a pipe) only named
+    stages are printed, once each ("report: flying Table 4 patterns (3/8)"): a bar's carriage returns
+    would fill a log with one line per update.
+    """
 
     def __init__(self, label: str, enabled: bool):
-        self.label, self.enabled = label, enabled and sys.stderr.isatty()
+        self.label, self.enabled = label, enabled
+        self.stage = None
 
-    def __call__(self, fraction: float) -> None:
-        if self.enabled:
-            filled = int(30 * fraction)
-            sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%")
-            if fraction >= 1:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
+    def __call__(self, fraction: float, stage: str | None = None) -> None:
+        if not self.enabled:
+            return
+        if not sys.stderr.isatty():
+            if stage is not None and stage != self.stage and stage != "done":
+                sys.stderr.write(f"{self.label}: {stage}\n")
+                sys.stderr.flush()
+            self.stage = stage if stage is not None else self.stage
+            return
+        self.stage = stage if stage is not None else self.stage
+        filled = int(30 * fraction)
+        name = f" {self.stage}" if self.stage and self.stage != "done" else ""
+        width = shutil.get_terminal_size((80, 24)).columns
+        line = f"{self.label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%{name}"[:width - 1]
+        sys.stderr.write(f"\r{line}\x1b[K")  # clear what a longer stage name left
+        if fraction >= 1:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+class _CompileNotice(logging.Handler):
+    """Shows the library's "compiling ..." records (:data:`lavctl.simulate.COMPILE_LOG`) as one stderr line."""
+
+    def emit(self, record) -> None:
+        sys.stderr.write(f"lavctl: {record.getMessage()}\n")
+        sys.stderr.flush()
+
+
+def _announce_compiles() -> None:
+    """Before a command that may compile: say when a compile is about to happen (once per process)."""
+    log = logging.getLogger("lavctl.compile")
+    if not any(isinstance(h, _CompileNotice) for h in log.handlers):
+        log.addHandler(_CompileNotice())
+        log.setLevel(logging.INFO)
+        log.propagate = False
 
 
 def format_actuator_table(actuators) -> str:
@@ -283,6 +319,7 @@ def cmd_simulate(args) -> int:
 
     if args.duration < args.dt * (1 - 1e-9):
         raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -366,13 +403,15 @@ def _parse_angles(text: str) -> np.ndarray:
 
 
 def cmd_allocate(args) -> int:
-    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation
+    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation, check_joint_range
 
     for name, value in (("--gx", args.gx), ("--gy", args.gy)):
         if abs(value) > MAX_COG_REFERENCE_M:
             raise LavctlError(f"{name} {value:g} m: beyond {MAX_COG_REFERENCE_M:g} m of the body's centre, no CoG of "
                               "a legged flyer (metres, not millimetres?)")
     vehicle = load_vehicle(args.model)
+    if args.prev is not None:
+        check_joint_range(vehicle.params, args.prev, "--prev")
     allocation = NlpAllocation(vehicle.params)
     result = allocation.solve((args.gx, args.gy), args.prev, solver=args.solver)
     if not result.success:  # never printed as an answer
@@ -494,6 +533,7 @@ def cmd_tune(args) -> int:
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
 
     axis = _axis_name(args)
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -789,11 +829,13 @@ def cmd_report(args) -> int:
     from .report import build_report, check_output_dir
     from .tuning import load_gains
 
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
-    gains = load_gains(args.gains) if args.gains else None
+    gains = load_gains(args.gains) if args.gains is not None else None
     check_output_dir(args.out)
     progress = _ProgressBar("report", True)
-    result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
+    source = f"file {args.gains}" if args.gains is not None else None
+    result = build_report(vehicle, args.out, gains=gains, gains_source=source,
                           progress=progress)
     print(f"wrote {result.path}/index.html (figures, data/*.csv, summary.json) in {result.elapsed_s:.0f} s")
     return EXIT_OK
@@ -871,9 +913,10 @@ def _check_identify_paths(args, model_path: str) -> None:
 
 def cmd_identify(args) -> int:
     from .identification import identify, parse_free, write_identified_model
-    from .leg_data import LedCamera, read_leg_experiment
+    from .leg_data import LedCamera, check_distinct_files, read_leg_experiment
     from .plotting import save_figure
 
+    _announce_compiles()
     vehicle = load_vehicle(args.model)
     try:
         free = parse_free(args.free)
@@ -881,6 +924,7 @@ def cmd_identify(args) -> int:
         raise LavctlError(f"--free: {exc}") from None
     initial = _initial_si(vehicle, args.axis, args.initial or [])
     _check_identify_paths(args, vehicle.params.path)
+    check_distinct_files(args.data)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,
@@ -1200,7 +1244,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start from this gains file (TOML [pitch], [roll], [yaw] of kp, kd, tf) instead of Table 3")
     p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
                    help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
-    p.add_argument("--pm", type=_positive_float, default=None, metavar="DEG",
+    p.add_argument("--pm", type=_phase_margin, default=None, metavar="DEG",
                    help="phase margin to keep at every crossover, deg (default: the starting gains', at most 60; "
                         "45 where their sampled loop is unstable)")
     p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S",

@@ -40,6 +40,7 @@ import numpy as np
 from scipy import optimize
 
 from .conventions import AXES
+from .errors import LavctlError
 from .fileio import finite_or_none
 from .loops import GainRange, LoopMargins, PoleSummary, loop_margins, pole_summary, to_s, transmission_zeros
 
@@ -82,6 +83,13 @@ class LoopAnalysis:
     zeros_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0, complex), repr=False)  # angle plant's, s-plane
     pole_summary: PoleSummary | None = field(default=None, repr=False)
     derivative_filter_s: float = 0.0
+
+    def __repr__(self) -> str:
+        head = f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s"
+        if not self.stable:
+            return f"{head}: unstable>"
+        return (f"{head}: GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at "
+                f"{self.crossover_rad_s:.3g} rad/s, settling {self.step.get('SettlingTime', math.nan):.3g} s>")
 
     def summary(self) -> str:
         """One line of plain English on the loop's stability and margins."""
@@ -293,6 +301,9 @@ class TuningResult:
     notes: tuple
     tf: float = 0.0  # derivative filter time constant, s
 
+    def __repr__(self) -> str:
+        return f"<TuningResult: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.tf:.3g} s; {self.analysis!r}>"
+
     def to_dict(self) -> dict:
         return {"axis": self.axis, "kp": self.kp, "kd": self.kd, "tf": self.tf, "analysis": self.analysis.to_dict(),
                 "torque_bound_N_m": self.torque_bound_N_m, "amplitude_deg": math.degrees(self.amplitude_rad),
@@ -315,6 +326,39 @@ def _gain_margin_shortfall(m, gm_db: float) -> float:
     if m.downward_gain_margin is not None:
         short = max(short, gm_db + 20 * math.log10(m.downward_gain_margin))
     return short
+
+
+def check_targets(*, pm_deg: float | None = None, wc: float | None = None, settling_s: float | None = None,
+                  gm_db: float | None = None) -> None:
+    """Refuse tuning targets no loop can have, naming the argument (None: not given).
+
+    Parameters
+    ----------
+    pm_deg : float, optional
+        Phase margin, deg: within (0, 180) (0 is the stability boundary, 180 a loop with no lag at all).
+    wc : float, optional
+        Crossover, rad/s: positive.
+    settling_s : float, optional
+        Settling time, s: positive.
+    gm_db : float, optional
+        Gain margin both ways, dB: not negative (0 dB keeps only stability).
+
+    Raises
+    ------
+    LavctlError
+        ``"pm_deg must lie in (0, 180) deg, got nan"``; NaN and infinities are never targets.
+    """
+    tests = (("pm_deg", pm_deg, lambda v: 0 < v < 180, "lie in (0, 180) deg"),
+             ("wc", wc, lambda v: v > 0, "be a positive frequency in rad/s"),
+             ("settling_s", settling_s, lambda v: v > 0, "be a positive time in s"),
+             ("gm_db", gm_db, lambda v: v >= 0, "be a non-negative number of dB"))
+    for name, value, ok, what in tests:
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise LavctlError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+        if not (math.isfinite(value) and ok(value)):
+            raise LavctlError(f"{name} must {what}, got {value!r}")
 
 
 def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) -> float:
@@ -360,8 +404,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         lowered, by this much.
     """
     notes = []
-    if not (math.isfinite(gm_db) and gm_db >= 0):
-        raise ValueError(f"gm_db must be a finite non-negative number of dB, got {gm_db!r}")
+    check_targets(pm_deg=pm_deg, wc=wc, settling_s=settling_s, gm_db=gm_db)
     tf = 0.0 if derivative_filter_s is None else _check_filter(derivative_filter_s)
     kp_max = torque_bound / amplitude_rad
     if kp_min > kp_max:

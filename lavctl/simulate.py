@@ -17,6 +17,7 @@ more slowly.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import platform
@@ -60,6 +61,13 @@ TABLE4: dict[int, tuple[float, float, float]] = {
 #: A simulation stops with an error when |pitch| exceeds this (Z-Y-X Euler singularity at 90 deg).
 PITCH_LIMIT_RAD = math.radians(80.0)
 
+#: A simulation stops with an error when |roll| exceeds this. Roll has no Euler singularity; the bound is
+#: where the flight is lost: the rotors thrust along body z, and at 80 deg only cos(80 deg) = 17 % of the
+#: thrust holds the height, which would ask 5.8 times the hover thrust; the prototype's rotors give at
+#: most about (11.1 V / 5.03 V)^2 = 4.9 times it (supply over hover voltage, thrust ~ speed^2 ~ voltage^2).
+#: The same bound as pitch keeps the envelope symmetric; Table 4 flies at most 25 deg.
+ROLL_LIMIT_RAD = math.radians(80.0)
+
 CHUNK = 1000
 
 #: Length of the state carried between samples: the plant state, the joints to
@@ -93,11 +101,24 @@ def _compiler_identity(compiler: str) -> str:
     return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
 
 
+#: Where a compile about to happen is announced (INFO): the library never prints; the CLI shows it.
+COMPILE_LOG = logging.getLogger("lavctl.compile")
+
+#: Generated C the compiler gets through per second at -O2, bytes/s: the closed loop's 340 kB took 2.7 s
+#: on the 2-core reference machine. Only for the announced estimate.
+COMPILE_BYTES_PER_S = 125e3
+
+#: How a compile is announced, by the start of the function's name.
+_COMPILE_WHAT = {"lavctl_closed_loop": "the closed loop", "servo_sensitivity": "the servo model for the fit"}
+
+
 def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
 
     The cache key hashes the generated C source, the flags, the compiler and its
-    version, the machine architecture and the CasADi version.
+    version, the machine architecture and the CasADi version. When no cached
+    library exists, an INFO record on :data:`COMPILE_LOG` says so before the
+    compiler runs ("compiling the closed loop (once, about 3 s)...").
 
     Returns
     -------
@@ -119,6 +140,8 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
         cache = _cache_dir()
         lib = cache / f"{fun.name()}_{key}.so"
         if not lib.exists():
+            what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
+            COMPILE_LOG.info("compiling %s (once, about %.0f s)...", what, max(1.0, len(code) / COMPILE_BYTES_PER_S))
             cache.mkdir(parents=True, exist_ok=True)
             out = Path(tmp) / "lib.so"
             proc = subprocess.run(
@@ -343,6 +366,13 @@ class FlightResult:
     rotor_voltage: np.ndarray | None = None
     params: VehicleParams | None = None
     nlp_allocation: NlpAllocation | None = field(default=None, repr=False, compare=False)
+
+    def __repr__(self) -> str:
+        # The arrays run to tens of thousands of numbers: a repr says what the flight was and where it ended.
+        ref = ", ".join(f"{a} {v:g}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.reference)))
+        end = ", ".join(f"{a} {v:+.3f}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.attitude[-1])))
+        return (f"<FlightResult: {self.t.size} samples over {self.t.size * self.dt:g} s at dt = {self.dt:g} s; "
+                f"reference {ref} deg; final {end} deg; allocation {self.allocation} ({self.backend})>")
 
     @property
     def theta_dot(self) -> np.ndarray:
@@ -610,7 +640,8 @@ class ClosedLoop:
         Raises
         ------
         SimulationError
-            If the state becomes non-finite or the pitch nears +-90 deg.
+            If the state becomes non-finite, the pitch nears +-90 deg or the roll
+            passes +-80 deg (:data:`PITCH_LIMIT_RAD`, :data:`ROLL_LIMIT_RAD`).
         """
         ref = np.asarray(reference, dtype=float)
         if ref.shape != (3,) or not np.all(np.isfinite(ref)):
@@ -619,6 +650,11 @@ class ClosedLoop:
             raise ValueError(
                 f"pitch reference {math.degrees(ref[0]):g} deg is at or beyond the {math.degrees(PITCH_LIMIT_RAD):g} deg "
                 "limit of the Z-Y-X attitude (singular at 90 deg)"
+            )
+        if abs(ref[1]) >= ROLL_LIMIT_RAD:
+            raise ValueError(
+                f"roll reference {math.degrees(ref[1]):g} deg is at or beyond the {math.degrees(ROLL_LIMIT_RAD):g} deg "
+                "limit of the flight envelope (the thrust no longer holds the height)"
             )
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
@@ -645,6 +681,8 @@ class ClosedLoop:
             raise ValueError(f"references must be an (n, 3) array of finite angles in rad, got shape {refs.shape}")
         if np.max(np.abs(refs[:, 0])) >= PITCH_LIMIT_RAD:
             raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
+        if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
+            raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
         return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy())
 
     def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None) -> FlightResult:
@@ -699,6 +737,15 @@ class ClosedLoop:
                 f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
                 f"pitch {math.degrees(math.asin(max(-1.0, min(1.0, sin_pitch[k])))):.1f} deg is near the "
                 "Z-Y-X singularity at 90 deg"
+            )
+        roll = np.arctan2(2 * (q[2] * q[3] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+        over = np.abs(roll) > ROLL_LIMIT_RAD
+        if over.any():
+            k = int(np.argmax(over))
+            raise SimulationError(
+                f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
+                f"roll {math.degrees(roll[k]):.1f} deg is beyond {math.degrees(ROLL_LIMIT_RAD):g} deg "
+                "(the thrust no longer holds the height)"
             )
 
     def _result(self, states, diags, ref, reference_samples=None) -> FlightResult:

@@ -22,16 +22,25 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
     assert load_gains(good) == params.gains
     cases = [
         ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n", r"\[yaw\]: missing"),
-        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must be a finite non-negative"),
-        ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kd: missing or not a number"),
-        ("[pitch\n", "not a TOML file"),
+        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must not be negative, got -1"),
+        ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", r"pitch.kd: missing \(N\*m\*s/rad\)"),
+        ("[pitch\n", r"not valid TOML: .*\(at line 1, column 7\)"),
         # The derivative filter's time constant: optional, but never negative or non-finite.
         ("[pitch]\nkp = 1\nkd = 0.5\ntf = -0.01\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
-         r"pitch.tf: must be a finite non-negative number of s, got -0.01"),
+         r"pitch.tf: must not be negative, got -0.01 s"),
         ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\ntf = inf\n[yaw]\nkp = 1\nkd = 1\n",
-         r"roll.tf: must be a finite non-negative number of s, got inf"),
+         r"roll.tf: must be finite, got inf"),
         ("[pitch]\nkp = 1\nkd = 0.5\nTf = 0.1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
-         r"pitch.Tf: unknown key"),
+         r"pitch.Tf: unknown key \(did you mean 'tf'\?\)"),
+        # Strict like the model file: near misses suggested, types named.
+        ("[pitch]\nkp = 1\nkd = 0.5\n[rol]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"\[rol\]: unknown table \(did you mean 'roll'\?\)"),
+        ("[pitch]\nkp = '1'\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.kp: expected a number of N\*m/rad, got str '1'"),
+        ("[pitch]\nkp = true\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         r"pitch.kp: expected a number of N\*m/rad, got bool True"),
+        ("yaw = 3\n[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n",
+         r"yaw: expected a table \[yaw\] of kp, kd, tf, got int"),
     ]
     for text, message in cases:
         bad = tmp_path / "bad.toml"
@@ -42,6 +51,11 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
         load_gains(tmp_path / "missing.toml")
     with pytest.raises(LavctlError, match="is a folder"):
         load_gains(tmp_path)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + gains_to_toml(params.gains).encode())  # as Windows editors save
+    assert load_gains(bom) == params.gains
+    with pytest.raises(LavctlError, match="the path is empty"):
+        load_gains("")
     filtered = tmp_path / "filtered.toml"
     filtered.write_text("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 0.2\nkd = 0.3\ntf = 0.05\n[yaw]\nkp = 1\nkd = 1\n")
     g = load_gains(filtered)
@@ -95,8 +109,39 @@ def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_
     # 60 dB is bought only with gains far below the servos' rest-band floor: the error names that bound.
     with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
         designer.tune("roll", gm_db=60.0)
-    with pytest.raises(ValueError, match="gm_db must be a finite non-negative number of dB"):
+    with pytest.raises(LavctlError, match="gm_db must be a non-negative number of dB, got -1.0"):
         designer.tune("roll", gm_db=-1.0)
+
+
+@pytest.mark.parametrize("target, value, message", [
+    ("pm_deg", -5.0, r"pm_deg must lie in \(0, 180\) deg, got -5.0"),
+    ("pm_deg", 0.0, r"pm_deg must lie in \(0, 180\) deg, got 0.0"),
+    ("pm_deg", 180.0, r"pm_deg must lie in \(0, 180\) deg, got 180.0"),
+    ("pm_deg", float("nan"), r"pm_deg must lie in \(0, 180\) deg, got nan"),
+    ("pm_deg", "45", r"pm_deg must be a number, got str '45'"),
+    ("wc", 0.0, "wc must be a positive frequency in rad/s, got 0.0"),
+    ("wc", float("inf"), "wc must be a positive frequency in rad/s, got inf"),
+    ("settling_s", -1.0, "settling_s must be a positive time in s, got -1.0"),
+    ("settling_s", float("nan"), "settling_s must be a positive time in s, got nan"),
+    ("gm_db", float("nan"), "gm_db must be a non-negative number of dB, got nan"),
+])
+def test_tuning_targets_no_loop_can_have_are_refused_naming_the_argument(designer, target, value, message):
+    # A NaN target used to pass every comparison silently (settling_s) or fail deep in the optimiser.
+    with pytest.raises(LavctlError, match=message):
+        designer.tune("roll", **{target: value})
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"pm_deg": float("-inf")}, r"pm_deg must lie in \(0, 180\) deg"),
+    ({"gm_db": -3.0}, "gm_db must be a non-negative number of dB"),
+    ({"duration_s": 0.0}, "duration_s must be a positive time in s, got 0.0"),
+    ({"tail_s": float("nan")}, "tail_s must be a positive time in s, got nan"),
+    ({"tail_s": 30.0}, r"tail_s 30 s is longer than the flight \(duration_s 25 s\)"),
+    ({"max_flights": 0}, "max_flights must be a positive integer, got 0"),
+])
+def test_in_flight_tuning_refuses_bad_targets_before_flying(designer, kwargs, message):
+    with pytest.raises(LavctlError, match=message):
+        designer.tune_in_flight("roll", **kwargs)
 
 
 def test_an_unreachable_settling_target_names_the_bound(designer):
@@ -116,3 +161,12 @@ def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(
     # Measured 0.1 % apart in magnitude, 0.6 deg in phase (yaw has no stick-slip joint in its path).
     assert np.allclose(np.abs(measured), np.abs(lin), rtol=0.01)
     assert np.max(np.abs(np.degrees(np.angle(measured / lin)))) < 1.5
+
+
+def test_tuning_and_analysis_results_have_short_reprs(designer):
+    t = designer.tune("yaw")
+    objects = {"AxisTuning": t, "TuningResult": t.tuned, "LoopAnalysis": t.base, "LinearModel": designer.model}
+    for name, obj in objects.items():
+        text = repr(obj)
+        # A line of key figures; the poles, margins and state-space matrices stay out. 500 characters is ample.
+        assert len(text) < 500 and "\n" not in text and text.startswith(f"<{name}: "), text
