@@ -14,8 +14,11 @@ import math
 import os
 import re
 import shutil
+import signal
 import sys
 import textwrap
+import threading
+import warnings
 
 import numpy as np
 
@@ -282,7 +285,7 @@ def cmd_simulate(args) -> int:
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
     gains_source = f"file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
     if args.out is not None:
-        _check_writable(args.out)
+        _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
     if args.verify_allocation is not None and args.allocation != "nlp":
@@ -492,7 +495,7 @@ def cmd_tune(args) -> int:
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
     if args.out is not None:
-        _check_writable(args.out)
+        _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     base = file_gains or table3
     designer = Designer(vehicle)
     result = designer.tune(axis, base=base, pm_deg=args.pm, wc=args.wc, settling_s=args.settling, gm_db=args.gm,
@@ -785,7 +788,7 @@ def cmd_report(args) -> int:
 
     vehicle = load_vehicle(args.model)
     gains = load_gains(args.gains) if args.gains else None
-    check_output_dir(args.out)
+    check_output_dir(args.out, inputs=(vehicle.params.path, args.gains))
     progress = _ProgressBar("report", True)
     result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
                           progress=progress)
@@ -838,9 +841,13 @@ def _check_identify_paths(args, model_path: str) -> None:
 
     from matplotlib.backend_bases import FigureCanvasBase
 
-    for path in (args.write_model, args.plot):
-        if path:
-            _check_writable(path)
+    inputs = (model_path, *args.data)
+    for option, path in (("--write-model", args.write_model), ("--plot", args.plot)):
+        if path is not None:
+            _check_writable(path, inputs=inputs, option=option)
+    if args.write_model is not None and args.plot is not None and (
+            os.path.realpath(args.write_model) == os.path.realpath(args.plot)):
+        raise LavctlError(f"--plot {args.plot}: the same file as --write-model; give each its own path")
     if args.plot:
         kind = Path(args.plot).suffix.lstrip(".").lower()
         formats = FigureCanvasBase.get_supported_filetypes()
@@ -852,10 +859,6 @@ def _check_identify_paths(args, model_path: str) -> None:
         if key in seen:
             raise LavctlError(f"{data}: given twice (the same data fitted twice would halve its standard errors)")
         seen[key] = data
-    inputs = [Path(model_path), *map(Path, args.data)]
-    for out in (args.write_model, args.plot):
-        if out and Path(out).exists() and any(p.exists() and Path(out).resolve() == p.resolve() for p in inputs):
-            raise LavctlError(f"{out}: refusing to overwrite an input file (write to a new path)")
     if args.write_model and Path(args.write_model).exists() and not args.force:
         raise LavctlError(f"{args.write_model}: exists; choose a new path, or pass --force to replace it")
 
@@ -988,6 +991,7 @@ def cmd_synth_leg_data(args) -> int:
 
     import numpy as np
 
+    from .fileio import check_output_dir, whole_folder
     from .leg_data import LedCamera
     from .leg_synth import (
         DEFAULT_CALIBRATION_MASS_KG,
@@ -999,9 +1003,9 @@ def cmd_synth_leg_data(args) -> int:
     if args.calibration is None and (args.calibration_mass is not None or args.calibration_radius is not None):
         raise LavctlError("--calibration-mass and --calibration-radius need --calibration")
     vehicle = load_vehicle(args.model)
+    # Files are added to DIR, never the folder replaced: "." is a fine DIR here.
+    check_output_dir(args.out, inputs=(vehicle.params.path,), option="DIR", replace=False)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise LavctlError(f"{out}: exists and is not a directory")
     load = None
     if args.calibration is not None:
         mass = DEFAULT_CALIBRATION_MASS_KG if args.calibration_mass is None else args.calibration_mass
@@ -1011,6 +1015,15 @@ def cmd_synth_leg_data(args) -> int:
             load = calibration_load(args.calibration, args.axis, mass, radius, gravity=gravity)
         except ValueError as exc:
             raise LavctlError(f"--calibration {args.calibration} on --axis {args.axis}: {exc}") from None
+    names = [f"{args.axis}_{kind}.csv" for kind in args.profiles]
+    if load is not None:
+        names.append(f"{args.axis}_{args.profiles[0]}_{args.calibration}.csv")
+    existing = [str(out / n) for n in names if (out / n).exists() or (out / n).is_symlink()]
+    if existing and not args.force:
+        raise LavctlError(f"{existing[0]}: exists (may be measured data); choose another folder or pass --force")
+    if out.is_dir():
+        for n in names:  # none of them an input, a device or a folder
+            _check_writable(out / n, inputs=(vehicle.params.path,), option="DIR")
     rng = np.random.default_rng(args.seed)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [
@@ -1032,13 +1045,13 @@ def cmd_synth_leg_data(args) -> int:
                 added_inertia=load[0], added_gravity_moment=load[1],
             )
         )
-    targets = [out / f"{exp.name}.csv" for exp in experiments]
-    existing = [str(t) for t in targets if t.exists()]
-    if existing and not args.force:
-        raise LavctlError(f"{existing[0]}: exists (may be measured data); choose another folder or pass --force")
-    out.mkdir(parents=True, exist_ok=True)
+    assert [f"{exp.name}.csv" for exp in experiments] == names
+    # All the files or none: written into a staging folder, moved in together.
+    with whole_folder(out) as stage:
+        for exp in experiments:
+            exp.to_csv(stage / f"{exp.name}.csv")
     for exp in experiments:
-        path = exp.to_csv(out / f"{exp.name}.csv")
+        path = out / f"{exp.name}.csv"
         extra = ""
         if exp.calibration:
             extra = (f", {exp.calibration} ({mass:g} kg at {radius:g} m): added inertia "
@@ -1052,18 +1065,11 @@ def _maybe(value: float, missing: str) -> str:
     return missing if math.isnan(value) else f"{value:.3f}"
 
 
-def _check_writable(path: str) -> None:
-    """Refuse an output path whose folder is missing or not writable, before flying."""
-    from pathlib import Path
+def _check_writable(path, inputs=(), option: str = "--out"):
+    """Refuse, before any work, an output file path (see :func:`lavctl.fileio.check_output_file`)."""
+    from .fileio import check_output_file
 
-    target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
-    if target.is_dir():
-        raise LavctlError(f"{path}: is a directory, not a file")
-    if not folder.is_dir():
-        raise LavctlError(f"{path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise LavctlError(f"{path}: folder {folder} is not writable")
+    return check_output_file(path, inputs=inputs, option=option)
 
 
 AXES_ORDER = ("pitch", "roll", "yaw")
@@ -1253,18 +1259,122 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
-    """Run the CLI; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+#: Exit status of a command ended by a signal: 128 + the signal's number, as a shell reports it.
+EXIT_SIGINT = 128 + signal.SIGINT
+EXIT_SIGTERM = 128 + signal.SIGTERM
+
+
+class _Terminated(BaseException):
+    """Raised by the SIGTERM (and SIGHUP) handler, so that ``finally`` blocks and the atomic writers clean up."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated(signum)
+
+
+class _Stdout:
+    """sys.stdout, with a write fault (closed pipe, full disk) named as standard output's."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError as exc:
+            raise _StdoutError(exc) from None
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise _StdoutError(exc) from None
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+class _StdoutError(Exception):
+    def __init__(self, exc: OSError):
+        super().__init__(exc)
+        self.exc = exc
+
+
+def _silence_stdout() -> None:
+    """Point the real stdout at /dev/null, so the interpreter's final flush of what is left fails no more."""
     try:
-        return args.func(args)
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.__stdout__.fileno())
+        os.close(fd)
+    except (OSError, AttributeError, ValueError):
+        pass
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one line, ``lavctl: warning: ...``; others as Python shows them."""
+    from .errors import LavctlWarning
+
+    if issubclass(category, LavctlWarning):
+        print(f"lavctl: warning: {' '.join(str(message).split())}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
+def _os_error_text(exc: OSError) -> str:
+    what = exc.strerror or str(exc)
+    return f"{exc.filename}: {what}" if exc.filename else what
+
+
+def main(argv=None) -> int:
+    """Run the CLI; returns the exit status.
+
+    Exit status: 0 done; 1 bad input, or a fault (a file that cannot be written,
+    a full disk, standard output closed or full), one line on stderr; 2 a usage
+    error (argparse); 130 interrupted (SIGINT, Ctrl-C); 143 terminated (SIGTERM;
+    129 for SIGHUP). Whatever ends a command, the files it was writing are left
+    as they were and its temporary files are removed.
+    """
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    handlers = {}
+    if in_main_thread:  # signal handlers can be set from the main thread only
+        for signum in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if signum is not None:
+                handlers[signum] = signal.signal(signum, _raise_terminated)
+    stdout = sys.stdout
+    sys.stdout = _Stdout(stdout)
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            status = args.func(args)
+            sys.stdout.flush()  # a full or closed stdout fails here, inside the handlers below
+            return status
     except ValueError as exc:  # LavctlError and the library's argument checks
         print(f"lavctl: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except BrokenPipeError:  # e.g. `lavctl params | head`
-        sys.stderr.close()
-        return EXIT_OK
+    except _StdoutError as err:
+        _silence_stdout()
+        print(f"lavctl: error: standard output: {err.exc.strerror or err.exc} (output cut short)", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:  # a file or folder that cannot be read or written, a full disk
+        print(f"lavctl: error: {_os_error_text(exc)}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("lavctl: interrupted", file=sys.stderr)
+        return EXIT_SIGINT
+    except _Terminated as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"lavctl: terminated ({name})", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        sys.stdout = stdout
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -52,3 +52,7 @@ class DataFileError(LavctlError):
         if column is not None:
             where.append(f"column {column!r}")
         super().__init__(" ".join(f"{': '.join(where)}: {problem}".split()))
+
+
+class LavctlWarning(UserWarning):
+    """Something the user should know that does not stop the command (the CLI prints one line)."""

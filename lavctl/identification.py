@@ -1620,11 +1620,11 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
         identifiable and ``force`` is not set, or a determined J is below
         the links' own inertia.
     """
+    from .fileio import check_output_file
+
     path = Path(path)
     protected = [Path(params.path)] + [Path(e.name) for e in result.experiments]
-    for other in protected:
-        if other.exists() and path.exists() and path.resolve() == other.resolve():
-            raise LavctlError(f"{path}: refusing to overwrite an input file (write the fitted model to a new path)")
+    check_output_file(path, inputs=protected)  # by path and by file identity (a hard link is the same file)
     inertia = result.inertia
     seen = {}
     for p in result.parameters:

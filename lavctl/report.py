@@ -26,17 +26,15 @@ import csv
 import io
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import fileio
 from .conventions import AXES
-from .errors import LavctlError
 from .fileio import json_ready
 
 DEFAULT_OUT = Path("reports")
@@ -49,17 +47,12 @@ class ReportResult:
     elapsed_s: float
 
 
-def check_output_dir(out_dir) -> Path:
-    """Refuse an output folder that is a file, or whose parent is missing or not writable."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise LavctlError(f"{out}: exists and is not a directory")
-    parent = out.absolute().parent
-    if not parent.is_dir():
-        raise LavctlError(f"{out}: parent folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (out.is_dir() and not os.access(out, os.W_OK)):
-        raise LavctlError(f"{out}: cannot be written")
-    return out
+def check_output_dir(out_dir, *, inputs=()) -> Path:
+    """Refuse an output folder the report must not replace (see :func:`lavctl.fileio.check_output_dir`).
+
+    Returns the folder that will be written, symbolic links followed.
+    """
+    return fileio.check_output_dir(out_dir, inputs=inputs, replace=True)
 
 
 class _Writer:
@@ -103,10 +96,10 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     import matplotlib
 
     matplotlib.use("Agg")
-    out = check_output_dir(out_dir)
+    out = check_output_dir(out_dir)  # a symbolic link is followed: the report replaces the link's target
     start = time.perf_counter()
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.absolute().parent))
-    tmp.chmod(0o755)  # mkdtemp makes it private; a report is meant to be read
+    fileio.recover_folder(out)  # what a killed run left beside it
+    tmp = fileio.make_temp_dir(out.parent, out.name)
     try:
         summary, context = _write_all(vehicle, _Writer(tmp), gains, gains_source, progress, flight_s)
         elapsed = time.perf_counter() - start
@@ -116,27 +109,22 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         (tmp / "index.html").write_text(_render(context), encoding="utf-8")
         _swap_into_place(tmp, out)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        fileio.remove_path(tmp)
         raise
     if progress is not None:
         progress(1.0)
-    return ReportResult(out, summary, elapsed)
+    return ReportResult(Path(out_dir), summary, elapsed)
 
 
 def _swap_into_place(tmp: Path, out: Path) -> None:
-    """Replace ``out`` by ``tmp``: the old report is moved aside first and removed last.
+    """Replace ``out`` by ``tmp``, ``out`` holding a complete report at every instant.
 
     Whatever else the folder holds (``reports/README.md``, a user's notes) is
     copied into the new one first: only the report's own files are replaced.
     """
-    old = None
     if out.exists():
         _copy_missing(out, tmp)
-        old = out.with_name(f".{out.name}-old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    fileio.replace_folder(tmp, out)
 
 
 def _copy_missing(src: Path, dst: Path) -> None:

@@ -12,10 +12,19 @@ hash of its source (``$LAVCTL_CACHE``, default ``~/.cache/lavctl``). A second
 run with the same model, gains, allocation and ``dt`` loads the cached library.
 Without a compiler it runs in CasADi's virtual machine, with the same numbers,
 more slowly.
+
+The C source (tens of MB for some Functions) is generated in a per-process
+build folder inside the cache (``.build.lavctl-HOST-PID-*``), removed when the
+compile ends, fails or is interrupted; one a killed process left is swept at the
+next compile. Where the cache folder cannot be created or written (a read-only
+home, ``LAVCTL_CACHE`` naming a file), a private folder in the system temp
+stands in for the run, with a :class:`~lavctl.errors.LavctlWarning`; where no
+folder can be written at all, the virtual machine runs.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import math
 import os
@@ -23,7 +32,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
-import threading
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -39,7 +48,8 @@ from .controllers.controller import build_controller
 from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.rotor import speed_controller_voltage
 from .dynamics.servo import pd_voltage
-from .errors import SimulationError
+from . import fileio
+from .errors import LavctlWarning, SimulationError
 from .fileio import write_columns_csv
 from .integrator import apply_stops, build_deferred_step
 from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
@@ -77,6 +87,50 @@ def _cache_dir() -> Path:
     return Path(root)
 
 
+#: This process's private fallback cache, made when the cache folder cannot be used; removed at exit.
+_private_cache: Path | None = None
+
+
+def _private_cache_dir() -> Path:
+    """A private folder in the system temp for this process's compiled code (removed at exit)."""
+    global _private_cache
+    if _private_cache is None or not _private_cache.is_dir():
+        temp = Path(tempfile.gettempdir())
+        fileio.sweep_stale(temp, "lavctl-cache")
+        _private_cache = fileio.make_temp_dir(temp, "lavctl-cache")
+        _private_cache.chmod(0o700)  # compiled code that this process loads: nobody else's to replace
+        atexit.register(fileio.remove_path, _private_cache)
+    return _private_cache
+
+
+def _staging_folder() -> tuple[Path, Path]:
+    """(cache, staging): the cache folder and a per-process build folder inside it.
+
+    Stale build folders and staged libraries of killed processes are swept first.
+    Where the cache folder cannot be created or written, a private folder in the
+    system temp stands in, with a :class:`LavctlWarning` saying so.
+    """
+    cache = _cache_dir()
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        fileio.sweep_stale(cache)
+        return cache, fileio.make_temp_dir(cache, "build")
+    except FileExistsError:
+        reason = "it exists and is not a folder"
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+    private = _private_cache_dir()
+    if str(cache) not in _warned_caches:  # once per folder and process
+        _warned_caches.add(str(cache))
+        warnings.warn(f"compile cache {cache} cannot be used ({reason}); compiling into the private folder "
+                      f"{private} for this run only (set LAVCTL_CACHE to a writable folder)", LavctlWarning,
+                      stacklevel=3)
+    return private, fileio.make_temp_dir(private, "build")
+
+
+_warned_caches: set[str] = set()
+
+
 def _find_compiler() -> str | None:
     for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
         if name and shutil.which(name):
@@ -108,19 +162,21 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
     compiler = _find_compiler()
     if compiler is None:
         return fun, "casadi-vm (no C compiler found)"
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "lavctl_fun.c"
+    try:
+        cache, stage = _staging_folder()
+    except OSError as exc:  # not even the system temp: the virtual machine needs no files
+        return fun, f"casadi-vm (no folder to compile in: {exc.strerror or exc})"
+    try:
+        src = stage / "lavctl_fun.c"
         cg = ca.CodeGenerator(src.name, {"with_header": False})
         cg.add(fun)
-        cg.generate(tmp + os.sep)
+        cg.generate(str(stage) + os.sep)
         code = src.read_bytes()
         identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
         key = hashlib.sha256(code + identity).hexdigest()[:24]
-        cache = _cache_dir()
         lib = cache / f"{fun.name()}_{key}.so"
         if not lib.exists():
-            cache.mkdir(parents=True, exist_ok=True)
-            out = Path(tmp) / "lib.so"
+            out = stage / "lib.so"
             proc = subprocess.run(
                 [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
                 capture_output=True, text=True,
@@ -128,9 +184,11 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
             if proc.returncode != 0:
                 first = (proc.stderr.strip().splitlines() or ["unknown error"])[0][:120]
                 return fun, f"casadi-vm (compile failed: {first})"
-            staged = cache / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-            shutil.copyfile(out, staged)
-            os.replace(staged, lib)  # atomic: a concurrent run sees all or nothing
+            os.replace(out, lib)  # atomic, and in the same folder tree: a concurrent run sees all or nothing
+    except (OSError, RuntimeError) as exc:  # disk full or the like while generating: the VM needs no files
+        return fun, f"casadi-vm (compiling failed: {getattr(exc, 'strerror', None) or exc})"
+    finally:
+        fileio.remove_path(stage)
     return ca.external(fun.name(), str(lib)), "compiled"
 
 
