@@ -788,7 +788,7 @@ def cmd_report(args) -> int:
 
     vehicle = load_vehicle(args.model)
     gains = load_gains(args.gains) if args.gains else None
-    check_output_dir(args.out, inputs=(vehicle.params.path, args.gains))
+    check_output_dir(args.out, inputs=(vehicle.params.path, args.gains), option="--out")
     progress = _ProgressBar("report", True)
     result = build_report(vehicle, args.out, gains=gains, gains_source=(f"file {args.gains}" if args.gains else None),
                           progress=progress)

@@ -156,6 +156,8 @@ def _identity(path):
 
 
 def _check_parent(parent: Path, where: str) -> None:
+    if parent.exists() and not parent.is_dir():
+        raise LavctlError(f"{where}: {parent} is not a folder")
     if not parent.is_dir():
         raise LavctlError(f"{where}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
@@ -193,7 +195,7 @@ def check_output_file(path, *, inputs=(), option: str = "") -> Path:
     target = Path(os.path.realpath(text))
     try:
         st = os.stat(target)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # the parent's check says which
         st = None
     except OSError as exc:
         raise LavctlError(f"{where}: cannot be examined ({exc.strerror})") from None
@@ -245,14 +247,15 @@ def check_output_dir(path, *, inputs=(), option: str = "", replace: bool = True)
                               "whole; name a folder of its own (e.g. reports)")
     try:
         st = os.stat(target)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         st = None
     except OSError as exc:
         raise LavctlError(f"{where}: cannot be examined ({exc.strerror})") from None
     if st is not None:
         if not stat.S_ISDIR(st.st_mode):
-            what = "a file" if stat.S_ISREG(st.st_mode) else _kind(st.st_mode)
-            raise LavctlError(f"{where}: exists and is not a directory ({what})")
+            if stat.S_ISREG(st.st_mode):
+                raise LavctlError(f"{where}: exists and is not a directory")
+            raise LavctlError(f"{where}: is {_kind(st.st_mode)}, not a directory")
         if not os.access(target, os.W_OK | os.X_OK):
             raise LavctlError(f"{where}: folder is not writable")
     _check_parent(target.parent, where)

@@ -47,12 +47,12 @@ class ReportResult:
     elapsed_s: float
 
 
-def check_output_dir(out_dir, *, inputs=()) -> Path:
+def check_output_dir(out_dir, *, inputs=(), option: str = "") -> Path:
     """Refuse an output folder the report must not replace (see :func:`lavctl.fileio.check_output_dir`).
 
     Returns the folder that will be written, symbolic links followed.
     """
-    return fileio.check_output_dir(out_dir, inputs=inputs, replace=True)
+    return fileio.check_output_dir(out_dir, inputs=inputs, option=option, replace=True)
 
 
 class _Writer:
