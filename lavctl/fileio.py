@@ -383,6 +383,7 @@ def whole_folder(dest):
         aside = stage / ".old"
         aside.mkdir()
         done = []  # (name, where it goes, had an old file)
+        final = dest
         try:
             for n in names:
                 final = Path(os.path.realpath(dest / n))  # a link in dest is followed, and kept
@@ -391,7 +392,9 @@ def whole_folder(dest):
                     os.replace(final, aside / n)
                 done.append((n, final, had))
                 os.replace(stage / n, final)
-        except BaseException:
+        except BaseException as exc:
+            if isinstance(exc, OSError):
+                _name_fault(exc, final)
             for n, final, had in reversed(done):
                 if final.exists() and not (stage / n).exists():
                     os.replace(final, stage / n)

@@ -1,0 +1,281 @@
+"""Faults: a full disk, a read-only folder, a closed or full stdout, SIGINT and SIGTERM, an unusable compile cache.
+
+Each ends with one line on stderr and a non-zero exit, no traceback, no temporary
+left (in the output folder, the system temp, the compile cache), and nothing
+already written damaged. Disk and permission faults are injected through the
+write path; signals are sent to a subprocess mid-run.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import pytest
+
+from lavctl import fileio, simulate
+from lavctl.cli import main
+from lavctl.errors import LavctlWarning
+
+from .conftest import REPO
+
+#: Longest wait for a subprocess to reach the point where it is interrupted, s (a compile takes about 5 s).
+REACH_S = 120.0
+
+
+def _tree(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir")
+            for p in sorted(folder.rglob("*"))}
+
+
+def _one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+# --- injected disk and permission faults, in-process ---------------------------------------
+
+def _fail_replace_onto(monkeypatch, target: Path, code: int):
+    """Make the first move of a finished file onto ``target`` fail as a full or read-only disk would."""
+    real = os.replace
+    failed = []
+
+    def replace(src, dst):
+        if not failed and os.path.realpath(dst) == os.path.realpath(target):
+            failed.append(dst)
+            raise OSError(code, os.strerror(code))  # no file name, as write() gives none
+        return real(src, dst)
+
+    monkeypatch.setattr(fileio.os, "replace", replace)
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS])
+def test_simulate_out_on_a_full_or_read_only_disk_keeps_the_old_file(tmp_path, monkeypatch, capsys, code):
+    out = tmp_path / "flight.csv"
+    out.write_text("the previous flight\n")
+    _fail_replace_onto(monkeypatch, out, code)
+    assert main(["simulate", "--pattern", "1", "--duration", "0.05", "--out", str(out)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line == f"lavctl: error: {out}: {os.strerror(code)}"
+    assert out.read_text() == "the previous flight\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.csv"]
+
+
+def test_synth_leg_data_in_a_folder_it_may_not_write_is_one_line(tmp_path, monkeypatch, capsys):
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, dir=None, **kwargs):  # EACCES as a non-root user in a folder of someone else's gets
+        if dir is not None and Path(dir).resolve() == tmp_path.resolve():
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), os.path.join(dir, "x"))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(fileio.tempfile, "mkdtemp", mkdtemp)
+    before = _tree(tmp_path)
+    assert main(["synth-leg-data", str(tmp_path / "syn"), "--axis", "yaw", "--duration", "2", "--seed", "1"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"lavctl: error: {tmp_path}") and "Permission denied" in line
+    assert _tree(tmp_path) == before
+
+
+def test_synth_leg_data_disk_full_on_the_second_file_leaves_the_folder_as_it_was(tmp_path, monkeypatch, capsys):
+    syn = tmp_path / "syn"
+    assert main(["synth-leg-data", str(syn), "--axis", "yaw", "--duration", "2", "--seed", "1"]) == 0
+    (syn / "notes.txt").write_text("mine\n")
+    capsys.readouterr()
+    before = _tree(tmp_path)
+    _fail_replace_onto(monkeypatch, syn / "yaw_steps.csv", errno.ENOSPC)  # moved in second (sorted names)
+    assert main(["synth-leg-data", str(syn), "--axis", "yaw", "--duration", "2", "--seed", "2", "--force"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "No space left on device" in line and "yaw_steps.csv" in line
+    assert _tree(tmp_path) == before  # yaw_sines.csv, already moved in, was put back
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EPIPE, errno.EIO])
+@pytest.mark.parametrize("argv", [["params"], ["params", "--json"], ["trim"]])
+def test_stdout_fault_is_one_line_and_exit_1(monkeypatch, capsys, argv, code):
+    class Broken:
+        def write(self, text):
+            raise OSError(code, os.strerror(code))
+
+        def flush(self):
+            raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(sys, "stdout", Broken())
+    assert main(argv) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("lavctl: error: standard output: ") and os.strerror(code) in line
+
+
+# --- subprocesses: stdout full or closed, signals, the compile cache ----------------------
+
+def _env(tmp_path: Path, cache: Path | None = None) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(REPO), TMPDIR=str(tmp_path / "tmp"), MPLBACKEND="Agg")
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    if cache is not None:
+        env["LAVCTL_CACHE"] = str(cache)
+    return env
+
+
+def _lavctl(*args) -> list[str]:
+    return [sys.executable, "-m", "lavctl", *args]
+
+
+def test_stdout_on_a_full_device_is_one_line(tmp_path):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(_lavctl("params"), stdout=full, stderr=subprocess.PIPE, text=True, env=_env(tmp_path))
+    assert proc.returncode == 1
+    assert _one_error_line(proc.stderr) == "lavctl: error: standard output: No space left on device (output cut short)"
+
+
+def test_stdout_closed_by_its_reader_is_one_line(tmp_path):
+    proc = subprocess.Popen(_lavctl("params"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(tmp_path))
+    proc.stdout.close()  # the reader is gone before the first line is printed (imports take a second)
+    err = proc.stderr.read()
+    assert proc.wait(timeout=REACH_S) == 1
+    assert _one_error_line(err) == "lavctl: error: standard output: Broken pipe (output cut short)"
+
+
+def _wait_for(predicate, proc, what: str) -> None:
+    end = time.monotonic() + REACH_S
+    while not predicate():
+        assert proc.poll() is None, f"ended before {what}: {proc.stderr.read()}"
+        assert time.monotonic() < end, f"never reached {what}"
+        time.sleep(0.05)
+
+
+def _leftovers(*folders: Path) -> list[str]:
+    """lavctl temporaries (and generated C) left in any of ``folders``."""
+    return [str(p) for f in folders for p in f.rglob("*") if ".lavctl-" in p.name or p.name == "lavctl_fun.c"]
+
+
+def test_sigterm_during_the_compile_leaves_no_generated_code(tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "flight.csv"
+    out.write_text("the previous flight\n")
+    proc = subprocess.Popen(_lavctl("simulate", "--pattern", "1", "--duration", "120", "--out", str(out)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(tmp_path, cache))
+    _wait_for(lambda: any(cache.glob(".build.lavctl-*/lavctl_fun.c")), proc, "the compile")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=REACH_S)
+    assert proc.returncode == 143
+    assert _one_error_line(err) == "lavctl: terminated (SIGTERM)"
+    assert _leftovers(cache, tmp_path / "tmp", tmp_path) == []
+    assert out.read_text() == "the previous flight\n"
+
+
+def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "flight.csv"
+    out.write_text("the previous flight\n")
+    proc = subprocess.Popen(_lavctl("simulate", "--pattern", "1", "--duration", "120", "--out", str(out)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(tmp_path, cache))
+    # Compiled and the build folder gone: it is flying (120 s of flight take far longer than a compile).
+    _wait_for(lambda: any(cache.glob("*.so")) and not any(cache.glob(".build.*")), proc, "the flight")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=REACH_S)
+    assert proc.returncode == 130
+    assert _one_error_line(err) == "lavctl: interrupted"
+    assert _leftovers(cache, tmp_path / "tmp", tmp_path) == []
+    assert out.read_text() == "the previous flight\n"
+
+
+def test_sigterm_during_the_report_keeps_the_old_report(tmp_path):
+    rep = tmp_path / "rep"
+    rep.mkdir()
+    (rep / "index.html").write_text("the previous report")
+    before = _tree(rep)
+    proc = subprocess.Popen(_lavctl("report", "--out", str(rep)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=_env(tmp_path))
+    _wait_for(lambda: any(tmp_path.glob(".rep.lavctl-*/figures")), proc, "the report's temporary folder")
+    time.sleep(1.0)  # into the work
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=REACH_S)
+    assert proc.returncode == 143
+    assert err.strip().splitlines()[-1] == "lavctl: terminated (SIGTERM)" and "Traceback" not in err
+    assert _tree(rep) == before
+    assert _leftovers(tmp_path) == []
+
+
+def test_an_unusable_compile_cache_falls_back_with_one_warning_line(tmp_path):
+    afile = tmp_path / "cache-is-a-file"
+    afile.write_text("")
+    proc = subprocess.run(_lavctl("simulate", "--pattern", "1", "--duration", "0.05", "--json"),
+                          capture_output=True, text=True, env=_env(tmp_path, afile))
+    assert proc.returncode == 0, proc.stderr
+    line = _one_error_line(proc.stderr)
+    assert line.startswith(f"lavctl: warning: compile cache {afile} cannot be used (it exists and is not a folder)")
+    assert '"backend": "compiled"' in proc.stdout
+    assert list((tmp_path / "tmp").iterdir()) == []  # the private folder went with the process
+
+
+# --- the compile cache, in-process ---------------------------------------------------------
+
+def _tiny() -> ca.Function:
+    x = ca.SX.sym("x")
+    return ca.Function("lavctl_fault_test", [x], [2 * x])
+
+
+needs_cc = pytest.mark.skipif(simulate._find_compiler() is None, reason="no C compiler")
+
+
+@needs_cc
+@pytest.mark.parametrize("how", ["a file", "under a file", "not writable"])
+def test_compile_cache_that_cannot_be_used_falls_back_to_a_private_folder(tmp_path, monkeypatch, how):
+    (tmp_path / "f").write_text("")
+    cache = {"a file": tmp_path / "f", "under a file": tmp_path / "f" / "c", "not writable": tmp_path / "ro"}[how]
+    if how == "not writable":
+        cache.mkdir()
+        real = tempfile.mkdtemp
+
+        def mkdtemp(*args, dir=None, **kwargs):  # EACCES, as for a user without write permission
+            if dir is not None and Path(dir) == cache:
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(dir))
+            return real(*args, dir=dir, **kwargs)
+
+        monkeypatch.setattr(fileio.tempfile, "mkdtemp", mkdtemp)
+    monkeypatch.setenv("LAVCTL_CACHE", str(cache))
+    with pytest.warns(LavctlWarning, match=f"compile cache {cache} cannot be used"):
+        fun, backend = simulate.compile_function(_tiny())
+    assert backend == "compiled"
+    assert float(fun(3.0)) == 6.0  # exact: 2 * 3 in floating point
+    assert simulate._private_cache is not None and simulate._private_cache.is_dir()
+
+
+@needs_cc
+def test_no_folder_to_compile_in_runs_the_virtual_machine(tmp_path, monkeypatch):
+    (tmp_path / "f").write_text("")
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path / "f" / "c"))
+
+    def nowhere():
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), tempfile.gettempdir())
+
+    monkeypatch.setattr(simulate, "_private_cache_dir", nowhere)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LavctlWarning)
+        fun, backend = simulate.compile_function(_tiny())
+    assert backend.startswith("casadi-vm (no folder to compile in")
+    assert float(fun(3.0)) == 6.0
+
+
+@needs_cc
+def test_a_killed_compile_s_build_folder_is_swept_by_the_next(tmp_path, monkeypatch):
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = int(proc.stdout)
+    host = fileio.temp_prefix("x").split(".lavctl-")[1].rsplit("-", 2)[0]
+    stale = tmp_path / f".build.lavctl-{host}-{dead}-abcd"
+    stale.mkdir()
+    (stale / "lavctl_fun.c").write_bytes(b"/* tens of MB in real life */\n")
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
+    _, backend = simulate.compile_function(_tiny())
+    assert backend == "compiled"
+    assert _leftovers(tmp_path) == []
+    assert [p.suffix for p in tmp_path.iterdir()] == [".so"]
