@@ -9,6 +9,7 @@ input as ``ValueError`` (``LavctlError`` subclasses it), which is what is caught
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -1283,12 +1284,16 @@ class _Stdout:
         self._stream = stream
 
     def write(self, text):
+        if self._stream is None:  # started with stdout closed (``lavctl params >&-``)
+            raise _StdoutError(OSError(errno.EBADF, "closed"))
         try:
             return self._stream.write(text)
         except OSError as exc:
             raise _StdoutError(exc) from None
 
     def flush(self):
+        if self._stream is None:
+            return
         try:
             self._stream.flush()
         except OSError as exc:
@@ -1358,7 +1363,8 @@ def main(argv=None) -> int:
         print(f"lavctl: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except _StdoutError as err:
-        _silence_stdout()
+        if stdout is sys.__stdout__:  # never the stream of a caller that captures it
+            _silence_stdout()
         print(f"lavctl: error: standard output: {err.exc.strerror or err.exc} (output cut short)", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:  # a file or folder that cannot be read or written, a full disk

@@ -174,7 +174,11 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
         code = src.read_bytes()
         identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
         key = hashlib.sha256(code + identity).hexdigest()[:24]
-        lib = cache / f"{fun.name()}_{key}.so"
+        name = f"{fun.name()}_{key}.so"
+        lib = cache / name
+        shared = _cache_dir() / name
+        if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
+            lib = shared
         if not lib.exists():
             out = stage / "lib.so"
             proc = subprocess.run(

@@ -146,6 +146,13 @@ def test_stdout_closed_by_its_reader_is_one_line(tmp_path):
     assert _one_error_line(err) == "lavctl: error: standard output: Broken pipe (output cut short)"
 
 
+def test_stdout_closed_from_the_start_is_one_line(tmp_path):
+    proc = subprocess.run(_lavctl("params"), stderr=subprocess.PIPE, text=True, env=_env(tmp_path),
+                          preexec_fn=lambda: os.close(1))  # as `lavctl params >&-`
+    assert proc.returncode == 1
+    assert _one_error_line(proc.stderr) == "lavctl: error: standard output: closed (output cut short)"
+
+
 def _wait_for(predicate, proc, what: str) -> None:
     end = time.monotonic() + REACH_S
     while not predicate():
@@ -219,9 +226,9 @@ def test_an_unusable_compile_cache_falls_back_with_one_warning_line(tmp_path):
 
 # --- the compile cache, in-process ---------------------------------------------------------
 
-def _tiny() -> ca.Function:
+def _tiny(name: str = "lavctl_fault_test") -> ca.Function:
     x = ca.SX.sym("x")
-    return ca.Function("lavctl_fault_test", [x], [2 * x])
+    return ca.Function(name, [x], [2 * x])
 
 
 needs_cc = pytest.mark.skipif(simulate._find_compiler() is None, reason="no C compiler")
@@ -279,3 +286,23 @@ def test_a_killed_compile_s_build_folder_is_swept_by_the_next(tmp_path, monkeypa
     assert backend == "compiled"
     assert _leftovers(tmp_path) == []
     assert [p.suffix for p in tmp_path.iterdir()] == [".so"]
+
+
+@needs_cc
+def test_a_read_only_cache_still_serves_the_libraries_it_holds(tmp_path, monkeypatch):
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
+    _, backend = simulate.compile_function(_tiny("lavctl_read_only_cache_test"))
+    assert backend == "compiled"
+    held = sorted(tmp_path.glob("*.so"))
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*args, dir=None, **kwargs):  # the cache turned read-only since
+        if dir is not None and Path(dir) == tmp_path:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(dir))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(fileio.tempfile, "mkdtemp", mkdtemp)
+    with pytest.warns(LavctlWarning, match="cannot be used"):
+        fun, backend = simulate.compile_function(_tiny("lavctl_read_only_cache_test"))
+    assert backend == "compiled" and float(fun(4.0)) == 8.0  # exact in floating point
+    assert not list(simulate._private_cache.glob(held[0].name))  # loaded from the cache, not compiled again
