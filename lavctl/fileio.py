@@ -368,6 +368,7 @@ def whole_folder(dest):
     are moved; a file of ``dest`` that is a symbolic link is followed (its
     target replaced, the link kept).
     """
+    given = Path(dest)
     dest = Path(os.path.realpath(dest))
     created = not dest.exists()
     parent = dest.parent if created else dest
@@ -375,7 +376,12 @@ def whole_folder(dest):
     sweep_stale(parent, name)
     stage = make_temp_dir(parent, name)
     try:
-        yield stage
+        try:
+            yield stage
+        except OSError as exc:  # name the file the user asked for, not its temporary
+            if exc.filename and Path(exc.filename).is_relative_to(stage):
+                exc.filename = str(given / Path(exc.filename).relative_to(stage))
+            raise
         if created:
             os.rename(stage, dest)  # fails, leaving nothing, if dest appeared meanwhile
             return

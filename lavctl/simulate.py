@@ -25,6 +25,7 @@ folder can be written at all, the virtual machine runs.
 from __future__ import annotations
 
 import atexit
+import errno
 import hashlib
 import math
 import os
@@ -108,7 +109,7 @@ def _staging_folder() -> tuple[Path, Path]:
 
     Stale build folders and staged libraries of killed processes are swept first.
     Where the cache folder cannot be created or written, a private folder in the
-    system temp stands in, with a :class:`LavctlWarning` saying so.
+    system temp stands in (:func:`_private_staging`).
     """
     cache = _cache_dir()
     try:
@@ -119,12 +120,17 @@ def _staging_folder() -> tuple[Path, Path]:
         reason = "it exists and is not a folder"
     except OSError as exc:
         reason = exc.strerror or str(exc)
+    return _private_staging(cache, reason)
+
+
+def _private_staging(cache: Path, reason: str) -> tuple[Path, Path]:
+    """The private fallback cache and a build folder in it, with a :class:`LavctlWarning` saying why."""
     private = _private_cache_dir()
     if str(cache) not in _warned_caches:  # once per folder and process
         _warned_caches.add(str(cache))
         warnings.warn(f"compile cache {cache} cannot be used ({reason}); compiling into the private folder "
                       f"{private} for this run only (set LAVCTL_CACHE to a writable folder)", LavctlWarning,
-                      stacklevel=3)
+                      stacklevel=4)
     return private, fileio.make_temp_dir(private, "build")
 
 
@@ -147,6 +153,13 @@ def _compiler_identity(compiler: str) -> str:
     return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
 
 
+def _in_vm(fun: ca.Function, reason: str) -> tuple[ca.Function, str]:
+    """``fun`` to run in CasADi's virtual machine, with a warning saying why (same numbers, slower)."""
+    reason = " ".join(reason.split())
+    warnings.warn(f"running in CasADi's virtual machine, more slowly ({reason})", LavctlWarning, stacklevel=3)
+    return fun, f"casadi-vm ({reason})"
+
+
 def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
     """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
 
@@ -165,35 +178,59 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
     try:
         cache, stage = _staging_folder()
     except OSError as exc:  # not even the system temp: the virtual machine needs no files
-        return fun, f"casadi-vm (no folder to compile in: {exc.strerror or exc})"
+        return _in_vm(fun, f"no folder to compile in: {exc.strerror or exc}")
     try:
-        src = stage / "lavctl_fun.c"
-        cg = ca.CodeGenerator(src.name, {"with_header": False})
-        cg.add(fun)
-        cg.generate(str(stage) + os.sep)
-        code = src.read_bytes()
-        identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
-        key = hashlib.sha256(code + identity).hexdigest()[:24]
-        name = f"{fun.name()}_{key}.so"
-        lib = cache / name
-        shared = _cache_dir() / name
-        if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
-            lib = shared
-        if not lib.exists():
-            out = stage / "lib.so"
-            proc = subprocess.run(
-                [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
-                capture_output=True, text=True,
-            )
-            if proc.returncode != 0:
-                first = (proc.stderr.strip().splitlines() or ["unknown error"])[0][:120]
-                return fun, f"casadi-vm (compile failed: {first})"
-            os.replace(out, lib)  # atomic, and in the same folder tree: a concurrent run sees all or nothing
-    except (OSError, RuntimeError) as exc:  # disk full or the like while generating: the VM needs no files
-        return fun, f"casadi-vm (compiling failed: {getattr(exc, 'strerror', None) or exc})"
+        try:
+            lib = _build(fun, flags, compiler, cache, stage)
+        except OSError as exc:  # the cache's disk is full or read-only: once more in the private folder
+            if cache == _private_cache:
+                raise
+            fileio.remove_path(stage)
+            cache, stage = _private_staging(cache, f"{exc.strerror or exc}")
+            lib = _build(fun, flags, compiler, cache, stage)
+    except _CompileFailed as exc:
+        return _in_vm(fun, f"compile failed: {exc}")
+    except (OSError, RuntimeError) as exc:  # the VM needs no files
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return _in_vm(fun, f"compiling failed: {where}{getattr(exc, 'strerror', None) or exc}")
     finally:
         fileio.remove_path(stage)
     return ca.external(fun.name(), str(lib)), "compiled"
+
+
+class _CompileFailed(Exception):
+    """The C compiler refused the generated source (its first line of complaint is the message)."""
+
+
+def _build(fun: ca.Function, flags, compiler: str, cache: Path, stage: Path) -> Path:
+    """Generate ``fun``'s C source in ``stage`` and compile it into ``cache``, unless it is there; the library."""
+    src = stage / "lavctl_fun.c"
+    cg = ca.CodeGenerator(src.name, {"with_header": False})
+    cg.add(fun)
+    cg.generate(str(stage) + os.sep)
+    code = src.read_bytes()
+    # CasADi writes the file without checking the writes: a full disk leaves it cut short, silently.
+    if not code.rstrip().endswith(b"#endif"):
+        raise OSError(errno.ENOSPC, "the generated source was cut short, the disk full?", str(src))
+    identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
+    key = hashlib.sha256(code + identity).hexdigest()[:24]
+    name = f"{fun.name()}_{key}.so"
+    lib = cache / name
+    shared = _cache_dir() / name
+    if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
+        return shared
+    if not lib.exists():
+        out = stage / "lib.so"
+        proc = subprocess.run(
+            [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
+            capture_output=True, text=True,
+        )
+        if proc.returncode != 0:
+            if "No space left" in proc.stderr:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
+            raise _CompileFailed((proc.stderr.strip().splitlines() or ["unknown error"])[0][:120])
+        os.replace(out, lib)  # atomic, and in the same folder tree: a concurrent run sees all or nothing
+    return lib
 
 
 #: Labels of :func:`classify_allocation`, by code.

@@ -306,3 +306,20 @@ def test_a_read_only_cache_still_serves_the_libraries_it_holds(tmp_path, monkeyp
         fun, backend = simulate.compile_function(_tiny("lavctl_read_only_cache_test"))
     assert backend == "compiled" and float(fun(4.0)) == 8.0  # exact in floating point
     assert not list(simulate._private_cache.glob(held[0].name))  # loaded from the cache, not compiled again
+
+
+@needs_cc
+def test_a_full_cache_disk_compiles_in_the_private_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
+    real = simulate._build
+
+    def build(fun, flags, compiler, cache, stage):
+        if cache == tmp_path:  # ENOSPC while writing the source into the cache's disk
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(stage / "lavctl_fun.c"))
+        return real(fun, flags, compiler, cache, stage)
+
+    monkeypatch.setattr(simulate, "_build", build)
+    with pytest.warns(LavctlWarning, match="cannot be used \\(No space left on device\\)"):
+        fun, backend = simulate.compile_function(_tiny("lavctl_full_cache_test"))
+    assert backend == "compiled" and float(fun(1.5)) == 3.0  # exact in floating point
+    assert list(tmp_path.iterdir()) == []  # the cache's build folder went too
