@@ -4,6 +4,10 @@ A thin layer: it parses arguments, calls the library, and does all the
 printing. Bad input becomes one line on stderr and exit status 1 (argparse's
 own usage errors exit with 2); no traceback. Library functions report bad
 input as ``ValueError`` (``LavctlError`` subclasses it), which is what is caught.
+Faults (a file that cannot be written, a full disk, standard output closed or
+full) are one line and exit 1 too; SIGINT exits 130 and SIGTERM 143, after the
+writers have removed their temporaries (see :func:`main`). Every output path is
+checked by :mod:`lavctl.fileio` before the command computes anything.
 """
 
 from __future__ import annotations
