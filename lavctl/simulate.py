@@ -196,33 +196,6 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
     compiler = _find_compiler()
     if compiler is None:
         return fun, "casadi-vm (no C compiler found)"
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "lavctl_fun.c"
-        cg = ca.CodeGenerator(src.name, {"with_header": False})
-        cg.add(fun)
-        cg.generate(tmp + os.sep)
-        code = src.read_bytes()
-        identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
-        key = hashlib.sha256(code + identity).hexdigest()[:24]
-        cache = _cache_dir()
-        lib = cache / f"{fun.name()}_{key}.so"
-        if not lib.exists():
-            what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
-            COMPILE_LOG.info("compiling %s (once, about %.0f s)...", what, max(1.0, len(code) / COMPILE_BYTES_PER_S))
-            cache.mkdir(parents=True, exist_ok=True)
-            out = Path(tmp) / "lib.so"
-            proc = subprocess.run(
-                [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
-                capture_output=True, text=True,
-            )
-            if proc.returncode != 0:
-                first = (proc.stderr.strip().splitlines() or ["unknown error"])[0][:120]
-                return fun, f"casadi-vm (compile failed: {first})"
-            staged = cache / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-            shutil.copyfile(out, staged)
-            os.replace(staged, lib)  # atomic: a concurrent run sees all or nothing
-
-
     try:
         cache, stage = _staging_folder()
     except OSError as exc:  # not even the system temp: the virtual machine needs no files

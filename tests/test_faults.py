@@ -38,7 +38,8 @@ def _tree(folder: Path) -> dict:
 
 
 def _one_error_line(err: str) -> str:
-    lines = err.strip().splitlines()
+    """The one line that says how the command ended; the compile notice before it is progress, not an error."""
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("lavctl: compiling ")]
     assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 
