@@ -19,7 +19,7 @@ Levenberg-Marquardt. Here:
   experiment's initial angle (a nuisance: the leg rests somewhere in its rest
   band when the recording starts).
 * **Exact Jacobian.** Forward sensitivities ``S = dx/dp`` carried through
-  every RK4 substep alongside the state (``jtimes`` of the period map). The
+  every substep (exponential RK4, the coil's decay exact) alongside the state (``jtimes`` of the period map). The
   stick-slip events are located by a secant step inside the substep (see
   :func:`lavctl.dynamics.servo.period_expression`), so the simulated angle is
   a continuous, piecewise smooth function of the parameters: a held leg's
@@ -814,7 +814,7 @@ class ServoFitProblem:
         seeds = tuple(
             (k, ke_index) if (n == "kt" and self.tie_ke) else (k,) for n, k in zip(columns, self._index)
         )
-        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(base, self.dt), self.dt, seeds, compiled)
+        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(self.dt), self.dt, seeds, compiled)
         self._p = np.array([getattr(base, f) for f in _SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
         self._ke_index = ke_index
         self._inertia_column = columns.index(INERTIA)

@@ -133,15 +133,15 @@ def test_ode_jacobian_equals_finite_differences(servo, rng):
 
 
 def test_step_converges_as_the_substep_shrinks(vehicle):
-    """Halving the RK4 substep shrinks the error; sliding motion at about RK4's order."""
+    """Halving the substep shrinks the error; sliding motion at about RK4's order."""
     base = vehicle.leg_servo("roll")
     t = np.arange(2000) * 1e-3
     ref = np.radians(20 * np.sin(2 * np.pi * t))
     rate = np.radians(20 * 2 * np.pi * np.cos(2 * np.pi * t))
     runs = []
-    for fraction in (1.0, 0.5, 0.25):
+    for h in (2.5e-4, 1.25e-4, 6.25e-5):
         m = build_leg_servo(base.servo, axis="roll", inertia=base.inertia,
-                            gravity_moment=base.gravity_moment, substep_fraction=fraction)
+                            gravity_moment=base.gravity_moment, max_substep=h)
         runs.append(simulate_leg(m, theta_ref=ref, omega_ref=rate).theta)
     d1 = np.max(np.abs(runs[0] - runs[1]))
     d2 = np.max(np.abs(runs[1] - runs[2]))

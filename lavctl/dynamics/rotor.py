@@ -33,6 +33,11 @@ from dataclasses import dataclass
 import casadi as ca
 
 from ..params import Rotor
+from .etd import etd_rk4
+
+#: Longest integration substep of :attr:`RotorModel.step`, s: the 0.1 ms the explicit
+#: RK4 took for the prototype's 0.2 ms L/R, so its results stay where they were.
+MAX_SUBSTEP_S = 1e-4
 
 
 def thrust(rotor: Rotor, psi):
@@ -74,8 +79,8 @@ class RotorModel:
     ode : casadi.Function
         ``(x, psi_ref) -> xdot``.
     step : casadi.Function
-        ``(x, psi_ref) -> x_next``: one period ``dt`` (RK4 substeps no longer
-        than half the winding's L/R), zero-order-hold reference.
+        ``(x, psi_ref) -> x_next``: one period ``dt`` (exponential RK4 substeps
+        of at most :data:`MAX_SUBSTEP_S`), zero-order-hold reference.
     forces : casadi.Function
         ``psi -> (thrust [N], counter_torque [N*m])``, Eqs. (8)-(9).
     trim : casadi.Function
@@ -113,16 +118,15 @@ def build_rotor(rotor: Rotor, *, dt: float = 1e-3) -> RotorModel:
     thrust_sym = ca.SX.sym("thrust")
 
     xdot = rotor_rates(rotor, x, psi_ref)
-    n_sub = max(1, math.ceil(dt / (0.5 * rotor.inductance / rotor.resistance) - 1e-9))
+    # Exponential RK4 with the winding's -R/L exact: the substep does not shrink with L/R
+    # (explicit RK4 took half of L/R, 30000 substeps per period for a winding typed in nH).
+    n_sub = max(1, math.ceil(dt / MAX_SUBSTEP_S - 1e-9))
     h = dt / n_sub
     f = ca.Function("f", [x, psi_ref], [xdot])
+    decay = (-rotor.resistance / rotor.inductance, 0.0)
     x_next = x
     for _ in range(n_sub):
-        k1 = f(x_next, psi_ref)
-        k2 = f(x_next + 0.5 * h * k1, psi_ref)
-        k3 = f(x_next + 0.5 * h * k2, psi_ref)
-        k4 = f(x_next + h * k3, psi_ref)
-        x_next = x_next + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x_next = etd_rk4(lambda y: f(y, psi_ref), x_next, h, decay)
 
     # Trim: invert Eq. (8) for the speed, then Eq. (10) and Eq. (7) at rest.
     psi_trim = ca.sqrt(thrust_sym / rotor.thrust_coefficient)

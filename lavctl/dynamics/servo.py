@@ -44,9 +44,12 @@ quantity, the substep is split there, and the remainder is integrated in the
 new mode. Against an event-driven solution of the same equations (scipy Radau)
 the resting angle after a step agrees to 1e-6 deg.
 
-The fixed-step integrator takes RK4 substeps no longer than half the coil's
-``L/R`` (0.25 ms for the prototype, so 8 substeps per 1 ms control period):
-an explicit step of 1 ms would be unstable on the current.
+The fixed-step integrator takes substeps of at most :data:`MAX_SUBSTEP_S`
+(0.125 ms, 8 per 1 ms control period) of exponential RK4
+(:mod:`lavctl.dynamics.etd`): the coil's decay ``-R/L`` is integrated exactly
+and the motion by RK4, so the substep, and the cost, do not depend on L/R (an
+explicit RK4 step is unstable beyond 2.8 L/R; at a 1 uH coil it would need
+8000 substeps per period).
 """
 
 from __future__ import annotations
@@ -58,11 +61,16 @@ from dataclasses import dataclass
 import casadi as ca
 
 from ..params import Servo
+from .etd import etd_rk4
 
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
 #: Periods per call of :attr:`LegServo.trajectory`.
 TRAJECTORY_CHUNK = 1000
+#: Longest integration substep, s. The earlier explicit RK4 took half the prototype's
+#: L/R = 0.25 ms; keeping that length keeps the stick-slip events located within
+#: the same 0.125 ms, and the prototype's results where they were (to 1e-6 deg).
+MAX_SUBSTEP_S = 1.25e-4
 
 
 def pd_voltage(servo: Servo, theta, omega, theta_ref, omega_ref):
@@ -128,7 +136,7 @@ class LegServo:
         J (kg*m^2), the gravity moment (N*m, see :func:`build_leg_servo`) and the
         control period (s) the Functions were built for.
     n_substeps : int
-        RK4 substeps per control period.
+        Integration substeps per control period.
     trajectory : casadi.Function
         ``(x0, U) -> (X, V)``: :attr:`step` run over the columns of ``U``
         (3 x ``TRAJECTORY_CHUNK``) as one ``mapaccum``; ``X`` holds the state
@@ -149,17 +157,9 @@ class LegServo:
     trajectory: ca.Function
 
 
-def _rk4(f, x, h):
-    k1 = f(x)
-    k2 = f(x + 0.5 * h * k1)
-    k3 = f(x + 0.5 * h * k2)
-    k4 = f(x + h * k3)
-    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
-def substeps_per_period(servo: Servo, dt: float, substep_fraction: float = 0.5) -> int:
-    """RK4 substeps per control period: none longer than ``substep_fraction * L / R``."""
-    return max(1, math.ceil(dt / (substep_fraction * servo.inductance / servo.resistance) - 1e-9))
+def substeps_per_period(dt: float, max_substep: float = MAX_SUBSTEP_S) -> int:
+    """Integration substeps per control period ``dt`` (s): none longer than ``max_substep`` (s)."""
+    return max(1, math.ceil(dt / max_substep - 1e-9))
 
 
 def _joint_rates(servo, inertia, gravity_moment, u):
@@ -182,6 +182,7 @@ def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_subs
     symbols (``dataclasses.replace(servo, kt=p[0], ...)``): the identification
     differentiates the same period with respect to the servo's parameters. The
     inertia and gravity moment may be symbols too; the substep count is fixed.
+    Each substep is exponential RK4 with the coil's ``-R/L`` as its linear part.
 
     Parameters
     ----------
@@ -195,7 +196,7 @@ def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_subs
     dt : float
         Control period, s.
     n_substeps : int
-        RK4 substeps (:func:`substeps_per_period`).
+        Substeps (:func:`substeps_per_period`).
 
     Returns
     -------
@@ -206,6 +207,10 @@ def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_subs
     rates = _joint_rates(servo, inertia, gravity_moment, u_in)
     h = dt / n_substeps
     tau_s = servo.static_friction
+    decay = (0.0, 0.0, -servo.resistance / servo.inductance)
+
+    def _rk4(f, x0, step):
+        return etd_rk4(f, x0, step, decay)
 
     def applied(state):
         return servo.kt * state[2] - gravity_moment * ca.cos(state[0]) + u_in[2]  # tau_act of Eq. (3)
@@ -272,7 +277,7 @@ def build_leg_servo(
     gravity_moment: float = 0.0,
     dt: float = 1e-3,
     eps: float = DEFAULT_SMOOTHING,
-    substep_fraction: float = 0.5,
+    max_substep: float = MAX_SUBSTEP_S,
 ) -> LegServo:
     """Build the Functions of one leg joint driven by its servo.
 
@@ -293,10 +298,9 @@ def build_leg_servo(
         Control period of :attr:`LegServo.step`, s (the paper's 1 kHz: 1e-3).
     eps : float
         Smoothing velocity of :attr:`LegServo.ode`'s friction, rad/s.
-    substep_fraction : float
-        Longest RK4 substep as a fraction of the coil's time constant L/R.
-        0.5 keeps RK4's decay factor within 0.04 % of the exact one per substep
-        (the stability limit is 2.8).
+    max_substep : float
+        Longest integration substep, s (:data:`MAX_SUBSTEP_S`). The coil is
+        integrated exactly whatever its L/R, so this is set by the motion.
 
     Returns
     -------
@@ -304,7 +308,7 @@ def build_leg_servo(
     """
     if axis not in ("yaw", "roll"):
         raise ValueError(f"axis must be 'yaw' or 'roll', got {axis!r}")
-    for name, value in (("inertia", inertia), ("dt", dt), ("eps", eps), ("substep_fraction", substep_fraction)):
+    for name, value in (("inertia", inertia), ("dt", dt), ("eps", eps), ("max_substep", max_substep)):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     if not math.isfinite(gravity_moment):
@@ -314,7 +318,7 @@ def build_leg_servo(
     u = ca.SX.sym("u", 3)
     rates = _joint_rates(servo, inertia, gravity_moment, u)
     xdot_smooth = rates(x, smooth_friction(servo, x[1], eps))
-    n_sub = substeps_per_period(servo, dt, substep_fraction)
+    n_sub = substeps_per_period(dt, max_substep)
     x_next = period_expression(servo, inertia=inertia, gravity_moment=gravity_moment, x=x, u=u, dt=dt, n_substeps=n_sub)
     volts = pd_voltage(servo, x[0], x[1], u[0], u[1])
 
