@@ -20,6 +20,7 @@ import textwrap
 import numpy as np
 
 from . import __version__
+from .bounds import CONTROL_DT, MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_samples
 from .errors import LavctlError
 from .vehicle import DEFAULT_MODEL, load_vehicle
 
@@ -277,6 +278,7 @@ def cmd_simulate(args) -> int:
 
     if args.duration < args.dt * (1 - 1e-9):
         raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
+    check_samples(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -488,6 +490,8 @@ def cmd_tune(args) -> int:
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
 
     axis = _axis_name(args)
+    check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods",
+                detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -865,6 +869,7 @@ def cmd_identify(args) -> int:
     from .leg_data import LedCamera, read_leg_experiment
     from .plotting import save_figure
 
+    check_identify_dt(args.dt, dt_name="--dt")
     vehicle = load_vehicle(args.model)
     free = parse_free(args.free)
     initial = _initial_si(vehicle, args.axis, args.initial or [])
@@ -998,6 +1003,9 @@ def cmd_synth_leg_data(args) -> int:
 
     if args.calibration is None and (args.calibration_mass is not None or args.calibration_radius is not None):
         raise LavctlError("--calibration-mass and --calibration-radius need --calibration")
+    check_frames(args.duration, args.fps, duration_name="--duration", fps_name="--fps")
+    check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods of the servo model",
+                detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
     vehicle = load_vehicle(args.model)
     out = Path(args.out)
     if out.exists() and not out.is_dir():

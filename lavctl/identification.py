@@ -79,6 +79,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
+from .bounds import MAX_IDENTIFY_PERIODS, check_count, check_identify_dt
 from .dynamics.servo import period_expression, substeps_per_period
 from .errors import DataFileError, LavctlError
 from .fileio import json_ready
@@ -771,6 +772,13 @@ class ServoFitProblem:
         self.params = vehicle.params
         if not (math.isfinite(dt) and dt > 0):
             raise LavctlError(f"the control period dt must be a positive number of seconds, got {dt!r}")
+        # Before anything is built: the period's unrolled code and the data's periods bounded.
+        check_identify_dt(dt)
+        spans = [float(e.t[-1] - e.t[0]) for e in self.experiments]
+        check_count(sum(spans) / dt, MAX_IDENTIFY_PERIODS, "control periods (each integrated with its "
+                    "sensitivities at every evaluation)",
+                    detail=f"the experiments' {sum(spans):g} s ({', '.join(Path(e.name).name for e in self.experiments)}) "
+                    f"at dt = {dt:g} s")
         leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         self.links_inertia = leg.inertia - base.armature_inertia

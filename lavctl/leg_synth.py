@@ -49,6 +49,7 @@ import math
 
 import numpy as np
 
+from .bounds import check_frames, check_samples
 from .dynamics.servo import build_leg_servo
 from .leg_data import LedCamera, LegExperiment
 from .leg_response import simulate_leg
@@ -227,6 +228,8 @@ def synthesize_experiment(
         raise ValueError(f"added_gravity_moment must be finite, N*m, got {added_gravity_moment!r}")
     if axis == "yaw" and added_gravity_moment != 0:
         raise ValueError("the yaw axis is vertical: a load on it adds no gravity moment")
+    check_frames(duration, fps)
+    check_samples(duration, truth_dt, dt_name="truth_dt")
     rng = np.random.default_rng() if rng is None else rng
     camera = camera or LedCamera()
     leg = vehicle.leg_servo(axis, dt=truth_dt)

@@ -31,6 +31,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .bounds import check_samples
 from .conventions import AXES, joint_signal_names
 from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
 from .controllers.allocation_rules import rule_allocation
@@ -624,6 +625,7 @@ class ClosedLoop:
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
         if duration < self.dt * (1 - 1e-9):
             raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")
+        check_samples(duration, self.dt)  # before any array is made
         n = max(1, int(round(duration / self.dt)))
         return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref)
 

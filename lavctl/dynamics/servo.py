@@ -60,6 +60,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from ..bounds import MAX_SERVO_SUBSTEPS
+from ..errors import LavctlError
 from ..params import Servo
 from .etd import etd_rk4
 
@@ -319,6 +321,9 @@ def build_leg_servo(
     rates = _joint_rates(servo, inertia, gravity_moment, u)
     xdot_smooth = rates(x, smooth_friction(servo, x[1], eps))
     n_sub = substeps_per_period(dt, max_substep)
+    if n_sub > MAX_SERVO_SUBSTEPS:  # the period is unrolled: its expression grows with them
+        raise LavctlError(f"dt = {dt:g} s in substeps of at most {max_substep:g} s is {n_sub} substeps per period; "
+                          f"at most {MAX_SERVO_SUBSTEPS} (dt <= {MAX_SERVO_SUBSTEPS * max_substep:g} s)")
     x_next = period_expression(servo, inertia=inertia, gravity_moment=gravity_moment, x=x, u=u, dt=dt, n_substeps=n_sub)
     volts = pd_voltage(servo, x[0], x[1], u[0], u[1])
 
