@@ -16,12 +16,13 @@ import re
 import shutil
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 
 from . import __version__
 from .bounds import CONTROL_DT, MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_samples
-from .errors import LavctlError
+from .errors import LavctlError, LavctlWarning
 from .vehicle import DEFAULT_MODEL, load_vehicle
 
 EXIT_OK = 0
@@ -1261,8 +1262,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _install_warning_format() -> None:
+    """Show each :class:`~lavctl.errors.LavctlWarning` as one line ``lavctl: warning: <msg>`` on stderr.
+
+    Other warnings keep Python's format. Every occurrence is shown (a second
+    model file with the same slip deserves its line too).
+    """
+    current = warnings.showwarning
+    if getattr(current, "_lavctl", False):
+        return
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, LavctlWarning):
+            print(f"lavctl: warning: {' '.join(str(message).split())}", file=sys.stderr if file is None else file)
+        else:
+            current(message, category, filename, lineno, file, line)
+
+    show._lavctl = True
+    warnings.showwarning = show
+    warnings.simplefilter("always", LavctlWarning)
+
+
 def main(argv=None) -> int:
     """Run the CLI; returns the exit status."""
+    _install_warning_format()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -52,3 +52,10 @@ class DataFileError(LavctlError):
         if column is not None:
             where.append(f"column {column!r}")
         super().__init__(" ".join(f"{': '.join(where)}: {problem}".split()))
+
+
+class LavctlWarning(UserWarning):
+    """Something lavctl can go on with but a user should look at (a value far outside its usual range).
+
+    The CLI prints each as one line ``lavctl: warning: <message>`` on stderr.
+    """

@@ -31,6 +31,7 @@ from typing import Any, get_type_hints
 
 from . import units
 from .errors import ModelFileError
+from .plausibility import warn_implausible
 
 # ---------------------------------------------------------------------------
 # field helpers
@@ -453,6 +454,7 @@ def load_params(path) -> VehicleParams:
         name=meta["name"], description=meta["description"], path=str(path), records=tuple(records), **sections
     )
     _check_consistency(params, path)
+    warn_implausible(params, path)  # warned, not refused: a strange vehicle may be real
     return params
 
 

@@ -20,6 +20,7 @@ from .conventions import JOINTS, ROTORS, as_leg_angles
 from .dynamics.cog import MassProperties, build_mass_properties, joint_inertias, roll_gravity_moment
 from .dynamics.rotor import RotorModel, build_rotor
 from .dynamics.servo import LegServo, build_leg_servo
+from .errors import ModelFileError
 from .params import VehicleParams, load_params
 
 #: Name of the built-in model used when no path is given.
@@ -162,6 +163,18 @@ class Vehicle:
             servo, axis=axis, inertia=links + servo.armature_inertia, gravity_moment=gravity, dt=dt
         )
 
+    def _check_supply(self, voltage: np.ndarray, current: np.ndarray, rpm: np.ndarray) -> None:
+        """Refuse a hover whose voltage the rotors' supply cannot give (the trim would fly it anyway, clipped)."""
+        rotor = self.params.rotor
+        worst = int(np.argmax(voltage))
+        if not voltage[worst] <= rotor.supply_voltage:
+            raise ModelFileError(
+                self.params.path, "rotor.supply_voltage",
+                f"{rotor.supply_voltage:g} V cannot hover the vehicle: the {ROTORS[worst]} rotor needs "
+                f"{voltage[worst]:.4g} V ({rpm[worst]:.4g} rpm, {current[worst]:.4g} A, "
+                f"{voltage[worst] * current[worst]:.4g} W) for {self.params.total_mass:.4g} kg; check rotor.supply_voltage "
+                f"and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, rotor.resistance")
+
     # ----------------------------------------------------------------- numeric
     def cog(self, theta) -> np.ndarray:
         """3-D CoG of the whole vehicle in the body frame, m.
@@ -198,6 +211,13 @@ class Vehicle:
 
         The legs are at their nominal pose; the two thrusts are split so that
         they make no pitch torque about the vehicle's CoG, and sum to M g.
+
+        Raises
+        ------
+        lavctl.errors.ModelFileError
+            If the CoG is not between the rotors, or a rotor would need more
+            than ``rotor.supply_voltage`` to hover (naming the keys); every
+            command that flies or linearizes the vehicle relies on this trim.
         """
         p = self.params
         weight = p.total_mass * p.environment.gravity
@@ -216,6 +236,7 @@ class Vehicle:
         rpm = np.array([float(r[1]) for r in rows])
         current = np.array([float(r[2]) for r in rows])
         voltage = np.array([float(r[3]) for r in rows])
+        self._check_supply(voltage, current, rpm)
         torque = np.array([float(self.rotor_model.forces(s)[1]) for s in speed])
         spins = np.array([p.rotor.front.spin, p.rotor.rear.spin])
         # The motor's reaction on the body opposes the propeller's spin.
