@@ -100,7 +100,8 @@ def check_identify_dt(dt: float, *, dt_name: str = "dt") -> int:
     if n > MAX_IDENTIFY_SUBSTEPS:
         raise LavctlError(
             f"{_label(dt_name)} {dt:g} s: the identification's servo model takes at most {MAX_IDENTIFY_SUBSTEPS} "
-            f"substeps of {MAX_SUBSTEP_S * 1e3:g} ms per period (dt <= {MAX_IDENTIFY_SUBSTEPS * MAX_SUBSTEP_S * 1e3:g} ms; "
+            f"substeps of {MAX_SUBSTEP_S * 1e3:g} ms per period "
+            f"(dt <= {MAX_IDENTIFY_SUBSTEPS * MAX_SUBSTEP_S * 1e3:g} ms; "
             f"its generated code grows with them); this is the servo's control period (1e-3 in the paper), "
             f"not the camera's frame period")
     return n

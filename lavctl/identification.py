@@ -777,8 +777,8 @@ class ServoFitProblem:
         spans = [float(e.t[-1] - e.t[0]) for e in self.experiments]
         check_count(sum(spans) / dt, MAX_IDENTIFY_PERIODS, "control periods (each integrated with its "
                     "sensitivities at every evaluation)",
-                    detail=f"the experiments' {sum(spans):g} s ({', '.join(Path(e.name).name for e in self.experiments)}) "
-                    f"at dt = {dt:g} s")
+                    detail=f"the experiments' {sum(spans):g} s "
+                    f"({', '.join(Path(e.name).name for e in self.experiments)}) at dt = {dt:g} s")
         leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         self.links_inertia = leg.inertia - base.armature_inertia

@@ -172,8 +172,9 @@ class Vehicle:
                 self.params.path, "rotor.supply_voltage",
                 f"{rotor.supply_voltage:g} V cannot hover the vehicle: the {ROTORS[worst]} rotor needs "
                 f"{voltage[worst]:.4g} V ({rpm[worst]:.4g} rpm, {current[worst]:.4g} A, "
-                f"{voltage[worst] * current[worst]:.4g} W) for {self.params.total_mass:.4g} kg; check rotor.supply_voltage "
-                f"and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, rotor.resistance")
+                f"{voltage[worst] * current[worst]:.4g} W) for {self.params.total_mass:.4g} kg; "
+                f"check rotor.supply_voltage and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, "
+                f"rotor.resistance")
 
     # ----------------------------------------------------------------- numeric
     def cog(self, theta) -> np.ndarray:

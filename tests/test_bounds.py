@@ -1,4 +1,4 @@
-"""Bounded work and plausibility (issue 15, items 1-2): the coil's exponential integration, size bounds, trim refusals."""
+"""Bounded work and plausibility (issue 15, items 1-2): the coil's exponential integration, size bounds, trim."""
 
 from __future__ import annotations
 
@@ -122,7 +122,8 @@ def test_rotor_step_with_a_nanohenry_winding_stays_small(vehicle):
 def test_check_samples_counts_and_refuses_naming_both():
     assert check_samples(10.0, 1e-3) == 10_000
     assert check_samples(MAX_SAMPLES * 1e-3, 1e-3) == MAX_SAMPLES
-    with pytest.raises(LavctlError, match=r"^--duration 1e\+09 s at --dt 0.001 s is 1e\+12 control periods; at most 1e\+06"):
+    with pytest.raises(LavctlError, match=r"^--duration 1e\+09 s at --dt 0.001 s is 1e\+12 control periods; "
+                                          r"at most 1e\+06"):
         check_samples(1e9, 1e-3, duration_name="--duration", dt_name="--dt")
     with pytest.raises(LavctlError, match=r"duration = inf s"):
         check_samples(math.inf, 1e-3)
