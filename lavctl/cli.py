@@ -29,7 +29,8 @@ import warnings
 import numpy as np
 
 from . import __version__
-from .errors import LavctlError
+from .bounds import CONTROL_DT, MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_samples
+from .errors import LavctlError, LavctlWarning
 from .vehicle import DEFAULT_MODEL, load_vehicle
 
 EXIT_OK = 0
@@ -328,6 +329,7 @@ def cmd_simulate(args) -> int:
     if args.duration < args.dt * (1 - 1e-9):
         raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
     _announce_compiles()
+    check_samples(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -542,6 +544,8 @@ def cmd_tune(args) -> int:
 
     axis = _axis_name(args)
     _announce_compiles()
+    check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods",
+                detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -925,6 +929,7 @@ def cmd_identify(args) -> int:
     from .plotting import save_figure
 
     _announce_compiles()
+    check_identify_dt(args.dt, dt_name="--dt")
     vehicle = load_vehicle(args.model)
     try:
         free = parse_free(args.free)
@@ -1063,6 +1068,9 @@ def cmd_synth_leg_data(args) -> int:
 
     if args.calibration is None and (args.calibration_mass is not None or args.calibration_radius is not None):
         raise LavctlError("--calibration-mass and --calibration-radius need --calibration")
+    check_frames(args.duration, args.fps, duration_name="--duration", fps_name="--fps")
+    check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods of the servo model",
+                detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
     vehicle = load_vehicle(args.model)
     # Files are added to DIR, never the folder replaced: "." is a fine DIR here.
     check_output_dir(args.out, inputs=(vehicle.params.path,), option="DIR", replace=False)
@@ -1449,7 +1457,6 @@ def _silence_stdout() -> None:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """Warnings as one line, ``lavctl: warning: ...``; others as Python shows them."""
-    from .errors import LavctlWarning
 
     if issubclass(category, LavctlWarning):
         print(f"lavctl: warning: {' '.join(str(message).split())}", file=sys.stderr)
@@ -1482,6 +1489,8 @@ def main(argv=None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
+            # Every occurrence: a second model file with the same slip deserves its line too.
+            warnings.simplefilter("always", LavctlWarning)
             parser = build_parser()
             args = parser.parse_args(argv)
             status = args.func(args)

@@ -55,4 +55,7 @@ class DataFileError(LavctlError):
 
 
 class LavctlWarning(UserWarning):
-    """Something the user should know that does not stop the command (the CLI prints one line)."""
+    """Something lavctl can go on with but a user should look at (a value far outside its usual range).
+
+    The CLI prints each as one line ``lavctl: warning: <message>`` on stderr.
+    """

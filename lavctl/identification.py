@@ -19,7 +19,7 @@ Levenberg-Marquardt. Here:
   experiment's initial angle (a nuisance: the leg rests somewhere in its rest
   band when the recording starts).
 * **Exact Jacobian.** Forward sensitivities ``S = dx/dp`` carried through
-  every RK4 substep alongside the state (``jtimes`` of the period map). The
+  every substep (exponential RK4, the coil's decay exact) alongside the state (``jtimes`` of the period map). The
   stick-slip events are located by a secant step inside the substep (see
   :func:`lavctl.dynamics.servo.period_expression`), so the simulated angle is
   a continuous, piecewise smooth function of the parameters: a held leg's
@@ -79,6 +79,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
+from .bounds import MAX_IDENTIFY_PERIODS, check_count, check_identify_dt
 from .dynamics.servo import period_expression, substeps_per_period
 from .errors import DataFileError, LavctlError
 from .fileio import json_ready
@@ -778,6 +779,13 @@ class ServoFitProblem:
         self.params = vehicle.params
         if not (math.isfinite(dt) and dt > 0):
             raise LavctlError(f"the control period dt must be a positive number of seconds, got {dt!r}")
+        # Before anything is built: the period's unrolled code and the data's periods bounded.
+        check_identify_dt(dt)
+        spans = [float(e.t[-1] - e.t[0]) for e in self.experiments]
+        check_count(sum(spans) / dt, MAX_IDENTIFY_PERIODS, "control periods (each integrated with its "
+                    "sensitivities at every evaluation)",
+                    detail=f"the experiments' {sum(spans):g} s "
+                    f"({', '.join(Path(e.name).name for e in self.experiments)}) at dt = {dt:g} s")
         leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         self.links_inertia = leg.inertia - base.armature_inertia
@@ -821,7 +829,7 @@ class ServoFitProblem:
         seeds = tuple(
             (k, ke_index) if (n == "kt" and self.tie_ke) else (k,) for n, k in zip(columns, self._index)
         )
-        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(base, self.dt), self.dt, seeds, compiled)
+        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(self.dt), self.dt, seeds, compiled)
         self._p = np.array([getattr(base, f) for f in _SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
         self._ke_index = ke_index
         self._inertia_column = columns.index(INERTIA)
