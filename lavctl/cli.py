@@ -845,6 +845,7 @@ def cmd_report(args) -> int:
     vehicle = load_vehicle(args.model)
     gains = load_gains(args.gains) if args.gains is not None else None
     check_output_dir(args.out, inputs=(vehicle.params.path, args.gains), option="--out")
+    vehicle.hover_trim()  # a vehicle that cannot hover is refused before the first stage is announced
     progress = _ProgressBar("report", True)
     source = f"file {args.gains}" if args.gains is not None else None
     result = build_report(vehicle, args.out, gains=gains, gains_source=source,
