@@ -57,7 +57,7 @@ def finite_difference_fit(vehicle, experiment, initial):
     base = vehicle.params.servo.roll
     leg = vehicle.leg_servo(AXIS)
     names = FREE
-    chunk = forward_chunk(substeps_per_period(base, leg.dt), leg.dt)
+    chunk = forward_chunk(substeps_per_period(leg.dt), leg.dt)
     p0 = np.array([getattr(base, f) for f in ident._SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
     index = [ident._MODEL_INPUTS.index(n) for n in names]
     ke = ident._MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
@@ -116,7 +116,7 @@ def run(vm: bool = False) -> dict:
         result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial,
                                                     compiled=False))
         rows.append(("identify, CasADi VM", wall, result.nfev, result))
-    forward_chunk(substeps_per_period(servo, 1e-3), 1e-3)  # compile the baseline's model outside its timing
+    forward_chunk(substeps_per_period(1e-3), 1e-3)  # compile the baseline's model outside its timing
     (q_fd, nfev_fd), wall_fd = timed(lambda: finite_difference_fit(vehicle, experiment, initial))
 
     print(f"one fit of a 10 s {AXIS} experiment ({experiment.n_frames} frames at 30 fps), five parameters 30 % off")

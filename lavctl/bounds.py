@@ -27,19 +27,25 @@ CONTROL_DT = 1e-3
 #: the integration buffer (measured: 1.54 MB per 1000 periods), so 1e6 periods are
 #: 1.5 GB and about a minute of flying: 1000 s at the paper's 1 kHz.
 MAX_SAMPLES = 1_000_000
+#: Fewest control periods in a flight the CLI measures (simulate, tune's check flights): the
+#: step metrics measure the last third of the flight, which must hold a few samples.
+MIN_FLIGHT_PERIODS = 10
 #: Camera frames in one synthetic experiment: 1e6 frames are 9 h of 30 fps video and a
 #: 90 MB CSV file; the servo run behind them is bounded by :data:`MAX_SAMPLES` too.
 MAX_FRAMES = 1_000_000
-#: Control periods over all experiments of one identification. Every evaluation of the
-#: model integrates them all with their sensitivities (measured: 39 us per period with
-#: six free parameters, 24 doubles of state each), and a fit takes 30-100 evaluations:
-#: 5e5 periods (500 s of data at 1 ms) are 20 s and 96 MB per evaluation.
-MAX_IDENTIFY_PERIODS = 500_000
-#: Integration substeps in one control period of the identification's servo model. Its
-#: period is unrolled into generated C: 0.33 MB and ~2 s of compiling per substep
-#: (measured: 2.6 MB and 16 s at 8 substeps, -O2), so 16 substeps (dt = 2 ms) compile
-#: in about 30 s; --dt 0.0333 asked for 267 (a 120 MB file compiled for minutes).
-MAX_IDENTIFY_SUBSTEPS = 16
+#: Control periods over all experiments of one identification: every evaluation of the
+#: model keeps each period's state and sensitivities (up to 33 doubles), so 1.2e6 periods
+#: (two of the reader's longest 600 s files at 1 ms) are 320 MB per evaluation.
+MAX_IDENTIFY_PERIODS = 1_200_000
+#: Integration substeps over all experiments of one identification: the cost of one
+#: evaluation (measured: about 5 us per substep with six free parameters, and a fit takes
+#: 30-100 evaluations), so 1e7 substeps (1250 s of data at any --dt) are about 50 s each.
+MAX_IDENTIFY_SUBSTEPS_TOTAL = 10_000_000
+#: Longest control period of the identification's servo model, s: a 20 Hz servo loop
+#: (hobby servos run theirs at 50-333 Hz). The model folds one substep in a loop, so its
+#: code does not grow with dt; the bound is what a servo model means, and catches a
+#: period in ms typed as s.
+MAX_IDENTIFY_DT_S = 0.05
 #: Substeps in one period of a leg servo model built for simulation (CasADi's virtual
 #: machine or a compiled chunk; the expression grows linearly with them): dt = 25 ms.
 MAX_SERVO_SUBSTEPS = 200
@@ -84,6 +90,15 @@ def check_samples(duration: float, dt: float, *, duration_name: str = "duration"
     return max(1, math.ceil(count - 1e-9))
 
 
+def check_flight(duration: float, dt: float, *, duration_name: str = "duration", dt_name: str = "dt") -> int:
+    """The periods of a flight of ``duration`` at ``dt`` (s), refused below :data:`MIN_FLIGHT_PERIODS` or above
+    :data:`MAX_SAMPLES`, naming both."""
+    if duration < MIN_FLIGHT_PERIODS * dt * (1 - 1e-9):
+        raise LavctlError(f"{_label(duration_name)} {duration:g} s is shorter than {MIN_FLIGHT_PERIODS} control "
+                          f"periods ({_label(dt_name)} {dt:g} s): too short a flight to measure a step")
+    return check_samples(duration, dt, duration_name=duration_name, dt_name=dt_name)
+
+
 def check_frames(duration: float, fps: float, *, duration_name: str = "duration", fps_name: str = "fps") -> None:
     """Refuse ``duration * fps`` camera frames above :data:`MAX_FRAMES`."""
     check_count(duration * fps, MAX_FRAMES, "camera frames",
@@ -91,17 +106,40 @@ def check_frames(duration: float, fps: float, *, duration_name: str = "duration"
 
 
 def check_identify_dt(dt: float, *, dt_name: str = "dt") -> int:
-    """The identification's substeps per period at ``dt``, refused above :data:`MAX_IDENTIFY_SUBSTEPS`."""
-    from .dynamics.servo import MAX_SUBSTEP_S, substeps_per_period
+    """The identification's substeps per period at ``dt``, refused above :data:`MAX_IDENTIFY_DT_S`."""
+    from .dynamics.servo import substeps_per_period
 
     if not (math.isfinite(dt) and dt > 0):
         raise LavctlError(f"{_label(dt_name)} {dt!r}: the servo model's period must be a positive number of seconds")
-    n = substeps_per_period(dt)
-    if n > MAX_IDENTIFY_SUBSTEPS:
+    if dt > MAX_IDENTIFY_DT_S:
         raise LavctlError(
-            f"{_label(dt_name)} {dt:g} s: the identification's servo model takes at most {MAX_IDENTIFY_SUBSTEPS} "
-            f"substeps of {MAX_SUBSTEP_S * 1e3:g} ms per period "
-            f"(dt <= {MAX_IDENTIFY_SUBSTEPS * MAX_SUBSTEP_S * 1e3:g} ms; "
-            f"its generated code grows with them); this is the servo's control period (1e-3 in the paper), "
+            f"{_label(dt_name)} {dt:g} s: the servo's control period must be at most {MAX_IDENTIFY_DT_S * 1e3:g} ms "
+            f"(a {1 / MAX_IDENTIFY_DT_S:g} Hz servo loop; the paper's is 1 ms); it is the servo's period, "
             f"not the camera's frame period")
-    return n
+    return substeps_per_period(dt)
+
+
+def check_identify_size(spans_s, names, dt: float, *, dt_name: str = "dt") -> None:
+    """Refuse experiments whose periods or substeps at ``dt`` exceed the identification's bounds.
+
+    Parameters
+    ----------
+    spans_s : sequence of float
+        Each experiment's length, s.
+    names : sequence of str
+        Their names, for the message.
+    dt : float
+        The servo model's control period, s (already checked by :func:`check_identify_dt`).
+    """
+    from .dynamics.servo import substeps_per_period
+
+    total = float(sum(spans_s))
+    periods = total / dt
+    substeps = periods * substeps_per_period(dt)
+    what = f"the experiments' {total:g} s ({', '.join(names)}) at {_label(dt_name)} {dt:g} s"
+    if not (math.isfinite(periods) and periods <= MAX_IDENTIFY_PERIODS):
+        raise LavctlError(f"{what} are {periods:.3g} control periods; at most {MAX_IDENTIFY_PERIODS:.3g} are "
+                          f"allowed (fit fewer or shorter experiments, or a longer {dt_name})")
+    if substeps > MAX_IDENTIFY_SUBSTEPS_TOTAL:
+        raise LavctlError(f"{what} are {substeps:.3g} integration substeps; at most "
+                          f"{MAX_IDENTIFY_SUBSTEPS_TOTAL:.3g} are allowed (fit fewer or shorter experiments)")

@@ -29,7 +29,8 @@ import warnings
 import numpy as np
 
 from . import __version__
-from .bounds import CONTROL_DT, MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_samples
+from .bounds import (CONTROL_DT, MAX_SAMPLES, check_count, check_flight, check_frames, check_identify_dt,
+                     check_identify_size)
 from .errors import LavctlError, LavctlWarning
 from .vehicle import DEFAULT_MODEL, load_vehicle
 
@@ -58,9 +59,17 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefa
         return super()._get_help_string(action)
 
 
+def _path(text: str) -> str:
+    """A file path as typed; an empty one is a usage error (it would mean the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("empty path")
+    return text
+
+
 def _model_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
+        type=_path,
         metavar="PATH",
         default=None,
         help=f"vehicle description file, or the name of a built-in model (default: {DEFAULT_MODEL})",
@@ -213,6 +222,9 @@ def _parse_profiles(text: str) -> list[str]:
     for name in names:
         if name not in PROFILES:
             raise argparse.ArgumentTypeError(f"unknown profile {name!r}: choose from {', '.join(PROFILES)}")
+    for k, name in enumerate(names):
+        if name in names[:k]:  # its file would be written twice, the second over the first
+            raise argparse.ArgumentTypeError(f"profile {name!r} is listed twice")
     return names
 
 
@@ -326,10 +338,8 @@ def cmd_simulate(args) -> int:
     from .simulate import TABLE4, simulate
     from .tuning import load_gains
 
-    if args.duration < args.dt * (1 - 1e-9):
-        raise LavctlError(f"--duration {args.duration:g} s is shorter than one control period (--dt {args.dt:g} s)")
+    check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     _announce_compiles()
-    check_samples(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
@@ -349,10 +359,10 @@ def cmd_simulate(args) -> int:
         from .controllers.verify import verify_allocation
 
         verification = verify_allocation(result, args.verify_allocation)
-    if args.out is not None:
-        result.to_csv(args.out)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
     actuators = result.actuator_metrics()
+    if args.out is not None:  # once the flight's figures are known: a flight that cannot be measured writes nothing
+        result.to_csv(args.out)
     final = dict(zip(AXES_ORDER, np.degrees(result.attitude[-1]).round(4).tolist()))
     if args.json:
         _print_json({
@@ -544,8 +554,7 @@ def cmd_tune(args) -> int:
 
     axis = _axis_name(args)
     _announce_compiles()
-    check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods",
-                detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
+    check_flight(args.duration, CONTROL_DT, duration_name="--duration", dt_name="control period")
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -913,7 +922,7 @@ def _check_identify_paths(args, model_path: str) -> None:
         kind = Path(args.plot).suffix.lstrip(".").lower()
         formats = FigureCanvasBase.get_supported_filetypes()
         if kind not in formats:
-            raise LavctlError(f"{args.plot}: unknown image format {kind!r} (use one of: {', '.join(sorted(formats))})")
+            raise LavctlError(f"--plot {args.plot}: unknown image format {kind!r} (use one of: {', '.join(sorted(formats))})")
     seen = {}
     for data in args.data:
         key = Path(data).resolve()
@@ -922,6 +931,20 @@ def _check_identify_paths(args, model_path: str) -> None:
         seen[key] = data
     if args.write_model and Path(args.write_model).exists() and not args.force:
         raise LavctlError(f"{args.write_model}: exists; choose a new path, or pass --force to replace it")
+
+
+def _warn_frame_period_dt(experiments, dt: float) -> None:
+    """Warn when --dt is the camera's frame period (a natural confusion: it is the servo's)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    for exp in experiments:
+        frames = exp.t[exp.is_frame]
+        if frames.size > 2 and abs(dt / float(np.median(np.diff(frames))) - 1.0) < 0.02:
+            warnings.warn(f"--dt {dt:g} s is the camera's frame period in {Path(exp.name).name}; --dt is the servo's control "
+                          "period (the paper's 1 kHz: 0.001)", LavctlWarning, stacklevel=2)
+            return
 
 
 def cmd_identify(args) -> int:
@@ -941,6 +964,8 @@ def cmd_identify(args) -> int:
     check_distinct_files(args.data)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [read_leg_experiment(path, camera) for path in args.data]
+    check_identify_size([float(e.t[-1] - e.t[0]) for e in experiments], list(args.data), args.dt, dt_name="--dt")
+    _warn_frame_period_dt(experiments, args.dt)
     result = identify(vehicle, args.axis, experiments, free=free, initial=initial, rel_se_limit=args.rel_se_limit,
                       dt=args.dt, fit_delay=args.fit_delay, tie_ke=not args.untie_ke)
     written, refused = None, None
@@ -1063,12 +1088,16 @@ def cmd_synth_leg_data(args) -> int:
     from .leg_synth import (
         DEFAULT_CALIBRATION_MASS_KG,
         DEFAULT_CALIBRATION_RADIUS_M,
+        MIN_DURATION_S,
         calibration_load,
         synthesize_experiment,
     )
 
     if args.calibration is None and (args.calibration_mass is not None or args.calibration_radius is not None):
         raise LavctlError("--calibration-mass and --calibration-radius need --calibration")
+    if not args.duration > MIN_DURATION_S:
+        raise LavctlError(f"--duration {args.duration:g} s: a profile needs more than {MIN_DURATION_S:g} s (it "
+                          "starts and ends at rest)")
     check_frames(args.duration, args.fps, duration_name="--duration", fps_name="--fps")
     check_count(args.duration / CONTROL_DT, MAX_SAMPLES, "control periods of the servo model",
                 detail=f"--duration {args.duration:g} s at the {CONTROL_DT * 1e3:g} ms control period")
@@ -1115,7 +1144,6 @@ def cmd_synth_leg_data(args) -> int:
                 added_inertia=load[0], added_gravity_moment=load[1],
             )
         )
-    assert [f"{exp.name}.csv" for exp in experiments] == names
     # All the files or none: written into a staging folder, moved in together.
     with whole_folder(out) as stage:
         for exp in experiments:
@@ -1223,7 +1251,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write every sample to this CSV file (its header names each column with its unit)")
     p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
-    p.add_argument("--gains", metavar="FILE", default=None,
+    p.add_argument("--gains", type=_path, metavar="FILE", default=None,
                    help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
                         "(default: the model file's Table 3)")
     p.add_argument("--verify-allocation", type=_positive_int, default=None, metavar="N",
@@ -1261,7 +1289,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pitch, roll or yaw")
     p.add_argument("--axis", dest="axis_opt", choices=("pitch", "roll", "yaw"), default=None,
                    help="the axis (the older spelling of AXIS)")
-    p.add_argument("--gains", metavar="FILE", default=None,
+    p.add_argument("--gains", type=_path, metavar="FILE", default=None,
                    help="start from this gains file (TOML [pitch], [roll], [yaw] of kp, kd, tf) instead of Table 3")
     p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
                    help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
@@ -1292,7 +1320,7 @@ def build_parser() -> argparse.ArgumentParser:
         """, """
         lavctl analyze
         lavctl analyze --gains reports/data/tuned_gains.toml --gyro-noise 0.01 --json""")
-    p.add_argument("--gains", metavar="FILE", default=None,
+    p.add_argument("--gains", type=_path, metavar="FILE", default=None,
                    help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
                         "(default: the model file's Table 3)")
     p.add_argument("--gyro-noise", type=_nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
@@ -1309,7 +1337,7 @@ def build_parser() -> argparse.ArgumentParser:
         lavctl report
         lavctl report --gains my_gains.toml --out my_report""")
     _model_argument(p)
-    p.add_argument("--gains", metavar="FILE", default=None,
+    p.add_argument("--gains", type=_path, metavar="FILE", default=None,
                    help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
                         "(default: the model file's Table 3)")
     p.add_argument("--out", metavar="DIR", default="reports", help="output folder (replaced when complete)")

@@ -79,7 +79,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from .bounds import MAX_IDENTIFY_PERIODS, check_count, check_identify_dt
+from .bounds import check_identify_dt, check_identify_size
 from .dynamics.servo import period_expression, substeps_per_period
 from .errors import DataFileError, LavctlError
 from .fileio import json_ready
@@ -211,8 +211,30 @@ def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...],
     """
     from .simulate import compile_function
 
+    tag = "_".join("".join(f"{k:x}" for k in inputs) for inputs in seeds)
+    name = f"servo_sensitivity_{n_substeps}_{round(dt * 1e6)}us_{tag}"
+    if not compiled:
+        return _sensitivity_step(n_substeps, dt, seeds, fold=False).mapaccum(name, _CHUNK), "casadi-vm (asked for)"
+    # -O2: runs 1.3x faster than -O1; compiled once, cached on disk.
+    chunk, backend = compile_function(_sensitivity_step(n_substeps, dt, seeds, fold=True).mapaccum(name, _CHUNK),
+                                      flags=("-O2",))
+    if backend.startswith("casadi-vm"):  # no library: the virtual machine runs the unrolled period faster (1.3x)
+        chunk = _sensitivity_step(n_substeps, dt, seeds, fold=False).mapaccum(name, _CHUNK)
+    return chunk, backend
+
+
+def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Function:
+    """``(z, u, p) -> z``: one control period of the state and its sensitivities (see :func:`_sensitivity_chunk`).
+
+    With ``fold``, one substep with its sensitivities is folded ``n_substeps`` times: generated
+    C then holds one substep and a loop, so its size and compile time do not grow with dt
+    (unrolled, they grew by 0.33 MB and 2 s per substep), and it runs 1.6x faster. Without,
+    the substeps are unrolled into one SX graph, which CasADi's virtual machine runs faster.
+    The chain rule through the substeps is exact either way: each substep propagates
+    ``S = dx/dw`` with the same constant seed of the parameters.
+    """
     n_dir = len(seeds) + 1
-    p, x, u, x_next = symbolic_period(n_substeps, dt)
+    p, x, u, x_next = symbolic_period(1, dt / n_substeps) if fold else symbolic_period(n_substeps, dt)
     s = ca.SX.sym("S", 3, n_dir)
     seed = np.zeros((p.numel(), n_dir))
     for d, inputs in enumerate(seeds):
@@ -220,13 +242,13 @@ def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...],
     s_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(s, ca.DM(seed)))  # forward sensitivities
     z = ca.vertcat(x, ca.vec(s))
     step = ca.Function("servo_sensitivity_step", [z, u, p], [ca.vertcat(x_next, ca.vec(s_next))], {"cse": True})
-    tag = "_".join("".join(f"{k:x}" for k in inputs) for inputs in seeds)
-    name = f"servo_sensitivity_{n_substeps}_{round(dt * 1e6)}us_{tag}"
-    chunk = step.mapaccum(name, _CHUNK)
-    if not compiled:
-        return chunk, "casadi-vm (asked for)"
-    # -O2: compiles in about 16 s (once; cached on disk), runs 1.3x faster than -O1.
-    return compile_function(chunk, flags=("-O2",))
+    if not fold or n_substeps == 1:
+        return step
+    # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
+    # is broadcast to every substep: the input held over the period.
+    folded = step.fold(int(n_substeps))
+    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
+    return ca.Function("servo_sensitivity_period", [zs, us, ps], [folded(zs, us, ps)])
 
 
 def _simulate(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
@@ -779,13 +801,10 @@ class ServoFitProblem:
         self.params = vehicle.params
         if not (math.isfinite(dt) and dt > 0):
             raise LavctlError(f"the control period dt must be a positive number of seconds, got {dt!r}")
-        # Before anything is built: the period's unrolled code and the data's periods bounded.
+        # Before anything is built: the period and the data's periods and substeps bounded.
         check_identify_dt(dt)
-        spans = [float(e.t[-1] - e.t[0]) for e in self.experiments]
-        check_count(sum(spans) / dt, MAX_IDENTIFY_PERIODS, "control periods (each integrated with its "
-                    "sensitivities at every evaluation)",
-                    detail=f"the experiments' {sum(spans):g} s "
-                    f"({', '.join(Path(e.name).name for e in self.experiments)}) at dt = {dt:g} s")
+        check_identify_size([float(e.t[-1] - e.t[0]) for e in self.experiments],
+                            [Path(e.name).name for e in self.experiments], dt)
         leg = vehicle.leg_servo(axis, dt)
         self.dt = leg.dt
         self.links_inertia = leg.inertia - base.armature_inertia

@@ -84,6 +84,9 @@ MIN_LED_SEPARATION_PX = 1.0
 #: out and back within two frame periods (67 ms at 30 fps) is 2700 deg/s, no leg's; an exchange of the
 #: two LEDs in one row reads as 180 deg out and back.
 SPIKE_RAD = math.radians(90.0)
+#: ... and only when its neighbours are this close in time, s: 180 deg of travel in 0.2 s is 900 deg/s,
+#: still no leg's, while a slow camera (2 fps) or dropped frames leave real steps between sparse frames.
+SPIKE_WINDOW_S = 0.2
 #: A jump between two frames this close in time that no leg makes (150 deg in 0.1 s is 1500 deg/s), s and rad.
 JUMP_WINDOW_S = 0.1
 JUMP_RAD = math.radians(150.0)
@@ -370,7 +373,8 @@ def _check_frames(path, t, theta, rows, *, leds: bool) -> None:
     for k in range(1, theta.size - 1):
         bridge = theta[k + 1] - theta[k - 1]
         bridge = _wrap(bridge) if leds else bridge
-        if abs(d[k - 1]) > SPIKE_RAD and abs(d[k]) > SPIKE_RAD and abs(bridge) < SPIKE_RAD:
+        if (abs(d[k - 1]) > SPIKE_RAD and abs(d[k]) > SPIKE_RAD and abs(bridge) < SPIKE_RAD
+                and t[k + 1] - t[k - 1] <= SPIKE_WINDOW_S):
             raise DataFileError(path, f"{what(d[k - 1])} in this frame and back in the next (row {rows[k + 1]}): "
                                 "a bad frame, no leg moves so", row=rows[k])
     # Jumps: fast enough to be no leg's, at the first or last frame or a stretch that stays off.

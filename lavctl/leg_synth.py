@@ -82,6 +82,8 @@ _LEVELS = {
     "stick": (0, 0.5, 0, -0.5, 0, 0.5, -0.5, 0, 0.5, 0, -0.5, 0),
 }
 _LEAD_S = 0.5
+#: Shortest profile, s: a lead at rest before and after the motion.
+MIN_DURATION_S = 2 * _LEAD_S
 #: Hold of each step level, s: the leg settles in 0.2-0.3 s.
 _HOLD_S = 0.4
 
@@ -103,7 +105,7 @@ def reference_profile(kind: str, duration: float, dt: float = 1e-3, *, reach: fl
     if kind not in PROFILES:
         raise ValueError(f"unknown profile {kind!r}: choose from {', '.join(PROFILES)}")
     if not (math.isfinite(duration) and duration > 2 * _LEAD_S):
-        raise ValueError(f"duration must exceed {2 * _LEAD_S:g} s, got {duration!r}")
+        raise ValueError(f"duration must exceed {MIN_DURATION_S:g} s, got {duration!r}")
     n = int(round(duration / dt))
     t = np.arange(n) * dt
     after = t >= _LEAD_S

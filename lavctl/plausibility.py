@@ -5,8 +5,9 @@ servo inductance typed in uH instead of mH, or a thrust coefficient a power of
 ten off, from a strange but real vehicle. Such values are warned about on
 loading (:class:`~lavctl.errors.LavctlWarning`, naming the key and the typical
 range), not refused: the ranges are orders of magnitude wide, for hobby-servo
-legs and propeller rotors of vehicles from tens of grams to tens of kilograms,
-and a value outside them is most often a wrong unit. What the physics cannot
+legs and propeller rotors of vehicles from a few hundred grams (eight hobby
+servos alone weigh about 0.3 kg, so 5-inch propellers are the smallest) to tens
+of kilograms, and a value outside them is most often a wrong unit. What the physics cannot
 do at all (hover beyond the supply) is refused by the trim
 (:meth:`lavctl.vehicle.Vehicle.hover_trim`).
 """

@@ -98,13 +98,14 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     progress : callable, optional
         Called as ``progress(fraction, stage)`` when a stage starts: the fraction of the
         work done (0 to 1) and the stage's name ("flying Table 4 patterns (3/8)");
-        ``progress(1.0, "done")`` at the end.
+        ``progress(1.0, "done")`` at the end. A callback of one argument gets the fraction alone.
     flight_s : float
         Length of each Table 4 flight, s.
     """
     import matplotlib
 
     matplotlib.use("Agg")
+    progress = _with_stage(progress)
     out = check_output_dir(out_dir)  # a symbolic link is followed: the report replaces the link's target
     start = time.perf_counter()
     fileio.recover_folder(out)  # what a killed run left beside it
@@ -123,6 +124,21 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     if progress is not None:
         progress(1.0, "done")
     return ReportResult(Path(out_dir), summary, elapsed)
+
+
+def _with_stage(progress):
+    """``progress`` called as ``(fraction, stage)``, or with the fraction alone if that is all it takes."""
+    if progress is None:
+        return None
+    import inspect
+
+    try:
+        inspect.signature(progress).bind(0.0, "")
+    except TypeError:  # a one-argument callback, as ClosedLoop.fly's
+        return lambda fraction, stage: progress(fraction)
+    except ValueError:  # no signature to inspect (a builtin): assume the documented form
+        pass
+    return progress
 
 
 def _swap_into_place(tmp: Path, out: Path) -> None:

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .conventions import AXES
-from .errors import LavctlError
+from .errors import LavctlError, SimulationError
 from .linear import analysis_allocation, linear_pose, linearize
 from .loops import loop_margins
 from .loopshaping import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, analyze_axis, axis_limits,
@@ -300,14 +300,20 @@ class Designer:
         if rest and room > 0:
             chosen += rest[::max(1, len(rest) // room)][:room]
         setup = self.flight_setup()
-        candidates = []
+        candidates, departed = [], []
         for i, (kp, kd, tf) in enumerate(chosen):
             gains = with_axis(base, axis, kp, kd, tf)
             loop_ = ClosedLoop(self.vehicle, gains=gains, allocation=setup["allocation"], compile=compile)
-            flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"]) for p in patterns]
-            candidates.append(_candidate(axis, kp, kd, tf, flights, patterns, tail_s))
+            try:
+                flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"]) for p in patterns]
+            except SimulationError as exc:  # left the flight envelope: this candidate loses, the others go on
+                departed.append(f"kp {kp:.4g}, kd {kd:.4g}: {exc}")
+            else:
+                candidates.append(_candidate(axis, kp, kd, tf, flights, patterns, tail_s))
             if progress is not None:
                 progress((i + 1) / len(chosen))
+        if not candidates:
+            raise SimulationError(f"{axis}: every candidate left the flight envelope ({departed[0]})")
         ok = [c for c in candidates if not c.saturated]
         pool = ok or candidates
         # The worst error over the tail holds both a limit cycle's swing and a leg stuck off its
@@ -320,7 +326,8 @@ class Designer:
                    f"{', '.join(map(str, patterns))}; chosen kp {best.kp:.4g}, kd {best.kd:.4g}, tf {best.tf:.4g} s: "
                    f"worst tail error {best.max_tail_error_deg:.3f} deg, residual oscillation "
                    f"{best.residual_oscillation_deg:.3f} deg peak to peak"
-                   + ("" if ok else "; every candidate saturates its actuators"))
+                   + ("" if ok else "; every candidate saturates its actuators")
+                   + (f"; {len(departed)} left the flight envelope and lost" if departed else ""))
         return FlightTuning(axis, best, analysis, tuple(candidates), linear, patterns, duration_s, tail_s, message)
 
 

@@ -9,6 +9,7 @@ return numpy arrays or result objects.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from importlib import resources
@@ -20,7 +21,7 @@ from .conventions import JOINTS, ROTORS, as_leg_angles
 from .dynamics.cog import MassProperties, build_mass_properties, joint_inertias, roll_gravity_moment
 from .dynamics.rotor import RotorModel, build_rotor
 from .dynamics.servo import LegServo, build_leg_servo
-from .errors import ModelFileError
+from .errors import LavctlWarning, ModelFileError
 from .params import VehicleParams, load_params
 
 #: Name of the built-in model used when no path is given.
@@ -101,6 +102,12 @@ class HoverTrim:
         return out
 
 
+#: Share of the rotor supply above which a hover voltage is warned about: thrust grows about
+#: as the voltage squared, so 80 % leaves a thrust-to-weight of about 1.56 (multirotors
+#: are built for 2 or more: a 5.03 V hover on 11.1 V, the prototype's, leaves 4.9).
+HOVER_VOLTAGE_WARN_SHARE = 0.8
+
+
 class Vehicle:
     """A vehicle description with its component models.
 
@@ -175,6 +182,13 @@ class Vehicle:
                 f"{voltage[worst] * current[worst]:.4g} W) for {self.params.total_mass:.4g} kg; "
                 f"check rotor.supply_voltage and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, "
                 f"rotor.resistance")
+        share = voltage[worst] / rotor.supply_voltage
+        if share > HOVER_VOLTAGE_WARN_SHARE and not getattr(self, "_warned_headroom", False):
+            self._warned_headroom = True  # once per vehicle: every flight and linearization trims it
+            warnings.warn(
+                f"{self.params.path}: rotor.supply_voltage = {rotor.supply_voltage:g} V: the {ROTORS[worst]} rotor "
+                f"hovers at {voltage[worst]:.4g} V, {100 * share:.0f} % of it (thrust-to-weight about "
+                f"{1 / share ** 2:.2f}), so little is left to control with", LavctlWarning, stacklevel=4)
 
     # ----------------------------------------------------------------- numeric
     def cog(self, theta) -> np.ndarray:

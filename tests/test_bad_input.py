@@ -84,6 +84,12 @@ CASES = [
     Refusal("tune pm nan", ("tune", "pitch", "--pm", "nan"), ("--pm", "nan"), code=2),
     Refusal("gyro noise negative", ("analyze", "--gyro-noise", "-1"), ("--gyro-noise",), code=2),
     Refusal("no command", (), ("COMMAND",), code=2),
+    Refusal("model path empty", ("params", "--model", ""), ("--model", "empty path"), code=2),
+    Refusal("gains path empty", ("analyze", "--gains", ""), ("--gains", "empty path"), code=2),
+    Refusal("profile twice", ("synth-leg-data", "out", "--axis", "roll", "--profiles", "steps,steps"),
+            ("--profiles", "'steps' is listed twice"), code=2),
+    Refusal("synth too short", ("synth-leg-data", "out", "--axis", "roll", "--duration", "1"),
+            ("--duration 1 s", "more than 1 s")),
     # -- arguments the commands check (exit 1) --
     Refusal("duration below dt", ("simulate", "--ref", "pitch=5", "--duration", "1e-4"), ("--duration", "--dt")),
     Refusal("gx beyond 1 m", ("allocate", "--gx", "2", "--gy", "0"), ("--gx", "1 m")),
@@ -105,7 +111,7 @@ CASES = [
     Refusal("write-model exists", ("identify", "{tmp}/e.csv", "--axis", "roll", "--write-model", "{tmp}/m.toml"),
             ("m.toml", "--force"), setup=lambda t: (example_csv()(t), edited_model()(t))),
     Refusal("plot unknown format", ("identify", "{tmp}/e.csv", "--axis", "roll", "--plot", "{tmp}/p.xyz"),
-            ("p.xyz", "xyz"), setup=example_csv()),
+            ("--plot", "p.xyz", "xyz"), setup=example_csv()),
     # -- missing and unreadable files --
     Refusal("model missing", ("params", "--model", "nofile.toml"), ("nofile.toml",)),
     Refusal("model is a folder", ("params", "--model", "."), (".", "directory")),

@@ -39,7 +39,7 @@ LOW = "rotor.supply_voltage: 1e-09 V cannot hover the vehicle: the front rotor n
 FIVE = "rotor.supply_voltage: 5 V cannot hover the vehicle: the front rotor needs 5.033 V"
 WEAK = "rotor.supply_voltage: 11.1 V cannot hover the vehicle: the front rotor needs 1087 V"
 HEAVY = "rotor.supply_voltage: 11.1 V cannot hover the vehicle"
-DT_BOUND = "substeps of 0.125 ms per period (dt <= 2 ms"
+DT_BOUND = "the servo's control period must be at most 50 ms"
 PERIODS = "control periods; at most 1e+06 are allowed"
 DATA = "roll_steps_example.csv"
 
@@ -53,8 +53,13 @@ CASES = [
     (["simulate", "--ref", "pitch=5", "--duration", "1e300"], ["--duration 1e+300 s", PERIODS]),
     (["simulate", "--pattern", "1", "--duration", "1e9", "--out", "flight.csv"], ["--duration 1e+09 s", PERIODS]),
     # tune: check flights
-    (["tune", "pitch", "--in-flight", "--duration", "1e7"], ["--duration 1e+07 s at the 1 ms control period", PERIODS]),
-    (["tune", "roll", "--duration", "1e12"], ["--duration 1e+12 s at the 1 ms control period", PERIODS]),
+    (["tune", "pitch", "--in-flight", "--duration", "1e7"], ["--duration 1e+07 s at control period = 0.001 s", PERIODS]),
+    (["tune", "roll", "--duration", "1e12"], ["--duration 1e+12 s at control period = 0.001 s", PERIODS]),
+    (["tune", "yaw", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods"]),
+    (["simulate", "--pattern", "2", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods",
+                                                            "--dt 0.001 s"]),
+    (["simulate", "--pattern", "2", "--duration", "0.05", "--dt", "0.01", "--out", "one.csv"],
+     ["--duration 0.05 s is shorter than 10 control periods (--dt 0.01 s)"]),
     # synth-leg-data: frames and the servo run behind them
     (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"],
      ["--duration 20 s at --fps 1e+09 Hz is 2e+10 camera frames; at most 1e+06"]),
@@ -62,17 +67,17 @@ CASES = [
      ["--duration 100000 s at --fps 30 Hz is 3e+06 camera frames; at most 1e+06"]),
     (["synth-leg-data", "out", "--axis", "yaw", "--duration", "1e4", "--fps", "1"],
      ["--duration 10000 s at the 1 ms control period is 1e+07 control periods of the servo model"]),
-    (["synth-leg-data", "out", "--axis", "yaw", "--duration", "1", "--fps", "1e300"], ["camera frames; at most 1e+06"]),
+    (["synth-leg-data", "out", "--axis", "yaw", "--duration", "2", "--fps", "1e300"], ["camera frames; at most 1e+06"]),
     # identify: the period's substeps, and the data's periods
-    (["identify", DATA, "--axis", "roll", "--dt", "0.0333"], ["--dt 0.0333 s", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.06"], ["--dt 0.06 s", DT_BOUND, "not the camera's frame period"]),
     (["identify", DATA, "--axis", "roll", "--dt", "0.1"], ["--dt 0.1 s", DT_BOUND]),
     (["identify", DATA, "--axis", "roll", "--dt", "100"], ["--dt 100 s", DT_BOUND]),
-    (["identify", DATA, "--axis", "roll", "--dt", "0.0021"], ["--dt 0.0021 s", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.0501"], ["--dt 0.0501 s", DT_BOUND]),
     (["identify", DATA, "--axis", "yaw", "--dt", "1e300"], ["--dt 1e+300 s", DT_BOUND]),
     (["identify", DATA, "--axis", "roll", "--dt", "1e-9"],
-     [f"({DATA}) at dt = 1e-09 s is", "control periods (each integrated", "at most 5e+05 are allowed"]),
+     [f"({DATA}) at --dt 1e-09 s are", "control periods; at most 1.2e+06 are allowed", "fewer or shorter"]),
     (["identify", DATA, "--axis", "roll", "--dt", "1e-6", "--write-model", "fit.toml"],
-     [f"({DATA}) at dt = 1e-06 s is", "at most 5e+05 are allowed"]),
+     [f"({DATA}) at --dt 1e-06 s are", "at most 1.2e+06 are allowed"]),
     # a vehicle whose supply cannot hold it: every command that trims refuses
     (["trim", "--model", "low_supply.toml"], [LOW, "3667 rpm"]),
     (["trim", "--model", "five_volts.toml"], [FIVE]),
@@ -150,7 +155,7 @@ def _run(args, cwd, timeout):
 
 
 @pytest.mark.parametrize("args, text", [
-    (["identify", DATA, "--axis", "roll", "--dt", "0.0333"], DT_BOUND),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.1"], DT_BOUND),
     (["identify", DATA, "--axis", "roll", "--dt", "100"], DT_BOUND),
     (["simulate", "--pattern", "1", "--duration", "1e9"], PERIODS),
     (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"], "camera frames"),

@@ -155,10 +155,10 @@ CASES = [
     ("gains-binary", _sim(_binary_gains), 1, r"gains\.toml: not a UTF-8 text file"),
     ("gains-folder", _sim(_gains_folder), 1, r"gains_dir: is a folder, not a gains file"),
     ("gains-missing-file", _sim(_missing), 1, r"no_such_gains\.toml: no such gains file"),
-    ("gains-empty-path", _sim(_empty), 1, r"gains file: the path is empty"),
+    ("gains-empty-path", _sim(_empty), 2, r"argument --gains: empty path"),
     ("analyze-gains-typo", lambda f: ["analyze", "--gains", _replace("[pitch]", "[ptich]")(f)], 1,
      r"gains\.toml: \[ptich\]: unknown table \(did you mean 'pitch'\?\)"),
-    ("report-gains-empty-path", lambda f: ["report", "--gains", "", "--out", "r"], 1, r"gains file: the path is empty"),
+    ("report-gains-empty-path", lambda f: ["report", "--gains", "", "--out", "r"], 2, r"argument --gains: empty path"),
     ("tune-gains-negative", lambda f: ["tune", "roll", "--gains", _replace("kd = 0.3", "kd = -0.3")(f)], 1,
      r"gains\.toml: roll\.kd: must not be negative"),
     # --prev beyond the joints' ranges.

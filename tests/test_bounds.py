@@ -131,12 +131,13 @@ def test_check_samples_counts_and_refuses_naming_both():
         check_frames(20.0, 1e9)
 
 
-@pytest.mark.parametrize("dt, ok", [(1e-3, True), (2e-3, True), (2.01e-3, False), (0.0333, False), (100.0, False)])
+@pytest.mark.parametrize("dt, ok", [(1e-3, True), (2e-3, True), (0.0333, True), (0.05, True), (0.0501, False),
+                                    (100.0, False)])
 def test_identify_dt_bound(dt, ok):
     if ok:
         assert check_identify_dt(dt) == math.ceil(dt / MAX_SUBSTEP_S - 1e-9)
     else:
-        with pytest.raises(LavctlError, match=r"dt = .* at most 16 substeps of 0.125 ms per period \(dt <= 2 ms"):
+        with pytest.raises(LavctlError, match=r"dt = .* s: the servo's control period must be at most 50 ms"):
             check_identify_dt(dt)
 
 
@@ -145,11 +146,28 @@ def test_identify_refuses_before_building(vehicle):
     from lavctl.leg_synth import synthesize_experiment
 
     exp = synthesize_experiment(vehicle, "yaw", "steps", duration=2.0, rng=np.random.default_rng(1))
-    with pytest.raises(LavctlError, match="dt = 0.0333 s"):
-        identify(vehicle, "yaw", [exp], dt=0.0333)
-    with pytest.raises(LavctlError, match=r"the experiments' .* at dt = 1e-09 s is .* control periods"):
+    with pytest.raises(LavctlError, match="dt = 0.1 s"):
+        identify(vehicle, "yaw", [exp], dt=0.1)
+    with pytest.raises(LavctlError, match=r"the experiments' .* at dt = 1e-09 s are .* control periods"):
         identify(vehicle, "yaw", [exp], dt=1e-9)
-    assert (0.0333 not in (k[1] for k in vehicle._servos)) and (1e-9 not in (k[1] for k in vehicle._servos))
+    assert (0.1 not in (k[1] for k in vehicle._servos)) and (1e-9 not in (k[1] for k in vehicle._servos))
+
+
+def test_hover_near_the_supply_warns_once_naming_the_key(model_copy):
+    # 6 V: the 5.03 V hover is 84 % of it, a thrust-to-weight of 1.42.
+    path = model_copy(('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 6.0, unit = "V"'))
+    v = lavctl.load_vehicle(path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        v.hover_trim()
+        v.hover_trim()
+    messages = [str(w.message) for w in caught if issubclass(w.category, LavctlWarning)]
+    assert len(messages) == 1
+    assert "rotor.supply_voltage = 6 V: the front rotor hovers at 5.033 V, 84 % of it (thrust-to-weight about 1.42)" \
+        in messages[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the prototype, 45 % of 11.1 V, does not warn
+        lavctl.load_vehicle(PROTOTYPE).hover_trim()
 
 
 def test_leg_servo_refuses_too_many_substeps(vehicle):

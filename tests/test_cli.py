@@ -721,7 +721,7 @@ def test_verify_allocation_refuses_the_rules(capsys):
     "argv, message",
     [
         (["simulate", "--pattern", "1", "--duration", "0.0005"],
-         "--duration 0.0005 s is shorter than one control period (--dt 0.001 s)"),
+         "--duration 0.0005 s is shorter than 10 control periods (--dt 0.001 s)"),
         (["simulate", "--ref", ""], "argument --ref: empty: give at least one of pitch=DEG,roll=DEG,yaw=DEG"),
         (["simulate", "--ref", "yaw=5,yaw=6"], "argument --ref: yaw: given twice"),
     ],
@@ -792,3 +792,21 @@ def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_st
     bar(0.5, "flying Table 4 patterns (3/8)")
     err = capsys.readouterr().err
     assert err.startswith("\rreport [###############...............]  50.0% flying Table 4 patterns (3/8)")
+
+
+def test_identify_warns_when_dt_is_the_camera_frame_period():
+    import warnings
+
+    from lavctl.cli import _warn_frame_period_dt
+    from lavctl.errors import LavctlWarning
+    from lavctl.leg_data import read_leg_experiment
+
+    exp = read_leg_experiment(REPO / "tests" / "data" / "roll_steps_example.csv")  # 30 fps
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _warn_frame_period_dt([exp], 1 / 30)
+        _warn_frame_period_dt([exp], 1e-3)  # the servo's period: no warning
+        _warn_frame_period_dt([exp], 0.02)  # a 50 Hz servo: no warning either
+    assert [str(w.message) for w in caught if w.category is LavctlWarning] == [
+        "--dt 0.0333333 s is the camera's frame period in roll_steps_example.csv; --dt is the servo's control "
+        "period (the paper's 1 kHz: 0.001)"]

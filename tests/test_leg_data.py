@@ -255,6 +255,16 @@ def test_an_angle_spike_and_an_angle_beyond_a_turn_are_refused_with_their_row(tm
         read_leg_experiment(write(tmp_path, ref))
 
 
+def test_real_steps_between_sparse_frames_are_not_spikes(tmp_path):
+    # A 2 fps camera on a +-81 deg step sequence: out 97 deg and back 162 deg over 1.5 s is a leg's motion
+    # (about 170 deg/s), not a bad frame; the same three angles 67 ms apart are (the spike test above).
+    text = "t_s,theta_ref_deg,theta_deg\n0,0,0\n0.5,16,16.2\n1.0,-81,-81\n1.5,81,81\n"
+    assert read_leg_experiment(write(tmp_path, text)).n_frames == 4
+    fast = "t_s,theta_ref_deg,theta_deg\n0,0,0\n0.0333,16,16.2\n0.0667,-81,-81\n0.1,81,81\n"
+    with pytest.raises(DataFileError, match=r"row 4: the angle jumps by -97.2 deg in this frame and back"):
+        read_leg_experiment(write(tmp_path, fast))
+
+
 def test_byte_identical_files_and_identical_experiments_are_refused_naming_both(tmp_path):
     from lavctl.leg_data import check_distinct_experiments, check_distinct_files
 

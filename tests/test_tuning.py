@@ -103,6 +103,31 @@ def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(
     assert not f.chosen.saturated and f.analysis.stable and f.analysis.gain_margin_db >= 6.0
 
 
+def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on(designer, monkeypatch):
+    from lavctl.errors import SimulationError
+    from lavctl.simulate import ClosedLoop
+
+    fly, calls = ClosedLoop.fly, []
+
+    def first_departs(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise SimulationError("attitude left the flight envelope at t = 1 s: roll 81 deg is beyond 80 deg")
+        return fly(self, *args, **kwargs)
+
+    monkeypatch.setattr(ClosedLoop, "fly", first_departs)
+    f = designer.tune_in_flight("pitch", max_flights=2, duration_s=4.0, tail_s=1.0)
+    assert len(calls) == 2 and len(f.candidates) == 1  # the first candidate dropped, the second flown and chosen
+    assert f.chosen is f.candidates[0] and "1 left the flight envelope and lost" in f.message
+
+    def always(self, *args, **kwargs):
+        raise SimulationError("attitude left the flight envelope at t = 1 s: roll 81 deg is beyond 80 deg")
+
+    monkeypatch.setattr(ClosedLoop, "fly", always)
+    with pytest.raises(SimulationError, match=r"^pitch: every candidate left the flight envelope \(kp .*roll 81 deg"):
+        designer.tune_in_flight("pitch", max_flights=2, duration_s=4.0, tail_s=1.0)
+
+
 def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_bound(designer):
     t = designer.tune("roll", gm_db=20.0, design_filter=True)
     assert t.tuned.analysis.gain_margin_db >= 20.0 - 0.1
