@@ -13,6 +13,7 @@ checked by :mod:`lavctl.fileio` before the command computes anything.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
 import logging
@@ -1438,8 +1439,62 @@ class _Terminated(BaseException):
         self.signum = signum
 
 
-def _raise_terminated(signum, frame):
+#: Code that swallows any exception, a signal's included, with a bare ``except:``: every
+#: import (libraries guard optional imports so, as python-control's ``slycot_check`` does),
+#: and python-control's ``StateSpace.feedback``. A signal arriving there is raised once
+#: that code has returned, else the command would go on as if it had never come.
+_SWALLOWING = (("control/statesp.py", "feedback"),)
+#: How often a deferred signal looks again whether it can be raised, s.
+_RETRY_S = 0.02
+_pending: list[int] = []
+
+
+def _in_swallowing_code(frame) -> bool:
+    while frame is not None:
+        code = frame.f_code
+        if code.co_filename.startswith("<frozen importlib") or any(
+                code.co_name == name and code.co_filename.replace(os.sep, "/").endswith(tail)
+                for tail, name in _SWALLOWING):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _raise_signal(signum: int, frame) -> None:
+    """Raise the exception a signal ends a command with, or defer it out of code that would swallow it."""
+    if _in_swallowing_code(frame):
+        if signum not in _pending:
+            _pending.append(signum)
+        signal.setitimer(signal.ITIMER_REAL, _RETRY_S)
+        return
+    _pending.clear()
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise _Terminated(signum)
+
+
+def _retry_pending(signum, frame) -> None:
+    if _pending:
+        _raise_signal(_pending[0], frame)
+
+
+@contextlib.contextmanager
+def _signals_raise():
+    """While a command runs: SIGINT, SIGTERM and SIGHUP raise, so ``finally`` blocks and the atomic writers
+    clean up; none is lost in code that swallows exceptions (see :data:`_SWALLOWING`)."""
+    if threading.current_thread() is not threading.main_thread():  # handlers can be set from the main thread only
+        yield
+        return
+    wanted = [signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)]
+    handlers = {n: signal.signal(n, _raise_signal) for n in wanted if n is not None}
+    handlers[signal.SIGALRM] = signal.signal(signal.SIGALRM, _retry_pending)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        _pending.clear()
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
 
 
 class _Stdout:
@@ -1507,16 +1562,10 @@ def main(argv=None) -> int:
     129 for SIGHUP). Whatever ends a command, the files it was writing are left
     as they were and its temporary files are removed.
     """
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    handlers = {}
-    if in_main_thread:  # signal handlers can be set from the main thread only
-        for signum in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-            if signum is not None:
-                handlers[signum] = signal.signal(signum, _raise_terminated)
     stdout = sys.stdout
     sys.stdout = _Stdout(stdout)
     try:
-        with warnings.catch_warnings():
+        with _signals_raise(), warnings.catch_warnings():
             warnings.showwarning = _show_warning
             # Every occurrence: a second model file with the same slip deserves its line too.
             warnings.simplefilter("always", LavctlWarning)
@@ -1545,8 +1594,6 @@ def main(argv=None) -> int:
         return 128 + exc.signum
     finally:
         sys.stdout = stdout
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -181,6 +181,41 @@ def test_sigterm_during_the_compile_leaves_no_generated_code(tmp_path):
     assert out.read_text() == "the previous flight\n"
 
 
+SWALLOWED = """
+import argparse, signal, sys, time
+sys.path.insert(0, sys.argv[1])
+from lavctl import cli
+
+def command(args):
+    import swallow  # an optional import guarded by a bare except, as python-control's slycot_check
+    time.sleep(5)  # the deferred signal is raised here, 20 ms after the import
+    print("finished")  # never reached
+    return 0
+
+class Parser:
+    def parse_args(self, argv):
+        return argparse.Namespace(func=command)
+
+cli.build_parser = Parser
+sys.exit(cli.main([]))
+"""
+
+
+@pytest.mark.parametrize("signum, code, line", [(signal.SIGTERM, 143, "lavctl: terminated (SIGTERM)"),
+                                                (signal.SIGINT, 130, "lavctl: interrupted")])
+def test_a_signal_inside_code_that_swallows_exceptions_still_ends_the_command(tmp_path, signum, code, line):
+    # The signal arrives inside an import wrapped in `try: ... except: pass`: raised at once it would be
+    # swallowed and the command go on (the report once ran to its end after a SIGTERM in python-control's
+    # slycot_check); deferred, it ends the command as soon as the import returns.
+    (tmp_path / "swallow.py").write_text("try:\n    import inner\nexcept:\n    pass\n")
+    (tmp_path / "inner.py").write_text(f"import os, signal, time\nos.kill(os.getpid(), {int(signum)})\ntime.sleep(0.2)\n")
+    (tmp_path / "run.py").write_text(SWALLOWED)
+    proc = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(REPO)], capture_output=True, text=True,
+                          cwd=tmp_path, env=dict(_env(tmp_path), PYTHONPATH=str(tmp_path)), timeout=60)
+    assert proc.returncode == code and proc.stdout == "", proc.stderr
+    assert _one_error_line(proc.stderr) == line
+
+
 def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "flight.csv"
     out.write_text("the previous flight\n")

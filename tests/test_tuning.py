@@ -87,8 +87,13 @@ def test_tuned_yaw_settles_pattern_7_twice_as_fast_and_keeps_its_margins(yaw_tun
     assert t.tuned.kp * t.limits.amplitude_rad <= t.limits.torque_bound_N_m * (1 + 1e-3)
 
 
-def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(vehicle, designer):
-    t = designer.tune("pitch")
+@pytest.fixture(scope="module")
+def pitch_tuning(designer):
+    return designer.tune("pitch")
+
+
+def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(vehicle, designer, pitch_tuning):
+    t = pitch_tuning
     a = t.tuned.analysis
     assert a.phase_margin_deg >= min(t.base.phase_margin_deg, 60.0) - 0.5 and a.gain_margin_db >= 6.0
     assert a.step["SettlingTime"] <= t.base.step["SettlingTime"] + 1e-9
@@ -103,7 +108,7 @@ def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(
     assert not f.chosen.saturated and f.analysis.stable and f.analysis.gain_margin_db >= 6.0
 
 
-def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on(designer, monkeypatch):
+def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on(designer, pitch_tuning, monkeypatch):
     from lavctl.errors import SimulationError
     from lavctl.simulate import ClosedLoop
 
@@ -116,7 +121,7 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
         return fly(self, *args, **kwargs)
 
     monkeypatch.setattr(ClosedLoop, "fly", first_departs)
-    f = designer.tune_in_flight("pitch", max_flights=2, duration_s=4.0, tail_s=1.0)
+    f = designer.tune_in_flight("pitch", linear=pitch_tuning, max_flights=2, duration_s=2.0, tail_s=0.5)
     assert len(calls) == 2 and len(f.candidates) == 1  # the first candidate dropped, the second flown and chosen
     assert f.chosen is f.candidates[0] and "1 left the flight envelope and lost" in f.message
 
@@ -125,7 +130,7 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
 
     monkeypatch.setattr(ClosedLoop, "fly", always)
     with pytest.raises(SimulationError, match=r"^pitch: every candidate left the flight envelope \(kp .*roll 81 deg"):
-        designer.tune_in_flight("pitch", max_flights=2, duration_s=4.0, tail_s=1.0)
+        designer.tune_in_flight("pitch", linear=pitch_tuning, max_flights=2, duration_s=2.0, tail_s=0.5)
 
 
 def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_bound(designer):
@@ -188,8 +193,8 @@ def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(
     assert np.max(np.abs(np.degrees(np.angle(measured / lin)))) < 1.5
 
 
-def test_tuning_and_analysis_results_have_short_reprs(designer):
-    t = designer.tune("yaw")
+def test_tuning_and_analysis_results_have_short_reprs(designer, yaw_tuning):
+    t = yaw_tuning[0]
     objects = {"AxisTuning": t, "TuningResult": t.tuned, "LoopAnalysis": t.base, "LinearModel": designer.model}
     for name, obj in objects.items():
         text = repr(obj)
