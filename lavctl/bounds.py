@@ -30,6 +30,13 @@ MAX_SAMPLES = 1_000_000
 #: Fewest control periods in a flight the CLI measures (simulate, tune's check flights): the
 #: step metrics measure the last third of the flight, which must hold a few samples.
 MIN_FLIGHT_PERIODS = 10
+#: Plant integration substeps per control period of a closed loop (``ClosedLoop(substeps=)``):
+#: each adds a copy of the step (12.5k operations) to the generated code and about 5 s to
+#: its compile, so 16 compile in about 80 s; the default 1 is converged (docs/numerical-methods.md).
+MAX_PLANT_SUBSTEPS = 16
+#: IPOPT re-solves of ``simulate --verify-allocation``: about 5 ms each (measured: 100 in
+#: 0.51 s), so 20,000 are 100 s.
+MAX_VERIFY_SOLVES = 20_000
 #: Camera frames in one synthetic experiment: 1e6 frames are 9 h of 30 fps video and a
 #: 90 MB CSV file; the servo run behind them is bounded by :data:`MAX_SAMPLES` too.
 MAX_FRAMES = 1_000_000

@@ -30,8 +30,8 @@ import warnings
 import numpy as np
 
 from . import __version__
-from .bounds import (CONTROL_DT, MAX_SAMPLES, check_count, check_flight, check_frames, check_identify_dt,
-                     check_identify_size)
+from .bounds import (CONTROL_DT, MAX_SAMPLES, MAX_VERIFY_SOLVES, check_count, check_flight, check_frames,
+                     check_identify_dt, check_identify_size)
 from .errors import LavctlError, LavctlWarning
 from .vehicle import DEFAULT_MODEL, load_vehicle
 
@@ -349,6 +349,9 @@ def cmd_simulate(args) -> int:
         _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
+    if args.verify_allocation is not None and args.verify_allocation > MAX_VERIFY_SOLVES:
+        raise LavctlError(f"--verify-allocation {args.verify_allocation}: at most {MAX_VERIFY_SOLVES} IPOPT re-solves "
+                          "(about 5 ms each)")
     if args.verify_allocation is not None and args.allocation != "nlp":
         raise ValueError(f"--verify-allocation checks the NLP allocation against IPOPT; "
                          f"--allocation {args.allocation} has no NLP to check")

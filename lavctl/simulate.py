@@ -42,7 +42,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .bounds import check_samples
+from .bounds import MAX_PLANT_SUBSTEPS, check_samples
 from .conventions import AXES, joint_signal_names
 from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
 from .controllers.allocation_rules import rule_allocation
@@ -243,7 +243,9 @@ def _build(fun: ca.Function, flags, compiler: str, cache: Path, stage: Path) -> 
         return shared
     if not lib.exists():
         what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
-        COMPILE_LOG.info("compiling %s (once, about %.0f s)...", what, max(1.0, len(code) / COMPILE_BYTES_PER_S))
+        # "once": the library is cached; the private fallback folder goes with the process.
+        when = "this run only" if cache == _private_cache else "once"
+        COMPILE_LOG.info("compiling %s (%s, about %.0f s)...", what, when, max(1.0, len(code) / COMPILE_BYTES_PER_S))
         out = stage / "lib.so"
         proc = subprocess.run(
             [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
@@ -665,6 +667,10 @@ class ClosedLoop:
                  gains=None, compile: bool = True, servo_rate_reference: bool = False):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
+                or not 1 <= substeps <= MAX_PLANT_SUBSTEPS:
+            raise ValueError(f"substeps must be an integer from 1 to {MAX_PLANT_SUBSTEPS} (each adds a copy of the "
+                             f"plant step to the generated code), got {substeps!r}")
         self.vehicle = vehicle
         self.dt = float(dt)
         params = vehicle.params

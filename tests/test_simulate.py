@@ -386,3 +386,10 @@ def test_the_cli_shows_a_compile_notice_as_one_line(capsys):
     _announce_compiles()  # once per process, however many commands ask
     logging.getLogger("lavctl.compile").info("compiling %s (once, about %.0f s)...", "the closed loop", 3.0)
     assert capsys.readouterr().err == "lavctl: compiling the closed loop (once, about 3 s)...\n"
+
+
+@pytest.mark.parametrize("substeps", [0, 17, 2.5, True])
+def test_plant_substeps_are_bounded(vehicle, substeps):
+    # Each substep is a copy of the plant step in the generated code: refused before anything is built.
+    with pytest.raises(ValueError, match=rf"substeps must be an integer from 1 to 16 .*, got {substeps!r}"):
+        ClosedLoop(vehicle, substeps=substeps, compile=False)
