@@ -1442,22 +1442,25 @@ class _Terminated(BaseException):
         self.signum = signum
 
 
-#: Code that swallows any exception, a signal's included, with a bare ``except:``: every
-#: import (libraries guard optional imports so, as python-control's ``slycot_check`` does),
-#: and python-control's ``StateSpace.feedback``. A signal arriving there is raised once
-#: that code has returned, else the command would go on as if it had never come.
-_SWALLOWING = (("control/statesp.py", "feedback"),)
-#: How often a deferred signal looks again whether it can be raised, s.
-_RETRY_S = 0.02
+#: Code that swallows any exception, a signal's included, by file and function (None: any):
+#: every import (libraries guard optional imports with a bare ``except:``, as python-control's
+#: ``slycot_check`` does), python-control's ``StateSpace.feedback``, and CasADi's Python layer
+#: (its argument conversions try numpy casts under bare excepts, and its C++ typemaps clear a
+#: Python error to try the next conversion). A signal arriving there is raised once that code
+#: has returned, else the command would go on as if it had never come.
+_SWALLOWING = (("control/statesp.py", "feedback"), ("casadi/casadi.py", None))
+#: How often a deferred signal looks again whether it can be raised, s: CasADi calls fill most of
+#: a flight, so the retries are frequent enough to land between them.
+_RETRY_S = 0.005
 _pending: list[int] = []
 
 
 def _in_swallowing_code(frame) -> bool:
     while frame is not None:
         code = frame.f_code
-        if code.co_filename.startswith("<frozen importlib") or any(
-                code.co_name == name and code.co_filename.replace(os.sep, "/").endswith(tail)
-                for tail, name in _SWALLOWING):
+        path = code.co_filename.replace(os.sep, "/")
+        if path.startswith("<frozen importlib") or any(
+                path.endswith(tail) and name in (None, code.co_name) for tail, name in _SWALLOWING):
             return True
         frame = frame.f_back
     return False
