@@ -1466,17 +1466,26 @@ def _in_swallowing_code(frame) -> bool:
     return False
 
 
+def _signal_exception(signum: int) -> BaseException:
+    return KeyboardInterrupt() if signum == signal.SIGINT else _Terminated(signum)
+
+
 def _raise_signal(signum: int, frame) -> None:
-    """Raise the exception a signal ends a command with, or defer it out of code that would swallow it."""
+    """Raise the exception a signal ends a command with, or defer it out of code that would swallow it.
+
+    Either way no output is committed from now on (:func:`lavctl.fileio.cancel_commits`): if the
+    exception is swallowed after all, it resurfaces at the command's next commit.
+    """
+    from . import fileio
+
+    fileio.cancel_commits(_signal_exception(signum))
     if _in_swallowing_code(frame):
         if signum not in _pending:
             _pending.append(signum)
         signal.setitimer(signal.ITIMER_REAL, _RETRY_S)
         return
     _pending.clear()
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-    raise _Terminated(signum)
+    raise _signal_exception(signum)
 
 
 def _retry_pending(signum, frame) -> None:
@@ -1494,11 +1503,14 @@ def _signals_raise():
     wanted = [signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)]
     handlers = {n: signal.signal(n, _raise_signal) for n in wanted if n is not None}
     handlers[signal.SIGALRM] = signal.signal(signal.SIGALRM, _retry_pending)
+    from . import fileio
+
     try:
         yield
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         _pending.clear()
+        fileio.cancel_commits(None)
         for signum, handler in handlers.items():
             signal.signal(signum, handler)
 
@@ -1579,6 +1591,10 @@ def main(argv=None) -> int:
             args = parser.parse_args(argv)
             status = args.func(args)
             sys.stdout.flush()  # a full or closed stdout fails here, inside the handlers below
+            from .fileio import _cancelled
+
+            if _cancelled is not None:  # a signal whose exception something swallowed: it still ends the command
+                raise _cancelled
             return status
     except ValueError as exc:  # LavctlError and the library's argument checks
         print(f"lavctl: error: {exc}", file=sys.stderr)

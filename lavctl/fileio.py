@@ -278,6 +278,26 @@ def _name_fault(exc: OSError, path) -> None:
         exc.filename = str(path)
 
 
+#: An exception that must stop every commit from now on (set by the CLI when a signal ends the command).
+_cancelled: BaseException | None = None
+
+
+def cancel_commits(exc: BaseException | None) -> None:
+    """From now on, raise ``exc`` instead of committing any output (None: commit again).
+
+    The CLI sets it when SIGINT or SIGTERM arrives: if the exception raised for the signal is
+    swallowed somewhere (a library's bare ``except:``), the command may go on, but no output it
+    finishes is moved into place, and the exception resurfaces at the commit.
+    """
+    global _cancelled
+    _cancelled = exc
+
+
+def _check_commit() -> None:
+    if _cancelled is not None:
+        raise _cancelled
+
+
 @contextmanager
 def atomic_path(path):
     """Yield a temporary path next to ``path``; on success move it onto ``path``.
@@ -295,6 +315,7 @@ def atomic_path(path):
     try:
         os.chmod(tmp, file_mode())  # mkstemp makes it 0600
         yield Path(tmp)
+        _check_commit()
         os.replace(tmp, target)
     except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
@@ -328,6 +349,7 @@ def replace_folder(new: Path, target: Path) -> None:
     new moved in, and the old put back if that fails. The old folder is removed.
     """
     new, target = Path(new), Path(target)
+    _check_commit()
     if not target.exists():
         os.replace(new, target)
         return
@@ -382,6 +404,7 @@ def whole_folder(dest):
             if exc.filename and Path(exc.filename).is_relative_to(stage):
                 exc.filename = str(given / Path(exc.filename).relative_to(stage))
             raise
+        _check_commit()
         if created:
             os.rename(stage, dest)  # fails, leaving nothing, if dest appeared meanwhile
             return

@@ -216,6 +216,40 @@ def test_a_signal_inside_code_that_swallows_exceptions_still_ends_the_command(tm
     assert _one_error_line(proc.stderr) == line
 
 
+SWALLOWED_ELSEWHERE = """
+import argparse, os, signal, sys, time
+sys.path.insert(0, sys.argv[1])
+from lavctl import cli, fileio
+
+def command(args):
+    try:  # a library's bare except that no list names: the signal's exception is swallowed here
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.5)
+    except BaseException:
+        pass
+    with fileio.atomic_path("out.txt") as tmp:  # the command goes on, and tries to commit its output
+        tmp.write_text("written after the signal")
+    return 0
+
+class Parser:
+    def parse_args(self, argv):
+        return argparse.Namespace(func=command)
+
+cli.build_parser = Parser
+sys.exit(cli.main([]))
+"""
+
+
+def test_a_swallowed_signal_commits_no_output_and_still_ends_the_command(tmp_path):
+    (tmp_path / "out.txt").write_text("the previous output")
+    (tmp_path / "run.py").write_text(SWALLOWED_ELSEWHERE)
+    proc = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(REPO)], capture_output=True, text=True,
+                          cwd=tmp_path, env=_env(tmp_path), timeout=60)
+    assert proc.returncode == 143 and _one_error_line(proc.stderr) == "lavctl: terminated (SIGTERM)", proc.stderr
+    assert (tmp_path / "out.txt").read_text() == "the previous output"
+    assert _leftovers(tmp_path) == []
+
+
 def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "flight.csv"
     out.write_text("the previous flight\n")
