@@ -153,7 +153,7 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
 
 
 def _copy_missing(src: Path, dst: Path) -> None:
-    """Copy into ``dst`` every file of ``src`` that ``dst`` lacks (folders merged, e.g. the analysis scripts' figures)."""
+    """Copy into ``dst`` every file of ``src`` that ``dst`` lacks (folders merged, e.g. a user's notes)."""
     for entry in src.iterdir():
         target = dst / entry.name
         if entry.is_dir() and not entry.is_symlink():

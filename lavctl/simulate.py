@@ -836,24 +836,17 @@ class ClosedLoop:
                 f"simulation diverged at t = {(start + k + 1) * self.dt:.3f} s: non-finite {', '.join(names)}"
             )
         q = xs[3:7]
-        sin_pitch = 2 * (q[0] * q[2] - q[1] * q[3])
-        over = np.abs(sin_pitch) > math.sin(PITCH_LIMIT_RAD)
-        if over.any():
-            k = int(np.argmax(over))
-            raise SimulationError(
-                f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
-                f"pitch {math.degrees(math.asin(max(-1.0, min(1.0, sin_pitch[k])))):.1f} deg is near the "
-                "Z-Y-X singularity at 90 deg"
-            )
+        pitch = np.arcsin(np.clip(2 * (q[0] * q[2] - q[1] * q[3]), -1.0, 1.0))
         roll = np.arctan2(2 * (q[2] * q[3] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
-        over = np.abs(roll) > ROLL_LIMIT_RAD
-        if over.any():
-            k = int(np.argmax(over))
-            raise SimulationError(
-                f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
-                f"roll {math.degrees(roll[k]):.1f} deg is beyond {math.degrees(ROLL_LIMIT_RAD):g} deg "
-                "(the thrust no longer holds the height)"
-            )
+        for name, angle, limit, why in (
+                ("pitch", pitch, PITCH_LIMIT_RAD, "is near the Z-Y-X singularity at 90 deg"),
+                ("roll", roll, ROLL_LIMIT_RAD, f"is beyond {math.degrees(ROLL_LIMIT_RAD):g} deg "
+                                               "(the thrust no longer holds the height)")):
+            over = np.abs(angle) > limit
+            if over.any():
+                k = int(np.argmax(over))
+                raise SimulationError(f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
+                                      f"{name} {math.degrees(angle[k]):.1f} deg {why}")
 
     def _result(self, states, diags, ref, reference_samples=None) -> FlightResult:
         n = states.shape[0]

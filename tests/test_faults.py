@@ -181,6 +181,16 @@ def test_sigterm_during_the_compile_leaves_no_generated_code(tmp_path):
     assert out.read_text() == "the previous flight\n"
 
 
+#: The end of each script below: run its ``command`` as a lavctl subcommand, through cli.main.
+AS_COMMAND = """
+class Parser:
+    def parse_args(self, argv):
+        return argparse.Namespace(func=command)
+
+cli.build_parser = Parser
+sys.exit(cli.main([]))
+"""
+
 SWALLOWED = """
 import argparse, signal, sys, time
 sys.path.insert(0, sys.argv[1])
@@ -188,16 +198,9 @@ from lavctl import cli
 
 def command(args):
     import swallow  # an optional import guarded by a bare except, as python-control's slycot_check
-    time.sleep(5)  # the deferred signal is raised here, 20 ms after the import
+    time.sleep(5)  # the deferred signal is raised here, within 5 ms of the import
     print("finished")  # never reached
     return 0
-
-class Parser:
-    def parse_args(self, argv):
-        return argparse.Namespace(func=command)
-
-cli.build_parser = Parser
-sys.exit(cli.main([]))
 """
 
 
@@ -209,7 +212,7 @@ def test_a_signal_inside_code_that_swallows_exceptions_still_ends_the_command(tm
     # slycot_check); deferred, it ends the command as soon as the import returns.
     (tmp_path / "swallow.py").write_text("try:\n    import inner\nexcept:\n    pass\n")
     (tmp_path / "inner.py").write_text(f"import os, signal, time\nos.kill(os.getpid(), {int(signum)})\ntime.sleep(0.2)\n")
-    (tmp_path / "run.py").write_text(SWALLOWED)
+    (tmp_path / "run.py").write_text(SWALLOWED + AS_COMMAND)
     proc = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(REPO)], capture_output=True, text=True,
                           cwd=tmp_path, env=dict(_env(tmp_path), PYTHONPATH=str(tmp_path)), timeout=60)
     assert proc.returncode == code and proc.stdout == "", proc.stderr
@@ -230,19 +233,12 @@ def command(args):
     with fileio.atomic_path("out.txt") as tmp:  # the command goes on, and tries to commit its output
         tmp.write_text("written after the signal")
     return 0
-
-class Parser:
-    def parse_args(self, argv):
-        return argparse.Namespace(func=command)
-
-cli.build_parser = Parser
-sys.exit(cli.main([]))
 """
 
 
 def test_a_swallowed_signal_commits_no_output_and_still_ends_the_command(tmp_path):
     (tmp_path / "out.txt").write_text("the previous output")
-    (tmp_path / "run.py").write_text(SWALLOWED_ELSEWHERE)
+    (tmp_path / "run.py").write_text(SWALLOWED_ELSEWHERE + AS_COMMAND)
     proc = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(REPO)], capture_output=True, text=True,
                           cwd=tmp_path, env=_env(tmp_path), timeout=60)
     assert proc.returncode == 143 and _one_error_line(proc.stderr) == "lavctl: terminated (SIGTERM)", proc.stderr
