@@ -1448,7 +1448,9 @@ class _Terminated(BaseException):
 #: (its argument conversions try numpy casts under bare excepts, and its C++ typemaps clear a
 #: Python error to try the next conversion). A signal arriving there is raised once that code
 #: has returned, else the command would go on as if it had never come.
-_SWALLOWING = (("control/statesp.py", "feedback"), ("casadi/casadi.py", None))
+#: So do weakref callbacks and ``__del__`` methods: Python prints an exception raised there as
+#: "Exception ignored", with a traceback, and goes on.
+_SWALLOWING = (("control/statesp.py", "feedback"), ("casadi/casadi.py", None), ("/weakref.py", None), ("", "__del__"))
 #: How often a deferred signal looks again whether it can be raised, s: CasADi calls fill most of
 #: a flight, so the retries are frequent enough to land between them.
 _RETRY_S = 0.005
