@@ -9,7 +9,9 @@ chunks of samples, so no Python code runs per time step.
 **Speed.** Where a C compiler is found (``cc``, ``gcc`` or ``clang``, or
 ``$CC``), the chunk Function is generated as C, compiled once and cached by a
 hash of its source (``$LAVCTL_CACHE``, default ``~/.cache/lavctl``). A second
-run with the same model, gains, allocation and ``dt`` loads the cached library.
+run with the same model, allocation and ``dt`` loads the cached library. The
+gains are a run-time input of the compiled code (``ClosedLoop.fly(...,
+gains=...)``, :meth:`ClosedLoop.with_gains`): a new gain set compiles nothing.
 Without a compiler it runs in CasADi's virtual machine, with the same numbers,
 more slowly.
 
@@ -25,6 +27,7 @@ folder can be written at all, the virtual machine runs.
 from __future__ import annotations
 
 import atexit
+import copy
 import errno
 import hashlib
 import logging
@@ -47,7 +50,7 @@ from .conventions import AXES, joint_signal_names
 from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
 from .controllers.allocation_rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
-from .controllers.controller import build_controller
+from .controllers.controller import N_GAINS, build_controller, gain_vector
 from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.rotor import speed_controller_voltage
 from .dynamics.servo import pd_voltage
@@ -646,12 +649,16 @@ class ClosedLoop:
         ``NlpAllocation`` with options of your own, or any function with the
         allocation signature of :func:`lavctl.controllers.controller.build_controller`.
     gains : lavctl.params.Gains, optional
-        Default: the model file's (Table 3).
+        The gains flown where a flight names none. Default: the model file's (Table 3).
     compile : bool
         Compile with the system's C compiler where there is one.
     servo_rate_reference : bool
         Send the servos Eq. 6's reference rate from the change of the allocated
         angles (default: zero, as the paper).
+    tunable_gains : bool
+        Make the gains a run-time input of the compiled loop (default), so that
+        ``fly(..., gains=...)`` and :meth:`with_gains` fly any gains with the one
+        compile; False compiles ``gains`` in (kept for benchmarks and checks).
 
     Attributes
     ----------
@@ -662,7 +669,8 @@ class ClosedLoop:
     """
 
     def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="nlp",
-                 gains=None, compile: bool = True, servo_rate_reference: bool = False):
+                 gains=None, compile: bool = True, servo_rate_reference: bool = False,
+                 tunable_gains: bool = True):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         self.vehicle = vehicle
@@ -684,8 +692,10 @@ class ClosedLoop:
         self.plant = build_plant(params)
         self.gains = params.gains if gains is None else gains
         self.servo_rate_reference = bool(servo_rate_reference)
+        self.tunable_gains = bool(tunable_gains)
         controller = build_controller(params, gains=self.gains, allocation=alloc_fun, dt=self.dt,
-                                      servo_rate_reference=self.servo_rate_reference)
+                                      servo_rate_reference=self.servo_rate_reference,
+                                      tunable_gains=self.tunable_gains)
         advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps)
 
         # Carried from sample to sample: the state before its stop impulse, and the
@@ -696,7 +706,9 @@ class ClosedLoop:
         rates_prev = carried[N_STATES + 24:]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
-        u, att, rates, torque, g_ref, _, _, g_alloc, failed, rates_f = controller(x, ref, theta_prev, rates_prev)
+        gain_in = [ca.SX.sym("gains", N_GAINS)] if self.tunable_gains else []
+        u, att, rates, torque, g_ref, _, _, g_alloc, failed, rates_f = controller(x, ref, theta_prev, rates_prev,
+                                                                                    *gain_in)
         x_next, stop_next, fixed_next = advance(x, fixed, u)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         cog = vehicle.mass_properties.cog(theta)
@@ -705,13 +717,37 @@ class ClosedLoop:
         diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed)
         self.n_diag = diag.shape[0]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f)
-        loop = ca.Function("lavctl_closed_loop", [carried, ref], [carried_next, diag],
-                           ["carried", "ref"], ["carried_next", "y"], {"cse": True})
+        loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in], [carried_next, diag],
+                           ["carried", "ref", *(["gains"] if gain_in else [])], ["carried_next", "y"], {"cse": True})
         xs = ca.SX.sym("x", N_STATES)
         self._rates = ca.Function("rates_pry", [xs], [attitude_rates_pry(xs[QUAT], xs[OMEGA_B])])
-        self.step_function = loop  # one control period: (carried, ref) -> (carried_next, sample)
+        self.step_function = loop  # one control period: (carried, ref[, gains]) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
         self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
+        self._batch_functions: dict[tuple[int, int], ca.Function] = {}  # (flights, threads) -> mapped chunk
+
+    def with_gains(self, gains) -> "ClosedLoop":
+        """This loop flying ``gains`` by default, sharing its compiled code (no compile).
+
+        Raises
+        ------
+        ValueError
+            If the loop was built with ``tunable_gains=False``.
+        """
+        self._gain_block(gains)  # refuses before copying
+        other = copy.copy(self)
+        other.gains = gains
+        return other
+
+    def _gain_block(self, gains) -> np.ndarray:
+        """The (CHUNK, N_GAINS) run-time gain input of one chunk: the same gains at every sample."""
+        if gains is not None and not self.tunable_gains and gains != self.gains:
+            raise ValueError("this loop has its gains compiled in (tunable_gains=False); build one with "
+                             "tunable_gains=True to fly other gains")
+        vector = np.asarray(gain_vector(self.gains if gains is None else gains, self.dt), dtype=float)
+        if not np.all(np.isfinite(vector)):  # negative gains stay allowed: a deliberately unstable loop flies
+            raise ValueError(f"gains must be finite, got {gains!r}")
+        return np.ascontiguousarray(np.broadcast_to(vector, (CHUNK, N_GAINS)))
 
     def initial_state(self) -> np.ndarray:
         """Hover trim: level, legs at 0 and at rest, rotors at their trim speed and current."""
@@ -723,7 +759,7 @@ class ClosedLoop:
         return x0
 
     def fly(self, reference, duration: float, *, x0=None,
-            progress: Callable[[float], None] | None = None) -> FlightResult:
+            progress: Callable[[float], None] | None = None, gains=None) -> FlightResult:
         """Fly a constant attitude reference from hover.
 
         Parameters
@@ -736,6 +772,8 @@ class ClosedLoop:
             Initial state; default :meth:`initial_state`.
         progress : callable, optional
             Called with the fraction done after each chunk of samples.
+        gains : lavctl.params.Gains, optional
+            The gains to fly (default the loop's ``gains``); no compile.
 
         Raises
         ------
@@ -762,15 +800,18 @@ class ClosedLoop:
             raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")
         check_samples(duration, self.dt)  # before any array is made
         n = max(1, int(round(duration / self.dt)))
-        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref)
+        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains)
 
-    def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None) -> FlightResult:
+    def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None,
+                       gains=None) -> FlightResult:
         """Fly a reference that changes from sample to sample.
 
         Parameters
         ----------
         references : array_like (n, 3)
             (pitch, roll, yaw) reference of each sample, rad; one sample per ``dt``.
+        gains : lavctl.params.Gains, optional
+            The gains to fly (default the loop's ``gains``); no compile.
 
         Returns
         -------
@@ -784,10 +825,11 @@ class ClosedLoop:
             raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
         if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
             raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
-        return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy())
+        return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy(), gains=gains)
 
-    def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None) -> FlightResult:
+    def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None, gains=None) -> FlightResult:
         n = refs_all.shape[0]
+        gain_block = self._gain_block(gains)
         x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
@@ -806,6 +848,8 @@ class ClosedLoop:
         refs = np.zeros((CHUNK, 3))
         buf, evaluate = self._chunk.buffer()
         buf.set_arg(1, memoryview(refs))
+        if self.tunable_gains:
+            buf.set_arg(2, memoryview(gain_block))
         buf.set_res(0, memoryview(carried_out))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
@@ -820,6 +864,71 @@ class ClosedLoop:
                 progress(stop / n)
         samples = samples[:n]
         return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples)
+
+    def fly_batch(self, references, duration: float, *, gains=None, threads: int = 2) -> list[FlightResult]:
+        """Fly many constant references and gain sets at once, across ``threads`` threads.
+
+        A spike of issue 16's batch flights: the compiled chunk is mapped over the
+        flights (CasADi ``map`` with ``"thread"``), so one call into the compiled code
+        advances every flight by a chunk. Each flight is the one :meth:`fly` flies.
+
+        Parameters
+        ----------
+        references : array_like (n, 3)
+            (pitch, roll, yaw) reference of each flight, rad.
+        duration : float
+            s, the same for every flight.
+        gains : sequence of n lavctl.params.Gains, optional
+            Default the loop's gains for every flight.
+        threads : int
+            Threads the map runs on.
+
+        Raises
+        ------
+        SimulationError
+            If any flight diverges or leaves the envelope (the first one found, by index).
+        """
+        refs = np.asarray(references, dtype=float)
+        if refs.ndim != 2 or refs.shape[1] != 3 or refs.shape[0] < 1 or not np.all(np.isfinite(refs)):
+            raise ValueError(f"references must be an (n, 3) array of finite angles in rad, got shape {refs.shape}")
+        m = refs.shape[0]
+        gains = [None] * m if gains is None else list(gains)
+        if len(gains) != m:
+            raise ValueError(f"give one gain set per flight: {m} references, {len(gains)} gain sets")
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        check_samples(duration, self.dt)
+        n = max(1, int(round(duration / self.dt)))
+        key = (m, threads)
+        if key not in self._batch_functions:
+            self._batch_functions[key] = self._chunk.map(m, "thread", threads)
+        batch = self._batch_functions[key]
+        x = self.initial_state()
+        rates0 = np.asarray(self._rates(x)).ravel()
+        carried = np.tile(np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0]),
+                          (m, 1))
+        # Column-major (rows, CHUNK * m) inputs and outputs are C-ordered (m, CHUNK, rows) arrays.
+        refs_in = np.ascontiguousarray(np.repeat(refs[:, None, :], CHUNK, axis=1))
+        gains_in = np.stack([self._gain_block(g) for g in gains])
+        carried_out = np.empty((m, CHUNK, N_CARRIED))
+        chunk_out = np.empty((m, CHUNK, self.n_diag))
+        n_chunks = -(-n // CHUNK)
+        samples = np.empty((m, n_chunks * CHUNK, self.n_diag))
+        buf, evaluate = batch.buffer()
+        buf.set_arg(1, memoryview(refs_in))
+        if self.tunable_gains:
+            buf.set_arg(2, memoryview(gains_in))
+        buf.set_res(0, memoryview(carried_out))
+        buf.set_res(1, memoryview(chunk_out))
+        for start in range(0, n, CHUNK):
+            k = min(start + CHUNK, n) - start
+            buf.set_arg(0, memoryview(carried))
+            evaluate()
+            samples[:, start:start + CHUNK] = chunk_out
+            for i in range(m):
+                self._check(carried_out[i, :k, :N_STATES].T, start)
+            carried = np.ascontiguousarray(carried_out[:, k - 1])
+        return [self._result(samples[i, :n, :N_STATES], samples[i, :n, N_STATES:], refs[i].copy()) for i in range(m)]
 
     def _check(self, xs: np.ndarray, start: int) -> None:
         bad = ~np.all(np.isfinite(xs), axis=0)

@@ -386,3 +386,72 @@ def test_the_cli_shows_a_compile_notice_as_one_line(capsys):
     _announce_compiles()  # once per process, however many commands ask
     logging.getLogger("lavctl.compile").info("compiling %s (once, about %.0f s)...", "the closed loop", 3.0)
     assert capsys.readouterr().err == "lavctl: compiling the closed loop (once, about 3 s)...\n"
+
+
+def _other_gains():
+    """Gains unlike Table 3 on every axis, with a derivative filter on two, for the run-time gain tests."""
+    from lavctl.params import AxisGains, Gains
+
+    return Gains(AxisGains(1.5, 0.6, 0.004), AxisGains(2.5, 1.1, 0.0), AxisGains(0.2, 0.4, 0.01))
+
+
+def test_gains_given_at_run_time_fly_as_the_same_gains_compiled_in(vehicle, loop):
+    gains = _other_gains()
+    baked = ClosedLoop(vehicle, gains=gains, tunable_gains=False, compile=loop.backend == "compiled")
+    ref = np.radians([3.0, 2.0, 5.0])
+    at_run_time, compiled_in = loop.fly(ref, 1.5, gains=gains), baked.fly(ref, 1.5)
+    table3 = loop.fly(ref, 1.5)
+    # The same arithmetic on the same numbers (the filter pole crosses in as the same double):
+    # 1e-12 deg allows only the rounding of a reordered sum, far below any gain's effect.
+    assert np.degrees(np.max(np.abs(at_run_time.attitude - compiled_in.attitude))) < 1e-12
+    assert np.degrees(np.max(np.abs(at_run_time.attitude - table3.attitude))) > 0.1  # the gains did change
+    again = loop.with_gains(gains).fly(ref, 1.5)
+    np.testing.assert_array_equal(again.states, at_run_time.states)
+    np.testing.assert_array_equal(loop.fly(ref, 1.5).states, table3.states)  # with_gains left the loop alone
+    trajectory = loop.fly_trajectory(np.tile(ref, (1500, 1)), gains=gains)
+    np.testing.assert_array_equal(trajectory.states, at_run_time.states)
+
+
+def test_a_new_gain_set_compiles_nothing(vehicle, monkeypatch, tmp_path):
+    import casadi as ca
+
+    from lavctl import simulate as sim
+
+    compiled = []
+
+    def record(fun, **kwargs):  # what would be compiled: the C source decides the cached library
+        gen = ca.CodeGenerator("chunk.c", {"with_header": False})
+        gen.add(fun)
+        gen.generate(str(tmp_path) + "/")
+        compiled.append((tmp_path / "chunk.c").read_bytes())
+        return fun, "casadi-vm (test)"
+
+    monkeypatch.setattr(sim, "compile_function", record)
+    gains = _other_gains()
+    table3 = ClosedLoop(vehicle, allocation="rule")
+    other = ClosedLoop(vehicle, allocation="rule", gains=gains)
+    assert len(compiled) == 2 and compiled[0] == compiled[1]  # one library serves both gain sets
+    table3.with_gains(gains).fly(np.radians(TABLE4[1]), 0.01)
+    other.fly(np.radians(TABLE4[1]), 0.01, gains=vehicle.params.gains)
+    assert len(compiled) == 2  # flying other gains compiled nothing
+    ClosedLoop(vehicle, allocation="rule", gains=gains, tunable_gains=False)
+    assert compiled[2] != compiled[0]  # compiled in, the gains are in the source: the check above can fail
+
+
+def test_a_loop_with_its_gains_compiled_in_refuses_other_gains(vehicle):
+    baked = ClosedLoop(vehicle, allocation="rule", tunable_gains=False, compile=False)
+    baked.fly(np.radians(TABLE4[1]), 0.01, gains=vehicle.params.gains)  # its own gains: fine
+    with pytest.raises(ValueError, match="compiled in"):
+        baked.fly(np.radians(TABLE4[1]), 0.01, gains=_other_gains())
+    with pytest.raises(ValueError, match="compiled in"):
+        baked.with_gains(_other_gains())
+
+
+def test_a_batch_of_flights_equals_the_flights_one_at_a_time(loop, vehicle):
+    refs = np.radians([[3.0, 2.0, 5.0], [0.0, 5.0, 0.0], [5.0, 0.0, 0.0]])
+    gains = [_other_gains(), None, vehicle.params.gains]
+    batch = loop.fly_batch(refs, 1.2, gains=gains, threads=2)
+    for ref, g, flight in zip(refs, gains, batch):
+        # The same compiled chunk on the same inputs, only mapped: bit for bit.
+        np.testing.assert_array_equal(flight.states, loop.fly(ref, 1.2, gains=g).states)
+    assert np.max(np.abs(batch[0].states - batch[2].states)) > 0  # the flights differ

@@ -38,7 +38,7 @@ from ..dynamics.plant import N_STATES, OMEGA_B, QUAT, THETA
 from ..params import Gains, VehicleParams
 from .allocation_nlp import cog_of
 from .allocation_rules import fore_aft_range, rule_allocation
-from .attitude import attitude_pry, attitude_rates_pry, pd_torque, wrap_angle
+from .attitude import attitude_pry, attitude_rates_pry, wrap_angle
 from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_torque_limit
 
 Allocation = Callable[[VehicleParams, object, object], object]
@@ -55,6 +55,23 @@ def filter_coefficient(tf: float, dt: float) -> float:
     return math.exp(-dt / tf) if tf > 0 else 0.0
 
 
+#: Length of the run-time gain vector of :func:`gain_vector`: kp, kd and the filter pole of each axis.
+N_GAINS = 9
+
+
+def gain_vector(gains: Gains, dt: float):
+    """The run-time gain input of a tunable controller, ``(kp x 3, kd x 3, pole x 3)`` in (pitch, roll, yaw) order.
+
+    kp in N*m/rad, kd in N*m*s/rad, pole the derivative filter's ``a = exp(-dt / tf)``
+    (:func:`filter_coefficient`, dimensionless). The pole rather than ``tf`` crosses
+    into the compiled code: it is computed here by the same ``math.exp`` a controller
+    with the gains compiled in uses, so both fly the same numbers, and the loop
+    evaluates no exponential.
+    """
+    axes = [getattr(gains, a) for a in ("pitch", "roll", "yaw")]
+    return [g.kp for g in axes] + [g.kd for g in axes] + [filter_coefficient(g.tf, dt) for g in axes]
+
+
 #: Share of the fore-aft CoG reach the yaw command may use for its CoT shift.
 YAW_COG_SHARE = 0.5
 
@@ -63,7 +80,7 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
                      allocation: Allocation = rule_allocation,
                      cog_x_range: tuple[float, float] | None = None,
                      yaw_cog_share: float = YAW_COG_SHARE, dt: float = 1e-3,
-                     servo_rate_reference: bool = False) -> ca.Function:
+                     servo_rate_reference: bool = False, tunable_gains: bool = False) -> ca.Function:
     """Build the controller.
 
     Parameters
@@ -84,6 +101,9 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     servo_rate_reference : bool
         Send the servos the reference rate ``(theta_ref - theta_prev) / dt``
         (Eq. 6's omega_ref) instead of zero.
+    tunable_gains : bool
+        Take the gains as a fifth input, ``gains`` (:data:`N_GAINS`, the layout of
+        :func:`gain_vector`), instead of compiling ``gains`` in; ``gains`` is then unused.
 
     Returns
     -------
@@ -108,10 +128,14 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     quat = x[QUAT]
     att = attitude_pry(quat)
     rates = attitude_rates_pry(quat, x[OMEGA_B])
-    pole = ca.DM([filter_coefficient(getattr(gains, a).tf, dt) for a in ("pitch", "roll", "yaw")])
+    if tunable_gains:
+        gain_in = ca.SX.sym("gains", N_GAINS)
+        kp, kd, pole = gain_in[0:3], gain_in[3:6], gain_in[6:9]
+    else:
+        kp, kd, pole = (ca.DM(v) for v in (gain_vector(gains, dt)[k:k + 3] for k in (0, 3, 6)))
     rates_f = pole * rates_prev + (1 - pole) * rates
     error = ca.vertcat(ref[0] - att[0], ref[1] - att[1], wrap_angle(ref[2] - att[2]))
-    torque = pd_torque(gains, error, -rates_f)  # Eq. (18) with a constant reference
+    torque = kp * error + kd * -rates_f  # Eq. (18) with a constant reference (Hadamard products)
     if not 0.0 <= yaw_cog_share <= 1.0:
         raise ValueError(f"yaw_cog_share must lie in [0, 1], got {yaw_cog_share!r}")
     if cog_x_range is None:
@@ -128,11 +152,14 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
     g_alloc = cog_of(params, theta_ref)
     omega_ref = (theta_ref - theta_prev) / dt if servo_rate_reference else ca.SX.zeros(8)
     u = ca.vertcat(theta_ref, omega_ref, psi_ref)
+    inputs, names = [x, ref, theta_prev, rates_prev], ["x", "ref", "theta_prev", "rates_filtered_prev"]
+    if tunable_gains:
+        inputs, names = inputs + [gain_in], names + ["gains"]
     return ca.Function(
         "controller",
-        [x, ref, theta_prev, rates_prev],
+        inputs,
         [u, att, rates, torque, g_ref, thrust, cot[0], g_alloc, failed, rates_f],
-        ["x", "ref", "theta_prev", "rates_filtered_prev"],
+        names,
         ["u", *DIAGNOSTICS],
         {"cse": True},
     )
