@@ -142,7 +142,8 @@ def main() -> None:
                        (f"{cores} forked processes", "batch_processes_s")):
         t = r[key]
         print(f"{label:<34}{t:>10.3f}{t / ideal:>9.2f}x{t / n * 1000 + compile_s:>18.1f}")
-    print(f"(targets: <= 1.2x ideal, 1000 flights <= 60 s with the compile, {compile_s:.1f} s here); "
+    what = "the compile" if "cold_build_s" in r else "the cached library's load (--cold: the compile)"
+    print(f"(targets: <= 1.2x ideal, 1000 flights <= 60 s with the compile; included: {what}, {compile_s:.1f} s); "
           f"map vs one at a time max state difference {r['batch_diff']:.1e}")
 
 
