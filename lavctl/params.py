@@ -78,6 +78,11 @@ class Body:
     inertia_xx: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
     inertia_yy: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
     inertia_zz: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
+    # Plant-only: where the real body's CoG sits off the body-frame origin, for sweeps
+    # (lavctl.dynamics.tunable). No model file states them; the controller assumes 0.
+    cog_offset_x: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body x"})
+    cog_offset_y: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body y"})
+    cog_offset_z: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body z"})
 
 
 @dataclass(frozen=True)
@@ -353,7 +358,7 @@ def _load_section(cls: type, table: Any, path: Path, prefix: str, records: list)
     if not isinstance(table, dict):
         raise ModelFileError(path, prefix, f"expected a table, got {type(table).__name__}")
     hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("plant_only")}
     _check_keys(table, fields, path, prefix)
     values = {}
     for name, fld in fields.items():

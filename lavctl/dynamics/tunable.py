@@ -1,0 +1,72 @@
+"""Physical parameters that the compiled closed loop takes at run time.
+
+A sweep or a Monte Carlo varies the *plant*: the vehicle as it really is. The
+controller, the allocation and the reference CoG keep the model file's nominal
+values, as the flight software would (its model is what it was tuned with).
+So varying ``body.mass`` changes the vehicle that flies, not what the
+controller believes; ``body.cog_offset_x`` moves the body's CoG away from the
+origin of the body frame, which the controller's Eq. 13 takes as the CoG.
+
+Names are the model file's dotted keys (SI values inside, as every
+:class:`lavctl.params.VehicleParams` field), plus the three plant-only CoG
+offsets of the body, which no model file states (nominal 0 m).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ..params import VehicleParams
+
+_LINK_FIELDS = ("mass", "cog_distance", "inertia_xx", "inertia_yy", "inertia_zz")
+_SERVO_FIELDS = ("kt", "ke", "resistance", "inductance", "ksp", "ksd", "a1", "a2", "a3", "stribeck_velocity",
+                 "supply_voltage", "armature_inertia")
+_ROTOR_FIELDS = ("thrust_coefficient", "torque_coefficient", "kt", "ke", "resistance", "inductance", "inertia",
+                 "supply_voltage", "speed_gain")
+
+#: Plant-only offsets of the body's CoG from the body-frame origin, m (body axes); nominal 0.
+COG_OFFSETS: tuple[str, ...] = ("body.cog_offset_x", "body.cog_offset_y", "body.cog_offset_z")
+
+#: Every parameter a flight can take at run time, in the order of the run-time vector.
+TUNABLE_PARAMETERS: tuple[str, ...] = tuple(
+    [f"body.{f}" for f in ("mass", "inertia_xx", "inertia_yy", "inertia_zz")]
+    + list(COG_OFFSETS)
+    + [f"leg.link_{k}.{f}" for k in "bulf" for f in _LINK_FIELDS]
+    + [f"servo.{axis}.{f}" for axis in ("yaw", "roll") for f in _SERVO_FIELDS]
+    + [f"rotor.{f}" for f in _ROTOR_FIELDS]
+)
+
+
+def nominal_value(params: VehicleParams, name: str) -> float:
+    """The value of a tunable parameter in ``params`` (SI)."""
+    if name not in TUNABLE_PARAMETERS:
+        raise KeyError(name)
+    obj = params
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return float(obj)
+
+
+def with_values(params: VehicleParams, values: dict[str, float]) -> VehicleParams:
+    """``params`` with some tunable parameters replaced (SI values); the rest unchanged.
+
+    Raises
+    ------
+    KeyError
+        For a name that is not in :data:`TUNABLE_PARAMETERS`.
+    """
+    nested: dict = {}
+    for name, value in values.items():
+        if name not in TUNABLE_PARAMETERS:
+            raise KeyError(name)
+        *path, last = name.split(".")
+        node = nested
+        for part in path:
+            node = node.setdefault(part, {})
+        node[last] = value
+
+    def replace(obj, changes):
+        return dataclasses.replace(obj, **{k: replace(getattr(obj, k), v) if isinstance(v, dict) else v
+                                          for k, v in changes.items()})
+
+    return replace(params, nested)

@@ -1,0 +1,88 @@
+"""One flight of a sweep (a case), its identity, and the metrics each case yields."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+
+AXES = ("pitch", "roll", "yaw")
+
+#: The metric columns every case's row carries (NaN where undefined, e.g. an axis not stepped).
+#: Tracking per stepped axis (lavctl.metrics.StepMetrics), effort (lavctl.metrics.ActuatorMetrics,
+#: worst actuator of each kind) and allocation (FlightResult.allocation_summary).
+METRICS: tuple[str, ...] = tuple(
+    [f"{a}.{m}" for a in AXES for m in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
+                                         "max_tail_error_deg", "max_other_axes_deg")]
+    + ["tracking.iae_deg_s",  # integral of |reference - attitude| summed over the three axes, deg*s
+       "servo.voltage_limit_fraction",  # worst servo: share of the tail window at its supply clip
+       "servo.peak_current_a",  # largest |coil current| of any servo over the flight, A
+       "servo.joint_limit_fraction",  # worst joint: share of the flight at a joint limit
+       "rotor.voltage_limit_fraction",  # worst rotor: share of the tail window at its supply
+       "saturated",  # 1.0 if any actuator is saturated (lavctl.metrics.ActuatorMetrics.saturation), else 0.0
+       "allocation.failure_fraction",  # samples where the allocation fell back to the last angles
+       "allocation.unreachable_fraction",  # references out of the vehicle's reach
+       "allocation.not_converged_fraction"]  # reachable references the solver missed
+)
+
+#: Status of a case: it flew ("ok"), or why it did not finish.
+STATUSES = ("ok", "diverged", "envelope", "infeasible", "error")
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """A flight of a sweep: a constant attitude step from hover.
+
+    Attributes
+    ----------
+    name : str
+        ``"pattern 3"`` for Table 4's patterns, else the spec's label.
+    reference_rad : tuple of 3 float
+        (pitch, roll, yaw), rad.
+    duration_s : float
+    """
+
+    name: str
+    reference_rad: tuple[float, float, float]
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Case:
+    """One flight with one parameter set and one gain set.
+
+    Attributes
+    ----------
+    flight : FlightSpec
+    values : tuple of (str, float)
+        The varied parameters, sorted by name, SI values (names from
+        :data:`lavctl.dynamics.tunable.TUNABLE_PARAMETERS`, or ``gains.<axis>.<kp|kd|tf>``).
+    gain_set : str
+        Label of the gain set flown (``"model"`` for the model file's Table 3).
+    sample : int
+        Index of the parameter sample in the spec (cases of one sample share it).
+    """
+
+    flight: FlightSpec
+    values: tuple[tuple[str, float], ...]
+    gain_set: str = "model"
+    sample: int = 0
+
+    @property
+    def key(self) -> str:
+        """A hash of what the case flies (not of its position in the sweep): 16 hex digits."""
+        return case_key(self)
+
+
+def _exact(x: float) -> str:
+    # float.hex is exact and platform independent: equal cases hash equal, different ones never collide by rounding.
+    return float(x).hex() if math.isfinite(x) else repr(float(x))
+
+
+def case_key(case: Case) -> str:
+    """The case's identity: SHA-256 over its flight, values and gain set, 16 hex digits."""
+    f = case.flight
+    doc = {"flight": [f.name, [_exact(v) for v in f.reference_rad], _exact(f.duration_s)],
+           "values": [[k, _exact(v)] for k, v in case.values], "gain_set": case.gain_set}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
