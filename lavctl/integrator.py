@@ -63,7 +63,55 @@ def _etd_coefficients(decay: np.ndarray, h: float) -> dict[str, ca.DM]:
     return {k: ca.DM(v) for k, v in out.items()}
 
 
-def _one_step(plant: Plant, w: dict, lin: ca.DM, h: float, x, u, resting):
+class EtdWeights:
+    """The ETD-RK4 weights of a plant's decay rates, numbers or run-time inputs.
+
+    With every decay rate a number (a plant built from numbers) the weights are
+    constants, as :func:`_etd_coefficients` gives them. Where R or L are symbols
+    (:func:`lavctl.dynamics.tunable.symbolic_params`) each such state's six
+    weights become symbols of their own, :attr:`symbols`, whose values
+    :meth:`values` works out in Python from the parameters with the same
+    :func:`_phi` as the constants: the compiled step then runs no ``exp`` and
+    flies bit for bit as a plant built with those numbers.
+    """
+
+    KEYS = ("e", "e2", "p2", "f1", "f2", "f3")
+
+    def __init__(self, decay, h: float, parameters=None):
+        self.h = float(h)
+        lam = ca.SX(decay) if not isinstance(decay, ca.DM) else decay
+        if isinstance(lam, ca.DM) or lam.is_constant():
+            numeric = np.asarray(ca.DM(lam) if isinstance(lam, ca.SX) else lam, dtype=float).ravel()
+            self.lin, self.weights = ca.DM(numeric), _etd_coefficients(numeric, self.h)
+            self.symbols, self._stiff, self._decay = None, [], None
+            return
+        self._stiff = [i for i in range(lam.numel()) if not lam[i].is_constant()]
+        constant = np.array([0.0 if i in self._stiff else float(ca.DM(lam[i])) for i in range(lam.numel())])
+        numeric = _etd_coefficients(constant, self.h)
+        self.symbols = ca.SX.sym("etd_weights", 6 * len(self._stiff))
+        self.weights = {}
+        for k, key in enumerate(self.KEYS):
+            col = ca.SX(numeric[key])
+            for j, i in enumerate(self._stiff):
+                col[i] = self.symbols[6 * j + k]
+            self.weights[key] = col
+        self.lin = lam
+        self._decay = ca.Function("decay_rates", [parameters], [ca.vertcat(*[lam[i] for i in self._stiff])])
+
+    def values(self, parameter_values) -> np.ndarray:
+        """The values of :attr:`symbols` for these parameter values (empty when the weights are constants)."""
+        if self.symbols is None:
+            return np.zeros(0)
+        out = np.empty(self.symbols.numel())
+        for j, lam in enumerate(np.asarray(self._decay(parameter_values), dtype=float).ravel()):
+            c = lam * self.h
+            p1, p2, p3 = _phi(c)
+            out[6 * j:6 * j + 6] = (math.exp(c), math.exp(c / 2), _phi(c / 2)[0], p1 - 3 * p2 + 4 * p3,
+                                    p2 - 2 * p3, -p2 + 4 * p3)
+        return out
+
+
+def _one_step(plant: Plant, w: dict, lin, h: float, x, u, resting):
     """One ETD-RK4 step with frozen friction modes, up to (not including) the stop impulse.
 
     ``resting`` (8) flags the joints at rest at the start. Returns the state at
@@ -128,8 +176,10 @@ def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Funct
         exactly 0; stops are applied at the end of every step.
     """
     h = _check_step(dt, substeps)
-    lam = np.asarray(plant.decay).ravel()
-    w, lin = _etd_coefficients(lam, h), ca.DM(lam)
+    etd = EtdWeights(plant.decay, h)
+    if etd.symbols is not None:
+        raise ValueError("build_step needs a plant built from numbers; the closed loop takes symbolic ones")
+    w, lin = etd.weights, etd.lin
     xs = ca.SX.sym("x", N_STATES)
     u = ca.SX.sym("u", N_INPUTS)
     x_next = xs
@@ -139,7 +189,7 @@ def build_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1) -> ca.Funct
     return ca.Function("plant_step", [xs, u], [x_next], ["x", "u"], ["x_next"], {"cse": True})
 
 
-def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1):
+def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1, parameters=None):
     """The same step with the last stop impulse left to the start of the next one.
 
     The impulse at the end of one step and the first stage of the next act at
@@ -154,10 +204,13 @@ def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1):
         ``advance(x, fixed, u) -> (x_next, stop, fixed_next)`` on SX expressions:
         ``x`` is a state with its stops applied, ``fixed`` its joints at rest;
         ``x_next`` still needs :func:`apply_stops` with ``stop`` and ``fixed_next``.
+        Its attribute ``etd`` (:class:`EtdWeights`) holds the ETD weights; where
+        the plant's R or L are symbols, ``parameters`` (their symbol vector) is
+        needed and ``etd.symbols`` must be given as inputs too.
     """
     h = _check_step(dt, substeps)
-    lam = np.asarray(plant.decay).ravel()
-    w, lin = _etd_coefficients(lam, h), ca.DM(lam)
+    etd = EtdWeights(plant.decay, h, parameters)
+    w, lin = etd.weights, etd.lin
 
     def advance(x, fixed, u):
         x, stop, fixed = _one_step(plant, w, lin, h, x, u, fixed)
@@ -165,4 +218,5 @@ def build_deferred_step(plant: Plant, *, dt: float = 1e-3, substeps: int = 1):
             x, stop, fixed = _one_step(plant, w, lin, h, apply_stops(plant, x, stop, fixed), u, fixed)
         return x, stop, fixed
 
+    advance.etd = etd  # its symbols, where the plant has symbolic R or L, are run-time inputs too
     return advance

@@ -51,13 +51,16 @@ from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
 from .controllers.allocation_rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
 from .controllers.controller import N_GAINS, build_controller, gain_vector
+from .dynamics.cog import build_mass_properties
 from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
-from .dynamics.rotor import speed_controller_voltage
+from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
+from .dynamics.tunable import TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector, with_values
 from .dynamics.servo import pd_voltage
 from . import fileio
-from .errors import LavctlWarning, SimulationError
+from .errors import LavctlWarning, ModelFileError, SimulationError
 from .fileio import write_columns_csv
 from .integrator import apply_stops, build_deferred_step
+from .vehicle import hover_thrusts
 from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
 from .params import VehicleParams
 
@@ -661,6 +664,17 @@ class ClosedLoop:
         Make the gains a run-time input of the compiled loop (default), so that
         ``fly(..., gains=...)`` and :meth:`with_gains` fly any gains with the one
         compile; False compiles ``gains`` in (kept for benchmarks and checks).
+    tunable_params : sequence of str
+        Physical parameters of the *plant* that are a run-time input of the
+        compiled loop (default all of
+        :data:`lavctl.dynamics.tunable.TUNABLE_PARAMETERS`), so that
+        ``fly(..., params=...)`` flies a vehicle with other values of them with
+        the one compile; ``()`` compiles every value in. The controller and
+        allocation keep the vehicle's nominal values (the model they were tuned with).
+    plant_params : lavctl.params.VehicleParams, optional
+        The vehicle as it flies, where it differs from the controller's model
+        (``vehicle.params``); default the same. Its values of ``tunable_params``
+        are only the defaults of :meth:`fly`'s ``params``; the rest are compiled in.
 
     Attributes
     ----------
@@ -672,7 +686,7 @@ class ClosedLoop:
 
     def __init__(self, vehicle, *, dt: float = 1e-3, substeps: int = 1, allocation="nlp",
                  gains=None, compile: bool = True, servo_rate_reference: bool = False,
-                 tunable_gains: bool = True):
+                 tunable_gains: bool = True, tunable_params=TUNABLE_PARAMETERS, plant_params=None):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
@@ -695,14 +709,35 @@ class ClosedLoop:
             alloc_fun, self.allocation = allocation, getattr(allocation, "__name__", "custom")
         else:
             raise ValueError(f"allocation must be 'nlp', 'rule' or a callable, got {allocation!r}")
-        self.plant = build_plant(params)
+        self.parameter_names = tuple(tunable_params)
+        unknown = sorted(set(self.parameter_names) - set(TUNABLE_PARAMETERS))
+        if unknown or len(set(self.parameter_names)) != len(self.parameter_names):
+            raise ValueError(f"tunable_params must be distinct names from TUNABLE_PARAMETERS, got {unknown or 'repeats'}")
+        self._plant_base = params if plant_params is None else plant_params
+        if not isinstance(self._plant_base, VehicleParams):
+            raise ValueError(f"plant_params must be a lavctl.params.VehicleParams, got {plant_params!r}")
+        if self.parameter_names:
+            plant_params, p_sym = symbolic_params(self._plant_base, self.parameter_names)
+        else:
+            plant_params, p_sym = self._plant_base, ca.SX(0, 1)
+        self.plant = build_plant(plant_params)
         self.gains = params.gains if gains is None else gains
         self.servo_rate_reference = bool(servo_rate_reference)
         self.tunable_gains = bool(tunable_gains)
         controller = build_controller(params, gains=self.gains, allocation=alloc_fun, dt=self.dt,
                                       servo_rate_reference=self.servo_rate_reference,
                                       tunable_gains=self.tunable_gains)
-        advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps)
+        advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps, parameters=p_sym)
+        self._etd = advance.etd
+        etd_sym = ca.SX(0, 1) if self._etd.symbols is None else self._etd.symbols
+        plant_in = [ca.vertcat(p_sym, etd_sym)] if self.parameter_names else []
+        self.n_plant_inputs = plant_in[0].numel() if plant_in else 0
+        # Hover trim of the plant as it is (its masses and rotor coefficients), once per flight.
+        weight, t_front, t_rear = hover_thrusts(plant_params, build_mass_properties(plant_params).cog(
+            ca.SX.zeros(2, 4))[0])
+        trims = [rotor_trim(plant_params.rotor, t) for t in (t_front, t_rear)]
+        self._trim = ca.Function("hover_trim", [p_sym], [ca.vertcat(t_front, t_rear), *(
+            ca.vertcat(trims[0][k], trims[1][k]) for k in range(4))], {"allow_free": False})
 
         # Carried from sample to sample: the state before its stop impulse, and the
         # joints to stop and to keep at rest (the impulse is deferred to share work).
@@ -717,17 +752,20 @@ class ClosedLoop:
                                                                                     *gain_in)
         x_next, stop_next, fixed_next = advance(x, fixed, u)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
-        cog = vehicle.mass_properties.cog(theta)
-        servos = [params.servo.yaw] * 4 + [params.servo.roll] * 4
+        # The CoG and voltages logged are the plant's, as it is.
+        cog = build_mass_properties(plant_params).cog(theta) if plant_params is not params \
+            else vehicle.mass_properties.cog(theta)
+        servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
         diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed)
         self.n_diag = diag.shape[0]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f)
-        loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in], [carried_next, diag],
-                           ["carried", "ref", *(["gains"] if gain_in else [])], ["carried_next", "y"], {"cse": True})
+        loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in], [carried_next, diag],
+                           ["carried", "ref", *(["gains"] if gain_in else []), *(["plant"] if plant_in else [])],
+                           ["carried_next", "y"], {"cse": True})
         xs = ca.SX.sym("x", N_STATES)
         self._rates = ca.Function("rates_pry", [xs], [attitude_rates_pry(xs[QUAT], xs[OMEGA_B])])
-        self.step_function = loop  # one control period: (carried, ref[, gains]) -> (carried_next, sample)
+        self.step_function = loop  # one period: (carried, ref[, gains][, plant]) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
         self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
         self._batch_functions: dict[tuple[int, int], ca.Function] = {}  # (flights, threads) -> mapped chunk
@@ -755,17 +793,74 @@ class ClosedLoop:
             raise ValueError(f"gains must be finite, got {gains!r}")
         return np.ascontiguousarray(np.broadcast_to(vector, (CHUNK, N_GAINS)))
 
-    def initial_state(self) -> np.ndarray:
-        """Hover trim: level, legs at 0 and at rest, rotors at their trim speed and current."""
-        trim = self.vehicle.hover_trim()
+    def _physical(self, params) -> tuple[VehicleParams, np.ndarray]:
+        """The plant parameters flown and the run-time input vector that says them (empty if compiled in).
+
+        Raises
+        ------
+        ValueError
+            If ``params`` differ from the loop's vehicle in a value that is compiled in.
+        """
+        nominal = self._plant_base
+        if params is None or params is nominal:
+            params = nominal
+        else:
+            if not isinstance(params, VehicleParams):
+                raise ValueError(f"params must be a lavctl.params.VehicleParams, got {type(params).__name__}")
+            fixed = with_values(params, {n: nominal_value(nominal, n) for n in self.parameter_names})
+            for section in ("environment", "body", "leg", "servo", "rotor"):
+                if getattr(fixed, section) != getattr(nominal, section):
+                    raise ValueError(f"params differ from the loop's vehicle in {section}.* values that are compiled "
+                                     f"in; vary only tunable_params ({len(self.parameter_names)} names)")
+        if not self.parameter_names:
+            return params, np.zeros(0)
+        values = np.array(value_vector(params, self.parameter_names), dtype=float)
+        if not np.all(np.isfinite(values)):
+            raise ValueError("plant parameters must be finite")
+        return params, np.concatenate([values, self._etd.values(values)])
+
+    def hover(self, params=None) -> dict:
+        """The plant's hover trim for ``params`` (default the vehicle's): thrust (N), speed (rad/s), rpm,
+        current (A) and voltage (V) of the front and rear rotor, from the one compiled trim.
+
+        Raises
+        ------
+        lavctl.errors.ModelFileError
+            If a rotor would need more than the supply to hover, or the CoG is not between the rotors.
+        """
+        params, inputs = self._physical(params)
+        p = inputs[:len(self.parameter_names)]
+        thrust, speed, rpm, current, voltage = (np.asarray(v, dtype=float).ravel() for v in self._trim(p))
+        if not np.all(thrust > 0.0):
+            raise ModelFileError(params.path, "rotor.front.x", "no hover trim: the CoG is not between the rotors, "
+                                 "so one thrust would be negative")
+        supply = params.rotor.supply_voltage
+        if not np.all(voltage <= supply):
+            k = int(np.argmax(voltage))
+            raise ModelFileError(params.path, "rotor.supply_voltage",
+                                 f"{supply:g} V cannot hover the vehicle: the {('front', 'rear')[k]} rotor needs "
+                                 f"{voltage[k]:.4g} V ({rpm[k]:.4g} rpm, {current[k]:.4g} A)")
+        return {"thrust": thrust, "speed": speed, "rpm": rpm, "current": current, "voltage": voltage}
+
+    def initial_state(self, params=None) -> np.ndarray:
+        """Hover trim: level, legs at 0 and at rest, rotors at their trim speed and current.
+
+        ``params`` (default the vehicle's) is the plant flown (see :meth:`fly`).
+        """
+        if (params is None or params is self.vehicle.params) and self._plant_base is self.vehicle.params:
+            trim = self.vehicle.hover_trim()  # its checks and warnings, as every command relies on them
+            speed, current = trim.speed, trim.current
+        else:
+            trim = self.hover(params)
+            speed, current = trim["speed"], trim["current"]
         x0 = np.zeros(N_STATES)
         x0[QUAT] = (1.0, 0.0, 0.0, 0.0)
-        x0[29:31] = trim.speed
-        x0[39:41] = trim.current
+        x0[29:31] = speed
+        x0[39:41] = current
         return x0
 
     def fly(self, reference, duration: float, *, x0=None,
-            progress: Callable[[float], None] | None = None, gains=None) -> FlightResult:
+            progress: Callable[[float], None] | None = None, gains=None, params=None) -> FlightResult:
         """Fly a constant attitude reference from hover.
 
         Parameters
@@ -780,6 +875,11 @@ class ClosedLoop:
             Called with the fraction done after each chunk of samples.
         gains : lavctl.params.Gains, optional
             The gains to fly (default the loop's ``gains``); no compile.
+        params : lavctl.params.VehicleParams, optional
+            The plant flown, default the vehicle's; it may differ from the
+            vehicle only in ``tunable_params`` (no compile), e.g.
+            ``lavctl.dynamics.tunable.with_values(vehicle.params, {"body.mass": 0.9})``.
+            The controller keeps the vehicle's nominal model.
 
         Raises
         ------
@@ -806,10 +906,10 @@ class ClosedLoop:
             raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")
         check_samples(duration, self.dt)  # before any array is made
         n = max(1, int(round(duration / self.dt)))
-        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains)
+        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains, params=params)
 
     def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None,
-                       gains=None) -> FlightResult:
+                       gains=None, params=None) -> FlightResult:
         """Fly a reference that changes from sample to sample.
 
         Parameters
@@ -818,6 +918,8 @@ class ClosedLoop:
             (pitch, roll, yaw) reference of each sample, rad; one sample per ``dt``.
         gains : lavctl.params.Gains, optional
             The gains to fly (default the loop's ``gains``); no compile.
+        params : lavctl.params.VehicleParams, optional
+            The plant flown (see :meth:`fly`).
 
         Returns
         -------
@@ -831,12 +933,15 @@ class ClosedLoop:
             raise ValueError(f"a pitch reference reaches the {math.degrees(PITCH_LIMIT_RAD):g} deg limit")
         if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
             raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
-        return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy(), gains=gains)
+        return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy(), gains=gains,
+                         params=params)
 
-    def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None, gains=None) -> FlightResult:
+    def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None, gains=None,
+             params=None) -> FlightResult:
         n = refs_all.shape[0]
         gain_block = self._gain_block(gains)
-        x = self.initial_state() if x0 is None else np.asarray(x0, dtype=float).copy()
+        params, plant_values = self._physical(params)
+        x = self.initial_state(params) if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
         # Nothing to stop at the start; joints with a zero rate start at rest.
@@ -856,6 +961,9 @@ class ClosedLoop:
         buf.set_arg(1, memoryview(refs))
         if self.tunable_gains:
             buf.set_arg(2, memoryview(gain_block))
+        if self.parameter_names:
+            plant_block = np.ascontiguousarray(np.broadcast_to(plant_values, (CHUNK, plant_values.size)))
+            buf.set_arg(2 + self.tunable_gains, memoryview(plant_block))
         buf.set_res(0, memoryview(carried_out))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
@@ -869,9 +977,10 @@ class ClosedLoop:
             if progress is not None:
                 progress(stop / n)
         samples = samples[:n]
-        return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples)
+        return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples, params)
 
-    def fly_batch(self, references, duration: float, *, gains=None, threads: int = 2) -> list[FlightResult]:
+    def fly_batch(self, references, duration: float, *, gains=None, params=None,
+                  threads: int = 2) -> list[FlightResult]:
         """Fly many constant references and gain sets at once, across ``threads`` threads.
 
         A spike of issue 16's batch flights: the compiled chunk is mapped over the
@@ -886,6 +995,8 @@ class ClosedLoop:
             s, the same for every flight.
         gains : sequence of n lavctl.params.Gains, optional
             Default the loop's gains for every flight.
+        params : sequence of n lavctl.params.VehicleParams, optional
+            The plant of each flight (see :meth:`fly`); default the vehicle's.
         threads : int
             Threads the map runs on.
 
@@ -901,6 +1012,10 @@ class ClosedLoop:
         gains = [None] * m if gains is None else list(gains)
         if len(gains) != m:
             raise ValueError(f"give one gain set per flight: {m} references, {len(gains)} gain sets")
+        params = [None] * m if params is None else list(params)
+        if len(params) != m:
+            raise ValueError(f"give one parameter set per flight: {m} references, {len(params)} parameter sets")
+        physical = [self._physical(p) for p in params]
         if not (isinstance(threads, int) and threads >= 1):
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         check_samples(duration, self.dt)
@@ -909,10 +1024,12 @@ class ClosedLoop:
         if key not in self._batch_functions:
             self._batch_functions[key] = self._chunk.map(m, "thread", threads)
         batch = self._batch_functions[key]
-        x = self.initial_state()
-        rates0 = np.asarray(self._rates(x)).ravel()
-        carried = np.tile(np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0]),
-                          (m, 1))
+        rows = []
+        for p, _ in physical:
+            x = self.initial_state(p)
+            rates0 = np.asarray(self._rates(x)).ravel()
+            rows.append(np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0]))
+        carried = np.stack(rows)
         # Column-major (rows, CHUNK * m) inputs and outputs are C-ordered (m, CHUNK, rows) arrays.
         refs_in = np.ascontiguousarray(np.repeat(refs[:, None, :], CHUNK, axis=1))
         gains_in = np.stack([self._gain_block(g) for g in gains])
@@ -924,6 +1041,9 @@ class ClosedLoop:
         buf.set_arg(1, memoryview(refs_in))
         if self.tunable_gains:
             buf.set_arg(2, memoryview(gains_in))
+        if self.parameter_names:
+            plant_in = np.ascontiguousarray(np.stack([np.broadcast_to(v, (CHUNK, v.size)) for _, v in physical]))
+            buf.set_arg(2 + self.tunable_gains, memoryview(plant_in))
         buf.set_res(0, memoryview(carried_out))
         buf.set_res(1, memoryview(chunk_out))
         for start in range(0, n, CHUNK):
@@ -934,7 +1054,8 @@ class ClosedLoop:
             for i in range(m):
                 self._check(carried_out[i, :k, :N_STATES].T, start)
             carried = np.ascontiguousarray(carried_out[:, k - 1])
-        return [self._result(samples[i, :n, :N_STATES], samples[i, :n, N_STATES:], refs[i].copy()) for i in range(m)]
+        return [self._result(samples[i, :n, :N_STATES], samples[i, :n, N_STATES:], refs[i].copy(), None,
+                             physical[i][0]) for i in range(m)]
 
     def _check(self, xs: np.ndarray, start: int) -> None:
         bad = ~np.all(np.isfinite(xs), axis=0)
@@ -957,7 +1078,8 @@ class ClosedLoop:
                 raise SimulationError(f"attitude left the flight envelope at t = {(start + k + 1) * self.dt:.3f} s: "
                                       f"{name} {math.degrees(angle[k]):.1f} deg {why}")
 
-    def _result(self, states, diags, ref, reference_samples=None) -> FlightResult:
+    def _result(self, states, diags, ref, reference_samples=None, params=None) -> FlightResult:
+        params = self._plant_base if params is None else params
         n = states.shape[0]
         u = diags[:, :18]
         attitude = diags[:, 18:21].copy()
@@ -965,7 +1087,7 @@ class ClosedLoop:
         psi, psi_ref = states[:, 29:31], u[:, 16:18]
         # The speed controller's voltage at the sample, as the plant's first stage sees it
         # (derived here rather than carried through the compiled step).
-        rotor_voltage = np.array(speed_controller_voltage(self.vehicle.params.rotor, ca.DM(psi_ref), ca.DM(psi)))
+        rotor_voltage = np.array(speed_controller_voltage(params.rotor, ca.DM(psi_ref), ca.DM(psi)))
         return FlightResult(
             t=np.arange(n) * self.dt,
             reference=ref,
@@ -988,7 +1110,7 @@ class ClosedLoop:
             backend=self.backend,
             dt=self.dt,
             rotor_voltage=rotor_voltage,
-            params=self.vehicle.params,
+            params=params,
             nlp_allocation=self.nlp_allocation,
         )
 

@@ -235,12 +235,9 @@ class Vehicle:
             command that flies or linearizes the vehicle relies on this trim.
         """
         p = self.params
-        weight = p.total_mass * p.environment.gravity
         gx = float(self.cog(np.zeros((2, 4)))[0])
-        xf, xr = p.rotor.front.x - gx, p.rotor.rear.x - gx
-        # T_f + T_r = W and T_f xf + T_r xr = 0 (moments about the CoG).
-        t_front = weight * -xr / (xf - xr)
-        thrusts = np.array([t_front, weight - t_front])
+        weight, t_front, t_rear = hover_thrusts(p, gx)
+        thrusts = np.array([t_front, t_rear])
         if not np.all(thrusts > 0.0):
             raise ValueError(
                 f"no hover trim: the CoG (x = {gx * 1e3:.1f} mm) is not between the rotors, so one thrust would be negative"
@@ -267,6 +264,17 @@ class Vehicle:
             yaw_torque=yaw,
             weight=weight,
         )
+
+
+def hover_thrusts(params: VehicleParams, cog_x):
+    """Weight (N) and the front and rear thrusts (N) that hover with the CoG at ``cog_x`` (m, body x).
+
+    T_f + T_r = W and T_f x_f + T_r x_r = 0, the moments about the CoG; numbers or CasADi expressions.
+    """
+    weight = params.total_mass * params.environment.gravity
+    xf, xr = params.rotor.front.x - cog_x, params.rotor.rear.x - cog_x
+    t_front = weight * -xr / (xf - xr)
+    return weight, t_front, weight - t_front
 
 
 def load_vehicle(model=None) -> Vehicle:

@@ -462,3 +462,86 @@ def test_a_batch_of_flights_equals_the_flights_one_at_a_time(loop, vehicle):
         # The same compiled chunk on the same inputs, only mapped: bit for bit.
         np.testing.assert_array_equal(flight.states, loop.fly(ref, 1.2, gains=g).states)
     assert np.max(np.abs(batch[0].states - batch[2].states)) > 0  # the flights differ
+
+
+def _varied_plant(params):
+    """A plant unlike the model file in every group of tunable parameters (masses, CoG, servos, rotor)."""
+    from lavctl.dynamics.tunable import with_values
+
+    return with_values(params, {
+        "body.mass": params.body.mass * 1.1, "body.inertia_zz": params.body.inertia_zz * 1.3,
+        "body.cog_offset_x": 0.003, "leg.link_f.mass": params.leg.link_f.mass * 1.2,
+        "servo.roll.kt": params.servo.roll.kt * 0.9, "servo.yaw.inductance": params.servo.yaw.inductance * 2,
+        "servo.roll.stribeck_velocity": params.servo.roll.stribeck_velocity * 0.5,
+        "rotor.thrust_coefficient": params.rotor.thrust_coefficient * 1.05, "rotor.inductance": 2e-4})
+
+
+def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(vehicle, loop):
+    varied = _varied_plant(vehicle.params)
+    baked = ClosedLoop(vehicle, tunable_params=(), plant_params=varied, compile=loop.backend == "compiled")
+    ref = np.radians([3.0, 2.0, 5.0])
+    at_run_time, compiled_in = loop.fly(ref, 1.0, params=varied), baked.fly(ref, 1.0)
+    nominal = loop.fly(ref, 1.0)
+    # Compiled in, CasADi folds constant products (0.3 * (0.7 * x) becomes 0.21 * x), so the two
+    # differ by rounding: 1e-16 relative per step (tests/test_tunable.py checks the plant's rates to
+    # 1e-12 at random states). Discrete choices (a leg sticking or slipping, a servo at its supply
+    # clip, the allocation keeping its polished angles) then turn rounding into real differences
+    # (0.03-0.09 s in, for these flights). So compare the first 30 samples, where 1e-9 allows
+    # rounding to grow a million fold and a changed value of any parameter would show far above it.
+    n = 30
+    assert np.max(np.abs(at_run_time.states[:n] - compiled_in.states[:n])) < 1e-9
+    assert np.max(np.abs(at_run_time.states[:n] - nominal.states[:n])) > 1e-6
+    assert np.degrees(np.max(np.abs(at_run_time.attitude - nominal.attitude))) > 0.05  # the plant did change
+    # The same values through either door are the same flight, bit for bit.
+    np.testing.assert_array_equal(ClosedLoop(vehicle, plant_params=varied).fly(ref, 1.0).states, at_run_time.states)
+    np.testing.assert_allclose(loop.hover(varied)["speed"], baked.hover()["speed"], rtol=1e-14)
+    assert at_run_time.params is varied  # its actuator limits and voltages are the plant's
+
+
+def test_a_plant_parameter_change_compiles_nothing(vehicle, monkeypatch, tmp_path):
+    import casadi as ca
+
+    from lavctl import simulate as sim
+
+    compiled = []
+
+    def record(fun, **kwargs):
+        gen = ca.CodeGenerator("chunk.c", {"with_header": False})
+        gen.add(fun)
+        gen.generate(str(tmp_path) + "/")
+        compiled.append((tmp_path / "chunk.c").read_bytes())
+        return fun, "casadi-vm (test)"
+
+    monkeypatch.setattr(sim, "compile_function", record)
+    varied = _varied_plant(vehicle.params)
+    one = ClosedLoop(vehicle, allocation="rule")
+    other = ClosedLoop(vehicle, allocation="rule", plant_params=varied)
+    assert len(compiled) == 2 and compiled[0] == compiled[1]  # the values are not in the source
+    one.fly(np.radians(TABLE4[1]), 0.01, params=varied)
+    assert len(compiled) == 2
+    ClosedLoop(vehicle, allocation="rule", tunable_params=(), plant_params=varied)
+    assert compiled[2] != compiled[0]  # compiled in, they are: the check above can fail
+
+
+def test_a_plant_may_vary_only_in_its_tunable_parameters(vehicle, loop):
+    import dataclasses
+
+    from lavctl.dynamics.tunable import with_values
+
+    leg = dataclasses.replace(vehicle.params.leg, hip_x=vehicle.params.leg.hip_x * 1.1)
+    with pytest.raises(ValueError, match=r"leg\.\* values that are compiled in"):
+        loop.fly(np.radians(TABLE4[1]), 0.01, params=dataclasses.replace(vehicle.params, leg=leg))
+    few = ClosedLoop(vehicle, allocation="rule", tunable_params=("body.mass",), compile=False)
+    with pytest.raises(ValueError, match=r"servo\.\* values"):
+        few.fly(np.radians(TABLE4[1]), 0.01, params=with_values(vehicle.params, {"servo.roll.kt": 0.1}))
+    with pytest.raises(ValueError, match="tunable_params"):
+        ClosedLoop(vehicle, tunable_params=("body.colour",), compile=False)
+
+
+def test_a_plant_that_cannot_hover_is_refused_before_flying(vehicle, loop):
+    from lavctl.dynamics.tunable import with_values
+    from lavctl.errors import ModelFileError
+
+    weak = with_values(vehicle.params, {"rotor.supply_voltage": 3.0})  # hover needs 5.03 V
+    with pytest.raises(ModelFileError, match=r"rotor\.supply_voltage.*3 V cannot hover.*needs 5\.033 V"):
+        loop.fly(np.radians(TABLE4[1]), 0.01, params=weak)

@@ -61,15 +61,20 @@ class Body:
     nu_index: int  # index of the joint rate in nu
 
 
-def _link_inertia(links) -> tuple[float, np.ndarray, np.ndarray]:
+def _diag(*values):
+    """A diagonal 3 x 3 matrix of numbers or CasADi symbols (lavctl.dynamics.tunable)."""
+    return ca.diag(ca.vertcat(*values))
+
+
+def _link_inertia(links):
     """Mass, CoG and inertia about the CoG of links lying along their local y axis."""
     mass = sum(lk.mass for lk in links)
     cy = sum(lk.mass * lk.cog_distance for lk in links) / mass
-    inertia = np.zeros((3, 3))
+    inertia = 0
     for lk in links:
         d = lk.cog_distance - cy
-        inertia += np.diag([lk.inertia_xx + lk.mass * d * d, lk.inertia_yy, lk.inertia_zz + lk.mass * d * d])
-    return mass, np.array([0.0, cy, 0.0]), inertia
+        inertia += _diag(lk.inertia_xx + lk.mass * d * d, lk.inertia_yy, lk.inertia_zz + lk.mass * d * d)
+    return mass, ca.vertcat(0.0, cy, 0.0), inertia
 
 
 def build_tree(params: VehicleParams) -> list[Body]:
@@ -82,10 +87,10 @@ def build_tree(params: VehicleParams) -> list[Body]:
     bodies: list[Body] = []
     m_b = leg.link_b
     inertia_b = sp.spatial_inertia(
-        m_b.mass, ca.DM([0.0, m_b.cog_distance, 0.0]), ca.DM(np.diag([m_b.inertia_xx, m_b.inertia_yy, m_b.inertia_zz]))
+        m_b.mass, ca.vertcat(0.0, m_b.cog_distance, 0.0), _diag(m_b.inertia_xx, m_b.inertia_yy, m_b.inertia_zz)
     )
     m_d, c_d, i_d = _link_inertia(leg.distal_links)
-    inertia_d = sp.spatial_inertia(m_d, ca.DM(c_d), ca.DM(i_d))
+    inertia_d = sp.spatial_inertia(m_d, c_d, i_d)
     for j, name in enumerate(LEGS):
         sx, sy = leg_signs(name)
         base = np.eye(3) if sy > 0 else np.diag([-1.0, -1.0, 1.0])
@@ -117,7 +122,7 @@ def build_tree(params: VehicleParams) -> list[Body]:
             )
         )
     rotor = params.rotor
-    disc = sp.spatial_inertia(0.0, ca.DM.zeros(3), ca.DM(np.diag([0.0, 0.0, rotor.inertia])))
+    disc = sp.spatial_inertia(0.0, ca.DM.zeros(3), _diag(0.0, 0.0, rotor.inertia))
     for k, place in enumerate((rotor.front, rotor.rear)):
         bodies.append(
             Body(
@@ -136,9 +141,15 @@ def build_tree(params: VehicleParams) -> list[Body]:
 
 
 def base_inertia(params: VehicleParams):
-    """Spatial inertia of the base about the body-frame origin (its own CoG)."""
+    """Spatial inertia of the base about the body-frame origin.
+
+    The origin is the body's CoG (Eq. 13) unless a plant-only offset moves it
+    (``body.cog_offset_*``, :mod:`lavctl.dynamics.tunable`); the principal axes stay the body axes.
+    """
     b = params.body
-    return sp.spatial_inertia(b.mass, ca.DM.zeros(3), ca.DM(np.diag([b.inertia_xx, b.inertia_yy, b.inertia_zz])))
+    offset = [b.cog_offset_x, b.cog_offset_y, b.cog_offset_z]
+    com = ca.DM.zeros(3) if all(isinstance(v, float) and v == 0.0 for v in offset) else ca.vertcat(*offset)
+    return sp.spatial_inertia(b.mass, com, _diag(b.inertia_xx, b.inertia_yy, b.inertia_zz))
 
 
 def _joint_rotation(axis: str, angle):
@@ -323,7 +334,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         [ca.vertcat(*nu_dot), ca.vertcat(*tau_req)],
         ["quat", "theta", "nu", "tau", "prescribed", "qdd", "f_base", "n_rotor", "gravity"],
         ["nu_dot", "tau_required"],
-        {"cse": True},
+        {"cse": True, "allow_free": True},  # parameters left as symbols pass through (dynamics.tunable)
     )
 
     # --- energy and momentum, from the body velocities alone ----------------
@@ -331,8 +342,9 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
     energy = 0.5 * v0.T @ inertia0 @ v0
     for i, body in enumerate(bodies):
         energy += 0.5 * vel_e[i].T @ body.inertia @ vel_e[i] + 0.5 * body.armature * nu[body.nu_index] ** 2
-    kinetic = ca.Function("kinetic_energy", [theta, nu], [energy], ["theta", "nu"], ["T"])
-    mass_matrix = ca.Function("mass_matrix", [theta], [ca.hessian(energy, nu)[0]], ["theta"], ["M"])
+    free = {"allow_free": True}
+    kinetic = ca.Function("kinetic_energy", [theta, nu], [energy], ["theta", "nu"], ["T"], free)
+    mass_matrix = ca.Function("mass_matrix", [theta], [ca.hessian(energy, nu)[0]], ["theta"], ["M"], free)
 
     # Spatial momentum of every body, carried to base coordinates (X^T maps forces).
     h0 = inertia0 @ v0
@@ -344,11 +356,12 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
     mass = params.total_mass
     h_lin_b = h0[3:]
     h_ang_origin_b = h0[:3]
-    # CoG of the whole vehicle in base coordinates: first moment from the inertias.
-    first_moment = ca.SX.zeros(3)
+    # CoG of the whole vehicle in base coordinates: first moment from the inertias
+    # (the base's own is zero unless a plant-only CoG offset moves it).
+    first_moment = ca.vertcat(inertia0[2, 4], inertia0[0, 5], inertia0[1, 3])
     for i, body in enumerate(bodies):
         m_i = body.inertia[3, 3]
-        if float(m_i) == 0.0:
+        if m_i.is_zero():  # massless (the rotor discs); a symbolic mass is never zero here
             continue
         c_local = ca.vertcat(body.inertia[2, 4], body.inertia[0, 5], body.inertia[1, 3]) / m_i
         rot_i = to_base[i][:3, :3].T  # body axes in base coordinates
@@ -361,6 +374,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         [rot_wb @ h_lin_b, rot_wb @ h_ang_com_b],
         ["quat", "theta", "nu"],
         ["h_lin", "h_ang_com"],
+        free,
     )
     return MultibodyModel(tuple(bodies), forward, mass_matrix, kinetic, momentum)
 

@@ -89,9 +89,10 @@ class Plant:
         ``stop`` are brought to rest by an impulse through their own joint,
         keeping the joints in ``fixed`` (which includes ``stop``) at rest and
         momentum unchanged.
-    decay : casadi.DM
+    decay : casadi.DM or casadi.SX
         Per-state rates ``-R/L`` of the coil currents (0 elsewhere): the stiff
-        linear part an exponential integrator treats exactly.
+        linear part an exponential integrator treats exactly. SX where R or L
+        are symbols (:func:`lavctl.dynamics.tunable.symbolic_params`).
     """
 
     params: VehicleParams
@@ -99,8 +100,8 @@ class Plant:
     rates: ca.Function
     rates_smooth: ca.Function
     impulse: ca.Function
-    decay: ca.DM
-    static_friction: ca.DM
+    decay: object  # casadi.DM, or SX with symbolic parameters
+    static_friction: object
 
 
 def _servo_arrays(params: VehicleParams):
@@ -108,7 +109,8 @@ def _servo_arrays(params: VehicleParams):
     yaw, roll = params.servo.yaw, params.servo.roll
 
     def vec(attr):
-        return ca.DM([getattr(yaw, attr)] * 4 + [getattr(roll, attr)] * 4)
+        # vertcat, not DM: a field may be a CasADi symbol (lavctl.dynamics.tunable).
+        return ca.vertcat(*([getattr(yaw, attr)] * 4 + [getattr(roll, attr)] * 4))
 
     return vec
 
@@ -121,6 +123,8 @@ def build_plant(params: VehicleParams, *, eps: float = DEFAULT_SMOOTHING) -> Pla
     vec = _servo_arrays(params)
     spins = ca.DM([rotor.front.spin, rotor.rear.spin])
     hubs = [ca.DM([rotor.front.x, 0.0, rotor.front.z]), ca.DM([rotor.rear.x, 0.0, rotor.rear.z])]
+    # Parameters left as symbols (lavctl.dynamics.tunable) pass through these Functions as free variables.
+    opts = {"cse": True, "allow_free": True}
     g = params.environment.gravity
 
     x = ca.SX.sym("x", N_STATES)
@@ -163,12 +167,12 @@ def build_plant(params: VehicleParams, *, eps: float = DEFAULT_SMOOTHING) -> Pla
     friction_needed = held * (tau_req - vec("kt") * i_s)
     rates = ca.Function(
         "plant_rates", [x, u, held, direction], [kinematics(nu_dot), friction_needed],
-        ["x", "u", "held", "direction"], ["xdot", "friction_required"], {"cse": True},
+        ["x", "u", "held", "direction"], ["xdot", "friction_required"], opts,
     )
 
     smooth = ca.vertcat(*[smooth_friction(servos[j], theta_dot[j], eps) for j in range(8)])
     nu_dot_s, _ = mb.forward(quat, theta, nu, generalized(smooth), ca.SX.zeros(8), ca.SX.zeros(8), f_base, n_rotor, g)
-    rates_smooth = ca.Function("plant_rates_smooth", [x, u], [kinematics(nu_dot_s)], ["x", "u"], ["xdot"], {"cse": True})
+    rates_smooth = ca.Function("plant_rates_smooth", [x, u], [kinematics(nu_dot_s)], ["x", "u"], ["xdot"], opts)
 
     # Impulse that stops the joints in `stop` and keeps those in `held` at rest: the
     # forward dynamics at zero velocity, without gravity or forces, with those joints'
@@ -177,10 +181,9 @@ def build_plant(params: VehicleParams, *, eps: float = DEFAULT_SMOOTHING) -> Pla
     fixed = ca.SX.sym("fixed", 8)
     dnu, _ = mb.forward(quat, theta, ca.SX.zeros(16), ca.SX.zeros(16), fixed, -stop * theta_dot,
                         ca.SX.zeros(6), ca.SX.zeros(2), 0.0)
-    impulse = ca.Function("plant_impulse", [x, stop, fixed], [nu + dnu], ["x", "stop", "fixed"], ["nu_plus"], {"cse": True})
+    impulse = ca.Function("plant_impulse", [x, stop, fixed], [nu + dnu], ["x", "stop", "fixed"], ["nu_plus"], opts)
 
-    decay = ca.DM.zeros(N_STATES)
-    decay[I_SERVO] = -vec("resistance") / vec("inductance")
-    decay[I_ROTOR] = -rotor.resistance / rotor.inductance
+    decay = ca.vertcat(ca.DM.zeros(I_SERVO.start), -vec("resistance") / vec("inductance"),
+                       ca.vertcat(*[-rotor.resistance / rotor.inductance] * 2))
     tau_s = vec("a1") + vec("a2")
     return Plant(params, mb, rates, rates_smooth, impulse, decay, tau_s)

@@ -61,6 +61,16 @@ def speed_controller_voltage(rotor: Rotor, psi_ref, psi):
     return ca.fmin(ca.fmax(v, 0.0), rotor.supply_voltage)
 
 
+def trim(rotor: Rotor, thrust_n):
+    """Speed (rad/s and rpm), current (A) and voltage (V) that hold ``thrust_n`` at rest.
+
+    Inverts Eq. (8) for the speed, then Eq. (10) and Eq. (7) at rest; numbers or CasADi expressions.
+    """
+    psi = ca.sqrt(thrust_n / rotor.thrust_coefficient)
+    current = counter_torque(rotor, psi) / rotor.kt
+    return psi, psi * 60.0 / (2.0 * math.pi), current, rotor.resistance * current + rotor.ke * psi
+
+
 def rotor_rates(rotor: Rotor, x, psi_ref):
     """``xdot`` of one rotor with its speed controller (Eqs. 7, 10)."""
     current, psi = x[0], x[1]
@@ -128,11 +138,7 @@ def build_rotor(rotor: Rotor, *, dt: float = 1e-3) -> RotorModel:
     for _ in range(n_sub):
         x_next = etd_rk4(lambda y: f(y, psi_ref), x_next, h, decay)
 
-    # Trim: invert Eq. (8) for the speed, then Eq. (10) and Eq. (7) at rest.
-    psi_trim = ca.sqrt(thrust_sym / rotor.thrust_coefficient)
-    i_trim = counter_torque(rotor, psi_trim) / rotor.kt
-    v_trim = rotor.resistance * i_trim + rotor.ke * psi_trim
-    rpm = psi_trim * 60.0 / (2.0 * math.pi)
+    psi_trim, rpm, i_trim, v_trim = trim(rotor, thrust_sym)
 
     return RotorModel(
         rotor=rotor,

@@ -70,3 +70,31 @@ def with_values(params: VehicleParams, values: dict[str, float]) -> VehicleParam
                                           for k, v in changes.items()})
 
     return replace(params, nested)
+
+
+def symbolic_params(params: VehicleParams, names=TUNABLE_PARAMETERS):
+    """``params`` with the fields ``names`` replaced by CasADi symbols, and the vector of those symbols.
+
+    The builders of :mod:`lavctl.dynamics` do plain arithmetic on the fields, so
+    on these parameters they build the same expressions with the values left
+    open: the compiled closed loop then takes them as a run-time input.
+
+    Returns
+    -------
+    (VehicleParams, casadi.SX)
+        The parameters (fields not in ``names`` keep their values) and the
+        ``(len(names), 1)`` symbol vector, in the order of ``names``.
+    """
+    import casadi as ca
+
+    names = tuple(names)
+    unknown = [n for n in names if n not in TUNABLE_PARAMETERS]
+    if unknown:
+        raise KeyError(unknown[0])
+    p = ca.SX.sym("plant_params", len(names))
+    return with_values(params, {n: p[i] for i, n in enumerate(names)}), p
+
+
+def value_vector(params: VehicleParams, names=TUNABLE_PARAMETERS):
+    """The values of ``names`` in ``params`` as floats, in order (the run-time input of :func:`symbolic_params`)."""
+    return [nominal_value(params, n) for n in names]

@@ -18,7 +18,7 @@ METRICS: tuple[str, ...] = tuple(
     + ["tracking.iae_deg_s",  # integral of |reference - attitude| summed over the three axes, deg*s
        "servo.voltage_limit_fraction",  # worst servo: share of the tail window at its supply clip
        "servo.peak_current_a",  # largest |coil current| of any servo over the flight, A
-       "servo.joint_limit_fraction",  # worst joint: share of the flight at a joint limit
+       "servo.joint_limit_fraction",  # worst joint: its peak angle over the flight as a fraction of its limit
        "rotor.voltage_limit_fraction",  # worst rotor: share of the tail window at its supply
        "saturated",  # 1.0 if any actuator is saturated (lavctl.metrics.ActuatorMetrics.saturation), else 0.0
        "allocation.failure_fraction",  # samples where the allocation fell back to the last angles

@@ -1,0 +1,165 @@
+"""Fly cases on one compiled closed loop and reduce each flight to its row of metrics.
+
+One :class:`lavctl.simulate.ClosedLoop` per process serves every case: the
+gains and the plant's physical parameters are run-time inputs of its compiled
+code (:mod:`lavctl.dynamics.tunable`), so a sweep compiles once (or loads the
+cached library) whatever it varies. Each flight is reduced to
+:data:`lavctl.exploration.cases.METRICS` at once and its samples dropped (10 s
+of flight is 6.7 MB of samples).
+
+A case that does not finish is a row too, with its status: ``"diverged"`` (the
+state became non-finite), ``"envelope"`` (the attitude left the flight
+envelope), ``"infeasible"`` (the vehicle cannot hover: its rotors would need
+more than their supply) or ``"error"``. The vehicle's limits (out of reach,
+saturated) are metrics of a flight that finished, not statuses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dynamics.tunable import TUNABLE_PARAMETERS, with_values
+from ..errors import LavctlError, ModelFileError, SimulationError
+from ..params import AxisGains, Gains, load_params
+from .cases import AXES, METRICS, Case
+
+_GAIN_FIELDS = ("kp", "kd", "tf")
+GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in _GAIN_FIELDS)
+
+
+@dataclass(frozen=True)
+class SweepContext:
+    """What every case of a sweep shares: the vehicle, the loop's options and the named gain sets.
+
+    Picklable and small, so it travels to worker processes and Dask workers;
+    each builds (or loads from the compile cache) its loop once.
+
+    Attributes
+    ----------
+    model_text : str
+        The model file's TOML text.
+    model_name : str
+        Its path as the user gave it, for messages.
+    dt_s : float
+        Control period, s.
+    allocation : str
+        ``"nlp"`` or ``"rule"``.
+    gain_sets : tuple of (str, Gains)
+        Gain sets by label; ``"model"`` (the model file's) is always there.
+    """
+
+    model_text: str
+    model_name: str
+    dt_s: float = 1e-3
+    allocation: str = "nlp"
+    gain_sets: tuple[tuple[str, Gains], ...] = ()
+
+    @property
+    def key(self) -> str:
+        doc = repr((self.model_text, float(self.dt_s).hex(), self.allocation,
+                    [(k, [float(getattr(getattr(g, a), f)).hex() for a in AXES for f in _GAIN_FIELDS])
+                     for k, g in self.gain_sets]))
+        return hashlib.sha256(doc.encode()).hexdigest()[:16]
+
+
+_LOOPS: dict[str, tuple] = {}  # context key -> (loop, params, gains by label), one per process
+
+
+def _loop(context: SweepContext):
+    if context.key not in _LOOPS:
+        from ..simulate import ClosedLoop
+        from ..vehicle import Vehicle
+
+        with tempfile.TemporaryDirectory() as folder:  # load_params reads a file
+            path = os.path.join(folder, "model.toml")
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.write(context.model_text)
+            params = dataclasses.replace(load_params(path), path=context.model_name)
+        vehicle = Vehicle(params)
+        loop = ClosedLoop(vehicle, dt=context.dt_s, allocation=context.allocation)
+        gains = {"model": params.gains, **dict(context.gain_sets)}
+        _LOOPS.clear()  # one sweep at a time per process: a loop holds its compiled library
+        _LOOPS[context.key] = (loop, params, gains)
+    return _LOOPS[context.key]
+
+
+def _with_gain_values(gains: Gains, values: dict[str, float]) -> Gains:
+    axes = {}
+    for axis in AXES:
+        g = getattr(gains, axis)
+        changes = {f: values[f"gains.{axis}.{f}"] for f in _GAIN_FIELDS if f"gains.{axis}.{f}" in values}
+        axes[axis] = dataclasses.replace(g, **changes) if changes else g
+    return Gains(**axes)
+
+
+def _nan_if_none(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def flight_metrics(result) -> dict[str, float]:
+    """The :data:`METRICS` of one finished flight (NaN where undefined)."""
+    out = dict.fromkeys(METRICS, float("nan"))
+    for axis, m in result.metrics().items():
+        for name in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
+                     "max_tail_error_deg", "max_other_axes_deg"):
+            out[f"{axis}.{name}"] = float(getattr(m, name))
+    deg = np.degrees(result.attitude)
+    ref = np.degrees(np.asarray(result.reference, dtype=float))
+    ref[2] = deg[0, 2] + (ref[2] - deg[0, 2] + 180.0) % 360.0 - 180.0  # yaw the short way, as metrics() does
+    out["tracking.iae_deg_s"] = float(np.sum(np.abs(deg - ref)) * result.dt)
+    act = result.actuator_metrics()
+    out["servo.voltage_limit_fraction"] = max(s.voltage_limit_fraction for s in act.servos)
+    out["servo.peak_current_a"] = float(np.max(np.abs(result.servo_current)))
+    limits = [s.flight_limit_fraction for s in act.servos if math.isfinite(s.flight_limit_fraction)]
+    out["servo.joint_limit_fraction"] = max(limits) if limits else float("nan")
+    if act.rotors:
+        out["rotor.voltage_limit_fraction"] = max(r.voltage_limit_fraction for r in act.rotors)
+    out["saturated"] = 1.0 if act.saturation().saturated else 0.0
+    alloc = result.allocation_summary()
+    out["allocation.failure_fraction"] = float(alloc["failure_fraction"])
+    out["allocation.unreachable_fraction"] = _nan_if_none(alloc["unreachable_fraction"])
+    out["allocation.not_converged_fraction"] = _nan_if_none(alloc.get("not_converged_fraction"))
+    return out
+
+
+def evaluate_cases(context: SweepContext, cases) -> list[dict]:
+    """Fly ``cases`` one after another on the process's loop; one row per case, in order.
+
+    Each row: ``key``, ``sample``, ``flight``, ``gain_set``, the case's values
+    (SI, by name), ``status``, ``message`` and every name of :data:`METRICS`.
+    A row depends only on its case and the context (not on the other cases or
+    the process), so any split of the cases over workers gives the same rows.
+    """
+    loop, params, gain_sets = _loop(context)
+    rows = []
+    for case in cases:
+        if not isinstance(case, Case):
+            raise TypeError(f"expected Case objects, got {type(case).__name__}")
+        values = dict(case.values)
+        row = {"key": case.key, "sample": int(case.sample), "flight": case.flight.name, "gain_set": case.gain_set,
+               **{k: float(v) for k, v in values.items()}, "status": "ok", "message": ""}
+        metrics = dict.fromkeys(METRICS, float("nan"))
+        try:
+            gains = _with_gain_values(gain_sets[case.gain_set], values)
+            physical = {k: v for k, v in values.items() if k in TUNABLE_PARAMETERS}
+            plant = with_values(params, physical) if physical else params
+            result = loop.fly(np.asarray(case.flight.reference_rad, dtype=float), case.flight.duration_s,
+                              gains=gains, params=plant)
+            metrics = flight_metrics(result)
+        except SimulationError as exc:
+            row["status"] = "diverged" if "diverged" in str(exc) else "envelope"
+            row["message"] = str(exc)
+        except ModelFileError as exc:  # no hover: the rotors' supply, or the CoG outside the rotors
+            row["status"], row["message"] = "infeasible", str(exc)
+        except (LavctlError, ValueError, ArithmeticError) as exc:
+            row["status"], row["message"] = "error", f"{type(exc).__name__}: {exc}"
+        row.update(metrics)
+        rows.append(row)
+    return rows
