@@ -1,0 +1,697 @@
+"""The sweep spec: a TOML file naming the flights, the varied parameters, the gain sets and the requirements.
+
+The format, every key and an example are in ``docs/sweep-spec.md``. The loader
+is as strict as the model file's (:func:`lavctl.params.load_params`): an
+unknown key anywhere (with a suggestion for a near miss), a value of the wrong
+type, a spread that is not positive, a distribution that would give values the
+parameter cannot take, a missing file: each raises :class:`SpecError`, one line
+naming the spec file and the dotted key. Values are converted to SI on loading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import numpy as np
+from scipy import stats
+
+from .. import units
+from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
+from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
+from ..errors import LavctlError
+from ..params import AxisGains, Gains, VehicleParams, _show_key, _suggest
+from .cases import AXES, METRICS, FlightSpec
+from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
+
+#: Names of the controller gains a spec may vary: ``gains.<axis>.<kp|kd|tf>``.
+GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in ("kp", "kd", "tf"))
+#: Every name a ``[parameters]`` table may hold.
+PARAMETER_NAMES: tuple[str, ...] = TUNABLE_PARAMETERS + GAIN_PARAMETERS
+#: Largest probability a normal may put on values its parameter cannot take (a mass <= 0); the
+#: draws are truncated to the valid values, which moves the mean by less than 0.004 sd. Above
+#: it the normal as written is not what would fly, and the spec is refused.
+MAX_TRUNCATED_MASS = 1e-3
+#: Allocations a sweep may fly (those of ``lavctl simulate --allocation``).
+ALLOCATIONS = ("nlp", "rule")
+DISTRIBUTIONS = ("uniform", "normal", "lognormal")
+
+_SWEEP_KEYS = ("samples", "sampler", "seed", "model", "allocation", "dt")
+_TOP_KEYS = ("sweep", "flight", "parameters", "identified", "gains", "requirement")
+_FLIGHT_KEYS = ("pattern", "reference_deg", "name", "duration")
+_PARAM_KEYS = ("distribution", "range", "relative", "unit", "mean", "sd", "sd_relative", "values", "points")
+_IDENTIFIED_KEYS = ("file", "axis")
+_GAINS_KEYS = ("label", "file")
+_REQUIREMENT_KEYS = ("metric", "min", "max", "name")
+
+
+class SpecError(LavctlError):
+    """A sweep spec is unreadable or wrong: one line naming the file and the dotted key."""
+
+    def __init__(self, path, key: str | None, problem: str):
+        self.path = str(path)
+        self.key = key
+        self.problem = problem
+        where = f"{self.path}: {key}" if key else self.path
+        super().__init__(" ".join(f"{where}: {problem}".split()))
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """A bound on a metric of every case: ``min <= value <= max`` (either may be None, not both).
+
+    Attributes
+    ----------
+    metric : str
+        One of :data:`lavctl.exploration.cases.METRICS`.
+    min, max : float or None
+        In the metric's own unit (its name says it: ``_s``, ``_deg``, ``_pct``).
+    name : str
+    """
+
+    metric: str
+    min: float | None
+    max: float | None
+    name: str
+
+    def met(self, value: float) -> bool:
+        """Whether ``value`` meets the requirement; a NaN (metric undefined, case not flown) never does."""
+        value = float(value)
+        if math.isnan(value):
+            return False
+        return (self.min is None or value >= self.min) and (self.max is None or value <= self.max)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A loaded sweep spec, SI values throughout.
+
+    Attributes
+    ----------
+    path, text : str
+        The spec file and its text (for the results table's metadata).
+    spec_hash : str
+        SHA-256 (hex) of the spec's content as parsed (not its whitespace or comments),
+        of the model file's bytes, of the gain sets and of the identified block.
+    flights : tuple of FlightSpec
+    parameters : dict
+        ``{name: distribution}`` sorted by name (:mod:`lavctl.exploration.sampling`'s
+        Uniform, Normal, LogNormal or Levels), SI.
+    sampler : str
+    samples : int
+        Parameter samples (for the grid, the product of the levels).
+    seed : int
+    model : str
+        Path of the model file (the built-in prototype's when the spec names none).
+    allocation : str
+    dt_s : float
+        Control period of the flights, s.
+    gain_sets : tuple of (str, Gains)
+    requirements : tuple of Requirement
+    identified : IdentifiedBlock or None
+    """
+
+    path: str
+    text: str
+    spec_hash: str
+    flights: tuple[FlightSpec, ...]
+    parameters: dict = field(hash=False)
+    sampler: str = "sobol"
+    samples: int = 1
+    seed: int = 0
+    model: str = ""
+    allocation: str = "nlp"
+    dt_s: float = CONTROL_DT
+    gain_sets: tuple[tuple[str, Gains], ...] = ()
+    requirements: tuple[Requirement, ...] = ()
+    identified: IdentifiedBlock | None = None
+
+    @property
+    def n_cases(self) -> int:
+        return self.samples * len(self.flights) * len(self.gain_sets)
+
+    @property
+    def varied(self) -> tuple[str, ...]:
+        """Every varied name, sorted: the parameters and the identified block's."""
+        extra = [c.name for c in self.identified.columns] if self.identified else []
+        return tuple(sorted([*self.parameters, *extra]))
+
+
+# ---------------------------------------------------------------------------
+# what a parameter is
+
+
+def _field_meta(name: str) -> dict:
+    """The dataclass field metadata (unit kind, check) of a parameter name."""
+    if name in COG_OFFSETS:
+        return {"kind": "length", "check": "any"}
+    head, *rest = name.split(".")
+    cls = {"gains": Gains}.get(head) or get_type_hints(VehicleParams)[head]
+    for part in rest:
+        fld = {f.name: f for f in dataclasses.fields(cls)}[part]
+        if "kind" in fld.metadata:
+            return dict(fld.metadata)
+        cls = get_type_hints(cls)[part]
+    raise KeyError(name)
+
+
+def unit_kind(name: str) -> str:
+    """The unit kind (:data:`lavctl.units.KINDS`) of a parameter name."""
+    return _field_meta(name)["kind"]
+
+
+def domain(name: str):
+    """What values a parameter can take: ``(vectorised test, what a failing value is)``, SI."""
+    check = _field_meta(name)["check"]
+    if check == "positive":
+        return (lambda v: np.asarray(v) > 0.0), "is not positive"
+    if check == "nonnegative":
+        return (lambda v: np.asarray(v) >= 0.0), "is negative"
+    return (lambda v: np.ones(np.shape(v), dtype=bool)), "is not finite"
+
+
+def _bounds(name: str) -> tuple[float, float]:
+    check = _field_meta(name)["check"]
+    return (0.0, math.inf) if check in ("positive", "nonnegative") else (-math.inf, math.inf)
+
+
+def nominal(params: VehicleParams, name: str) -> float:
+    """The model file's value of a parameter name, SI (gains: the model file's Table 3)."""
+    if name in GAIN_PARAMETERS:
+        _, axis, f = name.split(".")
+        return float(getattr(getattr(params.gains, axis), f))
+    return nominal_value(params, name)
+
+
+# ---------------------------------------------------------------------------
+# loader helpers
+
+
+class _Reader:
+    """Checks on one spec's values, each failure a :class:`SpecError` naming the key."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, key, problem):
+        raise SpecError(self.path, key, problem)
+
+    def keys(self, table, allowed, prefix: str) -> None:
+        if not isinstance(table, dict):
+            self.fail(prefix, f"expected a table, got {type(table).__name__}")
+        for key in table:
+            if key not in allowed:
+                shown = _show_key(key)
+                self.fail(f"{prefix}.{shown}" if prefix else shown, f"unknown key{_suggest(key, allowed)}")
+
+    def number(self, value, key) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
+        try:
+            out = float(value)
+        except OverflowError:
+            self.fail(key, "is too large for a floating-point number")
+        if not math.isfinite(out):
+            self.fail(key, f"must be finite, got {value!r}")
+        return out
+
+    def integer(self, value, key, *, minimum: int) -> int:
+        # 3.0 is refused too: a count written as a float is usually a value in the wrong key.
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(key, f"expected an integer, got {type(value).__name__} {value!r}")
+        if value < minimum:
+            self.fail(key, f"must be at least {minimum}, got {value}")
+        return value
+
+    def string(self, value, key, choices=None) -> str:
+        if not isinstance(value, str) or not value.strip():
+            self.fail(key, f"expected a non-empty string, got {type(value).__name__} {value!r}")
+        if choices is not None and value not in choices:
+            self.fail(key, f"unknown value {value!r}{_suggest(value, choices)} (expected one of: {', '.join(choices)})")
+        return value
+
+    def numbers(self, value, key, *, length=None, min_length=1) -> list[float]:
+        if not isinstance(value, list):
+            self.fail(key, f"expected a list of numbers, got {type(value).__name__}")
+        if length is not None and len(value) != length:
+            self.fail(key, f"expected {length} numbers, got {len(value)}")
+        if len(value) < min_length:
+            self.fail(key, f"expected at least {min_length} numbers, got {len(value)}")
+        return [self.number(v, f"{key}[{i}]") for i, v in enumerate(value)]
+
+    def file(self, value, key, what: str) -> Path:
+        text = self.string(value, key)
+        path = Path(text)
+        if not path.is_absolute():
+            path = self.path.parent / path  # relative to the spec, wherever the command runs
+        if not path.is_file():
+            self.fail(key, f"no such {what} {str(path)!r}" if not path.exists() else f"{str(path)!r} is not a file")
+        return path
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise SpecError(path, None, "no such sweep spec file") from None
+    except IsADirectoryError:
+        raise SpecError(path, None, "is a folder, not a sweep spec file") from None
+    except UnicodeDecodeError:
+        raise SpecError(path, None, "not a UTF-8 text file") from None
+    except OSError as exc:
+        raise SpecError(path, None, f"cannot read the file ({exc.strerror or exc})") from None
+
+
+# ---------------------------------------------------------------------------
+# sections
+
+
+def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
+    from ..simulate import TABLE4
+
+    if "flight" not in data:
+        r.fail("flight", "missing: at least one [[flight]] is needed")
+    if not isinstance(data["flight"], list) or not data["flight"]:
+        r.fail("flight", "expected one or more [[flight]] tables")
+    flights = []
+    for i, entry in enumerate(data["flight"]):
+        key = f"flight[{i}]"
+        r.keys(entry, _FLIGHT_KEYS, key)
+        if ("pattern" in entry) == ("reference_deg" in entry):
+            r.fail(key, "give exactly one of pattern (Table 4) and reference_deg (pitch, roll, yaw)")
+        if "pattern" in entry:
+            pattern = entry["pattern"]
+            if isinstance(pattern, bool) or not isinstance(pattern, int) or pattern not in TABLE4:
+                r.fail(f"{key}.pattern", f"unknown pattern {pattern!r}: Table 4 has patterns 1-8")
+            if "name" in entry:
+                r.fail(f"{key}.name", "a Table 4 flight is named 'pattern N'; name is for a reference_deg flight")
+            name, ref_deg = f"pattern {pattern}", TABLE4[pattern]
+        else:
+            ref_deg = r.numbers(entry["reference_deg"], f"{key}.reference_deg", length=3)
+            name = r.string(entry["name"], f"{key}.name") if "name" in entry else (
+                "step (" + ", ".join(f"{v:g}" for v in ref_deg) + ") deg")
+        if "duration" not in entry:
+            r.fail(f"{key}.duration", "missing (s)")
+        duration = r.number(entry["duration"], f"{key}.duration")
+        if duration < MIN_FLIGHT_PERIODS * dt * (1 - 1e-9):
+            r.fail(f"{key}.duration", f"{duration:g} s is shorter than {MIN_FLIGHT_PERIODS} control periods "
+                                      f"(dt {dt:g} s): too short a flight to measure a step")
+        if duration / dt > MAX_SAMPLES:
+            r.fail(f"{key}.duration", f"{duration:g} s at dt {dt:g} s is {duration / dt:.3g} control periods; at most "
+                                      f"{MAX_SAMPLES:.3g} are allowed")
+        flights.append(FlightSpec(name, tuple(math.radians(v) for v in ref_deg), duration))
+    names = [f.name for f in flights]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            r.fail(f"flight[{i}]", f"a second flight named {n!r} (flight names label the results)")
+    return tuple(flights)
+
+
+def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler: str):
+    key = f"parameters.{_show_key(name)}"
+    r.keys(entry, _PARAM_KEYS, key)
+    kind = unit_kind(name)
+    unit = r.string(entry["unit"], f"{key}.unit") if "unit" in entry else units.si_unit(kind)
+    try:
+        factor = units.to_si(1.0, unit, kind)
+    except ValueError as exc:
+        r.fail(f"{key}.unit", str(exc))
+    ok, what = domain(name)
+    lo_dom, hi_dom = _bounds(name)
+    nom = nominal(params, name)
+
+    def check_value(v, k):
+        if not ok(v):
+            r.fail(k, f"{v / factor:g} {unit} {what}: not a value {name} can take")
+
+    present = set(entry) - {"unit"}
+    if "values" in entry:
+        if present - {"values"}:
+            r.fail(f"{key}.{sorted(present - {'values'})[0]}", "values lists the levels: give no other spread")
+        levels = [v * factor for v in r.numbers(entry["values"], f"{key}.values")]
+        for i, v in enumerate(levels):
+            check_value(v, f"{key}.values[{i}]")
+        if len(set(levels)) != len(levels):
+            r.fail(f"{key}.values", "a level is repeated")
+        return Levels(tuple(levels))
+    dist = r.string(entry["distribution"], f"{key}.distribution", DISTRIBUTIONS) if "distribution" in entry else (
+        "uniform")
+    if sampler == "grid" and (dist != "uniform" or "points" not in entry):
+        r.fail(key, "the grid sampler needs levels: values = [...], or points = n with range or relative")
+    if dist == "uniform":
+        for k in ("mean", "sd", "sd_relative"):
+            if k in entry:
+                r.fail(f"{key}.{k}", "is for a normal or lognormal distribution (uniform takes range or relative)")
+        if ("range" in entry) == ("relative" in entry):
+            r.fail(key, "a uniform distribution needs exactly one of range = [low, high] and relative = r")
+        if "range" in entry:
+            low, high = (v * factor for v in r.numbers(entry["range"], f"{key}.range", length=2))
+            if low > high:
+                r.fail(f"{key}.range", f"min {low / factor:g} > max {high / factor:g}")
+            if low == high:
+                r.fail(f"{key}.range", "is empty (low = high): give a nonzero spread, or leave the parameter out")
+            rng_key = f"{key}.range"
+        else:
+            if "unit" in entry:
+                r.fail(f"{key}.unit", "a relative spread has no unit")
+            rel = r.number(entry["relative"], f"{key}.relative")
+            if not rel > 0:
+                r.fail(f"{key}.relative", f"the spread must be positive, got {rel:g}")
+            if nom == 0.0:
+                r.fail(f"{key}.relative", f"the nominal value is 0, so a relative spread is empty: give range")
+            low, high = sorted((nom * (1 - rel), nom * (1 + rel)))
+            rng_key = f"{key}.relative"
+        for v in (low, high):
+            if not ok(v):
+                r.fail(rng_key, f"reaches {v / factor:g} {unit}, which {what}: not a value {name} can take")
+        if "points" in entry:
+            points = r.integer(entry["points"], f"{key}.points", minimum=2)
+            return Levels(tuple(float(v) for v in np.linspace(low, high, points)))
+        return Uniform(low, high)
+    # normal, lognormal
+    for k in ("range", "relative", "points"):
+        if k in entry:
+            r.fail(f"{key}.{k}", f"is for a uniform distribution ({dist} takes mean and sd or sd_relative)")
+    mean = r.number(entry["mean"], f"{key}.mean") * factor if "mean" in entry else nom
+    if ("sd" in entry) == ("sd_relative" in entry):
+        r.fail(key, f"a {dist} distribution needs exactly one of sd and sd_relative")
+    if "sd" in entry:
+        sd_key = f"{key}.sd"
+        sd = r.number(entry["sd"], sd_key) * factor
+    else:
+        sd_key = f"{key}.sd_relative"
+        sd = r.number(entry["sd_relative"], sd_key) * abs(mean)
+        if mean == 0.0:
+            r.fail(sd_key, "the mean is 0, so a relative sd is 0: give sd")
+    if not sd > 0:
+        r.fail(sd_key, f"the spread must be positive, got {sd / factor:g} {unit}")
+    if dist == "lognormal":
+        if not mean > 0:
+            r.fail(f"{key}.mean", f"a lognormal's mean must be positive, got {mean / factor:g} {unit}")
+        return LogNormal(mean, sd)
+    check_value(mean, f"{key}.mean")
+    outside = stats.norm.cdf((lo_dom - mean) / sd) + stats.norm.sf((hi_dom - mean) / sd)
+    if outside > MAX_TRUNCATED_MASS:
+        r.fail(sd_key, f"a normal of mean {mean / factor:g} and sd {sd / factor:g} {unit} gives values {name} cannot "
+                       f"take with probability {outside:.2g} (at most {MAX_TRUNCATED_MASS:g} is truncated): use "
+                       "lognormal, or a smaller sd")
+    return Normal(mean, sd, lo_dom, hi_dom)
+
+
+_SE_TEXT = re.compile(r"relative SE ([0-9.eE+-]+) %")
+_J_TEXT = re.compile(r"J_leg = ([0-9.eE+-]+) kg\*m\^2, relative SE ([0-9.eE+-]+) %, less ([0-9.eE+-]+) kg\*m\^2")
+
+
+#: Largest probability that a lognormal J_leg falls below the links' own inertia (a negative armature).
+#: The draw cannot be truncated without breaking the copula, so the spec is refused above it.
+MAX_NEGATIVE_ARMATURE = 1e-9
+
+
+def _check_armature(r: _Reader, name: str, j: float, sigma: float, links: float) -> None:
+    """Refuse an identified J whose spread reaches below the links' inertia (armature = J - links < 0)."""
+    if links <= 0.0:
+        return
+    p = stats.norm.cdf(math.log(links / j) / sigma)
+    if p > MAX_NEGATIVE_ARMATURE:
+        r.fail("identified.file", f"{name}: J_leg = {j:.4g} kg*m^2 with relative SE {100 * sigma:.2g} % falls below "
+                                  f"the links' {links:.4g} kg*m^2 (a negative armature) with probability {p:.2g}")
+
+
+def _identified_from_model(r: _Reader, path: Path, axis: str) -> IdentifiedBlock:
+    """An identified block from a model file written by ``lavctl identify --write-model``.
+
+    That file states each estimate's relative SE in its source text (two significant
+    digits) but no correlations: the block's parameters are independent.
+    """
+    from ..params import load_params
+
+    fitted = load_params(path)
+    prefix = f"servo.{axis}."
+    columns, symbols, skipped = [], [], []
+    kt_index = None
+    tied_ke = False
+    for rec in fitted.records:
+        if not rec.name.startswith(prefix) or "by lavctl identify" not in rec.source:
+            continue
+        short = rec.name[len(prefix):]
+        if short == "ke" and rec.source.startswith("equal to Kt"):
+            tied_ke = True
+            continue
+        if short == "armature_inertia":
+            m = _J_TEXT.search(rec.source)
+            if m is None:
+                skipped.append(rec.name)
+                continue
+            j, rel, links = (float(g) for g in m.groups())
+            _check_armature(r, rec.name, j, rel / 100.0, links)
+            columns.append(IdentifiedColumn(rec.name, len(symbols), j, rel / 100.0, links))
+            symbols.append("J")
+            continue
+        m = _SE_TEXT.search(rec.source)
+        # Written with no SE of its own (J not determined, or a direction the data do not bound): the
+        # "relative SE" further on in such a source is a combination's, not the parameter's.
+        if m is None or any(t in rec.source for t in ("no SE of its own", "no standard error")) or (
+                rec.source.startswith("held at")):
+            skipped.append(rec.name)
+            continue
+        if short == "kt":
+            kt_index = len(symbols)
+        columns.append(IdentifiedColumn(rec.name, len(symbols), rec.si_value, float(m.group(1)) / 100.0))
+        symbols.append(short)
+    if tied_ke:
+        if kt_index is None:
+            skipped.append(prefix + "ke")
+        else:
+            kt = columns[[c.index for c in columns].index(kt_index)]
+            columns.append(IdentifiedColumn(prefix + "ke", kt_index, getattr(fitted.servo, axis).ke,
+                                            kt.sigma))
+    if not columns:
+        r.fail("identified.file", f"{str(path)!r} holds no {axis} servo parameter with a standard error written by "
+                                  "lavctl identify")
+    eye = tuple(tuple(1.0 if i == k else 0.0 for k in range(len(symbols))) for i in range(len(symbols)))
+    return IdentifiedBlock(str(path), axis, tuple(symbols), eye, tuple(columns), tuple(skipped))
+
+
+def _identified_from_json(r: _Reader, path: Path, axis: str | None) -> IdentifiedBlock:
+    """An identified block from ``lavctl identify --json`` output: estimates, relative SEs and correlations."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))
+        fit_axis = doc["axis"]
+        params = doc["parameters"]
+        corr = np.asarray(doc["correlation"], dtype=float)
+        tie_ke = bool(doc.get("tie_ke", False))
+        inertia = doc.get("inertia") or {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        r.fail("identified.file", f"{str(path)!r} is not the JSON output of lavctl identify --json ({exc})")
+    if axis is not None and axis != fit_axis:
+        r.fail("identified.axis", f"is {axis!r} but {str(path)!r} fitted the {fit_axis} servo")
+    if corr.shape != (len(params), len(params)):
+        r.fail("identified.file", f"{str(path)!r}: the correlation matrix does not match the parameters")
+    prefix = f"servo.{fit_axis}."
+    keep, columns, skipped = [], [], []
+    for i, p in enumerate(params):
+        rel, name = p.get("rel_se"), p.get("name")
+        if name == "gravity_moment" or rel is None or not rel > 0:
+            skipped.append(p.get("symbol", name))
+            continue
+        if name == "inertia":
+            if not (inertia.get("free") and inertia.get("determined")):
+                skipped.append("J")
+                continue
+            _check_armature(r, prefix + "armature_inertia", float(p["value_si"]), float(rel),
+                            float(inertia["links_kg_m2"]))
+            columns.append(IdentifiedColumn(prefix + "armature_inertia", len(keep), float(p["value_si"]), float(rel),
+                                            float(inertia["links_kg_m2"])))
+        else:
+            columns.append(IdentifiedColumn(prefix + name, len(keep), float(p["value_si"]), float(rel)))
+            if name == "kt" and tie_ke:
+                columns.append(IdentifiedColumn(prefix + "ke", len(keep), float(p["value_si"]), float(rel)))
+        keep.append(i)
+    if not columns:
+        r.fail("identified.file", f"{str(path)!r} holds no parameter with a standard error")
+    sub = corr[np.ix_(keep, keep)]
+    sub = 0.5 * (sub + sub.T)
+    try:
+        np.linalg.cholesky(sub)
+    except np.linalg.LinAlgError:
+        r.fail("identified.file", f"{str(path)!r}: the correlation matrix is not positive definite")
+    return IdentifiedBlock(str(path), fit_axis, tuple(params[i]["symbol"] for i in keep),
+                           tuple(tuple(float(v) for v in row) for row in sub), tuple(columns), tuple(skipped))
+
+
+def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
+    r.keys(entry, _IDENTIFIED_KEYS, "identified")
+    if "file" not in entry:
+        r.fail("identified.file", "missing: the model file or JSON output of lavctl identify")
+    path = r.file(entry["file"], "identified.file", "identified file")
+    axis = r.string(entry["axis"], "identified.axis", ("yaw", "roll")) if "axis" in entry else None
+    if path.suffix.lower() == ".json":
+        return _identified_from_json(r, path, axis)
+    if axis is None:
+        r.fail("identified.axis", "missing: which servo (yaw or roll) the model file's fit is of")
+    return _identified_from_model(r, path, axis)
+
+
+def _load_gain_sets(r: _Reader, data, params: VehicleParams) -> tuple[tuple[str, Gains], ...]:
+    from ..tuning import load_gains
+
+    entries = data.get("gains", [])
+    if not isinstance(entries, list):
+        r.fail("gains", "expected [[gains]] tables")
+    if not entries:
+        return (("model", params.gains),)
+    out = []
+    for i, entry in enumerate(entries):
+        key = f"gains[{i}]"
+        r.keys(entry, _GAINS_KEYS, key)
+        if "file" in entry:
+            gpath = r.file(entry["file"], f"{key}.file", "gains file")
+            gains = load_gains(gpath)
+            label = r.string(entry["label"], f"{key}.label") if "label" in entry else gpath.stem
+        else:
+            gains = params.gains
+            label = r.string(entry["label"], f"{key}.label") if "label" in entry else "model"
+        if label in [lab for lab, _ in out]:
+            r.fail(f"{key}.label", f"a second gain set labelled {label!r}")
+        out.append((label, gains))
+    return tuple(out)
+
+
+def _load_requirements(r: _Reader, data) -> tuple[Requirement, ...]:
+    entries = data.get("requirement", [])
+    if not isinstance(entries, list):
+        r.fail("requirement", "expected [[requirement]] tables")
+    out = []
+    for i, entry in enumerate(entries):
+        key = f"requirement[{i}]"
+        r.keys(entry, _REQUIREMENT_KEYS, key)
+        if "metric" not in entry:
+            r.fail(f"{key}.metric", "missing")
+        metric = r.string(entry["metric"], f"{key}.metric")
+        if metric not in METRICS:
+            r.fail(f"{key}.metric", f"unknown metric {metric!r}{_suggest(metric, METRICS)}")
+        lo = r.number(entry["min"], f"{key}.min") if "min" in entry else None
+        hi = r.number(entry["max"], f"{key}.max") if "max" in entry else None
+        if lo is None and hi is None:
+            r.fail(key, "needs min, max or both")
+        if lo is not None and hi is not None and lo > hi:
+            r.fail(f"{key}.min", f"min {lo:g} > max {hi:g}")
+        default = " and ".join(t for t in (f"{metric} >= {lo:g}" if lo is not None else "",
+                                          f"{metric} <= {hi:g}" if hi is not None else "") if t)
+        name = r.string(entry["name"], f"{key}.name") if "name" in entry else default
+        if name in [q.name for q in out]:
+            r.fail(f"{key}.name", f"a second requirement named {name!r}")
+        out.append(Requirement(metric, lo, hi, name))
+    return tuple(out)
+
+
+def _canonical(obj):
+    """JSON-ready, exact (floats by their hex), so equal content hashes equal."""
+    if isinstance(obj, float):
+        return obj.hex()
+    if isinstance(obj, dict):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    if dataclasses.is_dataclass(obj):
+        return _canonical(dataclasses.asdict(obj))
+    return obj
+
+
+# ---------------------------------------------------------------------------
+# the loader
+
+
+def load_spec(path) -> SweepSpec:
+    """Load a sweep spec (TOML; format in ``docs/sweep-spec.md``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The spec file. Files it names (model, gains, identified) are relative to it.
+
+    Returns
+    -------
+    SweepSpec
+
+    Raises
+    ------
+    SpecError
+        One line naming the spec file and the dotted key (a TOML syntax error: its line).
+    ModelFileError, LavctlError
+        From the model or gains file the spec names (naming that file).
+    """
+    from ..params import load_params
+    from ..vehicle import resolve_model_path
+
+    path = Path(path)
+    text = _read_text(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, None, f"not valid TOML: {exc}") from None
+    r = _Reader(path)
+    r.keys(data, _TOP_KEYS, "")
+    if "sweep" not in data:
+        r.fail("sweep", "missing: a [sweep] table with sampler (and samples, seed)")
+    sweep = data["sweep"]
+    r.keys(sweep, _SWEEP_KEYS, "sweep")
+    sampler = r.string(sweep["sampler"], "sweep.sampler", SAMPLERS) if "sampler" in sweep else "sobol"
+    seed = r.integer(sweep["seed"], "sweep.seed", minimum=0) if "seed" in sweep else 0
+    allocation = r.string(sweep["allocation"], "sweep.allocation", ALLOCATIONS) if "allocation" in sweep else "nlp"
+    dt = r.number(sweep["dt"], "sweep.dt") if "dt" in sweep else CONTROL_DT
+    if not dt > 0:
+        r.fail("sweep.dt", f"the control period must be positive, got {dt:g} s")
+    if sampler == "grid":
+        if "samples" in sweep:
+            r.fail("sweep.samples", "the grid sampler flies the product of the levels: leave samples out")
+    elif "samples" not in sweep:
+        r.fail("sweep.samples", f"missing: how many parameter samples the {sampler} sampler draws")
+    else:
+        samples = r.integer(sweep["samples"], "sweep.samples", minimum=1)
+    if "model" in sweep:
+        model_path = r.file(sweep["model"], "sweep.model", "model file")
+    else:
+        model_path = resolve_model_path(None)
+    params = load_params(model_path)
+
+    flights = _load_flights(r, data, dt)
+    table = data.get("parameters", {})
+    r.keys(table, PARAMETER_NAMES, "parameters")
+    parameters = {name: _load_parameter(r, name, table[name], params, sampler) for name in sorted(table)}
+    identified = _load_identified(r, data["identified"]) if "identified" in data else None
+    if identified is not None:
+        if sampler == "grid":
+            r.fail("identified", "the grid sampler has no levels for a correlated normal: use random, lhs or sobol")
+        for c in identified.columns:
+            if c.name in parameters:
+                r.fail(f"parameters.{c.name}", "is also varied by [identified]: give it in one place")
+    gain_sets = _load_gain_sets(r, data, params)
+    requirements = _load_requirements(r, data)
+    if sampler == "grid":
+        samples = math.prod(len(d.values) for d in parameters.values())
+    cases = samples * len(flights) * len(gain_sets)
+    if cases > MAX_CASES:
+        what = "the grid's product" if sampler == "grid" else "sweep.samples"
+        r.fail("sweep.samples" if sampler != "grid" else "parameters",
+               f"{what} gives {samples:.6g} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
+               f"{cases:.3g} cases; at most {MAX_CASES:.3g} are allowed")
+    content = {
+        "spec": data,
+        "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
+        "gain_sets": [[label, dataclasses.asdict(g)] for label, g in gain_sets],
+        "identified": dataclasses.asdict(identified) if identified else None,
+    }
+    if identified is not None:
+        content["identified"].pop("source")  # its path is in the spec; the numbers are what count
+    digest = hashlib.sha256(json.dumps(_canonical(content), sort_keys=True, separators=(",", ":")).encode())
+    return SweepSpec(path=str(path), text=text, spec_hash=digest.hexdigest(), flights=flights, parameters=parameters,
+                     sampler=sampler, samples=samples, seed=seed, model=str(model_path), allocation=allocation,
+                     dt_s=dt, gain_sets=gain_sets, requirements=requirements, identified=identified)
