@@ -221,7 +221,7 @@ def sample_values(spec) -> tuple[list[str], np.ndarray]:
     SpecError
         If a draw is not a value its parameter can take (the safety net; see :class:`Normal`).
     """
-    from .spec import SpecError, domain
+    from .spec import SpecError, domain, parameter_key
 
     params = spec.parameters
     names = sorted(params)
@@ -249,7 +249,7 @@ def sample_values(spec) -> tuple[list[str], np.ndarray]:
         bad = ~(np.isfinite(values[:, j]) & ok(values[:, j]))
         if bad.any():
             i = int(np.argmax(bad))
-            raise SpecError(spec.path, f"parameters.{name}", f"sample {i} drew {values[i, j]:.6g} (SI), which {what}")
+            raise SpecError(spec.path, parameter_key(name), f"sample {i} drew {values[i, j]:.6g} (SI), which {what}")
     return names, values
 
 

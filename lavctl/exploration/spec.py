@@ -27,7 +27,7 @@ from .. import units
 from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
 from ..errors import LavctlError
-from ..params import AxisGains, Gains, VehicleParams, _show_key, _suggest
+from ..params import Gains, VehicleParams, _suggest
 from .cases import AXES, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
 
@@ -194,6 +194,17 @@ def nominal(params: VehicleParams, name: str) -> float:
 # loader helpers
 
 
+def _show_key(key: str) -> str:
+    """A key as TOML writes it: bare if it can be, else quoted (``parameters."body.mass"``)."""
+    bare = key and key.isascii() and key.replace("_", "").replace("-", "").isalnum()
+    return key if bare else json.dumps(key, ensure_ascii=False)
+
+
+def parameter_key(name: str) -> str:
+    """The dotted key of a varied parameter in the spec, as messages name it."""
+    return f"parameters.{_show_key(name)}"
+
+
 class _Reader:
     """Checks on one spec's values, each failure a :class:`SpecError` naming the key."""
 
@@ -315,7 +326,7 @@ def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
 
 
 def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler: str):
-    key = f"parameters.{_show_key(name)}"
+    key = parameter_key(name)
     r.keys(entry, _PARAM_KEYS, key)
     kind = unit_kind(name)
     unit = r.string(entry["unit"], f"{key}.unit") if "unit" in entry else units.si_unit(kind)
@@ -391,7 +402,8 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
         if mean == 0.0:
             r.fail(sd_key, "the mean is 0, so a relative sd is 0: give sd")
     if not sd > 0:
-        r.fail(sd_key, f"the spread must be positive, got {sd / factor:g} {unit}")
+        written = entry["sd"] if "sd" in entry else entry["sd_relative"]
+        r.fail(sd_key, f"the spread must be positive, got {written!r}")
     if dist == "lognormal":
         if not mean > 0:
             r.fail(f"{key}.mean", f"a lognormal's mean must be positive, got {mean / factor:g} {unit}")
@@ -672,16 +684,16 @@ def load_spec(path) -> SweepSpec:
             r.fail("identified", "the grid sampler has no levels for a correlated normal: use random, lhs or sobol")
         for c in identified.columns:
             if c.name in parameters:
-                r.fail(f"parameters.{c.name}", "is also varied by [identified]: give it in one place")
+                r.fail(parameter_key(c.name), "is also varied by [identified]: give it in one place")
     gain_sets = _load_gain_sets(r, data, params)
     requirements = _load_requirements(r, data)
     if sampler == "grid":
         samples = math.prod(len(d.values) for d in parameters.values())
     cases = samples * len(flights) * len(gain_sets)
     if cases > MAX_CASES:
-        what = "the grid's product" if sampler == "grid" else "sweep.samples"
+        what = "the grid's product gives " if sampler == "grid" else ""
         r.fail("sweep.samples" if sampler != "grid" else "parameters",
-               f"{what} gives {samples:.6g} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
+               f"{what}{samples} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
                f"{cases:.3g} cases; at most {MAX_CASES:.3g} are allowed")
     content = {
         "spec": data,

@@ -1,0 +1,283 @@
+"""The sweep spec loader (lavctl.exploration.spec): SI values, hash, identified block, and its refusals."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from lavctl.errors import LavctlError
+from lavctl.exploration.sampling import Levels, LogNormal, Normal, Uniform
+from lavctl.exploration.spec import MAX_CASES, Requirement, SpecError, load_spec
+from lavctl.params import load_params, write_params
+
+from .conftest import PROTOTYPE
+from .refusal import snapshot
+
+GOOD = """\
+# a sweep
+[sweep]
+samples = 8
+sampler = "sobol"
+seed = 1
+allocation = "rule"
+
+[[flight]]
+pattern = 1
+duration = 10.0
+
+[[flight]]
+reference_deg = [5, 0, 0]
+duration = 5.0
+name = "pitch 5"
+
+[parameters."body.mass"]
+relative = 0.1
+
+[parameters."leg.link_b.mass"]
+range = [10, 14]
+unit = "g"
+
+[parameters."servo.roll.kt"]
+distribution = "normal"
+sd_relative = 0.05
+
+[parameters."servo.roll.resistance"]
+distribution = "lognormal"
+sd = 0.2
+
+[parameters."gains.pitch.kp"]
+values = [0.5, 1.0, 1.5]
+
+[[gains]]
+label = "table3"
+
+[[requirement]]
+metric = "pitch.settling_time_s"
+max = 1.5
+"""
+
+
+def write(tmp_path, text, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_good_spec_loads_in_si(tmp_path):
+    spec = load_spec(write(tmp_path, GOOD))
+    nominal = load_params(PROTOTYPE)
+    assert list(spec.parameters) == sorted(spec.parameters)
+    mass = spec.parameters["body.mass"]
+    assert isinstance(mass, Uniform)
+    assert (mass.low, mass.high) == pytest.approx((0.9 * nominal.body.mass, 1.1 * nominal.body.mass), rel=1e-15)
+    assert spec.parameters["leg.link_b.mass"] == Uniform(pytest.approx(0.010), pytest.approx(0.014))  # g -> kg
+    kt = spec.parameters["servo.roll.kt"]
+    assert isinstance(kt, Normal) and kt.mean == nominal.servo.roll.kt
+    assert kt.sd == pytest.approx(0.05 * nominal.servo.roll.kt, rel=1e-15)
+    assert (kt.low, kt.high) == (0.0, math.inf)  # truncated to the positive values
+    assert isinstance(spec.parameters["servo.roll.resistance"], LogNormal)
+    assert spec.parameters["gains.pitch.kp"] == Levels((0.5, 1.0, 1.5))
+    assert [f.name for f in spec.flights] == ["pattern 1", "pitch 5"]
+    assert spec.flights[1].reference_rad == pytest.approx((math.radians(5), 0.0, 0.0))
+    assert (spec.sampler, spec.samples, spec.seed, spec.allocation, spec.dt_s) == ("sobol", 8, 1, "rule", 1e-3)
+    assert spec.gain_sets == (("table3", nominal.gains),)
+    assert spec.requirements == (Requirement("pitch.settling_time_s", None, 1.5, "pitch.settling_time_s <= 1.5"),)
+    assert spec.n_cases == 8 * 2 * 1
+    assert spec.text == GOOD and spec.path.endswith("spec.toml")
+
+
+def test_defaults_model_gains_and_sampler(tmp_path):
+    spec = load_spec(write(tmp_path, "[sweep]\nsamples = 3\n[[flight]]\npattern = 2\nduration = 1\n"))
+    assert spec.sampler == "sobol" and spec.seed == 0 and spec.allocation == "nlp"
+    assert spec.gain_sets[0][0] == "model" and spec.parameters == {}
+    assert spec.model.endswith("prototype.toml")
+
+
+def test_requirement_met():
+    both = Requirement("pitch.overshoot_pct", 0.0, 10.0, "o")
+    assert both.met(5.0) and both.met(0.0) and both.met(10.0)
+    assert not both.met(10.000001) and not both.met(-1.0)
+    assert not both.met(math.nan)  # undefined, or not flown: a failure, never a pass
+    assert Requirement("saturated", None, 0.0, "s").met(0.0)
+    assert not Requirement("saturated", None, 0.0, "s").met(1.0)
+
+
+def test_spec_hash_ignores_comments_and_whitespace_and_follows_values(tmp_path):
+    a = load_spec(write(tmp_path, GOOD, "a.toml")).spec_hash
+    b = load_spec(write(tmp_path, "# other comment\n" + GOOD.replace("seed = 1", "seed   =   1   # s"),
+                        "b.toml")).spec_hash
+    c = load_spec(write(tmp_path, GOOD.replace("relative = 0.1", "relative = 0.10000001"), "c.toml")).spec_hash
+    assert a == b and a != c and len(a) == 64
+
+
+def test_spec_hash_follows_the_model_file(tmp_path, model_copy):
+    model = model_copy(('mass = { value = 526, unit = "g"', 'mass = { value = 527, unit = "g"'), name="m.toml")
+    (tmp_path / "m0.toml").write_text(PROTOTYPE.read_text())
+    a = load_spec(write(tmp_path, GOOD.replace("[sweep]", '[sweep]\nmodel = "m0.toml"'), "a.toml"))
+    b = load_spec(write(tmp_path, GOOD.replace("[sweep]", f'[sweep]\nmodel = "{model.name}"'), "a.toml"))
+    assert a.spec_hash != b.spec_hash
+    assert b.parameters["body.mass"].low == pytest.approx(0.9 * 0.527)  # relative to the spec's model
+
+
+IDENTIFIED_SOURCES = {
+    # The source texts lavctl.identification.write_identified_model writes (kept as it words them).
+    "servo.roll.kt": (0.21, "identified by lavctl identify from a.csv, b.csv (roll axis), relative SE 0.23 %"),
+    "servo.roll.ke": (0.21, "equal to Kt in SI units (ideal motor and gear), as Kt: identified by lavctl identify "
+                            "from a.csv, b.csv (roll axis), relative SE 0.23 %"),
+    "servo.roll.ksd": (0.005, "fitted by lavctl identify from a.csv (roll axis) but not identifiable from these "
+                              "data: no standard error; the data determined Kt*Ksd/R = 0.1 SI (relative SE 1.3 %)"),
+    "servo.roll.a2": (0.004, "fitted by lavctl identify from a.csv (roll axis), relative SE 12 %, above the 10 % "
+                             "limit: not identifiable"),
+}
+
+
+def identified_model(tmp_path):
+    params = load_params(PROTOTYPE)
+    overrides = {}
+    for key, (si, source) in IDENTIFIED_SOURCES.items():
+        overrides[key] = (si if key != "servo.roll.ksd" else params.servo.roll.ksd, source)
+    return write_params(params, tmp_path / "fitted.toml", overrides)
+
+
+def test_identified_model_file_gives_independent_lognormals_from_the_written_ses(tmp_path):
+    identified_model(tmp_path)
+    text = GOOD.replace('[parameters."servo.roll.kt"]\ndistribution = "normal"\nsd_relative = 0.05\n', "")
+    spec = load_spec(write(tmp_path, text + '[identified]\nfile = "fitted.toml"\naxis = "roll"\n'))
+    block = spec.identified
+    cols = {c.name: c for c in block.columns}
+    assert set(cols) == {"servo.roll.kt", "servo.roll.ke", "servo.roll.a2"}
+    assert cols["servo.roll.kt"].sigma == pytest.approx(0.0023) and cols["servo.roll.kt"].median == 0.21
+    assert cols["servo.roll.a2"].sigma == pytest.approx(0.12)
+    assert cols["servo.roll.ke"].index == cols["servo.roll.kt"].index  # tied: one dimension
+    assert block.skipped == ("servo.roll.ksd",)  # no SE of its own; its combination's SE is not its own
+    assert np.array_equal(np.asarray(block.correlation), np.eye(2))  # the model file holds no correlations
+
+
+def test_a_parameter_varied_twice_is_refused(tmp_path):
+    identified_model(tmp_path)
+    path = write(tmp_path, GOOD + '[identified]\nfile = "fitted.toml"\naxis = "roll"\n')
+    with pytest.raises(SpecError, match=r'parameters\."servo\.roll\.kt": is also varied by \[identified\]'):
+        load_spec(path)
+
+
+# ---------------------------------------------------------------------------
+# refusals, in the style of tests/refusal.py (API: the spec loader, not a CLI command)
+
+
+@dataclass(frozen=True)
+class SpecRefusal:
+    """A bad spec: ``(old, new)`` edits of GOOD (each must occur once) and what the one-line message must name."""
+
+    id: str
+    edits: tuple[tuple[str, str], ...]
+    names: tuple[str, ...]
+
+
+SAMPLES = "samples = 8"
+MASS = '[parameters."body.mass"]\nrelative = 0.1'
+REQ = 'metric = "pitch.settling_time_s"\nmax = 1.5'
+
+REFUSALS = [
+    SpecRefusal("unknown-parameter", ((MASS, '[parameters."body.mas"]\nrelative = 0.1'),),
+                ('parameters."body.mas"', "unknown key", "did you mean 'body.mass'")),
+    SpecRefusal("range-min-above-max", (("range = [10, 14]", "range = [14, 10]"),),
+                ('parameters."leg.link_b.mass".range', "min 14 > max 10")),
+    SpecRefusal("empty-range", (("range = [10, 14]", "range = [10, 10]"),), ("range", "empty")),
+    SpecRefusal("zero-relative", ((MASS, MASS.replace("0.1", "0")),), ('parameters."body.mass".relative', "positive")),
+    SpecRefusal("negative-sd", (("sd_relative = 0.05", "sd_relative = -0.05"),), ("sd_relative", "positive")),
+    SpecRefusal("zero-sd", (("sd = 0.2", "sd = 0.0"),), ('parameters."servo.roll.resistance".sd', "positive")),
+    SpecRefusal("samples-zero", ((SAMPLES, "samples = 0"),), ("sweep.samples", "at least 1")),
+    SpecRefusal("samples-bool", ((SAMPLES, "samples = true"),), ("sweep.samples", "integer", "bool")),
+    SpecRefusal("samples-float", ((SAMPLES, "samples = 3.0"),), ("sweep.samples", "integer", "float")),
+    SpecRefusal("samples-string", ((SAMPLES, 'samples = "8"'),), ("sweep.samples", "integer", "str")),
+    SpecRefusal("samples-missing", ((SAMPLES, ""),), ("sweep.samples", "missing")),
+    SpecRefusal("samples-too-many", ((SAMPLES, "samples = 60000"),), ("sweep.samples: 60000 samples x 2 flights x 1 gain sets = 1.2e+05 cases", "at most 1e+05")),
+    SpecRefusal("unknown-sampler", (('sampler = "sobol"', 'sampler = "sobl"'),),
+                ("sweep.sampler", "unknown value 'sobl'", "did you mean 'sobol'")),
+    SpecRefusal("unknown-metric", ((REQ, REQ.replace("settling_time_s", "settle_s")),),
+                ("requirement[0].metric", "unknown metric 'pitch.settle_s'", "pitch.settling_time_s")),
+    SpecRefusal("requirement-no-bound", ((REQ, 'metric = "pitch.settling_time_s"'),),
+                ("requirement[0]", "min, max or both")),
+    SpecRefusal("requirement-min-above-max", ((REQ, REQ + "\nmin = 2.0"),), ("requirement[0].min", "min 2 > max 1.5")),
+    SpecRefusal("unknown-pattern", (("pattern = 1", "pattern = 9"),), ("flight[0].pattern", "patterns 1-8")),
+    SpecRefusal("pattern-bool", (("pattern = 1", "pattern = true"),), ("flight[0].pattern", "unknown pattern")),
+    SpecRefusal("short-flight", (("duration = 5.0", "duration = 0.005"),),
+                ("flight[1].duration", "shorter than 10 control periods")),
+    SpecRefusal("long-flight", (("duration = 5.0", "duration = 5e4"),), ("flight[1].duration", "at most")),
+    SpecRefusal("both-references", (("pattern = 1", "pattern = 1\nreference_deg = [1, 0, 0]"),),
+                ("flight[0]", "exactly one of pattern")),
+    SpecRefusal("duplicate-flight", (('name = "pitch 5"', 'name = "pattern 1"'),), ("flight[1]", "a second flight")),
+    SpecRefusal("unknown-key-sweep", (("seed = 1", "seed = 1\nsedd = 2"),), ("sweep.sedd", "unknown key")),
+    SpecRefusal("unknown-key-top", (("[sweep]", "[swep]\n[sweep]"),), ("swep", "did you mean 'sweep'")),
+    SpecRefusal("unknown-key-parameter", ((MASS, MASS + "\nrelativ = 0.2"),),
+                ('parameters."body.mass".relativ', "did you mean 'relative'")),
+    SpecRefusal("unknown-key-flight", (("pattern = 1", "pattern = 1\nduraton = 3"),), ("flight[0].duraton",)),
+    SpecRefusal("unknown-key-requirement", ((REQ, REQ + "\nmaxx = 3"),), ("requirement[0].maxx",)),
+    SpecRefusal("unknown-key-gains", (('label = "table3"', 'label = "table3"\nfiles = "g.toml"'),),
+                ("gains[0].files", "did you mean 'file'")),
+    SpecRefusal("unit-of-wrong-kind", (('unit = "g"', 'unit = "mm"'),), ('parameters."leg.link_b.mass".unit', "mass")),
+    SpecRefusal("range-reaches-zero-mass", (("range = [10, 14]", "range = [-1, 14]"),),
+                ("range", "-1 g", "not positive")),
+    SpecRefusal("relative-above-one", ((MASS, MASS.replace("0.1", "1.5")),), ("relative", "not positive")),
+    SpecRefusal("normal-mostly-non-physical", (("sd_relative = 0.05", "sd_relative = 0.5"),),
+                ("sd_relative", "probability 0.023", "lognormal")),
+    SpecRefusal("relative-of-a-zero-nominal", (("[[gains]]", '[parameters."body.cog_offset_x"]\nrelative = 0.1\n'
+                                                             "[[gains]]"),), ('"body.cog_offset_x".relative', "nominal value is 0")),
+    SpecRefusal("grid-with-a-normal", ((SAMPLES, ""), ('sampler = "sobol"', 'sampler = "grid"')),
+                ('parameters."body.mass"', "grid sampler needs levels")),
+    SpecRefusal("grid-with-samples", (('sampler = "sobol"', 'sampler = "grid"'),), ("sweep.samples", "product")),
+    SpecRefusal("missing-model", (("seed = 1", 'seed = 1\nmodel = "nowhere.toml"'),),
+                ("sweep.model", "no such model file", "nowhere.toml")),
+    SpecRefusal("missing-gains-file", (('label = "table3"', 'label = "table3"\nfile = "g.toml"'),),
+                ("gains[0].file", "no such gains file")),
+    SpecRefusal("missing-identified-file", (("[[gains]]", '[identified]\nfile = "fit.json"\n[[gains]]'),),
+                ("identified.file", "no such identified file")),
+    SpecRefusal("toml-syntax", (("seed = 1", "seed = = 1"),), ("not valid TOML", "line 5")),
+    SpecRefusal("no-flight", (("[[flight]]\npattern = 1\nduration = 10.0\n\n[[flight]]\nreference_deg = [5, 0, 0]\n"
+                               'duration = 5.0\nname = "pitch 5"\n', ""),), ("flight", "missing")),
+    SpecRefusal("duplicate-level", (("values = [0.5, 1.0, 1.5]", "values = [0.5, 0.5]"),), ("values", "repeated")),
+    SpecRefusal("negative-level", (("values = [0.5, 1.0, 1.5]", "values = [-0.5, 0.5]"),),
+                ("values[0]", "is negative")),
+]
+
+
+def test_refusals_are_many_and_distinct():
+    assert len(REFUSALS) >= 40 and len({r.id for r in REFUSALS}) == len(REFUSALS)
+
+
+@pytest.mark.parametrize("case", REFUSALS, ids=[r.id for r in REFUSALS])
+def test_bad_spec_is_refused_in_one_line_naming_the_file_and_key(tmp_path, case):
+    text = GOOD
+    for old, new in case.edits:
+        assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times in GOOD"
+        text = text.replace(old, new)
+    path = write(tmp_path, text)
+    before = snapshot(tmp_path)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    message = str(info.value)
+    assert isinstance(info.value, LavctlError)  # the CLI prints it as one line and exits 1
+    assert "\n" not in message
+    assert message.startswith(f"{path}: "), message
+    for name in case.names:
+        assert name in message, f"{name!r} not in {message!r}"
+    assert snapshot(tmp_path) == before  # nothing written
+
+
+def test_grid_product_above_the_bound_is_refused_before_it_is_built(tmp_path):
+    levels = "values = [" + ", ".join(str(1 + k) for k in range(10)) + "]"
+    body = "".join(f'[parameters."servo.roll.{f}"]\n{levels}\n' for f in ("kt", "ke", "resistance", "ksp", "ksd"))
+    path = write(tmp_path, '[sweep]\nsampler = "grid"\n[[flight]]\npattern = 1\nduration = 1\n' + body)
+    with pytest.raises(SpecError, match=rf"parameters: the grid's product gives 100000 samples .* = 2e\+05 cases; at most 1e\+05"):
+        load_spec(write(tmp_path, path.read_text().replace("[[flight]]", "[[flight]]\npattern = 2\nduration = 1\n"
+                                                           "[[flight]]", 1), name="two.toml"))
+    assert MAX_CASES == 100_000
+    assert load_spec(path).samples == 100_000  # at the bound: accepted (one flight, one gain set)
+
+
+def test_missing_spec_file_is_one_line(tmp_path):
+    with pytest.raises(SpecError, match=r"nope\.toml: no such sweep spec file$"):
+        load_spec(tmp_path / "nope.toml")
