@@ -281,3 +281,22 @@ def test_grid_product_above_the_bound_is_refused_before_it_is_built(tmp_path):
 def test_missing_spec_file_is_one_line(tmp_path):
     with pytest.raises(SpecError, match=r"nope\.toml: no such sweep spec file$"):
         load_spec(tmp_path / "nope.toml")
+
+
+def test_the_docs_example_loads_and_samples(tmp_path):
+    import re
+
+    from lavctl.exploration.sampling import cases
+
+    from .conftest import REPO
+
+    page = (REPO / "docs" / "sweep-spec.md").read_text(encoding="utf-8")
+    example = re.search(r"^```toml\n(.*?)^```", page, re.S | re.M).group(1)
+    spec = load_spec(write(tmp_path, example))
+    assert spec.samples == 256 and [f.name for f in spec.flights] == ["pattern 1", "roll 5"]
+    assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.002)  # mm -> m, no bounds: any offset
+    out = cases(spec)
+    assert len(out) == 256 * 2 * 1
+    # Levels drawn equally often: Sobol's 256 points put 85 or 86 in each third of the axis.
+    kp = [dict(c.values)["gains.pitch.kp"] for c in out if c.flight.name == "pattern 1"]
+    assert sorted(kp.count(v) for v in (0.8, 1.0, 1.2)) == [85, 85, 86]
