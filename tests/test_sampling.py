@@ -171,7 +171,8 @@ def test_case_keys_are_stable_across_loads_and_change_with_a_value(tmp_path):
 def test_a_non_physical_draw_is_refused_by_the_safety_net(tmp_path):
     spec = load_spec(write_spec(tmp_path, '[parameters."body.mass"]\nrelative = 0.1\n'))
     bad = dataclasses.replace(spec, parameters={"body.mass": Uniform(-0.1, 0.5)})
-    with pytest.raises(SpecError, match=r'parameters\."body\.mass": sample \d+ drew -0\.\d+ \(SI\), which is not positive'):
+    with pytest.raises(SpecError,
+                       match=r'parameters\."body\.mass": sample \d+ drew -0\.\d+ \(SI\), which is not positive'):
         sample_values(bad)
 
 

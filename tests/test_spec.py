@@ -194,7 +194,8 @@ REFUSALS = [
     SpecRefusal("samples-float", ((SAMPLES, "samples = 3.0"),), ("sweep.samples", "integer", "float")),
     SpecRefusal("samples-string", ((SAMPLES, 'samples = "8"'),), ("sweep.samples", "integer", "str")),
     SpecRefusal("samples-missing", ((SAMPLES, ""),), ("sweep.samples", "missing")),
-    SpecRefusal("samples-too-many", ((SAMPLES, "samples = 60000"),), ("sweep.samples: 60000 samples x 2 flights x 1 gain sets = 1.2e+05 cases", "at most 1e+05")),
+    SpecRefusal("samples-too-many", ((SAMPLES, "samples = 60000"),),
+                ("sweep.samples: 60000 samples x 2 flights x 1 gain sets = 1.2e+05 cases", "at most 1e+05")),
     SpecRefusal("unknown-sampler", (('sampler = "sobol"', 'sampler = "sobl"'),),
                 ("sweep.sampler", "unknown value 'sobl'", "did you mean 'sobol'")),
     SpecRefusal("unknown-metric", ((REQ, REQ.replace("settling_time_s", "settle_s")),),
@@ -224,8 +225,9 @@ REFUSALS = [
     SpecRefusal("relative-above-one", ((MASS, MASS.replace("0.1", "1.5")),), ("relative", "not positive")),
     SpecRefusal("normal-mostly-non-physical", (("sd_relative = 0.05", "sd_relative = 0.5"),),
                 ("sd_relative", "probability 0.023", "lognormal")),
-    SpecRefusal("relative-of-a-zero-nominal", (("[[gains]]", '[parameters."body.cog_offset_x"]\nrelative = 0.1\n'
-                                                             "[[gains]]"),), ('"body.cog_offset_x".relative', "nominal value is 0")),
+    SpecRefusal("relative-of-a-zero-nominal",
+                (("[[gains]]", '[parameters."body.cog_offset_x"]\nrelative = 0.1\n[[gains]]'),),
+                ('"body.cog_offset_x".relative', "nominal value is 0")),
     SpecRefusal("grid-with-a-normal", ((SAMPLES, ""), ('sampler = "sobol"', 'sampler = "grid"')),
                 ('parameters."body.mass"', "grid sampler needs levels")),
     SpecRefusal("grid-with-samples", (('sampler = "sobol"', 'sampler = "grid"'),), ("sweep.samples", "product")),
@@ -271,7 +273,8 @@ def test_grid_product_above_the_bound_is_refused_before_it_is_built(tmp_path):
     levels = "values = [" + ", ".join(str(1 + k) for k in range(10)) + "]"
     body = "".join(f'[parameters."servo.roll.{f}"]\n{levels}\n' for f in ("kt", "ke", "resistance", "ksp", "ksd"))
     path = write(tmp_path, '[sweep]\nsampler = "grid"\n[[flight]]\npattern = 1\nduration = 1\n' + body)
-    with pytest.raises(SpecError, match=rf"parameters: the grid's product gives 100000 samples .* = 2e\+05 cases; at most 1e\+05"):
+    with pytest.raises(SpecError, match=r"parameters: the grid's product gives 100000 samples .* = 2e\+05 cases; "
+                                        r"at most 1e\+05"):
         load_spec(write(tmp_path, path.read_text().replace("[[flight]]", "[[flight]]\npattern = 2\nduration = 1\n"
                                                            "[[flight]]", 1), name="two.toml"))
     assert MAX_CASES == 100_000
