@@ -18,6 +18,7 @@ that failed) is a bug: the sweep stops, keeping the finished groups, and the exc
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import math
 import multiprocessing
@@ -339,10 +340,23 @@ def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
     except ImportError as exc:
         raise LavctlError(f"--scheduler {address}: dask.distributed is not installed ({exc})") from None
     try:
+        # A Client that failed to connect still tries to close itself when collected, and waits 10 s for
+        # it at exit: so reach the scheduler with a bare connection first.
+        asyncio.run(_reach(address, timeout_s))
         return Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, ValueError, TypeError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise LavctlError(f"--scheduler {address}: cannot reach a Dask scheduler ({reason})") from None
+    except Exception as exc:  # something answered, but not Dask's protocol (its framing reads garbage lengths)
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())[:120]
+        raise LavctlError(f"--scheduler {address}: what answers there is not a Dask scheduler ({reason})") from None
+
+
+async def _reach(address: str, timeout_s: float) -> None:
+    from distributed.comm import connect as comm_connect
+
+    comm = await comm_connect(address, timeout=timeout_s)
+    await comm.close()
 
 
 def _rescheduled(dask_scheduler, keys) -> int:
