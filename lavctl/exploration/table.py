@@ -76,8 +76,9 @@ class ResultsTable:
         self.spec_hash = spec_hash
         self.spec_text = spec_text
         self.lavctl_version = lavctl_version
-        self._lock_fd = lock_fd
+        self._lock_fd = -1
         self._finished = _keys_in(self._files())
+        self._lock_fd = lock_fd  # owned from here on: open_table closes it if we fail before
 
     # --- paths -------------------------------------------------------------------------------------
 
