@@ -164,8 +164,8 @@ def test_ctrl_c_keeps_finished_cases_and_resume_completes_the_same_table(tmp_pat
 def test_dask_sweep_survives_a_killed_worker(tmp_path):
     distributed = pytest.importorskip("distributed")
     cases = make_cases(48)
-    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+    cluster_args = dict(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None)
+    with distributed.LocalCluster(**cluster_args) as cluster, distributed.Client(cluster) as client:
         pids = list(client.run(os.getpid).values())
         killed_at = []
 
