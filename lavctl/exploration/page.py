@@ -1,0 +1,418 @@
+"""A sweep's HTML page: what its results table says, in figures and tables, beside the spec that made it.
+
+:func:`write_page` writes ``index.html`` (self-contained: figures embedded as PNG,
+as the report embeds them) and ``statistics.json`` (every number on the page) into
+the sweep's folder, each atomically. In reading order: the probability of meeting
+each requirement and all of them, per gain set and flight, with its exact interval;
+the cases that did not fly and why; per metric its distribution per gain set, the
+sensitivity ranking of the varied parameters and the scatter of the top-ranked
+ones against it; the spec. A statistic whose premise fails is not shown: the page
+says why instead (no interval without trials, no correlation for a column that
+does not vary).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import fileio
+from . import statistics as st
+from .cases import METRICS
+
+#: Parameters drawn against each metric (the top of its ranking).
+TOP_PARAMETERS = 3
+#: Flights drawn per metric in the scatter figure (the ranking table has them all).
+MAX_SCATTER_FLIGHTS = 4
+#: Panels per row of a figure.
+PANELS_PER_ROW = 4
+
+
+@dataclass(frozen=True)
+class PageResult:
+    """A written page: its file, and the statistics it shows.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        ``folder/index.html``.
+    probabilities : tuple of lavctl.exploration.statistics.Probability
+    sensitivities : tuple of lavctl.exploration.statistics.Sensitivity
+        Per metric with any finite value, per flight and gain set where it is defined.
+    status_counts : dict
+        Status -> number of cases, over the whole table.
+    """
+
+    path: Path
+    probabilities: tuple
+    sensitivities: tuple
+    status_counts: dict
+
+    def to_dict(self) -> dict:
+        return {"probabilities": [p.to_dict() for p in self.probabilities],
+                "sensitivities": [s.to_dict() for s in self.sensitivities], "status_counts": self.status_counts}
+
+
+# --- figures -------------------------------------------------------------------------------
+
+def _colors(gain_sets) -> dict:
+    return {g: f"C{i % 10}" for i, g in enumerate(gain_sets)}
+
+
+def _new_ax(ax, size=(5.0, 3.4)):
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=size, layout="constrained")
+    return ax
+
+
+def _finite_values(rows, metric, mask):
+    v = np.asarray(rows[metric], dtype=float)[mask & (np.asarray(rows["status"]) == "ok")]
+    return v[np.isfinite(v)]
+
+
+def plot_metric_histogram(rows, metric: str, *, flight=None, ax=None):
+    """Distribution of one metric, one histogram per gain set on shared bins.
+
+    Parameters
+    ----------
+    rows : dict of str -> numpy.ndarray
+        The results table.
+    metric : str
+        The metric's column (its unit is in its name: ``_s``, ``_pct``, ``_deg``).
+    flight : str, optional
+        Only this flight's cases (default every one).
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Cases that did not fly, and NaN values, are not drawn; the legend counts what is.
+    """
+    ax = _new_ax(ax)
+    gain_sets = st.labels(rows, "gain_set")
+    colors = _colors(gain_sets)
+    flights = rows["flight"] == flight if flight is not None else np.ones(st.table_size(rows), dtype=bool)
+    values = {g: _finite_values(rows, metric, flights & (rows["gain_set"] == g)) for g in gain_sets}
+    every = np.concatenate([v for v in values.values()]) if values else np.zeros(0)
+    if every.size:
+        lo, hi = float(every.min()), float(every.max())
+        edges = np.histogram_bin_edges(every, bins=min(40, max(5, int(math.sqrt(every.size)))),
+                                       range=(lo, hi) if hi > lo else (lo - _pad(lo), hi + _pad(lo)))
+        for g, v in values.items():
+            if v.size:
+                # Outlines, not filled bars: where the gain sets' distributions coincide both stay visible.
+                ax.hist(v, bins=edges, histtype="step", lw=1.6, color=colors[g], label=f"{g} (n = {v.size})")
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no finite value", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel(metric)
+    ax.set_ylabel("cases")
+    ax.set_title(flight or "every flight", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    return ax.figure
+
+
+def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax=None):
+    """One parameter against one metric, a colour per gain set.
+
+    Parameters
+    ----------
+    rows : dict of str -> numpy.ndarray
+    parameter, metric : str
+        Columns of ``rows`` (the parameter in SI units).
+    flight : str, optional
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    ax = _new_ax(ax)
+    gain_sets = st.labels(rows, "gain_set")
+    colors = _colors(gain_sets)
+    ok = np.asarray(rows["status"]) == "ok"
+    if flight is not None:
+        ok &= rows["flight"] == flight
+    x_all = np.asarray(rows[parameter], dtype=float)
+    y_all = np.asarray(rows[metric], dtype=float)
+    for g in gain_sets:
+        m = ok & (rows["gain_set"] == g) & np.isfinite(x_all) & np.isfinite(y_all)
+        if m.any():
+            ax.plot(x_all[m], y_all[m], ".", ms=4, alpha=0.6, color=colors[g], label=g)
+    if len(gain_sets) > 1:
+        ax.legend(loc="best", fontsize=8)
+    ax.set_xlabel(f"{parameter} (SI)")
+    ax.set_ylabel(metric)
+    ax.set_title(flight or "every flight", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    return ax.figure
+
+
+def plot_probabilities(probabilities, *, ax=None):
+    """Probability of meeting each requirement with its interval, a colour per gain set.
+
+    Parameters
+    ----------
+    probabilities : sequence of lavctl.exploration.statistics.Probability
+        Those with no trials are left out (they have no estimate).
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    shown = [p for p in probabilities if p.defined]
+    reqs = list(dict.fromkeys(p.requirement for p in shown))
+    ax = _new_ax(ax, size=(8.0, 0.5 + 0.45 * max(1, len(reqs)) * max(1, len({p.gain_set for p in shown}))))
+    gain_sets = list(dict.fromkeys(p.gain_set for p in shown))
+    colors = _colors(gain_sets)
+    step = 0.8 / max(1, len(gain_sets))
+    for j, g in enumerate(gain_sets):
+        ps = {p.requirement: p for p in shown if p.gain_set == g}
+        ys = [i + (j - (len(gain_sets) - 1) / 2) * step for i, r in enumerate(reqs) if r in ps]
+        est = np.array([ps[r].estimate for r in reqs if r in ps])
+        lo = np.array([ps[r].low for r in reqs if r in ps])
+        hi = np.array([ps[r].high for r in reqs if r in ps])
+        ax.errorbar(est, ys, xerr=[est - lo, hi - est], fmt="o", color=colors[g], capsize=3, label=g)
+    ax.set_yticks(range(len(reqs)), reqs, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlim(-0.02, 1.02)
+    conf = shown[0].confidence if shown else 0.95
+    ax.set_xlabel(f"probability of meeting (point: estimate; bar: {100 * conf:g} % Clopper-Pearson interval)")
+    ax.grid(True, axis="x", alpha=0.3)
+    if gain_sets:
+        ax.legend(loc="best", fontsize=8)
+    return ax.figure
+
+
+def _pad(v: float) -> float:
+    # Half-width of the axis around a single value: 5 % of it (a bin of width 1 would swamp 0.02).
+    return max(0.05 * abs(v), 1e-9)
+
+
+def _signed(v: float) -> str:
+    text = f"{v:+.2f}"
+    return "0.00" if text in ("+0.00", "-0.00") else text
+
+
+def _grid(count: int, width=4.2, height=3.0):
+    import matplotlib.pyplot as plt
+
+    cols = min(PANELS_PER_ROW, max(1, count))
+    rows = math.ceil(count / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), layout="constrained", squeeze=False)
+    for ax in axes.flat[count:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat[:count])
+
+
+def _embed(fig, name: str) -> dict:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return {"name": name, "data": base64.b64encode(buf.getvalue()).decode("ascii")}
+
+
+# --- tables for the template -----------------------------------------------------------------
+
+def _p_value(p: float) -> str:
+    return "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
+
+
+def _probability_cell(p) -> dict:
+    if not p.defined:
+        return {"text": "no cases", "counts": "", "undefined": True}
+    extra = []
+    if p.n_not_flown:
+        extra.append(f"{p.n_not_flown} not flown")
+    if p.n_undefined:
+        extra.append(f"{p.n_undefined} metric undefined")
+    return {"text": f"{p.estimate:.3f} [{p.low:.3f}, {p.high:.3f}]",
+            "counts": f"{p.successes}/{p.trials} {p.unit}s" + (f" ({', '.join(extra)})" if extra else ""),
+            "undefined": False}
+
+
+def _probability_tables(probabilities, gain_sets, flights) -> list[dict]:
+    reqs = list(dict.fromkeys(p.requirement for p in probabilities))
+    out = []
+    for g in gain_sets:
+        lines = []
+        for f in flights + ([None] if len(flights) > 1 else []):
+            cells = {p.requirement: _probability_cell(p) for p in probabilities if p.gain_set == g and p.flight == f}
+            lines.append({"flight": f if f is not None else "all flights (per sample)",
+                          "cells": [cells[r] for r in reqs]})
+        out.append({"gain_set": g, "rows": lines})
+    return out
+
+
+def _metric_section(rows, metric, parameters, gain_sets, flights):
+    """Figures and ranking table of one metric (None if it has no finite value anywhere)."""
+    ok = np.asarray(rows["status"]) == "ok"
+    y = np.asarray(rows[metric], dtype=float)
+    defined_flights = [f for f in flights if np.any(ok & (rows["flight"] == f) & np.isfinite(y))]
+    if not defined_flights:
+        return None, []
+    flown = y[ok & np.isfinite(y)]
+    if np.ptp(flown) == 0.0:
+        # One value throughout: no distribution to draw and nothing for a parameter to explain.
+        sens = [st.sensitivity(rows, parameters, metric, gain_set=g, flight=f)
+                for f in defined_flights for g in gain_sets]
+        return {"metric": metric, "constant": f"{flown[0]:.6g}", "n": int(flown.size),
+                "undefined_flights": [f for f in flights if f not in defined_flights]}, sens
+    sens = [st.sensitivity(rows, parameters, metric, gain_set=g, flight=f) for f in defined_flights for g in gain_sets]
+    fig, axes = _grid(len(defined_flights))
+    for f, ax in zip(defined_flights, axes):
+        plot_metric_histogram(rows, metric, flight=f, ax=ax)
+    hist = _embed(fig, f"hist_{metric}")
+
+    # Rank parameters by their largest |rho| over the flights and gain sets where it is defined.
+    best = {p: 0.0 for p in parameters}
+    has = {p: False for p in parameters}
+    for s in sens:
+        for e in s.effects:
+            if e.defined:
+                has[e.parameter] = True
+                best[e.parameter] = max(best[e.parameter], abs(e.spearman))
+    order = sorted(parameters, key=lambda p: (not has[p], -best[p]))
+    columns = [s for s in sens if not s.note or s.note.startswith("SRRC")]
+    notes = [f"{s.flight}, {s.gain_set}: {s.note}" for s in sens if s not in columns or s.note]
+    table = []
+    for p in order:
+        cells = []
+        for s in columns:
+            e = next(e for e in s.effects if e.parameter == p)
+            if e.defined:
+                srrc = _signed(e.srrc) if math.isfinite(e.srrc) else "n/a"
+                cells.append({"rho": _signed(e.spearman), "p": _p_value(e.p_value), "srrc": srrc,
+                              "weak": e.p_value > 0.05, "note": ""})
+            else:
+                cells.append({"note": e.note})
+        table.append({"parameter": p, "cells": cells})
+    top = [p for p in order if has[p]][:TOP_PARAMETERS]
+    scatter = None
+    if top:
+        shown = defined_flights[:MAX_SCATTER_FLIGHTS]
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(len(shown), len(top), figsize=(4.2 * len(top), 3.0 * len(shown)),
+                                 layout="constrained", squeeze=False)
+        for i, f in enumerate(shown):
+            for j, p in enumerate(top):
+                plot_parameter_scatter(rows, p, metric, flight=f, ax=axes[i][j])
+        scatter = _embed(fig, f"scatter_{metric}")
+    section = {"metric": metric, "constant": None, "hist": hist, "scatter": scatter, "top": top,
+               "scatter_flights": defined_flights[:MAX_SCATTER_FLIGHTS],
+               "scatter_omitted": defined_flights[MAX_SCATTER_FLIGHTS:],
+               "columns": [{"flight": s.flight, "gain_set": s.gain_set, "n": s.n_used,
+                            "r2": f"{s.rank_r2:.2f}" if math.isfinite(s.rank_r2) else "n/a"} for s in columns],
+               "table": table, "notes": notes,
+               "undefined_flights": [f for f in flights if f not in defined_flights]}
+    return section, sens
+
+
+def write_page(folder, rows, *, parameters, requirements, title: str, spec_text: str = "", summary=None,
+               confidence: float = 0.95, metrics=None) -> PageResult:
+    """Write a sweep's page, ``folder/index.html``, and its numbers, ``folder/statistics.json``.
+
+    Parameters
+    ----------
+    folder : path-like
+        The sweep's folder (created if missing; its parent must exist).
+    rows : dict of str -> numpy.ndarray
+        The results table (see :mod:`lavctl.exploration.statistics`).
+    parameters : sequence of str
+        The varied parameters' columns, SI.
+    requirements : sequence
+        Objects with ``.metric``, ``.min``, ``.max``, ``.name`` and ``.met(value) -> bool``.
+    title : str
+        The page's heading.
+    spec_text : str
+        The sweep spec's TOML, shown verbatim.
+    summary : mapping or str, optional
+        Facts about the run shown at the top (``{"sampler": "sobol", "elapsed": "63 s"}``), or a sentence.
+    confidence : float
+        Level of every interval.
+    metrics : sequence of str, optional
+        The metric columns to show (default :data:`lavctl.exploration.cases.METRICS` present in ``rows``).
+
+    Returns
+    -------
+    PageResult
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .. import __version__
+
+    folder = Path(folder)
+    n = st.table_size(rows)
+    for name in ("sample", "flight", "gain_set", "status", "message", *parameters):
+        st._column(rows, name)  # a missing column fails here, before anything is drawn
+    requirements = list(requirements)
+    metrics = [m for m in (metrics if metrics is not None else METRICS) if m in rows]
+    gain_sets = st.labels(rows, "gain_set") if n else []
+    flights = st.labels(rows, "flight") if n else []
+
+    probabilities = st.probability_table(rows, requirements, confidence=confidence) if n else []
+    prob_figure = _embed(plot_probabilities(probabilities), "probabilities") \
+        if any(p.defined for p in probabilities) else None
+    statuses = st.status_counts(rows)
+    status_rows = [{"gain_set": g, "flight": f, "counts": st.status_counts(rows, gain_set=g, flight=f)}
+                   for g in gain_sets for f in flights]
+    status_names = [s for s in ("ok", "diverged", "envelope", "infeasible", "error") if s in statuses] + \
+        sorted(s for s in statuses if s not in ("ok", "diverged", "envelope", "infeasible", "error"))
+
+    sections, sensitivities, empty = [], [], []
+    if n and statuses.get("ok", 0):
+        for m in metrics:
+            section, sens = _metric_section(rows, m, list(parameters), gain_sets, flights)
+            if section is None:
+                empty.append(m)
+            else:
+                sections.append(section)
+                sensitivities += sens
+    else:
+        empty = list(metrics)
+
+    if isinstance(summary, str):
+        summary_items, summary_text = [], summary
+    else:
+        summary_items, summary_text = [(str(k), str(v)) for k, v in (summary or {}).items()], ""
+    context = {
+        "title": title, "version": __version__, "summary_items": summary_items, "summary_text": summary_text,
+        "n_cases": n, "gain_sets": gain_sets, "flights": flights, "parameters": list(parameters),
+        "requirements": [{"label": st.requirement_label(r), "metric": r.metric,
+                          "min": "" if r.min is None else f"{r.min:g}", "max": "" if r.max is None else f"{r.max:g}"}
+                         for r in requirements],
+        "confidence_pct": f"{100 * confidence:g}",
+        "prob_tables": _probability_tables(probabilities, gain_sets, flights),
+        "prob_columns": list(dict.fromkeys(p.requirement for p in probabilities)), "prob_figure": prob_figure,
+        "statuses": statuses, "status_names": status_names, "status_rows": status_rows,
+        "not_flown": n - statuses.get("ok", 0), "messages": st.failure_messages(rows, limit=8),
+        "sections": sections, "empty_metrics": empty, "top_count": TOP_PARAMETERS, "spec_text": spec_text,
+    }
+    result = PageResult(folder / "index.html", tuple(probabilities), tuple(sensitivities), statuses)
+    folder.mkdir(exist_ok=True)
+    html = _render(context)
+    with fileio.atomic_path(folder / "statistics.json") as tmp:
+        tmp.write_text(json.dumps(fileio.json_ready(result.to_dict()), indent=1, allow_nan=False), encoding="utf-8")
+    with fileio.atomic_path(folder / "index.html") as tmp:
+        tmp.write_text(html, encoding="utf-8")
+    return result
+
+
+def _render(context: dict) -> str:
+    from jinja2 import Environment, PackageLoader, select_autoescape
+
+    env = Environment(loader=PackageLoader("lavctl", "templates"), autoescape=select_autoescape(["html"]))
+    return env.get_template("sweep.html").render(**context)
