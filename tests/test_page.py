@@ -1,0 +1,137 @@
+"""The sweep's HTML page: what it shows, what it refuses to show, and how it is written."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+from lavctl.exploration import statistics as st
+from lavctl.exploration.page import plot_metric_histogram, plot_parameter_scatter, plot_probabilities, write_page
+
+from .sweep_tables import Requirement, make_table
+
+REQS = [Requirement("pitch.settling_time_s", max=1.5, name="pitch settles in 1.5 s"),
+        Requirement("tracking.iae_deg_s", max=2.5)]
+PARAMS = ["a", "b", "c", "body.mass"]
+PNG = re.compile(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"')
+
+
+class _Text(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.parts = []
+
+    def handle_data(self, data):
+        self.parts.append(data)
+
+
+def page_text(html: str) -> str:
+    parser = _Text()
+    parser.feed(html)
+    return " ".join(" ".join(parser.parts).split())
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return make_table(samples=120, flights=("pattern 1", "pattern 3"), gain_sets=("table3", "tuned"), not_flown=3)
+
+
+@pytest.fixture(scope="module")
+def written(rows, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sweep")
+    result = write_page(folder, rows, parameters=PARAMS, requirements=REQS, title="synthetic",
+                        spec_text='[sweep]\nsamples = 120\nnote = "<script>alert(1)</script>"\n',
+                        summary={"sampler": "sobol, seed 1"})
+    return folder, result, (folder / "index.html").read_text(encoding="utf-8")
+
+
+def test_page_shows_the_probabilities_with_their_intervals(rows, written):
+    _, result, html = written
+    text = page_text(html)
+    for gain_set in ("table3", "tuned"):
+        for flight in ("pattern 1", "pattern 3", None):
+            p = st.requirement_probability(rows, REQS[0], gain_set=gain_set, flight=flight)
+            # The page's rounding of the same k/n and interval, computed here independently of the page.
+            assert f"{p.estimate:.3f} [{p.low:.3f}, {p.high:.3f}]" in text
+    k = int(np.sum((rows["a"] <= 0.5) & (rows["status"] == "ok") & (rows["gain_set"] == "tuned")
+                   & (rows["flight"] == "pattern 1")))
+    assert f"{k}/120 cases (3 not flown)" in text
+    assert "all requirements" in text and "all flights (per sample)" in text
+    # Per gain set: two flights and all flights, each with two requirements and all of them.
+    assert len(result.probabilities) == 2 * 3 * 3
+
+
+def test_page_figures_and_rankings(written):
+    folder, result, html = written
+    images = PNG.findall(html)
+    # The probability figure, and a histogram and a scatter for each metric that varies
+    # (pitch.settling_time_s, tracking.iae_deg_s, saturated); servo.voltage_limit_fraction is constant.
+    assert len(images) == 1 + 3 * 2
+    assert all(base64.b64decode(d)[:8] == b"\x89PNG\r\n\x1a\n" for d in images)
+    text = page_text(html)
+    assert "servo.voltage_limit_fraction is 0.02 in every one of the" in text
+    assert "does not vary over the 117 usable cases" in text
+    assert "Undefined in every case (no finite value), so not shown: pitch.rise_time_s" in text
+    iae = [s for s in result.sensitivities if s.metric == "tracking.iae_deg_s"]
+    assert len(iae) == 4 and all(s.effects[0].parameter == "a" for s in iae)
+    stats = json.loads((folder / "statistics.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert stats["status_counts"] == {"diverged": 12, "ok": 468}
+
+
+def test_page_says_why_cases_did_not_fly_and_escapes_the_spec(written):
+    _, _, html = written
+    text = page_text(html)
+    assert "attitude beyond 90 deg at t = 1.2 s 12" in text
+    assert "<script>alert(1)</script>" not in html and "&lt;script&gt;" in html
+
+
+def test_no_statistic_without_its_premise(tmp_path):
+    rows = make_table(samples=10)
+    rows["status"][:] = "error"
+    rows["message"][:] = "compile failed"
+    for m in ("tracking.iae_deg_s", "pitch.settling_time_s", "saturated", "servo.voltage_limit_fraction"):
+        rows[m][:] = np.nan
+    write_page(tmp_path, rows, parameters=PARAMS, requirements=REQS, title="nothing flew")
+    text = page_text((tmp_path / "index.html").read_text())
+    assert "10 case(s) did not fly" in text
+    assert "0/10 cases (10 not flown)" in text
+    assert "0.000 [0.000, 0.308]" in text  # 0 of 10: the exact upper bound 1 - 0.025^(1/10) = 0.3085
+    assert "ρ" not in text.split("Undefined in every case")[-1]  # no ranking of anything
+
+    empty = {k: v[:0] for k, v in rows.items()}
+    write_page(tmp_path / "empty", empty, parameters=PARAMS, requirements=REQS, title="empty")
+    html = (tmp_path / "empty" / "index.html").read_text()
+    assert "The results table holds no case." in page_text(html)
+    section = page_text(html).split("1. Probability of meeting the requirements")[1].split("2. Cases that")[0]
+    assert "pitch settles in 1.5 s" in section and "[" not in section  # the requirements, and no interval
+    assert not PNG.findall(html)
+
+
+def test_bad_table_leaves_the_old_page(tmp_path, rows):
+    (tmp_path / "index.html").write_text("old page")
+    with pytest.raises(ValueError, match="no column 'wingspan'"):
+        write_page(tmp_path, rows, parameters=["wingspan"], requirements=REQS, title="x")
+    assert (tmp_path / "index.html").read_text() == "old page"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["index.html"]  # no temporary left behind
+
+
+def test_plots_draw_on_a_given_axes(rows, capsys):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3)
+    assert plot_metric_histogram(rows, "tracking.iae_deg_s", flight="pattern 1", ax=axes[0]) is fig
+    assert plot_parameter_scatter(rows, "a", "tracking.iae_deg_s", ax=axes[1]) is fig
+    probs = st.probability_table(rows, REQS)
+    assert plot_probabilities(probs, ax=axes[2]) is fig
+    # Two gain sets: one histogram outline each, one scatter series each.
+    assert len(axes[0].patches) == 2 and len(axes[1].lines) == 2
+    plt.close(fig)
+    assert capsys.readouterr() == ("", "")
