@@ -275,14 +275,15 @@ def _metric_section(rows, metric, parameters, gain_sets, flights):
         plot_metric_histogram(rows, metric, flight=f, ax=ax)
     hist = _embed(fig, f"hist_{metric}")
 
-    # Rank parameters by their largest |rho| over the flights and gain sets where it is defined.
-    best = {p: 0.0 for p in parameters}
-    has = {p: False for p in parameters}
+    # Rank parameters by their mean |rho| over the flights and gain sets where it is defined: the largest
+    # over many columns would promote a parameter of no effect that one column's noise lifted.
+    sums = {p: [] for p in parameters}
     for s in sens:
         for e in s.effects:
             if e.defined:
-                has[e.parameter] = True
-                best[e.parameter] = max(best[e.parameter], abs(e.spearman))
+                sums[e.parameter].append(abs(e.spearman))
+    has = {p: bool(v) for p, v in sums.items()}
+    best = {p: float(np.mean(v)) if v else 0.0 for p, v in sums.items()}
     order = sorted(parameters, key=lambda p: (not has[p], -best[p]))
     columns = [s for s in sens if not s.note or s.note.startswith("SRRC")]
     notes = [f"{s.flight}, {s.gain_set}: {s.note}" for s in sens if s not in columns or s.note]
