@@ -72,6 +72,15 @@ def with_values(params: VehicleParams, values: dict[str, float]) -> VehicleParam
     return replace(params, nested)
 
 
+#: Parameters the compiled loop takes as their reciprocal: the plant divides by them (a coil's L in
+#: di/dt, the Stribeck velocity in Eq. 4's exponent), and CasADi turns ``x / (1 / r)`` into ``x * r``.
+#: Found by counting the closed-loop step's divisions with each parameter taken either way: these
+#: four remove 66 divisions per step (17 per inductance, 16 per Stribeck velocity); every other
+#: parameter adds divisions as a reciprocal (``x * (1 / r)`` becomes ``x / r``).
+RECIPROCAL: frozenset[str] = frozenset(f"servo.{axis}.{f}" for axis in ("yaw", "roll")
+                                       for f in ("inductance", "stribeck_velocity"))
+
+
 def symbolic_params(params: VehicleParams, names=TUNABLE_PARAMETERS):
     """``params`` with the fields ``names`` replaced by CasADi symbols, and the vector of those symbols.
 
@@ -83,7 +92,8 @@ def symbolic_params(params: VehicleParams, names=TUNABLE_PARAMETERS):
     -------
     (VehicleParams, casadi.SX)
         The parameters (fields not in ``names`` keep their values) and the
-        ``(len(names), 1)`` symbol vector, in the order of ``names``.
+        ``(len(names), 1)`` symbol vector, in the order of ``names``; its values
+        are :func:`value_vector`'s (the reciprocal for names in :data:`RECIPROCAL`).
     """
     import casadi as ca
 
@@ -92,9 +102,10 @@ def symbolic_params(params: VehicleParams, names=TUNABLE_PARAMETERS):
     if unknown:
         raise KeyError(unknown[0])
     p = ca.SX.sym("plant_params", len(names))
-    return with_values(params, {n: p[i] for i, n in enumerate(names)}), p
+    return with_values(params, {n: 1 / p[i] if n in RECIPROCAL else p[i] for i, n in enumerate(names)}), p
 
 
 def value_vector(params: VehicleParams, names=TUNABLE_PARAMETERS):
-    """The values of ``names`` in ``params`` as floats, in order (the run-time input of :func:`symbolic_params`)."""
-    return [nominal_value(params, n) for n in names]
+    """The run-time input of :func:`symbolic_params` for ``params``: the values of ``names`` in order
+    (floats, SI; the reciprocal for names in :data:`RECIPROCAL`)."""
+    return [1.0 / nominal_value(params, n) if n in RECIPROCAL else nominal_value(params, n) for n in names]

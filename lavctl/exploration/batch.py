@@ -90,6 +90,11 @@ def _loop(context: SweepContext):
     return _LOOPS[context.key]
 
 
+def warm_cache(context: SweepContext) -> str:
+    """Build the context's loop in this process (compiling it into the cache if it is not there); its backend."""
+    return _loop(context)[0].backend
+
+
 def _with_gain_values(gains: Gains, values: dict[str, float]) -> Gains:
     axes = {}
     for axis in AXES:

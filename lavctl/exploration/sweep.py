@@ -1,0 +1,121 @@
+"""A whole sweep from its spec: cases, flights on local cores or a Dask cluster, the table and the page.
+
+This is what ``lavctl sweep`` runs, and the one call a script needs::
+
+    from lavctl.exploration.sweep import run_sweep
+    result = run_sweep("sweep.toml", "sweeps/mc")
+    print(result.probabilities[0].estimate)
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import __version__
+from ..vehicle import resolve_model_path
+from .batch import SweepContext, evaluate_cases, warm_cache
+from .cases import Case
+from .page import write_page
+from .runner import RunSummary, run_cases
+from .sampling import cases as spec_cases
+from .spec import SweepSpec, load_spec
+from .statistics import Probability, all_requirements, as_columns, labels
+from .table import numpy_columns, open_table, read_table
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A finished (or resumed to its end) sweep.
+
+    Attributes
+    ----------
+    spec : SweepSpec
+    run : RunSummary
+        Cases flown, skipped (already in the table), failed by status, retries, time.
+    table_path : pathlib.Path
+        ``results.parquet``.
+    page_path : pathlib.Path or None
+        ``index.html`` (None with ``page=False``).
+    probabilities : tuple of Probability
+        Per gain set: the probability that a parameter sample meets every requirement
+        on every flight, with its interval (empty without requirements).
+    """
+
+    spec: SweepSpec
+    run: RunSummary
+    table_path: Path
+    page_path: Path | None
+    probabilities: tuple[Probability, ...]
+
+    def __repr__(self) -> str:
+        probs = ", ".join(f"{p.gain_set}: {p.estimate:.3f}" for p in self.probabilities if p.defined)
+        return (f"SweepResult({self.run.total} cases, {self.run.done} flown, {self.run.skipped} resumed, "
+                f"{sum(self.run.failed.values())} not ok; P(all requirements) {probs or 'n/a'})")
+
+
+def context_for(spec: SweepSpec) -> SweepContext:
+    """The shared part of every case of ``spec`` (the model file's text travels with it)."""
+    model = Path(spec.model) if spec.model else resolve_model_path()
+    return SweepContext(model_text=model.read_text(encoding="utf-8-sig"), model_name=str(model), dt_s=spec.dt_s,
+                        allocation=spec.allocation, gain_sets=tuple(spec.gain_sets))
+
+
+def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+              progress=True, page: bool = True, cases: list[Case] | None = None) -> SweepResult:
+    """Fly every case of a sweep spec into ``out/results.parquet`` and write ``out/index.html``.
+
+    Parameters
+    ----------
+    spec : str, pathlib.Path or SweepSpec
+        The spec file (:func:`lavctl.exploration.spec.load_spec`) or a loaded spec.
+    out : str or pathlib.Path
+        The sweep's folder (created; its parent must exist). A folder holding
+        another sweep's table is refused; this sweep's is refused unless ``resume``.
+    workers : int, optional
+        Local processes (default: the machine's cores).
+    scheduler : str, optional
+        A Dask scheduler's address (``tcp://host:8786``) to run the cases on instead.
+    resume : bool
+        Continue this spec's interrupted sweep in ``out``: finished cases are kept, not flown again.
+    progress : bool or callable
+        As :func:`lavctl.exploration.runner.run_cases`.
+    page : bool
+        Write the HTML page.
+    cases : list of Case, optional
+        Fly these instead of the spec's own (e.g. robust tuning's candidates); default the spec's.
+
+    Returns
+    -------
+    SweepResult
+    """
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(spec)
+    out = Path(out)
+    context = context_for(spec)
+    todo = spec_cases(spec) if cases is None else list(cases)
+    start = time.perf_counter()
+    with open_table(out, spec_hash=spec.spec_hash, spec_text=spec.text, lavctl_version=__version__,
+                    resume=resume) as table:
+        if scheduler is None and len(todo) > len(table.finished_keys()):
+            # Compile here, once, into the cache the local workers then load from (else each would compile).
+            warm_cache(context)
+        summary = run_cases(evaluate_cases, context, todo, table, workers=workers, scheduler=scheduler,
+                            progress=progress)
+    rows = numpy_columns(read_table(summary.table_path))
+    probabilities = ()
+    if spec.requirements:
+        probabilities = tuple(all_requirements(rows, spec.requirements, gain_set=g)
+                              for g in labels(rows, "gain_set"))
+    page_path = None
+    if page:
+        where = f"scheduler {scheduler}" if scheduler else f"{workers or os.cpu_count()} local processes"
+        facts = {"cases": summary.total, "flown now": summary.done, "resumed (already in the table)": summary.skipped,
+                 "sampler": f"{spec.sampler}, seed {spec.seed}", "samples": spec.samples, "ran on": where,
+                 "wall time": f"{time.perf_counter() - start:.1f} s", "lavctl": __version__,
+                 "model file": context.model_name}
+        page_path = write_page(out, rows, parameters=list(spec.varied), requirements=spec.requirements,
+                               title=f"Sweep {Path(spec.path).name}", spec_text=spec.text, summary=facts).path
+    return SweepResult(spec, summary, summary.table_path, page_path, probabilities)
