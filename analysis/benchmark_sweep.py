@@ -16,7 +16,10 @@ Measures in one run (nothing here asserts a time):
    compile included (into an empty cache folder; ``--warm`` uses the cache).
    Against the ideal "one flight x count / cores" (the one flight measured in
    1., with its metrics). Targets: at most 60 s with the compile, at most 1.2x
-   the ideal.
+   the ideal. Also against what the machine's cores give side by side: as many
+   processes flying the same flights at once, with no sweep machinery (on a
+   virtual machine whose cores share a physical core, this is well below
+   "cores x one").
 """
 
 from __future__ import annotations
@@ -88,6 +91,22 @@ def single(repeat: int) -> dict:
                                                 "inputs": tunable.n_plant_inputs + 9}
 
 
+def _fly_many(count: int) -> float:
+    """In a fresh process: build the loop (from the cache), then time ``count`` flights alone."""
+    loop = ClosedLoop(lavctl.load_vehicle())
+    ref = np.radians(TABLE4[1])
+    loop.fly(ref, 10.0)
+    return timed(lambda: [flight_metrics(loop.fly(ref, 10.0)) for _ in range(count)]) / count
+
+
+def side_by_side(workers: int, count: int) -> float:
+    """The machine's own scaling: ``workers`` processes flying at once, no sweep machinery; s per flight each."""
+    import multiprocessing
+
+    with multiprocessing.get_context("forkserver").Pool(workers) as pool:
+        return max(pool.map(_fly_many, [count] * workers))
+
+
 def sweep(flights: int, workers: int, warm: bool) -> dict:
     from lavctl.exploration.sweep import run_sweep
 
@@ -122,12 +141,18 @@ def main() -> None:
     ratio = s["input"] / s["baked"]
     print(f"one 10 s flight ({s['backend']}): {s['inputs']} run-time inputs {s['input']:.4f} s, all compiled in "
           f"{s['baked']:.4f} s: {ratio:.3f}x (target <= 1.1); its metrics {s['metrics'] * 1e3:.1f} ms")
+    together = side_by_side(args.workers, 40)
+    one = s["input"] + s["metrics"]
+    print(f"{args.workers} processes flying at once (no sweep machinery): {together * 1e3:.1f} ms per flight and its "
+          f"metrics in each, against {one * 1e3:.1f} ms alone: the cores scale {args.workers * one / together:.2f}x")
     r = sweep(args.flights, args.workers, args.warm)
-    ideal = (s["input"] + s["metrics"]) * args.flights / args.workers
+    ideal = one * args.flights / args.workers
     what = "from the cache" if args.warm else "the compile included"
     print(f"{r['done']} flights of 10 s on {args.workers} processes, {what}: {r['wall_s']:.1f} s (target <= 60 s); "
           f"ideal (one flight and its metrics) x {args.flights} / {args.workers} = {ideal:.1f} s: "
           f"{r['wall_s'] / ideal:.2f}x (target <= 1.2x); not finished: {r['failed'] or 'none'}")
+    print(f"against what the cores do side by side ({together * 1e3:.1f} ms per flight): "
+          f"{r['wall_s'] / (together * args.flights / args.workers):.2f}x, the compile and the workers' start included")
     if r["p"] is not None:
         print(f"P(pitch overshoot < 30 %) = {r['p'].estimate:.3f} [{r['p'].low:.3f}, {r['p'].high:.3f}]")
 

@@ -757,7 +757,9 @@ class ClosedLoop:
             else vehicle.mass_properties.cog(theta)
         servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
-        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed)
+        # The speed controller's voltage at the sample, as the plant's first stage sees it.
+        rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, u[16 + k], x[29 + k]) for k in range(2)])
+        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed, rotor_volts)
         self.n_diag = diag.shape[0]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f)
         loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in], [carried_next, diag],
@@ -1085,9 +1087,6 @@ class ClosedLoop:
         attitude = diags[:, 18:21].copy()
         attitude[:, 2] = np.unwrap(attitude[:, 2])  # yaw is continuous across +-180 deg
         psi, psi_ref = states[:, 29:31], u[:, 16:18]
-        # The speed controller's voltage at the sample, as the plant's first stage sees it
-        # (derived here rather than carried through the compiled step).
-        rotor_voltage = np.array(speed_controller_voltage(params.rotor, ca.DM(psi_ref), ca.DM(psi)))
         return FlightResult(
             t=np.arange(n) * self.dt,
             reference=ref,
@@ -1109,7 +1108,7 @@ class ClosedLoop:
             allocation=self.allocation,
             backend=self.backend,
             dt=self.dt,
-            rotor_voltage=rotor_voltage,
+            rotor_voltage=diags[:, 43:45],
             params=params,
             nlp_allocation=self.nlp_allocation,
         )
