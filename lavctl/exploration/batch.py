@@ -111,10 +111,15 @@ def _nan_if_none(v) -> float:
 def flight_metrics(result) -> dict[str, float]:
     """The :data:`METRICS` of one finished flight (NaN where undefined)."""
     out = dict.fromkeys(METRICS, float("nan"))
-    for axis, m in result.metrics().items():
+    steps = result.metrics()
+    for axis, m in steps.items():
         for name in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
                      "max_tail_error_deg", "max_other_axes_deg"):
             out[f"{axis}.{name}"] = float(getattr(m, name))
+    for name in ("rise_time_s", "overshoot_pct", "settling_time_s", "max_tail_error_deg", "max_other_axes_deg"):
+        values = [float(getattr(m, name)) for m in steps.values()]
+        # The worst stepped axis; NaN (never reached, never settled) is the worst of all.
+        out[f"step.{name}"] = float("nan") if not values or any(math.isnan(v) for v in values) else max(values)
     deg = np.degrees(result.attitude)
     ref = np.degrees(np.asarray(result.reference, dtype=float))
     ref[2] = deg[0, 2] + (ref[2] - deg[0, 2] + 180.0) % 360.0 - 180.0  # yaw the short way, as metrics() does

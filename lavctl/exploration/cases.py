@@ -15,6 +15,9 @@ AXES = ("pitch", "roll", "yaw")
 METRICS: tuple[str, ...] = tuple(
     [f"{a}.{m}" for a in AXES for m in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
                                          "max_tail_error_deg", "max_other_axes_deg")]
+    # The worst of the stepped axes (so one requirement serves flights that step different axes):
+    + [f"step.{m}" for m in ("rise_time_s", "overshoot_pct", "settling_time_s", "max_tail_error_deg",
+                             "max_other_axes_deg")]
     + ["tracking.iae_deg_s",  # integral of |reference - attitude| summed over the three axes, deg*s
        "servo.voltage_limit_fraction",  # worst servo: share of the tail window at its supply clip
        "servo.peak_current_a",  # largest |coil current| of any servo over the flight, A
