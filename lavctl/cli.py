@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import errno
 import json
 import logging
@@ -550,11 +551,81 @@ def _tail(duration_s: float) -> float:
     return min(TAIL_S, duration_s / 3.0)
 
 
+def _tune_robust(args) -> int:
+    import tempfile
+
+    from .exploration.robust import robust_tune, validation_spec
+    from .exploration.spec import load_spec
+    from .exploration.sweep import run_sweep
+    from .fileio import atomic_path
+    from .tuning import Designer, gains_to_toml, with_axis
+
+    for flag, value in (("AXIS", args.axis or args.axis_opt), ("--gains", args.gains), ("--model", args.model),
+                        ("--in-flight", args.in_flight or None), ("--wc", args.wc), ("--settling", args.settling)):
+        if value is not None:
+            raise LavctlError(f"--robust: {flag} does not apply (the spec names the model, flights and start)")
+    _announce_compiles()
+    spec = load_spec(args.robust)
+    if args.out is not None:
+        _check_writable(args.out, inputs=(args.robust, spec.model))
+    vehicle = load_vehicle(spec.model or None)
+    table3 = vehicle.params.gains
+    stepped = [a for k, a in enumerate(("pitch", "roll", "yaw")) if any(f.reference_rad[k] for f in spec.flights)]
+    linear = table3
+    designer = Designer(vehicle)
+    for axis in stepped:  # the linear tuner's design of every axis the flights step, as `lavctl tune AXIS`
+        t = designer.tune(axis, base=linear, gm_db=args.gm, pm_deg=args.pm).tuned
+        linear = with_axis(linear, axis, t.kp, t.kd, t.tf)
+    bar = _ProgressBar("robust tune", not args.json)
+    result = robust_tune(spec, start=linear, objective=args.objective, quantile=args.quantile,
+                         max_evaluations=args.evaluations, workers=args.workers,
+                         progress=lambda i, c: bar(min(i / args.evaluations, 0.999)))
+    bar(1.0)
+    sets = (("Table 3", table3), ("linear tuner", linear), ("robust", result.gains))
+    check = validation_spec(spec, sets)
+    with tempfile.TemporaryDirectory() as folder:
+        judged = run_sweep(check, args.report or os.path.join(folder, "check"), workers=args.workers, progress=False,
+                           page=args.report is not None)
+    probability = {p.gain_set: p for p in judged.probabilities}
+    if args.out is not None:
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(gains_to_toml(result.gains, f"robust gains from lavctl tune --robust {args.robust}"),
+                           encoding="utf-8")
+    if args.json:
+        print(json.dumps({"result": {k: v for k, v in dataclasses.asdict(result).items()}, "probabilities": {
+            k: p.to_dict() for k, p in probability.items()}}, default=str))
+        return EXIT_OK
+    state = "converged" if result.converged else f"stopped after {result.evaluations} gain sets"
+    stat = "worst sample" if result.objective == "worst" else f"{100 * result.quantile:g} % quantile"
+    print(f"robust tune of {', '.join(result.axes)} over {len(spec.flights)} flight(s) x {spec.samples} samples "
+          f"({stat} of the tracking cost, every requirement a constraint): {result.flights} flights in "
+          f"{result.wall_time_s:.0f} s, {state}; constraints {'met' if result.feasible else 'NOT met'}")
+    print(f"  tracking cost ({stat} over the tuning samples): {result.start_cost:.4g} deg*s from the linear tuner's "
+          f"gains, {result.cost:.4g} deg*s robust")
+    for name, (value, bound, side) in result.constraints.items():
+        print(f"  {name.rsplit(' ', 1)[0]}: {value:.4g} ({'<=' if side == 'max' else '>='} {bound:g} asked)")
+    print(f"judged on {check.samples} fresh samples (seed {check.seed}; the tuning used seed {spec.seed}):")
+    print(f"{'gain set':<14}" + "".join(f"{a + ' kp':>10}{a + ' kd':>10}{a + ' tf':>9}" for a in result.axes)
+          + f"{'P(all requirements)':>34}")
+    for label, gains in sets:
+        p = probability.get(label)
+        cells = "".join(f"{getattr(gains, a).kp:>10.4g}{getattr(gains, a).kd:>10.4g}{getattr(gains, a).tf:>9.3g}"
+                        for a in result.axes)
+        prob = f"{p.estimate:.3f} [{p.low:.3f}, {p.high:.3f}]" if p is not None and p.defined else "n/a"
+        print(f"{label:<14}{cells}{prob:>34}")
+    if args.out is not None:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
 def cmd_tune(args) -> int:
     from .fileio import atomic_path
     from .loopshaping import AXIS_PATTERN, analyze_axis
     from .simulate import TABLE4, ClosedLoop
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
+
+    if args.robust is not None:
+        return _tune_robust(args)
 
     axis = _axis_name(args)
     _announce_compiles()
@@ -1346,6 +1417,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the tuned gains (all three axes) as a gains file")
     _model_argument(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    robust = p.add_argument_group("robust tuning in the nonlinear loop (docs/sweeps.md)")
+    robust.add_argument("--robust", type=_path, metavar="SPEC", default=None,
+                        help="tune kp, kd of every axis SPEC's flights step across its parameter samples, from the "
+                             "linear tuner's gains; compare with Table 3's and the linear tuner's on fresh samples")
+    robust.add_argument("--objective", choices=("quantile", "worst"), default="quantile",
+                        help="the statistic of the per-sample tracking cost to minimise")
+    robust.add_argument("--quantile", type=_positive_float, default=0.9, metavar="Q",
+                        help="its level with --objective quantile, in (0, 1]")
+    robust.add_argument("--evaluations", type=_positive_int, default=60, metavar="N",
+                        help="gain sets to fly at most (each flies every sample and flight)")
+    robust.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                        help="local worker processes (default: the machine's cores)")
+    robust.add_argument("--report", metavar="DIR", default=None,
+                        help="keep the comparison's results table and page in DIR")
     p.set_defaults(func=cmd_tune)
 
     p = _subcommand(sub, "analyze", "the linear analysis per axis and per actuator: stability, every margin, zeros, "

@@ -3,9 +3,11 @@
 The cost of a gain set is a statistic over the spec's parameter samples of each
 sample's tracking cost (the sum over the spec's flights of
 ``tracking.iae_deg_s``): the worst sample, or a quantile (default the 90 %
-one). The spec's requirements on actuator and allocation metrics (``servo.*``,
-``rotor.*``, ``saturated``, ``allocation.*``) are constraints on the same
-statistic: a loop that tracks by saturating its servos does not win. The gains
+one). Every requirement of the spec is a constraint on the same statistic of its
+metric over the cases: those on actuator and allocation metrics (``servo.*``,
+``rotor.*``, ``saturated``, ``allocation.*``), so that a loop that tracks by
+saturating its servos does not win, and those on the step response
+(overshoot, rise time), which the integral cost alone would trade away. The gains
 (kp and kd of every axis the spec's flights step, in log space; each filter
 kept) move by Nelder-Mead (scipy), a derivative-free method, since a flight's
 metrics are piecewise in the gains (stick-slip, clipping). Every iterate flies
@@ -38,8 +40,6 @@ from .spec import SweepSpec, load_spec
 from .sweep import context_for
 
 OBJECTIVES = ("quantile", "worst")
-#: Metrics whose requirements are constraints (the rest judge tracking, which the cost measures).
-CONSTRAINT_PREFIXES = ("servo.", "rotor.", "saturated", "allocation.")
 #: Penalty per unit of normalised constraint violation, in multiples of the starting cost.
 PENALTY = 10.0
 #: A sample whose flight did not finish costs this many times the starting cost (finite, so the simplex moves).
@@ -63,6 +63,8 @@ class RobustResult:
         on the tuning samples, before any penalty.
     constraints : dict
         Constraint metric -> (its statistic for ``gains``, the bound, "max" or "min").
+    penalized, start_penalized : float
+        What the search minimised (the cost plus the constraints' penalty) for ``gains`` and the start.
     feasible : bool
         Every constraint met by ``gains`` on the tuning samples.
     evaluations, flights : int
@@ -81,6 +83,8 @@ class RobustResult:
     cost: float
     start_cost: float
     constraints: dict
+    penalized: float
+    start_penalized: float
     feasible: bool
     evaluations: int
     flights: int
@@ -148,8 +152,6 @@ def _per_sample_cost(rows, samples, failed_cost: float) -> np.ndarray:
 def _constraint_values(rows, requirements, objective, quantile) -> dict:
     out = {}
     for req in requirements:
-        if not req.metric.startswith(CONSTRAINT_PREFIXES):
-            continue
         vals = np.array([r[req.metric] if r["status"] == "ok" else np.nan for r in rows], dtype=float)
         vals = np.where(np.isfinite(vals), vals, np.inf if req.max is not None else -np.inf)
         if req.max is not None:
@@ -178,8 +180,8 @@ def robust_tune(spec, *, start: Gains | None = None, axes=None, objective: str =
     ----------
     spec : str, pathlib.Path or SweepSpec
         Its flights, parameter distributions, sampler and samples (the tuning
-        samples) and requirements (those on actuator and allocation metrics are
-        constraints). Its first gain set is the default start.
+        samples) and requirements (every one a constraint). Its first gain set
+        is the default start.
     start : Gains, optional
         Where the search starts (e.g. the linear tuner's gains).
     axes : sequence of str, optional
@@ -251,14 +253,15 @@ def robust_tune(spec, *, start: Gains | None = None, axes=None, objective: str =
         opt = minimize(evaluate, z0, method="Nelder-Mead",
                        options={"maxfev": max_evaluations, "initial_simplex": simplex, "xatol": 0.01, "fatol": 1e-3 * scale})
         best = min(memo, key=lambda k: memo[k][0])
-        _, cost, cons = memo[best]
+        penalized, cost, cons = memo[best]
+        start_penalized = memo[tuple(np.round(z0, 12))][0]
         gains = _with_log_gains(start, axes, np.array(best))
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     return RobustResult(
         gains=gains, start=start, axes=axes, objective=objective, quantile=float(quantile), cost=cost,
-        start_cost=start_cost, constraints=cons, feasible=_violation(cons) == 0.0, evaluations=count[0],
+        start_cost=start_cost, constraints=cons, penalized=penalized, start_penalized=start_penalized, feasible=_violation(cons) == 0.0, evaluations=count[0],
         flights=batch.flights, converged=bool(opt.success), message=str(opt.message),
         wall_time_s=time.perf_counter() - began)
 
