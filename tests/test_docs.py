@@ -24,7 +24,7 @@ from .conftest import REPO
 
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 #: Pages whose blocks fly, fit or compile for more than a few seconds.
-SLOW_PAGES = {"python.md", "identification.md"}
+SLOW_PAGES = {"python.md", "identification.md", "sweeps.md"}
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```\s*$", re.S | re.M)
 NO_RUN = re.compile(r"<!--\s*no-run:(.*?)-->\s*$", re.S)
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
