@@ -335,15 +335,32 @@ def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
     LavctlError
         ``--scheduler ADDRESS: cannot reach a Dask scheduler (...)`` within about ``timeout_s``.
     """
+    check_scheduler(address, timeout_s)
+    from distributed import Client
+
     try:
-        from distributed import Client
+        return Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, ValueError, TypeError) as exc:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise LavctlError(f"--scheduler {address}: cannot reach a Dask scheduler ({reason})") from None
+
+
+def check_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse, in one line naming ``address``, a Dask scheduler that cannot be reached within ``timeout_s``.
+
+    Raises
+    ------
+    LavctlError
+        As :func:`connect`.
+    """
+    try:
+        import distributed  # noqa: F401
     except ImportError as exc:
         raise LavctlError(f"--scheduler {address}: dask.distributed is not installed ({exc})") from None
     try:
         # A Client that failed to connect still tries to close itself when collected, and waits 10 s for
         # it at exit: so reach the scheduler with a bare connection first.
         asyncio.run(_reach(address, timeout_s))
-        return Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, ValueError, TypeError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise LavctlError(f"--scheduler {address}: cannot reach a Dask scheduler ({reason})") from None
@@ -379,7 +396,8 @@ def _run_dask(evaluate, context, pending, address: str, group_size, retries: int
             fut = client.submit(evaluate, context, chunk, key=f"lavctl-flights-{gid}", retries=retries)
             futures.append(fut)
             by_key[fut.key] = (gid, chunk)
-        for fut in as_completed(futures):
+        # The client is not the default one (set_as_default=False): as_completed must be told its loop.
+        for fut in as_completed(futures, loop=client.loop):
             gid, chunk = by_key[fut.key]
             try:
                 rows = fut.result()

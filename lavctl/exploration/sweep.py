@@ -19,7 +19,7 @@ from ..vehicle import resolve_model_path
 from .batch import SweepContext, evaluate_cases, warm_cache
 from .cases import Case
 from .page import write_page
-from .runner import RunSummary, run_cases
+from .runner import RunSummary, check_scheduler, run_cases
 from .sampling import cases as spec_cases
 from .spec import SweepSpec, load_spec
 from .statistics import Probability, all_requirements, as_columns, labels
@@ -96,6 +96,10 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     out = Path(out)
     context = context_for(spec)
     todo = spec_cases(spec) if cases is None else list(cases)
+    if scheduler is not None:
+        # Before the folder is made: a table left there by a failed start would make the next try need
+        # --resume.
+        check_scheduler(scheduler)
     start = time.perf_counter()
     with open_table(out, spec_hash=spec.spec_hash, spec_text=spec.text, lavctl_version=__version__,
                     resume=resume) as table:

@@ -1,0 +1,274 @@
+"""``lavctl sweep`` end to end on the real evaluator: the table, the page, resume, workers, Dask, bad input.
+
+Every flight here is the built-in prototype with rule allocation, 0.3-0.5 s long, so a case costs a few
+hundredths of a second and the compiled loop comes from the cache after the first test. One uninterrupted
+run on two local workers (the module's ``reference`` fixture) is what every other way of running the same
+spec must reproduce: the consolidated ``results.parquet`` is compared byte for byte, which covers the rows,
+their order, the column types and the table's metadata at once. Byte equality is the right tolerance: a row
+depends only on its case and the compiled loop (``lavctl.exploration.batch.evaluate_cases``), so any split
+of the cases over processes, groups or a cluster must give the same floats, not merely close ones.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import re
+import shutil
+import socket
+from pathlib import Path
+
+import pytest
+import scipy.stats
+
+from lavctl.cli import main
+from lavctl.dynamics.tunable import nominal_value
+from lavctl.exploration.cases import METRICS
+from lavctl.exploration.sweep import run_sweep
+from lavctl.exploration.table import numpy_columns, read_table
+from lavctl.params import load_params
+from lavctl.vehicle import resolve_model_path
+
+from .refusal import Refusal, assert_refused, snapshot
+
+SPEC = """\
+[sweep]
+sampler = "sobol"
+samples = 8
+seed = 3
+allocation = "rule"
+
+[[flight]]
+pattern = 1
+duration = 0.5
+
+[[flight]]
+reference_deg = [0, 2, 0]
+name = "roll 2"
+duration = 0.3
+
+[parameters."body.mass"]
+relative = 0.1
+
+[parameters."gains.pitch.kp"]
+relative = 0.3
+
+[[requirement]]
+metric = "tracking.iae_deg_s"
+max = 1.95
+"""
+SAMPLES, FLIGHTS = 8, ("pattern 1", "roll 2")
+CASES = SAMPLES * len(FLIGHTS)
+VARIED = ("body.mass", "gains.pitch.kp")
+
+
+def _cli(argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
+def _counts(stdout: str) -> tuple[int, int, int]:
+    """(total, flown, already in the table) from the command's first line."""
+    m = re.match(r"(\d+) cases: (\d+) flown in [\d.]+ s, (\d+) already in the table; not finished: none$",
+                 stdout.splitlines()[0])
+    assert m, stdout
+    return int(m[1]), int(m[2]), int(m[3])
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The spec, flown once uninterrupted on two workers through the CLI: (spec path, out folder, stdout)."""
+    folder = tmp_path_factory.mktemp("sweep")
+    spec = folder / "sweep.toml"
+    spec.write_text(SPEC, encoding="utf-8")
+    code, out, err = _cli(["sweep", spec, "--out", folder / "ref", "--workers", "2"])
+    assert code == 0, err
+    return spec, folder / "ref", out
+
+
+def test_sweep_writes_one_ok_row_per_case_the_page_and_the_probability(reference):
+    spec, out, stdout = reference
+    assert (out / "index.html").is_file()
+    table = read_table(out / "results.parquet")
+    assert set(METRICS) | set(VARIED) <= set(table.column_names)
+    rows = numpy_columns(table)
+    assert len(rows["key"]) == len(set(rows["key"])) == CASES
+    assert set(rows["status"]) == {"ok"}
+    assert sorted(zip(rows["sample"].tolist(), rows["flight"].tolist())) == sorted(
+        (s, f) for s in range(SAMPLES) for f in FLIGHTS)
+    # A sample's values are shared by its flights and lie in nominal * (1 -+ r), SI (the spec's relative).
+    params = load_params(resolve_model_path())
+    nominal = {"body.mass": nominal_value(params, "body.mass"), "gains.pitch.kp": params.gains.pitch.kp}
+    for name, spread in (("body.mass", 0.1), ("gains.pitch.kp", 0.3)):
+        per_sample = {}
+        for s, v in zip(rows["sample"], rows[name]):
+            per_sample.setdefault(int(s), set()).add(float(v))
+        assert all(len(v) == 1 for v in per_sample.values())
+        values = [v.pop() for v in per_sample.values()]
+        assert all(abs(v / nominal[name] - 1) < spread for v in values), (name, values)
+        assert len(set(values)) == SAMPLES  # Sobol points are distinct
+    assert all(math.isfinite(v) for v in rows["tracking.iae_deg_s"])
+
+    assert _counts(stdout) == (CASES, CASES, 0)
+    # The probability, recomputed from the table: a sample succeeds when every flight meets the requirement.
+    met = {}
+    for s, v in zip(rows["sample"], rows["tracking.iae_deg_s"]):
+        met[int(s)] = met.get(int(s), True) and v <= 1.95
+    k, n = sum(met.values()), len(met)
+    # 1.95 deg*s lies inside the spread the pitch gain's +-30 % gives pattern 1 (about 1.87-2.06 on the
+    # prototype), so both outcomes occur and a wrong count of either shows.
+    assert 0 < k < n
+    line = next(ln for ln in stdout.splitlines() if ln.startswith("gain set model: P("))
+    m = re.search(r"= ([\d.]+) \[([\d.]+), ([\d.]+)\] \(95 % interval; (\d+) of (\d+) samples\)", line)
+    assert m, line
+    # Clopper-Pearson from its definition (beta quantiles); 5e-4 is the printed three decimals' rounding.
+    low, high = scipy.stats.beta.ppf(0.025, k, n - k + 1), scipy.stats.beta.ppf(0.975, k + 1, n - k)
+    assert (int(m[4]), int(m[5])) == (k, n)
+    assert [float(m[i]) for i in (1, 2, 3)] == pytest.approx([k / n, low, high], abs=5e-4)
+    assert stdout.splitlines()[-1] == f"wrote {out / 'results.parquet'} and {out / 'index.html'}"
+
+
+def test_resume_after_an_interruption_flies_only_the_missing_cases(reference, tmp_path):
+    spec, ref, _ = reference
+    out = tmp_path / "out"
+
+    def interrupt(done, total):
+        if done > 0:  # the first group is in the table: stop as Ctrl-C would
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, workers=1, progress=interrupt, page=False)
+    kept = read_table(out / "results.parquet")
+    # One worker, 16 cases: groups of ceil(16 / (4 groups per worker)) = 4 (runner.default_group_size).
+    assert kept.num_rows == 4
+    code, stdout, err = _cli(["sweep", spec, "--out", out, "--workers", "2", "--resume"])
+    assert code == 0, err
+    assert _counts(stdout) == (CASES, CASES - 4, 4)
+    assert (out / "results.parquet").read_bytes() == (ref / "results.parquet").read_bytes()
+    final = numpy_columns(read_table(out / "results.parquet"))
+    # The kept rows are in the final table unchanged (the resumed run did not fly them again).
+    before = numpy_columns(kept)
+    index = {k: i for i, k in enumerate(final["key"])}
+    for i, key in enumerate(before["key"]):
+        assert before["tracking.iae_deg_s"][i] == final["tracking.iae_deg_s"][index[key]]
+
+
+def test_one_and_two_workers_give_the_same_table(reference, tmp_path):
+    spec, ref, _ = reference
+    code, stdout, err = _cli(["sweep", spec, "--out", tmp_path / "one", "--workers", "1", "--no-page"])
+    assert code == 0, err
+    assert not (tmp_path / "one" / "index.html").exists()
+    assert (tmp_path / "one" / "results.parquet").read_bytes() == (ref / "results.parquet").read_bytes()
+
+
+def test_dask_cluster_gives_the_local_table(reference, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec, ref, _ = reference
+    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                  dashboard_address=None) as cluster:
+        result = run_sweep(spec, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False,
+                           page=False)
+    assert (result.run.total, result.run.done, result.run.skipped) == (CASES, CASES, 0)
+    assert result.table_path.read_bytes() == (ref / "results.parquet").read_bytes()
+
+
+# --- bad input ----------------------------------------------------------------------------------------
+
+def _edit(old, new, name="s.toml"):
+    """A setup writing the reference spec with one edit (which must occur exactly once) as ``name``."""
+    assert SPEC.count(old) == 1, old
+
+    def setup(folder: Path) -> None:
+        (folder / name).write_text(SPEC.replace(old, new), encoding="utf-8")
+
+    return setup
+
+
+def _with_previous(spec_setup):
+    """A setup that also copies the reference sweep's folder into the case's as ``prev``."""
+
+    def setup(folder: Path) -> None:
+        spec_setup(folder)
+        shutil.copytree(_REFERENCE_OUT[0], folder / "prev")
+
+    return setup
+
+
+def _spec_folder(folder: Path) -> None:
+    (folder / "s.toml").mkdir()
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:  # nobody listens on it once this socket is closed
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# The reference sweep's folder, for the setups that copy it: the cases are built at import, before the module
+# fixture has flown it, so the ``previous`` fixture fills this in.
+_REFERENCE_OUT: list[Path] = []
+_SAME = _edit("seed = 3", "seed = 3")
+_OTHER = _edit("seed = 3", "seed = 4")
+SWEEP = ("sweep", "s.toml", "--out", "new", "--workers", "1")
+
+BAD = [
+    Refusal("unknown-parameter", SWEEP, ("s.toml", 'parameters."body.mas"', "did you mean 'body.mass'"),
+            setup=_edit('"body.mass"]', '"body.mas"]')),
+    Refusal("range-min-above-max", SWEEP, ("s.toml", 'parameters."body.mass".range'),
+            setup=_edit("relative = 0.1", "range = [0.6, 0.4]")),
+    Refusal("normal-sd-zero", SWEEP, ("s.toml", 'parameters."body.mass".sd'),
+            setup=_edit("relative = 0.1", 'distribution = "normal"\nsd = 0')),
+    Refusal("normal-sd-negative", SWEEP, ("s.toml", 'parameters."body.mass".sd'),
+            setup=_edit("relative = 0.1", 'distribution = "normal"\nsd = -0.01')),
+    Refusal("normal-sd-relative-zero", SWEEP, ("s.toml", 'parameters."body.mass".sd_relative'),
+            setup=_edit("relative = 0.1", 'distribution = "normal"\nsd_relative = 0')),
+    Refusal("normal-sd-relative-negative", SWEEP, ("s.toml", 'parameters."body.mass".sd_relative'),
+            setup=_edit("relative = 0.1", 'distribution = "normal"\nsd_relative = -0.1')),
+    *[Refusal(f"samples-{i}", SWEEP, ("s.toml", "sweep.samples"), setup=_edit("samples = 8", f"samples = {v}"))
+      for i, v in enumerate(("0", "-3", "2.5", '"ten"', "true"))],
+    Refusal("unknown-sampler", SWEEP, ("s.toml", "sweep.sampler", "'sobel'", "did you mean 'sobol'"),
+            setup=_edit('sampler = "sobol"', 'sampler = "sobel"')),
+    Refusal("unknown-metric", SWEEP, ("s.toml", "requirement[0].metric", "'tracking.iae_deg'"),
+            setup=_edit('metric = "tracking.iae_deg_s"', 'metric = "tracking.iae_deg"')),
+    Refusal("missing-spec", SWEEP, ("s.toml", "no such")),
+    Refusal("spec-is-a-folder", SWEEP, ("s.toml", "is a folder"), setup=_spec_folder),
+    Refusal("toml-syntax", SWEEP, ("s.toml", "not valid TOML", "line 3"), setup=_edit("samples = 8", "samples = = 8")),
+    Refusal("workers-zero", ("sweep", "s.toml", "--out", "new", "--workers", "0"), ("--workers", "positive integer"),
+            code=2, setup=_SAME),
+    Refusal("another-spec-s-table", ("sweep", "s.toml", "--out", "prev", "--workers", "1"),
+            ("{tmp}/prev", "another sweep's results"), setup=_with_previous(_OTHER)),
+    Refusal("another-spec-s-table-resume", ("sweep", "s.toml", "--out", "prev", "--workers", "1", "--resume"),
+            ("{tmp}/prev", "another sweep's results"), setup=_with_previous(_OTHER)),
+    Refusal("same-spec-without-resume", ("sweep", "s.toml", "--out", "prev", "--workers", "1"),
+            ("{tmp}/prev", "already holds this sweep's results", "--resume"),
+            setup=_with_previous(_SAME)),
+]
+
+
+@pytest.fixture
+def previous(reference):
+    _REFERENCE_OUT[:] = [reference[1]]
+    return reference[1]
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c.id for c in BAD])
+def test_bad_input_is_refused_in_one_line(case, tmp_path, previous):
+    before = snapshot(previous)
+    assert_refused(case, tmp_path)
+    assert not (tmp_path / "new").exists()  # nothing was started
+    assert snapshot(previous) == before
+
+
+def test_unreachable_scheduler_is_refused_and_starts_no_sweep(tmp_path, previous):
+    address = f"tcp://127.0.0.1:{_closed_port()}"
+    case = Refusal("scheduler", ("sweep", "s.toml", "--out", "new", "--scheduler", address),
+                   ("--scheduler", address, "cannot reach"), setup=_SAME)
+    assert_refused(case, tmp_path)
+    # Not even the output folder: a manifest left there would make the next try need --resume.
+    assert not (tmp_path / "new").exists()
