@@ -568,6 +568,12 @@ def _tune_robust(args) -> int:
     spec = load_spec(args.robust)
     if args.out is not None:
         _check_writable(args.out, inputs=(args.robust, spec.model))
+    if args.report is not None:  # checked before the tuning, which would be lost to a refusal after it
+        from .fileio import check_output_dir
+
+        check_output_dir(args.report, inputs=(args.robust, spec.model), option="--report", replace=False)
+        if os.path.isdir(args.report) and os.listdir(args.report):
+            raise LavctlError(f"--report {args.report}: not empty; name a new folder for the comparison's table")
     vehicle = load_vehicle(spec.model or None)
     table3 = vehicle.params.gains
     stepped = [a for k, a in enumerate(("pitch", "roll", "yaw")) if any(f.reference_rad[k] for f in spec.flights)]
@@ -582,29 +588,34 @@ def _tune_robust(args) -> int:
                          progress=lambda i, c: bar(min(i / args.evaluations, 0.999)))
     bar(1.0)
     sets = (("Table 3", table3), ("linear tuner", linear), ("robust", result.gains))
+    if args.out is not None:  # the tuned gains are kept whatever the comparison does
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(gains_to_toml(result.gains, f"robust gains from lavctl tune --robust {args.robust}"),
+                           encoding="utf-8")
     check = validation_spec(spec, sets)
     with tempfile.TemporaryDirectory() as folder:
         judged = run_sweep(check, args.report or os.path.join(folder, "check"), workers=args.workers, progress=False,
                            page=args.report is not None)
     probability = {p.gain_set: p for p in judged.probabilities}
-    if args.out is not None:
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(gains_to_toml(result.gains, f"robust gains from lavctl tune --robust {args.robust}"),
-                           encoding="utf-8")
     if args.json:
         print(json.dumps({"result": {k: v for k, v in dataclasses.asdict(result).items()}, "probabilities": {
             k: p.to_dict() for k, p in probability.items()}}, default=str))
         return EXIT_OK
     state = "converged" if result.converged else f"stopped after {result.evaluations} gain sets"
     stat = "worst sample" if result.objective == "worst" else f"{100 * result.quantile:g} % quantile"
+    over = "in the worst case" if result.objective == "worst" else f"at the {stat} over the cases"
     print(f"robust tune of {', '.join(result.axes)} over {len(spec.flights)} flight(s) x {spec.samples} samples "
-          f"({stat} of the tracking cost, every requirement a constraint): {result.flights} flights in "
-          f"{result.wall_time_s:.0f} s, {state}; constraints {'met' if result.feasible else 'NOT met'}")
+          f"({stat} of the tracking cost, every requirement a constraint on its {stat}): {result.flights} flights "
+          f"in {result.wall_time_s:.0f} s, {state}; constraints {'met' if result.feasible else 'NOT met'} {over}")
     print(f"  tracking cost ({stat} over the tuning samples): {result.start_cost:.4g} deg*s from the linear tuner's "
           f"gains, {result.cost:.4g} deg*s robust")
     for name, (value, bound, side) in result.constraints.items():
         print(f"  {name.rsplit(' ', 1)[0]}: {value:.4g} ({'<=' if side == 'max' else '>='} {bound:g} asked)")
-    print(f"judged on {check.samples} fresh samples (seed {check.seed}; the tuning used seed {spec.seed}):")
+    if spec.sampler == "grid":
+        print(f"judged on the {check.samples} tuning samples (a grid has no fresh samples: this flatters the robust "
+              "gains):")
+    else:
+        print(f"judged on {check.samples} fresh samples (seed {check.seed}; the tuning used seed {spec.seed}):")
     print(f"{'gain set':<14}" + "".join(f"{a + ' kp':>10}{a + ' kd':>10}{a + ' tf':>9}" for a in result.axes)
           + f"{'P(all requirements)':>34}")
     for label, gains in sets:

@@ -810,6 +810,9 @@ class ClosedLoop:
             if not isinstance(params, VehicleParams):
                 raise ValueError(f"params must be a lavctl.params.VehicleParams, got {type(params).__name__}")
             fixed = with_values(params, {n: nominal_value(nominal, n) for n in self.parameter_names})
+            if params.gains != nominal.gains:
+                raise ValueError("params carry other gains than the loop's vehicle; the plant's params do not set "
+                                 "the gains flown: give them as gains=")
             for section in ("environment", "body", "leg", "servo", "rotor"):
                 if getattr(fixed, section) != getattr(nominal, section):
                     raise ValueError(f"params differ from the loop's vehicle in {section}.* values that are compiled "

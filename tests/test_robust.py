@@ -67,3 +67,16 @@ def test_the_comparison_is_judged_on_fresh_samples(spec):
     s = spec()
     check = validation_spec(s, (("a", s.gain_sets[0][1]),))
     assert check.seed == s.seed + 1 and check.spec_hash != s.spec_hash and check.gain_sets[0][0] == "a"
+
+
+def test_a_report_folder_that_is_not_empty_is_refused_before_any_tuning(spec, tmp_path, capsys):
+    from lavctl.cli import main
+
+    s = spec()
+    folder = tmp_path / "rep"
+    folder.mkdir()
+    (folder / "old.txt").write_text("keep")
+    code = main(["tune", "--robust", s.path, "--report", str(folder), "--evaluations", "1"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and "--report" in err and "not empty" in err
+    assert (folder / "old.txt").read_text() == "keep" and len(list(folder.iterdir())) == 1

@@ -545,3 +545,12 @@ def test_a_plant_that_cannot_hover_is_refused_before_flying(vehicle, loop):
     weak = with_values(vehicle.params, {"rotor.supply_voltage": 3.0})  # hover needs 5.03 V
     with pytest.raises(ModelFileError, match=r"rotor\.supply_voltage.*3 V cannot hover.*needs 5\.033 V"):
         loop.fly(np.radians(TABLE4[1]), 0.01, params=weak)
+
+
+def test_params_carrying_other_gains_are_refused(vehicle, loop):
+    import dataclasses
+
+    # The plant's params do not set the gains flown (gains= does): silently flying the loop's would mislead.
+    other = dataclasses.replace(vehicle.params, gains=_other_gains())
+    with pytest.raises(ValueError, match="give them as gains="):
+        loop.fly(np.radians(TABLE4[1]), 0.01, params=other)

@@ -155,3 +155,18 @@ def test_columns_and_status_counts():
     rows["x"] = rows["x"][:1]
     with pytest.raises(ValueError, match="'x' has 1 entries"):
         st.table_size(rows)
+
+
+def test_a_ranking_over_the_cases_that_flew_says_how_many_did_not():
+    # A parameter that makes cases fail is invisible to a ranking of those that flew (review of issue 16):
+    # the ranking must say that it left cases out, and how many.
+    rows = make_table(samples=200, seed=11)
+    rows = {k: np.array(v, copy=True) for k, v in rows.items()}
+    failing = rows["a"] > 0.8
+    rows["status"][failing] = "diverged"
+    s = st.sensitivity(rows, ["a", "b"], "tracking.iae_deg_s")
+    left_out = int(np.count_nonzero(failing | (rows["status"] != "ok")))
+    assert s.n_used == s.n_cases - left_out and left_out > 0
+    assert f"ranked over the {s.n_used} of {s.n_cases} cases that flew" in s.note
+    full = st.sensitivity(make_table(samples=200, seed=11), ["a", "b"], "tracking.iae_deg_s")
+    assert "ranked over" not in full.note or full.n_used < full.n_cases

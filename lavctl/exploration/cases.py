@@ -74,7 +74,11 @@ class Case:
 
     @property
     def key(self) -> str:
-        """A hash of what the case flies (not of its position in the sweep): 16 hex digits."""
+        """A hash of what the case flies and of its sample index: 16 hex digits.
+
+        The index is in it because two samples may draw the same values (levels
+        drawn at random, or nothing varied): each is a trial of its own.
+        """
         return case_key(self)
 
 
@@ -84,8 +88,9 @@ def _exact(x: float) -> str:
 
 
 def case_key(case: Case) -> str:
-    """The case's identity: SHA-256 over its flight, values and gain set, 16 hex digits."""
+    """The case's identity: SHA-256 over its flight, values, gain set and sample index, 16 hex digits."""
     f = case.flight
     doc = {"flight": [f.name, [_exact(v) for v in f.reference_rad], _exact(f.duration_s)],
-           "values": [[k, _exact(v)] for k, v in case.values], "gain_set": case.gain_set}
+           "values": [[k, _exact(v)] for k, v in case.values], "gain_set": case.gain_set,
+           "sample": int(case.sample)}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]

@@ -285,7 +285,7 @@ def _metric_section(rows, metric, parameters, gain_sets, flights):
     has = {p: bool(v) for p, v in sums.items()}
     best = {p: float(np.mean(v)) if v else 0.0 for p, v in sums.items()}
     order = sorted(parameters, key=lambda p: (not has[p], -best[p]))
-    columns = [s for s in sens if not s.note or s.note.startswith("SRRC")]
+    columns = [s for s in sens if any(e.defined for e in s.effects)]  # a ranking; its note is shown beside it
     notes = [f"{s.flight}, {s.gain_set}: {s.note}" for s in sens if s not in columns or s.note]
     table = []
     for p in order:

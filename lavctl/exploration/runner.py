@@ -282,14 +282,21 @@ def _run_local(evaluate, context, groups, workers: int, retries: int, recorder: 
         broken = False
         try:
             while (queue or suspects or inflight) and not broken:
-                if suspects:
+                try:
+                    if suspects:
+                        if not inflight:
+                            fut = pool.submit(evaluate, context, suspects[0][1])
+                            inflight[fut] = suspects.popleft()  # taken off only once submitted
+                    else:
+                        while queue and len(inflight) < workers:
+                            fut = pool.submit(evaluate, context, queue[0][1])
+                            inflight[fut] = queue.popleft()
+                except BrokenProcessPool:
+                    # A worker died between the wait and this submit: the group never ran, so it stays
+                    # where it was (no death counted); the ones in flight are judged below.
+                    broken = True
                     if not inflight:
-                        gid, chunk = suspects.popleft()
-                        inflight[pool.submit(evaluate, context, chunk)] = (gid, chunk)
-                else:
-                    while queue and len(inflight) < workers:
-                        gid, chunk = queue.popleft()
-                        inflight[pool.submit(evaluate, context, chunk)] = (gid, chunk)
+                        break
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
                 for fut in done:
                     if isinstance(fut.exception(), BrokenProcessPool):
@@ -393,7 +400,10 @@ def _run_dask(evaluate, context, pending, address: str, group_size, retries: int
         by_key = {}
         for gid, chunk in groups:
             # The key is the group's content: the same group submitted again is the same task.
-            fut = client.submit(evaluate, context, chunk, key=f"lavctl-flights-{gid}", retries=retries)
+            # The context is in the key: two sweeps on one scheduler with equal cases of other vehicles
+            # (model, allocation, gains behind a label) must not share results.
+            where = getattr(context, "key", None) or hashlib.sha256(repr(context).encode()).hexdigest()[:16]
+            fut = client.submit(evaluate, context, chunk, key=f"lavctl-flights-{where}-{gid}", retries=retries)
             futures.append(fut)
             by_key[fut.key] = (gid, chunk)
         # The client is not the default one (set_as_default=False): as_completed must be told its loop.

@@ -696,7 +696,9 @@ def load_spec(path) -> SweepSpec:
                f"{what}{samples} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
                f"{cases:.3g} cases; at most {MAX_CASES:.3g} are allowed")
     content = {
-        "spec": data,
+        # The requirements judge the rows, they do not change them: a finished sweep can be judged
+        # against new ones with --resume, flying nothing.
+        "spec": {k: v for k, v in data.items() if k != "requirement"},
         "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
         "gain_sets": [[label, dataclasses.asdict(g)] for label, g in gain_sets],
         "identified": dataclasses.asdict(identified) if identified else None,

@@ -470,6 +470,10 @@ def sensitivity(rows, parameters, metric: str, *, gain_set=None, flight=None) ->
     note = "" if any(varies) else "no parameter varies over the usable cases"
     if reg_note and any(varies):
         note = reg_note
+    if n < base["n_cases"]:  # a parameter that makes cases fail is invisible to a ranking of those that flew
+        dropped = f"ranked over the {n} of {base['n_cases']} cases that flew with the metric defined; see the status " \
+                  "counts for the rest"
+        note = f"{note}; {dropped}" if note else dropped
     return Sensitivity(**base, effects=tuple(defined + rest), rank_r2=r2, note=note)
 
 

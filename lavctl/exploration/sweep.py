@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
+from ..errors import LavctlError
 from ..vehicle import resolve_model_path
 from .batch import SweepContext, evaluate_cases, warm_cache
 from .cases import Case
@@ -91,6 +92,8 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     -------
     SweepResult
     """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise LavctlError(f"workers {workers!r}: must be a positive integer")  # before any folder is made
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     out = Path(out)
