@@ -13,7 +13,7 @@ Requirements (assumed, as a design brief would state them): overshoot at most
 
 Steps: the linear tuner's gains (``Designer.tune`` per axis, as ``lavctl tune``);
 robust gains tuned from them on ``--tune-samples`` samples (seed 2); then the
-three gain sets judged on ``--samples`` fresh samples (seed 1) by one sweep
+three gain sets judged on ``--samples`` fresh Latin-hypercube samples (seed 1) by one sweep
 whose table and page land in analysis/out/montecarlo_study/.
 """
 
@@ -26,7 +26,10 @@ from pathlib import Path
 SPEC = """
 [sweep]
 samples = {samples}
-sampler = "sobol"
+# Latin hypercube: every parameter stratified, pairs drawn at random. A scrambled Sobol set of 256 points in
+# 30 dimensions has structured 2-D projections (here |body.cog_offset_y| was predictable from
+# servo.roll.supply_voltage's bins), which the page's first-order shares would take for an effect.
+sampler = "lhs"
 seed = {seed}
 
 [[flight]]

@@ -170,3 +170,23 @@ def test_a_ranking_over_the_cases_that_flew_says_how_many_did_not():
     assert f"ranked over the {s.n_used} of {s.n_cases} cases that flew" in s.note
     full = st.sensitivity(make_table(samples=200, seed=11), ["a", "b"], "tracking.iae_deg_s")
     assert "ranked over" not in full.note or full.n_used < full.n_cases
+
+
+def test_a_v_shaped_dependence_shows_in_the_first_order_share_not_in_rho():
+    # y = |a - 0.5| (a CoG offset either way): rho is near 0 but a alone explains most of y.
+    rng = np.random.default_rng(5)
+    n = 256
+    a, c = rng.uniform(size=n), rng.uniform(size=n)
+    y = np.abs(a - 0.5) + 0.02 * rng.normal(size=n)
+    ry = rankdata(y)
+    from scipy.stats import spearmanr
+
+    assert abs(spearmanr(a, y).statistic) < 0.15  # rho sees nearly nothing (3 sd of its null is 0.19)
+    share_a, share_c = st.first_order(a, ry), st.first_order(c, ry)
+    # 8 bins of 32: a's bins hold y's V, explaining about 0.85 of its rank variance after binning; under no
+    # effect the corrected share is 0 with a standard deviation about sqrt(2 (bins - 1)) / n = 0.015.
+    assert share_a > 0.7
+    assert abs(share_c) < 5 * math.sqrt(2 * 7) / n
+    # An exact check of the estimator on a step: y = 1 above the median of x, 0 below -> eta^2 = 1.
+    x = np.arange(64.0)
+    assert st.first_order(x, (x >= 32).astype(float), bins=2) == pytest.approx(1.0, abs=1e-12)

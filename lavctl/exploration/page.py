@@ -275,13 +275,16 @@ def _metric_section(rows, metric, parameters, gain_sets, flights):
         plot_metric_histogram(rows, metric, flight=f, ax=ax)
     hist = _embed(fig, f"hist_{metric}")
 
-    # Rank parameters by their mean |rho| over the flights and gain sets where it is defined: the largest
-    # over many columns would promote a parameter of no effect that one column's noise lifted.
+    # Rank parameters by their mean effect over the flights and gain sets where it is defined: the largest
+    # over many columns would promote a parameter of no effect that one column's noise lifted. A column's
+    # effect is the larger of |rho| and the square root of the first-order share (a correlation's scale),
+    # so a V-shaped dependence, which rho misses, still ranks.
     sums = {p: [] for p in parameters}
     for s in sens:
         for e in s.effects:
             if e.defined:
-                sums[e.parameter].append(abs(e.spearman))
+                first = math.sqrt(max(e.first_order, 0.0)) if math.isfinite(e.first_order) else 0.0
+                sums[e.parameter].append(max(abs(e.spearman), first))
     has = {p: bool(v) for p, v in sums.items()}
     best = {p: float(np.mean(v)) if v else 0.0 for p, v in sums.items()}
     order = sorted(parameters, key=lambda p: (not has[p], -best[p]))
@@ -294,7 +297,8 @@ def _metric_section(rows, metric, parameters, gain_sets, flights):
             e = next(e for e in s.effects if e.parameter == p)
             if e.defined:
                 srrc = _signed(e.srrc) if math.isfinite(e.srrc) else "n/a"
-                cells.append({"rho": _signed(e.spearman), "p": _p_value(e.p_value), "srrc": srrc,
+                first = f"{e.first_order:.2f}" if math.isfinite(e.first_order) else "n/a"
+                cells.append({"rho": _signed(e.spearman), "p": _p_value(e.p_value), "srrc": srrc, "first": first,
                               "weak": e.p_value > 0.05, "note": ""})
             else:
                 cells.append({"note": e.note})

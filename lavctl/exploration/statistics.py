@@ -336,6 +336,13 @@ class ParameterEffect:
         Spearman's rank correlation and its two-sided p-value; NaN where undefined (see ``note``).
     srrc : float
         Standardised rank regression coefficient; NaN where undefined.
+    first_order : float
+        The share of the metric's rank variance explained by the parameter alone, whatever the
+        shape of the dependence: the correlation ratio of the metric's ranks over quantile bins
+        of the parameter (a binned estimate of the first-order Sobol index), less its expected
+        value under no effect, ``(bins - 1) / (n - 1)``, and rescaled. A V-shaped dependence (a
+        CoG offset either way) has rho near 0 but a large first-order share. Near 0 or below: no
+        effect seen.
     n : int
         Cases used (flown, metric and parameter finite).
     note : str
@@ -348,6 +355,7 @@ class ParameterEffect:
     srrc: float
     n: int
     note: str = ""
+    first_order: float = math.nan
 
     @property
     def defined(self) -> bool:
@@ -355,7 +363,8 @@ class ParameterEffect:
 
     def to_dict(self) -> dict:
         return {"parameter": self.parameter, "spearman": _finite(self.spearman), "p_value": _finite(self.p_value),
-                "srrc": _finite(self.srrc), "n": self.n, "note": self.note}
+                "srrc": _finite(self.srrc), "first_order": _finite(self.first_order), "n": self.n,
+                "note": self.note}
 
 
 @dataclass(frozen=True)
@@ -463,7 +472,7 @@ def sensitivity(rows, parameters, metric: str, *, gain_set=None, flight=None) ->
             continue
         res = spearmanr(X[:, j], y)
         effects.append(ParameterEffect(p, float(res.statistic), float(res.pvalue), float(srrc[k]), n,
-                                       reg_note))
+                                       reg_note, first_order(X[:, j], ry)))
         k += 1
     defined = sorted((e for e in effects if e.defined), key=lambda e: -abs(e.spearman))
     rest = [e for e in effects if not e.defined]
@@ -475,6 +484,25 @@ def sensitivity(rows, parameters, metric: str, *, gain_set=None, flight=None) ->
                   "counts for the rest"
         note = f"{note}; {dropped}" if note else dropped
     return Sensitivity(**base, effects=tuple(defined + rest), rank_r2=r2, note=note)
+
+
+def first_order(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> float:
+    """Bias-corrected correlation ratio of ``y`` over quantile bins of ``x`` (see :class:`ParameterEffect`).
+
+    ``bins`` defaults to about sqrt(n) / 2 (8 for 256 cases), at least 3 and at most 20: enough
+    bins to see a curved dependence, enough cases per bin to average.
+    """
+    n = x.size
+    if bins is None:
+        bins = int(min(20, max(3, round(math.sqrt(n) / 2))))
+    order = np.argsort(x, kind="stable")
+    groups = np.array_split(y[order], bins)  # equal-count bins along x
+    total = float(np.sum((y - y.mean()) ** 2))
+    if total == 0.0 or n <= bins:
+        return math.nan
+    between = sum(g.size * (g.mean() - y.mean()) ** 2 for g in groups if g.size)
+    null = (bins - 1) / (n - 1)  # E[eta^2] when y does not depend on x
+    return float((between / total - null) / (1.0 - null))
 
 
 def _rank_regression(R: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, float, str]:
