@@ -986,11 +986,14 @@ class ClosedLoop:
 
     def fly_batch(self, references, duration: float, *, gains=None, params=None,
                   threads: int = 2) -> list[FlightResult]:
-        """Fly many constant references and gain sets at once, across ``threads`` threads.
+        """Fly many constant references, gain sets and plants at once, across ``threads`` threads.
 
-        A spike of issue 16's batch flights: the compiled chunk is mapped over the
-        flights (CasADi ``map`` with ``"thread"``), so one call into the compiled code
-        advances every flight by a chunk. Each flight is the one :meth:`fly` flies.
+        The compiled chunk is mapped over the flights (CasADi ``map`` with
+        ``"thread"``), so one call into the compiled code advances every flight by a
+        chunk; each flight is, bit for bit, the one :meth:`fly` flies. Sweeps
+        (:mod:`lavctl.exploration`) fly their cases in worker processes instead,
+        which also survive a crash and take cases of different durations; this is
+        for a batch inside one process.
 
         Parameters
         ----------

@@ -457,10 +457,12 @@ def test_a_loop_with_its_gains_compiled_in_refuses_other_gains(vehicle):
 def test_a_batch_of_flights_equals_the_flights_one_at_a_time(loop, vehicle):
     refs = np.radians([[3.0, 2.0, 5.0], [0.0, 5.0, 0.0], [5.0, 0.0, 0.0]])
     gains = [_other_gains(), None, vehicle.params.gains]
-    batch = loop.fly_batch(refs, 1.2, gains=gains, threads=2)
-    for ref, g, flight in zip(refs, gains, batch):
+    plants = [None, _varied_plant(vehicle.params), None]
+    batch = loop.fly_batch(refs, 1.2, gains=gains, params=plants, threads=2)
+    for ref, g, p, flight in zip(refs, gains, plants, batch):
         # The same compiled chunk on the same inputs, only mapped: bit for bit.
-        np.testing.assert_array_equal(flight.states, loop.fly(ref, 1.2, gains=g).states)
+        np.testing.assert_array_equal(flight.states, loop.fly(ref, 1.2, gains=g, params=p).states)
+    assert batch[1].params is plants[1]
     assert np.max(np.abs(batch[0].states - batch[2].states)) > 0  # the flights differ
 
 
