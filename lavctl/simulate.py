@@ -721,6 +721,18 @@ class ClosedLoop:
         else:
             plant_params, p_sym = self._plant_base, ca.SX(0, 1)
         self.plant = build_plant(plant_params)
+        # The NLP allocation's weights (motion, nominal; 8 each) are run-time inputs too (with the plant's).
+        self._weights_sym = ca.SX.sym("allocation_weights", 16) if self.nlp_allocation is not None \
+            and tunable_params else None
+        if self._weights_sym is not None:
+            nlp, w = self.nlp_allocation, self._weights_sym
+            self.allocation_weights = (np.array(nlp.setup.motion_weight, dtype=float),
+                                       np.array(nlp.setup.nominal_weight, dtype=float))
+
+            def alloc_fun(p, g, theta_hat, theta_prev, _nlp=nlp, _w=w):
+                return _nlp(p, g, theta_hat, theta_prev, weights=(_w[:8], _w[8:]))
+
+            alloc_fun.fore_aft_range = nlp.fore_aft_range  # the yaw torque limit follows the NLP's reach
         self.gains = params.gains if gains is None else gains
         self.servo_rate_reference = bool(servo_rate_reference)
         self.tunable_gains = bool(tunable_gains)
@@ -730,7 +742,8 @@ class ClosedLoop:
         advance = build_deferred_step(self.plant, dt=self.dt, substeps=substeps, parameters=p_sym)
         self._etd = advance.etd
         etd_sym = ca.SX(0, 1) if self._etd.symbols is None else self._etd.symbols
-        plant_in = [ca.vertcat(p_sym, etd_sym)] if self.parameter_names else []
+        w_sym = ca.SX(0, 1) if self._weights_sym is None else self._weights_sym
+        plant_in = [ca.vertcat(p_sym, etd_sym, w_sym)] if self.parameter_names else []
         self.n_plant_inputs = plant_in[0].numel() if plant_in else 0
         # Hover trim of the plant as it is (its masses and rotor coefficients), once per flight.
         weight, t_front, t_rear = hover_thrusts(plant_params, build_mass_properties(plant_params).cog(
@@ -795,7 +808,27 @@ class ClosedLoop:
             raise ValueError(f"gains must be finite, got {gains!r}")
         return np.ascontiguousarray(np.broadcast_to(vector, (CHUNK, N_GAINS)))
 
-    def _physical(self, params) -> tuple[VehicleParams, np.ndarray]:
+    def _weights(self, weights) -> np.ndarray:
+        """The NLP allocation's run-time weights: (motion, nominal), each a number or 8, per rad^2."""
+        if self._weights_sym is None:
+            if weights is not None:
+                raise ValueError("allocation_weights need the NLP allocation with tunable parameters; this loop "
+                                 f"flies {self.allocation!r} with its values compiled in")
+            return np.zeros(0)
+        if weights is None:
+            weights = self.allocation_weights
+        try:
+            wm, wn = (np.broadcast_to(np.asarray(w, dtype=float), (8,)) for w in weights)
+        except (TypeError, ValueError):
+            raise ValueError(f"allocation_weights must be (motion, nominal), each a number or 8, got {weights!r}") \
+                from None
+        if not (np.all(np.isfinite(wm)) and np.all(np.isfinite(wn)) and np.all(wm >= 0) and np.all(wn >= 0)
+                and np.all(wm + wn > 0)):
+            raise ValueError(f"allocation_weights must be finite and non-negative, with no joint weightless, "
+                             f"got {weights!r}")
+        return np.concatenate([wm, wn])
+
+    def _physical(self, params, weights=None) -> tuple[VehicleParams, np.ndarray]:
         """The plant parameters flown and the run-time input vector that says them (empty if compiled in).
 
         Raises
@@ -817,12 +850,13 @@ class ClosedLoop:
                 if getattr(fixed, section) != getattr(nominal, section):
                     raise ValueError(f"params differ from the loop's vehicle in {section}.* values that are compiled "
                                      f"in; vary only tunable_params ({len(self.parameter_names)} names)")
+        w = self._weights(weights)
         if not self.parameter_names:
             return params, np.zeros(0)
         values = np.array(value_vector(params, self.parameter_names), dtype=float)
         if not np.all(np.isfinite(values)):
             raise ValueError("plant parameters must be finite")
-        return params, np.concatenate([values, self._etd.values(values)])
+        return params, np.concatenate([values, self._etd.values(values), w])
 
     def hover(self, params=None) -> dict:
         """The plant's hover trim for ``params`` (default the vehicle's): thrust (N), speed (rad/s), rpm,
@@ -865,7 +899,8 @@ class ClosedLoop:
         return x0
 
     def fly(self, reference, duration: float, *, x0=None,
-            progress: Callable[[float], None] | None = None, gains=None, params=None) -> FlightResult:
+            progress: Callable[[float], None] | None = None, gains=None, params=None,
+            allocation_weights=None) -> FlightResult:
         """Fly a constant attitude reference from hover.
 
         Parameters
@@ -885,6 +920,9 @@ class ClosedLoop:
             vehicle only in ``tunable_params`` (no compile), e.g.
             ``lavctl.dynamics.tunable.with_values(vehicle.params, {"body.mass": 0.9})``.
             The controller keeps the vehicle's nominal model.
+        allocation_weights : (motion, nominal), optional
+            The NLP allocation's weights, each a number or 8 (per joint), per
+            rad^2; default its options' (:class:`AllocationOptions`); no compile.
 
         Raises
         ------
@@ -911,10 +949,11 @@ class ClosedLoop:
             raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")
         check_samples(duration, self.dt)  # before any array is made
         n = max(1, int(round(duration / self.dt)))
-        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains, params=params)
+        return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains, params=params,
+                         weights=allocation_weights)
 
     def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None,
-                       gains=None, params=None) -> FlightResult:
+                       gains=None, params=None, allocation_weights=None) -> FlightResult:
         """Fly a reference that changes from sample to sample.
 
         Parameters
@@ -925,6 +964,8 @@ class ClosedLoop:
             The gains to fly (default the loop's ``gains``); no compile.
         params : lavctl.params.VehicleParams, optional
             The plant flown (see :meth:`fly`).
+        allocation_weights : (motion, nominal), optional
+            As for :meth:`fly`.
 
         Returns
         -------
@@ -939,13 +980,13 @@ class ClosedLoop:
         if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
             raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
         return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy(), gains=gains,
-                         params=params)
+                         params=params, weights=allocation_weights)
 
     def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None, gains=None,
-             params=None) -> FlightResult:
+             params=None, weights=None) -> FlightResult:
         n = refs_all.shape[0]
         gain_block = self._gain_block(gains)
-        params, plant_values = self._physical(params)
+        params, plant_values = self._physical(params, weights)
         x = self.initial_state(params) if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")

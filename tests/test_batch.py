@@ -70,3 +70,14 @@ def test_the_context_key_follows_what_the_loop_is_built_from(context):
     assert other.key != context.key
     assert SweepContext(context.model_text, "elsewhere.toml", allocation="rule").key == context.key
     assert SweepContext(context.model_text, context.model_name, allocation="nlp").key != context.key
+
+
+def test_allocation_weights_of_a_case_reach_the_nlp(vehicle):
+    path = resolve_model_path()
+    nlp = SweepContext(path.read_text(encoding="utf-8"), str(path), allocation="nlp")
+    case = Case(_flight(2, 0.4), (("allocation.motion_weight", 3.0),))
+    (row,) = evaluate_cases(nlp, [case])
+    loop = ClosedLoop(vehicle)
+    by_hand = flight_metrics(loop.fly(np.radians(TABLE4[2]), 0.4, allocation_weights=(3.0, 0.1)))
+    nominal = flight_metrics(loop.fly(np.radians(TABLE4[2]), 0.4))
+    assert row["tracking.iae_deg_s"] == by_hand["tracking.iae_deg_s"] != nominal["tracking.iae_deg_s"]

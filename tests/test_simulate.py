@@ -556,3 +556,22 @@ def test_params_carrying_other_gains_are_refused(vehicle, loop):
     other = dataclasses.replace(vehicle.params, gains=_other_gains())
     with pytest.raises(ValueError, match="give them as gains="):
         loop.fly(np.radians(TABLE4[1]), 0.01, params=other)
+
+
+def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_in(vehicle, loop):
+    from lavctl.controllers.allocation_nlp import AllocationOptions
+
+    options = AllocationOptions(motion_weight=2.0, nominal_weight=0.4)
+    baked = ClosedLoop(vehicle, allocation=NlpAllocation(vehicle.params, options), tunable_params=(),
+                       compile=loop.backend == "compiled")
+    ref = np.radians([3.0, 2.0, 5.0])
+    at_run_time = loop.fly(ref, 0.5, allocation_weights=(2.0, 0.4))
+    compiled_in, default = baked.fly(ref, 0.5), loop.fly(ref, 0.5)
+    # As for the plant's parameters: rounding apart before the first discrete choice (see above).
+    assert np.max(np.abs(at_run_time.states[:30] - compiled_in.states[:30])) < 1e-9
+    assert np.max(np.abs(at_run_time.theta_ref - default.theta_ref)) > 1e-4  # the weights did change the legs
+    np.testing.assert_array_equal(loop.fly(ref, 0.5, allocation_weights=(1.0, 0.1)).states, default.states)
+    with pytest.raises(ValueError, match="non-negative"):
+        loop.fly(ref, 0.01, allocation_weights=(-1.0, 0.1))
+    with pytest.raises(ValueError, match="compiled"):
+        ClosedLoop(vehicle, allocation="rule", compile=False).fly(ref, 0.01, allocation_weights=(1.0, 0.1))

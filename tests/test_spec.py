@@ -303,3 +303,20 @@ def test_the_docs_example_loads_and_samples(tmp_path):
     # Levels drawn equally often: Sobol's 256 points put 85 or 86 in each third of the axis.
     kp = [dict(c.values)["gains.pitch.kp"] for c in out if c.flight.name == "pattern 1"]
     assert sorted(kp.count(v) for v in (0.8, 1.0, 1.2)) == [85, 85, 86]
+
+
+def test_allocation_weights_vary_only_with_the_nlp(tmp_path):
+    base = "[sweep]\nsamples = 3\n{alloc}[[flight]]\npattern = 2\nduration = 1\n" \
+           '[parameters."allocation.motion_weight"]\nrelative = 0.5\n'
+    spec = load_spec(write(tmp_path, base.format(alloc="")))
+    assert spec.parameters["allocation.motion_weight"].ppf(np.array([0.0]))[0] == pytest.approx(0.5)  # 1 x (1 - 0.5)
+    with pytest.raises(SpecError, match=r"allocation\.motion_weight.*'rule' allocation has no weights"):
+        load_spec(write(tmp_path, base.format(alloc='allocation = "rule"\n'), "rule.toml"))
+
+
+def test_requirements_do_not_change_the_spec_hash(tmp_path):
+    # They judge the rows without changing them: a finished sweep can be judged again with --resume.
+    text = "[sweep]\nsamples = 3\n[[flight]]\npattern = 2\nduration = 1\n"
+    a = load_spec(write(tmp_path, text, "a.toml")).spec_hash
+    b = load_spec(write(tmp_path, text + '[[requirement]]\nmetric = "saturated"\nmax = 0\n', "b.toml")).spec_hash
+    assert a == b

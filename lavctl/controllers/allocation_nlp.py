@@ -497,11 +497,14 @@ class NlpAllocation:
         return theta, ca.SX(0), reachable
 
     # ------------------------------------------------------------ closed loop
-    def __call__(self, params, g_ref, theta_hat, theta_prev):
+    def __call__(self, params, g_ref, theta_hat, theta_prev, weights=None):
+        """The loop's allocation on CasADi expressions; ``weights`` (motion, nominal), 8 each, may be
+        symbols (run-time inputs of the compiled loop); default the options' numbers."""
         if params is not self.params:
             raise ValueError("this NlpAllocation was built for another vehicle's parameters")
         s = self.setup
-        theta, _, _ = self._fast(g_ref, theta_prev, ca.DM(s.motion_weight), ca.DM(s.nominal_weight),
+        wm, wn = (ca.DM(s.motion_weight), ca.DM(s.nominal_weight)) if weights is None else weights
+        theta, _, _ = self._fast(g_ref, theta_prev, wm, wn,
                                  polish=LOOP_POLISH, iterations=self.loop_iterations, passes=LOOP_PASSES)
         # A non-finite result falls back to the last good angles (and is flagged).
         # Comparisons with NaN are false, so this catches NaN and infinity, in the

@@ -161,5 +161,6 @@ def build_controller(params: VehicleParams, *, gains: Gains | None = None,
         [u, att, rates, torque, g_ref, thrust, cot[0], g_alloc, failed, rates_f],
         names,
         ["u", *DIAGNOSTICS],
-        {"cse": True},
+        # An allocation may leave its weights as symbols, run-time inputs of the loop that calls this.
+        {"cse": True, "allow_free": True},
     )

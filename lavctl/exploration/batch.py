@@ -28,7 +28,7 @@ import numpy as np
 from ..dynamics.tunable import TUNABLE_PARAMETERS, with_values
 from ..errors import LavctlError, ModelFileError, SimulationError
 from ..params import AxisGains, Gains, load_params
-from .cases import AXES, METRICS, Case
+from .cases import ALLOCATION_PARAMETERS, AXES, METRICS, Case
 
 _GAIN_FIELDS = ("kp", "kd", "tf")
 GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in _GAIN_FIELDS)
@@ -160,8 +160,13 @@ def evaluate_cases(context: SweepContext, cases) -> list[dict]:
             gains = _with_gain_values(gain_sets[case.gain_set], values)
             physical = {k: v for k, v in values.items() if k in TUNABLE_PARAMETERS}
             plant = with_values(params, physical) if physical else params
+            weights = None
+            if any(k in values for k in ALLOCATION_PARAMETERS):
+                motion, nominal = loop.allocation_weights
+                weights = (values.get("allocation.motion_weight", motion),
+                           values.get("allocation.nominal_weight", nominal))
             result = loop.fly(np.asarray(case.flight.reference_rad, dtype=float), case.flight.duration_s,
-                              gains=gains, params=plant)
+                              gains=gains, params=plant, allocation_weights=weights)
             metrics = flight_metrics(result)
         except SimulationError as exc:
             row["status"] = "diverged" if "diverged" in str(exc) else "envelope"

@@ -29,6 +29,9 @@ METRICS: tuple[str, ...] = tuple(
        "allocation.not_converged_fraction"]  # reachable references the solver missed
 )
 
+#: The NLP allocation's weights a sweep may vary (every joint alike), per rad^2 (AllocationOptions).
+ALLOCATION_PARAMETERS: tuple[str, ...] = ("allocation.motion_weight", "allocation.nominal_weight")
+
 #: Status of a case: it flew ("ok"), or why it did not finish.
 STATUSES = ("ok", "diverged", "envelope", "infeasible", "error")
 

@@ -28,13 +28,13 @@ from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
 from ..errors import LavctlError
 from ..params import Gains, VehicleParams, _suggest
-from .cases import AXES, METRICS, FlightSpec
+from .cases import ALLOCATION_PARAMETERS, AXES, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
 
 #: Names of the controller gains a spec may vary: ``gains.<axis>.<kp|kd|tf>``.
 GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in ("kp", "kd", "tf"))
 #: Every name a ``[parameters]`` table may hold.
-PARAMETER_NAMES: tuple[str, ...] = TUNABLE_PARAMETERS + GAIN_PARAMETERS
+PARAMETER_NAMES: tuple[str, ...] = TUNABLE_PARAMETERS + GAIN_PARAMETERS + ALLOCATION_PARAMETERS
 #: Largest probability a normal may put on values its parameter cannot take (a mass <= 0); the
 #: draws are truncated to the valid values, which moves the mean by less than 0.004 sd. Above
 #: it the normal as written is not what would fly, and the spec is refused.
@@ -152,6 +152,8 @@ def _field_meta(name: str) -> dict:
     """The dataclass field metadata (unit kind, check) of a parameter name."""
     if name in COG_OFFSETS:
         return {"kind": "length", "check": "any"}
+    if name in ALLOCATION_PARAMETERS:  # a weight per rad^2 of joint angle: a number
+        return {"kind": "dimensionless", "check": "nonnegative"}
     head, *rest = name.split(".")
     cls = {"gains": Gains}.get(head) or get_type_hints(VehicleParams)[head]
     for part in rest:
@@ -187,6 +189,10 @@ def nominal(params: VehicleParams, name: str) -> float:
     if name in GAIN_PARAMETERS:
         _, axis, f = name.split(".")
         return float(getattr(getattr(params.gains, axis), f))
+    if name in ALLOCATION_PARAMETERS:
+        from ..controllers.allocation_nlp import AllocationOptions
+
+        return float(getattr(AllocationOptions(), name.split(".")[1]))
     return nominal_value(params, name)
 
 
@@ -678,6 +684,10 @@ def load_spec(path) -> SweepSpec:
     table = data.get("parameters", {})
     r.keys(table, PARAMETER_NAMES, "parameters")
     parameters = {name: _load_parameter(r, name, table[name], params, sampler) for name in sorted(table)}
+    for name in parameters:
+        if name in ALLOCATION_PARAMETERS and allocation != "nlp":
+            r.fail(parameter_key(name), f"the {allocation!r} allocation has no weights; vary it with allocation = "
+                                        "\"nlp\"")
     identified = _load_identified(r, data["identified"]) if "identified" in data else None
     if identified is not None:
         if sampler == "grid":
