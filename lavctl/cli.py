@@ -348,6 +348,7 @@ def cmd_simulate(args) -> int:
     gains_source = f"file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
     if args.out is not None:
         _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
+    vehicle.hover_trim()  # a vehicle that cannot hover is refused before the loop is compiled
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
     if args.verify_allocation is not None and args.verify_allocation > MAX_VERIFY_SOLVES:

@@ -122,13 +122,18 @@ STALL_A = 1.5  # supply / coil resistance: 6 V / 4 ohm
 #   answers by less than 1e-7 of their cost (the symmetric solve's Newton start) moved
 #   it from 29-51 to 88-106, so the saturated cycle's reversals are chaotic; the test
 #   asks only that the servos cycle (at least 20 reversals in 5 s).
-# Tolerances: 0.05 A and 4 points, and 0.4 W (2 x 0.05 / 1.33 of 7 W plus
-# rounding), room for a different compiler's rounding to cut the cycle
-# differently; for the rules a reversal count pins the cycle's frequency to no
+#   Issue 16 measured how far rounding alone moves these NLP figures: the same flight with
+#   one parameter changed by one ulp (servo.roll.resistance, body.mass, servo.yaw.ksp), or
+#   with every value compiled in rather than given at run time, flew 1.333-1.386 A,
+#   77-90 % at the limit and 7.1-7.7 W on the first two roll servos (the saturated cycle is
+#   chaotic). The NLP's figures are centred on that spread: 1.36 A, 0.84, 7.4 W.
+# Tolerances: 0.05 A, 0.04 of the time (0.08 for the NLP, whose rounding spread above is
+# 0.13 wide) and 0.4 W (2 x 0.05 / 1.33 of 7 W plus rounding), room for a different
+# compiler's rounding to cut the cycle differently; for the rules a reversal count pins the cycle's frequency to no
 # better than about +-20 %, so the range allows that around the measured counts.
 PATTERN2 = {
-    "nlp": {"rms_A": 1.395, "limit": 0.90, "heat_W": 7.8, "reversals": (20, 10_000)},
-    "rule": {"rms_A": 1.31, "limit": 0.775, "heat_W": 6.9, "reversals": (30, 75)},
+    "nlp": {"rms_A": 1.36, "limit": 0.84, "limit_tol": 0.08, "heat_W": 7.4, "reversals": (20, 10_000)},
+    "rule": {"rms_A": 1.31, "limit": 0.775, "limit_tol": 0.04, "heat_W": 6.9, "reversals": (30, 75)},
 }
 
 
@@ -142,7 +147,7 @@ def test_pattern_2_holds_the_roll_servos_at_the_voltage_limit(flights):
     for name in ROLL_SERVOS:
         s = a.servo(name)
         assert s.rms_current_A == pytest.approx(want["rms_A"], abs=0.05), s
-        assert s.voltage_limit_fraction == pytest.approx(want["limit"], abs=0.04), s
+        assert s.voltage_limit_fraction == pytest.approx(want["limit"], abs=want["limit_tol"]), s
         assert s.heat_W == pytest.approx(want["heat_W"], abs=0.4), s
         assert lo <= s.reversals <= hi, s
         assert s.peak_current_A > STALL_A  # back-EMF adds to the clip when the servo reverses
