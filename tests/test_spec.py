@@ -320,3 +320,41 @@ def test_requirements_do_not_change_the_spec_hash(tmp_path):
     a = load_spec(write(tmp_path, text, "a.toml")).spec_hash
     b = load_spec(write(tmp_path, text + '[[requirement]]\nmetric = "saturated"\nmax = 0\n', "b.toml")).spec_hash
     assert a == b
+
+
+def test_a_real_identify_fit_gives_the_correlated_servo_distribution(tmp_path):
+    # The contract with `lavctl identify --json` itself (the tests above use a file shaped like it).
+    import json
+    import subprocess
+    import sys
+
+    from lavctl.exploration.sampling import sample_values
+
+    fit = subprocess.run([sys.executable, "-m", "lavctl", "identify", str(PROTOTYPE.parent.parent / "tests" / "data"
+                          / "roll_steps_example.csv"), "--axis", "roll", "--json"], capture_output=True, text=True,
+                         check=True).stdout
+    (tmp_path / "fit.json").write_text(fit)
+    doc = json.loads(fit)
+    spec = load_spec(write(tmp_path, '[sweep]\nsamples = 400\nsampler = "random"\nseed = 2\nallocation = "rule"\n'
+                                     '[[flight]]\npattern = 2\nduration = 1\n'
+                                     '[identified]\nfile = "fit.json"\naxis = "roll"\n'))
+    names, x = sample_values(spec)
+    assert "servo.roll.kt" in names and "servo.roll.ke" in names
+    logs = np.log(x)
+    kt, ke = names.index("servo.roll.kt"), names.index("servo.roll.ke")
+    np.testing.assert_array_equal(x[:, kt], x[:, ke])  # Ke tied to Kt by the fit: it follows Kt's draw exactly
+    # Each lognormal's sd of log is the fit's relative SE: 400 draws estimate it to within 4 x sd / sqrt(2 n).
+    for col in spec.identified.columns:
+        if col.offset == 0.0:
+            j = names.index(col.name)
+            assert np.std(logs[:, j]) == pytest.approx(col.sigma, rel=4 / math.sqrt(2 * 400))
+    # The fit's correlations, through the Gaussian copula: within 4 x (1 - rho^2) / sqrt(n) of the sample's.
+    block = spec.identified
+    cols = [c for c in block.columns if c.offset == 0.0 and c.name != "servo.roll.ke"]
+    for a in cols:
+        for b in cols:
+            if a.index < b.index:
+                rho = block.correlation[a.index][b.index]
+                got = np.corrcoef(logs[:, names.index(a.name)], logs[:, names.index(b.name)])[0, 1]
+                assert got == pytest.approx(rho, abs=4 * (1 - rho * rho) / math.sqrt(400) + 1e-9), (a.name, b.name)
+    assert doc["success"] is True and len(doc["correlation"]) >= 2
