@@ -11,8 +11,8 @@ class LavctlError(ValueError):
     """Base class for errors caused by bad input to lavctl."""
 
 
-class ModelFileError(LavctlError):
-    """A vehicle description file is unreadable, incomplete or inconsistent.
+class FileKeyError(LavctlError):
+    """An input file (a model, a sweep spec) is wrong at a key: one line naming the file and the key.
 
     The message always starts with the file name and, where there is one, the
     dotted key (``servo.roll.ksp``) followed by what is wrong.
@@ -25,6 +25,10 @@ class ModelFileError(LavctlError):
         where = f"{self.path}: {key}" if key else self.path
         # One line, whatever the file's keys or the parser's message contain.
         super().__init__(" ".join(f"{where}: {problem}".split()))
+
+
+class ModelFileError(FileKeyError):
+    """A vehicle description file is unreadable, incomplete or inconsistent."""
 
 
 class SimulationError(LavctlError):

@@ -84,6 +84,12 @@ class Body:
     cog_offset_y: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body y"})
     cog_offset_z: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body z"})
 
+    @property
+    def cog_offset(self):
+        """The plant-only CoG offset (x, y, z), m, or None where it is zero (numbers, not symbols)."""
+        offset = (self.cog_offset_x, self.cog_offset_y, self.cog_offset_z)
+        return None if all(isinstance(v, float) and v == 0.0 for v in offset) else offset
+
 
 @dataclass(frozen=True)
 class Link:

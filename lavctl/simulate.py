@@ -47,7 +47,7 @@ import numpy as np
 
 from .bounds import MAX_PLANT_SUBSTEPS, check_samples
 from .conventions import AXES, joint_signal_names
-from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation
+from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation, check_weights
 from .controllers.allocation_rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
 from .controllers.controller import N_GAINS, build_controller, gain_vector
@@ -57,10 +57,10 @@ from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
 from .dynamics.tunable import TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector, with_values
 from .dynamics.servo import pd_voltage
 from . import fileio
-from .errors import LavctlWarning, ModelFileError, SimulationError
+from .errors import LavctlWarning, SimulationError
 from .fileio import write_columns_csv
 from .integrator import apply_stops, build_deferred_step
-from .vehicle import hover_thrusts
+from .vehicle import check_hover_supply, check_hover_thrusts, hover_thrusts
 from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
 from .params import VehicleParams
 
@@ -638,6 +638,15 @@ class FlightResult:
         return write_columns_csv(path, self.columns())
 
 
+def _with_weights(nlp: NlpAllocation, weights):
+    """``nlp`` as the controller calls an allocation, its weights the symbols ``weights`` (16: motion, nominal)."""
+    def allocate(params, g_ref, theta_hat, theta_prev):
+        return nlp(params, g_ref, theta_hat, theta_prev, weights=(weights[:8], weights[8:]))
+
+    allocate.fore_aft_range = nlp.fore_aft_range  # the yaw torque limit follows the NLP's reach
+    return allocate
+
+
 class ClosedLoop:
     """The controller and plant of one vehicle, built once and flown many times.
 
@@ -724,15 +733,13 @@ class ClosedLoop:
         # The NLP allocation's weights (motion, nominal; 8 each) are run-time inputs too (with the plant's).
         self._weights_sym = ca.SX.sym("allocation_weights", 16) if self.nlp_allocation is not None \
             and tunable_params else None
+        #: The NLP allocation's default run-time weights (motion, nominal), or None where they are compiled in.
+        self.allocation_weights = None
         if self._weights_sym is not None:
-            nlp, w = self.nlp_allocation, self._weights_sym
+            nlp = self.nlp_allocation
             self.allocation_weights = (np.array(nlp.setup.motion_weight, dtype=float),
                                        np.array(nlp.setup.nominal_weight, dtype=float))
-
-            def alloc_fun(p, g, theta_hat, theta_prev, _nlp=nlp, _w=w):
-                return _nlp(p, g, theta_hat, theta_prev, weights=(_w[:8], _w[8:]))
-
-            alloc_fun.fore_aft_range = nlp.fore_aft_range  # the yaw torque limit follows the NLP's reach
+            alloc_fun = _with_weights(nlp, self._weights_sym)
         self.gains = params.gains if gains is None else gains
         self.servo_rate_reference = bool(servo_rate_reference)
         self.tunable_gains = bool(tunable_gains)
@@ -746,11 +753,11 @@ class ClosedLoop:
         plant_in = [ca.vertcat(p_sym, etd_sym, w_sym)] if self.parameter_names else []
         self.n_plant_inputs = plant_in[0].numel() if plant_in else 0
         # Hover trim of the plant as it is (its masses and rotor coefficients), once per flight.
-        weight, t_front, t_rear = hover_thrusts(plant_params, build_mass_properties(plant_params).cog(
-            ca.SX.zeros(2, 4))[0])
+        cog_x = build_mass_properties(plant_params).cog(ca.SX.zeros(2, 4))[0]
+        weight, t_front, t_rear = hover_thrusts(plant_params, cog_x)
         trims = [rotor_trim(plant_params.rotor, t) for t in (t_front, t_rear)]
         self._trim = ca.Function("hover_trim", [p_sym], [ca.vertcat(t_front, t_rear), *(
-            ca.vertcat(trims[0][k], trims[1][k]) for k in range(4))], {"allow_free": False})
+            ca.vertcat(trims[0][k], trims[1][k]) for k in range(4)), cog_x])
 
         # Carried from sample to sample: the state before its stop impulse, and the
         # joints to stop and to keep at rest (the impulse is deferred to share work).
@@ -818,15 +825,11 @@ class ClosedLoop:
         if weights is None:
             weights = self.allocation_weights
         try:
-            wm, wn = (np.broadcast_to(np.asarray(w, dtype=float), (8,)) for w in weights)
+            motion, nominal = weights
         except (TypeError, ValueError):
             raise ValueError(f"allocation_weights must be (motion, nominal), each a number or 8, got {weights!r}") \
                 from None
-        if not (np.all(np.isfinite(wm)) and np.all(np.isfinite(wn)) and np.all(wm >= 0) and np.all(wn >= 0)
-                and np.all(wm + wn > 0)):
-            raise ValueError(f"allocation_weights must be finite and non-negative, with no joint weightless, "
-                             f"got {weights!r}")
-        return np.concatenate([wm, wn])
+        return np.concatenate(check_weights(motion, nominal))  # the checks AllocationOptions' weights get
 
     def _physical(self, params, weights=None) -> tuple[VehicleParams, np.ndarray]:
         """The plant parameters flown and the run-time input vector that says them (empty if compiled in).
@@ -869,16 +872,9 @@ class ClosedLoop:
         """
         params, inputs = self._physical(params)
         p = inputs[:len(self.parameter_names)]
-        thrust, speed, rpm, current, voltage = (np.asarray(v, dtype=float).ravel() for v in self._trim(p))
-        if not np.all(thrust > 0.0):
-            raise ModelFileError(params.path, "rotor.front.x", "no hover trim: the CoG is not between the rotors, "
-                                 "so one thrust would be negative")
-        supply = params.rotor.supply_voltage
-        if not np.all(voltage <= supply):
-            k = int(np.argmax(voltage))
-            raise ModelFileError(params.path, "rotor.supply_voltage",
-                                 f"{supply:g} V cannot hover the vehicle: the {('front', 'rear')[k]} rotor needs "
-                                 f"{voltage[k]:.4g} V ({rpm[k]:.4g} rpm, {current[k]:.4g} A)")
+        thrust, speed, rpm, current, voltage, cog_x = (np.asarray(v, dtype=float).ravel() for v in self._trim(p))
+        check_hover_thrusts(params, thrust, float(cog_x[0]))  # the checks every command's trim makes
+        check_hover_supply(params, voltage, current, rpm)
         return {"thrust": thrust, "speed": speed, "rpm": rpm, "current": current, "voltage": voltage}
 
     def initial_state(self, params=None) -> np.ndarray:

@@ -171,17 +171,10 @@ class Vehicle:
         )
 
     def _check_supply(self, voltage: np.ndarray, current: np.ndarray, rpm: np.ndarray) -> None:
-        """Refuse a hover whose voltage the rotors' supply cannot give (the trim would fly it anyway, clipped)."""
+        """Refuse a hover the rotors' supply cannot give (:func:`check_hover_supply`); warn of little headroom."""
         rotor = self.params.rotor
+        check_hover_supply(self.params, voltage, current, rpm)
         worst = int(np.argmax(voltage))
-        if not voltage[worst] <= rotor.supply_voltage:
-            raise ModelFileError(
-                self.params.path, "rotor.supply_voltage",
-                f"{rotor.supply_voltage:g} V cannot hover the vehicle: the {ROTORS[worst]} rotor needs "
-                f"{voltage[worst]:.4g} V ({rpm[worst]:.4g} rpm, {current[worst]:.4g} A, "
-                f"{voltage[worst] * current[worst]:.4g} W) for {self.params.total_mass:.4g} kg; "
-                f"check rotor.supply_voltage and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, "
-                f"rotor.resistance")
         share = voltage[worst] / rotor.supply_voltage
         if share > HOVER_VOLTAGE_WARN_SHARE and not getattr(self, "_warned_headroom", False):
             self._warned_headroom = True  # once per vehicle: every flight and linearization trims it
@@ -238,10 +231,7 @@ class Vehicle:
         gx = float(self.cog(np.zeros((2, 4)))[0])
         weight, t_front, t_rear = hover_thrusts(p, gx)
         thrusts = np.array([t_front, t_rear])
-        if not np.all(thrusts > 0.0):
-            raise ValueError(
-                f"no hover trim: the CoG (x = {gx * 1e3:.1f} mm) is not between the rotors, so one thrust would be negative"
-            )
+        check_hover_thrusts(p, thrusts, gx)
         trim = self.rotor_model.trim
         rows = [trim(t) for t in thrusts]
         speed = np.array([float(r[0]) for r in rows])
@@ -275,6 +265,27 @@ def hover_thrusts(params: VehicleParams, cog_x):
     xf, xr = params.rotor.front.x - cog_x, params.rotor.rear.x - cog_x
     t_front = weight * -xr / (xf - xr)
     return weight, t_front, weight - t_front
+
+
+def check_hover_thrusts(params: VehicleParams, thrusts, cog_x: float) -> None:
+    """Refuse a hover that needs a negative thrust (the CoG at ``cog_x``, m, not between the rotors)."""
+    if not np.all(np.asarray(thrusts) > 0.0):
+        raise ModelFileError(params.path, "rotor.front.x", f"no hover trim: the CoG (x = {cog_x * 1e3:.1f} mm) is not "
+                             "between the rotors, so one thrust would be negative")
+
+
+def check_hover_supply(params: VehicleParams, voltage, current, rpm) -> None:
+    """Refuse a hover whose voltage (V, per rotor) the rotors' supply cannot give (the trim would fly it clipped)."""
+    rotor = params.rotor
+    worst = int(np.argmax(voltage))
+    if not voltage[worst] <= rotor.supply_voltage:
+        raise ModelFileError(
+            params.path, "rotor.supply_voltage",
+            f"{rotor.supply_voltage:g} V cannot hover the vehicle: the {ROTORS[worst]} rotor needs "
+            f"{voltage[worst]:.4g} V ({rpm[worst]:.4g} rpm, {current[worst]:.4g} A, "
+            f"{voltage[worst] * current[worst]:.4g} W) for {params.total_mass:.4g} kg; "
+            f"check rotor.supply_voltage and rotor.thrust_coefficient, rotor.torque_coefficient, rotor.kt, "
+            f"rotor.resistance")
 
 
 def load_vehicle(model=None) -> Vehicle:

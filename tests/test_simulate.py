@@ -419,21 +419,27 @@ def test_gains_given_at_run_time_fly_as_the_same_gains_compiled_in(vehicle, loop
     np.testing.assert_array_equal(trajectory.states, at_run_time.states)
 
 
-def test_a_new_gain_set_compiles_nothing(vehicle, monkeypatch, tmp_path):
+@pytest.fixture
+def compiled(monkeypatch, tmp_path):
+    """The C source of every Function the loops built from here on would compile (they run in the VM instead)."""
     import casadi as ca
 
     from lavctl import simulate as sim
 
-    compiled = []
+    sources = []
 
     def record(fun, **kwargs):  # what would be compiled: the C source decides the cached library
         gen = ca.CodeGenerator("chunk.c", {"with_header": False})
         gen.add(fun)
         gen.generate(str(tmp_path) + "/")
-        compiled.append((tmp_path / "chunk.c").read_bytes())
+        sources.append((tmp_path / "chunk.c").read_bytes())
         return fun, "casadi-vm (test)"
 
     monkeypatch.setattr(sim, "compile_function", record)
+    return sources
+
+
+def test_a_new_gain_set_compiles_nothing(vehicle, compiled):
     gains = _other_gains()
     table3 = ClosedLoop(vehicle, allocation="rule")
     other = ClosedLoop(vehicle, allocation="rule", gains=gains)
@@ -500,21 +506,7 @@ def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(v
     assert at_run_time.params is varied  # its actuator limits and voltages are the plant's
 
 
-def test_a_plant_parameter_change_compiles_nothing(vehicle, monkeypatch, tmp_path):
-    import casadi as ca
-
-    from lavctl import simulate as sim
-
-    compiled = []
-
-    def record(fun, **kwargs):
-        gen = ca.CodeGenerator("chunk.c", {"with_header": False})
-        gen.add(fun)
-        gen.generate(str(tmp_path) + "/")
-        compiled.append((tmp_path / "chunk.c").read_bytes())
-        return fun, "casadi-vm (test)"
-
-    monkeypatch.setattr(sim, "compile_function", record)
+def test_a_plant_parameter_change_compiles_nothing(vehicle, compiled):
     varied = _varied_plant(vehicle.params)
     one = ClosedLoop(vehicle, allocation="rule")
     other = ClosedLoop(vehicle, allocation="rule", plant_params=varied)
@@ -571,7 +563,7 @@ def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_i
     assert np.max(np.abs(at_run_time.states[:30] - compiled_in.states[:30])) < 1e-9
     assert np.max(np.abs(at_run_time.theta_ref - default.theta_ref)) > 1e-4  # the weights did change the legs
     np.testing.assert_array_equal(loop.fly(ref, 0.5, allocation_weights=(1.0, 0.1)).states, default.states)
-    with pytest.raises(ValueError, match="non-negative"):
+    with pytest.raises(ValueError, match="motion_weight must not be negative"):
         loop.fly(ref, 0.01, allocation_weights=(-1.0, 0.1))
     with pytest.raises(ValueError, match="compiled"):
         ClosedLoop(vehicle, allocation="rule", compile=False).fly(ref, 0.01, allocation_weights=(1.0, 0.1))

@@ -214,7 +214,8 @@ class _Setup:
     roll_sign: float  # -1 lowering branch, +1 lifting
 
 
-def _check_weights(motion_weight, nominal_weight) -> tuple[np.ndarray, np.ndarray]:
+def check_weights(motion_weight, nominal_weight) -> tuple[np.ndarray, np.ndarray]:
+    """The allocation's weights as 8 per joint each (from a number, 8 values or a (2, 4) array), checked."""
     wm = _per_joint(motion_weight, "motion_weight")
     wn = _per_joint(nominal_weight, "nominal_weight")
     for name, w in (("motion_weight", wm), ("nominal_weight", wn)):
@@ -229,7 +230,7 @@ def _check_weights(motion_weight, nominal_weight) -> tuple[np.ndarray, np.ndarra
 def _resolve(params: VehicleParams, options: AllocationOptions) -> _Setup:
     if options.roll_direction not in (LOWER, LIFT):
         raise ValueError(f"roll_direction must be LOWER (-1) or LIFT (+1), got {options.roll_direction!r}")
-    wm, wn = _check_weights(options.motion_weight, options.nominal_weight)
+    wm, wn = check_weights(options.motion_weight, options.nominal_weight)
     nominal = _per_joint(options.nominal, "nominal")
     leg = params.leg
     if leg.yaw_min >= leg.yaw_max or leg.roll_min >= leg.roll_max:
@@ -543,7 +544,7 @@ class NlpAllocation:
 
     def _weights(self, motion_weight, nominal_weight):
         s = self.setup
-        return _check_weights(s.motion_weight if motion_weight is None else motion_weight,
+        return check_weights(s.motion_weight if motion_weight is None else motion_weight,
                               s.nominal_weight if nominal_weight is None else nominal_weight)
 
     def solve(self, g_ref, theta_prev=None, *, solver: str = "fast", motion_weight=None,

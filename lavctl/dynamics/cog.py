@@ -104,10 +104,10 @@ def build_mass_properties(params: VehicleParams) -> MassProperties:
 
     first_moment = ca.SX.zeros(3, 1)
     inertia_o = ca.diag(ca.vertcat(body.inertia_xx, body.inertia_yy, body.inertia_zz))
-    offset = [body.cog_offset_x, body.cog_offset_y, body.cog_offset_z]
-    if not all(isinstance(v, float) and v == 0.0 for v in offset):  # a plant-only offset (dynamics.tunable)
-        first_moment += body.mass * ca.vertcat(*offset)
-        inertia_o += _point_inertia(body.mass, ca.vertcat(*offset))
+    if body.cog_offset is not None:  # a plant-only offset (dynamics.tunable)
+        offset = ca.vertcat(*body.cog_offset)
+        first_moment += body.mass * offset
+        inertia_o += _point_inertia(body.mass, offset)
     for j, name in enumerate(LEGS):
         frames = leg_frames(params.leg, name, theta[0, j], theta[1, j])
         for pose in frames.links.values():

@@ -147,8 +147,7 @@ def base_inertia(params: VehicleParams):
     (``body.cog_offset_*``, :mod:`lavctl.dynamics.tunable`); the principal axes stay the body axes.
     """
     b = params.body
-    offset = [b.cog_offset_x, b.cog_offset_y, b.cog_offset_z]
-    com = ca.DM.zeros(3) if all(isinstance(v, float) and v == 0.0 for v in offset) else ca.vertcat(*offset)
+    com = ca.DM.zeros(3) if b.cog_offset is None else ca.vertcat(*b.cog_offset)
     return sp.spatial_inertia(b.mass, com, _diag(b.inertia_xx, b.inertia_yy, b.inertia_zz))
 
 

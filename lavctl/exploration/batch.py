@@ -27,11 +27,8 @@ import numpy as np
 
 from ..dynamics.tunable import TUNABLE_PARAMETERS, with_values
 from ..errors import LavctlError, ModelFileError, SimulationError
-from ..params import AxisGains, Gains, load_params
-from .cases import ALLOCATION_PARAMETERS, AXES, METRICS, Case
-
-_GAIN_FIELDS = ("kp", "kd", "tf")
-GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in _GAIN_FIELDS)
+from ..params import Gains, load_params
+from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, Case
 
 
 @dataclass(frozen=True)
@@ -64,7 +61,7 @@ class SweepContext:
     @property
     def key(self) -> str:
         doc = repr((self.model_text, float(self.dt_s).hex(), self.allocation,
-                    [(k, [float(getattr(getattr(g, a), f)).hex() for a in AXES for f in _GAIN_FIELDS])
+                    [(k, [float(getattr(getattr(g, a), f)).hex() for a in AXES for f in GAIN_FIELDS])
                      for k, g in self.gain_sets]))
         return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
@@ -99,7 +96,7 @@ def _with_gain_values(gains: Gains, values: dict[str, float]) -> Gains:
     axes = {}
     for axis in AXES:
         g = getattr(gains, axis)
-        changes = {f: values[f"gains.{axis}.{f}"] for f in _GAIN_FIELDS if f"gains.{axis}.{f}" in values}
+        changes = {f: values[f"gains.{axis}.{f}"] for f in GAIN_FIELDS if f"gains.{axis}.{f}" in values}
         axes[axis] = dataclasses.replace(g, **changes) if changes else g
     return Gains(**axes)
 

@@ -29,6 +29,10 @@ METRICS: tuple[str, ...] = tuple(
        "allocation.not_converged_fraction"]  # reachable references the solver missed
 )
 
+#: The gains a sweep may vary, per axis (SI: N*m/rad, N*m*s/rad, s), and their names.
+GAIN_FIELDS = ("kp", "kd", "tf")
+GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in GAIN_FIELDS)
+
 #: The NLP allocation's weights a sweep may vary (every joint alike), per rad^2 (AllocationOptions).
 ALLOCATION_PARAMETERS: tuple[str, ...] = ("allocation.motion_weight", "allocation.nominal_weight")
 

@@ -33,7 +33,7 @@ from scipy.optimize import minimize
 from ..errors import LavctlError
 from ..params import AxisGains, Gains
 from .batch import evaluate_cases, warm_cache
-from .cases import AXES, Case
+from .cases import AXES
 from .runner import _new_pool
 from .sampling import cases as spec_cases
 from .spec import SweepSpec, load_spec

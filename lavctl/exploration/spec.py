@@ -18,7 +18,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import get_type_hints
 
 import numpy as np
 from scipy import stats
@@ -26,13 +26,12 @@ from scipy import stats
 from .. import units
 from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
-from ..errors import LavctlError
+from ..errors import FileKeyError
 from ..params import Gains, VehicleParams, _suggest
-from .cases import ALLOCATION_PARAMETERS, AXES, METRICS, FlightSpec
+from .cases import ALLOCATION_PARAMETERS, GAIN_PARAMETERS, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
 
 #: Names of the controller gains a spec may vary: ``gains.<axis>.<kp|kd|tf>``.
-GAIN_PARAMETERS: tuple[str, ...] = tuple(f"gains.{a}.{f}" for a in AXES for f in ("kp", "kd", "tf"))
 #: Every name a ``[parameters]`` table may hold.
 PARAMETER_NAMES: tuple[str, ...] = TUNABLE_PARAMETERS + GAIN_PARAMETERS + ALLOCATION_PARAMETERS
 #: Largest probability a normal may put on values its parameter cannot take (a mass <= 0); the
@@ -52,15 +51,8 @@ _GAINS_KEYS = ("label", "file")
 _REQUIREMENT_KEYS = ("metric", "min", "max", "name")
 
 
-class SpecError(LavctlError):
+class SpecError(FileKeyError):
     """A sweep spec is unreadable or wrong: one line naming the file and the dotted key."""
-
-    def __init__(self, path, key: str | None, problem: str):
-        self.path = str(path)
-        self.key = key
-        self.problem = problem
-        where = f"{self.path}: {key}" if key else self.path
-        super().__init__(" ".join(f"{where}: {problem}".split()))
 
 
 @dataclass(frozen=True)
@@ -382,7 +374,7 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
             if not rel > 0:
                 r.fail(f"{key}.relative", f"the spread must be positive, got {rel:g}")
             if nom == 0.0:
-                r.fail(f"{key}.relative", f"the nominal value is 0, so a relative spread is empty: give range")
+                r.fail(f"{key}.relative", "the nominal value is 0, so a relative spread is empty: give range")
             low, high = sorted((nom * (1 - rel), nom * (1 + rel)))
             rng_key = f"{key}.relative"
         for v in (low, high):

@@ -23,7 +23,7 @@ from .page import write_page
 from .runner import RunSummary, check_scheduler, run_cases
 from .sampling import cases as spec_cases
 from .spec import SweepSpec, load_spec
-from .statistics import Probability, all_requirements, as_columns, labels
+from .statistics import Probability, all_requirements, labels
 from .table import numpy_columns, open_table, read_table
 
 
