@@ -907,7 +907,7 @@ def cmd_analyze(args) -> int:
         a = analyze_axis(model.axis_plant(axis), axis, g.kp, g.kd, derivative_filter_s=g.tf)
         czeros = transmission_zeros(model.axis_plant(axis, dt=0)[0, 0])
         axes[axis] = (g, a, czeros)
-    loops = actuator_loops(model, gains, derivative_filter_s=tuple(getattr(gains, a).tf for a in AXES_ORDER))
+    loops = actuator_loops(model, gains)
     noise = command_noise(loops, gyro_noise_density_deg_s=args.gyro_noise) if loops.stable else None
     pose = _pose_text(designer.pose)
     if args.json:

@@ -549,6 +549,24 @@ def _complex(z) -> str:
     return f"{z.real:.4g} +- {abs(z.imag):.4g}j" if z.imag > 0 else ""
 
 
+def _disk_where(disk: dict, low, dt: float) -> str:
+    """What the multiloop disk margin's size and frequency say, each said only when it holds.
+
+    ``low`` is the smallest loop-at-a-time margin as (dB, actuator) or None; the Nyquist
+    frequency is pi/dt. "Near the Nyquist frequency" means above a third of it, where the
+    legs' sliding answers within a sample in the linear model.
+    """
+    parts = []
+    if low is not None and disk["gain_margin_db"] < low[0]:
+        parts.append("less than any single loop's")
+    nyquist = math.pi / dt
+    if disk["frequency_rad_s"] > nyquist / 3:
+        parts.append("near the Nyquist frequency, where the linear model's sliding legs answer within a sample")
+    else:
+        parts.append(f"well below the Nyquist frequency ({nyquist:.4g} rad/s)")
+    return ": " + ", and ".join(parts)
+
+
 def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cycle, prediction, measured) -> list:
     """What the numbers of the report say, in sentences with their figures (the page's first section)."""
     out = []
@@ -614,10 +632,9 @@ def _findings(base_label, base, tuned, changed, axes_ctx, summary, in_flight, cy
         if low is not None:
             text += f"the smallest loop-at-a-time gain margin is {low[0]:.1f} dB ({low[1]})"
         if disk is not None and disk.get("gain_margin_db") is not None:
-            text += (f"; the multiloop disk margin allows only +-{disk['gain_margin_db']:.2f} dB (or "
+            text += (f"; the multiloop disk margin allows +-{disk['gain_margin_db']:.2f} dB (or "
                      f"{disk['phase_margin_deg']:.1f} deg) on every input at once, at "
-                     f"{disk['frequency_rad_s']:.4g} rad/s: far less than any single loop, and near the Nyquist "
-                     "frequency, where the linear model's sliding legs answer within a sample")
+                     f"{disk['frequency_rad_s']:.4g} rad/s" + _disk_where(disk, low, loops["dt_s"]))
         out.append(text + ".")
     if measured.cycling and prediction.amplitude_deg is not None:
         out.append(f"pitch 1 deg step: the flight cycles with amplitude {measured.amplitude_deg:.3f} deg at "

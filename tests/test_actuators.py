@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from types import SimpleNamespace
@@ -17,7 +18,13 @@ from lavctl.loops.actuators import (ACTUATORS, actuator_loops, channel_loop, com
 
 DT = 1e-3
 INERTIA = (0.06, 0.08, 0.1)  # pitch, roll, yaw, kg*m^2
-GAINS = {"pitch": (1.0, 1.0), "roll": (2.0, 0.8), "yaw": (0.5, 1.5)}
+# (kp, kd, tf) per axis: the rate filter travels with the gains (tf 0: none).
+GAINS = {"pitch": (1.0, 1.0, 0.0), "roll": (2.0, 0.8, 0.0), "yaw": (0.5, 1.5, 0.0)}
+
+
+def with_filter(tf):
+    """GAINS with the same rate-filter time constant ``tf`` (s) on every axis."""
+    return {a: (kp, kd, tf) for a, (kp, kd, _) in GAINS.items()}
 
 
 def decoupled_model(split_pitch=False):
@@ -80,7 +87,7 @@ def test_a_decoupled_loop_at_its_actuator_has_the_siso_margins():
     loops = actuator_loops(decoupled_model(), GAINS, disk=False)
     assert loops.stable
     for axis, i in ((0, 0), (1, 4), (2, 8)):
-        kp, kd = GAINS[("pitch", "roll", "yaw")[axis]]
+        kp, kd, _ = GAINS[("pitch", "roll", "yaw")[axis]]
         c = loops.channels[i]
         # Analytic: at z = -1 the ZOH double integrator's angle path is 0 and its rate
         # path -T / (2 J), so L(-1) = -kd T / (2 J): GM = 2 J / (kd T). The Nyquist point
@@ -110,7 +117,7 @@ def test_an_actuator_sharing_an_axis_sees_the_other_loop_closed():
         assert loops.channels[i].gain_margin == pytest.approx(2 * gm - 1, rel=1e-9)  # exact at z = -1
     w = np.array([0.3, 3.0, 300.0])
     z = np.exp(1j * w * DT)
-    half = 0.5 * np.ravel(siso_loop(0, *GAINS["pitch"])(z))
+    half = 0.5 * np.ravel(siso_loop(0, *GAINS["pitch"][:2])(z))
     # Two discretizations of the same plant: near the double pole at z = 1 (|z - 1| = 3e-4 at
     # 0.3 rad/s) their rounding is amplified by about 1 / |z - 1|^2, hence 1e-6.
     np.testing.assert_allclose(np.ravel(channel_loop(loops, 0)(z)), half / (1 + half), rtol=1e-6)
@@ -127,10 +134,10 @@ def test_an_actuator_that_drives_nothing_has_no_crossings_and_says_so():
 
 def test_the_derivative_filter_is_the_stated_first_order_lag():
     tf = 0.05  # long enough that its lag crosses -180 deg below Nyquist (at 573 rad/s)
-    loops = actuator_loops(decoupled_model(), GAINS, derivative_filter_s=tf, disk=False)
+    loops = actuator_loops(decoupled_model(), with_filter(tf), disk=False)
     z = np.exp(1j * np.array([0.1, 1.0, 50.0, 2000.0]) * DT)
     # Against the closed form: rounding only (the state-space evaluation is well conditioned).
-    np.testing.assert_allclose(np.ravel(channel_loop(loops, 4)(z)), analytic_loop(1, *GAINS["roll"], tf, z),
+    np.testing.assert_allclose(np.ravel(channel_loop(loops, 4)(z)), analytic_loop(1, *GAINS["roll"][:2], tf, z),
                                rtol=1e-9)
     c = loops.channels[4]
     # The filter's lag brings the phase crossing below Nyquist: found by bracketing and
@@ -143,7 +150,7 @@ def test_the_multiloop_disk_margin_of_decoupled_loops_is_the_worst_siso_one():
     """With L diagonal, mu over a diagonal perturbation is the largest SISO |S - 1/2|."""
     loops = actuator_loops(decoupled_model(), GAINS)
     w = np.logspace(-2, math.log10(math.pi / DT * (1 - 1e-9)), 20000)
-    siso = [control.disk_margins(siso_loop(axis, *GAINS[name]), w)[0]
+    siso = [control.disk_margins(siso_loop(axis, *GAINS[name][:2]), w)[0]
             for axis, name in enumerate(("pitch", "roll", "yaw"))]
     # Both minimise over grids: the reference's 20,000 points against lavctl's 600 refined
     # to a 41-point step around the worst; a smooth minimum leaves a 1e-4 difference at most.
@@ -204,7 +211,7 @@ def rms_standard_error(sys, sigma, out, n_samples, lags):
 
 
 def test_h2_noise_equals_the_simulated_rms(rng):
-    loops = actuator_loops(decoupled_model(), GAINS, derivative_filter_s=0.005, disk=False)
+    loops = actuator_loops(decoupled_model(), with_filter(0.005), disk=False)
     noise = command_noise(loops, gyro_noise_density_deg_s=0.005, angle_noise_density_deg=0.002)
     sigma = np.array([noise.angle_sample_std_rad] * 3 + [noise.rate_sample_std_rad_s] * 3)
     assert noise.rate_sample_std_rad_s == pytest.approx(math.radians(0.005) * math.sqrt(500.0))  # d sqrt(fs/2)
@@ -234,11 +241,16 @@ def test_noise_densities_and_actuators_are_checked():
     with pytest.raises(ValueError, match="actuator must be one of"):
         loops.channel("theta_ref_XX_roll")
     with pytest.raises(ValueError, match="roll kd must be finite and non-negative"):
-        actuator_loops(decoupled_model(), {**GAINS, "roll": (1.0, -0.1)})
-    with pytest.raises(ValueError, match="derivative_filter_s must be finite and non-negative"):
-        actuator_loops(decoupled_model(), GAINS, derivative_filter_s={"yaw": -0.01})
+        actuator_loops(decoupled_model(), {**GAINS, "roll": (1.0, -0.1, 0.0)})
+    with pytest.raises(ValueError, match="yaw tf must be finite and non-negative"):
+        actuator_loops(decoupled_model(), {**GAINS, "yaw": (0.5, 1.5, -0.01)})
     with pytest.raises(ValueError, match="unknown axis 'heave'"):
-        actuator_loops(decoupled_model(), GAINS, derivative_filter_s={"heave": 0.01})
+        actuator_loops(decoupled_model(), {**GAINS, "heave": (1.0, 1.0, 0.0)})
+    # The filter is part of the gains: a pair without it is refused, not read as "no filter".
+    with pytest.raises(ValueError, match="kp, kd and tf"):
+        actuator_loops(decoupled_model(), {**GAINS, "roll": (2.0, 0.8)})
+    with pytest.raises(TypeError, match="derivative_filter_s"):
+        actuator_loops(decoupled_model(), GAINS, derivative_filter_s=0.01)
 
 
 # --- the vehicle ----------------------------------------------------------------------------
@@ -252,8 +264,9 @@ def model(vehicle):
 
 
 def scaled_roll(gains, factor=0.1):
-    return {"pitch": (gains.pitch.kp, gains.pitch.kd), "roll": (factor * gains.roll.kp, factor * gains.roll.kd),
-            "yaw": (gains.yaw.kp, gains.yaw.kd)}
+    """``gains`` with roll's kp and kd scaled by ``factor``; every rate filter kept."""
+    return dataclasses.replace(gains, roll=dataclasses.replace(gains.roll, kp=factor * gains.roll.kp,
+                                                               kd=factor * gains.roll.kd))
 
 
 @pytest.fixture(scope="module")
@@ -337,7 +350,9 @@ def test_rotor_and_roll_actuators_match_the_per_axis_loops(stable_loops, model, 
         tmap = np.zeros((18, 1))
         tmap[rows, 0] = model.torque_map[rows, k]
         plant = control.c2d(control.ss(s.A, s.B @ tmap, s.C[[k, 3 + k]], np.zeros((2, 1))), DT, "zoh")
-        return control.series(plant, control.ss([], [], [], [list(gains[axis])], dt=DT))
+        g = getattr(gains, axis)
+        assert g.tf == 0.0  # Table 3 has no rate filter: the controller is the static [kp, kd]
+        return control.series(plant, control.ss([], [], [], [[g.kp, g.kd]], dt=DT))
 
     for axis, rows, inputs in (("yaw", [0, 1, 2, 3, 16, 17], (16, 17)), ("roll", [4, 5, 6, 7], (4, 5, 6, 7))):
         for i in inputs:

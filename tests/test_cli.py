@@ -605,7 +605,7 @@ def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, 
     # The angle noise is 0 by default, so the command noise scales with the gyro's
     # density: twice the default density, twice the default's RMS (printed to 3 figures).
     gains = load_gains(stable_gains_file)
-    loops = actuator_loops(designer.model, gains, derivative_filter_s=(0.0, gains.roll.tf, 0.0), disk=False)
+    loops = actuator_loops(designer.model, gains, disk=False)
     default = command_noise(loops)
     line = next(line for line in text.splitlines() if line.startswith("  servos, all sources:"))
     printed = float(line.split(":")[1].split(",")[0].split()[1])

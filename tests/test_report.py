@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -216,3 +217,48 @@ def test_a_new_report_keeps_what_else_the_folder_holds(tmp_path, monkeypatch, ve
     assert (out / "figures" / "pattern_1_nlp.png").read_bytes() == b"from analysis/table4_flights.py"
     assert (out / "figures" / "x.png").read_bytes() == b"png"  # the report's own file is replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["reports"]
+
+
+def _close(a, b, path=""):
+    """Nested JSON values equal: numbers to 1e-9 relative (two runs of the same arithmetic), the rest exactly."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, f"{path}[{k}]")
+    elif isinstance(a, float) and isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), path
+    else:
+        assert a == b, path
+
+
+def test_the_reports_actuator_loops_are_those_analyze_gives_for_the_same_gains(report, capsys):
+    """One truth: the report analyses the tuned gains with their rate filters, as ``analyze --gains`` does.
+
+    The report once dropped the filters (an unfiltered kd: a roll-servo margin of 4-7 dB,
+    +-0.66 to 1.28 dB at the actuators, 1.8-3.2 deg RMS of roll-servo noise). The gains
+    file the report writes holds every digit (repr), so the two runs do the same
+    arithmetic: equal to 1e-9. The floors are the issue's: the filtered roll-servo margin
+    at or above 30 dB (measured 37.7) and its command noise under 0.1 deg RMS (0.016).
+    """
+    s = json.loads((report / "summary.json").read_text())
+    assert main(["analyze", "--gains", str(report / "data" / "tuned_gains.toml"), "--json"]) == 0
+    analyzed = json.loads(capsys.readouterr().out)
+    ours = s["actuators"]["tuned"]
+    _close(ours["loops"], analyzed["actuator_loops"], "loops")
+    _close(ours["noise"], analyzed["command_noise"], "noise")
+    tf = [ours["loops"]["gains"][a]["derivative_filter_s"] for a in ("pitch", "roll", "yaw")]
+    assert tf[1] > 0  # the tuned roll's filter is there to be dropped
+    for c in ours["loops"]["channels"]:
+        if c["actuator"].endswith("_roll"):
+            assert c["gain_margin_db"] is None or c["gain_margin_db"] >= 30.0, c
+    roll_noise = [v for k, v in ours["noise"]["servo_rms_deg"].items() if k.endswith("_roll")]
+    assert max(roll_noise) < 0.1, roll_noise
+    # The finding says what the disk margin is and where, each only when it holds.
+    finding = next(f for f in s["findings"] if f.startswith("At the actuators, tuned"))
+    disk = ours["loops"]["disk_margin"]
+    assert f"+-{disk['gain_margin_db']:.2f} dB" in finding
+    assert ("near the Nyquist" in finding) == (disk["frequency_rad_s"] > math.pi / ours["loops"]["dt_s"] / 3)

@@ -331,40 +331,41 @@ class ActuatorLoops:
 # The loop
 
 
-def _axis_values(value, name: str, default: float) -> np.ndarray:
-    """A per-axis (pitch, roll, yaw) array from a scalar, a sequence of 3 or a mapping by axis."""
-    if value is None:
-        out = np.full(3, default)
-    elif isinstance(value, Mapping):
-        unknown = set(value) - set(AXES)
-        if unknown:
-            raise ValueError(f"{name}: unknown axis {sorted(unknown)[0]!r}; axes are {', '.join(AXES)}")
-        out = np.array([default if value.get(a) is None else value[a] for a in AXES], dtype=float)
-    elif np.ndim(value) == 0:
-        out = np.full(3, float(value))
-    else:
-        out = np.asarray(value, dtype=float)
-        if out.shape != (3,):
-            raise ValueError(f"{name} must be a number, 3 values (pitch, roll, yaw) or a mapping by axis, got {value!r}")
-    return out
+def _gain_arrays(gains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kp, kd, tf) per axis from a :class:`lavctl.params.Gains` or a mapping by axis.
 
-
-def _gain_arrays(gains) -> tuple[np.ndarray, np.ndarray]:
-    """(kp, kd) per axis from a :class:`lavctl.params.Gains` or a mapping ``{axis: (kp, kd)}``."""
+    A mapping gives each axis an :class:`lavctl.params.AxisGains` or the triple
+    ``(kp, kd, tf)``: the rate filter's time constant ``tf`` travels with the
+    gains it shapes, so no caller can analyse a ``kd`` without its filter.
+    """
     try:
         if isinstance(gains, Mapping):
-            pairs = [tuple(gains[a]) for a in AXES]
+            unknown = set(gains) - set(AXES)
+            if unknown:
+                raise ValueError(f"gains: unknown axis {sorted(unknown)[0]!r}; axes are {', '.join(AXES)}")
+            triples = [_axis_triple(gains[a]) for a in AXES]
         else:
-            pairs = [(getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES]
-        kp, kd = (np.array(v, dtype=float) for v in zip(*pairs))
-    except (KeyError, AttributeError, TypeError, ValueError) as exc:
-        raise ValueError(f"gains must give kp and kd for each of {', '.join(AXES)}, got {gains!r}") from exc
-    for name, v in (("kp", kp), ("kd", kd)):
+            triples = [_axis_triple(getattr(gains, a)) for a in AXES]
+        kp, kd, tf = (np.array(v, dtype=float) for v in zip(*triples))
+    except (KeyError, AttributeError, TypeError) as exc:
+        raise ValueError(f"gains must give kp, kd and tf for each of {', '.join(AXES)} (a Gains, or a mapping "
+                         f"by axis of AxisGains or (kp, kd, tf)), got {gains!r}") from exc
+    for name, v in (("kp", kp), ("kd", kd), ("tf", tf)):
         bad = ~np.isfinite(v) | (v < 0)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
             raise ValueError(f"gains: {AXES[k]} {name} must be finite and non-negative, got {v[k]!r}")
-    return kp, kd
+    return kp, kd, tf
+
+
+def _axis_triple(axis_gains) -> tuple[float, float, float]:
+    """``(kp, kd, tf)`` of one axis from an AxisGains-like object or a sequence of three."""
+    if hasattr(axis_gains, "kp"):
+        return axis_gains.kp, axis_gains.kd, axis_gains.tf
+    triple = tuple(axis_gains)
+    if len(triple) != 3:
+        raise TypeError(f"an axis's gains are (kp, kd, tf), got {axis_gains!r}")
+    return triple
 
 
 def measured_plant(model, dt: float) -> control.StateSpace:
@@ -497,8 +498,8 @@ def _unstable_message(poles, plant, controller, dt) -> str:
             + ". No margins: they describe a stable loop only.")
 
 
-def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, omega=None,
-                   disk: bool = True, check: bool = True) -> ActuatorLoops:
+def actuator_loops(model, gains, *, dt: float = 1e-3, omega=None, disk: bool = True,
+                   check: bool = True) -> ActuatorLoops:
     """Loop-at-a-time margins at each actuator and the multiloop disk margin at the plant input.
 
     Parameters
@@ -506,12 +507,14 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, 
     model : lavctl.linear.LinearModel
         From :func:`lavctl.linear.linearize`.
     gains : lavctl.params.Gains or mapping
-        PD gains per axis: a ``Gains`` (``.pitch.kp`` ...) or ``{axis: (kp, kd)}``,
-        N*m/rad and N*m*s/rad.
+        The attitude gains of every axis with their rate filters: a ``Gains``
+        (``.pitch.kp``, ``.pitch.kd``, ``.pitch.tf`` ...) or ``{axis:
+        AxisGains or (kp, kd, tf)}``, in N*m/rad, N*m*s/rad and s (``tf`` the
+        time constant of the first-order filter on the measured rate, 0 for
+        none). The filter is part of the gains, never a separate argument, so
+        the loop analysed is the loop flown.
     dt : float
         Sampling period, s (zero-order hold).
-    derivative_filter_s : float, sequence of 3, mapping by axis, or None
-        Time constant of the filter on the measured rate, s; 0 or None: none.
     omega : array, optional
         Frequency grid for the crossings (rad/s, inside (0, pi/dt)); default
         :func:`frequency_grid`.
@@ -524,10 +527,7 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, derivative_filter_s=None, 
     """
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive period in s, got {dt!r}")
-    kp, kd = _gain_arrays(gains)
-    tf = _axis_values(derivative_filter_s, "derivative_filter_s", 0.0)
-    if not np.all(np.isfinite(tf) & (tf >= 0)):
-        raise ValueError(f"derivative_filter_s must be finite and non-negative, s, got {derivative_filter_s!r}")
+    kp, kd, tf = _gain_arrays(gains)
     plant = measured_plant(model, dt)
     controller = pd_controller(np.asarray(model.torque_map)[list(ACTUATOR_INPUTS)], kp, kd, tf, dt)
     poles = np.linalg.eigvals(_closed_a(plant, controller, np.ones(len(ACTUATORS))))
