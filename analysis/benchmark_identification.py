@@ -36,8 +36,9 @@ from scipy.optimize import least_squares
 import lavctl
 from lavctl import identification as ident
 from lavctl.dynamics.servo import substeps_per_period
+from lavctl.identification import servo_model
+from lavctl.identification.synthetic import synthesize_experiment
 from lavctl.leg_response import hermite_at
-from lavctl.leg_synth import synthesize_experiment
 from lavctl.simulate import compile_function
 
 AXIS = "roll"
@@ -47,9 +48,9 @@ FREE = tuple(OFF)
 
 def forward_chunk(n_substeps: int, dt: float) -> ca.Function:
     """The servo model alone (no sensitivities), all parameters as inputs, compiled."""
-    p, x, u, x_next = ident.symbolic_period(n_substeps, dt)
+    p, x, u, x_next = servo_model.symbolic_period(n_substeps, dt)
     step = ca.Function("servo_forward_step", [x, u, p], [x_next], {"cse": True})
-    return compile_function(step.mapaccum("servo_forward_bench", ident._CHUNK), flags=("-O2",))[0]
+    return compile_function(step.mapaccum("servo_forward_bench", servo_model._CHUNK), flags=("-O2",))[0]
 
 
 def finite_difference_fit(vehicle, experiment, initial):
@@ -58,9 +59,9 @@ def finite_difference_fit(vehicle, experiment, initial):
     leg = vehicle.leg_servo(AXIS)
     names = FREE
     chunk = forward_chunk(substeps_per_period(leg.dt), leg.dt)
-    p0 = np.array([getattr(base, f) for f in ident._SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
-    index = [ident._MODEL_INPUTS.index(n) for n in names]
-    ke = ident._MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
+    p0 = np.array([getattr(base, f) for f in servo_model._SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
+    index = [servo_model._MODEL_INPUTS.index(n) for n in names]
+    ke = servo_model._MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
     q0 = np.array([initial[n] for n in names])
     ref, rate = experiment.reference_on_grid(leg.dt)
     times = experiment.t_frames - experiment.t[0]
@@ -73,7 +74,7 @@ def finite_difference_fit(vehicle, experiment, initial):
         p = p0.copy()
         p[index] = q0 * np.exp(z[: len(names)])
         p[ke] = p[index[0]]
-        traj = ident._simulate(chunk, p, np.array([z[-1], 0.0, 0.0]), ref, rate)
+        traj = servo_model._simulate(chunk, p, np.array([z[-1], 0.0, 0.0]), ref, rate)
         return np.degrees(hermite_at(times, leg.dt, traj[0], traj[1])) - measured
 
     z0 = np.r_[np.zeros(len(names)), experiment.theta_frames[0]]
@@ -99,7 +100,7 @@ def run(vm: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as cache:
         old = os.environ.get("LAVCTL_CACHE")
         os.environ["LAVCTL_CACHE"] = cache
-        ident._sensitivity_chunk.cache_clear()
+        servo_model._sensitivity_chunk.cache_clear()
         try:
             result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial))
         finally:
@@ -107,7 +108,7 @@ def run(vm: bool = False) -> dict:
                 os.environ.pop("LAVCTL_CACHE")
             else:
                 os.environ["LAVCTL_CACHE"] = old
-            ident._sensitivity_chunk.cache_clear()
+            servo_model._sensitivity_chunk.cache_clear()
     rows.append(("identify, cold cache (compiles first)", wall, result.nfev, result))
     ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial)  # fill the default cache
     result, wall = timed(lambda: ident.identify(vehicle, AXIS, [experiment], free=FREE, initial=initial))

@@ -218,7 +218,7 @@ _phase_margin = _number_type(lambda v: 0 < v < 180, "a phase margin in (0, 180) 
 
 
 def _parse_profiles(text: str) -> list[str]:
-    from .leg_synth import PROFILES
+    from .identification.synthetic import PROFILES
 
     names = _parse_names(text)
     for name in names:
@@ -1036,7 +1036,7 @@ def _warn_frame_period_dt(experiments, dt: float) -> None:
 
 def cmd_identify(args) -> int:
     from .identification import identify, parse_free, write_identified_model
-    from .leg_data import LedCamera, check_distinct_files, read_leg_experiment
+    from .identification.experiments import LedCamera, check_distinct_files, read_leg_experiment
     from .plotting import save_figure
 
     _announce_compiles()
@@ -1204,8 +1204,8 @@ def cmd_synth_leg_data(args) -> int:
     import numpy as np
 
     from .fileio import check_output_dir, whole_folder
-    from .leg_data import LedCamera
-    from .leg_synth import (
+    from .identification.experiments import LedCamera
+    from .identification.synthetic import (
         DEFAULT_CALIBRATION_MASS_KG,
         DEFAULT_CALIBRATION_RADIUS_M,
         MIN_DURATION_S,
@@ -1319,8 +1319,8 @@ def _subcommand(sub, name: str, summary: str, description: str, examples: str) -
 
 def build_parser() -> argparse.ArgumentParser:
     from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
-    from .leg_synth import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
-    from .leg_synth import DEFAULT_SET, PROFILES
+    from .identification.synthetic import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
+    from .identification.synthetic import DEFAULT_SET, PROFILES
     from .loops.actuators import GYRO_NOISE_DENSITY_DEG_S
 
     parser = argparse.ArgumentParser(

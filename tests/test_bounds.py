@@ -143,7 +143,7 @@ def test_identify_dt_bound(dt, ok):
 
 def test_identify_refuses_before_building(vehicle):
     from lavctl.identification import identify
-    from lavctl.leg_synth import synthesize_experiment
+    from lavctl.identification.synthetic import synthesize_experiment
 
     exp = synthesize_experiment(vehicle, "yaw", "steps", duration=2.0, rng=np.random.default_rng(1))
     with pytest.raises(LavctlError, match="dt = 0.1 s"):
@@ -176,7 +176,7 @@ def test_leg_servo_refuses_too_many_substeps(vehicle):
 
 
 def test_synthetic_experiment_refuses_huge_frame_counts(vehicle):
-    from lavctl.leg_synth import synthesize_experiment
+    from lavctl.identification.synthetic import synthesize_experiment
 
     with pytest.raises(LavctlError, match="camera frames"):
         synthesize_experiment(vehicle, "yaw", "steps", duration=20.0, fps=1e9)

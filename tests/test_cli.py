@@ -341,8 +341,8 @@ def test_synth_leg_data_never_overwrites_without_force(capsys, tmp_path):
 
 
 def test_synth_leg_data_writes_a_calibration_twin_of_the_first_profile(capsys, tmp_path):
-    from lavctl.leg_data import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, read_leg_experiment
-    from lavctl.leg_synth import DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
+    from lavctl.identification.experiments import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, read_leg_experiment
+    from lavctl.identification.synthetic import DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
 
     argv = ["synth-leg-data", str(tmp_path), "--axis", "yaw", "--profiles", "steps,stick", "--duration", "2",
             "--seed", "1", "--calibration", "added-inertia"]
@@ -361,7 +361,7 @@ def test_synth_leg_data_writes_a_calibration_twin_of_the_first_profile(capsys, t
 
 
 def test_synth_leg_data_hanging_mass_with_its_mass_and_radius(capsys, tmp_path, params):
-    from lavctl.leg_data import read_leg_experiment
+    from lavctl.identification.experiments import read_leg_experiment
 
     argv = ["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "small-steps", "--duration", "2",
             "--seed", "1", "--measure", "angle", "--calibration", "hanging-mass", "--calibration-mass", "0.1",
@@ -799,7 +799,7 @@ def test_identify_warns_when_dt_is_the_camera_frame_period():
 
     from lavctl.cli import _warn_frame_period_dt
     from lavctl.errors import LavctlWarning
-    from lavctl.leg_data import read_leg_experiment
+    from lavctl.identification.experiments import read_leg_experiment
 
     exp = read_leg_experiment(REPO / "tests" / "data" / "roll_steps_example.csv")  # 30 fps
     with warnings.catch_warnings(record=True) as caught:

@@ -1,6 +1,6 @@
 """Servo identification: exact sensitivities, recovery, standard errors, identifiability, model files.
 
-The synthetic data are the paper's set-up (leg_synth): 30 fps, two LEDs 300 px
+The synthetic data are the paper's set-up (identification.synthetic): 30 fps, two LEDs 300 px
 apart, 0.5 px Gaussian noise per coordinate, so the angle noise is
 sqrt(2) * 0.5 / 300 rad = 0.135 deg. With the default rich set (steps and
 sines, 20 s each) the relative standard errors are 0.2-1.5 % (Ksd the
@@ -30,8 +30,8 @@ from lavctl.identification import (
     parse_free,
     write_identified_model,
 )
+from lavctl.identification.synthetic import DEFAULT_SET, synthesize_experiment
 from lavctl.leg_response import simulate_leg
-from lavctl.leg_synth import DEFAULT_SET, synthesize_experiment
 from lavctl.params import load_params
 
 from .conftest import PROTOTYPE, central_jacobian
@@ -272,7 +272,7 @@ def test_plain_steps_still_recover_the_combinations(vehicle, step_fit):
 
 def test_led_and_angle_files_give_the_same_fit(vehicle, tmp_path):
     """One recording, written as LED coordinates and as the angles computed from them."""
-    from lavctl.leg_data import read_leg_experiment
+    from lavctl.identification.experiments import read_leg_experiment
 
     fits = []
     for measure in ("led", "angle"):
@@ -440,7 +440,7 @@ def heavier(vehicle, axis, factor=1.5):
 
 def combination_truths(vehicle, axis):
     """The combinations of the fit at the truth of `vehicle`, by name."""
-    from lavctl.identification import _combination_table
+    from lavctl.identification.identifiability import _combination_table
 
     leg = vehicle.leg_servo(axis)
     return {name: value for name, _, _, value in _combination_table(truth(vehicle, axis), leg.inertia, leg.gravity_moment)}
@@ -449,7 +449,7 @@ def combination_truths(vehicle, axis):
 @pytest.fixture(scope="module")
 def heavy_yaw(vehicle):
     """Yaw data from a leg whose J is 1.5 times the model file's: the rich set (10 s each), and the calibration twin."""
-    from lavctl.leg_synth import calibration_load
+    from lavctl.identification.synthetic import calibration_load
 
     truth_vehicle = heavier(vehicle, "yaw")
     rng = np.random.default_rng(41)
@@ -516,7 +516,7 @@ def test_yaw_added_inertia_experiment_recovers_j_and_kt(vehicle, heavy_yaw):
 def test_roll_hanging_mass_experiment_recovers_j_kt_and_g(vehicle):
     """Roll, J 1.5x the file's. With the gravity moment G free too (the leg's masses are assumed), plain data
     fix nothing absolutely; a known hanging mass (40 g at 80 mm) fixes J, Kt and G within 3 % from 30 % off."""
-    from lavctl.leg_synth import calibration_load
+    from lavctl.identification.synthetic import calibration_load
 
     truth_vehicle = heavier(vehicle, "roll")
     rng = np.random.default_rng(43)
@@ -577,7 +577,7 @@ def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
 
 def test_yaw_experiment_with_a_gravity_moment_is_refused_naming_file_and_column(vehicle, tmp_path):
     from lavctl.errors import DataFileError
-    from lavctl.leg_data import read_leg_experiment
+    from lavctl.identification.experiments import read_leg_experiment
 
     exp = synthesize_experiment(vehicle, "roll", "steps", duration=2.0, rng=np.random.default_rng(2),
                                 added_gravity_moment=0.03)

@@ -6,7 +6,7 @@ A reference profile is given to the 1 kHz single-leg servo model (exactly as
 states by cubic Hermite interpolation), two LEDs on the leg are projected into
 the image and their coordinates get Gaussian pixel noise. The files carry the
 reference wherever it changes on the 1 kHz grid and the LED coordinates (or
-the angle computed from them) at the frames; see :mod:`lavctl.leg_data`.
+the angle computed from them) at the frames; see :mod:`lavctl.identification.experiments`.
 
 Profiles (all start at rest at 0 with a 0.5 s hold; steps hold each level
 0.4 s, going through their list and then through it mirrored):
@@ -49,10 +49,15 @@ import math
 
 import numpy as np
 
-from .bounds import check_frames, check_samples
-from .dynamics.servo import build_leg_servo
-from .leg_data import LedCamera, LegExperiment
-from .leg_response import simulate_leg
+from ..bounds import check_frames, check_samples
+from ..dynamics.servo import build_leg_servo
+from ..leg_response import simulate_leg
+from .experiments import LedCamera, LegExperiment
+
+__all__ = [
+    "PROFILES", "DEFAULT_SET", "CALIBRATIONS", "DEFAULT_CALIBRATION_MASS_KG", "DEFAULT_CALIBRATION_RADIUS_M",
+    "reference_profile", "calibration_load", "synthesize_experiment",
+]
 
 PROFILES = ("steps", "sines", "small-steps", "stick")
 DEFAULT_SET = ("steps", "sines")

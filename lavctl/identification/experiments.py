@@ -56,8 +56,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataFileError
-from .fileio import atomic_path
+from ..errors import DataFileError
+from ..fileio import atomic_path
+
+__all__ = [
+    "TIME", "REFERENCE", "REFERENCE_RATE", "ANGLE", "LED_COLUMNS", "ADDED_INERTIA", "ADDED_GRAVITY_MOMENT", "COLUMNS",
+    "LedCamera", "LegExperiment", "check_distinct_files", "check_distinct_experiments", "read_leg_experiment",
+]
 
 TIME = "t_s"
 REFERENCE = "theta_ref_deg"

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from lavctl.dynamics.servo import build_leg_servo
-from lavctl.leg_data import LedCamera
-from lavctl.leg_response import simulate_leg
-from lavctl.leg_synth import (
+from lavctl.identification.experiments import LedCamera
+from lavctl.identification.synthetic import (
     CALIBRATIONS,
     DEFAULT_CALIBRATION_MASS_KG,
     DEFAULT_CALIBRATION_RADIUS_M,
@@ -20,6 +19,7 @@ from lavctl.leg_synth import (
     reference_profile,
     synthesize_experiment,
 )
+from lavctl.leg_response import simulate_leg
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lavctl.errors import DataFileError
-from lavctl.leg_data import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, LedCamera, read_leg_experiment
+from lavctl.identification.experiments import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, LedCamera, read_leg_experiment
 
 from .conftest import REPO
 
@@ -266,7 +266,7 @@ def test_real_steps_between_sparse_frames_are_not_spikes(tmp_path):
 
 
 def test_byte_identical_files_and_identical_experiments_are_refused_naming_both(tmp_path):
-    from lavctl.leg_data import check_distinct_experiments, check_distinct_files
+    from lavctl.identification.experiments import check_distinct_experiments, check_distinct_files
 
     a = write(tmp_path, GOOD, "a.csv")
     b = write(tmp_path, GOOD, "b.csv")

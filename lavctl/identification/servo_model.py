@@ -1,0 +1,166 @@
+"""The servo model of the fit: its parameters' names, one control period with every input symbolic,
+and the forward sensitivities rolled out in compiled chunks of control periods.
+
+* **Names.** :data:`SYMBOLS` maps the parameters a fit may free (the servo's
+  fields, J_leg and the roll joint's gravity moment) to the paper's symbols;
+  :func:`parse_free` reads user spellings.
+* **Model.** :func:`symbolic_period` is the single-leg servo of
+  :mod:`lavctl.dynamics.servo` (Eqs. 1-6, stick-slip friction with located
+  break-away and stop) over one control period, with every model input a
+  symbol, so one CasADi Function serves every model file and starting point.
+* **Sensitivities.** Forward sensitivities ``S = dx/dp`` are carried through
+  every substep alongside the state (``jtimes`` of the period map) and
+  rolled out ``_CHUNK`` control periods per call of one compiled Function
+  (cached on disk), reused for every experiment and iteration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+
+import casadi as ca
+import numpy as np
+
+from ..dynamics.servo import period_expression
+from ..errors import LavctlError
+from ..params import Servo
+
+__all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free", "symbolic_period"]
+
+#: Parameters a fit may free, by field name, with the symbols of Eqs. 1-6: the servo's,
+#: J_leg of Eq. 5 (``"inertia"``: the links' inertia about the joint plus the armature) and
+#: the roll joint's gravity moment G (the torque is -G cos(theta); from the leg's masses).
+SYMBOLS = {
+    "kt": "Kt", "ke": "Ke", "ksp": "Ksp", "ksd": "Ksd", "a1": "a1", "a2": "a2", "a3": "a3",
+    "inertia": "J", "gravity_moment": "G",
+}
+#: Other accepted spellings.
+_ALIASES = {"j_leg": "inertia", "jleg": "inertia"}
+INERTIA = "inertia"
+GRAVITY = "gravity_moment"
+_SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
+#: Inputs of the model Function: the servo's fields, then J_leg and the gravity moment.
+_MODEL_INPUTS = (*_SERVO_FIELDS, INERTIA, GRAVITY)
+#: Control periods per call of the compiled rollout (:func:`_simulate`).
+_CHUNK = 1000
+#: Largest clock offset between video and log a fit with ``fit_delay`` can represent, s.
+MAX_DELAY_S = 0.2
+
+
+def parse_free(names) -> tuple[str, ...]:
+    """Field names of the free parameters from user spellings (``"Kt"``, ``"ksp"``), in the given order.
+
+    Raises
+    ------
+    LavctlError
+        For an unknown or repeated name; the message lists the valid ones.
+    """
+    lookup = {k.lower(): k for k in SYMBOLS} | {v.lower(): k for k, v in SYMBOLS.items()} | _ALIASES
+    out: list[str] = []
+    for raw in names:
+        name = raw.strip()
+        key = lookup.get(name.lower())
+        if key is None:
+            close = difflib.get_close_matches(name, list(SYMBOLS.values()), n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise LavctlError(f"unknown servo parameter {name!r}{hint}; choose from {', '.join(SYMBOLS.values())}")
+        if key in out:
+            raise LavctlError(f"servo parameter {SYMBOLS[key]!r} is listed twice")
+        out.append(key)
+    if not out:
+        raise LavctlError("no free parameters: name at least one of " + ", ".join(SYMBOLS.values()))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------
+# the model with its sensitivities (symbolic construction, built once)
+
+
+def symbolic_period(n_substeps: int, dt: float):
+    """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
+
+    ``p`` holds the servo's fields, then J_leg and the gravity moment
+    (``_MODEL_INPUTS``); ``x_next`` is :func:`period_expression` of them.
+    """
+    n_p = len(_MODEL_INPUTS)
+    p = ca.SX.sym("p", n_p)
+    servo = Servo(**{name: p[k] for k, name in enumerate(_SERVO_FIELDS)})
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 3)
+    x_next = period_expression(
+        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
+    )
+    return p, x, u, x_next
+
+
+@functools.lru_cache(maxsize=None)
+def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...], ...],
+                       compiled: bool = True) -> tuple[ca.Function, str]:
+    """``(z0, U, p) -> Z``: ``_CHUNK`` control periods of the state and its sensitivities.
+
+    ``z = (x, vec(S))`` with ``S = dx/dw`` (3 x (len(seeds) + 1)). Direction d
+    moves the model inputs ``p[seeds[d]]`` together, one unit each (a tied
+    pair such as Ke = Kt is one direction); the last direction is carried in
+    the initial ``S`` alone (the initial angle). The seeds are constants, so
+    CasADi drops what does not depend on them; the parameter values are
+    inputs, so one compiled Function serves every model file and starting point.
+    """
+    from ..simulate import compile_function
+
+    tag = "_".join("".join(f"{k:x}" for k in inputs) for inputs in seeds)
+    name = f"servo_sensitivity_{n_substeps}_{round(dt * 1e6)}us_{tag}"
+    if not compiled:
+        return _sensitivity_step(n_substeps, dt, seeds, fold=False).mapaccum(name, _CHUNK), "casadi-vm (asked for)"
+    # -O2: runs 1.3x faster than -O1; compiled once, cached on disk.
+    chunk, backend = compile_function(_sensitivity_step(n_substeps, dt, seeds, fold=True).mapaccum(name, _CHUNK),
+                                      flags=("-O2",))
+    if backend.startswith("casadi-vm"):  # no library: the virtual machine runs the unrolled period faster (1.3x)
+        chunk = _sensitivity_step(n_substeps, dt, seeds, fold=False).mapaccum(name, _CHUNK)
+    return chunk, backend
+
+
+def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Function:
+    """``(z, u, p) -> z``: one control period of the state and its sensitivities (see :func:`_sensitivity_chunk`).
+
+    With ``fold``, one substep with its sensitivities is folded ``n_substeps`` times: generated
+    C then holds one substep and a loop, so its size and compile time do not grow with dt
+    (unrolled, they grew by 0.33 MB and 2 s per substep), and it runs 1.6x faster. Without,
+    the substeps are unrolled into one SX graph, which CasADi's virtual machine runs faster.
+    The chain rule through the substeps is exact either way: each substep propagates
+    ``S = dx/dw`` with the same constant seed of the parameters.
+    """
+    n_dir = len(seeds) + 1
+    p, x, u, x_next = symbolic_period(1, dt / n_substeps) if fold else symbolic_period(n_substeps, dt)
+    s = ca.SX.sym("S", 3, n_dir)
+    seed = np.zeros((p.numel(), n_dir))
+    for d, inputs in enumerate(seeds):
+        seed[list(inputs), d] = 1.0
+    s_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(s, ca.DM(seed)))  # forward sensitivities
+    z = ca.vertcat(x, ca.vec(s))
+    step = ca.Function("servo_sensitivity_step", [z, u, p], [ca.vertcat(x_next, ca.vec(s_next))], {"cse": True})
+    if not fold or n_substeps == 1:
+        return step
+    # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
+    # is broadcast to every substep: the input held over the period.
+    folded = step.fold(int(n_substeps))
+    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
+    return ca.Function("servo_sensitivity_period", [zs, us, ps], [folded(zs, us, ps)])
+
+
+def _simulate(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
+    """States and sensitivities at every grid time (column k at ``k dt``; column 0 is ``z0``)."""
+    n = theta_ref.size
+    inputs = np.vstack([theta_ref, omega_ref, np.zeros(n)])
+    pad = -n % _CHUNK
+    if pad:
+        inputs = np.hstack([inputs, np.repeat(inputs[:, -1:], pad, axis=1)])
+    out = np.empty((z0.size, n + 1))
+    out[:, 0] = z0
+    for start in range(0, n, _CHUNK):
+        stop = min(start + _CHUNK, n)
+        zs = np.asarray(chunk(out[:, start], inputs[:, start : start + _CHUNK], p))
+        out[:, start + 1 : stop + 1] = zs[:, : stop - start]
+    return out
+
