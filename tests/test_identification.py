@@ -374,6 +374,38 @@ def test_written_model_carries_the_fit_and_the_input_is_untouched(vehicle, roll_
     assert hashlib.sha256(PROTOTYPE.read_bytes()).hexdigest() == before
 
 
+def test_read_identified_reads_back_what_the_writer_wrote(roll_fit, vehicle, tmp_path):
+    """The model file's SEs (two significant digits, independent) and the JSON's (exact, correlated)."""
+    import json
+
+    from lavctl.identification import IdentifiedFileError, read_identified
+
+    _, result = roll_fit
+    out = write_identified_model(result, vehicle.params, tmp_path / "fitted.toml")
+    fit = read_identified(out, "roll")
+    got = {p.name: p for p in fit.parameters}
+    for p in result.parameters:
+        key = "servo.roll." + ("armature_inertia" if p.name == "inertia" else p.name)
+        assert got[key].rel_se == pytest.approx(float(f"{100 * p.rel_se:.2g}") / 100, rel=1e-12), p.symbol
+        assert got[key].value == pytest.approx(p.value_si, rel=1e-5), p.symbol  # J_leg for the armature
+    assert got["servo.roll.armature_inertia"].links == pytest.approx(result.inertia.links_kg_m2, rel=1e-5)
+    assert got["servo.roll.ke"].index == got["servo.roll.kt"].index  # tied: Kt's draw
+    assert fit.correlation == tuple(tuple(float(i == k) for k in range(len(fit.symbols))) for i in range(len(fit.symbols)))
+    with pytest.raises(IdentifiedFileError, match="missing: which servo") as info:
+        read_identified(out)
+    assert info.value.field == "axis"
+
+    doc = tmp_path / "fit.json"
+    doc.write_text(json.dumps(result.to_dict()))
+    fit = read_identified(doc)
+    got = {p.name: p for p in fit.parameters}
+    assert fit.axis == "roll" and fit.symbols == tuple(p.symbol for p in result.parameters)
+    assert got["servo.roll.ksp"].rel_se == result["Ksp"].rel_se
+    assert np.allclose(fit.correlation, result.correlation)
+    with pytest.raises(IdentifiedFileError, match="fitted the roll servo"):
+        read_identified(doc, "yaw")
+
+
 def test_untied_ke_stays_at_the_model_files_value(vehicle, tmp_path):
     """--untie-ke: Kt fitted, Ke held; the written model keeps the file's Ke and its source."""
     experiments = rich_set(vehicle, "roll", 31, duration=6.0)

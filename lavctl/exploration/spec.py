@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from .. import units
 from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
 from ..errors import FileKeyError
+from ..identification.model_file import IdentifiedFileError, read_identified
 from ..params import Gains, VehicleParams, _suggest
 from .cases import ALLOCATION_PARAMETERS, GAIN_PARAMETERS, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
@@ -415,10 +415,6 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
     return Normal(mean, sd, lo_dom, hi_dom)
 
 
-_SE_TEXT = re.compile(r"relative SE ([0-9.eE+-]+) %")
-_J_TEXT = re.compile(r"J_leg = ([0-9.eE+-]+) kg\*m\^2, relative SE ([0-9.eE+-]+) %, less ([0-9.eE+-]+) kg\*m\^2")
-
-
 #: Largest probability that a lognormal J_leg falls below the links' own inertia (a negative armature).
 #: The draw cannot be truncated without breaking the copula, so the spec is refused above it.
 MAX_NEGATIVE_ARMATURE = 1e-9
@@ -434,119 +430,32 @@ def _check_armature(r: _Reader, name: str, j: float, sigma: float, links: float)
                                   f"the links' {links:.4g} kg*m^2 (a negative armature) with probability {p:.2g}")
 
 
-def _identified_from_model(r: _Reader, path: Path, axis: str) -> IdentifiedBlock:
-    """An identified block from a model file written by ``lavctl identify --write-model``.
-
-    That file states each estimate's relative SE in its source text (two significant
-    digits) but no correlations: the block's parameters are independent.
-    """
-    from ..params import load_params
-
-    fitted = load_params(path)
-    prefix = f"servo.{axis}."
-    columns, symbols, skipped = [], [], []
-    kt_index = None
-    tied_ke = False
-    for rec in fitted.records:
-        if not rec.name.startswith(prefix) or "by lavctl identify" not in rec.source:
-            continue
-        short = rec.name[len(prefix):]
-        if short == "ke" and rec.source.startswith("equal to Kt"):
-            tied_ke = True
-            continue
-        if short == "armature_inertia":
-            m = _J_TEXT.search(rec.source)
-            if m is None:
-                skipped.append(rec.name)
-                continue
-            j, rel, links = (float(g) for g in m.groups())
-            _check_armature(r, rec.name, j, rel / 100.0, links)
-            columns.append(IdentifiedColumn(rec.name, len(symbols), j, rel / 100.0, links))
-            symbols.append("J")
-            continue
-        m = _SE_TEXT.search(rec.source)
-        # Written with no SE of its own (J not determined, or a direction the data do not bound): the
-        # "relative SE" further on in such a source is a combination's, not the parameter's.
-        if m is None or any(t in rec.source for t in ("no SE of its own", "no standard error")) or (
-                rec.source.startswith("held at")):
-            skipped.append(rec.name)
-            continue
-        if short == "kt":
-            kt_index = len(symbols)
-        columns.append(IdentifiedColumn(rec.name, len(symbols), rec.si_value, float(m.group(1)) / 100.0))
-        symbols.append(short)
-    if tied_ke:
-        if kt_index is None:
-            skipped.append(prefix + "ke")
-        else:
-            kt = columns[[c.index for c in columns].index(kt_index)]
-            columns.append(IdentifiedColumn(prefix + "ke", kt_index, getattr(fitted.servo, axis).ke,
-                                            kt.sigma))
-    if not columns:
-        r.fail("identified.file", f"{str(path)!r} holds no {axis} servo parameter with a standard error written by "
-                                  "lavctl identify")
-    eye = tuple(tuple(1.0 if i == k else 0.0 for k in range(len(symbols))) for i in range(len(symbols)))
-    return IdentifiedBlock(str(path), axis, tuple(symbols), eye, tuple(columns), tuple(skipped))
-
-
-def _identified_from_json(r: _Reader, path: Path, axis: str | None) -> IdentifiedBlock:
-    """An identified block from ``lavctl identify --json`` output: estimates, relative SEs and correlations."""
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8-sig"))
-        fit_axis = doc["axis"]
-        params = doc["parameters"]
-        corr = np.asarray(doc["correlation"], dtype=float)
-        tie_ke = bool(doc.get("tie_ke", False))
-        inertia = doc.get("inertia") or {}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        r.fail("identified.file", f"{str(path)!r} is not the JSON output of lavctl identify --json ({exc})")
-    if axis is not None and axis != fit_axis:
-        r.fail("identified.axis", f"is {axis!r} but {str(path)!r} fitted the {fit_axis} servo")
-    if corr.shape != (len(params), len(params)):
-        r.fail("identified.file", f"{str(path)!r}: the correlation matrix does not match the parameters")
-    prefix = f"servo.{fit_axis}."
-    keep, columns, skipped = [], [], []
-    for i, p in enumerate(params):
-        rel, name = p.get("rel_se"), p.get("name")
-        if name == "gravity_moment" or rel is None or not rel > 0:
-            skipped.append(p.get("symbol", name))
-            continue
-        if name == "inertia":
-            if not (inertia.get("free") and inertia.get("determined")):
-                skipped.append("J")
-                continue
-            _check_armature(r, prefix + "armature_inertia", float(p["value_si"]), float(rel),
-                            float(inertia["links_kg_m2"]))
-            columns.append(IdentifiedColumn(prefix + "armature_inertia", len(keep), float(p["value_si"]), float(rel),
-                                            float(inertia["links_kg_m2"])))
-        else:
-            columns.append(IdentifiedColumn(prefix + name, len(keep), float(p["value_si"]), float(rel)))
-            if name == "kt" and tie_ke:
-                columns.append(IdentifiedColumn(prefix + "ke", len(keep), float(p["value_si"]), float(rel)))
-        keep.append(i)
-    if not columns:
-        r.fail("identified.file", f"{str(path)!r} holds no parameter with a standard error")
-    sub = corr[np.ix_(keep, keep)]
-    sub = 0.5 * (sub + sub.T)
-    try:
-        np.linalg.cholesky(sub)
-    except np.linalg.LinAlgError:
-        r.fail("identified.file", f"{str(path)!r}: the correlation matrix is not positive definite")
-    return IdentifiedBlock(str(path), fit_axis, tuple(params[i]["symbol"] for i in keep),
-                           tuple(tuple(float(v) for v in row) for row in sub), tuple(columns), tuple(skipped))
-
-
 def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
+    """The ``[identified]`` block: the fit's uncertainty as :func:`read_identified` reads it, as lognormals.
+
+    From a model file written by ``lavctl identify --write-model`` (each estimate's relative SE,
+    two significant digits, no correlations: the block's parameters are independent) or from
+    ``lavctl identify --json`` output (estimates, relative SEs and correlations).
+    """
     r.keys(entry, _IDENTIFIED_KEYS, "identified")
     if "file" not in entry:
         r.fail("identified.file", "missing: the model file or JSON output of lavctl identify")
     path = r.file(entry["file"], "identified.file", "identified file")
     axis = r.string(entry["axis"], "identified.axis", ("yaw", "roll")) if "axis" in entry else None
+    try:
+        fit = read_identified(path, axis)
+    except IdentifiedFileError as exc:
+        r.fail(f"identified.{exc.field}", exc.problem)
+    for p in fit.parameters:
+        if p.name.endswith(".armature_inertia"):
+            _check_armature(r, p.name, p.value, p.rel_se, p.links)
     if path.suffix.lower() == ".json":
-        return _identified_from_json(r, path, axis)
-    if axis is None:
-        r.fail("identified.axis", "missing: which servo (yaw or roll) the model file's fit is of")
-    return _identified_from_model(r, path, axis)
+        try:
+            np.linalg.cholesky(np.asarray(fit.correlation, dtype=float))
+        except np.linalg.LinAlgError:
+            r.fail("identified.file", f"{str(path)!r}: the correlation matrix is not positive definite")
+    columns = tuple(IdentifiedColumn(p.name, p.index, p.value, p.rel_se, p.links) for p in fit.parameters)
+    return IdentifiedBlock(fit.source, fit.axis, fit.symbols, fit.correlation, columns, fit.skipped)
 
 
 def _load_gain_sets(r: _Reader, data, params: VehicleParams) -> tuple[tuple[str, Gains], ...]:

@@ -26,7 +26,13 @@ from .experiments import (
 )
 from .fit import DEFAULT_FREE, DEFAULT_REL_SE_LIMIT, ServoFitProblem, identify
 from .identifiability import J_PRIOR_FACTOR, J_RESOLUTION_DEG, ljung_box
-from .model_file import write_identified_model
+from .model_file import (
+    IdentifiedFileError,
+    IdentifiedParameter,
+    IdentifiedUncertainty,
+    read_identified,
+    write_identified_model,
+)
 from .result import Combination, ExperimentFit, IdentificationResult, InertiaScale, ParameterEstimate
 from .servo_model import MAX_DELAY_S, SYMBOLS, parse_free
 from .synthetic import CALIBRATIONS, DEFAULT_SET, PROFILES, calibration_load, synthesize_experiment
@@ -43,5 +49,5 @@ __all__ = [
     # the result
     "IdentificationResult", "ParameterEstimate", "InertiaScale", "Combination", "ExperimentFit",
     # the model file
-    "write_identified_model",
+    "write_identified_model", "read_identified", "IdentifiedUncertainty", "IdentifiedParameter", "IdentifiedFileError",
 ]

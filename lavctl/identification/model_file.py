@@ -1,23 +1,36 @@
-"""The identified model file: a copy of the model file with a fit's values and uncertainties.
+"""The identified model file: the one writer and the one reader of a fit's uncertainty.
 
-:func:`write_identified_model` writes the fitted values, their source the data
-files and, in the source text, the relative standard error of each parameter
-the data determine.
+:func:`write_identified_model` writes a copy of the model file with the fitted
+values, their source the data files and, in the source text, the relative
+standard error of each parameter the data determine (``relative SE 3.1 %``; for
+J_leg, written as the servo's armature inertia, ``J_leg = ... kg*m^2, relative
+SE ... %, less ... kg*m^2 of links``). :func:`read_identified` reads those
+uncertainties back, from such a model file or from the JSON output of
+``lavctl identify --json`` (which also carries the correlations), as an
+:class:`IdentifiedUncertainty`: what a sweep's ``[identified]`` block draws
+from (:mod:`lavctl.exploration.spec`). The texts and their parser live here
+together, so that the wording and its reading cannot drift apart.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import re
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import LavctlError
 from ..fileio import check_output_file
-from ..params import VehicleParams, write_params
+from ..params import VehicleParams, load_params, write_params
 from .identifiability import _percent
 from .result import IdentificationResult
 from .servo_model import GRAVITY, INERTIA
 
-__all__ = ["write_identified_model"]
+__all__ = ["IdentifiedParameter", "IdentifiedUncertainty", "IdentifiedFileError", "write_identified_model",
+           "read_identified"]
 
 #: SI units of those ratios to J.
 _PER_J_UNITS = {"kt": "1/(A*s^2)", "a1": "1/s^2", "a2": "1/s^2", "a3": "1/s", GRAVITY: "1/s^2"}
@@ -127,3 +140,208 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
                 + ke.source)
     return write_params(params, path, overrides)
 
+
+# ---------------------------------------------------------------------------
+# the reader
+
+
+#: The relative SE of a parameter in its source text, %, as :func:`write_identified_model` words it.
+_SE_TEXT = re.compile(r"relative SE ([0-9.eE+-]+) %")
+#: J_leg, its relative SE and the links' inertia in the armature inertia's source text.
+_J_TEXT = re.compile(r"J_leg = ([0-9.eE+-]+) kg\*m\^2, relative SE ([0-9.eE+-]+) %, less ([0-9.eE+-]+) kg\*m\^2")
+
+
+class IdentifiedFileError(LavctlError):
+    """A file is not what :func:`read_identified` reads, or holds no standard error.
+
+    Attributes
+    ----------
+    field : str
+        What is wrong: ``"file"`` (its content) or ``"axis"`` (the axis asked for).
+    problem : str
+        The message, naming the file.
+    """
+
+    def __init__(self, field: str, problem: str):
+        self.field = field
+        self.problem = problem
+        super().__init__(problem)
+
+
+@dataclass(frozen=True)
+class IdentifiedParameter:
+    """One model-file parameter with the fit's uncertainty: lognormal, median ``value``, sigma ``rel_se``.
+
+    Attributes
+    ----------
+    name : str
+        Dotted key of the model file (``"servo.roll.kt"``, ``"servo.roll.armature_inertia"``).
+    index : int
+        Its row of :attr:`IdentifiedUncertainty.correlation` (Ke tied to Kt shares Kt's).
+    value : float
+        The estimate, SI; for the armature inertia, J_leg (the links' included).
+    rel_se : float
+        Its relative standard error (of its logarithm).
+    links : float
+        For the armature inertia, the links' inertia (armature = J_leg less it), kg*m^2; else 0.
+    """
+
+    name: str
+    index: int
+    value: float
+    rel_se: float
+    links: float = 0.0
+
+
+@dataclass(frozen=True)
+class IdentifiedUncertainty:
+    """The estimates a fit wrote with their standard errors and correlations.
+
+    Attributes
+    ----------
+    source : str
+        The file they were read from.
+    axis : str
+        ``"yaw"`` or ``"roll"``.
+    symbols : tuple of str
+        The fit's parameter behind each row of ``correlation``.
+    correlation : tuple of tuple of float
+        Correlation of the log-parameters (the identity from a model file, which
+        carries none; symmetrised from JSON).
+    parameters : tuple of IdentifiedParameter
+    skipped : tuple of str
+        Fitted parameters with no standard error of their own (the data do not bound
+        them, or J is not determined), or no model-file key (G).
+    """
+
+    source: str
+    axis: str
+    symbols: tuple[str, ...]
+    correlation: tuple[tuple[float, ...], ...]
+    parameters: tuple[IdentifiedParameter, ...]
+    skipped: tuple[str, ...] = ()
+
+
+def read_identified(path, axis: str | None = None) -> IdentifiedUncertainty:
+    """Read the uncertainty a fit wrote: a model file of ``lavctl identify --write-model``, or ``--json`` output.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A ``.json`` file is read as ``lavctl identify --json`` output; anything else as
+        a model file written by :func:`write_identified_model`.
+    axis : {"yaw", "roll"}, optional
+        The servo fitted. Required for a model file (it may hold both axes' fits);
+        for JSON it is checked against the fit's.
+
+    Returns
+    -------
+    IdentifiedUncertainty
+
+    Raises
+    ------
+    IdentifiedFileError
+        If the file is not such output, is of another axis, or holds no standard error.
+    ModelFileError
+        If a model file does not load.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        return _read_json(path, axis)
+    if axis is None:
+        raise IdentifiedFileError("axis", "missing: which servo (yaw or roll) the model file's fit is of")
+    return _read_model_file(path, axis)
+
+
+def _read_model_file(path: Path, axis: str) -> IdentifiedUncertainty:
+    """From a model file written by :func:`write_identified_model`.
+
+    That file states each estimate's relative SE in its source text (two significant
+    digits) but no correlations: the parameters are independent.
+    """
+    fitted = load_params(path)
+    prefix = f"servo.{axis}."
+    columns, symbols, skipped = [], [], []
+    kt_index = None
+    tied_ke = False
+    for rec in fitted.records:
+        if not rec.name.startswith(prefix) or "by lavctl identify" not in rec.source:
+            continue
+        short = rec.name[len(prefix):]
+        if short == "ke" and rec.source.startswith("equal to Kt"):
+            tied_ke = True
+            continue
+        if short == "armature_inertia":
+            m = _J_TEXT.search(rec.source)
+            if m is None:
+                skipped.append(rec.name)
+                continue
+            j, rel, links = (float(g) for g in m.groups())
+            columns.append(IdentifiedParameter(rec.name, len(symbols), j, rel / 100.0, links))
+            symbols.append("J")
+            continue
+        m = _SE_TEXT.search(rec.source)
+        # Written with no SE of its own (J not determined, or a direction the data do not bound): the
+        # "relative SE" further on in such a source is a combination's, not the parameter's.
+        if m is None or any(t in rec.source for t in ("no SE of its own", "no standard error")) or (
+                rec.source.startswith("held at")):
+            skipped.append(rec.name)
+            continue
+        if short == "kt":
+            kt_index = len(symbols)
+        columns.append(IdentifiedParameter(rec.name, len(symbols), rec.si_value, float(m.group(1)) / 100.0))
+        symbols.append(short)
+    if tied_ke:
+        if kt_index is None:
+            skipped.append(prefix + "ke")
+        else:
+            kt = columns[[c.index for c in columns].index(kt_index)]
+            columns.append(IdentifiedParameter(prefix + "ke", kt_index, getattr(fitted.servo, axis).ke,
+                                               kt.rel_se))
+    if not columns:
+        raise IdentifiedFileError("file", f"{str(path)!r} holds no {axis} servo parameter with a standard error "
+                                          "written by lavctl identify")
+    eye = tuple(tuple(1.0 if i == k else 0.0 for k in range(len(symbols))) for i in range(len(symbols)))
+    return IdentifiedUncertainty(str(path), axis, tuple(symbols), eye, tuple(columns), tuple(skipped))
+
+
+def _read_json(path: Path, axis: str | None) -> IdentifiedUncertainty:
+    """From ``lavctl identify --json`` output: estimates, relative SEs and correlations."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))
+        fit_axis = doc["axis"]
+        params = doc["parameters"]
+        corr = np.asarray(doc["correlation"], dtype=float)
+        tie_ke = bool(doc.get("tie_ke", False))
+        inertia = doc.get("inertia") or {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise IdentifiedFileError("file", f"{str(path)!r} is not the JSON output of lavctl identify --json ({exc})") \
+            from None
+    if axis is not None and axis != fit_axis:
+        raise IdentifiedFileError("axis", f"is {axis!r} but {str(path)!r} fitted the {fit_axis} servo")
+    if corr.shape != (len(params), len(params)):
+        raise IdentifiedFileError("file", f"{str(path)!r}: the correlation matrix does not match the parameters")
+    prefix = f"servo.{fit_axis}."
+    keep, columns, skipped = [], [], []
+    for i, p in enumerate(params):
+        rel, name = p.get("rel_se"), p.get("name")
+        if name == "gravity_moment" or rel is None or not rel > 0:
+            skipped.append(p.get("symbol", name))
+            continue
+        if name == "inertia":
+            if not (inertia.get("free") and inertia.get("determined")):
+                skipped.append("J")
+                continue
+            columns.append(IdentifiedParameter(prefix + "armature_inertia", len(keep), float(p["value_si"]),
+                                               float(rel), float(inertia["links_kg_m2"])))
+        else:
+            columns.append(IdentifiedParameter(prefix + name, len(keep), float(p["value_si"]), float(rel)))
+            if name == "kt" and tie_ke:
+                columns.append(IdentifiedParameter(prefix + "ke", len(keep), float(p["value_si"]), float(rel)))
+        keep.append(i)
+    if not columns:
+        raise IdentifiedFileError("file", f"{str(path)!r} holds no parameter with a standard error")
+    sub = corr[np.ix_(keep, keep)]
+    sub = 0.5 * (sub + sub.T)
+    return IdentifiedUncertainty(str(path), fit_axis, tuple(params[i]["symbol"] for i in keep),
+                                 tuple(tuple(float(v) for v in row) for row in sub), tuple(columns), tuple(skipped))
