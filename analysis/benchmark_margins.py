@@ -44,9 +44,8 @@ import control
 import numpy as np
 
 import lavctl
-from lavctl.loops import loop_margins
-from lavctl.loops.actuators import actuator_loops
-from lavctl.loopshaping import COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, analyze_axis, loop
+from lavctl.linear import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, actuator_loops, analyze_axis, loop,
+                           loop_margins)
 from lavctl.tuning import Designer, with_axis
 
 AXES = ("pitch", "roll", "yaw")

@@ -25,7 +25,7 @@ import numpy as np
 import lavctl
 from lavctl.conventions import AXES
 from lavctl.errors import SimulationError
-from lavctl.limit_cycle import (
+from lavctl.linear.limit_cycle import (
     LEG_AXES,
     compare_limit_cycle,
     leg_friction_bands,

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.loops.margins import loop_margins
-from lavctl.loopshaping import COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, loop
+from lavctl.linear import COARSE_FREQUENCIES_RAD_S, loop, loop_margins
+from lavctl.linear.axis_loops import DEFAULT_GM_DB
 from lavctl.simulate import TABLE4
 from lavctl.tuning import Designer, with_axis
 from lavctl.vehicle import resolve_model_path

@@ -632,7 +632,8 @@ def _tune_robust(args) -> int:
 
 def cmd_tune(args) -> int:
     from .fileio import atomic_path
-    from .loopshaping import AXIS_PATTERN, analyze_axis
+    from .linear import analyze_axis
+    from .linear.axis_loops import AXIS_PATTERN
     from .simulate import TABLE4, ClosedLoop
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
 
@@ -873,7 +874,7 @@ def _actuator_lines(loops, noise, density) -> list[str]:
     if noise is None:
         lines.append(f"command noise for gyro noise {density:g} deg/s/sqrt(Hz): unbounded (the closed loop is unstable)")
     else:
-        from .loops.actuators import ACTUATORS
+        from .linear import ACTUATORS
 
         servos = ACTUATORS[:8]
         lines.append(f"predicted RMS command noise for gyro noise {density:g} deg/s/sqrt(Hz) "
@@ -891,9 +892,7 @@ def _actuator_lines(loops, noise, density) -> list[str]:
 
 
 def cmd_analyze(args) -> int:
-    from .loops import transmission_zeros
-    from .loops.actuators import actuator_loops, command_noise
-    from .loopshaping import analyze_axis
+    from .linear import actuator_loops, analyze_axis, command_noise, transmission_zeros
     from .tuning import Designer, load_gains
 
     vehicle = load_vehicle(args.model)
@@ -1321,7 +1320,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
     from .leg_synth import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
     from .leg_synth import DEFAULT_SET, PROFILES
-    from .loops.actuators import GYRO_NOISE_DENSITY_DEG_S
+    from .linear import GYRO_NOISE_DENSITY_DEG_S
 
     parser = argparse.ArgumentParser(
         prog="lavctl",

@@ -249,12 +249,10 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .controllers.allocation_nlp import NlpAllocation
     from .controllers.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
     from .leg_response import rest_offset_band, simulate_leg
-    from .limit_cycle import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
-    from .linear import LINEAR_POSE_ROLL_DEG
-    from .loops import transmission_zeros
-    from .loops.actuators import ACTUATORS, actuator_loops, command_noise, plot_actuator_margins
-    from .loops.pose_sweep import plot_pose_sweep, sweep_poses
-    from .loopshaping import AXIS_PATTERN, FREQUENCIES_RAD_S, closed_loop, loop
+    from .linear import (ACTUATORS, FREQUENCIES_RAD_S, LINEAR_POSE_ROLL_DEG, actuator_loops, closed_loop, command_noise,
+                         compare_limit_cycle, loop, measure_limit_cycle, plot_actuator_margins, plot_limit_cycle,
+                         plot_pose_sweep, predict_limit_cycle, sweep_poses, transmission_zeros)
+    from .linear.axis_loops import AXIS_PATTERN
     from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
                            plot_reachable_sets, plot_rotor_curves, plot_steps)
     from .simulate import TABLE4, ClosedLoop

@@ -35,10 +35,9 @@ import numpy as np
 
 from .conventions import AXES
 from .errors import LavctlError, SimulationError
-from .linear import analysis_allocation, linear_pose, linearize
-from .loops import loop_margins
-from .loopshaping import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, analyze_axis, axis_limits,
-                          check_targets, loop, tune_axis)
+from .linear import analysis_allocation, analyze_axis, linear_pose, linearize, loop, loop_margins
+from .linear.axis_loops import (COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, _gain_margin_shortfall, axis_limits,
+                                check_targets, tune_axis)
 from .params import AxisGains, Gains, _show_key, _suggest
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from lavctl.loops import actuators as act
-from lavctl.loops.actuators import (ACTUATORS, actuator_loops, channel_loop, command_noise, frequency_grid,
-                                    input_loop, noise_transfer, plot_actuator_margins)
+from lavctl.linear import actuators as act
+from lavctl.linear.actuators import (ACTUATORS, actuator_loops, channel_loop, command_noise, frequency_grid,
+                                     input_loop, noise_transfer, plot_actuator_margins)
 
 DT = 1e-3
 INERTIA = (0.06, 0.08, 0.1)  # pitch, roll, yaw, kg*m^2
@@ -395,10 +395,10 @@ def test_left_and_right_yaw_servos_differ_only_by_the_rotors_spin(model, vehicle
     So the left yaw servos' small gain margin is no sign error: the linear model, its
     input columns and the torque map are exact mirror images once the spins are swapped,
     and then the left and right servos exchange their margins. (The mechanism, with
-    numbers, is in :mod:`lavctl.loops.actuators`.)
+    numbers, is in :mod:`lavctl.linear.actuators`.)
     """
     from lavctl import load_vehicle
-    from lavctl.linear import REDUCED_NAMES, linearize
+    from lavctl.linear.model import REDUCED_NAMES, linearize
 
     swapped = linearize(load_vehicle(model_copy(
         ('spin = { value = 1, unit = "1", source = "assumed: front rotor turns counter-clockwise seen from above" }',

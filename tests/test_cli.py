@@ -524,8 +524,7 @@ def stable_gains_file(tmp_path_factory):
 
 
 def test_analyze_json_roll_of_table3_is_unstable_with_the_root_scans_range(analyze_table3, designer, params):
-    from lavctl.loops import stabilizing_gain_range
-    from lavctl.loopshaping import loop
+    from lavctl.linear import loop, stabilizing_gain_range
 
     roll = analyze_table3["axes"]["roll"]
     assert roll["stable"] is False
@@ -549,8 +548,7 @@ def test_analyze_json_roll_of_table3_is_unstable_with_the_root_scans_range(analy
 
 
 def test_analyze_json_pitch_margins_equal_loop_margins_and_the_root_scan(analyze_table3, designer, params):
-    from lavctl.loops import loop_margins
-    from lavctl.loopshaping import loop
+    from lavctl.linear import loop, loop_margins
 
     pitch = analyze_table3["axes"]["pitch"]
     g = params.gains.pitch
@@ -567,8 +565,7 @@ def test_analyze_json_pitch_margins_equal_loop_margins_and_the_root_scan(analyze
 
 
 def test_analyze_json_roll_zero_is_the_reaction_zero(analyze_table3, vehicle):
-    from lavctl.linear import linear_pose
-    from lavctl.loops.pose_sweep import reaction_zero
+    from lavctl.linear import linear_pose, reaction_zero
 
     limit = analyze_table3["axes"]["roll"]["bandwidth_limit"]
     # sqrt(T c / k) from the physical terms, independent of the zero computation; the
@@ -592,7 +589,7 @@ def test_analyze_text_says_what_undefined_figures_mean(capsys):
 
 
 def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, stable_gains_file, designer):
-    from lavctl.loops.actuators import actuator_loops, command_noise
+    from lavctl.linear import actuator_loops, command_noise
     from lavctl.tuning import load_gains
 
     assert main(["analyze", "--model", str(PROTOTYPE), "--gains", str(stable_gains_file), "--gyro-noise", "0.01"]) == 0
@@ -643,7 +640,7 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
 
 @pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
 def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
-    from lavctl.loopshaping import analyze_axis
+    from lavctl.linear import analyze_axis
     from lavctl.tuning import load_gains
 
     out = tmp_path / "tuned.toml"

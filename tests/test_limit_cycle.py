@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from lavctl.leg_response import rest_offset_band, simulate_leg
-from lavctl.limit_cycle import (
+from lavctl.linear.limit_cycle import (
     LegFrictionBands,
     amplitude_growth,
     backlash_df,

@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from lavctl.linear import (
+from lavctl.linear.model import (
     REDUCED_INDEX,
     allocation_jacobian,
     analysis_allocation,
@@ -17,7 +17,7 @@ from lavctl.linear import (
     linearize,
     reduced_rates,
 )
-from lavctl.loopshaping import closed_loop
+from lavctl.linear import closed_loop
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Margins of sampled loops, zeros and poles (lavctl.loops) against analytic values, MATLAB and root scans."""
+"""Margins of sampled loops, zeros and poles (lavctl.linear) against analytic values, MATLAB and root scans."""
 
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from lavctl.loops import loop_margins, pole_summary, stabilizing_gain_range, transmission_zeros
-from lavctl.loops.realization import realization_of
-from lavctl.loopshaping import analyze_axis, closed_loop, controller, loop
+from lavctl.linear import analyze_axis, closed_loop, controller, loop
+from lavctl.linear.margins import loop_margins, stabilizing_gain_range
+from lavctl.linear.poles_zeros import pole_summary, transmission_zeros
+from lavctl.linear.realization import realization_of
 
 AXES = ("pitch", "roll", "yaw")
 
@@ -26,7 +27,7 @@ def double_integrator(inertia, dt):
 def brute_force_limit(ell, k_stable, k_unstable, radius_tol=1e-5):
     """The gain scale where feedback(k L) first goes unstable, by bisection on the FULL realisation.
 
-    Independent of lavctl.loops: numpy eigenvalues of A - k B C (L has D = 0). The
+    Independent of lavctl.linear: numpy eigenvalues of A - k B C (L has D = 0). The
     other axes' integrators stay on the unit circle for every k, perturbed by
     rounding to ~1e-7 (their Jordan blocks), so "unstable" is |z| > 1 + 1e-5.
     """
@@ -253,7 +254,7 @@ def test_a_conditionally_stable_loop_has_both_gain_margins_and_the_root_scan_agr
     scan = stabilizing_gain_range(ell)
     (lo, hi), = scan.intervals
     assert not scan.open_below and not scan.open_above
-    # Brute force, independent of lavctl.loops: the Routh-Hurwitz test of the closed-loop
+    # Brute force, independent of lavctl.linear: the Routh-Hurwitz test of the closed-loop
     # polynomial on a grid of gains, away from the scan's boundaries by the grid's step.
     ks = np.geomspace(1.0, 1e4, 2001)
     for k in ks:

@@ -180,7 +180,7 @@ def test_an_unreachable_settling_target_names_the_bound(designer):
 
 
 def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(vehicle, designer):
-    from lavctl.loopshaping import closed_loop
+    from lavctl.linear import closed_loop
     from lavctl.simulate import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=designer.allocation)

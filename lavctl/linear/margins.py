@@ -5,7 +5,7 @@ closed with negative unity feedback. What is reported, in this order:
 
 1. **Stability**, from the closed-loop poles: the zeros of ``1 + L`` are the
    eigenvalues of ``A - B C / (1 + D)`` of the minimal realisation of ``L``
-   (:mod:`lavctl.loops.realization`; the modes ``L`` cannot see are not moved
+   (:mod:`lavctl.linear.realization`; the modes ``L`` cannot see are not moved
    by the feedback, and are counted apart). Stable means every closed-loop
    pole decays faster than :data:`MARGINAL_RATE` (1e-4 /s, a 2.8 h time
    constant): inside the unit circle for a sampled loop, left of the axis for

@@ -1,7 +1,7 @@
 """Where the linear design holds: linearizations across leg poses, and the reaction zeros.
 
-The linear analysis (:mod:`lavctl.linear`) trims the hovering vehicle at one
-pose, roll joints lowered :data:`lavctl.linear.LINEAR_POSE_ROLL_DEG`. The
+The linear analysis (:mod:`lavctl.linear.model`) trims the hovering vehicle at one
+pose, roll joints lowered :data:`lavctl.linear.model.LINEAR_POSE_ROLL_DEG`. The
 flights visit others. :func:`sweep_poses` linearizes the vehicle over a grid of
 roll poses and CoG offsets and reports, per point and axis, the plant's
 imaginary-axis zero pair and the crossover, margins and stability of the
@@ -12,7 +12,7 @@ pair of zeros on the imaginary axis, ``+-j w_z``. :func:`reaction_terms`
 computes ``w_z`` from first principles. A zero of the torque-to-angle plant is
 a motion the input can drive with the angle held at zero. Hold the body about
 the axis; the torque command moves the legs along the allocation's direction
-``d`` (8,) (:func:`lavctl.linear.allocation_jacobian`; the servos on it are
+``d`` (8,) (:func:`lavctl.linear.model.allocation_jacobian`; the servos on it are
 alike and, at a symmetric pose, mirror images, so the joints move in
 proportion): ``theta = theta_0 + d q``. Two torques then act on the body about
 the axis:
@@ -59,7 +59,7 @@ balances the thrust's moment about the displaced CoG: an off-centre payload's
 to first order in its mass, or a mis-trimmed rotor's. A constant body-frame
 moment has no Jacobian, so the linear model is exact for "plant + that moment".
 The allocation is linearized at the offset pose (weighted least norm, as
-:mod:`lavctl.linear` does): exact for an NLP whose nominal pose is that pose;
+:mod:`lavctl.linear.model` does): exact for an NLP whose nominal pose is that pose;
 the flight's NLP, whose nominal is the symmetric pose, adds a curvature term of
 the size of the NLP's multiplier, which this leaves out.
 """
@@ -79,7 +79,7 @@ from ..controllers.allocation_nlp import NlpAllocation, cog_of
 from ..conventions import AXES
 from ..dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA
 from ..fileio import finite_or_none
-from ..linear import (
+from .model import (
     LINEAR_POSE_ROLL_DEG,
     OperatingPoint,
     allocation_jacobian,
@@ -89,7 +89,7 @@ from ..linear import (
     linear_pose,
     linearize,
 )
-from ..loopshaping import analyze_axis
+from .axis_loops import analyze_axis
 
 #: Axes with a leg-reaction zero: reference-CoG component the axis steers, the
 #: body's rotation index in nu, and the sign of the thrust's torque per CoG shift (Eq. 19).
@@ -164,7 +164,7 @@ def _balanced_trim(vehicle, plant, pose, *, iterations: int = 4) -> _Trim:
     """Hover trim at ``pose`` with the body moment that stops the base turning.
 
     At a symmetric pose the moment is zero and this is
-    :func:`lavctl.linear.hover_operating_point`. Elsewhere Newton steps on the
+    :func:`lavctl.linear.model.hover_operating_point`. Elsewhere Newton steps on the
     moment: the base's angular acceleration is affine in it at a given state,
     and the state (the servos' sag) depends on it only weakly.
     """
@@ -268,8 +268,8 @@ def reaction_terms(vehicle, pose, axis: str, *, plant=None, allocation: NlpAlloc
     """The leg-reaction zero of ``axis`` at the hover trim at ``pose`` (8,), rad, with its terms.
 
     See the module docstring for the derivation. ``plant`` (default
-    :func:`lavctl.linear.linear_plant`) and ``allocation`` (default
-    :func:`lavctl.linear.analysis_allocation`; only its weights, ties and
+    :func:`lavctl.linear.model.linear_plant`) and ``allocation`` (default
+    :func:`lavctl.linear.model.analysis_allocation`; only its weights, ties and
     limits matter) may be passed to save building them. An asymmetric pose is
     trimmed with the body moment that balances it.
     """
@@ -357,7 +357,7 @@ class AxisPoint:
         Whether the analytic pair is imaginary.
     stable : bool
         The sampled loop with the sweep's gains, from
-        :func:`lavctl.loopshaping.analyze_axis`.
+        :func:`lavctl.linear.axis_loops.analyze_axis`.
     crossover_rad_s, phase_margin_deg, gain_margin_db : float or None
         analyze_axis's figures; the margins are None where the loop is
         unstable (they would mean nothing) or infinite.

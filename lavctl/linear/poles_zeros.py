@@ -1,6 +1,6 @@
 """Transmission zeros and closed-loop poles of the vehicle's axis loops, without the other axes' modes.
 
-Both work on the minimal realisation of :mod:`lavctl.loops.realization`
+Both work on the minimal realisation of :mod:`lavctl.linear.realization`
 (cluster-wise controllability and observability tests), because an axis plant
 carries the whole vehicle's 37 states: its invariant zeros include every mode
 that the axis's input cannot move or its output cannot see (a decoupling zero
@@ -70,7 +70,7 @@ def transmission_zeros(sys, *, tol: float = RANK_TOL) -> np.ndarray:
     -------
     ndarray (complex)
         The zeros in the system's own domain (s in rad/s, or z), sorted by
-        distance from s = 0 (use :func:`lavctl.loops.realization.to_s` for the
+        distance from s = 0 (use :func:`lavctl.linear.realization.to_s` for the
         s-plane equivalents of z-plane zeros).
     """
     if not isinstance(sys, control.StateSpace):

@@ -34,7 +34,7 @@ an allocation with the same nominal pose.
   the nonlinear flights are not: they hunt in a small stick-slip cycle instead.
 
 How far each can be trusted is what the frequency responses measured in the
-nonlinear simulation show (:mod:`lavctl.loopshaping`).
+nonlinear simulation show (:func:`lavctl.tuning.measured_response`).
 """
 
 from __future__ import annotations
@@ -46,12 +46,12 @@ import casadi as ca
 import control
 import numpy as np
 
-from .conventions import AXES
-from .controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
-from .controllers.attitude import attitude_pry, attitude_rates_pry
-from .controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
-from .dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
-from .dynamics.servo import DEFAULT_SMOOTHING
+from ..controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
+from ..controllers.attitude import attitude_pry, attitude_rates_pry
+from ..controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
+from ..conventions import AXES
+from ..dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
+from ..dynamics.servo import DEFAULT_SMOOTHING
 
 #: Roll joints' angle at the linearization pose, deg below level (see the module docstring).
 LINEAR_POSE_ROLL_DEG = 30.0

@@ -8,7 +8,7 @@ import control
 import numpy as np
 import pytest
 
-from lavctl.loopshaping import analytic_pd, analyze_axis
+from lavctl.linear.axis_loops import analytic_pd, analyze_axis
 
 
 def double_integrator(inertia=1.0, dt=0.0):
@@ -77,7 +77,7 @@ def test_bad_gains_are_refused():
                                            ("settling_s", float("inf")), ("wc", -1.0), ("gm_db", float("-inf"))])
 def test_tune_axis_refuses_targets_no_loop_can_have_naming_the_argument(target, value):
     from lavctl.errors import LavctlError
-    from lavctl.loopshaping import tune_axis
+    from lavctl.linear.axis_loops import tune_axis
 
     args = {"amplitude_rad": math.radians(10.0), "torque_bound": 0.0059, "inertia": 0.077, "pm_deg": 45.0}
     with pytest.raises(LavctlError, match=f"^{target} must "):
@@ -85,7 +85,7 @@ def test_tune_axis_refuses_targets_no_loop_can_have_naming_the_argument(target, 
 
 
 def test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible():
-    from lavctl.loopshaping import fastest_settling, tune_axis
+    from lavctl.linear.axis_loops import fastest_settling, tune_axis
 
     inertia, amplitude, bound = 0.077, math.radians(10.0), 0.0059  # the prototype's yaw
     plant = double_integrator(inertia, dt=1e-3)

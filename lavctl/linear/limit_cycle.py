@@ -19,7 +19,7 @@ servo's voltage is far from its clip), so the loop splits into
   same ``h_j/|c_j|``, which is ``W dG``, the rest-band torque of
   :func:`lavctl.loopshaping.axis_limits` (``cog_band_m`` times the weight).
 * ``G``: the rest, linear: the sampled loop ``L = [kp, kd] P`` of the
-  sliding-friction linear model (:func:`lavctl.loopshaping.loop`), where the
+  sliding-friction linear model (:func:`lavctl.linear.axis_loops.loop`), where the
   servos keep their coil, back-EMF and viscous friction and lose only the
   Coulomb and Stribeck terms that the bands stand for.
 
@@ -45,11 +45,11 @@ import control
 import numpy as np
 from scipy import optimize
 
-from .controllers.allocation_nlp import cog_of
-from .conventions import AXES
-from .errors import SimulationError
-from .leg_response import rest_offset_band
-from .loopshaping import closed_loop, loop
+from ..controllers.allocation_nlp import cog_of
+from ..conventions import AXES
+from ..errors import SimulationError
+from ..leg_response import rest_offset_band
+from .axis_loops import closed_loop, loop
 
 #: Axes whose torque only the legs' CoG shift realises (yaw shares it with the rotors' speed split).
 LEG_AXES = ("pitch", "roll")
@@ -359,7 +359,7 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
     if not (isinstance(n_amplitudes, int) and n_amplitudes >= 10):
         raise ValueError(f"n_amplitudes must be an integer of at least 10, got {n_amplitudes!r}")
     if designer is None:
-        from .tuning import Designer
+        from ..tuning import Designer
 
         designer = Designer(vehicle)
     model = designer.model

@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 
 from lavctl.controllers.allocation_nlp import cog_of
-from lavctl.linear import analysis_allocation, hover_operating_point, linear_plant, linear_pose, linearize
-from lavctl.loops.pose_sweep import plot_pose_sweep, reaction_terms, reaction_zero, sweep_poses
-from lavctl.loopshaping import analyze_axis
+from lavctl.linear import analysis_allocation, analyze_axis, hover_operating_point, linear_plant, linear_pose, linearize
+from lavctl.linear.poses import plot_pose_sweep, reaction_terms, reaction_zero, sweep_poses
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 """Loop analysis and PD tuning of the attitude axes with python-control.
 
 Per axis the plant ``P`` maps the torque command to the angle and its rate
-(:meth:`lavctl.linear.LinearModel.axis_plant`), sampled at the controller's
+(:meth:`lavctl.linear.model.LinearModel.axis_plant`), sampled at the controller's
 1 kHz with zero-order hold: exact for the linear model, and it matters, because
 the legs' reaction torques keep the loop gain up to the servos' bandwidth, near
 the sampling frequency. Eq. 18 closes it with the static gain ``K = [kp, kd]``
@@ -14,7 +14,7 @@ the controller applies it each sample, ``rate_f[k] = a rate_f[k-1] + (1 - a)
 rate[k]`` with ``a = exp(-dt / tf)``: ``F(z) = (1 - a) z / (z - a)`` (``1 /
 (tf s + 1)`` for a continuous plant), so ``L = kp P_angle + kd F P_rate``.
 
-Stability and margins come from :func:`lavctl.loops.loop_margins`: stability
+Stability and margins come from :func:`lavctl.linear.margins.loop_margins`: stability
 from the closed-loop poles, then every gain crossover and phase crossing,
 the Nyquist frequency of the sampled loop included (where the loop gain is
 real, and where the vehicle's loops have their smallest gain margin), with
@@ -39,10 +39,12 @@ import control
 import numpy as np
 from scipy import optimize
 
-from .conventions import AXES
-from .errors import LavctlError
-from .fileio import finite_or_none
-from .loops import GainRange, LoopMargins, PoleSummary, loop_margins, pole_summary, to_s, transmission_zeros
+from ..conventions import AXES
+from ..errors import LavctlError
+from ..fileio import finite_or_none
+from .margins import GainRange, LoopMargins, loop_margins
+from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
+from .realization import to_s
 
 #: Frequency grid of the margins and Bode plots, rad/s (up to 1 kHz sampling's Nyquist frequency).
 FREQUENCIES_RAD_S = np.logspace(-3, math.log10(math.pi / 1e-3) - 1e-6, 2500)
@@ -59,7 +61,7 @@ class LoopAnalysis:
     The margin fields (dB, deg, rad/s) are NaN when the loop is unstable, and
     ``gain_margin_db`` is inf when no phase crossing bounds it; ``to_dict``
     gives None with a message instead. ``margins`` holds everything
-    :func:`lavctl.loops.loop_margins` found (every crossover and crossing).
+    :func:`lavctl.linear.margins.loop_margins` found (every crossover and crossing).
     """
 
     axis: str
@@ -197,7 +199,7 @@ def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, 
 
     ``frequencies`` (rad/s) is the grid on which crossings are bracketed (then
     refined exactly), of the disk margin and of the bandwidth (default: the
-    loop's own grid from :func:`lavctl.loops.loop_margins`, and
+    loop's own grid from :func:`lavctl.linear.margins.loop_margins`, and
     :data:`FREQUENCIES_RAD_S` for the bandwidth); ``stride`` (step response
     sampled every ``stride`` control periods) trades resolution for speed;
     ``disk=False`` skips the disk margins; ``derivative_filter_s`` is the rate
@@ -534,12 +536,12 @@ def axis_limits(vehicle, allocation, pose, axis: str, *, reach=None) -> AxisLimi
     """
     import casadi as ca
 
-    from .controllers.allocation_nlp import cog_of
-    from .controllers.controller import YAW_COG_SHARE
-    from .controllers.reachable import nlp_reachable_set, torque_authority
-    from .controllers.reference_cog import yaw_torque_limit
-    from .leg_response import rest_offset_band
-    from .simulate import TABLE4
+    from ..controllers.allocation_nlp import cog_of
+    from ..controllers.controller import YAW_COG_SHARE
+    from ..controllers.reachable import nlp_reachable_set, torque_authority
+    from ..controllers.reference_cog import yaw_torque_limit
+    from ..leg_response import rest_offset_band
+    from ..simulate import TABLE4
 
     params = vehicle.params
     k = AXES.index(axis)
