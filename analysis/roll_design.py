@@ -33,9 +33,8 @@ import numpy as np
 
 import lavctl
 from lavctl.linear import COARSE_FREQUENCIES_RAD_S, loop, loop_margins
-from lavctl.linear.axis_loops import DEFAULT_GM_DB
 from lavctl.simulate import TABLE4
-from lavctl.tuning import Designer, with_axis
+from lavctl.tuning import DEFAULT_GM_DB, Designer, with_axis
 from lavctl.vehicle import resolve_model_path
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).

@@ -15,8 +15,7 @@ import argparse
 from pathlib import Path
 
 import lavctl
-from lavctl.linear.axis_loops import AXIS_PATTERN
-from lavctl.tuning import Designer, gains_to_toml, nonlinear_comparison, with_axis
+from lavctl.tuning import AXIS_PATTERN, Designer, gains_to_toml, nonlinear_comparison, with_axis
 
 #: Targets per axis: pm_deg, wc (rad/s) and settling_s; None keeps the defaults.
 TARGETS = {

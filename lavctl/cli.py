@@ -633,9 +633,8 @@ def _tune_robust(args) -> int:
 def cmd_tune(args) -> int:
     from .fileio import atomic_path
     from .linear import analyze_axis
-    from .linear.axis_loops import AXIS_PATTERN
     from .simulate import TABLE4, ClosedLoop
-    from .tuning import Designer, gains_to_toml, load_gains, with_axis
+    from .tuning import AXIS_PATTERN, Designer, gains_to_toml, load_gains, with_axis
 
     if args.robust is not None:
         return _tune_robust(args)

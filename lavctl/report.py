@@ -252,7 +252,6 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .linear import (ACTUATORS, FREQUENCIES_RAD_S, LINEAR_POSE_ROLL_DEG, actuator_loops, closed_loop, command_noise,
                          compare_limit_cycle, loop, measure_limit_cycle, plot_actuator_margins, plot_limit_cycle,
                          plot_pose_sweep, predict_limit_cycle, sweep_poses, transmission_zeros)
-    from .linear.axis_loops import AXIS_PATTERN
     from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
                            plot_reachable_sets, plot_rotor_curves, plot_steps)
     from .simulate import TABLE4, ClosedLoop

@@ -1,12 +1,19 @@
-"""Tuning on the vehicle: gains files, targets, and the nonlinear flights the tuned gains fly."""
+"""Tuning: one axis's design on a textbook plant, then on the vehicle: gains files, targets, and the nonlinear
+flights the tuned gains fly."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
 from lavctl.errors import LavctlError
-from lavctl.tuning import Designer, load_gains, measured_response, nonlinear_comparison, with_axis
+from lavctl.linear import analyze_axis
+from lavctl.tuning import (Designer, analytic_pd, fastest_settling, load_gains, measured_response, nonlinear_comparison,
+                           tune_axis, with_axis)
+
+from .test_axis_loops import double_integrator
 
 
 @pytest.fixture(scope="module")
@@ -200,3 +207,58 @@ def test_tuning_and_analysis_results_have_short_reprs(designer, yaw_tuning):
         text = repr(obj)
         # A line of key figures; the poles, margins and state-space matrices stay out. 500 characters is ample.
         assert len(text) < 500 and "\n" not in text and text.startswith(f"<{name}: "), text
+
+
+# One axis's design on the textbook attitude plant (a double integrator).
+
+
+def test_the_analytic_pd_places_crossover_and_phase_margin():
+    plant = double_integrator(inertia=0.06, dt=1e-3)
+    kp, kd = analytic_pd(plant, 5.0, 60.0)
+    a = analyze_axis(plant, "pitch", kp, kd)
+    assert a.crossover_rad_s == pytest.approx(5.0, rel=2e-3)
+    assert a.phase_margin_deg == pytest.approx(60.0, abs=0.1)
+    with pytest.raises(ValueError, match="no PD with positive gains"):
+        analytic_pd(plant, 5.0, 120.0)  # a PD gives at most 90 deg of lead on a -180 deg plant
+
+
+def test_the_analytic_pd_with_a_rate_filter_places_crossover_and_phase_margin():
+    # The filter's lag at 5 rad/s (tf = 20 ms: 5.7 deg) is paid by the PD's lead: the design
+    # solves with F(z) in the rate path, the analysis closes the loop with the same F.
+    plant = double_integrator(inertia=0.06, dt=1e-3)
+    kp, kd = analytic_pd(plant, 5.0, 60.0, derivative_filter_s=0.02)
+    a = analyze_axis(plant, "pitch", kp, kd, derivative_filter_s=0.02, step_time_s=5.0, stride=10)
+    assert a.crossover_rad_s == pytest.approx(5.0, rel=1e-6)  # refined by root-finding, not read off a grid
+    assert a.phase_margin_deg == pytest.approx(60.0, abs=1e-4)
+    assert (kp, kd) != pytest.approx(analytic_pd(plant, 5.0, 60.0), rel=1e-3)  # the filter changed the design
+    # The sampled loop's gain margin is finite (the old analysis said inf) and where the root scan
+    # of the gain first loses stability (the filter's lag moves its phase crossing below Nyquist).
+    assert math.isfinite(a.gain_margin_db)
+    assert 10 ** (a.gain_margin_db / 20) == pytest.approx(a.stabilizing_range.upper_limit(1.0), rel=1e-5)
+
+
+@pytest.mark.parametrize("target, value", [("pm_deg", -10.0), ("pm_deg", float("nan")), ("settling_s", 0.0),
+                                           ("settling_s", float("inf")), ("wc", -1.0), ("gm_db", float("-inf"))])
+def test_tune_axis_refuses_targets_no_loop_can_have_naming_the_argument(target, value):
+    args = {"amplitude_rad": math.radians(10.0), "torque_bound": 0.0059, "inertia": 0.077, "pm_deg": 45.0}
+    with pytest.raises(LavctlError, match=f"^{target} must "):
+        tune_axis(double_integrator(0.077, dt=1e-3), "yaw", **{**args, target: value})
+
+
+def test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible():
+    inertia, amplitude, bound = 0.077, math.radians(10.0), 0.0059  # the prototype's yaw
+    plant = double_integrator(inertia, dt=1e-3)
+    t = tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                  start=(0.1, 0.55))
+    assert t.analysis.phase_margin_deg >= 60.0 - 0.5
+    assert t.kp * amplitude <= bound * (1 + 1e-3)  # never asks more than the legs give
+    # Faster than Table 3's yaw (21 s) by far, and no faster than bang-bang allows (3.0 s).
+    assert fastest_settling(amplitude, inertia, bound) <= t.analysis.step["SettlingTime"] < 10.0
+    # With a rate filter the tuner designs for the filtered loop, and keeps the margin in it.
+    tf = tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                   start=(0.1, 0.55), derivative_filter_s=0.05)
+    assert tf.analysis.derivative_filter_s == 0.05 and tf.analysis.stable
+    assert tf.analysis.phase_margin_deg >= 60.0 - 0.5
+    with pytest.raises(ValueError, match=r"cannot settle in 2 s: .* at least 3.0\d s"):
+        tune_axis(plant, "yaw", amplitude_rad=amplitude, torque_bound=bound, inertia=inertia, pm_deg=60.0,
+                  settling_s=2.0)

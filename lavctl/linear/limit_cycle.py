@@ -17,7 +17,7 @@ servo's voltage is far from its clip), so the loop splits into
   and it carries the share ``w_j = J_j c_j / sum_i J_i c_i`` of the torque
   (``J_j`` the CoG Jacobian of the axis). For pitch all four yaw joints have the
   same ``h_j/|c_j|``, which is ``W dG``, the rest-band torque of
-  :func:`lavctl.loopshaping.axis_limits` (``cog_band_m`` times the weight).
+  :func:`lavctl.tuning.axis_limits` (``cog_band_m`` times the weight).
 * ``G``: the rest, linear: the sampled loop ``L = [kp, kd] P`` of the
   sliding-friction linear model (:func:`lavctl.linear.axis_loops.loop`), where the
   servos keep their coil, back-EMF and viscous friction and lose only the
@@ -146,7 +146,7 @@ def leg_friction_bands(vehicle, model, axis: str) -> LegFrictionBands:
     The half-width is half the band's width ``(e_high - e_low) / 2``: a
     backlash is the same wherever its band is centred, so gravity's offset of
     the roll servos' band moves the cycle's mean, not its size.
-    (:func:`lavctl.loopshaping.axis_limits` takes the larger edge instead, the
+    (:func:`lavctl.tuning.axis_limits` takes the larger edge instead, the
     right figure for a steady offset; for the yaw servos they coincide.)
     """
     if axis not in LEG_AXES:
