@@ -9,13 +9,13 @@ them (0.2, 0.13: the sampled loop is stable there), times in the same run:
 * the baseline, what lavctl used before: python-control's
   ``stability_margins(frd(L, FREQUENCIES_RAD_S))`` (2,500 grid points; the
   ``frd`` evaluation is included, as ``loop_margins`` evaluates ``L`` too);
-* ``lavctl.loops.loop_margins(L)`` in full: closed-loop poles, refined
+* ``lavctl.linear.loop_margins(L)`` in full: closed-loop poles, refined
   crossings, disk margin, the Nyquist count and the root scan of the gain;
 * ``loop_margins(L, check=False, disk=False, frequencies=COARSE_FREQUENCIES_RAD_S)``,
   what the tuner calls per evaluation;
-* ``lavctl.loopshaping.analyze_axis`` whole (margins, poles, step metrics).
+* ``lavctl.linear.analyze_axis`` whole (margins, poles, step metrics).
 
-Then ``lavctl.loops.actuators.actuator_loops`` (ten channels' margins with
+Then ``lavctl.linear.actuator_loops`` (ten channels' margins with
 their cross-checks and the multiloop disk margin) at roll's tenth, and
 ``Designer.tune`` per axis (the axes' limits, a reachable-set computation
 shared by the tuner, are built once beforehand and timed apart).

@@ -5,9 +5,9 @@
 Flies the 1 deg pitch, roll and yaw steps as the report does (analysis
 allocation and trim, Table 3's gains), measures the cycle at the end of each,
 and sets beside it the describing-function prediction of
-:func:`lavctl.limit_cycle.predict_limit_cycle` (the legs' friction bands as
+:func:`lavctl.linear.predict_limit_cycle` (the legs' friction bands as
 backlashes, the sampled linear loop as the rest) and the same decomposition
-flown exactly (:func:`lavctl.limit_cycle.simulate_backlash_loop`), which
+flown exactly (:func:`lavctl.linear.simulate_backlash_loop`), which
 separates the describing function's own error from the decomposition's.
 ``--sweep`` repeats the comparison over a few other gain pairs: pitch around
 Table 3's, and roll with a derivative gain low enough (kd <= 0.2) for its

@@ -1,7 +1,7 @@
 """Tuning the attitude gains of a vehicle, checked in the nonlinear closed loop.
 
 :class:`Designer` linearizes the vehicle once at the analysis's operating point
-(:mod:`lavctl.linear.model`: roll joints lowered, the NLP allocation about that pose),
+(:class:`lavctl.linear.AnalysisPoint`: roll joints lowered, the NLP allocation about that pose),
 finds each axis's limits (torque bound, rest-band stiffness floor;
 :func:`axis_limits`) and tunes:
 
@@ -46,15 +46,15 @@ from scipy import optimize
 
 from .conventions import AXES
 from .errors import LavctlError, SimulationError
-from .linear import (COARSE_FREQUENCIES_RAD_S, LoopAnalysis, analysis_allocation, analyze_axis, closed_loop, linear_pose,
-                     linearize, loop, loop_margins)
+from .linear import (COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis, closed_loop,
+                     loop, loop_margins)
 from .linear.axis_loops import check_filter, controller, step_response
 from .params import AxisGains, Gains, _show_key, _suggest
 
 __all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "GAIN_KEYS", "MAX_DEFAULT_PM_DEG", "AxisLimits",
-           "AxisTuning", "Designer", "FlightCandidate", "FlightTuning", "TuningResult", "analytic_pd", "axis_frequencies",
-           "axis_limits", "check_targets", "fastest_settling", "gains_to_toml", "load_gains", "measured_response",
-           "nonlinear_comparison", "tune_axis", "with_axis"]
+           "AxisTuning", "Designer", "FlightCandidate", "FlightTuning", "TuningResult", "analytic_pd",
+           "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "gains_to_toml", "load_gains",
+           "measured_response", "nonlinear_comparison", "tune_axis", "with_axis"]
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
 FALLBACK_PM_DEG = 45.0
@@ -191,23 +191,22 @@ class AxisTuning:
 
 
 class Designer:
-    """A vehicle's linear model, limits and analysis allocation, built once for tuning."""
+    """The tuner of a vehicle at the analysis's operating point, with each axis's limits built once.
 
-    def __init__(self, vehicle):
+    ``point`` (:class:`lavctl.linear.AnalysisPoint`: the pose, the analysis
+    allocation and the linear model) is built if not given; ``pose``,
+    ``allocation`` and ``model`` are its.
+    """
+
+    def __init__(self, vehicle, point: AnalysisPoint | None = None):
         self.vehicle = vehicle
-        self.pose = linear_pose()
-        self.allocation = analysis_allocation(vehicle.params, self.pose)
-        self.model = linearize(vehicle, allocation=self.allocation)
+        self.point = analysis_point(vehicle) if point is None else point
+        self.pose, self.allocation, self.model = self.point.pose, self.point.allocation, self.point.model
         self._limits = {}
 
     def flight_setup(self) -> dict:
-        """Keyword arguments that make a flight fly the analysis's operating point.
-
-        The same pose (the analysis allocation's nominal) and the trim the
-        linear models are taken at: ``ClosedLoop(vehicle, allocation=...)`` and
-        ``fly(..., x0=...)``.
-        """
-        return {"allocation": self.allocation, "x0": self.model.op.x}
+        """The keyword arguments that fly the analysis's operating point (:meth:`AnalysisPoint.flight_setup`)."""
+        return self.point.flight_setup()
 
     def limits(self, axis):
         if axis not in self._limits:
@@ -260,7 +259,7 @@ class Designer:
 
         The linear tuner (:meth:`tune`) cannot see the servos' stick-slip, which
         leaves a limit cycle whose size the linear model does not predict
-        (:mod:`lavctl.limit_cycle`; it shrinks as the loop gains phase lead at
+        (:mod:`lavctl.linear.limit_cycle`; it shrinks as the loop gains phase lead at
         the cycle's frequency). So: candidates around the linear design (kp,
         kd and tf scaled), each checked on the linear model first (stable,
         ``pm_deg`` and ``gm_db`` kept, kp within the torque bound); up to

@@ -196,18 +196,25 @@ def test_measure_triangle_and_no_cycle():
 
 
 @pytest.fixture(scope="module")
-def designer(vehicle):
-    from lavctl.tuning import Designer
+def point(vehicle):
+    from lavctl.linear import analysis_point
 
-    return Designer(vehicle)
+    return analysis_point(vehicle)
 
 
 @pytest.fixture(scope="module")
-def pitch_flight(vehicle, designer):
+def designer(vehicle, point):
+    from lavctl.tuning import Designer
+
+    return Designer(vehicle, point)
+
+
+@pytest.fixture(scope="module")
+def pitch_flight(vehicle, point):
     from lavctl.simulate import ClosedLoop
 
-    loop = ClosedLoop(vehicle, allocation=designer.allocation)
-    return loop.fly(np.radians([1.0, 0.0, 0.0]), 20.0, x0=designer.model.op.x)
+    loop = ClosedLoop(vehicle, allocation=point.allocation)
+    return loop.fly(np.radians([1.0, 0.0, 0.0]), 20.0, x0=point.x0)
 
 
 def test_pitch_band_is_axis_limits_rest_band(vehicle, designer):
@@ -241,8 +248,8 @@ def test_servo_is_a_backlash_of_its_rest_band(vehicle):
     assert math.degrees(np.angle(measured) - np.angle(df)) == pytest.approx(0.0, abs=5.0)
 
 
-def test_pitch_prediction_against_flight(vehicle, designer, pitch_flight):
-    p = predict_limit_cycle(vehicle, "pitch", designer=designer)
+def test_pitch_prediction_against_flight(vehicle, point, pitch_flight):
+    p = predict_limit_cycle(vehicle, "pitch", point=point)
     assert p.stable and p.linear_stable
     assert len(p.candidates) == 1 and p.candidates[0].growth < 0
     # The frequency is ill-conditioned: a degree of phase in N moves it by about 2 %
@@ -266,8 +273,8 @@ def test_pitch_prediction_against_flight(vehicle, designer, pitch_flight):
     # flight within 2 % in amplitude and frequency: the crossing count over 10 s resolves
     # the period to about 1 %.
     g = vehicle.params.gains.pitch
-    t, y = simulate_backlash_loop(designer.model.axis_plant("pitch"), g.kp, g.kd,
-                                  leg_friction_bands(vehicle, designer.model, "pitch"),
+    t, y = simulate_backlash_loop(point.model.axis_plant("pitch"), g.kp, g.kd,
+                                  leg_friction_bands(vehicle, point.model, "pitch"),
                                   reference_rad=math.radians(1.0), duration=20.0)
     exact = measure_limit_cycle(t, y)
     assert exact.amplitude_deg == pytest.approx(flown.amplitude_deg, rel=0.02)
@@ -298,6 +305,7 @@ def test_analysis_script(tmp_path):
 
 
 def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
+    # A tuner's Designer stands for its analysis point.
     # Table 3's roll loop is unstable in the sampled linear model: no friction cycle can be
     # predicted (N -> 1 at large amplitude), and the result says why instead of a number.
     p = predict_limit_cycle(vehicle, "roll", designer=designer)
@@ -315,7 +323,7 @@ def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
 
 
 @pytest.mark.slow
-def test_roll_prediction_with_a_stable_roll_loop(vehicle, designer):
+def test_roll_prediction_with_a_stable_roll_loop(vehicle, point):
     # With kd = 0.2 the sampled roll loop is stable and the friction cycle appears, just
     # below the plant's imaginary-axis zeros (4.4 rad/s at this pose), where L's phase
     # turns fast: the frequency is well conditioned (0.4 % per degree of phase in N) and
@@ -327,20 +335,22 @@ def test_roll_prediction_with_a_stable_roll_loop(vehicle, designer):
     from lavctl.tuning import with_axis
 
     gains = with_axis(vehicle.params.gains, "roll", 1.0, 0.2)
-    p = predict_limit_cycle(vehicle, "roll", gains, designer=designer)
+    p = predict_limit_cycle(vehicle, "roll", gains, point=point)
     assert p.linear_stable and p.stable
     assert p.candidates[-1].frequency_pct_per_deg < 1.0
-    flight = ClosedLoop(vehicle, allocation=designer.allocation, gains=gains).fly(
-        np.radians([0.0, 1.0, 0.0]), 60.0, x0=designer.model.op.x)
+    flight = ClosedLoop(vehicle, allocation=point.allocation, gains=gains).fly(
+        np.radians([0.0, 1.0, 0.0]), 60.0, x0=point.x0)
     flown = measure_limit_cycle(flight.t, flight.attitude[:, 1], tail_s=20.0)
     assert flown.cycling
     assert p.frequency_rad_s == pytest.approx(flown.frequency_rad_s, rel=0.05)
     assert -0.25 < p.amplitude_deg / flown.amplitude_deg - 1 < -0.10
 
 
-def test_bad_input(vehicle, designer):
+def test_bad_input(vehicle, point, designer):
     with pytest.raises(ValueError, match="axis"):
-        predict_limit_cycle(vehicle, "yaw", designer=designer)
+        predict_limit_cycle(vehicle, "yaw", point=point)
+    with pytest.raises(ValueError, match="give point or designer, not both"):
+        predict_limit_cycle(vehicle, "pitch", point=point, designer=designer)
     with pytest.raises(ValueError, match="half_widths"):
         LegFrictionBands([1.0], [0.0])
     with pytest.raises(ValueError, match="sum to 1"):

@@ -12,8 +12,10 @@ from lavctl.linear.model import (
     REDUCED_INDEX,
     allocation_jacobian,
     analysis_allocation,
+    analysis_point,
     hover_operating_point,
     linear_plant,
+    linear_pose,
     linearize,
     reduced_rates,
 )
@@ -38,6 +40,20 @@ def test_the_hover_trim_is_an_equilibrium(vehicle, plant, model):
     assert np.max(np.abs(xdot)) < 1e-8
     sag = np.degrees(op.x[11:15] - op.u[4:8])
     assert np.all(sag < -0.05) and np.all(sag > -2.0)
+
+
+def test_the_analysis_point_is_the_linear_pose_its_allocation_and_the_model_there(vehicle, model):
+    point = analysis_point(vehicle)
+    np.testing.assert_array_equal(point.pose, linear_pose())
+    np.testing.assert_array_equal(point.allocation.options.nominal, point.pose)
+    # The default linearization (sliding friction, the allocation about the trim's pose), bit for bit.
+    for name in ("A", "B", "C", "D"):
+        np.testing.assert_array_equal(getattr(point.model.sys, name), getattr(model.sys, name))
+    np.testing.assert_array_equal(point.model.torque_map, model.torque_map)
+    assert point.x0 is point.model.op.x
+    assert point.flight_setup() == {"allocation": point.allocation, "x0": point.x0}
+    text = repr(point)
+    assert text.startswith("<AnalysisPoint: roll joints at -30, -30, -30, -30 deg; <LinearModel: ") and len(text) < 200
 
 
 def test_jacobians_equal_central_differences(plant, model):

@@ -25,6 +25,9 @@ Entry points:
 * :func:`linearize` -> :class:`LinearModel`: the open-loop plant at a hover
   trim (:func:`hover_operating_point` -> :class:`OperatingPoint`), with
   :meth:`LinearModel.axis_plant` the sampled plant of one axis.
+* :func:`analysis_point` -> :class:`AnalysisPoint`: the analysis's operating
+  point (pose, allocation, linear model, the trim ``x0`` a flight starts from),
+  built once and shared by the analyses below and the tuner.
 * :func:`loop_margins` -> :class:`LoopMargins`: stability from the closed-loop
   poles (Nyquist count as a cross-check), every gain crossover and phase
   crossing (the Nyquist frequency included), upward and downward gain
@@ -58,16 +61,16 @@ from .axis_loops import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, LoopAnalys
 from .limit_cycle import (LimitCyclePrediction, MeasuredLimitCycle, compare_limit_cycle, leg_friction_bands,
                           measure_limit_cycle, plot_limit_cycle, predict_limit_cycle, simulate_backlash_loop)
 from .margins import GainCrossover, GainRange, LoopMargins, PhaseCrossing, loop_margins, stabilizing_gain_range
-from .model import (LINEAR_POSE_ROLL_DEG, LinearModel, OperatingPoint, analysis_allocation, hover_operating_point,
-                    linear_plant, linear_pose, linearize)
+from .model import (LINEAR_POSE_ROLL_DEG, AnalysisPoint, LinearModel, OperatingPoint, analysis_allocation,
+                    analysis_point, hover_operating_point, linear_plant, linear_pose, linearize)
 from .poles_zeros import Pole, PoleSummary, pole_summary, transmission_zeros
 from .poses import PoseSweep, plot_pose_sweep, reaction_zero, sweep_poses
 from .realization import Realization, minimal_realization, realization_of, to_s
 
 __all__ = [
     # model
-    "LINEAR_POSE_ROLL_DEG", "LinearModel", "OperatingPoint", "analysis_allocation", "hover_operating_point",
-    "linear_plant", "linear_pose", "linearize",
+    "LINEAR_POSE_ROLL_DEG", "AnalysisPoint", "LinearModel", "OperatingPoint", "analysis_allocation", "analysis_point",
+    "hover_operating_point", "linear_plant", "linear_pose", "linearize",
     # realization, margins, poles and zeros of any SISO loop
     "GainCrossover", "GainRange", "LoopMargins", "PhaseCrossing", "Pole", "PoleSummary", "Realization",
     "loop_margins", "minimal_realization", "pole_summary", "realization_of", "stabilizing_gain_range", "to_s",

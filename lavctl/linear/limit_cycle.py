@@ -50,6 +50,12 @@ from ..conventions import AXES
 from ..errors import SimulationError
 from ..leg_response import rest_offset_band
 from .axis_loops import closed_loop, loop
+from .model import AnalysisPoint, analysis_point
+
+__all__ = ["DEFAULT_TAIL_S", "LEG_AXES", "SEARCH_FREQUENCIES_RAD_S", "CycleCandidate", "LegFrictionBands",
+           "LimitCycleComparison", "LimitCyclePrediction", "MeasuredLimitCycle", "amplitude_growth", "backlash_df",
+           "compare_limit_cycle", "leg_friction_bands", "measure_limit_cycle", "phase_sensitivity", "plot_limit_cycle",
+           "predict_limit_cycle", "sampled_response", "simulate_backlash_loop"]
 
 #: Axes whose torque only the legs' CoG shift realises (yaw shares it with the rotors' speed split).
 LEG_AXES = ("pitch", "roll")
@@ -332,8 +338,8 @@ class LimitCyclePrediction:
         }
 
 
-def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=None, frequencies=None,
-                        n_amplitudes: int = 200) -> LimitCyclePrediction:
+def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: AnalysisPoint | None = None,
+                        designer=None, frequencies=None, n_amplitudes: int = 200) -> LimitCyclePrediction:
     """Predict the friction-band limit cycle of one axis (module docstring).
 
     Parameters
@@ -342,8 +348,12 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
     axis : {"pitch", "roll"}
     gains : lavctl.params.Gains, optional
         Default the model file's (Table 3).
+    point : lavctl.linear.AnalysisPoint, optional
+        The analysis's operating point, whose linear model (analysis pose and
+        allocation) is used; built (:func:`lavctl.linear.analysis_point`) if
+        omitted.
     designer : lavctl.tuning.Designer, optional
-        Its linear model (analysis pose and allocation) is used; built if omitted.
+        Instead of ``point``, for a caller that holds a tuner: its ``point``.
     frequencies : array_like, optional
         Nyquist grid searched, rad/s (default :data:`SEARCH_FREQUENCIES_RAD_S`).
     n_amplitudes : int
@@ -358,11 +368,10 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
                          f"got {axis!r}")
     if not (isinstance(n_amplitudes, int) and n_amplitudes >= 10):
         raise ValueError(f"n_amplitudes must be an integer of at least 10, got {n_amplitudes!r}")
-    if designer is None:
-        from ..tuning import Designer
-
-        designer = Designer(vehicle)
-    model = designer.model
+    if point is not None and designer is not None:
+        raise ValueError("give point or designer, not both")
+    point = point if point is not None else designer.point if designer is not None else analysis_point(vehicle)
+    model = point.model
     g = getattr(gains or vehicle.params.gains, axis)
     plant = model.axis_plant(axis)
     dt = float(plant.dt)
@@ -411,20 +420,8 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
     # this decomposition bounds a cycle, whatever the intersections say.
     radius = float(np.max(np.abs(closed_loop(plant, g.kp, g.kd).poles())))
     c_all = model.torque_map[:8, k]
-    params = {
-        "joints": tuple(int(j) for j in bands.joints),
-        "weights": tuple(float(x) for x in bands.weights),
-        "half_width_N_m": tuple(float(x) for x in bands.half_widths),
-        "half_width_deg": tuple(float(math.degrees(hw * abs(c_all[j])))
-                                for hw, j in zip(bands.half_widths, bands.joints)),
-    }
-    linear = (f"sampled ({1 / dt:g} Hz) loop L = [kp, kd] P of the {axis} axis, torque command to torque command, "
-              "from the sliding-friction linear model at the analysis pose (servos without Coulomb and Stribeck "
-              "friction)")
-    nl = ("the driven leg joints' friction bands as backlashes on the torque command (servo PD without integral "
-          "action at rest anywhere within rest_offset_band)")
-    common = dict(axis=axis, kp=float(g.kp), kd=float(g.kd), nonlinearity=nl, nonlinearity_parameters=params,
-                  linear_part=linear, candidates=tuple(candidates), loop_frequencies_rad_s=w, loop_response=resp,
+    common = dict(axis=axis, kp=float(g.kp), kd=float(g.kd), **_decomposition(axis, bands, c_all, dt),
+                  candidates=tuple(candidates), loop_frequencies_rad_s=w, loop_response=resp,
                   locus_amplitudes_N_m=amplitudes, locus=locus)
     if radius > 1 + 1e-9:
         return LimitCyclePrediction(
@@ -451,6 +448,23 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, designer=No
                                 torque_amplitude_N_m=best.torque_amplitude_N_m,
                                 leg_reference_amplitude_deg=legs, stable=True, linear_stable=True, message=msg,
                                 **common)
+
+
+def _decomposition(axis: str, bands: LegFrictionBands, c_all, dt: float) -> dict:
+    """What N and G of a prediction are, in words, and N's parameters (``c_all``: each joint's ``dtheta/dtau``)."""
+    params = {
+        "joints": tuple(int(j) for j in bands.joints),
+        "weights": tuple(float(x) for x in bands.weights),
+        "half_width_N_m": tuple(float(x) for x in bands.half_widths),
+        "half_width_deg": tuple(float(math.degrees(hw * abs(c_all[j])))
+                                for hw, j in zip(bands.half_widths, bands.joints)),
+    }
+    linear = (f"sampled ({1 / dt:g} Hz) loop L = [kp, kd] P of the {axis} axis, torque command to torque command, "
+              "from the sliding-friction linear model at the analysis pose (servos without Coulomb and Stribeck "
+              "friction)")
+    nl = ("the driven leg joints' friction bands as backlashes on the torque command (servo PD without integral "
+          "action at rest anywhere within rest_offset_band)")
+    return dict(nonlinearity=nl, nonlinearity_parameters=params, linear_part=linear)
 
 
 @dataclass(frozen=True)

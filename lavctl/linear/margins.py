@@ -43,6 +43,9 @@ from scipy import optimize
 from ..fileio import finite_or_none
 from .realization import Realization, realization_of, to_s
 
+__all__ = ["GAIN_SCAN", "GRID_POINTS", "MARGINAL_RATE", "ORIGIN_FACTOR", "SCAN_PER_DECADE", "GainCrossover",
+           "GainRange", "LoopMargins", "PhaseCrossing", "loop_margins", "stabilizing_gain_range"]
+
 #: Decay rate (1/s) within which a pole counts as on the stability boundary (integrators).
 MARGINAL_RATE = 1e-4
 

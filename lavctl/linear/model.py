@@ -35,6 +35,13 @@ an allocation with the same nominal pose.
 
 How far each can be trusted is what the frequency responses measured in the
 nonlinear simulation show (:func:`lavctl.tuning.measured_response`).
+
+**The analysis's operating point** (:class:`AnalysisPoint`, built by
+:func:`analysis_point`) is that pose, the NLP allocation about it and the
+linear model at its trim: what ``lavctl analyze``, the tuner
+(:class:`lavctl.tuning.Designer`), the limit-cycle prediction and the report
+all analyse, and what the flights that check them fly
+(:meth:`AnalysisPoint.flight_setup`).
 """
 
 from __future__ import annotations
@@ -52,6 +59,10 @@ from ..controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_
 from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
 from ..dynamics.servo import DEFAULT_SMOOTHING
+
+__all__ = ["FRICTION_EPS", "LINEAR_POSE_ROLL_DEG", "OUTPUT_NAMES", "REDUCED_INDEX", "REDUCED_NAMES", "AnalysisPoint",
+           "LinearModel", "OperatingPoint", "allocation_jacobian", "analysis_allocation", "analysis_point",
+           "hover_operating_point", "linear_plant", "linear_pose", "linearize", "reduced_rates", "torque_map"]
 
 #: Roll joints' angle at the linearization pose, deg below level (see the module docstring).
 LINEAR_POSE_ROLL_DEG = 30.0
@@ -242,3 +253,54 @@ def reduced_rates(plant) -> ca.Function:
     u = ca.SX.sym("u", 18)
     xdot = plant.rates_smooth(_full(xr), u)
     return ca.Function("reduced_rates", [xr, u], [xdot[list(REDUCED_INDEX)]])
+
+
+@dataclass(frozen=True, eq=False)
+class AnalysisPoint:
+    """The linear analysis's operating point: the pose, the allocation about it, the linear model at its trim.
+
+    Built by :func:`analysis_point` (see the module docstring); pass one to
+    :func:`lavctl.linear.limit_cycle.predict_limit_cycle` or
+    :class:`lavctl.tuning.Designer` to share it instead of linearizing again.
+
+    Attributes
+    ----------
+    pose : ndarray (8,)
+        The joints' angles the vehicle hovers at (yaw x 4, roll x 4), rad:
+        :func:`linear_pose`.
+    allocation : lavctl.controllers.allocation_nlp.NlpAllocation
+        The NLP allocation whose nominal pose is ``pose``
+        (:func:`analysis_allocation`).
+    model : LinearModel
+        The vehicle linearized at the hover trim with that pose and allocation
+        (:func:`linearize`, sliding friction).
+    """
+
+    pose: np.ndarray
+    allocation: NlpAllocation
+    model: LinearModel
+
+    def __repr__(self) -> str:
+        roll = ", ".join(f"{math.degrees(a):.3g}" for a in self.pose[4:])
+        return f"<AnalysisPoint: roll joints at {roll} deg; {self.model!r}>"
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The hover trim's full state (41,): where a flight of this operating point starts."""
+        return self.model.op.x
+
+    def flight_setup(self) -> dict:
+        """Keyword arguments that make a flight fly this operating point.
+
+        The same pose (the allocation's nominal) and the trim the linear model
+        is taken at: ``ClosedLoop(vehicle, allocation=...)`` and ``fly(...,
+        x0=...)``.
+        """
+        return {"allocation": self.allocation, "x0": self.x0}
+
+
+def analysis_point(vehicle) -> AnalysisPoint:
+    """The analysis's operating point of ``vehicle``: :func:`linear_pose`, its allocation, the linear model there."""
+    pose = linear_pose()
+    allocation = analysis_allocation(vehicle.params, pose)
+    return AnalysisPoint(pose, allocation, linearize(vehicle, allocation=allocation))

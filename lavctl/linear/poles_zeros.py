@@ -30,6 +30,8 @@ import scipy.linalg as sl
 from .margins import MARGINAL_RATE
 from .realization import RANK_TOL, Realization, realization_of, to_s
 
+__all__ = ["INTEGRATOR_RADIUS", "MATCH_TOL", "Pole", "PoleSummary", "pole_summary", "transmission_zeros"]
+
 #: Hidden poles within this distance of s = 0 (rad/s) are the uncontrolled integrators.
 INTEGRATOR_RADIUS = 1e-3
 

@@ -79,6 +79,7 @@ from ..controllers.allocation_nlp import NlpAllocation, cog_of
 from ..conventions import AXES
 from ..dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA
 from ..fileio import finite_or_none
+from .axis_loops import analyze_axis
 from .model import (
     LINEAR_POSE_ROLL_DEG,
     OperatingPoint,
@@ -89,7 +90,10 @@ from .model import (
     linear_pose,
     linearize,
 )
-from .axis_loops import analyze_axis
+
+__all__ = ["BALANCE_TOL", "DEFAULT_COG_OFFSET_MM", "DEFAULT_ROLL_DEG", "IMAGINARY_DAMPING", "REACTION_AXES",
+           "ZERO_BAND_RAD_S", "AxisPoint", "PosePoint", "PoseSweep", "ReactionZero", "plot_pose_sweep",
+           "reaction_terms", "reaction_zero", "sweep_poses"]
 
 #: Axes with a leg-reaction zero: reference-CoG component the axis steers, the
 #: body's rotation index in nu, and the sign of the thrust's torque per CoG shift (Eq. 19).

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sl
 
+__all__ = ["CHECK_TOL", "CLUSTER_TOL", "RANK_TOL", "Realization", "minimal_realization", "realization_of", "to_s"]
+
 #: Singular values below this fraction of their scale count as zero (controllability, observability).
 RANK_TOL = 1e-10
 
