@@ -1,0 +1,251 @@
+"""Loop analysis of the attitude axes with python-control: one axis closed by Eq. 18's PD.
+
+Per axis the plant ``P`` maps the torque command to the angle and its rate
+(:meth:`lavctl.linear.model.LinearModel.axis_plant`), sampled at the controller's
+1 kHz with zero-order hold: exact for the linear model, and it matters, because
+the legs' reaction torques keep the loop gain up to the servos' bandwidth, near
+the sampling frequency. Eq. 18 closes it with the static gain ``K = [kp, kd]``
+on the measured angle and rate, so the loop is ``L = K P`` and the reference
+sees ``kp P_angle / (1 + L)``.
+
+An optional first-order low-pass filter on the measured rate (time constant
+``derivative_filter_s``, none by default as in the paper) is applied exactly as
+the controller applies it each sample, ``rate_f[k] = a rate_f[k-1] + (1 - a)
+rate[k]`` with ``a = exp(-dt / tf)``: ``F(z) = (1 - a) z / (z - a)`` (``1 /
+(tf s + 1)`` for a continuous plant), so ``L = kp P_angle + kd F P_rate``.
+
+Stability and margins come from :func:`lavctl.linear.margins.loop_margins`: stability
+from the closed-loop poles, then every gain crossover and phase crossing,
+the Nyquist frequency of the sampled loop included (where the loop gain is
+real, and where the vehicle's loops have their smallest gain margin), with
+the root scan of the gain scale as the independent check. An unstable loop
+has no margins (NaN here, None in :meth:`LoopAnalysis.to_dict`), only the
+range of gain scales that would stabilise it.
+
+The PD design on these loops (:func:`lavctl.tuning.tune_axis`) is the tuner's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from ..conventions import AXES
+from ..fileio import finite_or_none
+from .margins import GainRange, LoopMargins, loop_margins
+from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
+from .realization import to_s
+
+__all__ = ["COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze", "analyze_axis",
+           "check_filter", "closed_loop", "controller", "log_frequency_grid", "loop", "step_response"]
+
+
+def log_frequency_grid(points: int, dt: float = 1e-3) -> np.ndarray:
+    """``points`` log-spaced frequencies from 1e-3 rad/s to just below the Nyquist frequency ``pi / dt``, rad/s."""
+    return np.logspace(-3, math.log10(math.pi / dt) - 1e-6, points)
+
+
+#: Frequency grid of the margins and Bode plots, rad/s (up to 1 kHz sampling's Nyquist frequency).
+FREQUENCIES_RAD_S = log_frequency_grid(2500)
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Linear figures of one axis with PD gains (kp N*m/rad, kd N*m*s/rad).
+
+    The margin fields (dB, deg, rad/s) are NaN when the loop is unstable, and
+    ``gain_margin_db`` is inf when no phase crossing bounds it; ``to_dict``
+    gives None with a message instead. ``margins`` holds everything
+    :func:`lavctl.linear.margins.loop_margins` found (every crossover and crossing).
+    """
+
+    axis: str
+    kp: float
+    kd: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_rad_s: float
+    phase_crossover_rad_s: float
+    disk_margin: float
+    disk_phase_margin_deg: float
+    bandwidth_rad_s: float
+    step: dict
+    poles: np.ndarray = field(repr=False)
+    stable: bool = True
+    margins: LoopMargins | None = field(default=None, repr=False)
+    downward_gain_margin_db: float = math.nan  # NaN: none (no gain reduction destabilises), or unstable
+    delay_margin_s: float = math.nan
+    delay_margin_samples: float = math.nan
+    stabilizing_range: GainRange | None = field(default=None, repr=False)
+    zeros_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0, complex), repr=False)  # angle plant's, s-plane
+    pole_summary: PoleSummary | None = field(default=None, repr=False)
+    derivative_filter_s: float = 0.0
+
+    def __repr__(self) -> str:
+        head = f"<LoopAnalysis: {self.axis}, kp {self.kp:.4g}, kd {self.kd:.4g}, tf {self.derivative_filter_s:.3g} s"
+        if not self.stable:
+            return f"{head}: unstable>"
+        return (f"{head}: GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at "
+                f"{self.crossover_rad_s:.3g} rad/s, settling {self.step.get('SettlingTime', math.nan):.3g} s>")
+
+    def summary(self) -> str:
+        """One line of plain English on the loop's stability and margins."""
+        return self.margins.summary() if self.margins is not None else ("stable" if self.stable else "unstable")
+
+    def to_dict(self) -> dict:
+        m = self.margins
+        out = {
+            "kp": self.kp, "kd": self.kd, "derivative_filter_s": self.derivative_filter_s,
+            "gain_margin_db": finite_or_none(self.gain_margin_db),
+            "phase_margin_deg": finite_or_none(self.phase_margin_deg),
+            "crossover_rad_s": finite_or_none(self.crossover_rad_s),
+            "phase_crossover_rad_s": finite_or_none(self.phase_crossover_rad_s),
+            "downward_gain_margin_db": finite_or_none(self.downward_gain_margin_db),
+            "delay_margin_s": finite_or_none(self.delay_margin_s),
+            "delay_margin_samples": finite_or_none(self.delay_margin_samples),
+            "disk_margin": finite_or_none(self.disk_margin),
+            "disk_phase_margin_deg": finite_or_none(self.disk_phase_margin_deg),
+            "bandwidth_rad_s": finite_or_none(self.bandwidth_rad_s),
+            "step": {k: finite_or_none(v) for k, v in self.step.items()},
+            "stable": self.stable,
+            "slowest_pole_rad_s": _slowest(self.pole_summary),
+            "summary": self.summary(),
+            "messages": [] if m is None else list(m.messages),
+            "zeros_rad_s": [{"real": float(z.real), "imag": float(z.imag)} for z in self.zeros_rad_s],
+            "stabilizing_gain_range": None if self.stabilizing_range is None else self.stabilizing_range.to_dict(),
+            "margins": None if m is None else m.to_dict(),
+            "pole_summary": None if self.pole_summary is None else self.pole_summary.to_dict(),
+        }
+        if self.stable and math.isinf(self.gain_margin_db):
+            out["messages"].append("gain margin unbounded: no phase crossing above unit gain")
+        return out
+
+
+def _slowest(summary):
+    """Real part of the slowest loop pole (rad/s): the growing one if any; None without a summary."""
+    if summary is None:
+        return None
+    if summary.unstable:
+        return float(max(p.s.real for p in summary.unstable))
+    return float(summary.poles[0].s.real) if summary.poles else None
+
+
+def check_filter(derivative_filter_s) -> float:
+    """The rate filter's time constant as a float, s; a ValueError unless finite and >= 0."""
+    try:
+        tf = float(derivative_filter_s)
+    except (TypeError, ValueError):
+        tf = math.nan
+    if not (math.isfinite(tf) and tf >= 0):
+        raise ValueError(f"derivative_filter_s must be a finite time constant >= 0 s, got {derivative_filter_s!r}")
+    return tf
+
+
+def controller(kp: float, kd: float, dt: float, derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Eq. 18 as a system, (angle, rate) in, torque out: ``[kp, kd F]`` (``F``: see the module docstring)."""
+    tf = check_filter(derivative_filter_s)
+    if tf == 0:
+        return control.ss([], [], [], [[kp, kd]], dt=dt)
+    if dt:
+        a = math.exp(-dt / tf)
+        # F(z) = (1 - a) z / (z - a) = (1 - a) + (1 - a) a / (z - a)
+        return control.ss([[a]], [[0.0, 1.0]], [[kd * (1 - a) * a]], [[kp, kd * (1 - a)]], dt=dt)
+    return control.ss([[-1.0 / tf]], [[0.0, 1.0]], [[kd / tf]], [[kp, 0.0]])
+
+
+def loop(plant: control.StateSpace, kp: float, kd: float, *, derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Loop transfer ``L = [kp, kd F] P`` (torque in, torque out), broken at the plant input."""
+    return control.series(plant, controller(kp, kd, plant.dt, derivative_filter_s))
+
+
+def closed_loop(plant: control.StateSpace, kp: float, kd: float, *,
+                derivative_filter_s: float = 0.0) -> control.StateSpace:
+    """Reference to angle: ``u = kp r - [kp, kd F] y`` (derivative on the measurement)."""
+    cl = control.feedback(plant, controller(kp, kd, plant.dt, derivative_filter_s))
+    return kp * cl[0, 0]
+
+
+#: A coarser grid, for the tuning's many evaluations.
+COARSE_FREQUENCIES_RAD_S = log_frequency_grid(400)
+
+
+def step_response(cl: control.StateSpace, duration: float, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-step response sampled every ``stride`` periods, exactly (held input: x <- A^n x + sum A^i B)."""
+    dt = cl.dt
+    if not dt:  # continuous: sample it finely first, exactly (zero-order hold of a step is a step)
+        cl, dt = control.c2d(cl, 1e-3, "zoh"), 1e-3
+    a, b, c, d = (np.asarray(m) for m in (cl.A, cl.B, cl.C, cl.D))
+    a_n, b_n = np.eye(a.shape[0]), np.zeros_like(b)
+    for _ in range(stride):
+        b_n = a @ b_n + b
+        a_n = a @ a_n
+    n = int(round(duration / (dt * stride))) + 1
+    x = np.zeros(a.shape[0])
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = (c @ x + d[:, 0])[0]
+        x = a_n @ x + b_n[:, 0]
+    return np.arange(n) * dt * stride, y
+
+
+def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, step_time_s: float = 60.0,
+                 frequencies=None, stride: int = 1, disk: bool = True,
+                 derivative_filter_s: float = 0.0) -> LoopAnalysis:
+    """Stability, margins, crossover, bandwidth, poles, zeros and step metrics of one axis.
+
+    ``frequencies`` (rad/s) is the grid on which crossings are bracketed (then
+    refined exactly), of the disk margin and of the bandwidth (default: the
+    loop's own grid from :func:`lavctl.linear.margins.loop_margins`, and
+    :data:`FREQUENCIES_RAD_S` for the bandwidth); ``stride`` (step response
+    sampled every ``stride`` control periods) trades resolution for speed;
+    ``disk=False`` skips the disk margins; ``derivative_filter_s`` is the rate
+    filter's time constant, s (0: none).
+    """
+    w = FREQUENCIES_RAD_S if frequencies is None else np.asarray(frequencies, dtype=float)
+    if kp < 0 or kd < 0 or not (math.isfinite(kp) and math.isfinite(kd)):
+        raise ValueError(f"{axis}: gains must be finite and non-negative, got kp={kp!r}, kd={kd!r}")
+    tf = check_filter(derivative_filter_s)
+    ell = loop(plant, kp, kd, derivative_filter_s=tf)
+    m = loop_margins(ell, frequencies=frequencies, disk=disk)
+    cl = closed_loop(plant, kp, kd, derivative_filter_s=tf)
+    poles = cl.poles()
+    poles = np.log(poles.astype(complex)) / cl.dt if cl.dt else poles  # as s-plane rates, rad/s
+    stable = m.stable
+    nan = math.nan
+    if stable:
+        t, y = step_response(cl, step_time_s, stride)
+        # Against the reference (1), as lavctl's nonlinear metrics are.
+        try:
+            info = control.step_info(y, T=t, yfinal=1.0, SettlingTimeThreshold=0.02)
+            step = {k: float(info[k]) for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
+        except IndexError:  # python-control's step_info when the response never rises to 10 %
+            step = {k: nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
+        step["final_value"] = float(y[-1])
+        mag = np.abs(np.ravel(cl.frequency_response(w).complex))
+        below = np.flatnonzero(mag < abs(mag[0]) / math.sqrt(2))
+        bandwidth = float(w[below[0]]) if below.size else math.inf
+        gain_db = m.gain_margin_db if m.gain_margin is not None else math.inf
+        w_180 = m.gain_margin_rad_s if m.gain_margin is not None else nan
+        pm = m.phase_margin_deg if m.phase_margin_deg is not None else nan
+        w_c = m.crossover_rad_s if m.crossover_rad_s is not None else nan
+    else:
+        step = {k: nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak", "final_value")}
+        bandwidth = gain_db = w_180 = pm = w_c = nan
+
+    def num(v):
+        return nan if v is None else float(v)
+
+    zeros = to_s(transmission_zeros(plant[0, 0]), plant.dt or 0.0)
+    return LoopAnalysis(axis, float(kp), float(kd), gain_db, pm, w_c, w_180, num(m.disk_margin),
+                        num(m.disk_phase_margin_deg), bandwidth, step, poles, stable, margins=m,
+                        downward_gain_margin_db=num(m.downward_gain_margin_db), delay_margin_s=num(m.delay_margin_s),
+                        delay_margin_samples=num(m.delay_margin_samples), stabilizing_range=m.gain_range,
+                        zeros_rad_s=zeros, pole_summary=pole_summary(cl), derivative_filter_s=tf)
+
+
+def analyze(model, gains) -> dict[str, LoopAnalysis]:
+    """:func:`analyze_axis` for all three axes of a :class:`lavctl.params.Gains`."""
+    return {a: analyze_axis(model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
