@@ -206,7 +206,7 @@ def _allocation_row(alloc: dict) -> dict:
 
 
 def _margin_rows(label, a):
-    """The allmargin-style rows of one gain set on one axis (see :func:`lavctl.loops.loop_margins`)."""
+    """The allmargin-style rows of one gain set on one axis (see :func:`lavctl.linear.loop_margins`)."""
     m = a.margins
     g = {"label": label, "kp": f"{a.kp:.4g}", "kd": f"{a.kd:.4g}",
          "tf": "none" if a.derivative_filter_s == 0 else f"{a.derivative_filter_s:.3g} s"}

@@ -1,6 +1,6 @@
 """The attitude loop broken at the actuators: loop-at-a-time and disk margins, command noise.
 
-The per-axis analysis (:mod:`lavctl.loopshaping`) breaks each loop at its
+The per-axis analysis (:mod:`lavctl.linear.axis_loops`) breaks each loop at its
 torque command with the other axes open. A control engineer also breaks the
 loop where the signals leave the computer: at each physical actuator
 reference, with every other loop closed. Ten actuators carry the paper's
@@ -28,7 +28,7 @@ unit circle of every closed loop.
   loops closed. Closing it closes the whole loop, so every ``L_i`` has the
   same closed-loop poles; stability is decided once, from them, and an
   unstable loop gets no margins at all. The margins of each ``L_i`` are
-  :func:`lavctl.loops.margins.loop_margins` (with its root-scan and Nyquist
+  :func:`lavctl.linear.margins.loop_margins` (with its root-scan and Nyquist
   cross-checks unless ``check=False``).
 * **Multiloop disk margin** (:class:`DiskMargin`): python-control's
   ``disk_margins`` of ``L_in = K P`` (10 x 10, broken at all plant inputs at
@@ -82,6 +82,13 @@ from ..dynamics.plant import INPUT_NAMES
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 
+__all__ = [
+    "ACTUATORS", "ACTUATOR_INPUTS", "MEASUREMENTS", "GYRO_NOISE_DENSITY_DEG_S", "ChannelMargins", "DiskMargin",
+    "ActuatorLoops", "CommandNoise", "frequency_grid", "measured_plant", "pd_controller", "channel_loop",
+    "input_loop", "actuator_loops", "multiloop_disk_margin", "noise_transfer", "h2_variances", "command_noise",
+    "plot_actuator_margins",
+]
+
 #: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
 ACTUATOR_INPUTS = tuple(range(8)) + (16, 17)
 #: Their names without the unit suffix (servo angles in rad, rotor speeds in rad/s).
@@ -114,7 +121,7 @@ def frequency_grid(dt: float, *, n_log: int = 3000, n_lin: int = 2000) -> np.nda
     the Nyquist frequency, where the log grid's steps are widest. Two phase or
     gain crossings closer than one step can hide from each other; the ends
     (DC and Nyquist, where a real loop is real) are treated exactly apart
-    (by :func:`lavctl.loops.margins.loop_margins`).
+    (by :func:`lavctl.linear.margins.loop_margins`).
     """
     nyquist = math.pi / dt
     w = np.concatenate([np.logspace(-4, math.log10(nyquist), n_log), np.linspace(0, nyquist, n_lin + 1)])
@@ -147,7 +154,7 @@ def _from_margins(name: str, default: float, doc: str) -> property:
 class ChannelMargins:
     """Loop-at-a-time margins at one actuator (the other nine loops closed).
 
-    ``margins`` is :func:`lavctl.loops.margins.loop_margins` of that loop
+    ``margins`` is :func:`lavctl.linear.margins.loop_margins` of that loop
     (crossings, phase crossings at DC and Nyquist, root-scan and Nyquist
     cross-checks); the flat fields below are read from it, with the
     conventions of this module's plots and tables instead of None: an
@@ -459,7 +466,7 @@ def _actuator_index(actuator) -> int:
 
 
 def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray, *, check: bool) -> ChannelMargins:
-    """:func:`~lavctl.loops.margins.loop_margins` of ``L_i`` on ``omega``, and its disk margin with its frequency."""
+    """:func:`~lavctl.linear.margins.loop_margins` of ``L_i`` on ``omega``, and its disk margin with its frequency."""
     m = loop_margins(ell, frequencies=omega, disk=False, check=check)
     # The disk margin here rather than loop_margins': the same 1 / max |S - 1/2| on the same
     # grid, but the frequency where it is reached is wanted too.
