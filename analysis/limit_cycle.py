@@ -57,7 +57,7 @@ def _compare(vehicle, designer, axis, gains, duration, tail_s, loop=None):
     if axis not in LEG_AXES:
         out["exact_error"] = "no prediction: yaw's torque is shared between the rotors' speed split and the legs"
         return out
-    p = predict_limit_cycle(vehicle, axis, gains, designer=designer)
+    p = predict_limit_cycle(vehicle, axis, gains, point=designer.point)
     out["prediction"] = p
     g = getattr(gains, axis)
     try:

@@ -403,7 +403,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
 
     # 5. The pitch friction limit cycle against its describing-function prediction.
     tick(0.45, "the pitch friction limit cycle")
-    prediction = predict_limit_cycle(vehicle, "pitch", base, designer=designer)
+    prediction = predict_limit_cycle(vehicle, "pitch", base, point=designer.point)
     measured_cycle = measure_limit_cycle(flights_1deg["pitch"].t, flights_1deg["pitch"].attitude[:, 0])
     comparison_cycle = compare_limit_cycle(prediction, measured_cycle)
     cycle_figures = [w.figure(plot_limit_cycle(prediction, flights_1deg["pitch"], measured=measured_cycle),

@@ -305,10 +305,10 @@ def test_analysis_script(tmp_path):
 
 
 def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
-    # A tuner's Designer stands for its analysis point.
+    # A tuner's Designer carries its analysis point.
     # Table 3's roll loop is unstable in the sampled linear model: no friction cycle can be
     # predicted (N -> 1 at large amplitude), and the result says why instead of a number.
-    p = predict_limit_cycle(vehicle, "roll", designer=designer)
+    p = predict_limit_cycle(vehicle, "roll", point=designer.point)
     assert p.amplitude_deg is None and p.frequency_rad_s is None
     assert not p.linear_stable and p.stable is False
     assert "unstable" in p.message
@@ -346,11 +346,9 @@ def test_roll_prediction_with_a_stable_roll_loop(vehicle, point):
     assert -0.25 < p.amplitude_deg / flown.amplitude_deg - 1 < -0.10
 
 
-def test_bad_input(vehicle, point, designer):
+def test_bad_input(vehicle, point):
     with pytest.raises(ValueError, match="axis"):
         predict_limit_cycle(vehicle, "yaw", point=point)
-    with pytest.raises(ValueError, match="give point or designer, not both"):
-        predict_limit_cycle(vehicle, "pitch", point=point, designer=designer)
     with pytest.raises(ValueError, match="half_widths"):
         LegFrictionBands([1.0], [0.0])
     with pytest.raises(ValueError, match="sum to 1"):

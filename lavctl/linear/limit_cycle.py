@@ -339,7 +339,7 @@ class LimitCyclePrediction:
 
 
 def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: AnalysisPoint | None = None,
-                        designer=None, frequencies=None, n_amplitudes: int = 200) -> LimitCyclePrediction:
+                        frequencies=None, n_amplitudes: int = 200) -> LimitCyclePrediction:
     """Predict the friction-band limit cycle of one axis (module docstring).
 
     Parameters
@@ -352,8 +352,6 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: Anal
         The analysis's operating point, whose linear model (analysis pose and
         allocation) is used; built (:func:`lavctl.linear.analysis_point`) if
         omitted.
-    designer : lavctl.tuning.Designer, optional
-        Instead of ``point``, for a caller that holds a tuner: its ``point``.
     frequencies : array_like, optional
         Nyquist grid searched, rad/s (default :data:`SEARCH_FREQUENCIES_RAD_S`).
     n_amplitudes : int
@@ -368,9 +366,7 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: Anal
                          f"got {axis!r}")
     if not (isinstance(n_amplitudes, int) and n_amplitudes >= 10):
         raise ValueError(f"n_amplitudes must be an integer of at least 10, got {n_amplitudes!r}")
-    if point is not None and designer is not None:
-        raise ValueError("give point or designer, not both")
-    point = point if point is not None else designer.point if designer is not None else analysis_point(vehicle)
+    point = point if point is not None else analysis_point(vehicle)
     model = point.model
     g = getattr(gains or vehicle.params.gains, axis)
     plant = model.axis_plant(axis)
