@@ -779,7 +779,7 @@ def test_allocate_refuses_an_absurd_reference_before_solving(capsys):
 def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_stage_otherwise(monkeypatch, capsys):
     import sys
 
-    from lavctl.cli import _ProgressBar
+    from lavctl.cli._runtime import _ProgressBar
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
     bar = _ProgressBar("report", True)
@@ -797,7 +797,7 @@ def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_st
 def test_identify_warns_when_dt_is_the_camera_frame_period():
     import warnings
 
-    from lavctl.cli import _warn_frame_period_dt
+    from lavctl.cli.identify import _warn_frame_period_dt
     from lavctl.errors import LavctlWarning
     from lavctl.leg_data import read_leg_experiment
 

@@ -380,7 +380,7 @@ def test_a_compile_is_announced_only_when_no_cached_library_exists(tmp_path, mon
 def test_the_cli_shows_a_compile_notice_as_one_line(capsys):
     import logging
 
-    from lavctl.cli import _announce_compiles
+    from lavctl.cli._runtime import _announce_compiles
 
     _announce_compiles()
     _announce_compiles()  # once per process, however many commands ask

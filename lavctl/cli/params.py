@@ -1,0 +1,119 @@
+"""``lavctl params`` (the parameter table with units and sources) and ``lavctl trim`` (the hover trim)."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import textwrap
+
+from ..vehicle import load_vehicle
+from ._args import _json_argument, _model_argument, _subcommand
+from ._runtime import EXIT_OK
+from ._text import _print_json
+
+__all__ = ["add_parser", "run", "format_parameter_table"]
+
+
+def add_parser(sub, name: str) -> argparse.ArgumentParser:
+    """Add the ``params`` or the ``trim`` subcommand to ``sub``; returns its parser."""
+    return {"params": _params_parser, "trim": _trim_parser}[name](sub)
+
+
+def run(args) -> int:
+    """Run the parsed command (``args.command``); returns the exit status."""
+    return {"params": run_params, "trim": run_trim}[args.command](args)
+
+
+def _params_parser(sub) -> argparse.ArgumentParser:
+    """``lavctl params``: the vehicle's parameter table."""
+    p = _subcommand(sub, "params", "print the vehicle's parameter table with units and sources", """
+        Print every parameter of the vehicle file: name, value in the file's unit, the SI
+        value and the source (a table or equation of the paper, or "assumed: why").
+        """, """
+        lavctl params
+        lavctl params --model my_vehicle.toml --json""")
+    _model_argument(p)
+    _json_argument(p)
+    return p
+
+
+def run_params(args) -> int:
+    """``lavctl params``: the parameter table, or its JSON."""
+    vehicle = load_vehicle(args.model)
+    p = vehicle.params
+    if args.json:
+        _print_json(
+            {
+                "model": p.path,
+                "name": p.name,
+                "description": p.description,
+                "parameters": [r.to_dict() for r in p.records],
+                "derived": {"total_mass_kg": p.total_mass, "leg_mass_kg": p.leg.mass},
+            }
+        )
+        return EXIT_OK
+    print(f"{p.name}: {p.description}")
+    print(f"file: {p.path}")
+    print()
+    print(format_parameter_table(p.records))
+    print()
+    print(f"total mass M = {p.total_mass * 1e3:.1f} g (body {p.body.mass * 1e3:.1f} g, legs 4 x {p.leg.mass * 1e3:.1f} g)")
+    return EXIT_OK
+
+
+def _format_value(value: float) -> str:
+    return f"{value:.6g}"
+
+
+def format_parameter_table(records, width: int | None = None) -> str:
+    """The parameter table as fixed-width text, the source column wrapped to ``width``."""
+    if width is None:
+        width = shutil.get_terminal_size((120, 24)).columns
+    rows = [(r.name, _format_value(r.value), r.unit, r.source) for r in records]
+    head = ("name", "value", "unit", "source")
+    w = [max(len(head[i]), *(len(row[i]) for row in rows)) for i in range(3)]
+    indent = sum(w) + 6
+    src_width = max(30, width - indent)
+    lines = [f"{head[0]:<{w[0]}}  {head[1]:>{w[1]}}  {head[2]:<{w[2]}}  {head[3]}"]
+    lines.append("-" * min(width, indent + src_width))
+    for name, value, unit, source in rows:
+        wrapped = textwrap.wrap(source, src_width) or [""]
+        lines.append(f"{name:<{w[0]}}  {value:>{w[1]}}  {unit:<{w[2]}}  {wrapped[0]}")
+        lines.extend(" " * indent + more for more in wrapped[1:])
+    return "\n".join(lines)
+
+
+def _trim_parser(sub) -> argparse.ArgumentParser:
+    """``lavctl trim``: the hover trim."""
+    p = _subcommand(sub, "trim", "print the hover trim: rotor speeds, voltages, currents", """
+        Hover trim at the nominal pose: each rotor's speed, voltage, current and power.
+        """, """
+        lavctl trim
+        lavctl trim --json""")
+    _model_argument(p)
+    _json_argument(p)
+    return p
+
+
+def run_trim(args) -> int:
+    """``lavctl trim``: the hover trim, or its JSON."""
+    vehicle = load_vehicle(args.model)
+    trim = vehicle.hover_trim()
+    if args.json:
+        _print_json({"model": vehicle.params.path, **trim.to_dict()})
+        return EXIT_OK
+    print(f"hover trim of {vehicle.params.name} (legs at the nominal pose), weight {trim.weight:.4f} N")
+    print(f"{'':<22}{'front':>12}{'rear':>12}")
+    rows = [
+        ("thrust [N]", trim.thrust),
+        ("speed [rpm]", trim.speed_rpm),
+        ("speed [rad/s]", trim.speed),
+        ("voltage [V]", trim.voltage),
+        ("current [A]", trim.current),
+        ("counter-torque [N*m]", trim.counter_torque),
+        ("shaft power [W]", trim.shaft_power),
+    ]
+    for label, values in rows:
+        print(f"{label:<22}{values[0]:>12.4f}{values[1]:>12.4f}")
+    print(f"net yaw torque of the motors on the body: {trim.yaw_torque:.3e} N*m")
+    return EXIT_OK

@@ -1,0 +1,294 @@
+"""``lavctl simulate`` (an attitude step in the sampled closed loop) and ``lavctl allocate`` (one NLP allocation).
+
+``simulate`` prints the step metrics per axis, the allocation's outcome classes
+(:func:`format_allocation_summary`), the optional IPOPT check (:func:`format_verification`) and the
+actuators' effort (:func:`format_actuator_table`); ``allocate`` the eight leg angles for a reference CoG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from ..bounds import MAX_VERIFY_SOLVES, check_flight
+from ..errors import LavctlError
+from ..vehicle import load_vehicle
+from ._args import (_check_writable, _finite_float, _gains_argument, _json_argument, _model_argument,
+                    _positive_float, _positive_int, _subcommand)
+from ._runtime import EXIT_OK, _announce_compiles, _ProgressBar
+from ._text import AXES_ORDER, _maybe, _print_json
+
+__all__ = ["add_parser", "run", "format_actuator_table", "format_allocation_summary", "format_verification",
+           "MAX_COG_REFERENCE_M"]
+
+
+def add_parser(sub, name: str) -> argparse.ArgumentParser:
+    """Add the ``simulate`` or the ``allocate`` subcommand to ``sub``; returns its parser."""
+    return {"simulate": _simulate_parser, "allocate": _allocate_parser}[name](sub)
+
+
+def run(args) -> int:
+    """Run the parsed command (``args.command``); returns the exit status."""
+    return {"simulate": run_simulate, "allocate": run_allocate}[args.command](args)
+
+
+def _simulate_parser(sub) -> argparse.ArgumentParser:
+    """``lavctl simulate``: a Table 4 pattern or any reference, flown."""
+    p = _subcommand(sub, "simulate", "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
+        Fly one of Table 4's patterns, or any attitude reference, from hover trim in the
+        1 kHz sampled closed loop. Prints step metrics per commanded axis, how the
+        allocation did against the exact reachable set, and what the flight cost the
+        actuators.
+        """, """
+        lavctl simulate --pattern 2 --duration 10
+        lavctl simulate --ref pitch=5,yaw=-10 --allocation rule --out flight.csv""")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
+    which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG",
+                       help="attitude reference, deg; any subset of the three axes, the others 0")
+    p.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="flight time, s")
+    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="control period, s")
+    _model_argument(p)
+    p.add_argument("--out", metavar="FILE.csv", default=None,
+                   help="write every sample to this CSV file (its header names each column with its unit)")
+    p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
+                   help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
+    _gains_argument(p)
+    p.add_argument("--verify-allocation", type=_positive_int, default=None, metavar="N",
+                   help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
+    _json_argument(p, "print the metrics as JSON")
+    return p
+
+
+def _parse_ref(text: str) -> tuple[float, float, float]:
+    """``pitch=DEG,roll=DEG,yaw=DEG`` (any subset; missing axes are 0) -> degrees."""
+    values = {"pitch": 0.0, "roll": 0.0, "yaw": 0.0}
+    items = [part.strip() for part in text.split(",") if part.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError("empty: give at least one of pitch=DEG,roll=DEG,yaw=DEG")
+    seen = set()
+    for item in items:
+        name, sep, number = item.partition("=")
+        name = name.strip()
+        if not sep or name not in values:
+            raise argparse.ArgumentTypeError(f"expected pitch=DEG,roll=DEG,yaw=DEG, got {item!r}")
+        if name in seen:
+            raise argparse.ArgumentTypeError(f"{name}: given twice")
+        seen.add(name)
+        try:
+            values[name] = float(number)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {number!r} is not a number of degrees") from None
+        if not math.isfinite(values[name]):
+            raise argparse.ArgumentTypeError(f"{name}: must be finite, got {number!r}")
+    return tuple(values[k] for k in ("pitch", "roll", "yaw"))
+
+
+def run_simulate(args) -> int:
+    """``lavctl simulate``: fly the reference; metrics, allocation and effort as text or JSON."""
+    from ..simulate import TABLE4, simulate
+    from ..tuning import load_gains
+
+    check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
+    _announce_compiles()
+    vehicle = load_vehicle(args.model)
+    # A bad gains file is refused before anything is flown.
+    gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
+    gains_source = f"file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
+    if args.out is not None:
+        _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
+    vehicle.hover_trim()  # a vehicle that cannot hover is refused before the loop is compiled
+    reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
+    reference = np.radians(reference_deg)
+    if args.verify_allocation is not None and args.verify_allocation > MAX_VERIFY_SOLVES:
+        raise LavctlError(f"--verify-allocation {args.verify_allocation}: at most {MAX_VERIFY_SOLVES} IPOPT re-solves "
+                          "(about 5 ms each)")
+    if args.verify_allocation is not None and args.allocation != "nlp":
+        raise ValueError(f"--verify-allocation checks the NLP allocation against IPOPT; "
+                         f"--allocation {args.allocation} has no NLP to check")
+    progress = _ProgressBar("flying", not args.json)
+    result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
+                      allocation=args.allocation, gains=gains, progress=progress)
+    verification = None
+    if args.verify_allocation is not None:
+        from ..controllers.verify import verify_allocation
+
+        verification = verify_allocation(result, args.verify_allocation)
+    metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
+    actuators = result.actuator_metrics()
+    if args.out is not None:  # once the flight's figures are known: a flight that cannot be measured writes nothing
+        result.to_csv(args.out)
+    final = dict(zip(AXES_ORDER, np.degrees(result.attitude[-1]).round(4).tolist()))
+    if args.json:
+        _print_json({
+            "model": vehicle.params.path,
+            "pattern": args.pattern,
+            "reference_deg": dict(zip(AXES_ORDER, reference_deg.tolist())),
+            "duration_s": args.duration,
+            "dt_s": args.dt,
+            "gains": {"source": gains_source,
+                      **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd} for a in AXES_ORDER}},
+            "allocation": result.allocation,
+            "allocation_summary": result.allocation_summary(),
+            **({} if verification is None else {"allocation_verification": verification.to_dict()}),
+            "backend": result.backend,
+            "final_attitude_deg": final,
+            "metrics": metrics,
+            "actuators": actuators.to_dict(),
+        })
+        return EXIT_OK
+    ref_deg = ", ".join(f"{k} {v:g} deg" for k, v in zip(AXES_ORDER, reference_deg))
+    print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
+          f"allocation {result.allocation} ({result.backend})")
+    print(f"gains: {gains_source}; " + ", ".join(
+        f"{a} kp {getattr(gains, a).kp:.4g} N*m/rad kd {getattr(gains, a).kd:.4g} N*m*s/rad" for a in AXES_ORDER))
+    print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
+    for line in format_allocation_summary(result.allocation_summary()):
+        print(line)
+    if verification is not None:
+        for line in format_verification(verification):
+            print(line)
+    if metrics:
+        print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
+              f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
+        for axis, m in result.metrics().items():
+            rise, settle, sse = (_maybe(v, text) for v, text in ((m.rise_time_s, "not reached"),
+                                                                 (m.settling_time_s, "not reached"),
+                                                                 (m.steady_state_error_deg, "cycling")))
+            print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
+                  f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
+    print(format_actuator_table(actuators))
+    if args.out is not None:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def format_actuator_table(actuators) -> str:
+    """Servo and rotor effort (:class:`lavctl.metrics.ActuatorMetrics`) as fixed-width text."""
+    lines = [f"actuators over the last {actuators.window_s:.3g} s:",
+             f"{'servo':<9}{'RMS [A]':>9}{'peak [A]':>10}{'heat [W]':>10}{'at V limit':>12}{'reversals/s':>13}"
+             f"{'travel [deg]':>14}{'peak/limit [deg]':>20}"]
+    for s in actuators.servos:
+        frac = "—" if math.isnan(s.limit_fraction) else f"{100 * s.limit_fraction:.0f} %"
+        rate = "—" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f}"
+        lines.append(f"{s.name:<9}{s.rms_current_A:>9.3f}{s.peak_current_A:>10.3f}{s.heat_W:>10.2f}"
+                     f"{100 * s.voltage_limit_fraction:>10.1f} %{rate:>13}{s.travel_deg:>14.2f}"
+                     f"{f'{s.peak_angle_deg:.1f}/{s.limit_deg:.0f} ({frac})':>20}")
+    for r in actuators.rotors:
+        lines.append(f"rotor {r.name}: {r.min_speed_rpm:.1f} to {r.max_speed_rpm:.1f} rpm (range {r.speed_range_rpm:.1f}); "
+                     f"at the voltage limit {100 * r.voltage_limit_fraction:.1f} % of the window")
+    lines.append(actuators.saturation().message)
+    return "\n".join(lines)
+
+
+def _pct(fraction: float) -> str:
+    return f"{100 * fraction:.1f} %"
+
+
+def format_allocation_summary(summary: dict) -> list[str]:
+    """The allocation's outcome classes, one line each (mm and %)."""
+    if summary.get("outside_fraction") is None:
+        return [f"reference CoG: {summary['classification']}; the allocated CoG missed it in "
+                f"{_pct(summary['miss_fraction'])} of samples (by up to {summary['max_shortfall_mm']:.3f} mm)",
+                f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})"]
+    tol = summary["tol_mm"]
+    return [
+        f"reference CoG outside the reachable set: {_pct(summary['outside_fraction'])} of samples "
+        f"(farthest {summary['max_outside_mm']:.3f} mm out; tolerance {tol * 1e3:.2f} um)",
+        f"allocation not converged (reference reachable, missed): {_pct(summary['not_converged_fraction'])} of samples "
+        f"(largest miss {summary['max_not_converged_mm']:.3f} mm); outside and short of the nearest reachable CoG: "
+        f"{_pct(summary['outside_not_converged_fraction'])} "
+        f"(by up to {summary['max_outside_not_converged_mm']:.3f} mm)",
+        f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})",
+    ]
+
+
+def format_verification(verification) -> list[str]:
+    """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.verify.verify_allocation`)."""
+    v = verification.to_dict()
+    def pct(rel):
+        return "none" if rel is None else f"{rel:+.2e}"
+
+    return [
+        f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
+        f"largest CoG difference {v['max_cog_difference_mm'] * 1e3:.3g} um",
+        f"  largest relative cost difference, (flight - IPOPT) / IPOPT (positive: the flight's angles cost more), on the "
+        f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {pct(v['max_relative_cost_difference'])}; "
+        f"on the {v['flight_met_samples']} the flight met too: {pct(v['max_relative_cost_difference_met'])}",
+        f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "
+        f"{_pct(v['flight_outside_fraction'])} by the flight's classification (exact reachable set)",
+    ]
+
+
+#: Largest |CoG reference| `allocate` takes, m: the prototype reaches 17 mm; beyond a metre a
+#: number is in the wrong unit, and its square overflows the NLP long before 1e300.
+MAX_COG_REFERENCE_M = 1.0
+
+
+def _allocate_parser(sub) -> argparse.ArgumentParser:
+    """``lavctl allocate``: the leg angles for a reference CoG."""
+    p = _subcommand(sub, "allocate", "leg angles for a reference CoG, by the allocation NLP", """
+        The eight leg angles for a reference CoG (G_x, G_y) in the body frame (x forward,
+        y left), the CoG they reach, and whether the reference was reachable (if not, the
+        nearest reachable CoG is allocated).
+        """, """
+        lavctl allocate --gx 0.010 --gy 0.003
+        lavctl allocate --gx 0.005 --gy -0.002 --prev=0,0,0,0,-10,-10,-10,-10 --solver fast""")
+    p.add_argument("--gx", type=_finite_float, required=True, metavar="M", help="reference CoG, forward, m")
+    p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
+    p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
+                   help="previous angles the motion cost is measured from, deg: yaw FL,FR,RL,RR then roll "
+                        "FL,FR,RL,RR (default: the nominal pose)")
+    p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
+                   help="ipopt (the reference) or fast (the closed loop's solver)")
+    _model_argument(p)
+    _json_argument(p)
+    return p
+
+
+def _parse_angles(text: str) -> np.ndarray:
+    """Eight comma-separated leg angles in degrees (yaw FL,FR,RL,RR then roll FL,FR,RL,RR) -> rad."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 8:
+        raise argparse.ArgumentTypeError(f"expected 8 angles in deg (yaw FL,FR,RL,RR, roll FL,FR,RL,RR), got {len(parts)}")
+    try:
+        values = np.array([float(p) for p in parts])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if not np.all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"angles must be finite, got {text!r}")
+    return np.radians(values)
+
+
+def run_allocate(args) -> int:
+    """``lavctl allocate``: one NLP solve; a failed solve is refused, never printed as a pose."""
+    from ..controllers.allocation_nlp import JOINT_NAMES, NlpAllocation, check_joint_range
+
+    for name, value in (("--gx", args.gx), ("--gy", args.gy)):
+        if abs(value) > MAX_COG_REFERENCE_M:
+            raise LavctlError(f"{name} {value:g} m: beyond {MAX_COG_REFERENCE_M:g} m of the body's centre, no CoG of "
+                              "a legged flyer (metres, not millimetres?)")
+    vehicle = load_vehicle(args.model)
+    if args.prev is not None:
+        check_joint_range(vehicle.params, args.prev, "--prev")
+    allocation = NlpAllocation(vehicle.params)
+    result = allocation.solve((args.gx, args.gy), args.prev, solver=args.solver)
+    if not result.success:  # never printed as an answer
+        raise LavctlError(
+            f"the {result.solver} solve failed for the reference CoG ({args.gx:g}, {args.gy:g}) m: {result.status}"
+            f" after {result.iterations} iterations; no pose"
+        )
+    if args.json:
+        _print_json({"model": vehicle.params.path, **result.to_dict()})
+        return EXIT_OK
+    state = "reached" if result.reachable else f"OUT OF REACH: nearest reachable CoG, {result.residual_m * 1e3:.3f} mm short"
+    print(f"{vehicle.params.name}: reference CoG ({args.gx * 1e3:.3f}, {args.gy * 1e3:.3f}) mm; {state}")
+    print(f"achieved CoG ({result.cog[0] * 1e3:.4f}, {result.cog[1] * 1e3:.4f}) mm, residual {result.residual_m:.2e} m")
+    print(f"{'joint':<10}{'angle [deg]':>12}")
+    for name, value in zip(JOINT_NAMES, result.theta.reshape(8)):
+        print(f"{name:<10}{math.degrees(value):>12.3f}")
+    print(f"cost {result.cost:.6g}; solver {result.solver}: {result.status}, {result.iterations} iterations, "
+          f"{result.solve_time_s * 1e3:.2f} ms")
+    return EXIT_OK
