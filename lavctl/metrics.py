@@ -291,6 +291,24 @@ class ActuatorMetrics:
             "saturation": self.saturation().to_dict(),
         }
 
+    def summary(self) -> str:
+        """Servo and rotor effort as fixed-width text: one row per servo, one line per rotor, the verdict."""
+        lines = [f"actuators over the last {self.window_s:.3g} s:",
+                 f"{'servo':<9}{'RMS [A]':>9}{'peak [A]':>10}{'heat [W]':>10}{'at V limit':>12}{'reversals/s':>13}"
+                 f"{'travel [deg]':>14}{'peak/limit [deg]':>20}"]
+        for s in self.servos:
+            frac = "—" if math.isnan(s.limit_fraction) else f"{100 * s.limit_fraction:.0f} %"
+            rate = "—" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f}"
+            lines.append(f"{s.name:<9}{s.rms_current_A:>9.3f}{s.peak_current_A:>10.3f}{s.heat_W:>10.2f}"
+                         f"{100 * s.voltage_limit_fraction:>10.1f} %{rate:>13}{s.travel_deg:>14.2f}"
+                         f"{f'{s.peak_angle_deg:.1f}/{s.limit_deg:.0f} ({frac})':>20}")
+        for r in self.rotors:
+            lines.append(f"rotor {r.name}: {r.min_speed_rpm:.1f} to {r.max_speed_rpm:.1f} rpm (range "
+                         f"{r.speed_range_rpm:.1f}); at the voltage limit {100 * r.voltage_limit_fraction:.1f} % "
+                         "of the window")
+        lines.append(self.saturation().message)
+        return "\n".join(lines)
+
 
 def count_reversals(rate) -> int:
     """Sign changes of ``rate``, skipping samples where it is exactly 0 (at rest)."""

@@ -101,6 +101,23 @@ class HoverTrim:
         out["rotors"] = list(ROTORS)
         return out
 
+    def summary(self) -> str:
+        """The trim as fixed-width text: one row per quantity, front and rear, then the net yaw torque."""
+        lines = [f"{'':<22}{'front':>12}{'rear':>12}"]
+        rows = [
+            ("thrust [N]", self.thrust),
+            ("speed [rpm]", self.speed_rpm),
+            ("speed [rad/s]", self.speed),
+            ("voltage [V]", self.voltage),
+            ("current [A]", self.current),
+            ("counter-torque [N*m]", self.counter_torque),
+            ("shaft power [W]", self.shaft_power),
+        ]
+        for label, values in rows:
+            lines.append(f"{label:<22}{values[0]:>12.4f}{values[1]:>12.4f}")
+        lines.append(f"net yaw torque of the motors on the body: {self.yaw_torque:.3e} N*m")
+        return "\n".join(lines)
+
 
 #: Share of the rotor supply above which a hover voltage is warned about: thrust grows about
 #: as the voltage squared, so 80 % leaves a thrust-to-weight of about 1.56 (multirotors

@@ -103,17 +103,5 @@ def run_trim(args) -> int:
         _print_json({"model": vehicle.params.path, **trim.to_dict()})
         return EXIT_OK
     print(f"hover trim of {vehicle.params.name} (legs at the nominal pose), weight {trim.weight:.4f} N")
-    print(f"{'':<22}{'front':>12}{'rear':>12}")
-    rows = [
-        ("thrust [N]", trim.thrust),
-        ("speed [rpm]", trim.speed_rpm),
-        ("speed [rad/s]", trim.speed),
-        ("voltage [V]", trim.voltage),
-        ("current [A]", trim.current),
-        ("counter-torque [N*m]", trim.counter_torque),
-        ("shaft power [W]", trim.shaft_power),
-    ]
-    for label, values in rows:
-        print(f"{label:<22}{values[0]:>12.4f}{values[1]:>12.4f}")
-    print(f"net yaw torque of the motors on the body: {trim.yaw_torque:.3e} N*m")
+    print(trim.summary())
     return EXIT_OK

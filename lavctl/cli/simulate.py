@@ -2,7 +2,8 @@
 
 ``simulate`` prints the step metrics per axis, the allocation's outcome classes
 (:func:`format_allocation_summary`), the optional IPOPT check (:func:`format_verification`) and the
-actuators' effort (:func:`format_actuator_table`); ``allocate`` the eight leg angles for a reference CoG.
+actuators' effort (:meth:`lavctl.metrics.ActuatorMetrics.summary`); ``allocate`` the eight leg angles
+for a reference CoG.
 """
 
 from __future__ import annotations
@@ -20,8 +21,7 @@ from ._args import (_check_writable, _finite_float, _gains_argument, _json_argum
 from ._runtime import EXIT_OK, _announce_compiles, _ProgressBar
 from ._text import AXES_ORDER, _maybe, _print_json
 
-__all__ = ["add_parser", "run", "format_actuator_table", "format_allocation_summary", "format_verification",
-           "MAX_COG_REFERENCE_M"]
+__all__ = ["add_parser", "run", "format_allocation_summary", "format_verification", "MAX_COG_REFERENCE_M"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
@@ -159,28 +159,10 @@ def run_simulate(args) -> int:
                                                                  (m.steady_state_error_deg, "cycling")))
             print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
                   f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
-    print(format_actuator_table(actuators))
+    print(actuators.summary())
     if args.out is not None:
         print(f"wrote {args.out}")
     return EXIT_OK
-
-
-def format_actuator_table(actuators) -> str:
-    """Servo and rotor effort (:class:`lavctl.metrics.ActuatorMetrics`) as fixed-width text."""
-    lines = [f"actuators over the last {actuators.window_s:.3g} s:",
-             f"{'servo':<9}{'RMS [A]':>9}{'peak [A]':>10}{'heat [W]':>10}{'at V limit':>12}{'reversals/s':>13}"
-             f"{'travel [deg]':>14}{'peak/limit [deg]':>20}"]
-    for s in actuators.servos:
-        frac = "—" if math.isnan(s.limit_fraction) else f"{100 * s.limit_fraction:.0f} %"
-        rate = "—" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f}"
-        lines.append(f"{s.name:<9}{s.rms_current_A:>9.3f}{s.peak_current_A:>10.3f}{s.heat_W:>10.2f}"
-                     f"{100 * s.voltage_limit_fraction:>10.1f} %{rate:>13}{s.travel_deg:>14.2f}"
-                     f"{f'{s.peak_angle_deg:.1f}/{s.limit_deg:.0f} ({frac})':>20}")
-    for r in actuators.rotors:
-        lines.append(f"rotor {r.name}: {r.min_speed_rpm:.1f} to {r.max_speed_rpm:.1f} rpm (range {r.speed_range_rpm:.1f}); "
-                     f"at the voltage limit {100 * r.voltage_limit_fraction:.1f} % of the window")
-    lines.append(actuators.saturation().message)
-    return "\n".join(lines)
 
 
 def _pct(fraction: float) -> str:
