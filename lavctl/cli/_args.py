@@ -21,7 +21,6 @@ import textwrap
 
 from ..vehicle import DEFAULT_MODEL
 
-
 _NUMBER = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
 # A negative number, or a comma list of numbers starting with one (--prev -5,0,...).
 _NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(,\s*[-+]?{_NUMBER})*$")
@@ -119,6 +118,7 @@ def _led_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _json_argument(parser: argparse.ArgumentParser, help: str = "machine-readable output") -> None:
+    """``--json``: the command prints one JSON document instead of text."""
     parser.add_argument("--json", action="store_true", help=help)
 
 

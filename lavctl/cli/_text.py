@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-
+#: The attitude axes in the order the commands print them.
 AXES_ORDER = ("pitch", "roll", "yaw")
 
 
