@@ -17,7 +17,7 @@ Each input is solved by the loop solver (compiled, as the loop runs it), by the
 previous loop solver (Gauss-Newton, which options without the symmetric structure
 still use) on the same inputs, and by IPOPT warm-started from the same angles (two phases, to 1e-12), and the
 reference is classified inside or outside the reachable set by the exact
-closed form of :mod:`lavctl.controllers.allocation_symmetric` and by IPOPT
+closed form of :mod:`lavctl.controllers.allocation.symmetric` and by IPOPT
 (phase 1's distance under 1e-7 m). Printed per input set: the fraction of
 samples whose CoG is within 1e-6 m of IPOPT's, the largest CoG difference, the
 largest cost excess over IPOPT's on reachable samples (relative), and both
@@ -42,10 +42,10 @@ import casadi as ca
 import numpy as np
 
 import lavctl
-from lavctl.controllers.allocation_nlp import (LOOP_ITERATIONS, LOOP_PASSES, REACH_TOL_M, NlpAllocation,
+from lavctl.controllers.allocation.nlp import (LOOP_ITERATIONS, LOOP_PASSES, REACH_TOL_M, NlpAllocation,
                                                _gauss_newton_iterations, allocation_cost, cog_of)
-from lavctl.controllers.allocation_symmetric import _feasible_interval
-from lavctl.controllers.allocation_rules import rule_allocation
+from lavctl.controllers.allocation.symmetric import _feasible_interval
+from lavctl.controllers.allocation.rules import rule_allocation
 from lavctl.simulate import TABLE4, ClosedLoop, compile_function
 
 PATTERNS = (2, 5, 6, 7, 8)

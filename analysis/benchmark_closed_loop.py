@@ -29,7 +29,7 @@ import timeit
 import numpy as np
 
 import lavctl
-from lavctl.controllers.controller import build_controller
+from lavctl.controllers.sampled import build_controller
 from lavctl.simulate import TABLE4, ClosedLoop
 
 DURATION = 10.0

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.controllers.allocation_nlp import NlpAllocation
-from lavctl.controllers.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
+from lavctl.controllers.allocation.nlp import NlpAllocation
+from lavctl.controllers.allocation.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
 from lavctl.plotting import plot_reachable_sets, save_figure
 from lavctl.simulate import TABLE4, ClosedLoop
 

@@ -362,7 +362,7 @@ def cmd_simulate(args) -> int:
                       allocation=args.allocation, gains=gains, progress=progress)
     verification = None
     if args.verify_allocation is not None:
-        from .controllers.verify import verify_allocation
+        from .controllers.allocation.verify import verify_allocation
 
         verification = verify_allocation(result, args.verify_allocation)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
@@ -429,7 +429,7 @@ def _parse_angles(text: str) -> np.ndarray:
 
 
 def cmd_allocate(args) -> int:
-    from .controllers.allocation_nlp import JOINT_NAMES, NlpAllocation, check_joint_range
+    from .controllers.allocation.nlp import JOINT_NAMES, NlpAllocation, check_joint_range
 
     for name, value in (("--gx", args.gx), ("--gy", args.gy)):
         if abs(value) > MAX_COG_REFERENCE_M:

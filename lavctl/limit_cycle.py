@@ -45,7 +45,7 @@ import control
 import numpy as np
 from scipy import optimize
 
-from .controllers.allocation_nlp import cog_of
+from .controllers.allocation.nlp import cog_of
 from .conventions import AXES
 from .errors import SimulationError
 from .leg_response import rest_offset_band

@@ -47,7 +47,7 @@ import control
 import numpy as np
 
 from .conventions import AXES
-from .controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
+from .controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
 from .controllers.attitude import attitude_pry, attitude_rates_pry
 from .controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
 from .dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant

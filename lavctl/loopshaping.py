@@ -534,9 +534,9 @@ def axis_limits(vehicle, allocation, pose, axis: str, *, reach=None) -> AxisLimi
     """
     import casadi as ca
 
-    from .controllers.allocation_nlp import cog_of
-    from .controllers.controller import YAW_COG_SHARE
-    from .controllers.reachable import nlp_reachable_set, torque_authority
+    from .controllers.allocation.nlp import cog_of
+    from .controllers.sampled import YAW_COG_SHARE
+    from .controllers.allocation.reachable import nlp_reachable_set, torque_authority
     from .controllers.reference_cog import yaw_torque_limit
     from .leg_response import rest_offset_band
     from .simulate import TABLE4

@@ -246,8 +246,8 @@ def _reaction_pair(zeros):
 
 def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from . import __version__
-    from .controllers.allocation_nlp import NlpAllocation
-    from .controllers.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+    from .controllers.allocation.nlp import NlpAllocation
+    from .controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
     from .leg_response import rest_offset_band, simulate_leg
     from .limit_cycle import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
     from .linear import LINEAR_POSE_ROLL_DEG

@@ -47,10 +47,10 @@ import numpy as np
 
 from .bounds import MAX_PLANT_SUBSTEPS, check_samples
 from .conventions import AXES, joint_signal_names
-from .controllers.allocation_nlp import REACH_TOL_M, NlpAllocation, check_weights
-from .controllers.allocation_rules import rule_allocation
+from .controllers.allocation.nlp import REACH_TOL_M, NlpAllocation, check_weights
+from .controllers.allocation.rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
-from .controllers.controller import N_GAINS, build_controller, gain_vector
+from .controllers.sampled import N_GAINS, build_controller, gain_vector
 from .dynamics.cog import build_mass_properties
 from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
@@ -369,13 +369,13 @@ def classify_allocation(region, cog_ref, cog_alloc, failed, tol_m: float = REACH
 
     Parameters
     ----------
-    region : lavctl.controllers.reachable.ReachableRegion
-        The allocation's exact reachable set (:func:`lavctl.controllers.reachable.exact_reachable_set`).
+    region : lavctl.controllers.allocation.reachable.ReachableRegion
+        The allocation's exact reachable set (:func:`lavctl.controllers.allocation.reachable.exact_reachable_set`).
     cog_ref, cog_alloc : array_like (n, 2)
         Reference CoG and the CoG of the allocated angles, m.
     failed : array_like (n,) of bool
     tol_m : float
-        m; default :data:`lavctl.controllers.allocation_nlp.REACH_TOL_M`.
+        m; default :data:`lavctl.controllers.allocation.nlp.REACH_TOL_M`.
 
     Returns
     -------
@@ -548,7 +548,7 @@ class FlightResult:
         """
         if self.nlp_allocation is None:
             return None
-        from .controllers.reachable import exact_reachable_set
+        from .controllers.allocation.reachable import exact_reachable_set
 
         region = exact_reachable_set(self.nlp_allocation)
         return classify_allocation(region, self.cog_ref, self.cog_alloc, self.alloc_failed, tol_m)
@@ -658,10 +658,10 @@ class ClosedLoop:
     substeps : int
         Integration steps per control period.
     allocation : str, NlpAllocation or callable
-        ``"nlp"`` (default: :class:`lavctl.controllers.allocation_nlp.NlpAllocation`
+        ``"nlp"`` (default: :class:`lavctl.controllers.allocation.nlp.NlpAllocation`
         with its default options and fast solver), ``"rule"`` (Eqs. 15-17), an
         ``NlpAllocation`` with options of your own, or any function with the
-        allocation signature of :func:`lavctl.controllers.controller.build_controller`.
+        allocation signature of :func:`lavctl.controllers.sampled.build_controller`.
     gains : lavctl.params.Gains, optional
         The gains flown where a flight names none. Default: the model file's (Table 3).
     compile : bool

@@ -190,7 +190,7 @@ class Designer:
     def limits(self, axis):
         if axis not in self._limits:
             if not hasattr(self, "_reach"):
-                from .controllers.reachable import nlp_reachable_set
+                from .controllers.allocation.reachable import nlp_reachable_set
 
                 self._reach = nlp_reachable_set(self.allocation)
             self._limits[axis] = axis_limits(self.vehicle, self.allocation, self.pose, axis, reach=self._reach)

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import (
+from lavctl.controllers.allocation.nlp import (
     JOINT_NAMES,
     REACH_TOL_M,
     AllocationOptions,
@@ -16,8 +16,8 @@ from lavctl.controllers.allocation_nlp import (
     allocation_cost,
     cog_of,
 )
-from lavctl.controllers.allocation_rules import LIFT, rule_allocation
-from lavctl.controllers.reachable import MEET_TOL_M, exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+from lavctl.controllers.allocation.rules import LIFT, rule_allocation
+from lavctl.controllers.allocation.reachable import MEET_TOL_M, exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
 
 # Penalty solver: a reachable CoG is met to eps |mu| ~ 1e-12 m (module docstring);
 # 1e-9 m leaves three decades for the Jacobian's rounding and is still 1,000x
@@ -240,7 +240,7 @@ def test_joint_names_match_the_signal_order():
 
 
 def test_an_allocation_result_has_a_short_repr(params):
-    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.controllers.allocation.nlp import NlpAllocation
 
     text = repr(NlpAllocation(params).solve((0.005, 0.0)))
     # One line: solver, outcome, reference, residual and the eight angles; 500 characters is ample.
@@ -250,7 +250,7 @@ def test_an_allocation_result_has_a_short_repr(params):
 def test_previous_angles_beyond_a_joint_range_are_refused_naming_the_joint(params):
     import math
 
-    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.controllers.allocation.nlp import NlpAllocation
     from lavctl.errors import LavctlError
 
     nlp = NlpAllocation(params)

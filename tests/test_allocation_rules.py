@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_rules import LIFT, LOWER, rule_allocation
+from lavctl.controllers.allocation.rules import LIFT, LOWER, rule_allocation
 
 
 def build(params, direction):

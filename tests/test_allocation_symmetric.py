@@ -8,9 +8,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import AllocationOptions, NlpAllocation, allocation_cost, cog_of
-from lavctl.controllers.allocation_rules import LIFT
-from lavctl.controllers.allocation_symmetric import _feasible_interval, symmetric_geometry
+from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, allocation_cost, cog_of
+from lavctl.controllers.allocation.rules import LIFT
+from lavctl.controllers.allocation.symmetric import _feasible_interval, symmetric_geometry
 
 # The symmetric solve meets a reachable reference to rounding (the pose is built
 # from the two CoG equations solved exactly): 1e-10 m, four decades inside the

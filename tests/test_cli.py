@@ -753,7 +753,7 @@ def test_allocate_a_failed_solve_is_an_error_not_an_answer(capsys, monkeypatch):
     """A solve that reports failure: one line, exit 1, and no pose printed (the solver made to fail)."""
     import dataclasses
 
-    from lavctl.controllers.allocation_nlp import NlpAllocation
+    from lavctl.controllers.allocation.nlp import NlpAllocation
 
     solve = NlpAllocation.solve
 

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.controller import build_controller
+from lavctl.controllers.sampled import build_controller
 from lavctl.controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
 from lavctl.dynamics import spatial as sp
 
@@ -67,8 +67,8 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
     torque = outputs(controller, x, [0.0, 0.0, math.radians(-170)])[3]
     # The short way is +20 deg (through 180), not -340 deg; the command is then
     # limited to what the legs can balance (reading 9 of docs/readings.md).
-    from lavctl.controllers.allocation_rules import fore_aft_range
-    from lavctl.controllers.controller import YAW_COG_SHARE
+    from lavctl.controllers.allocation.rules import fore_aft_range
+    from lavctl.controllers.sampled import YAW_COG_SHARE
     from lavctl.controllers.reference_cog import yaw_torque_limit
 
     p = vehicle.params
@@ -78,7 +78,7 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
 
 def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller):
     """Reading 9 of docs/readings.md: the CoT shift of a yaw command stays inside half the legs' fore-aft reach."""
-    from lavctl.controllers.allocation_rules import fore_aft_range
+    from lavctl.controllers.allocation.rules import fore_aft_range
 
     x = state_at(vehicle)
     _, _, _, torque, g_ref, thrust, cot_x, g_alloc, failed, _ = outputs(controller, x, [0.0, 0.0, math.radians(90)])
@@ -92,8 +92,8 @@ def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller
 
 def test_nlp_allocation_lends_the_yaw_command_its_larger_reach(vehicle):
     """With the NLP, all four legs move fore-aft: twice the rules' reach, twice the yaw bound."""
-    from lavctl.controllers.allocation_nlp import NlpAllocation
-    from lavctl.controllers.allocation_rules import fore_aft_range
+    from lavctl.controllers.allocation.nlp import NlpAllocation
+    from lavctl.controllers.allocation.rules import fore_aft_range
 
     nlp = NlpAllocation(vehicle.params)
     lo, hi = nlp.fore_aft_range()
@@ -126,7 +126,7 @@ def test_derivative_filter_is_the_exact_first_order_discrete_low_pass(vehicle):
     """The kd term sees r_f[k] = a r_f[k-1] + (1 - a) r[k], a = exp(-dt/tf): scipy's lfilter is the reference."""
     from scipy.signal import lfilter
 
-    from lavctl.controllers.controller import filter_coefficient
+    from lavctl.controllers.sampled import filter_coefficient
     from lavctl.tuning import with_axis
 
     dt, tf = 1e-3, 0.02
@@ -162,6 +162,6 @@ def test_no_filter_passes_the_rate_and_the_servo_rate_reference_is_the_angle_cha
     plain = np.asarray(build_controller(vehicle.params, dt=dt)(x, np.zeros(3), theta_prev, np.zeros(3))[0]).ravel()
     assert np.all(plain[8:16] == 0.0)  # the paper: zero reference rate
     with pytest.raises(ValueError, match="time constant must be finite and non-negative"):
-        from lavctl.controllers.controller import filter_coefficient
+        from lavctl.controllers.sampled import filter_coefficient
 
         filter_coefficient(-0.1, dt)

@@ -9,7 +9,7 @@ import control
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import cog_of
+from lavctl.controllers.allocation.nlp import cog_of
 from lavctl.linear import analysis_allocation, hover_operating_point, linear_plant, linear_pose, linearize
 from lavctl.loops.pose_sweep import plot_pose_sweep, reaction_terms, reaction_zero, sweep_poses
 from lavctl.loopshaping import analyze_axis

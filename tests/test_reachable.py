@@ -1,4 +1,4 @@
-"""The exact reachable set (lavctl.controllers.reachable.exact_reachable_set) against its definition.
+"""The exact reachable set (lavctl.controllers.allocation.reachable.exact_reachable_set) against its definition.
 
 The region is built from the zonogon structure of Eqs. (13)-(14), without any
 solver. It is checked here against what it claims to describe, by means that
@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
-from lavctl.controllers.reachable import (
+from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
+from lavctl.controllers.allocation.reachable import (
     POCKET_TOL_M,
     _ray_radii,
     _trace_hull,
@@ -258,7 +258,7 @@ def test_the_rays_of_the_solver_bisection_agree_with_the_exact_set(allocations, 
     """
     import casadi as ca
 
-    from lavctl.controllers.reachable import MEET_TOL_M, _bisect
+    from lavctl.controllers.allocation.reachable import MEET_TOL_M, _bisect
 
     nlp = allocations["default"]
     exact = regions["default"].to_reachable_set(360)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import NlpAllocation
+from lavctl.controllers.allocation.nlp import NlpAllocation
 from lavctl.simulate import TABLE4, ClosedLoop, simulate
 
 
@@ -185,8 +185,8 @@ def test_classify_allocation_labels_each_kind_of_miss(params):
 
     Distances come from the exact region (accurate to 1e-10 m), so 1e-9 m.
     """
-    from lavctl.controllers.allocation_nlp import NlpAllocation
-    from lavctl.controllers.reachable import exact_reachable_set
+    from lavctl.controllers.allocation.nlp import NlpAllocation
+    from lavctl.controllers.allocation.reachable import exact_reachable_set
     from lavctl.simulate import (ALLOCATION_LABELS, INVALID, MET, NOT_CONVERGED, OUTSIDE, OUTSIDE_NOT_CONVERGED,
                                  classify_allocation)
 
@@ -225,8 +225,8 @@ def roll_flight(loop):
 
 
 def test_the_allocation_summary_classifies_an_nlp_flight(roll_flight, monkeypatch):
-    import lavctl.controllers.reachable as reachable
-    from lavctl.controllers.allocation_nlp import REACH_TOL_M
+    import lavctl.controllers.allocation.reachable as reachable
+    from lavctl.controllers.allocation.nlp import REACH_TOL_M
 
     calls = []
     build = reachable.exact_reachable_set
@@ -270,7 +270,7 @@ def test_the_classification_finds_a_solver_that_stops_short(vehicle):
 def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
     """IPOPT, re-solving samples from the loop's previous angles, finds out of reach exactly the samples
     the exact region does; and never a CoG nearer the reference than the flight's by more than its tolerance."""
-    from lavctl.controllers.verify import verify_allocation
+    from lavctl.controllers.allocation.verify import verify_allocation
 
     v = verify_allocation(roll_flight, 12)
     assert v.indices[0] == 0 and v.indices[-1] == roll_flight.t.size - 1 and v.indices.size == 12
@@ -291,7 +291,7 @@ def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
 
 
 def test_flights_without_an_nlp_have_no_classification(vehicle):
-    from lavctl.controllers.verify import verify_allocation
+    from lavctl.controllers.allocation.verify import verify_allocation
 
     r = ClosedLoop(vehicle, allocation="rule").fly(np.radians(TABLE4[2]), 0.2)
     assert r.nlp_allocation is None and r.classify_allocation() is None
@@ -305,15 +305,15 @@ def test_flights_without_an_nlp_have_no_classification(vehicle):
 
 @pytest.mark.parametrize("samples", [0, -3, 2.5, "4", True])
 def test_verify_allocation_refuses_a_sample_count_that_is_not_a_positive_integer(roll_flight, samples):
-    from lavctl.controllers.verify import verify_allocation
+    from lavctl.controllers.allocation.verify import verify_allocation
 
     with pytest.raises(ValueError, match="positive integer"):
         verify_allocation(roll_flight, samples)
 
 
 def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
-    from lavctl.controllers.allocation_nlp import AllocationOptions, NlpAllocation
-    from lavctl.controllers.reachable import exact_reachable_set
+    from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation
+    from lavctl.controllers.allocation.reachable import exact_reachable_set
     from lavctl.simulate import OUTSIDE, OUTSIDE_NOT_CONVERGED
 
     nlp = NlpAllocation(vehicle.params, AllocationOptions(fixed=("RR",)))
@@ -551,7 +551,7 @@ def test_params_carrying_other_gains_are_refused(vehicle, loop):
 
 
 def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_in(vehicle, loop):
-    from lavctl.controllers.allocation_nlp import AllocationOptions
+    from lavctl.controllers.allocation.nlp import AllocationOptions
 
     options = AllocationOptions(motion_weight=2.0, nominal_weight=0.4)
     baked = ClosedLoop(vehicle, allocation=NlpAllocation(vehicle.params, options), tunable_params=(),

@@ -47,7 +47,7 @@ def test_the_nlp_uses_more_fore_aft_cog_where_the_rules_saturate(vehicle, patter
     The NLP swings all four legs and reaches twice as far (17.3 mm); the flown
     CoG of the allocated angles must use well beyond the rules' reach.
     """
-    from lavctl.controllers.allocation_rules import fore_aft_range
+    from lavctl.controllers.allocation.rules import fore_aft_range
 
     rule_reach = fore_aft_range(vehicle.params)[1]
     used = {a: np.max(np.abs(r.cog_alloc[:, 0])) for a, r in pattern4.items()}
@@ -88,14 +88,14 @@ def test_yaw_is_slow_but_gets_there(flights, pattern):
 
 
 def test_lifting_the_legs_makes_roll_limit_cycle(vehicle):
-    """The finding behind the rules' LOWER default (docs/closed-loop.md, allocation_rules).
+    """The finding behind the rules' LOWER default (docs/closed-loop.md, controllers/allocation/rules.py).
 
     Lifting legs turns the body against the command by their angular momentum;
     with Table 3's roll gains pattern 2 then cycles over many degrees.
     """
     from functools import partial
 
-    from lavctl.controllers.allocation_rules import LIFT, rule_allocation
+    from lavctl.controllers.allocation.rules import LIFT, rule_allocation
 
     loop = ClosedLoop(vehicle, allocation=partial(rule_allocation, roll_direction=LIFT))
     m = loop.fly(np.radians(TABLE4[2]), 10.0).metrics(tail_s=TAIL_S)["roll"]

@@ -182,7 +182,7 @@ def nominal(params: VehicleParams, name: str) -> float:
         _, axis, f = name.split(".")
         return float(getattr(getattr(params.gains, axis), f))
     if name in ALLOCATION_PARAMETERS:
-        from ..controllers.allocation_nlp import AllocationOptions
+        from ..controllers.allocation.nlp import AllocationOptions
 
         return float(getattr(AllocationOptions(), name.split(".")[1]))
     return nominal_value(params, name)

@@ -75,7 +75,7 @@ import casadi as ca
 import control
 import numpy as np
 
-from ..controllers.allocation_nlp import NlpAllocation, cog_of
+from ..controllers.allocation.nlp import NlpAllocation, cog_of
 from ..conventions import AXES
 from ..dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA
 from ..fileio import finite_or_none

@@ -1,6 +1,6 @@
 """The allocation NLP solved exactly on the vehicle's mirror-symmetric family.
 
-With the default options of :mod:`.allocation_nlp` (yaw joints tied left-right,
+With the default options of :mod:`.nlp` (yaw joints tied left-right,
 the four roll joints free on one branch, yaw limits symmetric about zero) the
 allocation has a structure that reduces it to one scalar equation:
 
@@ -42,7 +42,7 @@ allocation has a structure that reduces it to one scalar equation:
    one side level).
 
 A warm start that is not mirror-symmetric (an asymmetric initial pose, a user's
-call) leaves the true minimum slightly off the family; :mod:`.allocation_newton`
+call) leaves the true minimum slightly off the family; :mod:`.newton`
 polishes the result in the full joint space.
 """
 
@@ -54,8 +54,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..dynamics.cog import leg_first_moment
-from ..params import VehicleParams
+from ...dynamics.cog import leg_first_moment
+from ...params import VehicleParams
 
 #: Bracketed Newton iterations on the family's cost, from the bracket's middle. Chosen
 #: by measurement (analysis/benchmark_allocation.py against IPOPT): 8 left no sample of

@@ -48,7 +48,7 @@ import math
 
 import casadi as ca
 
-from ..params import VehicleParams
+from ...params import VehicleParams
 
 FL, FR, RL, RR = range(4)
 

@@ -1,7 +1,7 @@
 """CoG-to-leg-angle allocation as a nonlinear program.
 
 Two numbers, the reference CoG ``g = (G_x, G_y)`` of Eq. (19), cannot fix eight
-leg angles. The rules of Eqs. (15)-(17) (:mod:`.allocation_rules`) choose by
+leg angles. The rules of Eqs. (15)-(17) (:mod:`.rules`) choose by
 hand; here the choice is an optimisation over all eight angles::
 
     minimise    sum_j  w_m,j (theta_j - theta_prev,j)^2 + w_n,j (theta_j - theta_nom,j)^2
@@ -19,7 +19,7 @@ same CoG and the same cost, and at the level pose the CoG does not change to
 first order at all. Left free, a gradient-based solver can neither choose
 between the two nor leave the level pose. lavctl therefore restricts the roll
 joints to one branch, lowering by default (``roll_direction=LOWER``; the module
-docstring of :mod:`.allocation_rules` gives the physical reason), so the bounds
+docstring of :mod:`.rules` gives the physical reason), so the bounds
 are ``[roll_min, 0]``, and the solvers start the roll joints just inside it.
 
 **Solvers.** Both solve the same problem.
@@ -32,11 +32,11 @@ are ``[roll_min, 0]``, and the solvers start the roll joints just inside it.
   into the 1 kHz step with the rest of the controller):
 
   - with the default options, the exact solution on the mirror-symmetric
-    family (:mod:`.allocation_symmetric`: the reachable set is convex and
+    family (:mod:`.symmetric`: the reachable set is convex and
     known in closed form, a reachable reference costs one scalar Newton
     iteration, an outside one gets the set's nearest point). A single solve
     (:meth:`NlpAllocation.solve`) follows it with :data:`SOLVE_POLISH` Newton
-    steps in the full joint space (:mod:`.allocation_newton`) for warm starts
+    steps in the full joint space (:mod:`.newton`) for warm starts
     that are not mirror-symmetric, kept only where they lower the cost without
     missing the reference; the loop needs none (:data:`LOOP_POLISH`);
   - with other options (free or fixed joints, other ties, asymmetric limits),
@@ -73,13 +73,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..conventions import LEGS
-from ..dynamics.cog import eq13_cog
-from ..errors import LavctlError
-from ..params import VehicleParams
-from .allocation_newton import newton_polish
-from .allocation_rules import LIFT, LOWER
-from .allocation_symmetric import SymmetricSolver, symmetric_geometry
+from ...conventions import LEGS
+from ...dynamics.cog import eq13_cog
+from ...errors import LavctlError
+from ...params import VehicleParams
+from .newton import newton_polish
+from .rules import LIFT, LOWER
+from .symmetric import SymmetricSolver, symmetric_geometry
 
 #: A reference whose nearest reachable CoG is farther than this is unreachable, m.
 REACH_TOL_M = 1e-7
@@ -437,7 +437,7 @@ class NlpAllocation:
 
     Notes
     -----
-    An instance is also an allocation for :func:`lavctl.controllers.controller.build_controller`:
+    An instance is also an allocation for :func:`lavctl.controllers.sampled.build_controller`:
     called with ``(params, g_ref, theta_hat, theta_prev)`` on CasADi
     expressions it returns ``(theta_ref, failed)``, the fast solver warm-started
     from the previous sample's angles.

@@ -2,7 +2,7 @@
 
 The closed loop allocates with the fast solver, compiled into its 1 kHz step.
 :func:`verify_allocation` re-solves evenly spaced samples of
-a flight with IPOPT (:meth:`.allocation_nlp.NlpAllocation.solve`, ``solver =
+a flight with IPOPT (:meth:`.nlp.NlpAllocation.solve`, ``solver =
 "ipopt"``) from the same previous angles the loop used, and compares: the
 CoG each reached, the NLP's cost on the samples IPOPT finds reachable, and
 which samples IPOPT finds out of reach beside the flight's own classification
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..simulate import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
-from .allocation_nlp import NlpAllocation, allocation_cost
+from ...simulate import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
+from .nlp import NlpAllocation, allocation_cost
 from .reachable import exact_reachable_set
 
 #: Costs below this are compared as if they were this (rad^2-weighted: one
@@ -38,7 +38,7 @@ class AllocationVerification:
     cog_flight, cog_ipopt : ndarray (N, 2)
         CoG of the flight's allocated angles and of IPOPT's, m.
     cost_flight, cost_ipopt : ndarray (N,)
-        The NLP's cost of each (:func:`.allocation_nlp.allocation_cost`).
+        The NLP's cost of each (:func:`.nlp.allocation_cost`).
     ipopt_reachable : ndarray (N,) of bool
         IPOPT met the reference (residual under ``REACH_TOL_M``).
     ipopt_success : ndarray (N,) of bool

@@ -10,7 +10,7 @@ Per sample (1 kHz in the paper, zero-order hold in between):
 4. thrust and centre of thrust estimated from the rotor model at those speeds,
    and the reference CoG (Eq. 19);
 5. leg angle references from the reference CoG through the allocation: the
-   rules of Eqs. 15-17, the NLP of :mod:`.allocation_nlp`, or any function
+   rules of Eqs. 15-17, the NLP of :mod:`.allocation.nlp`, or any function
    ``(params, g_ref, theta_hat, theta_prev) -> theta_ref`` (or ``(theta_ref,
    failed)``), given the measured leg angles and the previous sample's
    references;
@@ -36,8 +36,8 @@ import casadi as ca
 
 from ..dynamics.plant import N_STATES, OMEGA_B, QUAT, THETA
 from ..params import Gains, VehicleParams
-from .allocation_nlp import cog_of
-from .allocation_rules import fore_aft_range, rule_allocation
+from .allocation.nlp import cog_of
+from .allocation.rules import fore_aft_range, rule_allocation
 from .attitude import attitude_pry, attitude_rates_pry, wrap_angle
 from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_torque_limit
 

@@ -50,10 +50,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..params import VehicleParams
-from .allocation_nlp import JOINT_NAMES, REACH_TOL_M, NlpAllocation, cog_of
-from .allocation_rules import rule_allocation
-from .reference_cog import yaw_torque_limit
+from ...params import VehicleParams
+from .nlp import JOINT_NAMES, REACH_TOL_M, NlpAllocation, cog_of
+from .rules import rule_allocation
+from ..reference_cog import yaw_torque_limit
 
 #: Radius beyond any CoG reach of the prototype, m (the bisection's upper end).
 MAX_RADIUS_M = 0.05
@@ -396,8 +396,8 @@ def _max_harmonic(alpha, beta, lo, hi):
 
 def _zonogons(allocation: NlpAllocation) -> _Zonogons:
     """The zonogon structure of an allocation's CoG map (see :class:`_Zonogons`)."""
-    from ..conventions import LEGS, leg_signs
-    from ..dynamics.cog import leg_first_moment
+    from ...conventions import LEGS, leg_signs
+    from ...dynamics.cog import leg_first_moment
 
     setup, params = allocation.setup, allocation.params
     t = np.asarray(setup.transform)

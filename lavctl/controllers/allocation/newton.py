@@ -1,6 +1,6 @@
 """A Newton iteration on the allocation NLP in the full joint space.
 
-Used to polish the symmetric-family solution (:mod:`.allocation_symmetric`)
+Used to polish the symmetric-family solution (:mod:`.symmetric`)
 where the warm start is not mirror-symmetric, so that the minimum leaves the
 family. Each iteration, unrolled into CasADi SX:
 
