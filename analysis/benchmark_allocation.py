@@ -46,7 +46,8 @@ from lavctl.controllers.allocation.nlp import (LOOP_ITERATIONS, LOOP_PASSES, REA
                                                _gauss_newton_iterations, allocation_cost, cog_of)
 from lavctl.controllers.allocation.symmetric import _feasible_interval
 from lavctl.controllers.allocation.rules import rule_allocation
-from lavctl.simulate import TABLE4, ClosedLoop, compile_function
+from lavctl.closed_loop import TABLE4, ClosedLoop
+from lavctl.codegen import compile_function
 
 PATTERNS = (2, 5, 6, 7, 8)
 

@@ -30,7 +30,7 @@ import numpy as np
 
 import lavctl
 from lavctl.controllers.sampled import build_controller
-from lavctl.simulate import TABLE4, ClosedLoop
+from lavctl.closed_loop import TABLE4, ClosedLoop
 
 DURATION = 10.0
 

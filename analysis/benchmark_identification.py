@@ -38,7 +38,7 @@ from lavctl import identification as ident
 from lavctl.dynamics.servo import substeps_per_period
 from lavctl.leg_response import hermite_at
 from lavctl.leg_synth import synthesize_experiment
-from lavctl.simulate import compile_function
+from lavctl.codegen import compile_function
 
 AXIS = "roll"
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3}

@@ -34,7 +34,7 @@ import numpy as np
 
 import lavctl
 from lavctl.exploration.batch import flight_metrics
-from lavctl.simulate import TABLE4, ClosedLoop
+from lavctl.closed_loop import TABLE4, ClosedLoop
 
 SPEC = """
 [sweep]

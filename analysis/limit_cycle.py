@@ -45,7 +45,7 @@ SWEEP = (("pitch", 1.0, 0.5), ("pitch", 2.0, 0.5), ("pitch", 1.0, 1.0), ("pitch"
 
 def _compare(vehicle, designer, axis, gains, duration, tail_s, loop=None):
     """Flight, prediction and exact decomposition of one axis's 1 deg step."""
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     k = AXES.index(axis)
     loop = loop or ClosedLoop(vehicle, allocation=designer.allocation, gains=gains)
@@ -82,7 +82,7 @@ def run(model=None, duration=30.0, tail_s=10.0, axes=AXES, sweep=(), out_dir=DEF
         None) and ``exact_error`` (why not); ``sweep``: the same per
         ``(axis, kp, kd)``; ``figures``: paths written when ``plot``.
     """
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
     from lavctl.tuning import Designer, with_axis
 
     vehicle = lavctl.load_vehicle(model)

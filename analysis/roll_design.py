@@ -34,7 +34,7 @@ import numpy as np
 import lavctl
 from lavctl.loops.margins import loop_margins
 from lavctl.loopshaping import COARSE_FREQUENCIES_RAD_S, DEFAULT_GM_DB, loop
-from lavctl.simulate import TABLE4
+from lavctl.closed_loop import TABLE4
 from lavctl.tuning import Designer, with_axis
 from lavctl.vehicle import resolve_model_path
 
@@ -193,7 +193,7 @@ def _spread(rows, n):
 
 def fly(vehicle, setup, base, row, pattern, duration, tail_s) -> dict:
     """One design flown on one Table 4 pattern: the roll step's tail and the actuators' effort."""
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     gains = with_axis(base, AXIS, row["kp"], row["kd"], row["tf_s"])
     cl = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)

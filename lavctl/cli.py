@@ -337,7 +337,7 @@ def format_verification(verification) -> list[str]:
 
 
 def cmd_simulate(args) -> int:
-    from .simulate import TABLE4, simulate
+    from .closed_loop import TABLE4, simulate
     from .tuning import load_gains
 
     check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
@@ -633,7 +633,7 @@ def _tune_robust(args) -> int:
 def cmd_tune(args) -> int:
     from .fileio import atomic_path
     from .loopshaping import AXIS_PATTERN, analyze_axis
-    from .simulate import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4, ClosedLoop
     from .tuning import Designer, gains_to_toml, load_gains, with_axis
 
     if args.robust is not None:

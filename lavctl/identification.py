@@ -209,7 +209,7 @@ def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...],
     CasADi drops what does not depend on them; the parameter values are
     inputs, so one compiled Function serves every model file and starting point.
     """
-    from .simulate import compile_function
+    from .codegen import compile_function
 
     tag = "_".join("".join(f"{k:x}" for k in inputs) for inputs in seeds)
     name = f"servo_sensitivity_{n_substeps}_{round(dt * 1e6)}us_{tag}"

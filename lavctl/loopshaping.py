@@ -539,7 +539,7 @@ def axis_limits(vehicle, allocation, pose, axis: str, *, reach=None) -> AxisLimi
     from .controllers.allocation.reachable import nlp_reachable_set, torque_authority
     from .controllers.reference_cog import yaw_torque_limit
     from .leg_response import rest_offset_band
-    from .simulate import TABLE4
+    from .closed_loop import TABLE4
 
     params = vehicle.params
     k = AXES.index(axis)

@@ -257,7 +257,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .loopshaping import AXIS_PATTERN, FREQUENCIES_RAD_S, closed_loop, loop
     from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
                            plot_reachable_sets, plot_rotor_curves, plot_steps)
-    from .simulate import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4, ClosedLoop
     from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, with_axis
 
     import control

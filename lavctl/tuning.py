@@ -251,7 +251,7 @@ class Designer:
         they meet the same margins. ``design_filter=False`` keeps the linear
         design's filter time constant in every candidate.
         """
-        from .simulate import TABLE4, ClosedLoop
+        from .closed_loop import TABLE4, ClosedLoop
 
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
@@ -416,7 +416,7 @@ def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float 
     may give a built :class:`lavctl.simulate.ClosedLoop` per label to reuse.
     Returns ``{label: {pattern: FlightResult}}``.
     """
-    from .simulate import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4, ClosedLoop
 
     out = {}
     total = len(gain_sets) * len(patterns)

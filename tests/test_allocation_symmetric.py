@@ -169,7 +169,7 @@ def test_the_loop_allocation_matches_ipopt_on_recorded_flight_inputs(vehicle, nl
     Before issue 13 the loop solver met the nearest feasible CoG within 1 um in 47 % of
     pattern 2's samples, and landed up to 1.59 mm short.
     """
-    from lavctl.simulate import TABLE4, ClosedLoop
+    from lavctl.closed_loop import TABLE4, ClosedLoop
 
     flight = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[pattern]), 3.0)
     prev = np.vstack([flight.theta[:1], flight.theta_ref[:-1]])

@@ -185,7 +185,7 @@ def test_synthetic_experiment_refuses_huge_frame_counts(vehicle):
 
 
 def test_flight_refuses_a_huge_duration_before_any_array(vehicle):
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     loop = ClosedLoop(vehicle, compile=False)
     with pytest.raises(LavctlError, match=r"duration = 1e\+09 s at dt = 0.001 s is 1e\+12 control periods"):

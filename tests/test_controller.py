@@ -116,7 +116,7 @@ def test_eq19_does_not_divide_by_zero_thrust(params):
 
 
 def test_positive_yaw_reference_turns_the_vehicle_positive(vehicle):
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     r = ClosedLoop(vehicle, compile=False).fly(np.radians([0.0, 0.0, 10.0]), 2.0)
     assert r.attitude[-1, 2] > math.radians(1.0)

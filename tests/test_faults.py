@@ -22,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from lavctl import fileio, simulate
+from lavctl import codegen, fileio
 from lavctl.cli import main
 from lavctl.errors import LavctlWarning
 
@@ -297,7 +297,7 @@ def _tiny(name: str = "lavctl_fault_test") -> ca.Function:
     return ca.Function(name, [x], [2 * x])
 
 
-needs_cc = pytest.mark.skipif(simulate._find_compiler() is None, reason="no C compiler")
+needs_cc = pytest.mark.skipif(codegen._find_compiler() is None, reason="no C compiler")
 
 
 @needs_cc
@@ -317,10 +317,10 @@ def test_compile_cache_that_cannot_be_used_falls_back_to_a_private_folder(tmp_pa
         monkeypatch.setattr(fileio.tempfile, "mkdtemp", mkdtemp)
     monkeypatch.setenv("LAVCTL_CACHE", str(cache))
     with pytest.warns(LavctlWarning, match=f"compile cache {cache} cannot be used"):
-        fun, backend = simulate.compile_function(_tiny())
+        fun, backend = codegen.compile_function(_tiny())
     assert backend == "compiled"
     assert float(fun(3.0)) == 6.0  # exact: 2 * 3 in floating point
-    assert simulate._private_cache is not None and simulate._private_cache.is_dir()
+    assert codegen._private_cache is not None and codegen._private_cache.is_dir()
 
 
 @needs_cc
@@ -331,10 +331,10 @@ def test_no_folder_to_compile_in_runs_the_virtual_machine(tmp_path, monkeypatch)
     def nowhere():
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), tempfile.gettempdir())
 
-    monkeypatch.setattr(simulate, "_private_cache_dir", nowhere)
+    monkeypatch.setattr(codegen, "_private_cache_dir", nowhere)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LavctlWarning)
-        fun, backend = simulate.compile_function(_tiny())
+        fun, backend = codegen.compile_function(_tiny())
     assert backend.startswith("casadi-vm (no folder to compile in")
     assert float(fun(3.0)) == 6.0
 
@@ -348,7 +348,7 @@ def test_a_killed_compile_s_build_folder_is_swept_by_the_next(tmp_path, monkeypa
     stale.mkdir()
     (stale / "lavctl_fun.c").write_bytes(b"/* tens of MB in real life */\n")
     monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
-    _, backend = simulate.compile_function(_tiny())
+    _, backend = codegen.compile_function(_tiny())
     assert backend == "compiled"
     assert _leftovers(tmp_path) == []
     assert [p.suffix for p in tmp_path.iterdir()] == [".so"]
@@ -357,7 +357,7 @@ def test_a_killed_compile_s_build_folder_is_swept_by_the_next(tmp_path, monkeypa
 @needs_cc
 def test_a_read_only_cache_still_serves_the_libraries_it_holds(tmp_path, monkeypatch):
     monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
-    _, backend = simulate.compile_function(_tiny("lavctl_read_only_cache_test"))
+    _, backend = codegen.compile_function(_tiny("lavctl_read_only_cache_test"))
     assert backend == "compiled"
     held = sorted(tmp_path.glob("*.so"))
     real = tempfile.mkdtemp
@@ -369,23 +369,23 @@ def test_a_read_only_cache_still_serves_the_libraries_it_holds(tmp_path, monkeyp
 
     monkeypatch.setattr(fileio.tempfile, "mkdtemp", mkdtemp)
     with pytest.warns(LavctlWarning, match="cannot be used"):
-        fun, backend = simulate.compile_function(_tiny("lavctl_read_only_cache_test"))
+        fun, backend = codegen.compile_function(_tiny("lavctl_read_only_cache_test"))
     assert backend == "compiled" and float(fun(4.0)) == 8.0  # exact in floating point
-    assert not list(simulate._private_cache.glob(held[0].name))  # loaded from the cache, not compiled again
+    assert not list(codegen._private_cache.glob(held[0].name))  # loaded from the cache, not compiled again
 
 
 @needs_cc
 def test_a_full_cache_disk_compiles_in_the_private_folder(tmp_path, monkeypatch):
     monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
-    real = simulate._build
+    real = codegen._build
 
     def build(fun, flags, compiler, cache, stage):
         if cache == tmp_path:  # ENOSPC while writing the source into the cache's disk
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(stage / "lavctl_fun.c"))
         return real(fun, flags, compiler, cache, stage)
 
-    monkeypatch.setattr(simulate, "_build", build)
+    monkeypatch.setattr(codegen, "_build", build)
     with pytest.warns(LavctlWarning, match="cannot be used \\(No space left on device\\)"):
-        fun, backend = simulate.compile_function(_tiny("lavctl_full_cache_test"))
+        fun, backend = codegen.compile_function(_tiny("lavctl_full_cache_test"))
     assert backend == "compiled" and float(fun(1.5)) == 3.0  # exact in floating point
     assert list(tmp_path.iterdir()) == []  # the cache's build folder went too

@@ -204,7 +204,7 @@ def designer(vehicle):
 
 @pytest.fixture(scope="module")
 def pitch_flight(vehicle, designer):
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=designer.allocation)
     return loop.fly(np.radians([1.0, 0.0, 0.0]), 20.0, x0=designer.model.op.x)
@@ -323,7 +323,7 @@ def test_roll_prediction_with_a_stable_roll_loop(vehicle, designer):
     # amplitude is not (2.8 % per degree), and the roll servos carry gravity, whose
     # Stribeck jump makes them less of a pure backlash: the documented miss is -18 %
     # (DF 0.101 deg, flight 0.124 deg), asserted within -25 % to -10 %.
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
     from lavctl.tuning import with_axis
 
     gains = with_axis(vehicle.params.gains, "roll", 1.0, 0.2)

@@ -21,7 +21,7 @@ import math
 import numpy as np
 import pytest
 
-from lavctl.simulate import TABLE4, ClosedLoop
+from lavctl.closed_loop import TABLE4, ClosedLoop
 
 DURATION_S = 30.0
 TAIL_S = 5.0

@@ -65,7 +65,7 @@ def test_a_body_cog_offset_moves_the_vehicle_cog_by_its_share_of_the_mass(vehicl
 
 
 def test_the_hover_trim_follows_the_moment_balance_about_the_moved_cog(vehicle):
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     p = vehicle.params
     loop = ClosedLoop(vehicle, allocation="rule", compile=False)

@@ -110,7 +110,7 @@ def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(
 
 def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on(designer, pitch_tuning, monkeypatch):
     from lavctl.errors import SimulationError
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     fly, calls = ClosedLoop.fly, []
 
@@ -181,7 +181,7 @@ def test_an_unreachable_settling_target_names_the_bound(designer):
 
 def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(vehicle, designer):
     from lavctl.loopshaping import closed_loop
-    from lavctl.simulate import ClosedLoop
+    from lavctl.closed_loop import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=designer.allocation)
     w = np.array([0.2, 1.0])

@@ -71,7 +71,7 @@ _LOOPS: dict[str, tuple] = {}  # context key -> (loop, params, gains by label), 
 
 def _loop(context: SweepContext):
     if context.key not in _LOOPS:
-        from ..simulate import ClosedLoop
+        from ..closed_loop import ClosedLoop
         from ..vehicle import Vehicle
 
         with tempfile.TemporaryDirectory() as folder:  # load_params reads a file

@@ -283,7 +283,7 @@ def _read_text(path: Path) -> str:
 
 
 def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
-    from ..simulate import TABLE4
+    from ..closed_loop import TABLE4
 
     if "flight" not in data:
         r.fail("flight", "missing: at least one [[flight]] is needed")

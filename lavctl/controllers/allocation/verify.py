@@ -6,7 +6,7 @@ a flight with IPOPT (:meth:`.nlp.NlpAllocation.solve`, ``solver =
 "ipopt"``) from the same previous angles the loop used, and compares: the
 CoG each reached, the NLP's cost on the samples IPOPT finds reachable, and
 which samples IPOPT finds out of reach beside the flight's own classification
-by the exact reachable set (:meth:`lavctl.simulate.FlightResult.classify_allocation`).
+by the exact reachable set (:meth:`lavctl.flight.FlightResult.classify_allocation`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ...simulate import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
+from .classify import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
 from .nlp import NlpAllocation, allocation_cost
 from .reachable import exact_reachable_set
 
@@ -45,7 +45,7 @@ class AllocationVerification:
         IPOPT's own convergence status.
     flight_outside : ndarray (N,) of bool
         The flight's classification of the same samples: reference outside the
-        exact reachable set (:func:`lavctl.simulate.classify_allocation`).
+        exact reachable set (:func:`.classify.classify_allocation`).
     flight_met : ndarray (N,) of bool
         Samples where the flight's allocated CoG met the reference (within ``REACH_TOL_M``).
     ipopt_time_s : float
@@ -128,7 +128,7 @@ def verify_allocation(flight, samples: int, allocation: NlpAllocation | None = N
 
     Parameters
     ----------
-    flight : lavctl.simulate.FlightResult
+    flight : lavctl.flight.FlightResult
     samples : int
         How many samples, at least 1 (all of them if the flight is shorter).
     allocation : NlpAllocation, optional

@@ -1,4 +1,5 @@
-"""The closed loop: signs, symmetry, compiled = interpreted, and bad input."""
+"""The closed loop and its flights: signs, symmetry, compiled = interpreted, metrics, CSV, the
+allocation's classification, run-time gains and plants, and bad input."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from lavctl.closed_loop import TABLE4, ClosedLoop, simulate
 from lavctl.controllers.allocation.nlp import NlpAllocation
-from lavctl.simulate import TABLE4, ClosedLoop, simulate
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def test_a_flight_diverging_in_roll_stops_at_the_envelope_naming_roll_and_time(v
     import re
 
     from lavctl.errors import SimulationError
-    from lavctl.simulate import ROLL_LIMIT_RAD
+    from lavctl.closed_loop import ROLL_LIMIT_RAD
     from lavctl.tuning import with_axis
 
     # A roll kp with the wrong sign: positive feedback, the legs push the roll away at full torque.
@@ -185,10 +186,10 @@ def test_classify_allocation_labels_each_kind_of_miss(params):
 
     Distances come from the exact region (accurate to 1e-10 m), so 1e-9 m.
     """
+    from lavctl.controllers.allocation.classify import (ALLOCATION_LABELS, INVALID, MET, NOT_CONVERGED, OUTSIDE,
+                                                         OUTSIDE_NOT_CONVERGED, classify_allocation)
     from lavctl.controllers.allocation.nlp import NlpAllocation
     from lavctl.controllers.allocation.reachable import exact_reachable_set
-    from lavctl.simulate import (ALLOCATION_LABELS, INVALID, MET, NOT_CONVERGED, OUTSIDE, OUTSIDE_NOT_CONVERGED,
-                                 classify_allocation)
 
     region = exact_reachable_set(NlpAllocation(params))
     reach = region.x_range_m[1]
@@ -314,7 +315,7 @@ def test_verify_allocation_refuses_a_sample_count_that_is_not_a_positive_integer
 def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
     from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation
     from lavctl.controllers.allocation.reachable import exact_reachable_set
-    from lavctl.simulate import OUTSIDE, OUTSIDE_NOT_CONVERGED
+    from lavctl.controllers.allocation.classify import OUTSIDE, OUTSIDE_NOT_CONVERGED
 
     nlp = NlpAllocation(vehicle.params, AllocationOptions(fixed=("RR",)))
     r = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[2]), 0.1)
@@ -354,27 +355,6 @@ def test_a_flight_result_has_a_short_repr(vehicle):
     # One line of what was flown and where it ended; 500 characters is ample for it.
     assert len(text) < 500 and "\n" not in text, text
     assert text.startswith("<FlightResult: 2000 samples over 2 s") and "reference pitch 5" in text
-
-
-def test_a_compile_is_announced_only_when_no_cached_library_exists(tmp_path, monkeypatch, caplog):
-    import logging
-
-    import casadi as ca
-
-    from lavctl.simulate import _find_compiler, compile_function
-
-    if _find_compiler() is None:
-        pytest.skip("no C compiler: nothing is compiled, nothing announced")
-    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path / "cache"))
-    x = ca.SX.sym("x")
-    fun = ca.Function("lavctl_closed_loop_test", [x], [2 * x])
-    with caplog.at_level(logging.INFO, logger="lavctl.compile"):
-        compile_function(fun)
-        first = [r.getMessage() for r in caplog.records]
-        caplog.clear()
-        compiled, backend = compile_function(fun)  # now cached: silent
-    assert first == ["compiling the closed loop (once, about 1 s)..."]
-    assert caplog.records == [] and backend == "compiled" and float(compiled(3.0)) == 6.0
 
 
 def test_the_cli_shows_a_compile_notice_as_one_line(capsys):
@@ -424,7 +404,7 @@ def compiled(monkeypatch, tmp_path):
     """The C source of every Function the loops built from here on would compile (they run in the VM instead)."""
     import casadi as ca
 
-    from lavctl import simulate as sim
+    from lavctl import closed_loop
 
     sources = []
 
@@ -435,7 +415,7 @@ def compiled(monkeypatch, tmp_path):
         sources.append((tmp_path / "chunk.c").read_bytes())
         return fun, "casadi-vm (test)"
 
-    monkeypatch.setattr(sim, "compile_function", record)
+    monkeypatch.setattr(closed_loop, "compile_function", record)
     return sources
 
 

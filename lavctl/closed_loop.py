@@ -4,50 +4,30 @@ Per control period ``dt`` (the paper's 1 ms): the controller samples the state
 and computes the servo and rotor references, which are held (zero-order hold)
 while the plant is integrated over the period by :mod:`lavctl.integrator`.
 Controller and plant step are one CasADi Function, run as a ``mapaccum`` over
-chunks of samples, so no Python code runs per time step.
+chunks of samples, so no Python code runs per time step. A flight's samples
+come back as a :class:`lavctl.flight.FlightResult`.
 
-**Speed.** Where a C compiler is found (``cc``, ``gcc`` or ``clang``, or
-``$CC``), the chunk Function is generated as C, compiled once and cached by a
-hash of its source (``$LAVCTL_CACHE``, default ``~/.cache/lavctl``). A second
-run with the same model, allocation and ``dt`` loads the cached library. The
-gains are a run-time input of the compiled code (``ClosedLoop.fly(...,
+**Speed.** Where a C compiler is found, the chunk Function is compiled once and
+cached by a hash of its source (:func:`lavctl.codegen.compile_function`): a
+second run with the same model, allocation and ``dt`` loads the cached library.
+The gains are a run-time input of the compiled code (``ClosedLoop.fly(...,
 gains=...)``, :meth:`ClosedLoop.with_gains`): a new gain set compiles nothing.
 Without a compiler it runs in CasADi's virtual machine, with the same numbers,
 more slowly.
-
-The C source (tens of MB for some Functions) is generated in a per-process
-build folder inside the cache (``.build.lavctl-HOST-PID-*``), removed when the
-compile ends, fails or is interrupted; one a killed process left is swept at the
-next compile. Where the cache folder cannot be created or written (a read-only
-home, ``LAVCTL_CACHE`` naming a file), a private folder in the system temp
-stands in for the run, with a :class:`~lavctl.errors.LavctlWarning`; where no
-folder can be written at all, the virtual machine runs.
 """
 
 from __future__ import annotations
 
-import atexit
 import copy
-import errno
-import hashlib
-import logging
 import math
-import os
-import platform
-import shutil
-import subprocess
-import tempfile
-import warnings
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import casadi as ca
 import numpy as np
 
 from .bounds import MAX_PLANT_SUBSTEPS, check_samples
-from .conventions import AXES, joint_signal_names
-from .controllers.allocation.nlp import REACH_TOL_M, NlpAllocation, check_weights
+from .codegen import compile_function
+from .controllers.allocation.nlp import NlpAllocation, check_weights
 from .controllers.allocation.rules import rule_allocation
 from .controllers.attitude import attitude_rates_pry
 from .controllers.sampled import N_GAINS, build_controller, gain_vector
@@ -56,13 +36,22 @@ from .dynamics.plant import N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_D
 from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
 from .dynamics.tunable import TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector, with_values
 from .dynamics.servo import pd_voltage
-from . import fileio
-from .errors import LavctlWarning, SimulationError
-from .fileio import write_columns_csv
+from .errors import SimulationError
+from .flight import FlightResult
 from .integrator import apply_stops, build_deferred_step
 from .vehicle import check_hover_supply, check_hover_thrusts, hover_thrusts
-from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
 from .params import VehicleParams
+
+__all__ = [
+    "AXIS_PATTERN",
+    "CHUNK",
+    "N_CARRIED",
+    "PITCH_LIMIT_RAD",
+    "ROLL_LIMIT_RAD",
+    "TABLE4",
+    "ClosedLoop",
+    "simulate",
+]
 
 #: Table 4: reference (pitch, roll, yaw) in degrees of each simulation pattern.
 TABLE4: dict[int, tuple[float, float, float]] = {
@@ -76,6 +65,10 @@ TABLE4: dict[int, tuple[float, float, float]] = {
     8: (0.0, 0.0, 30.0),
 }
 
+#: Table 4 pattern of each axis used for its authority bound and nonlinear checks: the
+#: smallest step (pitch 5 deg, roll 5 deg, yaw 10 deg).
+AXIS_PATTERN: dict[str, int] = {"pitch": 1, "roll": 2, "yaw": 7}
+
 #: A simulation stops with an error when |pitch| exceeds this (Z-Y-X Euler singularity at 90 deg).
 PITCH_LIMIT_RAD = math.radians(80.0)
 
@@ -86,6 +79,7 @@ PITCH_LIMIT_RAD = math.radians(80.0)
 #: The same bound as pitch keeps the envelope symmetric; Table 4 flies at most 25 deg.
 ROLL_LIMIT_RAD = math.radians(80.0)
 
+#: Samples per call of the compiled chunk Function (its ``mapaccum`` length).
 CHUNK = 1000
 
 #: Length of the state carried between samples: the plant state, the joints to
@@ -93,549 +87,6 @@ CHUNK = 1000
 #: the last leg angle references (the allocation's warm start and the servo
 #: reference rate's memory) and the derivative filters' states (3).
 N_CARRIED = N_STATES + 27
-
-#: Default final window of the steady-state metrics, s.
-DEFAULT_TAIL_S = 2.0
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("LAVCTL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "lavctl")
-    return Path(root)
-
-
-#: This process's private fallback cache, made when the cache folder cannot be used; removed at exit.
-_private_cache: Path | None = None
-
-
-def _private_cache_dir() -> Path:
-    """A private folder in the system temp for this process's compiled code (removed at exit)."""
-    global _private_cache
-    if _private_cache is None or not _private_cache.is_dir():
-        temp = Path(tempfile.gettempdir())
-        fileio.sweep_stale(temp, "lavctl-cache")
-        _private_cache = fileio.make_temp_dir(temp, "lavctl-cache")
-        _private_cache.chmod(0o700)  # compiled code that this process loads: nobody else's to replace
-        atexit.register(fileio.remove_path, _private_cache)
-    return _private_cache
-
-
-def _staging_folder() -> tuple[Path, Path]:
-    """(cache, staging): the cache folder and a per-process build folder inside it.
-
-    Stale build folders and staged libraries of killed processes are swept first.
-    Where the cache folder cannot be created or written, a private folder in the
-    system temp stands in (:func:`_private_staging`).
-    """
-    cache = _cache_dir()
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        fileio.sweep_stale(cache)
-        return cache, fileio.make_temp_dir(cache, "build")
-    except FileExistsError:
-        reason = "it exists and is not a folder"
-    except OSError as exc:
-        reason = exc.strerror or str(exc)
-    return _private_staging(cache, reason)
-
-
-def _private_staging(cache: Path, reason: str) -> tuple[Path, Path]:
-    """The private fallback cache and a build folder in it, with a :class:`LavctlWarning` saying why."""
-    private = _private_cache_dir()
-    if str(cache) not in _warned_caches:  # once per folder and process
-        _warned_caches.add(str(cache))
-        warnings.warn(f"compile cache {cache} cannot be used ({reason}); compiling into the private folder "
-                      f"{private} for this run only (set LAVCTL_CACHE to a writable folder)", LavctlWarning,
-                      stacklevel=4)
-    return private, fileio.make_temp_dir(private, "build")
-
-
-_warned_caches: set[str] = set()
-
-
-def _find_compiler() -> str | None:
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
-
-
-def _compiler_identity(compiler: str) -> str:
-    """What makes a compiled library valid: compiler, its version, the machine."""
-    try:
-        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
-    except (OSError, subprocess.SubprocessError):
-        version = ""
-    return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
-
-
-#: Where a compile about to happen is announced (INFO): the library never prints; the CLI shows it.
-COMPILE_LOG = logging.getLogger("lavctl.compile")
-
-#: Generated C the compiler gets through per second at -O2, bytes/s: the closed loop's 340 kB took 2.7 s
-#: on the 2-core reference machine. Only for the announced estimate.
-COMPILE_BYTES_PER_S = 125e3
-
-#: How a compile is announced, by the start of the function's name.
-_COMPILE_WHAT = {"lavctl_closed_loop": "the closed loop", "servo_sensitivity": "the servo model for the fit"}
-
-
-def _in_vm(fun: ca.Function, reason: str) -> tuple[ca.Function, str]:
-    """``fun`` to run in CasADi's virtual machine, with a warning saying why (same numbers, slower)."""
-    reason = " ".join(reason.split())
-    warnings.warn(f"running in CasADi's virtual machine, more slowly ({reason})", LavctlWarning, stacklevel=3)
-    return fun, f"casadi-vm ({reason})"
-
-
-def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
-    """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
-
-    The cache key hashes the generated C source, the flags, the compiler and its
-    version, the machine architecture and the CasADi version. When no cached
-    library exists, an INFO record on :data:`COMPILE_LOG` says so before the
-    compiler runs ("compiling the closed loop (once, about 3 s)...").
-
-    Returns
-    -------
-    (function, backend) : (casadi.Function, str)
-        ``backend`` is ``"compiled"``, or ``"casadi-vm"`` with the reason in
-        parentheses when no library could be built.
-    """
-    compiler = _find_compiler()
-    if compiler is None:
-        return fun, "casadi-vm (no C compiler found)"
-    try:
-        cache, stage = _staging_folder()
-    except OSError as exc:  # not even the system temp: the virtual machine needs no files
-        return _in_vm(fun, f"no folder to compile in: {exc.strerror or exc}")
-    try:
-        try:
-            lib = _build(fun, flags, compiler, cache, stage)
-        except OSError as exc:  # the cache's disk is full or read-only: once more in the private folder
-            if cache == _private_cache:
-                raise
-            fileio.remove_path(stage)
-            cache, stage = _private_staging(cache, f"{exc.strerror or exc}")
-            lib = _build(fun, flags, compiler, cache, stage)
-    except _CompileFailed as exc:
-        return _in_vm(fun, f"compile failed: {exc}")
-    except (OSError, RuntimeError) as exc:  # the VM needs no files
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        return _in_vm(fun, f"compiling failed: {where}{getattr(exc, 'strerror', None) or exc}")
-    finally:
-        fileio.remove_path(stage)
-    return ca.external(fun.name(), str(lib)), "compiled"
-
-
-class _CompileFailed(Exception):
-    """The C compiler refused the generated source (its first line of complaint is the message)."""
-
-
-def _build(fun: ca.Function, flags, compiler: str, cache: Path, stage: Path) -> Path:
-    """Generate ``fun``'s C source in ``stage`` and compile it into ``cache``, unless it is there; the library."""
-    src = stage / "lavctl_fun.c"
-    cg = ca.CodeGenerator(src.name, {"with_header": False})
-    cg.add(fun)
-    cg.generate(str(stage) + os.sep)
-    code = src.read_bytes()
-    # CasADi writes the file without checking the writes: a full disk leaves it cut short, silently.
-    if not code.rstrip().endswith(b"#endif"):
-        raise OSError(errno.ENOSPC, "the generated source was cut short, the disk full?", str(src))
-    identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
-    key = hashlib.sha256(code + identity).hexdigest()[:24]
-    name = f"{fun.name()}_{key}.so"
-    lib = cache / name
-    shared = _cache_dir() / name
-    if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
-        return shared
-    if not lib.exists():
-        what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
-        # "once": the library is cached; the private fallback folder goes with the process.
-        when = "this run only" if cache == _private_cache else "once"
-        COMPILE_LOG.info("compiling %s (%s, about %.0f s)...", what, when, max(1.0, len(code) / COMPILE_BYTES_PER_S))
-        out = stage / "lib.so"
-        proc = subprocess.run(
-            [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
-            capture_output=True, text=True,
-        )
-        if proc.returncode != 0:
-            if "No space left" in proc.stderr:
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
-            raise _CompileFailed((proc.stderr.strip().splitlines() or ["unknown error"])[0][:120])
-        os.replace(out, lib)  # atomic, and in the same folder tree: a concurrent run sees all or nothing
-    return lib
-
-
-#: Labels of :func:`classify_allocation`, by code.
-ALLOCATION_LABELS: tuple[str, ...] = ("met", "outside", "outside_not_converged", "not_converged", "invalid")
-MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, NOT_CONVERGED, INVALID = range(len(ALLOCATION_LABELS))
-
-
-@dataclass(frozen=True)
-class AllocationClassification:
-    """Why each sample's allocated CoG missed its reference, decided by the exact reachable set.
-
-    Attributes
-    ----------
-    labels : ndarray (n,) of int
-        Codes into :data:`ALLOCATION_LABELS`: ``met`` (the allocated CoG is within
-        ``tol_m`` of the reference, which is therefore reachable); ``outside``
-        (the reference is farther than ``tol_m`` from the reachable set and the
-        allocation landed within ``tol_m`` of as close as it can get);
-        ``outside_not_converged`` (outside, and the allocation landed more than
-        ``tol_m`` farther than the nearest reachable point); ``not_converged``
-        (the reference is reachable, the allocation missed it by more than
-        ``tol_m``); ``invalid`` (a non-finite reference or allocated CoG).
-    failed : ndarray (n,) of bool
-        Where the allocation fell back to the last angles (``alloc_failed``); a
-        sample is labelled independently of this flag.
-    distance_m : ndarray (n,)
-        Distance of the reference from the reachable set, m (0 where it was met,
-        NaN where invalid).
-    excess_m : ndarray (n,)
-        How much farther the allocated CoG is from the reference than the nearest
-        reachable point, m (the solver's miss beyond what the set allows).
-    tol_m : float
-    """
-
-    labels: np.ndarray
-    failed: np.ndarray
-    distance_m: np.ndarray
-    excess_m: np.ndarray
-    tol_m: float
-
-    def fraction(self, *labels: int) -> float:
-        """Fraction of the samples with any of the given label codes."""
-        return float(np.mean(np.isin(self.labels, labels))) if self.labels.size else 0.0
-
-    def _largest(self, values, *labels) -> float:
-        on = np.isin(self.labels, labels)
-        return float(values[on].max()) if on.any() else 0.0
-
-    @property
-    def outside_fraction(self) -> float:
-        """Samples whose reference is outside the reachable set (wherever the allocation landed)."""
-        return self.fraction(OUTSIDE, OUTSIDE_NOT_CONVERGED)
-
-    @property
-    def not_converged_fraction(self) -> float:
-        """Samples whose reference is reachable but was missed by more than ``tol_m``."""
-        return self.fraction(NOT_CONVERGED)
-
-    @property
-    def outside_not_converged_fraction(self) -> float:
-        """Outside samples where the allocation stopped more than ``tol_m`` short of the nearest point."""
-        return self.fraction(OUTSIDE_NOT_CONVERGED)
-
-    @property
-    def failure_fraction(self) -> float:
-        return float(np.mean(self.failed)) if self.failed.size else 0.0
-
-    @property
-    def max_outside_m(self) -> float:
-        """Largest distance of an outside reference from the reachable set, m."""
-        return self._largest(self.distance_m, OUTSIDE, OUTSIDE_NOT_CONVERGED)
-
-    @property
-    def max_not_converged_m(self) -> float:
-        """Largest miss of a reachable reference (beyond the nearest point, which is within ``tol_m``), m."""
-        return self._largest(self.excess_m, NOT_CONVERGED)
-
-    @property
-    def max_outside_not_converged_m(self) -> float:
-        """Largest distance beyond the nearest reachable point where an outside reference was missed, m."""
-        return self._largest(self.excess_m, OUTSIDE_NOT_CONVERGED)
-
-    def to_dict(self) -> dict:
-        return {
-            "tol_mm": self.tol_m * 1e3,
-            "outside_fraction": self.outside_fraction,
-            "max_outside_mm": self.max_outside_m * 1e3,
-            "not_converged_fraction": self.not_converged_fraction,
-            "max_not_converged_mm": self.max_not_converged_m * 1e3,
-            "outside_not_converged_fraction": self.outside_not_converged_fraction,
-            "max_outside_not_converged_mm": self.max_outside_not_converged_m * 1e3,
-            "failure_fraction": self.failure_fraction,
-            "invalid_fraction": self.fraction(INVALID),
-        }
-
-
-def classify_allocation(region, cog_ref, cog_alloc, failed, tol_m: float = REACH_TOL_M) -> AllocationClassification:
-    """Label every sample of a flight by why its allocated CoG missed the reference.
-
-    Only the samples missed by more than ``tol_m`` are looked up in the
-    region: a reference met within ``tol_m`` is reachable by witness (the
-    allocated angles), so flights where the allocation meets its references
-    cost no region queries.
-
-    Parameters
-    ----------
-    region : lavctl.controllers.allocation.reachable.ReachableRegion
-        The allocation's exact reachable set (:func:`lavctl.controllers.allocation.reachable.exact_reachable_set`).
-    cog_ref, cog_alloc : array_like (n, 2)
-        Reference CoG and the CoG of the allocated angles, m.
-    failed : array_like (n,) of bool
-    tol_m : float
-        m; default :data:`lavctl.controllers.allocation.nlp.REACH_TOL_M`.
-
-    Returns
-    -------
-    AllocationClassification
-    """
-    ref = np.asarray(cog_ref, dtype=float)
-    alloc = np.asarray(cog_alloc, dtype=float)
-    failed = np.asarray(failed, dtype=bool).reshape(-1)
-    if ref.ndim != 2 or ref.shape[1] != 2 or alloc.shape != ref.shape or failed.shape != (ref.shape[0],):
-        raise ValueError(f"cog_ref and cog_alloc must be (n, 2) and failed (n,), got {ref.shape}, {alloc.shape}, "
-                         f"{failed.shape}")
-    if not (math.isfinite(tol_m) and tol_m > 0):
-        raise ValueError(f"tol_m must be a positive finite distance in m, got {tol_m!r}")
-    n = ref.shape[0]
-    miss = np.linalg.norm(alloc - ref, axis=1)
-    valid = np.isfinite(miss)
-    labels = np.full(n, MET, dtype=np.int8)
-    labels[~valid] = INVALID
-    distance = np.where(valid, 0.0, np.nan)
-    excess = np.where(valid, miss, np.nan)
-    ask = np.flatnonzero(valid & (miss > tol_m))
-    if ask.size:
-        dist, _ = region.nearest(ref[ask])
-        distance[ask] = dist
-        excess[ask] = miss[ask] - dist
-        outside = dist > tol_m
-        labels[ask] = np.where(outside, np.where(excess[ask] > tol_m, OUTSIDE_NOT_CONVERGED, OUTSIDE), NOT_CONVERGED)
-    return AllocationClassification(labels, failed.copy(), distance, excess, float(tol_m))
-
-
-@dataclass(frozen=True)
-class FlightResult:
-    """A closed-loop flight, sampled at the control rate.
-
-    Angles in rad, rates in rad/s (the ``columns`` and ``metrics`` views give
-    degrees). Arrays have one row per sample ``t[k] = k * dt``.
-
-    Attributes
-    ----------
-    t : ndarray (n,)
-    reference : ndarray (3,)
-        (pitch, roll, yaw) reference, rad.
-    attitude, rates : ndarray (n, 3)
-        Measured (pitch, roll, yaw) and their rates.
-    theta, theta_ref : ndarray (n, 8)
-        Leg angles and their servo references (yaw x 4, roll x 4).
-    psi, psi_ref : ndarray (n, 2)
-        Rotor speeds and references (front, rear), rad/s.
-    cog, cog_ref : ndarray (n, 3), (n, 2)
-        Actual CoG (body frame, m) and the controller's reference CoG (Eq. 19).
-    cog_alloc : ndarray (n, 2)
-        The CoG the allocated leg angles give (Eqs. 13-14), m: ``cog_ref``
-        where the reference is within reach.
-    alloc_failed : ndarray (n,) of bool
-        Samples where the allocation failed and the last angles were kept.
-    torque : ndarray (n, 3)
-        Torque command (pitch, roll, yaw), N*m (Eq. 18).
-    servo_voltage, servo_current : ndarray (n, 8)
-    rotor_voltage : ndarray (n, 2), optional
-        The rotor speed controllers' output at each sample, V.
-    states : ndarray (n, 41)
-        The full state (see :mod:`lavctl.dynamics.plant`).
-    allocation : str
-        Which allocation flew it.
-    backend : str
-        ``"compiled"``, or ``"casadi-vm"`` (with the reason when compiling failed).
-    params : lavctl.params.VehicleParams, optional
-        The vehicle flown: its servo resistances, supply voltages and joint
-        limits are what :meth:`actuator_metrics` measures against.
-    nlp_allocation : NlpAllocation, optional
-        The NLP allocation that flew it (None for the rules or a custom
-        function): its exact reachable set classifies the samples
-        (:meth:`classify_allocation`).
-    """
-
-    t: np.ndarray
-    reference: np.ndarray
-    attitude: np.ndarray
-    rates: np.ndarray
-    theta: np.ndarray
-    theta_ref: np.ndarray
-    psi: np.ndarray
-    psi_ref: np.ndarray
-    cog: np.ndarray
-    cog_ref: np.ndarray
-    torque: np.ndarray
-    servo_voltage: np.ndarray
-    servo_current: np.ndarray
-    states: np.ndarray
-    cog_alloc: np.ndarray
-    alloc_failed: np.ndarray
-    allocation: str = "nlp"
-    reference_samples: np.ndarray | None = None
-    backend: str = "casadi-vm"
-    dt: float = field(default=1e-3)
-    rotor_voltage: np.ndarray | None = None
-    params: VehicleParams | None = None
-    nlp_allocation: NlpAllocation | None = field(default=None, repr=False, compare=False)
-
-    def __repr__(self) -> str:
-        # The arrays run to tens of thousands of numbers: a repr says what the flight was and where it ended.
-        ref = ", ".join(f"{a} {v:g}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.reference)))
-        end = ", ".join(f"{a} {v:+.3f}" for a, v in zip(("pitch", "roll", "yaw"), np.degrees(self.attitude[-1])))
-        return (f"<FlightResult: {self.t.size} samples over {self.t.size * self.dt:g} s at dt = {self.dt:g} s; "
-                f"reference {ref} deg; final {end} deg; allocation {self.allocation} ({self.backend})>")
-
-    @property
-    def theta_dot(self) -> np.ndarray:
-        """Joint rates (n, 8), rad/s; exactly 0 where a joint is held at rest."""
-        return self.states[:, THETA_DOT]
-
-    def default_tail_s(self) -> float:
-        """The steady-state window: 2 s (:data:`DEFAULT_TAIL_S`), at most a quarter of the flight."""
-        return min(DEFAULT_TAIL_S, 0.25 * float(self.t[-1] - self.t[0]))
-
-    def metrics(self, *, tail_s: float | None = None) -> dict[str, StepMetrics]:
-        """Step metrics of every axis with a non-zero reference (degrees, seconds).
-
-        A yaw reference counts as its equivalent within 180 deg of the start
-        (350 deg is the -10 deg the vehicle flies to).
-
-        ``tail_s`` is the final window of the steady-state figures; default 2 s
-        (two periods of the slowest stick-slip cycle seen, about 1 Hz), at most a
-        quarter of the flight.
-        """
-        if tail_s is None:
-            tail_s = self.default_tail_s()
-        deg = np.degrees(self.attitude)
-        ref = np.degrees(np.asarray(self.reference, dtype=float))
-        # Yaw is flown the short way round (the controller wraps its error, and the attitude
-        # here is unwrapped): the target is the reference's equivalent nearest the start.
-        ref[2] = deg[0, 2] + (ref[2] - deg[0, 2] + 180.0) % 360.0 - 180.0
-        out = {}
-        for k, axis in enumerate(AXES):
-            if self.reference[k] == 0:
-                continue
-            others = [(deg[:, j], ref[j]) for j in range(3) if j != k]
-            out[axis] = step_metrics(self.t, deg[:, k], ref[k], others, tail_s=tail_s)
-        return out
-
-    def actuator_metrics(self, *, tail_s: float | None = None) -> ActuatorMetrics:
-        """Servo and rotor effort over the steady-state window (:func:`lavctl.metrics.actuator_metrics`).
-
-        ``tail_s`` defaults to the window of :meth:`metrics`; whole-flight peaks come with it.
-
-        Raises
-        ------
-        ValueError
-            If the result does not carry the vehicle's parameters (``params``).
-        """
-        if self.params is None:
-            raise ValueError("actuator_metrics needs the FlightResult's params (the vehicle flown)")
-        p = self.params
-        servos = [p.servo.yaw] * 4 + [p.servo.roll] * 4
-        leg = p.leg
-        rotor = {} if self.rotor_voltage is None else {
-            "psi": self.psi, "rotor_voltage": self.rotor_voltage, "rotor_supply_voltage": p.rotor.supply_voltage}
-        return actuator_metrics(
-            self.t, self.theta, self.theta_dot, self.servo_current, self.servo_voltage,
-            resistance=[s.resistance for s in servos], supply_voltage=[s.supply_voltage for s in servos],
-            lower_limit=[leg.yaw_min] * 4 + [leg.roll_min] * 4, upper_limit=[leg.yaw_max] * 4 + [leg.roll_max] * 4,
-            tail_s=self.default_tail_s() if tail_s is None else tail_s, **rotor,
-        )
-
-    def classify_allocation(self, tol_m: float = REACH_TOL_M) -> AllocationClassification | None:
-        """Each sample's allocation outcome (:func:`classify_allocation`), or None without an NLP allocation.
-
-        The allocation's exact reachable set is built on the first call (well
-        under a second; then cached per allocation).
-        """
-        if self.nlp_allocation is None:
-            return None
-        from .controllers.allocation.reachable import exact_reachable_set
-
-        region = exact_reachable_set(self.nlp_allocation)
-        return classify_allocation(region, self.cog_ref, self.cog_alloc, self.alloc_failed, tol_m)
-
-    def allocation_summary(self) -> dict:
-        """How often, why and by how much the allocated CoG missed the reference.
-
-        Returns
-        -------
-        dict
-            ``allocation``; ``failures`` (samples where the allocation fell back to
-            the last angles) and ``failure_fraction``; ``miss_fraction`` (allocated
-            CoG more than :data:`REACH_TOL_M` from the reference, whatever the
-            reason) and ``max_shortfall_mm`` (the largest such miss);
-            ``classification``. For an NLP allocation, decided by its exact
-            reachable set (:meth:`classify_allocation`): ``outside_fraction``
-            and ``max_outside_mm`` (references out of reach, and how far),
-            ``not_converged_fraction`` and ``max_not_converged_mm`` (reachable
-            references missed), ``outside_not_converged_fraction`` and
-            ``max_outside_not_converged_mm`` (out of reach, and the allocation
-            stopped short of the nearest point), and ``unreachable_fraction`` =
-            ``outside_fraction``. Without one (the rules, a custom function)
-            ``classification`` says so, those keys are None and
-            ``unreachable_fraction`` is the ``miss_fraction``.
-        """
-        short = np.linalg.norm(self.cog_alloc - self.cog_ref, axis=1)
-        summary = {
-            "allocation": self.allocation,
-            "failures": int(np.count_nonzero(self.alloc_failed)),
-            "failure_fraction": float(np.mean(self.alloc_failed)),
-            "miss_fraction": float(np.mean(short > REACH_TOL_M)),
-            "max_shortfall_mm": float(np.nanmax(short) * 1e3) if np.isfinite(short).any() else float("nan"),
-        }
-        c = self.classify_allocation()
-        if c is None:
-            keys = ("outside_fraction", "max_outside_mm", "not_converged_fraction", "max_not_converged_mm",
-                    "outside_not_converged_fraction", "max_outside_not_converged_mm")
-            summary.update({
-                "classification": f"not available: the {self.allocation!r} allocation has no exact reachable set "
-                                  "(an NLP allocation has)",
-                "unreachable_fraction": summary["miss_fraction"],
-                **{k: None for k in keys},
-            })
-            return summary
-        figures = c.to_dict()
-        summary.update({
-            "classification": "exact reachable set",
-            "unreachable_fraction": figures["outside_fraction"],
-            **{k: v for k, v in figures.items() if k not in ("failure_fraction",)},
-        })
-        return summary
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """Signals by name, each with its unit (degrees for angles)."""
-        cols = {"t_s": self.t}
-        for k, axis in enumerate(AXES):
-            cols[f"{axis}_ref_deg"] = np.full(self.t.size, math.degrees(self.reference[k]))
-            cols[f"{axis}_deg"] = np.degrees(self.attitude[:, k])
-        for k, axis in enumerate(AXES):
-            cols[f"{axis}_rate_deg_s"] = np.degrees(self.rates[:, k])
-        for j, name in enumerate(joint_signal_names()):
-            cols[f"{name}_deg"] = np.degrees(self.theta[:, j])
-            cols[f"{name.replace('theta', 'theta_ref')}_deg"] = np.degrees(self.theta_ref[:, j])
-        for k, rotor in enumerate(("front", "rear")):
-            cols[f"psi_{rotor}_rpm"] = self.psi[:, k] * 60 / (2 * math.pi)
-            cols[f"psi_ref_{rotor}_rpm"] = self.psi_ref[:, k] * 60 / (2 * math.pi)
-        for k, c in enumerate("xyz"):
-            cols[f"cog_{c}_mm"] = self.cog[:, k] * 1e3
-        for k, c in enumerate("xy"):
-            cols[f"cog_ref_{c}_mm"] = self.cog_ref[:, k] * 1e3
-        for k, c in enumerate("xy"):
-            cols[f"cog_alloc_{c}_mm"] = self.cog_alloc[:, k] * 1e3
-        cols["alloc_failed_flag"] = self.alloc_failed.astype(float)  # 1 where the last angles were kept
-        for k, axis in enumerate(AXES):
-            cols[f"torque_{axis}_N_m"] = self.torque[:, k]
-        for j, name in enumerate(joint_signal_names()):
-            leg_joint = name[len("theta_"):]
-            cols[f"voltage_{leg_joint}_V"] = self.servo_voltage[:, j]
-            cols[f"current_{leg_joint}_A"] = self.servo_current[:, j]
-        if self.rotor_voltage is not None:
-            for k, rotor in enumerate(("front", "rear")):
-                cols[f"voltage_rotor_{rotor}_V"] = self.rotor_voltage[:, k]
-        return cols
-
-    def to_csv(self, path) -> Path:
-        """Write one row per sample (header names each column with its unit), atomically."""
-        return write_columns_csv(path, self.columns())
 
 
 def _with_weights(nlp: NlpAllocation, weights):

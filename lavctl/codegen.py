@@ -1,0 +1,208 @@
+"""Compiled CasADi Functions: C generation, the compile cache and the compile notice.
+
+:func:`compile_function` turns a CasADi Function into an equivalent loaded from
+a compiled C library. Where a C compiler is found (``cc``, ``gcc`` or
+``clang``, or ``$CC``), the Function is generated as C, compiled once and
+cached by a hash of its source (``$LAVCTL_CACHE``, default
+``~/.cache/lavctl``): a second run with the same Function loads the cached
+library. Without a compiler it runs in CasADi's virtual machine, with the same
+numbers, more slowly. The closed loop (:class:`lavctl.closed_loop.ClosedLoop`)
+and the servo model of the fit (:mod:`lavctl.identification`) compile through
+it. A compile about to happen is announced on :data:`COMPILE_LOG` (the library
+never prints; the CLI shows it).
+
+The C source (tens of MB for some Functions) is generated in a per-process
+build folder inside the cache (``.build.lavctl-HOST-PID-*``), removed when the
+compile ends, fails or is interrupted; one a killed process left is swept at the
+next compile. Where the cache folder cannot be created or written (a read-only
+home, ``LAVCTL_CACHE`` naming a file), a private folder in the system temp
+stands in for the run, with a :class:`~lavctl.errors.LavctlWarning`; where no
+folder can be written at all, the virtual machine runs.
+"""
+
+from __future__ import annotations
+
+import atexit
+import errno
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+from . import fileio
+from .errors import LavctlWarning
+
+__all__ = ["COMPILE_BYTES_PER_S", "COMPILE_LOG", "compile_function"]
+
+def _cache_dir() -> Path:
+    root = os.environ.get("LAVCTL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "lavctl")
+    return Path(root)
+
+
+#: This process's private fallback cache, made when the cache folder cannot be used; removed at exit.
+_private_cache: Path | None = None
+
+
+def _private_cache_dir() -> Path:
+    """A private folder in the system temp for this process's compiled code (removed at exit)."""
+    global _private_cache
+    if _private_cache is None or not _private_cache.is_dir():
+        temp = Path(tempfile.gettempdir())
+        fileio.sweep_stale(temp, "lavctl-cache")
+        _private_cache = fileio.make_temp_dir(temp, "lavctl-cache")
+        _private_cache.chmod(0o700)  # compiled code that this process loads: nobody else's to replace
+        atexit.register(fileio.remove_path, _private_cache)
+    return _private_cache
+
+
+def _staging_folder() -> tuple[Path, Path]:
+    """(cache, staging): the cache folder and a per-process build folder inside it.
+
+    Stale build folders and staged libraries of killed processes are swept first.
+    Where the cache folder cannot be created or written, a private folder in the
+    system temp stands in (:func:`_private_staging`).
+    """
+    cache = _cache_dir()
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        fileio.sweep_stale(cache)
+        return cache, fileio.make_temp_dir(cache, "build")
+    except FileExistsError:
+        reason = "it exists and is not a folder"
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+    return _private_staging(cache, reason)
+
+
+def _private_staging(cache: Path, reason: str) -> tuple[Path, Path]:
+    """The private fallback cache and a build folder in it, with a :class:`LavctlWarning` saying why."""
+    private = _private_cache_dir()
+    if str(cache) not in _warned_caches:  # once per folder and process
+        _warned_caches.add(str(cache))
+        warnings.warn(f"compile cache {cache} cannot be used ({reason}); compiling into the private folder "
+                      f"{private} for this run only (set LAVCTL_CACHE to a writable folder)", LavctlWarning,
+                      stacklevel=4)
+    return private, fileio.make_temp_dir(private, "build")
+
+
+_warned_caches: set[str] = set()
+
+
+def _find_compiler() -> str | None:
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _compiler_identity(compiler: str) -> str:
+    """What makes a compiled library valid: compiler, its version, the machine."""
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    return f"{compiler}|{version.splitlines()[0] if version else '?'}|{platform.machine()}|{ca.__version__}"
+
+
+#: Where a compile about to happen is announced (INFO): the library never prints; the CLI shows it.
+COMPILE_LOG = logging.getLogger("lavctl.compile")
+
+#: Generated C the compiler gets through per second at -O2, bytes/s: the closed loop's 340 kB took 2.7 s
+#: on the 2-core reference machine. Only for the announced estimate.
+COMPILE_BYTES_PER_S = 125e3
+
+#: How a compile is announced, by the start of the function's name.
+_COMPILE_WHAT = {"lavctl_closed_loop": "the closed loop", "servo_sensitivity": "the servo model for the fit"}
+
+
+def _in_vm(fun: ca.Function, reason: str) -> tuple[ca.Function, str]:
+    """``fun`` to run in CasADi's virtual machine, with a warning saying why (same numbers, slower)."""
+    reason = " ".join(reason.split())
+    warnings.warn(f"running in CasADi's virtual machine, more slowly ({reason})", LavctlWarning, stacklevel=3)
+    return fun, f"casadi-vm ({reason})"
+
+
+def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, str]:
+    """A compiled equivalent of ``fun`` (cached on disk), or ``fun`` itself without a compiler.
+
+    The cache key hashes the generated C source, the flags, the compiler and its
+    version, the machine architecture and the CasADi version. When no cached
+    library exists, an INFO record on :data:`COMPILE_LOG` says so before the
+    compiler runs ("compiling the closed loop (once, about 3 s)...").
+
+    Returns
+    -------
+    (function, backend) : (casadi.Function, str)
+        ``backend`` is ``"compiled"``, or ``"casadi-vm"`` with the reason in
+        parentheses when no library could be built.
+    """
+    compiler = _find_compiler()
+    if compiler is None:
+        return fun, "casadi-vm (no C compiler found)"
+    try:
+        cache, stage = _staging_folder()
+    except OSError as exc:  # not even the system temp: the virtual machine needs no files
+        return _in_vm(fun, f"no folder to compile in: {exc.strerror or exc}")
+    try:
+        try:
+            lib = _build(fun, flags, compiler, cache, stage)
+        except OSError as exc:  # the cache's disk is full or read-only: once more in the private folder
+            if cache == _private_cache:
+                raise
+            fileio.remove_path(stage)
+            cache, stage = _private_staging(cache, f"{exc.strerror or exc}")
+            lib = _build(fun, flags, compiler, cache, stage)
+    except _CompileFailed as exc:
+        return _in_vm(fun, f"compile failed: {exc}")
+    except (OSError, RuntimeError) as exc:  # the VM needs no files
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return _in_vm(fun, f"compiling failed: {where}{getattr(exc, 'strerror', None) or exc}")
+    finally:
+        fileio.remove_path(stage)
+    return ca.external(fun.name(), str(lib)), "compiled"
+
+
+class _CompileFailed(Exception):
+    """The C compiler refused the generated source (its first line of complaint is the message)."""
+
+
+def _build(fun: ca.Function, flags, compiler: str, cache: Path, stage: Path) -> Path:
+    """Generate ``fun``'s C source in ``stage`` and compile it into ``cache``, unless it is there; the library."""
+    src = stage / "lavctl_fun.c"
+    cg = ca.CodeGenerator(src.name, {"with_header": False})
+    cg.add(fun)
+    cg.generate(str(stage) + os.sep)
+    code = src.read_bytes()
+    # CasADi writes the file without checking the writes: a full disk leaves it cut short, silently.
+    if not code.rstrip().endswith(b"#endif"):
+        raise OSError(errno.ENOSPC, "the generated source was cut short, the disk full?", str(src))
+    identity = (" ".join(flags) + "|" + _compiler_identity(compiler)).encode()
+    key = hashlib.sha256(code + identity).hexdigest()[:24]
+    name = f"{fun.name()}_{key}.so"
+    lib = cache / name
+    shared = _cache_dir() / name
+    if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
+        return shared
+    if not lib.exists():
+        what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
+        # "once": the library is cached; the private fallback folder goes with the process.
+        when = "this run only" if cache == _private_cache else "once"
+        COMPILE_LOG.info("compiling %s (%s, about %.0f s)...", what, when, max(1.0, len(code) / COMPILE_BYTES_PER_S))
+        out = stage / "lib.so"
+        proc = subprocess.run(
+            [compiler, "-shared", "-fPIC", *flags, str(src), "-o", str(out), "-lm"],
+            capture_output=True, text=True,
+        )
+        if proc.returncode != 0:
+            if "No space left" in proc.stderr:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
+            raise _CompileFailed((proc.stderr.strip().splitlines() or ["unknown error"])[0][:120])
+        os.replace(out, lib)  # atomic, and in the same folder tree: a concurrent run sees all or nothing
+    return lib
