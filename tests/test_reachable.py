@@ -15,15 +15,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from lavctl.controllers.allocation._zonogons import POCKET_TOL_M, build_zonogons, ray_radii, trace_hull
 from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
-from lavctl.controllers.allocation.reachable import (
-    POCKET_TOL_M,
-    _ray_radii,
-    _trace_hull,
-    _zonogons,
-    exact_reachable_set,
-    nlp_reachable_set,
-)
+from lavctl.controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set
 from lavctl.dynamics.cog import leg_first_moment
 
 OPTIONS = {
@@ -73,7 +67,7 @@ def ipopt_residual(allocation, g, rng, starts=4):
 def test_for_fixed_yaw_the_cog_is_affine_in_cos_roll(params, allocations, name):
     """The structure the region is built on, against cog_of on random joint vectors."""
     a = allocations[name]
-    zg, s = _zonogons(a), a.setup
+    zg, s = build_zonogons(a), a.setup
     rng = np.random.default_rng(1)
     z = rng.uniform(s.lo, s.hi, size=(200, s.lo.size))
     y = z[:, list(zg.yaw_cols)]
@@ -91,7 +85,7 @@ def test_for_fixed_yaw_the_cog_is_affine_in_cos_roll(params, allocations, name):
 @pytest.mark.parametrize("name", sorted(OPTIONS))
 def test_the_support_function_bounds_every_sample_and_is_attained(params, allocations, name):
     a = allocations[name]
-    zg = _zonogons(a)
+    zg = build_zonogons(a)
     g = dense_sample(params, a, n=100_000, seed=2)
     theta = np.linspace(0, 2 * np.pi, 90, endpoint=False)
     n = np.column_stack([np.cos(theta), np.sin(theta)])
@@ -190,8 +184,8 @@ def test_four_free_yaws_leave_pockets_that_ipopt_confirms(params, allocations, r
     estimate), and a fresh branch and bound at rays between the polygon's own.
     """
     a, region = allocations["free yaw"], regions["free yaw"]
-    zg = _zonogons(a)
-    hull = _trace_hull(zg)
+    zg = build_zonogons(a)
+    hull = trace_hull(zg)
     assert region.pockets == 3  # the two top bridges and the bottom one
     assert region.area_m2 < 0.9995 * abs(_shoelace(hull.points))
     mouth = np.array([-3.236e-3, 6.161e-3])  # the middle of a top bridge
@@ -205,7 +199,7 @@ def test_four_free_yaws_leave_pockets_that_ipopt_confirms(params, allocations, r
     k = np.flatnonzero(in_pocket[:-1] & in_pocket[1:])
     k = rng.choice(k, 40, replace=False)
     phi = angles[k] + rng.uniform(0.2, 0.8, k.size) * (angles[k + 1] - angles[k])
-    reach, gap, _ = _ray_radii(zg, region.centre_m, phi)
+    reach, gap, _ = ray_radii(zg, region.centre_m, phi)
     assert gap.max() < 1.1e-10
     for p, r in list(zip(phi, reach))[:10]:
         ray = np.array([math.cos(p), math.sin(p)])
