@@ -41,6 +41,8 @@ from .allocation.rules import fore_aft_range, rule_allocation
 from .attitude import attitude_pry, attitude_rates_pry, wrap_angle
 from .reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot, yaw_torque_limit
 
+__all__ = ["DIAGNOSTICS", "N_GAINS", "YAW_COG_SHARE", "build_controller", "filter_coefficient", "gain_vector"]
+
 Allocation = Callable[[VehicleParams, object, object], object]
 
 #: Diagnostic outputs of the controller, in order.

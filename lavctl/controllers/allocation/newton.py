@@ -32,6 +32,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+__all__ = ["EPS", "TAU", "newton_polish", "structure"]
+
 #: A roll variable's curvature is kept at least this fraction of the cost's.
 TAU = 0.1
 

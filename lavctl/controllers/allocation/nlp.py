@@ -81,6 +81,27 @@ from .newton import newton_polish
 from .rules import LIFT, LOWER
 from .symmetric import SymmetricSolver, symmetric_geometry
 
+__all__ = [
+    "JOINT_LIMIT_SLACK_RAD",
+    "JOINT_NAMES",
+    "LOOP_ITERATIONS",
+    "LOOP_PASSES",
+    "LOOP_POLISH",
+    "PENALTY_EPS",
+    "REACH_TOL_M",
+    "ROLL_START_RAD",
+    "SOLVE_ITERATIONS",
+    "SOLVE_POLISH",
+    "SYMMETRIC_YAW",
+    "AllocationOptions",
+    "AllocationResult",
+    "NlpAllocation",
+    "allocation_cost",
+    "check_joint_range",
+    "check_weights",
+    "cog_of",
+]
+
 #: A reference whose nearest reachable CoG is farther than this is unreachable, m.
 REACH_TOL_M = 1e-7
 

@@ -50,6 +50,8 @@ import casadi as ca
 
 from ...params import VehicleParams
 
+__all__ = ["LIFT", "LOWER", "fore_aft_range", "rule_allocation"]
+
 FL, FR, RL, RR = range(4)
 
 #: Roll directions: a leg shortens its reach by lowering (-1) or lifting (+1) its links.

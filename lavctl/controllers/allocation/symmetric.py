@@ -57,6 +57,16 @@ import numpy as np
 from ...dynamics.cog import leg_first_moment
 from ...params import VehicleParams
 
+__all__ = [
+    "ARC_NEWTON",
+    "COST_NEWTON",
+    "INTERVAL_ITERATIONS",
+    "TAU_PROBE",
+    "SymmetricGeometry",
+    "SymmetricSolver",
+    "symmetric_geometry",
+]
+
 #: Bracketed Newton iterations on the family's cost, from the bracket's middle. Chosen
 #: by measurement (analysis/benchmark_allocation.py against IPOPT): 8 left no sample of
 #: 12,500 flight and 10,000 random ones above 1e-6 of IPOPT's cost; 7 left 1 in 1,000

@@ -21,6 +21,8 @@ from .classify import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
 from .nlp import NlpAllocation, allocation_cost
 from .reachable import exact_reachable_set
 
+__all__ = ["COST_FLOOR", "AllocationVerification", "verify_allocation"]
+
 #: Costs below this are compared as if they were this (rad^2-weighted: one
 #: joint 30 urad from its nominal or previous angle), so that the relative cost
 #: difference of two near-zero costs at hover does not divide by zero.
