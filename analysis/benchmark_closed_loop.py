@@ -29,8 +29,8 @@ import timeit
 import numpy as np
 
 import lavctl
-from lavctl.controllers.controller import build_controller
-from lavctl.simulate import TABLE4, ClosedLoop
+from lavctl.controllers.sampled import build_controller
+from lavctl.closed_loop import TABLE4, ClosedLoop
 
 DURATION = 10.0
 

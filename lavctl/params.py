@@ -201,7 +201,7 @@ class AxisGains:
 
     ``tf`` is the time constant of a first-order low-pass on the rate that
     the ``kd`` term acts on, s; 0 (the paper) is no filter. See
-    :mod:`lavctl.controllers.controller` for its discrete form.
+    :mod:`lavctl.controllers.sampled` for its discrete form.
     """
 
     kp: float = _param("angular_stiffness", "nonnegative", "N*m/rad")

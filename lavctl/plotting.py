@@ -97,7 +97,7 @@ def plot_reachable_sets(sets, *, paths=None, ax=None):
 
     Parameters
     ----------
-    sets : sequence of lavctl.controllers.reachable.ReachableSet
+    sets : sequence of lavctl.controllers.allocation.reachable.ReachableSet
     paths : dict of str to ndarray (n, 2), optional
         CoG trajectories (m) to draw over the sets, by label.
     ax : matplotlib Axes, optional

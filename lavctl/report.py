@@ -198,7 +198,7 @@ def _effort_row(a):
 
 
 def _allocation_row(alloc: dict) -> dict:
-    """A flight's allocation classes (:meth:`lavctl.simulate.FlightResult.allocation_summary`), in % and mm."""
+    """A flight's allocation classes (:meth:`lavctl.flight.FlightResult.allocation_summary`), in % and mm."""
     if alloc.get("outside_fraction") is None:
         return {"outside": "n/a", "not_converged": "n/a"}
     return {"outside": f"{100 * alloc['outside_fraction']:.1f} ({alloc['max_outside_mm']:.2f})",
@@ -246,15 +246,15 @@ def _reaction_pair(zeros):
 
 def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from . import __version__
-    from .controllers.allocation_nlp import NlpAllocation
-    from .controllers.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+    from .controllers.allocation.nlp import NlpAllocation
+    from .controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
     from .leg_response import rest_offset_band, simulate_leg
     from .linear import (ACTUATORS, FREQUENCIES_RAD_S, LINEAR_POSE_ROLL_DEG, actuator_loops, closed_loop, command_noise,
                          compare_limit_cycle, loop, measure_limit_cycle, plot_actuator_margins, plot_limit_cycle,
                          plot_pose_sweep, predict_limit_cycle, sweep_poses, transmission_zeros)
     from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
                            plot_reachable_sets, plot_rotor_curves, plot_steps)
-    from .simulate import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4, ClosedLoop
     from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, with_axis
 
     import control

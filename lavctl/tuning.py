@@ -211,7 +211,7 @@ class Designer:
     def limits(self, axis):
         if axis not in self._limits:
             if not hasattr(self, "_reach"):
-                from .controllers.reachable import nlp_reachable_set
+                from .controllers.allocation.reachable import nlp_reachable_set
 
                 self._reach = nlp_reachable_set(self.allocation)
             self._limits[axis] = axis_limits(self.vehicle, self.allocation, self.pose, axis, reach=self._reach)
@@ -272,7 +272,7 @@ class Designer:
         they meet the same margins. ``design_filter=False`` keeps the linear
         design's filter time constant in every candidate.
         """
-        from .simulate import TABLE4, ClosedLoop
+        from .closed_loop import TABLE4, ClosedLoop
 
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
@@ -435,10 +435,10 @@ def nonlinear_comparison(vehicle, gain_sets: dict, patterns, *, duration: float 
     ``allocation`` and ``x0`` give the flights' operating point: by default the
     paper's (NLP allocation with the level nominal pose, from hover with the legs
     at 0); :meth:`Designer.flight_setup` gives the linear analysis's. ``loops``
-    may give a built :class:`lavctl.simulate.ClosedLoop` per label to reuse.
+    may give a built :class:`lavctl.closed_loop.ClosedLoop` per label to reuse.
     Returns ``{label: {pattern: FlightResult}}``.
     """
-    from .simulate import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4, ClosedLoop
 
     out = {}
     total = len(gain_sets) * len(patterns)
@@ -768,12 +768,12 @@ def axis_limits(vehicle, allocation, pose, axis: str, *, reach=None) -> AxisLimi
     """
     import casadi as ca
 
-    from .controllers.allocation_nlp import cog_of
-    from .controllers.controller import YAW_COG_SHARE
-    from .controllers.reachable import nlp_reachable_set, torque_authority
+    from .controllers.allocation.nlp import cog_of
+    from .controllers.sampled import YAW_COG_SHARE
+    from .controllers.allocation.reachable import nlp_reachable_set, torque_authority
     from .controllers.reference_cog import yaw_torque_limit
     from .leg_response import rest_offset_band
-    from .simulate import TABLE4
+    from .closed_loop import TABLE4
 
     params = vehicle.params
     k = AXES.index(axis)

@@ -8,9 +8,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation_nlp import AllocationOptions, NlpAllocation, allocation_cost, cog_of
-from lavctl.controllers.allocation_rules import LIFT
-from lavctl.controllers.allocation_symmetric import _feasible_interval, symmetric_geometry
+from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, allocation_cost, cog_of
+from lavctl.controllers.allocation.rules import LIFT
+from lavctl.controllers.allocation.symmetric import _feasible_interval, symmetric_geometry
 
 # The symmetric solve meets a reachable reference to rounding (the pose is built
 # from the two CoG equations solved exactly): 1e-10 m, four decades inside the
@@ -169,7 +169,7 @@ def test_the_loop_allocation_matches_ipopt_on_recorded_flight_inputs(vehicle, nl
     Before issue 13 the loop solver met the nearest feasible CoG within 1 um in 47 % of
     pattern 2's samples, and landed up to 1.59 mm short.
     """
-    from lavctl.simulate import TABLE4, ClosedLoop
+    from lavctl.closed_loop import TABLE4, ClosedLoop
 
     flight = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[pattern]), 3.0)
     prev = np.vstack([flight.theta[:1], flight.theta_ref[:-1]])

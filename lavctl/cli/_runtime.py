@@ -209,7 +209,7 @@ class _ProgressBar:
 
 
 class _CompileNotice(logging.Handler):
-    """Shows the library's "compiling ..." records (:data:`lavctl.simulate.COMPILE_LOG`) as one stderr line."""
+    """Shows the library's "compiling ..." records (:data:`lavctl.codegen.COMPILE_LOG`) as one stderr line."""
 
     def emit(self, record) -> None:
         sys.stderr.write(f"lavctl: {record.getMessage()}\n")

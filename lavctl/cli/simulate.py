@@ -88,7 +88,7 @@ def _parse_ref(text: str) -> tuple[float, float, float]:
 
 def run_simulate(args) -> int:
     """``lavctl simulate``: fly the reference; metrics, allocation and effort as text or JSON."""
-    from ..simulate import TABLE4, simulate
+    from ..closed_loop import TABLE4, simulate
     from ..tuning import load_gains
 
     check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
@@ -113,7 +113,7 @@ def run_simulate(args) -> int:
                       allocation=args.allocation, gains=gains, progress=progress)
     verification = None
     if args.verify_allocation is not None:
-        from ..controllers.verify import verify_allocation
+        from ..controllers.allocation.verify import verify_allocation
 
         verification = verify_allocation(result, args.verify_allocation)
     metrics = {axis: m.to_dict() for axis, m in result.metrics().items()}
@@ -188,7 +188,7 @@ def format_allocation_summary(summary: dict) -> list[str]:
 
 
 def format_verification(verification) -> list[str]:
-    """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.verify.verify_allocation`)."""
+    """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.allocation.verify.verify_allocation`)."""
     v = verification.to_dict()
     def pct(rel):
         return "none" if rel is None else f"{rel:+.2e}"
@@ -246,7 +246,7 @@ def _parse_angles(text: str) -> np.ndarray:
 
 def run_allocate(args) -> int:
     """``lavctl allocate``: one NLP solve; a failed solve is refused, never printed as a pose."""
-    from ..controllers.allocation_nlp import JOINT_NAMES, NlpAllocation, check_joint_range
+    from ..controllers.allocation.nlp import JOINT_NAMES, NlpAllocation, check_joint_range
 
     for name, value in (("--gx", args.gx), ("--gy", args.gy)):
         if abs(value) > MAX_COG_REFERENCE_M:

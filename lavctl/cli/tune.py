@@ -81,7 +81,7 @@ def run(args) -> int:
     """``lavctl tune``: design, fly the gain sets, print or write them (``--robust``: :func:`_tune_robust`)."""
     from ..fileio import atomic_path
     from ..linear import analyze_axis
-    from ..simulate import TABLE4, ClosedLoop
+    from ..closed_loop import TABLE4, ClosedLoop
     from ..tuning import AXIS_PATTERN, Designer, gains_to_toml, load_gains, with_axis
 
     if args.robust is not None:

@@ -1,6 +1,6 @@
 """Fly cases on one compiled closed loop and reduce each flight to its row of metrics.
 
-One :class:`lavctl.simulate.ClosedLoop` per process serves every case: the
+One :class:`lavctl.closed_loop.ClosedLoop` per process serves every case: the
 gains and the plant's physical parameters are run-time inputs of its compiled
 code (:mod:`lavctl.dynamics.tunable`), so a sweep compiles once (or loads the
 cached library) whatever it varies. Each flight is reduced to
@@ -71,7 +71,7 @@ _LOOPS: dict[str, tuple] = {}  # context key -> (loop, params, gains by label), 
 
 def _loop(context: SweepContext):
     if context.key not in _LOOPS:
-        from ..simulate import ClosedLoop
+        from ..closed_loop import ClosedLoop
         from ..vehicle import Vehicle
 
         with tempfile.TemporaryDirectory() as folder:  # load_params reads a file

@@ -182,7 +182,7 @@ def nominal(params: VehicleParams, name: str) -> float:
         _, axis, f = name.split(".")
         return float(getattr(getattr(params.gains, axis), f))
     if name in ALLOCATION_PARAMETERS:
-        from ..controllers.allocation_nlp import AllocationOptions
+        from ..controllers.allocation.nlp import AllocationOptions
 
         return float(getattr(AllocationOptions(), name.split(".")[1]))
     return nominal_value(params, name)
@@ -283,7 +283,7 @@ def _read_text(path: Path) -> str:
 
 
 def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
-    from ..simulate import TABLE4
+    from ..closed_loop import TABLE4
 
     if "flight" not in data:
         r.fail("flight", "missing: at least one [[flight]] is needed")

@@ -45,7 +45,7 @@ import control
 import numpy as np
 from scipy import optimize
 
-from ..controllers.allocation_nlp import cog_of
+from ..controllers.allocation.nlp import cog_of
 from ..conventions import AXES
 from ..errors import SimulationError
 from ..leg_response import rest_offset_band
@@ -659,7 +659,7 @@ def plot_limit_cycle(prediction: LimitCyclePrediction, flight=None, *, measured=
     Parameters
     ----------
     prediction : LimitCyclePrediction
-    flight : lavctl.simulate.FlightResult or (t, angle_rad), optional
+    flight : lavctl.flight.FlightResult or (t, angle_rad), optional
         Its last :data:`DEFAULT_TAIL_S` seconds are drawn with the predicted
         amplitude around the measured mean.
     measured : MeasuredLimitCycle, optional

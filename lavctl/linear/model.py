@@ -53,7 +53,7 @@ import casadi as ca
 import control
 import numpy as np
 
-from ..controllers.allocation_nlp import AllocationOptions, NlpAllocation, cog_of
+from ..controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
 from ..controllers.attitude import attitude_pry, attitude_rates_pry
 from ..controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_and_cot
 from ..conventions import AXES
@@ -268,7 +268,7 @@ class AnalysisPoint:
     pose : ndarray (8,)
         The joints' angles the vehicle hovers at (yaw x 4, roll x 4), rad:
         :func:`linear_pose`.
-    allocation : lavctl.controllers.allocation_nlp.NlpAllocation
+    allocation : lavctl.controllers.allocation.nlp.NlpAllocation
         The NLP allocation whose nominal pose is ``pose``
         (:func:`analysis_allocation`).
     model : LinearModel

@@ -2,11 +2,11 @@
 
 The closed loop allocates with the fast solver, compiled into its 1 kHz step.
 :func:`verify_allocation` re-solves evenly spaced samples of
-a flight with IPOPT (:meth:`.allocation_nlp.NlpAllocation.solve`, ``solver =
+a flight with IPOPT (:meth:`.nlp.NlpAllocation.solve`, ``solver =
 "ipopt"``) from the same previous angles the loop used, and compares: the
 CoG each reached, the NLP's cost on the samples IPOPT finds reachable, and
 which samples IPOPT finds out of reach beside the flight's own classification
-by the exact reachable set (:meth:`lavctl.simulate.FlightResult.classify_allocation`).
+by the exact reachable set (:meth:`lavctl.flight.FlightResult.classify_allocation`).
 """
 
 from __future__ import annotations
@@ -17,9 +17,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..simulate import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
-from .allocation_nlp import NlpAllocation, allocation_cost
+from .classify import MET, OUTSIDE, OUTSIDE_NOT_CONVERGED, classify_allocation
+from .nlp import NlpAllocation, allocation_cost
 from .reachable import exact_reachable_set
+
+__all__ = ["COST_FLOOR", "AllocationVerification", "verify_allocation"]
 
 #: Costs below this are compared as if they were this (rad^2-weighted: one
 #: joint 30 urad from its nominal or previous angle), so that the relative cost
@@ -38,14 +40,14 @@ class AllocationVerification:
     cog_flight, cog_ipopt : ndarray (N, 2)
         CoG of the flight's allocated angles and of IPOPT's, m.
     cost_flight, cost_ipopt : ndarray (N,)
-        The NLP's cost of each (:func:`.allocation_nlp.allocation_cost`).
+        The NLP's cost of each (:func:`.nlp.allocation_cost`).
     ipopt_reachable : ndarray (N,) of bool
         IPOPT met the reference (residual under ``REACH_TOL_M``).
     ipopt_success : ndarray (N,) of bool
         IPOPT's own convergence status.
     flight_outside : ndarray (N,) of bool
         The flight's classification of the same samples: reference outside the
-        exact reachable set (:func:`lavctl.simulate.classify_allocation`).
+        exact reachable set (:func:`.classify.classify_allocation`).
     flight_met : ndarray (N,) of bool
         Samples where the flight's allocated CoG met the reference (within ``REACH_TOL_M``).
     ipopt_time_s : float
@@ -128,7 +130,7 @@ def verify_allocation(flight, samples: int, allocation: NlpAllocation | None = N
 
     Parameters
     ----------
-    flight : lavctl.simulate.FlightResult
+    flight : lavctl.flight.FlightResult
     samples : int
         How many samples, at least 1 (all of them if the flight is shorter).
     allocation : NlpAllocation, optional

@@ -48,7 +48,9 @@ import math
 
 import casadi as ca
 
-from ..params import VehicleParams
+from ...params import VehicleParams
+
+__all__ = ["LIFT", "LOWER", "fore_aft_range", "rule_allocation"]
 
 FL, FR, RL, RR = range(4)
 

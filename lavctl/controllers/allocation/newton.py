@@ -1,6 +1,6 @@
 """A Newton iteration on the allocation NLP in the full joint space.
 
-Used to polish the symmetric-family solution (:mod:`.allocation_symmetric`)
+Used to polish the symmetric-family solution (:mod:`.symmetric`)
 where the warm start is not mirror-symmetric, so that the minimum leaves the
 family. Each iteration, unrolled into CasADi SX:
 
@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
+__all__ = ["EPS", "TAU", "newton_polish", "structure"]
 
 #: A roll variable's curvature is kept at least this fraction of the cost's.
 TAU = 0.1
