@@ -122,7 +122,8 @@ max = 0.05
 def main() -> None:
     from lavctl.exploration.robust import robust_tune
     from lavctl.exploration.sweep import run_sweep
-    from lavctl.tuning import Designer, gains_to_toml, with_axis
+    from lavctl.params import gains_to_toml
+    from lavctl.tuning import Designer, with_axis
     from lavctl.vehicle import load_vehicle
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -19,9 +19,10 @@ import math
 
 from .errors import LavctlError
 
-#: The control period of the flights and leg responses whose period is not an option
-#: (tune's check flights, synth-leg-data's servo), s: the paper's 1 kHz.
-CONTROL_DT = 1e-3
+__all__ = ["MAX_SAMPLES", "MIN_FLIGHT_PERIODS", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
+    "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS", "check_count",
+    "check_samples", "check_flight", "check_frames", "check_identify_dt", "check_identify_size"]
+
 #: Control periods in one flight (simulate, tune's check flights) or one leg
 #: response. A flight keeps ~770 B per period in its result and as much again in
 #: the integration buffer (measured: 1.54 MB per 1000 periods), so 1e6 periods are

@@ -38,10 +38,18 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["LEGS", "JOINTS", "AXES", "ROTORS", "CONTROL_DT", "LEG_SIGNS", "leg_signs", "yaw_joint_sign",
+    "joint_signal_names", "as_leg_angles"]
+
 LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINTS: tuple[str, ...] = ("yaw", "roll")
 AXES: tuple[str, ...] = ("pitch", "roll", "yaw")
 ROTORS: tuple[str, ...] = ("front", "rear")
+
+#: The control period, s: the paper's 1 kHz sampled loop (Sec. 5). The default of every
+#: flight and linear analysis, and the period of those whose period is not an option
+#: (tune's check flights, synth-leg-data's servo).
+CONTROL_DT: float = 1e-3
 
 # Mirror signs of each leg: (sx, sy) as in the module docstring.
 LEG_SIGNS: dict[str, tuple[int, int]] = {

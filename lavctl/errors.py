@@ -6,6 +6,8 @@ bad input with the usual idiom; the CLI turns them into one-line messages.
 
 from __future__ import annotations
 
+__all__ = ["LavctlError", "FileKeyError", "ModelFileError", "SimulationError", "DataFileError", "LavctlWarning"]
+
 
 class LavctlError(ValueError):
     """Base class for errors caused by bad input to lavctl."""

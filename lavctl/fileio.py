@@ -46,6 +46,10 @@ import numpy as np
 
 from .errors import LavctlError
 
+__all__ = ["umask", "file_mode", "dir_mode", "temp_prefix", "stale_temporaries", "remove_path", "sweep_stale",
+    "make_temp_dir", "check_output_file", "check_output_dir", "cancel_commits", "atomic_path", "replace_folder",
+    "recover_folder", "whole_folder", "write_columns_csv", "finite_or_none", "json_ready"]
+
 _HOST = re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname())[:32] or "host"
 _TEMP_NAME = re.compile(r"^\.(?P<name>.*)\.lavctl-(?P<host>[A-Za-z0-9_]+)-(?P<pid>\d+)-")
 

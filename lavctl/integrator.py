@@ -35,6 +35,8 @@ import numpy as np
 
 from .dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA_DOT, Plant
 
+__all__ = ["EtdWeights", "apply_stops", "build_step", "build_deferred_step"]
+
 
 def _phi(c: float) -> tuple[float, float, float]:
     """phi_1, phi_2, phi_3 of ``c`` (phi_k(c) = sum_n c^n / (n + k)!), accurate for any c <= 0."""

@@ -27,6 +27,8 @@ from .dynamics.servo import LegServo
 from .errors import SimulationError
 from .fileio import write_columns_csv
 
+__all__ = ["LegResponse", "hermite_at", "simulate_leg", "rest_offset_band"]
+
 
 @dataclass(frozen=True)
 class LegResponse:

@@ -20,6 +20,9 @@ import numpy as np
 
 from .conventions import ROTORS, joint_signal_names
 
+__all__ = ["SETTLING_BAND", "StepMetrics", "step_metrics", "VOLTAGE_LIMIT_RTOL", "SATURATION_FRACTION",
+    "ServoMetrics", "RotorMetrics", "Saturation", "ActuatorMetrics", "count_reversals", "actuator_metrics"]
+
 #: Settling band, fraction of the step size.
 SETTLING_BAND = 0.02
 

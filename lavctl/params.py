@@ -22,16 +22,20 @@ its constraint in the field's metadata, so a new parameter is added in one place
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
 from . import units
-from .errors import ModelFileError
+from .conventions import AXES
+from .errors import LavctlError, ModelFileError
 from .plausibility import warn_implausible
+from .strict_toml import read_toml, show_key, suggest
+
+__all__ = ["Environment", "Body", "Link", "Leg", "Servo", "RotorPlacement", "Rotor", "AxisGains", "Gains", "ServoPair",
+           "ParameterRecord", "VehicleParams", "GAIN_KEYS", "load_gains", "gains_to_toml", "write_gains", "load_params",
+           "write_params"]
 
 # ---------------------------------------------------------------------------
 # field helpers
@@ -298,24 +302,12 @@ _ENTRY_KEYS = ("value", "unit", "source")
 # loader
 
 
-def _suggest(key: str, choices) -> str:
-    # A key differing only in case ("Tf") is too short for difflib's ratio to catch.
-    close = [c for c in choices if c.lower() == key.lower()] or difflib.get_close_matches(key, list(choices), n=1,
-                                                                                          cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _show_key(key: str) -> str:
-    """A key as it may appear in a one-line message (quoted if it is not a bare key)."""
-    return key if key.replace("_", "").replace("-", "").isalnum() and key.isascii() else repr(key)
-
-
 def _check_keys(table: dict, allowed, path: Path, prefix: str) -> None:
     for key in table:
         if key not in allowed:
-            shown = _show_key(key)
+            shown = show_key(key)
             dotted = f"{prefix}.{shown}" if prefix else shown
-            raise ModelFileError(path, dotted, f"unknown key{_suggest(key, allowed)}")
+            raise ModelFileError(path, dotted, f"unknown key{suggest(key, allowed)}")
     for key in allowed:
         if key not in table:
             dotted = f"{prefix}.{key}" if prefix else key
@@ -329,7 +321,7 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
         )
     for sub in entry:
         if sub not in _ENTRY_KEYS:
-            raise ModelFileError(path, f"{key}.{_show_key(sub)}", f"unknown key{_suggest(sub, _ENTRY_KEYS)}")
+            raise ModelFileError(path, f"{key}.{show_key(sub)}", f"unknown key{suggest(sub, _ENTRY_KEYS)}")
     for sub in _ENTRY_KEYS:
         if sub not in entry:
             raise ModelFileError(path, f"{key}.{sub}", "missing")
@@ -418,6 +410,110 @@ def _check_consistency(params: VehicleParams, path: Path) -> None:
         )
 
 
+# ---------------------------------------------------------------------------
+# the gains file
+
+
+#: Keys of a gains file's axis table, with their units; ``tf`` may be left out (no filter).
+GAIN_KEYS = {"kp": "N*m/rad", "kd": "N*m*s/rad", "tf": "s"}
+
+
+def load_gains(path) -> Gains:
+    """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp``, ``kd`` and ``tf``.
+
+    As strict as the model file's loader (:func:`lavctl.params.load_params`): an
+    unknown table or key is refused with a suggestion for a near miss, a missing
+    table or key, a value that is not a number, not finite or negative are
+    refused; a UTF-8 byte-order mark is accepted.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The gains file. Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18), tf (the
+        derivative filter's time constant, optional, default 0: none) in s.
+
+    Returns
+    -------
+    Gains
+
+    Raises
+    ------
+    LavctlError
+        One line naming the file and the dotted key (``roll.kd``) or, for a
+        file that is not TOML, the line.
+    """
+    path = Path(path) if not (isinstance(path, str) and not path.strip()) else path
+    data = read_toml(path, "gains file", lambda p, problem: LavctlError(f"{p}: {problem}"))
+    for name, value in data.items():
+        if name not in AXES:
+            shown, what = (f"[{show_key(name)}]", "table") if isinstance(value, dict) else (show_key(name), "key")
+            raise LavctlError(f"{path}: {shown}: unknown {what}{suggest(name, AXES)} "
+                              "(a gains file has [pitch], [roll] and [yaw])")
+    axes = {}
+    for axis in AXES:
+        if axis not in data:
+            raise LavctlError(f"{path}: [{axis}]: missing (a gains file needs [pitch], [roll] and [yaw])")
+        table = data[axis]
+        if not isinstance(table, dict):
+            raise LavctlError(f"{path}: {axis}: expected a table [{axis}] of kp, kd, tf, got {type(table).__name__}")
+        for key in table:
+            if key not in GAIN_KEYS:
+                raise LavctlError(f"{path}: {axis}.{show_key(key)}: unknown key{suggest(key, GAIN_KEYS)} "
+                                  f"(expected {', '.join(GAIN_KEYS)})")
+        values = {}
+        for key, unit in GAIN_KEYS.items():
+            if key not in table:
+                if key == "tf":  # optional: no filter
+                    continue
+                raise LavctlError(f"{path}: {axis}.{key}: missing ({unit})")
+            v = table[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise LavctlError(f"{path}: {axis}.{key}: expected a number of {unit}, got {type(v).__name__} {v!r}")
+            if not math.isfinite(v):
+                raise LavctlError(f"{path}: {axis}.{key}: must be finite, got {v!r}")
+            if v < 0:
+                raise LavctlError(f"{path}: {axis}.{key}: must not be negative, got {v!r} {unit}")
+            values[key] = float(v)
+        axes[axis] = AxisGains(**values)
+    return Gains(**axes)
+
+
+def gains_to_toml(gains: Gains, header: str = "") -> str:
+    """A gains file (the format :func:`load_gains` reads), with an optional comment header."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    for a in AXES:
+        g = getattr(gains, a)
+        lines += [f"[{a}]", f"kp = {g.kp!r}  # N*m/rad", f"kd = {g.kd!r}  # N*m*s/rad",
+                  f"tf = {g.tf!r}  # s, derivative filter time constant (0: none)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def write_gains(gains: Gains, path, header: str = "") -> Path:
+    """Write ``gains`` as a gains file (:func:`gains_to_toml`), atomically, and read it back as a check.
+
+    Parameters
+    ----------
+    gains : Gains
+        Every axis's kp (N*m/rad), kd (N*m*s/rad) and tf (s), written with every digit.
+    path : str or pathlib.Path
+        The file; replaced only once the new one is complete.
+    header : str
+        Comment lines for the top of the file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from .fileio import atomic_path
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(gains_to_toml(gains, header), encoding="utf-8")
+    if load_gains(path) != gains:  # the file holds every digit: it reads back exactly
+        raise LavctlError(f"{path}: the gains file written does not read back as the gains given")
+    return path
+
+
 def load_params(path) -> VehicleParams:
     """Load a vehicle description file into :class:`VehicleParams`.
 
@@ -438,16 +534,7 @@ def load_params(path) -> VehicleParams:
         names the file and the dotted key.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark
-    except OSError as exc:
-        raise ModelFileError(path, None, f"cannot read the file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise ModelFileError(path, None, "not a UTF-8 text file") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelFileError(path, None, f"not valid TOML: {exc}") from None
+    data = read_toml(path, "model file", lambda p, problem: ModelFileError(p, None, problem))
 
     allowed = ("vehicle", *_TOP_SECTIONS)
     _check_keys(data, allowed, path, "")

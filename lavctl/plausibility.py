@@ -19,6 +19,8 @@ import warnings
 
 from .errors import LavctlWarning
 
+__all__ = ["TYPICAL_RANGES", "implausible", "warn_implausible"]
+
 #: Typical ranges in SI, by dotted key pattern: (low, high, SI unit, what sets it). The
 #: prototype's values sit one to two decades inside each.
 TYPICAL_RANGES: dict[str, tuple[float, float, str, str]] = {

@@ -14,6 +14,10 @@ from .dynamics.rotor import RotorModel
 from .fileio import atomic_path
 from .leg_response import LegResponse
 
+__all__ = ["RPM_PER_RAD_S", "plot_rotor_curves", "plot_leg_step", "save_figure", "plot_reachable_sets",
+    "plot_loop_bode", "plot_pole_zero", "plot_steps", "plot_flight", "GAIN_SET_COLORS", "gain_set_color",
+    "plot_control_chain"]
+
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
 

@@ -37,6 +37,8 @@ from . import fileio
 from .conventions import AXES
 from .fileio import json_ready
 
+__all__ = ["DEFAULT_OUT", "ReportResult", "check_output_dir", "build_report"]
+
 DEFAULT_OUT = Path("reports")
 
 
@@ -255,7 +257,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
                            plot_reachable_sets, plot_rotor_curves, plot_steps)
     from .closed_loop import TABLE4, ClosedLoop
-    from .tuning import Designer, axis_frequencies, gains_to_toml, measured_response, with_axis
+    from .params import gains_to_toml
+    from .tuning import Designer, axis_frequencies, measured_response, with_axis
 
     import control
 

@@ -36,9 +36,7 @@ amplitude``) staying within what the legs can give (:func:`axis_limits`).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import control
 import numpy as np
@@ -49,12 +47,11 @@ from .errors import LavctlError, SimulationError
 from .linear import (COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis, closed_loop,
                      loop, loop_margins)
 from .linear.axis_loops import check_filter, controller, step_response
-from .params import AxisGains, Gains, _show_key, _suggest
+from .params import AxisGains, Gains
 
-__all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "GAIN_KEYS", "MAX_DEFAULT_PM_DEG", "AxisLimits",
+__all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG", "AxisLimits",
            "AxisTuning", "Designer", "FlightCandidate", "FlightTuning", "TuningResult", "analytic_pd",
-           "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "gains_to_toml", "load_gains",
-           "measured_response", "nonlinear_comparison", "tune_axis", "with_axis"]
+           "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "measured_response", "nonlinear_comparison", "tune_axis", "with_axis"]
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
 FALLBACK_PM_DEG = 45.0
@@ -68,96 +65,6 @@ DEFAULT_GM_DB = 6.0
 #: Range of the rate filter's time constant when the tuner designs it, s, and its starting points.
 FILTER_RANGE_S = (1e-3, 1.0)
 FILTER_STARTS_S = (0.01, 0.05, 0.2)
-
-
-#: Keys of a gains file's axis table, with their units; ``tf`` may be left out (no filter).
-GAIN_KEYS = {"kp": "N*m/rad", "kd": "N*m*s/rad", "tf": "s"}
-
-
-def load_gains(path) -> Gains:
-    """Gains from a TOML file with ``[pitch]``, ``[roll]`` and ``[yaw]`` tables of ``kp``, ``kd`` and ``tf``.
-
-    As strict as the model file's loader (:func:`lavctl.params.load_params`): an
-    unknown table or key is refused with a suggestion for a near miss, a missing
-    table or key, a value that is not a number, not finite or negative are
-    refused; a UTF-8 byte-order mark is accepted.
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        The gains file. Units: kp in N*m/rad, kd in N*m*s/rad (Eq. 18), tf (the
-        derivative filter's time constant, optional, default 0: none) in s.
-
-    Returns
-    -------
-    Gains
-
-    Raises
-    ------
-    LavctlError
-        One line naming the file and the dotted key (``roll.kd``) or, for a
-        file that is not TOML, the line.
-    """
-    if isinstance(path, str) and not path.strip():
-        raise LavctlError("gains file: the path is empty")  # Path("") would be the current folder
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # tolerate a byte-order mark, as the model loader does
-    except FileNotFoundError:
-        raise LavctlError(f"{path}: no such gains file") from None
-    except IsADirectoryError:
-        raise LavctlError(f"{path}: is a folder, not a gains file") from None
-    except UnicodeDecodeError:
-        raise LavctlError(f"{path}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise LavctlError(f"{path}: cannot read the gains file ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        # tomllib's message ends with "(at line N, column M)": the line is named.
-        raise LavctlError(" ".join(f"{path}: not valid TOML: {exc}".split())) from None
-    for name, value in data.items():
-        if name not in AXES:
-            shown, what = (f"[{_show_key(name)}]", "table") if isinstance(value, dict) else (_show_key(name), "key")
-            raise LavctlError(f"{path}: {shown}: unknown {what}{_suggest(name, AXES)} "
-                              "(a gains file has [pitch], [roll] and [yaw])")
-    axes = {}
-    for axis in AXES:
-        if axis not in data:
-            raise LavctlError(f"{path}: [{axis}]: missing (a gains file needs [pitch], [roll] and [yaw])")
-        table = data[axis]
-        if not isinstance(table, dict):
-            raise LavctlError(f"{path}: {axis}: expected a table [{axis}] of kp, kd, tf, got {type(table).__name__}")
-        for key in table:
-            if key not in GAIN_KEYS:
-                raise LavctlError(f"{path}: {axis}.{_show_key(key)}: unknown key{_suggest(key, GAIN_KEYS)} "
-                                  f"(expected {', '.join(GAIN_KEYS)})")
-        values = {}
-        for key, unit in GAIN_KEYS.items():
-            if key not in table:
-                if key == "tf":  # optional: no filter
-                    continue
-                raise LavctlError(f"{path}: {axis}.{key}: missing ({unit})")
-            v = table[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise LavctlError(f"{path}: {axis}.{key}: expected a number of {unit}, got {type(v).__name__} {v!r}")
-            if not math.isfinite(v):
-                raise LavctlError(f"{path}: {axis}.{key}: must be finite, got {v!r}")
-            if v < 0:
-                raise LavctlError(f"{path}: {axis}.{key}: must not be negative, got {v!r} {unit}")
-            values[key] = float(v)
-        axes[axis] = AxisGains(**values)
-    return Gains(**axes)
-
-
-def gains_to_toml(gains: Gains, header: str = "") -> str:
-    """A gains file (the format :func:`load_gains` reads), with an optional comment header."""
-    lines = [f"# {line}" for line in header.splitlines()]
-    for a in AXES:
-        g = getattr(gains, a)
-        lines += [f"[{a}]", f"kp = {g.kp!r}  # N*m/rad", f"kd = {g.kd!r}  # N*m*s/rad",
-                  f"tf = {g.tf!r}  # s, derivative filter time constant (0: none)", ""]
-    return "\n".join(lines) + "\n"
 
 
 @dataclass(frozen=True)

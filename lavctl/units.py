@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 import re
 
+__all__ = ["KINDS", "normalize_unit", "si_unit", "to_si"]
+
 _RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 _DEG = math.pi / 180.0  # rad per degree
 

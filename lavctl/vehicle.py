@@ -24,6 +24,9 @@ from .dynamics.servo import LegServo, build_leg_servo
 from .errors import LavctlWarning, ModelFileError
 from .params import VehicleParams, load_params
 
+__all__ = ["DEFAULT_MODEL", "builtin_models", "resolve_model_path", "HoverTrim", "HOVER_VOLTAGE_WARN_SHARE",
+    "Vehicle", "hover_thrusts", "check_hover_thrusts", "check_hover_supply", "load_vehicle"]
+
 #: Name of the built-in model used when no path is given.
 DEFAULT_MODEL = "prototype"
 

@@ -590,7 +590,7 @@ def test_analyze_text_says_what_undefined_figures_mean(capsys):
 
 def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, stable_gains_file, designer):
     from lavctl.linear import actuator_loops, command_noise
-    from lavctl.tuning import load_gains
+    from lavctl import load_gains
 
     assert main(["analyze", "--model", str(PROTOTYPE), "--gains", str(stable_gains_file), "--gyro-noise", "0.01"]) == 0
     text = capsys.readouterr().out
@@ -641,7 +641,7 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
 @pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
 def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
     from lavctl.linear import analyze_axis
-    from lavctl.tuning import load_gains
+    from lavctl import load_gains
 
     out = tmp_path / "tuned.toml"
     assert main(["tune", "yaw", "--model", str(PROTOTYPE), "--duration", "8", "--out", str(out)]) == 0

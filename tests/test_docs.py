@@ -210,7 +210,7 @@ def test_cli_reference_covers_every_command_and_option():
 
 
 def test_cli_reference_gains_example_loads(tmp_path):
-    from lavctl.tuning import load_gains
+    from lavctl import load_gains
 
     section = _cli_sections()["Gains files"]
     toml = FENCE.search(section)

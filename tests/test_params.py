@@ -234,7 +234,7 @@ def test_invalid_toml_names_the_file(tmp_path):
 
 
 def test_missing_file_is_a_model_file_error(tmp_path):
-    with pytest.raises(ModelFileError, match="cannot read the file"):
+    with pytest.raises(ModelFileError, match=r"absent\.toml: no such model file$"):
         load_params(tmp_path / "absent.toml")
 
 

@@ -10,7 +10,8 @@ import pytest
 
 from lavctl.errors import LavctlError
 from lavctl.linear import analyze_axis
-from lavctl.tuning import (Designer, analytic_pd, fastest_settling, load_gains, measured_response, nonlinear_comparison,
+from lavctl.params import load_gains
+from lavctl.tuning import (Designer, analytic_pd, fastest_settling, measured_response, nonlinear_comparison,
                            tune_axis, with_axis)
 
 from .test_axis_loops import double_integrator
@@ -22,7 +23,7 @@ def designer(vehicle):
 
 
 def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
-    from lavctl.tuning import gains_to_toml
+    from lavctl.params import gains_to_toml
 
     good = tmp_path / "gains.toml"
     good.write_text(gains_to_toml(params.gains))

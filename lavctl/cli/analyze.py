@@ -44,7 +44,8 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
 def run(args) -> int:
     """``lavctl analyze``: the linear analysis of the gains, as text or JSON."""
     from ..linear import actuator_loops, analyze_axis, command_noise, transmission_zeros
-    from ..tuning import Designer, load_gains
+    from ..params import load_gains
+    from ..tuning import Designer
 
     vehicle = load_vehicle(args.model)
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains

@@ -13,7 +13,8 @@ import os
 import sys
 import warnings
 
-from ..bounds import CONTROL_DT, MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_identify_size
+from ..bounds import MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_identify_size
+from ..conventions import CONTROL_DT
 from ..errors import LavctlError, LavctlWarning
 from ..vehicle import load_vehicle
 from ._args import (_check_writable, _finite_float, _fraction, _json_argument, _led_arguments, _model_argument,

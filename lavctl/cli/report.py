@@ -29,7 +29,7 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
 def run(args) -> int:
     """``lavctl report``: build the report in ``--out``."""
     from ..report import build_report, check_output_dir
-    from ..tuning import load_gains
+    from ..params import load_gains
 
     _announce_compiles()
     vehicle = load_vehicle(args.model)

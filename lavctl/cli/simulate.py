@@ -89,7 +89,7 @@ def _parse_ref(text: str) -> tuple[float, float, float]:
 def run_simulate(args) -> int:
     """``lavctl simulate``: fly the reference; metrics, allocation and effort as text or JSON."""
     from ..closed_loop import TABLE4, simulate
-    from ..tuning import load_gains
+    from ..params import load_gains
 
     check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     _announce_compiles()

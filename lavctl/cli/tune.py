@@ -15,7 +15,8 @@ import os
 
 import numpy as np
 
-from ..bounds import CONTROL_DT, check_flight
+from ..bounds import check_flight
+from ..conventions import CONTROL_DT
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
 from ._args import (_check_writable, _json_argument, _model_argument, _nonnegative_float, _path, _phase_margin,
@@ -82,7 +83,8 @@ def run(args) -> int:
     from ..fileio import atomic_path
     from ..linear import analyze_axis
     from ..closed_loop import TABLE4, ClosedLoop
-    from ..tuning import AXIS_PATTERN, Designer, gains_to_toml, load_gains, with_axis
+    from ..params import gains_to_toml, load_gains
+    from ..tuning import AXIS_PATTERN, Designer, with_axis
 
     if args.robust is not None:
         return _tune_robust(args)
@@ -192,7 +194,8 @@ def _tune_robust(args) -> int:
     from ..exploration.spec import load_spec
     from ..exploration.sweep import run_sweep
     from ..fileio import atomic_path
-    from ..tuning import Designer, gains_to_toml, with_axis
+    from ..params import gains_to_toml
+    from ..tuning import Designer, with_axis
 
     for flag, value in (("AXIS", args.axis or args.axis_opt), ("--gains", args.gains), ("--model", args.model),
                         ("--in-flight", args.in_flight or None), ("--wc", args.wc), ("--settling", args.settling)):

@@ -13,6 +13,8 @@ import casadi as ca
 from ..dynamics import spatial as sp
 from ..params import Gains
 
+__all__ = ["attitude_pry", "attitude_rates_pry", "wrap_angle", "pd_torque"]
+
 
 def attitude_pry(quat):
     """(pitch, roll, yaw) of a body-to-world quaternion, rad."""

@@ -35,6 +35,8 @@ import casadi as ca
 
 from ..params import VehicleParams
 
+__all__ = ["MIN_THRUST_FRACTION", "rotor_speeds_for", "yaw_torque_limit", "thrust_and_cot", "reference_cog"]
+
 #: Thrust floor of Eq. (19) as a fraction of the weight.
 MIN_THRUST_FRACTION = 0.05
 

@@ -23,6 +23,9 @@ from ..conventions import LEGS, leg_signs
 from ..params import Leg, VehicleParams
 from .kinematics import leg_frames
 
+__all__ = ["leg_first_moment", "eq14_leg_cog", "eq13_cog", "MassProperties", "build_mass_properties",
+    "joint_inertias", "roll_gravity_moment"]
+
 
 def leg_first_moment(leg: Leg, theta_roll):
     """Radial first moment of one leg about its yaw axis, kg*m.

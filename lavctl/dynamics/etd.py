@@ -21,6 +21,8 @@ import math
 
 import casadi as ca
 
+__all__ = ["phi_functions", "etd_rk4"]
+
 #: Below this |c| the phi-functions are summed as a series: the closed forms lose
 #: ~1e-16/|c|^3 to cancellation (phi_3), the series' truncation error is under
 #: 0.5^13 / 14! = 1.4e-15 of phi_1 there.

@@ -22,6 +22,8 @@ import numpy as np
 from ..conventions import leg_signs, yaw_joint_sign
 from ..params import Leg, Link
 
+__all__ = ["rot_x", "rot_z", "LinkPose", "LegFrames", "leg_frames"]
+
 
 def rot_x(angle):
     """Right-handed rotation matrix about x by ``angle`` (rad)."""

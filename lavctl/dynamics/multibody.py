@@ -41,6 +41,9 @@ from ..params import VehicleParams
 from . import spatial as sp
 from .kinematics import rot_x, rot_z
 
+__all__ = ["N_JOINTS", "N_ROTORS", "N_NU", "Body", "build_tree", "base_inertia", "body_transforms", "MultibodyModel",
+    "build_multibody"]
+
 N_JOINTS = 8
 N_ROTORS = 2
 N_NU = 6 + N_JOINTS + N_ROTORS

@@ -40,6 +40,8 @@ from .multibody import MultibodyModel, build_multibody
 from .rotor import counter_torque, speed_controller_voltage, thrust
 from .servo import DEFAULT_SMOOTHING, pd_voltage, slip_friction, smooth_friction
 
+__all__ = ["N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES", "Plant", "build_plant"]
+
 N_STATES = 41
 N_INPUTS = 18
 

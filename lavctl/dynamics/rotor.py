@@ -35,6 +35,9 @@ import casadi as ca
 from ..params import Rotor
 from .etd import etd_rk4
 
+__all__ = ["MAX_SUBSTEP_S", "thrust", "counter_torque", "steady_voltage", "speed_controller_voltage", "trim",
+    "rotor_rates", "RotorModel", "build_rotor"]
+
 #: Longest integration substep of :attr:`RotorModel.step`, s: the 0.1 ms the explicit
 #: RK4 took for the prototype's 0.2 ms L/R, so its results stay where they were.
 MAX_SUBSTEP_S = 1e-4

@@ -65,6 +65,9 @@ from ..errors import LavctlError
 from ..params import Servo
 from .etd import etd_rk4
 
+__all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "pd_voltage", "current_rate", "slip_friction",
+    "exact_friction", "smooth_friction", "LegServo", "substeps_per_period", "period_expression", "build_leg_servo"]
+
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
 #: Periods per call of :attr:`LegServo.trajectory`.

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import casadi as ca
 
+__all__ = ["skew", "crm", "crf", "cross_motion", "cross_force", "plucker", "Transform", "spatial_inertia",
+    "quat_to_rotation", "quat_rate", "quat_to_euler_zyx", "euler_zyx_to_quat", "solve_spd"]
+
 
 def skew(r):
     """Cross-product matrix: ``skew(r) @ b == cross(r, b)``."""

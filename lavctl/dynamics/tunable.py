@@ -18,6 +18,9 @@ import dataclasses
 
 from ..params import VehicleParams
 
+__all__ = ["COG_OFFSETS", "TUNABLE_PARAMETERS", "nominal_value", "with_values", "RECIPROCAL", "symbolic_params",
+    "value_vector"]
+
 _LINK_FIELDS = ("mass", "cog_distance", "inertia_xx", "inertia_yy", "inertia_zz")
 _SERVO_FIELDS = ("kt", "ke", "resistance", "inductance", "ksp", "ksd", "a1", "a2", "a3", "stribeck_velocity",
                  "supply_voltage", "armature_inertia")

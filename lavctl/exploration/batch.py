@@ -30,6 +30,8 @@ from ..errors import LavctlError, ModelFileError, SimulationError
 from ..params import Gains, load_params
 from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, Case
 
+__all__ = ["SweepContext", "warm_cache", "flight_metrics", "evaluate_cases"]
+
 
 @dataclass(frozen=True)
 class SweepContext:

@@ -7,6 +7,9 @@ import json
 import math
 from dataclasses import dataclass
 
+__all__ = ["AXES", "METRICS", "GAIN_FIELDS", "GAIN_PARAMETERS", "ALLOCATION_PARAMETERS", "STATUSES", "FlightSpec",
+    "Case", "case_key"]
+
 AXES = ("pitch", "roll", "yaw")
 
 #: The metric columns every case's row carries (NaN where undefined, e.g. an axis not stepped).

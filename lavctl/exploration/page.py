@@ -26,6 +26,9 @@ from .. import fileio
 from . import statistics as st
 from .cases import METRICS
 
+__all__ = ["TOP_PARAMETERS", "MAX_SCATTER_FLIGHTS", "PANELS_PER_ROW", "PageResult", "plot_metric_histogram",
+    "plot_parameter_scatter", "plot_probabilities", "write_page"]
+
 #: Parameters drawn against each metric (the top of its ranking).
 TOP_PARAMETERS = 3
 #: Flights drawn per metric in the scatter figure (the ranking table has them all).

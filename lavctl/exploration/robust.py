@@ -39,6 +39,8 @@ from .sampling import cases as spec_cases
 from .spec import SweepSpec, load_spec
 from .sweep import context_for
 
+__all__ = ["OBJECTIVES", "PENALTY", "FAILED_COST", "RobustResult", "robust_tune", "validation_spec"]
+
 OBJECTIVES = ("quantile", "worst")
 #: Penalty per unit of normalised constraint violation, in multiples of the starting cost.
 PENALTY = 10.0

@@ -37,6 +37,9 @@ from ..errors import LavctlError
 from .cases import METRICS, Case
 from .table import ResultsTable
 
+__all__ = ["MAX_GROUP", "GROUPS_PER_WORKER", "CONNECT_TIMEOUT_S", "RunSummary", "error_row", "default_group_size",
+    "run_cases", "connect", "check_scheduler"]
+
 #: Largest default group: a few seconds of ten-second flights on one core.
 MAX_GROUP = 16
 #: Groups per worker the default group size aims at, so that the last groups do not leave cores idle long.

@@ -27,6 +27,9 @@ from scipy.stats import qmc
 
 from .cases import Case
 
+__all__ = ["SAMPLERS", "MAX_CASES", "Uniform", "Normal", "LogNormal", "Levels", "IdentifiedColumn",
+    "IdentifiedBlock", "unit_samples", "grid_size", "sample_values", "cases"]
+
 #: Samplers a spec may name.
 SAMPLERS = ("grid", "random", "lhs", "sobol")
 

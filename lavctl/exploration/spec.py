@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import get_type_hints
@@ -23,13 +22,18 @@ import numpy as np
 from scipy import stats
 
 from .. import units
-from ..bounds import MIN_FLIGHT_PERIODS, MAX_SAMPLES, CONTROL_DT
+from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS
+from ..conventions import CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
 from ..errors import FileKeyError
 from ..identification.model_file import IdentifiedFileError, read_identified
-from ..params import Gains, VehicleParams, _suggest
+from ..params import Gains, VehicleParams
+from ..strict_toml import read_toml_text, show_key, suggest
 from .cases import ALLOCATION_PARAMETERS, GAIN_PARAMETERS, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
+
+__all__ = ["PARAMETER_NAMES", "MAX_TRUNCATED_MASS", "ALLOCATIONS", "DISTRIBUTIONS", "SpecError", "Requirement",
+    "SweepSpec", "unit_kind", "domain", "nominal", "parameter_key", "MAX_NEGATIVE_ARMATURE", "load_spec"]
 
 #: Names of the controller gains a spec may vary: ``gains.<axis>.<kp|kd|tf>``.
 #: Every name a ``[parameters]`` table may hold.
@@ -192,15 +196,9 @@ def nominal(params: VehicleParams, name: str) -> float:
 # loader helpers
 
 
-def _show_key(key: str) -> str:
-    """A key as TOML writes it: bare if it can be, else quoted (``parameters."body.mass"``)."""
-    bare = key and key.isascii() and key.replace("_", "").replace("-", "").isalnum()
-    return key if bare else json.dumps(key, ensure_ascii=False)
-
-
 def parameter_key(name: str) -> str:
     """The dotted key of a varied parameter in the spec, as messages name it."""
-    return f"parameters.{_show_key(name)}"
+    return f"parameters.{show_key(name)}"
 
 
 class _Reader:
@@ -217,8 +215,8 @@ class _Reader:
             self.fail(prefix, f"expected a table, got {type(table).__name__}")
         for key in table:
             if key not in allowed:
-                shown = _show_key(key)
-                self.fail(f"{prefix}.{shown}" if prefix else shown, f"unknown key{_suggest(key, allowed)}")
+                shown = show_key(key)
+                self.fail(f"{prefix}.{shown}" if prefix else shown, f"unknown key{suggest(key, allowed)}")
 
     def number(self, value, key) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -243,7 +241,7 @@ class _Reader:
         if not isinstance(value, str) or not value.strip():
             self.fail(key, f"expected a non-empty string, got {type(value).__name__} {value!r}")
         if choices is not None and value not in choices:
-            self.fail(key, f"unknown value {value!r}{_suggest(value, choices)} (expected one of: {', '.join(choices)})")
+            self.fail(key, f"unknown value {value!r}{suggest(value, choices)} (expected one of: {', '.join(choices)})")
         return value
 
     def numbers(self, value, key, *, length=None, min_length=1) -> list[float]:
@@ -263,19 +261,6 @@ class _Reader:
         if not path.is_file():
             self.fail(key, f"no such {what} {str(path)!r}" if not path.exists() else f"{str(path)!r} is not a file")
         return path
-
-
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise SpecError(path, None, "no such sweep spec file") from None
-    except IsADirectoryError:
-        raise SpecError(path, None, "is a folder, not a sweep spec file") from None
-    except UnicodeDecodeError:
-        raise SpecError(path, None, "not a UTF-8 text file") from None
-    except OSError as exc:
-        raise SpecError(path, None, f"cannot read the file ({exc.strerror or exc})") from None
 
 
 # ---------------------------------------------------------------------------
@@ -459,7 +444,7 @@ def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
 
 
 def _load_gain_sets(r: _Reader, data, params: VehicleParams) -> tuple[tuple[str, Gains], ...]:
-    from ..tuning import load_gains
+    from ..params import load_gains
 
     entries = data.get("gains", [])
     if not isinstance(entries, list):
@@ -495,7 +480,7 @@ def _load_requirements(r: _Reader, data) -> tuple[Requirement, ...]:
             r.fail(f"{key}.metric", "missing")
         metric = r.string(entry["metric"], f"{key}.metric")
         if metric not in METRICS:
-            r.fail(f"{key}.metric", f"unknown metric {metric!r}{_suggest(metric, METRICS)}")
+            r.fail(f"{key}.metric", f"unknown metric {metric!r}{suggest(metric, METRICS)}")
         lo = r.number(entry["min"], f"{key}.min") if "min" in entry else None
         hi = r.number(entry["max"], f"{key}.max") if "max" in entry else None
         if lo is None and hi is None:
@@ -551,11 +536,7 @@ def load_spec(path) -> SweepSpec:
     from ..vehicle import resolve_model_path
 
     path = Path(path)
-    text = _read_text(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, None, f"not valid TOML: {exc}") from None
+    data, text = read_toml_text(path, "sweep spec file", lambda p, problem: SpecError(p, None, problem))
     r = _Reader(path)
     r.keys(data, _TOP_KEYS, "")
     if "sweep" not in data:

@@ -33,6 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["KEY_COLUMNS", "MIN_CASES", "as_columns", "table_size", "labels", "status_counts", "failure_messages",
+    "requirement_label", "Probability", "clopper_pearson", "requirement_probability", "all_requirements",
+    "probability_table", "ParameterEffect", "Sensitivity", "sensitivity", "first_order"]
+
 #: Columns every results table carries besides the parameters and metrics.
 KEY_COLUMNS = ("key", "sample", "flight", "gain_set", "status", "message")
 

@@ -26,6 +26,8 @@ from .spec import SweepSpec, load_spec
 from .statistics import Probability, all_requirements, labels
 from .table import numpy_columns, open_table, read_table
 
+__all__ = ["SweepResult", "context_for", "run_sweep"]
+
 
 @dataclass(frozen=True)
 class SweepResult:

@@ -37,6 +37,10 @@ from .. import fileio
 from ..errors import LavctlError
 from .cases import METRICS, STATUSES
 
+__all__ = ["RESULTS_NAME", "MANIFEST_NAME", "PARTS_NAME", "LOCK_NAME", "TABLE_FORMAT", "LEADING", "TRAILING",
+    "SORT_KEYS", "ResultsTable", "open_table", "column_order", "rows_to_table", "merge_tables", "read_table",
+    "table_metadata", "numpy_columns", "parameter_names"]
+
 RESULTS_NAME = "results.parquet"
 MANIFEST_NAME = "table.json"
 PARTS_NAME = "parts"
