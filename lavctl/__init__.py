@@ -83,7 +83,17 @@ _EXPORTS: dict[str, str] = {
     "DataFileError": "errors", "SimulationError": "errors", "SpecError": "exploration",
 }
 
-__all__ = sorted(_EXPORTS)
+#: The public names (the keys of ``_EXPORTS``; tests/test_layout.py holds the two equal).
+__all__ = ["AXES", "ActuatorMetrics", "AllocationOptions", "AnalysisPoint", "AxisGains", "CONTROL_DT", "ClosedLoop",
+    "DataFileError", "Designer", "FileKeyError", "FlightResult", "Gains", "HoverTrim", "IdentificationResult",
+    "JOINTS", "LEGS", "LavctlError", "LavctlWarning", "LedCamera", "LegExperiment", "LegResponse", "LinearModel",
+    "LoopMargins", "ModelFileError", "NlpAllocation", "SimulationError", "SpecError", "StepMetrics", "SweepSpec",
+    "TABLE4", "Vehicle", "VehicleParams", "actuator_loops", "analysis_point", "analyze_axis", "build_controller",
+    "build_report", "builtin_models", "command_noise", "exact_reachable_set", "identify", "linearize", "load_gains",
+    "load_params", "load_spec", "load_vehicle", "loop_margins", "predict_limit_cycle", "read_identified",
+    "read_leg_experiment", "rest_offset_band", "robust_tune", "rule_allocation", "run_sweep", "simulate",
+    "simulate_leg", "sweep_poses", "synthesize_experiment", "verify_allocation", "with_axis", "write_gains",
+    "write_identified_model"]
 
 
 #: The package's modules and subpackages, also reachable as attributes (``lavctl.linear``).

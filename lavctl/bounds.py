@@ -21,7 +21,7 @@ from .errors import LavctlError
 
 __all__ = ["MAX_SAMPLES", "MIN_FLIGHT_PERIODS", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
     "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS", "check_count",
-    "check_samples", "check_flight", "check_frames", "check_identify_dt", "check_identify_size"]
+    "check_samples", "check_flight", "check_frames", "option_label"]
 
 #: Control periods in one flight (simulate, tune's check flights) or one leg
 #: response. A flight keeps ~770 B per period in its result and as much again in
@@ -59,7 +59,8 @@ MAX_IDENTIFY_DT_S = 0.05
 MAX_SERVO_SUBSTEPS = 200
 
 
-def _label(name: str) -> str:
+def option_label(name: str) -> str:
+    """How a message names an option: ``--dt`` as it is, a Python argument as ``dt =``."""
     return name if name.startswith("-") else f"{name} ="
 
 
@@ -94,7 +95,7 @@ def check_samples(duration: float, dt: float, *, duration_name: str = "duration"
         One line naming both and the bound.
     """
     count = duration / dt
-    check_count(count, limit, what, detail=f"{_label(duration_name)} {duration:g} s at {_label(dt_name)} {dt:g} s")
+    check_count(count, limit, what, detail=f"{option_label(duration_name)} {duration:g} s at {option_label(dt_name)} {dt:g} s")
     return max(1, math.ceil(count - 1e-9))
 
 
@@ -102,52 +103,12 @@ def check_flight(duration: float, dt: float, *, duration_name: str = "duration",
     """The periods of a flight of ``duration`` at ``dt`` (s), refused below :data:`MIN_FLIGHT_PERIODS` or above
     :data:`MAX_SAMPLES`, naming both."""
     if duration < MIN_FLIGHT_PERIODS * dt * (1 - 1e-9):
-        raise LavctlError(f"{_label(duration_name)} {duration:g} s is shorter than {MIN_FLIGHT_PERIODS} control "
-                          f"periods ({_label(dt_name)} {dt:g} s): too short a flight to measure a step")
+        raise LavctlError(f"{option_label(duration_name)} {duration:g} s is shorter than {MIN_FLIGHT_PERIODS} control "
+                          f"periods ({option_label(dt_name)} {dt:g} s): too short a flight to measure a step")
     return check_samples(duration, dt, duration_name=duration_name, dt_name=dt_name)
 
 
 def check_frames(duration: float, fps: float, *, duration_name: str = "duration", fps_name: str = "fps") -> None:
     """Refuse ``duration * fps`` camera frames above :data:`MAX_FRAMES`."""
     check_count(duration * fps, MAX_FRAMES, "camera frames",
-                detail=f"{_label(duration_name)} {duration:g} s at {_label(fps_name)} {fps:g} Hz")
-
-
-def check_identify_dt(dt: float, *, dt_name: str = "dt") -> int:
-    """The identification's substeps per period at ``dt``, refused above :data:`MAX_IDENTIFY_DT_S`."""
-    from .dynamics.servo import substeps_per_period
-
-    if not (math.isfinite(dt) and dt > 0):
-        raise LavctlError(f"{_label(dt_name)} {dt!r}: the servo model's period must be a positive number of seconds")
-    if dt > MAX_IDENTIFY_DT_S:
-        raise LavctlError(
-            f"{_label(dt_name)} {dt:g} s: the servo's control period must be at most {MAX_IDENTIFY_DT_S * 1e3:g} ms "
-            f"(a {1 / MAX_IDENTIFY_DT_S:g} Hz servo loop; the paper's is 1 ms); it is the servo's period, "
-            f"not the camera's frame period")
-    return substeps_per_period(dt)
-
-
-def check_identify_size(spans_s, names, dt: float, *, dt_name: str = "dt") -> None:
-    """Refuse experiments whose periods or substeps at ``dt`` exceed the identification's bounds.
-
-    Parameters
-    ----------
-    spans_s : sequence of float
-        Each experiment's length, s.
-    names : sequence of str
-        Their names, for the message.
-    dt : float
-        The servo model's control period, s (already checked by :func:`check_identify_dt`).
-    """
-    from .dynamics.servo import substeps_per_period
-
-    total = float(sum(spans_s))
-    periods = total / dt
-    substeps = periods * substeps_per_period(dt)
-    what = f"the experiments' {total:g} s ({', '.join(names)}) at {_label(dt_name)} {dt:g} s"
-    if not (math.isfinite(periods) and periods <= MAX_IDENTIFY_PERIODS):
-        raise LavctlError(f"{what} are {periods:.3g} control periods; at most {MAX_IDENTIFY_PERIODS:.3g} are "
-                          f"allowed (fit fewer or shorter experiments, or a longer {dt_name})")
-    if substeps > MAX_IDENTIFY_SUBSTEPS_TOTAL:
-        raise LavctlError(f"{what} are {substeps:.3g} integration substeps; at most "
-                          f"{MAX_IDENTIFY_SUBSTEPS_TOTAL:.3g} are allowed (fit fewer or shorter experiments)")
+                detail=f"{option_label(duration_name)} {duration:g} s at {option_label(fps_name)} {fps:g} Hz")

@@ -283,7 +283,7 @@ def _name_fault(exc: OSError, path) -> None:
 
 
 #: An exception that must stop every commit from now on (set by the CLI when a signal ends the command).
-_cancelled: BaseException | None = None
+commits_cancelled: BaseException | None = None
 
 
 def cancel_commits(exc: BaseException | None) -> None:
@@ -293,13 +293,13 @@ def cancel_commits(exc: BaseException | None) -> None:
     swallowed somewhere (a library's bare ``except:``), the command may go on, but no output it
     finishes is moved into place, and the exception resurfaces at the commit.
     """
-    global _cancelled
-    _cancelled = exc
+    global commits_cancelled
+    commits_cancelled = exc
 
 
 def _check_commit() -> None:
-    if _cancelled is not None:
-        raise _cancelled
+    if commits_cancelled is not None:
+        raise commits_cancelled
 
 
 @contextmanager

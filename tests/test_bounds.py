@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import lavctl
-from lavctl.bounds import MAX_SAMPLES, check_frames, check_identify_dt, check_samples
+from lavctl.bounds import MAX_SAMPLES, check_frames, check_samples
+from lavctl.identification import check_identify_dt
 from lavctl.dynamics.etd import etd_rk4, phi_functions
 from lavctl.dynamics.servo import MAX_SUBSTEP_S, build_leg_servo
 from lavctl.errors import LavctlError, LavctlWarning, ModelFileError

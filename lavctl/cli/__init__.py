@@ -37,9 +37,9 @@ import warnings
 from .. import __version__
 from ..errors import LavctlWarning
 from . import analyze, identify, params, report, simulate, sweep, tune
-from ._args import _NEGATIVE_NUMBER, _HelpFormatter
-from ._runtime import (EXIT_INPUT, EXIT_OK, EXIT_SIGINT, EXIT_SIGTERM, _os_error_text, _show_warning,
-                       _signals_raise, _silence_stdout, _Stdout, _StdoutError, _Terminated)
+from ._args import NEGATIVE_NUMBER, HelpFormatter
+from ._runtime import (EXIT_INPUT, EXIT_OK, EXIT_SIGINT, EXIT_SIGTERM, os_error_text, show_warning,
+                       signals_raise, silence_stdout, Stdout, StdoutError, Terminated)
 
 __all__ = ["main", "build_parser", "COMMANDS", "EXIT_CODES_HELP", "EXIT_OK", "EXIT_INPUT", "EXIT_SIGINT",
            "EXIT_SIGTERM"]
@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Control design for a legged aerial vehicle that steers by moving its centre of gravity.\n"
                     "Run `lavctl COMMAND --help` for a command's options and an example.",
         epilog=EXIT_CODES_HELP + "\nmanual: docs/README.md (the CLI reference is docs/cli.md)",
-        formatter_class=_HelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"lavctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         # No prefix abbreviations (--dur for --duration breaks when an option is added), and
         # negative numbers in e-notation are numbers, not options (argparse knows only -1 and -.5).
         each.allow_abbrev = False
-        each._negative_number_matcher = _NEGATIVE_NUMBER
+        each._negative_number_matcher = NEGATIVE_NUMBER
     return parser
 
 
@@ -101,36 +101,36 @@ def main(argv=None) -> int:
     as they were and its temporary files are removed.
     """
     stdout = sys.stdout
-    sys.stdout = _Stdout(stdout)
+    sys.stdout = Stdout(stdout)
     try:
-        with _signals_raise(), warnings.catch_warnings():
-            warnings.showwarning = _show_warning
+        with signals_raise(), warnings.catch_warnings():
+            warnings.showwarning = show_warning
             # Every occurrence: a second model file with the same slip deserves its line too.
             warnings.simplefilter("always", LavctlWarning)
             parser = build_parser()
             args = parser.parse_args(argv)
             status = args.func(args)
             sys.stdout.flush()  # a full or closed stdout fails here, inside the handlers below
-            from ..fileio import _cancelled
+            from ..fileio import commits_cancelled
 
-            if _cancelled is not None:  # a signal whose exception something swallowed: it still ends the command
-                raise _cancelled
+            if commits_cancelled is not None:  # a signal whose exception something swallowed: it still ends the command
+                raise commits_cancelled
             return status
     except ValueError as exc:  # LavctlError and the library's argument checks
         print(f"lavctl: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except _StdoutError as err:
+    except StdoutError as err:
         if stdout is sys.__stdout__:  # never the stream of a caller that captures it
-            _silence_stdout()
+            silence_stdout()
         print(f"lavctl: error: standard output: {err.exc.strerror or err.exc} (output cut short)", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:  # a file or folder that cannot be read or written, a full disk
-        print(f"lavctl: error: {_os_error_text(exc)}", file=sys.stderr)
+        print(f"lavctl: error: {os_error_text(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
         print("lavctl: interrupted", file=sys.stderr)
         return EXIT_SIGINT
-    except _Terminated as exc:
+    except Terminated as exc:
         name = signal.Signals(exc.signum).name
         print(f"lavctl: terminated ({name})", file=sys.stderr)
         return 128 + exc.signum

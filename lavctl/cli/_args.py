@@ -1,13 +1,13 @@
 """What the commands share on the command line: argparse types and the shared options.
 
-- the help formatter (:class:`_HelpFormatter`) and :func:`_subcommand`, the subparser every
+- the help formatter (:class:`HelpFormatter`) and :func:`add_subcommand`, the subparser every
   command's ``add_parser`` starts from (a description, and an "example:" epilog);
-- argparse types: :func:`_path`, the finite numbers (:func:`_positive_float`, ...),
-  :func:`_positive_int`, :func:`_parse_names`; and the negative-number pattern
-  (:data:`_NEGATIVE_NUMBER`) every parser is given;
+- argparse types: :func:`path_arg`, the finite numbers (:func:`positive_float`, ...),
+  :func:`positive_int`, :func:`parse_names`; and the negative-number pattern
+  (:data:`NEGATIVE_NUMBER`) every parser is given;
 - the shared options: ``--model``, ``--json``, ``--gains`` (Table 3 by default) and the LED
   camera's ``--led-zero``/``--led-sense``;
-- :func:`_check_writable`: an output file refused before any work.
+- :func:`check_writable`: an output file refused before any work.
 
 A type or option only one command takes lives in that command's module.
 """
@@ -23,10 +23,10 @@ from ..vehicle import DEFAULT_MODEL
 
 _NUMBER = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
 # A negative number, or a comma list of numbers starting with one (--prev -5,0,...).
-_NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(,\s*[-+]?{_NUMBER})*$")
+NEGATIVE_NUMBER = re.compile(rf"^-{_NUMBER}(,\s*[-+]?{_NUMBER})*$")
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Defaults shown once, except the empty ones ("default: None" tells a reader nothing).
 
     Descriptions and epilogs are printed as written (RawDescription), so that the examples
@@ -39,7 +39,7 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefa
         return super()._get_help_string(action)
 
 
-def _subcommand(sub, name: str, summary: str, description: str, examples: str) -> argparse.ArgumentParser:
+def add_subcommand(sub, name: str, summary: str, description: str, examples: str) -> argparse.ArgumentParser:
     """A subparser whose --help opens with ``description`` and ends with an "example:" section."""
     return sub.add_parser(
         name,
@@ -47,11 +47,11 @@ def _subcommand(sub, name: str, summary: str, description: str, examples: str) -
         description=textwrap.dedent(description).strip("\n"),
         epilog="example:\n" + textwrap.indent(textwrap.dedent(examples).strip("\n"), "  ")
         + "\n\nreference: docs/cli.md",
-        formatter_class=_HelpFormatter,
+        formatter_class=HelpFormatter,
     )
 
 
-def _path(text: str) -> str:
+def path_arg(text: str) -> str:
     """A file path as typed; an empty one is a usage error (it would mean the current folder)."""
     if not text:
         raise argparse.ArgumentTypeError("empty path")
@@ -73,10 +73,10 @@ def _number_type(test, what: str):
     return parse
 
 
-_positive_float = _number_type(lambda v: v > 0, "a positive finite number")
+positive_float = _number_type(lambda v: v > 0, "a positive finite number")
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     """An argparse type: a whole number of at least 1, written as one ("3", not "3.0")."""
     try:
         value = int(text, 10)
@@ -87,49 +87,49 @@ def _positive_int(text: str) -> int:
     return value
 
 
-_nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
-_finite_float = _number_type(lambda v: True, "finite")
-_fraction = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
-_phase_margin = _number_type(lambda v: 0 < v < 180, "a phase margin in (0, 180) deg")
+nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")
+finite_float = _number_type(lambda v: True, "finite")
+fraction_arg = _number_type(lambda v: 0 <= v < 1, "a fraction in [0, 1)")
+phase_margin = _number_type(lambda v: 0 < v < 180, "a phase margin in (0, 180) deg")
 
 
-def _parse_names(text: str) -> list[str]:
+def parse_names(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise argparse.ArgumentTypeError("expected a comma-separated list of names")
     return names
 
 
-def _model_argument(parser: argparse.ArgumentParser) -> None:
+def model_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
-        type=_path,
+        type=path_arg,
         metavar="PATH",
         default=None,
         help=f"vehicle description file, or the name of a built-in model (default: {DEFAULT_MODEL})",
     )
 
 
-def _led_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--led-zero", type=_finite_float, default=0.0, metavar="DEG",
+def led_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--led-zero", type=finite_float, default=0.0, metavar="DEG",
                         help="image direction LED 1 -> LED 2 at zero leg angle, deg counter-clockwise from +x")
     parser.add_argument("--led-sense", type=int, choices=(1, -1), default=1,
                         help="+1 if the leg angle grows counter-clockwise in the image")
 
 
-def _json_argument(parser: argparse.ArgumentParser, help: str = "machine-readable output") -> None:
+def json_argument(parser: argparse.ArgumentParser, help: str = "machine-readable output") -> None:
     """``--json``: the command prints one JSON document instead of text."""
     parser.add_argument("--json", action="store_true", help=help)
 
 
-def _gains_argument(parser: argparse.ArgumentParser) -> None:
+def gains_argument(parser: argparse.ArgumentParser) -> None:
     """``--gains FILE``, the model file's Table 3 by default (``tune`` has its own wording)."""
-    parser.add_argument("--gains", type=_path, metavar="FILE", default=None,
+    parser.add_argument("--gains", type=path_arg, metavar="FILE", default=None,
                         help="TOML gains file: [pitch], [roll], [yaw] tables of kp, kd and optionally tf "
                              "(default: the model file's Table 3)")
 
 
-def _check_writable(path, inputs=(), option: str = "--out"):
+def check_writable(path, inputs=(), option: str = "--out"):
     """Refuse, before any work, an output file path (see :func:`lavctl.fileio.check_output_file`)."""
     from ..fileio import check_output_file
 

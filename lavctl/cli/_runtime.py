@@ -3,12 +3,12 @@
 - exit statuses: :data:`EXIT_OK`, :data:`EXIT_INPUT`, and 128 + a signal's number
   (:data:`EXIT_SIGINT`, :data:`EXIT_SIGTERM`);
 - signal deferral: while a command runs, SIGINT, SIGTERM and SIGHUP raise an exception
-  (:func:`_signals_raise`, :class:`_Terminated`), deferred out of code that would swallow it
+  (:func:`signals_raise`, :class:`Terminated`), deferred out of code that would swallow it
   (:data:`_SWALLOWING`);
-- the stdout guard (:class:`_Stdout`): a write fault becomes standard output's own error;
-- the warning format (:func:`_show_warning`), one line ``lavctl: warning: ...``;
-- the progress bar on stderr (:class:`_ProgressBar`) and the compile notice
-  (:func:`_announce_compiles`).
+- the stdout guard (:class:`Stdout`): a write fault becomes standard output's own error;
+- the warning format (:func:`show_warning`), one line ``lavctl: warning: ...``;
+- the progress bar on stderr (:class:`ProgressBar`) and the compile notice
+  (:func:`announce_compiles`).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
 
 
-class _Terminated(BaseException):
+class Terminated(BaseException):
     """Raised by the SIGTERM (and SIGHUP) handler, so that ``finally`` blocks and the atomic writers clean up."""
 
     def __init__(self, signum: int):
@@ -72,7 +72,7 @@ def _in_swallowing_code(frame) -> bool:
 
 
 def _signal_exception(signum: int) -> BaseException:
-    return KeyboardInterrupt() if signum == signal.SIGINT else _Terminated(signum)
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
 
 
 def _raise_signal(signum: int, frame) -> None:
@@ -99,7 +99,7 @@ def _retry_pending(signum, frame) -> None:
 
 
 @contextlib.contextmanager
-def _signals_raise():
+def signals_raise():
     """While a command runs: SIGINT, SIGTERM and SIGHUP raise, so ``finally`` blocks and the atomic writers
     clean up; none is lost in code that swallows exceptions (see :data:`_SWALLOWING`)."""
     if threading.current_thread() is not threading.main_thread():  # handlers can be set from the main thread only
@@ -120,7 +120,7 @@ def _signals_raise():
             signal.signal(signum, handler)
 
 
-class _Stdout:
+class Stdout:
     """sys.stdout, with a write fault (closed pipe, full disk) named as standard output's."""
 
     def __init__(self, stream):
@@ -128,11 +128,11 @@ class _Stdout:
 
     def write(self, text):
         if self._stream is None:  # started with stdout closed (``lavctl params >&-``)
-            raise _StdoutError(OSError(errno.EBADF, "closed"))
+            raise StdoutError(OSError(errno.EBADF, "closed"))
         try:
             return self._stream.write(text)
         except OSError as exc:
-            raise _StdoutError(exc) from None
+            raise StdoutError(exc) from None
 
     def flush(self):
         if self._stream is None:
@@ -140,19 +140,19 @@ class _Stdout:
         try:
             self._stream.flush()
         except OSError as exc:
-            raise _StdoutError(exc) from None
+            raise StdoutError(exc) from None
 
     def __getattr__(self, name):
         return getattr(self._stream, name)
 
 
-class _StdoutError(Exception):
+class StdoutError(Exception):
     def __init__(self, exc: OSError):
         super().__init__(exc)
         self.exc = exc
 
 
-def _silence_stdout() -> None:
+def silence_stdout() -> None:
     """Point the real stdout at /dev/null, so the interpreter's final flush of what is left fails no more."""
     try:
         fd = os.open(os.devnull, os.O_WRONLY)
@@ -162,7 +162,7 @@ def _silence_stdout() -> None:
         pass
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None):
+def show_warning(message, category, filename, lineno, file=None, line=None):
     """Warnings as one line, ``lavctl: warning: ...``; others as Python shows them."""
 
     if issubclass(category, LavctlWarning):
@@ -171,12 +171,12 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
         sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
 
-def _os_error_text(exc: OSError) -> str:
+def os_error_text(exc: OSError) -> str:
     what = exc.strerror or str(exc)
     return f"{exc.filename}: {what}" if exc.filename else what
 
 
-class _ProgressBar:
+class ProgressBar:
     """Progress on stderr: a one-line bar with the stage's name on a terminal, else one line per stage.
 
     Called as ``bar(fraction)`` or ``bar(fraction, stage)``. Without a terminal (a log, a pipe) only named
@@ -216,7 +216,7 @@ class _CompileNotice(logging.Handler):
         sys.stderr.flush()
 
 
-def _announce_compiles() -> None:
+def announce_compiles() -> None:
     """Before a command that may compile: say when a compile is about to happen (once per process)."""
     log = logging.getLogger("lavctl.compile")
     if not any(isinstance(h, _CompileNotice) for h in log.handlers):

@@ -12,19 +12,19 @@ import numpy as np
 AXES_ORDER = ("pitch", "roll", "yaw")
 
 
-def _print_json(data) -> None:
+def print_json(data) -> None:
     from ..fileio import json_ready
 
     json.dump(json_ready(data), sys.stdout, indent=2, allow_nan=False)
     sys.stdout.write("\n")
 
 
-def _maybe(value: float, missing: str) -> str:
+def maybe(value: float, missing: str) -> str:
     """A metric to 3 decimals, or what its NaN means."""
     return missing if math.isnan(value) else f"{value:.3f}"
 
 
-def _pose_text(pose) -> str:
+def pose_text(pose) -> str:
     """The linearization pose in words, e.g. ``roll joints lowered 30 deg``."""
     deg = np.degrees(np.asarray(pose, dtype=float))
     yaw, roll = deg[:4], deg[4:]
@@ -36,6 +36,6 @@ def _pose_text(pose) -> str:
     return ("joints (yaw FL,FR,RL,RR, roll FL,FR,RL,RR) at " + ", ".join(f"{v:g}" for v in deg) + " deg")
 
 
-def _pose_dict(pose) -> dict:
+def pose_dict(pose) -> dict:
     deg = np.degrees(np.asarray(pose, dtype=float))
-    return {"description": _pose_text(pose), "yaw_joints_deg": deg[:4].tolist(), "roll_joints_deg": deg[4:].tolist()}
+    return {"description": pose_text(pose), "yaw_joints_deg": deg[:4].tolist(), "roll_joints_deg": deg[4:].tolist()}

@@ -13,9 +13,9 @@ import math
 import numpy as np
 
 from ..vehicle import load_vehicle
-from ._args import _gains_argument, _json_argument, _model_argument, _nonnegative_float, _subcommand
+from ._args import gains_argument, json_argument, model_argument, nonnegative_float, add_subcommand
 from ._runtime import EXIT_OK
-from ._text import AXES_ORDER, _pose_dict, _pose_text, _print_json
+from ._text import AXES_ORDER, pose_dict, pose_text, print_json
 
 __all__ = ["add_parser", "run", "IMAGINARY_AXIS_TOL"]
 
@@ -24,7 +24,7 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``analyze`` subcommand to ``sub``; returns its parser."""
     from ..linear import GYRO_NOISE_DENSITY_DEG_S
 
-    p = _subcommand(sub, name, "the linear analysis per axis and per actuator: stability, every margin, zeros, "
+    p = add_subcommand(sub, name, "the linear analysis per axis and per actuator: stability, every margin, zeros, "
                                "poles, command noise", """
         The sampled (1 kHz) loops at the analysis pose (roll joints lowered 30 deg): per
         axis, stability, every gain and phase crossing with its margin (the Nyquist
@@ -33,11 +33,11 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
         """, """
         lavctl analyze
         lavctl analyze --gains reports/data/tuned_gains.toml --gyro-noise 0.01 --json""")
-    _gains_argument(p)
-    p.add_argument("--gyro-noise", type=_nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
+    gains_argument(p)
+    p.add_argument("--gyro-noise", type=nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
                    metavar="DEG_S_SQRT_HZ", help="gyro rate noise density, deg/s/sqrt(Hz), for the command noise")
-    _model_argument(p)
-    _json_argument(p)
+    model_argument(p)
+    json_argument(p)
     return p
 
 
@@ -60,10 +60,10 @@ def run(args) -> int:
         axes[axis] = (g, a, czeros)
     loops = actuator_loops(model, gains)
     noise = command_noise(loops, gyro_noise_density_deg_s=args.gyro_noise) if loops.stable else None
-    pose = _pose_text(designer.pose)
+    pose = pose_text(designer.pose)
     if args.json:
-        _print_json({
-            "model": vehicle.params.path, "gains_source": source, "pose": _pose_dict(designer.pose),
+        print_json({
+            "model": vehicle.params.path, "gains_source": source, "pose": pose_dict(designer.pose),
             "sampling_period_s": model.axis_plant("pitch").dt,
             "axes": {axis: {**a.to_dict(),
                             "continuous_zeros_rad_s": [{"real": float(z.real), "imag": float(z.imag)} for z in czeros],

@@ -13,14 +13,14 @@ import os
 import sys
 import warnings
 
-from ..bounds import MAX_SAMPLES, check_count, check_frames, check_identify_dt, check_identify_size
+from ..bounds import MAX_SAMPLES, check_count, check_frames
 from ..conventions import CONTROL_DT
 from ..errors import LavctlError, LavctlWarning
 from ..vehicle import load_vehicle
-from ._args import (_check_writable, _finite_float, _fraction, _json_argument, _led_arguments, _model_argument,
-                    _nonnegative_float, _parse_names, _positive_float, _subcommand)
-from ._runtime import EXIT_OK, _announce_compiles
-from ._text import _print_json
+from ._args import (check_writable, finite_float, fraction_arg, json_argument, led_arguments, model_argument,
+                    nonnegative_float, parse_names, positive_float, add_subcommand)
+from ._runtime import EXIT_OK, announce_compiles
+from ._text import print_json
 
 __all__ = ["add_parser", "run", "format_identification"]
 
@@ -39,7 +39,7 @@ def _identify_parser(sub) -> argparse.ArgumentParser:
     """``lavctl identify``: the fit's data, free parameters and outputs."""
     from ..identification import DEFAULT_FREE, MAX_DELAY_S, SYMBOLS
 
-    p = _subcommand(sub, "identify", "fit the leg servo's parameters (Table 2) to measured leg motion by "
+    p = add_subcommand(sub, "identify", "fit the leg servo's parameters (Table 2) to measured leg motion by "
                                      "Levenberg-Marquardt", """
         Fit the leg servo's parameters (Table 2: Kt, a3, Ksp, Ksd, a2) and the leg's inertia J
         to filmed leg motion, and say how far to trust each: standard errors, what is
@@ -51,13 +51,13 @@ def _identify_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("data", nargs="+", metavar="DATA.csv",
                    help="experiment files (fitted jointly); format in docs/identification.md")
     p.add_argument("--axis", choices=("yaw", "roll"), required=True, help="which joint the experiments drove")
-    p.add_argument("--free", type=_parse_names, default=",".join(SYMBOLS[n] for n in DEFAULT_FREE), metavar="NAME,...",
+    p.add_argument("--free", type=parse_names, default=",".join(SYMBOLS[n] for n in DEFAULT_FREE), metavar="NAME,...",
                    help=f"parameters to fit, of {', '.join(SYMBOLS.values())} (J: J_leg; G: the roll joint's gravity "
                         "moment); leaving J out declares the model file's J exact")
     p.add_argument("--initial", type=_parse_initial, default=None, metavar="NAME=VALUE,...",
                    help="starting values in the model file's units, J in kg*m^2, G in N*m "
                         "(default: the model file's)")
-    _model_argument(p)
+    model_argument(p)
     p.add_argument("--write-model", metavar="OUT.toml", default=None,
                    help="write a copy of the model with the fitted values (never the input model)")
     p.add_argument("--force", action="store_true",
@@ -67,14 +67,14 @@ def _identify_parser(sub) -> argparse.ArgumentParser:
                    help="hold Ke at the model file's value while Kt is fitted (by default Ke = Kt, an ideal motor)")
     p.add_argument("--plot", metavar="FILE.png", default=None,
                    help="draw measured against simulated angle, with the residual (Figs. 6-7), to this image file")
-    p.add_argument("--rel-se-limit", type=_positive_float, default=0.10, metavar="X",
+    p.add_argument("--rel-se-limit", type=positive_float, default=0.10, metavar="X",
                    help="relative standard error above which a parameter is reported as not identifiable")
-    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S",
+    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S",
                    help="control period of the servo model, s (the paper's 1 kHz, or the servo's own rate)")
     p.add_argument("--fit-delay", action="store_true",
                    help=f"also fit each experiment's clock offset between video and log (up to {MAX_DELAY_S:g} s)")
-    _led_arguments(p)
-    _json_argument(p)
+    led_arguments(p)
+    json_argument(p)
     return p
 
 
@@ -122,7 +122,7 @@ def _check_identify_paths(args, model_path: str) -> None:
     inputs = (model_path, *args.data)
     for option, path in (("--write-model", args.write_model), ("--plot", args.plot)):
         if path is not None:
-            _check_writable(path, inputs=inputs, option=option)
+            check_writable(path, inputs=inputs, option=option)
     if args.write_model is not None and args.plot is not None and (
             os.path.realpath(args.write_model) == os.path.realpath(args.plot)):
         raise LavctlError(f"--plot {args.plot}: the same file as --write-model; give each its own path")
@@ -157,11 +157,11 @@ def _warn_frame_period_dt(experiments, dt: float) -> None:
 
 def run_identify(args) -> int:
     """``lavctl identify``: check, fit, write and print; a refused model file still shows the fit."""
-    from ..identification import identify, parse_free, write_identified_model
+    from ..identification import check_identify_dt, check_identify_size, identify, parse_free, write_identified_model
     from ..identification.experiments import LedCamera, check_distinct_files, read_leg_experiment
     from ..plotting import save_figure
 
-    _announce_compiles()
+    announce_compiles()
     check_identify_dt(args.dt, dt_name="--dt")
     vehicle = load_vehicle(args.model)
     try:
@@ -189,7 +189,7 @@ def run_identify(args) -> int:
         matplotlib.use("Agg")
         save_figure(result.plot(), args.plot, dpi=120)
     if args.json:
-        _print_json({"model": vehicle.params.path, "data": list(args.data), **result.to_dict(),
+        print_json({"model": vehicle.params.path, "data": list(args.data), **result.to_dict(),
                      "wrote_model": str(written) if written else None})
     else:
         print(format_identification(result, vehicle.params.name))
@@ -292,7 +292,7 @@ def _synth_parser(sub) -> argparse.ArgumentParser:
     from ..identification.synthetic import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
     from ..identification.synthetic import DEFAULT_SET, PROFILES
 
-    p = _subcommand(sub, "synth-leg-data", "synthetic leg experiments (30 fps LED coordinates with pixel noise) from "
+    p = add_subcommand(sub, "synth-leg-data", "synthetic leg experiments (30 fps LED coordinates with pixel noise) from "
                                            "the model's servo", """
         Simulate leg experiments with the model's servo and write them as experiment files
         (the format `identify` reads): one <axis>_<profile>.csv per profile, LED image
@@ -306,13 +306,13 @@ def _synth_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--profiles", type=_parse_profiles, default=",".join(DEFAULT_SET), metavar="NAME,...",
                    help=f"reference profiles, of {', '.join(PROFILES)}; the default set identifies Table 2 "
                         "relative to J (add --calibration for J itself)")
-    p.add_argument("--duration", type=_positive_float, default=20.0, metavar="S", help="length of each experiment, s")
-    p.add_argument("--fps", type=_positive_float, default=30.0, metavar="HZ", help="camera frame rate, Hz")
-    p.add_argument("--pixel-noise", type=_nonnegative_float, default=0.5, metavar="PX",
+    p.add_argument("--duration", type=positive_float, default=20.0, metavar="S", help="length of each experiment, s")
+    p.add_argument("--fps", type=positive_float, default=30.0, metavar="HZ", help="camera frame rate, Hz")
+    p.add_argument("--pixel-noise", type=nonnegative_float, default=0.5, metavar="PX",
                    help="standard deviation of each LED coordinate, px")
-    p.add_argument("--drop", type=_fraction, default=0.0, metavar="F", help="fraction of frames dropped at random")
+    p.add_argument("--drop", type=fraction_arg, default=0.0, metavar="F", help="fraction of frames dropped at random")
     p.add_argument("--measure", choices=("led", "angle"), default="led", help="write LED coordinates or angles")
-    p.add_argument("--clock-offset", type=_finite_float, default=0.0, metavar="S",
+    p.add_argument("--clock-offset", type=finite_float, default=0.0, metavar="S",
                    help="video clock behind the log: a frame stamped t shows the leg at t + S")
     p.add_argument("--seed", type=int, default=None, metavar="N",
                    help="random seed, for repeatable files (default: a fresh seed each run)")
@@ -320,20 +320,20 @@ def _synth_parser(sub) -> argparse.ArgumentParser:
                    help="also write a calibration twin of the first profile, <axis>_<profile>_<calibration>.csv, "
                         "with a dumbbell (added-inertia: 2 m r^2) or, on roll, a hung mass (hanging-mass: m r^2 "
                         "and gravity moment m g r) on the leg")
-    p.add_argument("--calibration-mass", type=_positive_float, default=None, metavar="KG",
+    p.add_argument("--calibration-mass", type=positive_float, default=None, metavar="KG",
                    help=f"calibration mass m, kg, each of the dumbbell's two (default: {DEFAULT_CALIBRATION_MASS_KG:g})")
-    p.add_argument("--calibration-radius", type=_positive_float, default=None, metavar="M",
+    p.add_argument("--calibration-radius", type=positive_float, default=None, metavar="M",
                    help=f"its distance r from the joint axis, m (default: {DEFAULT_CALIBRATION_RADIUS_M:g})")
     p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")
-    _led_arguments(p)
-    _model_argument(p)
+    led_arguments(p)
+    model_argument(p)
     return p
 
 
 def _parse_profiles(text: str) -> list[str]:
     from ..identification.synthetic import PROFILES
 
-    names = _parse_names(text)
+    names = parse_names(text)
     for name in names:
         if name not in PROFILES:
             raise argparse.ArgumentTypeError(f"unknown profile {name!r}: choose from {', '.join(PROFILES)}")
@@ -388,7 +388,7 @@ def run_synth_leg_data(args) -> int:
         raise LavctlError(f"{existing[0]}: exists (may be measured data); choose another folder or pass --force")
     if out.is_dir():
         for n in names:  # none of them an input, a device or a folder
-            _check_writable(out / n, inputs=(vehicle.params.path,), option="DIR")
+            check_writable(out / n, inputs=(vehicle.params.path,), option="DIR")
     rng = np.random.default_rng(args.seed)
     camera = LedCamera(zero_deg=args.led_zero, sense=args.led_sense)
     experiments = [

@@ -7,9 +7,9 @@ import shutil
 import textwrap
 
 from ..vehicle import load_vehicle
-from ._args import _json_argument, _model_argument, _subcommand
+from ._args import json_argument, model_argument, add_subcommand
 from ._runtime import EXIT_OK
-from ._text import _print_json
+from ._text import print_json
 
 __all__ = ["add_parser", "run", "format_parameter_table"]
 
@@ -26,14 +26,14 @@ def run(args) -> int:
 
 def _params_parser(sub) -> argparse.ArgumentParser:
     """``lavctl params``: the vehicle's parameter table."""
-    p = _subcommand(sub, "params", "print the vehicle's parameter table with units and sources", """
+    p = add_subcommand(sub, "params", "print the vehicle's parameter table with units and sources", """
         Print every parameter of the vehicle file: name, value in the file's unit, the SI
         value and the source (a table or equation of the paper, or "assumed: why").
         """, """
         lavctl params
         lavctl params --model my_vehicle.toml --json""")
-    _model_argument(p)
-    _json_argument(p)
+    model_argument(p)
+    json_argument(p)
     return p
 
 
@@ -42,7 +42,7 @@ def run_params(args) -> int:
     vehicle = load_vehicle(args.model)
     p = vehicle.params
     if args.json:
-        _print_json(
+        print_json(
             {
                 "model": p.path,
                 "name": p.name,
@@ -85,13 +85,13 @@ def format_parameter_table(records, width: int | None = None) -> str:
 
 def _trim_parser(sub) -> argparse.ArgumentParser:
     """``lavctl trim``: the hover trim."""
-    p = _subcommand(sub, "trim", "print the hover trim: rotor speeds, voltages, currents", """
+    p = add_subcommand(sub, "trim", "print the hover trim: rotor speeds, voltages, currents", """
         Hover trim at the nominal pose: each rotor's speed, voltage, current and power.
         """, """
         lavctl trim
         lavctl trim --json""")
-    _model_argument(p)
-    _json_argument(p)
+    model_argument(p)
+    json_argument(p)
     return p
 
 
@@ -100,7 +100,7 @@ def run_trim(args) -> int:
     vehicle = load_vehicle(args.model)
     trim = vehicle.hover_trim()
     if args.json:
-        _print_json({"model": vehicle.params.path, **trim.to_dict()})
+        print_json({"model": vehicle.params.path, **trim.to_dict()})
         return EXIT_OK
     print(f"hover trim of {vehicle.params.name} (legs at the nominal pose), weight {trim.weight:.4f} N")
     print(trim.summary())

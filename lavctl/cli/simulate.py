@@ -16,10 +16,10 @@ import numpy as np
 from ..bounds import MAX_VERIFY_SOLVES, check_flight
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
-from ._args import (_check_writable, _finite_float, _gains_argument, _json_argument, _model_argument,
-                    _positive_float, _positive_int, _subcommand)
-from ._runtime import EXIT_OK, _announce_compiles, _ProgressBar
-from ._text import AXES_ORDER, _maybe, _print_json
+from ._args import (check_writable, finite_float, gains_argument, json_argument, model_argument,
+                    positive_float, positive_int, add_subcommand)
+from ._runtime import EXIT_OK, announce_compiles, ProgressBar
+from ._text import AXES_ORDER, maybe, print_json
 
 __all__ = ["add_parser", "run", "format_allocation_summary", "format_verification", "MAX_COG_REFERENCE_M"]
 
@@ -36,7 +36,7 @@ def run(args) -> int:
 
 def _simulate_parser(sub) -> argparse.ArgumentParser:
     """``lavctl simulate``: a Table 4 pattern or any reference, flown."""
-    p = _subcommand(sub, "simulate", "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
+    p = add_subcommand(sub, "simulate", "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
         Fly one of Table 4's patterns, or any attitude reference, from hover trim in the
         1 kHz sampled closed loop. Prints step metrics per commanded axis, how the
         allocation did against the exact reachable set, and what the flight cost the
@@ -48,17 +48,17 @@ def _simulate_parser(sub) -> argparse.ArgumentParser:
     which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
     which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG",
                        help="attitude reference, deg; any subset of the three axes, the others 0")
-    p.add_argument("--duration", type=_positive_float, default=10.0, metavar="S", help="flight time, s")
-    p.add_argument("--dt", type=_positive_float, default=1e-3, metavar="S", help="control period, s")
-    _model_argument(p)
+    p.add_argument("--duration", type=positive_float, default=10.0, metavar="S", help="flight time, s")
+    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S", help="control period, s")
+    model_argument(p)
     p.add_argument("--out", metavar="FILE.csv", default=None,
                    help="write every sample to this CSV file (its header names each column with its unit)")
     p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
-    _gains_argument(p)
-    p.add_argument("--verify-allocation", type=_positive_int, default=None, metavar="N",
+    gains_argument(p)
+    p.add_argument("--verify-allocation", type=positive_int, default=None, metavar="N",
                    help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
-    _json_argument(p, "print the metrics as JSON")
+    json_argument(p, "print the metrics as JSON")
     return p
 
 
@@ -92,13 +92,13 @@ def run_simulate(args) -> int:
     from ..params import load_gains
 
     check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
-    _announce_compiles()
+    announce_compiles()
     vehicle = load_vehicle(args.model)
     # A bad gains file is refused before anything is flown.
     gains = load_gains(args.gains) if args.gains is not None else vehicle.params.gains
     gains_source = f"file {args.gains}" if args.gains is not None else "Table 3 (the model file's)"
     if args.out is not None:
-        _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
+        check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     vehicle.hover_trim()  # a vehicle that cannot hover is refused before the loop is compiled
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
@@ -108,7 +108,7 @@ def run_simulate(args) -> int:
     if args.verify_allocation is not None and args.allocation != "nlp":
         raise ValueError(f"--verify-allocation checks the NLP allocation against IPOPT; "
                          f"--allocation {args.allocation} has no NLP to check")
-    progress = _ProgressBar("flying", not args.json)
+    progress = ProgressBar("flying", not args.json)
     result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
                       allocation=args.allocation, gains=gains, progress=progress)
     verification = None
@@ -122,7 +122,7 @@ def run_simulate(args) -> int:
         result.to_csv(args.out)
     final = dict(zip(AXES_ORDER, np.degrees(result.attitude[-1]).round(4).tolist()))
     if args.json:
-        _print_json({
+        print_json({
             "model": vehicle.params.path,
             "pattern": args.pattern,
             "reference_deg": dict(zip(AXES_ORDER, reference_deg.tolist())),
@@ -154,7 +154,7 @@ def run_simulate(args) -> int:
         print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
               f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
         for axis, m in result.metrics().items():
-            rise, settle, sse = (_maybe(v, text) for v, text in ((m.rise_time_s, "not reached"),
+            rise, settle, sse = (maybe(v, text) for v, text in ((m.rise_time_s, "not reached"),
                                                                  (m.settling_time_s, "not reached"),
                                                                  (m.steady_state_error_deg, "cycling")))
             print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
@@ -211,22 +211,22 @@ MAX_COG_REFERENCE_M = 1.0
 
 def _allocate_parser(sub) -> argparse.ArgumentParser:
     """``lavctl allocate``: the leg angles for a reference CoG."""
-    p = _subcommand(sub, "allocate", "leg angles for a reference CoG, by the allocation NLP", """
+    p = add_subcommand(sub, "allocate", "leg angles for a reference CoG, by the allocation NLP", """
         The eight leg angles for a reference CoG (G_x, G_y) in the body frame (x forward,
         y left), the CoG they reach, and whether the reference was reachable (if not, the
         nearest reachable CoG is allocated).
         """, """
         lavctl allocate --gx 0.010 --gy 0.003
         lavctl allocate --gx 0.005 --gy -0.002 --prev=0,0,0,0,-10,-10,-10,-10 --solver fast""")
-    p.add_argument("--gx", type=_finite_float, required=True, metavar="M", help="reference CoG, forward, m")
-    p.add_argument("--gy", type=_finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
+    p.add_argument("--gx", type=finite_float, required=True, metavar="M", help="reference CoG, forward, m")
+    p.add_argument("--gy", type=finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
     p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
                    help="previous angles the motion cost is measured from, deg: yaw FL,FR,RL,RR then roll "
                         "FL,FR,RL,RR (default: the nominal pose)")
     p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
                    help="ipopt (the reference) or fast (the closed loop's solver)")
-    _model_argument(p)
-    _json_argument(p)
+    model_argument(p)
+    json_argument(p)
     return p
 
 
@@ -263,7 +263,7 @@ def run_allocate(args) -> int:
             f" after {result.iterations} iterations; no pose"
         )
     if args.json:
-        _print_json({"model": vehicle.params.path, **result.to_dict()})
+        print_json({"model": vehicle.params.path, **result.to_dict()})
         return EXIT_OK
     state = "reached" if result.reachable else f"OUT OF REACH: nearest reachable CoG, {result.residual_m * 1e3:.3f} mm short"
     print(f"{vehicle.params.name}: reference CoG ({args.gx * 1e3:.3f}, {args.gy * 1e3:.3f}) mm; {state}")

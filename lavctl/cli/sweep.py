@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from ._args import _path, _positive_int, _subcommand
-from ._runtime import EXIT_OK, _announce_compiles
+from ._args import path_arg, positive_int, add_subcommand
+from ._runtime import EXIT_OK, announce_compiles
 
 __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``sweep`` subcommand to ``sub``; returns its parser."""
-    p = _subcommand(sub, name, "fly a sweep or Monte Carlo of varied parameters and gains into a results "
+    p = add_subcommand(sub, name, "fly a sweep or Monte Carlo of varied parameters and gains into a results "
                     "table and an HTML page", """
         Every case of SPEC (flights x parameter samples x gain sets; docs/sweep-spec.md) flies
         on one compiled closed loop, on the machine's cores or a Dask cluster. Each finished
@@ -24,9 +24,9 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
         lavctl sweep montecarlo.toml --out sweeps/mc
         lavctl sweep montecarlo.toml --out sweeps/mc --resume
         lavctl sweep grid.toml --scheduler tcp://10.0.0.5:8786""")
-    p.add_argument("spec", type=_path, metavar="SPEC", help="sweep spec (TOML; docs/sweep-spec.md)")
+    p.add_argument("spec", type=path_arg, metavar="SPEC", help="sweep spec (TOML; docs/sweep-spec.md)")
     p.add_argument("--out", metavar="DIR", default=None, help="the sweep's folder (default: sweeps/<SPEC's name>)")
-    p.add_argument("--workers", type=_positive_int, metavar="N", default=None,
+    p.add_argument("--workers", type=positive_int, metavar="N", default=None,
                    help="local worker processes (default: the machine's cores)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run the cases on this Dask scheduler (tcp://host:port) instead of locally")
@@ -43,7 +43,7 @@ def run(args) -> int:
     from ..exploration.sweep import run_sweep
     from ..fileio import check_output_dir
 
-    _announce_compiles()
+    announce_compiles()
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else str(Path("sweeps") / Path(args.spec).stem)
     if args.out is None:

@@ -19,17 +19,17 @@ from ..bounds import check_flight
 from ..conventions import CONTROL_DT
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
-from ._args import (_check_writable, _json_argument, _model_argument, _nonnegative_float, _path, _phase_margin,
-                    _positive_float, _positive_int, _subcommand)
-from ._runtime import EXIT_OK, _announce_compiles, _ProgressBar
-from ._text import AXES_ORDER, _maybe, _pose_dict, _pose_text, _print_json
+from ._args import (check_writable, json_argument, model_argument, nonnegative_float, path_arg, phase_margin,
+                    positive_float, positive_int, add_subcommand)
+from ._runtime import EXIT_OK, announce_compiles, ProgressBar
+from ._text import AXES_ORDER, maybe, pose_dict, pose_text, print_json
 
 __all__ = ["add_parser", "run", "TAIL_S"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``tune`` subcommand to ``sub``; returns its parser."""
-    p = _subcommand(sub, name, "kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
+    p = add_subcommand(sub, name, "kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
                     """
         Design kp, kd and a first-order rate filter for one axis on the sampled linear
         model (gain margin both ways, phase margin at every crossover), then fly the
@@ -41,37 +41,37 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
                    help="pitch, roll or yaw")
     p.add_argument("--axis", dest="axis_opt", choices=("pitch", "roll", "yaw"), default=None,
                    help="the axis (the older spelling of AXIS)")
-    p.add_argument("--gains", type=_path, metavar="FILE", default=None,
+    p.add_argument("--gains", type=path_arg, metavar="FILE", default=None,
                    help="start from this gains file (TOML [pitch], [roll], [yaw] of kp, kd, tf) instead of Table 3")
-    p.add_argument("--gm", type=_nonnegative_float, default=6.0, metavar="DB",
+    p.add_argument("--gm", type=nonnegative_float, default=6.0, metavar="DB",
                    help="gain margin to keep both ways (up, and down where a phase crossing bounds it), dB")
-    p.add_argument("--pm", type=_phase_margin, default=None, metavar="DEG",
+    p.add_argument("--pm", type=phase_margin, default=None, metavar="DEG",
                    help="phase margin to keep at every crossover, deg (default: the starting gains', at most 60; "
                         "45 where their sampled loop is unstable)")
-    p.add_argument("--wc", type=_positive_float, default=None, metavar="RAD/S",
+    p.add_argument("--wc", type=positive_float, default=None, metavar="RAD/S",
                    help="crossover frequency to place, rad/s (analytic PD)")
-    p.add_argument("--settling", type=_positive_float, default=None, metavar="S",
+    p.add_argument("--settling", type=positive_float, default=None, metavar="S",
                    help="settling time (2 %% band) to reach, s")
     p.add_argument("--no-filter", action="store_true",
                    help="keep the starting gains' derivative filter instead of designing one")
     p.add_argument("--in-flight", action="store_true",
                    help="refine the linear design in nonlinear flights (least limit cycle, actuators not saturated)")
-    p.add_argument("--duration", type=_positive_float, default=30.0, metavar="S", help="length of each check flight, s")
+    p.add_argument("--duration", type=positive_float, default=30.0, metavar="S", help="length of each check flight, s")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="write the tuned gains (all three axes) as a gains file")
-    _model_argument(p)
-    _json_argument(p)
+    model_argument(p)
+    json_argument(p)
     robust = p.add_argument_group("robust tuning in the nonlinear loop (docs/sweeps.md)")
-    robust.add_argument("--robust", type=_path, metavar="SPEC", default=None,
+    robust.add_argument("--robust", type=path_arg, metavar="SPEC", default=None,
                         help="tune kp, kd of every axis SPEC's flights step across its parameter samples, from the "
                              "linear tuner's gains; compare with Table 3's and the linear tuner's on fresh samples")
     robust.add_argument("--objective", choices=("quantile", "worst"), default="quantile",
                         help="the statistic of the per-sample tracking cost to minimise")
-    robust.add_argument("--quantile", type=_positive_float, default=0.9, metavar="Q",
+    robust.add_argument("--quantile", type=positive_float, default=0.9, metavar="Q",
                         help="its level with --objective quantile, in (0, 1]")
-    robust.add_argument("--evaluations", type=_positive_int, default=60, metavar="N",
+    robust.add_argument("--evaluations", type=positive_int, default=60, metavar="N",
                         help="gain sets to fly at most (each flies every sample and flight)")
-    robust.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    robust.add_argument("--workers", type=positive_int, default=None, metavar="N",
                         help="local worker processes (default: the machine's cores)")
     robust.add_argument("--report", metavar="DIR", default=None,
                         help="keep the comparison's results table and page in DIR")
@@ -90,13 +90,13 @@ def run(args) -> int:
         return _tune_robust(args)
 
     axis = _axis_name(args)
-    _announce_compiles()
+    announce_compiles()
     check_flight(args.duration, CONTROL_DT, duration_name="--duration", dt_name="control period")
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
     if args.out is not None:
-        _check_writable(args.out, inputs=(vehicle.params.path, args.gains))
+        check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     base = file_gains or table3
     designer = Designer(vehicle)
     result = designer.tune(axis, base=base, pm_deg=args.pm, wc=args.wc, settling_s=args.settling, gm_db=args.gm,
@@ -107,7 +107,7 @@ def run(args) -> int:
     if args.in_flight:
         in_flight = designer.tune_in_flight(axis, base=base, linear=result, pm_deg=args.pm, gm_db=args.gm,
                                             design_filter=not args.no_filter,
-                                            progress=_ProgressBar("flying candidates", not args.json))
+                                            progress=ProgressBar("flying candidates", not args.json))
         c = in_flight.chosen
         kp, kd, tf, tuned_analysis = c.kp, c.kd, c.tf, in_flight.analysis
     tuned = with_axis(base, axis, kp, kd, tf)
@@ -135,7 +135,7 @@ def run(args) -> int:
         # One flight per gain set: uncompiled is quicker than a fresh C build here.
         loop = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)
         flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"])
-    pose = _pose_text(designer.pose)
+    pose = pose_text(designer.pose)
     tail = _tail(args.duration)
     wrote = None
     if args.out is not None:
@@ -147,9 +147,9 @@ def run(args) -> int:
         wrote = args.out
     lim = result.limits
     if args.json:
-        _print_json({
+        print_json({
             "model": vehicle.params.path, "axis": axis, "pattern": pattern, "duration_s": args.duration,
-            "tail_s": tail, "pose": _pose_dict(designer.pose),
+            "tail_s": tail, "pose": pose_dict(designer.pose),
             "targets": {"gm_db": args.gm, "pm_deg": args.pm, "design_filter": not args.no_filter},
             "limits": result.to_dict()["limits"], "notes": list(t.notes),
             "gain_sets": [{"label": label, "source": source,
@@ -201,10 +201,10 @@ def _tune_robust(args) -> int:
                         ("--in-flight", args.in_flight or None), ("--wc", args.wc), ("--settling", args.settling)):
         if value is not None:
             raise LavctlError(f"--robust: {flag} does not apply (the spec names the model, flights and start)")
-    _announce_compiles()
+    announce_compiles()
     spec = load_spec(args.robust)
     if args.out is not None:
-        _check_writable(args.out, inputs=(args.robust, spec.model))
+        check_writable(args.out, inputs=(args.robust, spec.model))
     if args.report is not None:  # checked before the tuning, which would be lost to a refusal after it
         from ..fileio import check_output_dir
 
@@ -219,7 +219,7 @@ def _tune_robust(args) -> int:
     for axis in stepped:  # the linear tuner's design of every axis the flights step, as `lavctl tune AXIS`
         t = designer.tune(axis, base=linear, gm_db=args.gm, pm_deg=args.pm).tuned
         linear = with_axis(linear, axis, t.kp, t.kd, t.tf)
-    bar = _ProgressBar("robust tune", not args.json)
+    bar = ProgressBar("robust tune", not args.json)
     result = robust_tune(spec, start=linear, objective=args.objective, quantile=args.quantile,
                          max_evaluations=args.evaluations, workers=args.workers,
                          progress=lambda i, c: bar(min(i / args.evaluations, 0.999)))
@@ -318,7 +318,7 @@ def _candidates_table(ft) -> list[str]:
     for c in ft.candidates:
         mark = " <- chosen" if c is ft.chosen else ""
         lines.append(f"  {c.kp:>9.4g}{c.kd:>9.4g}{_tf_text(c.tf):>9}{c.residual_oscillation_deg:>12.3f}"
-                     f"{c.max_tail_error_deg:>16.3f}{_maybe(c.settling_time_s, 'not reached'):>12}"
+                     f"{c.max_tail_error_deg:>16.3f}{maybe(c.settling_time_s, 'not reached'):>12}"
                      f"{100 * c.voltage_limit_fraction:>10.1f} %{c.rms_current_A:>9.3f}  "
                      f"{'yes' if c.saturated else 'no'}{mark}")
     return lines

@@ -34,7 +34,7 @@ from ..errors import LavctlError
 from ..params import AxisGains, Gains
 from .batch import evaluate_cases, warm_cache
 from .cases import AXES
-from .runner import _new_pool
+from .runner import new_pool
 from .sampling import cases as spec_cases
 from .spec import SweepSpec, load_spec
 from .sweep import context_for
@@ -226,7 +226,7 @@ def robust_tune(spec, *, start: Gains | None = None, axes=None, objective: str =
     workers = workers or os.cpu_count() or 1
     context = context_for(spec)
     warm_cache(context)  # compile once here; the workers load the library
-    pool = _new_pool(workers) if workers > 1 else None
+    pool = new_pool(workers) if workers > 1 else None
     try:
         batch = _Batch(spec, pool, workers)
         start_rows = batch.fly(start, axes)

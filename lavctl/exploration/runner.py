@@ -239,7 +239,7 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _new_pool(workers: int) -> ProcessPoolExecutor:
+def new_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"),
                                initializer=_worker_init)
 
@@ -263,7 +263,7 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
 def _check_workers_start() -> None:
     """Refuse to blame a group for workers that die before running anything (an unimportable main module,
     an initializer or an environment that kills every process): its cases would be recorded as errors."""
-    pool = _new_pool(1)
+    pool = new_pool(1)
     try:
         pool.submit(os.getpid).result()
     except BrokenProcessPool:
@@ -280,7 +280,7 @@ def _run_local(evaluate, context, groups, workers: int, retries: int, recorder: 
     deaths: dict[str, int] = {}
     retried = 0
     while queue or suspects:
-        pool = _new_pool(workers)
+        pool = new_pool(workers)
         inflight: dict = {}
         broken = False
         try:

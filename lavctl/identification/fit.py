@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..bounds import check_identify_dt, check_identify_size
+from ..bounds import (MAX_IDENTIFY_DT_S, MAX_IDENTIFY_PERIODS, MAX_IDENTIFY_SUBSTEPS_TOTAL, option_label)
 from ..dynamics.servo import substeps_per_period
 from ..errors import DataFileError, LavctlError
 from ..leg_response import hermite_at
@@ -55,30 +55,31 @@ from .identifiability import (
     WEAK_COUPLING,
     WEAK_SPREAD,
     WHITENESS_DOF,
-    _Analysis,
-    _combination_table,
-    _combinations,
-    _diagnose,
-    _j_determined,
-    _noise,
-    _scaling,
-    _scaling_exponents,
+    IdentifiabilityAnalysis,
+    combination_table,
+    combination_gradients,
+    diagnose,
+    j_is_determined,
+    residual_noise_deg,
+    j_scaling,
+    j_scaling_exponents,
     ljung_box,
 )
 from .result import Combination, ExperimentFit, IdentificationResult, InertiaScale, ParameterEstimate
 from .servo_model import (
-    _MODEL_INPUTS,
-    _SERVO_FIELDS,
+    MODEL_INPUTS,
+    SERVO_FIELDS,
     GRAVITY,
     INERTIA,
     MAX_DELAY_S,
     SYMBOLS,
-    _sensitivity_chunk,
-    _simulate,
+    sensitivity_chunk,
+    rollout_sensitivities,
     parse_free,
 )
 
-__all__ = ["DEFAULT_FREE", "DEFAULT_REL_SE_LIMIT", "FIRST_STAGE_NFEV", "RIDGE", "ServoFitProblem", "identify"]
+__all__ = ["DEFAULT_FREE", "DEFAULT_REL_SE_LIMIT", "FIRST_STAGE_NFEV", "RIDGE", "ServoFitProblem", "check_identify_dt",
+           "check_identify_size", "identify"]
 
 #: Parameters whose ratio to J is reported: the torques that scale with J along the valley
 #: (a2 nearly, where a1 is fixed: a2 keeps a1 + a2 per J), and a3 where Ke is not tied.
@@ -102,6 +103,42 @@ DIVERGED_RESIDUAL_DEG = 1e6
 class _Diverged(LavctlError):
     """The servo model blew up at the parameter values asked for."""
 
+
+
+def check_identify_dt(dt: float, *, dt_name: str = "dt") -> int:
+    """The identification's substeps per period at ``dt``, refused above :data:`lavctl.bounds.MAX_IDENTIFY_DT_S`."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise LavctlError(f"{option_label(dt_name)} {dt!r}: the servo model's period must be a positive number of seconds")
+    if dt > MAX_IDENTIFY_DT_S:
+        raise LavctlError(
+            f"{option_label(dt_name)} {dt:g} s: the servo's control period must be at most {MAX_IDENTIFY_DT_S * 1e3:g} ms "
+            f"(a {1 / MAX_IDENTIFY_DT_S:g} Hz servo loop; the paper's is 1 ms); it is the servo's period, "
+            f"not the camera's frame period")
+    return substeps_per_period(dt)
+
+
+def check_identify_size(spans_s, names, dt: float, *, dt_name: str = "dt") -> None:
+    """Refuse experiments whose periods or substeps at ``dt`` exceed the identification's bounds.
+
+    Parameters
+    ----------
+    spans_s : sequence of float
+        Each experiment's length, s.
+    names : sequence of str
+        Their names, for the message.
+    dt : float
+        The servo model's control period, s (already checked by :func:`check_identify_dt`).
+    """
+    total = float(sum(spans_s))
+    periods = total / dt
+    substeps = periods * substeps_per_period(dt)
+    what = f"the experiments' {total:g} s ({', '.join(names)}) at {option_label(dt_name)} {dt:g} s"
+    if not (math.isfinite(periods) and periods <= MAX_IDENTIFY_PERIODS):
+        raise LavctlError(f"{what} are {periods:.3g} control periods; at most {MAX_IDENTIFY_PERIODS:.3g} are "
+                          f"allowed (fit fewer or shorter experiments, or a longer {dt_name})")
+    if substeps > MAX_IDENTIFY_SUBSTEPS_TOTAL:
+        raise LavctlError(f"{what} are {substeps:.3g} integration substeps; at most "
+                          f"{MAX_IDENTIFY_SUBSTEPS_TOTAL:.3g} are allowed (fit fewer or shorter experiments)")
 
 
 class ServoFitProblem:
@@ -192,13 +229,13 @@ class ServoFitProblem:
                 f"fewer frames than unknowns: {self.n_frames} frames ({counts}) for {self.n_unknowns} unknowns "
                 f"({nf} servo parameters and {ne} initial angle{'s' if ne > 1 else ''})"
             )
-        self._index = [_MODEL_INPUTS.index(n) for n in columns]
-        ke_index = _MODEL_INPUTS.index("ke")
+        self._index = [MODEL_INPUTS.index(n) for n in columns]
+        ke_index = MODEL_INPUTS.index("ke")
         seeds = tuple(
             (k, ke_index) if (n == "kt" and self.tie_ke) else (k,) for n, k in zip(columns, self._index)
         )
-        self._chunk, self.backend = _sensitivity_chunk(substeps_per_period(self.dt), self.dt, seeds, compiled)
-        self._p = np.array([getattr(base, f) for f in _SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
+        self._chunk, self.backend = sensitivity_chunk(substeps_per_period(self.dt), self.dt, seeds, compiled)
+        self._p = np.array([getattr(base, f) for f in SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
         self._ke_index = ke_index
         self._inertia_column = columns.index(INERTIA)
         # Each experiment's known load beyond the leg's own (calibration mass, hanging mass).
@@ -259,7 +296,7 @@ class ServoFitProblem:
         servo, inertia, gravity = self.servo_at(q)
         out = dict(zip(self.columns, map(float, q)))
         out.update({f"{n} / J": v / inertia for n, v in zip(self.columns, q) if n != INERTIA})
-        out.update({name: value for name, _, _, value in _combination_table(servo, inertia, gravity)})
+        out.update({name: value for name, _, _, value in combination_table(servo, inertia, gravity)})
         return out
 
     def valley_spread(self, q, factor: float, exponents=None) -> dict[str, float]:
@@ -285,9 +322,9 @@ class ServoFitProblem:
         return spread
 
     def scaling_exponents(self, q) -> np.ndarray:
-        """The J scaling direction at ``q``: see :func:`_scaling_exponents`."""
+        """The J scaling direction at ``q``: see :func:`j_scaling_exponents`."""
         servo, inertia, gravity = self.servo_at(q)
-        return _scaling_exponents(servo, inertia, gravity, self.columns, q, self.tie_ke, self._inertia_column)
+        return j_scaling_exponents(servo, inertia, gravity, self.columns, q, self.tie_ke, self._inertia_column)
 
     def values(self, z) -> np.ndarray:
         """Parameter values of the columns (SI) at the unknowns ``z``."""
@@ -311,8 +348,8 @@ class ServoFitProblem:
         p = self._p.copy()
         p[self._index] = q
         if self.tie_ke:
-            p[self._ke_index] = p[_MODEL_INPUTS.index("kt")]
-        j_in, g_in = _MODEL_INPUTS.index(INERTIA), _MODEL_INPUTS.index("gravity_moment")
+            p[self._ke_index] = p[MODEL_INPUTS.index("kt")]
+        j_in, g_in = MODEL_INPUTS.index(INERTIA), MODEL_INPUTS.index("gravity_moment")
         sims, sim_theta = [], []
         jac = np.zeros((self.n_frames, z.size))
         row, ne = 0, len(self.experiments)
@@ -323,7 +360,7 @@ class ServoFitProblem:
             z0 = np.zeros(3 + 3 * n_dir)
             z0[0] = z[nc + j]
             z0[3 + 3 * nc] = 1.0  # the last direction is the initial angle
-            traj = _simulate(self._chunk, p_j, z0, ref, rate)
+            traj = rollout_sensitivities(self._chunk, p_j, z0, ref, rate)
             sims.append(traj)
             rows = slice(row, row + times.size)
             if self.fit_delay:
@@ -438,7 +475,7 @@ def identify(
 
     def scaling_at(z):
         residual, jac, _, q = problem.evaluate(z)
-        return _scaling(jac, nc, jc, _noise(residual, int(np.sum(~fixed))), problem.scaling_exponents(q))
+        return j_scaling(jac, nc, jc, residual_noise_deg(residual, int(np.sum(~fixed))), problem.scaling_exponents(q))
 
     # Where the start already shows that no change of J moves the angles by more than
     # the model's resolution, hold J from the outset: a free J would walk the valley
@@ -449,9 +486,9 @@ def identify(
     if j_free and sol.nfev < max_nfev:
         scale = scaling_at(sol.x)
         start = None
-        if fixed[jc] and _j_determined(scale, rel_se_limit):
+        if fixed[jc] and j_is_determined(scale, rel_se_limit):
             start = sol.x  # the solution shows more than the start did: free J
-        elif not fixed[jc] and not _j_determined(scale, rel_se_limit):
+        elif not fixed[jc] and not j_is_determined(scale, rel_se_limit):
             # J is not determined: hold it at its start (the model file's) and give the
             # rest there. Back along the scaling direction first, so that the refit
             # starts on the valley of equal fits.
@@ -525,7 +562,7 @@ def _solve(evaluate, z0, n_par, fixed, rel_se_limit, max_nfev):
     if first.status != 0 or first.nfev >= max_nfev:
         return first, 0
     residual, jac = evaluate(first.x)[:2]
-    analysis = _Analysis.of(jac[:, list(moving)], len(par), range(len(par)), _noise(residual, moving.size))
+    analysis = IdentifiabilityAnalysis.of(jac[:, list(moving)], len(par), range(len(par)), residual_noise_deg(residual, moving.size))
     weak = ~(analysis.sv > 1.0 / rel_se_limit)
     basis = np.eye(n)[:, moving]
     if weak.any():
@@ -548,14 +585,14 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
     m = jac.shape[0]
     n_moving = int(np.sum(~np.asarray(fixed)))
     rss = float(residual @ residual)
-    sigma = _noise(residual, n_moving)
+    sigma = residual_noise_deg(residual, n_moving)
     j_free = INERTIA in names
-    scale = _scaling(jac, nc, jc, sigma, problem.scaling_exponents(q))
-    j_determined = _j_determined(scale, rel_se_limit)
+    scale = j_scaling(jac, nc, jc, sigma, problem.scaling_exponents(q))
+    j_determined = j_is_determined(scale, rel_se_limit)
     others = [k for k in range(nc) if k != jc]
     # J with the rest free (whether or not it was), and J held (the rest at the fit's J).
-    aug = _Analysis.of(jac, nc, range(nc), sigma)
-    cond = _Analysis.of(jac, nc, others, sigma) if others else None
+    aug = IdentifiabilityAnalysis.of(jac, nc, range(nc), sigma)
+    cond = IdentifiabilityAnalysis.of(jac, nc, others, sigma) if others else None
 
     j_prior = math.log(J_PRIOR_FACTOR)
 
@@ -631,7 +668,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
         )
     servo, j_value, g_value = problem.servo_at(q)
     combos = []
-    for cname, expr, unit, value, g in _combinations(servo, j_value, g_value, columns, q, problem.tie_ke):
+    for cname, expr, unit, value, g in combination_gradients(servo, j_value, g_value, columns, q, problem.tie_ke):
         if not np.any(g[:nf]):
             continue  # of fixed values only (G / J with J declared exact): nothing was fitted
         rse = rel_se_of(g, cname)
@@ -642,7 +679,7 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
 
     fits = _experiment_fits(problem, z, residual, sims, servo, var_nuisance, n_moving)
 
-    warnings, suggestions = _diagnose(estimates, combos, corr, cond_number, fits, sol, servo, rel_se_limit, inertia,
+    warnings, suggestions = diagnose(estimates, combos, corr, cond_number, fits, sol, servo, rel_se_limit, inertia,
                                       problem)
     if held:
         warnings.append(

@@ -37,10 +37,10 @@ What determines J: the gravity moment on roll (if its masses are trusted),
 and calibration experiments with a known load (:mod:`.experiments`: an
 added inertia, a hanging mass), fitted jointly with the plain ones.
 
-This module holds that analysis: the named combinations (:func:`_combination_table`),
-the J scaling direction and its effect (:func:`_scaling`), the linearized uncertainty
-of a set of parameter columns (:class:`_Analysis`), the residual whiteness test
-(:func:`ljung_box`) and the warnings and suggestions of a fit (:func:`_diagnose`).
+This module holds that analysis: the named combinations (:func:`combination_table`),
+the J scaling direction and its effect (:func:`j_scaling`), the linearized uncertainty
+of a set of parameter columns (:class:`IdentifiabilityAnalysis`), the residual whiteness test
+(:func:`ljung_box`) and the warnings and suggestions of a fit (:func:`diagnose`).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ import casadi as ca
 import numpy as np
 
 from ..params import Servo
-from .servo_model import _SERVO_FIELDS, GRAVITY, INERTIA, MAX_DELAY_S
+from .servo_model import SERVO_FIELDS, GRAVITY, INERTIA, MAX_DELAY_S
 
 __all__ = [
     "J_RESOLUTION_DEG", "J_PRIOR_FACTOR", "CORRELATION_WARNING", "WEAK_SPREAD", "WEAK_COUPLING",
@@ -83,7 +83,7 @@ WHITENESS_DOF = 10
 WHITENESS_ALARM = 1e-3
 
 
-def _combination_table(s: Servo, inertia, gravity):
+def combination_table(s: Servo, inertia, gravity):
     """Combinations of Eqs. 2, 5, 6 the angle data see: (name, formula, SI unit, expression).
 
     The torques first (fixed by angle data only where J is), then each per
@@ -109,28 +109,28 @@ def _combination_table(s: Servo, inertia, gravity):
 @functools.lru_cache(maxsize=None)
 def _combination_function(columns: tuple[str, ...], tie_ke: bool) -> ca.Function:
     """``(servo fields, J, G) -> (values, d values / d columns)`` of all combinations, built once per set."""
-    sym = ca.SX.sym("s", len(_SERVO_FIELDS))
+    sym = ca.SX.sym("s", len(SERVO_FIELDS))
     j, g = ca.SX.sym("J"), ca.SX.sym("G")
-    fields = dict(zip(_SERVO_FIELDS, ca.vertsplit(sym)))
+    fields = dict(zip(SERVO_FIELDS, ca.vertsplit(sym)))
     if tie_ke:
         fields["ke"] = fields["kt"]
-    exprs = ca.vertcat(*[e for *_, e in _combination_table(Servo(**fields), j, g)])
+    exprs = ca.vertcat(*[e for *_, e in combination_table(Servo(**fields), j, g)])
     load = {INERTIA: j, GRAVITY: g}
-    wrt = ca.vertcat(*[load[n] if n in load else sym[_SERVO_FIELDS.index(n)] for n in columns])
+    wrt = ca.vertcat(*[load[n] if n in load else sym[SERVO_FIELDS.index(n)] for n in columns])
     return ca.Function("servo_combinations", [sym, j, g], [exprs, ca.jacobian(exprs, wrt)])
 
 
-def _combinations(servo: Servo, inertia: float, gravity: float, columns: tuple[str, ...], q, tie_ke: bool):
+def combination_gradients(servo: Servo, inertia: float, gravity: float, columns: tuple[str, ...], q, tie_ke: bool):
     """Named combinations with their relative gradients w.r.t. the log-parameters ``columns`` (values ``q``).
 
     A combination that is zero (the yaw joint's gravity moment) or does not
     depend on the columns is left out.
     """
     fun = _combination_function(tuple(columns), tie_ke)
-    values, jac = fun([getattr(servo, n) for n in _SERVO_FIELDS], inertia, gravity)
+    values, jac = fun([getattr(servo, n) for n in SERVO_FIELDS], inertia, gravity)
     values, jac = np.asarray(values).ravel(), np.asarray(jac)
     out = []
-    for (name, expr, unit, _), value, row in zip(_combination_table(servo, inertia, gravity), values, jac):
+    for (name, expr, unit, _), value, row in zip(combination_table(servo, inertia, gravity), values, jac):
         if value == 0.0:
             continue
         g_log = row * np.asarray(q) / value
@@ -139,7 +139,7 @@ def _combinations(servo: Servo, inertia: float, gravity: float, columns: tuple[s
     return out
 
 
-def _noise(residual, n_unknowns: int) -> float:
+def residual_noise_deg(residual, n_unknowns: int) -> float:
     """``sqrt(RSS / (m - n))``, deg."""
     return math.sqrt(float(residual @ residual) / (residual.size - n_unknowns))
 
@@ -163,7 +163,7 @@ class _Scaling:
     refit_exponents: np.ndarray  # how the best fit of each column follows J (the regression)
 
 
-def _scaling(jac, n_par: int, jc: int, sigma: float, exponents) -> _Scaling:
+def j_scaling(jac, n_par: int, jc: int, sigma: float, exponents) -> _Scaling:
     """J against the other parameter columns: its SE with them free, and the effect that bounds it.
 
     The effect is the part of J's column (nuisances projected out) the other
@@ -196,11 +196,11 @@ _INVARIANT = ("stiffness / J", "damping / J", "rate feedforward / J", "stall tor
               "gravity moment / J")
 
 
-def _scaling_exponents(servo, inertia, gravity, columns, q, tie_ke, jc) -> np.ndarray:
+def j_scaling_exponents(servo, inertia, gravity, columns, q, tie_ke, jc) -> np.ndarray:
     """The J scaling direction: relative changes of the columns per relative change of J
     that leave the combinations of :data:`_INVARIANT` unchanged (least squares, minimum
     norm; with Ke untied, J, Kt, a1, a2, a3 all 1 and Ksp, Ksd 0)."""
-    rows = [g for name, *_, g in _combinations(servo, inertia, gravity, columns, q, tie_ke) if name in _INVARIANT]
+    rows = [g for name, *_, g in combination_gradients(servo, inertia, gravity, columns, q, tie_ke) if name in _INVARIANT]
     eye = np.eye(len(columns))
     # With both free, the two friction levels each per unit J (the Stribeck shape); an
     # untied Ke stays (it is in volts).
@@ -217,13 +217,13 @@ def _scaling_exponents(servo, inertia, gravity, columns, q, tie_ke, jc) -> np.nd
     return exponents
 
 
-def _j_determined(scale: _Scaling, rel_se_limit: float) -> bool:
+def j_is_determined(scale: _Scaling, rel_se_limit: float) -> bool:
     """J is determined: within the SE limit, and by an effect above :data:`J_RESOLUTION_DEG`."""
     return bool(scale.rel_se <= rel_se_limit and scale.angle_change_deg >= J_RESOLUTION_DEG)
 
 
 @dataclass(frozen=True)
-class _Analysis:
+class IdentifiabilityAnalysis:
     """Linearized uncertainty of a set of parameter columns (noise-scaled, nuisances projected out)."""
 
     sv: np.ndarray
@@ -233,7 +233,7 @@ class _Analysis:
     covariance: np.ndarray
 
     @classmethod
-    def of(cls, jac, n_par: int, par, sigma: float) -> "_Analysis":
+    def of(cls, jac, n_par: int, par, sigma: float) -> "IdentifiabilityAnalysis":
         j_perp = _project_nuisances(jac, n_par, par)
         _, sv, vt = np.linalg.svd(j_perp / max(sigma, 1e-300), full_matrices=False)
         tiny = max(sv[0] * 1e-12, 1e-300) if sv.size else 1e-300
@@ -281,7 +281,7 @@ def ljung_box(residual, lags: int | None = None, fitted: int = 0) -> float:
     return float(chi2.sf(q, dof))
 
 
-def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, problem):
+def diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, problem):
     """Warnings about the fit, and what would make the undetermined parameters determined."""
     warnings: list[str] = []
     suggestions: list[str] = []
@@ -314,7 +314,7 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, p
             + ")"
         )
         if inertia.free:
-            ratios = ", ".join(f"{p.symbol}/J {_percent(p.rel_se_per_j)}" for p in follows if p.identifiable_per_j)
+            ratios = ", ".join(f"{p.symbol}/J {percent_text(p.rel_se_per_j)}" for p in follows if p.identifiable_per_j)
             warnings.append(
                 f"{lead}: it is held at its starting value {inertia.start_kg_m2:.4g} kg*m^2, taken as known within a "
                 f"factor {J_PRIOR_FACTOR:g} (1 sigma), and the standard errors include that; {moved} follow it"
@@ -336,7 +336,7 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, p
     per_j = inertia.free and not inertia.determined and bool(follows)
     lost = [p for p in estimates if not p.identifiable and not (per_j and (p.identifiable_per_j or p.name == INERTIA))]
     if lost:
-        what = ", ".join(f"{p.symbol} (relative SE {_percent(p.rel_se)})" for p in lost)
+        what = ", ".join(f"{p.symbol} (relative SE {percent_text(p.rel_se)})" for p in lost)
         warnings.append(
             f"not identifiable from these data: {what}; condition number {cond:.3g} "
             f"(limit: relative SE {limit:.0%})"
@@ -391,5 +391,5 @@ def _diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, p
     return warnings, suggestions
 
 
-def _percent(rel: float) -> str:
+def percent_text(rel: float) -> str:
     return "inf" if not math.isfinite(rel) else f"{100 * rel:.2g} %"

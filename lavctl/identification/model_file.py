@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import LavctlError
 from ..fileio import check_output_file
 from ..params import VehicleParams, load_params, write_params
-from .identifiability import _percent
+from .identifiability import percent_text
 from .result import IdentificationResult
 from .servo_model import GRAVITY, INERTIA
 
@@ -92,7 +92,7 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
     j = inertia.value_kg_m2
 
     def determined_text(p) -> str:
-        return "; ".join(f"{c.expression} = {c.value:.6g} {c.unit} (relative SE {_percent(c.rel_se)})" for c in seen[p.name])
+        return "; ".join(f"{c.expression} = {c.value:.6g} {c.unit} (relative SE {percent_text(c.rel_se)})" for c in seen[p.name])
 
     overrides = {}
     for p in result.parameters:
@@ -110,22 +110,22 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
                     f"{links:.4g} kg*m^2 from the model file's masses: check the leg's mass properties"
                 )
             overrides[f"servo.{result.axis}.armature_inertia"] = (
-                armature, f"identified {where}): J_leg = {j:.6g} kg*m^2, relative SE {_percent(p.rel_se)}, "
+                armature, f"identified {where}): J_leg = {j:.6g} kg*m^2, relative SE {percent_text(p.rel_se)}, "
                 f"less {links:.6g} kg*m^2 of links from the model's masses",
             )
             continue
         if p.identifiable:
-            text = f"identified {where}), relative SE {_percent(p.rel_se)}" + (
+            text = f"identified {where}), relative SE {percent_text(p.rel_se)}" + (
                 "; J through the roll joint's gravity moment of the model's masses, taken as exact"
                 if inertia.basis == "gravity moment" and p.symbol in inertia.direction else "")
         elif p.name in relative:
             ratio = (f"{p.symbol}/J = {p.value_si / j:.6g} {_PER_J_UNITS.get(p.name, 'SI')}, "
-                     f"relative SE {_percent(p.rel_se_per_j)}" if math.isfinite(p.rel_se_per_j) else "")
+                     f"relative SE {percent_text(p.rel_se_per_j)}" if math.isfinite(p.rel_se_per_j) else "")
             text = "; ".join(t for t in (
                 f"fitted at J_leg = {j:.6g} kg*m^2 {where}), which these data do not determine: no SE of its own; "
                 f"it scales as J^{p.j_exponent:.2f}", ratio, determined_text(p)) if t)
         elif math.isfinite(p.rel_se):
-            text = (f"fitted {where}), relative SE {_percent(p.rel_se)}, above the {_percent(result.rel_se_limit)} "
+            text = (f"fitted {where}), relative SE {percent_text(p.rel_se)}, above the {percent_text(result.rel_se_limit)} "
                     "limit: not identifiable" + (f"; the data determined {determined_text(p)}" if seen[p.name] else ""))
         else:
             text = f"fitted {where}) but not identifiable from these data: no standard error" + (

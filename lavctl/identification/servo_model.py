@@ -40,10 +40,10 @@ SYMBOLS = {
 _ALIASES = {"j_leg": "inertia", "jleg": "inertia"}
 INERTIA = "inertia"
 GRAVITY = "gravity_moment"
-_SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
+SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
 #: Inputs of the model Function: the servo's fields, then J_leg and the gravity moment.
-_MODEL_INPUTS = (*_SERVO_FIELDS, INERTIA, GRAVITY)
-#: Control periods per call of the compiled rollout (:func:`_simulate`).
+MODEL_INPUTS = (*SERVO_FIELDS, INERTIA, GRAVITY)
+#: Control periods per call of the compiled rollout (:func:`rollout_sensitivities`).
 _CHUNK = 1000
 #: Largest clock offset between video and log a fit with ``fit_delay`` can represent, s.
 MAX_DELAY_S = 0.2
@@ -82,11 +82,11 @@ def symbolic_period(n_substeps: int, dt: float):
     """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
 
     ``p`` holds the servo's fields, then J_leg and the gravity moment
-    (``_MODEL_INPUTS``); ``x_next`` is :func:`period_expression` of them.
+    (``MODEL_INPUTS``); ``x_next`` is :func:`period_expression` of them.
     """
-    n_p = len(_MODEL_INPUTS)
+    n_p = len(MODEL_INPUTS)
     p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(_SERVO_FIELDS)})
+    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 3)
     x_next = period_expression(
@@ -96,7 +96,7 @@ def symbolic_period(n_substeps: int, dt: float):
 
 
 @functools.lru_cache(maxsize=None)
-def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...], ...],
+def sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...], ...],
                        compiled: bool = True) -> tuple[ca.Function, str]:
     """``(z0, U, p) -> Z``: ``_CHUNK`` control periods of the state and its sensitivities.
 
@@ -122,7 +122,7 @@ def _sensitivity_chunk(n_substeps: int, dt: float, seeds: tuple[tuple[int, ...],
 
 
 def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Function:
-    """``(z, u, p) -> z``: one control period of the state and its sensitivities (see :func:`_sensitivity_chunk`).
+    """``(z, u, p) -> z``: one control period of the state and its sensitivities (see :func:`sensitivity_chunk`).
 
     With ``fold``, one substep with its sensitivities is folded ``n_substeps`` times: generated
     C then holds one substep and a loop, so its size and compile time do not grow with dt
@@ -149,7 +149,7 @@ def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Fu
     return ca.Function("servo_sensitivity_period", [zs, us, ps], [folded(zs, us, ps)])
 
 
-def _simulate(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
+def rollout_sensitivities(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
     """States and sensitivities at every grid time (column k at ``k dt``; column 0 is ``z0``)."""
     n = theta_ref.size
     inputs = np.vstack([theta_ref, omega_ref, np.zeros(n)])
