@@ -44,6 +44,7 @@ import control
 import numpy as np
 
 import lavctl
+from lavctl import AxisGains
 from lavctl.linear import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, actuator_loops, analyze_axis, loop,
                            loop_margins)
 from lavctl.tuning import Designer, with_axis
@@ -117,14 +118,14 @@ def run(repeat: int = 7, actuator_repeat: int = 3, tune_repeat: int = 1, axes=AX
         cases.append(("roll_tenth", "roll", *ROLL_TENTH))
     for name, axis, kp, kd in cases:
         plant = designer.model.axis_plant(axis)
-        ell = loop(plant, kp, kd)
+        ell = loop(plant, AxisGains(kp, kd))
         ms = {}
         ms["python_control"], theirs = _timed(lambda: control.stability_margins(control.frd(ell, FREQUENCIES_RAD_S)),
                                               repeat)
         ms["full"], full = _timed(lambda: loop_margins(ell), repeat)
         ms["coarse"], coarse = _timed(lambda: loop_margins(ell, check=False, disk=False,
                                                            frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
-        ms["analyze_axis"], _ = _timed(lambda: analyze_axis(plant, axis, kp, kd), repeat)
+        ms["analyze_axis"], _ = _timed(lambda: analyze_axis(plant, axis, AxisGains(kp, kd)), repeat)
         r = {"axis": axis, "kp": kp, "kd": kd, "states": ell.nstates, "stable": full.stable, "ms": ms,
              "gm": {"full": _lavctl_gm(full), "coarse": _lavctl_gm(coarse),
                     "python_control": _python_control_gm(theirs, full.stable)}}

@@ -33,6 +33,7 @@ import numpy as np
 
 import lavctl
 from lavctl.linear import COARSE_FREQUENCIES_RAD_S, loop, loop_margins
+from lavctl import AxisGains
 from lavctl.closed_loop import TABLE4
 from lavctl.tuning import DEFAULT_GM_DB, Designer, with_axis
 from lavctl.vehicle import resolve_model_path
@@ -53,7 +54,7 @@ TF_VALUES = (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5)
 
 def margins_of(plant, kp, kd, tf) -> dict:
     """Linear margins of one design (fast: no cross-checks, no disk margin)."""
-    m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf), check=False, disk=False,
+    m = loop_margins(loop(plant, AxisGains(kp, kd, tf)), check=False, disk=False,
                      frequencies=COARSE_FREQUENCIES_RAD_S)
     row = {"kp": kp, "kd": kd, "tf_s": tf, "stable": m.stable, "gm_up_db": m.gain_margin_db,
            "gm_down_db": m.downward_gain_margin_db, "pm_worst_deg": m.phase_margin_deg,

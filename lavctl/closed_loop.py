@@ -616,6 +616,28 @@ def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: f
     rad). Builds the closed loop on every call; scripts that fly many times
     should make one :class:`ClosedLoop` and call its ``fly``. ``gains``
     (:class:`lavctl.params.Gains`) default to the model file's (Table 3).
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+    reference : array_like (3,), optional
+        (pitch, roll, yaw) reference, rad.
+    pattern : int, optional
+        A Table 4 pattern, 1-8.
+    duration : float
+        Flight time, s.
+    dt : float
+        Control period, s.
+    allocation : {"nlp", "rule"} or allocation object
+    gains : lavctl.Gains, optional
+    progress : callable, optional
+        ``progress(fraction)`` as the flight goes.
+    compile : bool
+        Compile the closed loop to C (cached) rather than run CasADi's virtual machine.
+
+    Returns
+    -------
+    lavctl.FlightResult
     """
     if (pattern is None) == (reference is None):
         raise ValueError("give exactly one of pattern (1-8) or reference")

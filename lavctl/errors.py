@@ -18,6 +18,15 @@ class FileKeyError(LavctlError):
 
     The message always starts with the file name and, where there is one, the
     dotted key (``servo.roll.ksp``) followed by what is wrong.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    key : str or None
+        The dotted key (``servo.roll.ksp``), or None for the file as a whole.
+    problem : str
+        What is wrong.
     """
 
     def __init__(self, path, key: str | None, problem: str):
@@ -30,7 +39,13 @@ class FileKeyError(LavctlError):
 
 
 class ModelFileError(FileKeyError):
-    """A vehicle description file is unreadable, incomplete or inconsistent."""
+    """A vehicle description file is unreadable, incomplete or inconsistent.
+
+    Parameters
+    ----------
+    path, key, problem
+        As :class:`FileKeyError`.
+    """
 
 
 class SimulationError(LavctlError):
@@ -45,6 +60,17 @@ class DataFileError(LavctlError):
 
     The message names the file, then the row (the line number, the header
     being line 1) and the column where there is one, then what is wrong.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    problem : str
+        What is wrong.
+    row : int, optional
+        The line number (the header is line 1).
+    column : str, optional
+        The column's name.
     """
 
     def __init__(self, path, problem: str, *, row: int | None = None, column: str | None = None):

@@ -73,6 +73,9 @@ class FlightResult:
         The NLP allocation that flew it (None for the rules or a custom
         function): its exact reachable set classifies the samples
         (:meth:`classify_allocation`).
+    reference_samples : ndarray (n, 3), optional
+        The reference at every sample, rad, for a flight of a reference
+        trajectory (:meth:`lavctl.ClosedLoop.fly_trajectory`); None for a step.
     """
 
     t: np.ndarray

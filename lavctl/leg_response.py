@@ -261,6 +261,15 @@ def rest_offset_band(model: LegServo, theta_ref: float, tau_ext: float = 0.0) ->
     nothing pulls the error out of this band, so a step settles inside it, and
     at its near edge when the leg creeps in without overshoot.
 
+    Parameters
+    ----------
+    model : lavctl.dynamics.LegServo
+        The leg servo (its friction, gains and the leg's gravity moment).
+    theta_ref : float
+        The joint's reference, rad (the gravity moment depends on it).
+    tau_ext : float
+        An external torque on the joint, N*m.
+
     Returns
     -------
     (e_low, e_high) : tuple of float

@@ -206,6 +206,15 @@ class AxisGains:
     ``tf`` is the time constant of a first-order low-pass on the rate that
     the ``kd`` term acts on, s; 0 (the paper) is no filter. See
     :mod:`lavctl.controllers.sampled` for its discrete form.
+
+    Attributes
+    ----------
+    kp : float
+        Angle gain, N*m/rad.
+    kd : float
+        Rate gain, N*m*s/rad.
+    tf : float
+        Time constant of the rate filter, s (0: none, the paper's).
     """
 
     kp: float = _param("angular_stiffness", "nonnegative", "N*m/rad")
@@ -215,7 +224,15 @@ class AxisGains:
 
 @dataclass(frozen=True)
 class Gains:
-    """The attitude controller's gains, one :class:`AxisGains` per axis (Table 3)."""
+    """The attitude controller's gains, one :class:`AxisGains` per axis (Table 3).
+
+    Attributes
+    ----------
+    pitch, roll, yaw : AxisGains
+        Each axis's kp (N*m/rad), kd (N*m*s/rad) and rate filter tf (s). Every
+        analysis and flight takes the whole object, so the filter is never
+        dropped from the gains it shapes.
+    """
 
     pitch: AxisGains
     roll: AxisGains
@@ -260,7 +277,29 @@ class ParameterRecord:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Everything a vehicle description file says, in SI units."""
+    """Everything a vehicle description file says, in SI units.
+
+    Attributes
+    ----------
+    name, description : str
+        The file's ``[vehicle]`` table.
+    environment : Environment
+        Where it flies (gravity).
+    body : Body
+        The vehicle without its legs: mass and inertia.
+    leg : Leg
+        One leg's links (the other three by mirror symmetry, :mod:`lavctl.conventions`).
+    servo : ServoPair
+        The yaw and roll joints' servos (Table 2, with the assumed constants).
+    rotor : Rotor
+        The two rotors: coefficients (Eqs. 8-9), motor (Eq. 7), placement.
+    gains : Gains
+        The attitude controller's gains (Table 3).
+    path : str
+        The file read.
+    records : tuple of ParameterRecord
+        Every parameter as written, with its unit and source (``lavctl params``).
+    """
 
     name: str
     description: str

@@ -95,8 +95,13 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
 
     Parameters
     ----------
+    vehicle : lavctl.Vehicle
+    out_dir : str or pathlib.Path
+        The report's folder (default ``reports/``); what else it holds is kept.
     gains : lavctl.params.Gains, optional
         The gains to analyse and to start tuning from; default the model file's (Table 3).
+    gains_source : str, optional
+        Where ``gains`` came from, for the page's labels (a gains file's path).
     progress : callable, optional
         Called as ``progress(fraction, stage)`` when a stage starts: the fraction of the
         work done (0 to 1) and the stage's name ("flying Table 4 patterns (3/8)");
@@ -331,8 +336,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         if axis in changed:
             sets["tuned"] = tuned_analysis[axis]
             gain_pairs["tuned"] = getattr(tuned_gains, axis)
-        loop_sys = {lb: loop(plant, g.kp, g.kd, derivative_filter_s=g.tf) for lb, g in gain_pairs.items()}
-        closed_sys = {lb: closed_loop(plant, g.kp, g.kd, derivative_filter_s=g.tf) for lb, g in gain_pairs.items()}
+        loop_sys = {lb: loop(plant, g) for lb, g in gain_pairs.items()}
+        closed_sys = {lb: closed_loop(plant, g) for lb, g in gain_pairs.items()}
         loops = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in loop_sys.items()}
         closed = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in closed_sys.items()}
         wm = axis_frequencies(axis)

@@ -103,6 +103,13 @@ class Designer:
     ``point`` (:class:`lavctl.linear.AnalysisPoint`: the pose, the analysis
     allocation and the linear model) is built if not given; ``pose``,
     ``allocation`` and ``model`` are its.
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+        The vehicle to tune.
+    point : lavctl.linear.AnalysisPoint, optional
+        The analysis's operating point (built by :func:`lavctl.linear.analysis_point` if omitted).
     """
 
     def __init__(self, vehicle, point: AnalysisPoint | None = None):
@@ -125,8 +132,7 @@ class Designer:
         return self._limits[axis]
 
     def analyze(self, gains: Gains) -> dict:
-        return {a: analyze_axis(self.model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd,
-                                derivative_filter_s=getattr(gains, a).tf) for a in AXES}
+        return {a: analyze_axis(self.model.axis_plant(a), a, getattr(gains, a)) for a in AXES}
 
     def tune(self, axis: str, *, base: Gains | None = None, pm_deg: float | None = None, wc: float | None = None,
              settling_s: float | None = None, gm_db: float = DEFAULT_GM_DB, design_filter: bool = True,
@@ -142,7 +148,7 @@ class Designer:
         base = base or self.vehicle.params.gains
         g = getattr(base, axis)
         plant = self.model.axis_plant(axis)
-        base_analysis = analyze_axis(plant, axis, g.kp, g.kd, derivative_filter_s=g.tf)
+        base_analysis = analyze_axis(plant, axis, g)
         if pm_deg is None:
             pm_deg = min(base_analysis.phase_margin_deg, MAX_DEFAULT_PM_DEG) if base_analysis.stable else FALLBACK_PM_DEG
         lim = self.limits(axis)
@@ -211,14 +217,14 @@ class Designer:
         for kp, kd, tf in grid:
             if kp > kp_max * (1 + 1e-9):
                 continue
-            m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+            m = loop_margins(loop(plant, AxisGains(kp, kd, tf)), frequencies=COARSE_FREQUENCIES_RAD_S,
                              disk=False, check=False)
             if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                     and _gain_margin_shortfall(m, gm_db) <= 0.1:
                 feasible.append((kp, kd, tf))
         chosen = [(t0.kp, t0.kd, t0.tf)]
         g = getattr(base, axis)
-        m = loop_margins(loop(plant, g.kp, g.kd, derivative_filter_s=g.tf), frequencies=COARSE_FREQUENCIES_RAD_S,
+        m = loop_margins(loop(plant, g), frequencies=COARSE_FREQUENCIES_RAD_S,
                          disk=False, check=False)
         if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                 and _gain_margin_shortfall(m, gm_db) <= 0.1 and g.kp <= kp_max * (1 + 1e-9):
@@ -248,7 +254,7 @@ class Designer:
         # target (the rest band); settling breaks ties.
         best = min(pool, key=lambda c: (round(c.max_tail_error_deg, 3),
                                         c.settling_time_s if math.isfinite(c.settling_time_s) else math.inf))
-        analysis = analyze_axis(plant, axis, best.kp, best.kd, derivative_filter_s=best.tf)
+        analysis = analyze_axis(plant, axis, AxisGains(best.kp, best.kd, best.tf))
         message = (f"{axis}: {len(grid)} candidates around the linear design, {len(feasible)} within {pm:g} deg and "
                    f"{gm_db:g} dB, {len(candidates)} flown on pattern{'s' if len(patterns) > 1 else ''} "
                    f"{', '.join(map(str, patterns))}; chosen kp {best.kp:.4g}, kd {best.kd:.4g}, tf {best.tf:.4g} s: "
@@ -331,7 +337,19 @@ def _horizon(base, settling_s) -> float:
 
 
 def with_axis(gains: Gains, axis: str, kp: float, kd: float, tf: float = 0.0) -> Gains:
-    """``gains`` with one axis replaced."""
+    """``gains`` with one axis replaced.
+
+    Parameters
+    ----------
+    gains : lavctl.Gains
+    axis : {"pitch", "roll", "yaw"}
+    kp, kd, tf : float
+        The axis's new gains: N*m/rad, N*m*s/rad and the rate filter's time constant, s.
+
+    Returns
+    -------
+    lavctl.Gains
+    """
     return replace(gains, **{axis: AxisGains(kp=kp, kd=kd, tf=tf)})
 
 
@@ -412,7 +430,7 @@ def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float, *,
     p, p_rate = complex(resp[0]), complex(resp[1])
     tf = check_filter(derivative_filter_s)
     if tf > 0:
-        f = controller(0.0, 1.0, plant.dt, tf)
+        f = controller(AxisGains(0.0, 1.0, tf), plant.dt)
         p_rate *= complex(np.ravel(f(z))[1])
     target = np.exp(1j * math.radians(pm_deg - 180.0))
     # kp p + kd p_rate = target: two real equations in two real unknowns.
@@ -555,7 +573,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
             )
     if wc is not None:
         kp, kd = analytic_pd(plant, wc, pm_deg, derivative_filter_s=tf)
-        result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
+        result = analyze_axis(plant, axis, AxisGains(kp, kd, tf))
         if kp > kp_max:
             notes.append(f"kp = {kp:.4g} asks {kp * amplitude_rad:.4g} N*m for a {math.degrees(amplitude_rad):g} deg "
                          f"step; the legs give at most {torque_bound:.4g} N*m: the response will saturate")
@@ -580,12 +598,12 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
             return 1e6
         # Stability from the closed-loop poles and the worst phase margin over every
         # gain crossover (the cross-checks are left to the final analysis).
-        m = loop_margins(loop(plant, kp, kd, derivative_filter_s=tf_v), frequencies=COARSE_FREQUENCIES_RAD_S,
+        m = loop_margins(loop(plant, AxisGains(kp, kd, tf_v)), frequencies=COARSE_FREQUENCIES_RAD_S,
                          disk=False, check=False)
         if not m.stable or m.phase_margin_deg is None:
             return 1e6
         pm = m.phase_margin_deg
-        cl = closed_loop(plant, kp, kd, derivative_filter_s=tf_v)
+        cl = closed_loop(plant, AxisGains(kp, kd, tf_v))
         t, y = step_response(cl, horizon, 20)
         outside = np.flatnonzero(np.abs(1.0 - y) > 0.02)
         settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else (horizon if outside.size else 0.0)
@@ -611,7 +629,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
     sol = optimize.minimize(cost, best[1], method="Nelder-Mead",
                             options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 200 if design_filter else 120})
     kp, kd, tf = unpack(sol.x)
-    result = analyze_axis(plant, axis, kp, kd, derivative_filter_s=tf)
+    result = analyze_axis(plant, axis, AxisGains(kp, kd, tf))
     _refuse_short_design(result, axis, amplitude_rad=amplitude_rad, torque_bound=torque_bound, pm_deg=pm_deg,
                          settling_s=settling_s, kp_min=kp_min, gm_db=gm_db)
     return TuningResult(axis, kp, kd, result, torque_bound, amplitude_rad, tuple(notes), tf)

@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 
+from lavctl import AxisGains
 from lavctl.linear.axis_loops import analyze_axis
 
 
@@ -20,7 +21,7 @@ def double_integrator(inertia=1.0, dt=0.0):
 def test_margins_of_a_pd_on_a_double_integrator_equal_their_analytic_values():
     # L = (kp + kd s) / s^2 with kp = kd = 1: |L| = 1 at w^4 = 1 + w^2, so
     # w_c^2 = (1 + sqrt 5) / 2 and PM = atan(w_c) (the lead of the PD zero).
-    a = analyze_axis(double_integrator(), "pitch", 1.0, 1.0, step_time_s=20.0)
+    a = analyze_axis(double_integrator(), "pitch", AxisGains(1.0, 1.0), step_time_s=20.0)
     wc = math.sqrt((1 + math.sqrt(5)) / 2)
     assert a.crossover_rad_s == pytest.approx(wc, rel=1e-3)  # grid of 2,500 points, interpolated
     assert a.phase_margin_deg == pytest.approx(math.degrees(math.atan(wc)), abs=0.05)
@@ -35,7 +36,7 @@ def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
     from lavctl.linear import linearize
 
     g = vehicle.params.gains.yaw
-    a = analyze_axis(linearize(vehicle).axis_plant("yaw"), "yaw", g.kp, g.kd)
+    a = analyze_axis(linearize(vehicle).axis_plant("yaw"), "yaw", g)
     assert a.stable and a.phase_margin_deg > 90
     # The nonlinear pattern 7 settles in 21.1 s (docs/closed-loop.md, Table 4 status); the slow
     # closed-loop pole sits near the PD zero kp/kd, 4 / 0.18 = 22 s.
@@ -45,4 +46,4 @@ def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
 
 def test_bad_gains_are_refused():
     with pytest.raises(ValueError, match="gains must be finite and non-negative"):
-        analyze_axis(double_integrator(), "roll", -1.0, 0.5)
+        analyze_axis(double_integrator(), "roll", AxisGains(-1.0, 0.5))

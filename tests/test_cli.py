@@ -532,7 +532,7 @@ def test_analyze_json_roll_of_table3_is_unstable_with_the_root_scans_range(analy
     for key in ("phase_margin_deg", "gain_margin_db", "downward_gain_margin_db", "delay_margin_s", "disk_margin"):
         assert roll[key] is None, key
     g = params.gains.roll
-    scan = stabilizing_gain_range(loop(designer.model.axis_plant("roll"), g.kp, g.kd))
+    scan = stabilizing_gain_range(loop(designer.model.axis_plant("roll"), g))
     upper = roll["stabilizing_gain_range"]["intervals"][-1][1]
     # The same root scan on the same loop: equal to rounding (the bisection is deterministic).
     assert upper == pytest.approx(scan.upper_limit(scan.intervals[-1][0]), rel=1e-9)
@@ -552,7 +552,7 @@ def test_analyze_json_pitch_margins_equal_loop_margins_and_the_root_scan(analyze
 
     pitch = analyze_table3["axes"]["pitch"]
     g = params.gains.pitch
-    m = loop_margins(loop(designer.model.axis_plant("pitch"), g.kp, g.kd))
+    m = loop_margins(loop(designer.model.axis_plant("pitch"), g))
     assert pitch["stable"] and m.stable
     assert pitch["gain_margin_db"] == pytest.approx(m.gain_margin_db, rel=1e-9)  # same computation
     assert pitch["phase_margin_deg"] == pytest.approx(m.phase_margin_deg, rel=1e-9)
@@ -659,7 +659,7 @@ def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_p
     assert f"kp {y.kp:.4g} N*m/rad, kd {y.kd:.4g} N*m*s/rad" in line
     assert (y.kp, y.kd) != (params.gains.yaw.kp, params.gains.yaw.kd)  # a design, not the start echoed
     # The file's gains meet the targets asked (6 dB both ways, a filter designed) on the model.
-    a = analyze_axis(designer.model.axis_plant("yaw"), "yaw", y.kp, y.kd, derivative_filter_s=y.tf)
+    a = analyze_axis(designer.model.axis_plant("yaw"), "yaw", y)
     assert a.stable and a.gain_margin_db >= 6.0 - 0.1 and y.tf > 0
 
 

@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 
+from lavctl import AxisGains
 from lavctl.linear.model import (
     REDUCED_INDEX,
     allocation_jacobian,
@@ -93,7 +94,7 @@ def steps(vehicle, model):
         ref[k] = math.radians(1.0)
         r = loop.fly(ref, duration, x0=model.op.x)
         g = getattr(vehicle.params.gains, axis)
-        lin = control.step_response(closed_loop(model.axis_plant(axis), g.kp, g.kd), T=r.t)
+        lin = control.step_response(closed_loop(model.axis_plant(axis), g), T=r.t)
         out[axis] = (np.ravel(lin.outputs), np.degrees(r.attitude[:, k]))  # unit step in rad = 1 deg in deg
     return out
 
@@ -125,9 +126,9 @@ def test_table3_roll_gains_are_beyond_the_sampled_loops_limit(model, params):
     cap the legs' acceleration.
     """
     g = params.gains.roll
-    z = closed_loop(model.axis_plant("roll"), g.kp, g.kd).poles()
+    z = closed_loop(model.axis_plant("roll"), g).poles()
     unstable = z[np.abs(z) > 1 + 1e-9]
     assert unstable.size == 1 and unstable[0].real < -1 and abs(unstable[0].imag) < 1e-9
     cont = control.feedback(model.axis_plant("roll", dt=0), control.ss([], [], [], [[g.kp, g.kd]]))
     assert np.all(cont.poles().real < 1e-9)
-    assert np.all(np.abs(closed_loop(model.axis_plant("roll"), g.kp, 0.2).poles()) < 1 + 1e-9)
+    assert np.all(np.abs(closed_loop(model.axis_plant("roll"), AxisGains(g.kp, 0.2)).poles()) < 1 + 1e-9)

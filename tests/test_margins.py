@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
+from lavctl import AxisGains
 from lavctl.linear import analyze_axis, closed_loop, controller, loop
 from lavctl.linear.margins import loop_margins, stabilizing_gain_range
 from lavctl.linear.poles_zeros import pole_summary, transmission_zeros
@@ -52,7 +53,7 @@ def test_the_sampled_double_integrators_gain_margin_sits_at_the_nyquist_frequenc
     # a phase crossing, and the gain that puts it on -1 is 2 J / (kd T) = 120 (41.58 dB)
     # for J = 0.06, T = 1 ms, kd = 1. The old analysis missed it (infinite margin).
     inertia, period, kd = 0.06, 1e-3, 1.0
-    ell = loop(double_integrator(inertia, period), 1.0, kd)
+    ell = loop(double_integrator(inertia, period), AxisGains(1.0, kd))
     m = loop_margins(ell)
     analytic = 2 * inertia / (kd * period)
     assert m.stable and m.gain_margin_where == "nyquist"
@@ -67,11 +68,11 @@ def test_the_sampled_double_integrators_gain_margin_sits_at_the_nyquist_frequenc
     assert m.delay_margin_samples == pytest.approx(m.delay_margin_s / period, rel=1e-12)
     assert m.nyquist_agrees and m.nyquist_encirclements == 0
     # Continuous, the phase never reaches -180 deg: no gain margin at all.
-    mc = loop_margins(loop(double_integrator(inertia, 0.0), 1.0, kd))
+    mc = loop_margins(loop(double_integrator(inertia, 0.0), AxisGains(1.0, kd)))
     assert mc.stable and mc.gain_margin is None and not mc.phase_crossings
     assert "gain margin unbounded" in mc.summary()
     # analyze_axis reports the same margin.
-    a = analyze_axis(double_integrator(inertia, period), "pitch", 1.0, kd, step_time_s=2.0, stride=10)
+    a = analyze_axis(double_integrator(inertia, period), "pitch", AxisGains(1.0, kd), step_time_s=2.0, stride=10)
     assert a.gain_margin_db == pytest.approx(m.gain_margin_db, abs=1e-9)
 
 
@@ -115,7 +116,7 @@ def model(vehicle):
 @pytest.mark.parametrize("axis", ["pitch", "yaw"])
 def test_table3_gain_margins_equal_the_root_scans_first_unstable_gain(model, vehicle, axis):
     g = getattr(vehicle.params.gains, axis)
-    ell = loop(model.axis_plant(axis), g.kp, g.kd)
+    ell = loop(model.axis_plant(axis), g)
     m = loop_margins(ell)
     assert m.stable and m.nyquist_agrees and not m.messages
     # The scaling: pitch goes unstable between 55x and 60x, yaw between 21x and 25x.
@@ -133,7 +134,7 @@ def test_table3_gain_margins_equal_the_root_scans_first_unstable_gain(model, veh
 
 def test_table3_roll_is_unstable_and_reports_no_margin_but_its_stabilising_range(model, vehicle):
     g = vehicle.params.gains.roll
-    ell = loop(model.axis_plant("roll"), g.kp, g.kd)
+    ell = loop(model.axis_plant("roll"), g)
     m = loop_margins(ell)
     assert not m.stable and m.closed_loop_unstable == 1
     assert m.nyquist_agrees and m.nyquist_encirclements == 1 and m.open_loop_unstable == 0
@@ -147,7 +148,7 @@ def test_table3_roll_is_unstable_and_reports_no_margin_but_its_stabilising_range
     assert brute_force_limit(ell, 0.1, 1.0) == pytest.approx(hi, rel=1e-4)
     assert "unstable" in m.summary() and "0.178" in m.summary()
     # analyze_axis: NaN margins inside, None (never a number) outside.
-    a = analyze_axis(model.axis_plant("roll"), "roll", g.kp, g.kd)
+    a = analyze_axis(model.axis_plant("roll"), "roll", g)
     assert not a.stable and math.isnan(a.phase_margin_deg) and math.isnan(a.gain_margin_db)
     d = a.to_dict()
     json.dumps(d, allow_nan=False)
@@ -209,7 +210,7 @@ def test_decoupling_zeros_of_hidden_modes_are_removed(rng):
 def test_pole_summary_leaves_out_the_other_axes_integrators(model, vehicle):
     for axis in AXES:
         g = getattr(vehicle.params.gains, axis)
-        cl = closed_loop(model.axis_plant(axis), g.kp, g.kd)
+        cl = closed_loop(model.axis_plant(axis), g)
         ps = pole_summary(cl)
         kept = 2 * sum(p.pair for p in ps.poles + ps.unstable) + sum(not p.pair for p in ps.poles + ps.unstable)
         assert kept + ps.hidden_integrators + ps.hidden_other == cl.nstates
@@ -230,20 +231,20 @@ def test_the_derivative_filter_is_the_controllers_exact_recursion():
     for k, r in enumerate(rate):  # rate_f[k] = a rate_f[k-1] + (1 - a) rate[k]
         prev = a * prev + (1 - a) * r
         filtered[k] = prev
-    k_sys = controller(0.0, kd, dt, tf)
+    k_sys = controller(AxisGains(0.0, kd, tf), dt)
     u = np.vstack([np.zeros_like(rate), rate])
     out = control.forced_response(k_sys, T=np.arange(rate.size) * dt, U=u).outputs
     assert np.allclose(np.ravel(out), kd * filtered, rtol=1e-12, atol=1e-12)
     # At z = -1 the filter passes F(-1) = (1 - a) / (1 + a) of the rate, so the double
     # integrator's Nyquist-frequency crossing moves from 2 J / (kd T) to that times (1 + a) / (1 - a).
     plant = double_integrator(0.06, dt)
-    m1 = loop_margins(loop(plant, 1.0, 1.0, derivative_filter_s=tf))
+    m1 = loop_margins(loop(plant, AxisGains(1.0, 1.0, tf)))
     (nyq,) = [c for c in m1.phase_crossings if c.where == "nyquist"]
     assert nyq.factor == pytest.approx(2 * 0.06 / dt * (1 + a) / (1 - a), rel=1e-9)
-    with pytest.raises(ValueError, match="derivative_filter_s"):
-        analyze_axis(plant, "pitch", 1.0, 1.0, derivative_filter_s=-0.01)
-    with pytest.raises(ValueError, match="derivative_filter_s"):
-        loop(plant, 1.0, 1.0, derivative_filter_s=math.inf)
+    with pytest.raises(ValueError, match="rate filter's time constant tf"):
+        analyze_axis(plant, "pitch", AxisGains(1.0, 1.0, -0.01))
+    with pytest.raises(ValueError, match="rate filter's time constant tf"):
+        loop(plant, AxisGains(1.0, 1.0, math.inf))
 
 
 def test_a_conditionally_stable_loop_has_both_gain_margins_and_the_root_scan_agrees():

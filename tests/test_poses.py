@@ -103,7 +103,7 @@ def test_the_sweep_at_the_analysis_pose_is_the_one_point_analysis(vehicle, sweep
     point = sweep.point(30.0)
     for axis in ("pitch", "roll", "yaw"):
         g = getattr(params.gains, axis)
-        ref = analyze_axis(model.axis_plant(axis), axis, g.kp, g.kd, step_time_s=1.0)  # margins need no long step
+        ref = analyze_axis(model.axis_plant(axis), axis, g, step_time_s=1.0)  # margins need no long step
         got = point.axes[axis]
         assert got.stable == ref.stable
         # Same plant, same frequency grid, same routine: equal to rounding.

@@ -96,7 +96,7 @@ def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle):
         entry, a = s["axes"][axis]["table3"], table3[axis]
         assert entry["stable"] == a.stable
         g = getattr(vehicle.params.gains, axis)
-        scan = stabilizing_gain_range(loop(designer.model.axis_plant(axis), g.kp, g.kd))
+        scan = stabilizing_gain_range(loop(designer.model.axis_plant(axis), g))
         if a.stable:
             # Same routine on the same plant: equal to rounding.
             assert entry["gain_margin_db"] == pytest.approx(a.gain_margin_db, rel=1e-9)

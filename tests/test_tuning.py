@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from lavctl import AxisGains
 from lavctl.errors import LavctlError
 from lavctl.linear import analyze_axis
 from lavctl.params import load_gains
@@ -195,7 +196,7 @@ def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(
     w = np.array([0.2, 1.0])
     measured = measured_response(loop, "yaw", w, x0=designer.model.op.x)
     g = vehicle.params.gains.yaw
-    lin = np.ravel(closed_loop(designer.model.axis_plant("yaw"), g.kp, g.kd).frequency_response(w).complex)
+    lin = np.ravel(closed_loop(designer.model.axis_plant("yaw"), g).frequency_response(w).complex)
     # Measured 0.1 % apart in magnitude, 0.6 deg in phase (yaw has no stick-slip joint in its path).
     assert np.allclose(np.abs(measured), np.abs(lin), rtol=0.01)
     assert np.max(np.abs(np.degrees(np.angle(measured / lin)))) < 1.5
@@ -216,7 +217,7 @@ def test_tuning_and_analysis_results_have_short_reprs(designer, yaw_tuning):
 def test_the_analytic_pd_places_crossover_and_phase_margin():
     plant = double_integrator(inertia=0.06, dt=1e-3)
     kp, kd = analytic_pd(plant, 5.0, 60.0)
-    a = analyze_axis(plant, "pitch", kp, kd)
+    a = analyze_axis(plant, "pitch", AxisGains(kp, kd))
     assert a.crossover_rad_s == pytest.approx(5.0, rel=2e-3)
     assert a.phase_margin_deg == pytest.approx(60.0, abs=0.1)
     with pytest.raises(ValueError, match="no PD with positive gains"):
@@ -228,7 +229,7 @@ def test_the_analytic_pd_with_a_rate_filter_places_crossover_and_phase_margin():
     # solves with F(z) in the rate path, the analysis closes the loop with the same F.
     plant = double_integrator(inertia=0.06, dt=1e-3)
     kp, kd = analytic_pd(plant, 5.0, 60.0, derivative_filter_s=0.02)
-    a = analyze_axis(plant, "pitch", kp, kd, derivative_filter_s=0.02, step_time_s=5.0, stride=10)
+    a = analyze_axis(plant, "pitch", AxisGains(kp, kd, 0.02), step_time_s=5.0, stride=10)
     assert a.crossover_rad_s == pytest.approx(5.0, rel=1e-6)  # refined by root-finding, not read off a grid
     assert a.phase_margin_deg == pytest.approx(60.0, abs=1e-4)
     assert (kp, kd) != pytest.approx(analytic_pd(plant, 5.0, 60.0), rel=1e-3)  # the filter changed the design

@@ -55,7 +55,7 @@ def run(args) -> int:
     axes = {}
     for axis in AXES_ORDER:
         g = getattr(gains, axis)
-        a = analyze_axis(model.axis_plant(axis), axis, g.kp, g.kd, derivative_filter_s=g.tf)
+        a = analyze_axis(model.axis_plant(axis), axis, g)
         czeros = transmission_zeros(model.axis_plant(axis, dt=0)[0, 0])
         axes[axis] = (g, a, czeros)
     loops = actuator_loops(model, gains)

@@ -115,7 +115,7 @@ def run(args) -> int:
 
     def analysis_of(gains):
         g = getattr(gains, axis)
-        return analyze_axis(plant, axis, g.kp, g.kd, derivative_filter_s=g.tf)
+        return analyze_axis(plant, axis, g)
 
     sets = [("Table 3", "the model file's Table 3", table3,
              result.base if file_gains is None else analysis_of(table3))]

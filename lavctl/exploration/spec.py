@@ -56,7 +56,13 @@ _REQUIREMENT_KEYS = ("metric", "min", "max", "name")
 
 
 class SpecError(FileKeyError):
-    """A sweep spec is unreadable or wrong: one line naming the file and the dotted key."""
+    """A sweep spec is unreadable or wrong: one line naming the file and the dotted key.
+
+    Parameters
+    ----------
+    path, key, problem
+        As :class:`lavctl.errors.FileKeyError`.
+    """
 
 
 @dataclass(frozen=True)

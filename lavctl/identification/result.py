@@ -305,6 +305,8 @@ class IdentificationResult:
     nfev, njev : int
     warnings, suggestions : tuple of str
     backend : str
+    base_servo : lavctl.params.Servo
+        The servo the fit started from: :meth:`servo` is it with the fitted values.
     """
 
     axis: str

@@ -8,8 +8,10 @@ the sampling frequency. Eq. 18 closes it with the static gain ``K = [kp, kd]``
 on the measured angle and rate, so the loop is ``L = K P`` and the reference
 sees ``kp P_angle / (1 + L)``.
 
-An optional first-order low-pass filter on the measured rate (time constant
-``derivative_filter_s``, none by default as in the paper) is applied exactly as
+Each function takes an axis's gains whole, as an :class:`lavctl.params.AxisGains`
+(``kp``, ``kd`` and ``tf``), so no analysis can drop the rate filter of the gains
+it analyses. The optional first-order low-pass filter on the measured rate (time
+constant ``tf``, 0 for none, as in the paper) is applied exactly as
 the controller applies it each sample, ``rate_f[k] = a rate_f[k-1] + (1 - a)
 rate[k]`` with ``a = exp(-dt / tf)``: ``F(z) = (1 - a) z / (z - a)`` (``1 /
 (tf s + 1)`` for a continuous plant), so ``L = kp P_angle + kd F P_rate``.
@@ -35,11 +37,12 @@ import numpy as np
 
 from ..conventions import AXES
 from ..fileio import finite_or_none
+from ..params import AxisGains
 from .margins import GainRange, LoopMargins, loop_margins
 from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
 from .realization import to_s
 
-__all__ = ["COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze", "analyze_axis",
+__all__ = ["COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze", "analyze_axis", "axis_gains",
            "check_filter", "closed_loop", "controller", "log_frequency_grid", "loop", "step_response"]
 
 
@@ -140,13 +143,49 @@ def check_filter(derivative_filter_s) -> float:
     except (TypeError, ValueError):
         tf = math.nan
     if not (math.isfinite(tf) and tf >= 0):
-        raise ValueError(f"derivative_filter_s must be a finite time constant >= 0 s, got {derivative_filter_s!r}")
+        raise ValueError(f"the rate filter's time constant tf must be finite and >= 0 s, got {derivative_filter_s!r}")
     return tf
 
 
-def controller(kp: float, kd: float, dt: float, derivative_filter_s: float = 0.0) -> control.StateSpace:
-    """Eq. 18 as a system, (angle, rate) in, torque out: ``[kp, kd F]`` (``F``: see the module docstring)."""
-    tf = check_filter(derivative_filter_s)
+def axis_gains(gains, axis: str = "axis") -> AxisGains:
+    """One axis's gains, checked: kp and kd finite and >= 0, tf a finite time constant >= 0 s.
+
+    Parameters
+    ----------
+    gains : lavctl.params.AxisGains
+        Or any object with ``kp`` (N*m/rad), ``kd`` (N*m*s/rad) and ``tf`` (s).
+    axis : str
+        For the message.
+
+    Returns
+    -------
+    AxisGains
+    """
+    try:
+        kp, kd, tf = float(gains.kp), float(gains.kd), gains.tf
+    except (AttributeError, TypeError, ValueError):
+        raise ValueError(f"{axis}: gains must be an AxisGains (kp, kd and the rate filter tf), got {gains!r}") from None
+    if kp < 0 or kd < 0 or not (math.isfinite(kp) and math.isfinite(kd)):
+        raise ValueError(f"{axis}: gains must be finite and non-negative, got kp={kp!r}, kd={kd!r}")
+    return AxisGains(kp, kd, check_filter(tf))
+
+
+def controller(gains: AxisGains, dt: float) -> control.StateSpace:
+    """Eq. 18 as a system, (angle, rate) in, torque out: ``[kp, kd F]`` (``F``: see the module docstring).
+
+    Parameters
+    ----------
+    gains : lavctl.params.AxisGains
+        kp (N*m/rad), kd (N*m*s/rad) and the rate filter's time constant tf (s).
+    dt : float
+        Sampling period, s (0: continuous).
+
+    Returns
+    -------
+    control.StateSpace
+    """
+    g = axis_gains(gains)
+    kp, kd, tf = g.kp, g.kd, g.tf
     if tf == 0:
         return control.ss([], [], [], [[kp, kd]], dt=dt)
     if dt:
@@ -156,16 +195,40 @@ def controller(kp: float, kd: float, dt: float, derivative_filter_s: float = 0.0
     return control.ss([[-1.0 / tf]], [[0.0, 1.0]], [[kd / tf]], [[kp, 0.0]])
 
 
-def loop(plant: control.StateSpace, kp: float, kd: float, *, derivative_filter_s: float = 0.0) -> control.StateSpace:
-    """Loop transfer ``L = [kp, kd F] P`` (torque in, torque out), broken at the plant input."""
-    return control.series(plant, controller(kp, kd, plant.dt, derivative_filter_s))
+def loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpace:
+    """Loop transfer ``L = [kp, kd F] P`` (torque in, torque out), broken at the plant input.
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        One axis's plant, torque in, (angle, rate) out (:meth:`lavctl.linear.LinearModel.axis_plant`).
+    gains : lavctl.params.AxisGains
+        That axis's kp, kd and rate filter tf.
+
+    Returns
+    -------
+    control.StateSpace
+    """
+    return control.series(plant, controller(gains, plant.dt))
 
 
-def closed_loop(plant: control.StateSpace, kp: float, kd: float, *,
-                derivative_filter_s: float = 0.0) -> control.StateSpace:
-    """Reference to angle: ``u = kp r - [kp, kd F] y`` (derivative on the measurement)."""
-    cl = control.feedback(plant, controller(kp, kd, plant.dt, derivative_filter_s))
-    return kp * cl[0, 0]
+def closed_loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpace:
+    """Reference to angle: ``u = kp r - [kp, kd F] y`` (derivative on the measurement).
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        As :func:`loop`.
+    gains : lavctl.params.AxisGains
+        That axis's kp, kd and rate filter tf.
+
+    Returns
+    -------
+    control.StateSpace
+    """
+    g = axis_gains(gains)
+    cl = control.feedback(plant, controller(g, plant.dt))
+    return g.kp * cl[0, 0]
 
 
 #: A coarser grid, for the tuning's many evaluations.
@@ -191,26 +254,41 @@ def step_response(cl: control.StateSpace, duration: float, stride: int) -> tuple
     return np.arange(n) * dt * stride, y
 
 
-def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, step_time_s: float = 60.0,
-                 frequencies=None, stride: int = 1, disk: bool = True,
-                 derivative_filter_s: float = 0.0) -> LoopAnalysis:
+def analyze_axis(plant: control.StateSpace, axis: str, gains: AxisGains, *, step_time_s: float = 60.0,
+                 frequencies=None, stride: int = 1, disk: bool = True) -> LoopAnalysis:
     """Stability, margins, crossover, bandwidth, poles, zeros and step metrics of one axis.
 
-    ``frequencies`` (rad/s) is the grid on which crossings are bracketed (then
-    refined exactly), of the disk margin and of the bandwidth (default: the
-    loop's own grid from :func:`lavctl.linear.margins.loop_margins`, and
-    :data:`FREQUENCIES_RAD_S` for the bandwidth); ``stride`` (step response
-    sampled every ``stride`` control periods) trades resolution for speed;
-    ``disk=False`` skips the disk margins; ``derivative_filter_s`` is the rate
-    filter's time constant, s (0: none).
+    Parameters
+    ----------
+    plant : control.StateSpace
+        The axis's plant, torque in, (angle, rate) out (:meth:`lavctl.linear.LinearModel.axis_plant`).
+    axis : str
+        Its name, for the result and messages.
+    gains : lavctl.params.AxisGains
+        The axis's kp (N*m/rad), kd (N*m*s/rad) and rate filter tf (s), whole.
+    step_time_s : float
+        Length of the step response, s.
+    frequencies : array_like, optional
+        Grid on which crossings are bracketed (then refined exactly), of the disk
+        margin and of the bandwidth, rad/s (default: the loop's own grid from
+        :func:`lavctl.linear.margins.loop_margins`, and :data:`FREQUENCIES_RAD_S`
+        for the bandwidth).
+    stride : int
+        The step response is sampled every ``stride`` control periods (resolution
+        for speed).
+    disk : bool
+        Compute the disk margins.
+
+    Returns
+    -------
+    LoopAnalysis
     """
     w = FREQUENCIES_RAD_S if frequencies is None else np.asarray(frequencies, dtype=float)
-    if kp < 0 or kd < 0 or not (math.isfinite(kp) and math.isfinite(kd)):
-        raise ValueError(f"{axis}: gains must be finite and non-negative, got kp={kp!r}, kd={kd!r}")
-    tf = check_filter(derivative_filter_s)
-    ell = loop(plant, kp, kd, derivative_filter_s=tf)
+    g = axis_gains(gains, axis)
+    kp, kd, tf = g.kp, g.kd, g.tf
+    ell = loop(plant, g)
     m = loop_margins(ell, frequencies=frequencies, disk=disk)
-    cl = closed_loop(plant, kp, kd, derivative_filter_s=tf)
+    cl = closed_loop(plant, g)
     poles = cl.poles()
     poles = np.log(poles.astype(complex)) / cl.dt if cl.dt else poles  # as s-plane rates, rad/s
     stable = m.stable
@@ -247,5 +325,5 @@ def analyze_axis(plant: control.StateSpace, axis: str, kp: float, kd: float, *, 
 
 
 def analyze(model, gains) -> dict[str, LoopAnalysis]:
-    """:func:`analyze_axis` for all three axes of a :class:`lavctl.params.Gains`."""
-    return {a: analyze_axis(model.axis_plant(a), a, getattr(gains, a).kp, getattr(gains, a).kd) for a in AXES}
+    """:func:`analyze_axis` for all three axes of a :class:`lavctl.params.Gains` (each with its rate filter)."""
+    return {a: analyze_axis(model.axis_plant(a), a, getattr(gains, a)) for a in AXES}

@@ -371,7 +371,7 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: Anal
     g = getattr(gains or vehicle.params.gains, axis)
     plant = model.axis_plant(axis)
     dt = float(plant.dt)
-    ell = loop(plant, g.kp, g.kd)
+    ell = loop(plant, g)
     w = SEARCH_FREQUENCIES_RAD_S if frequencies is None else np.asarray(frequencies, dtype=float)
     if w.ndim != 1 or w.size < 10 or np.any(w <= 0) or (dt and w.max() >= math.pi / dt):
         raise ValueError("frequencies must be at least 10 positive values in rad/s below the Nyquist frequency")
@@ -414,7 +414,7 @@ def predict_limit_cycle(vehicle, axis: str = "pitch", gains=None, *, point: Anal
     stable = [c for c in candidates if c.stable]
     # N(a) -> 1 as the amplitude grows: if the loop is unstable with N = 1, nothing in
     # this decomposition bounds a cycle, whatever the intersections say.
-    radius = float(np.max(np.abs(closed_loop(plant, g.kp, g.kd).poles())))
+    radius = float(np.max(np.abs(closed_loop(plant, g).poles())))
     c_all = model.torque_map[:8, k]
     common = dict(axis=axis, kp=float(g.kp), kd=float(g.kd), **_decomposition(axis, bands, c_all, dt),
                   candidates=tuple(candidates), loop_frequencies_rad_s=w, loop_response=resp,

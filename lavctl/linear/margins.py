@@ -146,7 +146,47 @@ class GainRange:
 
 @dataclass(frozen=True)
 class LoopMargins:
-    """Stability and margins of a loop (see the module docstring). Margins are None unless ``stable``."""
+    """Stability and margins of a loop (see the module docstring). Margins are None unless ``stable``.
+
+    Attributes
+    ----------
+    dt : float
+        Sampling period, s (0 for a continuous loop).
+    stable : bool
+        Every closed-loop pole inside the stability boundary.
+    closed_loop_unstable, open_loop_unstable, open_loop_marginal : int
+        Closed-loop poles outside (or on) the boundary (Z); open-loop poles of the
+        minimal L outside it (P) and on it (integrators).
+    nyquist_encirclements : int or None
+        Clockwise encirclements of -1 (N); None if they could not be counted.
+    nyquist_agrees : bool or None
+        ``Z == P + N``.
+    gain_crossovers, phase_crossings : tuple
+        Every crossing of unit gain and of -180 deg (Nyquist frequency included).
+    phase_margin_deg, crossover_rad_s : float or None
+        The smallest phase margin, deg, and its crossover, rad/s.
+    gain_margin, gain_margin_rad_s : float or None
+        The factor by which the loop gain may grow, and where, rad/s.
+    gain_margin_where : str or None
+        ``"nyquist"`` when the gain margin is at the Nyquist frequency.
+    downward_gain_margin, downward_gain_margin_rad_s : float or None
+        The factor by which it may shrink (conditionally stable loops), and where.
+    delay_margin_s, delay_margin_samples, delay_margin_rad_s : float or None
+        The smallest extra delay that destabilises the loop, s and samples, and
+        the crossover that sets it, rad/s.
+    disk_margin, disk_gain_margin_db, disk_phase_margin_deg : float or None
+        The balanced disk margin (alpha) and the simultaneous gain (dB) and phase
+        (deg) variations it allows.
+    gain_range : GainRange or None
+        The stabilising range of the loop gain by a root scan; None when the
+        cross-checks were skipped.
+    closed_loop_poles : ndarray
+    hidden_modes, hidden_integrators : int
+        Modes of the realisation L cannot see (not moved by the loop), and of
+        those, the ones on the stability boundary.
+    messages : tuple of str
+        What the numbers mean where they are undefined or disagree.
+    """
 
     dt: float
     stable: bool

@@ -228,6 +228,23 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
 
     ``friction`` picks the stand-in for stick-slip (module docstring); ``plant``
     overrides it with a plant of your own.
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+    op : OperatingPoint, optional
+        The trim linearized about (default :func:`hover_operating_point`).
+    allocation : lavctl.controllers.allocation.NlpAllocation, optional
+        The allocation whose Jacobian maps torque commands to leg references
+        (default :func:`analysis_allocation`).
+    friction : str
+        The smooth stand-in for stick-slip (module docstring).
+    plant : lavctl.dynamics.Plant, optional
+        A plant of your own instead of the vehicle's.
+
+    Returns
+    -------
+    LinearModel
     """
     params = vehicle.params
     plant = plant or linear_plant(params, friction)
@@ -300,7 +317,16 @@ class AnalysisPoint:
 
 
 def analysis_point(vehicle) -> AnalysisPoint:
-    """The analysis's operating point of ``vehicle``: :func:`linear_pose`, its allocation, the linear model there."""
+    """The analysis's operating point of ``vehicle``: :func:`linear_pose`, its allocation, the linear model there.
+
+    Parameters
+    ----------
+    vehicle : lavctl.Vehicle
+
+    Returns
+    -------
+    AnalysisPoint
+    """
     pose = linear_pose()
     allocation = analysis_allocation(vehicle.params, pose)
     return AnalysisPoint(pose, allocation, linearize(vehicle, allocation=allocation))

@@ -79,7 +79,7 @@ from ..controllers.allocation.nlp import NlpAllocation, cog_of
 from ..conventions import AXES
 from ..dynamics.plant import N_INPUTS, N_STATES, QUAT, THETA
 from ..fileio import finite_or_none
-from .axis_loops import analyze_axis
+from .axis_loops import analyze_axis, axis_gains
 from .model import (
     LINEAR_POSE_ROLL_DEG,
     OperatingPoint,
@@ -433,7 +433,7 @@ class PoseSweep:
     """Linearizations over roll pose and CoG offset (:func:`sweep_poses`).
 
     ``points`` runs over the offsets for each roll pose (roll-major);
-    ``gains`` maps each axis to its ``(kp, kd)``; ``seconds_per_linearization``
+    ``gains`` maps each axis to its :class:`lavctl.params.AxisGains`; ``seconds_per_linearization``
     is the mean wall time of a trim plus linearization, ``setup_s`` the one-off
     cost of building the plant and the allocation.
     """
@@ -459,7 +459,7 @@ class PoseSweep:
 
     def to_dict(self) -> dict:
         return {"roll_deg": list(self.roll_deg), "cog_offset_mm": [list(o) for o in self.cog_offset_mm],
-                "gains": {a: {"kp": kp, "kd": kd} for a, (kp, kd) in self.gains.items()}, "dt_s": self.dt,
+                "gains": {a: {"kp": g.kp, "kd": g.kd, "tf": g.tf} for a, g in self.gains.items()}, "dt_s": self.dt,
                 "seconds_per_linearization": self.seconds_per_linearization, "setup_s": self.setup_s,
                 "points": [p.to_dict() for p in self.points]}
 
@@ -477,15 +477,14 @@ def _check_grid(roll_deg, cog_offset_mm):
     return rolls, tuple((float(a), float(b)) for a, b in offsets)
 
 
-def _gain_pairs(vehicle, gains) -> dict:
+def _axis_gains(vehicle, gains) -> dict:
+    """Each axis's :class:`lavctl.params.AxisGains` (kp, kd and its rate filter) from a Gains or a dict."""
     gains = vehicle.params.gains if gains is None else gains
-    if isinstance(gains, dict):
-        try:
-            return {a: (float(gains[a][0]), float(gains[a][1])) for a in AXES}
-        except (KeyError, TypeError, IndexError):
-            raise ValueError(f"gains must be a Gains or a dict axis -> (kp, kd) for {', '.join(AXES)}, "
-                             f"got {gains!r}") from None
-    return {a: (float(getattr(gains, a).kp), float(getattr(gains, a).kd)) for a in AXES}
+    try:
+        return {a: axis_gains(gains[a] if isinstance(gains, dict) else getattr(gains, a), a) for a in AXES}
+    except (KeyError, AttributeError):
+        raise ValueError(f"gains must be a Gains or a dict axis -> AxisGains for {', '.join(AXES)}, "
+                         f"got {gains!r}") from None
 
 
 def sweep_poses(vehicle, *, roll_deg=DEFAULT_ROLL_DEG, cog_offset_mm=DEFAULT_COG_OFFSET_MM, gains=None,
@@ -503,7 +502,7 @@ def sweep_poses(vehicle, *, roll_deg=DEFAULT_ROLL_DEG, cog_offset_mm=DEFAULT_COG
         with status ``"unreachable"``.
     gains : lavctl.params.Gains or dict, optional
         The PD gains per axis (default the vehicle's, Table 3), or a dict
-        ``axis -> (kp, kd)``.
+        ``axis -> AxisGains`` (each with its rate filter).
     dt : float
         The controller's sample period, s (the loop figures are of the sampled loop).
 
@@ -514,7 +513,7 @@ def sweep_poses(vehicle, *, roll_deg=DEFAULT_ROLL_DEG, cog_offset_mm=DEFAULT_COG
     rolls, offsets = _check_grid(roll_deg, cog_offset_mm)
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive sample period in s, got {dt!r}")
-    pairs = _gain_pairs(vehicle, gains)
+    pairs = _axis_gains(vehicle, gains)
     params = vehicle.params
     t0 = time.perf_counter()
     plant = linear_plant(params)
@@ -561,7 +560,7 @@ def _axis_point(model, axis, gains, dt, params, plant, trim, allocation, jac) ->
     zero = _imaginary_pair(zeros)
     analytic = (_reaction_terms(params, plant, trim.op, allocation, axis, jac) if axis in REACTION_AXES else None)
     # The step response is not used here: a short, coarse one keeps the call cheap.
-    loop = analyze_axis(model.axis_plant(axis, dt=dt), axis, *gains, step_time_s=1.0, stride=50, disk=False)
+    loop = analyze_axis(model.axis_plant(axis, dt=dt), axis, gains, step_time_s=1.0, stride=50, disk=False)
     stable = bool(loop.stable)
     return AxisPoint(
         axis=axis,

@@ -143,6 +143,25 @@ def rule_allocation(params: VehicleParams, g_ref, theta_hat, theta_prev=None, *,
 
     ``roll_direction`` is :data:`LOWER` (default) or :data:`LIFT`: which way a
     leg's links turn to shorten its reach (see the module docstring).
+
+    Parameters
+    ----------
+    params : lavctl.VehicleParams
+    g_ref : array_like (2,)
+        Reference CoG (G_x, G_y), m.
+    theta_hat : array_like (8,)
+        Measured leg angles, rad: the four yaw joints, then the four roll joints
+        (FL, FR, RL, RR); Eq. 15 uses the roll angles' reach.
+    theta_prev : array_like (8,), optional
+        The previous references, rad: part of every allocation's signature; the
+        rules do not use it.
+    roll_direction : int
+        :data:`LOWER` or :data:`LIFT`.
+
+    Returns
+    -------
+    casadi.SX, casadi.MX or casadi.DM (8,)
+        Leg angle references, rad (symbolic for symbolic inputs).
     """
     if roll_direction not in (LOWER, LIFT):
         raise ValueError(f"roll_direction must be LOWER (-1) or LIFT (+1), got {roll_direction!r}")
