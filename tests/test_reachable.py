@@ -15,7 +15,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation._zonogons import POCKET_TOL_M, build_zonogons, ray_radii, trace_hull
+from lavctl.controllers.allocation import _zonogons
+from lavctl.controllers.allocation._zonogons import (
+    BNB_GAP_M, POCKET_TOL_M, _next_psi, build_zonogons, ray_radii, trace_hull, unit,
+)
 from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
 from lavctl.controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set
 from lavctl.dynamics.cog import leg_first_moment
@@ -210,6 +213,59 @@ def test_four_free_yaws_leave_pockets_that_ipopt_confirms(params, allocations, r
         assert ipopt_residual(a, outside, rng, starts=6) == pytest.approx(d, abs=2 * POCKET_TOL_M)
     poly = region.centre_m + reach[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
     assert region.nearest(poly)[0].max() < 2 * POCKET_TOL_M
+
+
+def test_the_bound_normal_is_placed_to_rounding_where_the_boundary_is_smooth():
+    """Where the set's hull meets the ray on a smooth arc, the bound is flat in psi at its minimum.
+
+    For a disc (a smooth boundary, no vertex) the bound ``U(psi)`` grows only as
+    ``U psi^2 / 2`` about the exit's normal: its values tell normals ~1e-8 rad
+    apart from each other no longer. The stencil follows the sign of its slope,
+    the support point's side of the ray, and places the normal to rounding, the
+    support point on the ray and the bound on the exit.
+    """
+    centre, radius = np.array([2e-3, 1e-3]), 5e-3
+    o, phi = np.zeros((1, 2)), np.array([1.07])
+    d, dperp = unit(phi), unit(phi + np.pi / 2)
+    rel = o[0] - centre
+    b = d[0] @ rel
+    r_exit = -b + math.sqrt(b * b - rel @ rel + radius ** 2)
+    normal = (o[0] + r_exit * d[0] - centre) / radius
+    psi_star = math.atan2(normal @ dperp[0], normal @ d[0])
+    psi, dpsi = np.zeros(1), np.full(1, 0.3)
+    for _ in range(80):
+        cand = np.clip(psi[:, None] + dpsi[:, None] * np.array([-1.0, 0.0, 1.0]), -1.45, 1.45)
+        n = np.cos(cand)[..., None] * d[:, None] + np.sin(cand)[..., None] * dperp[:, None]
+        psi, dpsi = _next_psi(cand, dpsi, centre + radius * n, o, dperp)
+    assert abs(psi[0] - psi_star) < 1e-14
+    n = math.cos(psi[0]) * d[0] + math.sin(psi[0]) * dperp[0]
+    x = centre + radius * n
+    assert abs((x - o[0]) @ dperp[0]) < 1e-17  # the support point on the ray
+    assert (centre @ n + radius - n @ o[0]) / math.cos(psi[0]) - r_exit < 1e-17
+
+
+def test_a_ray_onto_a_smooth_arc_is_certified_with_few_boxes(allocations, monkeypatch):
+    """Regression: free yaws, the ray at 61.518 deg in the top pocket (and its neighbours to 1e-12 rad).
+
+    Near the reach the yaw boxes' hulls meet the ray on a smooth arc (the left
+    legs' outer arcs, yaws +-0.1847 rad, the right legs' at a yaw limit). The
+    stencil in psi compared the bound's values: 2.6e-8 rad from the minimum
+    they differ by 2e-18 m, about their rounding, the middle "won" and the
+    step halved to 1.7e-17 rad, so psi stayed there. The support point there
+    lies 2.6e-10 m off the ray, and the reach found from it (Newton onto the
+    ray) stayed 1.55e-10 m under the bound, over BNB_GAP_M: no box near the
+    reach was dropped, and the boxes along the ray doubled past
+    BNB_RAY_BOXES = 20,000 (6 at round 46, 21,422 at round 69). Placed by the
+    sign of the bound's slope, the ray needs 25 boxes and 25 rounds.
+    """
+    zg = build_zonogons(allocations["free yaw"])
+    monkeypatch.setattr(_zonogons, "BNB_RAY_BOXES", 100)
+    phi = 1.0736906784197697 + 1e-12 * np.linspace(-1, 1, 21)
+    origin = np.zeros(2)
+    reach, gap, yaw = ray_radii(zg, origin, phi)
+    assert gap.max() <= BNB_GAP_M
+    # Reached: the zonogon of the witness yaws leaves the ray there.
+    assert np.array_equal(zg.ray_exit(yaw, unit(phi), np.zeros((phi.size, 2))), reach)
 
 
 @pytest.mark.parametrize("name", sorted(OPTIONS))

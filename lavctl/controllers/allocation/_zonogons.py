@@ -430,7 +430,9 @@ def ray_radii(zg: Zonogons, origin, phi, y_guess=None):
     (:meth:`Zonogons.ray_exit` at the yaw angles of the box's best support
     point, moved by Newton until that vertex lies on the ray); the support
     function of the sub-box's set (closed form, :meth:`Zonogons.support`)
-    bounds it from above along any normal ``n`` with ``n . d > 0``. Boxes whose
+    bounds it from above along any normal ``n`` with ``n . d > 0``, at the
+    angle ``psi`` from the ray that each box follows to the bound's minimum
+    (:func:`_next_psi`), where the support point lies on the ray. Boxes whose
     bound cannot beat the best reach by :data:`BNB_GAP_M` are dropped, the rest
     halved, until none is left.
 
@@ -506,8 +508,8 @@ def _bnb(zg: Zonogons, origin, phi, lo0, hi0, y_guess):
         ub_all = (h.reshape(-1, 3) - n @ origin) / np.cos(cand)
         j = ub_all.argmin(1)
         rows = np.arange(ray.size)
-        ub, psi = ub_all[rows, j], cand[rows, j]
-        dpsi = np.where(j == 1, 0.5 * dpsi, dpsi)
+        ub = ub_all[rows, j]
+        psi, dpsi = _next_psi(cand, dpsi, zg.point(y_sup, pat_sup).reshape(-1, 3, 2), o, dperp)
         # Reach near the box's bounding support point (a vertex), moved onto the ray.
         y_try = y_sup.reshape(ray.size, 3, ny)[rows, j]
         pat_try = pat_sup.reshape(ray.size, 3, -1)[rows, j]
@@ -536,6 +538,37 @@ def _bnb(zg: Zonogons, origin, phi, lo0, hi0, y_guess):
     else:
         raise RuntimeError("branch and bound over the yaw box did not converge")
     return best, np.maximum(bound, best) - best, best_y
+
+
+def _next_psi(cand, dpsi, x_sup, o, dperp):
+    """The bound's normal angle for the next round: bisection on the sign of the bound's slope.
+
+    The bound ``U(psi) = (H(n) - n . o) / cos(psi)`` has the slope
+    ``dU/dpsi = (x - o) . dperp / cos(psi)^2`` (the support point ``x`` at ``n``,
+    by the envelope theorem), which does not decrease with ``psi``. Its sign at
+    the three stencil points ``cand`` (k, 3) tells where the minimum is: between
+    two of them (then halve the stencil about their midpoint) or beyond one end
+    (then step there and double the stencil, so that a child box whose minimum
+    moved is still followed). The slope is a first-order quantity, resolved to
+    rounding. The values are not: where the box's hull meets the ray on a
+    smooth arc they differ by only ``U dpsi^2 / 2``, under the rounding of ``U``
+    within ``sqrt(eps)``, ~2e-8 rad, of the minimum; a support point that far
+    off lies ~1e-10 m off the ray, the reach found from it falls short of the
+    bound by more than :data:`BNB_GAP_M`, and the boxes there are halved
+    without end (the free-yaw set's ray at 61.518 deg: past
+    :data:`BNB_RAY_BOXES`).
+    """
+    side = ((x_sup - o[:, None]) * dperp[:, None]).sum(-1)  # (k, 3), the sign of dU/dpsi
+    rows = np.arange(cand.shape[0])
+    up = side[:, 1] > 0  # the minimum is at smaller psi
+    down = side[:, 1] < 0
+    # Whether the minimum lies between the middle and its neighbour on that side (or at the middle).
+    inner = np.where(up, side[:, 0] <= 0, np.where(down, side[:, 2] >= 0, True))
+    towards = np.where(up, 0, np.where(down, 2, 1))
+    far = cand[rows, towards]
+    psi = np.where(inner, 0.5 * (cand[:, 1] + far), far)
+    dpsi = np.where(inner, 0.5 * dpsi, np.minimum(2.0 * dpsi, 0.3))
+    return np.clip(psi, -1.45, 1.45), dpsi
 
 
 def _chord_radius(phi, pa, pb, origin):
