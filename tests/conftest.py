@@ -25,6 +25,18 @@ def params(vehicle):
     return vehicle.params
 
 
+@pytest.fixture(scope="session")
+def point(vehicle):
+    """The analysis's operating point (pose, NLP allocation, linear model), built once per worker."""
+    return lavctl.analysis_point(vehicle)
+
+
+@pytest.fixture(scope="session")
+def designer(vehicle, point):
+    """The tuner at that point; its caches (limits, reachable set) are deterministic, so sharing it is safe."""
+    return lavctl.Designer(vehicle, point)
+
+
 @pytest.fixture
 def model_copy(tmp_path):
     """Write a copy of the prototype file with text replacements; returns its path.

@@ -66,10 +66,8 @@ def test_benchmark_margins_script():
     assert math.isfinite(result["actuator_loops"]["ms"]) and result["tune"] == {}
 
 
-def test_roll_design_script(tmp_path, vehicle):
+def test_roll_design_script(tmp_path, vehicle, designer):
     import csv
-
-    from lavctl.tuning import Designer
 
     script = load_script("roll_design")
     result = script.run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False, boundary=False, friction_factors=(0.5,),
@@ -97,7 +95,7 @@ def test_roll_design_script(tmp_path, vehicle):
         assert len(list(csv.DictReader(fh))) == len(result["flights"]) + 1  # + the friction flight
     assert [p.name for p in result["figures"]] == ["roll_design.png"]
     # The margins' edge: feasible, and 1 % more kd (10 bisections of a 25 % step leave < 0.03 %) is not.
-    plant = Designer(vehicle).model.axis_plant("roll")
+    plant = designer.model.axis_plant("roll")
     (edge,) = script.boundary_designs(plant, [0.05], tf_values=(0.19,))
     assert edge["feasible"] and edge["pm_worst_deg"] == pytest.approx(45.0, abs=0.5)
     assert not script.margins_of(plant, 0.05, edge["kd"] * 1.01, 0.19)["feasible"]

@@ -503,13 +503,6 @@ def _assert_plain(text: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def designer(vehicle):
-    from lavctl.tuning import Designer
-
-    return Designer(vehicle)
-
-
-@pytest.fixture(scope="module")
 def analyze_table3():
     code, out = _run(["analyze", "--model", str(PROTOTYPE), "--json"])
     assert code == 0

@@ -196,20 +196,6 @@ def test_measure_triangle_and_no_cycle():
 
 
 @pytest.fixture(scope="module")
-def point(vehicle):
-    from lavctl.linear import analysis_point
-
-    return analysis_point(vehicle)
-
-
-@pytest.fixture(scope="module")
-def designer(vehicle, point):
-    from lavctl.tuning import Designer
-
-    return Designer(vehicle, point)
-
-
-@pytest.fixture(scope="module")
 def pitch_flight(vehicle, point):
     from lavctl.closed_loop import ClosedLoop
 

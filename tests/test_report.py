@@ -84,13 +84,11 @@ def test_the_page_shows_no_inf_nan_or_none(report):
         assert not re.search(rf"\b{word}\b", text), word
 
 
-def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle):
+def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle, designer):
     """summary.json quotes what analyze_axis computes, and its gain margins are where the root scan goes unstable."""
     from lavctl.linear import loop, stabilizing_gain_range
-    from lavctl.tuning import Designer
 
     s = json.loads((report / "summary.json").read_text())
-    designer = Designer(vehicle)
     table3 = designer.analyze(vehicle.params.gains)
     for axis in ("pitch", "roll", "yaw"):
         entry, a = s["axes"][axis]["table3"], table3[axis]

@@ -18,11 +18,6 @@ from lavctl.tuning import (Designer, analytic_pd, fastest_settling, measured_res
 from .test_axis_loops import double_integrator
 
 
-@pytest.fixture(scope="module")
-def designer(vehicle):
-    return Designer(vehicle)
-
-
 def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
     from lavctl.params import gains_to_toml
 
