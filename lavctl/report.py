@@ -30,6 +30,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -247,20 +248,9 @@ def _reaction_pair(zeros):
 
 
 def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
+    """The report's sections in reading order: the summary (for ``summary.json``) and the page's context."""
     from . import __version__
-    from .controllers.allocation.nlp import NlpAllocation
-    from .controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
-    from .leg_response import rest_offset_band, simulate_leg
-    from .linear import (ACTUATORS, FREQUENCIES_RAD_S, LINEAR_POSE_ROLL_DEG, actuator_loops, closed_loop, command_noise,
-                         compare_limit_cycle, loop, measure_limit_cycle, plot_actuator_margins, plot_limit_cycle,
-                         plot_pose_sweep, predict_limit_cycle, sweep_poses, transmission_zeros)
-    from .plotting import (plot_control_chain, plot_flight, plot_leg_step, plot_loop_bode, plot_pole_zero,
-                           plot_reachable_sets, plot_rotor_curves, plot_steps)
-    from .closed_loop import TABLE4, ClosedLoop
-    from .params import gains_to_toml
-    from .tuning import Designer, axis_frequencies, measured_response, with_axis
-
-    import control
+    from .linear import LINEAR_POSE_ROLL_DEG
 
     def tick(f, stage):
         if progress is not None:
@@ -272,10 +262,68 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     base_label = "Table 3" if gains is None else (gains_source or "given gains")
     summary = {"model": str(params.path), "vehicle": params.name, "gains_source": source, "lavctl": __version__}
 
+    records = _parameters_section(w, params, summary)
+    chain, component_figures = _components_section(vehicle, w, tick)
+    tuning = _tuning_section(vehicle, w, params, base, source, tick)
+    tunings, in_flight, changed = tuning.tunings, tuning.in_flight, tuning.changed
+    base_analysis, tuned_analysis = tuning.base_analysis, tuning.tuned_analysis
+    base_loop, x0, axes_ctx, flights_1deg = _axes_section(vehicle, w, tuning, base, base_label, summary, tick)
+    prediction, measured_cycle, comparison_cycle, cycle_figures = _limit_cycle_section(
+        vehicle, w, tuning.designer, base, flights_1deg, summary, tick)
+    pose_figures = _pose_section(vehicle, w, base, summary, tick)
+    actuator_ctx, actuator_figures = _actuators_section(w, tuning, base, base_label, summary, tick)
+    tuning_rows, tuning_figures = _tuning_flights_section(vehicle, w, tuning, base, base_label, base_loop, x0,
+                                                          flight_s, summary)
+    table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
+    reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
+
+    findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
+                         comparison_cycle, prediction, measured_cycle)
+    summary["findings"] = findings
+    context = {
+        "vehicle": params.name, "description": params.description, "model_path": str(params.path),
+        "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
+        "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
+        "axes": axes_ctx, "findings": findings, "cycle_figures": cycle_figures,
+        "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
+                  "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
+        "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,
+        "changed": changed, "tuning_rows": tuning_rows, "tuning_figures": tuning_figures,
+        "in_flight": [f.message for f in in_flight.values()],
+        "tuning_notes": [f"{a}: {base_label}'s gains kept. {tunings[a].error}" for a in AXES if tunings[a].error],
+        "unchanged": [a for a in AXES if a not in changed], "allocation": "nlp",
+        "table4_rows": table4_rows, "table4_figures": table4_figures, "reach_rows": reach_rows,
+        "reach_figures": reach_figures,
+    }
+    return summary, context
+
+
+class _Tuning(NamedTuple):
+    """What the tuning section found, for the sections after it."""
+
+    designer: object
+    setup: dict
+    tunings: dict
+    in_flight: dict
+    tuned_gains: object
+    changed: list
+    base_analysis: dict
+    tuned_analysis: dict
+
+
+def _parameters_section(w, params, summary):
+    """The parameter table with sources; returns its records."""
     # 1. Parameters.
     records = list(params.records)
     w.csv("parameters", ["name", "value", "unit", "source"], [(r.name, r.value, r.unit, r.source) for r in records])
     summary["parameters"] = [r.to_dict() for r in records]
+    return records
+
+
+def _components_section(vehicle, w, tick):
+    """The control chain, the rotor curves and the servo steps; returns the chain's and the components' figures."""
+    from .leg_response import rest_offset_band, simulate_leg
+    from .plotting import plot_control_chain, plot_leg_step, plot_rotor_curves
 
     # 2. Components.
     tick(0.0, "servo and rotor components")
@@ -290,6 +338,15 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         fig.axes[0].set_title(f"{axis} servo, 10 deg step (cf. Fig. {7 if axis == 'yaw' else 6})")
         component_figures.append(w.figure(fig, f"servo_step_{axis}"))
     tick(0.03, "tuning the gains on the linear model")
+    return chain, component_figures
+
+
+def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
+    """Tune the gains, write ``data/tuned_gains.toml`` and analyse the given and the tuned gains."""
+    from . import __version__
+    from .linear import LINEAR_POSE_ROLL_DEG
+    from .params import gains_to_toml
+    from .tuning import Designer, with_axis
 
     # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
     #    refined in flight (their friction limit cycles are what the linear model misses).
@@ -316,7 +373,23 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     (w.folder / "data" / "tuned_gains.toml").write_text(gains_to_toml(tuned_gains, header), encoding="utf-8")
     base_analysis = {a: tunings[a].base for a in AXES}  # analyze_axis of the given gains, done by the tuner
     tuned_analysis = designer.analyze(tuned_gains)
+    return _Tuning(designer, setup, tunings, in_flight, tuned_gains, changed, base_analysis, tuned_analysis)
 
+
+def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick):
+    """Per axis the margins, Bode, poles and zeros, and the 1 deg steps.
+
+    Returns the given gains' closed loop, its initial state, the page's per-axis context and the 1 deg flights.
+    """
+    from .closed_loop import ClosedLoop
+    from .linear import FREQUENCIES_RAD_S, closed_loop, loop, transmission_zeros
+    from .plotting import plot_loop_bode, plot_pole_zero, plot_steps
+    from .tuning import axis_frequencies, measured_response
+
+    import control
+
+    designer, setup, tunings, changed = tuning.designer, tuning.setup, tuning.tunings, tuning.changed
+    tuned_gains, base_analysis, tuned_analysis = tuning.tuned_gains, tuning.base_analysis, tuning.tuned_analysis
     # 4. Per axis: margins, Bode, poles and zeros, linear against nonlinear.
     base_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=base)
     x0 = setup["x0"]
@@ -377,20 +450,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
             # which a closed-loop pole first leaves the unit circle (stable loops).
             gm_scan[lb] = None if rng is None else {"first_unstable_scale": rng.upper_limit(1.0) if a.stable else None,
                                                     **rng.to_dict()}
-        step_note = None
-        if diff is None:
-            step_note = (f"The sampled linear loop with {base_label}'s gains is unstable, so its step diverges and is "
-                         "not drawn. The nonlinear flight stays bounded only because the servos' voltage limit and "
-                         "friction cap the legs' motion: see the actuator effort in the flights below.")
-        else:
-            step_note = f"Largest difference between the linear and the nonlinear 1 deg step: {diff:.3f} deg."
-        bound = None
-        if pair is not None:
-            crossing = min((c.frequency_rad_s for c in base_analysis[axis].margins.gain_crossovers), default=None)
-            bound = (f"The {axis} plant has zeros on the imaginary axis at +-j{pair:.3g} rad/s: there the legs' "
-                     "reaction torque cancels the CoG torque, the loop has no gain, and its phase turns by 180 deg. "
-                     f"The crossover must stay below {pair:.3g} rad/s"
-                     + (f"; {base_label}'s lowest gain crossover is at {crossing:.3g} rad/s." if crossing else "."))
+        step_note, bound = _axis_notes(axis, base_label, diff, pair, base_analysis)
         axes_ctx.append({"name": axis, "figures": figs, "rows": rows, "step_note": step_note, "bound": bound,
                          "zeros": ", ".join(filter(None, (_complex(z) for z in zeros if abs(z) < 1e3)))
                          or "none below 1000 rad/s",
@@ -403,6 +463,31 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
             "measured_response": [{"omega_rad_s": float(om), "magnitude": float(abs(z)),
                                    "phase_deg": float(np.degrees(np.angle(z)))} for om, z in zip(wm, measured)],
         }
+    return base_loop, x0, axes_ctx, flights_1deg
+
+
+def _axis_notes(axis, base_label, diff, pair, base_analysis):
+    """The sentences under an axis's step (``diff`` None: the linear loop is unstable) and on its reaction zero."""
+    step_note = None
+    if diff is None:
+        step_note = (f"The sampled linear loop with {base_label}'s gains is unstable, so its step diverges and is "
+                     "not drawn. The nonlinear flight stays bounded only because the servos' voltage limit and "
+                     "friction cap the legs' motion: see the actuator effort in the flights below.")
+    else:
+        step_note = f"Largest difference between the linear and the nonlinear 1 deg step: {diff:.3f} deg."
+    bound = None
+    if pair is not None:
+        crossing = min((c.frequency_rad_s for c in base_analysis[axis].margins.gain_crossovers), default=None)
+        bound = (f"The {axis} plant has zeros on the imaginary axis at +-j{pair:.3g} rad/s: there the legs' "
+                 "reaction torque cancels the CoG torque, the loop has no gain, and its phase turns by 180 deg. "
+                 f"The crossover must stay below {pair:.3g} rad/s"
+                 + (f"; {base_label}'s lowest gain crossover is at {crossing:.3g} rad/s." if crossing else "."))
+    return step_note, bound
+
+
+def _limit_cycle_section(vehicle, w, designer, base, flights_1deg, summary, tick):
+    """The pitch limit cycle; returns its prediction, measurement, comparison and figures."""
+    from .linear import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
 
     # 5. The pitch friction limit cycle against its describing-function prediction.
     tick(0.45, "the pitch friction limit cycle")
@@ -414,13 +499,26 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["limit_cycle_pitch"] = {"prediction": prediction.to_dict(), "measured": measured_cycle.to_dict(),
                                     "comparison": comparison_cycle.to_dict()}
     tick(0.5, "linear analysis across poses")
+    return prediction, measured_cycle, comparison_cycle, cycle_figures
+
+
+def _pose_section(vehicle, w, base, summary, tick):
+    """The loops across leg poses; returns the figures."""
+    from .linear import plot_pose_sweep, sweep_poses
 
     # 6. Across poses.
     sweep = sweep_poses(vehicle, cog_offset_mm=((0.0, 0.0), (0.0, 1.0)), gains=base)
     pose_figures = [w.figure(plot_pose_sweep(sweep), "pose_sweep")]
     summary["pose_sweep"] = sweep.to_dict()
     tick(0.55, "actuator loops and command noise")
+    return pose_figures
 
+
+def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
+    """The loops broken at each actuator, the disk margin and the command noise; returns the context and figures."""
+    from .linear import ACTUATORS, actuator_loops, command_noise, plot_actuator_margins
+
+    designer, tuned_gains, changed = tuning.designer, tuning.tuned_gains, tuning.changed
     # 7. At the actuators.
     actuator_ctx = []
     summary["actuators"] = {}
@@ -446,7 +544,16 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                              "noise": None if noise is None else noise.message})
         summary["actuators"][lb] = {"loops": al.to_dict(), "noise": None if noise is None else noise.to_dict()}
     tick(0.6, "given against tuned gains in flight")
+    return actuator_ctx, actuator_figures
 
+
+def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, flight_s, summary):
+    """The given against the tuned gains in flight; returns the table's rows and the figures."""
+    from .closed_loop import TABLE4, ClosedLoop
+    from .plotting import plot_steps
+
+    setup, tunings, in_flight, tuned_gains = tuning.setup, tuning.tunings, tuning.in_flight, tuning.tuned_gains
+    changed, base_analysis, tuned_analysis = tuning.changed, tuning.base_analysis, tuning.tuned_analysis
     # 8. Given against tuned gains in flight, at the analysis's operating point; only axes that changed.
     compare_patterns = {"pitch": (1,), "roll": (2, 5, 6), "yaw": (7,)}
     tuned_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=tuned_gains) if changed else None
@@ -478,6 +585,13 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                 tuning_figures.append(w.figure(plot_steps(t_axis, curves, reference_deg=TABLE4[p][AXES.index(axis)],
                                                           ylabel=f"{axis} [deg], pattern {p}"), f"tuning_{axis}_{p}"))
         summary["tuning"][axis] = entry
+    return tuning_rows, tuning_figures
+
+
+def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
+    """The eight Table 4 patterns, with actuator effort; writes ``data/table4_metrics.csv``, returns rows and figures."""
+    from .closed_loop import TABLE4, ClosedLoop
+    from .plotting import plot_flight
 
     # 9. Table 4, as the paper flies it: the model's gains, NLP allocation, level nominal pose.
     default_loop = ClosedLoop(vehicle, gains=base)
@@ -504,6 +618,14 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                                 m.steady_state_error_deg, m.max_tail_error_deg, m.max_other_axes_deg])
     w.csv("table4_metrics", ["pattern", "axis", "reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
                              "steady_state_error_deg", "max_tail_error_deg", "max_other_axes_deg"], metric_rows)
+    return table4_rows, table4_figures
+
+
+def _reachable_section(w, params, summary, tick):
+    """The reachable CoG sets; returns the table's rows and the figure."""
+    from .controllers.allocation.nlp import NlpAllocation
+    from .controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+    from .plotting import plot_reachable_sets
 
     # 10. Reachable CoG set.
     tick(0.95, "the reachable CoG set")
@@ -518,26 +640,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
     reach_rows[0]["area"] = f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon {reach_sets[0].area_m2 * 1e6:.1f})"
     tick(0.97, "writing the page")
-
-    findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
-                         comparison_cycle, prediction, measured_cycle)
-    summary["findings"] = findings
-    context = {
-        "vehicle": params.name, "description": params.description, "model_path": str(params.path),
-        "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
-        "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
-        "axes": axes_ctx, "findings": findings, "cycle_figures": cycle_figures,
-        "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
-                  "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
-        "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,
-        "changed": changed, "tuning_rows": tuning_rows, "tuning_figures": tuning_figures,
-        "in_flight": [f.message for f in in_flight.values()],
-        "tuning_notes": [f"{a}: {base_label}'s gains kept. {tunings[a].error}" for a in AXES if tunings[a].error],
-        "unchanged": [a for a in AXES if a not in changed], "allocation": "nlp",
-        "table4_rows": table4_rows, "table4_figures": table4_figures, "reach_rows": reach_rows,
-        "reach_figures": reach_figures,
-    }
-    return summary, context
+    return reach_rows, reach_figures
 
 
 def _complex(z) -> str:
