@@ -415,6 +415,64 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
     if r.check_error > 1e-6:
         messages.append(f"the minimal realisation's frequency response differs from L's by {r.check_error:.1e} "
                         "(relative); figures computed on it may be off by as much")
+    hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable = _closed_loop_stability(
+        r, dt, messages)
+    n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages)
+    w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages)
+
+    gain_range = stabilizing_gain_range(L, scan=scan, realization=r) if check else None
+    gco = _gain_crossovers(crossovers, value, stable, dt)
+    pm_deg = crossover = gm = gm_w = gm_where = down = down_w = dm = dm_n = dm_w = None
+    dmar = dgm = dpm = None
+    if stable:
+        if gco:
+            # The crossover nearest -1 in angle; its margin is signed (negative: a
+            # conditionally stable loop, stable with the phase past -180 deg there).
+            worst = min(gco, key=lambda c: abs(c.phase_margin_deg))
+            pm_deg, crossover = worst.phase_margin_deg, worst.frequency_rad_s
+            least = min(gco, key=lambda c: c.delay_margin_s)
+            dm, dm_n, dm_w = least.delay_margin_s, least.delay_margin_samples, least.frequency_rad_s
+        above = [c for c in crossings if c.factor > 1.0]
+        below = [c for c in crossings if c.factor < 1.0]
+        if above:
+            c = min(above, key=lambda c: c.factor)
+            gm, gm_w, gm_where = c.factor, c.frequency_rad_s, c.where
+        if below:
+            c = max(below, key=lambda c: c.factor)
+            down, down_w = c.factor, c.frequency_rad_s
+        if gm is None:
+            messages.append("no phase crossing above unit gain: gain margin unbounded")
+        if not gco:
+            messages.append("|L| never crosses 1: no phase or delay margin")
+        limits = (gain_range.upper_limit(1.0), gain_range.lower_limit(1.0)) if check else ()
+        for name, ours, theirs in zip(("upward", "downward"), (gm, down), limits):
+            if (ours is None) != (theirs is None) or (ours is not None and abs(ours / theirs - 1) > 1e-3):
+                messages.append(f"the {name} gain margin ({ours}) and the root scan's stability limit ({theirs}) "
+                                "disagree")
+        if disk:
+            wd = np.asarray(w if frequencies is None else frequencies, dtype=float)
+            wd = wd[(wd > 0) & ((wd < math.pi / dt) if dt else True)]
+            dmar, dgm, dpm = (float(v) for v in control.disk_margins(L, wd))
+    else:
+        messages.append("not stable: no phase, gain, delay or disk margin"
+                        + ("; " + gain_range.describe() if check else ""))
+    return LoopMargins(
+        dt=dt, stable=stable, closed_loop_unstable=z_unstable + hidden_unstable,
+        open_loop_unstable=p_unstable, open_loop_marginal=p_marginal, nyquist_encirclements=n_cw,
+        nyquist_agrees=agrees, gain_crossovers=tuple(gco), phase_crossings=tuple(crossings), phase_margin_deg=pm_deg,
+        crossover_rad_s=crossover, gain_margin=gm, gain_margin_rad_s=gm_w, gain_margin_where=gm_where,
+        downward_gain_margin=down, downward_gain_margin_rad_s=down_w, delay_margin_s=dm, delay_margin_samples=dm_n,
+        delay_margin_rad_s=dm_w, disk_margin=dmar, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm,
+        gain_range=gain_range, closed_loop_poles=cl, hidden_modes=int(r.hidden.size),
+        hidden_integrators=hidden_integrators, messages=tuple(messages))
+
+
+def _closed_loop_stability(r: Realization, dt, messages):
+    """The closed loop's stability from its poles and the hidden modes, with what to say about it in ``messages``.
+
+    Returns the hidden integrators and unstable modes, the open loop's unstable and marginal poles,
+    the closed-loop poles, how many of them are unstable, and whether the loop is stable.
+    """
     hidden_rates = _rates(r.hidden, dt) if r.hidden.size else np.zeros(0)
     hidden_integrators = int(np.sum(np.abs(hidden_rates) <= MARGINAL_RATE))
     hidden_unstable = int(np.sum(hidden_rates > MARGINAL_RATE))
@@ -430,7 +488,11 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         messages.append(f"{hidden_unstable} unstable mode(s) that this loop can neither move nor see")
     if z_marginal and not z_unstable:
         messages.append(f"{z_marginal} closed-loop pole(s) on the stability boundary: marginally stable")
+    return hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable
 
+
+def _nyquist_count(r: Realization, check: bool, p_unstable: int, z_unstable: int, messages):
+    """The Nyquist cross-check: clockwise encirclements and whether they agree with the poles (None, None unchecked)."""
     half = _winding_half(r, MARGINAL_RATE) if check else None
     if not check:
         n_cw, agrees = None, None
@@ -443,7 +505,15 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         if not agrees:
             messages.append(f"Nyquist count disagrees with the closed-loop poles: P + N = {p_unstable} + {n_cw}, "
                             f"but {z_unstable} closed-loop pole(s) are unstable")
+    return n_cw, agrees
 
+
+def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages):
+    """The gain crossovers' frequencies and the phase crossings, refined on a grid.
+
+    Returns the grid, ``r``'s response as a function of the frequency, the crossovers' frequencies
+    and the sorted phase crossings.
+    """
     # Crossings, on the minimal realisation, values checked on L itself.
     w = _frequency_grid(r, frequencies)
     resp = r.response(w)[:, 0, 0]
@@ -488,8 +558,11 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         err = float(np.max(np.abs(ours - theirs) / np.maximum(np.abs(theirs), 1e-300)))
         if err > 1e-6:
             messages.append(f"at the crossings L and its minimal realisation differ by {err:.1e} (relative)")
+    return w, value, crossovers, crossings
 
-    gain_range = stabilizing_gain_range(L, scan=scan, realization=r) if check else None
+
+def _gain_crossovers(crossovers, value, stable: bool, dt):
+    """Each gain crossover with its phase and delay margins (None for a loop that is not stable)."""
     gco = []
     for x in crossovers:
         v = value(x)
@@ -499,46 +572,4 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
             gco.append(GainCrossover(float(x), math.degrees(pm), delay, delay / dt if dt else None))
         else:
             gco.append(GainCrossover(float(x), None, None, None))
-    pm_deg = crossover = gm = gm_w = gm_where = down = down_w = dm = dm_n = dm_w = None
-    dmar = dgm = dpm = None
-    if stable:
-        if gco:
-            # The crossover nearest -1 in angle; its margin is signed (negative: a
-            # conditionally stable loop, stable with the phase past -180 deg there).
-            worst = min(gco, key=lambda c: abs(c.phase_margin_deg))
-            pm_deg, crossover = worst.phase_margin_deg, worst.frequency_rad_s
-            least = min(gco, key=lambda c: c.delay_margin_s)
-            dm, dm_n, dm_w = least.delay_margin_s, least.delay_margin_samples, least.frequency_rad_s
-        above = [c for c in crossings if c.factor > 1.0]
-        below = [c for c in crossings if c.factor < 1.0]
-        if above:
-            c = min(above, key=lambda c: c.factor)
-            gm, gm_w, gm_where = c.factor, c.frequency_rad_s, c.where
-        if below:
-            c = max(below, key=lambda c: c.factor)
-            down, down_w = c.factor, c.frequency_rad_s
-        if gm is None:
-            messages.append("no phase crossing above unit gain: gain margin unbounded")
-        if not gco:
-            messages.append("|L| never crosses 1: no phase or delay margin")
-        limits = (gain_range.upper_limit(1.0), gain_range.lower_limit(1.0)) if check else ()
-        for name, ours, theirs in zip(("upward", "downward"), (gm, down), limits):
-            if (ours is None) != (theirs is None) or (ours is not None and abs(ours / theirs - 1) > 1e-3):
-                messages.append(f"the {name} gain margin ({ours}) and the root scan's stability limit ({theirs}) "
-                                "disagree")
-        if disk:
-            wd = np.asarray(w if frequencies is None else frequencies, dtype=float)
-            wd = wd[(wd > 0) & ((wd < math.pi / dt) if dt else True)]
-            dmar, dgm, dpm = (float(v) for v in control.disk_margins(L, wd))
-    else:
-        messages.append("not stable: no phase, gain, delay or disk margin"
-                        + ("; " + gain_range.describe() if check else ""))
-    return LoopMargins(
-        dt=dt, stable=stable, closed_loop_unstable=z_unstable + hidden_unstable,
-        open_loop_unstable=p_unstable, open_loop_marginal=p_marginal, nyquist_encirclements=n_cw,
-        nyquist_agrees=agrees, gain_crossovers=tuple(gco), phase_crossings=tuple(crossings), phase_margin_deg=pm_deg,
-        crossover_rad_s=crossover, gain_margin=gm, gain_margin_rad_s=gm_w, gain_margin_where=gm_where,
-        downward_gain_margin=down, downward_gain_margin_rad_s=down_w, delay_margin_s=dm, delay_margin_samples=dm_n,
-        delay_margin_rad_s=dm_w, disk_margin=dmar, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm,
-        gain_range=gain_range, closed_loop_poles=cl, hidden_modes=int(r.hidden.size),
-        hidden_integrators=hidden_integrators, messages=tuple(messages))
+    return gco
