@@ -255,6 +255,29 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
     # gravity terms (Featherstone 2008, Sec. 5.3), and the field is added back to
     # the base's acceleration at the end; joint accelerations are unchanged by it.
 
+    v0, cbias, ia, pa, ia0, pa0 = _velocity_pass(bodies, tf, nu, n_rotor, inertia0, f_base)
+    ia, pa, u_vec, d_val, u_val, ia0, pa0 = _articulated_pass(bodies, tf, tau, prescribed, qdd, cbias, ia, pa,
+                                                               ia0, pa0)
+    nu_dot, tau_req = _acceleration_pass(bodies, tf, g0, prescribed, qdd, cbias, pa, u_vec, d_val, u_val, ia0, pa0)
+
+    forward = ca.Function(
+        "multibody_forward",
+        [quat, theta, nu, tau, prescribed, qdd, f_base, n_rotor, gravity],
+        [ca.vertcat(*nu_dot), ca.vertcat(*tau_req)],
+        ["quat", "theta", "nu", "tau", "prescribed", "qdd", "f_base", "n_rotor", "gravity"],
+        ["nu_dot", "tau_required"],
+        {"cse": True, "allow_free": True},  # parameters left as symbols pass through (dynamics.tunable)
+    )
+    mass_matrix, kinetic, momentum = _energy_and_momentum(params, bodies, xs, inertia0, quat, theta, nu, v0, rot_wb)
+    return MultibodyModel(tuple(bodies), forward, mass_matrix, kinetic, momentum)
+
+
+def _velocity_pass(bodies, tf, nu, n_rotor, inertia0, f_base):
+    """Pass 1 of the forward dynamics: velocities, bias accelerations, bias forces.
+
+    Returns the base velocity ``v0``, the bias accelerations, and the bodies' and the base's
+    inertias and bias forces the articulated pass starts from.
+    """
     # --- pass 1: velocities, bias accelerations, bias forces ---------------
     v0 = nu[:6]
     vel, cbias = [], []
@@ -273,7 +296,15 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         pa.append(bias)
     ia0 = inertia0
     pa0 = sp.cross_force(v0, inertia0 @ v0) - f_base
+    return v0, cbias, ia, pa, ia0, pa0
 
+
+def _articulated_pass(bodies, tf, tau, prescribed, qdd, cbias, ia, pa, ia0, pa0):
+    """Pass 2 of the forward dynamics: articulated inertias and forces, leaves to root.
+
+    Returns them (``ia``, ``pa`` copied, the base's ``ia0``, ``pa0`` accumulated) with each
+    joint's ``U``, ``1 / D`` and ``u``.
+    """
     # --- pass 2: articulated inertias, leaves to root -----------------------
     ia = list(ia)
     pa = list(pa)
@@ -303,7 +334,11 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         else:
             ia[body.parent] = ia[body.parent] + contrib_i
             pa[body.parent] = pa[body.parent] + contrib_p
+    return ia, pa, u_vec, d_val, u_val, ia0, pa0
 
+
+def _acceleration_pass(bodies, tf, g0, prescribed, qdd, cbias, pa, u_vec, d_val, u_val, ia0, pa0):
+    """Pass 3 of the forward dynamics: ``nu_dot`` (gravity added back to the base's) and the prescribed joints' torques."""
     # --- pass 3: accelerations, root to leaves -----------------------------
     a0 = -sp.solve_spd(ia0, pa0)  # a_tilde of the base; its articulated inertia is SPD
     acc_body = []
@@ -329,16 +364,11 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
             a_i = a_prime + s * qdd_i
         acc_body.append(a_i)
         nu_dot[k] = qdd_i
+    return nu_dot, tau_req
 
-    forward = ca.Function(
-        "multibody_forward",
-        [quat, theta, nu, tau, prescribed, qdd, f_base, n_rotor, gravity],
-        [ca.vertcat(*nu_dot), ca.vertcat(*tau_req)],
-        ["quat", "theta", "nu", "tau", "prescribed", "qdd", "f_base", "n_rotor", "gravity"],
-        ["nu_dot", "tau_required"],
-        {"cse": True, "allow_free": True},  # parameters left as symbols pass through (dynamics.tunable)
-    )
 
+def _energy_and_momentum(params, bodies, xs, inertia0, quat, theta, nu, v0, rot_wb):
+    """The mass-matrix, kinetic-energy and momentum Functions, from the body velocities alone."""
     # --- energy and momentum, from the body velocities alone ----------------
     vel_e = _body_velocities(bodies, xs, nu)
     energy = 0.5 * v0.T @ inertia0 @ v0
@@ -378,7 +408,7 @@ def build_multibody(params: VehicleParams) -> MultibodyModel:
         ["h_lin", "h_ang_com"],
         free,
     )
-    return MultibodyModel(tuple(bodies), forward, mass_matrix, kinetic, momentum)
+    return mass_matrix, kinetic, momentum
 
 
 def _origin_in_parent(x):
