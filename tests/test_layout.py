@@ -197,11 +197,13 @@ def _documented(obj) -> str | None:
     return f"parameters not described: {', '.join(missing)}" if missing else None
 
 
-@pytest.mark.parametrize("name", sorted(lavctl.__all__))
+# Constants (AXES, TABLE4, ...) are documented in their module's docstring and a ``#:`` comment.
+CALLABLE_API = sorted(n for n in lavctl.__all__ if inspect.isclass(getattr(lavctl, n)) or inspect.isfunction(getattr(lavctl, n)))
+
+
+@pytest.mark.parametrize("name", CALLABLE_API)
 def test_every_public_name_has_a_numpydoc_docstring(name):
     obj = getattr(lavctl, name)
-    if not (inspect.isclass(obj) or inspect.isfunction(obj)):
-        return  # constants are documented in their module's docstring
     problem = _documented(obj)
     assert problem is None, f"lavctl.{name}: {problem}"
 
