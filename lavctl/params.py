@@ -262,6 +262,12 @@ class ParameterRecord:
     source : str
         Where the number comes from (a table or equation of the paper, or
         ``assumed: ...`` with its rationale).
+    uncertainty : dict
+        What a fit wrote about the value (:mod:`lavctl.identification.model_file`, the
+        format's one owner): ``rel_se``, the relative standard error (inf: fitted, no
+        SE of its own); ``tied_to``, the key of the parameter it equals; for the
+        armature inertia, ``j_leg_kg_m2`` and ``links_kg_m2``. Empty for a value no
+        fit wrote.
     """
 
     name: str
@@ -270,9 +276,13 @@ class ParameterRecord:
     si_value: float
     si_unit: str
     source: str
+    uncertainty: dict = field(default_factory=dict, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if not self.uncertainty:
+            d.pop("uncertainty")
+        return d
 
 
 @dataclass(frozen=True)
@@ -335,6 +345,16 @@ _TOP_SECTIONS: dict[str, type] = {
     "gains": Gains,
 }
 _ENTRY_KEYS = ("value", "unit", "source")
+#: Optional keys of an entry, written by a fit (:attr:`ParameterRecord.uncertainty`): each a check and its words.
+_UNCERTAINTY_KEYS = {
+    "rel_se": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and not math.isnan(v),
+               "a relative standard error > 0 (inf: no SE of its own)"),
+    "tied_to": (lambda v: isinstance(v, str) and bool(v.strip()), "the key of the parameter it equals"),
+    "j_leg_kg_m2": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf,
+                    "a positive, finite inertia in kg*m^2"),
+    "links_kg_m2": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < math.inf,
+                    "a non-negative, finite inertia in kg*m^2"),
+}
 
 
 # ---------------------------------------------------------------------------
@@ -359,8 +379,15 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
             path, key, f"expected an inline table {{ value = ..., unit = ..., source = ... }}, got {type(entry).__name__}"
         )
     for sub in entry:
-        if sub not in _ENTRY_KEYS:
-            raise ModelFileError(path, f"{key}.{show_key(sub)}", f"unknown key{suggest(sub, _ENTRY_KEYS)}")
+        if sub not in _ENTRY_KEYS and sub not in _UNCERTAINTY_KEYS:
+            raise ModelFileError(path, f"{key}.{show_key(sub)}",
+                                 f"unknown key{suggest(sub, (*_ENTRY_KEYS, *_UNCERTAINTY_KEYS))}")
+    uncertainty = {}
+    for sub, (ok, what) in _UNCERTAINTY_KEYS.items():
+        if sub in entry:
+            if not ok(entry[sub]):
+                raise ModelFileError(path, f"{key}.{sub}", f"expected {what}, got {entry[sub]!r}")
+            uncertainty[sub] = entry[sub] if sub == "tied_to" else float(entry[sub])
     for sub in _ENTRY_KEYS:
         if sub not in entry:
             raise ModelFileError(path, f"{key}.{sub}", "missing")
@@ -387,7 +414,7 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
     ok, what = _CHECKS[check]
     if not ok(si_value):
         raise ModelFileError(path, f"{key}.value", f"{what}, got {raw!r}")
-    records.append(ParameterRecord(key, value, unit, si_value, units.si_unit(kind), source.strip()))
+    records.append(ParameterRecord(key, value, unit, si_value, units.si_unit(kind), source.strip(), uncertainty))
     return si_value
 
 
@@ -615,6 +642,11 @@ def _field_kind(dotted: str) -> str:
     raise KeyError(dotted)
 
 
+def _toml_float(v: float) -> str:
+    """A float as TOML writes it: every digit, and ``inf`` for infinity."""
+    return "inf" if v == math.inf else repr(float(v))
+
+
 def _toml_string(text: str) -> str:
     # JSON's escapes are TOML basic-string escapes; DEL must be escaped in TOML too.
     import json
@@ -636,8 +668,9 @@ def write_params(params: VehicleParams, path, overrides: dict[str, tuple[float, 
     path : str or pathlib.Path
         Where to write.
     overrides : dict, optional
-        ``{dotted key: (SI value, source)}``: new values (SI) with the text
-        for their ``source`` field.
+        ``{dotted key: (SI value, source)}`` or ``(SI value, source, uncertainty)``:
+        new values (SI) with the text for their ``source`` field and what a fit says
+        of them (:attr:`ParameterRecord.uncertainty`; a record keeps its own otherwise).
 
     Returns
     -------
@@ -653,12 +686,16 @@ def write_params(params: VehicleParams, path, overrides: dict[str, tuple[float, 
     sections: dict[str, list[str]] = {}
     for rec in params.records:
         prefix, name = rec.name.rsplit(".", 1)
-        value, source = rec.value, rec.source
+        value, source, uncertainty = rec.value, rec.source, rec.uncertainty
         if rec.name in overrides:
-            si, source = overrides[rec.name]
+            si, source, *rest = overrides[rec.name]
+            uncertainty = rest[0] if rest else {}
             value = si / units.to_si(1.0, rec.unit, _field_kind(rec.name))
+        extra = "".join(f", {k} = {_toml_string(v) if isinstance(v, str) else _toml_float(v)}"
+                        for k, v in uncertainty.items())
         sections.setdefault(prefix, []).append(
-            f"{name} = {{ value = {float(value)!r}, unit = {_toml_string(rec.unit)}, source = {_toml_string(source)} }}"
+            f"{name} = {{ value = {float(value)!r}, unit = {_toml_string(rec.unit)}, source = {_toml_string(source)}"
+            f"{extra} }}"
         )
     origin = " ".join(str(params.path).split())
     lines = [

@@ -375,7 +375,7 @@ def test_written_model_carries_the_fit_and_the_input_is_untouched(vehicle, roll_
 
 
 def test_read_identified_reads_back_what_the_writer_wrote(roll_fit, vehicle, tmp_path):
-    """The model file's SEs (two significant digits, independent) and the JSON's (exact, correlated)."""
+    """The model file's SEs (structured keys, every digit, independent) and the JSON's (exact, correlated)."""
     import json
 
     from lavctl.identification import IdentifiedFileError, read_identified
@@ -386,7 +386,7 @@ def test_read_identified_reads_back_what_the_writer_wrote(roll_fit, vehicle, tmp
     got = {p.name: p for p in fit.parameters}
     for p in result.parameters:
         key = "servo.roll." + ("armature_inertia" if p.name == "inertia" else p.name)
-        assert got[key].rel_se == pytest.approx(float(f"{100 * p.rel_se:.2g}") / 100, rel=1e-12), p.symbol
+        assert got[key].rel_se == p.rel_se, p.symbol  # repr round-trips a float exactly
         assert got[key].value == pytest.approx(p.value_si, rel=1e-5), p.symbol  # J_leg for the armature
     assert got["servo.roll.armature_inertia"].links == pytest.approx(result.inertia.links_kg_m2, rel=1e-5)
     assert got["servo.roll.ke"].index == got["servo.roll.kt"].index  # tied: Kt's draw

@@ -197,7 +197,7 @@ BAD_INPUT = [
     (
         "key with a newline",
         [('[body]\nmass', '[body]\n"ma\\nss" = 1\nmass')],
-        "body.'ma\\nss'",
+        'body."ma\\nss"',  # quoted as TOML writes it, the escape kept: one line
         "unknown key",
     ),
     (

@@ -122,23 +122,26 @@ def test_spec_hash_follows_the_model_file(tmp_path, model_copy):
     assert b.parameters["body.mass"].low == pytest.approx(0.9 * 0.527)  # relative to the spec's model
 
 
-IDENTIFIED_SOURCES = {
-    # The source texts lavctl.identification.write_identified_model writes (kept as it words them).
-    "servo.roll.kt": (0.21, "identified by lavctl identify from a.csv, b.csv (roll axis), relative SE 0.23 %"),
+IDENTIFIED = {
+    # What lavctl.identification.write_identified_model writes: the value, its source in words,
+    # and the uncertainty as the structured keys the reader reads (the words are not read back).
+    "servo.roll.kt": (0.21, "identified by lavctl identify from a.csv, b.csv (roll axis), relative SE 0.23 %",
+                      {"rel_se": 0.0023}),
     "servo.roll.ke": (0.21, "equal to Kt in SI units (ideal motor and gear), as Kt: identified by lavctl identify "
-                            "from a.csv, b.csv (roll axis), relative SE 0.23 %"),
+                            "from a.csv, b.csv (roll axis), relative SE 0.23 %", {"tied_to": "kt"}),
     "servo.roll.ksd": (0.005, "fitted by lavctl identify from a.csv (roll axis) but not identifiable from these "
-                              "data: no standard error; the data determined Kt*Ksd/R = 0.1 SI (relative SE 1.3 %)"),
+                              "data: no standard error; the data determined Kt*Ksd/R = 0.1 SI (relative SE 1.3 %)",
+                       {"rel_se": math.inf}),
     "servo.roll.a2": (0.004, "fitted by lavctl identify from a.csv (roll axis), relative SE 12 %, above the 10 % "
-                             "limit: not identifiable"),
+                             "limit: not identifiable", {"rel_se": 0.12}),
 }
 
 
 def identified_model(tmp_path):
     params = load_params(PROTOTYPE)
     overrides = {}
-    for key, (si, source) in IDENTIFIED_SOURCES.items():
-        overrides[key] = (si if key != "servo.roll.ksd" else params.servo.roll.ksd, source)
+    for key, (si, source, uncertainty) in IDENTIFIED.items():
+        overrides[key] = (si if key != "servo.roll.ksd" else params.servo.roll.ksd, source, uncertainty)
     return write_params(params, tmp_path / "fitted.toml", overrides)
 
 

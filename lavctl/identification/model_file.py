@@ -1,22 +1,30 @@
 """The identified model file: the one writer and the one reader of a fit's uncertainty.
 
 :func:`write_identified_model` writes a copy of the model file with the fitted
-values, their source the data files and, in the source text, the relative
-standard error of each parameter the data determine (``relative SE 3.1 %``; for
-J_leg, written as the servo's armature inertia, ``J_leg = ... kg*m^2, relative
-SE ... %, less ... kg*m^2 of links``). :func:`read_identified` reads those
-uncertainties back, from such a model file or from the JSON output of
-``lavctl identify --json`` (which also carries the correlations), as an
-:class:`IdentifiedUncertainty`: what a sweep's ``[identified]`` block draws
-from (:mod:`lavctl.exploration.spec`). The texts and their parser live here
-together, so that the wording and its reading cannot drift apart.
+values, their source the data files, and the uncertainty as structured keys of
+each entry (:attr:`lavctl.params.ParameterRecord.uncertainty`), every digit kept::
+
+    kt = { value = 0.21, unit = "N*m/A", source = "identified by ...", rel_se = 0.0231 }
+    ke = { value = 0.21, unit = "V*s/rad", source = "equal to Kt ...", tied_to = "kt" }
+    ksd = { value = 0.005, unit = "V*s/deg", source = "fitted ...", rel_se = inf }
+    armature_inertia = { value = ..., unit = "kg*m^2", source = "...", rel_se = 0.05,
+                         j_leg_kg_m2 = ..., links_kg_m2 = ... }
+
+``rel_se`` is the relative standard error of the value (of its logarithm); ``inf``
+marks a value the fit wrote with no SE of its own (the data do not bound it, or J
+is not determined); ``tied_to`` a value that equals another's (Ke = Kt, an ideal
+motor); the armature inertia's SE is that of J_leg, the links' inertia included.
+The ``source`` text says the same in words for ``lavctl params``; nothing reads it
+back. :func:`read_identified` reads the keys back, from such a model file or from
+the JSON output of ``lavctl identify --json`` (which also carries the
+correlations), as an :class:`IdentifiedUncertainty`: what a sweep's
+``[identified]`` block draws from (:mod:`lavctl.exploration.spec`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,6 +120,7 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
             overrides[f"servo.{result.axis}.armature_inertia"] = (
                 armature, f"identified {where}): J_leg = {j:.6g} kg*m^2, relative SE {percent_text(p.rel_se)}, "
                 f"less {links:.6g} kg*m^2 of links from the model's masses",
+                {"rel_se": float(p.rel_se), "j_leg_kg_m2": float(j), "links_kg_m2": float(links)},
             )
             continue
         if p.identifiable:
@@ -130,9 +139,14 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
         else:
             text = f"fitted {where}) but not identifiable from these data: no standard error" + (
                 f"; the data determined {determined_text(p)}" if seen[p.name] else "")
-        overrides[key] = (p.value_si, text)
+        # The SE a sweep draws from: the parameter's own (above the limit too); none (inf) where
+        # J is not determined or the data do not bound it.
+        own = (float(p.rel_se) if p.identifiable or (p.name not in relative and math.isfinite(p.rel_se))
+               else math.inf)
+        overrides[key] = (p.value_si, text, {"rel_se": own})
         if p.name == "kt" and result.tie_ke:
-            overrides[f"servo.{result.axis}.ke"] = (p.value_si, "equal to Kt in SI units (ideal motor and gear), as Kt: " + text)
+            overrides[f"servo.{result.axis}.ke"] = (p.value_si, "equal to Kt in SI units (ideal motor and gear), as Kt: "
+                                                    + text, {"tied_to": "kt"})
         elif p.name == "kt" and "ke" not in result.names:
             ke = params.record(f"servo.{result.axis}.ke")
             overrides[f"servo.{result.axis}.ke"] = (
@@ -143,12 +157,6 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
 
 # ---------------------------------------------------------------------------
 # the reader
-
-
-#: The relative SE of a parameter in its source text, %, as :func:`write_identified_model` words it.
-_SE_TEXT = re.compile(r"relative SE ([0-9.eE+-]+) %")
-#: J_leg, its relative SE and the links' inertia in the armature inertia's source text.
-_J_TEXT = re.compile(r"J_leg = ([0-9.eE+-]+) kg\*m\^2, relative SE ([0-9.eE+-]+) %, less ([0-9.eE+-]+) kg\*m\^2")
 
 
 class IdentifiedFileError(LavctlError):
@@ -256,48 +264,40 @@ def read_identified(path, axis: str | None = None) -> IdentifiedUncertainty:
 def _read_model_file(path: Path, axis: str) -> IdentifiedUncertainty:
     """From a model file written by :func:`write_identified_model`.
 
-    That file states each estimate's relative SE in its source text (two significant
-    digits) but no correlations: the parameters are independent.
+    That file states each estimate's relative SE as a structured key (every digit) but
+    no correlations: the parameters are independent.
     """
     fitted = load_params(path)
     prefix = f"servo.{axis}."
     columns, symbols, skipped = [], [], []
-    kt_index = None
-    tied_ke = False
+    tied = []
     for rec in fitted.records:
-        if not rec.name.startswith(prefix) or "by lavctl identify" not in rec.source:
+        u = rec.uncertainty
+        if not rec.name.startswith(prefix) or not u:
             continue
         short = rec.name[len(prefix):]
-        if short == "ke" and rec.source.startswith("equal to Kt"):
-            tied_ke = True
+        if "tied_to" in u:
+            tied.append((rec, prefix + u["tied_to"]))
             continue
-        if short == "armature_inertia":
-            m = _J_TEXT.search(rec.source)
-            if m is None:
-                skipped.append(rec.name)
-                continue
-            j, rel, links = (float(g) for g in m.groups())
-            columns.append(IdentifiedParameter(rec.name, len(symbols), j, rel / 100.0, links))
-            symbols.append("J")
-            continue
-        m = _SE_TEXT.search(rec.source)
-        # Written with no SE of its own (J not determined, or a direction the data do not bound): the
-        # "relative SE" further on in such a source is a combination's, not the parameter's.
-        if m is None or any(t in rec.source for t in ("no SE of its own", "no standard error")) or (
-                rec.source.startswith("held at")):
+        rel = u.get("rel_se", math.inf)
+        if not math.isfinite(rel):  # fitted, but no SE of its own
             skipped.append(rec.name)
             continue
-        if short == "kt":
-            kt_index = len(symbols)
-        columns.append(IdentifiedParameter(rec.name, len(symbols), rec.si_value, float(m.group(1)) / 100.0))
+        if short == "armature_inertia":
+            if "j_leg_kg_m2" not in u or "links_kg_m2" not in u:
+                raise IdentifiedFileError("file", f"{str(path)!r}: {rec.name} has rel_se but not j_leg_kg_m2 and "
+                                                  "links_kg_m2 (the SE is J_leg's)")
+            columns.append(IdentifiedParameter(rec.name, len(symbols), u["j_leg_kg_m2"], rel, u["links_kg_m2"]))
+            symbols.append("J")
+            continue
+        columns.append(IdentifiedParameter(rec.name, len(symbols), rec.si_value, rel))
         symbols.append(short)
-    if tied_ke:
-        if kt_index is None:
-            skipped.append(prefix + "ke")
-        else:
-            kt = columns[[c.index for c in columns].index(kt_index)]
-            columns.append(IdentifiedParameter(prefix + "ke", kt_index, getattr(fitted.servo, axis).ke,
-                                               kt.rel_se))
+    for rec, target in tied:
+        match = [c for c in columns if c.name == target]
+        if not match:
+            skipped.append(rec.name)
+            continue
+        columns.append(IdentifiedParameter(rec.name, match[0].index, rec.si_value, match[0].rel_se))
     if not columns:
         raise IdentifiedFileError("file", f"{str(path)!r} holds no {axis} servo parameter with a standard error "
                                           "written by lavctl identify")
