@@ -258,7 +258,7 @@ def test_noise_densities_and_actuators_are_checked():
 
 @pytest.fixture(scope="module")
 def model(vehicle):
-    from lavctl.linear import linearize
+    from lavctl import linearize
 
     return linearize(vehicle)
 
@@ -412,8 +412,8 @@ def test_left_and_right_yaw_servos_differ_only_by_the_rotors_spin(model, vehicle
     and then the left and right servos exchange their margins. (The mechanism, with
     numbers, is in :mod:`lavctl.linear.actuators`.)
     """
-    from lavctl import load_vehicle
-    from lavctl.linear.model import REDUCED_NAMES, linearize
+    from lavctl import linearize, load_vehicle
+    from lavctl.linear.model import REDUCED_NAMES
 
     swapped = linearize(load_vehicle(model_copy(
         ('spin = { value = 1, unit = "1", source = "assumed: front rotor turns counter-clockwise seen from above" }',

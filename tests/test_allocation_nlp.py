@@ -8,6 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from lavctl import exact_reachable_set, rule_allocation
+from lavctl.controllers.allocation import nlp_reachable_set, rule_reachable_set, torque_authority
 from lavctl.controllers.allocation.nlp import (
     JOINT_NAMES,
     REACH_TOL_M,
@@ -16,8 +18,8 @@ from lavctl.controllers.allocation.nlp import (
     allocation_cost,
     cog_of,
 )
-from lavctl.controllers.allocation.rules import LIFT, rule_allocation
-from lavctl.controllers.allocation.reachable import MEET_TOL_M, exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+from lavctl.controllers.allocation.reachable import MEET_TOL_M
+from lavctl.controllers.allocation.rules import LIFT
 
 # Penalty solver: a reachable CoG is met to eps |mu| ~ 1e-12 m (module docstring);
 # 1e-9 m leaves three decades for the Jacobian's rounding and is still 1,000x
@@ -250,8 +252,8 @@ def test_an_allocation_result_has_a_short_repr(params):
 def test_previous_angles_beyond_a_joint_range_are_refused_naming_the_joint(params):
     import math
 
+    from lavctl import LavctlError
     from lavctl.controllers.allocation.nlp import NlpAllocation
-    from lavctl.errors import LavctlError
 
     nlp = NlpAllocation(params)
     prev = np.zeros(8)

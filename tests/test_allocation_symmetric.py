@@ -8,7 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, allocation_cost, cog_of
+from lavctl import AllocationOptions, NlpAllocation
+from lavctl.controllers.allocation import allocation_cost, cog_of
 from lavctl.controllers.allocation.rules import LIFT
 from lavctl.controllers.allocation.symmetric import _feasible_interval, symmetric_geometry
 
@@ -169,7 +170,7 @@ def test_the_loop_allocation_matches_ipopt_on_recorded_flight_inputs(vehicle, nl
     Before issue 13 the loop solver met the nearest feasible CoG within 1 um in 47 % of
     pattern 2's samples, and landed up to 1.59 mm short.
     """
-    from lavctl.closed_loop import TABLE4, ClosedLoop
+    from lavctl import TABLE4, ClosedLoop
 
     flight = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[pattern]), 3.0)
     prev = np.vstack([flight.theta[:1], flight.theta_ref[:-1]])

@@ -69,7 +69,7 @@ def test_benchmark_margins_script():
 def test_roll_design_script(tmp_path, vehicle):
     import csv
 
-    from lavctl.tuning import Designer
+    from lavctl import Designer
 
     script = load_script("roll_design")
     result = script.run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False, boundary=False, friction_factors=(0.5,),

@@ -32,7 +32,7 @@ def test_margins_of_a_pd_on_a_double_integrator_equal_their_analytic_values():
 
 def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
     """The paper's slow yaw, explained by the linear model: kp/kd = 0.18 rad/s."""
-    from lavctl.linear import linearize
+    from lavctl import linearize
 
     g = vehicle.params.gains.yaw
     a = analyze_axis(linearize(vehicle).axis_plant("yaw"), "yaw", g.kp, g.kd)

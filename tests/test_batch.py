@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from lavctl import TABLE4, AxisGains, ClosedLoop
 from lavctl.dynamics.tunable import with_values
 from lavctl.exploration.batch import SweepContext, evaluate_cases, flight_metrics
 from lavctl.exploration.cases import METRICS, Case, FlightSpec
-from lavctl.params import AxisGains
-from lavctl.closed_loop import TABLE4, ClosedLoop
 from lavctl.vehicle import resolve_model_path
 
 

@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 
 import lavctl
+from lavctl import LavctlError, LavctlWarning, ModelFileError, simulate_leg
 from lavctl.bounds import MAX_SAMPLES, check_frames, check_identify_dt, check_samples
 from lavctl.dynamics.etd import etd_rk4, phi_functions
 from lavctl.dynamics.servo import MAX_SUBSTEP_S, build_leg_servo
-from lavctl.errors import LavctlError, LavctlWarning, ModelFileError
 from lavctl.integrator import _phi
-from lavctl.leg_response import simulate_leg
 from lavctl.plausibility import TYPICAL_RANGES, implausible
 
 from .conftest import PROTOTYPE
@@ -142,8 +141,7 @@ def test_identify_dt_bound(dt, ok):
 
 
 def test_identify_refuses_before_building(vehicle):
-    from lavctl.identification import identify
-    from lavctl.identification.synthetic import synthesize_experiment
+    from lavctl import identify, synthesize_experiment
 
     exp = synthesize_experiment(vehicle, "yaw", "steps", duration=2.0, rng=np.random.default_rng(1))
     with pytest.raises(LavctlError, match="dt = 0.1 s"):
@@ -176,7 +174,7 @@ def test_leg_servo_refuses_too_many_substeps(vehicle):
 
 
 def test_synthetic_experiment_refuses_huge_frame_counts(vehicle):
-    from lavctl.identification.synthetic import synthesize_experiment
+    from lavctl import synthesize_experiment
 
     with pytest.raises(LavctlError, match="camera frames"):
         synthesize_experiment(vehicle, "yaw", "steps", duration=20.0, fps=1e9)
@@ -185,7 +183,7 @@ def test_synthetic_experiment_refuses_huge_frame_counts(vehicle):
 
 
 def test_flight_refuses_a_huge_duration_before_any_array(vehicle):
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     loop = ClosedLoop(vehicle, compile=False)
     with pytest.raises(LavctlError, match=r"duration = 1e\+09 s at dt = 0.001 s is 1e\+12 control periods"):

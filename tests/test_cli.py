@@ -341,7 +341,8 @@ def test_synth_leg_data_never_overwrites_without_force(capsys, tmp_path):
 
 
 def test_synth_leg_data_writes_a_calibration_twin_of_the_first_profile(capsys, tmp_path):
-    from lavctl.identification.experiments import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, read_leg_experiment
+    from lavctl import read_leg_experiment
+    from lavctl.identification import ADDED_GRAVITY_MOMENT, ADDED_INERTIA
     from lavctl.identification.synthetic import DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
 
     argv = ["synth-leg-data", str(tmp_path), "--axis", "yaw", "--profiles", "steps,stick", "--duration", "2",
@@ -361,7 +362,7 @@ def test_synth_leg_data_writes_a_calibration_twin_of_the_first_profile(capsys, t
 
 
 def test_synth_leg_data_hanging_mass_with_its_mass_and_radius(capsys, tmp_path, params):
-    from lavctl.identification.experiments import read_leg_experiment
+    from lavctl import read_leg_experiment
 
     argv = ["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "small-steps", "--duration", "2",
             "--seed", "1", "--measure", "angle", "--calibration", "hanging-mass", "--calibration-mass", "0.1",
@@ -504,7 +505,7 @@ def _assert_plain(text: str) -> None:
 
 @pytest.fixture(scope="module")
 def designer(vehicle):
-    from lavctl.tuning import Designer
+    from lavctl import Designer
 
     return Designer(vehicle)
 
@@ -548,7 +549,8 @@ def test_analyze_json_roll_of_table3_is_unstable_with_the_root_scans_range(analy
 
 
 def test_analyze_json_pitch_margins_equal_loop_margins_and_the_root_scan(analyze_table3, designer, params):
-    from lavctl.linear import loop, loop_margins
+    from lavctl import loop_margins
+    from lavctl.linear import loop
 
     pitch = analyze_table3["axes"]["pitch"]
     g = params.gains.pitch
@@ -589,8 +591,7 @@ def test_analyze_text_says_what_undefined_figures_mean(capsys):
 
 
 def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, stable_gains_file, designer):
-    from lavctl.linear import actuator_loops, command_noise
-    from lavctl import load_gains
+    from lavctl import actuator_loops, command_noise, load_gains
 
     assert main(["analyze", "--model", str(PROTOTYPE), "--gains", str(stable_gains_file), "--gyro-noise", "0.01"]) == 0
     text = capsys.readouterr().out
@@ -640,8 +641,7 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
 
 @pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
 def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
-    from lavctl.linear import analyze_axis
-    from lavctl import load_gains
+    from lavctl import analyze_axis, load_gains
 
     out = tmp_path / "tuned.toml"
     assert main(["tune", "yaw", "--model", str(PROTOTYPE), "--duration", "8", "--out", str(out)]) == 0
@@ -750,7 +750,7 @@ def test_allocate_a_failed_solve_is_an_error_not_an_answer(capsys, monkeypatch):
     """A solve that reports failure: one line, exit 1, and no pose printed (the solver made to fail)."""
     import dataclasses
 
-    from lavctl.controllers.allocation.nlp import NlpAllocation
+    from lavctl import NlpAllocation
 
     solve = NlpAllocation.solve
 
@@ -794,9 +794,8 @@ def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_st
 def test_identify_warns_when_dt_is_the_camera_frame_period():
     import warnings
 
+    from lavctl import LavctlWarning, read_leg_experiment
     from lavctl.cli.identify import _warn_frame_period_dt
-    from lavctl.errors import LavctlWarning
-    from lavctl.identification.experiments import read_leg_experiment
 
     exp = read_leg_experiment(REPO / "tests" / "data" / "roll_steps_example.csv")  # 30 fps
     with warnings.catch_warnings(record=True) as caught:

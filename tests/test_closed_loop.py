@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from lavctl import NlpAllocation
 from lavctl.closed_loop import TABLE4, ClosedLoop, simulate
-from lavctl.controllers.allocation.nlp import NlpAllocation
 
 
 @pytest.fixture(scope="module")
@@ -89,9 +89,8 @@ def test_bad_input_is_refused_before_flying(vehicle, kwargs, message):
 def test_a_flight_diverging_in_roll_stops_at_the_envelope_naming_roll_and_time(vehicle):
     import re
 
-    from lavctl.errors import SimulationError
+    from lavctl import SimulationError, with_axis
     from lavctl.closed_loop import ROLL_LIMIT_RAD
-    from lavctl.tuning import with_axis
 
     # A roll kp with the wrong sign: positive feedback, the legs push the roll away at full torque.
     gains = with_axis(vehicle.params.gains, "roll", -1.0, 0.0)
@@ -186,10 +185,9 @@ def test_classify_allocation_labels_each_kind_of_miss(params):
 
     Distances come from the exact region (accurate to 1e-10 m), so 1e-9 m.
     """
-    from lavctl.controllers.allocation.classify import (ALLOCATION_LABELS, INVALID, MET, NOT_CONVERGED, OUTSIDE,
-                                                         OUTSIDE_NOT_CONVERGED, classify_allocation)
-    from lavctl.controllers.allocation.nlp import NlpAllocation
-    from lavctl.controllers.allocation.reachable import exact_reachable_set
+    from lavctl import NlpAllocation, exact_reachable_set
+    from lavctl.controllers.allocation import ALLOCATION_LABELS, classify_allocation
+    from lavctl.controllers.allocation.classify import INVALID, MET, NOT_CONVERGED, OUTSIDE, OUTSIDE_NOT_CONVERGED
 
     region = exact_reachable_set(NlpAllocation(params))
     reach = region.x_range_m[1]
@@ -227,7 +225,7 @@ def roll_flight(loop):
 
 def test_the_allocation_summary_classifies_an_nlp_flight(roll_flight, monkeypatch):
     import lavctl.controllers.allocation.reachable as reachable
-    from lavctl.controllers.allocation.nlp import REACH_TOL_M
+    from lavctl.controllers.allocation import REACH_TOL_M
 
     calls = []
     build = reachable.exact_reachable_set
@@ -271,7 +269,7 @@ def test_the_classification_finds_a_solver_that_stops_short(vehicle):
 def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
     """IPOPT, re-solving samples from the loop's previous angles, finds out of reach exactly the samples
     the exact region does; and never a CoG nearer the reference than the flight's by more than its tolerance."""
-    from lavctl.controllers.allocation.verify import verify_allocation
+    from lavctl import verify_allocation
 
     v = verify_allocation(roll_flight, 12)
     assert v.indices[0] == 0 and v.indices[-1] == roll_flight.t.size - 1 and v.indices.size == 12
@@ -292,7 +290,7 @@ def test_ipopt_agrees_with_the_flights_outside_samples(roll_flight):
 
 
 def test_flights_without_an_nlp_have_no_classification(vehicle):
-    from lavctl.controllers.allocation.verify import verify_allocation
+    from lavctl import verify_allocation
 
     r = ClosedLoop(vehicle, allocation="rule").fly(np.radians(TABLE4[2]), 0.2)
     assert r.nlp_allocation is None and r.classify_allocation() is None
@@ -306,15 +304,14 @@ def test_flights_without_an_nlp_have_no_classification(vehicle):
 
 @pytest.mark.parametrize("samples", [0, -3, 2.5, "4", True])
 def test_verify_allocation_refuses_a_sample_count_that_is_not_a_positive_integer(roll_flight, samples):
-    from lavctl.controllers.allocation.verify import verify_allocation
+    from lavctl import verify_allocation
 
     with pytest.raises(ValueError, match="positive integer"):
         verify_allocation(roll_flight, samples)
 
 
 def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
-    from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation
-    from lavctl.controllers.allocation.reachable import exact_reachable_set
+    from lavctl import AllocationOptions, NlpAllocation, exact_reachable_set
     from lavctl.controllers.allocation.classify import OUTSIDE, OUTSIDE_NOT_CONVERGED
 
     nlp = NlpAllocation(vehicle.params, AllocationOptions(fixed=("RR",)))
@@ -377,7 +374,7 @@ def test_plant_substeps_are_bounded(vehicle, substeps):
 
 def _other_gains():
     """Gains unlike Table 3 on every axis, with a derivative filter on two, for the run-time gain tests."""
-    from lavctl.params import AxisGains, Gains
+    from lavctl import AxisGains, Gains
 
     return Gains(AxisGains(1.5, 0.6, 0.004), AxisGains(2.5, 1.1, 0.0), AxisGains(0.2, 0.4, 0.01))
 
@@ -513,8 +510,8 @@ def test_a_plant_may_vary_only_in_its_tunable_parameters(vehicle, loop):
 
 
 def test_a_plant_that_cannot_hover_is_refused_before_flying(vehicle, loop):
+    from lavctl import ModelFileError
     from lavctl.dynamics.tunable import with_values
-    from lavctl.errors import ModelFileError
 
     weak = with_values(vehicle.params, {"rotor.supply_voltage": 3.0})  # hover needs 5.03 V
     with pytest.raises(ModelFileError, match=r"rotor\.supply_voltage.*3 V cannot hover.*needs 5\.033 V"):
@@ -531,7 +528,7 @@ def test_params_carrying_other_gains_are_refused(vehicle, loop):
 
 
 def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_in(vehicle, loop):
-    from lavctl.controllers.allocation.nlp import AllocationOptions
+    from lavctl import AllocationOptions
 
     options = AllocationOptions(motion_weight=2.0, nominal_weight=0.4)
     baked = ClosedLoop(vehicle, allocation=NlpAllocation(vehicle.params, options), tunable_params=(),

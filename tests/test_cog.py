@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lavctl.conventions import LEGS, leg_signs, yaw_joint_sign
+from lavctl import LEGS
+from lavctl.conventions import leg_signs, yaw_joint_sign
 from lavctl.dynamics.cog import eq14_leg_cog, joint_inertias, roll_gravity_moment
 from lavctl.dynamics.kinematics import leg_frames
 

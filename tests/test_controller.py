@@ -67,9 +67,9 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
     torque = outputs(controller, x, [0.0, 0.0, math.radians(-170)])[3]
     # The short way is +20 deg (through 180), not -340 deg; the command is then
     # limited to what the legs can balance (reading 9 of docs/readings.md).
-    from lavctl.controllers.allocation.rules import fore_aft_range
-    from lavctl.controllers.sampled import YAW_COG_SHARE
+    from lavctl.controllers.allocation import fore_aft_range
     from lavctl.controllers.reference_cog import yaw_torque_limit
+    from lavctl.controllers.sampled import YAW_COG_SHARE
 
     p = vehicle.params
     limit = yaw_torque_limit(p, fore_aft_range(p), YAW_COG_SHARE)
@@ -78,7 +78,7 @@ def test_yaw_error_takes_the_short_way_round(vehicle, controller):
 
 def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller):
     """Reading 9 of docs/readings.md: the CoT shift of a yaw command stays inside half the legs' fore-aft reach."""
-    from lavctl.controllers.allocation.rules import fore_aft_range
+    from lavctl.controllers.allocation import fore_aft_range
 
     x = state_at(vehicle)
     _, _, _, torque, g_ref, thrust, cot_x, g_alloc, failed, _ = outputs(controller, x, [0.0, 0.0, math.radians(90)])
@@ -92,8 +92,8 @@ def test_yaw_command_keeps_the_centre_of_thrust_within_reach(vehicle, controller
 
 def test_nlp_allocation_lends_the_yaw_command_its_larger_reach(vehicle):
     """With the NLP, all four legs move fore-aft: twice the rules' reach, twice the yaw bound."""
-    from lavctl.controllers.allocation.nlp import NlpAllocation
-    from lavctl.controllers.allocation.rules import fore_aft_range
+    from lavctl import NlpAllocation
+    from lavctl.controllers.allocation import fore_aft_range
 
     nlp = NlpAllocation(vehicle.params)
     lo, hi = nlp.fore_aft_range()
@@ -116,7 +116,7 @@ def test_eq19_does_not_divide_by_zero_thrust(params):
 
 
 def test_positive_yaw_reference_turns_the_vehicle_positive(vehicle):
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     r = ClosedLoop(vehicle, compile=False).fly(np.radians([0.0, 0.0, 10.0]), 2.0)
     assert r.attitude[-1, 2] > math.radians(1.0)
@@ -126,8 +126,8 @@ def test_derivative_filter_is_the_exact_first_order_discrete_low_pass(vehicle):
     """The kd term sees r_f[k] = a r_f[k-1] + (1 - a) r[k], a = exp(-dt/tf): scipy's lfilter is the reference."""
     from scipy.signal import lfilter
 
+    from lavctl import with_axis
     from lavctl.controllers.sampled import filter_coefficient
-    from lavctl.tuning import with_axis
 
     dt, tf = 1e-3, 0.02
     gains = with_axis(vehicle.params.gains, "roll", 0.2, 0.3, tf)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from lavctl.errors import DataFileError
+from lavctl import DataFileError
 from lavctl.identification.experiments import ADDED_GRAVITY_MOMENT, ADDED_INERTIA, LedCamera, read_leg_experiment
 
 from .conftest import REPO

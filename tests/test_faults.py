@@ -22,9 +22,8 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from lavctl import codegen, fileio
+from lavctl import LavctlWarning, codegen, fileio
 from lavctl.cli import main
-from lavctl.errors import LavctlWarning
 
 from .conftest import REPO
 

@@ -8,8 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from lavctl import fileio
-from lavctl.errors import LavctlError
+from lavctl import LavctlError, fileio
 from lavctl.fileio import atomic_path, write_columns_csv
 
 

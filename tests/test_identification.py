@@ -18,21 +18,17 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from lavctl import LavctlError, identify, load_params, simulate_leg, synthesize_experiment, write_identified_model
 from lavctl.dynamics.servo import build_leg_servo
-from lavctl.errors import LavctlError
 from lavctl.identification import (
     DEFAULT_FREE,
+    DEFAULT_SET,
     J_PRIOR_FACTOR,
     J_RESOLUTION_DEG,
     ServoFitProblem,
-    identify,
     ljung_box,
     parse_free,
-    write_identified_model,
 )
-from lavctl.identification.synthetic import DEFAULT_SET, synthesize_experiment
-from lavctl.leg_response import simulate_leg
-from lavctl.params import load_params
 
 from .conftest import PROTOTYPE, central_jacobian
 
@@ -272,7 +268,7 @@ def test_plain_steps_still_recover_the_combinations(vehicle, step_fit):
 
 def test_led_and_angle_files_give_the_same_fit(vehicle, tmp_path):
     """One recording, written as LED coordinates and as the angles computed from them."""
-    from lavctl.identification.experiments import read_leg_experiment
+    from lavctl import read_leg_experiment
 
     fits = []
     for measure in ("led", "angle"):
@@ -378,7 +374,8 @@ def test_read_identified_reads_back_what_the_writer_wrote(roll_fit, vehicle, tmp
     """The model file's SEs (two significant digits, independent) and the JSON's (exact, correlated)."""
     import json
 
-    from lavctl.identification import IdentifiedFileError, read_identified
+    from lavctl import read_identified
+    from lavctl.identification import IdentifiedFileError
 
     _, result = roll_fit
     out = write_identified_model(result, vehicle.params, tmp_path / "fitted.toml")
@@ -481,7 +478,7 @@ def combination_truths(vehicle, axis):
 @pytest.fixture(scope="module")
 def heavy_yaw(vehicle):
     """Yaw data from a leg whose J is 1.5 times the model file's: the rich set (10 s each), and the calibration twin."""
-    from lavctl.identification.synthetic import calibration_load
+    from lavctl.identification import calibration_load
 
     truth_vehicle = heavier(vehicle, "yaw")
     rng = np.random.default_rng(41)
@@ -548,7 +545,7 @@ def test_yaw_added_inertia_experiment_recovers_j_and_kt(vehicle, heavy_yaw):
 def test_roll_hanging_mass_experiment_recovers_j_kt_and_g(vehicle):
     """Roll, J 1.5x the file's. With the gravity moment G free too (the leg's masses are assumed), plain data
     fix nothing absolutely; a known hanging mass (40 g at 80 mm) fixes J, Kt and G within 3 % from 30 % off."""
-    from lavctl.identification.synthetic import calibration_load
+    from lavctl.identification import calibration_load
 
     truth_vehicle = heavier(vehicle, "roll")
     rng = np.random.default_rng(43)
@@ -608,8 +605,7 @@ def test_determined_results_cover_the_truth_over_50_data_sets(vehicle):
 
 
 def test_yaw_experiment_with_a_gravity_moment_is_refused_naming_file_and_column(vehicle, tmp_path):
-    from lavctl.errors import DataFileError
-    from lavctl.identification.experiments import read_leg_experiment
+    from lavctl import DataFileError, read_leg_experiment
 
     exp = synthesize_experiment(vehicle, "roll", "steps", duration=2.0, rng=np.random.default_rng(2),
                                 added_gravity_moment=0.03)

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import numpy as np
 import pytest
 
-from lavctl.leg_response import rest_offset_band, simulate_leg
+from lavctl import rest_offset_band, simulate_leg
 from lavctl.linear.limit_cycle import (
     LegFrictionBands,
     amplitude_growth,
@@ -197,21 +197,21 @@ def test_measure_triangle_and_no_cycle():
 
 @pytest.fixture(scope="module")
 def point(vehicle):
-    from lavctl.linear import analysis_point
+    from lavctl import analysis_point
 
     return analysis_point(vehicle)
 
 
 @pytest.fixture(scope="module")
 def designer(vehicle, point):
-    from lavctl.tuning import Designer
+    from lavctl import Designer
 
     return Designer(vehicle, point)
 
 
 @pytest.fixture(scope="module")
 def pitch_flight(vehicle, point):
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=point.allocation)
     return loop.fly(np.radians([1.0, 0.0, 0.0]), 20.0, x0=point.x0)
@@ -314,7 +314,7 @@ def test_roll_prediction_refuses_unstable_linear_part(vehicle, designer):
     assert "unstable" in p.message
     assert compare_limit_cycle(p, measure_limit_cycle(np.arange(101) * 0.1, np.zeros(101))).amplitude_error_pct is None
     g = vehicle.params.gains.roll
-    from lavctl.errors import SimulationError
+    from lavctl import SimulationError
 
     with pytest.raises(SimulationError, match="diverged"):
         simulate_backlash_loop(designer.model.axis_plant("roll"), g.kp, g.kd,
@@ -331,8 +331,7 @@ def test_roll_prediction_with_a_stable_roll_loop(vehicle, point):
     # amplitude is not (2.8 % per degree), and the roll servos carry gravity, whose
     # Stribeck jump makes them less of a pure backlash: the documented miss is -18 %
     # (DF 0.101 deg, flight 0.124 deg), asserted within -25 % to -10 %.
-    from lavctl.closed_loop import ClosedLoop
-    from lavctl.tuning import with_axis
+    from lavctl import ClosedLoop, with_axis
 
     gains = with_axis(vehicle.params.gains, "roll", 1.0, 0.2)
     p = predict_limit_cycle(vehicle, "roll", gains, point=point)

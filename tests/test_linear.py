@@ -84,7 +84,7 @@ def test_the_level_pose_has_no_small_signal_roll_authority(params):
 
 @pytest.fixture(scope="module")
 def steps(vehicle, model):
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=analysis_allocation(vehicle.params))
     out = {}

@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from lavctl.linear import analyze_axis, closed_loop, controller, loop
+from lavctl import analyze_axis
+from lavctl.linear import closed_loop, controller, loop, pole_summary, realization_of, transmission_zeros
 from lavctl.linear.margins import loop_margins, stabilizing_gain_range
-from lavctl.linear.poles_zeros import pole_summary, transmission_zeros
-from lavctl.linear.realization import realization_of
 
 AXES = ("pitch", "roll", "yaw")
 
@@ -107,7 +106,7 @@ def test_open_loop_unstable_plants_count_their_encirclements():
 
 @pytest.fixture(scope="module")
 def model(vehicle):
-    from lavctl.linear import linearize
+    from lavctl import linearize
 
     return linearize(vehicle)
 

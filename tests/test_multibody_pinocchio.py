@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lavctl.conventions import LEGS, leg_signs, yaw_joint_sign
+from lavctl import LEGS
+from lavctl.conventions import leg_signs, yaw_joint_sign
 from lavctl.dynamics.multibody import N_NU, build_multibody
 
 pin = pytest.importorskip("pinocchio")

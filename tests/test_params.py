@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import lavctl
-from lavctl.errors import ModelFileError
+from lavctl import ModelFileError
 from lavctl.params import load_params
 
 from .conftest import MODELS, PROTOTYPE

@@ -9,8 +9,9 @@ import control
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation.nlp import cog_of
-from lavctl.linear import analysis_allocation, analyze_axis, hover_operating_point, linear_plant, linear_pose, linearize
+from lavctl import analyze_axis, linearize
+from lavctl.controllers.allocation import cog_of
+from lavctl.linear import analysis_allocation, hover_operating_point, linear_plant, linear_pose
 from lavctl.linear.poses import plot_pose_sweep, reaction_terms, reaction_zero, sweep_poses
 
 

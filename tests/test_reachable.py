@@ -15,8 +15,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from lavctl import AllocationOptions, NlpAllocation
+from lavctl.controllers.allocation import cog_of
 from lavctl.controllers.allocation._zonogons import POCKET_TOL_M, build_zonogons, ray_radii, trace_hull
-from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
 from lavctl.controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set
 from lavctl.dynamics.cog import leg_first_moment
 

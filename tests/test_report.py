@@ -86,8 +86,8 @@ def test_the_page_shows_no_inf_nan_or_none(report):
 
 def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle):
     """summary.json quotes what analyze_axis computes, and its gain margins are where the root scan goes unstable."""
+    from lavctl import Designer
     from lavctl.linear import loop, stabilizing_gain_range
-    from lavctl.tuning import Designer
 
     s = json.loads((report / "summary.json").read_text())
     designer = Designer(vehicle)

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from lavctl.errors import LavctlError
+from lavctl import LavctlError, load_spec
 from lavctl.exploration.robust import robust_tune, validation_spec
-from lavctl.exploration.spec import load_spec
 
 SPEC = """
 [sweep]

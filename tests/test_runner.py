@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lavctl.errors import LavctlError
+from lavctl import LavctlError
+from lavctl.exploration import read_table
 from lavctl.exploration.runner import default_group_size, run_cases
-from lavctl.exploration.table import numpy_columns, open_table, read_table
+from lavctl.exploration.table import numpy_columns, open_table
 
 from .conftest import REPO
 from .runner_fakes import SPEC_HASH, SPEC_TEXT, VERSION, FakeContext, fake_evaluate, make_cases

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from lavctl import SpecError, load_spec
 from lavctl.exploration.sampling import (LogNormal, Normal, Uniform, cases, grid_size, sample_values,
                                          unit_samples)
-from lavctl.exploration.spec import SpecError, load_spec
 
 BASE = """
 [sweep]

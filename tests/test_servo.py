@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from lavctl import SimulationError, rest_offset_band, simulate_leg
 from lavctl.dynamics.servo import build_leg_servo
-from lavctl.errors import SimulationError
-from lavctl.leg_response import rest_offset_band, simulate_leg
 
 from .conftest import central_jacobian
 

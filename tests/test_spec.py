@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from lavctl.errors import LavctlError
-from lavctl.exploration.sampling import Levels, LogNormal, Normal, Uniform
-from lavctl.exploration.spec import MAX_CASES, Requirement, SpecError, load_spec
-from lavctl.params import load_params, write_params
+from lavctl import LavctlError, load_params
+from lavctl.exploration.sampling import MAX_CASES, Levels, LogNormal, Normal, Uniform
+from lavctl.exploration.spec import Requirement, SpecError, load_spec
+from lavctl.params import write_params
 
 from .conftest import PROTOTYPE
 from .refusal import snapshot

@@ -22,12 +22,13 @@ from pathlib import Path
 import pytest
 import scipy.stats
 
+from lavctl import load_params
 from lavctl.cli import main
 from lavctl.dynamics.tunable import nominal_value
+from lavctl.exploration import read_table
 from lavctl.exploration.cases import METRICS
 from lavctl.exploration.sweep import run_sweep
-from lavctl.exploration.table import numpy_columns, read_table
-from lavctl.params import load_params
+from lavctl.exploration.table import numpy_columns
 from lavctl.vehicle import resolve_model_path
 
 from .refusal import Refusal, assert_refused, snapshot

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from lavctl import LedCamera, simulate_leg
 from lavctl.dynamics.servo import build_leg_servo
-from lavctl.identification.experiments import LedCamera
 from lavctl.identification.synthetic import (
     CALIBRATIONS,
     DEFAULT_CALIBRATION_MASS_KG,
@@ -19,7 +19,6 @@ from lavctl.identification.synthetic import (
     reference_profile,
     synthesize_experiment,
 )
-from lavctl.leg_response import simulate_leg
 
 
 @pytest.fixture(scope="module")

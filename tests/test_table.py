@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from lavctl.errors import LavctlError
+from lavctl import LavctlError
 from lavctl.exploration.cases import METRICS
 from lavctl.exploration.table import (numpy_columns, open_table, parameter_names, read_table, rows_to_table,
                                       table_metadata)

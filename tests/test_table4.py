@@ -21,7 +21,7 @@ import math
 import numpy as np
 import pytest
 
-from lavctl.closed_loop import TABLE4, ClosedLoop
+from lavctl import TABLE4, ClosedLoop
 
 DURATION_S = 30.0
 TAIL_S = 5.0
@@ -47,7 +47,7 @@ def test_the_nlp_uses_more_fore_aft_cog_where_the_rules_saturate(vehicle, patter
     The NLP swings all four legs and reaches twice as far (17.3 mm); the flown
     CoG of the allocated angles must use well beyond the rules' reach.
     """
-    from lavctl.controllers.allocation.rules import fore_aft_range
+    from lavctl.controllers.allocation import fore_aft_range
 
     rule_reach = fore_aft_range(vehicle.params)[1]
     used = {a: np.max(np.abs(r.cog_alloc[:, 0])) for a, r in pattern4.items()}
@@ -95,7 +95,8 @@ def test_lifting_the_legs_makes_roll_limit_cycle(vehicle):
     """
     from functools import partial
 
-    from lavctl.controllers.allocation.rules import LIFT, rule_allocation
+    from lavctl import rule_allocation
+    from lavctl.controllers.allocation.rules import LIFT
 
     loop = ClosedLoop(vehicle, allocation=partial(rule_allocation, roll_direction=LIFT))
     m = loop.fly(np.radians(TABLE4[2]), 10.0).metrics(tail_s=TAIL_S)["roll"]

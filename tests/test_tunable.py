@@ -52,7 +52,7 @@ def test_the_plant_with_symbolic_parameters_computes_what_it_computes_with_numbe
 
 
 def test_a_body_cog_offset_moves_the_vehicle_cog_by_its_share_of_the_mass(vehicle):
-    from lavctl.vehicle import Vehicle
+    from lavctl import Vehicle
 
     p = vehicle.params
     offset = np.array([0.004, -0.002, 0.003])
@@ -65,7 +65,7 @@ def test_a_body_cog_offset_moves_the_vehicle_cog_by_its_share_of_the_mass(vehicl
 
 
 def test_the_hover_trim_follows_the_moment_balance_about_the_moved_cog(vehicle):
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     p = vehicle.params
     loop = ClosedLoop(vehicle, allocation="rule", compile=False)

@@ -8,9 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from lavctl.errors import LavctlError
-from lavctl.linear import analyze_axis
-from lavctl.params import load_gains
+from lavctl import LavctlError, analyze_axis, load_gains
 from lavctl.tuning import (Designer, analytic_pd, fastest_settling, measured_response, nonlinear_comparison,
                            tune_axis, with_axis)
 
@@ -117,8 +115,7 @@ def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(
 
 
 def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on(designer, pitch_tuning, monkeypatch):
-    from lavctl.errors import SimulationError
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop, SimulationError
 
     fly, calls = ClosedLoop.fly, []
 
@@ -188,8 +185,8 @@ def test_an_unreachable_settling_target_names_the_bound(designer):
 
 
 def test_the_yaw_frequency_response_measured_in_flight_matches_the_linear_model(vehicle, designer):
+    from lavctl import ClosedLoop
     from lavctl.linear import closed_loop
-    from lavctl.closed_loop import ClosedLoop
 
     loop = ClosedLoop(vehicle, allocation=designer.allocation)
     w = np.array([0.2, 1.0])
