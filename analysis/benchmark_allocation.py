@@ -42,12 +42,11 @@ import casadi as ca
 import numpy as np
 
 import lavctl
-from lavctl.controllers.allocation.nlp import (LOOP_ITERATIONS, LOOP_PASSES, REACH_TOL_M, NlpAllocation,
-                                               _gauss_newton_iterations, allocation_cost, cog_of)
-from lavctl.controllers.allocation.symmetric import _feasible_interval
-from lavctl.controllers.allocation.rules import rule_allocation
-from lavctl.closed_loop import TABLE4, ClosedLoop
+from lavctl import TABLE4, ClosedLoop, NlpAllocation, rule_allocation
 from lavctl.codegen import compile_function
+from lavctl.controllers.allocation import REACH_TOL_M, allocation_cost, cog_of
+from lavctl.controllers.allocation.nlp import LOOP_ITERATIONS, LOOP_PASSES, _gauss_newton_iterations
+from lavctl.controllers.allocation.symmetric import _feasible_interval
 
 PATTERNS = (2, 5, 6, 7, 8)
 

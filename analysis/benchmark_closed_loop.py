@@ -29,8 +29,7 @@ import timeit
 import numpy as np
 
 import lavctl
-from lavctl.controllers.sampled import build_controller
-from lavctl.closed_loop import TABLE4, ClosedLoop
+from lavctl import TABLE4, ClosedLoop, build_controller
 
 DURATION = 10.0
 

@@ -35,11 +35,11 @@ from scipy.optimize import least_squares
 
 import lavctl
 from lavctl import identification as ident
+from lavctl import synthesize_experiment
+from lavctl.codegen import compile_function
 from lavctl.dynamics.servo import substeps_per_period
 from lavctl.identification import servo_model
-from lavctl.identification.synthetic import synthesize_experiment
 from lavctl.leg_response import hermite_at
-from lavctl.codegen import compile_function
 
 AXIS = "roll"
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3}

@@ -44,9 +44,8 @@ import control
 import numpy as np
 
 import lavctl
-from lavctl.linear import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, actuator_loops, analyze_axis, loop,
-                           loop_margins)
-from lavctl.tuning import Designer, with_axis
+from lavctl import Designer, actuator_loops, analyze_axis, loop_margins, with_axis
+from lavctl.linear import COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, loop
 
 AXES = ("pitch", "roll", "yaw")
 

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import lavctl
-from lavctl.leg_response import simulate_leg
+from lavctl import simulate_leg
 
 DURATION = 10.0
 SCIPY_DURATION = 1.0  # the scipy baseline flies this much and is scaled up

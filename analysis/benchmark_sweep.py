@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
+from lavctl import TABLE4, ClosedLoop
 from lavctl.exploration.batch import flight_metrics
-from lavctl.closed_loop import TABLE4, ClosedLoop
 
 SPEC = """
 [sweep]
@@ -108,7 +108,7 @@ def side_by_side(workers: int, count: int) -> float:
 
 
 def sweep(flights: int, workers: int, warm: bool) -> dict:
-    from lavctl.exploration.sweep import run_sweep
+    from lavctl import run_sweep
 
     with tempfile.TemporaryDirectory() as folder:
         spec = Path(folder) / "bench.toml"

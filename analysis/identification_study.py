@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.identification import DEFAULT_FREE, identify
+from lavctl import identify, synthesize_experiment
+from lavctl.identification import DEFAULT_FREE, DEFAULT_SET, calibration_load
 from lavctl.identification.identifiability import _combination_table
-from lavctl.identification.synthetic import DEFAULT_SET, calibration_load, synthesize_experiment
 
 TABLE2 = ("kt", "a3", "ksp", "ksd", "a2")
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3, "a1": 1.3, "inertia": 0.7, "gravity_moment": 1.3}

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.leg_response import rest_offset_band, simulate_leg
+from lavctl import rest_offset_band, simulate_leg
 from lavctl.plotting import plot_leg_step, save_figure
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).

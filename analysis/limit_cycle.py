@@ -23,17 +23,15 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.conventions import AXES
-from lavctl.errors import SimulationError
-from lavctl.linear.limit_cycle import (
-    LEG_AXES,
+from lavctl import AXES, SimulationError, predict_limit_cycle
+from lavctl.linear import (
     compare_limit_cycle,
     leg_friction_bands,
     measure_limit_cycle,
     plot_limit_cycle,
-    predict_limit_cycle,
     simulate_backlash_loop,
 )
+from lavctl.linear.limit_cycle import LEG_AXES
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
 DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem
@@ -45,7 +43,7 @@ SWEEP = (("pitch", 1.0, 0.5), ("pitch", 2.0, 0.5), ("pitch", 1.0, 1.0), ("pitch"
 
 def _compare(vehicle, designer, axis, gains, duration, tail_s, loop=None):
     """Flight, prediction and exact decomposition of one axis's 1 deg step."""
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     k = AXES.index(axis)
     loop = loop or ClosedLoop(vehicle, allocation=designer.allocation, gains=gains)
@@ -82,8 +80,7 @@ def run(model=None, duration=30.0, tail_s=10.0, axes=AXES, sweep=(), out_dir=DEF
         None) and ``exact_error`` (why not); ``sweep``: the same per
         ``(axis, kp, kd)``; ``figures``: paths written when ``plot``.
     """
-    from lavctl.closed_loop import ClosedLoop
-    from lavctl.tuning import Designer, with_axis
+    from lavctl import ClosedLoop, Designer, with_axis
 
     vehicle = lavctl.load_vehicle(model)
     designer = Designer(vehicle)

@@ -120,11 +120,8 @@ max = 0.05
 
 
 def main() -> None:
-    from lavctl.exploration.robust import robust_tune
-    from lavctl.exploration.sweep import run_sweep
+    from lavctl import Designer, load_vehicle, robust_tune, run_sweep, with_axis
     from lavctl.params import gains_to_toml
-    from lavctl.tuning import Designer, with_axis
-    from lavctl.vehicle import load_vehicle
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=256)
@@ -157,8 +154,9 @@ def main() -> None:
         if not (out / "sweep").exists() else run_sweep(judge_spec, out / "sweep", workers=args.workers,
                                                        progress=False, resume=True)
     print(result)
+    from lavctl.exploration import read_table
     from lavctl.exploration.statistics import requirement_probability
-    from lavctl.exploration.table import numpy_columns, read_table
+    from lavctl.exploration.table import numpy_columns
 
     rows = numpy_columns(read_table(result.table_path))
     spec = result.spec

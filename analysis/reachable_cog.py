@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.controllers.allocation.nlp import NlpAllocation
-from lavctl.controllers.allocation.reachable import nlp_reachable_set, rule_reachable_set, torque_authority
+from lavctl import TABLE4, ClosedLoop, NlpAllocation
+from lavctl.controllers.allocation import nlp_reachable_set, rule_reachable_set, torque_authority
 from lavctl.plotting import plot_reachable_sets, save_figure
-from lavctl.closed_loop import TABLE4, ClosedLoop
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
 DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem

@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.linear import COARSE_FREQUENCIES_RAD_S, loop, loop_margins
-from lavctl.closed_loop import TABLE4
-from lavctl.tuning import DEFAULT_GM_DB, Designer, with_axis
+from lavctl import TABLE4, Designer, loop_margins, with_axis
+from lavctl.linear import COARSE_FREQUENCIES_RAD_S, loop
+from lavctl.tuning import DEFAULT_GM_DB
 from lavctl.vehicle import resolve_model_path
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
@@ -192,7 +192,7 @@ def _spread(rows, n):
 
 def fly(vehicle, setup, base, row, pattern, duration, tail_s) -> dict:
     """One design flown on one Table 4 pattern: the roll step's tail and the actuators' effort."""
-    from lavctl.closed_loop import ClosedLoop
+    from lavctl import ClosedLoop
 
     gains = with_axis(base, AXIS, row["kp"], row["kd"], row["tf_s"])
     cl = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)

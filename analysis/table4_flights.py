@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
+from lavctl import TABLE4, ClosedLoop
 from lavctl.plotting import plot_flight, save_figure
-from lavctl.closed_loop import TABLE4, ClosedLoop
 
 #: This script's own folder: reports/figures/ is the report's (lavctl report replaces it).
 DEFAULT_OUT = Path(__file__).resolve().parent / "out" / Path(__file__).stem

@@ -15,8 +15,9 @@ import argparse
 from pathlib import Path
 
 import lavctl
+from lavctl import Designer, with_axis
 from lavctl.params import gains_to_toml
-from lavctl.tuning import AXIS_PATTERN, Designer, nonlinear_comparison, with_axis
+from lavctl.tuning import AXIS_PATTERN, nonlinear_comparison
 
 #: Targets per axis: pm_deg, wc (rad/s) and settling_s; None keeps the defaults.
 TARGETS = {
