@@ -20,8 +20,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import lavctl  # noqa: E402
+from lavctl import TABLE4, ClosedLoop  # noqa: E402
 from lavctl.plotting import plot_flight, save_figure  # noqa: E402
-from lavctl.closed_loop import TABLE4, ClosedLoop  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "images" / "table4_flights.png"
 PATTERNS = (1, 6)
