@@ -225,7 +225,7 @@ def test_every_prototype_value_lies_inside_its_range_by_a_margin(params):
 def test_implausible_values_warn_naming_key_and_range(model_copy, old, new, key):
     path = model_copy((old, new))
     with pytest.warns(LavctlWarning) as caught:
-        params = lavctl.params.load_params(path)
+        params = lavctl.load_params(path)
     messages = [str(w.message) for w in caught]
     assert len(messages) == 1 and messages[0].startswith(f"{path}: {key} = ")
     assert "is far outside the typical" in messages[0] and "\n" not in messages[0]
