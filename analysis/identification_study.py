@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 
 import lavctl
-from lavctl.identification import DEFAULT_FREE, identify
-from lavctl.identification.identifiability import _combination_table
-from lavctl.identification.synthetic import DEFAULT_SET, calibration_load, synthesize_experiment
+from lavctl import identify, synthesize_experiment
+from lavctl.identification import DEFAULT_FREE, DEFAULT_SET, calibration_load
+from lavctl.identification.identifiability import combination_table
 
 TABLE2 = ("kt", "a3", "ksp", "ksd", "a2")
 OFF = {"kt": 1.3, "a3": 0.7, "ksp": 1.3, "ksd": 0.7, "a2": 1.3, "a1": 1.3, "inertia": 0.7, "gravity_moment": 1.3}
@@ -64,7 +64,7 @@ def truths(vehicle, axis: str) -> dict[str, float]:
     servo, leg = getattr(vehicle.params.servo, axis), vehicle.leg_servo(axis)
     out = {f.name: getattr(servo, f.name) for f in dataclasses.fields(servo)}
     out.update(inertia=leg.inertia, gravity_moment=leg.gravity_moment)
-    out.update({name: value for name, _, _, value in _combination_table(servo, leg.inertia, leg.gravity_moment)})
+    out.update({name: value for name, _, _, value in combination_table(servo, leg.inertia, leg.gravity_moment)})
     return out
 
 

@@ -15,11 +15,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from lavctl.controllers.allocation import _zonogons
+from lavctl import AllocationOptions, NlpAllocation
+from lavctl.controllers.allocation import _zonogons, cog_of
 from lavctl.controllers.allocation._zonogons import (
     BNB_GAP_M, POCKET_TOL_M, _next_psi, build_zonogons, ray_radii, trace_hull, unit,
 )
-from lavctl.controllers.allocation.nlp import AllocationOptions, NlpAllocation, cog_of
 from lavctl.controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set
 from lavctl.dynamics.cog import leg_first_moment
 
