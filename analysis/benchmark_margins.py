@@ -41,7 +41,6 @@ import time
 import timeit
 
 import control
-import numpy as np
 
 import lavctl
 from lavctl import AxisGains, Designer, actuator_loops, analyze_axis, loop_margins, with_axis

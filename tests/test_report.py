@@ -86,7 +86,6 @@ def test_the_page_shows_no_inf_nan_or_none(report):
 
 def test_summary_margins_are_the_analysis_and_the_root_scan(report, vehicle, designer):
     """summary.json quotes what analyze_axis computes, and its gain margins are where the root scan goes unstable."""
-    from lavctl import Designer
     from lavctl.linear import loop, stabilizing_gain_range
 
     s = json.loads((report / "summary.json").read_text())

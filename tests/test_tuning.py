@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lavctl import AxisGains, LavctlError, analyze_axis, load_gains
-from lavctl.tuning import (Designer, analytic_pd, fastest_settling, measured_response, nonlinear_comparison,
+from lavctl.tuning import (analytic_pd, fastest_settling, measured_response, nonlinear_comparison,
                            tune_axis, with_axis)
 
 from .test_axis_loops import double_integrator
