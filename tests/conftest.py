@@ -1,4 +1,11 @@
-"""Shared fixtures: the prototype vehicle, model-file copies, a finite-difference Jacobian."""
+"""Shared fixtures (the prototype vehicle, its analysis point and tuner, model-file copies, a
+finite-difference Jacobian) and the suite's two collection rules:
+
+* the ``quick`` tier: every test not marked ``slow`` and not heavy (:mod:`tests.quick_tier`);
+* under pytest-xdist (``-n auto --dist loadgroup``, the default ``addopts``), a test that uses a
+  module-scoped fixture runs on the worker of its module's group, so such a fixture (a report,
+  a fit, compiled loops) is built once; every other test goes to whichever worker is free.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +15,8 @@ import numpy as np
 import pytest
 
 import lavctl
+
+from .quick_tier import HEAVY_FIXTURES, HEAVY_TESTS
 
 REPO = Path(__file__).resolve().parent.parent
 MODELS = REPO / "models"
@@ -77,3 +86,28 @@ def central_jacobian(fun, x0, steps) -> np.ndarray:
 def rng():
     """Seeded generator, fresh per test: every random case is reproducible on its own."""
     return np.random.default_rng(20261213)
+
+
+def _fixture_keys(item) -> set[str]:
+    """``file::name`` of the fixtures a test uses, each where it is defined."""
+    keys = set()
+    for name, defs in item._fixtureinfo.name2fixturedefs.items():
+        base = defs[-1].baseid or ""
+        where = base.split("::")[0] if base.endswith(".py") or "::" in base else f"{base}/conftest.py"
+        keys.add(f"{where}::{name}")
+    return keys
+
+
+def _module_scoped(item) -> bool:
+    return any(defs[-1].scope in ("module", "class", "package") for defs in item._fixtureinfo.name2fixturedefs.values())
+
+
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the groups
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.nodeid.split("[")[0]
+        if item.get_closest_marker("slow") is None and name not in HEAVY_TESTS \
+                and not (_fixture_keys(item) & HEAVY_FIXTURES):
+            item.add_marker(pytest.mark.quick)
+        if _module_scoped(item):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

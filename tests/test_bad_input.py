@@ -116,7 +116,7 @@ CASES = [
             ("--plot", "p.xyz", "xyz"), setup=example_csv()),
     # -- missing and unreadable files --
     Refusal("model missing", ("params", "--model", "nofile.toml"), ("nofile.toml",)),
-    Refusal("model is a folder", ("params", "--model", "."), (".", "directory")),
+    Refusal("model is a folder", ("params", "--model", "."), (".", "is a folder, not a model file")),
     Refusal("data missing", ("identify", "nofile.csv", "--axis", "yaw"), ("nofile.csv",)),
     Refusal("gains missing (analyze)", ("analyze", "--gains", "nofile.toml"), ("nofile.toml",)),
     Refusal("gains missing (simulate)", ("simulate", "--pattern", "1", "--gains", "nofile.toml"), ("nofile.toml",)),
