@@ -1,10 +1,8 @@
 """Shared fixtures (the prototype vehicle, its analysis point and tuner, model-file copies, a
-finite-difference Jacobian) and the suite's two collection rules:
-
-* the ``quick`` tier: every test not marked ``slow`` and not heavy (:mod:`tests.quick_tier`);
-* under pytest-xdist (``-n auto --dist loadgroup``, the default ``addopts``), a test that uses a
-  module-scoped fixture runs on the worker of its module's group, so such a fixture (a report,
-  a fit, compiled loops) is built once; every other test goes to whichever worker is free.
+finite-difference Jacobian) and the ``quick`` tier: every test not marked ``slow`` and not
+heavy (:mod:`tests.quick_tier`). Under pytest-xdist (``-n auto --dist loadscope``, the default
+``addopts``) each module runs on one worker, so its module-scoped fixtures are built once; the
+session-scoped ones here are built once per worker.
 """
 
 from __future__ import annotations
@@ -98,16 +96,9 @@ def _fixture_keys(item) -> set[str]:
     return keys
 
 
-def _module_scoped(item) -> bool:
-    return any(defs[-1].scope in ("module", "class", "package") for defs in item._fixtureinfo.name2fixturedefs.values())
-
-
-@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the groups
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.nodeid.split("[")[0]
         if item.get_closest_marker("slow") is None and name not in HEAVY_TESTS \
                 and not (_fixture_keys(item) & HEAVY_FIXTURES):
             item.add_marker(pytest.mark.quick)
-        if _module_scoped(item):
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

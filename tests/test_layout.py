@@ -210,3 +210,33 @@ def test_every_public_name_has_a_numpydoc_docstring(name):
 
 def test_the_lazy_index_and_all_name_the_same_names():
     assert sorted(lavctl.__all__) == sorted(lavctl._EXPORTS)
+
+
+def test_the_quick_tiers_lists_name_tests_and_fixtures_that_exist():
+    """tests/quick_tier.py's names stay true: a renamed test or fixture would silently join the tier."""
+    import sys
+
+    sys.path.insert(0, str(REPO))
+    from tests.quick_tier import HEAVY_FIXTURES, HEAVY_TESTS
+
+    for entry in sorted(HEAVY_TESTS):
+        path, name = entry.split("::")
+        tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
+        names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
+        assert name in names, f"tests/quick_tier.py: {entry} names no test"
+    for entry in sorted(HEAVY_FIXTURES):
+        path, name = entry.split("::")
+        tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
+        fixtures = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
+                    and any("fixture" in ast.unparse(d) for d in n.decorator_list)}
+        assert name in fixtures, f"tests/quick_tier.py: {entry} names no fixture"
+
+
+def test_the_code_passes_ruff():
+    """The house style (pyproject.toml's [tool.ruff]) holds over the whole repository."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--quiet", str(REPO)],
+                          capture_output=True, text=True, cwd=REPO)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-1000:]
