@@ -232,9 +232,11 @@ def main() -> None:
         print(f"{label:<48}{np.median(t[key]) * 1e6:>13.2f}{np.percentile(t[key], 99) * 1e6:>15.2f}"
               f"{np.median(t[key]) / base:>7.2f}x")
     tr = r["times_random"] * 1e6
-    print(f"{'loop solver, random references from random poses':<48}{np.median(tr):>13.2f}{np.percentile(tr, 99):>15.2f}")
+    print(f"{'loop solver, random references from random poses':<48}{np.median(tr):>13.2f}"
+          f"{np.percentile(tr, 99):>15.2f}")
     fl = r["flight_s"]
-    print(f"\n10 s of flight (pattern 2), best of 7, interleaved: rules {fl['rule'] * 1e3:.1f} ms, NLP {fl['nlp'] * 1e3:.1f} ms "
+    print(f"\n10 s of flight (pattern 2), best of 7, interleaved: rules {fl['rule'] * 1e3:.1f} ms, "
+          f"NLP {fl['nlp'] * 1e3:.1f} ms "
           f"({fl['nlp'] / fl['rule']:.2f}x the rules)")
     print(f"classification tolerance: IPOPT reachable when its phase-1 distance is under {REACH_TOL_M:g} m")
 

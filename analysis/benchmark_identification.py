@@ -126,7 +126,8 @@ def run(vm: bool = False) -> dict:
         err = np.max(np.abs(np.array([p.value_si for p in res.parameters]) / true - 1))
         print(f"{label:<42}{wall:>10.2f}{nfev:>13}{100 * err:>12.2f}%{wall / wall_fd:>12.3f}x")
     err_fd = np.max(np.abs(q_fd / true - 1))
-    print(f"{'baseline: LM, 2-point Jacobian, compiled':<42}{wall_fd:>10.2f}{nfev_fd:>13}{100 * err_fd:>12.2f}%{1.0:>12.3f}x")
+    print(f"{'baseline: LM, 2-point Jacobian, compiled':<42}{wall_fd:>10.2f}{nfev_fd:>13}"
+          f"{100 * err_fd:>12.2f}%{1.0:>12.3f}x")
     return {"rows": rows, "baseline": (wall_fd, nfev_fd, q_fd)}
 
 

@@ -77,8 +77,10 @@ def _lavctl_gm(m) -> dict:
     elif m.gain_margin is None:
         text = "unbounded (no phase crossing above unit gain)"
     else:
-        text = f"{m.gain_margin_db:+.1f} dB at {m.gain_margin_rad_s:.4g} rad/s" + (" (Nyquist)" if where == "nyquist" else "")
-    return {"stable": m.stable, "gain_margin_db": _finite(m.gain_margin_db), "frequency_rad_s": _finite(m.gain_margin_rad_s),
+        text = (f"{m.gain_margin_db:+.1f} dB at {m.gain_margin_rad_s:.4g} rad/s"
+                + (" (Nyquist)" if where == "nyquist" else ""))
+    return {"stable": m.stable, "gain_margin_db": _finite(m.gain_margin_db),
+            "frequency_rad_s": _finite(m.gain_margin_rad_s),
             "where": where, "text": text}
 
 
@@ -141,7 +143,8 @@ def run(repeat: int = 7, actuator_repeat: int = 3, tune_repeat: int = 1, axes=AX
     for axis in tune_axes:
         seconds, tuning = _timed(lambda: designer.tune(axis, raise_on_impossible=False), tune_repeat, scale=1.0)
         out["tune"][axis] = {"s": seconds, "error": tuning.error,
-                             "gains": None if tuning.tuned is None else (tuning.tuned.kp, tuning.tuned.kd, tuning.tuned.tf)}
+                             "gains": (None if tuning.tuned is None
+                                       else (tuning.tuned.kp, tuning.tuned.kd, tuning.tuned.tf))}
     return out
 
 

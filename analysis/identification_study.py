@@ -82,7 +82,8 @@ def fit_case(vehicle, axis: str, case: str, duration: float, seed: int):
     if case == "calibrated":
         kind, mass, radius = CALIBRATION[axis]
         d_inertia, d_gravity = calibration_load(kind, axis, mass, radius)
-        experiments.append(synthesize_experiment(truth, axis, "steps", duration=duration, rng=rng, name=f"{axis}_{kind}",
+        experiments.append(synthesize_experiment(truth, axis, "steps", duration=duration, rng=rng,
+                                                 name=f"{axis}_{kind}",
                                                  added_inertia=d_inertia, added_gravity_moment=d_gravity))
     if axis == "roll" and case in ("calibrated", "heavy, G free"):
         free = (*free, "gravity_moment")
@@ -91,7 +92,8 @@ def fit_case(vehicle, axis: str, case: str, duration: float, seed: int):
     return truth, identify(vehicle, axis, experiments, free=free, initial=initial)
 
 
-def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=CASES, out_dir=OUT, plot: bool = True) -> dict:
+def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=CASES, out_dir=OUT,
+        plot: bool = True) -> dict:
     vehicle = lavctl.load_vehicle()
     results, figures = {}, []
     for axis in axes:
@@ -110,7 +112,8 @@ def run(duration: float = 20.0, seed: int = 7, axes=("roll", "yaw"), cases=CASES
             print(f"  {'parameter':<22}{'error':>9}{'rel. SE':>11}  identifiable")
             for p in result.parameters:
                 err = p.value_si / true[p.name] - 1
-                status = "yes" if p.identifiable else ("per unit J" if p.identifiable_per_j and not j.determined else "no")
+                status = ("yes" if p.identifiable
+                          else ("per unit J" if p.identifiable_per_j and not j.determined else "no"))
                 print(f"  {p.symbol:<22}{100 * err:>8.2f}%{_se(p.rel_se):>11}  {status}")
                 if not j.determined and p.identifiable_per_j:
                     ratio = p.value_si / j.value_kg_m2 / (true[p.name] / true["inertia"]) - 1

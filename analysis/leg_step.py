@@ -64,7 +64,8 @@ def main() -> None:
     result = run(args.model, args.step, out_dir=args.out, plot=True)
     for axis in lavctl.JOINTS:
         lo, hi = result[axis]["band_deg"]
-        print(f"{axis:>4}: settled error {result[axis]['final_error_deg']:+.3f} deg, rest band [{lo:+.3f}, {hi:+.3f}] deg")
+        print(f"{axis:>4}: settled error {result[axis]['final_error_deg']:+.3f} deg, "
+              f"rest band [{lo:+.3f}, {hi:+.3f}] deg")
     for path in result["figures"]:
         print(f"wrote {path}")
 

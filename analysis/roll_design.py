@@ -212,8 +212,10 @@ def fly(vehicle, setup, base, row, pattern, duration, tail_s) -> dict:
 def pareto_front(flights) -> list[dict]:
     """Unsaturated flights no other beats on both the residual oscillation (less) and the worst PM (more)."""
     pts = [f for f in flights if not f["saturated"] and f["pm_worst_deg"] is not None]
-    front = [f for f in pts if not any(g["residual_pp_deg"] <= f["residual_pp_deg"] and g["pm_worst_deg"] >= f["pm_worst_deg"]
-                                       and (g["residual_pp_deg"], g["pm_worst_deg"]) != (f["residual_pp_deg"], f["pm_worst_deg"])
+    front = [f for f in pts if not any(g["residual_pp_deg"] <= f["residual_pp_deg"]
+                                       and g["pm_worst_deg"] >= f["pm_worst_deg"]
+                                       and (g["residual_pp_deg"], g["pm_worst_deg"])
+                                       != (f["residual_pp_deg"], f["pm_worst_deg"])
                                        for g in pts)]
     return sorted(front, key=lambda f: f["pm_worst_deg"])
 
@@ -243,7 +245,8 @@ def _csv(path, rows, keys):
     return Path(path)
 
 
-FLIGHT_KEYS = ("source", "kp", "kd", "tf_s", "below_kp_floor", "feasible", "violation", "gm_up_db", "gm_down_db", "pm_worst_deg", "pm_worst_rad_s",
+FLIGHT_KEYS = ("source", "kp", "kd", "tf_s", "below_kp_floor", "feasible", "violation", "gm_up_db", "gm_down_db",
+               "pm_worst_deg", "pm_worst_rad_s",
                "pattern", "residual_pp_deg", "max_tail_error_deg", "settling_time_s", "saturated",
                "worst_voltage_limit_fraction", "roll_rms_current_A")
 GRID_KEYS = ("kp", "kd", "tf_s", "stable", "feasible", "violation", "gm_up_db", "gm_down_db", "pm_worst_deg",
@@ -298,8 +301,9 @@ def _summary(f):
                                                       "saturated", "roll_rms_current_A")}
 
 
-def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=10, n_best=3, include_tuner=True, boundary=True,
-        duration=30.0, tail_s=5.0, friction_factors=(0.5, 0.25), out_dir=DEFAULT_OUT, plot=False, progress=None) -> dict:
+def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeasible=10, n_best=3, include_tuner=True,
+        boundary=True, duration=30.0, tail_s=5.0, friction_factors=(0.5, 0.25), out_dir=DEFAULT_OUT, plot=False,
+        progress=None) -> dict:
     """Map the roll design trade-off (see the module docstring).
 
     Parameters
@@ -382,7 +386,8 @@ def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
                 v, a2 = scaled_friction_vehicle(model, factor, tmp)
                 d = Designer(v)
                 friction.append({"factor": factor, "a2_N_m": a2 * factor, "a2_nominal_N_m": a2,
-                                 "flight": fly(v, d.flight_setup(), v.params.gains, best_feasible, 2, duration, tail_s)})
+                                 "flight": fly(v, d.flight_setup(), v.params.gains, best_feasible, 2, duration,
+                                               tail_s)})
     front = pareto_front(flights)
     parts = [f"{len(grid)} designs, {len(feasible)} within PM >= {PM_DEG:g} deg and GM >= {GM_DB:g} dB; "
              f"{len(flights)} flown on pattern 2 ({len(ok)} unsaturated)"]
@@ -407,7 +412,8 @@ def run(model=None, *, n_kp=9, n_kd=12, tf_values=TF_VALUES, budget=40, n_infeas
         parts.append(f"a2 x{fr['factor']:g}: {fr['flight']['residual_pp_deg']:.3f} deg pp")
     out = {"grid": grid, "flights": flights, "front": front, "best_feasible": _summary(best_feasible),
            "best_overall": _summary(best_overall),
-           "best_feasible_above_kp_floor": _summary(best_feasible_held), "kp_floor": lim.kp_min, "pattern6": pattern6, "friction": friction, "kp_max": kp_max,
+           "best_feasible_above_kp_floor": _summary(best_feasible_held), "kp_floor": lim.kp_min, "pattern6": pattern6,
+           "friction": friction, "kp_max": kp_max,
            "message": "; ".join(parts), "tables": [], "figures": []}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -442,7 +448,8 @@ def main() -> None:
     args = parser.parse_args()
     r = run(args.model, budget=args.budget, n_infeasible=args.infeasible, out_dir=args.out, plot=True,
             progress=lambda s: print(s, flush=True))
-    print(f"{'design':<7}{'kp':>7}{'kd':>7}{'tf':>7}{'feas':>6}{'GM up':>7}{'GM dn':>7}{'PM':>7}{'@rad/s':>8}{'pp deg':>8}"
+    print(f"{'design':<7}{'kp':>7}{'kd':>7}{'tf':>7}{'feas':>6}{'GM up':>7}{'GM dn':>7}{'PM':>7}{'@rad/s':>8}"
+          f"{'pp deg':>8}"
           f"{'tail':>7}{'sat':>5}")
     for f in sorted(r["flights"], key=lambda f: f["residual_pp_deg"]):
         print(f"{f['source']:<7}{f['kp']:>7.3f}{f['kd']:>7.3f}{f['tf_s']:>7.3f}{'yes' if f['feasible'] else 'no':>6}"

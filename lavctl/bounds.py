@@ -95,7 +95,8 @@ def check_samples(duration: float, dt: float, *, duration_name: str = "duration"
         One line naming both and the bound.
     """
     count = duration / dt
-    check_count(count, limit, what, detail=f"{option_label(duration_name)} {duration:g} s at {option_label(dt_name)} {dt:g} s")
+    check_count(count, limit, what,
+                detail=f"{option_label(duration_name)} {duration:g} s at {option_label(dt_name)} {dt:g} s")
     return max(1, math.ceil(count - 1e-9))
 
 

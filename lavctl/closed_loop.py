@@ -172,7 +172,8 @@ class ClosedLoop:
         self.parameter_names = tuple(tunable_params)
         unknown = sorted(set(self.parameter_names) - set(TUNABLE_PARAMETERS))
         if unknown or len(set(self.parameter_names)) != len(self.parameter_names):
-            raise ValueError(f"tunable_params must be distinct names from TUNABLE_PARAMETERS, got {unknown or 'repeats'}")
+            raise ValueError(f"tunable_params must be distinct names from TUNABLE_PARAMETERS, "
+                             f"got {unknown or 'repeats'}")
         self._plant_base = params if plant_params is None else plant_params
         if not isinstance(self._plant_base, VehicleParams):
             raise ValueError(f"plant_params must be a lavctl.params.VehicleParams, got {plant_params!r}")
@@ -229,7 +230,8 @@ class ClosedLoop:
         servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
         volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], u[j], u[8 + j]) for j in range(8)])
         # The speed controller's voltage at the sample, as the plant's first stage sees it.
-        rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, u[16 + k], x[29 + k]) for k in range(2)])
+        rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, u[16 + k], x[29 + k])
+                                   for k in range(2)])
         diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed, rotor_volts)
         self.n_diag = diag.shape[0]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f)
@@ -382,7 +384,8 @@ class ClosedLoop:
             raise ValueError(f"reference must be three finite angles (pitch, roll, yaw) in rad, got {reference!r}")
         if abs(ref[0]) >= PITCH_LIMIT_RAD:
             raise ValueError(
-                f"pitch reference {math.degrees(ref[0]):g} deg is at or beyond the {math.degrees(PITCH_LIMIT_RAD):g} deg "
+                f"pitch reference {math.degrees(ref[0]):g} deg is at or beyond the "
+                f"{math.degrees(PITCH_LIMIT_RAD):g} deg "
                 "limit of the Z-Y-X attitude (singular at 90 deg)"
             )
         if abs(ref[1]) >= ROLL_LIMIT_RAD:

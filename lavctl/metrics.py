@@ -280,7 +280,8 @@ class ActuatorMetrics:
         window = f"the last {self.window_s:.3g} s"
         if over:
             message = (f"saturated: {len(over)} actuator{'s' if len(over) > 1 else ''} at the voltage limit more than "
-                       f"{100 * threshold:g} % of {window} ({', '.join(over)}); worst {worst} {100 * worst_fraction:.1f} %")
+                       f"{100 * threshold:g} % of {window} ({', '.join(over)}); "
+                       f"worst {worst} {100 * worst_fraction:.1f} %")
         else:
             message = (f"not saturated: no actuator at the voltage limit more than {100 * threshold:g} % of {window} "
                        f"(most: {worst} {100 * worst_fraction:.1f} %)")
@@ -396,8 +397,9 @@ def actuator_metrics(t, theta, theta_dot, current, voltage, *, resistance, suppl
     m = theta.shape[1]
     theta_dot, current, voltage = (_as_series(k, a, n, m) for k, a in
                                    (("theta_dot", theta_dot), ("current", current), ("voltage", voltage)))
-    res, vs, lo, hi = (_per_actuator(k, v, m) for k, v in (("resistance", resistance), ("supply_voltage", supply_voltage),
-                                                           ("lower_limit", lower_limit), ("upper_limit", upper_limit)))
+    res, vs, lo, hi = (_per_actuator(k, v, m) for k, v in
+                       (("resistance", resistance), ("supply_voltage", supply_voltage),
+                        ("lower_limit", lower_limit), ("upper_limit", upper_limit)))
     if np.any(lo > hi):
         raise ValueError(f"lower_limit must not exceed upper_limit, got {lo.tolist()} and {hi.tolist()}")
     if names is None:

@@ -376,7 +376,8 @@ def _check_keys(table: dict, allowed, path: Path, prefix: str) -> None:
 def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records: list) -> float:
     if not isinstance(entry, dict):
         raise ModelFileError(
-            path, key, f"expected an inline table {{ value = ..., unit = ..., source = ... }}, got {type(entry).__name__}"
+            path, key,
+            f"expected an inline table {{ value = ..., unit = ..., source = ... }}, got {type(entry).__name__}"
         )
     for sub in entry:
         if sub not in _ENTRY_KEYS and sub not in _UNCERTAINTY_KEYS:
@@ -443,7 +444,9 @@ def _check_principal_inertias(obj, path: Path, key: str) -> None:
         others = sum(v for a, v in moments.items() if a != axis)
         if value > others * (1 + 1e-9):
             raise ModelFileError(
-                path, f"{key}.inertia_{axis}", f"exceeds the sum of the other two principal moments ({value:g} > {others:g} kg*m^2): no rigid body has that"
+                path, f"{key}.inertia_{axis}",
+                f"exceeds the sum of the other two principal moments ({value:g} > {others:g} kg*m^2): "
+                "no rigid body has that"
             )
 
 
@@ -458,10 +461,12 @@ def _check_consistency(params: VehicleParams, path: Path) -> None:
         lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")
         for name, value in ((f"{joint}_min", lo), (f"{joint}_max", hi)):
             if abs(value) > math.pi:
-                raise ModelFileError(path, f"leg.{name}", f"must lie within -180..180 deg, got {math.degrees(value):g} deg")
+                raise ModelFileError(path, f"leg.{name}",
+                                     f"must lie within -180..180 deg, got {math.degrees(value):g} deg")
         if not lo < hi:
             raise ModelFileError(
-                path, f"leg.{joint}_min", f"must be below leg.{joint}_max ({math.degrees(lo):g} deg >= {math.degrees(hi):g} deg)"
+                path, f"leg.{joint}_min",
+                f"must be below leg.{joint}_max ({math.degrees(lo):g} deg >= {math.degrees(hi):g} deg)"
             )
         if not (lo <= 0.0 <= hi):
             raise ModelFileError(
@@ -472,7 +477,9 @@ def _check_consistency(params: VehicleParams, path: Path) -> None:
             raise ModelFileError(path, f"leg.{link}.cog_distance", "lies beyond leg.tip_distance")
     if not params.rotor.rear.x < 0.0 < params.rotor.front.x:
         raise ModelFileError(
-            path, "rotor.front.x", "the front rotor must be forward of the body CoG and the rear rotor behind it (rotor.rear.x < 0 < rotor.front.x), or the two cannot hover without a pitch torque"
+            path, "rotor.front.x",
+            "the front rotor must be forward of the body CoG and the rear rotor behind it "
+            "(rotor.rear.x < 0 < rotor.front.x), or the two cannot hover without a pitch torque"
         )
 
 

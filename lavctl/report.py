@@ -220,7 +220,8 @@ def _margin_rows(label, a):
          "tf": "none" if a.derivative_filter_s == 0 else f"{a.derivative_filter_s:.3g} s"}
     if not a.stable:
         scan = a.stabilizing_range.describe() if a.stabilizing_range is not None else "no root scan"
-        return {**g, "stable": False, "text": f"UNSTABLE: {m.closed_loop_unstable} closed-loop pole(s) outside the unit "
+        return {**g, "stable": False, "text": f"UNSTABLE: {m.closed_loop_unstable} closed-loop pole(s) "
+                "outside the unit "
                 f"circle; {scan}. No gain, phase or disk margin: they would describe a loop that does not exist.",
                 "gm": "unstable", "gm_down": "unstable", "pm": "unstable", "dm": "unstable", "delay": "unstable",
                 "disk": "unstable", "bw": "unstable", "ts": "unstable", "crossings": []}
@@ -237,8 +238,10 @@ def _margin_rows(label, a):
         f"{m.delay_margin_s * 1e3:.1f} ms ({m.delay_margin_samples:.0f} samples)"
     disk = "not computed" if m.disk_margin is None else \
         f"{m.disk_margin:.3g} (gain {m.disk_gain_margin_db:.1f} dB, phase {m.disk_phase_margin_deg:.1f} deg)"
-    crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg" for c in m.gain_crossovers]
-    crossings += [f"L real at {c.frequency_rad_s:.4g} rad/s ({c.where}): gain x{c.factor:.4g} ({c.db:+.1f} dB) reaches -1"
+    crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg"
+                 for c in m.gain_crossovers]
+    crossings += [f"L real at {c.frequency_rad_s:.4g} rad/s ({c.where}): "
+                  f"gain x{c.factor:.4g} ({c.db:+.1f} dB) reaches -1"
                   for c in m.phase_crossings if math.isfinite(c.frequency_rad_s)]
     return {**g, "stable": True, "text": m.summary(), "gm": gm, "gm_down": gm_down, "pm": pm, "delay": delay,
             "disk": disk, "bw": _num(a.bandwidth_rad_s, 3, none="above Nyquist"),
@@ -333,7 +336,8 @@ def _components_section(vehicle, w, tick):
     # 2. Components.
     tick(0.0, "servo and rotor components")
     chain = [w.figure(plot_control_chain(), "control_chain")]
-    component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model, hover_rpm=float(vehicle.hover_trim().speed_rpm[0])),
+    component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model,
+                                                    hover_rpm=float(vehicle.hover_trim().speed_rpm[0])),
                                   "rotor_curves")]
     for axis in ("yaw", "roll"):
         servo = vehicle.leg_servo(axis)
@@ -533,17 +537,21 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
             continue
         al = actuator_loops(designer.model, g)
         noise = command_noise(al) if al.stable else None
-        actuator_figures.append(w.figure(plot_actuator_margins(al), f"actuator_margins_{'tuned' if lb == 'tuned' else 'base'}"))
+        actuator_figures.append(w.figure(plot_actuator_margins(al),
+                                         f"actuator_margins_{'tuned' if lb == 'tuned' else 'base'}"))
         rows = []
         for c in al.channels:
             rows.append({"name": c.actuator,
-                         "gm": _num(c.gain_margin_db, 1, none="unbounded") + (f" at {c.gain_margin_rad_s:.4g}" if math.isfinite(c.gain_margin_rad_s) else ""),
+                         "gm": _num(c.gain_margin_db, 1, none="unbounded")
+                         + (f" at {c.gain_margin_rad_s:.4g}" if math.isfinite(c.gain_margin_rad_s) else ""),
                          "gm_down": _num(c.lower_gain_margin_db, 1, none="none"),
-                         "pm": _num(c.phase_margin_deg, 1, none="no crossover") + (f" at {c.crossover_rad_s:.4g}" if math.isfinite(c.crossover_rad_s) else ""),
+                         "pm": _num(c.phase_margin_deg, 1, none="no crossover")
+                         + (f" at {c.crossover_rad_s:.4g}" if math.isfinite(c.crossover_rad_s) else ""),
                          "delay": "none" if not math.isfinite(c.delay_margin_s) else f"{c.delay_margin_s * 1e3:.2f} ms",
-                         "noise": "" if noise is None else (f"{math.degrees(noise.servo_rms_rad[ACTUATORS.index(c.actuator)]):.3f} deg"
-                                                            if ACTUATORS.index(c.actuator) < 8 else
-                                                            f"{noise.rotor_rms_rad_s[ACTUATORS.index(c.actuator) - 8]:.3f} rad/s")})
+                         "noise": "" if noise is None else (
+                             f"{math.degrees(noise.servo_rms_rad[ACTUATORS.index(c.actuator)]):.3f} deg"
+                             if ACTUATORS.index(c.actuator) < 8 else
+                             f"{noise.rotor_rms_rad_s[ACTUATORS.index(c.actuator) - 8]:.3f} rad/s")})
         disk = None if al.disk is None else al.disk.message
         actuator_ctx.append({"label": lb, "stable": al.stable, "message": al.message, "rows": rows, "disk": disk,
                              "noise": None if noise is None else noise.message})
@@ -594,7 +602,8 @@ def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_
 
 
 def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
-    """The eight Table 4 patterns, with actuator effort; writes ``data/table4_metrics.csv``, returns rows and figures."""
+    """The eight Table 4 patterns, with actuator effort; writes ``data/table4_metrics.csv``, returns rows and
+    figures."""
     from .closed_loop import TABLE4, ClosedLoop
     from .plotting import plot_flight
 
@@ -607,7 +616,8 @@ def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
         tick(0.75 + 0.2 * i / len(TABLE4), f"flying Table 4 patterns ({i + 1}/{len(TABLE4)})")
         r = default_loop.fly(np.radians(TABLE4[p]), flight_s)
         pitch, roll, yaw = TABLE4[p]
-        table4_figures.append(w.figure(plot_flight(r, f"Pattern {p} (cf. Fig. {11 + p}): pitch {pitch:g}, roll {roll:g}, "
+        table4_figures.append(w.figure(plot_flight(r, f"Pattern {p} (cf. Fig. {11 + p}): pitch {pitch:g}, "
+                                                      f"roll {roll:g}, "
                                                       f"yaw {yaw:g} deg; {base_label}, allocation {r.allocation}"),
                                        f"pattern_{p}"))
         metrics = r.metrics(tail_s=5.0)
@@ -629,7 +639,8 @@ def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
 def _reachable_section(w, params, summary, tick):
     """The reachable CoG sets; returns the table's rows and the figure."""
     from .controllers.allocation.nlp import NlpAllocation
-    from .controllers.allocation.reachable import exact_reachable_set, nlp_reachable_set, rule_reachable_set, torque_authority
+    from .controllers.allocation.reachable import (exact_reachable_set, nlp_reachable_set, rule_reachable_set,
+                                                   torque_authority)
     from .plotting import plot_reachable_sets
 
     # 10. Reachable CoG set.
@@ -640,7 +651,8 @@ def _reachable_section(w, params, summary, tick):
     reach_rows = [{"label": s.label, "area": f"{s.area_m2 * 1e6:.1f}",
                    "x": f"{s.x_range_m[0] * 1e3:.2f} to {s.x_range_m[1] * 1e3:.2f}",
                    "y": f"{s.y_range_m[0] * 1e3:.2f} to {s.y_range_m[1] * 1e3:.2f}"} for s in reach_sets]
-    summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)} for s in reach_sets}
+    summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)}
+                            for s in reach_sets}
     exact = exact_reachable_set(nlp)
     summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
     reach_rows[0]["area"] = f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon {reach_sets[0].area_m2 * 1e6:.1f})"

@@ -51,7 +51,8 @@ from .params import AxisGains, Gains
 
 __all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG", "AxisLimits",
            "AxisTuning", "Designer", "FlightCandidate", "FlightTuning", "TuningResult", "analytic_pd",
-           "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "measured_response", "nonlinear_comparison", "tune_axis", "with_axis"]
+           "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "measured_response",
+           "nonlinear_comparison", "tune_axis", "with_axis"]
 
 #: Phase margin kept where Table 3's own sampled loop is unstable, deg.
 FALLBACK_PM_DEG = 45.0
@@ -150,7 +151,8 @@ class Designer:
         plant = self.model.axis_plant(axis)
         base_analysis = analyze_axis(plant, axis, g)
         if pm_deg is None:
-            pm_deg = min(base_analysis.phase_margin_deg, MAX_DEFAULT_PM_DEG) if base_analysis.stable else FALLBACK_PM_DEG
+            pm_deg = (min(base_analysis.phase_margin_deg, MAX_DEFAULT_PM_DEG) if base_analysis.stable
+                      else FALLBACK_PM_DEG)
         lim = self.limits(axis)
         try:
             tuned = tune_axis(plant, axis, amplitude_rad=lim.amplitude_rad, torque_bound=lim.torque_bound_N_m,
@@ -211,7 +213,8 @@ class Designer:
         # More kd is what shrinks the cycle; the margins then ask for less kp or more filtering.
         tf0 = t0.tf if t0.tf > 0 or not design_filter else 0.01
         scales_tf = (0.5, 1.0, 1.5, 2.0, 3.0) if design_filter else (1.0,)
-        grid = sorted({(t0.kp * a, t0.kd * b, tf0 * c) for a in (0.2, 0.33, 0.67, 1.0) for b in (1.0, 1.25, 1.5, 2.0, 3.0)
+        grid = sorted({(t0.kp * a, t0.kd * b, tf0 * c) for a in (0.2, 0.33, 0.67, 1.0)
+                       for b in (1.0, 1.25, 1.5, 2.0, 3.0)
                        for c in scales_tf} | {(t0.kp, t0.kd, t0.tf)})
         feasible = []
         for kp, kd, tf in grid:
@@ -611,8 +614,10 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         # Overshoot held to 1 %: half the 2 % band, so that the nonlinear flight's
         # small differences (stick-slip, the yaw torque limit) do not decide settling.
         overshoot = max(0.0, float(np.max(y)) - 1.0)
-        penalty = (100.0 * max(0.0, pm_deg - pm) + 100.0 * max(0.0, kp / kp_max - 1.0) + 1e3 * max(0.0, overshoot - 0.01)
-                   + 100.0 * max(0.0, 1.0 - kp / kp_min if kp_min > 0 else 0.0) + 100.0 * _gain_margin_shortfall(m, gm_db))
+        penalty = (100.0 * max(0.0, pm_deg - pm) + 100.0 * max(0.0, kp / kp_max - 1.0)
+                   + 1e3 * max(0.0, overshoot - 0.01)
+                   + 100.0 * max(0.0, 1.0 - kp / kp_min if kp_min > 0 else 0.0)
+                   + 100.0 * _gain_margin_shortfall(m, gm_db))
         return itae + penalty
 
     kp0, kd0 = start if start is not None else (kp_max / 2, kp_max)
@@ -640,9 +645,11 @@ def _refuse_short_design(result, axis: str, *, amplitude_rad: float, torque_boun
     """Refuse the optimised PD of :func:`tune_axis` where it misses a target, naming the target."""
     kp = result.kp
     if not result.stable:
-        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin and {gm_db:g} dB of gain margin")
+        raise ValueError(f"{axis}: no stable PD found with {pm_deg:g} deg of phase margin "
+                         f"and {gm_db:g} dB of gain margin")
     if result.phase_margin_deg < pm_deg - 0.5:
-        raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin (best {result.phase_margin_deg:.1f} deg)")
+        raise ValueError(f"{axis}: no PD found with {pm_deg:g} deg of phase margin "
+                         f"(best {result.phase_margin_deg:.1f} deg)")
     shortfall = _gain_margin_shortfall(result.margins, gm_db)
     if shortfall > 0.1:
         raise ValueError(f"{axis}: no PD found with {gm_db:g} dB of gain margin and {pm_deg:g} deg of phase margin "

@@ -8,7 +8,8 @@ paper's numbers can be entered as printed (Table 2's servo gains in V/deg,
 Eqs. 8-9's rotor coefficients per rpm^2).
 
 Unit strings are compared after normalisation: spaces around operators
-removed, a space between two symbols read as a product, ``·`` and ``×`` as ``*``, ``²`` as ``^2``, ``Ω`` as ``ohm``, ``µ`` as ``u``.
+removed, a space between two symbols read as a product, ``·`` and ``×`` as ``*``, ``²`` as ``^2``,
+``Ω`` as ``ohm``, ``µ`` as ``u``.
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ def test_table4_flights_script(tmp_path):
 
 
 def test_identification_study_script(tmp_path):
-    result = load_script("identification_study").run(duration=4.0, axes=("roll",), cases=("rich", "stick"), out_dir=tmp_path)
+    result = load_script("identification_study").run(duration=4.0, axes=("roll",), cases=("rich", "stick"),
+                                                      out_dir=tmp_path)
     assert result["results"][("roll", "rich")].success
     assert not any(p.identifiable for p in result["results"][("roll", "stick")].parameters)
     assert [p.name for p in result["figures"]] == ["identification_roll.png"]
@@ -70,7 +71,8 @@ def test_roll_design_script(tmp_path, vehicle, designer):
     import csv
 
     script = load_script("roll_design")
-    result = script.run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False, boundary=False, friction_factors=(0.5,),
+    result = script.run(n_kp=2, n_kd=3, tf_values=(0.1,), budget=1, n_infeasible=1, n_best=0, include_tuner=False,
+                        boundary=False, friction_factors=(0.5,),
                                             duration=2.0, tail_s=1.0, out_dir=tmp_path, plot=True)
     assert len(result["grid"]) == 3 * 3  # the rest band's kp floor joins the two grid kp
     for row in result["grid"]:

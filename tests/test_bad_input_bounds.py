@@ -53,7 +53,8 @@ CASES = [
     (["simulate", "--ref", "pitch=5", "--duration", "1e300"], ["--duration 1e+300 s", PERIODS]),
     (["simulate", "--pattern", "1", "--duration", "1e9", "--out", "flight.csv"], ["--duration 1e+09 s", PERIODS]),
     # tune: check flights
-    (["tune", "pitch", "--in-flight", "--duration", "1e7"], ["--duration 1e+07 s at control period = 0.001 s", PERIODS]),
+    (["tune", "pitch", "--in-flight", "--duration", "1e7"],
+     ["--duration 1e+07 s at control period = 0.001 s", PERIODS]),
     (["tune", "roll", "--duration", "1e12"], ["--duration 1e+12 s at control period = 0.001 s", PERIODS]),
     (["tune", "yaw", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods"]),
     (["simulate", "--pattern", "2", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods",

@@ -71,7 +71,8 @@ def test_installed_console_script_finds_its_builtin_model(tmp_path):
     """
     import shutil
 
-    exe = shutil.which("lavctl") or (str(Path(sys.executable).with_name("lavctl")) if Path(sys.executable).with_name("lavctl").exists() else None)
+    exe = shutil.which("lavctl") or (str(Path(sys.executable).with_name("lavctl"))
+                                     if Path(sys.executable).with_name("lavctl").exists() else None)
     if exe is None:
         pytest.skip("lavctl is not installed as a console script here")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -261,7 +262,8 @@ def test_identify_json_and_warnings_for_unidentifiable_data(capsys, tmp_path):
 
 
 def test_identify_refuses_to_write_an_unidentifiable_model(capsys, tmp_path):
-    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "stick", "--duration", "3", "--seed", "1"]) == 0
+    assert main(["synth-leg-data", str(tmp_path), "--axis", "roll", "--profiles", "stick", "--duration", "3",
+                 "--seed", "1"]) == 0
     capsys.readouterr()
     out = tmp_path / "m.toml"
     assert main(["identify", str(tmp_path / "roll_stick.csv"), "--axis", "roll", "--write-model", str(out)]) == 1
@@ -454,7 +456,8 @@ def test_simulate_flies_a_gains_file_and_names_it(capsys, tmp_path):
     "content,message",
     [
         ("[pitch]\nkp = 1.0\nkd = 0.5\n[roll]\nkp = 2.0\n[yaw]\nkp = 0.1\nkd = 0.55\n", "roll.kd: missing"),
-        ("[pitch]\nkp = -1.0\nkd = 0.5\n[roll]\nkp = 2.0\nkd = 1\n[yaw]\nkp = 0.1\nkd = 0.55\n", "pitch.kp: must not be negative"),
+        ("[pitch]\nkp = -1.0\nkd = 0.5\n[roll]\nkp = 2.0\nkd = 1\n[yaw]\nkp = 0.1\nkd = 0.55\n",
+         "pitch.kp: must not be negative"),
         ("[pitch\n", "not valid TOML"),
     ],
 )

@@ -64,7 +64,8 @@ def test_csv_has_a_header_with_units(tmp_path, loop):
     path = r.to_csv(tmp_path / "flight.csv")
     header = path.read_text().splitlines()[0].split(",")
     assert header[:3] == ["t_s", "pitch_ref_deg", "pitch_deg"]
-    assert all(any(h.endswith(suf) for suf in ("_s", "_deg", "_deg_s", "_rpm", "_mm", "_N_m", "_V", "_A", "_flag")) for h in header)
+    assert all(any(h.endswith(suf) for suf in ("_s", "_deg", "_deg_s", "_rpm", "_mm", "_N_m", "_V", "_A", "_flag"))
+               for h in header)
     assert len(path.read_text().splitlines()) == 51
 
 
@@ -161,7 +162,8 @@ def test_actuator_metrics_use_the_step_metrics_window_and_the_vehicles_limits(lo
     # Default window: a quarter of a 2 s flight (the step metrics' rule), 500 samples.
     assert r.default_tail_s() == pytest.approx(0.25 * 1.999)
     assert a.window_s == pytest.approx(0.5, abs=1.5e-3)  # whole samples of 1 ms
-    assert [s.name for s in a.servos] == ["FL_yaw", "FR_yaw", "RL_yaw", "RR_yaw", "FL_roll", "FR_roll", "RL_roll", "RR_roll"]
+    assert [s.name for s in a.servos] == ["FL_yaw", "FR_yaw", "RL_yaw", "RR_yaw",
+                                          "FL_roll", "FR_roll", "RL_roll", "RR_roll"]
     roll = a.servo("FL_roll")
     assert roll.limit_deg == pytest.approx(math.degrees(params.leg.roll_min))  # the legs lower on a roll step
     tail = r.t >= r.t[-1] - r.default_tail_s()
@@ -486,7 +488,7 @@ def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(v
 def test_a_plant_parameter_change_compiles_nothing(vehicle, compiled):
     varied = _varied_plant(vehicle.params)
     one = ClosedLoop(vehicle, allocation="rule")
-    other = ClosedLoop(vehicle, allocation="rule", plant_params=varied)
+    _other = ClosedLoop(vehicle, allocation="rule", plant_params=varied)
     assert len(compiled) == 2 and compiled[0] == compiled[1]  # the values are not in the source
     one.fly(np.radians(TABLE4[1]), 0.01, params=varied)
     assert len(compiled) == 2

@@ -210,7 +210,8 @@ def test_a_signal_inside_code_that_swallows_exceptions_still_ends_the_command(tm
     # swallowed and the command go on (the report once ran to its end after a SIGTERM in python-control's
     # slycot_check); deferred, it ends the command as soon as the import returns.
     (tmp_path / "swallow.py").write_text("try:\n    import inner\nexcept:\n    pass\n")
-    (tmp_path / "inner.py").write_text(f"import os, signal, time\nos.kill(os.getpid(), {int(signum)})\ntime.sleep(0.2)\n")
+    (tmp_path / "inner.py").write_text(f"import os, signal, time\nos.kill(os.getpid(), {int(signum)})\n"
+                                       "time.sleep(0.2)\n")
     (tmp_path / "run.py").write_text(SWALLOWED + AS_COMMAND)
     proc = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(REPO)], capture_output=True, text=True,
                           cwd=tmp_path, env=dict(_env(tmp_path), PYTHONPATH=str(tmp_path)), timeout=60)

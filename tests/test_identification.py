@@ -45,7 +45,8 @@ def truth(vehicle, axis):
 def true_value(vehicle, axis, name):
     """The truth of a fit parameter, SI: a servo field, J_leg or the gravity moment G."""
     leg = vehicle.leg_servo(axis)
-    return {"inertia": leg.inertia, "gravity_moment": leg.gravity_moment}.get(name) or getattr(truth(vehicle, axis), name)
+    return ({"inertia": leg.inertia, "gravity_moment": leg.gravity_moment}.get(name)
+            or getattr(truth(vehicle, axis), name))
 
 
 def rich_set(vehicle, axis, seed, **kw):
@@ -141,7 +142,8 @@ def test_clock_offset_between_video_and_log_is_fitted(vehicle):
 
 def test_delay_column_is_the_derivative(vehicle):
     """The clock-offset column of the Jacobian against central differences (1e-5 of its scale)."""
-    exp = synthesize_experiment(vehicle, "roll", "steps", duration=3.0, rng=np.random.default_rng(6), clock_offset=-0.01)
+    exp = synthesize_experiment(vehicle, "roll", "steps", duration=3.0, rng=np.random.default_rng(6),
+                                clock_offset=-0.01)
     problem = ServoFitProblem(vehicle, "roll", [exp], fit_delay=True)
     z = problem.z0.copy()
     z[-1] = -0.008
@@ -272,7 +274,8 @@ def test_led_and_angle_files_give_the_same_fit(vehicle, tmp_path):
 
     fits = []
     for measure in ("led", "angle"):
-        exp = synthesize_experiment(vehicle, "roll", "steps", duration=6.0, rng=np.random.default_rng(9), measure=measure)
+        exp = synthesize_experiment(vehicle, "roll", "steps", duration=6.0, rng=np.random.default_rng(9),
+                                    measure=measure)
         back = read_leg_experiment(exp.to_csv(tmp_path / f"{measure}.csv"))
         assert (back.led is not None) == (measure == "led")
         fits.append(identify(vehicle, "roll", [back]))
@@ -387,7 +390,8 @@ def test_read_identified_reads_back_what_the_writer_wrote(roll_fit, vehicle, tmp
         assert got[key].value == pytest.approx(p.value_si, rel=1e-5), p.symbol  # J_leg for the armature
     assert got["servo.roll.armature_inertia"].links == pytest.approx(result.inertia.links_kg_m2, rel=1e-5)
     assert got["servo.roll.ke"].index == got["servo.roll.kt"].index  # tied: Kt's draw
-    assert fit.correlation == tuple(tuple(float(i == k) for k in range(len(fit.symbols))) for i in range(len(fit.symbols)))
+    assert fit.correlation == tuple(tuple(float(i == k) for k in range(len(fit.symbols)))
+                                    for i in range(len(fit.symbols)))
     with pytest.raises(IdentifiedFileError, match="missing: which servo") as info:
         read_identified(out)
     assert info.value.field == "axis"
@@ -472,7 +476,8 @@ def combination_truths(vehicle, axis):
     from lavctl.identification.identifiability import combination_table
 
     leg = vehicle.leg_servo(axis)
-    return {name: value for name, _, _, value in combination_table(truth(vehicle, axis), leg.inertia, leg.gravity_moment)}
+    return {name: value
+            for name, _, _, value in combination_table(truth(vehicle, axis), leg.inertia, leg.gravity_moment)}
 
 
 @pytest.fixture(scope="module")
@@ -635,7 +640,8 @@ def test_a_held_j_writes_ratios_and_no_standard_error(vehicle, tmp_path):
     assert "which these data do not determine: no SE of its own" in kt and "Kt/J = " in kt
     assert "relative SE" not in kt.split("Kt/J = ")[0]  # the only SE is that of the ratio
     assert fitted.servo.yaw.armature_inertia == vehicle.params.servo.yaw.armature_inertia  # J not written
-    assert fitted.record("servo.yaw.armature_inertia").source == vehicle.params.record("servo.yaw.armature_inertia").source
+    assert (fitted.record("servo.yaw.armature_inertia").source
+            == vehicle.params.record("servo.yaw.armature_inertia").source)
     assert "identified by lavctl" in fitted.record("servo.yaw.ksp").source  # Ksp does not follow J
     assert fitted.servo.yaw.ke == fitted.servo.yaw.kt
 

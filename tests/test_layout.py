@@ -120,7 +120,8 @@ PUBLIC = [(m, p) for m, p in MODULES if not any(part.startswith("_") for part in
 def _static_all(path: Path):
     tree = ast.parse(path.read_text(encoding="utf-8"))
     for node in tree.body:
-        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        targets = (node.targets if isinstance(node, ast.Assign)
+                   else [node.target] if isinstance(node, ast.AnnAssign) else [])
         if any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets):
             return ast.literal_eval(node.value)
     return None
@@ -198,7 +199,8 @@ def _documented(obj) -> str | None:
 
 
 # Constants (AXES, TABLE4, ...) are documented in their module's docstring and a ``#:`` comment.
-CALLABLE_API = sorted(n for n in lavctl.__all__ if inspect.isclass(getattr(lavctl, n)) or inspect.isfunction(getattr(lavctl, n)))
+CALLABLE_API = sorted(n for n in lavctl.__all__
+                      if inspect.isclass(getattr(lavctl, n)) or inspect.isfunction(getattr(lavctl, n)))
 
 
 @pytest.mark.parametrize("name", CALLABLE_API)

@@ -22,7 +22,8 @@ def pinocchio_model(params):
     model = pin.Model()
     body = params.body
     root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
-    model.appendBodyToJoint(root, pin.Inertia(body.mass, np.zeros(3), np.diag([body.inertia_xx, body.inertia_yy, body.inertia_zz])),
+    model.appendBodyToJoint(root, pin.Inertia(body.mass, np.zeros(3),
+                                              np.diag([body.inertia_xx, body.inertia_yy, body.inertia_zz])),
                             pin.SE3.Identity())
     leg = params.leg
     armature = [0.0] * 6
@@ -35,14 +36,17 @@ def pinocchio_model(params):
                              pin.SE3(rot, np.array([sx * leg.hip_x, sy * leg.hip_y, leg.hip_z])), f"yaw_{name}")
         b = leg.link_b
         model.appendBodyToJoint(jid, pin.Inertia(b.mass, np.array([0, b.cog_distance, 0.0]),
-                                                 np.diag([b.inertia_xx, b.inertia_yy, b.inertia_zz])), pin.SE3.Identity())
+                                                 np.diag([b.inertia_xx, b.inertia_yy, b.inertia_zz])),
+                                pin.SE3.Identity())
         yaw_ids.append(jid)
         armature.append(params.servo.yaw.armature_inertia)
     for j, name in enumerate(LEGS):
-        jid = model.addJoint(yaw_ids[j], pin.JointModelRX(), pin.SE3(np.eye(3), np.array([0.0, leg.roll_axis_offset, 0.0])),
+        jid = model.addJoint(yaw_ids[j], pin.JointModelRX(),
+                             pin.SE3(np.eye(3), np.array([0.0, leg.roll_axis_offset, 0.0])),
                              f"roll_{name}")
         for lk in leg.distal_links:
-            model.appendBodyToJoint(jid, pin.Inertia(lk.mass, np.zeros(3), np.diag([lk.inertia_xx, lk.inertia_yy, lk.inertia_zz])),
+            model.appendBodyToJoint(jid, pin.Inertia(lk.mass, np.zeros(3),
+                                                     np.diag([lk.inertia_xx, lk.inertia_yy, lk.inertia_zz])),
                                     pin.SE3(np.eye(3), np.array([0.0, lk.cog_distance, 0.0])))
         armature.append(params.servo.roll.armature_inertia)
     r = params.rotor

@@ -38,7 +38,8 @@ def test_every_parameter_has_a_source(params):
     for rec in params.records:
         src = rec.source.lower()
         cited = any(tag in src for tag in ("table", "eq.", "docs/readings.md", "standard gravity"))
-        assert cited or src.startswith("assumed:"), f"{rec.name}: source {rec.source!r} neither cites nor says 'assumed:'"
+        assert cited or src.startswith("assumed:"), (f"{rec.name}: source {rec.source!r} "
+                                                     "neither cites nor says 'assumed:'")
         if src.startswith("assumed:"):
             assert len(src) > len("assumed: ") + 10, f"{rec.name}: an assumption needs its rationale"
 
@@ -141,7 +142,8 @@ BAD_INPUT = [
     ),
     (
         "bare number instead of an entry",
-        [('[gains.pitch]\nkp = { value = 1.0, unit = "N*m/rad", source = "Table 3; rad and N*m per reading 8 of docs/readings.md" }',
+        [('[gains.pitch]\nkp = { value = 1.0, unit = "N*m/rad", '
+          'source = "Table 3; rad and N*m per reading 8 of docs/readings.md" }',
           "[gains.pitch]\nkp = 1.0")],
         "gains.pitch.kp",
         "expected an inline table",
@@ -166,7 +168,8 @@ BAD_INPUT = [
     ),
     (
         "finite in the file, infinite in SI",
-        [('thrust_coefficient = { value = 3.026e-7, unit = "N/rpm^2"', 'thrust_coefficient = { value = 1e307, unit = "N/rpm^2"')],
+        [('thrust_coefficient = { value = 3.026e-7, unit = "N/rpm^2"',
+          'thrust_coefficient = { value = 1e307, unit = "N/rpm^2"')],
         "rotor.thrust_coefficient.value",
         "is not finite in SI units",
     ),

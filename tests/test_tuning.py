@@ -23,7 +23,8 @@ def test_a_gains_file_round_trips_and_bad_ones_name_the_key(tmp_path, params):
     assert load_gains(good) == params.gains
     cases = [
         ("[pitch]\nkp = 1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n", r"\[yaw\]: missing"),
-        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", "pitch.kp: must not be negative, got -1"),
+        ("[pitch]\nkp = -1\nkd = 0.5\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n",
+         "pitch.kp: must not be negative, got -1"),
         ("[pitch]\nkp = 1\n[roll]\nkp = 2\nkd = 1\n[yaw]\nkp = 1\nkd = 1\n", r"pitch.kd: missing \(N\*m\*s/rad\)"),
         ("[pitch\n", r"not valid TOML: .*\(at line 1, column 7\)"),
         # The derivative filter's time constant: optional, but never negative or non-finite.
@@ -137,7 +138,8 @@ def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_
     t = designer.tune("roll", gm_db=20.0, design_filter=True)
     assert t.tuned.analysis.gain_margin_db >= 20.0 - 0.1
     # 60 dB is bought only with gains far below the servos' rest-band floor: the error names that bound.
-    with pytest.raises(ValueError, match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
+    with pytest.raises(ValueError,
+                       match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
         designer.tune("roll", gm_db=60.0)
     with pytest.raises(LavctlError, match="gm_db must be a non-negative number of dB, got -1.0"):
         designer.tune("roll", gm_db=-1.0)

@@ -160,14 +160,17 @@ def _axis_lines(axis: str, g, a, czeros) -> list[str]:
         lines.append(f"  gain margin: upward {up}; downward {down}")
         if m.delay_margin_s is not None:
             samples = f" ({m.delay_margin_samples:.1f} samples)" if m.delay_margin_samples is not None else ""
-            lines.append(f"  delay margin (least): {m.delay_margin_s:.4g} s{samples} at {m.delay_margin_rad_s:.4g} rad/s")
+            lines.append(f"  delay margin (least): {m.delay_margin_s:.4g} s{samples} "
+                         f"at {m.delay_margin_rad_s:.4g} rad/s")
         if m.disk_margin is not None:
-            gain = ("gain unbounded above" if m.disk_gain_margin_db is None else f"gain ±{m.disk_gain_margin_db:.1f} dB")
-            lines.append(f"  disk margin {m.disk_margin:.3g}: {gain} and phase ±{m.disk_phase_margin_deg:.1f} deg at once")
+            gain = ("gain unbounded above" if m.disk_gain_margin_db is None
+                    else f"gain ±{m.disk_gain_margin_db:.1f} dB")
+            lines.append(f"  disk margin {m.disk_margin:.3g}: {gain} "
+                         f"and phase ±{m.disk_phase_margin_deg:.1f} deg at once")
         if m.gain_range is not None:
             lines.append(f"  root scan: {m.gain_range.describe()}")
     else:
-        lines.append(f"  no phase, gain, delay or disk margin (they describe a stable loop); root scan: "
+        lines.append("  no phase, gain, delay or disk margin (they describe a stable loop); root scan: "
                      + (m.gain_range.describe() if m.gain_range is not None else "not run"))
         if m.gain_crossovers:
             lines.append("  |L| = 1 at " + ", ".join(f"{c.frequency_rad_s:.4g}" for c in m.gain_crossovers) + " rad/s")
@@ -214,11 +217,13 @@ def _actuator_lines(loops, noise, density) -> list[str]:
         d = loops.disk
         if d is not None:
             hi = "unbounded" if not math.isfinite(d.gain_range[1]) else f"{d.gain_range[1]:.3g}"
-            lines.append(f"  multiloop disk margin at the plant input: {d.alpha:.3g} (at most {d.alpha_upper_bound:.3g}) "
+            lines.append(f"  multiloop disk margin at the plant input: {d.alpha:.3g} "
+                         f"(at most {d.alpha_upper_bound:.3g}) "
                          f"at {d.frequency_rad_s:.4g} rad/s: every actuator's gain by {d.gain_range[0]:.3g} to {hi} "
                          f"and phase ±{d.phase_margin_deg:.1f} deg, all at once")
     if noise is None:
-        lines.append(f"command noise for gyro noise {density:g} deg/s/sqrt(Hz): unbounded (the closed loop is unstable)")
+        lines.append(f"command noise for gyro noise {density:g} deg/s/sqrt(Hz): "
+                     "unbounded (the closed loop is unstable)")
     else:
         from ..linear import ACTUATORS
 
@@ -232,6 +237,7 @@ def _actuator_lines(loops, noise, density) -> list[str]:
                          f"{ax} torque command {noise.torque_rms_N_m[k]:.3g} N*m RMS")
         lines.append("  servos, all sources: " + ", ".join(f"{s} {math.degrees(v):.3g}" for s, v in
                                                           zip(servos, noise.servo_rms_rad)) + " deg RMS")
-        lines.append("  rotors: " + ", ".join(f"{r} {v:.3g} rad/s" for r, v in zip(ACTUATORS[8:], noise.rotor_rms_rad_s))
+        lines.append("  rotors: " + ", ".join(f"{r} {v:.3g} rad/s"
+                                              for r, v in zip(ACTUATORS[8:], noise.rotor_rms_rad_s))
                      + " RMS")
     return lines

@@ -130,7 +130,8 @@ def _check_identify_paths(args, model_path: str) -> None:
         kind = Path(args.plot).suffix.lstrip(".").lower()
         formats = FigureCanvasBase.get_supported_filetypes()
         if kind not in formats:
-            raise LavctlError(f"--plot {args.plot}: unknown image format {kind!r} (use one of: {', '.join(sorted(formats))})")
+            raise LavctlError(f"--plot {args.plot}: unknown image format {kind!r} "
+                              f"(use one of: {', '.join(sorted(formats))})")
     seen = {}
     for data in args.data:
         key = Path(data).resolve()
@@ -150,7 +151,8 @@ def _warn_frame_period_dt(experiments, dt: float) -> None:
     for exp in experiments:
         frames = exp.t[exp.is_frame]
         if frames.size > 2 and abs(dt / float(np.median(np.diff(frames))) - 1.0) < 0.02:
-            warnings.warn(f"--dt {dt:g} s is the camera's frame period in {Path(exp.name).name}; --dt is the servo's control "
+            warnings.warn(f"--dt {dt:g} s is the camera's frame period in {Path(exp.name).name}; "
+                          "--dt is the servo's control "
                           "period (the paper's 1 kHz: 0.001)", LavctlWarning, stacklevel=2)
             return
 
@@ -213,7 +215,8 @@ def format_identification(result, name: str = "") -> str:
         return "-" if math.isnan(x) else "inf" if not math.isfinite(x) else f"{100 * x:.2f} %"
 
     lines = [
-        f"{name + ': ' if name else ''}{result.axis} servo, {len(result.experiments)} experiment(s), {result.n_frames} frames, "
+        f"{name + ': ' if name else ''}{result.axis} servo, {len(result.experiments)} experiment(s), "
+        f"{result.n_frames} frames, "
         f"{result.n_unknowns} unknowns; Levenberg-Marquardt {result.nfev} evaluations: {result.message}"
     ]
     lines.append(f"{'parameter':<10}{'initial':>12}{'estimate':>12}{'SE':>11}{'rel. SE':>10}  {'identifiable':<14}"
@@ -263,7 +266,8 @@ def format_identification(result, name: str = "") -> str:
         + ", ".join(f"{s:.3g}" for s in result.singular_values) + f"; condition number {cond}"
     )
     for direction in result.weak_directions():
-        lines.append("undetermined direction (relative changes): " + ", ".join(f"{k} {v:+.3f}" for k, v in direction.items()))
+        lines.append("undetermined direction (relative changes): "
+                     + ", ".join(f"{k} {v:+.3f}" for k, v in direction.items()))
     lines.append("combinations the angle data see:")
     for c in result.combinations:
         lines.append(f"  {c.name:<22}{c.expression:<30}{c.value:>11.5g} {c.unit:<10} SE {rel(c.rel_se):>9}  "
@@ -275,11 +279,13 @@ def format_identification(result, name: str = "") -> str:
             load = (f", added inertia {e.added_inertia:.4g} kg*m^2"
                     + (f" and gravity moment {e.added_gravity_moment:.4g} N*m" if e.added_gravity_moment else ""))
         lines.append(
-            f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, initial angle {math.degrees(e.theta0):.3f} deg, "
+            f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, "
+            f"initial angle {math.degrees(e.theta0):.3f} deg, "
             f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
             f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p "
             + ("n/a (too few frames)" if math.isnan(e.whiteness_p) else f"{e.whiteness_p:.2g}")
-            + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})" if math.isfinite(e.delay_s) else "")
+            + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})"
+               if math.isfinite(e.delay_s) else "")
             + load
         )
     lines.append(f"residual RMS {result.residual_rms_deg:.4f} deg (noise estimate {result.noise_deg:.4f} deg)")
@@ -292,7 +298,8 @@ def _synth_parser(sub) -> argparse.ArgumentParser:
     from ..identification.synthetic import CALIBRATIONS, DEFAULT_CALIBRATION_MASS_KG, DEFAULT_CALIBRATION_RADIUS_M
     from ..identification.synthetic import DEFAULT_SET, PROFILES
 
-    p = add_subcommand(sub, "synth-leg-data", "synthetic leg experiments (30 fps LED coordinates with pixel noise) from "
+    p = add_subcommand(sub, "synth-leg-data", "synthetic leg experiments (30 fps LED coordinates with pixel noise) "
+                                           "from "
                                            "the model's servo", """
         Simulate leg experiments with the model's servo and write them as experiment files
         (the format `identify` reads): one <axis>_<profile>.csv per profile, LED image
@@ -321,7 +328,8 @@ def _synth_parser(sub) -> argparse.ArgumentParser:
                         "with a dumbbell (added-inertia: 2 m r^2) or, on roll, a hung mass (hanging-mass: m r^2 "
                         "and gravity moment m g r) on the leg")
     p.add_argument("--calibration-mass", type=positive_float, default=None, metavar="KG",
-                   help=f"calibration mass m, kg, each of the dumbbell's two (default: {DEFAULT_CALIBRATION_MASS_KG:g})")
+                   help=f"calibration mass m, kg, each of the dumbbell's two "
+                        f"(default: {DEFAULT_CALIBRATION_MASS_KG:g})")
     p.add_argument("--calibration-radius", type=positive_float, default=None, metavar="M",
                    help=f"its distance r from the joint axis, m (default: {DEFAULT_CALIBRATION_RADIUS_M:g})")
     p.add_argument("--force", action="store_true", help="overwrite files of the same names in DIR")

@@ -57,7 +57,8 @@ def run_params(args) -> int:
     print()
     print(format_parameter_table(p.records))
     print()
-    print(f"total mass M = {p.total_mass * 1e3:.1f} g (body {p.body.mass * 1e3:.1f} g, legs 4 x {p.leg.mass * 1e3:.1f} g)")
+    print(f"total mass M = {p.total_mass * 1e3:.1f} g "
+          f"(body {p.body.mass * 1e3:.1f} g, legs 4 x {p.leg.mass * 1e3:.1f} g)")
     return EXIT_OK
 
 

@@ -36,7 +36,8 @@ def run(args) -> int:
 
 def _simulate_parser(sub) -> argparse.ArgumentParser:
     """``lavctl simulate``: a Table 4 pattern or any reference, flown."""
-    p = add_subcommand(sub, "simulate", "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
+    p = add_subcommand(sub, "simulate",
+                       "fly an attitude step with the paper's controller (Table 4 patterns built in)", """
         Fly one of Table 4's patterns, or any attitude reference, from hover trim in the
         1 kHz sampled closed loop. Prints step metrics per commanded axis, how the
         allocation did against the exact reachable set, and what the flight cost the
@@ -196,7 +197,8 @@ def format_verification(verification) -> list[str]:
     return [
         f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
         f"largest CoG difference {v['max_cog_difference_mm'] * 1e3:.3g} um",
-        f"  largest relative cost difference, (flight - IPOPT) / IPOPT (positive: the flight's angles cost more), on the "
+        f"  largest relative cost difference, (flight - IPOPT) / IPOPT "
+        f"(positive: the flight's angles cost more), on the "
         f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {pct(v['max_relative_cost_difference'])}; "
         f"on the {v['flight_met_samples']} the flight met too: {pct(v['max_relative_cost_difference_met'])}",
         f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "
@@ -234,7 +236,8 @@ def _parse_angles(text: str) -> np.ndarray:
     """Eight comma-separated leg angles in degrees (yaw FL,FR,RL,RR then roll FL,FR,RL,RR) -> rad."""
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 8:
-        raise argparse.ArgumentTypeError(f"expected 8 angles in deg (yaw FL,FR,RL,RR, roll FL,FR,RL,RR), got {len(parts)}")
+        raise argparse.ArgumentTypeError(f"expected 8 angles in deg (yaw FL,FR,RL,RR, roll FL,FR,RL,RR), "
+                                         f"got {len(parts)}")
     try:
         values = np.array([float(p) for p in parts])
     except ValueError:
@@ -265,7 +268,8 @@ def run_allocate(args) -> int:
     if args.json:
         print_json({"model": vehicle.params.path, **result.to_dict()})
         return EXIT_OK
-    state = "reached" if result.reachable else f"OUT OF REACH: nearest reachable CoG, {result.residual_m * 1e3:.3f} mm short"
+    state = ("reached" if result.reachable
+             else f"OUT OF REACH: nearest reachable CoG, {result.residual_m * 1e3:.3f} mm short")
     print(f"{vehicle.params.name}: reference CoG ({args.gx * 1e3:.3f}, {args.gy * 1e3:.3f}) mm; {state}")
     print(f"achieved CoG ({result.cog[0] * 1e3:.4f}, {result.cog[1] * 1e3:.4f}) mm, residual {result.residual_m:.2e} m")
     print(f"{'joint':<10}{'angle [deg]':>12}")

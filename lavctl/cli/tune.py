@@ -29,7 +29,8 @@ __all__ = ["add_parser", "run", "TAIL_S"]
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``tune`` subcommand to ``sub``; returns its parser."""
-    p = add_subcommand(sub, name, "kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
+    p = add_subcommand(sub, name,
+                       "kp, kd and the derivative filter for one axis by loop shaping, flown against Table 3",
                     """
         Design kp, kd and a first-order rate filter for one axis on the sampled linear
         model (gain margin both ways, phase margin at every crossover), then fly the
@@ -292,9 +293,11 @@ def _flight_lines(flight, axis: str, tail_s: float) -> list[str]:
     m = flight.metrics(tail_s=tail_s)[axis]
     act = flight.actuator_metrics(tail_s=tail_s)
     s = _worst_servo(act)
-    rate = "no reversals counted (one sample)" if math.isnan(s.reversals_per_s) else f"{s.reversals_per_s:.1f} reversals/s"
+    rate = ("no reversals counted (one sample)" if math.isnan(s.reversals_per_s)
+            else f"{s.reversals_per_s:.1f} reversals/s")
     return [
-        f"  flight: rise {_seconds(m.rise_time_s, 'not reached')}, settling {_seconds(m.settling_time_s, 'not reached')},"
+        f"  flight: rise {_seconds(m.rise_time_s, 'not reached')}, "
+        f"settling {_seconds(m.settling_time_s, 'not reached')},"
         f" overshoot {m.overshoot_pct:.2f} %; over the last {tail_s:.3g} s: residual oscillation "
         f"{m.residual_oscillation_deg:.3f} deg peak to peak, largest error {m.max_tail_error_deg:.3f} deg",
         f"  effort over the last {act.window_s:.3g} s: worst servo {s.name} {s.rms_current_A:.3f} A RMS, "

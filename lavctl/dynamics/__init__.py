@@ -24,5 +24,6 @@ from .plant import INPUT_NAMES, N_INPUTS, N_STATES, STATE_NAMES, Plant, build_pl
 from .rotor import RotorModel, build_rotor
 from .servo import LegServo, build_leg_servo
 
-__all__ = ["INPUT_NAMES", "N_INPUTS", "N_STATES", "STATE_NAMES", "LegServo", "MassProperties", "MultibodyModel", "Plant",
+__all__ = ["INPUT_NAMES", "N_INPUTS", "N_STATES", "STATE_NAMES", "LegServo", "MassProperties", "MultibodyModel",
+           "Plant",
            "RotorModel", "build_mass_properties", "build_multibody", "build_plant", "build_rotor", "build_leg_servo"]

@@ -193,7 +193,7 @@ class MultibodyModel:
         ``(quat, theta, nu, tau, prescribed, qdd, f_base, n_rotor, gravity)
         -> (nu_dot, tau_required)``. ``tau`` (16) are generalized forces on
         the joints and rotors (base entries ignored); ``prescribed`` (8) is 1
-        where a leg joint's acceleration is given by ``qdd`` (8) instead; 
+        where a leg joint's acceleration is given by ``qdd`` (8) instead;
         ``f_base`` (6) is an external force ``[n; f]`` on the base in body
         coordinates at its origin; ``n_rotor`` (2) the aerodynamic torque on
         each disc about body z; ``gravity`` (1) the gravitational acceleration
@@ -338,7 +338,8 @@ def _articulated_pass(bodies, tf, tau, prescribed, qdd, cbias, ia, pa, ia0, pa0)
 
 
 def _acceleration_pass(bodies, tf, g0, prescribed, qdd, cbias, pa, u_vec, d_val, u_val, ia0, pa0):
-    """Pass 3 of the forward dynamics: ``nu_dot`` (gravity added back to the base's) and the prescribed joints' torques."""
+    """Pass 3 of the forward dynamics: ``nu_dot`` (gravity added back to the base's) and the prescribed
+    joints' torques."""
     # --- pass 3: accelerations, root to leaves -----------------------------
     a0 = -sp.solve_spd(ia0, pa0)  # a_tilde of the base; its articulated inertia is SPD
     acc_body = []

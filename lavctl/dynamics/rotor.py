@@ -150,10 +150,12 @@ def build_rotor(rotor: Rotor, *, dt: float = 1e-3) -> RotorModel:
         ode=ca.Function("rotor_ode", [x, psi_ref], [xdot], ["x", "psi_ref"], ["xdot"]),
         step=ca.Function("rotor_step", [x, psi_ref], [x_next], ["x", "psi_ref"], ["x_next"]),
         forces=ca.Function(
-            "rotor_forces", [psi], [thrust(rotor, psi), counter_torque(rotor, psi)], ["psi"], ["thrust", "counter_torque"]
+            "rotor_forces", [psi], [thrust(rotor, psi), counter_torque(rotor, psi)], ["psi"],
+            ["thrust", "counter_torque"]
         ),
         trim=ca.Function(
-            "rotor_trim", [thrust_sym], [psi_trim, rpm, i_trim, v_trim], ["thrust"], ["psi", "rpm", "current", "voltage"]
+            "rotor_trim", [thrust_sym], [psi_trim, rpm, i_trim, v_trim], ["thrust"],
+            ["psi", "rpm", "current", "voltage"]
         ),
         voltage=ca.Function(
             "rotor_voltage", [x, psi_ref], [speed_controller_voltage(rotor, psi_ref, x[1])], ["x", "psi_ref"], ["v"]

@@ -345,7 +345,8 @@ def build_leg_servo(
         step=step,
         voltage=ca.Function(f"{name}_voltage", [x, u], [volts], ["x", "u"], ["v"]),
         friction=ca.Function(
-            f"{name}_friction", [omega_s, tau_act_s], [exact_friction(servo, omega_s, tau_act_s)], ["omega", "tau_act"], ["tau_f"]
+            f"{name}_friction", [omega_s, tau_act_s], [exact_friction(servo, omega_s, tau_act_s)], ["omega", "tau_act"],
+            ["tau_f"]
         ),
         friction_smooth=ca.Function(
             f"{name}_friction_smooth", [omega_s], [smooth_friction(servo, omega_s, eps)], ["omega"], ["tau_f"]

@@ -253,7 +253,8 @@ def robust_tune(spec, *, start: Gains | None = None, axes=None, objective: str =
         z0 = np.array([math.log(getattr(getattr(start, a), f)) for a in axes for f in ("kp", "kd")])
         simplex = np.vstack([z0] + [z0 + 0.3 * np.eye(len(z0))[i] for i in range(len(z0))])  # +35 % steps
         opt = minimize(evaluate, z0, method="Nelder-Mead",
-                       options={"maxfev": max_evaluations, "initial_simplex": simplex, "xatol": 0.01, "fatol": 1e-3 * scale})
+                       options={"maxfev": max_evaluations, "initial_simplex": simplex, "xatol": 0.01,
+                                "fatol": 1e-3 * scale})
         best = min(memo, key=lambda k: memo[k][0])
         penalized, cost, cons = memo[best]
         start_penalized = memo[tuple(np.round(z0, 12))][0]
@@ -263,7 +264,8 @@ def robust_tune(spec, *, start: Gains | None = None, axes=None, objective: str =
             pool.shutdown(wait=True, cancel_futures=True)
     return RobustResult(
         gains=gains, start=start, axes=axes, objective=objective, quantile=float(quantile), cost=cost,
-        start_cost=start_cost, constraints=cons, penalized=penalized, start_penalized=start_penalized, feasible=_violation(cons) == 0.0, evaluations=count[0],
+        start_cost=start_cost, constraints=cons, penalized=penalized, start_penalized=start_penalized,
+        feasible=_violation(cons) == 0.0, evaluations=count[0],
         flights=batch.flights, converged=bool(opt.success), message=str(opt.message),
         wall_time_s=time.perf_counter() - began)
 

@@ -44,7 +44,8 @@ __all__ = [
     # synthetic experiments
     "synthesize_experiment", "calibration_load", "PROFILES", "DEFAULT_SET", "CALIBRATIONS",
     # the fit
-    "identify", "ServoFitProblem", "check_identify_dt", "check_identify_size", "parse_free", "SYMBOLS", "DEFAULT_FREE", "DEFAULT_REL_SE_LIMIT", "MAX_DELAY_S",
+    "identify", "ServoFitProblem", "check_identify_dt", "check_identify_size", "parse_free", "SYMBOLS", "DEFAULT_FREE",
+    "DEFAULT_REL_SE_LIMIT", "MAX_DELAY_S",
     "J_PRIOR_FACTOR", "J_RESOLUTION_DEG", "ljung_box",
     # the result
     "IdentificationResult", "ParameterEstimate", "InertiaScale", "Combination", "ExperimentFit",

@@ -348,7 +348,8 @@ def _header(names: list[str], path) -> dict[str, int]:
             )
         missing = [c for c in LED_COLUMNS if c not in index]
         if missing:
-            raise DataFileError(path, "missing from the header (the LED coordinates come as four)", row=1, column=missing[0])
+            raise DataFileError(path, "missing from the header (the LED coordinates come as four)", row=1,
+                                column=missing[0])
     return index
 
 
@@ -475,20 +476,25 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
             raise DataFileError(path, f"time not increasing ({time:g} s after {t[-1]:g} s)", row=line, column=TIME)
         t.append(time)
         ref.append(_number(cells[index[REFERENCE]], path, line, REFERENCE))
-        rate.append(_number(cells[index[REFERENCE_RATE]], path, line, REFERENCE_RATE) if REFERENCE_RATE in index else 0.0)
+        rate.append(_number(cells[index[REFERENCE_RATE]], path, line, REFERENCE_RATE)
+                    if REFERENCE_RATE in index else 0.0)
         given = [bool(cells[index[c]].strip()) for c in measured]
         if any(given) and not all(given):
             column = measured[given.index(False)]
-            raise DataFileError(path, "empty cell in a frame (leave all measurement cells empty for a row without a frame)", row=line, column=column)
+            raise DataFileError(path, "empty cell in a frame "
+                                "(leave all measurement cells empty for a row without a frame)",
+                                row=line, column=column)
         frame.append(all(given))
         lines.append(line)
-        meas.append([_number(cells[index[c]], path, line, c) for c in measured] if all(given) else [math.nan] * len(measured))
+        meas.append([_number(cells[index[c]], path, line, c) for c in measured] if all(given)
+                    else [math.nan] * len(measured))
         _constant(cells, index, path, line, constants)
     if not any(frame):
         raise DataFileError(path, "no measured frames (every row's measurement cells are empty)")
     span = t[-1] - t[0]
     if not (math.isfinite(span) and span <= MAX_SPAN_S):
-        raise DataFileError(path, f"the rows span {span:g} s, more than {MAX_SPAN_S:g} s for one experiment (is it in seconds?)", column=TIME)
+        raise DataFileError(path, f"the rows span {span:g} s, more than {MAX_SPAN_S:g} s for one experiment "
+                            "(is it in seconds?)", column=TIME)
     is_frame = np.array(frame)
     values = np.array(meas, dtype=float)
     led = None
@@ -500,7 +506,8 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         close = is_frame & ~(gap >= MIN_LED_SEPARATION_PX)
         if close.any():
             k = int(np.argmax(close))
-            raise DataFileError(path, f"the two LEDs are {gap[k]:.3g} px apart: no angle", row=lines[k], column=LED_COLUMNS[2])
+            raise DataFileError(path, f"the two LEDs are {gap[k]:.3g} px apart: no angle", row=lines[k],
+                                column=LED_COLUMNS[2])
         frame_gap = gap[is_frame]
         median = float(np.median(frame_gap))
         odd = (frame_gap > LED_SEPARATION_RATIO * median) | (frame_gap < median / LED_SEPARATION_RATIO)

@@ -108,10 +108,12 @@ class _Diverged(LavctlError):
 def check_identify_dt(dt: float, *, dt_name: str = "dt") -> int:
     """The identification's substeps per period at ``dt``, refused above :data:`lavctl.bounds.MAX_IDENTIFY_DT_S`."""
     if not (math.isfinite(dt) and dt > 0):
-        raise LavctlError(f"{option_label(dt_name)} {dt!r}: the servo model's period must be a positive number of seconds")
+        raise LavctlError(f"{option_label(dt_name)} {dt!r}: "
+                          "the servo model's period must be a positive number of seconds")
     if dt > MAX_IDENTIFY_DT_S:
         raise LavctlError(
-            f"{option_label(dt_name)} {dt:g} s: the servo's control period must be at most {MAX_IDENTIFY_DT_S * 1e3:g} ms "
+            f"{option_label(dt_name)} {dt:g} s: the servo's control period must be at most "
+            f"{MAX_IDENTIFY_DT_S * 1e3:g} ms "
             f"(a {1 / MAX_IDENTIFY_DT_S:g} Hz servo loop; the paper's is 1 ms); it is the servo's period, "
             f"not the camera's frame period")
     return substeps_per_period(dt)
@@ -209,12 +211,14 @@ class ServoFitProblem:
         for key, value in start.items():
             if not (math.isfinite(value) and value > 0):
                 raise LavctlError(
-                    f"the starting value of {SYMBOLS[key]} must be positive (the fit works on its logarithm), got {value!r}"
+                    f"the starting value of {SYMBOLS[key]} must be positive (the fit works on its logarithm), "
+                    f"got {value!r}"
                 )
         for e in self.experiments:
             if axis == "yaw" and e.added_gravity_moment != 0.0:
                 raise DataFileError(
-                    e.name, f"a gravity moment of {e.added_gravity_moment:g} N*m on the yaw joint, whose model has none "
+                    e.name, f"a gravity moment of {e.added_gravity_moment:g} N*m on the yaw joint, "
+                    "whose model has none "
                     "(its axis is vertical, so a hanging mass puts no torque on it): fit this experiment on roll",
                     column=ADDED_GRAVITY_MOMENT,
                 )
@@ -247,7 +251,8 @@ class ServoFitProblem:
         self._times = [e.t_frames - e.t[0] for e in self.experiments]
         self._measured_deg = np.concatenate([np.degrees(e.theta_frames) for e in self.experiments])
         self.z0 = np.concatenate(
-            [np.zeros(len(columns)), [e.theta_frames[0] for e in self.experiments], np.zeros(ne if self.fit_delay else 0)]
+            [np.zeros(len(columns)), [e.theta_frames[0] for e in self.experiments],
+             np.zeros(ne if self.fit_delay else 0)]
         )
         self._last: tuple = (None, None)
 
@@ -463,7 +468,8 @@ def identify(
         or a gravity moment added on the yaw axis.
     """
     if not (math.isfinite(rel_se_limit) and 0 < rel_se_limit < WEAK_SPREAD):
-        raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), got {rel_se_limit!r}")
+        raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), "
+                          f"got {rel_se_limit!r}")
     check_distinct_experiments(list(experiments))
     problem = ServoFitProblem(
         vehicle, axis, experiments, free=free, initial=initial, dt=dt, fit_delay=fit_delay, compiled=compiled,
@@ -562,7 +568,8 @@ def _solve(evaluate, z0, n_par, fixed, rel_se_limit, max_nfev):
     if first.status != 0 or first.nfev >= max_nfev:
         return first, 0
     residual, jac = evaluate(first.x)[:2]
-    analysis = IdentifiabilityAnalysis.of(jac[:, list(moving)], len(par), range(len(par)), residual_noise_deg(residual, moving.size))
+    analysis = IdentifiabilityAnalysis.of(jac[:, list(moving)], len(par), range(len(par)),
+                                          residual_noise_deg(residual, moving.size))
     weak = ~(analysis.sv > 1.0 / rel_se_limit)
     basis = np.eye(n)[:, moving]
     if weak.any():
@@ -576,7 +583,8 @@ def _solve(evaluate, z0, n_par, fixed, rel_se_limit, max_nfev):
     return second, int(weak.sum())
 
 
-def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fixed, j_held: bool) -> IdentificationResult:
+def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fixed,
+              j_held: bool) -> IdentificationResult:
     """The result at the solution ``sol``: estimates, SEs, combinations, J_leg, experiments, warnings."""
     residual, jac, sims, q = problem.evaluate(sol.x)
     names, columns, q0, base, z = problem.names, problem.columns, problem.q0, problem.base, sol.x
@@ -687,9 +695,9 @@ def _assemble(problem: ServoFitProblem, sol, held: int, rel_se_limit: float, fix
             f"after {FIRST_STAGE_NFEV} evaluations; the fit went on in the determined subspace"
         )
     return IdentificationResult(
-        axis=axis, parameters=tuple(estimates), covariance=shown.covariance,
-        correlation=corr, singular_values=shown.sv, directions=shown.vt.T, condition_number=cond_number, combinations=tuple(combos), inertia=inertia,
-        tie_ke=problem.tie_ke, experiments=tuple(fits),
+        axis=axis, parameters=tuple(estimates), covariance=shown.covariance, correlation=corr,
+        singular_values=shown.sv, directions=shown.vt.T, condition_number=cond_number, combinations=tuple(combos),
+        inertia=inertia, tie_ke=problem.tie_ke, experiments=tuple(fits),
         residual_rms_deg=float(math.sqrt(rss / m)), noise_deg=sigma, n_frames=m, n_unknowns=n_moving,
         rel_se_limit=rel_se_limit, success=bool(sol.success), message=str(sol.message),
         nfev=int(sol.nfev), njev=int(sol.njev or 0), warnings=tuple(warnings), suggestions=tuple(suggestions),
@@ -738,7 +746,8 @@ def _inertia_scale(problem: ServoFitProblem, scale, j_value: float, j_rel_se: fl
     )
 
 
-def _experiment_fits(problem: ServoFitProblem, z, residual, sims, servo, var_nuisance, n_moving: int) -> list[ExperimentFit]:
+def _experiment_fits(problem: ServoFitProblem, z, residual, sims, servo, var_nuisance,
+                     n_moving: int) -> list[ExperimentFit]:
     """Each experiment at the estimate: its simulation, initial angle (and clock offset) with their SEs,
     residual RMS, the shares of its periods moving, clipped and with a reference rate, and whiteness."""
     experiments, grids, dt, nc = problem.experiments, problem.grids, problem.dt, problem.n_columns

@@ -200,7 +200,8 @@ def j_scaling_exponents(servo, inertia, gravity, columns, q, tie_ke, jc) -> np.n
     """The J scaling direction: relative changes of the columns per relative change of J
     that leave the combinations of :data:`_INVARIANT` unchanged (least squares, minimum
     norm; with Ke untied, J, Kt, a1, a2, a3 all 1 and Ksp, Ksd 0)."""
-    rows = [g for name, *_, g in combination_gradients(servo, inertia, gravity, columns, q, tie_ke) if name in _INVARIANT]
+    rows = [g for name, *_, g in combination_gradients(servo, inertia, gravity, columns, q, tie_ke)
+            if name in _INVARIANT]
     eye = np.eye(len(columns))
     # With both free, the two friction levels each per unit J (the Stribeck shape); an
     # untied Ke stays (it is in volts).
@@ -327,7 +328,8 @@ def diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, pr
             )
     if inertia.free and inertia.basis == "gravity moment":
         warnings.append(
-            f"J is determined through the roll joint's gravity moment G = {problem.gravity_moment:.4g} N*m of the model "
+            f"J is determined through the roll joint's gravity moment G = {problem.gravity_moment:.4g} N*m "
+            "of the model "
             f"file's masses (a 10 % change of J moves the angles by {inertia.angle_change_deg:.2g} deg RMS): J and the "
             "torques are as certain as G, which the standard errors take as exact; a hanging-mass experiment with G "
             "free (--free ...,G) checks it"
@@ -384,7 +386,8 @@ def diagnose(estimates, combos, corr, cond, fits, sol, servo, limit, inertia, pr
             "separate Ksd from a3 and the back-EMF"
         )
     if "static friction / J" in unseen:
-        suggestions.append("steps of several amplitudes in both directions, each coming to rest, determine the friction")
+        suggestions.append("steps of several amplitudes in both directions, each coming to rest, "
+                           "determine the friction")
     if unseen & {"stiffness / J", "damping / J"}:
         suggestions.append("more or longer experiments with the leg in motion determine the stiffness and damping")
     suggestions.append("or fix the parameters of each weak direction at known values (leave them out of --free)")

@@ -44,7 +44,8 @@ __all__ = ["IdentifiedParameter", "IdentifiedUncertainty", "IdentifiedFileError"
 _PER_J_UNITS = {"kt": "1/(A*s^2)", "a1": "1/s^2", "a2": "1/s^2", "a3": "1/s", GRAVITY: "1/s^2"}
 
 
-def write_identified_model(result: IdentificationResult, params: VehicleParams, path, *, sources=None, force: bool = False) -> Path:
+def write_identified_model(result: IdentificationResult, params: VehicleParams, path, *, sources=None,
+                           force: bool = False) -> Path:
     """Write a copy of the model file with the fitted values, their source the data files.
 
     A parameter the data determine gets its relative SE in its source field.
@@ -100,7 +101,8 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
     j = inertia.value_kg_m2
 
     def determined_text(p) -> str:
-        return "; ".join(f"{c.expression} = {c.value:.6g} {c.unit} (relative SE {percent_text(c.rel_se)})" for c in seen[p.name])
+        return "; ".join(f"{c.expression} = {c.value:.6g} {c.unit} (relative SE {percent_text(c.rel_se)})"
+                         for c in seen[p.name])
 
     overrides = {}
     for p in result.parameters:
@@ -134,7 +136,8 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
                 f"fitted at J_leg = {j:.6g} kg*m^2 {where}), which these data do not determine: no SE of its own; "
                 f"it scales as J^{p.j_exponent:.2f}", ratio, determined_text(p)) if t)
         elif math.isfinite(p.rel_se):
-            text = (f"fitted {where}), relative SE {percent_text(p.rel_se)}, above the {percent_text(result.rel_se_limit)} "
+            text = (f"fitted {where}), relative SE {percent_text(p.rel_se)}, "
+                    f"above the {percent_text(result.rel_se_limit)} "
                     "limit: not identifiable" + (f"; the data determined {determined_text(p)}" if seen[p.name] else ""))
         else:
             text = f"fitted {where}) but not identifiable from these data: no standard error" + (
@@ -145,7 +148,8 @@ def write_identified_model(result: IdentificationResult, params: VehicleParams, 
                else math.inf)
         overrides[key] = (p.value_si, text, {"rel_se": own})
         if p.name == "kt" and result.tie_ke:
-            overrides[f"servo.{result.axis}.ke"] = (p.value_si, "equal to Kt in SI units (ideal motor and gear), as Kt: "
+            overrides[f"servo.{result.axis}.ke"] = (p.value_si,
+                                                    "equal to Kt in SI units (ideal motor and gear), as Kt: "
                                                     + text, {"tied_to": "kt"})
         elif p.name == "kt" and "ke" not in result.names:
             ke = params.record(f"servo.{result.axis}.ke")

@@ -82,7 +82,8 @@ STANDARD_GRAVITY = 9.80665
 #: Step levels: "steps" as fractions of the reach (90 % of the joint's nearer limit),
 #: the others in degrees.
 _LEVELS = {
-    "steps": (0, 0.35, -0.2, 1, -1, -0.85, 0.1, -0.45, 0.8, 0.7, -1, 0.5, 0.15, 0.95, -0.6, 0.3, -0.3, 1, 0.6, -0.7, -0.15, 0.4, -1, 0),
+    "steps": (0, 0.35, -0.2, 1, -1, -0.85, 0.1, -0.45, 0.8, 0.7, -1, 0.5, 0.15, 0.95, -0.6, 0.3, -0.3, 1, 0.6, -0.7,
+              -0.15, 0.4, -1, 0),
     "small-steps": (0, 4, 1, -3, -4, 1, 5, 3, -2, 2, -1, 3, -2, -5, -3, 0, 2, 5, 4, 0, -4, -1, 1, 0),
     "stick": (0, 0.5, 0, -0.5, 0, 0.5, -0.5, 0, 0.5, 0, -0.5, 0),
 }
@@ -93,7 +94,8 @@ MIN_DURATION_S = 2 * _LEAD_S
 _HOLD_S = 0.4
 
 
-def reference_profile(kind: str, duration: float, dt: float = 1e-3, *, reach: float = math.radians(27.0)) -> tuple[np.ndarray, np.ndarray]:
+def reference_profile(kind: str, duration: float, dt: float = 1e-3, *,
+                      reach: float = math.radians(27.0)) -> tuple[np.ndarray, np.ndarray]:
     """Reference angle (rad) and rate (rad/s) of a profile at every control period.
 
     Parameters

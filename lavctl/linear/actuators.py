@@ -216,10 +216,13 @@ class ChannelMargins:
             "actuator": self.actuator,
             "gain_margin": finite_or_none(self.gain_margin), "gain_margin_db": finite_or_none(self.gain_margin_db),
             "gain_margin_rad_s": finite_or_none(self.gain_margin_rad_s),
-            "lower_gain_margin": finite_or_none(self.lower_gain_margin), "lower_gain_margin_db": finite_or_none(self.lower_gain_margin_db),
+            "lower_gain_margin": finite_or_none(self.lower_gain_margin),
+            "lower_gain_margin_db": finite_or_none(self.lower_gain_margin_db),
             "lower_gain_margin_rad_s": finite_or_none(self.lower_gain_margin_rad_s),
-            "phase_margin_deg": finite_or_none(self.phase_margin_deg), "crossover_rad_s": finite_or_none(self.crossover_rad_s),
-            "delay_margin_s": finite_or_none(self.delay_margin_s), "delay_margin_samples": finite_or_none(self.delay_margin_samples),
+            "phase_margin_deg": finite_or_none(self.phase_margin_deg),
+            "crossover_rad_s": finite_or_none(self.crossover_rad_s),
+            "delay_margin_s": finite_or_none(self.delay_margin_s),
+            "delay_margin_samples": finite_or_none(self.delay_margin_samples),
             "disk_margin": finite_or_none(self.disk_margin),
             "disk_gain_range": [finite_or_none(v) for v in self.disk_gain_range],
             "disk_phase_margin_deg": finite_or_none(self.disk_phase_margin_deg),
@@ -260,7 +263,8 @@ class DiskMargin:
     def to_dict(self) -> dict:
         return {"alpha": finite_or_none(self.alpha), "alpha_upper_bound": finite_or_none(self.alpha_upper_bound),
                 "gain_range": [finite_or_none(v) for v in self.gain_range],
-                "gain_margin_db": finite_or_none(self.gain_margin_db), "phase_margin_deg": finite_or_none(self.phase_margin_deg),
+                "gain_margin_db": finite_or_none(self.gain_margin_db),
+                "phase_margin_deg": finite_or_none(self.phase_margin_deg),
                 "frequency_rad_s": finite_or_none(self.frequency_rad_s), "message": self.message}
 
 

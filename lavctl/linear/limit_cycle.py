@@ -601,8 +601,10 @@ def compare_limit_cycle(prediction: LimitCyclePrediction, measured: MeasuredLimi
     freq = 100 * (prediction.frequency_rad_s / measured.frequency_rad_s - 1)
     best = [c for c in prediction.candidates if c.stable][-1]
     phase = -freq / best.frequency_pct_per_deg if best.frequency_pct_per_deg else None
-    msg = (f"{prediction.axis}: predicted {prediction.amplitude_deg:.3f} deg at {prediction.frequency_rad_s:.3f} rad/s, "
-           f"measured {measured.amplitude_deg:.3f} deg at {measured.frequency_rad_s:.3f} rad/s: amplitude {amp:+.1f} %, "
+    msg = (f"{prediction.axis}: predicted {prediction.amplitude_deg:.3f} deg "
+           f"at {prediction.frequency_rad_s:.3f} rad/s, "
+           f"measured {measured.amplitude_deg:.3f} deg at {measured.frequency_rad_s:.3f} rad/s: "
+           f"amplitude {amp:+.1f} %, "
            f"frequency {freq:+.1f} %")
     if phase is not None:
         msg += (f" (the balance's frequency moves {best.frequency_pct_per_deg:+.2f} % per degree of lag in N, so the "

@@ -91,7 +91,8 @@ class PhaseCrossing:
         return 20.0 * math.log10(self.factor)
 
     def to_dict(self) -> dict:
-        return {"frequency_rad_s": finite_or_none(self.frequency_rad_s), "factor": finite_or_none(self.factor), "db": finite_or_none(self.db),
+        return {"frequency_rad_s": finite_or_none(self.frequency_rad_s), "factor": finite_or_none(self.factor),
+                "db": finite_or_none(self.db),
                 "where": self.where}
 
 

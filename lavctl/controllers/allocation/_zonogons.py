@@ -335,7 +335,7 @@ def _edge_heights(theta_a, theta_b, xa, xb):
     dtheta = np.mod(theta_b - theta_a, 2 * np.pi)
     chord = xb - xa
     length = np.linalg.norm(chord, axis=-1)
-    tan_a, tan_b = unit(theta_a + np.pi / 2), unit(theta_b + np.pi / 2)
+    tan_a = unit(theta_a + np.pi / 2)
 
     def turn(u, v):  # angle from u to v, rad
         return np.arctan2(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0], (u * v).sum(-1))
@@ -454,7 +454,7 @@ def ray_radii(zg: Zonogons, origin, phi, y_guess=None):
     ny = zg.yaw_lo.size
     span = zg.yaw_hi - zg.yaw_lo
     free = span > 0
-    edges = [np.linspace(l, h, 4) if f else np.array([l, h]) for l, h, f in zip(zg.yaw_lo, zg.yaw_hi, free)]
+    edges = [np.linspace(lo, h, 4) if f else np.array([lo, h]) for lo, h, f in zip(zg.yaw_lo, zg.yaw_hi, free)]
     cells = np.stack(np.meshgrid(*[np.arange(e.size - 1) for e in edges], indexing="ij"), -1).reshape(-1, ny)
     lo0 = np.stack([edges[v][cells[:, v]] for v in range(ny)], -1)
     hi0 = np.stack([edges[v][cells[:, v] + 1] for v in range(ny)], -1)

@@ -187,7 +187,8 @@ def _per_joint(value, what: str) -> np.ndarray:
     if arr.shape == (2, 4):
         arr = arr.reshape(8)
     if arr.shape != (8,):
-        raise ValueError(f"{what} must be a number, 8 values (yaw x 4, roll x 4) or a (2, 4) array, got shape {arr.shape}")
+        raise ValueError(f"{what} must be a number, 8 values (yaw x 4, roll x 4) or a (2, 4) array, "
+                         f"got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{what} must be finite, got {arr.tolist()}")
     return arr
@@ -255,16 +256,19 @@ def _resolve(params: VehicleParams, options: AllocationOptions) -> _Setup:
     nominal = _per_joint(options.nominal, "nominal")
     leg = params.leg
     if leg.yaw_min >= leg.yaw_max or leg.roll_min >= leg.roll_max:
-        raise ValueError(f"joint limits cross: yaw [{leg.yaw_min}, {leg.yaw_max}], roll [{leg.roll_min}, {leg.roll_max}] rad")
+        raise ValueError(f"joint limits cross: yaw [{leg.yaw_min}, {leg.yaw_max}], "
+                         f"roll [{leg.roll_min}, {leg.roll_max}] rad")
     roll_lo, roll_hi = (leg.roll_min, 0.0) if options.roll_direction == LOWER else (0.0, leg.roll_max)
     if roll_lo > roll_hi:
-        raise ValueError(f"the roll limits [{leg.roll_min}, {leg.roll_max}] rad leave no room on the chosen roll branch")
+        raise ValueError(f"the roll limits [{leg.roll_min}, {leg.roll_max}] rad "
+                         "leave no room on the chosen roll branch")
     lo = np.array([leg.yaw_min] * 4 + [roll_lo] * 4)
     hi = np.array([leg.yaw_max] * 4 + [roll_hi] * 4)
     for name in options.fixed:
         for k in _joint_index(name, "fixed"):
             if not lo[k] <= nominal[k] <= hi[k]:
-                raise ValueError(f"fixed joint {JOINT_NAMES[k]}: nominal {nominal[k]:g} rad is outside [{lo[k]:g}, {hi[k]:g}]")
+                raise ValueError(f"fixed joint {JOINT_NAMES[k]}: nominal {nominal[k]:g} rad "
+                                 f"is outside [{lo[k]:g}, {hi[k]:g}]")
             lo[k] = hi[k] = nominal[k]
     # Groups of tied joints, each joint in one group.
     group = list(range(8))

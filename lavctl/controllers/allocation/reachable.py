@@ -148,7 +148,8 @@ class ReachableSet(_PolygonMeasures):
 def _bisect(meets: ca.Function, n_directions: int, label: str) -> ReachableSet:
     """Largest radius along each ray that ``meets`` (g (2, n) -> miss (1, n), m) reaches."""
     if int(n_directions) != n_directions or n_directions < 8 or n_directions % 4:
-        raise ValueError(f"n_directions must be a multiple of 4 of at least 8 (rays along both axes), got {n_directions!r}")
+        raise ValueError(f"n_directions must be a multiple of 4 of at least 8 (rays along both axes), "
+                         f"got {n_directions!r}")
     phi = np.linspace(0.0, 2 * np.pi, int(n_directions), endpoint=False)
     d = np.vstack([np.cos(phi), np.sin(phi)])
     lo, hi = np.zeros(n_directions), np.full(n_directions, MAX_RADIUS_M)
