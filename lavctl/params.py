@@ -515,8 +515,8 @@ def load_gains(path) -> Gains:
         One line naming the file and the dotted key (``roll.kd``) or, for a
         file that is not TOML, the line.
     """
-    path = Path(path) if not (isinstance(path, str) and not path.strip()) else path
     data = read_toml(path, "gains file", lambda p, problem: LavctlError(f"{p}: {problem}"))
+    path = Path(path)
     for name, value in data.items():
         if name not in AXES:
             shown, what = (f"[{show_key(name)}]", "table") if isinstance(value, dict) else (show_key(name), "key")

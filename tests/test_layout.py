@@ -165,7 +165,7 @@ def test_the_public_api_is_large_enough_and_every_name_imports():
     assert len(set(lavctl.__all__)) == len(lavctl.__all__)
     for n in lavctl.__all__:
         assert getattr(lavctl, n) is not None, n
-    assert sorted(dir(lavctl)) == sorted(set(dir(lavctl)))  # dir() lists the lazy names once
+    assert set(lavctl.__all__) <= set(dir(lavctl))  # dir() lists the lazy names before they are loaded
 
 
 _SECTION = re.compile(r"^\s*(Parameters|Returns|Yields|Attributes|Raises|Notes|Examples|See Also)\n\s*-{3,}\s*$",

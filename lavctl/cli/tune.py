@@ -81,10 +81,9 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     """``lavctl tune``: design, fly the gain sets, print or write them (``--robust``: :func:`_tune_robust`)."""
-    from ..fileio import atomic_path
     from ..linear import analyze_axis
     from ..closed_loop import TABLE4, ClosedLoop
-    from ..params import gains_to_toml, load_gains
+    from ..params import load_gains, write_gains
     from ..tuning import AXIS_PATTERN, Designer, with_axis
 
     if args.robust is not None:
@@ -143,8 +142,7 @@ def run(args) -> int:
         header = (f"lavctl tune {axis} ({vehicle.params.name}): {axis} tuned for GM >= {args.gm:g} dB both ways"
                   + (f", PM >= {args.pm:g} deg" if args.pm is not None else "")
                   + f" at the analysis pose ({pose}); the other axes from {sets[-2][1]}")
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(gains_to_toml(tuned, header=header), encoding="utf-8")
+        write_gains(tuned, args.out, header)
         wrote = args.out
     lim = result.limits
     if args.json:
@@ -194,8 +192,7 @@ def _tune_robust(args) -> int:
     from ..exploration.robust import robust_tune, validation_spec
     from ..exploration.spec import load_spec
     from ..exploration.sweep import run_sweep
-    from ..fileio import atomic_path
-    from ..params import gains_to_toml
+    from ..params import write_gains
     from ..tuning import Designer, with_axis
 
     for flag, value in (("AXIS", args.axis or args.axis_opt), ("--gains", args.gains), ("--model", args.model),
@@ -227,9 +224,7 @@ def _tune_robust(args) -> int:
     bar(1.0)
     sets = (("Table 3", table3), ("linear tuner", linear), ("robust", result.gains))
     if args.out is not None:  # the tuned gains are kept whatever the comparison does
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(gains_to_toml(result.gains, f"robust gains from lavctl tune --robust {args.robust}"),
-                           encoding="utf-8")
+        write_gains(result.gains, args.out, f"robust gains from lavctl tune --robust {args.robust}")
     check = validation_spec(spec, sets)
     with tempfile.TemporaryDirectory() as folder:
         judged = run_sweep(check, args.report or os.path.join(folder, "check"), workers=args.workers, progress=False,
