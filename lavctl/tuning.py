@@ -44,9 +44,8 @@ from scipy import optimize
 
 from .conventions import AXES
 from .errors import LavctlError, SimulationError
-from .linear import (COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis, closed_loop,
-                     loop, loop_margins)
-from .linear.axis_loops import check_filter, controller, step_response
+from .linear import COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis
+from .linear.axis_loops import axis_margins, axis_step, check_filter, controller
 from .params import AxisGains, Gains
 
 __all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG", "AxisLimits",
@@ -220,15 +219,14 @@ class Designer:
         for kp, kd, tf in grid:
             if kp > kp_max * (1 + 1e-9):
                 continue
-            m = loop_margins(loop(plant, AxisGains(kp, kd, tf)), frequencies=COARSE_FREQUENCIES_RAD_S,
+            m = axis_margins(plant, AxisGains(kp, kd, tf), frequencies=COARSE_FREQUENCIES_RAD_S,
                              disk=False, check=False)
             if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                     and _gain_margin_shortfall(m, gm_db) <= 0.1:
                 feasible.append((kp, kd, tf))
         chosen = [(t0.kp, t0.kd, t0.tf)]
         g = getattr(base, axis)
-        m = loop_margins(loop(plant, g), frequencies=COARSE_FREQUENCIES_RAD_S,
-                         disk=False, check=False)
+        m = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
         if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                 and _gain_margin_shortfall(m, gm_db) <= 0.1 and g.kp <= kp_max * (1 + 1e-9):
             chosen.append((g.kp, g.kd, g.tf))  # the starting gains compete too: tuning never makes the flight worse
@@ -601,13 +599,12 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
             return 1e6
         # Stability from the closed-loop poles and the worst phase margin over every
         # gain crossover (the cross-checks are left to the final analysis).
-        m = loop_margins(loop(plant, AxisGains(kp, kd, tf_v)), frequencies=COARSE_FREQUENCIES_RAD_S,
+        m = axis_margins(plant, AxisGains(kp, kd, tf_v), frequencies=COARSE_FREQUENCIES_RAD_S,
                          disk=False, check=False)
         if not m.stable or m.phase_margin_deg is None:
             return 1e6
         pm = m.phase_margin_deg
-        cl = closed_loop(plant, AxisGains(kp, kd, tf_v))
-        t, y = step_response(cl, horizon, 20)
+        t, y = axis_step(plant, AxisGains(kp, kd, tf_v), horizon, 20)
         outside = np.flatnonzero(np.abs(1.0 - y) > 0.02)
         settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else (horizon if outside.size else 0.0)
         itae = settle + float(np.sum(t * np.abs(1.0 - y)) * (t[1] - t[0])) / horizon

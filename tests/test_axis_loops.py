@@ -47,3 +47,56 @@ def test_table3_yaw_is_slow_because_of_its_pd_zero(vehicle):
 def test_bad_gains_are_refused():
     with pytest.raises(ValueError, match="gains must be finite and non-negative"):
         analyze_axis(double_integrator(), "roll", AxisGains(-1.0, 0.5))
+
+
+@pytest.mark.parametrize("axis", ["pitch", "roll", "yaw"])
+def test_margins_and_steps_on_the_plants_realisation_equal_those_of_the_full_loop(vehicle, point, axis):
+    """The fast route (the plant reduced once, each loop composed from it) against the 38-state loop reduced whole.
+
+    12 gain sets a decade either side of Table 3's, with and without the rate
+    filter, the last four raised 300-fold (past the largest gain margin, pitch's
+    35 dB = 56x) so that some are unstable: the same verdict, the same hidden modes, margins
+    and crossing frequencies to 1e-8 relative (both refine to ~1e-12 with
+    brentq; 1e-8 leaves room for the two reductions' rounding), the step to
+    1e-9 (samples of order 1).
+    """
+    from lavctl.linear import COARSE_FREQUENCIES_RAD_S, closed_loop, loop, loop_margins
+    from lavctl.linear.axis_loops import axis_margins, axis_step, step_response
+
+    plant = point.model.axis_plant(axis)
+    g0 = getattr(vehicle.params.gains, axis)
+    rng = np.random.default_rng(3)
+    stable = 0
+    for i in range(12):
+        up = 300.0 if i >= 8 else 1.0
+        g = AxisGains(up * g0.kp * 10 ** rng.uniform(-1, 1), up * g0.kd * 10 ** rng.uniform(-1, 1),
+                      (0.0, 0.02, 0.2)[i % 3])
+        full = loop_margins(loop(plant, g), frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
+        fast = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
+        assert (fast.stable, fast.hidden_modes, fast.hidden_integrators) == \
+            (full.stable, full.hidden_modes, full.hidden_integrators), g
+        assert len(fast.gain_crossovers) == len(full.gain_crossovers)
+        assert len(fast.phase_crossings) == len(full.phase_crossings)
+        for a, b in zip(full.gain_crossovers + full.phase_crossings, fast.gain_crossovers + fast.phase_crossings):
+            assert b.frequency_rad_s == pytest.approx(a.frequency_rad_s, rel=1e-8)
+        for name in ("phase_margin_deg", "gain_margin", "downward_gain_margin", "delay_margin_s"):
+            a, b = getattr(full, name), getattr(fast, name)
+            assert (a is None) == (b is None), name
+            if a is not None:
+                assert b == pytest.approx(a, rel=1e-8), name
+        if full.stable:
+            stable += 1
+            _, y_full = step_response(closed_loop(plant, g), 10.0, 7)
+            t, y_fast = axis_step(plant, g, 10.0, 7)
+            assert t[-1] == pytest.approx(10.0, abs=7e-3) and np.max(np.abs(y_fast - y_full)) < 1e-9
+    assert 3 <= stable <= 11  # both verdicts were compared
+
+
+def test_the_held_step_of_a_first_order_lag_is_its_closed_form():
+    """x <- a x + (1 - a): y_k = 1 - a^k exactly; with a stride s the samples are 1 - a^(s k)."""
+    from lavctl.linear.axis_loops import _held_step
+
+    a = 0.97
+    t, y = _held_step(np.array([[a]]), np.array([[1 - a]]), np.array([[1.0]]), np.array([[0.0]]), 1e-3, 2.0, 3)
+    k = np.arange(t.size)
+    assert t.size == 668 and np.max(np.abs(y - (1 - a ** (3 * k)))) < 1e-13

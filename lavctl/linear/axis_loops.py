@@ -24,6 +24,19 @@ the root scan of the gain scale as the independent check. An unstable loop
 has no margins (NaN here, None in :meth:`LoopAnalysis.to_dict`), only the
 range of gain scales that would stabilise it.
 
+**Reduced once.** An axis plant carries all 37 states of the vehicle, and most
+of them (the other axes' integrators and legs) are hidden from its torque and
+angle; reducing each loop ``L`` to its minimal realisation is what a margin
+costs. The plant's own minimal realisation (:func:`plant_realization`) does not
+depend on the gains, so it is computed once per plant and cached, and each
+loop is composed from it and the controller's one state
+(:func:`loop_realization`: the small composition reduced again, the plant's
+hidden modes carried along, since feedback cannot move them). Margins
+(:func:`axis_margins`) and steps (:func:`axis_step`) of a gain set then cost
+milliseconds, not the tenth of a second a 38-state reduction takes; the
+figures agree with those of the full loop to rounding (a test holds them to
+1e-8).
+
 The PD design on these loops (:func:`lavctl.tuning.tune_axis`) is the tuner's.
 """
 
@@ -40,10 +53,11 @@ from ..fileio import finite_or_none
 from ..params import AxisGains
 from .margins import GainRange, LoopMargins, loop_margins
 from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
-from .realization import to_s
+from .realization import Realization, minimal_realization, realization_of, to_s
 
 __all__ = ["COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze", "analyze_axis", "axis_gains",
-           "check_filter", "closed_loop", "controller", "log_frequency_grid", "loop", "step_response"]
+           "axis_margins", "axis_step", "check_filter", "closed_loop", "controller", "log_frequency_grid", "loop",
+           "loop_realization", "plant_realization", "step_response"]
 
 
 def log_frequency_grid(points: int, dt: float = 1e-3) -> np.ndarray:
@@ -231,6 +245,184 @@ def closed_loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpa
     return g.kp * cl[0, 0]
 
 
+#: Minimal realisations of the plants seen, by a digest of their matrices (a plant is reduced once).
+_PLANT_REALIZATIONS: dict[bytes, Realization] = {}
+_MAX_CACHED_PLANTS = 64
+
+
+def plant_realization(plant: control.StateSpace) -> Realization:
+    """The minimal realisation of an axis plant (torque in, angle and rate out), computed once per plant.
+
+    Cached by a digest of the plant's matrices and sampling period, so a plant
+    rebuilt with the same numbers is not reduced again.
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        One axis's plant (:meth:`lavctl.linear.LinearModel.axis_plant`).
+
+    Returns
+    -------
+    lavctl.linear.Realization
+        Its ``hidden`` modes are those neither its torque moves nor its angle and rate see.
+    """
+    import hashlib
+
+    digest = hashlib.sha1()
+    for m in (plant.A, plant.B, plant.C, plant.D):
+        a = np.ascontiguousarray(m, dtype=float)
+        digest.update(repr(a.shape).encode())
+        digest.update(a.tobytes())
+    digest.update(repr(float(plant.dt or 0.0)).encode())
+    key = digest.digest()
+    r = _PLANT_REALIZATIONS.get(key)
+    if r is None:
+        r = realization_of(plant)
+        if len(_PLANT_REALIZATIONS) >= _MAX_CACHED_PLANTS:
+            _PLANT_REALIZATIONS.pop(next(iter(_PLANT_REALIZATIONS)))
+        _PLANT_REALIZATIONS[key] = r
+    return r
+
+
+def _controller_matrices(gains: AxisGains, dt: float):
+    k = controller(gains, dt)
+    return tuple(np.asarray(m, dtype=float).reshape(shape) for m, shape in
+                 ((k.A, (k.nstates, k.nstates)), (k.B, (k.nstates, 2)), (k.C, (1, k.nstates)), (k.D, (1, 2))))
+
+
+def loop_realization(plant: control.StateSpace, gains: AxisGains) -> Realization:
+    """The minimal realisation of ``L = [kp, kd F] P`` (:func:`loop`), composed from the plant's (module docstring).
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        As :func:`loop`.
+    gains : lavctl.params.AxisGains
+        That axis's kp, kd and rate filter tf.
+
+    Returns
+    -------
+    lavctl.linear.Realization
+        ``hidden`` holds the plant's hidden modes and any the controller adds;
+        ``check_error`` the larger of the two reductions' errors.
+    """
+    g = axis_gains(gains)
+    rp = plant_realization(plant)
+    dt = rp.dt
+    ak, bk, ck, dk = _controller_matrices(g, dt)
+    n, m = rp.order, ak.shape[0]
+    # Series: u -> P -> (angle, rate) -> K -> torque.
+    a = np.block([[rp.A, np.zeros((n, m))], [bk @ rp.C, ak]])
+    b = np.vstack([rp.B, bk @ rp.D])
+    c = np.hstack([dk @ rp.C, ck])
+    d = dk @ rp.D
+    r = minimal_realization(a, b, c, d, dt)
+    return Realization(r.A, r.B, r.C, r.D, dt, np.concatenate([rp.hidden, r.hidden]),
+                       max(rp.check_error, r.check_error))
+
+
+def axis_margins(plant: control.StateSpace, gains: AxisGains, **kwargs) -> LoopMargins:
+    """:func:`lavctl.linear.margins.loop_margins` of :func:`loop`, on :func:`loop_realization` (fast).
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        As :func:`loop`.
+    gains : lavctl.params.AxisGains
+        That axis's kp, kd and rate filter tf.
+    **kwargs
+        ``frequencies``, ``disk``, ``scan``, ``check`` of :func:`~lavctl.linear.margins.loop_margins`.
+
+    Returns
+    -------
+    lavctl.linear.LoopMargins
+    """
+    return loop_margins(loop(plant, gains), realization=loop_realization(plant, gains), **kwargs)
+
+
+def _closed_matrices(plant: control.StateSpace, gains: AxisGains):
+    """Reference to angle, ``u = kp r - [kp, kd F] y``, on the plant's minimal realisation: (a, b, c, d, dt)."""
+    g = axis_gains(gains)
+    rp = plant_realization(plant)
+    ak, bk, ck, dk = _controller_matrices(g, rp.dt)
+    n, m = rp.order, ak.shape[0]
+    # u = (1 + Dk Dp)^-1 (kp r - Ck xk - Dk Cp xp): the loop's direct feedthrough solved for u.
+    inv = 1.0 / (1.0 + (dk @ rp.D)[0, 0])
+    u_x = -inv * np.hstack([dk @ rp.C, ck])  # u per state (xp, xk)
+    u_r = inv * g.kp
+    a = np.block([[rp.A, np.zeros((n, m))], [bk @ rp.C, ak]]) + np.vstack([rp.B, bk @ rp.D]) @ u_x
+    b = np.vstack([rp.B, bk @ rp.D]) * u_r
+    c = np.hstack([rp.C[:1], np.zeros((1, m))]) + rp.D[:1] @ u_x
+    d = rp.D[:1] * u_r
+    return a, b, c, d, rp.dt
+
+
+def _closed_response(plant, gains, w) -> np.ndarray:
+    """Frequency response of :func:`closed_loop` at ``w`` rad/s, on the plant's minimal realisation."""
+    a, b, c, d, dt = _closed_matrices(plant, gains)
+    return Realization(a, b, c, d, dt, np.zeros(0, complex), 0.0).response(w)[:, 0, 0]
+
+
+def axis_step(plant: control.StateSpace, gains: AxisGains, duration: float,
+              stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-step response of :func:`closed_loop` (reference to angle), on the plant's minimal realisation.
+
+    Parameters
+    ----------
+    plant : control.StateSpace
+        As :func:`loop` (sampled).
+    gains : lavctl.params.AxisGains
+        That axis's kp, kd and rate filter tf.
+    duration : float
+        Length, s.
+    stride : int
+        The response is sampled every ``stride`` periods.
+
+    Returns
+    -------
+    t, y : ndarray
+        Times (s) and the angle per unit reference (exact samples of the held-input response).
+    """
+    a, b, c, d, dt = _closed_matrices(plant, gains)
+    if not dt:
+        raise ValueError("axis_step needs a sampled plant (dt > 0)")
+    return _held_step(a, b, c, d, dt, duration, stride)
+
+
+#: Magnitude below which :func:`_held_step` sets a Markov parameter to zero (far below any figure's rounding).
+_FLUSH = 1e-200
+
+
+def _held_step(a, b, c, d, dt, duration, stride):
+    """Samples every ``stride`` periods of the step response of ``x <- a x + b``, ``y = c x + d``, from rest.
+
+    With ``a_s = a^stride`` and ``b_s`` the input's sum over a stride, ``x_j = sum_(i<j) a_s^i b_s``,
+    so ``y_j = d + sum_(i<j) c a_s^i b_s``: a cumulative sum of the Markov parameters ``c a_s^i``,
+    formed by doubling (``c a_s^(i+h) = (c a_s^i) a_s^h``), each doubling one matrix product.
+    """
+    n = a.shape[0]
+    a_s, b_s = np.eye(n, dtype=a.dtype), np.zeros_like(b[:, 0])
+    for _ in range(stride):
+        b_s = a @ b_s + b[:, 0]
+        a_s = a @ a_s
+    count = int(round(duration / (dt * stride))) + 1
+    rows = np.empty((max(count - 1, 1), n), dtype=a.dtype)  # c a_s^i
+    rows[0] = c[0]
+    h, a_h = 1, a_s
+    while h < rows.shape[0]:
+        k = min(h, rows.shape[0] - h)
+        rows[h:h + k] = rows[:k] @ a_h
+        # Decayed modes' entries would go subnormal, which slows every product 100-fold: flushed to zero.
+        block = rows[h:h + k]
+        block[np.abs(block) < _FLUSH] = 0.0
+        h += k
+        a_h = a_h @ a_h
+    y = np.empty(count)
+    y[0] = np.real(d[0, 0])
+    y[1:] = np.real(d[0, 0] + np.cumsum(rows[: count - 1] @ b_s))
+    return np.arange(count) * dt * stride, y
+
+
 #: A coarser grid, for the tuning's many evaluations.
 COARSE_FREQUENCIES_RAD_S = log_frequency_grid(400)
 
@@ -286,15 +478,14 @@ def analyze_axis(plant: control.StateSpace, axis: str, gains: AxisGains, *, step
     w = FREQUENCIES_RAD_S if frequencies is None else np.asarray(frequencies, dtype=float)
     g = axis_gains(gains, axis)
     kp, kd, tf = g.kp, g.kd, g.tf
-    ell = loop(plant, g)
-    m = loop_margins(ell, frequencies=frequencies, disk=disk)
+    m = axis_margins(plant, g, frequencies=frequencies, disk=disk)
     cl = closed_loop(plant, g)
     poles = cl.poles()
     poles = np.log(poles.astype(complex)) / cl.dt if cl.dt else poles  # as s-plane rates, rad/s
     stable = m.stable
     nan = math.nan
     if stable:
-        t, y = step_response(cl, step_time_s, stride)
+        t, y = axis_step(plant, g, step_time_s, stride) if cl.dt else step_response(cl, step_time_s, stride)
         # Against the reference (1), as lavctl's nonlinear metrics are.
         try:
             info = control.step_info(y, T=t, yfinal=1.0, SettlingTimeThreshold=0.02)
@@ -302,7 +493,7 @@ def analyze_axis(plant: control.StateSpace, axis: str, gains: AxisGains, *, step
         except IndexError:  # python-control's step_info when the response never rises to 10 %
             step = {k: nan for k in ("RiseTime", "SettlingTime", "Overshoot", "Peak")}
         step["final_value"] = float(y[-1])
-        mag = np.abs(np.ravel(cl.frequency_response(w).complex))
+        mag = np.abs(_closed_response(plant, g, w))
         below = np.flatnonzero(mag < abs(mag[0]) / math.sqrt(2))
         bandwidth = float(w[below[0]]) if below.size else math.inf
         gain_db = m.gain_margin_db if m.gain_margin is not None else math.inf

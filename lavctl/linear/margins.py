@@ -430,7 +430,8 @@ def _winding_half(r: Realization, shift: float) -> float | None:
     return None
 
 
-def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, check: bool = True) -> LoopMargins:
+def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, check: bool = True,
+                 realization: Realization | None = None) -> LoopMargins:
     """Stability and margins of ``feedback(L)`` (negative unity feedback; see the module docstring).
 
     Parameters
@@ -449,9 +450,18 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         Run the cross-checks (Nyquist count, root scan); ``False`` (for a
         tuner's many evaluations) leaves ``nyquist_*`` None and ``gain_range``
         None.
+    realization : lavctl.linear.Realization, optional
+        ``L``'s minimal realisation if already known (with its hidden modes),
+        e.g. :func:`lavctl.linear.axis_loops.loop_realization`, composed from a
+        plant's; ``L`` is then still what the crossings are checked on.
     """
     L, dt = _as_siso(L)
-    r = realization_of(L)
+    if realization is not None and (realization.B.shape[1], realization.C.shape[0]) != (1, 1):
+        raise ValueError(f"realization must be SISO like L, got {realization.C.shape[0]} outputs and "
+                         f"{realization.B.shape[1]} inputs")
+    if realization is not None and float(realization.dt or 0.0) != dt:
+        raise ValueError(f"realization's sampling period {realization.dt!r} s is not L's ({dt!r} s)")
+    r = realization_of(L) if realization is None else realization
     messages = []
     if r.check_error > 1e-6:
         messages.append(f"the minimal realisation's frequency response differs from L's by {r.check_error:.1e} "

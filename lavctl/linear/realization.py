@@ -92,6 +92,11 @@ class Realization:
         """Transfer matrix (len(x), p, m) at complex points ``x`` (s or z)."""
         x = np.atleast_1d(np.asarray(x, dtype=complex))
         n = self.order
+        if x.size == 1 and n:  # one point (a root finder's evaluation): solved directly, without the batching
+            try:
+                return (self.C @ np.linalg.solve(x[0] * np.eye(n) - self.A, self.B) + self.D)[None]
+            except np.linalg.LinAlgError:
+                return np.full((1,) + self.D.shape, np.inf, complex)
         out = np.empty((x.size,) + self.D.shape, complex)
         eye = np.eye(n)
         for start in range(0, x.size, 256):
@@ -169,7 +174,8 @@ def minimal_realization(a, b, c, d, dt: float = 0.0, *, tol: float = RANK_TOL,
     Parameters
     ----------
     a, b, c, d : array_like
-        State-space matrices (real).
+        State-space matrices, real or complex (a complex realisation of a real system, such as
+        one composed of minimal realisations, keeps its frequency response).
     dt : float
         Sampling period, s (0: continuous); the eigenvalues are z then.
     tol : float
@@ -182,8 +188,10 @@ def minimal_realization(a, b, c, d, dt: float = 0.0, *, tol: float = RANK_TOL,
     (which rounding-level entries of ``a`` can make extreme), and failing that
     the original (scaled) realisation is returned, with nothing removed.
     """
-    a, b, c = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (a, b, c))
-    d = np.atleast_2d(np.asarray(d, dtype=float))
+    mats = [np.atleast_2d(np.asarray(m)) for m in (a, b, c, d)]
+    # A complex realisation (a composition of minimal ones, say) is reduced in complex arithmetic as it is.
+    kind = complex if any(np.iscomplexobj(m) for m in mats) else float
+    a, b, c, d = (m.astype(kind) for m in mats)
     n = a.shape[0]
     if n == 0:
         return Realization(np.zeros((0, 0), complex), np.zeros((0, d.shape[1]), complex),
