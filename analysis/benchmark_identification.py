@@ -37,7 +37,7 @@ import lavctl
 from lavctl import identification as ident
 from lavctl import synthesize_experiment
 from lavctl.codegen import compile_function
-from lavctl.dynamics.servo import substeps_per_period
+from lavctl.dynamics.servo import MODEL_INPUTS, SERVO_FIELDS, substeps_per_period, symbolic_period
 from lavctl.identification import servo_model
 from lavctl.leg_response import hermite_at
 
@@ -48,7 +48,7 @@ FREE = tuple(OFF)
 
 def forward_chunk(n_substeps: int, dt: float) -> ca.Function:
     """The servo model alone (no sensitivities), all parameters as inputs, compiled."""
-    p, x, u, x_next = servo_model.symbolic_period(n_substeps, dt)
+    p, x, u, x_next = symbolic_period(n_substeps, dt)
     step = ca.Function("servo_forward_step", [x, u, p], [x_next], {"cse": True})
     return compile_function(step.mapaccum("servo_forward_bench", servo_model._CHUNK), flags=("-O2",))[0]
 
@@ -59,9 +59,9 @@ def finite_difference_fit(vehicle, experiment, initial):
     leg = vehicle.leg_servo(AXIS)
     names = FREE
     chunk = forward_chunk(substeps_per_period(leg.dt), leg.dt)
-    p0 = np.array([getattr(base, f) for f in servo_model.SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
-    index = [servo_model.MODEL_INPUTS.index(n) for n in names]
-    ke = servo_model.MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
+    p0 = np.array([getattr(base, f) for f in SERVO_FIELDS] + [leg.inertia, leg.gravity_moment])
+    index = [MODEL_INPUTS.index(n) for n in names]
+    ke = MODEL_INPUTS.index("ke")  # Ke = Kt, as identify ties them
     q0 = np.array([initial[n] for n in names])
     ref, rate = experiment.reference_on_grid(leg.dt)
     times = experiment.t_frames - experiment.t[0]

@@ -4,7 +4,9 @@ The experiment of the paper's Section 2 (Figs. 4-7): one joint, driven by its
 servo through the reference angle, the rest of the vehicle held still. The
 plant is :attr:`lavctl.dynamics.servo.LegServo.step` (stick-slip friction, RK4
 substeps), run as one CasADi ``mapaccum`` per chunk of samples so no Python
-code runs per time step.
+code runs per time step: compiled once with the joint's numbers as an input
+(:func:`lavctl.dynamics.servo.parametric_trajectory`), so every model file and
+every fitted parameter set flies the same library.
 
 Also here: :func:`rest_offset_band`, the steady-state error a PD servo
 without integral action can be left with. At rest the coil current is v/R
@@ -15,6 +17,7 @@ gravity and any external torque, stays inside the static friction ``tau_s``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +26,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from .dynamics.servo import TRAJECTORY_CHUNK as _CHUNK
-from .dynamics.servo import LegServo
+from .dynamics.servo import LegServo, model_inputs, parametric_trajectory
 from .errors import SimulationError
 from .fileio import write_columns_csv
 
@@ -223,9 +226,10 @@ def simulate_leg(
     volts = np.empty(n + 1)
     states[:, 0] = (theta0, 0.0, 0.0)
     x = states[:, :1]
+    trajectory, p = _trajectory(model)
     for start in range(0, n, _CHUNK):
         stop = min(start + _CHUNK, n)
-        xs, vs = model.trajectory(x, inputs[:, start : start + _CHUNK])
+        xs, vs = trajectory(x, inputs[:, start : start + _CHUNK], *p)
         xs, vs = np.asarray(xs), np.asarray(vs).ravel()
         bad = ~np.all(np.isfinite(xs[:, : stop - start]), axis=0)
         if bad.any():
@@ -250,6 +254,29 @@ def simulate_leg(
         omega_ref=rate_full,
         dt=model.dt,
     )
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_trajectory(n_substeps: int, dt: float):
+    """:func:`lavctl.dynamics.servo.parametric_trajectory`, compiled once (cached on disk); None without a compiler."""
+    from .codegen import compile_function
+
+    fun, backend = compile_function(parametric_trajectory(n_substeps, dt), flags=("-O2",))
+    return fun if backend == "compiled" else None
+
+
+def _trajectory(model: LegServo):
+    """The chunk Function a leg is flown with and its extra arguments.
+
+    The compiled parametric trajectory with the joint's numbers as its input (one
+    compile serves every model file; 15x faster than the virtual machine), or,
+    with no C compiler, the leg's own :attr:`LegServo.trajectory` (its numbers
+    folded in, which the virtual machine runs faster).
+    """
+    compiled = _compiled_trajectory(model.n_substeps, model.dt)
+    if compiled is None:
+        return model.trajectory, ()
+    return compiled, (model_inputs(model.servo, model.inertia, model.gravity_moment),)
 
 
 def rest_offset_band(model: LegServo, theta_ref: float, tau_ext: float = 0.0) -> tuple[float, float]:

@@ -24,12 +24,12 @@ REPO = PACKAGE.parent
 # The layers, first to last. A module belongs to the first entry that is its dotted name or
 # a prefix of it (``dynamics`` holds ``dynamics.servo``).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("conventions", "units", "errors", "strict_toml", "bounds", "fileio", "plausibility"),
+    ("conventions", "units", "errors", "strict_toml", "bounds", "fileio", "plausibility", "codegen"),
     ("params",),
     ("dynamics",),
     ("controllers",),
     ("vehicle", "leg_response"),
-    ("codegen", "integrator"),
+    ("integrator",),
     ("flight", "metrics"),
     ("closed_loop",),
     ("linear",),

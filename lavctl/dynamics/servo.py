@@ -59,14 +59,16 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from ..bounds import MAX_SERVO_SUBSTEPS
 from ..errors import LavctlError
 from ..params import Servo
 from .etd import etd_rk4
 
-__all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "pd_voltage", "current_rate", "slip_friction",
-    "exact_friction", "smooth_friction", "LegServo", "substeps_per_period", "period_expression", "build_leg_servo"]
+__all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "MODEL_INPUTS", "SERVO_FIELDS", "pd_voltage",
+           "current_rate", "slip_friction", "exact_friction", "smooth_friction", "LegServo", "substeps_per_period",
+           "period_expression", "symbolic_period", "parametric_trajectory", "model_inputs", "build_leg_servo"]
 
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
@@ -272,6 +274,59 @@ def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_subs
     for _ in range(int(n_substeps)):
         x_next = substep(x_next, u, *free)
     return x_next
+
+
+#: The servo's fields, in the order of :data:`MODEL_INPUTS`.
+SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
+#: Inputs ``p`` of the parametric period (:func:`symbolic_period`): the servo's fields, then J_leg and the
+#: gravity moment.
+MODEL_INPUTS = (*SERVO_FIELDS, "inertia", "gravity_moment")
+
+
+def model_inputs(servo: Servo, inertia: float, gravity_moment: float) -> np.ndarray:
+    """The vector ``p`` of :data:`MODEL_INPUTS` for one joint (SI)."""
+    return np.array([float(getattr(servo, f)) for f in SERVO_FIELDS] + [float(inertia), float(gravity_moment)])
+
+
+def symbolic_period(n_substeps: int, dt: float):
+    """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
+
+    ``p`` holds :data:`MODEL_INPUTS`; ``x_next`` is :func:`period_expression` of
+    them, so one CasADi Function serves every model file (the identification
+    differentiates it; :func:`parametric_trajectory` runs it).
+    """
+    n_p = len(MODEL_INPUTS)
+    p = ca.SX.sym("p", n_p)
+    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 3)
+    x_next = period_expression(
+        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
+    )
+    return p, x, u, x_next
+
+
+def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_trajectory") -> ca.Function:
+    """``(x0, U, p) -> (X, V)``: :attr:`LegServo.trajectory` with the joint's numbers as the input ``p``.
+
+    ``TRAJECTORY_CHUNK`` control periods (the columns of ``U``); ``p`` is one
+    column of :data:`MODEL_INPUTS`, held over the chunk. One substep with its
+    friction events is folded ``n_substeps`` times per period, so the generated
+    C holds one substep and a loop: built for compiling once for every model
+    file (:func:`lavctl.leg_response.simulate_leg` does).
+    """
+    p1, x1, u1, x_sub = symbolic_period(1, dt / n_substeps)
+    substep = ca.Function("servo_substep", [x1, u1, p1], [x_sub])
+    servo = Servo(**{f: p1[k] for k, f in enumerate(SERVO_FIELDS)})
+    volts = ca.Function("servo_volts", [x1, u1, p1], [pd_voltage(servo, x1[0], x1[1], u1[0], u1[1])])
+    xs, us, ps = ca.MX.sym("x", 3), ca.MX.sym("u", 3), ca.MX.sym("p", len(MODEL_INPUTS))
+    # fold() takes u and p per substep; one column each, called from MX, is held over the period.
+    x_next = substep.fold(int(n_substeps))(xs, us, ps) if n_substeps > 1 else substep(xs, us, ps)
+    period = ca.Function("servo_period", [xs, us, ps], [x_next, volts(xs, us, ps)])
+    chunk = period.mapaccum("servo_chunk", TRAJECTORY_CHUNK)
+    x0, big_u = ca.MX.sym("x0", 3), ca.MX.sym("U", 3, TRAJECTORY_CHUNK)
+    big_x, big_v = chunk(x0, big_u, ps)
+    return ca.Function(name, [x0, big_u, ps], [big_x, big_v], ["x0", "U", "p"], ["X", "V"])
 
 
 def build_leg_servo(

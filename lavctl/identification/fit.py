@@ -66,9 +66,8 @@ from .identifiability import (
     ljung_box,
 )
 from .result import Combination, ExperimentFit, IdentificationResult, InertiaScale, ParameterEstimate
+from ..dynamics.servo import MODEL_INPUTS, SERVO_FIELDS
 from .servo_model import (
-    MODEL_INPUTS,
-    SERVO_FIELDS,
     GRAVITY,
     INERTIA,
     MAX_DELAY_S,

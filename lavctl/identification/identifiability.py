@@ -53,7 +53,8 @@ import casadi as ca
 import numpy as np
 
 from ..params import Servo
-from .servo_model import SERVO_FIELDS, GRAVITY, INERTIA, MAX_DELAY_S
+from ..dynamics.servo import SERVO_FIELDS
+from .servo_model import GRAVITY, INERTIA, MAX_DELAY_S
 
 __all__ = [
     "J_RESOLUTION_DEG", "J_PRIOR_FACTOR", "CORRELATION_WARNING", "WEAK_SPREAD", "WEAK_COUPLING",

@@ -4,8 +4,8 @@ and the forward sensitivities rolled out in compiled chunks of control periods.
 * **Names.** :data:`SYMBOLS` maps the parameters a fit may free (the servo's
   fields, J_leg and the roll joint's gravity moment) to the paper's symbols;
   :func:`parse_free` reads user spellings.
-* **Model.** :func:`symbolic_period` is the single-leg servo of
-  :mod:`lavctl.dynamics.servo` (Eqs. 1-6, stick-slip friction with located
+* **Model.** :func:`lavctl.dynamics.servo.symbolic_period` is the single-leg servo
+  (Eqs. 1-6, stick-slip friction with located
   break-away and stop) over one control period, with every model input a
   symbol, so one CasADi Function serves every model file and starting point.
 * **Sensitivities.** Forward sensitivities ``S = dx/dp`` are carried through
@@ -16,18 +16,16 @@ and the forward sensitivities rolled out in compiled chunks of control periods.
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import functools
 
 import casadi as ca
 import numpy as np
 
-from ..dynamics.servo import period_expression
+from ..dynamics.servo import symbolic_period
 from ..errors import LavctlError
-from ..params import Servo
 
-__all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free", "symbolic_period"]
+__all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free"]
 
 #: Parameters a fit may free, by field name, with the symbols of Eqs. 1-6: the servo's,
 #: J_leg of Eq. 5 (``"inertia"``: the links' inertia about the joint plus the armature) and
@@ -40,9 +38,7 @@ SYMBOLS = {
 _ALIASES = {"j_leg": "inertia", "jleg": "inertia"}
 INERTIA = "inertia"
 GRAVITY = "gravity_moment"
-SERVO_FIELDS = tuple(f.name for f in dataclasses.fields(Servo))
-#: Inputs of the model Function: the servo's fields, then J_leg and the gravity moment.
-MODEL_INPUTS = (*SERVO_FIELDS, INERTIA, GRAVITY)
+# MODEL_INPUTS (lavctl.dynamics.servo) ends with INERTIA and GRAVITY: the model Function's last two inputs.
 #: Control periods per call of the compiled rollout (:func:`rollout_sensitivities`).
 _CHUNK = 1000
 #: Largest clock offset between video and log a fit with ``fit_delay`` can represent, s.
@@ -76,23 +72,6 @@ def parse_free(names) -> tuple[str, ...]:
 
 # ---------------------------------------------------------------------------
 # the model with its sensitivities (symbolic construction, built once)
-
-
-def symbolic_period(n_substeps: int, dt: float):
-    """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
-
-    ``p`` holds the servo's fields, then J_leg and the gravity moment
-    (``MODEL_INPUTS``); ``x_next`` is :func:`period_expression` of them.
-    """
-    n_p = len(MODEL_INPUTS)
-    p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
-    x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 3)
-    x_next = period_expression(
-        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
-    )
-    return p, x, u, x_next
 
 
 @functools.lru_cache(maxsize=None)
