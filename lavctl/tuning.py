@@ -167,7 +167,7 @@ class Designer:
 
     def tune_in_flight(self, axis: str, *, base: Gains | None = None, linear: AxisTuning | None = None,
                        patterns=None, duration_s: float = 25.0, tail_s: float = 5.0, max_flights: int = 6,
-                       pm_deg: float | None = None, gm_db: float = DEFAULT_GM_DB, compile: bool = False,
+                       pm_deg: float | None = None, gm_db: float = DEFAULT_GM_DB, compile: bool = True,
                        design_filter: bool = True, progress=None) -> "FlightTuning":
         """The linear design refined in the nonlinear flight: least friction limit cycle within the margins.
 
@@ -184,7 +184,9 @@ class Designer:
         (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. The linear
         design is always among those flown, and so are the starting gains where
         they meet the same margins. ``design_filter=False`` keeps the linear
-        design's filter time constant in every candidate.
+        design's filter time constant in every candidate. Every candidate flies
+        on one closed loop whose gains are a run-time input (compiled once and
+        cached on disk; ``compile=False`` flies CasADi's virtual machine).
         """
         from .closed_loop import TABLE4, ClosedLoop
 
@@ -235,12 +237,14 @@ class Designer:
         if rest and room > 0:
             chosen += rest[::max(1, len(rest) // room)][:room]
         setup = self.flight_setup()
+        # One loop for every candidate: the gains are a run-time input of its code, so none recompiles.
+        loop_ = ClosedLoop(self.vehicle, gains=base, allocation=setup["allocation"], compile=compile)
         candidates, departed = [], []
         for i, (kp, kd, tf) in enumerate(chosen):
             gains = with_axis(base, axis, kp, kd, tf)
-            loop_ = ClosedLoop(self.vehicle, gains=gains, allocation=setup["allocation"], compile=compile)
             try:
-                flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"]) for p in patterns]
+                flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"], gains=gains)
+                           for p in patterns]
             except SimulationError as exc:  # left the flight envelope: this candidate loses, the others go on
                 departed.append(f"kp {kp:.4g}, kd {kd:.4g}: {exc}")
             else:

@@ -127,14 +127,14 @@ def run(args) -> int:
     pattern = AXIS_PATTERN[axis]
     setup = designer.flight_setup()
     flights, same_as = {}, {}
+    # One compiled loop (the in-flight tuner's, cached on disk) flies every set: the gains are its run-time input.
+    loop = ClosedLoop(vehicle, gains=base, allocation=setup["allocation"])
     for label, _, gains, _ in sets:
         twin = next((other for other, _, g, _ in sets if other in flights and g == gains), None)
         if twin is not None:  # identical gains fly the identical flight
             flights[label], same_as[label] = flights[twin], twin
             continue
-        # One flight per gain set: uncompiled is quicker than a fresh C build here.
-        loop = ClosedLoop(vehicle, gains=gains, allocation=setup["allocation"], compile=False)
-        flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"])
+        flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"], gains=gains)
     pose = pose_text(designer.pose)
     tail = _tail(args.duration)
     wrote = None

@@ -560,6 +560,24 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, omega=None, disk: bool = T
     return ActuatorLoops(**common, channels=channels, disk=dm, message=message)
 
 
+def _perron_bound(m: np.ndarray) -> float:
+    """``sigma_max(D m D^-1)`` with ``D = diag(sqrt(y / x))`` from the Perron vectors of ``|m|`` (an upper bound on mu).
+
+    Any diagonal scaling bounds the structured singular value of scalar complex
+    blocks from above; this one (Safonov's) is near the optimal one: on the
+    vehicle's loops it equals slycot's ``ab13md`` to 1e-15, where the Osborne
+    balance is 2-2.6 times above it.
+    """
+    a = np.abs(m)
+
+    def perron(b):
+        values, vectors = np.linalg.eig(b)
+        return np.maximum(np.abs(vectors[:, int(np.argmax(values.real))].real), 1e-150)
+
+    d = np.sqrt(perron(a.T) / perron(a))
+    return float(np.linalg.norm(d[:, None] * m / d[None, :], 2))
+
+
 def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> DiskMargin:
     """python-control's balanced ``disk_margins`` of a square loop, minimised over frequency.
 
@@ -568,9 +586,12 @@ def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> 
     where ``S - I/2`` is nearly scalar (low frequencies, ``S`` near 0). So it
     is called only where it can matter: ``mu`` lies between the spectral
     radius (and the largest diagonal entry) and the largest singular value of
-    the Osborne-balanced matrix, so a frequency whose upper bound is below the
-    grid's largest lower bound cannot hold the worst ``mu``, exactly. The
-    survivors of ``omega`` (default :func:`frequency_grid` with 600 points),
+    the matrix scaled diagonally (the Osborne balance, or the Perron scaling of
+    :func:`_perron_bound` where lower), so a frequency whose upper bound is below the
+    grid's largest lower bound cannot hold the worst ``mu``, exactly; the
+    survivors are evaluated largest upper bound first, and the search stops at
+    the first whose upper bound is below the largest ``mu`` found (exact too).
+    The survivors of ``omega`` (default :func:`frequency_grid` with 600 points),
     then a finer grid between the neighbours of the worst, go to
     ``disk_margins``. The loop's closed loop must be stable (the caller checks).
     """
@@ -582,7 +603,8 @@ def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> 
         m = np.linalg.inv(np.eye(n) + np.moveaxis(resp, 2, 0)) - 0.5 * np.eye(n)
         lower = np.maximum(np.max(np.abs(np.linalg.eigvals(m)), axis=1),
                            np.max(np.abs(np.diagonal(m, axis1=1, axis2=2)), axis=1))
-        upper = np.array([np.linalg.norm(linalg.matrix_balance(mk, permute=False)[0], 2) for mk in m])
+        upper = np.array([min(np.linalg.norm(linalg.matrix_balance(mk, permute=False)[0], 2), _perron_bound(mk))
+                          for mk in m])
         return lower, np.maximum(upper, lower)
 
     def worst(freqs, floor):
@@ -591,9 +613,16 @@ def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> 
         keep = np.flatnonzero(upper >= max(floor, mu_low))
         if keep.size == 0:  # nothing here can beat the floor
             return math.inf, 0, mu_low
-        alpha, _, _ = control.disk_margins(ell, freqs[keep], returnall=True)
-        k = int(np.argmin(alpha))
-        return float(alpha[k]), int(keep[k]), mu_low
+        # Largest upper bound first; once a frequency's upper bound is below the largest mu
+        # found so far it cannot hold the worst, nor can any after it (branch and bound).
+        best, k = math.inf, 0
+        for i in keep[np.argsort(-upper[keep], kind="stable")]:
+            if upper[i] * best * (1 + 1e-9) < 1.0:  # 1e-9: the bounds' rounding never prunes a tie
+                break
+            alpha = float(control.disk_margins(ell, freqs[i:i + 1], returnall=True)[0][0])
+            if (alpha, i) < (best, k):
+                best, k = alpha, int(i)
+        return best, k, mu_low
 
     alpha, k, mu_low = worst(w, 0.0)
     fine = np.linspace(w[max(k - 1, 0)], w[min(k + 1, w.size - 1)], 41)
