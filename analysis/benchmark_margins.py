@@ -10,9 +10,13 @@ them (0.2, 0.13: the sampled loop is stable there), times in the same run:
   ``stability_margins(frd(L, FREQUENCIES_RAD_S))`` (2,500 grid points; the
   ``frd`` evaluation is included, as ``loop_margins`` evaluates ``L`` too);
 * ``lavctl.linear.loop_margins(L)`` in full: closed-loop poles, refined
-  crossings, disk margin, the Nyquist count and the root scan of the gain;
+  crossings, disk margin, the Nyquist count and the root scan of the gain,
+  with ``L``'s 38 states reduced to its minimal realisation on every call;
+* the same as ``lavctl.linear.axis_margins(plant, gains)``: on the plant's
+  minimal realisation, reduced once and cached, with each loop composed from it;
 * ``loop_margins(L, check=False, disk=False, frequencies=COARSE_FREQUENCIES_RAD_S)``,
-  what the tuner calls per evaluation;
+  what the tuner called per evaluation before, and ``axis_margins`` with the
+  same options, what it calls now;
 * ``lavctl.linear.analyze_axis`` whole (margins, poles, step metrics).
 
 Then ``lavctl.linear.actuator_loops`` (ten channels' margins with
@@ -44,7 +48,7 @@ import control
 
 import lavctl
 from lavctl import AxisGains, Designer, actuator_loops, analyze_axis, loop_margins, with_axis
-from lavctl.linear import COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, loop
+from lavctl.linear import COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, axis_margins, loop
 
 AXES = ("pitch", "roll", "yaw")
 
@@ -53,8 +57,10 @@ ROLL_TENTH = (0.2, 0.13)
 
 METHODS = (
     ("python_control", f"python-control stability_margins(frd), {FREQUENCIES_RAD_S.size} points"),
-    ("full", "loop_margins, full (root scan, Nyquist count, disk)"),
-    ("coarse", f"loop_margins, tuner's ({COARSE_FREQUENCIES_RAD_S.size} points, no checks)"),
+    ("full", "loop_margins of L, full (root scan, Nyquist count, disk)"),
+    ("fast", "axis_margins, full (the plant reduced once)"),
+    ("coarse", f"loop_margins of L, the tuner's ({COARSE_FREQUENCIES_RAD_S.size} points, no checks)"),
+    ("fast_coarse", "axis_margins, the tuner's call now"),
 )
 
 
@@ -121,12 +127,18 @@ def run(repeat: int = 7, actuator_repeat: int = 3, tune_repeat: int = 1, axes=AX
         ms = {}
         ms["python_control"], theirs = _timed(lambda: control.stability_margins(control.frd(ell, FREQUENCIES_RAD_S)),
                                               repeat)
+        g = AxisGains(kp, kd)
         ms["full"], full = _timed(lambda: loop_margins(ell), repeat)
+        axis_margins(plant, g, disk=False, check=False)  # the plant's reduction, once, outside the timing
+        ms["fast"], fast = _timed(lambda: axis_margins(plant, g), repeat)
         ms["coarse"], coarse = _timed(lambda: loop_margins(ell, check=False, disk=False,
                                                            frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
+        ms["fast_coarse"], fast_coarse = _timed(lambda: axis_margins(plant, g, check=False, disk=False,
+                                                                     frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
         ms["analyze_axis"], _ = _timed(lambda: analyze_axis(plant, axis, AxisGains(kp, kd)), repeat)
         r = {"axis": axis, "kp": kp, "kd": kd, "states": ell.nstates, "stable": full.stable, "ms": ms,
-             "gm": {"full": _lavctl_gm(full), "coarse": _lavctl_gm(coarse),
+             "gm": {"full": _lavctl_gm(full), "fast": _lavctl_gm(fast), "coarse": _lavctl_gm(coarse),
+                    "fast_coarse": _lavctl_gm(fast_coarse),
                     "python_control": _python_control_gm(theirs, full.stable)}}
         out["loops"][name] = r
     if actuators:

@@ -21,7 +21,7 @@ from .controllers.allocation.classify import AllocationClassification, classify_
 from .controllers.allocation.nlp import REACH_TOL_M, NlpAllocation
 from .dynamics.plant import THETA_DOT
 from .fileio import write_columns_csv
-from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, step_metrics
+from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, metrics_table, step_metrics
 from .params import VehicleParams
 
 __all__ = ["DEFAULT_TAIL_S", "FlightResult"]
@@ -179,6 +179,58 @@ class FlightResult:
 
         region = exact_reachable_set(self.nlp_allocation)
         return classify_allocation(region, self.cog_ref, self.cog_alloc, self.alloc_failed, tol_m)
+
+    def axis_summary(self, axis: str, tail_s: float) -> str:
+        """One axis's step and the actuators' effort over the last ``tail_s`` s, in words (three lines).
+
+        What ``lavctl tune`` prints of each gain set's flight: rise, settling and
+        overshoot, the tail's residual oscillation and largest error, the worst
+        servo's current and time at its voltage limit, and the saturation verdict.
+        """
+        def seconds(value: float, missing: str) -> str:
+            return missing if math.isnan(value) else f"{value:.3f} s"
+
+        m = self.metrics(tail_s=tail_s)[axis]
+        act = self.actuator_metrics(tail_s=tail_s)
+        s = act.worst_servo()
+        rate = ("no reversals counted (one sample)" if math.isnan(s.reversals_per_s)
+                else f"{s.reversals_per_s:.1f} reversals/s")
+        return "\n".join([
+            f"flight: rise {seconds(m.rise_time_s, 'not reached')}, "
+            f"settling {seconds(m.settling_time_s, 'not reached')},"
+            f" overshoot {m.overshoot_pct:.2f} %; over the last {tail_s:.3g} s: residual oscillation "
+            f"{m.residual_oscillation_deg:.3f} deg peak to peak, largest error {m.max_tail_error_deg:.3f} deg",
+            f"effort over the last {act.window_s:.3g} s: worst servo {s.name} {s.rms_current_A:.3f} A RMS, "
+            f"at the voltage limit {100 * s.voltage_limit_fraction:.1f} % of the time, {rate}",
+            f"{act.saturation().message}",
+        ])
+
+    def metrics_table(self, *, tail_s: float | None = None) -> str:
+        """:meth:`metrics` as a text table (:func:`lavctl.metrics.metrics_table`); "" without a step."""
+        return metrics_table(self.metrics(tail_s=tail_s))
+
+    def allocation_text(self) -> str:
+        """:meth:`allocation_summary` in words, one line per outcome class (mm and %)."""
+        summary = self.allocation_summary()
+
+        def pct(fraction: float) -> str:
+            return f"{100 * fraction:.1f} %"
+
+        if summary.get("outside_fraction") is None:
+            return "\n".join([
+                f"reference CoG: {summary['classification']}; the allocated CoG missed it in "
+                f"{pct(summary['miss_fraction'])} of samples (by up to {summary['max_shortfall_mm']:.3f} mm)",
+                f"allocation failures: {pct(summary['failure_fraction'])} of samples ({summary['failures']})"])
+        tol = summary["tol_mm"]
+        return "\n".join([
+            f"reference CoG outside the reachable set: {pct(summary['outside_fraction'])} of samples "
+            f"(farthest {summary['max_outside_mm']:.3f} mm out; tolerance {tol * 1e3:.2f} um)",
+            f"allocation not converged (reference reachable, missed): {pct(summary['not_converged_fraction'])} of "
+            f"samples (largest miss {summary['max_not_converged_mm']:.3f} mm); outside and short of the nearest "
+            f"reachable CoG: {pct(summary['outside_not_converged_fraction'])} "
+            f"(by up to {summary['max_outside_not_converged_mm']:.3f} mm)",
+            f"allocation failures: {pct(summary['failure_fraction'])} of samples ({summary['failures']})",
+        ])
 
     def allocation_summary(self) -> dict:
         """How often, why and by how much the allocated CoG missed the reference.

@@ -20,11 +20,38 @@ import numpy as np
 
 from .conventions import ROTORS, joint_signal_names
 
-__all__ = ["SETTLING_BAND", "StepMetrics", "step_metrics", "VOLTAGE_LIMIT_RTOL", "SATURATION_FRACTION",
+__all__ = ["SETTLING_BAND", "StepMetrics", "format_metric", "metrics_table",
+           "step_metrics", "VOLTAGE_LIMIT_RTOL", "SATURATION_FRACTION",
     "ServoMetrics", "RotorMetrics", "Saturation", "ActuatorMetrics", "count_reversals", "actuator_metrics"]
 
 #: Settling band, fraction of the step size.
 SETTLING_BAND = 0.02
+
+
+def format_metric(value: float, missing: str) -> str:
+    """A metric to 3 decimals, or what its NaN means (``missing``, e.g. ``"not reached"``)."""
+    return missing if math.isnan(value) else f"{value:.3f}"
+
+
+def metrics_table(metrics) -> str:
+    """Step metrics by axis as a text table (what ``lavctl simulate`` prints); "" for none.
+
+    Parameters
+    ----------
+    metrics : dict of str to StepMetrics
+        From :meth:`lavctl.flight.FlightResult.metrics`.
+    """
+    if not metrics:
+        return ""
+    lines = [f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
+             f"{'tail error [deg]':>18}{'other axes [deg]':>18}"]
+    for axis, m in metrics.items():
+        rise, settle, sse = (format_metric(v, text) for v, text in ((m.rise_time_s, "not reached"),
+                                                                     (m.settling_time_s, "not reached"),
+                                                                     (m.steady_state_error_deg, "cycling")))
+        lines.append(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
+                     f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
+    return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -269,6 +296,10 @@ class ActuatorMetrics:
             if s.name == name:
                 return s
         raise ValueError(f"no servo {name!r}: expected one of {', '.join(s.name for s in self.servos)}")
+
+    def worst_servo(self) -> ServoMetrics:
+        """The servo longest at its voltage limit (ties: the larger RMS current)."""
+        return max(self.servos, key=lambda s: (s.voltage_limit_fraction, s.rms_current_A))
 
     def saturation(self, threshold: float = SATURATION_FRACTION) -> Saturation:
         """Saturated if any servo or rotor is at its voltage limit more than ``threshold`` of the window."""

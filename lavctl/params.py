@@ -327,6 +327,27 @@ class VehicleParams:
         """M: body plus four legs, kg."""
         return self.body.mass + 4.0 * self.leg.mass
 
+    def parameter_table(self, width: int = 120) -> str:
+        """Every parameter as fixed-width text: name, value in the file's unit, unit and source.
+
+        What ``lavctl params`` prints; the source column is wrapped to fit ``width`` characters
+        (at least 30 of them for the source).
+        """
+        import textwrap
+
+        rows = [(r.name, f"{r.value:.6g}", r.unit, r.source) for r in self.records]
+        head = ("name", "value", "unit", "source")
+        w = [max(len(head[i]), *(len(row[i]) for row in rows)) for i in range(3)]
+        indent = sum(w) + 6
+        src_width = max(30, width - indent)
+        lines = [f"{head[0]:<{w[0]}}  {head[1]:>{w[1]}}  {head[2]:<{w[2]}}  {head[3]}"]
+        lines.append("-" * min(width, indent + src_width))
+        for name, value, unit, source in rows:
+            wrapped = textwrap.wrap(source, src_width) or [""]
+            lines.append(f"{name:<{w[0]}}  {value:>{w[1]}}  {unit:<{w[2]}}  {wrapped[0]}")
+            lines.extend(" " * indent + more for more in wrapped[1:])
+        return "\n".join(lines)
+
     def record(self, name: str) -> ParameterRecord:
         """The :class:`ParameterRecord` of a dotted key."""
         for rec in self.records:

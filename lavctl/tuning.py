@@ -312,6 +312,23 @@ class FlightTuning:
         return (f"<FlightTuning: {self.axis}, {len(self.candidates)} candidates flown {self.duration_s:g} s; chosen kp "
                 f"{c.kp:.4g}, kd {c.kd:.4g}, tf {c.tf:.3g} s, worst tail error {c.max_tail_error_deg:.3f} deg>")
 
+    def candidates_table(self) -> str:
+        """The candidates flown, one line each (worst over the patterns), the chosen one marked."""
+        from .metrics import format_metric
+
+        lines = [f"candidates flown {self.duration_s:g} s on pattern {', '.join(map(str, self.patterns))}, measured "
+                 f"over the last {self.tail_s:g} s (worst over the patterns):",
+                 f"{'kp':>9}{'kd':>9}{'tf [s]':>9}{'osc. [deg]':>12}{'tail err [deg]':>16}{'settle [s]':>12}"
+                 f"{'at V limit':>12}{'RMS [A]':>9}  saturated"]
+        for c in self.candidates:
+            mark = " <- chosen" if c is self.chosen else ""
+            tf = "none" if c.tf == 0 else f"{c.tf:.4g}"
+            lines.append(f"{c.kp:>9.4g}{c.kd:>9.4g}{tf:>9}{c.residual_oscillation_deg:>12.3f}"
+                         f"{c.max_tail_error_deg:>16.3f}{format_metric(c.settling_time_s, 'not reached'):>12}"
+                         f"{100 * c.voltage_limit_fraction:>10.1f} %{c.rms_current_A:>9.3f}  "
+                         f"{'yes' if c.saturated else 'no'}{mark}")
+        return "\n".join(lines)
+
     def to_dict(self) -> dict:
         return {"axis": self.axis, "chosen": self.chosen.to_dict(), "analysis": self.analysis.to_dict(),
                 "candidates": [c.to_dict() for c in self.candidates], "patterns": list(self.patterns),

@@ -1,9 +1,8 @@
-"""Output more than one command prints: JSON, the axes in order, a metric or its NaN, the pose in words."""
+"""Output more than one command prints: JSON, the axes in order, the pose in words."""
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 
 import numpy as np
@@ -19,9 +18,6 @@ def print_json(data) -> None:
     sys.stdout.write("\n")
 
 
-def maybe(value: float, missing: str) -> str:
-    """A metric to 3 decimals, or what its NaN means."""
-    return missing if math.isnan(value) else f"{value:.3f}"
 
 
 def pose_text(pose) -> str:

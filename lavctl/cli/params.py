@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import textwrap
 
 from ..vehicle import load_vehicle
 from ._args import json_argument, model_argument, add_subcommand
 from ._runtime import EXIT_OK
 from ._text import print_json
 
-__all__ = ["add_parser", "run", "format_parameter_table"]
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
@@ -55,33 +54,11 @@ def run_params(args) -> int:
     print(f"{p.name}: {p.description}")
     print(f"file: {p.path}")
     print()
-    print(format_parameter_table(p.records))
+    print(p.parameter_table(width=shutil.get_terminal_size((120, 24)).columns))
     print()
     print(f"total mass M = {p.total_mass * 1e3:.1f} g "
           f"(body {p.body.mass * 1e3:.1f} g, legs 4 x {p.leg.mass * 1e3:.1f} g)")
     return EXIT_OK
-
-
-def _format_value(value: float) -> str:
-    return f"{value:.6g}"
-
-
-def format_parameter_table(records, width: int | None = None) -> str:
-    """The parameter table as fixed-width text, the source column wrapped to ``width``."""
-    if width is None:
-        width = shutil.get_terminal_size((120, 24)).columns
-    rows = [(r.name, _format_value(r.value), r.unit, r.source) for r in records]
-    head = ("name", "value", "unit", "source")
-    w = [max(len(head[i]), *(len(row[i]) for row in rows)) for i in range(3)]
-    indent = sum(w) + 6
-    src_width = max(30, width - indent)
-    lines = [f"{head[0]:<{w[0]}}  {head[1]:>{w[1]}}  {head[2]:<{w[2]}}  {head[3]}"]
-    lines.append("-" * min(width, indent + src_width))
-    for name, value, unit, source in rows:
-        wrapped = textwrap.wrap(source, src_width) or [""]
-        lines.append(f"{name:<{w[0]}}  {value:>{w[1]}}  {unit:<{w[2]}}  {wrapped[0]}")
-        lines.extend(" " * indent + more for more in wrapped[1:])
-    return "\n".join(lines)
 
 
 def _trim_parser(sub) -> argparse.ArgumentParser:

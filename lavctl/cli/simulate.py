@@ -1,9 +1,10 @@
 """``lavctl simulate`` (an attitude step in the sampled closed loop) and ``lavctl allocate`` (one NLP allocation).
 
 ``simulate`` prints the step metrics per axis, the allocation's outcome classes
-(:func:`format_allocation_summary`), the optional IPOPT check (:func:`format_verification`) and the
-actuators' effort (:meth:`lavctl.metrics.ActuatorMetrics.summary`); ``allocate`` the eight leg angles
-for a reference CoG.
+(:meth:`lavctl.flight.FlightResult.allocation_text`), the optional IPOPT check
+(:meth:`lavctl.controllers.allocation.AllocationVerification.summary`) and the actuators'
+effort (:meth:`lavctl.metrics.ActuatorMetrics.summary`); ``allocate`` the eight leg angles
+for a reference CoG. The results render themselves; this module prints them.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from ..vehicle import load_vehicle
 from ._args import (check_writable, finite_float, gains_argument, json_argument, model_argument,
                     positive_float, positive_int, add_subcommand)
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
-from ._text import AXES_ORDER, maybe, print_json
+from ._text import AXES_ORDER, print_json
 
-__all__ = ["add_parser", "run", "format_allocation_summary", "format_verification", "MAX_COG_REFERENCE_M"]
+__all__ = ["add_parser", "run", "MAX_COG_REFERENCE_M"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
@@ -146,64 +147,16 @@ def run_simulate(args) -> int:
     print(f"gains: {gains_source}; " + ", ".join(
         f"{a} kp {getattr(gains, a).kp:.4g} N*m/rad kd {getattr(gains, a).kd:.4g} N*m*s/rad" for a in AXES_ORDER))
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
-    for line in format_allocation_summary(result.allocation_summary()):
-        print(line)
+    print(result.allocation_text())
     if verification is not None:
-        for line in format_verification(verification):
-            print(line)
-    if metrics:
-        print(f"{'axis':<6}{'rise [s]':>12}{'overshoot [%]':>15}{'settling [s]':>14}{'ss error [deg]':>16}"
-              f"{'tail error [deg]':>18}{'other axes [deg]':>18}")
-        for axis, m in result.metrics().items():
-            rise, settle, sse = (maybe(v, text) for v, text in ((m.rise_time_s, "not reached"),
-                                                                 (m.settling_time_s, "not reached"),
-                                                                 (m.steady_state_error_deg, "cycling")))
-            print(f"{axis:<6}{rise:>12}{m.overshoot_pct:>15.2f}{settle:>14}{sse:>16}"
-                  f"{m.max_tail_error_deg:>18.3f}{m.max_other_axes_deg:>18.3f}")
+        print(verification.summary())
+    table = result.metrics_table()
+    if table:
+        print(table)
     print(actuators.summary())
     if args.out is not None:
         print(f"wrote {args.out}")
     return EXIT_OK
-
-
-def _pct(fraction: float) -> str:
-    return f"{100 * fraction:.1f} %"
-
-
-def format_allocation_summary(summary: dict) -> list[str]:
-    """The allocation's outcome classes, one line each (mm and %)."""
-    if summary.get("outside_fraction") is None:
-        return [f"reference CoG: {summary['classification']}; the allocated CoG missed it in "
-                f"{_pct(summary['miss_fraction'])} of samples (by up to {summary['max_shortfall_mm']:.3f} mm)",
-                f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})"]
-    tol = summary["tol_mm"]
-    return [
-        f"reference CoG outside the reachable set: {_pct(summary['outside_fraction'])} of samples "
-        f"(farthest {summary['max_outside_mm']:.3f} mm out; tolerance {tol * 1e3:.2f} um)",
-        f"allocation not converged (reference reachable, missed): {_pct(summary['not_converged_fraction'])} of samples "
-        f"(largest miss {summary['max_not_converged_mm']:.3f} mm); outside and short of the nearest reachable CoG: "
-        f"{_pct(summary['outside_not_converged_fraction'])} "
-        f"(by up to {summary['max_outside_not_converged_mm']:.3f} mm)",
-        f"allocation failures: {_pct(summary['failure_fraction'])} of samples ({summary['failures']})",
-    ]
-
-
-def format_verification(verification) -> list[str]:
-    """The IPOPT check of a flight's allocation (:func:`lavctl.controllers.allocation.verify.verify_allocation`)."""
-    v = verification.to_dict()
-    def pct(rel):
-        return "none" if rel is None else f"{rel:+.2e}"
-
-    return [
-        f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
-        f"largest CoG difference {v['max_cog_difference_mm'] * 1e3:.3g} um",
-        f"  largest relative cost difference, (flight - IPOPT) / IPOPT "
-        f"(positive: the flight's angles cost more), on the "
-        f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {pct(v['max_relative_cost_difference'])}; "
-        f"on the {v['flight_met_samples']} the flight met too: {pct(v['max_relative_cost_difference_met'])}",
-        f"  reference outside: {_pct(v['ipopt_outside_fraction'])} by IPOPT, "
-        f"{_pct(v['flight_outside_fraction'])} by the flight's classification (exact reachable set)",
-    ]
 
 
 #: Largest |CoG reference| `allocate` takes, m: the prototype reaches 17 mm; beyond a metre a

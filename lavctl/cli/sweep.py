@@ -52,17 +52,7 @@ def run(args) -> int:
     check_output_dir(out, inputs=(args.spec, spec.model), option="--out", replace=False)
     result = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                        page=not args.no_page)
-    run = result.run
-    failed = ", ".join(f"{n} {status}" for status, n in sorted(run.failed.items())) or "none"
-    print(f"{run.total} cases: {run.done} flown in {run.wall_time_s:.1f} s, {run.skipped} already in the table; "
-          f"not finished: {failed}")
-    for p in result.probabilities:
-        if p.defined:
-            print(f"gain set {p.gain_set}: P(every requirement on every flight) = {p.estimate:.3f} "
-                  f"[{p.low:.3f}, {p.high:.3f}] ({100 * p.confidence:.0f} % interval; {p.successes} of {p.trials} "
-                  f"samples)")
-        else:
-            print(f"gain set {p.gain_set}: no probability: {p.message}")
+    print(result.summary())
     where = Path(out)
     print(f"wrote {where / result.table_path.name}" + (f" and {where / result.page_path.name}" if result.page_path
                                                         else ""))

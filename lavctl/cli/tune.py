@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import math
+import textwrap
 import os
 
 import numpy as np
@@ -22,7 +23,7 @@ from ..vehicle import load_vehicle
 from ._args import (check_writable, json_argument, model_argument, nonnegative_float, path_arg, phase_margin,
                     positive_float, positive_int, add_subcommand)
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
-from ._text import AXES_ORDER, maybe, pose_dict, pose_text, print_json
+from ._text import AXES_ORDER, pose_dict, pose_text, print_json
 
 __all__ = ["add_parser", "run", "TAIL_S"]
 
@@ -172,15 +173,15 @@ def run(args) -> int:
         print(f"{label}: kp {ga.kp:.4g} N*m/rad, kd {ga.kd:.4g} N*m*s/rad, derivative filter "
               + ("none" if ga.tf == 0 else f"{ga.tf:.4g} s"))
         print(f"  linear: {a.summary()}")
-        print(f"  linear settling (2 %): {_settling_text(a)}")
+        print(f"  linear settling (2 %): {a.settling_text()}")
         if label in same_as:
             print(f"  flight: the same gains as {same_as[label]}, so the same flight:")
-        print("\n".join(_flight_lines(flights[label], axis, tail)))
+        print(textwrap.indent(flights[label].axis_summary(axis, tail), "  "))
     for note in t.notes:
         print(f"note: {note}")
     if in_flight is not None:
         print(f"in-flight refinement: {in_flight.message}")
-        print("\n".join(_candidates_table(in_flight)))
+        print(textwrap.indent(in_flight.candidates_table(), "  "))
     if wrote:
         print(f"wrote {wrote}")
     return EXIT_OK
@@ -262,64 +263,10 @@ def _tune_robust(args) -> int:
     return EXIT_OK
 
 
-def _tf_text(tf: float) -> str:
-    return "none" if tf == 0 else f"{tf:.4g}"
-
-
-def _settling_text(analysis) -> str:
-    """The linear loop's 2 % settling time, or why there is none."""
-    if not analysis.stable:
-        return "none: the sampled loop is unstable"
-    ts = analysis.step.get("SettlingTime", math.nan)
-    return "not within the step's horizon" if math.isnan(ts) else f"{ts:.3f} s"
-
-
-def _seconds(value: float, missing: str) -> str:
-    """A time in s to 3 decimals, or what its NaN means."""
-    return missing if math.isnan(value) else f"{value:.3f} s"
-
-
-def _worst_servo(actuators):
-    """The servo longest at its voltage limit (ties: the larger RMS current)."""
-    return max(actuators.servos, key=lambda s: (s.voltage_limit_fraction, s.rms_current_A))
-
-
-def _flight_lines(flight, axis: str, tail_s: float) -> list[str]:
-    m = flight.metrics(tail_s=tail_s)[axis]
-    act = flight.actuator_metrics(tail_s=tail_s)
-    s = _worst_servo(act)
-    rate = ("no reversals counted (one sample)" if math.isnan(s.reversals_per_s)
-            else f"{s.reversals_per_s:.1f} reversals/s")
-    return [
-        f"  flight: rise {_seconds(m.rise_time_s, 'not reached')}, "
-        f"settling {_seconds(m.settling_time_s, 'not reached')},"
-        f" overshoot {m.overshoot_pct:.2f} %; over the last {tail_s:.3g} s: residual oscillation "
-        f"{m.residual_oscillation_deg:.3f} deg peak to peak, largest error {m.max_tail_error_deg:.3f} deg",
-        f"  effort over the last {act.window_s:.3g} s: worst servo {s.name} {s.rms_current_A:.3f} A RMS, "
-        f"at the voltage limit {100 * s.voltage_limit_fraction:.1f} % of the time, {rate}",
-        f"  {act.saturation().message}",
-    ]
-
-
 def _flight_dict(flight, axis: str, tail_s: float) -> dict:
     act = flight.actuator_metrics(tail_s=tail_s)
-    return {"metrics": flight.metrics(tail_s=tail_s)[axis].to_dict(), "worst_servo": _worst_servo(act).to_dict(),
+    return {"metrics": flight.metrics(tail_s=tail_s)[axis].to_dict(), "worst_servo": act.worst_servo().to_dict(),
             "actuators": act.to_dict()}
-
-
-def _candidates_table(ft) -> list[str]:
-    """The in-flight refinement's candidates, one line each."""
-    lines = [f"  candidates flown {ft.duration_s:g} s on pattern {', '.join(map(str, ft.patterns))}, measured over the "
-             f"last {ft.tail_s:g} s (worst over the patterns):",
-             f"  {'kp':>9}{'kd':>9}{'tf [s]':>9}{'osc. [deg]':>12}{'tail err [deg]':>16}{'settle [s]':>12}"
-             f"{'at V limit':>12}{'RMS [A]':>9}  saturated"]
-    for c in ft.candidates:
-        mark = " <- chosen" if c is ft.chosen else ""
-        lines.append(f"  {c.kp:>9.4g}{c.kd:>9.4g}{_tf_text(c.tf):>9}{c.residual_oscillation_deg:>12.3f}"
-                     f"{c.max_tail_error_deg:>16.3f}{maybe(c.settling_time_s, 'not reached'):>12}"
-                     f"{100 * c.voltage_limit_fraction:>10.1f} %{c.rms_current_A:>9.3f}  "
-                     f"{'yes' if c.saturated else 'no'}{mark}")
-    return lines
 
 
 def _axis_name(args) -> str:

@@ -53,6 +53,21 @@ class SweepResult:
     page_path: Path | None
     probabilities: tuple[Probability, ...]
 
+    def summary(self) -> str:
+        """The run and each gain set's probability in words (what ``lavctl sweep`` prints), before what it wrote."""
+        run = self.run
+        failed = ", ".join(f"{n} {status}" for status, n in sorted(run.failed.items())) or "none"
+        lines = [f"{run.total} cases: {run.done} flown in {run.wall_time_s:.1f} s, {run.skipped} already in the "
+                 f"table; not finished: {failed}"]
+        for p in self.probabilities:
+            if p.defined:
+                lines.append(f"gain set {p.gain_set}: P(every requirement on every flight) = {p.estimate:.3f} "
+                             f"[{p.low:.3f}, {p.high:.3f}] ({100 * p.confidence:.0f} % interval; {p.successes} of "
+                             f"{p.trials} samples)")
+            else:
+                lines.append(f"gain set {p.gain_set}: no probability: {p.message}")
+        return "\n".join(lines)
+
     def __repr__(self) -> str:
         probs = ", ".join(f"{p.gain_set}: {p.estimate:.3f}" for p in self.probabilities if p.defined)
         return (f"SweepResult({self.run.total} cases, {self.run.done} flown, {self.run.skipped} resumed, "

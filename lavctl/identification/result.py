@@ -341,6 +341,92 @@ class IdentificationResult:
                 f"{self.n_unknowns} unknowns; residual {self.residual_rms_deg:.3g} deg RMS; "
                 f"{'converged' if self.success else 'not converged'}; {est}>")
 
+    def summary(self, name: str = "") -> str:
+        """The fit as text (what ``lavctl identify`` prints): estimates, J and the scaling direction, correlations,
+        combinations, experiments, next steps; ``name`` (the model's) heads the first line."""
+
+        def rel(x: float) -> str:
+            return "-" if math.isnan(x) else "inf" if not math.isfinite(x) else f"{100 * x:.2f} %"
+
+        lines = [
+            f"{name + ': ' if name else ''}{self.axis} servo, {len(self.experiments)} experiment(s), "
+            f"{self.n_frames} frames, "
+            f"{self.n_unknowns} unknowns; Levenberg-Marquardt {self.nfev} evaluations: {self.message}"
+        ]
+        lines.append(f"{'parameter':<10}{'initial':>12}{'estimate':>12}{'SE':>11}{'rel. SE':>10}  {'identifiable':<14}"
+                     f"{'per unit J':>11}  unit")
+        for p in self.parameters:
+            status = "yes" if p.identifiable else ("per unit J" if p.identifiable_per_j and not self.inertia.determined
+                                                  else "NO")
+            se = f"{p.se:>11.3g}" if math.isfinite(p.se) else f"{'-':>11}"
+            # Per unit J only where it is news: J undetermined and the parameter on its scaling direction.
+            per_j = rel(p.rel_se_per_j) if (not self.inertia.determined and p.name != "inertia"
+                                            and p.symbol in self.inertia.direction) else ""
+            lines.append(
+                f"{p.symbol:<10}{p.initial:>12.5g}{p.value:>12.5g}{se}{rel(p.rel_se):>10}  {status:<14}"
+                f"{per_j:>11}  {p.unit}"
+            )
+        j = self.inertia
+        if j.determined and not j.free:
+            lines.append(f"J_leg = {j.value_kg_m2:.5g} kg*m^2 fixed (not fitted); these data would fix it to "
+                         f"{rel(j.noise_rel_se)} (a 10 % change moves the angles by {j.angle_change_deg:.2g} deg RMS)")
+        elif j.determined:
+            basis = {
+                "calibration": "from the calibration experiment(s) " + ", ".join(Path(c).name for c in j.calibrated),
+                "gravity moment": ("through the roll joint's gravity moment G of the model file's masses: "
+                                   "as certain as G"),
+                "fixed parameters": "through the fixed parameters on its scaling direction: as certain as they are",
+            }[j.basis]
+            lines.append(f"J_leg = {j.value_kg_m2:.5g} kg*m^2 (relative SE {rel(j.rel_se)}), determined {basis}; "
+                         f"a 10 % change of J moves the angles by {j.angle_change_deg:.2g} deg RMS")
+        else:
+            from .identifiability import J_PRIOR_FACTOR
+
+            held = f"held at its start, taken as known within a factor {J_PRIOR_FACTOR:g}" if j.free else "fixed"
+            lines.append(
+                f"J_leg = {j.value_kg_m2:.5g} kg*m^2 {held}: NOT determined by these data (a 10 % change of J with the "
+                f"rest following moves the angles by {j.angle_change_deg:.2g} deg RMS; noise {j.noise_deg:.2g} deg)"
+            )
+            lines.append("  scaling direction (relative changes per relative change of J): "
+                         + ", ".join(f"{k} {v:+.3f}" for k, v in j.direction.items()))
+        if self.tie_ke:
+            lines.append("Ke = Kt (tied, SI; --untie-ke holds Ke at the model file's value)")
+        symbols = [p.symbol for p in self.parameters]
+        lines.append("correlation: " + " ".join(f"{s:>7}" for s in symbols))
+        for s, row in zip(symbols, self.correlation):
+            lines.append(f"{s:>12} " + " ".join(f"{c:>7.3f}" for c in row))
+        cond = "inf" if not math.isfinite(self.condition_number) else f"{self.condition_number:.3g}"
+        lines.append(
+            "singular values (noise-scaled, per unit relative change): "
+            + ", ".join(f"{s:.3g}" for s in self.singular_values) + f"; condition number {cond}"
+        )
+        for direction in self.weak_directions():
+            lines.append("undetermined direction (relative changes): "
+                         + ", ".join(f"{k} {v:+.3f}" for k, v in direction.items()))
+        lines.append("combinations the angle data see:")
+        for c in self.combinations:
+            lines.append(f"  {c.name:<22}{c.expression:<30}{c.value:>11.5g} {c.unit:<10} SE {rel(c.rel_se):>9}  "
+                         f"{'determined' if c.determined else 'NOT determined'}")
+        lines.append("experiments:")
+        for e in self.experiments:
+            load = ""
+            if e.added_inertia or e.added_gravity_moment:
+                load = (f", added inertia {e.added_inertia:.4g} kg*m^2"
+                        + (f" and gravity moment {e.added_gravity_moment:.4g} N*m" if e.added_gravity_moment else ""))
+            lines.append(
+                f"  {e.name}: {e.t_frames.size} frames, RMS {e.rms_deg:.4f} deg, "
+                f"initial angle {math.degrees(e.theta0):.3f} deg, "
+                f"sliding {100 * e.moving_fraction:.0f} %, voltage clipped {100 * e.saturated_fraction:.0f} %, "
+                f"reference rate {100 * e.rate_fraction:.0f} %, residual whiteness p "
+                + ("n/a (too few frames)" if math.isnan(e.whiteness_p) else f"{e.whiteness_p:.2g}")
+                + (f", clock offset {1e3 * e.delay_s:.2f} ms (SE {1e3 * e.delay_se_s:.2f})"
+                   if math.isfinite(e.delay_s) else "")
+                + load
+            )
+        lines.append(f"residual RMS {self.residual_rms_deg:.4f} deg (noise estimate {self.noise_deg:.4f} deg)")
+        lines.extend(f"to determine the rest: {s}" for s in self.suggestions)
+        return "\n".join(lines)
+
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parameters)

@@ -41,7 +41,10 @@ Entry points:
   minimal realisation all of these work on.
 * :func:`analyze_axis` -> :class:`LoopAnalysis`: one axis's loop ``L = [kp, kd
   F] P`` (:func:`loop`, :func:`closed_loop`, :func:`controller`) with all of
-  the above and its step metrics, on the grid :data:`FREQUENCIES_RAD_S`.
+  the above and its step metrics, on the grid :data:`FREQUENCIES_RAD_S`
+  (:meth:`LoopAnalysis.describe`: the same as text); :func:`axis_margins` and
+  :func:`axis_step`, the margins and step alone, fast (on the plant's minimal
+  realisation, :func:`plant_realization`, reduced once).
 * :func:`actuator_loops` -> :class:`ActuatorLoops`: the loops broken at each
   of the 10 actuators, the multiloop disk margin at the plant input, and
   (:func:`command_noise` -> :class:`CommandNoise`) the servo command noise a
@@ -56,8 +59,9 @@ Entry points:
 
 from .actuators import (ACTUATORS, GYRO_NOISE_DENSITY_DEG_S, ActuatorLoops, CommandNoise, actuator_loops,
                         command_noise, plot_actuator_margins)
-from .axis_loops import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, LoopAnalysis, analyze_axis, closed_loop,
-                         controller, loop)
+from .axis_loops import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, LoopAnalysis, analyze_axis, axis_margins,
+                         axis_step, bandwidth_limits, closed_loop, controller, loop, loop_realization,
+                         plant_realization)
 from .limit_cycle import (LimitCyclePrediction, MeasuredLimitCycle, compare_limit_cycle, leg_friction_bands,
                           measure_limit_cycle, plot_limit_cycle, predict_limit_cycle, simulate_backlash_loop)
 from .margins import GainCrossover, GainRange, LoopMargins, PhaseCrossing, loop_margins, stabilizing_gain_range
@@ -76,8 +80,8 @@ __all__ = [
     "loop_margins", "minimal_realization", "pole_summary", "realization_of", "stabilizing_gain_range", "to_s",
     "transmission_zeros",
     # axis loops
-    "COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze_axis", "closed_loop", "controller",
-    "loop",
+    "COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze_axis", "axis_margins", "axis_step",
+    "bandwidth_limits", "closed_loop", "controller", "loop", "loop_realization", "plant_realization",
     # actuator loops
     "ACTUATORS", "GYRO_NOISE_DENSITY_DEG_S", "ActuatorLoops", "CommandNoise", "actuator_loops", "command_noise",
     "plot_actuator_margins",

@@ -341,6 +341,64 @@ class ActuatorLoops:
 # --------------------------------------------------------------------------------------------
 # The loop
 
+    def describe(self, noise=None, *, gyro_noise_density_deg_s: float | None = None) -> str:
+        """The loops in plain text (what ``lavctl analyze`` prints): each actuator's margins, the multiloop
+        disk margin and, with ``noise`` (:func:`command_noise` of these loops), the command noise.
+
+        Parameters
+        ----------
+        noise : CommandNoise, optional
+            Omitted (None) for an unstable loop: the noise is then said to be unbounded.
+        gyro_noise_density_deg_s : float, optional
+            The gyro's noise density the noise was computed for, deg/s/sqrt(Hz)
+            (default: ``noise``'s, else :data:`GYRO_NOISE_DENSITY_DEG_S`).
+        """
+        loops = self
+        density = (gyro_noise_density_deg_s if gyro_noise_density_deg_s is not None
+                   else noise.gyro_noise_density_deg_s if noise is not None else GYRO_NOISE_DENSITY_DEG_S)
+        lines = ["actuator loops (broken at one actuator, the other nine closed):"]
+        if not loops.stable:
+            lines.append(f"  unstable: no margins. {loops.message}")
+        else:
+            lines.append(f"  {'actuator':<18}{'GM up [dB]':>12}{'GM down [dB]':>14}{'PM [deg]':>10}{'at [rad/s]':>12}"
+                         f"{'delay [s]':>11}{'disk':>7}")
+            for c in loops.channels:
+                up = "unbounded" if math.isinf(c.gain_margin) else f"{c.gain_margin_db:+.1f}"
+                down = "none" if c.lower_gain_margin == 0 else f"{c.lower_gain_margin_db:+.1f}"
+                if math.isnan(c.phase_margin_deg):
+                    pm, wc, dm = "none", "", ""  # |L| never crosses 1 at this actuator
+                else:
+                    pm, wc = f"{c.phase_margin_deg:.1f}", f"{c.crossover_rad_s:.4g}"
+                    dm = f"{c.delay_margin_s:.3g}" if math.isfinite(c.delay_margin_s) else ""
+                lines.append(f"  {c.actuator:<18}{up:>12}{down:>14}{pm:>10}{wc:>12}{dm:>11}{c.disk_margin:>7.3g}")
+            if any(math.isnan(c.phase_margin_deg) for c in loops.channels):
+                lines.append("  PM none: |L| never crosses 1 at that actuator (no phase or delay margin)")
+            d = loops.disk
+            if d is not None:
+                hi = "unbounded" if not math.isfinite(d.gain_range[1]) else f"{d.gain_range[1]:.3g}"
+                lines.append(f"  multiloop disk margin at the plant input: {d.alpha:.3g} "
+                             f"(at most {d.alpha_upper_bound:.3g}) "
+                             f"at {d.frequency_rad_s:.4g} rad/s: every actuator's gain by {d.gain_range[0]:.3g} "
+                             f"to {hi} and phase ±{d.phase_margin_deg:.1f} deg, all at once")
+        if noise is None:
+            lines.append(f"command noise for gyro noise {density:g} deg/s/sqrt(Hz): "
+                         "unbounded (the closed loop is unstable)")
+        else:
+            servos = ACTUATORS[:8]
+            lines.append(f"predicted RMS command noise for gyro noise {density:g} deg/s/sqrt(Hz) "
+                         f"({math.degrees(noise.rate_sample_std_rad_s):.3g} deg/s per sample):")
+            for k, ax in enumerate(AXES):
+                row = noise.servo_rms_by_axis_rad[k]
+                j = int(np.argmax(row))
+                lines.append(f"  from the {ax} gyro: worst servo {servos[j]} {math.degrees(row[j]):.3g} deg RMS; "
+                             f"{ax} torque command {noise.torque_rms_N_m[k]:.3g} N*m RMS")
+            lines.append("  servos, all sources: " + ", ".join(f"{s} {math.degrees(v):.3g}" for s, v in
+                                                              zip(servos, noise.servo_rms_rad)) + " deg RMS")
+            lines.append("  rotors: " + ", ".join(f"{r} {v:.3g} rad/s"
+                                                  for r, v in zip(ACTUATORS[8:], noise.rotor_rms_rad_s))
+                         + " RMS")
+        return "\n".join(lines)
+
 
 def _gain_arrays(gains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(kp, kd, tf) per axis from a :class:`lavctl.params.Gains` or a mapping by axis.

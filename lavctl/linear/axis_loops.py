@@ -56,8 +56,8 @@ from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
 from .realization import Realization, minimal_realization, realization_of, to_s
 
 __all__ = ["COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze", "analyze_axis", "axis_gains",
-           "axis_margins", "axis_step", "check_filter", "closed_loop", "controller", "log_frequency_grid", "loop",
-           "loop_realization", "plant_realization", "step_response"]
+           "axis_margins", "axis_step", "bandwidth_limits", "check_filter", "closed_loop", "controller",
+           "log_frequency_grid", "loop", "loop_realization", "plant_realization", "step_response"]
 
 
 def log_frequency_grid(points: int, dt: float = 1e-3) -> np.ndarray:
@@ -108,9 +108,101 @@ class LoopAnalysis:
         return (f"{head}: GM {self.gain_margin_db:.3g} dB, PM {self.phase_margin_deg:.3g} deg at "
                 f"{self.crossover_rad_s:.3g} rad/s, settling {self.step.get('SettlingTime', math.nan):.3g} s>")
 
+    def settling_text(self) -> str:
+        """The linear step's 2 % settling time, or why there is none."""
+        if not self.stable:
+            return "none: the sampled loop is unstable"
+        ts = self.step.get("SettlingTime", math.nan)
+        return "not within the step's horizon" if math.isnan(ts) else f"{ts:.3f} s"
+
     def summary(self) -> str:
         """One line of plain English on the loop's stability and margins."""
         return self.margins.summary() if self.margins is not None else ("stable" if self.stable else "unstable")
+
+    def describe(self, continuous_zeros=None) -> str:
+        """The loop in plain text (what ``lavctl analyze`` prints for one axis).
+
+        Stability with its Nyquist cross-check, every gain crossover and phase
+        crossing with its margin, the disk margin and the root scan, then the
+        plant's zeros and the bandwidth limit they set.
+
+        Parameters
+        ----------
+        continuous_zeros : array_like (complex), optional
+            The continuous torque-to-angle plant's zeros, rad/s (default: this
+            analysis's sampled plant zeros, as s-plane rates).
+        """
+        a, m = self, self.margins
+        czeros = self.zeros_rad_s if continuous_zeros is None else np.asarray(continuous_zeros, dtype=complex)
+        tf = self.derivative_filter_s
+        lines = [f"{self.axis}: kp {self.kp:.4g} N*m/rad, kd {self.kd:.4g} N*m*s/rad, derivative filter "
+                 + ("none" if tf == 0 else f"{tf:.4g} s")]
+        boundary = "outside the unit circle" if m.dt else "in the right half-plane"
+        verdict = "stable" if m.stable else ("marginally stable" if m.closed_loop_unstable == 0 else "unstable")
+        lines.append(f"  stability: {verdict}: {m.closed_loop_unstable} closed-loop pole(s) {boundary}")
+        if m.nyquist_encirclements is None:
+            lines.append("  Nyquist cross-check: the encirclements could not be counted")
+        else:
+            lines.append(f"  Nyquist cross-check: P = {m.open_loop_unstable} open-loop pole(s) {boundary}, "
+                         f"N = {m.nyquist_encirclements} clockwise encirclement(s) of -1, Z = P + N = "
+                         f"{m.open_loop_unstable + m.nyquist_encirclements}: "
+                         + ("agrees with the poles" if m.nyquist_agrees else "DISAGREES with the poles"))
+        if m.stable:
+            for c in m.gain_crossovers:
+                worst = " (the phase margin quoted)" if c.frequency_rad_s == m.crossover_rad_s else ""
+                samples = f" ({c.delay_margin_samples:.1f} samples)" if c.delay_margin_samples is not None else ""
+                pm = c.phase_margin_deg
+                # A negative margin: L sits past -180 deg there, so -1 is a lead of |PM| or a lag of 360 - |PM| away.
+                sign = f" (-1 is a lead of {-pm:.1f} or a lag of {360 + pm:.1f} deg away)" if pm < 0 else ""
+                lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: PM {pm:.1f} deg{sign}, "
+                             f"delay margin {c.delay_margin_s:.4g} s{samples}{worst}")
+            if not m.gain_crossovers:
+                lines.append("  no gain crossover (|L| never crosses 1): no phase or delay margin")
+            for c in m.phase_crossings:
+                lines.append(f"  phase crossing {_frequency_text(c.frequency_rad_s)}{_where_text(c.where)}: "
+                             f"gain factor {_factor_text(c.factor)} puts L on -1")
+            up = ("unbounded (no phase crossing above unit gain)" if m.gain_margin is None else
+                  f"{_factor_text(m.gain_margin)} at {_frequency_text(m.gain_margin_rad_s)}")
+            down = ("none (no gain reduction destabilises the loop)" if m.downward_gain_margin is None else
+                    f"{_factor_text(m.downward_gain_margin)} at {_frequency_text(m.downward_gain_margin_rad_s)}")
+            lines.append(f"  gain margin: upward {up}; downward {down}")
+            if m.delay_margin_s is not None:
+                samples = f" ({m.delay_margin_samples:.1f} samples)" if m.delay_margin_samples is not None else ""
+                lines.append(f"  delay margin (least): {m.delay_margin_s:.4g} s{samples} "
+                             f"at {m.delay_margin_rad_s:.4g} rad/s")
+            if m.disk_margin is not None:
+                gain = ("gain unbounded above" if m.disk_gain_margin_db is None
+                        else f"gain ±{m.disk_gain_margin_db:.1f} dB")
+                lines.append(f"  disk margin {m.disk_margin:.3g}: {gain} "
+                             f"and phase ±{m.disk_phase_margin_deg:.1f} deg at once")
+            if m.gain_range is not None:
+                lines.append(f"  root scan: {m.gain_range.describe()}")
+        else:
+            lines.append("  no phase, gain, delay or disk margin (they describe a stable loop); root scan: "
+                         + (m.gain_range.describe() if m.gain_range is not None else "not run"))
+            if m.gain_crossovers:
+                lines.append("  |L| = 1 at " + ", ".join(f"{c.frequency_rad_s:.4g}" for c in m.gain_crossovers)
+                             + " rad/s")
+        lines.extend(f"  note: {msg}" for msg in m.messages if "disagree" in msg)
+        limits = bandwidth_limits(czeros)
+        lines.append(f"  plant zeros (continuous, torque to angle): {_roots_text(czeros)} rad/s")
+        bound = limits["crossover_bound_rad_s"]
+        if limits["imaginary_axis_zeros_rad_s"]:
+            w0 = limits["imaginary_axis_zeros_rad_s"][0]
+            lines.append(f"  bandwidth limit: crossover must stay below the reaction zero at {w0:.4g} rad/s "
+                         "(the imaginary-axis pair: the plant does not respond there)")
+        if limits["right_half_plane_zeros_rad_s"]:
+            rhp = limits["right_half_plane_zeros_rad_s"][0]
+            lines.append(f"  bandwidth limit: a right-half-plane zero at {rhp:.4g} rad/s: crossover well below it")
+        if bound is None:
+            lines.append("  bandwidth limit: no zero on or right of the imaginary axis")
+        elif m.gain_crossovers:
+            wc = max(c.frequency_rad_s for c in m.gain_crossovers if c.frequency_rad_s < bound) \
+                if any(c.frequency_rad_s < bound for c in m.gain_crossovers) else None
+            if wc is not None:
+                lines.append(f"  this loop crosses over at {wc:.4g} rad/s, {wc / bound:.2f} of the bound")
+        lines.append(f"  closed-loop poles by decay rate: {a.pole_summary.describe()}")
+        return "\n".join(lines)
 
     def to_dict(self) -> dict:
         m = self.margins
@@ -139,6 +231,59 @@ class LoopAnalysis:
         if self.stable and math.isinf(self.gain_margin_db):
             out["messages"].append("gain margin unbounded: no phase crossing above unit gain")
         return out
+
+
+#: A zero this close to the imaginary axis (relative to its size) is on it: rounding, not damping.
+IMAGINARY_AXIS_TOL = 1e-6
+
+
+def _root_text(z: complex) -> str:
+    if abs(z.real) <= IMAGINARY_AXIS_TOL * abs(z):  # on the axis to rounding
+        z = complex(0.0, z.imag)
+    if z.imag == 0:
+        return f"{z.real:.4g}"
+    re = "0" if z.real == 0 else f"{z.real:.4g}"
+    return f"{re} ± {abs(z.imag):.4g}j"
+
+
+def _roots_text(roots) -> str:
+    """Roots listed once per conjugate pair, rad/s."""
+    shown = [z for z in roots if z.imag >= 0]
+    return ", ".join(_root_text(complex(z)) for z in shown) if shown else "none"
+
+
+def bandwidth_limits(zeros) -> dict:
+    """What a continuous plant's zeros say about the reachable crossover (rad/s).
+
+    Parameters
+    ----------
+    zeros : array_like (complex)
+        The continuous plant's zeros, rad/s.
+
+    Returns
+    -------
+    dict
+        ``imaginary_axis_zeros_rad_s`` and ``right_half_plane_zeros_rad_s`` (sorted, one per
+        conjugate pair) and ``crossover_bound_rad_s``, the least of them (None: none).
+    """
+    scale = np.maximum(np.abs(zeros), 1e-300)
+    on_axis = sorted(float(abs(z.imag)) for z in zeros if abs(z.real) <= IMAGINARY_AXIS_TOL * abs(z) and z.imag > 0)
+    rhp = sorted(float(abs(z)) for z, s in zip(zeros, scale) if z.real > IMAGINARY_AXIS_TOL * s and z.imag >= 0)
+    return {"imaginary_axis_zeros_rad_s": on_axis, "right_half_plane_zeros_rad_s": rhp,
+            "crossover_bound_rad_s": min(on_axis + rhp) if on_axis or rhp else None}
+
+
+def _factor_text(factor) -> str:
+    return f"{factor:.4g} ({20 * math.log10(factor):+.1f} dB)"
+
+
+def _where_text(where: str) -> str:
+    return {"nyquist": " (Nyquist frequency, z = -1)", "dc": " (dc)", "infinity": " (w -> infinity)",
+            "between": " (between dc and Nyquist)"}.get(where, f" ({where})")
+
+
+def _frequency_text(w) -> str:
+    return "infinity" if not math.isfinite(w) else f"{w:.4g} rad/s"
 
 
 def _slowest(summary):

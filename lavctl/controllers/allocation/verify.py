@@ -105,6 +105,27 @@ class AllocationVerification:
     def flight_outside_fraction(self) -> float:
         return float(np.mean(self.flight_outside))
 
+    def summary(self) -> str:
+        """The check in words (what ``lavctl simulate --verify-allocation`` prints), three lines."""
+        v = self.to_dict()
+
+        def rel(value):
+            return "none" if value is None else f"{value:+.2e}"
+
+        def pct(fraction):
+            return f"{100 * fraction:.1f} %"
+
+        return "\n".join([
+            f"IPOPT check of {v['samples']} samples ({v['ipopt_time_s']:.2f} s, {v['ipopt_failures']} not converged): "
+            f"largest CoG difference {v['max_cog_difference_mm'] * 1e3:.3g} um",
+            f"  largest relative cost difference, (flight - IPOPT) / IPOPT "
+            f"(positive: the flight's angles cost more), on the "
+            f"{v['ipopt_reachable_samples']} samples IPOPT reaches: {rel(v['max_relative_cost_difference'])}; "
+            f"on the {v['flight_met_samples']} the flight met too: {rel(v['max_relative_cost_difference_met'])}",
+            f"  reference outside: {pct(v['ipopt_outside_fraction'])} by IPOPT, "
+            f"{pct(v['flight_outside_fraction'])} by the flight's classification (exact reachable set)",
+        ])
+
     def to_dict(self) -> dict:
         return {
             "samples": int(self.indices.size),
