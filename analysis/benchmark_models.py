@@ -6,7 +6,11 @@ Three ways to fly the same 10 s reference (a 1 Hz, 20 deg sine) on the roll serv
 timed in the same run so the ratios hold on any machine:
 
 * lavctl: ``simulate_leg``, the stick-slip step as a CasADi ``mapaccum`` per
-  1000 samples (no Python per time step);
+  1000 samples (no Python per time step), compiled once with the joint's numbers
+  as an input (``lavctl.dynamics.servo.parametric_trajectory``);
+* the same ``mapaccum`` in CasADi's virtual machine with the joint's numbers
+  folded in (``LegServo.trajectory``: what ``simulate_leg`` ran before, and runs
+  without a C compiler);
 * baseline 1: a Python loop calling the same step Function once per sample;
 * baseline 2: scipy ``solve_ivp`` (LSODA, rtol 1e-8) on the smooth-friction
   ODE, a general-purpose integrator without true stick. It is so slow (the
@@ -47,6 +51,17 @@ def run(repeat: int = 5) -> dict:
     def lavctl_run():
         return simulate_leg(servo, theta_ref=ref, omega_ref=rate).theta
 
+    def vm_run():
+        x = np.zeros((3, 1))
+        out = [np.zeros(1)]
+        chunk = servo.trajectory.size2_in(1)
+        padded = np.hstack([inputs, np.repeat(inputs[:, -1:], -n % chunk, axis=1)])
+        for start in range(0, n, chunk):
+            xs = np.asarray(servo.trajectory(x, padded[:, start:start + chunk])[0])
+            out.append(xs[0, :min(chunk, n - start)])
+            x = xs[:, min(chunk, n - start) - 1:min(chunk, n - start)]
+        return np.concatenate(out)
+
     def python_loop():
         x = np.zeros(3)
         out = np.empty(n + 1)
@@ -69,6 +84,7 @@ def run(repeat: int = 5) -> dict:
     lavctl_run()  # warm-up: Function construction is paid once per vehicle
     result = {
         "lavctl_s": statistics.median(timeit.repeat(lavctl_run, number=1, repeat=repeat)),
+        "vm_s": statistics.median(timeit.repeat(vm_run, number=1, repeat=repeat)),
         "python_loop_s": statistics.median(timeit.repeat(python_loop, number=1, repeat=max(1, repeat // 2))),
     }
     start = time.perf_counter()
@@ -76,6 +92,7 @@ def run(repeat: int = 5) -> dict:
     result["scipy_lsoda_s"] = (time.perf_counter() - start) * DURATION / SCIPY_DURATION
     theta = lavctl_run()
     result["max_diff_vs_loop_deg"] = float(np.degrees(np.max(np.abs(theta - python_loop()))))
+    result["max_diff_vs_vm_deg"] = float(np.degrees(np.max(np.abs(theta - vm_run()))))
     m = theta_scipy.size
     result["max_diff_vs_scipy_deg"] = float(np.degrees(np.max(np.abs(theta[:m] - theta_scipy))))
     return result
@@ -90,12 +107,14 @@ def main() -> None:
     print(f"10 s of roll-servo motion at 1 kHz ({DURATION / base:.0f}x real time with lavctl)")
     print(f"{'variant':<44}{'wall [s]':>10}{'vs lavctl':>12}")
     for label, key in (
-        ("lavctl simulate_leg (mapaccum)", "lavctl_s"),
+        ("lavctl simulate_leg (mapaccum, compiled)", "lavctl_s"),
+        ("the same mapaccum, CasADi virtual machine", "vm_s"),
         ("Python loop over the same step", "python_loop_s"),
         ("scipy LSODA, smooth friction (x10 of 1 s)", "scipy_lsoda_s"),
     ):
         print(f"{label:<44}{r[key]:>10.3f}{r[key] / base:>11.1f}x")
     print(f"largest angle difference: vs loop {r['max_diff_vs_loop_deg']:.1e} deg, "
+          f"vs the virtual machine {r['max_diff_vs_vm_deg']:.1e} deg, "
           f"vs scipy (smooth friction, first second) {r['max_diff_vs_scipy_deg']:.3f} deg")
 
 
