@@ -38,13 +38,17 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LEGS", "JOINTS", "AXES", "ROTORS", "CONTROL_DT", "LEG_SIGNS", "leg_signs", "yaw_joint_sign",
-    "joint_signal_names", "as_leg_angles"]
+__all__ = ["LEGS", "JOINTS", "JOINT_NAMES", "AXES", "ROTORS", "CONTROL_DT", "LEG_SIGNS", "leg_signs",
+           "yaw_joint_sign", "joint_signal_names", "as_leg_angles"]
 
 LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINTS: tuple[str, ...] = ("yaw", "roll")
 AXES: tuple[str, ...] = ("pitch", "roll", "yaw")
 ROTORS: tuple[str, ...] = ("front", "rear")
+#: The eight joints' one spelling, ``<leg>_<joint>`` (``"FL_yaw"``), in flattening order: the
+#: yaw joints (LEGS order), then the roll joints. Signals prefix it (``theta_FL_yaw``,
+#: :func:`joint_signal_names`); servos, actuators and the allocation use it as it is.
+JOINT_NAMES: tuple[str, ...] = tuple(f"{leg}_{joint}" for joint in JOINTS for leg in LEGS)
 
 #: The control period, s: the paper's 1 kHz sampled loop (Sec. 5). The default of every
 #: flight and linear analysis, and the period of those whose period is not an option
@@ -84,13 +88,18 @@ def yaw_joint_sign(leg: str) -> int:
     return -sx * sy
 
 
-def joint_signal_names() -> list[str]:
-    """Names of the eight joint signals, ``theta_<leg>_<joint>``, in flattening order.
+def joint_signal_names(signal: str = "theta") -> list[str]:
+    """Names of one signal of the eight joints, ``<signal>_<leg>_<joint>``, in flattening order.
 
     The order is that of ``theta.reshape(-1)`` for a (2, 4) leg-angle matrix:
-    all yaw joints first, then all roll joints.
+    all yaw joints first, then all roll joints (:data:`JOINT_NAMES`).
+
+    Parameters
+    ----------
+    signal : str
+        The prefix: ``"theta"`` (angle), ``"omega"``, ``"current"``, ``"theta_ref"``...
     """
-    return [f"theta_{leg}_{joint}" for joint in JOINTS for leg in LEGS]
+    return [f"{signal}_{name}" for name in JOINT_NAMES]
 
 
 def as_leg_angles(theta, *, name: str = "theta") -> np.ndarray:

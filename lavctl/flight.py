@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .conventions import AXES, joint_signal_names
+from .conventions import AXES, JOINT_NAMES, ROTORS
 from .controllers.allocation.classify import AllocationClassification, classify_allocation
 from .controllers.allocation.nlp import REACH_TOL_M, NlpAllocation
 from .dynamics.plant import THETA_DOT
@@ -288,10 +288,10 @@ class FlightResult:
             cols[f"{axis}_deg"] = np.degrees(self.attitude[:, k])
         for k, axis in enumerate(AXES):
             cols[f"{axis}_rate_deg_s"] = np.degrees(self.rates[:, k])
-        for j, name in enumerate(joint_signal_names()):
-            cols[f"{name}_deg"] = np.degrees(self.theta[:, j])
-            cols[f"{name.replace('theta', 'theta_ref')}_deg"] = np.degrees(self.theta_ref[:, j])
-        for k, rotor in enumerate(("front", "rear")):
+        for j, name in enumerate(JOINT_NAMES):
+            cols[f"theta_{name}_deg"] = np.degrees(self.theta[:, j])
+            cols[f"theta_ref_{name}_deg"] = np.degrees(self.theta_ref[:, j])
+        for k, rotor in enumerate(ROTORS):
             cols[f"psi_{rotor}_rpm"] = self.psi[:, k] * 60 / (2 * math.pi)
             cols[f"psi_ref_{rotor}_rpm"] = self.psi_ref[:, k] * 60 / (2 * math.pi)
         for k, c in enumerate("xyz"):
@@ -303,12 +303,11 @@ class FlightResult:
         cols["alloc_failed_flag"] = self.alloc_failed.astype(float)  # 1 where the last angles were kept
         for k, axis in enumerate(AXES):
             cols[f"torque_{axis}_N_m"] = self.torque[:, k]
-        for j, name in enumerate(joint_signal_names()):
-            leg_joint = name[len("theta_"):]
-            cols[f"voltage_{leg_joint}_V"] = self.servo_voltage[:, j]
-            cols[f"current_{leg_joint}_A"] = self.servo_current[:, j]
+        for j, name in enumerate(JOINT_NAMES):
+            cols[f"voltage_{name}_V"] = self.servo_voltage[:, j]
+            cols[f"current_{name}_A"] = self.servo_current[:, j]
         if self.rotor_voltage is not None:
-            for k, rotor in enumerate(("front", "rear")):
+            for k, rotor in enumerate(ROTORS):
                 cols[f"voltage_rotor_{rotor}_V"] = self.rotor_voltage[:, k]
         return cols
 

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .conventions import ROTORS, joint_signal_names
+from .conventions import JOINT_NAMES, ROTORS
 
 __all__ = ["SETTLING_BAND", "StepMetrics", "format_metric", "metrics_table",
            "step_metrics", "VOLTAGE_LIMIT_RTOL", "SATURATION_FRACTION",
@@ -436,7 +436,7 @@ def actuator_metrics(t, theta, theta_dot, current, voltage, *, resistance, suppl
     if names is None:
         if m != 8:
             raise ValueError(f"names are needed for {m} servos (the defaults name 8)")
-        names = [n_[len("theta_"):] for n_ in joint_signal_names()]
+        names = list(JOINT_NAMES)
     if len(names) != m:
         raise ValueError(f"names must name {m} servos, got {len(names)}")
     if tail_s is None:

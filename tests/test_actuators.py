@@ -239,7 +239,7 @@ def test_noise_densities_and_actuators_are_checked():
     with pytest.raises(ValueError, match="angle_noise_density_deg"):
         command_noise(loops, angle_noise_density_deg=math.nan)
     with pytest.raises(ValueError, match="actuator must be one of"):
-        loops.channel("theta_ref_XX_roll")
+        loops.channel("XX_roll")
     with pytest.raises(ValueError, match="roll kd must be finite and non-negative"):
         actuator_loops(decoupled_model(), {**GAINS, "roll": (1.0, -0.1, 0.0)})
     with pytest.raises(ValueError, match="yaw tf must be finite and non-negative"):
@@ -365,7 +365,7 @@ def test_rotor_and_roll_actuators_match_the_per_axis_loops(stable_loops, model, 
     # GM_yaw the yaw axis's own margin there (the per-axis picture, exactly).
     yaw_full = complex(np.ravel(axis_loop("yaw", [0, 1, 2, 3, 16, 17])(-1.0))[0]).real
     gm_yaw = -1.0 / yaw_full
-    assert stable_loops.channel("psi_ref_front").gain_margin == pytest.approx(2 * gm_yaw - 1, rel=1e-6)
+    assert stable_loops.channel("front").gain_margin == pytest.approx(2 * gm_yaw - 1, rel=1e-6)
 
 
 def test_vehicle_noise_equals_a_simulation_and_the_plot_draws(stable_loops, rng):
@@ -447,8 +447,8 @@ def test_left_and_right_yaw_servos_differ_only_by_the_rotors_spin(model, vehicle
     gains = scaled_roll(vehicle.params.gains)
     ours, theirs = (actuator_loops(m, gains, disk=False) for m in (model, swapped))
     for left, right in (("FL", "FR"), ("RL", "RR")):
-        ours_l, ours_r = (ours.channel(f"theta_ref_{s}_yaw") for s in (left, right))
-        theirs_l, theirs_r = (theirs.channel(f"theta_ref_{s}_yaw") for s in (left, right))
+        ours_l, ours_r = (ours.channel(f"{s}_yaw") for s in (left, right))
+        theirs_l, theirs_r = (theirs.channel(f"{s}_yaw") for s in (left, right))
         # Mirror-image loops: the same transfer function, so the same margins up to the
         # root finders' refinement (1e-9 relative).
         assert theirs_r.gain_margin == pytest.approx(ours_l.gain_margin, rel=1e-9)

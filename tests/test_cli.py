@@ -593,7 +593,10 @@ def test_analyze_text_of_a_stable_design_has_actuator_margins_and_noise(capsys, 
     text = capsys.readouterr().out
     _assert_plain(text)
     assert "gains: gains file" in text and "multiloop disk margin at the plant input" in text
-    rows = [line.split()[0] for line in text.splitlines() if line.startswith(("  theta_ref_", "  psi_ref_"))]
+    from lavctl.linear import ACTUATORS
+
+    rows = [line.split()[0] for line in text.splitlines() if line.split()[:1] and line.split()[0] in ACTUATORS
+            and line.startswith("  ")]
     assert len(rows) == 10 and len(set(rows)) == 10  # one margin row per actuator
     assert "gyro noise 0.01 deg/s/sqrt(Hz)" in text
     # The angle noise is 0 by default, so the command noise scales with the gyro's

@@ -56,19 +56,18 @@ P, QUAT, THETA, NU, I_SERVO, I_ROTOR = (
 )
 OMEGA_B, V_B, THETA_DOT, PSI = slice(15, 18), slice(18, 21), slice(21, 29), slice(29, 31)
 
-_JOINTS = joint_signal_names()
 STATE_NAMES: tuple[str, ...] = tuple(
     ["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]
-    + [f"{n}_rad" for n in _JOINTS]
+    + [f"{n}_rad" for n in joint_signal_names("theta")]
     + ["p_rad_s", "q_rad_s", "r_rad_s", "u_m_s", "v_m_s", "w_m_s"]
-    + [f"{n.replace('theta', 'omega')}_rad_s" for n in _JOINTS]
+    + [f"{n}_rad_s" for n in joint_signal_names("omega")]
     + ["psi_front_rad_s", "psi_rear_rad_s"]
-    + [f"{n.replace('theta', 'current')}_A" for n in _JOINTS]
+    + [f"{n}_A" for n in joint_signal_names("current")]
     + ["current_front_A", "current_rear_A"]
 )
 INPUT_NAMES: tuple[str, ...] = tuple(
-    [f"{n.replace('theta', 'theta_ref')}_rad" for n in _JOINTS]
-    + [f"{n.replace('theta', 'omega_ref')}_rad_s" for n in _JOINTS]
+    [f"{n}_rad" for n in joint_signal_names("theta_ref")]
+    + [f"{n}_rad_s" for n in joint_signal_names("omega_ref")]
     + ["psi_ref_front_rad_s", "psi_ref_rear_rad_s"]
 )
 

@@ -77,8 +77,7 @@ import control
 import numpy as np
 from scipy import linalg
 
-from ..conventions import AXES
-from ..dynamics.plant import INPUT_NAMES
+from ..conventions import AXES, JOINT_NAMES, ROTORS
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 
@@ -91,8 +90,9 @@ __all__ = [
 
 #: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
 ACTUATOR_INPUTS = tuple(range(8)) + (16, 17)
-#: Their names without the unit suffix (servo angles in rad, rotor speeds in rad/s).
-ACTUATORS = tuple(INPUT_NAMES[i].removesuffix("_rad_s").removesuffix("_rad") for i in ACTUATOR_INPUTS)
+#: Their names: each servo by its joint (``"FL_yaw"``), each rotor by its place (``"front"``), as the
+#: actuator metrics of a flight name them (:mod:`lavctl.conventions`).
+ACTUATORS = (*JOINT_NAMES, *ROTORS)
 #: Measurement names (angles rad, then rates rad/s), the controller's inputs.
 MEASUREMENTS = tuple(f"{a}_angle" for a in AXES) + tuple(f"{a}_rate" for a in AXES)
 

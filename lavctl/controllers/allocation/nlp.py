@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ...conventions import LEGS
+from ...conventions import JOINT_NAMES, LEGS
 from ...dynamics.cog import eq13_cog
 from ...errors import LavctlError
 from ...params import VehicleParams
@@ -129,8 +129,8 @@ SOLVE_ITERATIONS = 30
 #: How far inside the roll branch the iterations start, rad (the level pose is stationary).
 ROLL_START_RAD = 0.05
 
-#: Joint names of the allocation's 8-vector: yaw joints (FL, FR, RL, RR), then roll joints.
-JOINT_NAMES: tuple[str, ...] = tuple(f"{leg}_{joint}" for joint in ("yaw", "roll") for leg in LEGS)
+# The allocation's 8-vector is named by lavctl.conventions.JOINT_NAMES: yaw joints (FL, FR, RL, RR),
+# then roll joints.
 
 #: Presets for :attr:`AllocationOptions.ties`.
 SYMMETRIC_YAW = (("FL_yaw", "FR_yaw"), ("RL_yaw", "RR_yaw"))  # fore-aft motion left-right symmetric
