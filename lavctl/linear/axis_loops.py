@@ -42,6 +42,7 @@ The PD design on these loops (:func:`lavctl.tuning.tune_axis`) is the tuner's.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 
@@ -411,8 +412,6 @@ def plant_realization(plant: control.StateSpace) -> Realization:
     lavctl.linear.Realization
         Its ``hidden`` modes are those neither its torque moves nor its angle and rate see.
     """
-    import hashlib
-
     digest = hashlib.sha1()
     for m in (plant.A, plant.B, plant.C, plant.D):
         a = np.ascontiguousarray(m, dtype=float)
@@ -429,10 +428,21 @@ def plant_realization(plant: control.StateSpace) -> Realization:
     return r
 
 
-def _controller_matrices(gains: AxisGains, dt: float):
-    k = controller(gains, dt)
-    return tuple(np.asarray(m, dtype=float).reshape(shape) for m, shape in
-                 ((k.A, (k.nstates, k.nstates)), (k.B, (k.nstates, 2)), (k.C, (1, k.nstates)), (k.D, (1, 2))))
+def _series(plant: control.StateSpace, gains: AxisGains):
+    """``L = [kp, kd F] P`` on the plant's minimal realisation, not reduced: ``(rp, (a, b, c, d), m)``.
+
+    States: the plant's minimal ones, then the controller's ``m`` (the rate filter's one, or none).
+    """
+    rp = plant_realization(plant)
+    k = controller(axis_gains(gains), rp.dt)
+    m = k.nstates
+    ak, bk, ck, dk = (np.asarray(v, dtype=float).reshape(shape) for v, shape in
+                      ((k.A, (m, m)), (k.B, (m, 2)), (k.C, (1, m)), (k.D, (1, 2))))
+    # Series: u -> P -> (angle, rate) -> K -> torque.
+    a = np.block([[rp.A, np.zeros((rp.order, m))], [bk @ rp.C, ak]])
+    b = np.vstack([rp.B, bk @ rp.D])
+    c = np.hstack([dk @ rp.C, ck])
+    return rp, (a, b, c, dk @ rp.D), m
 
 
 def loop_realization(plant: control.StateSpace, gains: AxisGains) -> Realization:
@@ -451,18 +461,9 @@ def loop_realization(plant: control.StateSpace, gains: AxisGains) -> Realization
         ``hidden`` holds the plant's hidden modes and any the controller adds;
         ``check_error`` the larger of the two reductions' errors.
     """
-    g = axis_gains(gains)
-    rp = plant_realization(plant)
-    dt = rp.dt
-    ak, bk, ck, dk = _controller_matrices(g, dt)
-    n, m = rp.order, ak.shape[0]
-    # Series: u -> P -> (angle, rate) -> K -> torque.
-    a = np.block([[rp.A, np.zeros((n, m))], [bk @ rp.C, ak]])
-    b = np.vstack([rp.B, bk @ rp.D])
-    c = np.hstack([dk @ rp.C, ck])
-    d = dk @ rp.D
-    r = minimal_realization(a, b, c, d, dt)
-    return Realization(r.A, r.B, r.C, r.D, dt, np.concatenate([rp.hidden, r.hidden]),
+    rp, (a, b, c, d), _ = _series(plant, gains)
+    r = minimal_realization(a, b, c, d, rp.dt)
+    return Realization(r.A, r.B, r.C, r.D, rp.dt, np.concatenate([rp.hidden, r.hidden]),
                        max(rp.check_error, r.check_error))
 
 
@@ -487,18 +488,14 @@ def axis_margins(plant: control.StateSpace, gains: AxisGains, **kwargs) -> LoopM
 
 def _closed_matrices(plant: control.StateSpace, gains: AxisGains):
     """Reference to angle, ``u = kp r - [kp, kd F] y``, on the plant's minimal realisation: (a, b, c, d, dt)."""
-    g = axis_gains(gains)
-    rp = plant_realization(plant)
-    ak, bk, ck, dk = _controller_matrices(g, rp.dt)
-    n, m = rp.order, ak.shape[0]
-    # u = (1 + Dk Dp)^-1 (kp r - Ck xk - Dk Cp xp): the loop's direct feedthrough solved for u.
-    inv = 1.0 / (1.0 + (dk @ rp.D)[0, 0])
-    u_x = -inv * np.hstack([dk @ rp.C, ck])  # u per state (xp, xk)
-    u_r = inv * g.kp
-    a = np.block([[rp.A, np.zeros((n, m))], [bk @ rp.C, ak]]) + np.vstack([rp.B, bk @ rp.D]) @ u_x
-    b = np.vstack([rp.B, bk @ rp.D]) * u_r
-    c = np.hstack([rp.C[:1], np.zeros((1, m))]) + rp.D[:1] @ u_x
-    d = rp.D[:1] * u_r
+    kp = axis_gains(gains).kp
+    rp, (a_l, b_l, c_l, d_l), m = _series(plant, gains)
+    # The loop's feedback, u = kp r - (c_l x + d_l u), solved for u: u = (kp r - c_l x) / (1 + d_l).
+    inv = 1.0 / (1.0 + d_l[0, 0])
+    a = a_l - inv * b_l @ c_l
+    b = inv * kp * b_l
+    c = np.hstack([rp.C[:1], np.zeros((1, m))]) - inv * rp.D[:1] @ c_l  # the angle, y = Cp x + Dp u
+    d = inv * kp * rp.D[:1]
     return a, b, c, d, rp.dt
 
 
