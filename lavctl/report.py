@@ -390,7 +390,6 @@ def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick):
 
     Returns the given gains' closed loop, its initial state, the page's per-axis context and the 1 deg flights.
     """
-    from .closed_loop import ClosedLoop
     from .linear import FREQUENCIES_RAD_S, closed_loop, loop, transmission_zeros
     from .plotting import plot_loop_bode, plot_pole_zero, plot_steps
     from .tuning import axis_frequencies, measured_response
@@ -400,7 +399,7 @@ def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick):
     designer, setup, tunings, changed = tuning.designer, tuning.setup, tuning.tunings, tuning.changed
     tuned_gains, base_analysis, tuned_analysis = tuning.tuned_gains, tuning.base_analysis, tuning.tuned_analysis
     # 4. Per axis: margins, Bode, poles and zeros, linear against nonlinear.
-    base_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=base)
+    base_loop = designer.flight_loop(base)
     x0 = setup["x0"]
     axes_ctx = []
     summary["axes"] = {}
@@ -562,14 +561,14 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
 
 def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, flight_s, summary):
     """The given against the tuned gains in flight; returns the table's rows and the figures."""
-    from .closed_loop import TABLE4, ClosedLoop
+    from .closed_loop import TABLE4
     from .plotting import plot_steps
 
-    setup, tunings, in_flight, tuned_gains = tuning.setup, tuning.tunings, tuning.in_flight, tuning.tuned_gains
+    tunings, in_flight, tuned_gains = tuning.tunings, tuning.in_flight, tuning.tuned_gains
     changed, base_analysis, tuned_analysis = tuning.changed, tuning.base_analysis, tuning.tuned_analysis
     # 8. Given against tuned gains in flight, at the analysis's operating point; only axes that changed.
     compare_patterns = {"pitch": (1,), "roll": (2, 5, 6), "yaw": (7,)}
-    tuned_loop = ClosedLoop(vehicle, allocation=setup["allocation"], gains=tuned_gains) if changed else None
+    tuned_loop = tuning.designer.flight_loop(tuned_gains) if changed else None
     tuning_rows, tuning_figures = [], []
     summary["tuning"] = {}
     for axis in AXES:

@@ -117,10 +117,30 @@ class Designer:
         self.point = analysis_point(vehicle) if point is None else point
         self.pose, self.allocation, self.model = self.point.pose, self.point.allocation, self.point.model
         self._limits = {}
+        self._loops = {}
 
     def flight_setup(self) -> dict:
         """The keyword arguments that fly the analysis's operating point (:meth:`AnalysisPoint.flight_setup`)."""
         return self.point.flight_setup()
+
+    def flight_loop(self, gains: Gains | None = None, *, compile: bool = True):
+        """The closed loop at the analysis's operating point (its allocation), built once and shared.
+
+        The gains are a run-time input of its code, so each call flies ``gains``
+        (default the vehicle's) without building or compiling anything again;
+        ``compile=False`` gives (and keeps) one on CasADi's virtual machine.
+
+        Returns
+        -------
+        lavctl.ClosedLoop
+        """
+        from .closed_loop import ClosedLoop
+
+        if compile not in self._loops:
+            self._loops[compile] = ClosedLoop(self.vehicle, allocation=self.flight_setup()["allocation"],
+                                              compile=compile)
+        loop = self._loops[compile]
+        return loop if gains is None else loop.with_gains(gains)
 
     def limits(self, axis):
         if axis not in self._limits:
@@ -188,7 +208,7 @@ class Designer:
         on one closed loop whose gains are a run-time input (compiled once and
         cached on disk; ``compile=False`` flies CasADi's virtual machine).
         """
-        from .closed_loop import TABLE4, ClosedLoop
+        from .closed_loop import TABLE4
 
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
@@ -238,7 +258,7 @@ class Designer:
             chosen += rest[::max(1, len(rest) // room)][:room]
         setup = self.flight_setup()
         # One loop for every candidate: the gains are a run-time input of its code, so none recompiles.
-        loop_ = ClosedLoop(self.vehicle, gains=base, allocation=setup["allocation"], compile=compile)
+        loop_ = self.flight_loop(base, compile=compile)
         candidates, departed = [], []
         for i, (kp, kd, tf) in enumerate(chosen):
             gains = with_axis(base, axis, kp, kd, tf)

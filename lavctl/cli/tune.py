@@ -83,7 +83,7 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
 def run(args) -> int:
     """``lavctl tune``: design, fly the gain sets, print or write them (``--robust``: :func:`_tune_robust`)."""
     from ..linear import analyze_axis
-    from ..closed_loop import TABLE4, ClosedLoop
+    from ..closed_loop import TABLE4
     from ..params import load_gains, write_gains
     from ..tuning import AXIS_PATTERN, Designer, with_axis
 
@@ -128,8 +128,8 @@ def run(args) -> int:
     pattern = AXIS_PATTERN[axis]
     setup = designer.flight_setup()
     flights, same_as = {}, {}
-    # One compiled loop (the in-flight tuner's, cached on disk) flies every set: the gains are its run-time input.
-    loop = ClosedLoop(vehicle, gains=base, allocation=setup["allocation"])
+    # The in-flight tuner's loop flies every set: the gains are its run-time input.
+    loop = designer.flight_loop(base)
     for label, _, gains, _ in sets:
         twin = next((other for other, _, g, _ in sets if other in flights and g == gains), None)
         if twin is not None:  # identical gains fly the identical flight
