@@ -296,3 +296,33 @@ def test_divergence_is_an_error_naming_time_and_state(vehicle):
                                inertia=base.inertia)
     with pytest.raises(SimulationError, match=r"yaw servo diverged at t = 0\.\d{4} s \(theta=.*current="):
         simulate_leg(unstable, theta_ref=np.full(2000, 0.2))
+
+
+def test_substep_common_cases_are_the_whole_substep_where_they_hold(vehicle, rng):
+    """Where ``ok`` says a substep neither breaks away nor stops, ``fast`` is ``full`` exactly.
+
+    The identification evaluates the seven-step substep only where ``ok`` is 0, so a
+    difference here would change every fit; the same expression selected, the equality is
+    exact (0 ulp). The sample holds all four cases (held/sliding, ok or not), so the check
+    cannot pass by never meeting one.
+    """
+    import casadi as ca
+
+    from lavctl.dynamics.servo import model_inputs, symbolic_substep, substeps_per_period
+
+    leg = vehicle.leg_servo("roll")
+    h = leg.dt / substeps_per_period(leg.dt)
+    p, x, u, full, fast, ok = symbolic_substep(h)
+    f = ca.Function("f", [x, u, p], [full, fast, ok])
+    p0 = model_inputs(vehicle.params.servo.roll, leg.inertia, leg.gravity_moment)
+    n = 4000
+    xs = np.vstack([rng.uniform(-1, 1, n), np.where(rng.random(n) < 0.5, 0.0, rng.normal(0, 0.05, n)),
+                    rng.normal(0, 0.3, n)])
+    us = np.vstack([rng.uniform(-1, 1, n), rng.normal(0, 1, n), np.zeros(n)])
+    fm = f.map(n)
+    full_v, fast_v, ok_v = (np.array(a) for a in fm(xs, us, np.tile(p0[:, None], (1, n))))
+    ok_v = ok_v.ravel() == 1
+    held = xs[1] == 0
+    assert all(np.any(held & o) and np.any(~held & o) for o in (ok_v, ~ok_v))
+    assert np.array_equal(fast_v[:, ok_v], full_v[:, ok_v])
+    assert np.max(np.abs(fast_v[:, ~ok_v] - full_v[:, ~ok_v])) > 0  # elsewhere the cases differ

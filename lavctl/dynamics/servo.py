@@ -68,7 +68,8 @@ from .etd import etd_rk4
 
 __all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "MODEL_INPUTS", "SERVO_FIELDS", "pd_voltage",
            "current_rate", "slip_friction", "exact_friction", "smooth_friction", "LegServo", "substeps_per_period",
-           "period_expression", "symbolic_period", "parametric_trajectory", "model_inputs", "build_leg_servo"]
+           "substep_expressions", "period_expression", "symbolic_period", "symbolic_substep", "parametric_trajectory",
+           "model_inputs", "build_leg_servo"]
 
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
@@ -182,37 +183,35 @@ def _joint_rates(servo, inertia, gravity_moment, u):
     return rates
 
 
-def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_substeps: int):
-    """The state after one control period with stick-slip friction, as an SX expression.
+def substep_expressions(servo, *, inertia, gravity_moment, h: float):
+    """One integration substep of :func:`period_expression`, and its two common cases on their own.
 
-    ``servo`` is a :class:`~lavctl.params.Servo`, or one whose fields are CasADi
-    symbols (``dataclasses.replace(servo, kt=p[0], ...)``): the identification
-    differentiates the same period with respect to the servo's parameters. The
-    inertia and gravity moment may be symbols too; the substep count is fixed.
-    Each substep is exponential RK4 with the coil's ``-R/L`` as its linear part.
+    Most substeps hold a joint that does not break away, or slide one that does not
+    stop; each of those takes one exponential RK4 step, while the substep as a whole
+    (break-away and stop located, the remainder integrated in the new mode) takes
+    seven. ``fast`` is the substep computed as if it were one of the two, and ``ok``
+    says whether it is: where ``ok`` is 1, ``fast`` is the same expression as
+    ``full`` selects, so a caller that evaluates ``full`` only where ``ok`` is 0 gets
+    the same numbers at a fraction of the cost.
 
     Parameters
     ----------
     servo : Servo
         Numbers or SX symbols in its fields, SI.
     inertia, gravity_moment : float or casadi.SX
-        J_leg (kg*m^2) and the gravity moment (N*m) of :func:`build_leg_servo`.
-    x, u : casadi.SX
-        State ``(theta, omega, i)`` and zero-order-hold input
-        ``(theta_ref, omega_ref, tau_ext)``.
-    dt : float
-        Control period, s.
-    n_substeps : int
-        Substeps (:func:`substeps_per_period`).
+        J_leg (kg*m^2) and the gravity moment (N*m).
+    h : float
+        Substep length, s.
 
     Returns
     -------
-    casadi.SX
-        The state at the end of the period.
+    xs, u_in : casadi.SX
+        The substep's state ``(theta, omega, i)`` and input symbols.
+    full, fast, ok : casadi.SX
+        The state after the substep; the same if it neither breaks away nor stops; 1 where it does not.
     """
     u_in = ca.SX.sym("u", 3)
     rates = _joint_rates(servo, inertia, gravity_moment, u_in)
-    h = dt / n_substeps
     tau_s = servo.static_friction
     decay = (0.0, 0.0, -servo.resistance / servo.inductance)
 
@@ -265,11 +264,48 @@ def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_subs
     rest = ca.if_else(ca.fabs(applied(x_s)) >= tau_s, back, _rk4(stick_rates, x_s, (1.0 - frac_s) * h))
     moving = ca.if_else(stops, rest, slid)
 
+    at_start = xs[1] == 0
+    full = ca.if_else(at_start, from_rest, moving)
+    fast = ca.if_else(at_start, held, slid)
+    ok = ca.if_else(at_start, ca.logic_not(breaks), ca.logic_not(stops))
+    return xs, u_in, full, fast, ok
+
+
+def period_expression(servo, *, inertia, gravity_moment, x, u, dt: float, n_substeps: int):
+    """The state after one control period with stick-slip friction, as an SX expression.
+
+    ``servo`` is a :class:`~lavctl.params.Servo`, or one whose fields are CasADi
+    symbols (``dataclasses.replace(servo, kt=p[0], ...)``): the identification
+    differentiates the same period with respect to the servo's parameters. The
+    inertia and gravity moment may be symbols too; the substep count is fixed.
+    Each substep is exponential RK4 with the coil's ``-R/L`` as its linear part.
+
+    Parameters
+    ----------
+    servo : Servo
+        Numbers or SX symbols in its fields, SI.
+    inertia, gravity_moment : float or casadi.SX
+        J_leg (kg*m^2) and the gravity moment (N*m) of :func:`build_leg_servo`.
+    x, u : casadi.SX
+        State ``(theta, omega, i)`` and zero-order-hold input
+        ``(theta_ref, omega_ref, tau_ext)``.
+    dt : float
+        Control period, s.
+    n_substeps : int
+        Substeps (:func:`substeps_per_period`).
+
+    Returns
+    -------
+    casadi.SX
+        The state at the end of the period.
+    """
+    xs, u_in, full, _, _ = substep_expressions(servo, inertia=inertia, gravity_moment=gravity_moment,
+                                               h=dt / n_substeps)
     # Built once and called n_substeps times; symbolic parameters enter as inputs.
     fields = [getattr(servo, f.name) for f in dataclasses.fields(servo)]
     symbolic = [v for v in (*fields, inertia, gravity_moment) if isinstance(v, ca.SX)]
     free = ca.symvar(ca.vertcat(*symbolic)) if symbolic else []
-    substep = ca.Function("substep", [xs, u_in, *free], [ca.if_else(xs[1] == 0, from_rest, moving)])
+    substep = ca.Function("substep", [xs, u_in, *free], [full])
     x_next = x
     for _ in range(int(n_substeps)):
         x_next = substep(x_next, u, *free)
@@ -304,6 +340,20 @@ def symbolic_period(n_substeps: int, dt: float):
         servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
     )
     return p, x, u, x_next
+
+
+def symbolic_substep(h: float):
+    """One substep with every model input symbolic: ``(p, x, u, full, fast, ok)`` as SX.
+
+    ``p`` holds :data:`MODEL_INPUTS`; ``full``, ``fast`` and ``ok`` are those of
+    :func:`substep_expressions` (``h`` in s), for callers that evaluate the whole
+    substep only where its common cases do not hold.
+    """
+    n_p = len(MODEL_INPUTS)
+    p = ca.SX.sym("p", n_p)
+    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
+    x, u, full, fast, ok = substep_expressions(servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], h=h)
+    return p, x, u, full, fast, ok
 
 
 def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_trajectory") -> ca.Function:

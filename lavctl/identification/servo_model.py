@@ -22,7 +22,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from ..dynamics.servo import symbolic_period
+from ..dynamics.servo import symbolic_period, symbolic_substep
 from ..errors import LavctlError
 
 __all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free"]
@@ -105,27 +105,59 @@ def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Fu
 
     With ``fold``, one substep with its sensitivities is folded ``n_substeps`` times: generated
     C then holds one substep and a loop, so its size and compile time do not grow with dt
-    (unrolled, they grew by 0.33 MB and 2 s per substep), and it runs 1.6x faster. Without,
-    the substeps are unrolled into one SX graph, which CasADi's virtual machine runs faster.
-    The chain rule through the substeps is exact either way: each substep propagates
-    ``S = dx/dw`` with the same constant seed of the parameters.
+    (unrolled, they grew by 0.33 MB and 2 s per substep), and it runs 1.6x faster. The folded
+    substep computes its common case first (a held joint that does not break away, or a
+    sliding one that does not stop: one RK4 step with its sensitivities) and the whole
+    substep, seven RK4 steps, only where that case does not hold (a short-circuit switch),
+    which runs a fit 4x faster with bit-identical estimates and standard errors (10 s roll
+    and yaw step experiments: 6.8 s -> 1.6 s and 5.2 s -> 1.3 s; see
+    :func:`lavctl.dynamics.servo.substep_expressions`). Without ``fold``, the substeps are
+    unrolled into one SX graph, which CasADi's virtual machine runs faster. The chain rule
+    through the substeps is exact either way: each substep propagates ``S = dx/dw`` with
+    the same constant seed of the parameters.
     """
     n_dir = len(seeds) + 1
-    p, x, u, x_next = symbolic_period(1, dt / n_substeps) if fold else symbolic_period(n_substeps, dt)
     s = ca.SX.sym("S", 3, n_dir)
-    seed = np.zeros((p.numel(), n_dir))
-    for d, inputs in enumerate(seeds):
-        seed[list(inputs), d] = 1.0
-    s_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(s, ca.DM(seed)))  # forward sensitivities
+    if not fold:
+        p, x, u, x_next = symbolic_period(n_substeps, dt)
+        seed = _seed_matrix(p, seeds)
+        z = ca.vertcat(x, ca.vec(s))
+        return ca.Function("servo_sensitivity_step", [z, u, p], [_with_sensitivities(x_next, x, p, s, seed)],
+                           {"cse": True})
+    p, x, u, full, fast, ok = symbolic_substep(dt / n_substeps)
+    seed = _seed_matrix(p, seeds)
     z = ca.vertcat(x, ca.vec(s))
-    step = ca.Function("servo_sensitivity_step", [z, u, p], [ca.vertcat(x_next, ca.vec(s_next))], {"cse": True})
-    if not fold or n_substeps == 1:
-        return step
+    z_fast = ca.SX.sym("z_fast", z.shape)
+    # The two branches of the switch share its inputs (z, u, p, the common case's result).
+    whole = ca.Function("servo_substep_whole", [z, u, p, z_fast], [_with_sensitivities(full, x, p, s, seed)],
+                        {"cse": True})
+    common = ca.Function("servo_substep_common", [z, u, p], [_with_sensitivities(fast, x, p, s, seed), ok],
+                         {"cse": True})
+    keep = ca.Function("servo_substep_keep", [z, u, p, z_fast], [z_fast])
+    switch = ca.Function.if_else("servo_substep_switch", keep, whole)
+    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
+    z_common, holds = common(zs, us, ps)
+    substep = ca.Function("servo_sensitivity_substep", [zs, us, ps], [switch(holds, zs, us, ps, z_common)])
+    if n_substeps == 1:
+        return substep
     # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
     # is broadcast to every substep: the input held over the period.
-    folded = step.fold(int(n_substeps))
-    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
+    folded = substep.fold(int(n_substeps))
     return ca.Function("servo_sensitivity_period", [zs, us, ps], [folded(zs, us, ps)])
+
+
+def _seed_matrix(p, seeds) -> np.ndarray:
+    """The constant seed ``dp/dw``: direction d moves the model inputs ``seeds[d]`` one unit each."""
+    seed = np.zeros((p.numel(), len(seeds) + 1))
+    for d, inputs in enumerate(seeds):
+        seed[list(inputs), d] = 1.0
+    return seed
+
+
+def _with_sensitivities(x_next, x, p, s, seed):
+    """``(x_next, vec(dx_next/dw))`` by forward sensitivities through ``(x, p)`` seeded ``(S, dp/dw)``."""
+    s_next = ca.jtimes(x_next, ca.vertcat(x, p), ca.vertcat(s, ca.DM(seed)))
+    return ca.vertcat(x_next, ca.vec(s_next))
 
 
 def rollout_sensitivities(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
