@@ -68,7 +68,8 @@ from .etd import etd_rk4
 
 __all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "MODEL_INPUTS", "SERVO_FIELDS", "pd_voltage",
            "current_rate", "slip_friction", "exact_friction", "smooth_friction", "LegServo", "substeps_per_period",
-           "substep_expressions", "period_expression", "symbolic_period", "symbolic_substep", "parametric_trajectory",
+           "substep_expressions", "period_expression", "symbolic_period", "symbolic_substep", "switched_substep",
+           "parametric_trajectory",
            "model_inputs", "build_leg_servo"]
 
 #: Smoothing velocity of the smooth friction model, rad/s.
@@ -356,6 +357,27 @@ def symbolic_substep(h: float):
     return p, x, u, full, fast, ok
 
 
+def switched_substep(name: str, inputs, full, fast, ok) -> ca.Function:
+    """A substep that evaluates ``full`` only where its common case ``ok`` fails.
+
+    ``inputs`` are the SX symbols ``full``, ``fast`` and ``ok`` depend on (those of
+    :func:`substep_expressions`, or expressions built on them such as their forward
+    sensitivities). CasADi's SX ``if_else`` computes both branches; this Function
+    computes ``fast`` and ``ok`` first and, through a short-circuit
+    :meth:`casadi.Function.conditional`, ``full`` only where ``ok`` is 0, so it
+    returns exactly what ``full`` would at the cost of one RK4 step in most substeps.
+    Returns an MX Function of ``inputs`` (for :meth:`casadi.Function.fold`).
+    """
+    common = ca.Function(f"{name}_common", inputs, [fast, ok], {"cse": True})
+    known = ca.SX.sym("fast", fast.shape)  # both branches take the common case's result
+    whole = ca.Function(f"{name}_whole", [*inputs, known], [full], {"cse": True})
+    keep = ca.Function(f"{name}_keep", [*inputs, known], [known])
+    switch = ca.Function.if_else(f"{name}_switch", keep, whole)
+    args = [ca.MX.sym(f"in{k}", v.shape) for k, v in enumerate(inputs)]
+    value, holds = common(*args)
+    return ca.Function(name, args, [switch(holds, *args, value)])
+
+
 def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_trajectory") -> ca.Function:
     """``(x0, U, p) -> (X, V)``: :attr:`LegServo.trajectory` with the joint's numbers as the input ``p``.
 
@@ -363,10 +385,12 @@ def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_traject
     column of :data:`MODEL_INPUTS`, held over the chunk. One substep with its
     friction events is folded ``n_substeps`` times per period, so the generated
     C holds one substep and a loop: built for compiling once for every model
-    file (:func:`lavctl.leg_response.simulate_leg` does).
+    file (:func:`lavctl.leg_response.simulate_leg` does). The substep is
+    :func:`switched_substep`: the friction events' seven RK4 steps run only in
+    the substeps that have one.
     """
-    p1, x1, u1, x_sub = symbolic_period(1, dt / n_substeps)
-    substep = ca.Function("servo_substep", [x1, u1, p1], [x_sub])
+    p1, x1, u1, full, fast, ok = symbolic_substep(dt / n_substeps)
+    substep = switched_substep("servo_substep", [x1, u1, p1], full, fast, ok)
     servo = Servo(**{f: p1[k] for k, f in enumerate(SERVO_FIELDS)})
     volts = ca.Function("servo_volts", [x1, u1, p1], [pd_voltage(servo, x1[0], x1[1], u1[0], u1[1])])
     xs, us, ps = ca.MX.sym("x", 3), ca.MX.sym("u", 3), ca.MX.sym("p", len(MODEL_INPUTS))

@@ -22,7 +22,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from ..dynamics.servo import symbolic_period, symbolic_substep
+from ..dynamics.servo import switched_substep, symbolic_period, symbolic_substep
 from ..errors import LavctlError
 
 __all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free"]
@@ -127,23 +127,14 @@ def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Fu
     p, x, u, full, fast, ok = symbolic_substep(dt / n_substeps)
     seed = _seed_matrix(p, seeds)
     z = ca.vertcat(x, ca.vec(s))
-    z_fast = ca.SX.sym("z_fast", z.shape)
-    # The two branches of the switch share its inputs (z, u, p, the common case's result).
-    whole = ca.Function("servo_substep_whole", [z, u, p, z_fast], [_with_sensitivities(full, x, p, s, seed)],
-                        {"cse": True})
-    common = ca.Function("servo_substep_common", [z, u, p], [_with_sensitivities(fast, x, p, s, seed), ok],
-                         {"cse": True})
-    keep = ca.Function("servo_substep_keep", [z, u, p, z_fast], [z_fast])
-    switch = ca.Function.if_else("servo_substep_switch", keep, whole)
-    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
-    z_common, holds = common(zs, us, ps)
-    substep = ca.Function("servo_sensitivity_substep", [zs, us, ps], [switch(holds, zs, us, ps, z_common)])
+    substep = switched_substep("servo_sensitivity_substep", [z, u, p], _with_sensitivities(full, x, p, s, seed),
+                               _with_sensitivities(fast, x, p, s, seed), ok)
     if n_substeps == 1:
         return substep
     # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
     # is broadcast to every substep: the input held over the period.
-    folded = substep.fold(int(n_substeps))
-    return ca.Function("servo_sensitivity_period", [zs, us, ps], [folded(zs, us, ps)])
+    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
+    return ca.Function("servo_sensitivity_period", [zs, us, ps], [substep.fold(int(n_substeps))(zs, us, ps)])
 
 
 def _seed_matrix(p, seeds) -> np.ndarray:
