@@ -38,8 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LEGS", "JOINTS", "JOINT_NAMES", "AXES", "ROTORS", "CONTROL_DT", "LEG_SIGNS", "leg_signs",
-           "yaw_joint_sign", "joint_signal_names", "as_leg_angles"]
+__all__ = ["LEGS", "JOINTS", "JOINT_NAMES", "AXES", "ROTORS", "CONTROL_DT", "GYRO_NOISE_DENSITY_DEG_S", "LEG_SIGNS",
+           "leg_signs", "yaw_joint_sign", "joint_signal_names", "as_leg_angles"]
 
 LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINTS: tuple[str, ...] = ("yaw", "roll")
@@ -54,6 +54,10 @@ JOINT_NAMES: tuple[str, ...] = tuple(f"{leg}_{joint}" for joint in JOINTS for le
 #: flight and linear analysis, and the period of those whose period is not an option
 #: (tune's check flights, synth-leg-data's servo).
 CONTROL_DT: float = 1e-3
+#: Gyro rate noise density of an MPU-6000-class MEMS gyro (InvenSense MPU-6000 datasheet,
+#: "rate noise spectral density", 0.005 deg/s/sqrt(Hz)), one-sided; the linear analysis's
+#: default (:func:`lavctl.linear.command_noise`).
+GYRO_NOISE_DENSITY_DEG_S = 0.005
 
 # Mirror signs of each leg: (sx, sy) as in the module docstring.
 LEG_SIGNS: dict[str, tuple[int, int]] = {

@@ -21,7 +21,7 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``analyze`` subcommand to ``sub``; returns its parser."""
-    from ..linear import GYRO_NOISE_DENSITY_DEG_S
+    from ..conventions import GYRO_NOISE_DENSITY_DEG_S
 
     p = add_subcommand(sub, name, "the linear analysis per axis and per actuator: stability, every margin, zeros, "
                                "poles, command noise", """

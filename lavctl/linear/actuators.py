@@ -77,7 +77,7 @@ import control
 import numpy as np
 from scipy import linalg
 
-from ..conventions import AXES, JOINT_NAMES, ROTORS
+from ..conventions import AXES, GYRO_NOISE_DENSITY_DEG_S, JOINT_NAMES, ROTORS
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 
@@ -96,9 +96,6 @@ ACTUATORS = (*JOINT_NAMES, *ROTORS)
 #: Measurement names (angles rad, then rates rad/s), the controller's inputs.
 MEASUREMENTS = tuple(f"{a}_angle" for a in AXES) + tuple(f"{a}_rate" for a in AXES)
 
-#: Gyro rate noise density of an MPU-6000-class MEMS gyro (InvenSense MPU-6000 datasheet,
-#: "rate noise spectral density", 0.005 deg/s/sqrt(Hz)), one-sided.
-GYRO_NOISE_DENSITY_DEG_S = 0.005
 
 #: Poles this close to the unit circle count as on it (not asymptotically stable).
 _UNIT_CIRCLE_TOL = 1e-9
