@@ -224,6 +224,9 @@ def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
     norm_b, norm_c = max(np.linalg.norm(b_s), 1e-300), max(np.linalg.norm(c_s), 1e-300)
     blocks, hidden = [], []
     ac = a_s.astype(complex)
+    # Each cluster's invariant subspaces are reorderings of one Schur form (LAPACK's trsen, as
+    # schur(sort=...) does after its own decomposition): two decompositions, not two per cluster.
+    schur_r, schur_l = sl.schur(ac, output="complex"), sl.schur(ac.conj().T, output="complex")
     for k in range(labels.max() + 1):
         members = ev[labels == k]
         centre = members.mean()
@@ -231,8 +234,8 @@ def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
         def inside(x, k=k):
             return labels[np.argmin(np.abs(ev - x))] == k
 
-        _, z_r, n_r = sl.schur(ac, output="complex", sort=inside)
-        _, z_l, n_l = sl.schur(ac.conj().T, output="complex", sort=lambda x: inside(np.conj(x)))
+        z_r, n_r = _reordered(schur_r, inside)
+        z_l, n_l = _reordered(schur_l, lambda x: inside(np.conj(x)))
         if not n_r == n_l == members.size:  # reordering moved an eigenvalue across: keep the cluster whole
             blocks.append(None)
             continue
@@ -266,6 +269,17 @@ def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
                        np.zeros(0, complex), 0.0)
     error = _check(full, reduced, ev)
     return Realization(reduced.A, reduced.B, reduced.C, reduced.D, dt, reduced.hidden, error)
+
+
+def _reordered(schur, select):
+    """Unitary ``Z`` of the complex Schur form ``schur = (T, Z)`` reordered so that the eigenvalues
+    ``select`` picks lead, and their count (:func:`scipy.linalg.schur`'s ``sort``, without its decomposition)."""
+    t, z = schur
+    chosen = np.array([bool(select(x)) for x in np.diag(t)], dtype=np.int32)
+    _, z_sorted, _, count, _, _, info = sl.lapack.ztrsen(chosen, t, z, job="N")
+    if info != 0:
+        raise np.linalg.LinAlgError(f"ztrsen failed to reorder the Schur form (info {info})")
+    return z_sorted, int(count)
 
 
 def _unmatched(members, kept):
