@@ -302,6 +302,18 @@ def _closed_poles(r: Realization, k: float) -> np.ndarray:
     return np.linalg.eigvals(r.A - (k / den) * (r.B @ r.C)) if r.order else np.zeros(0, complex)
 
 
+def _closed_poles_batch(r: Realization, ks: np.ndarray) -> list:
+    """:func:`_closed_poles` at every gain of ``ks``, the eigenvalue problems stacked."""
+    d = complex(r.D[0, 0])
+    dens = 1.0 + ks * d
+    ill = np.abs(dens) < 1e-12
+    if not r.order:
+        return [np.array([np.inf]) if bad else np.zeros(0, complex) for bad in ill]
+    gains = np.where(ill, 0.0, ks / np.where(ill, 1.0, dens))
+    poles = np.linalg.eigvals(r.A[None] - gains[:, None, None] * (r.B @ r.C)[None])
+    return [np.array([np.inf]) if bad else p for bad, p in zip(ill, poles)]
+
+
 def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECADE, rtol: float = 1e-7,
                            realization: Realization | None = None) -> GainRange:
     """Intervals of ``k`` in ``scan`` for which ``feedback(k L)`` is stable, by a root scan.
@@ -319,17 +331,20 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
     r = realization
     ks = np.geomspace(lo, hi, max(2, int(round(per_decade * math.log10(hi / lo))) + 1))
 
-    def stable(k):
+    def verdict(p):
         # The boundary itself, not the marginal band of the verdict (a boundary found with
         # a band would sit off the margin by the band over the poles' speed), less only
         # the rounding of an undamped pole's real part.
-        p = _closed_poles(r, k)
         if not np.all(np.isfinite(p)):
             return False
         s = to_s(p, r.dt)
         return bool(np.all(s.real < -1e-9 * np.maximum(1.0, np.abs(s))))
 
-    flags = np.array([stable(k) for k in ks])
+    def stable(k):
+        return verdict(_closed_poles(r, k))
+
+    # The grid's closed loops in one batched eigenvalue call (LAPACK per matrix, as one by one).
+    flags = np.array([verdict(p) for p in _closed_poles_batch(r, ks)])
 
     def boundary(a, b):  # stable(a) != stable(b)
         fa = stable(a)
