@@ -69,8 +69,7 @@ from .etd import etd_rk4
 __all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "MODEL_INPUTS", "SERVO_FIELDS", "pd_voltage",
            "current_rate", "slip_friction", "exact_friction", "smooth_friction", "LegServo", "substeps_per_period",
            "substep_expressions", "period_expression", "symbolic_period", "symbolic_substep", "switched_substep",
-           "parametric_trajectory",
-           "model_inputs", "build_leg_servo"]
+           "parametric_trajectory", "model_inputs", "build_leg_servo"]
 
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
