@@ -18,7 +18,8 @@ def test_reordering_one_schur_form_is_what_schur_sort_computes(rng):
     def select(x):
         return x.real < 0
 
-    z, count = _reordered(sl.schur(a, output="complex"), select)
+    t, q = sl.schur(a, output="complex")
+    z, count = _reordered((t, q), [select(x) for x in np.diag(t)])
     _, z_ref, count_ref = sl.schur(a, output="complex", sort=select)
     assert count == count_ref and 0 < count < 12  # a real split, so the check can fail
     assert np.max(np.abs(z[:, :count] - z_ref[:, :count])) < 1e-12

@@ -227,15 +227,15 @@ def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
     # Each cluster's invariant subspaces are reorderings of one Schur form (LAPACK's trsen, as
     # schur(sort=...) does after its own decomposition): two decompositions, not two per cluster.
     schur_r, schur_l = sl.schur(ac, output="complex"), sl.schur(ac.conj().T, output="complex")
+    # The cluster of each Schur form's diagonal entry: that of the nearest eigenvalue (the left
+    # form's entries are conjugates).
+    near_r = labels[np.argmin(np.abs(ev[None, :] - np.diag(schur_r[0])[:, None]), axis=1)]
+    near_l = labels[np.argmin(np.abs(ev[None, :] - np.conj(np.diag(schur_l[0]))[:, None]), axis=1)]
     for k in range(labels.max() + 1):
         members = ev[labels == k]
         centre = members.mean()
-
-        def inside(x, k=k):
-            return labels[np.argmin(np.abs(ev - x))] == k
-
-        z_r, n_r = _reordered(schur_r, inside)
-        z_l, n_l = _reordered(schur_l, lambda x: inside(np.conj(x)))
+        z_r, n_r = _reordered(schur_r, near_r == k)
+        z_l, n_l = _reordered(schur_l, near_l == k)
         if not n_r == n_l == members.size:  # reordering moved an eigenvalue across: keep the cluster whole
             blocks.append(None)
             continue
@@ -271,11 +271,12 @@ def _reduce(a, b, c, d, dt, tol, cluster_tol, balance) -> Realization:
     return Realization(reduced.A, reduced.B, reduced.C, reduced.D, dt, reduced.hidden, error)
 
 
-def _reordered(schur, select):
-    """Unitary ``Z`` of the complex Schur form ``schur = (T, Z)`` reordered so that the eigenvalues
-    ``select`` picks lead, and their count (:func:`scipy.linalg.schur`'s ``sort``, without its decomposition)."""
+def _reordered(schur, chosen):
+    """Unitary ``Z`` of the complex Schur form ``schur = (T, Z)`` reordered so that the diagonal
+    entries ``chosen`` marks lead, and their count (:func:`scipy.linalg.schur`'s ``sort``, without
+    its decomposition)."""
     t, z = schur
-    chosen = np.array([bool(select(x)) for x in np.diag(t)], dtype=np.int32)
+    chosen = np.asarray(chosen, dtype=np.int32)
     _, z_sorted, _, count, _, _, info = sl.lapack.ztrsen(chosen, t, z, job="N")
     if info != 0:
         raise np.linalg.LinAlgError(f"ztrsen failed to reorder the Schur form (info {info})")
