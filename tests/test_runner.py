@@ -135,7 +135,10 @@ def test_ctrl_c_keeps_finished_cases_and_resume_completes_the_same_table(tmp_pat
     cases = make_cases(40)
     out, log1, log2 = tmp_path / "out", tmp_path / "log1", tmp_path / "log2"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "tests.runner_fakes", str(out), str(log1), "40", "0.1"],
+    # 0.5 s a case: 20 groups of two on two workers take 10 s, so the Ctrl-C sent after the third part
+    # lands mid-run even when this process is slow to see the parts. At 0.1 s a case the whole run took
+    # 2 s, and in two full-suite runs of five on a loaded machine it ended first (exit 0, not 130).
+    proc = subprocess.Popen([sys.executable, "-m", "tests.runner_fakes", str(out), str(log1), "40", "0.5"],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120  # a guard against a hang, not a timing assertion
