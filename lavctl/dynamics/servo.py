@@ -69,7 +69,7 @@ from .etd import etd_rk4
 __all__ = ["DEFAULT_SMOOTHING", "TRAJECTORY_CHUNK", "MAX_SUBSTEP_S", "MODEL_INPUTS", "SERVO_FIELDS", "pd_voltage",
            "current_rate", "slip_friction", "exact_friction", "smooth_friction", "LegServo", "substeps_per_period",
            "substep_expressions", "period_expression", "symbolic_period", "symbolic_substep", "switched_substep",
-           "parametric_trajectory", "model_inputs", "build_leg_servo"]
+           "held_period", "parametric_trajectory", "model_inputs", "build_leg_servo"]
 
 #: Smoothing velocity of the smooth friction model, rad/s.
 DEFAULT_SMOOTHING = 0.01
@@ -324,21 +324,24 @@ def model_inputs(servo: Servo, inertia: float, gravity_moment: float) -> np.ndar
     return np.array([float(getattr(servo, f)) for f in SERVO_FIELDS] + [float(inertia), float(gravity_moment)])
 
 
+def _symbolic_inputs():
+    """``(p, servo)``: the SX vector of :data:`MODEL_INPUTS` and a Servo whose fields are its entries
+    (J_leg is ``p[-2]``, the gravity moment ``p[-1]``)."""
+    p = ca.SX.sym("p", len(MODEL_INPUTS))
+    return p, Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
+
+
 def symbolic_period(n_substeps: int, dt: float):
     """One control period with every model input symbolic: ``(p, x, u, x_next)`` as SX.
 
     ``p`` holds :data:`MODEL_INPUTS`; ``x_next`` is :func:`period_expression` of
     them, so one CasADi Function serves every model file (the identification
-    differentiates it; :func:`parametric_trajectory` runs it).
+    differentiates it).
     """
-    n_p = len(MODEL_INPUTS)
-    p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
+    p, servo = _symbolic_inputs()
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 3)
-    x_next = period_expression(
-        servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], x=x, u=u, dt=dt, n_substeps=n_substeps
-    )
+    x_next = period_expression(servo, inertia=p[-2], gravity_moment=p[-1], x=x, u=u, dt=dt, n_substeps=n_substeps)
     return p, x, u, x_next
 
 
@@ -349,10 +352,8 @@ def symbolic_substep(h: float):
     :func:`substep_expressions` (``h`` in s), for callers that evaluate the whole
     substep only where its common cases do not hold.
     """
-    n_p = len(MODEL_INPUTS)
-    p = ca.SX.sym("p", n_p)
-    servo = Servo(**{name: p[k] for k, name in enumerate(SERVO_FIELDS)})
-    x, u, full, fast, ok = substep_expressions(servo, inertia=p[n_p - 2], gravity_moment=p[n_p - 1], h=h)
+    p, servo = _symbolic_inputs()
+    x, u, full, fast, ok = substep_expressions(servo, inertia=p[-2], gravity_moment=p[-1], h=h)
     return p, x, u, full, fast, ok
 
 
@@ -377,6 +378,18 @@ def switched_substep(name: str, inputs, full, fast, ok) -> ca.Function:
     return ca.Function(name, args, [switch(holds, *args, value)])
 
 
+def held_period(substep: ca.Function, n_substeps: int, name: str) -> ca.Function:
+    """``(x, u, p) -> x``: ``substep`` applied ``n_substeps`` times with ``u`` and ``p`` held.
+
+    Folded (:meth:`casadi.Function.fold`), so generated C holds one substep and a loop.
+    """
+    xs, us, ps = (ca.MX.sym(f"in{k}", substep.size_in(k)) for k in range(3))
+    # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
+    # is broadcast to every substep: the input held over the period.
+    x_next = substep.fold(int(n_substeps))(xs, us, ps) if n_substeps > 1 else substep(xs, us, ps)
+    return ca.Function(name, [xs, us, ps], [x_next])
+
+
 def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_trajectory") -> ca.Function:
     """``(x0, U, p) -> (X, V)``: :attr:`LegServo.trajectory` with the joint's numbers as the input ``p``.
 
@@ -389,13 +402,12 @@ def parametric_trajectory(n_substeps: int, dt: float, name: str = "servo_traject
     the substeps that have one.
     """
     p1, x1, u1, full, fast, ok = symbolic_substep(dt / n_substeps)
-    substep = switched_substep("servo_substep", [x1, u1, p1], full, fast, ok)
-    servo = Servo(**{f: p1[k] for k, f in enumerate(SERVO_FIELDS)})
-    volts = ca.Function("servo_volts", [x1, u1, p1], [pd_voltage(servo, x1[0], x1[1], u1[0], u1[1])])
+    advance = held_period(switched_substep("servo_substep", [x1, u1, p1], full, fast, ok), n_substeps,
+                          "servo_advance")
+    p2, servo = _symbolic_inputs()
+    volts = ca.Function("servo_volts", [x1, u1, p2], [pd_voltage(servo, x1[0], x1[1], u1[0], u1[1])])
     xs, us, ps = ca.MX.sym("x", 3), ca.MX.sym("u", 3), ca.MX.sym("p", len(MODEL_INPUTS))
-    # fold() takes u and p per substep; one column each, called from MX, is held over the period.
-    x_next = substep.fold(int(n_substeps))(xs, us, ps) if n_substeps > 1 else substep(xs, us, ps)
-    period = ca.Function("servo_period", [xs, us, ps], [x_next, volts(xs, us, ps)])
+    period = ca.Function("servo_period", [xs, us, ps], [advance(xs, us, ps), volts(xs, us, ps)])
     chunk = period.mapaccum("servo_chunk", TRAJECTORY_CHUNK)
     x0, big_u = ca.MX.sym("x0", 3), ca.MX.sym("U", 3, TRAJECTORY_CHUNK)
     big_x, big_v = chunk(x0, big_u, ps)

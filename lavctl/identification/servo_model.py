@@ -22,7 +22,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from ..dynamics.servo import switched_substep, symbolic_period, symbolic_substep
+from ..dynamics.servo import held_period, switched_substep, symbolic_period, symbolic_substep
 from ..errors import LavctlError
 
 __all__ = ["SYMBOLS", "INERTIA", "GRAVITY", "MAX_DELAY_S", "parse_free"]
@@ -129,12 +129,7 @@ def _sensitivity_step(n_substeps: int, dt: float, seeds, *, fold: bool) -> ca.Fu
     z = ca.vertcat(x, ca.vec(s))
     substep = switched_substep("servo_sensitivity_substep", [z, u, p], _with_sensitivities(full, x, p, s, seed),
                                _with_sensitivities(fast, x, p, s, seed), ok)
-    if n_substeps == 1:
-        return substep
-    # fold() takes u and p per substep (n_substeps columns); one column each, called from MX,
-    # is broadcast to every substep: the input held over the period.
-    zs, us, ps = ca.MX.sym("z", z.shape), ca.MX.sym("u", u.shape), ca.MX.sym("p", p.shape)
-    return ca.Function("servo_sensitivity_period", [zs, us, ps], [substep.fold(int(n_substeps))(zs, us, ps)])
+    return held_period(substep, n_substeps, "servo_sensitivity_period")
 
 
 def _seed_matrix(p, seeds) -> np.ndarray:

@@ -294,18 +294,11 @@ def _rates(x, dt) -> np.ndarray:
     return np.real(to_s(x, dt))
 
 
-def _closed_poles(r: Realization, k: float) -> np.ndarray:
-    d = complex(r.D[0, 0])
-    den = 1.0 + k * d
-    if abs(den) < 1e-12:
-        return np.array([np.inf])  # algebraic loop: ill-posed feedback
-    return np.linalg.eigvals(r.A - (k / den) * (r.B @ r.C)) if r.order else np.zeros(0, complex)
-
-
-def _closed_poles_batch(r: Realization, ks: np.ndarray) -> list:
-    """:func:`_closed_poles` at every gain of ``ks``, the eigenvalue problems stacked."""
-    d = complex(r.D[0, 0])
-    dens = 1.0 + ks * d
+def _closed_poles(r: Realization, ks: np.ndarray) -> list:
+    """Poles of ``feedback(k L)`` for every gain of ``ks``, the eigenvalue problems stacked
+    (``[inf]`` where ``1 + k D`` vanishes: an algebraic loop, ill-posed feedback)."""
+    ks = np.asarray(ks, dtype=float)
+    dens = 1.0 + ks * complex(r.D[0, 0])
     ill = np.abs(dens) < 1e-12
     if not r.order:
         return [np.array([np.inf]) if bad else np.zeros(0, complex) for bad in ill]
@@ -341,10 +334,10 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
         return bool(np.all(s.real < -1e-9 * np.maximum(1.0, np.abs(s))))
 
     def stable(k):
-        return verdict(_closed_poles(r, k))
+        return verdict(_closed_poles(r, [k])[0])
 
     # The grid's closed loops in one batched eigenvalue call (LAPACK per matrix, as one by one).
-    flags = np.array([verdict(p) for p in _closed_poles_batch(r, ks)])
+    flags = np.array([verdict(p) for p in _closed_poles(r, ks)])
 
     def boundary(a, b):  # stable(a) != stable(b)
         fa = stable(a)
@@ -545,7 +538,7 @@ def _closed_loop_stability(r: Realization, dt, messages):
     ol = _rates(r.poles(), dt)
     p_unstable = int(np.sum(ol > MARGINAL_RATE))
     p_marginal = int(np.sum(np.abs(ol) <= MARGINAL_RATE))
-    cl = _closed_poles(r, 1.0)
+    cl = _closed_poles(r, [1.0])[0]
     cl_rates = _rates(cl, dt) if np.all(np.isfinite(cl)) else np.array([math.inf])
     z_unstable = int(np.sum(cl_rates > MARGINAL_RATE))
     z_marginal = int(np.sum(np.abs(cl_rates) <= MARGINAL_RATE))
