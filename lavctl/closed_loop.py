@@ -242,7 +242,9 @@ class ClosedLoop:
         self._rates = ca.Function("rates_pry", [xs], [attitude_rates_pry(xs[QUAT], xs[OMEGA_B])])
         self.step_function = loop  # one period: (carried, ref[, gains][, plant]) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
-        self._chunk, self.backend = (compile_function(chunk) if compile else (chunk, "casadi-vm"))
+        # -O1: this code flies as fast as at -O2, bit for bit the same, and compiles in 60-85 % of the time
+        # (357 kB of C: 3.1-3.7 s against 4.8-6.3 s; 20 s flights 0.165 s against 0.163 s, one machine).
+        self._chunk, self.backend = (compile_function(chunk, flags=("-O1",)) if compile else (chunk, "casadi-vm"))
         self._batch_functions: dict[tuple[int, int], ca.Function] = {}  # (flights, threads) -> mapped chunk
 
     def with_gains(self, gains) -> "ClosedLoop":

@@ -114,8 +114,9 @@ def _compiler_identity(compiler: str) -> str:
 #: Where a compile about to happen is announced (INFO): the library never prints; the CLI shows it.
 COMPILE_LOG = logging.getLogger("lavctl.compile")
 
-#: Generated C the compiler gets through per second at -O2, bytes/s: the closed loop's 340 kB took 2.7 s
-#: on the 2-core reference machine. Only for the announced estimate.
+#: Generated C the compiler gets through per second, bytes/s: the closed loop's 357 kB took 3.1-3.7 s at -O1
+#: on the 2-core reference machine (the fit's sensitivity model, at -O2, about 60 kB/s). Only for the
+#: announced estimate.
 COMPILE_BYTES_PER_S = 125e3
 
 #: How a compile is announced, by the start of the function's name.
