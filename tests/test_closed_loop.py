@@ -17,6 +17,14 @@ def loop(vehicle):
     return ClosedLoop(vehicle)
 
 
+@pytest.fixture(scope="module")
+def vm_loop(vehicle):
+    """The default loop in CasADi's virtual machine: for comparisons with a loop that has values
+    compiled in, which would otherwise compile C for one short flight. Like is compared with like
+    (the VM on both sides); the compiled code is checked against the VM above."""
+    return ClosedLoop(vehicle, compile=False)
+
+
 def test_positive_pitch_reference_pitches_positive_and_symmetrically(loop):
     r = loop.fly(np.radians(TABLE4[1]), 2.0)
     pitch = np.degrees(r.attitude[:, 0])
@@ -261,7 +269,8 @@ def test_the_classification_finds_a_solver_that_stops_short(vehicle):
             super().__init__(params)
             self._symmetric = None  # the default options through the Gauss-Newton path
 
-    flight = ClosedLoop(vehicle, allocation=GaussNewton(vehicle.params)).fly(np.radians(TABLE4[2]), 0.5)
+    gauss_newton = ClosedLoop(vehicle, allocation=GaussNewton(vehicle.params), compile=False)
+    flight = gauss_newton.fly(np.radians(TABLE4[2]), 0.5)
     s = flight.allocation_summary()
     assert s["outside_fraction"] > 0.05 and s["not_converged_fraction"] > 0.05
     assert 0 < s["outside_not_converged_fraction"] <= s["outside_fraction"]
@@ -317,7 +326,7 @@ def test_a_custom_nlp_allocation_is_classified_with_its_own_options(vehicle):
     from lavctl.controllers.allocation.classify import OUTSIDE, OUTSIDE_NOT_CONVERGED
 
     nlp = NlpAllocation(vehicle.params, AllocationOptions(fixed=("RR",)))
-    r = ClosedLoop(vehicle, allocation=nlp).fly(np.radians(TABLE4[2]), 0.1)
+    r = ClosedLoop(vehicle, allocation=nlp, compile=False).fly(np.radians(TABLE4[2]), 0.1)
     assert r.nlp_allocation is nlp
     c = r.classify_allocation()
     region = exact_reachable_set(nlp)
@@ -381,9 +390,10 @@ def _other_gains():
     return Gains(AxisGains(1.5, 0.6, 0.004), AxisGains(2.5, 1.1, 0.0), AxisGains(0.2, 0.4, 0.01))
 
 
-def test_gains_given_at_run_time_fly_as_the_same_gains_compiled_in(vehicle, loop):
+def test_gains_given_at_run_time_fly_as_the_same_gains_compiled_in(vehicle, vm_loop):
+    loop = vm_loop
     gains = _other_gains()
-    baked = ClosedLoop(vehicle, gains=gains, tunable_gains=False, compile=loop.backend == "compiled")
+    baked = ClosedLoop(vehicle, gains=gains, tunable_gains=False, compile=False)
     ref = np.radians([3.0, 2.0, 5.0])
     at_run_time, compiled_in = loop.fly(ref, 1.5, gains=gains), baked.fly(ref, 1.5)
     table3 = loop.fly(ref, 1.5)
@@ -463,9 +473,10 @@ def _varied_plant(params):
         "rotor.thrust_coefficient": params.rotor.thrust_coefficient * 1.05, "rotor.inductance": 2e-4})
 
 
-def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(vehicle, loop):
+def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(vehicle, vm_loop):
+    loop = vm_loop
     varied = _varied_plant(vehicle.params)
-    baked = ClosedLoop(vehicle, tunable_params=(), plant_params=varied, compile=loop.backend == "compiled")
+    baked = ClosedLoop(vehicle, tunable_params=(), plant_params=varied, compile=False)
     ref = np.radians([3.0, 2.0, 5.0])
     at_run_time, compiled_in = loop.fly(ref, 1.0, params=varied), baked.fly(ref, 1.0)
     nominal = loop.fly(ref, 1.0)
@@ -480,7 +491,8 @@ def test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in(v
     assert np.max(np.abs(at_run_time.states[:n] - nominal.states[:n])) > 1e-6
     assert np.degrees(np.max(np.abs(at_run_time.attitude - nominal.attitude))) > 0.05  # the plant did change
     # The same values through either door are the same flight, bit for bit.
-    np.testing.assert_array_equal(ClosedLoop(vehicle, plant_params=varied).fly(ref, 1.0).states, at_run_time.states)
+    door = ClosedLoop(vehicle, plant_params=varied, compile=False)
+    np.testing.assert_array_equal(door.fly(ref, 1.0).states, at_run_time.states)
     np.testing.assert_allclose(loop.hover(varied)["speed"], baked.hover()["speed"], rtol=1e-14)
     assert at_run_time.params is varied  # its actuator limits and voltages are the plant's
 
@@ -529,12 +541,12 @@ def test_params_carrying_other_gains_are_refused(vehicle, loop):
         loop.fly(np.radians(TABLE4[1]), 0.01, params=other)
 
 
-def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_in(vehicle, loop):
+def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_in(vehicle, vm_loop):
     from lavctl import AllocationOptions
 
+    loop = vm_loop
     options = AllocationOptions(motion_weight=2.0, nominal_weight=0.4)
-    baked = ClosedLoop(vehicle, allocation=NlpAllocation(vehicle.params, options), tunable_params=(),
-                       compile=loop.backend == "compiled")
+    baked = ClosedLoop(vehicle, allocation=NlpAllocation(vehicle.params, options), tunable_params=(), compile=False)
     ref = np.radians([3.0, 2.0, 5.0])
     at_run_time = loop.fly(ref, 0.5, allocation_weights=(2.0, 0.4))
     compiled_in, default = baked.fly(ref, 0.5), loop.fly(ref, 0.5)
