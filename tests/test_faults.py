@@ -246,13 +246,38 @@ def test_a_swallowed_signal_commits_no_output_and_still_ends_the_command(tmp_pat
     assert _leftovers(tmp_path) == []
 
 
-def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path):
-    cache, out = tmp_path / "cache", tmp_path / "flight.csv"
+@pytest.fixture
+def loop_cache(vehicle, tmp_path):
+    """A fresh compile cache holding the default closed loop, copied from the shared cache (compiled there
+    once, for every test that flies it); empty where the shared cache holds none, so the command compiles."""
+    import shutil
+
+    from lavctl import ClosedLoop
+
+    ClosedLoop(vehicle)  # in the shared cache from here on, if it can be written
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    for lib in codegen._cache_dir().glob("lavctl_closed_loop_*.so"):
+        shutil.copy2(lib, cache / lib.name)
+    return cache
+
+
+def _maps(proc, folder: Path) -> bool:
+    """Whether the process has a library from ``folder`` loaded (Linux's /proc/PID/maps)."""
+    try:
+        return str(folder) in Path(f"/proc/{proc.pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc/PID/maps to see the flight start")
+def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path, loop_cache):
+    cache, out = loop_cache, tmp_path / "flight.csv"
     out.write_text("the previous flight\n")
     proc = subprocess.Popen(_lavctl("simulate", "--pattern", "1", "--duration", "120", "--out", str(out)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(tmp_path, cache))
-    # Compiled and the build folder gone: it is flying (120 s of flight take far longer than a compile).
-    _wait_for(lambda: any(cache.glob("*.so")) and not any(cache.glob(".build.*")), proc, "the flight")
+    # The compiled loop loaded from its cache: it is flying (120 s of flight take about 1 s, a poll 0.05 s).
+    _wait_for(lambda: _maps(proc, cache) and not any(cache.glob(".build.*")), proc, "the flight")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=REACH_S)
     assert proc.returncode == 130
