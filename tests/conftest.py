@@ -7,14 +7,22 @@ session-scoped ones here are built once per worker.
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
 
-import numpy as np
-import pytest
+# One BLAS thread per process, set before numpy loads OpenBLAS (the workers inherit it, and so do the
+# CLI subprocesses the tests start): two workers fill the two cores, and OpenBLAS's own threads then
+# only wait on each other (measured: the yaw tuning under a two-core load takes 13.6 s with the
+# default threads, 9.6 s with one; the results are the same to rounding).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import lavctl
+from pathlib import Path  # noqa: E402
 
-from .quick_tier import HEAVY_FIXTURES, HEAVY_TESTS
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import lavctl  # noqa: E402
+
+from .quick_tier import HEAVY_FIXTURES, HEAVY_TESTS  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 MODELS = REPO / "models"
