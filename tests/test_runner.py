@@ -128,6 +128,7 @@ def test_unreachable_scheduler_is_one_line_naming_the_address(tmp_path):
         run_cases(fake_evaluate, FakeContext(), make_cases(4), _open(tmp_path / "out"), scheduler=address,
                   progress=False)
     assert str(err.value).startswith(f"--scheduler {address}: cannot reach a Dask scheduler")
+    assert "refused" in str(err.value)  # answered by the refusal itself, not by a timeout
     assert "\n" not in str(err.value)
 
 

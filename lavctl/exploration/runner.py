@@ -24,6 +24,7 @@ import math
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 import time
 from collections import deque
@@ -381,7 +382,15 @@ def check_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
 
 async def _reach(address: str, timeout_s: float) -> None:
     from distributed.comm import connect as comm_connect
+    from distributed.comm.addressing import parse_address, parse_host_port
 
+    scheme, location = parse_address(address)
+    if scheme == "tcp":
+        # Dask retries a refused connection until its timeout (a scheduler may be starting); a plain
+        # socket first makes "nothing listens there" (a typo'd port, a stopped scheduler) an answer at
+        # once, not after timeout_s. Whatever does listen still has to speak Dask's protocol below.
+        host, port = parse_host_port(location)
+        socket.create_connection((host, port), timeout=timeout_s).close()
     comm = await comm_connect(address, timeout=timeout_s)
     await comm.close()
 
