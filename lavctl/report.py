@@ -79,6 +79,9 @@ class _Writer:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
         (self.folder / "figures" / f"{name}.png").write_bytes(buf.getvalue())
+        # The PNG's draw laid the figure out; the SVG keeps that layout rather than solving it again
+        # (the constrained layout is a quarter of the report's figure time).
+        fig.set_layout_engine("none")
         fig.savefig(self.folder / "figures" / f"{name}.svg", format="svg")
         plt.close(fig)
         return {"name": name, "data": base64.b64encode(buf.getvalue()).decode("ascii")}
