@@ -15,8 +15,9 @@ them (0.2, 0.13: the sampled loop is stable there), times in the same run:
 * the same as ``lavctl.linear.axis_margins(plant, gains)``: on the plant's
   minimal realisation, reduced once and cached, with each loop composed from it;
 * ``loop_margins(L, check=False, disk=False, frequencies=COARSE_FREQUENCIES_RAD_S)``,
-  what the tuner called per evaluation before, and ``axis_margins`` with the
-  same options, what it calls now;
+  what the tuner called per evaluation before, ``axis_margins`` with the
+  same options, and with ``reduce=False`` too (the composition not reduced
+  again), what it calls now;
 * ``lavctl.linear.analyze_axis`` whole (margins, poles, step metrics).
 
 Then ``lavctl.linear.actuator_loops`` (ten channels' margins with
@@ -60,7 +61,8 @@ METHODS = (
     ("full", "loop_margins of L, full (root scan, Nyquist count, disk)"),
     ("fast", "axis_margins, full (the plant reduced once)"),
     ("coarse", f"loop_margins of L, the tuner's ({COARSE_FREQUENCIES_RAD_S.size} points, no checks)"),
-    ("fast_coarse", "axis_margins, the tuner's call now"),
+    ("fast_coarse", "axis_margins, the same options (reduced again)"),
+    ("screen", "axis_margins(reduce=False), the tuner's call now"),
 )
 
 
@@ -135,10 +137,12 @@ def run(repeat: int = 7, actuator_repeat: int = 3, tune_repeat: int = 1, axes=AX
                                                            frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
         ms["fast_coarse"], fast_coarse = _timed(lambda: axis_margins(plant, g, check=False, disk=False,
                                                                      frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
+        ms["screen"], screen = _timed(lambda: axis_margins(plant, g, check=False, disk=False, reduce=False,
+                                                           frequencies=COARSE_FREQUENCIES_RAD_S), repeat)
         ms["analyze_axis"], _ = _timed(lambda: analyze_axis(plant, axis, AxisGains(kp, kd)), repeat)
         r = {"axis": axis, "kp": kp, "kd": kd, "states": ell.nstates, "stable": full.stable, "ms": ms,
              "gm": {"full": _lavctl_gm(full), "fast": _lavctl_gm(fast), "coarse": _lavctl_gm(coarse),
-                    "fast_coarse": _lavctl_gm(fast_coarse),
+                    "fast_coarse": _lavctl_gm(fast_coarse), "screen": _lavctl_gm(screen),
                     "python_control": _python_control_gm(theirs, full.stable)}}
         out["loops"][name] = r
     if actuators:

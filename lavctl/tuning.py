@@ -242,13 +242,13 @@ class Designer:
             if kp > kp_max * (1 + 1e-9):
                 continue
             m = axis_margins(plant, AxisGains(kp, kd, tf), frequencies=COARSE_FREQUENCIES_RAD_S,
-                             disk=False, check=False)
+                             disk=False, check=False, reduce=False)
             if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                     and _gain_margin_shortfall(m, gm_db) <= 0.1:
                 feasible.append((kp, kd, tf))
         chosen = [(t0.kp, t0.kd, t0.tf)]
         g = getattr(base, axis)
-        m = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
+        m = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False, reduce=False)
         if m.stable and m.phase_margin_deg is not None and m.phase_margin_deg >= pm - 0.5 \
                 and _gain_margin_shortfall(m, gm_db) <= 0.1 and g.kp <= kp_max * (1 + 1e-9):
             chosen.append((g.kp, g.kd, g.tf))  # the starting gains compete too: tuning never makes the flight worse
@@ -641,7 +641,7 @@ def tune_axis(plant: control.StateSpace, axis: str, *, amplitude_rad: float, tor
         # Stability from the closed-loop poles and the worst phase margin over every
         # gain crossover (the cross-checks are left to the final analysis).
         m = axis_margins(plant, AxisGains(kp, kd, tf_v), frequencies=COARSE_FREQUENCIES_RAD_S,
-                         disk=False, check=False)
+                         disk=False, check=False, reduce=False)
         if not m.stable or m.phase_margin_deg is None:
             return 1e6
         pm = m.phase_margin_deg

@@ -58,13 +58,14 @@ def test_benchmark_margins_script():
     result = load_script("benchmark_margins").run(repeat=1, actuator_repeat=1, axes=("pitch",), tune_axes=())
     assert list(result["loops"]) == ["pitch"]
     pitch = result["loops"]["pitch"]
-    assert set(pitch["ms"]) == {"python_control", "full", "fast", "coarse", "fast_coarse", "analyze_axis"}
+    assert set(pitch["ms"]) == {"python_control", "full", "fast", "coarse", "fast_coarse", "screen",
+                                "analyze_axis"}
     assert all(math.isfinite(t) and t > 0 for t in pitch["ms"].values())
     assert pitch["stable"] and pitch["gm"]["full"]["where"] == "nyquist"
     # The tuner's coarse grid brackets the same crossing; the refinement is exact, so to brentq's precision.
     assert pitch["gm"]["coarse"]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
     # The plant reduced once gives the full loop's figures (tests/test_axis_loops.py: to 1e-8).
-    for key in ("fast", "fast_coarse"):
+    for key in ("fast", "fast_coarse", "screen"):
         assert pitch["gm"][key]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
     assert result["actuator_loops"]["stable"] and result["actuator_loops"]["channels"] == 10
     assert math.isfinite(result["actuator_loops"]["ms"]) and result["tune"] == {}

@@ -58,7 +58,8 @@ def test_margins_and_steps_on_the_plants_realisation_equal_those_of_the_full_loo
     35 dB = 56x) so that some are unstable: the same verdict, the same hidden modes, margins
     and crossing frequencies to 1e-8 relative (both refine to ~1e-12 with
     brentq; 1e-8 leaves room for the two reductions' rounding), the step to
-    1e-9 (samples of order 1).
+    1e-9 (samples of order 1). The composition unreduced (``reduce=False``, the
+    tuner's screen) is held to the same figures.
     """
     from lavctl.linear import COARSE_FREQUENCIES_RAD_S, closed_loop, loop, loop_margins
     from lavctl.linear.axis_loops import axis_margins, axis_step, step_response
@@ -72,18 +73,22 @@ def test_margins_and_steps_on_the_plants_realisation_equal_those_of_the_full_loo
         g = AxisGains(up * g0.kp * 10 ** rng.uniform(-1, 1), up * g0.kd * 10 ** rng.uniform(-1, 1),
                       (0.0, 0.02, 0.2)[i % 3])
         full = loop_margins(loop(plant, g), frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
-        fast = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False)
-        assert (fast.stable, fast.hidden_modes, fast.hidden_integrators) == \
-            (full.stable, full.hidden_modes, full.hidden_integrators), g
-        assert len(fast.gain_crossovers) == len(full.gain_crossovers)
-        assert len(fast.phase_crossings) == len(full.phase_crossings)
-        for a, b in zip(full.gain_crossovers + full.phase_crossings, fast.gain_crossovers + fast.phase_crossings):
-            assert b.frequency_rad_s == pytest.approx(a.frequency_rad_s, rel=1e-8)
-        for name in ("phase_margin_deg", "gain_margin", "downward_gain_margin", "delay_margin_s"):
-            a, b = getattr(full, name), getattr(fast, name)
-            assert (a is None) == (b is None), name
-            if a is not None:
-                assert b == pytest.approx(a, rel=1e-8), name
+        # The tuner's screen (reduce=False: the composition unreduced) is held to the same figures: these
+        # random gains make no exact cancellation, so even the hidden modes agree.
+        for reduce in (True, False):
+            fast = axis_margins(plant, g, frequencies=COARSE_FREQUENCIES_RAD_S, disk=False, check=False,
+                                reduce=reduce)
+            assert (fast.stable, fast.hidden_modes, fast.hidden_integrators) == \
+                (full.stable, full.hidden_modes, full.hidden_integrators), (g, reduce)
+            assert len(fast.gain_crossovers) == len(full.gain_crossovers)
+            assert len(fast.phase_crossings) == len(full.phase_crossings)
+            for a, b in zip(full.gain_crossovers + full.phase_crossings, fast.gain_crossovers + fast.phase_crossings):
+                assert b.frequency_rad_s == pytest.approx(a.frequency_rad_s, rel=1e-8)
+            for name in ("phase_margin_deg", "gain_margin", "downward_gain_margin", "delay_margin_s"):
+                a, b = getattr(full, name), getattr(fast, name)
+                assert (a is None) == (b is None), (name, reduce)
+                if a is not None:
+                    assert b == pytest.approx(a, rel=1e-8), (name, reduce)
         if full.stable:
             stable += 1
             _, y_full = step_response(closed_loop(plant, g), 10.0, 7)

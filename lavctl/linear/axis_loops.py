@@ -35,7 +35,9 @@ hidden modes carried along, since feedback cannot move them). Margins
 (:func:`axis_margins`) and steps (:func:`axis_step`) of a gain set then cost
 milliseconds, not the tenth of a second a 38-state reduction takes; the
 figures agree with those of the full loop to rounding (a test holds them to
-1e-8).
+1e-8). The tuner's screen of its hundreds of candidates skips even the second
+reduction (``axis_margins(..., reduce=False)``: the same transfer function),
+and its chosen design is analysed reduced.
 
 The PD design on these loops (:func:`lavctl.tuning.tune_axis`) is the tuner's.
 """
@@ -467,7 +469,7 @@ def loop_realization(plant: control.StateSpace, gains: AxisGains) -> Realization
                        max(rp.check_error, r.check_error))
 
 
-def axis_margins(plant: control.StateSpace, gains: AxisGains, **kwargs) -> LoopMargins:
+def axis_margins(plant: control.StateSpace, gains: AxisGains, *, reduce: bool = True, **kwargs) -> LoopMargins:
     """:func:`lavctl.linear.margins.loop_margins` of :func:`loop`, on :func:`loop_realization` (fast).
 
     Parameters
@@ -476,6 +478,16 @@ def axis_margins(plant: control.StateSpace, gains: AxisGains, **kwargs) -> LoopM
         As :func:`loop`.
     gains : lavctl.params.AxisGains
         That axis's kp, kd and rate filter tf.
+    reduce : bool
+        Reduce the composition again (:func:`loop_realization`). ``False`` (for a
+        tuner's many evaluations) uses the composition as it is: the plant's
+        minimal realisation and the controller's state, the same transfer
+        function, so the same crossings and margins, with half the cost. What it
+        does not remove is a cancellation the gains themselves make between the
+        plant and the controller (a plant mode that ``kp`` and ``kd`` together
+        leave unobservable, the filter's pole on a plant zero): an exact
+        coincidence, whose mode then counts among the closed-loop poles rather
+        than the hidden ones. The final analysis of a design reduces.
     **kwargs
         ``frequencies``, ``disk``, ``scan``, ``check`` of :func:`~lavctl.linear.margins.loop_margins`.
 
@@ -483,7 +495,13 @@ def axis_margins(plant: control.StateSpace, gains: AxisGains, **kwargs) -> LoopM
     -------
     lavctl.linear.LoopMargins
     """
-    return loop_margins(loop(plant, gains), realization=loop_realization(plant, gains), **kwargs)
+    if reduce:
+        realization = loop_realization(plant, gains)
+    else:
+        rp, (a, b, c, d), _ = _series(plant, gains)
+        realization = Realization(*(np.asarray(v, dtype=complex) for v in (a, b, c, d)), rp.dt, rp.hidden,
+                                  rp.check_error)
+    return loop_margins(loop(plant, gains), realization=realization, **kwargs)
 
 
 def _closed_matrices(plant: control.StateSpace, gains: AxisGains):
