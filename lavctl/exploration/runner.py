@@ -5,12 +5,13 @@ own part at once, so an interruption loses at most the groups in flight. Cases a
 skipped, which is how a sweep resumes.
 
 Locally the groups run on a process pool (``forkserver``: CasADi and its threads do not survive ``fork``), one
-group per worker at a time. A worker that dies (a crash in compiled code, the out-of-memory killer) breaks the
-pool: the groups that were in flight are flown again on a new pool, each alone, so the group that kills its
-worker is told from the ones that only shared the pool with it; a group whose worker died more than
-``retries`` times is recorded as ``"error"`` rows. On a Dask cluster the scheduler reschedules the tasks of a
-dead worker itself, and gives up on a task whose workers died ``distributed.scheduler.allowed-failures`` times
-(then its cases are recorded as ``"error"``).
+group per worker at a time; the fork server imports lavctl once (:data:`WORKER_PRELOAD`), so a worker starts
+in milliseconds, not the 2 s an import of its own took. A worker that dies (a crash in compiled code, the
+out-of-memory killer) breaks the pool: the groups that were in flight are flown again on a new pool, each
+alone, so the group that kills its worker is told from the ones that only shared the pool with it; a group
+whose worker died more than ``retries`` times is recorded as ``"error"`` rows. On a Dask cluster the scheduler
+reschedules the tasks of a dead worker itself, and gives up on a task whose workers died
+``distributed.scheduler.allowed-failures`` times (then its cases are recorded as ``"error"``).
 
 An exception the evaluator raises (rather than a row with status ``"error"``, which is how it reports a case
 that failed) is a bug: the sweep stops, keeping the finished groups, and the exception propagates.
@@ -240,9 +241,18 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+#: What the fork server imports once, before it forks any worker: the case evaluator and the closed loop
+#: (numpy, CasADi), which each worker would otherwise import for itself (about 2 s a worker). Nothing is
+#: evaluated there, so no thread of CasADi's or OpenBLAS's work is under way when a worker is forked.
+WORKER_PRELOAD = ("lavctl.exploration.batch", "lavctl.closed_loop")
+
+
 def new_pool(workers: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"),
-                               initializer=_worker_init)
+    context = multiprocessing.get_context("forkserver")
+    # Takes effect when the fork server starts (once per process); an import that fails there is skipped,
+    # and the worker then imports for itself.
+    context.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
 
 
 def _kill_pool(pool: ProcessPoolExecutor) -> None:
