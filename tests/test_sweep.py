@@ -148,7 +148,9 @@ def test_resume_after_an_interruption_flies_only_the_missing_cases(reference, tm
     kept = read_table(out / "results.parquet")
     # One worker, 16 cases: groups of ceil(16 / (4 groups per worker)) = 4 (runner.default_group_size).
     assert kept.num_rows == 4
-    code, stdout, err = _cli(["sweep", spec, "--out", out, "--workers", "2", "--resume"])
+    # The table is what a resume must get right; the page it then writes is the one a fresh run writes
+    # (checked above), and docs/sweeps.md resumes with it.
+    code, stdout, err = _cli(["sweep", spec, "--out", out, "--workers", "2", "--resume", "--no-page"])
     assert code == 0, err
     assert _counts(stdout) == (CASES, CASES - 4, 4)
     assert (out / "results.parquet").read_bytes() == (ref / "results.parquet").read_bytes()
