@@ -485,11 +485,14 @@ class NlpAllocation:
         prev = ca.SX.sym("theta_prev", 8)
         wm, wn = ca.SX.sym("motion_weight", 8), ca.SX.sym("nominal_weight", 8)
         theta, moved, reachable = self._fast(g, prev, wm, wn, polish=SOLVE_POLISH, iterations=SOLVE_ITERATIONS)
-        # The reference, previous angles and weights are parameters: built once, reused.
+        # The reference, previous angles and weights are parameters: built once, reused. No common
+        # subexpression elimination: on the Gauss-Newton solver's 150,000 instructions it took 1.5 s of the
+        # 2 s construction to remove 6 % of them, with the solve no faster and its results bit for bit
+        # the same (300 random inputs).
         self._fast_fun = ca.Function("allocation_fast", [g, prev, wm, wn],
                                      [theta, moved, cog_of(params, theta), reachable],
                                      ["g", "theta_prev", "motion_weight", "nominal_weight"],
-                                     ["theta", "moved", "cog", "reachable"], {"cse": True})
+                                     ["theta", "moved", "cog", "reachable"])
         self._ipopt = self._build_ipopt()
 
     @property
