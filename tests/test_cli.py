@@ -179,9 +179,11 @@ def test_synth_then_identify_writes_a_model_and_a_plot(capsys, tmp_path):
     assert "Ksp" in captured.out and "stiffness" in captured.out and f"wrote {out_model}" in captured.out
     assert "J_leg = " in captured.out and "through the roll joint's gravity moment G" in captured.out
     assert "Ke = Kt (tied" in captured.out
-    # Identifiable: the one warning says what J rests on (the model's masses).
-    assert captured.err.startswith("lavctl: warning: J is determined through the roll joint's gravity moment")
-    assert captured.err.count("\n") == 1
+    # Identifiable: the one warning says what J rests on (the model's masses). A cold compile cache adds
+    # the compile's announcement before it (which module compiles the fit's model first depends on the
+    # order the workers take the modules in).
+    err = [line for line in captured.err.splitlines() if not line.startswith("lavctl: compiling ")]
+    assert len(err) == 1 and err[0].startswith("lavctl: warning: J is determined through the roll joint's gravity")
     import lavctl
 
     fitted = lavctl.load_params(out_model)
