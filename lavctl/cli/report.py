@@ -14,7 +14,7 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
     """Add the ``report`` subcommand to ``sub``; returns its parser."""
     p = add_subcommand(sub, name, "the whole analysis as one HTML page with figures, CSV data and summary.json", """
-        The whole analysis (about 1.5 minutes): DIR/index.html (self-contained), figures/
+        The whole analysis (about a minute): DIR/index.html (self-contained), figures/
         (PNG and SVG), data/ (CSV and tuned_gains.toml) and summary.json. It is built in a
         temporary folder beside DIR and swapped in only when complete.
         """, """
