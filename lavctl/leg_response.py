@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .dynamics.servo import TRAJECTORY_CHUNK as _CHUNK
 from .dynamics.servo import LegServo, model_inputs, parametric_trajectory
@@ -314,6 +313,8 @@ def rest_offset_band(model: LegServo, theta_ref: float, tau_ext: float = 0.0) ->
     tau_s = s.static_friction
     if not (net_torque(-span) < -tau_s and net_torque(span) > tau_s):
         raise ValueError("the servo cannot overcome static friction plus load at full voltage")
+    from scipy.optimize import brentq  # here: scipy.optimize costs every CLI command 0.7 s of its start
+
     e_low = brentq(lambda e: net_torque(e) + tau_s, -span, span, xtol=1e-14)
     e_high = brentq(lambda e: net_torque(e) - tau_s, -span, span, xtol=1e-14)
     return e_low, e_high

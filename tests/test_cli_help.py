@@ -70,3 +70,19 @@ def test_help_never_shows_a_default_twice_for_the_model_option(capsys):
     # The bug the issue reported: "(default: prototype) (default: None)".
     text = " ".join(_help(["simulate"], capsys).split())
     assert text.count("(default: prototype)") == 1
+
+
+def test_building_the_parser_imports_no_heavy_library():
+    """Every command builds the whole parser first: what it imports, every command pays for at its start.
+
+    python-control (1.5 s) and scipy.optimize (0.7 s, through the identification's names in
+    ``lavctl identify --help``) load where a command uses them, not here.
+    """
+    import subprocess
+    import sys
+
+    code = ("import sys; from lavctl.cli import build_parser; build_parser(); "
+            "print(' '.join(m for m in ('control', 'scipy.optimize', 'matplotlib.pyplot') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == []

@@ -41,7 +41,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..bounds import (MAX_IDENTIFY_DT_S, MAX_IDENTIFY_PERIODS, MAX_IDENTIFY_SUBSTEPS_TOTAL, option_label)
 from ..dynamics.servo import substeps_per_period
@@ -556,6 +555,8 @@ def _solve(evaluate, z0, n_par, fixed, rel_se_limit, max_nfev):
         # experiment size; gtol 1e-5 bounds the cosine between the residual and each
         # Jacobian column, a distance from the optimum of about 1e-5 sqrt(m) standard
         # errors. Tighter only walks the noise floor.
+        from scipy.optimize import least_squares  # here: the CLI's parser reads this package's names
+
         sol = least_squares(
             fun, np.zeros(basis.shape[1]), jac=jac, method="lm", x_scale="jac",
             ftol=1e-8, xtol=1e-8, gtol=1e-5, max_nfev=budget,
