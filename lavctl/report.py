@@ -80,7 +80,7 @@ class _Writer:
         fig.savefig(buf, format="png", dpi=110)
         (self.folder / "figures" / f"{name}.png").write_bytes(buf.getvalue())
         # The PNG's draw laid the figure out; the SVG keeps that layout rather than solving it again
-        # (the constrained layout is a quarter of the report's figure time).
+        # (the constrained layout was over a third of the report's figure time, each format solving it).
         fig.set_layout_engine("none")
         fig.savefig(self.folder / "figures" / f"{name}.svg", format="svg")
         plt.close(fig)

@@ -21,7 +21,8 @@ def loop(vehicle):
 def vm_loop(vehicle):
     """The default loop in CasADi's virtual machine: for comparisons with a loop that has values
     compiled in, which would otherwise compile C for one short flight. Like is compared with like
-    (the VM on both sides); the compiled code is checked against the VM above."""
+    (the VM on both sides); the compiled code is checked against the VM in
+    test_compiled_and_interpreted_runs_agree."""
     return ClosedLoop(vehicle, compile=False)
 
 
@@ -42,10 +43,10 @@ def test_positive_roll_reference_rolls_positive(loop):
     assert roll.min() > -1e-9 and roll[-1] > 4.0
 
 
-def test_compiled_and_interpreted_runs_agree(vehicle, loop):
+def test_compiled_and_interpreted_runs_agree(loop, vm_loop):
     if loop.backend != "compiled":
         pytest.skip("no C compiler here")
-    interpreted = ClosedLoop(vehicle, compile=False)
+    interpreted = vm_loop
     ref = np.radians([3.0, 2.0, 5.0])
     a, b = loop.fly(ref, 0.5), interpreted.fly(ref, 0.5)
     # The same expression graph: agreement to rounding of compiled arithmetic.
@@ -356,8 +357,8 @@ def test_yaw_metrics_use_the_equivalent_reference_the_vehicle_flies_to(loop):
     assert ma.max_tail_error_deg < 10.0
 
 
-def test_a_flight_result_has_a_short_repr(vehicle):
-    r = ClosedLoop(vehicle, compile=False).fly(np.radians(TABLE4[1]), 2.0)
+def test_a_flight_result_has_a_short_repr(vm_loop):
+    r = vm_loop.fly(np.radians(TABLE4[1]), 2.0)
     assert len(repr(r.attitude.tolist())) > 10_000  # the arrays a dataclass repr used to print
     text = repr(r)
     # One line of what was flown and where it ended; 500 characters is ample for it.

@@ -243,7 +243,8 @@ def _worker_init() -> None:
 
 #: What the fork server imports once, before it forks any worker: the case evaluator and the closed loop
 #: (numpy, CasADi), which each worker would otherwise import for itself (about 2 s a worker). Nothing is
-#: evaluated there, so no thread of CasADi's or OpenBLAS's work is under way when a worker is forked.
+#: evaluated there, so no CasADi thread exists when a worker is forked; OpenBLAS's idle pool is stopped and
+#: restarted across the fork by its own fork handlers.
 WORKER_PRELOAD = ("lavctl.exploration.batch", "lavctl.closed_loop")
 
 
