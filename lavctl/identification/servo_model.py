@@ -147,17 +147,30 @@ def _with_sensitivities(x_next, x, p, s, seed):
 
 
 def rollout_sensitivities(chunk: ca.Function, p, z0, theta_ref, omega_ref) -> np.ndarray:
-    """States and sensitivities at every grid time (column k at ``k dt``; column 0 is ``z0``)."""
+    """States and sensitivities at every grid time (column k at ``k dt``; column 0 is ``z0``).
+
+    The chunk reads and writes NumPy buffers (``Function.buffer``): converting each chunk's
+    output DM to an array cost a fifth of a fit's evaluations (1.2 ms per chunk of 1000 periods).
+    """
     n = theta_ref.size
-    inputs = np.vstack([theta_ref, omega_ref, np.zeros(n)])
-    pad = -n % _CHUNK
-    if pad:
-        inputs = np.hstack([inputs, np.repeat(inputs[:, -1:], pad, axis=1)])
-    out = np.empty((z0.size, n + 1))
-    out[:, 0] = z0
+    z = np.array(z0, dtype=float)
+    out = np.empty((z.size, n + 1))
+    out[:, 0] = z
+    # CasADi's matrices are column-major: a (rows, cols) argument is a C-ordered (cols, rows) array.
+    inputs = np.zeros((-(-n // _CHUNK) * _CHUNK, 3))
+    inputs[:n, 0], inputs[:n, 1] = theta_ref, omega_ref
+    inputs[n:] = inputs[n - 1]  # the padding holds the last input
+    # mapaccum maps its other inputs: the parameters, one column per period.
+    params = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=float).ravel(), (_CHUNK, np.size(p))))
+    result = np.empty((_CHUNK, z.size))
+    buf, evaluate = chunk.buffer()
+    buf.set_arg(0, memoryview(z))
+    buf.set_arg(2, memoryview(params))
+    buf.set_res(0, memoryview(result))
     for start in range(0, n, _CHUNK):
         stop = min(start + _CHUNK, n)
-        zs = np.asarray(chunk(out[:, start], inputs[:, start : start + _CHUNK], p))
-        out[:, start + 1 : stop + 1] = zs[:, : stop - start]
+        buf.set_arg(1, memoryview(inputs[start:start + _CHUNK]))
+        evaluate()
+        out[:, start + 1 : stop + 1] = result[: stop - start].T
+        z[:] = out[:, stop]
     return out
-
