@@ -9,6 +9,7 @@ inside functions count too: an upward import is an upward dependency wherever it
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import inspect
 import re
@@ -64,13 +65,19 @@ def _layer(name: str) -> int:
     raise AssertionError(f"lavctl.{name} is in no layer of tests/test_layout.py's LAYERS: place it there")
 
 
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.Module:
+    """The module's syntax tree, parsed once for all the checks here."""
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
 def _is_package(path: Path) -> bool:
     return path.name == "__init__.py"
 
 
 def _imports(name: str, path: Path):
     """(line, imported lavctl module, imported names) for every import of a lavctl module in the file."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    tree = _tree(path)
     base = name.split(".") if _is_package(path) else name.split(".")[:-1]
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
@@ -118,7 +125,7 @@ PUBLIC = [(m, p) for m, p in MODULES if not any(part.startswith("_") for part in
 
 
 def _static_all(path: Path):
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = _tree(path)
     for node in tree.body:
         targets = (node.targets if isinstance(node, ast.Assign)
                    else [node.target] if isinstance(node, ast.AnnAssign) else [])
@@ -151,7 +158,7 @@ def test_modules_and_functions_stay_readable_in_size(name, path):
     lines = text.count("\n") + 1
     assert lines <= MAX_MODULE_LINES, f"{path.relative_to(REPO)}: {lines} lines (at most {MAX_MODULE_LINES})"
     long = [f"{path.relative_to(REPO)}:{node.lineno}: {node.name} has {node.end_lineno - node.lineno + 1} lines"
-            for node in ast.walk(ast.parse(text))
+            for node in ast.walk(_tree(path))
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
             and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
@@ -219,19 +226,25 @@ def test_the_quick_tiers_lists_name_tests_and_fixtures_that_exist():
     import sys
 
     sys.path.insert(0, str(REPO))
-    from tests.quick_tier import HEAVY_FIXTURES, HEAVY_TESTS
+    from tests.quick_tier import HEAVY_FIXTURES, HEAVY_TESTS, MODULE_SECONDS
+
+    functions: dict[str, list[ast.FunctionDef]] = {}  # each test file parsed once
+
+    def defined(path):
+        if path not in functions:
+            tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
+            functions[path] = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)]
+        return functions[path]
 
     for entry in sorted(HEAVY_TESTS):
         path, name = entry.split("::")
-        tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
-        names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
-        assert name in names, f"tests/quick_tier.py: {entry} names no test"
+        assert name in {n.name for n in defined(path)}, f"tests/quick_tier.py: {entry} names no test"
     for entry in sorted(HEAVY_FIXTURES):
         path, name = entry.split("::")
-        tree = ast.parse((REPO / path).read_text(encoding="utf-8"))
-        fixtures = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)
-                    and any("fixture" in ast.unparse(d) for d in n.decorator_list)}
+        fixtures = {n.name for n in defined(path) if any("fixture" in ast.unparse(d) for d in n.decorator_list)}
         assert name in fixtures, f"tests/quick_tier.py: {entry} names no fixture"
+    for path in MODULE_SECONDS:  # the workers' order (conftest.py) names modules that exist
+        assert (REPO / path).is_file(), f"tests/quick_tier.py: MODULE_SECONDS names {path}, which does not exist"
 
 
 def test_the_code_passes_ruff():
