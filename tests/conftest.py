@@ -22,7 +22,7 @@ import pytest  # noqa: E402
 
 import lavctl  # noqa: E402
 
-from .quick_tier import HEAVY_FIXTURES, HEAVY_TESTS  # noqa: E402
+from .quick_tier import HEAVY_FIXTURES, HEAVY_TESTS, MODULE_SECONDS  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 MODELS = REPO / "models"
@@ -105,6 +105,17 @@ def _fixture_keys(item) -> set[str]:
 
 
 def pytest_collection_modifyitems(config, items):
+    # Longest modules first (``--no-loadscope-reorder`` in addopts: xdist keeps this order). Both
+    # workers collect alike, so the order is the same on each, as xdist requires.
+    counts: dict[str, int] = {}
+    for item in items:
+        counts[item.nodeid.split("::")[0]] = counts.get(item.nodeid.split("::")[0], 0) + 1
+
+    def cost(item):
+        module = item.nodeid.split("::")[0]
+        return -MODULE_SECONDS.get(module, 0.1 * counts[module])
+
+    items.sort(key=cost)  # stable: a module's tests keep their order
     for item in items:
         name = item.nodeid.split("[")[0]
         if item.get_closest_marker("slow") is None and name not in HEAVY_TESTS \

@@ -157,3 +157,18 @@ HEAVY_TESTS = frozenset({
     "tests/test_tuning.py::test_tuned_yaw_settles_pattern_7_twice_as_fast_and_keeps_its_margins",
     "tests/test_tuning.py::test_tuning_keeps_the_margin_and_the_torque_bound_and_refuses_the_impossible",
 })
+
+#: Seconds each of the longest modules took (setup and tests; 2026-12-25, cold compile cache, both
+#: cores busy), for the order the two workers take modules in (``conftest.py``): longest first, so
+#: that no long module starts last and leaves the other core idle (xdist's own order, by test count,
+#: ran the 28 s test_fit_coverage last, 22 s after the other worker had finished). A module not
+#: listed counts 0.1 s per test. Re-measure when a module's time changes by more than a few seconds.
+MODULE_SECONDS = {
+    "tests/test_docs.py": 62, "tests/test_cli.py": 62, "tests/test_report.py": 57,
+    "tests/test_fit_coverage.py": 28, "tests/test_servo.py": 28, "tests/test_closed_loop.py": 26,
+    "tests/test_sweep.py": 23, "tests/test_reachable.py": 23, "tests/test_identification.py": 22,
+    "tests/test_identifiability.py": 22, "tests/test_tuning.py": 19, "tests/test_actuators.py": 18,
+    "tests/test_faults.py": 18, "tests/test_servo_model.py": 14, "tests/test_allocation_nlp.py": 12,
+    "tests/test_runner.py": 12, "tests/test_table4.py": 12, "tests/test_allocation_symmetric.py": 11,
+    "tests/test_analysis.py": 11, "tests/test_spec.py": 9, "tests/test_limit_cycle.py": 8,
+}
