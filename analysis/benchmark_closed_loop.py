@@ -37,6 +37,8 @@ DURATION = 10.0
 def python_control_baseline(vehicle, loop: ClosedLoop, reference, seconds: float):
     """The same sampled closed loop flown with python-control; returns (wall s, pitch per sample).
 
+    ``loop`` has every plant value compiled in (``tunable_params=()``): its
+    ``plant.rates_smooth`` is then a function of the state and input alone.
     The plant (smooth friction) is one ``control.nlsys``; every 1 ms the
     controller is sampled and ``control.input_output_response`` (scipy LSODA)
     carries the plant over the period with the input held, as lavctl does.
@@ -82,7 +84,8 @@ def run(repeat: int = 5, baseline_seconds: float = 0.2) -> dict:
             timeit.repeat(lambda: compiled.fly(reference, DURATION), number=1, repeat=repeat))
         out[f"interpreted_{allocation}_s"] = statistics.median(
             timeit.repeat(lambda: interpreted.fly(reference, DURATION), number=1, repeat=max(1, repeat // 2)))
-    compiled = ClosedLoop(vehicle, allocation="rule")
+    # Every value compiled in: python-control is handed the plant's rates with numbers, not inputs.
+    compiled = ClosedLoop(vehicle, allocation="rule", tunable_params=())
     elapsed, pitch_pc = python_control_baseline(vehicle, compiled, reference, baseline_seconds)
     out["python_control_s"] = elapsed * DURATION / baseline_seconds
     ours = compiled.fly(reference, baseline_seconds)

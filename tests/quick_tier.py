@@ -54,6 +54,7 @@ HEAVY_TESTS = frozenset({
     "tests/test_allocation_symmetric.py::test_the_loop_allocation_matches_ipopt_on_recorded_flight_inputs",
     "tests/test_allocation_symmetric.py::test_the_reachable_set_is_the_closed_form_convex_set",
     "tests/test_allocation_symmetric.py::test_the_symmetric_solve_needs_its_structure",
+    "tests/test_analysis.py::test_benchmark_closed_loop_baseline_flies_the_same_loop_with_python_control",
     "tests/test_analysis.py::test_benchmark_margins_script",
     "tests/test_analysis.py::test_identification_study_script",
     "tests/test_analysis.py::test_roll_design_script",
@@ -170,5 +171,5 @@ MODULE_SECONDS = {
     "tests/test_identifiability.py": 22, "tests/test_tuning.py": 19, "tests/test_actuators.py": 18,
     "tests/test_faults.py": 18, "tests/test_servo_model.py": 14, "tests/test_allocation_nlp.py": 12,
     "tests/test_runner.py": 12, "tests/test_table4.py": 12, "tests/test_allocation_symmetric.py": 11,
-    "tests/test_analysis.py": 11, "tests/test_spec.py": 9, "tests/test_limit_cycle.py": 8,
+    "tests/test_analysis.py": 15, "tests/test_spec.py": 9, "tests/test_limit_cycle.py": 8,
 }
