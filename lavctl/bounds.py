@@ -16,12 +16,18 @@ or the tests.
 from __future__ import annotations
 
 import math
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from .errors import LavctlError
 
-__all__ = ["MAX_SAMPLES", "MIN_FLIGHT_PERIODS", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
-    "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS", "check_count",
-    "check_samples", "check_flight", "check_frames", "option_label"]
+__all__ = ["Range", "OPTION_RANGES", "GAIN_RANGES", "number_problem", "shown", "bounds_table", "MAX_WORKERS_PER_CORE",
+           "MAX_SAMPLES", "MIN_FLIGHT_PERIODS", "MIN_EXPERIMENT_FRAMES", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES",
+           "MAX_FRAMES",
+           "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS",
+           "check_count", "check_samples", "check_flight", "check_frames", "option_label"]
 
 #: Control periods in one flight (simulate, tune's check flights) or one leg
 #: response. A flight keeps ~770 B per period in its result and as much again in
@@ -41,6 +47,9 @@ MAX_VERIFY_SOLVES = 20_000
 #: Camera frames in one synthetic experiment: 1e6 frames are 9 h of 30 fps video and a
 #: 90 MB CSV file; the servo run behind them is bounded by :data:`MAX_SAMPLES` too.
 MAX_FRAMES = 1_000_000
+#: Fewest camera frames in one synthetic experiment: more than the most unknowns a fit of it
+#: alone has (7 servo parameters, its initial angle and the clock offset).
+MIN_EXPERIMENT_FRAMES = 10
 #: Control periods over all experiments of one identification: every evaluation of the
 #: model keeps each period's state and sensitivities (up to 33 doubles), so 1.2e6 periods
 #: (two of the reader's longest 600 s files at 1 ms) are 320 MB per evaluation.
@@ -113,3 +122,181 @@ def check_frames(duration: float, fps: float, *, duration_name: str = "duration"
     """Refuse ``duration * fps`` camera frames above :data:`MAX_FRAMES`."""
     check_count(duration * fps, MAX_FRAMES, "camera frames",
                 detail=f"{option_label(duration_name)} {duration:g} s at {option_label(fps_name)} {fps:g} Hz")
+
+
+# --------------------------------------------------------------------------- ranges of single values
+
+#: Worker processes per core a sweep or a robust tuning may start: each holds a compiled loop
+#: (about 150 MB), and more than a few per core only wait on each other.
+MAX_WORKERS_PER_CORE = 4
+
+
+def shown(value) -> str:
+    """A number as a message writes it: an integer whole, a float to 6 significant digits."""
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
+def number_problem(value) -> str | None:
+    """What makes ``value`` no usable number, or None: not a number (or a bool), an integer
+    too large for a float, NaN, an infinity, or a subnormal (nonzero and below 2.2e-308,
+    where a float has lost precision: no physical value of lavctl's is that small)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"expected a number, got {type(value).__name__} {value!r}"
+    if isinstance(value, int):
+        try:
+            value = float(value)
+        except OverflowError:
+            return f"an integer of {len(str(abs(value)))} digits is too large for a float (at most about 1.8e308)"
+    if not math.isfinite(value):
+        return f"must be finite, got {value!r}"
+    if value != 0 and abs(value) < sys.float_info.min:
+        return f"{value!r} is subnormal (closer to 0 than 2.2e-308): no physical value here is that small"
+    return None
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values one numeric option (or argument) accepts, and why those.
+
+    Parameters
+    ----------
+    low, high : float
+        The ends; ``high`` may be a function of nothing, evaluated when checked (a bound that
+        depends on the machine, such as its cores).
+    unit : str
+        Unit of the value, as the option takes it ("" for a pure number).
+    why : str
+        What the ends protect, for the docs' table.
+    low_open, high_open : bool
+        Whether an end itself is refused.
+    integer : bool
+        A whole number.
+    """
+
+    low: float
+    high: float | Callable[[], float]
+    unit: str
+    why: str
+    low_open: bool = False
+    high_open: bool = False
+    integer: bool = False
+
+    @property
+    def upper(self) -> float:
+        """The high end, evaluated (a whole number stays an int, exact at any size)."""
+        return self.high() if callable(self.high) else self.high
+
+    def text(self) -> str:
+        """The range as a message and the docs write it: ``in (0, 100] s``."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.integer:
+            return f"a whole number from {shown(self.low)} to {shown(self.upper)}{unit}"
+        return (f"in {'(' if self.low_open else '['}{shown(self.low)}, {shown(self.upper)}"
+                f"{')' if self.high_open else ']'}{unit}")
+
+    def problem(self, value, got: bool = True) -> str | None:
+        """What is wrong with ``value`` here (ending ", got VALUE" with ``got``), or None."""
+        bad = number_problem(value)
+        if bad:
+            return bad
+        # A whole number compares as one: 2**63 as a float equals 2**63 - 1.
+        v = value if self.integer and isinstance(value, int) else float(value)
+        high = self.upper
+        low_ok = v > self.low if self.low_open else v >= self.low
+        high_ok = v < high if self.high_open else v <= high
+        if not (low_ok and high_ok) or (self.integer and not float(v).is_integer()):
+            return f"must be {self.text()}" + (f", got {shown(value)}" if got else "")
+        return None
+
+    def check(self, value, name: str) -> float:
+        """``value`` as a float, or a :class:`LavctlError` naming ``name`` (an option or an argument) and why."""
+        bad = self.problem(value)
+        if bad:
+            raise LavctlError(f"{name}: {bad} ({self.why})")
+        return float(value)
+
+
+def _cores() -> int:
+    return MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+_WORKERS = Range(1, _cores, "", f"{MAX_WORKERS_PER_CORE} per core: more only wait on each other, and each "
+                 "holds a compiled loop of about 150 MB", integer=True)
+_FLIGHT_S = Range(0, 1e4, "s", "with --dt, at most 1e6 control periods (checked too)", low_open=True)
+#: The prototype's legs reach 17 mm; beyond a metre the number is in the wrong unit (and its square
+#: overflows the NLP long before 1e300).
+_COG_REFERENCE = Range(-1, 1, "m", "no CoG of a legged flyer lies beyond 1 m of the body's centre: metres, "
+                       "not millimetres?")
+_SEED = Range(0, 2**63 - 1, "", "NumPy's seeds are non-negative; 63 bits name more runs than anyone makes",
+               integer=True)
+
+#: Every numeric option of every command: command -> option -> its :class:`Range`. The CLI's
+#: argparse types are made from it (:func:`lavctl.cli._args.bounded`), docs/cli.md's table of
+#: bounds is :func:`bounds_table`, and tests/test_bounds_table.py tests each end of each.
+OPTION_RANGES: dict[str, dict[str, Range]] = {
+    "simulate": {
+        "--duration": _FLIGHT_S,
+        "--dt": Range(0, MAX_IDENTIFY_DT_S, "s", "a 20 Hz loop at the slowest, as the servos' own (50-333 Hz "
+                      "in hobby servos); the paper's is 1 ms; with --duration, at most 1e6 periods", low_open=True),
+        "--verify-allocation": Range(1, MAX_VERIFY_SOLVES, "", "IPOPT re-solves, about 5 ms each", integer=True),
+    },
+    "allocate": {
+        "--gx": _COG_REFERENCE,
+        "--gy": _COG_REFERENCE,
+    },
+    "tune": {
+        "--gm": Range(0, 60, "dB", "0 dB keeps only stability; 60 dB is a loop gain 1000x below its limit"),
+        "--pm": Range(0, 180, "deg", "0 is the stability boundary, 180 a loop with no lag", low_open=True,
+                      high_open=True),
+        "--wc": Range(0, round(math.pi / 1e-3, 2), "rad/s", "up to the Nyquist frequency of the 1 kHz loop",
+                      low_open=True),
+        "--settling": Range(0, 100, "s", "the tuner's step responses run three settling times, so at most 300 s",
+                            low_open=True),
+        "--duration": _FLIGHT_S,
+        "--quantile": Range(0, 1, "", "a quantile's level", low_open=True),
+        "--evaluations": Range(1, 10_000, "", "gain sets flown, each over every sample and flight", integer=True),
+        "--workers": _WORKERS,
+    },
+    "sweep": {"--workers": _WORKERS},
+    "analyze": {
+        "--gyro-noise": Range(0, 10, "deg/s/sqrt(Hz)", "MEMS gyros have about 0.005-0.05; 10 is a broken sensor"),
+    },
+    "identify": {
+        "--rel-se-limit": Range(0, 1, "", "a relative standard error: at 1 (100 %) a direction counts as "
+                                "unbounded by the data", low_open=True, high_open=True),
+        "--dt": Range(0, MAX_IDENTIFY_DT_S, "s", "the servo's control period, not the camera's frame period: a "
+                      "20 Hz loop at the slowest (50-333 Hz in hobby servos; the paper's is 1 ms)", low_open=True),
+        "--led-zero": Range(-360, 360, "deg", "an image direction"),
+    },
+    "synth-leg-data": {
+        "--duration": Range(0, 1e4, "s", "with --fps, at most 1e6 camera frames (checked too)", low_open=True),
+        "--fps": Range(1, 1e4, "Hz", "1 fps to a high-speed camera"),
+        "--pixel-noise": Range(0, 100, "px", "beyond 100 px the LEDs' positions say nothing of the angle"),
+        "--drop": Range(0, 0.9, "", "at most 90 % of the frames dropped: each experiment keeps enough to fit"),
+        "--clock-offset": Range(-1, 1, "s", "five times what identify --fit-delay represents (0.2 s)"),
+        "--seed": _SEED,
+        "--calibration-mass": Range(0, 10, "kg", "each calibration mass; 10 kg is far above what a leg servo "
+                                    "holds", low_open=True),
+        "--calibration-radius": Range(0, 1, "m", "the mass's distance from the joint axis, on a leg",
+                                      low_open=True),
+        "--led-zero": Range(-360, 360, "deg", "an image direction"),
+    },
+}
+
+
+#: The gains file's values (lavctl.params.load_gains), per key.
+GAIN_RANGES = {
+    "kp": Range(0, 1e4, "N*m/rad", "5,000x Table 3's largest kp; a loop that stiff only saturates its servos"),
+    "kd": Range(0, 1e4, "N*m*s/rad", "7,000x Table 3's largest kd"),
+    "tf": Range(0, 100, "s", "a rate filter slower than 100 s leaves no derivative action"),
+}
+
+
+def bounds_table() -> str:
+    """docs/cli.md's table of every numeric option's range (Markdown)."""
+    rows = ["| command | option | accepted | why |", "|---|---|---|---|"]
+    for command, options in OPTION_RANGES.items():
+        for option, r in options.items():
+            text = r.text().replace(shown(r.upper), f"{MAX_WORKERS_PER_CORE} x cores") if callable(r.high) else r.text()
+            rows.append(f"| `{command}` | `{option}` | {text} | {r.why} |")
+    return "\n".join(rows) + "\n"

@@ -42,6 +42,7 @@ import control
 import numpy as np
 from scipy import optimize
 
+from .bounds import OPTION_RANGES
 from .conventions import AXES
 from .errors import LavctlError, SimulationError
 from .linear import COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis
@@ -213,9 +214,11 @@ class Designer:
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
         check_targets(pm_deg=pm_deg, gm_db=gm_db)
-        for name, value in (("duration_s", duration_s), ("tail_s", tail_s)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise LavctlError(f"{name} must be a positive time in s, got {value!r}")
+        problem = OPTION_RANGES["tune"]["--duration"].problem(duration_s)  # what `tune --duration` takes
+        if problem:
+            raise LavctlError(f"duration_s: {problem}")
+        if not (isinstance(tail_s, (int, float)) and math.isfinite(tail_s) and tail_s > 0):
+            raise LavctlError(f"tail_s must be a positive time in s, got {tail_s!r}")
         if tail_s > duration_s:
             raise LavctlError(f"tail_s {tail_s:g} s is longer than the flight (duration_s {duration_s:g} s)")
         if isinstance(max_flights, bool) or not isinstance(max_flights, int) or max_flights < 1:
@@ -530,28 +533,27 @@ def check_targets(*, pm_deg: float | None = None, wc: float | None = None, settl
     pm_deg : float, optional
         Phase margin, deg: within (0, 180) (0 is the stability boundary, 180 a loop with no lag at all).
     wc : float, optional
-        Crossover, rad/s: positive.
+        Crossover, rad/s: in (0, 3141.59], the 1 kHz loop's Nyquist frequency.
     settling_s : float, optional
-        Settling time, s: positive.
+        Settling time, s: in (0, 100] (the tuner's step responses run three settling times).
     gm_db : float, optional
-        Gain margin both ways, dB: not negative (0 dB keeps only stability).
+        Gain margin both ways, dB: in [0, 60] (0 dB keeps only stability).
+
+    The ranges are :data:`lavctl.bounds.OPTION_RANGES`'s for ``lavctl tune``.
 
     Raises
     ------
     LavctlError
-        ``"pm_deg must lie in (0, 180) deg, got nan"``; NaN and infinities are never targets.
+        ``"pm_deg: must be finite, got nan"``; NaN and infinities are never targets.
     """
-    tests = (("pm_deg", pm_deg, lambda v: 0 < v < 180, "lie in (0, 180) deg"),
-             ("wc", wc, lambda v: v > 0, "be a positive frequency in rad/s"),
-             ("settling_s", settling_s, lambda v: v > 0, "be a positive time in s"),
-             ("gm_db", gm_db, lambda v: v >= 0, "be a non-negative number of dB"))
-    for name, value, ok, what in tests:
+    ranges = OPTION_RANGES["tune"]  # the CLI's --pm, --wc, --settling and --gm take the same ranges
+    for name, value, option in (("pm_deg", pm_deg, "--pm"), ("wc", wc, "--wc"),
+                                ("settling_s", settling_s, "--settling"), ("gm_db", gm_db, "--gm")):
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise LavctlError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-        if not (math.isfinite(value) and ok(value)):
-            raise LavctlError(f"{name} must {what}, got {value!r}")
+        problem = ranges[option].problem(value.item() if isinstance(value, (np.integer, np.floating)) else value)
+        if problem:
+            raise LavctlError(f"{name}: {problem} ({ranges[option].why})")
 
 
 def fastest_settling(amplitude_rad: float, inertia: float, torque_bound: float) -> float:

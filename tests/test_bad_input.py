@@ -93,7 +93,7 @@ CASES = [
     # -- arguments the commands check (exit 1) --
     Refusal("duration below dt", ("simulate", "--ref", "pitch=5", "--duration", "1e-4"), ("--duration", "--dt")),
     Refusal("too many verify solves", ("simulate", "--pattern", "2", "--verify-allocation", "1000000"),
-            ("--verify-allocation 1000000", "at most 20000")),
+            ("--verify-allocation 1000000", "from 1 to 20000")),
     Refusal("gx beyond 1 m", ("allocate", "--gx", "2", "--gy", "0"), ("--gx", "1 m")),
     Refusal("gy beyond 1 m", ("allocate", "--gx", "0", "--gy", "-1e300"), ("--gy", "1 m")),
     Refusal("free unknown name", ("identify", "{tmp}/e.csv", "--axis", "roll", "--free", "Kt,Zz"),

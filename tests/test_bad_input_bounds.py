@@ -39,42 +39,46 @@ LOW = "rotor.supply_voltage: 1e-09 V cannot hover the vehicle: the front rotor n
 FIVE = "rotor.supply_voltage: 5 V cannot hover the vehicle: the front rotor needs 5.033 V"
 WEAK = "rotor.supply_voltage: 11.1 V cannot hover the vehicle: the front rotor needs 1087 V"
 HEAVY = "rotor.supply_voltage: 11.1 V cannot hover the vehicle"
-DT_BOUND = "the servo's control period must be at most 50 ms"
+DT_BOUND = "must be in (0, 0.05] s (the servo's control period, not the camera's frame period"
 PERIODS = "control periods; at most 1e+06 are allowed"
+FLIGHT = "must be in (0, 10000] s (with --dt, at most 1e6 control periods"
 DATA = "roll_steps_example.csv"
 
 #: (argv, texts the one line must contain). Models and the experiment are in the current folder.
 CASES = [
     # simulate: flight periods
-    (["simulate", "--pattern", "1", "--duration", "1e9"], ["--duration 1e+09 s at --dt 0.001 s", PERIODS]),
+    (["simulate", "--pattern", "1", "--duration", "1e9"], ["--duration 1e+09: " + FLIGHT]),
+    (["simulate", "--pattern", "1", "--duration", "2000"], ["--duration 2000 s at --dt 0.001 s", PERIODS]),
     (["simulate", "--pattern", "1", "--dt", "1e-9"], ["--duration 10 s at --dt 1e-09 s", PERIODS]),
     (["simulate", "--pattern", "1", "--duration", "1000.001"], ["--duration 1000 s", PERIODS]),
-    (["simulate", "--pattern", "2", "--duration", "2e6", "--dt", "1"], ["--dt 1 s is 2e+06", PERIODS]),
-    (["simulate", "--ref", "pitch=5", "--duration", "1e300"], ["--duration 1e+300 s", PERIODS]),
-    (["simulate", "--pattern", "1", "--duration", "1e9", "--out", "flight.csv"], ["--duration 1e+09 s", PERIODS]),
+    (["simulate", "--pattern", "2", "--duration", "1e4", "--dt", "0.005"], ["--dt 0.005 s is 2e+06", PERIODS]),
+    (["simulate", "--ref", "pitch=5", "--duration", "1e300"], ["--duration 1e+300: " + FLIGHT]),
+    (["simulate", "--pattern", "1", "--duration", "1e9", "--out", "flight.csv"], ["--duration 1e+09: " + FLIGHT]),
+    (["simulate", "--pattern", "1", "--dt", "0.06"], ["--dt 0.06: must be in (0, 0.05] s (a 20 Hz loop"]),
     # tune: check flights
-    (["tune", "pitch", "--in-flight", "--duration", "1e7"],
-     ["--duration 1e+07 s at control period = 0.001 s", PERIODS]),
-    (["tune", "roll", "--duration", "1e12"], ["--duration 1e+12 s at control period = 0.001 s", PERIODS]),
+    (["tune", "pitch", "--in-flight", "--duration", "2000"],
+     ["--duration 2000 s at control period = 0.001 s", PERIODS]),
+    (["tune", "roll", "--duration", "1e12"], ["--duration 1e+12: " + FLIGHT]),
+    (["tune", "yaw", "--settling", "1e9"], ["--settling 1e+09: must be in (0, 100] s"]),  # issue 24: 1.09 TiB
     (["tune", "yaw", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods"]),
     (["simulate", "--pattern", "2", "--duration", "0.001"], ["--duration 0.001 s is shorter than 10 control periods",
                                                             "--dt 0.001 s"]),
     (["simulate", "--pattern", "2", "--duration", "0.05", "--dt", "0.01", "--out", "one.csv"],
      ["--duration 0.05 s is shorter than 10 control periods (--dt 0.01 s)"]),
     # synth-leg-data: frames and the servo run behind them
-    (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"],
-     ["--duration 20 s at --fps 1e+09 Hz is 2e+10 camera frames; at most 1e+06"]),
-    (["synth-leg-data", "out", "--axis", "roll", "--duration", "1e5"],
-     ["--duration 100000 s at --fps 30 Hz is 3e+06 camera frames; at most 1e+06"]),
+    (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"], ["--fps 1e+09: must be in [1, 10000] Hz"]),
+    (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e4", "--duration", "200"],
+     ["--duration 200 s at --fps 10000 Hz is 2e+06 camera frames; at most 1e+06"]),
+    (["synth-leg-data", "out", "--axis", "roll", "--duration", "1e5"], ["--duration 100000: must be in (0, 10000] s"]),
     (["synth-leg-data", "out", "--axis", "yaw", "--duration", "1e4", "--fps", "1"],
      ["--duration 10000 s at the 1 ms control period is 1e+07 control periods of the servo model"]),
-    (["synth-leg-data", "out", "--axis", "yaw", "--duration", "2", "--fps", "1e300"], ["camera frames; at most 1e+06"]),
+    (["synth-leg-data", "out", "--axis", "yaw", "--duration", "2", "--fps", "1e300"], ["--fps 1e+300: must be in"]),
     # identify: the period's substeps, and the data's periods
-    (["identify", DATA, "--axis", "roll", "--dt", "0.06"], ["--dt 0.06 s", DT_BOUND, "not the camera's frame period"]),
-    (["identify", DATA, "--axis", "roll", "--dt", "0.1"], ["--dt 0.1 s", DT_BOUND]),
-    (["identify", DATA, "--axis", "roll", "--dt", "100"], ["--dt 100 s", DT_BOUND]),
-    (["identify", DATA, "--axis", "roll", "--dt", "0.0501"], ["--dt 0.0501 s", DT_BOUND]),
-    (["identify", DATA, "--axis", "yaw", "--dt", "1e300"], ["--dt 1e+300 s", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.06"], ["--dt 0.06: ", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.1"], ["--dt 0.1: ", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "100"], ["--dt 100: ", DT_BOUND]),
+    (["identify", DATA, "--axis", "roll", "--dt", "0.0501"], ["--dt 0.0501: ", DT_BOUND]),
+    (["identify", DATA, "--axis", "yaw", "--dt", "1e300"], ["--dt 1e+300: ", DT_BOUND]),
     (["identify", DATA, "--axis", "roll", "--dt", "1e-9"],
      [f"({DATA}) at --dt 1e-09 s are", "control periods; at most 1.2e+06 are allowed", "fewer or shorter"]),
     (["identify", DATA, "--axis", "roll", "--dt", "1e-6", "--write-model", "fit.toml"],
@@ -158,8 +162,8 @@ def _run(args, cwd, timeout):
 @pytest.mark.parametrize("args, text", [
     (["identify", DATA, "--axis", "roll", "--dt", "0.1"], DT_BOUND),
     (["identify", DATA, "--axis", "roll", "--dt", "100"], DT_BOUND),
-    (["simulate", "--pattern", "1", "--duration", "1e9"], PERIODS),
-    (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"], "camera frames"),
+    (["simulate", "--pattern", "1", "--duration", "1e9"], FLIGHT),
+    (["synth-leg-data", "out", "--axis", "yaw", "--fps", "1e9"], "--fps 1e+09: must be in [1, 10000] Hz"),
 ])
 def test_runaway_requests_are_refused_within_30_s_and_2_gb(scratch, args, text):
     before = _snapshot(scratch)

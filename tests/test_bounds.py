@@ -178,6 +178,8 @@ def test_synthetic_experiment_refuses_huge_frame_counts(vehicle):
     from lavctl import synthesize_experiment
 
     with pytest.raises(LavctlError, match="camera frames"):
+        synthesize_experiment(vehicle, "yaw", "steps", duration=200.0, fps=1e4)
+    with pytest.raises(LavctlError, match=r"fps: must be in \[1, 10000\] Hz, got 1e\+09"):
         synthesize_experiment(vehicle, "yaw", "steps", duration=20.0, fps=1e9)
     with pytest.raises(LavctlError, match=r"truth_dt = 1e-06 s is 2e\+07 control periods"):
         synthesize_experiment(vehicle, "yaw", "steps", duration=20.0, truth_dt=1e-6)

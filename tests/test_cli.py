@@ -297,7 +297,7 @@ def test_identify_never_overwrites_the_input_model(capsys, tmp_path):
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--initial", "Ksd=-1"], "must be positive"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--initial", "Kt=0.2,kt=0.3"], "Kt: given twice"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--plot", "fit.xyz"], "unknown image format 'xyz'"),
-        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--rel-se-limit", "2"], "rel_se_limit must lie between"),
+        ("t_s,theta_ref_deg,theta_deg\n0,0,0\n0.1,0,1\n", ["--rel-se-limit", "2"], "--rel-se-limit 2: must be in"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n2000000,0,1\n", [], "column 't_s': the rows span 2e+06 s"),
         ("t_s,theta_ref_deg,theta_deg\n0,0,0\n1e308,0,1\n", [], "column 't_s': the rows span"),
         ("t_s,theta_ref_deg,led1_x_px,led1_y_px,led2_x_px,led2_y_px\n0,0,1,2,3,4\n0.1,0,5,5,5.2,5\n", [],
@@ -633,11 +633,15 @@ def test_tune_names_the_axis_or_says_it_is_missing(capsys):
 
 
 def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
-    assert main(["tune", "roll", "--gm", "200", "--model", str(PROTOTYPE)]) == 1
+    # Within --gm's range (lavctl.bounds.OPTION_RANGES) but beyond what the roll loop can keep.
+    assert main(["tune", "roll", "--gm", "60", "--model", str(PROTOTYPE)]) == 1
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
     assert captured.out == "" and len(err) == 1 and "Traceback" not in captured.err
-    assert err[0].startswith("lavctl: error: roll: ") and "200 dB of gain margin" in err[0]
+    assert err[0].startswith("lavctl: error: roll: no stable PD keeps") and "(the servos' rest band)" in err[0]
+    # Beyond the range, refused before any tuning.
+    assert main(["tune", "roll", "--gm", "200"]) == 1
+    assert capsys.readouterr().err.startswith("lavctl: error: --gm 200: must be in [0, 60] dB")
 
 
 @pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
@@ -770,8 +774,8 @@ def test_allocate_refuses_an_absurd_reference_before_solving(capsys):
     assert main(["allocate", "--gx", "1e300", "--gy", "0"]) == 1
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.strip() == (
-        "lavctl: error: --gx 1e+300 m: beyond 1 m of the body's centre, no CoG of a legged flyer "
-        "(metres, not millimetres?)")
+        "lavctl: error: --gx 1e+300: must be in [-1, 1] m (no CoG of a legged flyer lies beyond 1 m of the "
+        "body's centre: metres, not millimetres?)")
 
 
 def test_the_progress_bar_names_its_stage_on_a_terminal_and_prints_a_line_per_stage_otherwise(monkeypatch, capsys):

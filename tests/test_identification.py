@@ -148,7 +148,7 @@ def test_a_leg_that_never_leaves_stick_identifies_nothing(vehicle):
     # However loose the limit, nothing the data do not bound becomes identifiable.
     loose = identify(vehicle, "roll", [exp], rel_se_limit=0.9)
     assert not any(p.identifiable for p in loose.parameters) and not any(c.determined for c in loose.combinations)
-    with pytest.raises(LavctlError, match="rel_se_limit must lie between 0 and 1"):
+    with pytest.raises(LavctlError, match=r"rel_se_limit: must be in \(0, 1\)"):
         identify(vehicle, "roll", [exp], rel_se_limit=1.0)
 
 

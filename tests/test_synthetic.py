@@ -168,10 +168,16 @@ def test_calibration_refusals(vehicle):
         calibration_load("hanging-mass", "yaw", 0.05, 0.08)
     with pytest.raises(ValueError, match="unknown calibration"):
         calibration_load("spring", "roll", 0.05, 0.08)
-    with pytest.raises(ValueError, match="mass_kg must be a positive"):
+    with pytest.raises(ValueError, match=r"mass_kg: must be in \(0, 10\] kg, got 0 "):
         calibration_load("added-inertia", "roll", 0.0, 0.08)
-    with pytest.raises(ValueError, match="radius_m must be a positive"):
+    with pytest.raises(ValueError, match=r"radius_m: must be in \(0, 1\] m, got -0.08 "):
         calibration_load("added-inertia", "roll", 0.05, -0.08)
+    # The overflow (m r^2 of 1e200 m raised an OverflowError): refused as out of range.
+    with pytest.raises(ValueError, match=r"radius_m: must be in \(0, 1\] m, got 1e\+200"):
+        calibration_load("added-inertia", "roll", 0.05, 1e200)
+    # A degenerate experiment (too few frames to fit) is refused before anything is made.
+    with pytest.raises(ValueError, match="leaves 6 camera frames; an experiment needs at least 10"):
+        synthesize_experiment(vehicle, "roll", "steps", duration=2.0, drop_fraction=0.9)
     with pytest.raises(ValueError, match="no gravity moment"):
         synthesize_experiment(vehicle, "yaw", "steps", duration=2.0, added_gravity_moment=0.01)
     with pytest.raises(ValueError, match="added_inertia"):

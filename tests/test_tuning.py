@@ -141,21 +141,24 @@ def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_
     with pytest.raises(ValueError,
                        match=r"roll: no stable PD keeps 45 deg .* kp >= 0\.1\d+ N\*m/rad \(the servos' rest band\)"):
         designer.tune("roll", gm_db=60.0)
-    with pytest.raises(LavctlError, match="gm_db must be a non-negative number of dB, got -1.0"):
+    with pytest.raises(LavctlError, match=r"gm_db: must be in \[0, 60\] dB, got -1"):
         designer.tune("roll", gm_db=-1.0)
 
 
 @pytest.mark.parametrize("target, value, message", [
-    ("pm_deg", -5.0, r"pm_deg must lie in \(0, 180\) deg, got -5.0"),
-    ("pm_deg", 0.0, r"pm_deg must lie in \(0, 180\) deg, got 0.0"),
-    ("pm_deg", 180.0, r"pm_deg must lie in \(0, 180\) deg, got 180.0"),
-    ("pm_deg", float("nan"), r"pm_deg must lie in \(0, 180\) deg, got nan"),
-    ("pm_deg", "45", r"pm_deg must be a number, got str '45'"),
-    ("wc", 0.0, "wc must be a positive frequency in rad/s, got 0.0"),
-    ("wc", float("inf"), "wc must be a positive frequency in rad/s, got inf"),
-    ("settling_s", -1.0, "settling_s must be a positive time in s, got -1.0"),
-    ("settling_s", float("nan"), "settling_s must be a positive time in s, got nan"),
-    ("gm_db", float("nan"), "gm_db must be a non-negative number of dB, got nan"),
+    ("pm_deg", -5.0, r"pm_deg: must be in \(0, 180\) deg, got -5"),
+    ("pm_deg", 0.0, r"pm_deg: must be in \(0, 180\) deg, got 0"),
+    ("pm_deg", 180.0, r"pm_deg: must be in \(0, 180\) deg, got 180"),
+    ("pm_deg", float("nan"), "pm_deg: must be finite, got nan"),
+    ("pm_deg", "45", "pm_deg: expected a number, got str '45'"),
+    ("wc", 0.0, r"wc: must be in \(0, 3141.59\] rad/s, got 0"),
+    ("wc", float("inf"), "wc: must be finite, got inf"),
+    ("settling_s", -1.0, r"settling_s: must be in \(0, 100\] s, got -1"),
+    ("settling_s", float("nan"), "settling_s: must be finite, got nan"),
+    # The issue's 1e9 s asked the step response for 1.09 TiB; 10**400 is no float at all.
+    ("settling_s", 1e9, r"settling_s: must be in \(0, 100\] s, got 1e\+09 \(the tuner's step responses"),
+    ("settling_s", 10**400, "settling_s: an integer of 401 digits is too large for a float"),
+    ("gm_db", float("nan"), "gm_db: must be finite, got nan"),
 ])
 def test_tuning_targets_no_loop_can_have_are_refused_naming_the_argument(designer, target, value, message):
     # A NaN target used to pass every comparison silently (settling_s) or fail deep in the optimiser.
@@ -164,9 +167,10 @@ def test_tuning_targets_no_loop_can_have_are_refused_naming_the_argument(designe
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"pm_deg": float("-inf")}, r"pm_deg must lie in \(0, 180\) deg"),
-    ({"gm_db": -3.0}, "gm_db must be a non-negative number of dB"),
-    ({"duration_s": 0.0}, "duration_s must be a positive time in s, got 0.0"),
+    ({"pm_deg": float("-inf")}, "pm_deg: must be finite, got -inf"),
+    ({"gm_db": -3.0}, r"gm_db: must be in \[0, 60\] dB"),
+    ({"duration_s": 0.0}, r"duration_s: must be in \(0, 10000\] s, got 0"),
+    ({"duration_s": 1e7}, r"duration_s: must be in \(0, 10000\] s, got 1e\+07"),
     ({"tail_s": float("nan")}, "tail_s must be a positive time in s, got nan"),
     ({"tail_s": 30.0}, r"tail_s 30 s is longer than the flight \(duration_s 25 s\)"),
     ({"max_flights": 0}, "max_flights must be a positive integer, got 0"),
@@ -236,7 +240,7 @@ def test_the_analytic_pd_with_a_rate_filter_places_crossover_and_phase_margin():
                                            ("settling_s", float("inf")), ("wc", -1.0), ("gm_db", float("-inf"))])
 def test_tune_axis_refuses_targets_no_loop_can_have_naming_the_argument(target, value):
     args = {"amplitude_rad": math.radians(10.0), "torque_bound": 0.0059, "inertia": 0.077, "pm_deg": 45.0}
-    with pytest.raises(LavctlError, match=f"^{target} must "):
+    with pytest.raises(LavctlError, match=f"^{target}: "):
         tune_axis(double_integrator(0.077, dt=1e-3), "yaw", **{**args, target: value})
 
 

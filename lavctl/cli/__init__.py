@@ -37,7 +37,7 @@ import warnings
 from .. import __version__
 from ..errors import LavctlWarning
 from . import analyze, identify, params, report, simulate, sweep, tune
-from ._args import NEGATIVE_NUMBER, HelpFormatter
+from ._args import NEGATIVE_NUMBER, HelpFormatter, check_ranges, range_dests
 from ._runtime import (EXIT_INPUT, EXIT_OK, EXIT_SIGINT, EXIT_SIGTERM, os_error_text, show_warning,
                        signals_raise, silence_stdout, Stdout, StdoutError, Terminated)
 
@@ -82,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"lavctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module in COMMANDS.items():
-        module.add_parser(sub, name).set_defaults(func=module.run)
+        command = module.add_parser(sub, name)
+        command.set_defaults(func=module.run, range_dests=range_dests(name, command))
     for each in (parser, *sub.choices.values()):
         # No prefix abbreviations (--dur for --duration breaks when an option is added), and
         # negative numbers in e-notation are numbers, not options (argparse knows only -1 and -.5).
@@ -109,6 +110,7 @@ def main(argv=None) -> int:
             warnings.simplefilter("always", LavctlWarning)
             parser = build_parser()
             args = parser.parse_args(argv)
+            check_ranges(args)  # every numeric option in its range, before any work
             status = args.func(args)
             sys.stdout.flush()  # a full or closed stdout fails here, inside the handlers below
             from ..fileio import commits_cancelled

@@ -7,7 +7,9 @@
   (:data:`NEGATIVE_NUMBER`) every parser is given;
 - the shared options: ``--model``, ``--json``, ``--gains`` (Table 3 by default) and the LED
   camera's ``--led-zero``/``--led-sense``;
-- :func:`check_writable`: an output file refused before any work.
+- :func:`check_writable`: an output file refused before any work;
+- :func:`range_dests` and :func:`check_ranges`: every numeric option within its range
+  (:data:`lavctl.bounds.OPTION_RANGES`), checked after parsing and before any work.
 
 A type or option only one command takes lives in that command's module.
 """
@@ -19,6 +21,8 @@ import math
 import re
 import textwrap
 
+from ..bounds import OPTION_RANGES, shown
+from ..errors import LavctlError
 from ..vehicle import DEFAULT_MODEL
 
 _NUMBER = r"(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
@@ -134,3 +138,24 @@ def check_writable(path, inputs=(), option: str = "--out"):
     from ..fileio import check_output_file
 
     return check_output_file(path, inputs=inputs, option=option)
+
+
+def range_dests(command: str, parser: argparse.ArgumentParser) -> dict[str, str]:
+    """``{option: dest}`` for the command's ranged options (:data:`lavctl.bounds.OPTION_RANGES`).
+
+    Raises ``KeyError`` for a ranged option the parser lacks: the table names only real options.
+    """
+    dests = {o: a.dest for a in parser._actions for o in a.option_strings}
+    return {option: dests[option] for option in OPTION_RANGES.get(command, {})}
+
+
+def check_ranges(args: argparse.Namespace) -> None:
+    """Refuse a numeric option outside its range, in one line naming it, the range and why."""
+    ranges = OPTION_RANGES.get(getattr(args, "command", None), {})
+    for option, dest in getattr(args, "range_dests", {}).items():
+        value = getattr(args, dest)
+        if value is None:
+            continue
+        problem = ranges[option].problem(value, got=False)
+        if problem:
+            raise LavctlError(f"{option} {shown(value)}: {problem} ({ranges[option].why})")

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ..bounds import MAX_VERIFY_SOLVES, check_flight
+from ..bounds import check_flight
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
 from ._args import (check_writable, finite_float, gains_argument, json_argument, model_argument,
@@ -22,7 +22,7 @@ from ._args import (check_writable, finite_float, gains_argument, json_argument,
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
 from ._text import AXES_ORDER, print_json
 
-__all__ = ["add_parser", "run", "MAX_COG_REFERENCE_M"]
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
@@ -104,9 +104,6 @@ def run_simulate(args) -> int:
     vehicle.hover_trim()  # a vehicle that cannot hover is refused before the loop is compiled
     reference_deg = np.asarray(TABLE4[args.pattern] if args.pattern is not None else args.ref, dtype=float)
     reference = np.radians(reference_deg)
-    if args.verify_allocation is not None and args.verify_allocation > MAX_VERIFY_SOLVES:
-        raise LavctlError(f"--verify-allocation {args.verify_allocation}: at most {MAX_VERIFY_SOLVES} IPOPT re-solves "
-                          "(about 5 ms each)")
     if args.verify_allocation is not None and args.allocation != "nlp":
         raise ValueError(f"--verify-allocation checks the NLP allocation against IPOPT; "
                          f"--allocation {args.allocation} has no NLP to check")
@@ -159,11 +156,6 @@ def run_simulate(args) -> int:
     return EXIT_OK
 
 
-#: Largest |CoG reference| `allocate` takes, m: the prototype reaches 17 mm; beyond a metre a
-#: number is in the wrong unit, and its square overflows the NLP long before 1e300.
-MAX_COG_REFERENCE_M = 1.0
-
-
 def _allocate_parser(sub) -> argparse.ArgumentParser:
     """``lavctl allocate``: the leg angles for a reference CoG."""
     p = add_subcommand(sub, "allocate", "leg angles for a reference CoG, by the allocation NLP", """
@@ -204,10 +196,6 @@ def run_allocate(args) -> int:
     """``lavctl allocate``: one NLP solve; a failed solve is refused, never printed as a pose."""
     from ..controllers.allocation.nlp import JOINT_NAMES, NlpAllocation, check_joint_range
 
-    for name, value in (("--gx", args.gx), ("--gy", args.gy)):
-        if abs(value) > MAX_COG_REFERENCE_M:
-            raise LavctlError(f"{name} {value:g} m: beyond {MAX_COG_REFERENCE_M:g} m of the body's centre, no CoG of "
-                              "a legged flyer (metres, not millimetres?)")
     vehicle = load_vehicle(args.model)
     if args.prev is not None:
         check_joint_range(vehicle.params, args.prev, "--prev")

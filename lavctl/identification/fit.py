@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bounds import (MAX_IDENTIFY_DT_S, MAX_IDENTIFY_PERIODS, MAX_IDENTIFY_SUBSTEPS_TOTAL, option_label)
+from ..bounds import (OPTION_RANGES, MAX_IDENTIFY_DT_S, MAX_IDENTIFY_PERIODS, MAX_IDENTIFY_SUBSTEPS_TOTAL, option_label)
 from ..dynamics.servo import substeps_per_period
 from ..errors import DataFileError, LavctlError
 from ..leg_response import hermite_at
@@ -52,7 +52,6 @@ from .identifiability import (
     J_PRIOR_FACTOR,
     J_RESOLUTION_DEG,
     WEAK_COUPLING,
-    WEAK_SPREAD,
     WHITENESS_DOF,
     IdentifiabilityAnalysis,
     combination_table,
@@ -465,9 +464,7 @@ def identify(
         experiments, the same experiment twice, fewer frames than unknowns,
         or a gravity moment added on the yaw axis.
     """
-    if not (math.isfinite(rel_se_limit) and 0 < rel_se_limit < WEAK_SPREAD):
-        raise LavctlError(f"rel_se_limit must lie between 0 and {WEAK_SPREAD:g} (a relative standard error), "
-                          f"got {rel_se_limit!r}")
+    OPTION_RANGES["identify"]["--rel-se-limit"].check(rel_se_limit, "rel_se_limit")  # below WEAK_SPREAD (1)
     check_distinct_experiments(list(experiments))
     problem = ServoFitProblem(
         vehicle, axis, experiments, free=free, initial=initial, dt=dt, fit_delay=fit_delay, compiled=compiled,

@@ -49,7 +49,8 @@ import math
 
 import numpy as np
 
-from ..bounds import check_frames, check_samples
+from ..bounds import MIN_EXPERIMENT_FRAMES, OPTION_RANGES, check_frames, check_samples
+from ..errors import LavctlError, SimulationError
 from ..dynamics.servo import build_leg_servo
 from ..leg_response import simulate_leg
 from .experiments import LedCamera, LegExperiment
@@ -163,14 +164,37 @@ def calibration_load(
         raise ValueError(f"unknown calibration {kind!r}: choose from {', '.join(CALIBRATIONS)}")
     if axis not in ("yaw", "roll"):
         raise ValueError(f"axis must be 'yaw' or 'roll', got {axis!r}")
-    for label, value in (("mass_kg", mass_kg), ("radius_m", radius_m), ("gravity", gravity)):
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{label} must be a positive finite number, got {value!r}")
+    ranges = OPTION_RANGES["synth-leg-data"]  # the CLI's --calibration-mass and --calibration-radius
+    ranges["--calibration-mass"].check(mass_kg, "mass_kg")
+    ranges["--calibration-radius"].check(radius_m, "radius_m")
+    if not (math.isfinite(gravity) and gravity > 0):
+        raise ValueError(f"gravity must be a positive finite number, got {gravity!r}")
     if kind == "added-inertia":
         return 2 * mass_kg * radius_m**2, 0.0
     if axis == "yaw":
         raise ValueError("a hanging mass needs the roll joint: the yaw axis is vertical, a mass adds no gravity moment")
     return mass_kg * radius_m**2, mass_kg * gravity * radius_m
+
+
+def _check_request(axis, measure, duration, fps, pixel_noise, drop_fraction, clock_offset, added_inertia,
+                   added_gravity_moment, truth_dt) -> None:
+    """Refuse, before any work, what :func:`synthesize_experiment` cannot make (its arguments, by name)."""
+    if measure not in ("led", "angle"):
+        raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
+    ranges = OPTION_RANGES["synth-leg-data"]  # what the CLI's options take
+    for option, value, label in (("--duration", duration, "duration"), ("--fps", fps, "fps"),
+                                 ("--pixel-noise", pixel_noise, "pixel_noise"),
+                                 ("--drop", drop_fraction, "drop_fraction"), ("--clock-offset", clock_offset,
+                                                                              "clock_offset")):
+        ranges[option].check(value, label)
+    if not (math.isfinite(added_inertia) and added_inertia >= 0):
+        raise ValueError(f"added_inertia must be a finite number >= 0, kg*m^2, got {added_inertia!r}")
+    if not math.isfinite(added_gravity_moment):
+        raise ValueError(f"added_gravity_moment must be finite, N*m, got {added_gravity_moment!r}")
+    if axis == "yaw" and added_gravity_moment != 0:
+        raise ValueError("the yaw axis is vertical: a load on it adds no gravity moment")
+    check_frames(duration, fps)
+    check_samples(duration, truth_dt, dt_name="truth_dt")
 
 
 def synthesize_experiment(
@@ -227,18 +251,8 @@ def synthesize_experiment(
         and gravity moment are the leg's plus these, kg*m^2 and N*m, and the
         experiment carries them. A gravity moment needs the roll axis.
     """
-    if measure not in ("led", "angle"):
-        raise ValueError(f"measure must be 'led' or 'angle', got {measure!r}")
-    if not (fps > 0 and pixel_noise >= 0 and 0 <= drop_fraction < 1):
-        raise ValueError("need fps > 0, pixel_noise >= 0 and 0 <= drop_fraction < 1")
-    if not (math.isfinite(added_inertia) and added_inertia >= 0):
-        raise ValueError(f"added_inertia must be a finite number >= 0, kg*m^2, got {added_inertia!r}")
-    if not math.isfinite(added_gravity_moment):
-        raise ValueError(f"added_gravity_moment must be finite, N*m, got {added_gravity_moment!r}")
-    if axis == "yaw" and added_gravity_moment != 0:
-        raise ValueError("the yaw axis is vertical: a load on it adds no gravity moment")
-    check_frames(duration, fps)
-    check_samples(duration, truth_dt, dt_name="truth_dt")
+    _check_request(axis, measure, duration, fps, pixel_noise, drop_fraction, clock_offset, added_inertia,
+                   added_gravity_moment, truth_dt)
     rng = np.random.default_rng() if rng is None else rng
     camera = camera or LedCamera()
     leg = vehicle.leg_servo(axis, dt=truth_dt)
@@ -254,16 +268,22 @@ def synthesize_experiment(
 
     dt = leg.dt
     t_frames = (np.arange(int(math.floor(duration * fps - 0.5))) + 0.5) / fps
-    if t_frames.size < 2:
-        raise ValueError(f"{duration:g} s at {fps:g} fps gives {t_frames.size} frames; need at least 2")
+    kept = int(round(t_frames.size * (1 - drop_fraction)))
+    if kept < MIN_EXPERIMENT_FRAMES:  # a degenerate experiment: refused before anything is written
+        dropped = f" with {100 * drop_fraction:.3g} % dropped" if drop_fraction else ""
+        raise LavctlError(f"{duration:g} s at {fps:g} fps{dropped} leaves {kept} camera frames; an experiment needs "
+                          f"at least {MIN_EXPERIMENT_FRAMES} (more than the unknowns of a fit of it alone)")
     if drop_fraction:
-        t_frames = np.sort(rng.choice(t_frames, size=int(round(t_frames.size * (1 - drop_fraction))), replace=False))
+        t_frames = np.sort(rng.choice(t_frames, size=kept, replace=False))
     on_grid = np.abs(t_frames / dt - np.rint(t_frames / dt)) < 1e-6
     t_frames[on_grid] = np.rint(t_frames[on_grid] / dt) * dt  # one row for a frame on a grid instant
     seen = np.clip(t_frames + clock_offset, 0.0, response.t[-1])
     if np.any(t_frames + clock_offset > response.t[-1]):
         raise ValueError(f"clock_offset {clock_offset:g} s puts frames past the {duration:g} s simulated")
     led = camera.project(response.angle_at(seen)) + rng.normal(0.0, pixel_noise, (t_frames.size, 4))
+    if not np.all(np.isfinite(led)):  # nothing non-finite is written as data
+        raise SimulationError(f"{axis} {kind}: the synthetic LED coordinates are not finite (the servo model "
+                              "diverged, or the camera geometry overflows)")
 
     # Reference rows where the reference changes on the grid (the micro computer's log);
     # every row carries the reference held at its time.
