@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from . import units
+from .bounds import GAIN_RANGES, number_problem
 from .conventions import AXES
 from .errors import LavctlError, ModelFileError
 from .plausibility import warn_implausible
@@ -414,15 +415,11 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
         if sub not in entry:
             raise ModelFileError(path, f"{key}.{sub}", "missing")
     value, unit, source = entry["value"], entry["unit"], entry["source"]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelFileError(path, f"{key}.value", f"expected a number, got {type(value).__name__} {value!r}")
+    bad = number_problem(value)  # a string, a bool, an integer no float holds, NaN, a subnormal
+    if bad:
+        raise ModelFileError(path, f"{key}.value", bad)
     raw = value  # as written, for messages
-    try:
-        value = float(value)
-    except OverflowError:
-        raise ModelFileError(path, f"{key}.value", "is too large for a floating-point number") from None
-    if not math.isfinite(value):
-        raise ModelFileError(path, f"{key}.value", f"must be finite, got {raw!r}")
+    value = float(value)
     if not isinstance(unit, str):
         raise ModelFileError(path, f"{key}.unit", f"expected a string, got {type(unit).__name__}")
     if not isinstance(source, str) or not source.strip():
@@ -561,13 +558,15 @@ def load_gains(path) -> Gains:
                     continue
                 raise LavctlError(f"{path}: {axis}.{key}: missing ({unit})")
             v = table[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise LavctlError(f"{path}: {axis}.{key}: expected a number of {unit}, got {type(v).__name__} {v!r}")
-            if not math.isfinite(v):
-                raise LavctlError(f"{path}: {axis}.{key}: must be finite, got {v!r}")
+            bad = number_problem(v)  # a string, a bool, an integer no float holds, NaN, a subnormal
+            if bad:
+                raise LavctlError(f"{path}: {axis}.{key}: {bad.replace('a number', f'a number of {unit}')}")
             if v < 0:
                 raise LavctlError(f"{path}: {axis}.{key}: must not be negative, got {v!r} {unit}")
-            values[key] = float(v)
+            bad = GAIN_RANGES[key].problem(v)
+            if bad:
+                raise LavctlError(f"{path}: {axis}.{key}: {bad} ({GAIN_RANGES[key].why})")
+            values[key] = float(v) + 0.0  # -0.0 is 0: no sign to keep
         axes[axis] = AxisGains(**values)
     return Gains(**axes)
 

@@ -164,7 +164,7 @@ BAD_INPUT = [
         "huge integer",
         [('mass = { value = 526, unit = "g"', 'mass = { value = 1' + '0' * 400 + ', unit = "g"')],
         "body.mass.value",
-        "too large for a floating-point number",
+        "an integer of 401 digits is too large for a float",
     ),
     (
         "finite in the file, infinite in SI",

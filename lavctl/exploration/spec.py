@@ -22,7 +22,7 @@ import numpy as np
 from scipy import stats
 
 from .. import units
-from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS
+from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS, number_problem
 from ..conventions import CONTROL_DT
 from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
 from ..errors import FileKeyError
@@ -225,15 +225,10 @@ class _Reader:
                 self.fail(f"{prefix}.{shown}" if prefix else shown, f"unknown key{suggest(key, allowed)}")
 
     def number(self, value, key) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
-        try:
-            out = float(value)
-        except OverflowError:
-            self.fail(key, "is too large for a floating-point number")
-        if not math.isfinite(out):
-            self.fail(key, f"must be finite, got {value!r}")
-        return out
+        bad = number_problem(value)  # a string, a bool, an integer no float holds, NaN, a subnormal
+        if bad:
+            self.fail(key, bad)
+        return float(value)
 
     def integer(self, value, key, *, minimum: int) -> int:
         # 3.0 is refused too: a count written as a float is usually a value in the wrong key.
