@@ -192,13 +192,16 @@ REFUSALS = [
     SpecRefusal("zero-relative", ((MASS, MASS.replace("0.1", "0")),), ('parameters."body.mass".relative', "positive")),
     SpecRefusal("negative-sd", (("sd_relative = 0.05", "sd_relative = -0.05"),), ("sd_relative", "positive")),
     SpecRefusal("zero-sd", (("sd = 0.2", "sd = 0.0"),), ('parameters."servo.roll.resistance".sd', "positive")),
-    SpecRefusal("samples-zero", ((SAMPLES, "samples = 0"),), ("sweep.samples", "at least 1")),
+    SpecRefusal("samples-zero", ((SAMPLES, "samples = 0"),), ("sweep.samples", "from 1 to 100,000, got 0")),
     SpecRefusal("samples-bool", ((SAMPLES, "samples = true"),), ("sweep.samples", "integer", "bool")),
     SpecRefusal("samples-float", ((SAMPLES, "samples = 3.0"),), ("sweep.samples", "integer", "float")),
     SpecRefusal("samples-string", ((SAMPLES, 'samples = "8"'),), ("sweep.samples", "integer", "str")),
     SpecRefusal("samples-missing", ((SAMPLES, ""),), ("sweep.samples", "missing")),
     SpecRefusal("samples-too-many", ((SAMPLES, "samples = 60000"),),
-                ("sweep.samples: 60000 samples x 2 flights x 1 gain sets = 1.2e+05 cases", "at most 1e+05")),
+                ("sweep.samples: 60,000 samples x 2 flights x 1 gain sets = 120,000 cases", "at most 100,000")),
+    # The 'points = n': refused before its n levels are made (74.5 GiB at n = 1e10).
+    SpecRefusal("points-huge", ((MASS, MASS + "\npoints = 10000000000"),),
+                ('parameters."body.mass".points', "from 2 to 100,000, got 10,000,000,000")),
     SpecRefusal("unknown-sampler", (('sampler = "sobol"', 'sampler = "sobl"'),),
                 ("sweep.sampler", "unknown value 'sobl'", "did you mean 'sobol'")),
     SpecRefusal("unknown-metric", ((REQ, REQ.replace("settling_time_s", "settle_s")),),
@@ -276,8 +279,8 @@ def test_grid_product_above_the_bound_is_refused_before_it_is_built(tmp_path):
     levels = "values = [" + ", ".join(str(1 + k) for k in range(10)) + "]"
     body = "".join(f'[parameters."servo.roll.{f}"]\n{levels}\n' for f in ("kt", "ke", "resistance", "ksp", "ksd"))
     path = write(tmp_path, '[sweep]\nsampler = "grid"\n[[flight]]\npattern = 1\nduration = 1\n' + body)
-    with pytest.raises(SpecError, match=r"parameters: the grid's product gives 100000 samples .* = 2e\+05 cases; "
-                                        r"at most 1e\+05"):
+    with pytest.raises(SpecError, match=r"parameters: the grid's product gives 100,000 samples .* = 200,000 cases; "
+                                        r"at most 100,000"):
         load_spec(write(tmp_path, path.read_text().replace("[[flight]]", "[[flight]]\npattern = 2\nduration = 1\n"
                                                            "[[flight]]", 1), name="two.toml"))
     assert MAX_CASES == 100_000

@@ -230,12 +230,12 @@ class _Reader:
             self.fail(key, bad)
         return float(value)
 
-    def integer(self, value, key, *, minimum: int) -> int:
+    def integer(self, value, key, *, minimum: int, maximum: int) -> int:
         # 3.0 is refused too: a count written as a float is usually a value in the wrong key.
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(key, f"expected an integer, got {type(value).__name__} {value!r}")
-        if value < minimum:
-            self.fail(key, f"must be at least {minimum}, got {value}")
+        if not minimum <= value <= maximum:  # before anything of that size is made
+            self.fail(key, f"must be a whole number from {minimum:,} to {maximum:,}, got {value:,}")
         return value
 
     def string(self, value, key, choices=None) -> str:
@@ -367,7 +367,7 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
             if not ok(v):
                 r.fail(rng_key, f"reaches {v / factor:g} {unit}, which {what}: not a value {name} can take")
         if "points" in entry:
-            points = r.integer(entry["points"], f"{key}.points", minimum=2)
+            points = r.integer(entry["points"], f"{key}.points", minimum=2, maximum=MAX_CASES)
             return Levels(tuple(float(v) for v in np.linspace(low, high, points)))
         return Uniform(low, high)
     # normal, lognormal
@@ -545,7 +545,7 @@ def load_spec(path) -> SweepSpec:
     sweep = data["sweep"]
     r.keys(sweep, _SWEEP_KEYS, "sweep")
     sampler = r.string(sweep["sampler"], "sweep.sampler", SAMPLERS) if "sampler" in sweep else "sobol"
-    seed = r.integer(sweep["seed"], "sweep.seed", minimum=0) if "seed" in sweep else 0
+    seed = r.integer(sweep["seed"], "sweep.seed", minimum=0, maximum=2**63 - 1) if "seed" in sweep else 0
     allocation = r.string(sweep["allocation"], "sweep.allocation", ALLOCATIONS) if "allocation" in sweep else "nlp"
     dt = r.number(sweep["dt"], "sweep.dt") if "dt" in sweep else CONTROL_DT
     if not dt > 0:
@@ -556,7 +556,7 @@ def load_spec(path) -> SweepSpec:
     elif "samples" not in sweep:
         r.fail("sweep.samples", f"missing: how many parameter samples the {sampler} sampler draws")
     else:
-        samples = r.integer(sweep["samples"], "sweep.samples", minimum=1)
+        samples = r.integer(sweep["samples"], "sweep.samples", minimum=1, maximum=MAX_CASES)
     if "model" in sweep:
         model_path = r.file(sweep["model"], "sweep.model", "model file")
     else:
@@ -586,8 +586,8 @@ def load_spec(path) -> SweepSpec:
     if cases > MAX_CASES:
         what = "the grid's product gives " if sampler == "grid" else ""
         r.fail("sweep.samples" if sampler != "grid" else "parameters",
-               f"{what}{samples} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
-               f"{cases:.3g} cases; at most {MAX_CASES:.3g} are allowed")
+               f"{what}{samples:,} samples x {len(flights)} flights x {len(gain_sets)} gain sets = "
+               f"{cases:,} cases; at most {MAX_CASES:,} are allowed")
     content = {
         # The requirements judge the rows, they do not change them: a finished sweep can be judged
         # against new ones with --resume, flying nothing.
