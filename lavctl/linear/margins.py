@@ -8,8 +8,9 @@ closed with negative unity feedback. What is reported, in this order:
    (:mod:`lavctl.linear.realization`; the modes ``L`` cannot see are not moved
    by the feedback, and are counted apart). Stable means every closed-loop
    pole decays faster than :data:`MARGINAL_RATE` (1e-4 /s, a 2.8 h time
-   constant): inside the unit circle for a sampled loop, left of the axis for
-   a continuous one. Cross-check: the Nyquist criterion ``Z = P + N``, with
+   constant) times the loop's own time scale where that is slower than 1 rad/s
+   (its fastest pole or zero; see :func:`marginal_rate`): inside the unit circle
+   for a sampled loop, left of the axis for a continuous one. Cross-check: the Nyquist criterion ``Z = P + N``, with
    ``P`` the open-loop poles outside and ``N`` the clockwise encirclements of
    -1, counted by the argument of ``1 + L`` along the stability boundary
    shifted by that same rate (so the integrators count as stable, the usual
@@ -24,11 +25,18 @@ closed with negative unity feedback. What is reported, in this order:
    closed-loop pole on the stability boundary: the upward gain margin is the
    smallest factor above 1, the downward one the largest below 1.
 
-All crossing frequencies are found on a dense logarithmic grid and refined by
+All crossing frequencies are found on a dense logarithmic grid, which spans the
+loop's poles and zeros and is extended by decades until ``|L|`` is on the far side
+of 1 at both ends (an integrator loop whose gain puts its crossover far below its
+other dynamics), and refined by
 ``scipy.optimize.brentq`` on ``log |L|`` or on the sine of the phase, both
 evaluated exactly. The root scan :func:`stabilizing_gain_range` (closed-loop
 poles of ``k L`` over a grid of ``k``) is an independent check of the gain
-margins and, for an unstable loop, what is reported instead of them.
+margins and, for an unstable loop, what is reported instead of them; its range
+extends past the margins it checks. A transfer function is converted to state
+space with its numerator scaled to unit size (python-control's conversion drops a
+numerator of 1e-18 as zero), and the conversion is checked against the transfer
+function itself.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ from ..fileio import finite_or_none
 from .realization import Realization, realization_of, to_s
 
 __all__ = ["GAIN_SCAN", "GRID_POINTS", "MARGINAL_RATE", "ORIGIN_FACTOR", "SCAN_PER_DECADE", "GainCrossover",
-           "GainRange", "LoopMargins", "PhaseCrossing", "loop_margins", "stabilizing_gain_range"]
+           "GainRange", "LoopMargins", "PhaseCrossing", "loop_margins", "marginal_rate", "stabilizing_gain_range"]
 
 #: Decay rate (1/s) within which a pole counts as on the stability boundary (integrators).
 MARGINAL_RATE = 1e-4
@@ -137,7 +145,10 @@ class GainRange:
             below, above = i == 0 and self.open_below, i == last and self.open_above
             if below and above:
                 return f"stable for every gain scale from {lo_scan:g} to {hi_scan:g}"
-            parts.append(f"below {hi:.4g}" if below else f"above {lo:.4g}" if above else f"{lo:.4g} to {hi:.4g}")
+            # An interval at an end of the scan is stated with that end: beyond it nothing is known.
+            parts.append(f"below {hi:.4g} (down to {lo_scan:g}, the scan's end)" if below
+                         else f"above {lo:.4g} (up to {hi_scan:g}, the scan's end)" if above
+                         else f"{lo:.4g} to {hi:.4g}")
         return "stable for gain scales " + ", ".join(parts)
 
     def to_dict(self) -> dict:
@@ -276,7 +287,10 @@ class LoopMargins:
 
 
 def _as_siso(L):
-    if not isinstance(L, control.StateSpace):
+    given = L
+    if isinstance(L, control.TransferFunction) and (L.ninputs, L.noutputs) == (1, 1):
+        L = _tf_to_ss(L)
+    elif not isinstance(L, control.StateSpace):
         try:
             L = control.ss(L)
         except Exception as exc:  # noqa: BLE001 - anything python-control cannot convert
@@ -286,7 +300,74 @@ def _as_siso(L):
     dt = L.dt
     if dt is True or (dt is not None and dt != 0 and not (dt > 0 and math.isfinite(dt))):
         raise ValueError(f"L's sampling period must be 0 (continuous) or a positive number of seconds, got {dt!r}")
+    if given is not L:
+        _check_conversion(given, L, float(dt or 0.0))
     return L, float(dt or 0.0)
+
+
+def _tf_to_ss(L: control.TransferFunction) -> control.StateSpace:
+    """``L`` in state space, converted in well-scaled units and scaled back.
+
+    A continuous ``L`` is written in ``sigma = s / a`` with ``a`` the geometric mean of its
+    poles' magnitudes (so ``4e-18 / (s + 1e-6)^3`` becomes ``4 / (sigma + 1)^3``), and its
+    numerator is scaled to unit size; python-control's conversion of the raw coefficients
+    drops such a numerator as zero. Back in ``s``: ``A = a A_sigma``, ``B = a B_sigma``.
+    """
+    num = np.trim_zeros(np.atleast_1d(np.asarray(L.num[0][0], dtype=float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(L.den[0][0], dtype=float)), "f")
+    if den.size == 0 or not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+        raise ValueError("L's numerator and denominator must be finite, its denominator not zero")
+    num = num if num.size else np.zeros(1)
+    a = 1.0
+    nonzero = np.flatnonzero(den[1:]) + 1
+    if not L.dt and nonzero.size:
+        m = int(nonzero[-1])  # the last nonzero coefficient: s^(n - m) factors out (integrators)
+        a = abs(den[m] / den[0]) ** (1.0 / m)
+    n, k = den.size - 1, num.size - 1
+    den_sigma = den * a ** (n - np.arange(n + 1)) / (den[0] * a**n)
+    num_sigma = num * a ** (k - np.arange(k + 1)) / (den[0] * a**n)
+    scale = float(np.max(np.abs(num_sigma))) or 1.0
+    sys = control.ss(control.tf(num_sigma / scale, den_sigma, L.dt))
+    return control.ss(a * sys.A, a * sys.B, sys.C * scale, sys.D * scale, L.dt)
+
+
+def _check_conversion(given, L: control.StateSpace, dt: float) -> None:
+    """Refuse a state-space form of ``given`` whose response is not ``given``'s (at 7 frequencies over its dynamics)."""
+    try:
+        roots = np.concatenate([np.atleast_1d(control.poles(given)), np.atleast_1d(control.zeros(given))])
+    except Exception:  # noqa: BLE001 - a system python-control cannot factor: its own conversion stands
+        return
+    mags = np.abs(to_s(roots, dt)) if roots.size else np.zeros(0)
+    mags = mags[np.isfinite(mags) & (mags > 0)]
+    lo, hi = (mags.min() / 10, mags.max() * 10) if mags.size else (0.1, 10.0)
+    if dt:
+        hi = min(hi, 0.9 * math.pi / dt)
+        lo = min(lo, hi / 10)
+    w = np.geomspace(lo, hi, 7)
+    x = np.exp(1j * w * dt) if dt else 1j * w
+    with np.errstate(all="ignore"):
+        theirs = np.array([complex(np.ravel(given(p))[0]) for p in x])
+        ours = np.array([complex(np.ravel(L(p))[0]) for p in x])
+    scale = np.maximum(np.abs(theirs), 1e-300)
+    ok = np.isfinite(theirs)
+    err = float(np.max(np.abs(ours[ok] - theirs[ok]) / scale[ok])) if ok.any() else 0.0
+    if not err <= 1e-6:
+        raise ValueError(f"L's conversion to state space differs from L by {err:.2g} (relative) between {lo:.3g} and "
+                         f"{hi:.3g} rad/s; give L as a control.StateSpace, or rescale its time")
+
+
+def marginal_rate(points, dt) -> float:
+    """The decay rate (1/s) within which a pole counts as on the stability boundary.
+
+    :data:`MARGINAL_RATE`, times the loop's own time scale where that is below 1 rad/s:
+    the fastest of ``points`` (its open- and closed-loop poles and zeros, in s or z) as
+    an s-plane rate. A loop whose dynamics all lie at 1e-6 rad/s is judged as one at
+    1 rad/s would be; a loop with anything at 1 rad/s or faster, every loop of the
+    vehicle's among them, keeps 1e-4 /s.
+    """
+    mags = np.abs(to_s(np.asarray(points, dtype=complex), dt)) if np.size(points) else np.zeros(0)
+    mags = mags[np.isfinite(mags) & (mags > 0)]
+    return MARGINAL_RATE * min(1.0, float(mags.max())) if mags.size else MARGINAL_RATE
 
 
 def _rates(x, dt) -> np.ndarray:
@@ -323,6 +404,9 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
         realization = realization_of(_as_siso(L)[0])
     r = realization
     ks = np.geomspace(lo, hi, max(2, int(round(per_decade * math.log10(hi / lo))) + 1))
+    # The loop's time scale where below 1 rad/s (marginal_rate's): rounding is relative to it.
+    unit = _closed_poles(r, [1.0])[0]
+    floor = marginal_rate(np.concatenate([r.poles(), _zeros_of(r), unit[np.isfinite(unit)]]), r.dt) / MARGINAL_RATE
 
     def verdict(p):
         # The boundary itself, not the marginal band of the verdict (a boundary found with
@@ -331,7 +415,9 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
         if not np.all(np.isfinite(p)):
             return False
         s = to_s(p, r.dt)
-        return bool(np.all(s.real < -1e-9 * np.maximum(1.0, np.abs(s))))
+        # A sampled pole at (or within 0.5 of) z = 0 decays fastest of all: its log is -inf there.
+        deadbeat = np.abs(p) < 0.5 if r.dt else np.zeros(p.shape, bool)
+        return bool(np.all(deadbeat | (s.real < -1e-9 * np.maximum(floor, np.abs(s)))))
 
     def stable(k):
         return verdict(_closed_poles(r, [k])[0])
@@ -363,7 +449,7 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
     return GainRange(tuple(intervals), (lo, hi), open_below, open_above)
 
 
-def _frequency_grid(r: Realization, frequencies) -> np.ndarray:
+def _frequency_grid(r: Realization, frequencies, tol: float = MARGINAL_RATE) -> np.ndarray:
     nyquist = math.pi / r.dt if r.dt else None
     if frequencies is not None:
         w = np.unique(np.asarray(frequencies, dtype=float).ravel())
@@ -373,12 +459,39 @@ def _frequency_grid(r: Realization, frequencies) -> np.ndarray:
     else:
         s = to_s(np.concatenate([r.poles(), _zeros_of(r)]), r.dt)
         mags = np.abs(s[np.isfinite(s)])
-        mags = mags[mags > MARGINAL_RATE]
+        mags = mags[mags > tol]
         lo = (mags.min() if mags.size else 1.0) / 100.0
         hi = nyquist if nyquist else (mags.max() if mags.size else 1.0) * 100.0
-        w = np.geomspace(max(min(lo, hi / 1e3), 1e-6), hi, GRID_POINTS)
+        w = np.geomspace(max(min(lo, hi / 1e3), 1e-12), hi, GRID_POINTS)
+        w = _extend_to_unit_gain(r, w, GRID_POINTS / math.log10(w[-1] / w[0]), extend_high=not nyquist)
     if nyquist:
         w = w[w < nyquist * (1 - 1e-9)]
+    return w
+
+
+def _extend_to_unit_gain(r: Realization, w: np.ndarray, per_decade: float, *, extend_high: bool) -> np.ndarray:
+    """``w`` extended by decades while ``|L|`` at an end is on the near side of 1 and heads for it.
+
+    The grid spans the poles and zeros; the loop gain can still put a crossover decades
+    beyond them (``k/s`` crosses at ``w = k`` whatever its other dynamics). At most 12
+    decades each way, to 1e-12 and 1e12 rad/s.
+    """
+    n = max(2, int(round(per_decade)) + 1)
+
+    def gain(x):
+        with np.errstate(all="ignore"):
+            return float(np.abs(r.response(np.array([x]))[0, 0, 0]))
+
+    for _ in range(12):
+        end, beyond = gain(w[0]), gain(w[0] / 10)
+        if not (end < 1.0 and beyond > end) or w[0] / 10 < 1e-12:
+            break
+        w = np.concatenate([np.geomspace(w[0] / 10, w[0], n)[:-1], w])
+    for _ in range(12 if extend_high else 0):
+        end, beyond = gain(w[-1]), gain(w[-1] * 10)
+        if not (end > 1.0 and beyond < end) or w[-1] * 10 > 1e12:
+            break
+        w = np.concatenate([w, np.geomspace(w[-1], w[-1] * 10, n)[1:]])
     return w
 
 
@@ -474,11 +587,16 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
     if r.check_error > 1e-6:
         messages.append(f"the minimal realisation's frequency response differs from L's by {r.check_error:.1e} "
                         "(relative); figures computed on it may be off by as much")
-    hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable = _closed_loop_stability(
-        r, dt, messages)
-    n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages)
-    w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages)
+    hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable, tol = \
+        _closed_loop_stability(r, dt, messages)
+    n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages, tol)
+    w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages, tol)
 
+    if check and tuple(scan) == GAIN_SCAN:  # the default scan reaches past every margin it checks
+        factors = [c.factor for c in crossings if 0 < c.factor < math.inf]
+        if factors:
+            scan = (max(min(GAIN_SCAN[0], min(factors) / 10), 1e-12),
+                    min(max(GAIN_SCAN[1], max(factors) * 10), 1e12))
     gain_range = stabilizing_gain_range(L, scan=scan, realization=r) if check else None
     gco = _gain_crossovers(crossovers, value, stable, dt)
     pm_deg = crossover = gm = gm_w = gm_where = down = down_w = dm = dm_n = dm_w = None
@@ -532,27 +650,29 @@ def _closed_loop_stability(r: Realization, dt, messages):
     Returns the hidden integrators and unstable modes, the open loop's unstable and marginal poles,
     the closed-loop poles, how many of them are unstable, and whether the loop is stable.
     """
-    hidden_rates = _rates(r.hidden, dt) if r.hidden.size else np.zeros(0)
-    hidden_integrators = int(np.sum(np.abs(hidden_rates) <= MARGINAL_RATE))
-    hidden_unstable = int(np.sum(hidden_rates > MARGINAL_RATE))
-    ol = _rates(r.poles(), dt)
-    p_unstable = int(np.sum(ol > MARGINAL_RATE))
-    p_marginal = int(np.sum(np.abs(ol) <= MARGINAL_RATE))
     cl = _closed_poles(r, [1.0])[0]
+    finite_cl = cl if np.all(np.isfinite(cl)) else np.zeros(0, complex)
+    tol = marginal_rate(np.concatenate([r.poles(), _zeros_of(r), finite_cl, r.hidden]), dt)
+    hidden_rates = _rates(r.hidden, dt) if r.hidden.size else np.zeros(0)
+    hidden_integrators = int(np.sum(np.abs(hidden_rates) <= tol))
+    hidden_unstable = int(np.sum(hidden_rates > tol))
+    ol = _rates(r.poles(), dt)
+    p_unstable = int(np.sum(ol > tol))
+    p_marginal = int(np.sum(np.abs(ol) <= tol))
     cl_rates = _rates(cl, dt) if np.all(np.isfinite(cl)) else np.array([math.inf])
-    z_unstable = int(np.sum(cl_rates > MARGINAL_RATE))
-    z_marginal = int(np.sum(np.abs(cl_rates) <= MARGINAL_RATE))
+    z_unstable = int(np.sum(cl_rates > tol))
+    z_marginal = int(np.sum(np.abs(cl_rates) <= tol))
     stable = z_unstable == 0 and z_marginal == 0 and hidden_unstable == 0
     if hidden_unstable:
         messages.append(f"{hidden_unstable} unstable mode(s) that this loop can neither move nor see")
     if z_marginal and not z_unstable:
         messages.append(f"{z_marginal} closed-loop pole(s) on the stability boundary: marginally stable")
-    return hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable
+    return hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable, tol
 
 
-def _nyquist_count(r: Realization, check: bool, p_unstable: int, z_unstable: int, messages):
+def _nyquist_count(r: Realization, check: bool, p_unstable: int, z_unstable: int, messages, tol: float):
     """The Nyquist cross-check: clockwise encirclements and whether they agree with the poles (None, None unchecked)."""
-    half = _winding_half(r, MARGINAL_RATE) if check else None
+    half = _winding_half(r, tol) if check else None
     if not check:
         n_cw, agrees = None, None
     elif half is None or abs(half / math.pi - round(half / math.pi)) > 0.05:
@@ -567,14 +687,14 @@ def _nyquist_count(r: Realization, check: bool, p_unstable: int, z_unstable: int
     return n_cw, agrees
 
 
-def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages):
+def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages, tol: float = MARGINAL_RATE):
     """The gain crossovers' frequencies and the phase crossings, refined on a grid.
 
     Returns the grid, ``r``'s response as a function of the frequency, the crossovers' frequencies
     and the sorted phase crossings.
     """
     # Crossings, on the minimal realisation, values checked on L itself.
-    w = _frequency_grid(r, frequencies)
+    w = _frequency_grid(r, frequencies, tol)
     resp = r.response(w)[:, 0, 0]
 
     def value(x):

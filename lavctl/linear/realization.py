@@ -128,7 +128,7 @@ def to_s(x, dt) -> np.ndarray:
     x = np.asarray(x, dtype=complex)
     if not dt:
         return x
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # z = 0 (a deadbeat pole): -inf
         return np.log(x) / dt
 
 
