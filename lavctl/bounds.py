@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 from .errors import LavctlError
 
-__all__ = ["Range", "OPTION_RANGES", "GAIN_RANGES", "number_problem", "shown", "bounds_table", "MAX_WORKERS_PER_CORE",
-           "MAX_SAMPLES", "MIN_FLIGHT_PERIODS", "MIN_EXPERIMENT_FRAMES", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES",
-           "MAX_FRAMES",
+__all__ = ["Range", "OPTION_RANGES", "GAIN_RANGES", "number_problem", "shown", "bounds_table",
+           "MAX_WORKERS_PER_CORE", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_SAMPLES", "MIN_FLIGHT_PERIODS",
+           "MIN_EXPERIMENT_FRAMES", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
            "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS",
            "check_count", "check_samples", "check_flight", "check_frames", "option_label"]
 
@@ -47,6 +47,12 @@ MAX_VERIFY_SOLVES = 20_000
 #: Camera frames in one synthetic experiment: 1e6 frames are 9 h of 30 fps video and a
 #: 90 MB CSV file; the servo run behind them is bounded by :data:`MAX_SAMPLES` too.
 MAX_FRAMES = 1_000_000
+#: Largest TOML input (model file, gains file, sweep spec), bytes: the prototype's model file is
+#: 20 kB; the bound is 800 times that, and refuses /dev/zero or a data file given as a model.
+MAX_TOML_BYTES = 16 * 1024**2
+#: Largest leg-data CSV file, bytes: the reader's longest experiment (600 s at 1 kHz, every row a
+#: frame) is about 40 MB; a 900 MB file used to end in a MemoryError.
+MAX_CSV_BYTES = 256 * 1024**2
 #: Fewest camera frames in one synthetic experiment: more than the most unknowns a fit of it
 #: alone has (7 servo parameters, its initial angle and the clock offset).
 MIN_EXPERIMENT_FRAMES = 10

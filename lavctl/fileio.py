@@ -47,8 +47,8 @@ import numpy as np
 from .errors import LavctlError
 
 __all__ = ["umask", "file_mode", "dir_mode", "temp_prefix", "stale_temporaries", "remove_path", "sweep_stale",
-    "make_temp_dir", "check_output_file", "check_output_dir", "cancel_commits", "atomic_path", "replace_folder",
-    "recover_folder", "whole_folder", "write_columns_csv", "finite_or_none", "json_ready"]
+    "input_problem", "make_temp_dir", "check_output_file", "check_output_dir", "cancel_commits", "atomic_path",
+    "replace_folder", "recover_folder", "whole_folder", "write_columns_csv", "finite_or_none", "json_ready"]
 
 _HOST = re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname())[:32] or "host"
 _TEMP_NAME = re.compile(r"^\.(?P<name>.*)\.lavctl-(?P<host>[A-Za-z0-9_]+)-(?P<pid>\d+)-")
@@ -145,6 +145,24 @@ def _kind(mode: int) -> str:
         if test(mode):
             return what
     return "not a regular file"
+
+
+def input_problem(path, max_bytes: int) -> str | None:
+    """What makes ``path`` no input file to read whole, or None (a missing file is the reader's to name).
+
+    A device, a pipe or a socket (``/dev/zero`` never ends), and a file over ``max_bytes``
+    (:data:`lavctl.bounds.MAX_TOML_BYTES`, :data:`lavctl.bounds.MAX_CSV_BYTES`), are refused
+    before a byte is read.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    if stat.S_ISDIR(st.st_mode) or stat.S_ISREG(st.st_mode):
+        if stat.S_ISREG(st.st_mode) and st.st_size > max_bytes:
+            return f"is {st.st_size / 1024**2:.0f} MB; an input file here is at most {max_bytes / 1024**2:.0f} MB"
+        return None
+    return f"is {_kind(st.st_mode)}, not a file to read"
 
 
 def _where(option: str, text: str) -> str:
@@ -312,6 +330,13 @@ def atomic_path(path):
     """
     given = Path(path)
     target = Path(os.path.realpath(given))
+    try:  # every writer, the Python API's too: a device or a pipe is never replaced by a file
+        mode = os.stat(target).st_mode
+    except OSError:
+        mode = None
+    if mode is not None and not stat.S_ISREG(mode):
+        raise LavctlError(f"{given}: is {'a directory' if stat.S_ISDIR(mode) else _kind(mode)}; lavctl writes "
+                          "regular files only")
     folder = target.parent
     sweep_stale(folder, target.name)
     fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=target.suffix + ".tmp", dir=folder)

@@ -17,6 +17,9 @@ import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
+from .bounds import MAX_TOML_BYTES
+from .fileio import input_problem
+
 __all__ = ["read_toml", "read_toml_text", "show_key", "suggest"]
 
 
@@ -52,6 +55,9 @@ def read_toml_text(path, kind: str, error: Callable[[Path, str], Exception]) -> 
     if isinstance(path, str) and not path.strip():
         raise error(kind, "the path is empty")
     path = Path(path)
+    too_much = input_problem(path, MAX_TOML_BYTES)
+    if too_much:
+        raise error(path, too_much)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -67,6 +73,9 @@ def read_toml_text(path, kind: str, error: Callable[[Path, str], Exception]) -> 
     except tomllib.TOMLDecodeError as exc:
         # tomllib's message ends with "(at line N, column M)": the line is named.
         raise error(path, f"not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise error(path, "not valid TOML here: arrays or tables nested deeper than the parser follows "
+                          "(no lavctl file nests more than three levels)") from None
 
 
 def show_key(key: str) -> str:

@@ -57,7 +57,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataFileError
-from ..fileio import atomic_path
+from ..bounds import MAX_CSV_BYTES
+from ..fileio import atomic_path, input_problem
 
 __all__ = [
     "TIME", "REFERENCE", "REFERENCE_RATE", "ANGLE", "LED_COLUMNS", "ADDED_INERTIA", "ADDED_GRAVITY_MOMENT", "COLUMNS",
@@ -399,6 +400,9 @@ def check_distinct_files(paths) -> None:
 
     seen: dict[str, str] = {}
     for path in paths:
+        too_much = input_problem(path, MAX_CSV_BYTES)  # before reading it whole
+        if too_much:
+            raise DataFileError(path, too_much)
         try:
             digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
         except OSError:
@@ -451,6 +455,9 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     """
     path = Path(path)
     camera = camera or LedCamera()
+    too_much = input_problem(path, MAX_CSV_BYTES)
+    if too_much:
+        raise DataFileError(path, too_much)
     try:
         with path.open(encoding="utf-8-sig", newline="") as fh:
             rows = list(csv.reader(fh))
