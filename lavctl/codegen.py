@@ -170,6 +170,17 @@ def compile_function(fun: ca.Function, *, flags=("-O2",)) -> tuple[ca.Function, 
     return ca.external(fun.name(), str(lib)), "compiled"
 
 
+def _loadable(lib: Path) -> bool:
+    """Whether the system's loader accepts ``lib`` (a 0-byte or truncated library it refuses)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(str(lib))
+    except OSError:
+        return False
+    return True
+
+
 class _CompileFailed(Exception):
     """The C compiler refused the generated source (its first line of complaint is the message)."""
 
@@ -189,8 +200,10 @@ def _build(fun: ca.Function, flags, compiler: str, cache: Path, stage: Path) -> 
     name = f"{fun.name()}_{key}.so"
     lib = cache / name
     shared = _cache_dir() / name
-    if cache != _cache_dir() and shared.is_file():  # a read-only cache still serves what it holds
+    if cache != _cache_dir() and shared.is_file() and _loadable(shared):  # a read-only cache still serves
         return shared
+    if lib.exists() and not _loadable(lib):  # cut short by a crash or a full disk, or edited: built again
+        fileio.remove_path(lib)
     if not lib.exists():
         what = next((text for prefix, text in _COMPILE_WHAT.items() if fun.name().startswith(prefix)), fun.name())
         # "once": the library is cached; the private fallback folder goes with the process.

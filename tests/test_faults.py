@@ -380,6 +380,19 @@ def test_a_killed_compile_s_build_folder_is_swept_by_the_next(tmp_path, monkeypa
 
 
 @needs_cc
+@pytest.mark.parametrize("damage", [b"", b"\x7fELF cut short"])
+def test_a_damaged_cached_library_is_built_again_not_loaded(tmp_path, monkeypatch, damage):
+    # A 0-byte library (a crash, a full disk) gave a 44-line CasADi traceback on every later run.
+    monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
+    codegen.compile_function(_tiny("lavctl_damaged_cache_test"))
+    (lib,) = tmp_path.glob("*.so")
+    lib.write_bytes(damage)
+    fun, backend = codegen.compile_function(_tiny("lavctl_damaged_cache_test"))
+    assert backend == "compiled" and float(fun(5.0)) == 10.0  # exact in floating point
+    assert [p.name for p in tmp_path.glob("*.so")] == [lib.name] and lib.stat().st_size > 1000
+
+
+@needs_cc
 def test_a_read_only_cache_still_serves_the_libraries_it_holds(tmp_path, monkeypatch):
     monkeypatch.setenv("LAVCTL_CACHE", str(tmp_path))
     _, backend = codegen.compile_function(_tiny("lavctl_read_only_cache_test"))
