@@ -811,3 +811,18 @@ def test_identify_warns_when_dt_is_the_camera_frame_period():
     assert [str(w.message) for w in caught if w.category is LavctlWarning] == [
         "--dt 0.0333333 s is the camera's frame period in roll_steps_example.csv; --dt is the servo's control "
         "period (the paper's 1 kHz: 0.001)"]
+
+
+@pytest.mark.parametrize("exc, line", [
+    (ValueError(""), "lavctl: error: ValueError (no message)"),  # a third-party parser's empty message
+    (ValueError("first\n  second"), "lavctl: error: first second"),
+])
+def test_an_error_is_always_one_line_with_something_in_it(capsys, monkeypatch, exc, line):
+    from lavctl.cli import params as params_command
+
+    def fail(args):
+        raise exc
+
+    monkeypatch.setattr(params_command, "run", fail)
+    assert main(["params"]) == 1
+    assert capsys.readouterr().err == line + "\n"

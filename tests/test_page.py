@@ -135,3 +135,15 @@ def test_plots_draw_on_a_given_axes(rows, capsys):
     assert len(axes[0].patches) == 2 and len(axes[1].lines) == 2
     plt.close(fig)
     assert capsys.readouterr() == ("", "")
+
+
+def test_a_flight_or_gain_set_named_with_dollars_is_drawn_as_written():
+    import matplotlib.pyplot as plt
+
+    # "$...$" is matplotlib's math text: "cost $x^$" failed to draw and took the page with it.
+    rows = make_table(samples=12, flights=("cost $x^$",), gain_sets=("$tuned",), not_flown=0)
+    for fig in (plot_metric_histogram(rows, "tracking.iae_deg_s", flight="cost $x^$"),
+                plot_parameter_scatter(rows, "a", "tracking.iae_deg_s", flight="cost $x^$")):
+        fig.canvas.draw()  # raises on a math-text parse error
+        assert fig.axes[0].get_title() == r"cost \$x^\$"  # shown as written: the dollars escaped
+        plt.close(fig)

@@ -119,7 +119,10 @@ def main(argv=None) -> int:
                 raise commits_cancelled
             return status
     except ValueError as exc:  # LavctlError and the library's argument checks
-        print(f"lavctl: error: {exc}", file=sys.stderr)
+        # One line whatever the exception holds: a message of several lines is joined, an empty one
+        # (a third-party parser's) is named by its type rather than left as "lavctl: error: ".
+        text = " ".join(str(exc).split()) or f"{type(exc).__name__} (no message)"
+        print(f"lavctl: error: {text}", file=sys.stderr)
         return EXIT_INPUT
     except StdoutError as err:
         if stdout is sys.__stdout__:  # never the stream of a caller that captures it

@@ -64,6 +64,11 @@ class PageResult:
 
 # --- figures -------------------------------------------------------------------------------
 
+def _plain(text) -> str:
+    """A spec's text (a flight's name, a gain set's label) as matplotlib shows it: ``$`` as itself, not math."""
+    return str(text).replace("$", r"\$")
+
+
 def _colors(gain_sets) -> dict:
     return {g: f"C{i % 10}" for i, g in enumerate(gain_sets)}
 
@@ -112,13 +117,13 @@ def plot_metric_histogram(rows, metric: str, *, flight=None, ax=None):
         for g, v in values.items():
             if v.size:
                 # Outlines, not filled bars: where the gain sets' distributions coincide both stay visible.
-                ax.hist(v, bins=edges, histtype="step", lw=1.6, color=colors[g], label=f"{g} (n = {v.size})")
+                ax.hist(v, bins=edges, histtype="step", lw=1.6, color=colors[g], label=f"{_plain(g)} (n = {v.size})")
         ax.legend(loc="best", fontsize=8)
     else:
         ax.text(0.5, 0.5, "no finite value", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel(metric)
     ax.set_ylabel("cases")
-    ax.set_title(flight or "every flight", fontsize=9)
+    ax.set_title(_plain(flight or "every flight"), fontsize=9)
     ax.grid(True, alpha=0.3)
     return ax.figure
 
@@ -149,12 +154,12 @@ def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax
     for g in gain_sets:
         m = ok & (rows["gain_set"] == g) & np.isfinite(x_all) & np.isfinite(y_all)
         if m.any():
-            ax.plot(x_all[m], y_all[m], ".", ms=4, alpha=0.6, color=colors[g], label=g)
+            ax.plot(x_all[m], y_all[m], ".", ms=4, alpha=0.6, color=colors[g], label=_plain(g))
     if len(gain_sets) > 1:
         ax.legend(loc="best", fontsize=8)
     ax.set_xlabel(f"{parameter} (SI)")
     ax.set_ylabel(metric)
-    ax.set_title(flight or "every flight", fontsize=9)
+    ax.set_title(_plain(flight or "every flight"), fontsize=9)
     ax.grid(True, alpha=0.3)
     return ax.figure
 
@@ -184,8 +189,8 @@ def plot_probabilities(probabilities, *, ax=None):
         est = np.array([ps[r].estimate for r in reqs if r in ps])
         lo = np.array([ps[r].low for r in reqs if r in ps])
         hi = np.array([ps[r].high for r in reqs if r in ps])
-        ax.errorbar(est, ys, xerr=[est - lo, hi - est], fmt="o", color=colors[g], capsize=3, label=g)
-    ax.set_yticks(range(len(reqs)), reqs, fontsize=8)
+        ax.errorbar(est, ys, xerr=[est - lo, hi - est], fmt="o", color=colors[g], capsize=3, label=_plain(g))
+    ax.set_yticks(range(len(reqs)), [_plain(r) for r in reqs], fontsize=8)
     ax.invert_yaxis()
     ax.set_xlim(-0.02, 1.02)
     conf = shown[0].confidence if shown else 0.95
