@@ -222,6 +222,11 @@ class AxisGains:
     kd: float = _param("rotary_damping", "nonnegative", "N*m*s/rad")
     tf: float = _param("time", "nonnegative", "derivative filter time constant, s (0: none)", default=0.0)
 
+    def describe(self) -> str:
+        """``"kp 1 N*m/rad kd 0.5 N*m*s/rad tf 0.167 s"`` (``tf none`` without a filter), 4 digits."""
+        return (f"kp {self.kp:.4g} N*m/rad kd {self.kd:.4g} N*m*s/rad "
+                + (f"tf {self.tf:.4g} s" if self.tf else "tf none"))
+
 
 @dataclass(frozen=True)
 class Gains:
@@ -238,6 +243,10 @@ class Gains:
     pitch: AxisGains
     roll: AxisGains
     yaw: AxisGains
+
+    def describe(self) -> str:
+        """Every axis's gains in one line, the rate filters included: ``"pitch kp ... tf none, roll ..."``."""
+        return ", ".join(f"{axis} {getattr(self, axis).describe()}" for axis in AXES)
 
 
 @dataclass(frozen=True)

@@ -432,10 +432,11 @@ def test_simulate_reports_actuator_effort_in_json_and_text(capsys):
     assert set(act["rotors"]) == {"front", "rear"} and "speed_range_rpm" in act["rotors"]["front"]
     # Table 3's roll loop is already at the voltage limit in the second second of pattern 2.
     assert act["saturation"]["saturated"] and act["servos"]["FL_roll"]["voltage_limit_fraction"] > 0.3
-    assert data["gains"]["source"].startswith("Table 3") and data["gains"]["roll"] == {"kp": 2.0, "kd": 1.3}
+    assert data["gains"]["source"].startswith("Table 3") and data["gains"]["roll"] == {"kp": 2.0, "kd": 1.3, "tf": 0.0}
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "gains: Table 3" in text and "heat [W]" in text and "at V limit" in text
+    assert "roll kp 2 N*m/rad kd 1.3 N*m*s/rad tf none" in text  # the rate filter is named, even when none
     assert sum(line.startswith(("FL_", "FR_", "RL_", "RR_")) for line in text.splitlines()) == 8
     assert "saturated: " in text
 
@@ -447,7 +448,7 @@ def test_simulate_flies_a_gains_file_and_names_it(capsys, tmp_path):
     assert main(["simulate", "--pattern", "2", "--duration", "0.5", "--model", str(PROTOTYPE),
                  "--gains", str(gains), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["gains"]["source"] == f"file {gains}" and data["gains"]["roll"] == {"kp": 0.0, "kd": 0.0}
+    assert data["gains"]["source"] == f"file {gains}" and data["gains"]["roll"] == {"kp": 0.0, "kd": 0.0, "tf": 0.0}
     assert abs(data["final_attitude_deg"]["roll"]) < 1e-6
     for leg in ("FL", "FR", "RL", "RR"):
         assert data["actuators"]["servos"][f"{leg}_roll"]["travel_deg"] < 1e-6

@@ -128,7 +128,8 @@ def run_simulate(args) -> int:
             "duration_s": args.duration,
             "dt_s": args.dt,
             "gains": {"source": gains_source,
-                      **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd} for a in AXES_ORDER}},
+                      **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd, "tf": getattr(gains, a).tf}
+                         for a in AXES_ORDER}},
             "allocation": result.allocation,
             "allocation_summary": result.allocation_summary(),
             **({} if verification is None else {"allocation_verification": verification.to_dict()}),
@@ -141,8 +142,7 @@ def run_simulate(args) -> int:
     ref_deg = ", ".join(f"{k} {v:g} deg" for k, v in zip(AXES_ORDER, reference_deg))
     print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
           f"allocation {result.allocation} ({result.backend})")
-    print(f"gains: {gains_source}; " + ", ".join(
-        f"{a} kp {getattr(gains, a).kp:.4g} N*m/rad kd {getattr(gains, a).kd:.4g} N*m*s/rad" for a in AXES_ORDER))
+    print(f"gains: {gains_source}; {gains.describe()}")  # the rate filters too (they were left out)
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
     print(result.allocation_text())
     if verification is not None:
