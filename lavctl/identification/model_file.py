@@ -30,12 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bounds import MAX_TOML_BYTES, number_problem
 from ..errors import LavctlError
-from ..fileio import check_output_file
+from ..fileio import check_output_file, input_problem
 from ..params import VehicleParams, load_params, write_params
 from .identifiability import percent_text
 from .result import IdentificationResult
-from .servo_model import GRAVITY, INERTIA
+from .servo_model import GRAVITY, INERTIA, SYMBOLS
 
 __all__ = ["IdentifiedParameter", "IdentifiedUncertainty", "IdentifiedFileError", "write_identified_model",
            "read_identified"]
@@ -265,6 +266,27 @@ def read_identified(path, axis: str | None = None) -> IdentifiedUncertainty:
     return _read_model_file(path, axis)
 
 
+def _correlation(value, n: int, bad) -> np.ndarray:
+    """The fit's correlation matrix, refused unless it is one: n x n numbers, symmetric, unit diagonal, in [-1, 1]."""
+    rows = value if isinstance(value, list) and all(isinstance(row, list) for row in value) else None
+    if rows is None or len(rows) != n or any(len(row) != n for row in rows):
+        raise bad("correlation", f"expected {n} rows of {n} numbers, one per parameter")
+    for i, row in enumerate(rows):
+        for k, v in enumerate(row):
+            problem = number_problem(v)
+            if problem:
+                raise bad(f"correlation[{i}][{k}]", problem)
+    corr = np.array(rows, dtype=float)
+    # Written from a symmetric matrix with every digit: anything else was edited.
+    if not np.allclose(np.diag(corr), 1.0, rtol=0, atol=1e-9):
+        raise bad("correlation", f"its diagonal must be 1 (a correlation), got {np.diag(corr).round(6).tolist()}")
+    if not np.allclose(corr, corr.T, rtol=0, atol=1e-9):
+        raise bad("correlation", "is not symmetric")
+    if np.max(np.abs(corr)) > 1 + 1e-9:
+        raise bad("correlation", f"has an entry of {np.max(np.abs(corr)):.6g}; a correlation lies in [-1, 1]")
+    return corr
+
+
 def _read_model_file(path: Path, axis: str) -> IdentifiedUncertainty:
     """From a model file written by :func:`write_identified_model`.
 
@@ -310,21 +332,57 @@ def _read_model_file(path: Path, axis: str) -> IdentifiedUncertainty:
 
 
 def _read_json(path: Path, axis: str | None) -> IdentifiedUncertainty:
-    """From ``lavctl identify --json`` output: estimates, relative SEs and correlations."""
+    """From ``lavctl identify --json`` output: estimates, relative SEs and correlations.
+
+    The file is lavctl's, but it may have been edited: every key it needs is checked for
+    its kind and range (a string SE, a missing key, an unknown parameter, another axis, a
+    zero or negative estimate), and the correlation matrix must be one (symmetric, unit
+    diagonal, entries in [-1, 1]); nothing is repaired silently.
+    """
+    where = repr(str(path))
+    too_much = input_problem(path, MAX_TOML_BYTES)
+    if too_much:
+        raise IdentifiedFileError("file", f"{where} {too_much}")
     try:
         doc = json.loads(path.read_text(encoding="utf-8-sig"))
-        fit_axis = doc["axis"]
-        params = doc["parameters"]
-        corr = np.asarray(doc["correlation"], dtype=float)
-        tie_ke = bool(doc.get("tie_ke", False))
-        inertia = doc.get("inertia") or {}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise IdentifiedFileError("file", f"{str(path)!r} is not the JSON output of lavctl identify --json ({exc})") \
-            from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise IdentifiedFileError("file", f"{where} is not the JSON output of lavctl identify --json "
+                                          f"({' '.join(str(exc).split()) or type(exc).__name__})") from None
+
+    def bad(key, problem):
+        return IdentifiedFileError("file", f"{where}: {key}: {problem} (the JSON output of lavctl identify --json, "
+                                           "edited?)")
+
+    if not isinstance(doc, dict):
+        raise bad("the document", f"expected an object, got {type(doc).__name__}")
+    for key in ("axis", "parameters", "correlation"):
+        if key not in doc:
+            raise bad(key, "missing")
+    fit_axis, params, inertia = doc["axis"], doc["parameters"], doc.get("inertia") or {}
+    if fit_axis not in ("yaw", "roll"):
+        raise bad("axis", f"expected 'yaw' or 'roll' (a leg servo), got {fit_axis!r}")
+    if not isinstance(params, list) or not params or not all(isinstance(p, dict) for p in params):
+        raise bad("parameters", "expected a list of parameter objects")
+    for i, p in enumerate(params):
+        for key in ("name", "symbol", "value_si"):
+            if key not in p:
+                raise bad(f"parameters[{i}].{key}", "missing")
+        if p["name"] not in SYMBOLS:
+            raise bad(f"parameters[{i}].name", f"unknown servo parameter {p['name']!r}; lavctl identify writes "
+                                               f"{', '.join(SYMBOLS)}")
+        value_problem = number_problem(p["value_si"]) or (None if p["value_si"] > 0 else
+                                                         f"must be positive (a fitted value), got {p['value_si']!r}")
+        if value_problem:
+            raise bad(f"parameters[{i}].value_si", value_problem)
+        rel = p.get("rel_se")
+        if rel is not None and (number_problem(rel) or rel < 0):
+            raise bad(f"parameters[{i}].rel_se", number_problem(rel) or f"must not be negative, got {rel!r}")
+    if not isinstance(inertia, dict):
+        raise bad("inertia", f"expected an object, got {type(inertia).__name__}")
+    corr = _correlation(doc["correlation"], len(params), bad)
+    tie_ke = bool(doc.get("tie_ke", False))
     if axis is not None and axis != fit_axis:
-        raise IdentifiedFileError("axis", f"is {axis!r} but {str(path)!r} fitted the {fit_axis} servo")
-    if corr.shape != (len(params), len(params)):
-        raise IdentifiedFileError("file", f"{str(path)!r}: the correlation matrix does not match the parameters")
+        raise IdentifiedFileError("axis", f"is {axis!r} but {where} fitted the {fit_axis} servo")
     prefix = f"servo.{fit_axis}."
     keep, columns, skipped = [], [], []
     for i, p in enumerate(params):
@@ -336,6 +394,9 @@ def _read_json(path: Path, axis: str | None) -> IdentifiedUncertainty:
             if not (inertia.get("free") and inertia.get("determined")):
                 skipped.append("J")
                 continue
+            links = inertia.get("links_kg_m2")
+            if number_problem(links) or links < 0:
+                raise bad("inertia.links_kg_m2", number_problem(links) or f"must not be negative, got {links!r}")
             columns.append(IdentifiedParameter(prefix + "armature_inertia", len(keep), float(p["value_si"]),
                                                float(rel), float(inertia["links_kg_m2"])))
         else:
@@ -346,6 +407,5 @@ def _read_json(path: Path, axis: str | None) -> IdentifiedUncertainty:
     if not columns:
         raise IdentifiedFileError("file", f"{str(path)!r} holds no parameter with a standard error")
     sub = corr[np.ix_(keep, keep)]
-    sub = 0.5 * (sub + sub.T)
     return IdentifiedUncertainty(str(path), fit_axis, tuple(params[i]["symbol"] for i in keep),
                                  tuple(tuple(float(v) for v in row) for row in sub), tuple(columns), tuple(skipped))
