@@ -275,3 +275,22 @@ def test_unreachable_scheduler_is_refused_and_starts_no_sweep(tmp_path, previous
     assert_refused(case, tmp_path)
     # Not even the output folder: a manifest left there would make the next try need --resume.
     assert not (tmp_path / "new").exists()
+
+
+def test_rows_of_no_case_of_the_spec_are_refused_before_anything_flies(tmp_path):
+    from lavctl import LavctlError, __version__
+    from lavctl.exploration import load_spec
+    from lavctl.exploration.table import open_table
+
+    from .runner_fakes import FakeContext, fake_evaluate, make_cases
+
+    (tmp_path / "s.toml").write_text(SPEC, encoding="utf-8")
+    spec = load_spec(tmp_path / "s.toml")
+    # A table of this spec's hash holding rows of other cases (written by hand, or by another lavctl).
+    with open_table(tmp_path / "out", spec_hash=spec.spec_hash, spec_text=spec.text, lavctl_version=__version__,
+                    resume=False) as table:
+        table.append(fake_evaluate(FakeContext(), make_cases(3)))
+    before = snapshot(tmp_path)
+    with pytest.raises(LavctlError, match=r"out: 3 row\(s\) of the table are of no case of this spec"):
+        run_sweep(spec, tmp_path / "out", resume=True, page=False)
+    assert snapshot(tmp_path) == before  # nothing flown, nothing written

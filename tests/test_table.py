@@ -148,3 +148,19 @@ def test_read_table_of_a_folder_merges_without_writing(tmp_path, rows):
     merged = read_table(tmp_path / "out")
     assert merged.num_rows == len(rows)
     assert len(list((tmp_path / "out" / "parts").iterdir())) == 1  # nothing folded
+
+
+def test_a_part_copied_from_another_sweep_is_refused_not_merged(tmp_path, rows):
+    import shutil
+
+    theirs = _open(tmp_path / "theirs", spec_hash="b" * 16)
+    part = theirs.append(rows[:4])
+    theirs.close()
+    ours = _open(tmp_path / "ours")
+    ours.append(rows[4:8])
+    ours.close()
+    # Same keys, another sweep: its rows once stood in for ours ("402 of 402 samples" for 400 cases).
+    shutil.copy(part, tmp_path / "ours" / "parts" / "part-copied.parquet")
+    with pytest.raises(LavctlError, match=r"part-copied\.parquet: holds another sweep's results \(spec hash b{16}, "
+                                          rf"this spec's is {SPEC_HASH}\); remove it"):
+        _open(tmp_path / "ours", resume=True)

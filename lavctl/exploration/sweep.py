@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
+from ..bounds import OPTION_RANGES
 from ..errors import LavctlError
 from ..vehicle import resolve_model_path
 from .batch import SweepContext, evaluate_cases, warm_cache
@@ -109,8 +110,10 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     -------
     SweepResult
     """
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise LavctlError(f"workers {workers!r}: must be a positive integer")  # before any folder is made
+    if workers is not None:  # before any folder is made; the range `lavctl sweep --workers` takes
+        if isinstance(workers, bool) or not isinstance(workers, int):
+            raise LavctlError(f"workers: expected a whole number, got {type(workers).__name__} {workers!r}")
+        OPTION_RANGES["sweep"]["--workers"].check(workers, "workers")
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     out = Path(out)
@@ -123,6 +126,10 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     start = time.perf_counter()
     with open_table(out, spec_hash=spec.spec_hash, spec_text=spec.text, lavctl_version=__version__,
                     resume=resume) as table:
+        stray = table.finished_keys() - {c.key for c in todo} if cases is None else set()
+        if stray:  # rows of this spec's hash but of no case of it: written by hand, or by another lavctl
+            raise LavctlError(f"{out}: {len(stray)} row(s) of the table are of no case of this spec; remove "
+                              "the folder's parts/ and results.parquet to fly the sweep again")
         if scheduler is None and len(todo) > len(table.finished_keys()):
             # Compile here, once, into the cache the local workers then load from (else each would compile).
             warm_cache(context)

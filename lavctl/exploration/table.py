@@ -81,7 +81,7 @@ class ResultsTable:
         self.spec_text = spec_text
         self.lavctl_version = lavctl_version
         self._lock_fd = -1
-        self._finished = _keys_in(self._files())
+        self._finished = _keys_in(self._files(), spec_hash)
         self._lock_fd = lock_fd  # owned from here on: open_table closes it if we fail before
 
     # --- paths -------------------------------------------------------------------------------------
@@ -354,12 +354,21 @@ def _read(path: Path) -> pa.Table:
                           "remove it to fly its cases again") from None
 
 
-def _keys_in(files: list[Path]) -> set[str]:
+def _keys_in(files: list[Path], spec_hash: str) -> set[str]:
+    """The case keys the files hold, each file checked to be of this sweep (its spec hash) first.
+
+    A part copied from another sweep's folder would otherwise add its rows, or stand in for this
+    sweep's cases that share its keys (the key names a gain set by its label, not its gains).
+    """
     keys: set[str] = set()
     for path in files:
         try:
+            theirs = (pq.read_schema(path).metadata or {}).get(_META_HASH, b"").decode()
+            if theirs != spec_hash:
+                raise LavctlError(f"{path}: holds another sweep's results (spec hash {theirs or 'none'}, this "
+                                  f"spec's is {spec_hash}); remove it to fly its cases here")
             keys.update(pq.read_table(path, columns=["key"]).column("key").to_pylist())
-        except (OSError, pa.ArrowException, KeyError) as exc:
+        except (OSError, pa.ArrowException, KeyError, UnicodeDecodeError) as exc:
             raise LavctlError(f"{path}: not a readable results table ({' '.join(str(exc).split())}); "
                               "remove it to fly its cases again") from None
     return keys
