@@ -214,6 +214,11 @@ REFUSALS = [
     SpecRefusal("short-flight", (("duration = 5.0", "duration = 0.005"),),
                 ("flight[1].duration", "shorter than 10 control periods")),
     SpecRefusal("long-flight", (("duration = 5.0", "duration = 5e4"),), ("flight[1].duration", "at most")),
+    # What simulate refuses (every case of the flight would end as an error, and the sweep exit 0).
+    SpecRefusal("pitch-85", (("reference_deg = [5, 0, 0]", "reference_deg = [85, 0, 0]"),),
+                ("flight[1].reference_deg", "pitch 85 deg is at or beyond the 80 deg limit")),
+    SpecRefusal("roll-179", (("reference_deg = [5, 0, 0]", "reference_deg = [0, -179, 0]"),),
+                ("flight[1].reference_deg", "roll -179 deg is at or beyond the 80 deg limit")),
     SpecRefusal("both-references", (("pattern = 1", "pattern = 1\nreference_deg = [1, 0, 0]"),),
                 ("flight[0]", "exactly one of pattern")),
     SpecRefusal("duplicate-flight", (('name = "pitch 5"', 'name = "pattern 1"'),), ("flight[1]", "a second flight")),

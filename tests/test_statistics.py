@@ -61,6 +61,9 @@ def test_probability_counts_not_flown_and_nan_as_failing():
     undefined = st.requirement_probability(rows, Requirement("roll.settling_time_s", max=10.0))
     assert (undefined.successes, undefined.trials, undefined.n_undefined) == (0, 200, 190)
     assert undefined.high > 0.0  # 0 of 200 still allows a small probability
+    # Every case that flew has it undefined (roll is not stepped): the message says it cannot pass.
+    assert "undefined in every case that flew" in undefined.message and "cannot be met" in undefined.message
+    assert "cannot be met" not in p.message
 
 
 def test_no_probability_for_no_cases():

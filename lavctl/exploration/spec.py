@@ -269,7 +269,7 @@ class _Reader:
 
 
 def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
-    from ..closed_loop import TABLE4
+    from ..closed_loop import PITCH_LIMIT_RAD, ROLL_LIMIT_RAD, TABLE4
 
     if "flight" not in data:
         r.fail("flight", "missing: at least one [[flight]] is needed")
@@ -290,6 +290,11 @@ def _load_flights(r: _Reader, data, dt: float) -> tuple[FlightSpec, ...]:
             name, ref_deg = f"pattern {pattern}", TABLE4[pattern]
         else:
             ref_deg = r.numbers(entry["reference_deg"], f"{key}.reference_deg", length=3)
+            # What simulate refuses, refused here too (else every case of the flight ends as an error).
+            for axis, value, limit in (("pitch", ref_deg[0], PITCH_LIMIT_RAD), ("roll", ref_deg[1], ROLL_LIMIT_RAD)):
+                if abs(math.radians(value)) >= limit:
+                    r.fail(f"{key}.reference_deg", f"{axis} {value:g} deg is at or beyond the "
+                                                   f"{math.degrees(limit):g} deg limit of the flight envelope")
             name = r.string(entry["name"], f"{key}.name") if "name" in entry else (
                 "step (" + ", ".join(f"{v:g}" for v in ref_deg) + ") deg")
         if "duration" not in entry:

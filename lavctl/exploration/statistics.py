@@ -198,7 +198,10 @@ class Probability:
         extra = []
         if self.n_not_flown:
             extra.append(f"{self.n_not_flown} not flown, counted as failing")
-        if self.n_undefined:
+        if self.n_undefined and self.n_undefined + self.n_not_flown == self.trials:  # cannot pass: say so
+            extra.append(f"the metric is undefined in every {self.unit} that flew (a step metric of an axis the "
+                         "flight does not step?), so this requirement cannot be met")
+        elif self.n_undefined:
             extra.append(f"{self.n_undefined} with the metric undefined, counted as failing")
         tail = f"; {', '.join(extra)}" if extra else ""
         return (f"{self.requirement}: {self.estimate:.3f} ({self.successes}/{self.trials} {self.unit}s), "
