@@ -135,6 +135,8 @@ CAL = "t_s,theta_ref_deg,theta_deg,"
         ("t_s,theta_ref_deg,theta_deg\n0,1,1\n0.1,1,inf\n", 3, "theta_deg", "not finite"),
         ("t_s,theta_ref_deg,theta_deg\n0,1,1\n0.2,1,2\n0.1,1,2\n", 4, "t_s", "time not increasing"),
         ("t_s,theta_ref_deg,theta_deg\n0,1,1\n0,1,2\n", 3, "t_s", "time not increasing"),
+        # Increasing, by a subnormal step: named as too close, not as "not increasing".
+        ("t_s,theta_ref_deg,theta_deg\n0,1,1\n1e-320,1,2\n", 3, "t_s", "rows closer than 1e-09 s are one instant"),
         ("t_s,theta_ref_deg,theta_deg\n0,1,1\n,1,2\n", 3, "t_s", "empty cell"),
         ("t_s,theta_ref_deg,theta_deg\n0,1,1\n0.1,1\n", 3, None, "has 2 cells, the header has 3"),
         ("t_s,theta_ref_deg,led1_x_px,led1_y_px,led2_x_px,led2_y_px\n0,1,1,2,3,4\n0.1,1,1,,3,4\n", 3, "led1_y_px",

@@ -294,3 +294,22 @@ def test_rows_of_no_case_of_the_spec_are_refused_before_anything_flies(tmp_path)
     with pytest.raises(LavctlError, match=r"out: 3 row\(s\) of the table are of no case of this spec"):
         run_sweep(spec, tmp_path / "out", resume=True, page=False)
     assert snapshot(tmp_path) == before  # nothing flown, nothing written
+
+
+def test_an_implausible_model_value_is_warned_about_once_naming_the_model_file(tmp_path):
+    from .conftest import PROTOTYPE
+
+    text = PROTOTYPE.read_text(encoding="utf-8")
+    old = 'unit = "mH"'
+    assert text.count(old) == 2  # the yaw and the roll servo's coils
+    (tmp_path / "uh.toml").write_text(text.replace(old, 'unit = "uH"'), encoding="utf-8")
+    (tmp_path / "s.toml").write_text('[sweep]\nsamples = 2\nseed = 1\nallocation = "rule"\nmodel = "uh.toml"\n'
+                                     '[[flight]]\npattern = 1\nduration = 0.2\n', encoding="utf-8")
+    code, _, err = _cli(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"), "--no-page",
+                         "--workers", "2"])
+    assert code == 0, err
+    warned = [line for line in err.splitlines() if "inductance" in line]
+    # Once per key, naming the user's file: the workers' copies (temporary files) used to warn again, with
+    # Python's source line, three times per key.
+    assert len(warned) == 2 and all(line.startswith(f"lavctl: warning: {tmp_path / 'uh.toml'}: servo.")
+                                    for line in warned), err

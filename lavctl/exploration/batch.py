@@ -21,12 +21,13 @@ import hashlib
 import math
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..dynamics.tunable import TUNABLE_PARAMETERS, with_values
-from ..errors import LavctlError, ModelFileError, SimulationError
+from ..errors import LavctlError, LavctlWarning, ModelFileError, SimulationError
 from ..params import Gains, load_params
 from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, Case
 
@@ -80,7 +81,11 @@ def _loop(context: SweepContext):
             path = os.path.join(folder, "model.toml")
             with open(path, "w", encoding="utf-8") as fh:
                 fh.write(context.model_text)
-            params = dataclasses.replace(load_params(path), path=context.model_name)
+            # The sweep's own load of the model file said what is implausible in it, once, naming the file;
+            # this copy (in every worker) would say it again, naming a temporary file.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", LavctlWarning)
+                params = dataclasses.replace(load_params(path), path=context.model_name)
         vehicle = Vehicle(params)
         loop = ClosedLoop(vehicle, dt=context.dt_s, allocation=context.allocation)
         gains = {"model": params.gains, **dict(context.gain_sets)}

@@ -479,8 +479,12 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         if len(cells) != len(rows[0]):
             raise DataFileError(path, f"has {len(cells)} cells, the header has {len(rows[0])}", row=line)
         time = _number(cells[index[TIME]], path, line, TIME)
-        if t and time <= t[-1] + TIME_TOLERANCE:
+        if t and time <= t[-1]:
             raise DataFileError(path, f"time not increasing ({time:g} s after {t[-1]:g} s)", row=line, column=TIME)
+        if t and time <= t[-1] + TIME_TOLERANCE:
+            raise DataFileError(path, f"{time - t[-1]:.3g} s after the previous row ({t[-1]:g} s): rows closer than "
+                                      f"{TIME_TOLERANCE:g} s are one instant; times in the wrong unit?",
+                                row=line, column=TIME)
         t.append(time)
         ref.append(_number(cells[index[REFERENCE]], path, line, REFERENCE))
         rate.append(_number(cells[index[REFERENCE_RATE]], path, line, REFERENCE_RATE)
