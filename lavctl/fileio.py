@@ -78,9 +78,27 @@ def dir_mode() -> int:
     return 0o777 & ~umask()
 
 
+#: Longest output name kept whole in its temporary's name: the temporary adds about 70 characters
+#: (host, process, random part, suffix), and a name may have 255 on most file systems.
+_TEMP_STEM_MAX = 120
+
+
+def _temp_stem(name: str) -> str:
+    """``name`` as its temporaries carry it: whole, or cut and a hash of the whole added when long."""
+    if len(name.encode()) <= _TEMP_STEM_MAX:
+        return name
+    import hashlib
+
+    return name.encode()[:80].decode(errors="ignore") + "~" + hashlib.sha256(name.encode()).hexdigest()[:16]
+
+
 def temp_prefix(name: str) -> str:
-    """Prefix of a temporary for ``name``, naming this host and process so a sweep can tell stale ones."""
-    return f".{name}.lavctl-{_HOST}-{os.getpid()}-"
+    """Prefix of a temporary for ``name``, naming this host and process so a sweep can tell stale ones.
+
+    A long ``name`` (a legal 250-character one) is shortened in it, so that the temporary's name
+    still fits the file system's limit: it used to fail after the work, when the file was written.
+    """
+    return f".{_temp_stem(name)}.lavctl-{_HOST}-{os.getpid()}-"
 
 
 def _pid_alive(pid: int) -> bool:
@@ -102,7 +120,7 @@ def stale_temporaries(folder, name: str | None = None) -> list[Path]:
     stale = []
     for entry in entries:
         m = _TEMP_NAME.match(entry.name)
-        if m is None or m["host"] != _HOST or (name is not None and m["name"] != name):
+        if m is None or m["host"] != _HOST or (name is not None and m["name"] != _temp_stem(name)):
             continue
         pid = int(m["pid"])
         if pid != os.getpid() and not _pid_alive(pid):
@@ -339,7 +357,7 @@ def atomic_path(path):
                           "regular files only")
     folder = target.parent
     sweep_stale(folder, target.name)
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=target.suffix + ".tmp", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=target.suffix[:16] + ".tmp", dir=folder)
     os.close(fd)
     try:
         os.chmod(tmp, file_mode())  # mkstemp makes it 0600

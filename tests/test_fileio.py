@@ -238,3 +238,15 @@ def test_report_swap_keeps_the_users_files_and_follows_a_symlinked_folder(tmp_pa
     assert (tmp_path / "real" / "index.html").read_text() == "new"  # the old report is not left at the target
     assert (tmp_path / "real" / "README.md").read_text() == "mine"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
+
+
+def test_a_legal_250_character_output_name_is_written_and_its_stale_temporaries_found(tmp_path):
+    from lavctl.fileio import stale_temporaries, temp_prefix
+
+    name = "f" * 246 + ".csv"  # 250 bytes: legal, and the temporary's name once was not (ENAMETOOLONG after the work)
+    path = write_columns_csv(tmp_path / name, {"t_s": np.arange(3.0)})
+    assert path.read_text().splitlines()[0] == "t_s" and [p.name for p in tmp_path.iterdir()] == [name]
+    # A temporary a killed process left for it is still recognised as that name's, and only that name's.
+    dead = tmp_path / (temp_prefix(name).replace(f"-{os.getpid()}-", "-999999999-") + "x.tmp")
+    dead.write_text("")
+    assert stale_temporaries(tmp_path, name) == [dead] and stale_temporaries(tmp_path, "other.csv") == []
