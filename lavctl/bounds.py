@@ -16,6 +16,7 @@ or the tests.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import sys
 from collections.abc import Callable
@@ -146,13 +147,15 @@ def number_problem(value) -> str | None:
     """What makes ``value`` no usable number, or None: not a number (or a bool), an integer
     too large for a float, NaN, an infinity, or a subnormal (nonzero and below 2.2e-308,
     where a float has lost precision: no physical value of lavctl's is that small)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    # numbers.Real takes NumPy's real scalars too; a bool (an Integral) and a complex number are no value here.
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return f"expected a number, got {type(value).__name__} {value!r}"
-    if isinstance(value, int):
+    if isinstance(value, numbers.Integral):
         try:
-            value = float(value)
+            value = float(int(value))
         except OverflowError:
-            return f"an integer of {len(str(abs(value)))} digits is too large for a float (at most about 1.8e308)"
+            return f"an integer of {len(str(abs(int(value))))} digits is too large for a float (at most about 1.8e308)"
+    value = float(value)
     if not math.isfinite(value):
         return f"must be finite, got {value!r}"
     if value != 0 and abs(value) < sys.float_info.min:

@@ -381,7 +381,11 @@ class ClosedLoop:
             If the state becomes non-finite, the pitch nears +-90 deg or the roll
             passes +-80 deg (:data:`PITCH_LIMIT_RAD`, :data:`ROLL_LIMIT_RAD`).
         """
-        ref = np.asarray(reference, dtype=float)
+        raw = np.asarray(reference)
+        # A bool or complex array is no angle (NumPy would cast True to 1 rad, and fail on 1j in its own words).
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(f"reference must be three finite angles (pitch, roll, yaw) in rad, got {reference!r}")
+        ref = raw.astype(float)
         if ref.shape != (3,) or not np.all(np.isfinite(ref)):
             raise ValueError(f"reference must be three finite angles (pitch, roll, yaw) in rad, got {reference!r}")
         if abs(ref[0]) >= PITCH_LIMIT_RAD:
@@ -395,7 +399,8 @@ class ClosedLoop:
                 f"roll reference {math.degrees(ref[1]):g} deg is at or beyond the {math.degrees(ROLL_LIMIT_RAD):g} deg "
                 "limit of the flight envelope (the thrust no longer holds the height)"
             )
-        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        if isinstance(duration, bool) or not (isinstance(duration, (int, float)) and math.isfinite(duration)
+                                              and duration > 0):
             raise ValueError(f"duration must be a positive finite number of seconds, got {duration!r}")
         if duration < self.dt * (1 - 1e-9):
             raise ValueError(f"duration {duration:g} s is shorter than one control period ({self.dt:g} s)")

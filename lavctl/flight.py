@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import MIN_FLIGHT_PERIODS
 from .conventions import AXES, JOINT_NAMES, ROTORS
 from .controllers.allocation.classify import AllocationClassification, classify_allocation
 from .controllers.allocation.nlp import REACH_TOL_M, NlpAllocation
 from .dynamics.plant import THETA_DOT
+from .errors import LavctlError
 from .fileio import write_columns_csv
 from .metrics import ActuatorMetrics, StepMetrics, actuator_metrics, metrics_table, step_metrics
 from .params import VehicleParams
@@ -128,6 +130,9 @@ class FlightResult:
         (two periods of the slowest stick-slip cycle seen, about 1 Hz), at most a
         quarter of the flight.
         """
+        if self.t.size < MIN_FLIGHT_PERIODS:  # a degenerate flight: no step to measure in it
+            raise LavctlError(f"a flight of {self.t.size} control period(s) is too short to measure a step "
+                              f"(at least {MIN_FLIGHT_PERIODS}, as simulate takes)")
         if tail_s is None:
             tail_s = self.default_tail_s()
         deg = np.degrees(self.attitude)

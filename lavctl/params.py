@@ -59,6 +59,21 @@ _CHECKS = {
 }
 
 
+def field_value_problem(cls: type, name: str, value) -> str | None:
+    """What makes ``value`` no value of field ``name`` of parameter class ``cls`` (SI), or None.
+
+    The model file's loader and :func:`lavctl.dynamics.tunable.with_values` judge a value the
+    same way: a real finite number (:func:`lavctl.bounds.number_problem`; a complex number or
+    a bool is none), then the field's constraint (positive, not negative, +-1).
+    """
+    problem = number_problem(value)
+    if problem:
+        return problem
+    check = {f.name: f for f in dataclasses.fields(cls)}[name].metadata.get("check", "any")
+    ok, what = _CHECKS[check]
+    return None if ok(float(value)) else f"{what}, got {value!r}"
+
+
 # ---------------------------------------------------------------------------
 # parameter objects (all values SI, angles in rad)
 

@@ -6,6 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from lavctl import LavctlError
+
 from lavctl.dynamics.plant import N_STATES, build_plant
 from lavctl.dynamics.tunable import (TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector,
                                      with_values)
@@ -18,9 +20,9 @@ def test_every_tunable_name_reads_and_writes_its_field(vehicle):
         value = nominal_value(p, name)
         assert nominal_value(with_values(p, {name: value * 1.5 + 1.0}), name) == value * 1.5 + 1.0
     assert nominal_value(p, "body.cog_offset_z") == 0.0  # plant-only, never in a model file
-    with pytest.raises(KeyError):
+    with pytest.raises(LavctlError, match="'body.colour' is no tunable parameter"):
         with_values(p, {"body.colour": 1.0})
-    with pytest.raises(KeyError):
+    with pytest.raises(LavctlError, match="'leg.hip_x' is no tunable parameter"):
         nominal_value(p, "leg.hip_x")  # geometry is compiled in: not tunable
 
 

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..params import VehicleParams
+from ..errors import LavctlError
+from ..params import VehicleParams, field_value_problem
+from ..strict_toml import suggest
 
 __all__ = ["COG_OFFSETS", "TUNABLE_PARAMETERS", "nominal_value", "with_values", "RECIPROCAL", "symbolic_params",
     "value_vector"]
@@ -40,10 +42,15 @@ TUNABLE_PARAMETERS: tuple[str, ...] = tuple(
 )
 
 
+def _unknown(name: str) -> LavctlError:
+    return LavctlError(f"{name!r} is no tunable parameter{suggest(name, TUNABLE_PARAMETERS)}; "
+                       "see lavctl.dynamics.tunable.TUNABLE_PARAMETERS")
+
+
 def nominal_value(params: VehicleParams, name: str) -> float:
-    """The value of a tunable parameter in ``params`` (SI)."""
+    """The value of a tunable parameter in ``params`` (SI); a :class:`LavctlError` for an unknown name."""
     if name not in TUNABLE_PARAMETERS:
-        raise KeyError(name)
+        raise _unknown(name)
     obj = params
     for part in name.split("."):
         obj = getattr(obj, part)
@@ -53,15 +60,33 @@ def nominal_value(params: VehicleParams, name: str) -> float:
 def with_values(params: VehicleParams, values: dict[str, float]) -> VehicleParams:
     """``params`` with some tunable parameters replaced (SI values); the rest unchanged.
 
+    Each value is checked as the model file's loader checks it (a real finite number, not a
+    bool or complex, no integer a float cannot hold, not subnormal, and the field's own
+    constraint: a mass positive, a friction not negative).
+
     Raises
     ------
-    KeyError
-        For a name that is not in :data:`TUNABLE_PARAMETERS`.
+    LavctlError
+        For a name that is not in :data:`TUNABLE_PARAMETERS` (with a near miss suggested)
+        or a value the parameter cannot take, naming it.
     """
-    nested: dict = {}
     for name, value in values.items():
         if name not in TUNABLE_PARAMETERS:
-            raise KeyError(name)
+            raise _unknown(name)
+        *path, last = name.split(".")
+        owner = params
+        for part in path:
+            owner = getattr(owner, part)
+        problem = field_value_problem(type(owner), last, value)
+        if problem:
+            raise LavctlError(f"{name}: {problem}")
+    return _replaced(params, {name: float(value) for name, value in values.items()})
+
+
+def _replaced(params: VehicleParams, values: dict) -> VehicleParams:
+    """``params`` with the named fields replaced by ``values`` as they are (numbers or CasADi symbols)."""
+    nested: dict = {}
+    for name, value in values.items():
         *path, last = name.split(".")
         node = nested
         for part in path:
@@ -105,7 +130,7 @@ def symbolic_params(params: VehicleParams, names=TUNABLE_PARAMETERS):
     if unknown:
         raise KeyError(unknown[0])
     p = ca.SX.sym("plant_params", len(names))
-    return with_values(params, {n: 1 / p[i] if n in RECIPROCAL else p[i] for i, n in enumerate(names)}), p
+    return _replaced(params, {n: 1 / p[i] if n in RECIPROCAL else p[i] for i, n in enumerate(names)}), p
 
 
 def value_vector(params: VehicleParams, names=TUNABLE_PARAMETERS):
