@@ -827,3 +827,20 @@ def test_an_error_is_always_one_line_with_something_in_it(capsys, monkeypatch, e
     monkeypatch.setattr(params_command, "run", fail)
     assert main(["params"]) == 1
     assert capsys.readouterr().err == line + "\n"
+
+
+def test_a_librarys_warning_is_one_line_with_its_origin(capsys, monkeypatch):
+    import warnings
+
+    from lavctl.cli import params as params_command
+
+    def warn(args):
+        warnings.warn("overflow encountered in exp", RuntimeWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(params_command, "run", warn)
+    assert main(["params"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    # Not Python's two-line form with the source line under it, which reads as a crash.
+    assert len(err) == 1 and err[0].startswith("lavctl: warning: overflow encountered in exp [RuntimeWarning, ")
+    assert err[0].endswith("]") and "test_cli.py:" in err[0]

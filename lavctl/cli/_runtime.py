@@ -21,7 +21,6 @@ import shutil
 import signal
 import sys
 import threading
-import warnings
 
 from ..errors import LavctlWarning
 
@@ -163,12 +162,16 @@ def silence_stdout() -> None:
 
 
 def show_warning(message, category, filename, lineno, file=None, line=None):
-    """Warnings as one line, ``lavctl: warning: ...``; others as Python shows them."""
+    """Every warning as one line, ``lavctl: warning: ...``.
 
-    if issubclass(category, LavctlWarning):
-        print(f"lavctl: warning: {' '.join(str(message).split())}", file=sys.stderr)
-    else:
-        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+    lavctl's own say what and where in their message. A library's (NumPy, matplotlib,
+    python-control) keep their category and the file and line that raised it, in brackets,
+    but not Python's two-line form with the source line, which reads as a crash.
+    """
+    text = " ".join(str(message).split())
+    if not issubclass(category, LavctlWarning):
+        text += f" [{category.__name__}, {os.path.basename(filename)}:{lineno}]"
+    print(f"lavctl: warning: {text}", file=sys.stderr)
 
 
 def os_error_text(exc: OSError) -> str:
