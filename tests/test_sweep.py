@@ -313,3 +313,24 @@ def test_an_implausible_model_value_is_warned_about_once_naming_the_model_file(t
     # Python's source line, three times per key.
     assert len(warned) == 2 and all(line.startswith(f"lavctl: warning: {tmp_path / 'uh.toml'}: servo.")
                                     for line in warned), err
+
+
+def test_a_start_that_fails_before_any_case_leaves_no_table_to_resume(tmp_path, monkeypatch):
+    from lavctl import LavctlError
+    from lavctl.exploration import load_spec
+    from lavctl.exploration import sweep as sweep_module
+
+    def broken(context):
+        raise LavctlError("the loop could not be built")  # a failure after the folder was made
+
+    monkeypatch.setattr(sweep_module, "warm_cache", broken)
+    (tmp_path / "s.toml").write_text(SPEC, encoding="utf-8")
+    spec = load_spec(tmp_path / "s.toml")
+    with pytest.raises(LavctlError, match="could not be built"):
+        run_sweep(spec, tmp_path / "out", page=False)
+    # Nothing left: the next start needs no --resume (it used to find table.json and refuse).
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "kept").mkdir()  # a folder the user made is kept, emptied of what the start wrote
+    with pytest.raises(LavctlError, match="could not be built"):
+        run_sweep(spec, tmp_path / "kept", page=False)
+    assert list((tmp_path / "kept").iterdir()) == []

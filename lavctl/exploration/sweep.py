@@ -126,15 +126,20 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     start = time.perf_counter()
     with open_table(out, spec_hash=spec.spec_hash, spec_text=spec.text, lavctl_version=__version__,
                     resume=resume) as table:
-        stray = table.finished_keys() - {c.key for c in todo} if cases is None else set()
-        if stray:  # rows of this spec's hash but of no case of it: written by hand, or by another lavctl
-            raise LavctlError(f"{out}: {len(stray)} row(s) of the table are of no case of this spec; remove "
-                              "the folder's parts/ and results.parquet to fly the sweep again")
-        if scheduler is None and len(todo) > len(table.finished_keys()):
-            # Compile here, once, into the cache the local workers then load from (else each would compile).
-            warm_cache(context)
-        summary = run_cases(evaluate_cases, context, todo, table, workers=workers, scheduler=scheduler,
-                            progress=progress)
+        try:
+            stray = table.finished_keys() - {c.key for c in todo} if cases is None else set()
+            if stray:  # rows of this spec's hash but of no case of it: written by hand, or by another lavctl
+                raise LavctlError(f"{out}: {len(stray)} row(s) of the table are of no case of this spec; remove "
+                                  "the folder's parts/ and results.parquet to fly the sweep again")
+            if scheduler is None and len(todo) > len(table.finished_keys()):
+                # Compile here, once, into the cache the local workers then load from (else each would compile).
+                warm_cache(context)
+            summary = run_cases(evaluate_cases, context, todo, table, workers=workers, scheduler=scheduler,
+                                progress=progress)
+        except BaseException:
+            table.close()  # the lock first: its file goes too
+            table.discard_if_empty()  # a start that failed leaves no table that would need --resume
+            raise
     rows = numpy_columns(read_table(summary.table_path))
     probabilities = ()
     if spec.requirements:

@@ -146,6 +146,27 @@ class ResultsTable:
 
     # --- lifetime ----------------------------------------------------------------------------------
 
+    #: Whether this open wrote the manifest, and made the folder (set by :func:`open_table`).
+    created = False
+    made_folder = False
+
+    def discard_if_empty(self) -> bool:
+        """Remove what this open created when no case has finished (a start that failed); whether it did.
+
+        A failed first start used to leave ``table.json``, so that the next try needed ``--resume``.
+        """
+        if not self.created or self._finished or self._parts() or self.results_path.exists():
+            return False
+        for name in (MANIFEST_NAME, LOCK_NAME):
+            (self.folder / name).unlink(missing_ok=True)
+        fileio.remove_path(self.parts_folder)
+        if self.made_folder:
+            try:
+                self.folder.rmdir()
+            except OSError:  # something else was put there meanwhile: left as it is
+                pass
+        return True
+
     def close(self) -> None:
         """Release the folder's lock (the files stay)."""
         if self._lock_fd >= 0:
@@ -184,10 +205,12 @@ def open_table(folder, *, spec_hash: str, spec_text: str, lavctl_version: str, r
         another lavctl version or format, a folder in use by another sweep, an unreadable table.
     """
     folder = Path(os.path.realpath(folder))
+    made = not folder.exists()
     folder.mkdir(mode=fileio.dir_mode(), exist_ok=True)
     lock_fd = _lock(folder)
     try:
         stored = _stored_identity(folder)
+        created = stored is None
         if stored is None:
             manifest = {"table_format": TABLE_FORMAT, "spec_hash": spec_hash, "lavctl_version": lavctl_version,
                         "spec": spec_text}
@@ -198,7 +221,9 @@ def open_table(folder, *, spec_hash: str, spec_text: str, lavctl_version: str, r
         (folder / PARTS_NAME).mkdir(mode=fileio.dir_mode(), exist_ok=True)
         fileio.sweep_stale(folder / PARTS_NAME)
         fileio.sweep_stale(folder, RESULTS_NAME)
-        return ResultsTable(folder, spec_hash, spec_text, lavctl_version, lock_fd)
+        table = ResultsTable(folder, spec_hash, spec_text, lavctl_version, lock_fd)
+        table.created, table.made_folder = created, made
+        return table
     except BaseException:
         os.close(lock_fd)
         raise

@@ -427,6 +427,15 @@ def check_distinct_experiments(experiments) -> None:
                                     "(fitting it twice would halve its standard errors)")
 
 
+def _check_time_step(previous: float, time: float, path, line: int) -> None:
+    if time <= previous:
+        raise DataFileError(path, f"time not increasing ({time:g} s after {previous:g} s)", row=line, column=TIME)
+    if time <= previous + TIME_TOLERANCE:
+        raise DataFileError(path, f"{time - previous:.3g} s after the previous row ({previous:g} s): rows closer "
+                                  f"than {TIME_TOLERANCE:g} s are one instant; times in the wrong unit?",
+                            row=line, column=TIME)
+
+
 def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
     """Read one experiment file (format in the module docstring).
 
@@ -479,12 +488,8 @@ def read_leg_experiment(path, camera: LedCamera | None = None) -> LegExperiment:
         if len(cells) != len(rows[0]):
             raise DataFileError(path, f"has {len(cells)} cells, the header has {len(rows[0])}", row=line)
         time = _number(cells[index[TIME]], path, line, TIME)
-        if t and time <= t[-1]:
-            raise DataFileError(path, f"time not increasing ({time:g} s after {t[-1]:g} s)", row=line, column=TIME)
-        if t and time <= t[-1] + TIME_TOLERANCE:
-            raise DataFileError(path, f"{time - t[-1]:.3g} s after the previous row ({t[-1]:g} s): rows closer than "
-                                      f"{TIME_TOLERANCE:g} s are one instant; times in the wrong unit?",
-                                row=line, column=TIME)
+        if t:
+            _check_time_step(t[-1], time, path, line)
         t.append(time)
         ref.append(_number(cells[index[REFERENCE]], path, line, REFERENCE))
         rate.append(_number(cells[index[REFERENCE_RATE]], path, line, REFERENCE_RATE)
