@@ -159,6 +159,18 @@ def test_identified_model_file_gives_independent_lognormals_from_the_written_ses
     assert np.array_equal(np.asarray(block.correlation), np.eye(2))  # the model file holds no correlations
 
 
+def test_an_identified_model_file_edited_to_a_zero_estimate_is_refused(tmp_path):
+    path = identified_model(tmp_path)
+    text = path.read_text(encoding="utf-8")
+    old = "a2 = { value = 0.004,"
+    assert text.count(old) == 1
+    path.write_text(text.replace(old, "a2 = { value = 0.0,"), encoding="utf-8")  # a2 may be 0; its lognormal not
+    spec_text = GOOD.replace('[parameters."servo.roll.kt"]\ndistribution = "normal"\nsd_relative = 0.05\n', "")
+    with pytest.raises(SpecError, match=r"identified\.file: servo\.roll\.a2: its estimate 0\.0 is no positive "
+                                        "number, which a lognormal"):
+        load_spec(write(tmp_path, spec_text + '[identified]\nfile = "fitted.toml"\naxis = "roll"\n'))
+
+
 def test_a_parameter_varied_twice_is_refused(tmp_path):
     identified_model(tmp_path)
     path = write(tmp_path, GOOD + '[identified]\nfile = "fitted.toml"\naxis = "roll"\n')

@@ -438,6 +438,12 @@ def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
     except IdentifiedFileError as exc:
         r.fail(f"identified.{exc.field}", exc.problem)
     for p in fit.parameters:
+        # Each is drawn as a lognormal about its estimate: both must be positive numbers (a file edited
+        # to a zero J or SE divided by zero, or drew nothing).
+        for what, v in (("estimate", p.value), ("relative SE", p.rel_se)):
+            if number_problem(v) or not v > 0:
+                r.fail("identified.file", f"{p.name}: its {what} {v!r} is no positive number, which a lognormal "
+                                          "about the estimate needs (the file edited?)")
         if p.name.endswith(".armature_inertia"):
             _check_armature(r, p.name, p.value, p.rel_se, p.links)
     if path.suffix.lower() == ".json":
