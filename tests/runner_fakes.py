@@ -88,14 +88,22 @@ def fake_row(case: Case) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    """Run fake cases as ``lavctl sweep`` runs its cases: under the CLI's signal handling (a Ctrl-C that
+    something swallows still ends the run; without it, one landing in the pool's own code under load
+    was lost and the run ended 0)."""
+    from lavctl import fileio
+    from lavctl.cli._runtime import signals_raise
     from lavctl.exploration.runner import run_cases
     from lavctl.exploration.table import open_table
 
     out, log, count, delay = argv[0], argv[1], int(argv[2]), float(argv[3])
-    table = open_table(out, spec_hash=SPEC_HASH, spec_text=SPEC_TEXT, lavctl_version=VERSION, resume=True)
     try:
-        run_cases(fake_evaluate, FakeContext(log=log, delay_s=delay), make_cases(count), table, workers=2,
-                  group_size=2, progress=False)
+        with signals_raise():
+            table = open_table(out, spec_hash=SPEC_HASH, spec_text=SPEC_TEXT, lavctl_version=VERSION, resume=True)
+            run_cases(fake_evaluate, FakeContext(log=log, delay_s=delay), make_cases(count), table, workers=2,
+                      group_size=2, progress=False)
+            if fileio.commits_cancelled is not None:
+                raise fileio.commits_cancelled
     except KeyboardInterrupt:
         return 130
     return 0

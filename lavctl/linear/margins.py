@@ -360,8 +360,8 @@ def marginal_rate(points, dt) -> float:
     """The decay rate (1/s) within which a pole counts as on the stability boundary.
 
     :data:`MARGINAL_RATE`, times the loop's own time scale where that is below 1 rad/s:
-    the fastest of ``points`` (its open- and closed-loop poles and zeros, in s or z) as
-    an s-plane rate. A loop whose dynamics all lie at 1e-6 rad/s is judged as one at
+    the fastest of ``points`` (its open- and closed-loop poles, in s or z) as an s-plane
+    rate. A loop whose dynamics all lie at 1e-6 rad/s is judged as one at
     1 rad/s would be; a loop with anything at 1 rad/s or faster, every loop of the
     vehicle's among them, keeps 1e-4 /s.
     """
@@ -406,7 +406,7 @@ def stabilizing_gain_range(L, *, scan=GAIN_SCAN, per_decade: int = SCAN_PER_DECA
     ks = np.geomspace(lo, hi, max(2, int(round(per_decade * math.log10(hi / lo))) + 1))
     # The loop's time scale where below 1 rad/s (marginal_rate's): rounding is relative to it.
     unit = _closed_poles(r, [1.0])[0]
-    floor = marginal_rate(np.concatenate([r.poles(), _zeros_of(r), unit[np.isfinite(unit)]]), r.dt) / MARGINAL_RATE
+    floor = marginal_rate(np.concatenate([r.poles(), unit[np.isfinite(unit)]]), r.dt) / MARGINAL_RATE
 
     def verdict(p):
         # The boundary itself, not the marginal band of the verdict (a boundary found with
@@ -592,11 +592,11 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
     n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages, tol)
     w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages, tol)
 
-    if check and tuple(scan) == GAIN_SCAN:  # the default scan reaches past every margin it checks
-        factors = [c.factor for c in crossings if 0 < c.factor < math.inf]
-        if factors:
-            scan = (max(min(GAIN_SCAN[0], min(factors) / 10), 1e-12),
-                    min(max(GAIN_SCAN[1], max(factors) * 10), 1e12))
+    if check and tuple(scan) == GAIN_SCAN:  # the default scan reaches past the two margins it checks
+        above = [c.factor for c in crossings if 1.0 < c.factor < math.inf]
+        below = [c.factor for c in crossings if 0 < c.factor < 1.0]
+        scan = (max(min(GAIN_SCAN[0], max(below) / 10 if below else GAIN_SCAN[0]), 1e-12),
+                min(max(GAIN_SCAN[1], min(above) * 10 if above else GAIN_SCAN[1]), 1e12))
     gain_range = stabilizing_gain_range(L, scan=scan, realization=r) if check else None
     gco = _gain_crossovers(crossovers, value, stable, dt)
     pm_deg = crossover = gm = gm_w = gm_where = down = down_w = dm = dm_n = dm_w = None
@@ -652,7 +652,7 @@ def _closed_loop_stability(r: Realization, dt, messages):
     """
     cl = _closed_poles(r, [1.0])[0]
     finite_cl = cl if np.all(np.isfinite(cl)) else np.zeros(0, complex)
-    tol = marginal_rate(np.concatenate([r.poles(), _zeros_of(r), finite_cl, r.hidden]), dt)
+    tol = marginal_rate(np.concatenate([r.poles(), finite_cl, r.hidden]), dt)
     hidden_rates = _rates(r.hidden, dt) if r.hidden.size else np.zeros(0)
     hidden_integrators = int(np.sum(np.abs(hidden_rates) <= tol))
     hidden_unstable = int(np.sum(hidden_rates > tol))
