@@ -14,7 +14,7 @@ import os
 import sys
 import warnings
 
-from ..bounds import MAX_SAMPLES, check_count, check_frames
+from ..bounds import MAX_SAMPLES, check_count, check_frames, number_problem
 from ..conventions import CONTROL_DT
 from ..errors import LavctlError, LavctlWarning
 from ..vehicle import load_vehicle
@@ -86,9 +86,13 @@ def _parse_initial(text: str) -> list[tuple[str, float]]:
         if not sep or not name.strip():
             raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {item.strip()!r}")
         try:
-            out.append((name.strip(), float(value)))
+            number = float(value)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name.strip()}: not a number: {value.strip()!r}") from None
+        problem = number_problem(number)  # NaN, an infinity, a subnormal: as in every file and option
+        if problem:
+            raise argparse.ArgumentTypeError(f"{name.strip()}: {problem}")
+        out.append((name.strip(), number))
     return out
 
 
