@@ -337,6 +337,17 @@ def test_allocation_weights_vary_only_with_the_nlp(tmp_path):
         load_spec(write(tmp_path, base.format(alloc='allocation = "rule"\n'), "rule.toml"))
 
 
+def test_allocation_weights_that_can_both_be_zero_are_refused(tmp_path):
+    base = "[sweep]\nsamples = 3\n[[flight]]\npattern = 2\nduration = 1\n" \
+           '[parameters."allocation.motion_weight"]\nrange = [0, 1]\n'
+    spec = load_spec(write(tmp_path, base))  # the nominal weight stays 0.1: every joint stays determined
+    assert spec.parameters["allocation.motion_weight"].low == 0.0
+    # Both can be 0 in one case: every such case ended as an error, and the sweep exited 0.
+    with pytest.raises(SpecError, match=r'parameters\."allocation\.motion_weight": this and the other allocation '
+                                        "weight can both be 0 in one case"):
+        load_spec(write(tmp_path, base + '[parameters."allocation.nominal_weight"]\nrange = [0, 0.2]\n', "both.toml"))
+
+
 def test_requirements_do_not_change_the_spec_hash(tmp_path):
     # They judge the rows without changing them: a finished sweep can be judged again with --resume.
     text = "[sweep]\nsamples = 3\n[[flight]]\npattern = 2\nduration = 1\n"

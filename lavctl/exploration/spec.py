@@ -421,6 +421,29 @@ def _check_armature(r: _Reader, name: str, j: float, sigma: float, links: float)
                                   f"the links' {links:.4g} kg*m^2 (a negative armature) with probability {p:.2g}")
 
 
+def _lowest(dist) -> float:
+    """The least value a parameter's distribution draws (SI)."""
+    if isinstance(dist, Levels):
+        return min(dist.values)
+    if isinstance(dist, LogNormal):
+        return math.inf  # never 0: only the other weight's lowest counts
+    return dist.low  # Uniform, and a Normal truncated to the parameter's domain
+
+
+def _check_weights_can_hold(r: _Reader, parameters: dict, params: VehicleParams) -> None:
+    """Refuse allocation weights that can both be 0 in one case: the allocation then leaves a joint's angle
+    undetermined, and every such case would end as an error with the sweep exiting 0."""
+    motion, nominal_w = ALLOCATION_PARAMETERS
+    if motion not in parameters and nominal_w not in parameters:
+        return
+    low = {name: _lowest(parameters[name]) if name in parameters else nominal(params, name)
+           for name in ALLOCATION_PARAMETERS}
+    if low[motion] <= 0 and low[nominal_w] <= 0:
+        varied = motion if motion in parameters else nominal_w
+        r.fail(parameter_key(varied), "this and the other allocation weight can both be 0 in one case: the "
+                                      "allocation then leaves a joint's angle undetermined; keep one above 0")
+
+
 def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
     """The ``[identified]`` block: the fit's uncertainty as :func:`read_identified` reads it, as lognormals.
 
@@ -582,6 +605,7 @@ def load_spec(path) -> SweepSpec:
         if name in ALLOCATION_PARAMETERS and allocation != "nlp":
             r.fail(parameter_key(name), f"the {allocation!r} allocation has no weights; vary it with allocation = "
                                         "\"nlp\"")
+    _check_weights_can_hold(r, parameters, params)
     identified = _load_identified(r, data["identified"]) if "identified" in data else None
     if identified is not None:
         if sampler == "grid":
