@@ -164,3 +164,22 @@ def test_a_part_copied_from_another_sweep_is_refused_not_merged(tmp_path, rows):
     with pytest.raises(LavctlError, match=r"part-copied\.parquet: holds another sweep's results \(spec hash b{16}, "
                                           rf"this spec's is {SPEC_HASH}\); remove it"):
         _open(tmp_path / "ours", resume=True)
+
+
+def test_a_part_damaged_past_its_key_column_is_found_when_the_table_opens(tmp_path, rows):
+    import pyarrow.parquet as pq
+
+    table = _open(tmp_path / "out")
+    part = table.append(rows[:6])
+    table.close()
+    meta = pq.ParquetFile(part).metadata.row_group(0)
+    middle = meta.column(meta.num_columns // 2)  # a metric column's page: the key column still reads
+    data = bytearray(part.read_bytes())
+    for i in range(middle.data_page_offset + 5, middle.data_page_offset + middle.total_compressed_size - 2):
+        data[i] ^= 0xFF
+    part.write_bytes(bytes(data))
+    assert len(pq.read_table(part, columns=["key"])) == 6
+    # Found now, before any missing case flies, not at the consolidation after them.
+    with pytest.raises(LavctlError, match=r"part-\w+\.parquet: not a readable results table .*; remove it to fly its "
+                                          "cases again"):
+        _open(tmp_path / "out", resume=True)

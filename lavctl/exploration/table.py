@@ -392,7 +392,10 @@ def _keys_in(files: list[Path], spec_hash: str) -> set[str]:
             if theirs != spec_hash:
                 raise LavctlError(f"{path}: holds another sweep's results (spec hash {theirs or 'none'}, this "
                                   f"spec's is {spec_hash}); remove it to fly its cases here")
-            keys.update(pq.read_table(path, columns=["key"]).column("key").to_pylist())
+            # A part is read whole (parts are small): one damaged past its key column is found now,
+            # not when the table is consolidated after every missing case has flown.
+            columns = None if path.parent.name == PARTS_NAME else ["key"]
+            keys.update(pq.read_table(path, columns=columns).column("key").to_pylist())
         except (OSError, pa.ArrowException, KeyError, UnicodeDecodeError) as exc:
             raise LavctlError(f"{path}: not a readable results table ({' '.join(str(exc).split())}); "
                               "remove it to fly its cases again") from None
