@@ -211,6 +211,15 @@ def test_copula_reproduces_the_fits_correlation_and_spreads(tmp_path):
     assert np.array_equal(values[:, 0], values[:, 2])  # Ke = Kt, tied as the fit had it
 
 
+def test_a_bad_draw_of_the_identified_block_names_the_block_not_a_parameter_table(tmp_path):
+    # A relative SE of 800 (a fit that bounds nothing) overflows (or underflows) the lognormal: the safety net used to
+    # blame parameters."servo.roll.ke", a table the spec does not have.
+    fit_json(tmp_path, 0.0, rel=(800.0, 0.05))
+    spec = load_spec(write_spec(tmp_path, '[identified]\nfile = "fit.json"\n', samples=64))
+    with pytest.raises(SpecError, match=r"identified: servo\.roll\.k[et], from .*fit\.json: sample \d+ drew (inf|0) "):
+        sample_values(spec)
+
+
 def test_copula_with_no_correlation_leaves_the_pair_uncorrelated(tmp_path):
     fit_json(tmp_path, 0.0)
     n = 2000

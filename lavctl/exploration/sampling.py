@@ -247,12 +247,16 @@ def sample_values(spec) -> tuple[list[str], np.ndarray]:
         names = [names[i] for i in order]
         columns = [columns[i] for i in order]
     values = np.column_stack(columns) if columns else np.zeros((spec.samples, 0))
+    from_block = {c.name for c in block.columns} if block is not None else set()
     for j, name in enumerate(names):
         ok, what = domain(name)
         bad = ~(np.isfinite(values[:, j]) & ok(values[:, j]))
         if bad.any():
             i = int(np.argmax(bad))
-            raise SpecError(spec.path, parameter_key(name), f"sample {i} drew {values[i, j]:.6g} (SI), which {what}")
+            drew = f"sample {i} drew {values[i, j]:.6g} (SI), which {what}"
+            if name in from_block:  # named where the spec has it: the [identified] block, not [parameters]
+                raise SpecError(spec.path, "identified", f"{name}, from {block.source}: {drew}")
+            raise SpecError(spec.path, parameter_key(name), drew)
     return names, values
 
 
