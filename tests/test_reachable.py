@@ -364,3 +364,14 @@ def test_queries_refuse_bad_points(regions):
 
 def _shoelace(p):
     return 0.5 * (np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1)))
+
+
+def test_a_model_whose_roll_joints_cannot_move_names_the_bounds_and_keys(model_copy):
+    from lavctl import load_params
+
+    # roll_min = 0: the lowering allocation has no roll range at all. The message used to say only
+    # "every roll joint is fixed", which the user had not asked for.
+    params = load_params(model_copy(('roll_min = { value = -90, unit = "deg"', 'roll_min = { value = 0, unit = "deg"')))
+    with pytest.raises(ValueError, match=r"no roll joint can move: the allocation's roll bounds are \[0, 0\], "
+                                         r"\[0, 0\], \[0, 0\], \[0, 0\] deg .* check leg\.roll_min and leg\.roll_max"):
+        exact_reachable_set(NlpAllocation(params))

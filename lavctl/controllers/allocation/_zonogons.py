@@ -280,7 +280,9 @@ def build_zonogons(allocation: NlpAllocation) -> Zonogons:
     span = u_hi - u_lo
     free = np.flatnonzero(span > 0)
     if free.size == 0:
-        raise ValueError("the exact reachable set needs at least one free roll joint (every roll joint is fixed)")
+        bounds = ", ".join(f"[{math.degrees(a):g}, {math.degrees(b):g}]" for a, b in zip(r_lo, r_hi))
+        raise ValueError(f"no roll joint can move: the allocation's roll bounds are {bounds} deg (every roll joint "
+                         "fixed, or no range in the allocation's direction: check leg.roll_min and leg.roll_max)")
     leg_yaw = np.array([yaw_cols.index(c) for c in col[:4]])
     leg_roll = np.array([roll_cols.index(c) for c in col[4:]])
     return Zonogons(
