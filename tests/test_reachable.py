@@ -328,7 +328,7 @@ def test_the_rays_of_the_solver_bisection_agree_with_the_exact_set(allocations, 
     "options,message",
     [
         (AllocationOptions(ties=(("FL_yaw", "FL_roll"),)), "yaw and roll joints untied"),
-        (AllocationOptions(fixed=("FL_roll", "FR_roll", "RL_roll", "RR_roll")), "at least one free roll joint"),
+        (AllocationOptions(fixed=("FL_roll", "FR_roll", "RL_roll", "RR_roll")), "no roll joint can move"),
     ],
 )
 def test_options_it_cannot_describe_are_refused(params, options, message):
