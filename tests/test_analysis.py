@@ -79,9 +79,9 @@ def test_benchmark_closed_loop_baseline_flies_the_same_loop_with_python_control(
     script = load_script("benchmark_closed_loop")
     loop = ClosedLoop(vehicle, allocation="rule", tunable_params=(), compile=False)
     reference = np.radians(TABLE4[1])
-    elapsed, pitch = script.python_control_baseline(vehicle, loop, reference, 0.05)
+    _, pitch = script.python_control_baseline(vehicle, loop, reference, 0.05)  # its wall time is the benchmark's
     ours = loop.fly(reference, 0.05).attitude[:, 0]
-    assert elapsed > 0 and pitch.shape == ours.shape == (50,)
+    assert pitch.shape == ours.shape == (50,)
     # The same sampled loop, its plant carried by LSODA with smooth friction against lavctl's ETD-RK4
     # with stick-slip: after 50 ms both have pitched 0.034-0.036 deg towards the 5 deg step, within 10 %
     # of each other (measured 5 %: the legs break away sooner with smooth friction).
