@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from .errors import LavctlError
 
-__all__ = ["Range", "OPTION_RANGES", "GAIN_RANGES", "number_problem", "shown", "bounds_table",
+__all__ = ["Range", "OPTION_RANGES", "check_workers", "GAIN_RANGES", "number_problem", "shown", "bounds_table",
            "MAX_WORKERS_PER_CORE", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_SAMPLES", "MIN_FLIGHT_PERIODS",
            "MIN_EXPERIMENT_FRAMES", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
            "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS",
@@ -299,6 +299,15 @@ GAIN_RANGES = {
     "kd": Range(0, 1e4, "N*m*s/rad", "7,000x Table 3's largest kd"),
     "tf": Range(0, 100, "s", "a rate filter slower than 100 s leaves no derivative action"),
 }
+
+
+def check_workers(workers, name: str = "workers") -> None:
+    """Refuse a worker count that is no whole number or outside ``--workers``'s range (None: the default)."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int):
+        raise LavctlError(f"{name}: expected a whole number, got {type(workers).__name__} {workers!r}")
+    _WORKERS.check(workers, name)
 
 
 def bounds_table() -> str:

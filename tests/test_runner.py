@@ -115,7 +115,7 @@ def test_default_group_size():
 
 
 def test_bad_workers_refused(tmp_path):
-    with pytest.raises(LavctlError, match="--workers 0: must be a positive integer"):
+    with pytest.raises(LavctlError, match="workers: must be a whole number from 1 to "):
         run_cases(fake_evaluate, FakeContext(), make_cases(2), _open(tmp_path / "out"), workers=0, progress=False)
 
 

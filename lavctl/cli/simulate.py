@@ -10,6 +10,7 @@ for a reference CoG. The results render themselves; this module prints them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 import numpy as np
@@ -128,8 +129,7 @@ def run_simulate(args) -> int:
             "duration_s": args.duration,
             "dt_s": args.dt,
             "gains": {"source": gains_source,
-                      **{a: {"kp": getattr(gains, a).kp, "kd": getattr(gains, a).kd, "tf": getattr(gains, a).tf}
-                         for a in AXES_ORDER}},
+                      **{a: dataclasses.asdict(getattr(gains, a)) for a in AXES_ORDER}},
             "allocation": result.allocation,
             "allocation_summary": result.allocation_summary(),
             **({} if verification is None else {"allocation_verification": verification.to_dict()}),

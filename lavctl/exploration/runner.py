@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from ..bounds import check_workers
 from ..errors import LavctlError
 from .cases import METRICS, Case
 from .table import ResultsTable
@@ -196,8 +197,7 @@ def run_cases(evaluate: Callable[[object, list[Case]], list[dict]], context, cas
     finished = table.finished_keys()
     pending = [c for k, c in unique.items() if k not in finished]
     skipped = len(unique) - len(pending)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise LavctlError(f"--workers {workers!r}: must be a positive integer")
+    check_workers(workers)  # the range `--workers` takes: no more than a few per core
     if group_size is not None and (isinstance(group_size, bool) or not isinstance(group_size, int)
                                    or group_size < 1):
         raise LavctlError(f"group size {group_size!r}: must be a positive integer")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
-from ..bounds import OPTION_RANGES
+from ..bounds import check_workers
 from ..errors import LavctlError
 from ..vehicle import resolve_model_path
 from .batch import SweepContext, evaluate_cases, warm_cache
@@ -110,10 +110,7 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     -------
     SweepResult
     """
-    if workers is not None:  # before any folder is made; the range `lavctl sweep --workers` takes
-        if isinstance(workers, bool) or not isinstance(workers, int):
-            raise LavctlError(f"workers: expected a whole number, got {type(workers).__name__} {workers!r}")
-        OPTION_RANGES["sweep"]["--workers"].check(workers, "workers")
+    check_workers(workers)  # before any folder is made; the range `lavctl sweep --workers` takes
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     out = Path(out)

@@ -75,8 +75,11 @@ class ResultsTable:
         Stored in the metadata of every Parquet file the table writes.
     """
 
-    def __init__(self, folder: Path, spec_hash: str, spec_text: str, lavctl_version: str, lock_fd: int):
+    def __init__(self, folder: Path, spec_hash: str, spec_text: str, lavctl_version: str, lock_fd: int, *,
+                 created: bool = False, made_folder: bool = False):
         self.folder = folder
+        #: Whether this open wrote the manifest, and made the folder (see :meth:`discard_if_empty`).
+        self.created, self.made_folder = created, made_folder
         self.spec_hash = spec_hash
         self.spec_text = spec_text
         self.lavctl_version = lavctl_version
@@ -145,10 +148,6 @@ class ResultsTable:
                 _META_VERSION: self.lavctl_version.encode(), _META_FORMAT: str(TABLE_FORMAT).encode()}
 
     # --- lifetime ----------------------------------------------------------------------------------
-
-    #: Whether this open wrote the manifest, and made the folder (set by :func:`open_table`).
-    created = False
-    made_folder = False
 
     def discard_if_empty(self) -> bool:
         """Remove what this open created when no case has finished (a start that failed); whether it did.
@@ -221,9 +220,7 @@ def open_table(folder, *, spec_hash: str, spec_text: str, lavctl_version: str, r
         (folder / PARTS_NAME).mkdir(mode=fileio.dir_mode(), exist_ok=True)
         fileio.sweep_stale(folder / PARTS_NAME)
         fileio.sweep_stale(folder, RESULTS_NAME)
-        table = ResultsTable(folder, spec_hash, spec_text, lavctl_version, lock_fd)
-        table.created, table.made_folder = created, made
-        return table
+        return ResultsTable(folder, spec_hash, spec_text, lavctl_version, lock_fd, created=created, made_folder=made)
     except BaseException:
         os.close(lock_fd)
         raise
