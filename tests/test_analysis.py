@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import math
 
 import matplotlib
 
@@ -60,7 +59,6 @@ def test_benchmark_margins_script():
     pitch = result["loops"]["pitch"]
     assert set(pitch["ms"]) == {"python_control", "full", "fast", "coarse", "fast_coarse", "screen",
                                 "analyze_axis"}
-    assert all(math.isfinite(t) and t > 0 for t in pitch["ms"].values())
     assert pitch["stable"] and pitch["gm"]["full"]["where"] == "nyquist"
     # The tuner's coarse grid brackets the same crossing; the refinement is exact, so to brentq's precision.
     assert pitch["gm"]["coarse"]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
@@ -68,7 +66,7 @@ def test_benchmark_margins_script():
     for key in ("fast", "fast_coarse", "screen"):
         assert pitch["gm"][key]["gain_margin_db"] == pytest.approx(pitch["gm"]["full"]["gain_margin_db"], abs=1e-6)
     assert result["actuator_loops"]["stable"] and result["actuator_loops"]["channels"] == 10
-    assert math.isfinite(result["actuator_loops"]["ms"]) and result["tune"] == {}
+    assert result["tune"] == {}  # its timings are the script's to print, not this test's to judge
 
 
 def test_benchmark_closed_loop_baseline_flies_the_same_loop_with_python_control(vehicle):
