@@ -256,7 +256,10 @@ class FlightResult:
             stopped short of the nearest point), and ``unreachable_fraction`` =
             ``outside_fraction``. Without one (the rules, a custom function)
             ``classification`` says so, those keys are None and
-            ``unreachable_fraction`` is the ``miss_fraction``.
+            ``unreachable_fraction`` is the ``miss_fraction``; so too where the exact
+            set cannot be built (:func:`~lavctl.controllers.allocation.reachable.exact_reachable_set`'s
+            ValueError, whose reason ``classification`` gives): what the set's
+            solver could not finish is not called a miss of the vehicle.
         """
         short = np.linalg.norm(self.cog_alloc - self.cog_ref, axis=1)
         summary = {
@@ -266,13 +269,16 @@ class FlightResult:
             "miss_fraction": float(np.mean(short > REACH_TOL_M)),
             "max_shortfall_mm": float(np.nanmax(short) * 1e3) if np.isfinite(short).any() else float("nan"),
         }
-        c = self.classify_allocation()
+        try:
+            c = self.classify_allocation()
+            why = f"the {self.allocation!r} allocation has no exact reachable set (an NLP allocation has)"
+        except ValueError as exc:  # options whose exact set the structure does not cover, or too much work
+            c, why = None, str(exc)
         if c is None:
             keys = ("outside_fraction", "max_outside_mm", "not_converged_fraction", "max_not_converged_mm",
                     "outside_not_converged_fraction", "max_outside_not_converged_mm")
             summary.update({
-                "classification": f"not available: the {self.allocation!r} allocation has no exact reachable set "
-                                  "(an NLP allocation has)",
+                "classification": f"not available: {why}",
                 "unreachable_fraction": summary["miss_fraction"],
                 **{k: None for k in keys},
             })

@@ -314,6 +314,23 @@ def test_flights_without_an_nlp_have_no_classification(vehicle):
         verify_allocation(r, 3)
 
 
+def test_a_flight_whose_exact_set_cannot_be_built_is_summarised_without_classes(roll_flight, monkeypatch):
+    """What the set's solver could not finish (a set refused for its work or shape) is said as such,
+    not reported as the vehicle's misses: the summary falls back to the misses alone."""
+    import lavctl.controllers.allocation.reachable as reachable
+
+    def refuse(allocation):
+        raise ValueError("the reachable set of these allocation options has a pocket the exact region cannot "
+                         "describe: branch and bound needs more than 2e+06 box evaluations over the set")
+
+    monkeypatch.setattr(reachable, "exact_reachable_set", refuse)
+    s = roll_flight.allocation_summary()
+    assert s["classification"].startswith("not available: the reachable set of these allocation options")
+    assert s["classification"].endswith("box evaluations over the set")
+    assert s["outside_fraction"] is None and s["unreachable_fraction"] == s["miss_fraction"] > 0.05
+    assert roll_flight.allocation_text().startswith("reference CoG: not available: the reachable set")
+
+
 @pytest.mark.parametrize("samples", [0, -3, 2.5, "4", True])
 def test_verify_allocation_refuses_a_sample_count_that_is_not_a_positive_integer(roll_flight, samples):
     from lavctl import verify_allocation

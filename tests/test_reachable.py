@@ -10,6 +10,7 @@ in the pockets where the set is not convex, and inside.
 from __future__ import annotations
 
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -353,6 +354,26 @@ def test_the_region_is_built_once_per_allocation(params, allocations, regions):
     other = NlpAllocation(params)
     assert exact_reachable_set(other) is not regions["default"]
     assert np.array_equal(exact_reachable_set(other).boundary_m, regions["default"].boundary_m)
+
+
+def test_a_set_whose_pockets_take_too_much_work_is_refused_once(params, regions, monkeypatch):
+    """The branch and bound's work over one set is bounded (a yaw range of -30..90 deg used to take
+    190 s, -30..179 deg hours): past the budget the set is refused, and the refusal is cached, so a
+    sweep does not spend the budget again per case."""
+    import lavctl.controllers.allocation.reachable as reachable
+
+    spent = regions["free yaw"].box_evaluations
+    assert 0 < spent <= _zonogons.BNB_TOTAL_BOXES / 5  # the tests' own sets sit well inside it
+    assert regions["default"].box_evaluations == 0  # no pocket
+    monkeypatch.setattr(_zonogons, "BNB_TOTAL_BOXES", spent // 4)
+    builds = []
+    build = reachable._build_exact_set
+    monkeypatch.setattr(reachable, "_build_exact_set", lambda a: builds.append(a) or build(a))
+    fresh = NlpAllocation(params, OPTIONS["free yaw"])
+    for _ in range(2):
+        with pytest.raises(ValueError, match=re.escape(f"more than {spent // 4:.3g} box evaluations over the set")):
+            exact_reachable_set(fresh)
+    assert builds == [fresh]
 
 
 def test_queries_refuse_bad_points(regions):

@@ -24,6 +24,7 @@ __all__ = [
     "BNB_GAP_M",
     "BNB_MAX_BOXES",
     "BNB_RAY_BOXES",
+    "BNB_TOTAL_BOXES",
     "BOUNDARY_TOL_M",
     "DENSIFY_M",
     "JUMP_ANGLE_RAD",
@@ -39,6 +40,7 @@ __all__ = [
     "ray_radii",
     "trace_hull",
     "unit",
+    "WorkBudget",
 ]
 
 
@@ -72,6 +74,12 @@ BNB_MAX_BOXES = 400_000
 
 #: Branch and bound: most live boxes along one ray (a ray that grazes the boundary needs ever more).
 BNB_RAY_BOXES = 20_000
+
+#: Branch and bound: most box evaluations over one reachable set, all its pockets' rays together
+#: (:class:`WorkBudget`). Each costs about 15 us (three support functions and three ray exits,
+#: measured: 3e7 in 438 s), so this bounds the build to about 30 s. The prototype's set has no
+#: pocket; a yaw range of -30..70 deg takes 2.2e5 (4 s), -30..90 deg 1.3e7 (190 s, refused).
+BNB_TOTAL_BOXES = 2_000_000
 
 #: The nearest-point search works on a copy of the polygon with edges at most this long, m.
 DENSIFY_M = 5e-5
@@ -399,6 +407,26 @@ def trace_hull(zg: Zonogons) -> _Hull:
     return _Hull(theta, x, yaw, pat, bridge, height)
 
 
+class WorkBudget:
+    """Box evaluations left for one reachable set's branch and bound (:data:`BNB_TOTAL_BOXES`).
+
+    Rays that graze the set's boundary in a pocket need ever more boxes; each ray is bounded by
+    :data:`BNB_RAY_BOXES`, and this bounds their sum, so that a set the rays cannot resolve is
+    refused in bounded time rather than after hours (a yaw range of -30..90 deg used to run for
+    more than ten minutes).
+    """
+
+    def __init__(self, boxes: int | None = None):
+        self.left = BNB_TOTAL_BOXES if boxes is None else int(boxes)
+        self.spent = 0
+
+    def spend(self, boxes: int) -> None:
+        """Take ``boxes`` evaluations; RuntimeError once the budget is gone."""
+        self.spent += int(boxes)
+        if self.spent > self.left:
+            raise RuntimeError(f"branch and bound needs more than {self.left:.3g} box evaluations over the set")
+
+
 def _raise_reach(best, best_y, ray, reach, y):
     """Keep, per ray, the largest reach found so far and the yaw angles that gave it."""
     order = np.argsort(reach, kind="stable")
@@ -425,7 +453,7 @@ def _onto_ray(zg: Zonogons, y, pattern, d, o, iterations=3):
     return y
 
 
-def ray_radii(zg: Zonogons, origin, phi, y_guess=None):
+def ray_radii(zg: Zonogons, origin, phi, y_guess=None, budget: WorkBudget | None = None):
     """Reach along rays from ``origin``, certified by branch and bound over the yaw box.
 
     For a yaw sub-box, a point reached on the ray bounds the reach from below
@@ -445,6 +473,8 @@ def ray_radii(zg: Zonogons, origin, phi, y_guess=None):
         Ray angles, rad.
     y_guess : ndarray (k, ny), optional
         Yaw angles where each ray's reach is probably (a neighbour's witness).
+    budget : WorkBudget, optional
+        Box evaluations left (shared by the rays of one set); a fresh :class:`WorkBudget` if None.
 
     Returns
     -------
@@ -461,13 +491,14 @@ def ray_radii(zg: Zonogons, origin, phi, y_guess=None):
     lo0 = np.stack([edges[v][cells[:, v]] for v in range(ny)], -1)
     hi0 = np.stack([edges[v][cells[:, v] + 1] for v in range(ny)], -1)
     out = [np.empty(phi.size), np.empty(phi.size), np.empty((phi.size, ny))]
+    budget = WorkBudget() if budget is None else budget
     # Batches of rays as large as the box budget allows: halved when a batch outgrows it.
     pending = [slice(s, min(s + 512, phi.size)) for s in range(0, phi.size, 512)]
     while pending:
         sl = pending.pop()
         guess = None if y_guess is None else np.asarray(y_guess, float)[sl]
         try:
-            r, g, y = _bnb(zg, np.asarray(origin, float), phi[sl], lo0, hi0, guess)
+            r, g, y = _bnb(zg, np.asarray(origin, float), phi[sl], lo0, hi0, guess, budget)
         except _TooManyBoxes:
             mid = (sl.start + sl.stop) // 2
             pending += [slice(sl.start, mid), slice(mid, sl.stop)]
@@ -480,7 +511,7 @@ class _TooManyBoxes(RuntimeError):
     """A batch of branch and bound outgrew :data:`BNB_MAX_BOXES` (one ray cannot: :data:`BNB_RAY_BOXES`)."""
 
 
-def _bnb(zg: Zonogons, origin, phi, lo0, hi0, y_guess):
+def _bnb(zg: Zonogons, origin, phi, lo0, hi0, y_guess, budget: WorkBudget):
     """:func:`ray_radii` for one batch of rays."""
     k, ny = phi.size, zg.yaw_lo.size
     span = zg.yaw_hi - zg.yaw_lo
@@ -499,6 +530,7 @@ def _bnb(zg: Zonogons, origin, phi, lo0, hi0, y_guess):
             break
         if ray.size > BNB_MAX_BOXES:
             raise _TooManyBoxes
+        budget.spend(ray.size)
         d, dperp = d_all[ray], dperp_all[ray]
         o = np.broadcast_to(origin, (ray.size, 2))
         centre = 0.5 * (lo + hi)
@@ -582,13 +614,16 @@ def _chord_radius(phi, pa, pb, origin):
     return (rel[..., 0] * e[..., 1] - rel[..., 1] * e[..., 0]) / den
 
 
-def pocket(zg: Zonogons, origin, xa, xb, ya, yb):
+def pocket(zg: Zonogons, origin, xa, xb, ya, yb, budget: WorkBudget | None = None):
     """Boundary of the set under a hull edge ``xa -> xb`` that may bridge a pocket, by rays.
 
     Every ray's reach is certified by branch and bound (:func:`ray_radii`).
     Rays are added where the chord between two is estimated to stray more than
     :data:`POCKET_TOL_M` from the boundary: ``L^2 kappa / 8`` with the curvature
     ``kappa`` of the circle through each chord's ends and a neighbour.
+
+    ``budget`` (:class:`WorkBudget`) bounds the branch and bound's work, shared with the
+    set's other pockets; a fresh one if None.
 
     Returns
     -------
@@ -603,7 +638,8 @@ def pocket(zg: Zonogons, origin, xa, xb, ya, yb):
     phi = np.linspace(phi_a, phi_b, 33)
     half = (phi.size - 2) // 2
     guess = np.vstack([np.tile(ya, (half, 1)), np.tile(yb, (phi.size - 2 - half, 1))])
-    r_in, gap_in, y_in = ray_radii(zg, origin, phi[1:-1], guess)
+    budget = WorkBudget() if budget is None else budget
+    r_in, gap_in, y_in = ray_radii(zg, origin, phi[1:-1], guess, budget)
     radius = np.concatenate([[np.linalg.norm(xa - origin)], r_in, [np.linalg.norm(xb - origin)]])
     yaw = np.vstack([ya, y_in, yb])
     gaps = [gap_in.max()]
@@ -622,7 +658,7 @@ def pocket(zg: Zonogons, origin, xa, xb, ya, yb):
         chord = np.repeat(np.arange(phi.size - 1), pieces - 1)
         frac = np.concatenate([np.arange(1, p) / p for p in pieces])
         new_phi = phi[chord] + frac * (phi[chord + 1] - phi[chord])
-        r_new, g_new, y_new = ray_radii(zg, origin, new_phi, yaw[chord])
+        r_new, g_new, y_new = ray_radii(zg, origin, new_phi, yaw[chord], budget)
         gaps.append(g_new.max())
         order = np.argsort(np.concatenate([phi, new_phi]), kind="stable")
         phi = np.concatenate([phi, new_phi])[order]

@@ -52,7 +52,8 @@ import casadi as ca
 import numpy as np
 
 from ...params import VehicleParams
-from ._zonogons import DENSIFY_M, POCKET_TOL_M, SAME_YAW_RAD, build_zonogons, pocket, trace_hull, unit
+from ._zonogons import (DENSIFY_M, POCKET_TOL_M, SAME_YAW_RAD, WorkBudget, build_zonogons, pocket, trace_hull,
+                        unit)
 from .nlp import REACH_TOL_M, NlpAllocation, cog_of
 from .rules import rule_allocation
 from ..reference_cog import yaw_torque_limit
@@ -235,6 +236,9 @@ class ReachableRegion(_PolygonMeasures):
     pockets : int
         Straight hull edges under which the set was found to dip (non-convex parts).
     build_time_s : float
+    box_evaluations : int
+        Branch-and-bound box evaluations its pockets took (bounded by
+        :data:`._zonogons.BNB_TOTAL_BOXES`; 0 without a pocket).
     """
 
     label: str
@@ -244,6 +248,7 @@ class ReachableRegion(_PolygonMeasures):
     witness_z: np.ndarray = field(repr=False)
     pockets: int
     build_time_s: float
+    box_evaluations: int
     _angles: np.ndarray = field(repr=False)
     _dense: np.ndarray = field(repr=False)
     _tree: object = field(repr=False)
@@ -352,7 +357,9 @@ class ReachableRegion(_PolygonMeasures):
         }
 
 
-_REGIONS: "weakref.WeakKeyDictionary[NlpAllocation, ReachableRegion]" = weakref.WeakKeyDictionary()
+#: Each allocation's region, or the ValueError its build raised (raised again, not rebuilt: a refused
+#: set can take :data:`._zonogons.BNB_TOTAL_BOXES` of work, and a sweep asks once per case).
+_REGIONS: "weakref.WeakKeyDictionary[NlpAllocation, ReachableRegion | ValueError]" = weakref.WeakKeyDictionary()
 
 
 def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
@@ -372,7 +379,7 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     :data:`._zonogons.POCKET_TOL_M`.
 
     The result is cached per allocation (it depends on its parameters and
-    options only).
+    options only), and so is a refusal.
 
     Parameters
     ----------
@@ -389,11 +396,24 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
         Options the structure does not cover: a tie between a yaw and a roll
         joint, every roll joint fixed, a set without interior, or one whose
         pockets the rays from its centre cannot resolve (they graze the
-        boundary: all yaw joints tied, or one or two legs of four free yaws).
+        boundary: all yaw joints tied, or one or two legs of four free yaws),
+        or whose pockets take more than :data:`._zonogons.BNB_TOTAL_BOXES` box
+        evaluations (about 30 s: wide yaw ranges, such as -30..90 deg).
     """
     cached = _REGIONS.get(allocation)
-    if cached is not None:
-        return cached
+    if cached is None:
+        try:
+            cached = _build_exact_set(allocation)
+        except ValueError as exc:
+            cached = exc
+        _REGIONS[allocation] = cached
+    if isinstance(cached, ValueError):
+        raise ValueError(str(cached))
+    return cached
+
+
+def _build_exact_set(allocation: NlpAllocation) -> ReachableRegion:
+    """:func:`exact_reachable_set`, uncached."""
     import time
 
     from scipy.spatial import cKDTree
@@ -417,11 +437,12 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     accuracy = float(hull.height.max())
     chains_p, chains_z = [], []
     start = 0
+    budget = WorkBudget()  # all pockets together
     for i in open_edges:
         chains_p.append(pts[start:i + 1])
         chains_z.append(witness[start:i + 1])
         try:
-            dip, gap = pocket(zg, centre, pts[i], pts[nxt[i]], hull.yaw[i], hull.yaw[nxt[i]])
+            dip, gap = pocket(zg, centre, pts[i], pts[nxt[i]], hull.yaw[i], hull.yaw[nxt[i]], budget)
         except RuntimeError as exc:
             # Typically rays from the centre that graze the set's boundary in a pocket:
             # the set is then (nearly) not star-shaped about it, which the polygon needs.
@@ -454,7 +475,7 @@ def exact_reachable_set(allocation: NlpAllocation) -> ReachableRegion:
     region = ReachableRegion(
         label="NLP allocation (exact)", centre_m=centre, boundary_m=boundary, accuracy_m=accuracy,
         witness_z=witness, pockets=int(open_edges.size), build_time_s=time.perf_counter() - t0,
+        box_evaluations=budget.spent,
         _angles=angles, _dense=dense, _tree=cKDTree(dense), _step=step,
     )
-    _REGIONS[allocation] = region
     return region
