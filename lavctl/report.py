@@ -648,16 +648,25 @@ def _reachable_section(w, params, summary, tick):
     # 10. Reachable CoG set.
     tick(0.95, "the reachable CoG set")
     nlp = NlpAllocation(params)
-    reach_sets = [nlp_reachable_set(nlp), rule_reachable_set(params)]  # the NLP's: the exact set along rays
+    try:
+        exact = exact_reachable_set(nlp)
+    except ValueError as exc:  # options or a vehicle whose exact set the structure cannot build in its budget
+        exact, refused = None, str(exc)
+    # The NLP's: the exact set along rays.
+    reach_sets = ([] if exact is None else [nlp_reachable_set(nlp)]) + [rule_reachable_set(params)]
     reach_figures = [w.figure(plot_reachable_sets(reach_sets), "reachable_cog")]
     reach_rows = [{"label": s.label, "area": f"{s.area_m2 * 1e6:.1f}",
                    "x": f"{s.x_range_m[0] * 1e3:.2f} to {s.x_range_m[1] * 1e3:.2f}",
                    "y": f"{s.y_range_m[0] * 1e3:.2f} to {s.y_range_m[1] * 1e3:.2f}"} for s in reach_sets]
     summary["reachable"] = {s.label: {**s.to_dict(), "torque_authority": torque_authority(params, s)}
                             for s in reach_sets}
-    exact = exact_reachable_set(nlp)
-    summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
-    reach_rows[0]["area"] = f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon {reach_sets[0].area_m2 * 1e6:.1f})"
+    if exact is None:
+        reach_rows.insert(0, {"label": "NLP allocation (exact)", "area": f"not available: {refused}", "x": "", "y": ""})
+        summary["reachable"]["NLP allocation (exact)"] = {"exact": None, "not_available": refused}
+    else:
+        summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
+        reach_rows[0]["area"] = (f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon "
+                                 f"{reach_sets[0].area_m2 * 1e6:.1f})")
     tick(0.97, "writing the page")
     return reach_rows, reach_figures
 

@@ -259,3 +259,23 @@ def test_the_reports_actuator_loops_are_those_analyze_gives_for_the_same_gains(r
     disk = ours["loops"]["disk_margin"]
     assert f"+-{disk['gain_margin_db']:.2f} dB" in finding
     assert ("near the Nyquist" in finding) == (disk["frequency_rad_s"] > math.pi / ours["loops"]["dt_s"] / 3)
+
+
+def test_the_reachable_section_says_when_the_exact_set_cannot_be_built(tmp_path, params, monkeypatch):
+    """A vehicle whose exact set is refused (its shape, or more branch-and-bound work than its
+    budget: a yaw range of -30..179 deg) still gets the rules' set, and a row saying why the
+    NLP's is missing, instead of a report that fails after all its flights."""
+    import lavctl.controllers.allocation.reachable as reachable
+    from lavctl.report import _reachable_section, _Writer
+
+    def refuse(allocation):
+        raise ValueError("the reachable set of these allocation options has a pocket the exact region "
+                         "cannot describe: branch and bound needs more than 2e+06 box evaluations over the set")
+
+    monkeypatch.setattr(reachable, "exact_reachable_set", refuse)
+    summary = {}
+    rows, figures = _reachable_section(_Writer(tmp_path / "r"), params, summary, lambda *a: None)
+    assert [r["label"] for r in rows] == ["NLP allocation (exact)", reachable.rule_reachable_set(params).label]
+    assert rows[0]["area"].startswith("not available: the reachable set") and rows[0]["area"].endswith("the set")
+    assert summary["reachable"]["NLP allocation (exact)"] == {"exact": None, "not_available": rows[0]["area"][15:]}
+    assert float(rows[1]["area"]) > 0 and (tmp_path / "r" / "figures" / "reachable_cog.png").stat().st_size > 0
