@@ -28,7 +28,8 @@ __all__ = ["Range", "OPTION_RANGES", "check_workers", "GAIN_RANGES", "number_pro
            "MAX_WORKERS_PER_CORE", "MAX_TOML_BYTES", "MAX_CSV_BYTES", "MAX_SAMPLES", "MIN_FLIGHT_PERIODS",
            "MIN_EXPERIMENT_FRAMES", "MAX_PLANT_SUBSTEPS", "MAX_VERIFY_SOLVES", "MAX_FRAMES",
            "MAX_IDENTIFY_PERIODS", "MAX_IDENTIFY_SUBSTEPS_TOTAL", "MAX_IDENTIFY_DT_S", "MAX_SERVO_SUBSTEPS",
-           "check_count", "check_samples", "check_flight", "check_frames", "option_label"]
+           "check_count", "check_samples", "check_flight", "check_frames", "option_label", "MODEL_RANGES",
+           "model_range", "model_value_problem", "model_ranges_table"]
 
 #: Control periods in one flight (simulate, tune's check flights) or one leg
 #: response. A flight keeps ~770 B per period in its result and as much again in
@@ -301,6 +302,89 @@ GAIN_RANGES = {
 }
 
 
+_UNIT_SLIP = "beyond it the value is a unit or exponent slip, not a vehicle of this kind"
+_LENGTH = Range(1e-4, 10, "m", f"0.1 mm to 10 m: {_UNIT_SLIP}")
+_PLACE = Range(-10, 10, "m", "within 10 m of the body's CoG")
+_VOLTAGE = Range(0.1, 1000, "V", "0.1 V to 1 kV")
+
+#: Every numeric value of a model file, and every physical parameter a sweep spec or
+#: :func:`lavctl.dynamics.tunable.with_values` sets, by dotted key pattern (``fnmatch``, the first
+#: that matches; :func:`model_range`): SI, except joint angles in degrees. The ends sit at
+#: least a decade, mostly two or three, beyond :data:`lavctl.plausibility.TYPICAL_RANGES` (what is
+#: warned about; tests/test_model_ranges.py checks it), so that a strange vehicle loads with a
+#: warning and only a slip of units or exponent is refused; the sign of each value is checked
+#: first (``positive``, ``nonnegative`` fields).
+MODEL_RANGES: dict[str, Range] = {
+    "environment.gravity": Range(0.1, 100, "m/s^2", "a small moon's to ten Earths'"),
+    "body.mass": Range(1e-3, 1e3, "kg", f"a gram to a tonne; {_UNIT_SLIP}"),
+    "body.inertia_*": Range(1e-9, 1e4, "kg*m^2", _UNIT_SLIP),
+    "body.cog_offset_*": Range(-1, 1, "m", "no CoG of a legged flyer lies beyond 1 m of the body's centre"),
+    "leg.hip_z": _PLACE,
+    "leg.hip_*": _LENGTH,
+    "leg.roll_axis_offset": _LENGTH,
+    "leg.tip_distance": _LENGTH,
+    "leg.yaw_*": Range(-180, 180, "deg", "a joint angle within half a turn each way; the range must contain 0"),
+    "leg.roll_*": Range(-180, 180, "deg", "a joint angle within half a turn each way; the range must contain 0"),
+    "leg.link_*.mass": Range(1e-6, 100, "kg", f"a milligram to 100 kg; {_UNIT_SLIP}"),
+    "leg.link_*.cog_distance": _LENGTH,
+    "leg.link_*.inertia_*": Range(1e-16, 1e3, "kg*m^2", _UNIT_SLIP),
+    "servo.*.kt": Range(1e-5, 1e3, "N*m/A", f"at the leg, gear included; {_UNIT_SLIP}"),
+    "servo.*.ke": Range(1e-5, 1e3, "V*s/rad", f"at the leg, gear included; {_UNIT_SLIP}"),
+    "servo.*.resistance": Range(1e-4, 1e5, "ohm", _UNIT_SLIP),
+    "servo.*.inductance": Range(1e-8, 10, "H", _UNIT_SLIP),
+    "servo.*.ksp": Range(0, 1e6, "V/rad", "1e6 V/rad saturates the supply at a microradian of error"),
+    "servo.*.ksd": Range(0, 1e4, "V*s/rad", _UNIT_SLIP),
+    "servo.*.a[12]": Range(0, 1e3, "N*m", f"friction torques; {_UNIT_SLIP}"),
+    "servo.*.a3": Range(0, 1e3, "N*m*s/rad", f"viscous friction; {_UNIT_SLIP}"),
+    "servo.*.stribeck_velocity": Range(1e-4, 1e3, "rad/s", _UNIT_SLIP),
+    "servo.*.supply_voltage": _VOLTAGE,
+    "servo.*.armature_inertia": Range(0, 100, "kg*m^2", _UNIT_SLIP),
+    "rotor.thrust_coefficient": Range(1e-10, 1, "N*s^2/rad^2", _UNIT_SLIP),
+    "rotor.torque_coefficient": Range(1e-12, 0.1, "N*m*s^2/rad^2", _UNIT_SLIP),
+    "rotor.kt": Range(1e-5, 100, "N*m/A", _UNIT_SLIP),
+    "rotor.ke": Range(1e-5, 100, "V*s/rad", _UNIT_SLIP),
+    "rotor.resistance": Range(1e-5, 1e3, "ohm", _UNIT_SLIP),
+    "rotor.inductance": Range(1e-9, 1, "H", _UNIT_SLIP),
+    "rotor.inertia": Range(1e-9, 100, "kg*m^2", _UNIT_SLIP),
+    "rotor.supply_voltage": _VOLTAGE,
+    "rotor.speed_gain": Range(0, 1e3, "V*s/rad", _UNIT_SLIP),
+    "rotor.radius": Range(1e-3, 10, "m", f"a millimetre to 10 m; {_UNIT_SLIP}"),
+    "rotor.*.spin": Range(-1, 1, "", "+1 or -1 (checked too)"),
+    "rotor.*.[xz]": _PLACE,
+    "gains.*.kp": GAIN_RANGES["kp"],
+    "gains.*.kd": GAIN_RANGES["kd"],
+    "gains.*.tf": GAIN_RANGES["tf"],
+    "allocation.*_weight": Range(0, 1e6, "1/rad^2", "the allocation's weights per rad^2 of joint angle (default "
+                                 "1 and 0.01); beyond 1e6 one term swamps the other's rounding"),
+}
+
+
+def model_range(key: str) -> Range:
+    """The :data:`MODEL_RANGES` entry of a dotted model-file key (``servo.roll.kt``).
+
+    Raises
+    ------
+    KeyError
+        For a key no pattern matches (a parameter added without its range).
+    """
+    import fnmatch
+
+    for pattern, r in MODEL_RANGES.items():
+        if fnmatch.fnmatchcase(key, pattern):
+            return r
+    raise KeyError(f"{key!r} has no range in lavctl.bounds.MODEL_RANGES")
+
+
+def model_value_problem(key: str, si_value: float, angle: bool = False) -> str | None:
+    """What puts a model value (SI; an angle in rad with ``angle``) outside its :func:`model_range`, or None.
+
+    The text reads after the value: ``"must be in [0.001, 1000] kg (a gram to a tonne; ...)"``.
+    """
+    r = model_range(key)
+    bad = r.problem(math.degrees(si_value) if angle else si_value, got=False)
+    return None if bad is None else f"{bad} ({r.why})"
+
+
 def check_workers(workers, name: str = "workers") -> None:
     """Refuse a worker count that is no whole number or outside ``--workers``'s range (None: the default)."""
     if workers is None:
@@ -317,4 +401,12 @@ def bounds_table() -> str:
         for option, r in options.items():
             text = r.text().replace(shown(r.upper), f"{MAX_WORKERS_PER_CORE} x cores") if callable(r.high) else r.text()
             rows.append(f"| `{command}` | `{option}` | {text} | {r.why} |")
+    return "\n".join(rows) + "\n"
+
+
+def model_ranges_table() -> str:
+    """docs/model-file.md's table of every model value's range (:data:`MODEL_RANGES`, Markdown)."""
+    rows = ["| key | accepted | why |", "|---|---|---|"]
+    for pattern, r in MODEL_RANGES.items():
+        rows.append(f"| `{pattern}` | {r.text()} | {r.why} |")
     return "\n".join(rows) + "\n"

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from . import units
-from .bounds import GAIN_RANGES, number_problem
+from .bounds import GAIN_RANGES, model_value_problem, number_problem
 from .conventions import AXES
 from .errors import LavctlError, ModelFileError
 from .plausibility import warn_implausible
@@ -59,19 +59,29 @@ _CHECKS = {
 }
 
 
-def field_value_problem(cls: type, name: str, value) -> str | None:
+def field_value_problem(cls: type, name: str, value, key: str | None = None) -> str | None:
     """What makes ``value`` no value of field ``name`` of parameter class ``cls`` (SI), or None.
 
     The model file's loader and :func:`lavctl.dynamics.tunable.with_values` judge a value the
     same way: a real finite number (:func:`lavctl.bounds.number_problem`; a complex number or
-    a bool is none), then the field's constraint (positive, not negative, +-1).
+    a bool is none), then the field's constraint (positive, not negative, +-1), then, given its
+    dotted ``key``, its range (:data:`lavctl.bounds.MODEL_RANGES`).
     """
     problem = number_problem(value)
     if problem:
         return problem
-    check = {f.name: f for f in dataclasses.fields(cls)}[name].metadata.get("check", "any")
-    ok, what = _CHECKS[check]
-    return None if ok(float(value)) else f"{what}, got {value!r}"
+    fld = {f.name: f for f in dataclasses.fields(cls)}[name]
+    ok, what = _CHECKS[fld.metadata.get("check", "any")]
+    if not ok(float(value)):
+        return f"{what}, got {value!r}"
+    if key is None:
+        return None
+    angle = fld.metadata.get("kind") == "angle"
+    bad = model_value_problem(key, float(value), angle=angle)
+    if bad is None:
+        return None
+    shown_value = f"{float(value):g} {units.si_unit(fld.metadata['kind'])}"
+    return f"{shown_value} {bad}"
 
 
 # ---------------------------------------------------------------------------
@@ -100,9 +110,12 @@ class Body:
     inertia_zz: float = _param("inertia", "positive", "about the body CoG, kg*m^2")
     # Plant-only: where the real body's CoG sits off the body-frame origin, for sweeps
     # (lavctl.dynamics.tunable). No model file states them; the controller assumes 0.
-    cog_offset_x: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body x"})
-    cog_offset_y: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body y"})
-    cog_offset_z: float = field(default=0.0, metadata={"plant_only": True, "doc": "m, body z"})
+    cog_offset_x: float = field(default=0.0, metadata={"plant_only": True, "kind": "length", "check": "any",
+                                                         "doc": "m, body x"})
+    cog_offset_y: float = field(default=0.0, metadata={"plant_only": True, "kind": "length", "check": "any",
+                                                         "doc": "m, body y"})
+    cog_offset_z: float = field(default=0.0, metadata={"plant_only": True, "kind": "length", "check": "any",
+                                                         "doc": "m, body z"})
 
     @property
     def cog_offset(self):
@@ -457,6 +470,11 @@ def _load_entry(entry: Any, kind: str, check: str, path: Path, key: str, records
     ok, what = _CHECKS[check]
     if not ok(si_value):
         raise ModelFileError(path, f"{key}.value", f"{what}, got {raw!r}")
+    out_of_range = model_value_problem(key, si_value, angle=kind == "angle")
+    if out_of_range:
+        shown_si = f" ({si_value:g} {units.si_unit(kind)})" if unit != units.si_unit(kind) else ""
+        raise ModelFileError(path, f"{key}.value", f"{raw!r} {unit}{shown_si} {out_of_range}")
+    value, si_value = value + 0.0, si_value + 0.0  # -0.0 is 0
     records.append(ParameterRecord(key, value, unit, si_value, units.si_unit(kind), source.strip(), uncertainty))
     return si_value
 
@@ -500,11 +518,7 @@ def _check_consistency(params: VehicleParams, path: Path) -> None:
     for link in ("link_b", "link_u", "link_l", "link_f"):
         _check_principal_inertias(getattr(leg, link), path, f"leg.{link}")
     for joint in ("yaw", "roll"):
-        lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")
-        for name, value in ((f"{joint}_min", lo), (f"{joint}_max", hi)):
-            if abs(value) > math.pi:
-                raise ModelFileError(path, f"leg.{name}",
-                                     f"must lie within -180..180 deg, got {math.degrees(value):g} deg")
+        lo, hi = getattr(leg, f"{joint}_min"), getattr(leg, f"{joint}_max")  # each within +-180 deg (its range)
         if not lo < hi:
             raise ModelFileError(
                 path, f"leg.{joint}_min",

@@ -29,13 +29,13 @@ EXPERIMENT = REPO / "tests" / "data" / "roll_steps_example.csv"
 
 #: Model variants written into the scratch folder: name -> (old, new) in the prototype file.
 MODELS = {
-    "low_supply.toml": ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 1e-9, unit = "V"'),
+    "low_supply.toml": ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 0.5, unit = "V"'),
     "five_volts.toml": ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 5.0, unit = "V"'),
     "weak_thrust.toml": ("thrust_coefficient = { value = 3.026e-7", "thrust_coefficient = { value = 3.026e-10"),
     "heavy.toml": ('mass = { value = 526, unit = "g"', 'mass = { value = 526, unit = "kg"'),
 }
 
-LOW = "rotor.supply_voltage: 1e-09 V cannot hover the vehicle: the front rotor needs 5.033 V"
+LOW = "rotor.supply_voltage: 0.5 V cannot hover the vehicle: the front rotor needs 5.033 V"
 FIVE = "rotor.supply_voltage: 5 V cannot hover the vehicle: the front rotor needs 5.033 V"
 WEAK = "rotor.supply_voltage: 11.1 V cannot hover the vehicle: the front rotor needs 1087 V"
 HEAVY = "rotor.supply_voltage: 11.1 V cannot hover the vehicle"

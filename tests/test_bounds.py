@@ -220,7 +220,7 @@ def test_every_prototype_value_lies_inside_its_range_by_a_margin(params):
     ('inductance = { value = 1.0, unit = "mH", source = "assumed: small', 'inductance = { value = 1.0, unit = "uH", '
      'source = "assumed: small', "servo.yaw.inductance"),
     ("thrust_coefficient = { value = 3.026e-7", "thrust_coefficient = { value = 3.026e-10", "rotor.thrust_coefficient"),
-    ("torque_coefficient = { value = 5.039e-9", "torque_coefficient = { value = 5.039e-15", "rotor.torque_coefficient"),
+    ("torque_coefficient = { value = 5.039e-9", "torque_coefficient = { value = 5.039e-13", "rotor.torque_coefficient"),
     ('mass = { value = 526, unit = "g"', 'mass = { value = 526, unit = "kg"', "body.mass"),
     ('resistance = { value = 4.0, unit = "ohm", source = "assumed: 1.5', 'resistance = { value = 4000.0, unit = "ohm", '
      'source = "assumed: 1.5', "servo.yaw.resistance"),
@@ -236,7 +236,7 @@ def test_implausible_values_warn_naming_key_and_range(model_copy, old, new, key)
 
 
 @pytest.mark.parametrize("old, new, needs", [
-    ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 1e-9, unit = "V"', "5.033 V"),
+    ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 0.5, unit = "V"', "5.033 V"),
     ('supply_voltage = { value = 11.1, unit = "V"', 'supply_voltage = { value = 5.0, unit = "V"', "5.033 V"),
     ("thrust_coefficient = { value = 3.026e-7", "thrust_coefficient = { value = 3.026e-10", "1087 V"),
 ])

@@ -188,8 +188,8 @@ BAD_INPUT = [
     (
         "joint limit beyond a turn",
         [('yaw_max = { value = 30, unit = "deg"', 'yaw_max = { value = 7200, unit = "deg"')],
-        "leg.yaw_max",
-        "must lie within -180..180 deg",
+        "leg.yaw_max.value",
+        "7200 deg (125.664 rad) must be in [-180, 180] deg",
     ),
     (
         "empty name",

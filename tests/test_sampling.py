@@ -212,11 +212,12 @@ def test_copula_reproduces_the_fits_correlation_and_spreads(tmp_path):
 
 
 def test_a_bad_draw_of_the_identified_block_names_the_block_not_a_parameter_table(tmp_path):
-    # A relative SE of 800 (a fit that bounds nothing) overflows (or underflows) the lognormal: the safety net used to
-    # blame parameters."servo.roll.ke", a table the spec does not have.
+    # A relative SE of 800 (a fit that bounds nothing) draws values far outside the parameter's range (or overflows
+    # the lognormal): the safety net used to blame parameters."servo.roll.ke", a table the spec does not have.
     fit_json(tmp_path, 0.0, rel=(800.0, 0.05))
     spec = load_spec(write_spec(tmp_path, '[identified]\nfile = "fit.json"\n', samples=64))
-    with pytest.raises(SpecError, match=r"identified: servo\.roll\.k[et], from .*fit\.json: sample \d+ drew (inf|0) "):
+    with pytest.raises(SpecError, match=r"identified: servo\.roll\.k[et], from .*fit\.json: sample \d+ drew \S+ "
+                                        r"\(SI\), which is not positive or not in \[1e-05, 1000\]"):
         sample_values(spec)
 
 

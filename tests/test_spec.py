@@ -77,7 +77,7 @@ def test_good_spec_loads_in_si(tmp_path):
     kt = spec.parameters["servo.roll.kt"]
     assert isinstance(kt, Normal) and kt.mean == nominal.servo.roll.kt
     assert kt.sd == pytest.approx(0.05 * nominal.servo.roll.kt, rel=1e-15)
-    assert (kt.low, kt.high) == (0.0, math.inf)  # truncated to the positive values
+    assert (kt.low, kt.high) == (1e-5, 1e3)  # truncated to its range (lavctl.bounds.MODEL_RANGES)
     assert isinstance(spec.parameters["servo.roll.resistance"], LogNormal)
     assert spec.parameters["gains.pitch.kp"] == Levels((0.5, 1.0, 1.5))
     assert [f.name for f in spec.flights] == ["pattern 1", "pitch 5"]
@@ -320,7 +320,7 @@ def test_the_docs_example_loads_and_samples(tmp_path):
     example = re.search(r"^```toml\n(.*?)^```", page, re.S | re.M).group(1)
     spec = load_spec(write(tmp_path, example))
     assert spec.samples == 256 and [f.name for f in spec.flights] == ["pattern 1", "roll 5"]
-    assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.002)  # mm -> m, no bounds: any offset
+    assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.002, -1.0, 1.0)  # mm -> m, truncated at +-1 m
     out = cases(spec)
     assert len(out) == 256 * 2 * 1
     # Levels drawn equally often: Sobol's 256 points put 85 or 86 in each third of the axis.

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from lavctl import LavctlError
+from lavctl.bounds import model_range
 
 from lavctl.dynamics.plant import N_STATES, build_plant
 from lavctl.dynamics.tunable import (TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector,
@@ -18,7 +19,8 @@ def test_every_tunable_name_reads_and_writes_its_field(vehicle):
     assert len(TUNABLE_PARAMETERS) == len(set(TUNABLE_PARAMETERS)) == 60
     for name in TUNABLE_PARAMETERS:
         value = nominal_value(p, name)
-        assert nominal_value(with_values(p, {name: value * 1.5 + 1.0}), name) == value * 1.5 + 1.0
+        new = value * 1.5 + 1e-3 * model_range(name).upper  # another value, inside the parameter's range
+        assert nominal_value(with_values(p, {name: new}), name) == new
     assert nominal_value(p, "body.cog_offset_z") == 0.0  # plant-only, never in a model file
     with pytest.raises(LavctlError, match="'body.colour' is no tunable parameter"):
         with_values(p, {"body.colour": 1.0})

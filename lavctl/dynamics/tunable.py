@@ -77,7 +77,7 @@ def with_values(params: VehicleParams, values: dict[str, float]) -> VehicleParam
         owner = params
         for part in path:
             owner = getattr(owner, part)
-        problem = field_value_problem(type(owner), last, value)
+        problem = field_value_problem(type(owner), last, value, name)
         if problem:
             raise LavctlError(f"{name}: {problem}")
     return _replaced(params, {name: float(value) for name, value in values.items()})

@@ -22,9 +22,9 @@ import numpy as np
 from scipy import stats
 
 from .. import units
-from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS, number_problem
+from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS, model_range, number_problem
 from ..conventions import CONTROL_DT
-from ..dynamics.tunable import COG_OFFSETS, TUNABLE_PARAMETERS, nominal_value
+from ..dynamics.tunable import TUNABLE_PARAMETERS, nominal_value
 from ..errors import FileKeyError
 from ..identification.model_file import IdentifiedFileError, read_identified
 from ..params import Gains, VehicleParams
@@ -152,8 +152,6 @@ class SweepSpec:
 
 def _field_meta(name: str) -> dict:
     """The dataclass field metadata (unit kind, check) of a parameter name."""
-    if name in COG_OFFSETS:
-        return {"kind": "length", "check": "any"}
     if name in ALLOCATION_PARAMETERS:  # a weight per rad^2 of joint angle: a number
         return {"kind": "dimensionless", "check": "nonnegative"}
     head, *rest = name.split(".")
@@ -172,18 +170,46 @@ def unit_kind(name: str) -> str:
 
 
 def domain(name: str):
-    """What values a parameter can take: ``(vectorised test, what a failing value is)``, SI."""
+    """What values a parameter can take: ``(vectorised test, what a failing value is)``, SI.
+
+    Its sign (a positive or non-negative field), then its range (:data:`lavctl.bounds.MODEL_RANGES`;
+    an angle's in degrees).
+    """
+    meta = _field_meta(name)
+    lo, hi = _bounds(name)
+    r = model_range(name)
+    rng = f"{r.text()} ({r.why})"
+
+    def within(v):
+        v = np.asarray(v, dtype=float)
+        return (v >= lo) & (v <= hi)
+
+    if meta["check"] == "positive":
+        return (lambda v: (np.asarray(v) > 0.0) & within(v)), f"is not positive or not {rng}"
+    if meta["check"] == "nonnegative":
+        return (lambda v: (np.asarray(v) >= 0.0) & within(v)), f"is negative or not {rng}"
+    return within, f"is not {rng}"
+
+
+def value_problem(name: str, v: float) -> str | None:
+    """What makes one value (SI) no value of parameter ``name``, or None: ``"is negative"``, ``"is not in [...]"``."""
     check = _field_meta(name)["check"]
-    if check == "positive":
-        return (lambda v: np.asarray(v) > 0.0), "is not positive"
-    if check == "nonnegative":
-        return (lambda v: np.asarray(v) >= 0.0), "is negative"
-    return (lambda v: np.ones(np.shape(v), dtype=bool)), "is not finite"
+    if check == "positive" and not v > 0.0:
+        return "is not positive"
+    if check == "nonnegative" and not v >= 0.0:
+        return "is negative"
+    lo, hi = _bounds(name)
+    if not lo <= v <= hi:
+        r = model_range(name)
+        return f"is not {r.text()} ({r.why})"
+    return None
 
 
 def _bounds(name: str) -> tuple[float, float]:
-    check = _field_meta(name)["check"]
-    return (0.0, math.inf) if check in ("positive", "nonnegative") else (-math.inf, math.inf)
+    """The ends of a parameter's range, SI (an angle's in rad)."""
+    r = model_range(name)
+    scale = math.pi / 180 if _field_meta(name)["kind"] == "angle" else 1.0
+    return r.low * scale, r.upper * scale
 
 
 def nominal(params: VehicleParams, name: str) -> float:
@@ -323,13 +349,13 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
         factor = units.to_si(1.0, unit, kind)
     except ValueError as exc:
         r.fail(f"{key}.unit", str(exc))
-    ok, what = domain(name)
     lo_dom, hi_dom = _bounds(name)
     nom = nominal(params, name)
 
     def check_value(v, k):
-        if not ok(v):
-            r.fail(k, f"{v / factor:g} {unit} {what}: not a value {name} can take")
+        bad = value_problem(name, v)
+        if bad:
+            r.fail(k, f"{v / factor:g} {unit} {bad}: not a value {name} can take")
 
     present = set(entry) - {"unit"}
     if "values" in entry:
@@ -369,8 +395,9 @@ def _load_parameter(r: _Reader, name: str, entry, params: VehicleParams, sampler
             low, high = sorted((nom * (1 - rel), nom * (1 + rel)))
             rng_key = f"{key}.relative"
         for v in (low, high):
-            if not ok(v):
-                r.fail(rng_key, f"reaches {v / factor:g} {unit}, which {what}: not a value {name} can take")
+            bad = value_problem(name, v)
+            if bad:
+                r.fail(rng_key, f"reaches {v / factor:g} {unit}, which {bad}: not a value {name} can take")
         if "points" in entry:
             points = r.integer(entry["points"], f"{key}.points", minimum=2, maximum=MAX_CASES)
             return Levels(tuple(float(v) for v in np.linspace(low, high, points)))
