@@ -219,11 +219,12 @@ class Range:
         return None
 
     def check(self, value, name: str) -> float:
-        """``value`` as a float, or a :class:`LavctlError` naming ``name`` (an option or an argument) and why."""
+        """``value`` as a float (-0.0 as 0), or a :class:`LavctlError` naming ``name`` (an option or an
+        argument) and why."""
         bad = self.problem(value)
         if bad:
             raise LavctlError(f"{name}: {bad} ({self.why})")
-        return float(value)
+        return float(value) + 0.0
 
 
 def _cores() -> int:

@@ -119,6 +119,26 @@ def test_a_value_at_either_end_passes_the_range_check(command, option, r, value)
     check_ranges(args)  # raises for a value outside
 
 
+def _zero_accepted():
+    for command, options in OPTION_RANGES.items():
+        for option, r in options.items():
+            if not r.integer and r.problem(0.0) is None:
+                yield pytest.param(command, option, r, id=f"{command} {option}")
+
+
+@pytest.mark.parametrize("command, option, r", list(_zero_accepted()))
+def test_a_negative_zero_is_zero_or_refused_by_its_sign(command, option, r):
+    """-0.0 where 0 is accepted is taken as 0 (nothing downstream prints "-0" or divides to -inf);
+    where the range is open at 0, it is refused like 0 (test above: argparse or the range)."""
+    parser = build_parser()
+    args = parser.parse_args([*BASE[command], f"{option}=-0.0"])
+    check_ranges(args)
+    dest = args.range_dests[option]
+    value = getattr(args, dest)
+    assert value == 0.0 and math.copysign(1.0, value) == 1.0
+    assert math.copysign(1.0, r.check(-0.0, option)) == 1.0
+
+
 def test_the_ranges_refuse_what_is_no_float_before_comparing():
     r = OPTION_RANGES["tune"]["--settling"]
     # A valid TOML or JSON integer that no float holds, a subnormal, NaN: named, never compared.

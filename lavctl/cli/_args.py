@@ -150,7 +150,7 @@ def range_dests(command: str, parser: argparse.ArgumentParser) -> dict[str, str]
 
 
 def check_ranges(args: argparse.Namespace) -> None:
-    """Refuse a numeric option outside its range, in one line naming it, the range and why."""
+    """Refuse a numeric option outside its range, in one line naming it, the range and why; -0.0 becomes 0."""
     ranges = OPTION_RANGES.get(getattr(args, "command", None), {})
     for option, dest in getattr(args, "range_dests", {}).items():
         value = getattr(args, dest)
@@ -159,3 +159,5 @@ def check_ranges(args: argparse.Namespace) -> None:
         problem = ranges[option].problem(value, got=False)
         if problem:
             raise LavctlError(f"{option} {shown(value)}: {problem} ({ranges[option].why})")
+        if isinstance(value, float):
+            setattr(args, dest, value + 0.0)  # -0.0 is 0: no option's meaning has a signed zero
