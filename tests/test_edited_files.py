@@ -65,6 +65,8 @@ EDITS = {
                                                                       "parameter 'kspring'")),
     "another axis": (_set(("axis",), "pitch"), ("axis", "expected 'yaw' or 'roll'")),
     "zero J": (_set(("parameters", 2, "value_si"), 0), ("parameters[2].value_si", "must be positive")),
+    "Kt in mN*m/A": (_set(("parameters", 0, "value_si"), 2e4), ("servo.roll.kt: its estimate 20000 (SI) is not in "
+                                                               "[1e-05, 1000] N*m/A",)),
     "400-digit value": (_set(("parameters", 0, "value_si"), 10**400), ("parameters[0].value_si",
                                                                        "too large for a float")),
     "diagonal of 4": (_set(("correlation", 0, 0), 4.0), ("correlation", "its diagonal must be 1")),

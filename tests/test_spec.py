@@ -166,8 +166,8 @@ def test_an_identified_model_file_edited_to_a_zero_estimate_is_refused(tmp_path)
     assert text.count(old) == 1
     path.write_text(text.replace(old, "a2 = { value = 0.0,"), encoding="utf-8")  # a2 may be 0; its lognormal not
     spec_text = GOOD.replace('[parameters."servo.roll.kt"]\ndistribution = "normal"\nsd_relative = 0.05\n', "")
-    with pytest.raises(SpecError, match=r"identified\.file: servo\.roll\.a2: its estimate 0\.0 is no positive "
-                                        "number, which a lognormal"):
+    with pytest.raises(SpecError, match=r"identified\.file: .*fitted\.toml': servo\.roll\.a2: its estimate 0\.0 "
+                                        "is no positive number, which a lognormal"):
         load_spec(write(tmp_path, spec_text + '[identified]\nfile = "fitted.toml"\naxis = "roll"\n'))
 
 

@@ -492,8 +492,11 @@ def _load_identified(r: _Reader, entry) -> IdentifiedBlock:
         # to a zero J or SE divided by zero, or drew nothing).
         for what, v in (("estimate", p.value), ("relative SE", p.rel_se)):
             if number_problem(v) or not v > 0:
-                r.fail("identified.file", f"{p.name}: its {what} {v!r} is no positive number, which a lognormal "
-                                          "about the estimate needs (the file edited?)")
+                r.fail("identified.file", f"{str(path)!r}: {p.name}: its {what} {v!r} is no positive number, which a "
+                                          "lognormal about the estimate needs (the file edited?)")
+        outside = value_problem(p.name, p.value)
+        if outside:
+            r.fail("identified.file", f"{str(path)!r}: {p.name}: its estimate {p.value:g} (SI) {outside}")
         if p.name.endswith(".armature_inertia"):
             _check_armature(r, p.name, p.value, p.rel_se, p.links)
     if path.suffix.lower() == ".json":
