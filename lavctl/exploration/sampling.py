@@ -181,8 +181,13 @@ class IdentifiedBlock:
         return len(self.symbols)
 
     def values(self, z: np.ndarray) -> dict[str, np.ndarray]:
-        """Each column's values from correlated standard normals ``z`` (shape (n, dimension))."""
-        return {c.name: c.median * np.exp(c.sigma * z[:, c.index]) - c.offset for c in self.columns}
+        """Each column's values from correlated standard normals ``z`` (shape (n, dimension)).
+
+        A spread so wide that a draw overflows gives inf, which :func:`sample_values` refuses
+        naming the block (no NumPy warning beside it).
+        """
+        with np.errstate(over="ignore"):
+            return {c.name: c.median * np.exp(c.sigma * z[:, c.index]) - c.offset for c in self.columns}
 
 
 # ---------------------------------------------------------------------------
