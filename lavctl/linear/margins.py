@@ -484,7 +484,9 @@ def _extend_to_unit_gain(r: Realization, w: np.ndarray, per_decade: float, *, ex
 
     for _ in range(12):
         end, beyond = gain(w[0]), gain(w[0] / 10)
-        if not (end < 1.0 and beyond > end) or w[0] / 10 < 1e-12:
+        # A gain at 1 to rounding at both (1/(1+s) near w = 0) has no crossover below that a grid could resolve.
+        flat = max(abs(math.log(end)), abs(math.log(beyond))) < UNIT_GAIN_ROUNDING
+        if not (end < 1.0 and beyond > end) or w[0] / 10 < 1e-12 or flat:
             break
         w = np.concatenate([np.geomspace(w[0] / 10, w[0], n)[:-1], w])
     for _ in range(12 if extend_high else 0):
@@ -509,10 +511,22 @@ def _zeros_of(r: Realization) -> np.ndarray:
     return z[np.isfinite(z) & (np.abs(z) < 1e12)]
 
 
-def _refine(fun, grid, values):
-    """Roots of ``fun`` bracketed by sign changes of ``values`` on ``grid`` (brentq, exact to ~1e-12)."""
-    roots = list(grid[values == 0])
-    change = np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)
+#: ``|log |L||`` below which ``|L|`` is 1 to rounding (4,500 ulps): a sign change of ``log |L|`` between
+#: two such values is rounding noise, not a crossover (``1/(1+s)`` touches 1 at w = 0, and near it
+#: ``log |L| = -w^2/2`` is -5e-17 at 1e-8 rad/s, where rounding flips its sign again and again).
+UNIT_GAIN_ROUNDING = 1e-12
+
+
+def _refine(fun, grid, values, floor: float = 0.0):
+    """Roots of ``fun`` bracketed by sign changes of ``values`` on ``grid`` (brentq, exact to ~1e-12).
+
+    A sign change between two values both within ``floor`` of 0 is rounding, not a root.
+    """
+    padded = np.abs(np.concatenate([[np.inf], values, [np.inf]]))
+    beside = np.maximum(padded[:-2], padded[2:])  # the larger neighbour of each value
+    roots = list(grid[(values == 0) & (beside >= floor)])
+    change = np.flatnonzero((np.sign(values[:-1]) * np.sign(values[1:]) < 0)
+                            & ~((np.abs(values[:-1]) < floor) & (np.abs(values[1:]) < floor)))
     for i in change:
         roots.append(optimize.brentq(fun, grid[i], grid[i + 1], xtol=1e-14 * grid[i + 1], rtol=1e-15, maxiter=200))
     return np.sort(np.array(roots, dtype=float))
@@ -709,7 +723,7 @@ def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages, to
 
     with np.errstate(divide="ignore", invalid="ignore"):
         mag = np.abs(resp)
-        crossovers = _refine(log_mag, w, np.log(mag))
+        crossovers = _refine(log_mag, w, np.log(mag), floor=UNIT_GAIN_ROUNDING)
         phases = _refine(sine_phase, w, resp.imag / mag)
     crossings = []
     for x in phases:
