@@ -16,7 +16,7 @@ from .leg_response import LegResponse
 
 __all__ = ["RPM_PER_RAD_S", "plot_rotor_curves", "plot_leg_step", "save_figure", "plot_reachable_sets",
     "plot_loop_bode", "plot_pole_zero", "plot_steps", "plot_flight", "GAIN_SET_COLORS", "gain_set_color",
-    "plot_control_chain"]
+    "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
@@ -347,4 +347,190 @@ def plot_control_chain(ax=None):
     ax.annotate("", xy=(20.5, 27.8), xytext=(92, 19.6),
                 arrowprops=dict(arrowstyle="->", color="#933", lw=1.0, connectionstyle="angle,angleA=90,angleB=0"))
     ax.text(60, 31.2, "measured attitude and rates (1 kHz, zero-order hold)", ha="center", fontsize=7, color="#933")
+    return ax.figure
+
+
+# --------------------------------------------------------------------------- any SISO loop
+
+
+def _loop_grid(L, margins) -> np.ndarray:
+    """Frequencies for a loop's plots, rad/s: three decades either side of its crossings, up to the
+    Nyquist frequency of a sampled loop, the crossings themselves included."""
+    dt = margins.dt
+    marks = [c.frequency_rad_s for c in margins.gain_crossovers] + [
+        c.frequency_rad_s for c in margins.phase_crossings]
+    marks = [w for w in marks if 0 < w < np.inf]
+    hi = np.pi / dt if dt else max([*marks, 1.0]) * 1e3
+    lo = min([*marks, hi / 1e3, 1.0]) / 1e3
+    w = np.unique(np.concatenate([np.geomspace(lo, hi, 3000), marks]))
+    return w[w <= np.pi / dt] if dt else w
+
+
+def _response(L, w, dt) -> np.ndarray:
+    return np.ravel(L(np.exp(1j * w * dt) if dt else 1j * w))
+
+
+def _loop_and_margins(L, margins, title):
+    """An AxisLoop's ``L``, margins and title, or ``L`` as given."""
+    if hasattr(L, "L") and hasattr(L, "margins"):
+        return L.L, (L.margins if margins is None else margins), (title or L.title())
+    from .linear.margins import loop_margins
+
+    return L, (loop_margins(L) if margins is None else margins), title
+
+
+def bode_plot(L, *, margins=None, title=None, axes=None):
+    """Bode plot of a SISO loop with every crossing and its margins marked; returns the figure.
+
+    Parameters
+    ----------
+    L : lavctl.linear.AxisLoop or control.LTI
+        An axis's loop (:func:`lavctl.axis_loop`: its ``L`` and margins) or any SISO loop transfer.
+    margins : lavctl.linear.LoopMargins, optional
+        Its margins; :func:`lavctl.loop_margins` of ``L`` if None. Every gain crossover is a
+        dotted line; the gain margin an arrow up to 0 dB at its phase crossing (the Nyquist
+        frequency of a sampled loop at the right edge), the phase margin an arrow from
+        -180 deg. A loop that is not stable is labelled so, with no margins.
+    title : str, optional
+    axes : sequence of 2 Axes, optional
+        Magnitude and phase.
+    """
+    import matplotlib.pyplot as plt
+
+    L, m, title = _loop_and_margins(L, margins, title)
+    if axes is None:
+        _, axes = plt.subplots(2, 1, figsize=(7.2, 5.6), sharex=True, layout="constrained")
+    mag_ax, ph_ax = axes
+    w = _loop_grid(L, m)
+    resp = _response(L, w, m.dt)
+    mag = 20 * np.log10(np.abs(resp))
+    phase = np.degrees(np.unwrap(np.angle(resp)))
+    phase -= 360.0 * np.ceil(phase[0] / 360.0)  # starts within (-360, 0]: -180 deg crossings read as such
+    mag_ax.semilogx(w, mag, color="C0", label="L")
+    ph_ax.semilogx(w, phase, color="C0")
+    for c in m.gain_crossovers:
+        for ax in axes:
+            ax.axvline(c.frequency_rad_s, color="0.5", lw=0.6, ls=":")
+    if m.stable:
+        if m.gain_margin is not None:
+            wg = min(m.gain_margin_rad_s, w[-1])
+            mag_ax.annotate("", xy=(wg, 0.0), xytext=(wg, -m.gain_margin_db),
+                            arrowprops=dict(arrowstyle="->", color="C3", lw=1.2))
+            mag_ax.plot([wg], [-m.gain_margin_db], "v", color="C3", ms=6,
+                        label=f"GM {m.gain_margin_db:.1f} dB at {m.gain_margin_rad_s:.4g} rad/s"
+                              + (" (Nyquist)" if m.gain_margin_where == "nyquist" else ""))
+        if m.phase_margin_deg is not None:
+            wc = m.crossover_rad_s
+            at = float(np.interp(np.log(wc), np.log(w), phase))
+            floor = -180.0 + 360.0 * round((at + 180.0 - m.phase_margin_deg) / 360.0)
+            ph_ax.annotate("", xy=(wc, floor + m.phase_margin_deg), xytext=(wc, floor),
+                           arrowprops=dict(arrowstyle="->", color="C2", lw=1.2))
+            ph_ax.plot([wc], [floor + m.phase_margin_deg], "o", color="C2", ms=5,
+                       label=f"PM {m.phase_margin_deg:.1f} deg at {wc:.4g} rad/s")
+    else:
+        mag_ax.text(0.02, 0.04, "closed loop NOT STABLE: no margins", transform=mag_ax.transAxes, color="C3")
+    mag_ax.axhline(0, color="0.5", lw=0.6)
+    ph_ax.axhline(-180, color="0.6", lw=0.6)
+    mag_ax.set_ylabel("|L| [dB]")
+    ph_ax.set_ylabel("phase of L [deg]")
+    ph_ax.set_xlabel("frequency [rad/s]" + (" (Nyquist frequency at the right edge)" if m.dt else ""))
+    mag_ax.legend(fontsize=8, loc="lower left")
+    if m.stable and m.phase_margin_deg is not None:
+        ph_ax.legend(fontsize=8, loc="lower left")
+    if title:
+        mag_ax.set_title(title, fontsize=10)
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+    return mag_ax.figure
+
+
+def nyquist_plot(L, *, margins=None, title=None, radius: float = 3.0, ax=None):
+    """Nyquist plot of a SISO loop, ``L`` and its mirror, with -1, the unit circle and the crossings;
+    returns the figure.
+
+    Parameters
+    ----------
+    L : lavctl.linear.AxisLoop or control.LTI
+        As :func:`bode_plot`.
+    margins : lavctl.linear.LoopMargins, optional
+        As :func:`bode_plot`: the gain crossovers are marked on the curve, the phase crossings
+        above unit gain on the real axis.
+    title : str, optional
+        Default the margins' summary.
+    radius : float
+        The view, clipped to this distance from the origin (a loop with integrators leaves it at
+        low frequency); what decides stability is the curve near -1.
+    ax : Axes, optional
+    """
+    import matplotlib.pyplot as plt
+
+    L, m, title = _loop_and_margins(L, margins, title)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.6, 5.6), layout="constrained")
+    w = _loop_grid(L, m)
+    resp = _response(L, w, m.dt)
+    inside = np.abs(resp) < 10 * radius
+    ax.plot(resp.real[inside], resp.imag[inside], color="C0", label="L(jw), w > 0")
+    ax.plot(resp.real[inside], -resp.imag[inside], color="C0", ls="--", lw=0.8, label="its mirror, w < 0")
+    t = np.linspace(0, 2 * np.pi, 361)
+    ax.plot(np.cos(t), np.sin(t), color="0.6", lw=0.6)
+    ax.plot([-1], [0], "r+", ms=12, mew=2, label="-1")
+    if m.stable:
+        for c in m.phase_crossings:
+            if c.factor > 1.0 and np.isfinite(c.factor):
+                ax.plot([-1 / c.factor], [0], "v", color="C3", ms=6)
+        for c in m.gain_crossovers:
+            v = _response(L, np.array([c.frequency_rad_s]), m.dt)[0]
+            ax.plot([v.real], [v.imag], "o", color="C2", ms=5)
+    ax.set_xlim(-radius, radius)
+    ax.set_ylim(-radius, radius)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re L")
+    ax.set_ylabel("Im L")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title or m.summary(), fontsize=9)
+    return ax.figure
+
+
+def step_plot(T, duration_s: float = 5.0, *, reference_deg: float = 1.0, title=None, ax=None):
+    """A step of ``reference_deg`` through a closed loop, angle (deg) against time (s); returns the figure.
+
+    Parameters
+    ----------
+    T : lavctl.linear.AxisLoop or control.LTI
+        An axis's loop (its ``T``, reference to angle) or any SISO closed loop; a sampled one
+        is stepped at its own period.
+    duration_s : float
+        s.
+    reference_deg : float
+        The step, deg (the loop is linear: the response scales with it).
+    title : str, optional
+    ax : Axes, optional
+    """
+    import control
+    import matplotlib.pyplot as plt
+
+    if hasattr(T, "T") and hasattr(T, "title"):
+        T, title = T.T, (title or T.title().replace(" loop,", " step,"))
+
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 3.2), layout="constrained")
+    dt = float(T.dt or 0.0)
+    t = np.arange(0.0, duration_s + dt / 2, dt) if dt else np.linspace(0.0, duration_s, 2001)
+    out = control.step_response(T, t)
+    y = np.ravel(out.outputs) * reference_deg
+    if dt:
+        ax.step(out.time, y, where="post", lw=1.2, label="angle")
+    else:
+        ax.plot(out.time, y, lw=1.2, label="angle")
+    ax.axhline(reference_deg, color="0.4", ls="--", lw=0.8, label=f"reference, {reference_deg:g} deg")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
     return ax.figure

@@ -45,6 +45,10 @@ Entry points:
   (:meth:`LoopAnalysis.describe`: the same as text); :func:`axis_margins` and
   :func:`axis_step`, the margins and step alone, fast (on the plant's minimal
   realisation, :func:`plant_realization`, reduced once).
+* :func:`axis_loop` -> :class:`AxisLoop`: one axis's ``L``, ``T``, ``S`` and ``C``
+  as python-control systems, with ``bode_plot``, ``nyquist_plot`` and
+  ``step_plot``; :func:`margin` and :func:`stability_margins`, python-control's
+  calls with these margins (:mod:`~lavctl.linear.loops`).
 * :func:`actuator_loops` -> :class:`ActuatorLoops`: the loops broken at each
   of the 10 actuators, the multiloop disk margin at the plant input, and
   (:func:`command_noise` -> :class:`CommandNoise`) the servo command noise a
@@ -64,6 +68,7 @@ from .axis_loops import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, LoopAnalys
                          plant_realization)
 from .limit_cycle import (LimitCyclePrediction, MeasuredLimitCycle, compare_limit_cycle, leg_friction_bands,
                           measure_limit_cycle, plot_limit_cycle, predict_limit_cycle, simulate_backlash_loop)
+from .loops import AxisLoop, axis_loop, margin, stability_margins
 from .margins import GainCrossover, GainRange, LoopMargins, PhaseCrossing, loop_margins, stabilizing_gain_range
 from .model import (LINEAR_POSE_ROLL_DEG, AnalysisPoint, LinearModel, OperatingPoint, analysis_allocation,
                     analysis_point, hover_operating_point, linear_plant, linear_pose, linearize)
@@ -82,6 +87,8 @@ __all__ = [
     # axis loops
     "COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze_axis", "axis_margins", "axis_step",
     "bandwidth_limits", "closed_loop", "controller", "loop", "loop_realization", "plant_realization",
+    # python-control systems and drop-ins
+    "AxisLoop", "axis_loop", "margin", "stability_margins",
     # actuator loops
     "ACTUATORS", "GYRO_NOISE_DENSITY_DEG_S", "ActuatorLoops", "CommandNoise", "actuator_loops", "command_noise",
     "plot_actuator_margins",
