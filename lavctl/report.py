@@ -284,7 +284,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     pose_figures = _pose_section(vehicle, w, base, summary, tick)
     actuator_ctx, actuator_figures = _actuators_section(w, tuning, base, base_label, summary, tick)
     tuning_rows, tuning_figures = _tuning_flights_section(vehicle, w, tuning, base, base_label, base_loop, x0,
-                                                          flight_s, summary)
+                                                          summary)
     table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
     reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
 
@@ -300,7 +300,8 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                   "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
         "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,
         "changed": changed, "tuning_rows": tuning_rows, "tuning_figures": tuning_figures,
-        "in_flight": [f.message for f in in_flight.values()],
+        "in_flight": [f.message for f in in_flight.values()]
+                     + ([f"criterion: {next(iter(in_flight.values())).criterion.describe()}"] if in_flight else []),
         "tuning_notes": [f"{a}: {base_label}'s gains kept. {tunings[a].error}" for a in AXES if tunings[a].error],
         "unchanged": [a for a in AXES if a not in changed], "allocation": "nlp",
         "table4_rows": table4_rows, "table4_figures": table4_figures, "reach_rows": reach_rows,
@@ -358,7 +359,7 @@ def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
     from . import __version__
     from .linear import LINEAR_POSE_ROLL_DEG
     from .params import gains_to_toml
-    from .tuning import Designer, with_axis
+    from .tuning import CRITERION, Designer, with_axis
 
     # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
     #    refined in flight (their friction limit cycles are what the linear model misses).
@@ -373,7 +374,7 @@ def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
         if t.tuned is None:
             continue
         if a in ("pitch", "roll"):
-            in_flight[a] = designer.tune_in_flight(a, base=base, linear=t, max_flights=4)
+            in_flight[a] = designer.tune_in_flight(a, base=base, linear=t, criterion=CRITERION)
             c = in_flight[a].chosen
             tuned_gains = with_axis(tuned_gains, a, c.kp, c.kd, c.tf)
         else:
@@ -562,10 +563,11 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
     return actuator_ctx, actuator_figures
 
 
-def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, flight_s, summary):
+def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, summary):
     """The given against the tuned gains in flight; returns the table's rows and the figures."""
     from .closed_loop import TABLE4
     from .plotting import plot_steps
+    from .tuning import CRITERION
 
     tunings, in_flight, tuned_gains = tuning.tunings, tuning.in_flight, tuning.tuned_gains
     changed, base_analysis, tuned_analysis = tuning.changed, tuning.base_analysis, tuning.tuned_analysis
@@ -584,9 +586,10 @@ def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_
             for p in compare_patterns[axis]:
                 curves, flown = {}, {}
                 for lb, lp in ((base_label, base_loop), ("tuned", tuned_loop)):
-                    r = lp.fly(np.radians(TABLE4[p]), flight_s, x0=x0)
-                    m = r.metrics(tail_s=5.0)[axis]
-                    eff = r.actuator_metrics(tail_s=5.0)
+                    # Flown and measured as the in-flight tuner judged them (one criterion).
+                    r = lp.fly(np.radians(TABLE4[p]), CRITERION.duration_s, x0=x0)
+                    m = r.metrics(tail_s=CRITERION.tail_s)[axis]
+                    eff = r.actuator_metrics(tail_s=CRITERION.tail_s)
                     g = getattr(base if lb == base_label else tuned_gains, axis)
                     a = base_analysis[axis] if lb == base_label else tuned_analysis[axis]
                     tuning_rows.append({"axis": axis, "label": lb, "kp": f"{g.kp:.4g}", "kd": f"{g.kd:.4g}",

@@ -49,7 +49,8 @@ from .linear import COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analy
 from .linear.axis_loops import axis_margins, axis_step, check_filter, controller
 from .params import AxisGains, Gains
 
-__all__ = ["AXIS_PATTERN", "DEFAULT_GM_DB", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG", "AxisLimits",
+__all__ = ["AXIS_PATTERN", "CRITERION", "DEFAULT_GM_DB", "FlightCriterion", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG",
+           "AxisLimits",
            "AxisTuning", "Designer", "FlightCandidate", "FlightTuning", "TuningResult", "analytic_pd",
            "axis_frequencies", "axis_limits", "check_targets", "fastest_settling", "measured_response",
            "nonlinear_comparison", "tune_axis", "with_axis"]
@@ -96,6 +97,82 @@ class AxisTuning:
                        "amplitude_deg": math.degrees(self.limits.amplitude_rad), "inertia_kg_m2": self.limits.inertia},
             "error": self.error,
         }
+
+
+
+@dataclass(frozen=True)
+class FlightCriterion:
+    """How a gain set is judged in flight: one object for the Python API, ``lavctl tune`` and the report.
+
+    Parameters
+    ----------
+    duration_s : float
+        Length of each flight, s.
+    tail_s : float, optional
+        The window at the end of each flight over which the tail error, the residual
+        oscillation and the actuators' effort are measured, s; default 5 s, or a third of a
+        shorter flight (the step itself stays out).
+    max_flights : int
+        Most candidate gain sets flown per axis (the linear design and the starting gains
+        among them).
+    patterns : tuple of int, optional
+        Table 4 patterns flown; default each axis's own (:data:`AXIS_PATTERN`: pitch 1,
+        roll 2, yaw 7).
+
+    Every flight starts from the hover trim at the analysis's pose (every roll joint
+    lowered 30 deg, :func:`lavctl.linear.analysis_point`), with its NLP allocation. The
+    chosen gains are the candidates' least worst tail error over the patterns, among those
+    whose actuators do not saturate (:meth:`lavctl.metrics.ActuatorMetrics.saturation`;
+    all of them if none passes), settling time breaking ties.
+    """
+
+    duration_s: float = 25.0
+    tail_s: float | None = None
+    max_flights: int = 6
+    patterns: tuple | None = None
+
+    def __post_init__(self):
+        problem = OPTION_RANGES["tune"]["--duration"].problem(self.duration_s)  # what `tune --duration` takes
+        if problem:
+            raise LavctlError(f"duration_s: {problem}")
+        tail = self.tail_s
+        if tail is not None and not (isinstance(tail, (int, float)) and not isinstance(tail, bool)
+                                     and math.isfinite(tail) and tail > 0):
+            raise LavctlError(f"tail_s must be a positive time in s, got {tail!r}")
+        if tail is not None and tail > self.duration_s:
+            raise LavctlError(f"tail_s {tail:g} s is longer than the flight (duration_s {self.duration_s:g} s)")
+        if isinstance(self.max_flights, bool) or not isinstance(self.max_flights, int) or self.max_flights < 1:
+            raise LavctlError(f"max_flights must be a positive integer, got {self.max_flights!r}")
+        if self.patterns is not None:
+            from .closed_loop import TABLE4
+
+            pats = tuple(self.patterns)
+            if not pats or any(isinstance(p, bool) or p not in TABLE4 for p in pats):
+                raise LavctlError(f"patterns must be Table 4 pattern numbers ({min(TABLE4)}-{max(TABLE4)}), got "
+                                  f"{self.patterns!r}")
+            object.__setattr__(self, "patterns", pats)
+        object.__setattr__(self, "duration_s", float(self.duration_s))
+        object.__setattr__(self, "tail_s", float(min(5.0, self.duration_s / 3.0) if tail is None else tail))
+
+    def patterns_for(self, axis: str) -> tuple:
+        """The patterns an axis is flown on."""
+        return self.patterns or (AXIS_PATTERN[axis],)
+
+    def describe(self, axis: str | None = None) -> str:
+        """The criterion in one line, as every tuning result prints it."""
+        pats = (f"pattern {', '.join(map(str, self.patterns_for(axis)))}" if axis or self.patterns
+                else "each axis's Table 4 pattern (pitch 1, roll 2, yaw 7)")
+        return (f"flights of {self.duration_s:g} s on {pats} from the hover trim at the analysis pose (roll joints "
+                f"lowered 30 deg), judged over the last {self.tail_s:g} s: the least worst tail error among at most "
+                f"{self.max_flights} candidates whose actuators do not saturate, settling breaking ties")
+
+    def to_dict(self) -> dict:
+        return {"duration_s": self.duration_s, "tail_s": self.tail_s, "max_flights": self.max_flights,
+                "patterns": None if self.patterns is None else list(self.patterns)}
+
+
+#: The criterion ``lavctl tune --in-flight``, the report and :meth:`Designer.tune_in_flight` use by default.
+CRITERION = FlightCriterion()
 
 
 class Designer:
@@ -187,9 +264,9 @@ class Designer:
 
 
     def tune_in_flight(self, axis: str, *, base: Gains | None = None, linear: AxisTuning | None = None,
-                       patterns=None, duration_s: float = 25.0, tail_s: float = 5.0, max_flights: int = 6,
-                       pm_deg: float | None = None, gm_db: float = DEFAULT_GM_DB, compile: bool = True,
-                       design_filter: bool = True, progress=None) -> "FlightTuning":
+                       criterion: FlightCriterion | None = None, pm_deg: float | None = None,
+                       gm_db: float = DEFAULT_GM_DB, compile: bool = True, design_filter: bool = True,
+                       progress=None) -> "FlightTuning":
         """The linear design refined in the nonlinear flight: least friction limit cycle within the margins.
 
         The linear tuner (:meth:`tune`) cannot see the servos' stick-slip, which
@@ -202,7 +279,9 @@ class Designer:
         axis's patterns at the analysis's operating point; the one with the
         smallest worst tail error (a limit cycle's swing or a leg stuck off
         target) whose actuators are not saturated
-        (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. The linear
+        (:meth:`lavctl.metrics.ActuatorMetrics.saturation`) wins. How the flights
+        are flown and judged is ``criterion`` (:class:`FlightCriterion`; its
+        defaults are what ``lavctl tune --in-flight`` and the report use). The linear
         design is always among those flown, and so are the starting gains where
         they meet the same margins. ``design_filter=False`` keeps the linear
         design's filter time constant in every candidate. Every candidate flies
@@ -214,22 +293,17 @@ class Designer:
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
         check_targets(pm_deg=pm_deg, gm_db=gm_db)
-        problem = OPTION_RANGES["tune"]["--duration"].problem(duration_s)  # what `tune --duration` takes
-        if problem:
-            raise LavctlError(f"duration_s: {problem}")
-        if not (isinstance(tail_s, (int, float)) and math.isfinite(tail_s) and tail_s > 0):
-            raise LavctlError(f"tail_s must be a positive time in s, got {tail_s!r}")
-        if tail_s > duration_s:
-            raise LavctlError(f"tail_s {tail_s:g} s is longer than the flight (duration_s {duration_s:g} s)")
-        if isinstance(max_flights, bool) or not isinstance(max_flights, int) or max_flights < 1:
-            raise LavctlError(f"max_flights must be a positive integer, got {max_flights!r}")
+        criterion = CRITERION if criterion is None else criterion
+        if not isinstance(criterion, FlightCriterion):
+            raise LavctlError(f"criterion must be a FlightCriterion, got {type(criterion).__name__}")
+        duration_s, tail_s, max_flights = criterion.duration_s, criterion.tail_s, criterion.max_flights
         base = base or self.vehicle.params.gains
         linear = linear or self.tune(axis, base=base, pm_deg=pm_deg, gm_db=gm_db, design_filter=design_filter,
                                      raise_on_impossible=False)
         if linear.tuned is None:
             raise ValueError(f"{axis}: no linear design to refine: {linear.error}")
         pm = linear.pm_deg if pm_deg is None else pm_deg  # the margins the linear design kept
-        patterns = tuple(patterns or (AXIS_PATTERN[axis],))
+        patterns = criterion.patterns_for(axis)
         lim = self.limits(axis)
         kp_max = lim.torque_bound_N_m / lim.amplitude_rad
         plant = self.model.axis_plant(axis)
@@ -290,7 +364,7 @@ class Designer:
                    f"{best.residual_oscillation_deg:.3f} deg peak to peak"
                    + ("" if ok else "; every candidate saturates its actuators")
                    + (f"; {len(departed)} left the flight envelope and lost" if departed else ""))
-        return FlightTuning(axis, best, analysis, tuple(candidates), linear, patterns, duration_s, tail_s, message)
+        return FlightTuning(axis, best, analysis, tuple(candidates), linear, criterion, message)
 
 
 #: Table 4 pattern of each axis: its smallest step (pitch 5 deg, roll 5 deg, yaw 10 deg), the one
@@ -325,10 +399,24 @@ class FlightTuning:
     analysis: object  # LoopAnalysis of the chosen gains
     candidates: tuple
     linear: AxisTuning
-    patterns: tuple
-    duration_s: float
-    tail_s: float
+    criterion: FlightCriterion
     message: str
+
+    @property
+    def patterns(self) -> tuple:
+        return self.criterion.patterns_for(self.axis)
+
+    @property
+    def duration_s(self) -> float:
+        return self.criterion.duration_s
+
+    @property
+    def tail_s(self) -> float:
+        return self.criterion.tail_s
+
+    def describe(self) -> str:
+        """The outcome, the criterion it was judged by, and the candidates (:meth:`candidates_table`)."""
+        return "\n".join([self.message, f"criterion: {self.criterion.describe(self.axis)}", self.candidates_table()])
 
     def __repr__(self) -> str:
         c = self.chosen
@@ -355,7 +443,8 @@ class FlightTuning:
     def to_dict(self) -> dict:
         return {"axis": self.axis, "chosen": self.chosen.to_dict(), "analysis": self.analysis.to_dict(),
                 "candidates": [c.to_dict() for c in self.candidates], "patterns": list(self.patterns),
-                "duration_s": self.duration_s, "tail_s": self.tail_s, "message": self.message}
+                "duration_s": self.duration_s, "tail_s": self.tail_s, "criterion": self.criterion.to_dict(),
+                "message": self.message}
 
 
 def _candidate(axis, kp, kd, tf, flights, patterns, tail_s) -> FlightCandidate:

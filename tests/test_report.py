@@ -279,3 +279,25 @@ def test_the_reachable_section_says_when_the_exact_set_cannot_be_built(tmp_path,
     assert rows[0]["area"].startswith("not available: the reachable set") and rows[0]["area"].endswith("the set")
     assert summary["reachable"]["NLP allocation (exact)"] == {"exact": None, "not_available": rows[0]["area"][15:]}
     assert float(rows[1]["area"]) > 0 and (tmp_path / "r" / "figures" / "reachable_cog.png").stat().st_size > 0
+
+
+def test_the_three_routes_tune_the_same_roll_gains_by_one_criterion(report, designer, capsys):
+    """The report, ``lavctl tune roll --in-flight`` and ``Designer.tune_in_flight`` (docs/python.md's
+    recipe) judge by lavctl.tuning.CRITERION and pick the same gains: they once flew 10, 25 and 30 s
+    with two tail windows and picked kp 0.163 / kd 0.117 against 0.109 / 0.176."""
+    from lavctl.tuning import CRITERION
+
+    summary = json.loads((report / "summary.json").read_text(encoding="utf-8"))
+    by_report = summary["tuning"]["roll"]["in_flight"]
+    assert by_report["criterion"] == CRITERION.to_dict()
+    assert main(["tune", "roll", "--in-flight", "--json"]) == 0
+    by_cli = json.loads(capsys.readouterr().out)
+    assert by_cli["criterion"] == CRITERION.to_dict() and by_cli["in_flight"]["criterion"] == CRITERION.to_dict()
+    by_python = designer.tune_in_flight("roll").chosen
+    for route in (by_cli["in_flight"]["chosen"], by_python.to_dict()):
+        assert (route["kp"], route["kd"], route["tf"]) == (by_report["chosen"]["kp"], by_report["chosen"]["kd"],
+                                                            by_report["chosen"]["tf"])
+    # The CLI's check flight of the tuned gains is the chosen candidate's flight: the same tail error.
+    tuned = by_cli["gain_sets"][-1]
+    assert tuned["flight"]["metrics"]["max_tail_error_deg"] == pytest.approx(by_report["chosen"]["max_tail_error_deg"],
+                                                                  abs=1e-9)

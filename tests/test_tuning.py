@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from lavctl import AxisGains, LavctlError, analyze_axis, load_gains
-from lavctl.tuning import (analytic_pd, fastest_settling, measured_response, nonlinear_comparison,
-                           tune_axis, with_axis)
+from lavctl.tuning import (CRITERION, FlightCriterion, analytic_pd, fastest_settling, measured_response,
+                           nonlinear_comparison, tune_axis, with_axis)
 
 from .test_axis_loops import double_integrator
 
@@ -103,7 +103,7 @@ def test_pitch_tuning_is_no_worse_than_table3_on_the_linear_model_and_in_flight(
     assert 0.9 < t.limits.kp_min < 1.0 and t.tuned.kp >= t.limits.kp_min * (1 - 1e-3)
     # The linear design settles faster with less kd, and that lets the friction cycle grow:
     # the in-flight refinement, where Table 3's gains compete too, is never worse in flight.
-    f = designer.tune_in_flight("pitch", linear=t, max_flights=3)
+    f = designer.tune_in_flight("pitch", linear=t, criterion=FlightCriterion(max_flights=3))
     table3 = [c for c in f.candidates if (c.kp, c.kd) == (1.0, 0.5)]
     assert len(table3) == 1
     assert f.chosen.residual_oscillation_deg <= table3[0].residual_oscillation_deg
@@ -122,7 +122,8 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
         return fly(self, *args, **kwargs)
 
     monkeypatch.setattr(ClosedLoop, "fly", first_departs)
-    f = designer.tune_in_flight("pitch", linear=pitch_tuning, max_flights=2, duration_s=2.0, tail_s=0.5)
+    f = designer.tune_in_flight("pitch", linear=pitch_tuning,
+                                criterion=FlightCriterion(max_flights=2, duration_s=2.0, tail_s=0.5))
     assert len(calls) == 2 and len(f.candidates) == 1  # the first candidate dropped, the second flown and chosen
     assert f.chosen is f.candidates[0] and "1 left the flight envelope and lost" in f.message
 
@@ -131,7 +132,8 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
 
     monkeypatch.setattr(ClosedLoop, "fly", always)
     with pytest.raises(SimulationError, match=r"^pitch: every candidate left the flight envelope \(kp .*roll 81 deg"):
-        designer.tune_in_flight("pitch", linear=pitch_tuning, max_flights=2, duration_s=2.0, tail_s=0.5)
+        designer.tune_in_flight("pitch", linear=pitch_tuning,
+                                criterion=FlightCriterion(max_flights=2, duration_s=2.0, tail_s=0.5))
 
 
 def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_bound(designer):
@@ -169,15 +171,32 @@ def test_tuning_targets_no_loop_can_have_are_refused_naming_the_argument(designe
 @pytest.mark.parametrize("kwargs, message", [
     ({"pm_deg": float("-inf")}, "pm_deg: must be finite, got -inf"),
     ({"gm_db": -3.0}, r"gm_db: must be in \[0, 60\] dB"),
+    ({"criterion": "25 s"}, "criterion must be a FlightCriterion, got str"),
+])
+def test_in_flight_tuning_refuses_bad_targets_before_flying(designer, kwargs, message):
+    with pytest.raises(LavctlError, match=message):
+        designer.tune_in_flight("roll", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
     ({"duration_s": 0.0}, r"duration_s: must be in \(0, 10000\] s, got 0"),
     ({"duration_s": 1e7}, r"duration_s: must be in \(0, 10000\] s, got 1e\+07"),
     ({"tail_s": float("nan")}, "tail_s must be a positive time in s, got nan"),
     ({"tail_s": 30.0}, r"tail_s 30 s is longer than the flight \(duration_s 25 s\)"),
     ({"max_flights": 0}, "max_flights must be a positive integer, got 0"),
+    ({"patterns": (9,)}, r"patterns must be Table 4 pattern numbers \(1-8\), got \(9,\)"),
 ])
-def test_in_flight_tuning_refuses_bad_targets_before_flying(designer, kwargs, message):
+def test_a_flight_criterion_refuses_what_no_flight_can_be(kwargs, message):
     with pytest.raises(LavctlError, match=message):
-        designer.tune_in_flight("roll", **kwargs)
+        FlightCriterion(**kwargs)
+
+
+def test_the_criterion_measures_5_s_or_a_third_of_a_shorter_flight_and_says_so():
+    assert CRITERION == FlightCriterion() and (CRITERION.duration_s, CRITERION.tail_s) == (25.0, 5.0)
+    assert FlightCriterion(duration_s=9.0).tail_s == 3.0
+    text = CRITERION.describe("roll")
+    assert text.startswith("flights of 25 s on pattern 2 from the hover trim at the analysis pose")
+    assert "judged over the last 5 s" in text and "at most 6 candidates" in text
 
 
 def test_an_unreachable_settling_target_names_the_bound(designer):

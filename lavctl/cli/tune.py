@@ -25,7 +25,7 @@ from ._args import (check_writable, json_argument, model_argument, nonnegative_f
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
 from ._text import AXES_ORDER, pose_dict, pose_text, print_json
 
-__all__ = ["add_parser", "run", "TAIL_S"]
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(sub, name: str) -> argparse.ArgumentParser:
@@ -58,7 +58,9 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
                    help="keep the starting gains' derivative filter instead of designing one")
     p.add_argument("--in-flight", action="store_true",
                    help="refine the linear design in nonlinear flights (least limit cycle, actuators not saturated)")
-    p.add_argument("--duration", type=positive_float, default=30.0, metavar="S", help="length of each check flight, s")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="length of each flight, the in-flight candidates' and the check flights', s (default 25: "
+                        "lavctl.tuning.FlightCriterion's); the last 5 s, or a third of a shorter flight, are measured")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="write the tuned gains (all three axes) as a gains file")
     model_argument(p)
@@ -85,14 +87,15 @@ def run(args) -> int:
     from ..linear import analyze_axis
     from ..closed_loop import TABLE4
     from ..params import load_gains, write_gains
-    from ..tuning import AXIS_PATTERN, Designer, with_axis
+    from ..tuning import AXIS_PATTERN, CRITERION, Designer, FlightCriterion, with_axis
 
     if args.robust is not None:
         return _tune_robust(args)
 
     axis = _axis_name(args)
     announce_compiles()
-    check_flight(args.duration, CONTROL_DT, duration_name="--duration", dt_name="control period")
+    criterion = CRITERION if args.duration is None else FlightCriterion(duration_s=args.duration)
+    check_flight(criterion.duration_s, CONTROL_DT, duration_name="--duration", dt_name="control period")
     vehicle = load_vehicle(args.model)
     table3 = vehicle.params.gains
     file_gains = load_gains(args.gains) if args.gains is not None else None  # refused before any work
@@ -106,7 +109,8 @@ def run(args) -> int:
     kp, kd, tf, tuned_analysis = t.kp, t.kd, t.tf, t.analysis
     in_flight = None
     if args.in_flight:
-        in_flight = designer.tune_in_flight(axis, base=base, linear=result, pm_deg=args.pm, gm_db=args.gm,
+        in_flight = designer.tune_in_flight(axis, base=base, linear=result, criterion=criterion, pm_deg=args.pm,
+                                            gm_db=args.gm,
                                             design_filter=not args.no_filter,
                                             progress=ProgressBar("flying candidates", not args.json))
         c = in_flight.chosen
@@ -135,9 +139,9 @@ def run(args) -> int:
         if twin is not None:  # identical gains fly the identical flight
             flights[label], same_as[label] = flights[twin], twin
             continue
-        flights[label] = loop.fly(np.radians(TABLE4[pattern]), args.duration, x0=setup["x0"], gains=gains)
+        flights[label] = loop.fly(np.radians(TABLE4[pattern]), criterion.duration_s, x0=setup["x0"], gains=gains)
     pose = pose_text(designer.pose)
-    tail = _tail(args.duration)
+    tail = criterion.tail_s
     wrote = None
     if args.out is not None:
         header = (f"lavctl tune {axis} ({vehicle.params.name}): {axis} tuned for GM >= {args.gm:g} dB both ways"
@@ -148,8 +152,8 @@ def run(args) -> int:
     lim = result.limits
     if args.json:
         print_json({
-            "model": vehicle.params.path, "axis": axis, "pattern": pattern, "duration_s": args.duration,
-            "tail_s": tail, "pose": pose_dict(designer.pose),
+            "model": vehicle.params.path, "axis": axis, "pattern": pattern, "duration_s": criterion.duration_s,
+            "tail_s": tail, "criterion": criterion.to_dict(), "pose": pose_dict(designer.pose),
             "targets": {"gm_db": args.gm, "pm_deg": args.pm, "design_filter": not args.no_filter},
             "limits": result.to_dict()["limits"], "notes": list(t.notes),
             "gain_sets": [{"label": label, "source": source,
@@ -166,8 +170,9 @@ def run(args) -> int:
           f"targets GM >= {args.gm:g} dB both ways, PM >= "
           + (f"{args.pm:g} deg" if args.pm is not None else "the starting gains' (45 deg where their loop is unstable)")
           + ("" if not args.no_filter else "; derivative filter kept as given"))
-    print(f"pattern {pattern} ({ref}, {args.duration:g} s) flown at the analysis pose: {pose}, from the hover trim "
-          "and with the allocation the linear analysis uses")
+    print(f"pattern {pattern} ({ref}, {criterion.duration_s:g} s) flown at the analysis pose: {pose}, from the "
+          "hover trim and with the allocation the linear analysis uses")
+    print(f"criterion: {criterion.describe(axis)}")
     for label, source, g, a in sets:
         ga = getattr(g, axis)
         print(f"{label}: kp {ga.kp:.4g} N*m/rad, kd {ga.kd:.4g} N*m*s/rad, derivative filter "
@@ -278,10 +283,3 @@ def _axis_name(args) -> str:
     return axis
 
 
-#: Tail of a flight over which oscillation and effort are measured, s (at most a third of the flight).
-TAIL_S = 5.0
-
-
-def _tail(duration_s: float) -> float:
-    """The measuring window: :data:`TAIL_S`, or a third of a shorter flight (the step itself stays out)."""
-    return min(TAIL_S, duration_s / 3.0)
