@@ -92,7 +92,13 @@ class StepMetrics:
     max_other_axes_deg: float
 
     def to_dict(self) -> dict:
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
+        """The metrics, None where undefined, and ``why_undefined``: what each None means."""
+        d = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
+        why = {"rise_time_s": "90 % of the reference never reached",
+               "settling_time_s": "the response does not stay within 2 % of the reference to the end",
+               "steady_state_error_deg": "no steady state: the tail swings over more than the 2 % band's width"}
+        d["why_undefined"] = {k: text for k, text in why.items() if d[k] is None}
+        return d
 
 
 def _crossing_time(t, y, level):

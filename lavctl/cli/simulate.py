@@ -164,14 +164,15 @@ def _allocate_parser(sub) -> argparse.ArgumentParser:
         nearest reachable CoG is allocated).
         """, """
         lavctl allocate --gx 0.010 --gy 0.003
-        lavctl allocate --gx 0.005 --gy -0.002 --prev=0,0,0,0,-10,-10,-10,-10 --solver fast""")
+        lavctl allocate --gx 0.005 --gy -0.002 --prev=0,0,0,0,-10,-10,-10,-10 --solver ipopt""")
     p.add_argument("--gx", type=finite_float, required=True, metavar="M", help="reference CoG, forward, m")
     p.add_argument("--gy", type=finite_float, required=True, metavar="M", help="reference CoG, to the left, m")
     p.add_argument("--prev", type=_parse_angles, default=None, metavar="DEG,...",
                    help="previous angles the motion cost is measured from, deg: yaw FL,FR,RL,RR then roll "
                         "FL,FR,RL,RR (default: the nominal pose)")
-    p.add_argument("--solver", choices=("fast", "ipopt"), default="ipopt",
-                   help="ipopt (the reference) or fast (the closed loop's solver)")
+    p.add_argument("--solver", choices=("fast", "ipopt"), default="fast",
+                   help="fast (the closed loop's solver, and NlpAllocation.solve's default) or ipopt (the reference, "
+                        "from the same start)")
     model_argument(p)
     json_argument(p)
     return p
