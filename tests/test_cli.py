@@ -646,14 +646,31 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
 
 
 @pytest.mark.slow  # tunes yaw (a 60 s linear step per evaluation) and flies two gain sets: 20-30 s here
-def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params):
+def test_tune_yaw_writes_gains_that_load_back_and_reports_each_set(capsys, tmp_path, designer, params, monkeypatch):
     from lavctl import analyze_axis, load_gains
 
+    import lavctl.cli.tune as tune_cli
+
+    stages = []
+
+    class Recorder:
+        def __init__(self, label, enabled):
+            stages.append(("enabled", enabled))
+
+        def __call__(self, fraction, stage=None):
+            stages.append((round(fraction, 3), stage))
+
+    monkeypatch.setattr(tune_cli, "ProgressBar", Recorder)
     out = tmp_path / "tuned.toml"
     assert main(["tune", "yaw", "--model", str(PROTOTYPE), "--duration", "8", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     _assert_plain(text)
     assert "flown at the analysis pose: roll joints lowered 30 deg" in text and f"wrote {out}" in text
+    # Its stages go to a bar on a terminal's stderr only (not this test's): a log's stderr stays clean.
+    assert stages == [("enabled", False), (0.0, "designing yaw on the linear model at the analysis pose"),
+                      (0.8, "check flights of each gain set"), (1.0, "done")] and captured.err == ""
+    assert "criterion: flights of 8 s on pattern 7 " in text and "judged over the last 2.66667 s" in text
     for label in ("Table 3: kp 0.1 ", "tuned: kp "):
         assert label in text
     assert text.count("  linear: stable, GM") == 2 and text.count("worst servo") == 2

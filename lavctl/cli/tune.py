@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import math
+import sys
 import textwrap
 import os
 
@@ -102,6 +103,10 @@ def run(args) -> int:
     if args.out is not None:
         check_writable(args.out, inputs=(vehicle.params.path, args.gains))
     base = file_gains or table3
+    # A bar of the stages on a terminal's stderr (the whole run takes 10-30 s); none in a log or a pipe, whose
+    # stderr keeps to warnings and a refusal's one line.
+    progress = ProgressBar("tune", not args.json and sys.stderr.isatty())
+    progress(0.0, f"designing {axis} on the linear model at the analysis pose")
     designer = Designer(vehicle)
     result = designer.tune(axis, base=base, pm_deg=args.pm, wc=args.wc, settling_s=args.settling, gm_db=args.gm,
                            design_filter=not args.no_filter)
@@ -112,7 +117,7 @@ def run(args) -> int:
         in_flight = designer.tune_in_flight(axis, base=base, linear=result, criterion=criterion, pm_deg=args.pm,
                                             gm_db=args.gm,
                                             design_filter=not args.no_filter,
-                                            progress=ProgressBar("flying candidates", not args.json))
+                                            progress=lambda f: progress(0.4 + 0.4 * f, "flying candidates in flight"))
         c = in_flight.chosen
         kp, kd, tf, tuned_analysis = c.kp, c.kd, c.tf, in_flight.analysis
     tuned = with_axis(base, axis, kp, kd, tf)
@@ -130,6 +135,7 @@ def run(args) -> int:
                  "tuned " + ("in flight" if in_flight else "on the linear model"), tuned, tuned_analysis))
 
     pattern = AXIS_PATTERN[axis]
+    progress(0.8, "check flights of each gain set")
     setup = designer.flight_setup()
     flights, same_as = {}, {}
     # The in-flight tuner's loop flies every set: the gains are its run-time input.
@@ -140,6 +146,7 @@ def run(args) -> int:
             flights[label], same_as[label] = flights[twin], twin
             continue
         flights[label] = loop.fly(np.radians(TABLE4[pattern]), criterion.duration_s, x0=setup["x0"], gains=gains)
+    progress(1.0, "done")
     pose = pose_text(designer.pose)
     tail = criterion.tail_s
     wrote = None
