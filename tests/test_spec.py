@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from lavctl import LavctlError, load_params
+from lavctl import LavctlError, LavctlWarning, load_params
 from lavctl.exploration.sampling import MAX_CASES, Levels, LogNormal, Normal, Uniform
 from lavctl.exploration.spec import Requirement, SpecError, load_spec
 from lavctl.params import write_params
@@ -318,14 +319,32 @@ def test_the_docs_example_loads_and_samples(tmp_path):
 
     page = (REPO / "docs" / "sweep-spec.md").read_text(encoding="utf-8")
     example = re.search(r"^```toml\n(.*?)^```", page, re.S | re.M).group(1)
-    spec = load_spec(write(tmp_path, example))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LavctlWarning)  # its requirements are defined on every flight
+        spec = load_spec(write(tmp_path, example))
     assert spec.samples == 256 and [f.name for f in spec.flights] == ["pattern 1", "roll 5"]
+    assert spec.sampler == "lhs" and spec.parameters["leg.link_b.mass"] == Uniform(pytest.approx(0.040),
+                                                                                    pytest.approx(0.050))
     assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.002, -1.0, 1.0)  # mm -> m, truncated at +-1 m
     out = cases(spec)
     assert len(out) == 256 * 2 * 1
-    # Levels drawn equally often: Sobol's 256 points put 85 or 86 in each third of the axis.
+    # Levels drawn equally often: the Latin hypercube's 256 strata put 85 or 86 in each third of the axis.
     kp = [dict(c.values)["gains.pitch.kp"] for c in out if c.flight.name == "pattern 1"]
     assert sorted(kp.count(v) for v in (0.8, 1.0, 1.2)) == [85, 85, 86]
+
+
+def test_a_requirement_no_flight_defines_is_refused_and_one_some_do_not_is_warned(tmp_path):
+    base = ("[sweep]\nsamples = 2\n[[flight]]\npattern = 2\nduration = 1\n{more}"
+            "[[requirement]]\nmetric = \"pitch.settling_time_s\"\nmax = 1.5\n")
+    with pytest.raises(SpecError, match=r"requirement\[0\]\.metric: pitch\.settling_time_s is undefined on every "
+                                        r"flight: none steps pitch \(pattern 2\), so no case could meet it; "
+                                        r"step\.settling_time_s takes the worst stepped axis"):
+        load_spec(write(tmp_path, base.format(more="")))
+    with pytest.warns(LavctlWarning, match=r"requirement\[0\] \(pitch\.settling_time_s <= 1\.5\): "
+                                           r"pitch\.settling_time_s is undefined on 'pattern 2', which does not step "
+                                           r"pitch: every case of it fails it") as caught:
+        load_spec(write(tmp_path, base.format(more="[[flight]]\npattern = 1\nduration = 1\n"), "two.toml"))
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
 
 
 def test_allocation_weights_vary_only_with_the_nlp(tmp_path):

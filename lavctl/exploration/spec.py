@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import get_type_hints
@@ -25,11 +26,11 @@ from .. import units
 from ..bounds import MAX_SAMPLES, MIN_FLIGHT_PERIODS, model_range, number_problem
 from ..conventions import CONTROL_DT
 from ..dynamics.tunable import TUNABLE_PARAMETERS, nominal_value
-from ..errors import FileKeyError
+from ..errors import FileKeyError, LavctlWarning
 from ..identification.model_file import IdentifiedFileError, read_identified
 from ..params import Gains, VehicleParams
 from ..strict_toml import read_toml_text, show_key, suggest
-from .cases import ALLOCATION_PARAMETERS, GAIN_PARAMETERS, METRICS, FlightSpec
+from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_PARAMETERS, METRICS, FlightSpec
 from .sampling import MAX_CASES, SAMPLERS, IdentifiedBlock, IdentifiedColumn, Levels, LogNormal, Normal, Uniform
 
 __all__ = ["PARAMETER_NAMES", "MAX_TRUNCATED_MASS", "ALLOCATIONS", "DISTRIBUTIONS", "SpecError", "Requirement",
@@ -561,6 +562,28 @@ def _load_requirements(r: _Reader, data) -> tuple[Requirement, ...]:
     return tuple(out)
 
 
+def _check_requirements_defined(r: _Reader, requirements, flights) -> None:
+    """An axis's step metric is undefined (NaN, failing) on a flight that does not step that axis: refused
+    where no flight steps it (P = 0 by construction), warned about where some do not."""
+    for i, q in enumerate(requirements):
+        axis = q.metric.split(".")[0]
+        if axis not in AXES:
+            continue
+        k = AXES.index(axis)
+        unstepped = [f.name for f in flights if f.reference_rad[k] == 0.0]
+        step_metric = f"step.{q.metric.split('.', 1)[1]}"
+        hint = (f"; step.{q.metric.split('.', 1)[1]} takes the worst stepped axis of each flight"
+                if step_metric in METRICS else "")
+        if len(unstepped) == len(flights):
+            r.fail(f"requirement[{i}].metric", f"{q.metric} is undefined on every flight: none steps {axis} "
+                                               f"({', '.join(unstepped)}), so no case could meet it{hint}")
+        if unstepped:
+            warnings.warn(f"{r.path}: requirement[{i}] ({q.name}): {q.metric} is undefined on "
+                          f"{', '.join(repr(n) for n in unstepped)}, which do{'es' if len(unstepped) == 1 else ''} "
+                          f"not step {axis}: every case of {'it' if len(unstepped) == 1 else 'them'} fails it{hint}",
+                          LavctlWarning, stacklevel=2)
+
+
 def _canonical(obj):
     """JSON-ready, exact (floats by their hex), so equal content hashes equal."""
     if isinstance(obj, float):
@@ -645,6 +668,7 @@ def load_spec(path) -> SweepSpec:
                 r.fail(parameter_key(c.name), "is also varied by [identified]: give it in one place")
     gain_sets = _load_gain_sets(r, data, params)
     requirements = _load_requirements(r, data)
+    _check_requirements_defined(r, requirements, flights)
     if sampler == "grid":
         samples = math.prod(len(d.values) for d in parameters.values())
     cases = samples * len(flights) * len(gain_sets)
