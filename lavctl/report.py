@@ -241,8 +241,7 @@ def _margin_rows(label, a):
         f"{m.delay_margin_s * 1e3:.1f} ms ({m.delay_margin_samples:.0f} samples)"
     disk = "not computed" if m.disk_margin is None else \
         f"{m.disk_margin:.3g} (gain {m.disk_gain_margin_db:.1f} dB, phase {m.disk_phase_margin_deg:.1f} deg)"
-    crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: PM {c.phase_margin_deg:.1f} deg"
-                 for c in m.gain_crossovers]
+    crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: {c.margin_text()}" for c in m.gain_crossovers]
     crossings += [f"L real at {c.frequency_rad_s:.4g} rad/s ({c.where}): "
                   f"gain x{c.factor:.4g} ({c.db:+.1f} dB) reaches -1"
                   for c in m.phase_crossings if math.isfinite(c.frequency_rad_s)]

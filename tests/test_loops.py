@@ -143,3 +143,15 @@ def test_the_plots_take_the_loop_and_return_their_figures(pitch):
         lavctl.step_plot(pitch, 0.0)
     for f in (fig, fig2, fig3):
         plt.close(f)
+
+
+def test_a_crossover_past_minus_180_reads_as_a_distance_not_a_negative_margin():
+    # The three-crossover loop's middle crossover has the signed margin -157.78 deg (python-control's
+    # reference): a stable loop, so the text gives the distance from -180 deg and which side it is on.
+    from lavctl.linear.margins import loop_margins
+
+    m = loop_margins(REFERENCE["three crossovers"][0])
+    texts = [c.margin_text() for c in m.gain_crossovers]
+    assert texts[0] == "PM 97.6 deg" and texts[2] == "PM 134.7 deg"
+    assert texts[1] == ("PM 157.8 deg, on the far side of -180 deg (-1 a lead of 157.8 deg or a lag of 202.2 deg "
+                        "away)")

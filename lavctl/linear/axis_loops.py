@@ -154,10 +154,7 @@ class LoopAnalysis:
             for c in m.gain_crossovers:
                 worst = " (the phase margin quoted)" if c.frequency_rad_s == m.crossover_rad_s else ""
                 samples = f" ({c.delay_margin_samples:.1f} samples)" if c.delay_margin_samples is not None else ""
-                pm = c.phase_margin_deg
-                # A negative margin: L sits past -180 deg there, so -1 is a lead of |PM| or a lag of 360 - |PM| away.
-                sign = f" (-1 is a lead of {-pm:.1f} or a lag of {360 + pm:.1f} deg away)" if pm < 0 else ""
-                lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: PM {pm:.1f} deg{sign}, "
+                lines.append(f"  gain crossover {c.frequency_rad_s:.4g} rad/s: {c.margin_text()}, "
                              f"delay margin {c.delay_margin_s:.4g} s{samples}{worst}")
             if not m.gain_crossovers:
                 lines.append("  no gain crossover (|L| never crosses 1): no phase or delay margin")

@@ -81,6 +81,18 @@ class GainCrossover:
     delay_margin_s: float | None
     delay_margin_samples: float | None  # sampled loops only
 
+    def margin_text(self) -> str:
+        """The phase margin as a distance from -180 deg: ``"PM 64.5 deg"``, or for a crossover whose phase lies
+        past -180 deg (signed margin < 0), ``"PM 164.5 deg, on the far side of -180 deg (-1 a lead of 164.5 deg
+        or a lag of 195.5 deg away)"``; "" for a loop that is not stable."""
+        pm = self.phase_margin_deg
+        if pm is None:
+            return ""
+        if pm >= 0:
+            return f"PM {pm:.1f} deg"
+        return (f"PM {-pm:.1f} deg, on the far side of -180 deg (-1 a lead of {-pm:.1f} deg or a lag of "
+                f"{360 + pm:.1f} deg away)")
+
     def to_dict(self) -> dict:
         return {k: finite_or_none(getattr(self, k)) for k in
                 ("frequency_rad_s", "phase_margin_deg", "delay_margin_s", "delay_margin_samples")}
