@@ -37,6 +37,7 @@ import numpy as np
 from . import fileio
 from .conventions import AXES
 from .fileio import json_ready
+from .vehicle import model_label
 
 __all__ = ["DEFAULT_OUT", "ReportResult", "check_output_dir", "build_report"]
 
@@ -291,7 +292,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
                          comparison_cycle, prediction, measured_cycle)
     summary["findings"] = findings
     context = {
-        "vehicle": params.name, "description": params.description, "model_path": str(params.path),
+        "vehicle": params.name, "description": params.description, "model_path": model_label(params.path),
         "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
         "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
         "axes": axes_ctx, "findings": findings, "cycle_figures": cycle_figures,
@@ -379,7 +380,8 @@ def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
         else:
             tuned_gains = with_axis(tuned_gains, a, t.tuned.kp, t.tuned.kd, t.tuned.tf)
     changed = [a for a in AXES if getattr(tuned_gains, a) != getattr(base, a)]
-    header = (f"Tuned by lavctl {__version__} from {source} on {params.path}: linear design at the analysis pose "
+    header = (f"Tuned by lavctl {__version__} from {source} on {model_label(params.path)}: linear design at the "
+              "analysis pose "
               f"(roll joints lowered {LINEAR_POSE_ROLL_DEG:g} deg), pitch and roll refined in flight.\n"
               f"kp in N*m/rad, kd in N*m*s/rad, tf in s. Fly it: lavctl simulate --gains tuned_gains.toml")
     (w.folder / "data" / "tuned_gains.toml").write_text(gains_to_toml(tuned_gains, header), encoding="utf-8")

@@ -43,6 +43,23 @@ def _builtin_dir():
         return Path(__file__).resolve().parent.parent / "models"
 
 
+def model_label(path) -> str:
+    """How pages and headers name a model file: ``built-in prototype`` for a shipped one, else the path
+    relative to the working folder when it lies under it, else the absolute path (never a site-packages
+    path nobody typed)."""
+    p = Path(path).resolve()
+    try:
+        builtin = Path(str(_builtin_dir())).resolve()
+    except (OSError, TypeError):
+        builtin = None
+    if builtin is not None and p.parent == builtin:
+        return f"built-in {p.stem}"
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def builtin_models() -> list[str]:
     """Names of the vehicle files shipped with lavctl."""
     return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))

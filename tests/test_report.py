@@ -301,3 +301,40 @@ def test_the_three_routes_tune_the_same_roll_gains_by_one_criterion(report, desi
     tuned = by_cli["gain_sets"][-1]
     assert tuned["flight"]["metrics"]["max_tail_error_deg"] == pytest.approx(by_report["chosen"]["max_tail_error_deg"],
                                                                   abs=1e-9)
+
+
+def test_the_sweep_spec_example_passes_with_the_reports_tuned_gains(report, tmp_path):
+    """docs/sweep-spec.md's example, with the report's tuned gains uncommented, at 6 samples: the tuned
+    gains meet both requirements (P > 0), Table 3's saturate in every flight (P = 0). The example once
+    could not pass for any gains (a pitch metric on a roll flight)."""
+    import re
+    import shutil
+
+    from lavctl import load_spec, run_sweep
+
+    from .conftest import REPO
+
+    page = (REPO / "docs" / "sweep-spec.md").read_text(encoding="utf-8")
+    example = re.search(r"^```toml\n(.*?)^```", page, re.S | re.M).group(1)
+    (tmp_path / "reports" / "data").mkdir(parents=True)
+    shutil.copy(report / "data" / "tuned_gains.toml", tmp_path / "reports" / "data" / "tuned_gains.toml")
+    text = example.replace("samples = 256", "samples = 6").replace("# [[gains]]\n# file", "[[gains]]\nfile")
+    assert text.count("[[gains]]") == 2
+    (tmp_path / "spec.toml").write_text(text, encoding="utf-8")
+    result = run_sweep(load_spec(tmp_path / "spec.toml"), tmp_path / "out", workers=1, progress=False, page=False)
+    every = {p.gain_set: p for p in result.probabilities if p.flight is None and p.requirement == "all requirements"}
+    assert every["tuned_gains"].successes > 0 and every["table3"].successes == 0
+
+
+def test_the_page_names_the_model_as_the_user_knows_it(report, tmp_path, monkeypatch):
+    from lavctl.vehicle import model_label
+
+    from .conftest import PROTOTYPE
+
+    assert "Model file: <code>built-in prototype</code>" in (report / "index.html").read_text(encoding="utf-8")
+    copy = tmp_path / "sub" / "mine.toml"
+    copy.parent.mkdir()
+    copy.write_bytes(PROTOTYPE.read_bytes())
+    assert model_label(copy) == str(copy.resolve())  # outside the working folder: absolute
+    monkeypatch.chdir(tmp_path)
+    assert model_label(copy) == "sub/mine.toml"  # under it: relative, as typed
