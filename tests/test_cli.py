@@ -106,8 +106,10 @@ def test_simulate_json_reports_metrics_and_allocation(capsys):
     pitch = data["metrics"]["pitch"]
     assert set(pitch) == {"reference_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
                           "steady_state_error_deg", "residual_oscillation_deg", "max_tail_error_deg",
-                          "max_other_axes_deg"}
+                          "max_other_axes_deg", "why_undefined"}
     assert 0.3 < pitch["rise_time_s"] < 2.0
+    # Each metric left undefined says why (a 2 s flight of pitch settles, so none here has to).
+    assert set(pitch["why_undefined"]) == {k for k, v in pitch.items() if v is None}
 
 
 def test_simulate_writes_csv_and_a_table(capsys, tmp_path):

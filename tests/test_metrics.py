@@ -223,3 +223,13 @@ def test_bad_actuator_input_names_the_argument(change, message):
     kw = {k: v for k, v in change.items() if k not in sig and k != "t"}
     with pytest.raises(ValueError, match=message):
         _flat(change.get("t", t), sig, **kw)
+
+
+def test_an_undefined_metric_says_why_in_its_dict():
+    from lavctl import StepMetrics
+
+    nan = float("nan")
+    d = StepMetrics(5.0, 0.8, 3.0, nan, nan, 0.4, 0.3, 0.01).to_dict()
+    assert d["settling_time_s"] is None and d["steady_state_error_deg"] is None and d["rise_time_s"] == 0.8
+    assert set(d["why_undefined"]) == {"settling_time_s", "steady_state_error_deg"}
+    assert d["why_undefined"]["steady_state_error_deg"].startswith("no steady state")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 
@@ -338,3 +339,57 @@ def test_the_page_names_the_model_as_the_user_knows_it(report, tmp_path, monkeyp
     assert model_label(copy) == str(copy.resolve())  # outside the working folder: absolute
     monkeypatch.chdir(tmp_path)
     assert model_label(copy) == "sub/mine.toml"  # under it: relative, as typed
+
+
+#: A documented figure checked against the report: ``NUMBER<!--fig PATH[*FACTOR]-->``, PATH a dotted path
+#: into summary.json (list items by index). The figure must equal the report's value rounded to the
+#: digits the text shows (half a unit in its last digit: a page quotes what it rounds).
+FIGURE = re.compile(r"(-?\d+(?:\.\d+)?)<!--fig ([\w.]+)(?:\*([\d.e+-]+))?-->")
+
+
+def figure_problems(text: str, summary: dict, where: str) -> list[str]:
+    """Each marked figure of ``text`` that the report does not give, as ``where: PATH: text X, report Y``."""
+    problems = []
+    for m in FIGURE.finditer(text):
+        shown, path, factor = m.group(1), m.group(2), float(m.group(3) or 1.0)
+        value = summary
+        for part in path.split("."):
+            if isinstance(value, list):
+                value = value[int(part)]
+            else:
+                value = value.get(part) if isinstance(value, dict) else None
+        if not isinstance(value, (int, float)):
+            problems.append(f"{where}: {path}: the report has no number there ({value!r})")
+            continue
+        decimals = len(shown.split(".")[1]) if "." in shown else 0
+        if abs(float(shown) - value * factor) > 0.5 * 10.0 ** -decimals * (1 + 1e-9):
+            problems.append(f"{where}: {path}: the text says {shown}, the report {value * factor:.{decimals + 2}f}")
+    return problems
+
+
+def test_the_docs_figures_are_the_reports(report):
+    from .conftest import REPO
+
+    summary = json.loads((report / "summary.json").read_text(encoding="utf-8"))
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    marked = {p.name: len(FIGURE.findall(p.read_text(encoding="utf-8"))) for p in pages}
+    assert marked["linear-analysis.md"] >= 23  # the margins table of Table 3 and the actuator figures
+    problems = [q for p in pages for q in figure_problems(p.read_text(encoding="utf-8"), summary, p.name)]
+    assert not problems, "\n".join(problems)
+
+
+def test_a_documented_figure_changed_by_hand_fails_the_check(report):
+    from .conftest import REPO
+
+    summary = json.loads((report / "summary.json").read_text(encoding="utf-8"))
+    text = (REPO / "docs" / "linear-analysis.md").read_text(encoding="utf-8")
+    assert figure_problems(text, summary, "page") == []
+    marker = "<!--fig axes.pitch.table3.gain_margin_db-->"
+    edited = text.replace(f"34.9{marker}", f"35.9{marker}")
+    assert edited != text
+    assert figure_problems(edited, summary, "page") == [
+        f"page: axes.pitch.table3.gain_margin_db: the text says 35.9, the report "
+        f"{summary['axes']['pitch']['table3']['gain_margin_db']:.3f}"]
+    unknown = text.replace("<!--fig axes.pitch.table3.disk_margin-->", "<!--fig axes.pitch.table3.disk_margn-->")
+    assert figure_problems(unknown, summary, "page") == ["page: axes.pitch.table3.disk_margn: the report has no "
+                                                         "number there (None)"]

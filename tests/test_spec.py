@@ -325,7 +325,7 @@ def test_the_docs_example_loads_and_samples(tmp_path):
     assert spec.samples == 256 and [f.name for f in spec.flights] == ["pattern 1", "roll 5"]
     assert spec.sampler == "lhs" and spec.parameters["leg.link_b.mass"] == Uniform(pytest.approx(0.040),
                                                                                     pytest.approx(0.050))
-    assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.002, -1.0, 1.0)  # mm -> m, truncated at +-1 m
+    assert spec.parameters["body.cog_offset_x"] == Normal(0.0, 0.0003, -1.0, 1.0)  # mm -> m, truncated at +-1 m
     out = cases(spec)
     assert len(out) == 256 * 2 * 1
     # Levels drawn equally often: the Latin hypercube's 256 strata put 85 or 86 in each third of the axis.
