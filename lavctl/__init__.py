@@ -69,7 +69,7 @@ _EXPORTS: dict[str, str] = {
     "analyze_axis": "linear", "loop_margins": "linear", "LoopMargins": "linear", "actuator_loops": "linear",
     "command_noise": "linear", "sweep_poses": "linear", "predict_limit_cycle": "linear",
     "axis_loop": "linear", "AxisLoop": "linear", "margin": "linear", "stability_margins": "linear",
-    "bode_plot": "plotting", "nyquist_plot": "plotting", "step_plot": "plotting",
+    "bode_plot": "plotting", "nyquist_plot": "plotting", "step_plot": "plotting", "plot_flight": "plotting",
     # tuning
     "Designer": "tuning", "with_axis": "tuning",
     # identification
@@ -87,7 +87,7 @@ _EXPORTS: dict[str, str] = {
 
 #: The public names (the keys of ``_EXPORTS``; tests/test_layout.py holds the two equal).
 __all__ = ["AXES", "ActuatorMetrics", "AllocationOptions", "AnalysisPoint", "AxisGains", "AxisLoop", "CONTROL_DT",
-    "ClosedLoop", "axis_loop", "bode_plot", "margin", "nyquist_plot", "stability_margins", "step_plot",
+    "ClosedLoop", "axis_loop", "bode_plot", "margin", "nyquist_plot", "plot_flight", "stability_margins", "step_plot",
     "DataFileError", "Designer", "FileKeyError", "FlightResult", "Gains", "HoverTrim", "IdentificationResult",
     "JOINTS", "LEGS", "LavctlError", "LavctlWarning", "LedCamera", "LegExperiment", "LegResponse", "LinearModel",
     "LoopMargins", "ModelFileError", "NlpAllocation", "SimulationError", "SpecError", "StepMetrics", "SweepSpec",
@@ -133,7 +133,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
                                  read_leg_experiment, synthesize_experiment, write_identified_model)
     from .leg_response import LegResponse, rest_offset_band, simulate_leg
     from .linear import AxisLoop, axis_loop, margin, stability_margins
-    from .plotting import bode_plot, nyquist_plot, step_plot
+    from .plotting import bode_plot, nyquist_plot, plot_flight, step_plot
     from .linear import (AnalysisPoint, LinearModel, LoopMargins, actuator_loops, analysis_point, analyze_axis,
                          command_noise, linearize, loop_margins, predict_limit_cycle, sweep_poses)
     from .metrics import ActuatorMetrics, StepMetrics

@@ -266,8 +266,17 @@ def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):
     return ax.figure
 
 
-def plot_flight(result, title, ax=None):
-    """Pitch, roll and yaw (deg) of a flight against their references; returns the figure."""
+def plot_flight(result, title=None, ax=None):
+    """Pitch, roll and yaw (deg) of a flight against their references; returns the figure.
+
+    Parameters
+    ----------
+    result : lavctl.FlightResult
+        A flight (:meth:`lavctl.ClosedLoop.fly`, :func:`lavctl.simulate`).
+    title : str, optional
+        Default: the references, ``"step to pitch 5, roll 0, yaw 0 deg"``.
+    ax : Axes, optional
+    """
     import math
 
     import matplotlib.pyplot as plt
@@ -278,7 +287,9 @@ def plot_flight(result, title, ax=None):
         _, ax = plt.subplots(figsize=(7.0, 3.8), layout="constrained")
     for k, (axis, color) in enumerate(zip(AXES, ("C0", "C1", "C2"))):
         ax.plot(result.t, np.degrees(result.attitude[:, k]), color=color, lw=1.3, label=axis)
-        ax.axhline(math.degrees(result.reference[k]), color=color, ls="--", lw=0.8)
+        ax.axhline(math.degrees(result.reference[k]), color=color, ls="--", lw=0.8, label=f"{axis} reference")
+    if title is None:
+        title = "step to " + ", ".join(f"{a} {math.degrees(r):g}" for a, r in zip(AXES, result.reference)) + " deg"
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angle [deg]")
     ax.set_title(title, fontsize=10)

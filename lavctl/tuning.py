@@ -363,6 +363,10 @@ class Designer:
                    f"worst tail error {best.max_tail_error_deg:.3f} deg, residual oscillation "
                    f"{best.residual_oscillation_deg:.3f} deg peak to peak"
                    + ("" if ok else "; every candidate saturates its actuators")
+                   + (f"; note: its kp is below the servos' rest-band floor {lim.kp_min:.4g} N*m/rad, which the "
+                      "linear design keeps, so the attitude may rest off target by more than the linear design "
+                      f"allows; its flights' worst tail error, {best.max_tail_error_deg:.3f} deg, is what it did here"
+                      if best.kp < lim.kp_min * (1 - 1e-3) else "")
                    + (f"; {len(departed)} left the flight envelope and lost" if departed else ""))
         return FlightTuning(axis, best, analysis, tuple(candidates), linear, criterion, message)
 

@@ -576,3 +576,16 @@ def test_allocation_weights_given_at_run_time_fly_as_the_same_weights_compiled_i
         loop.fly(ref, 0.01, allocation_weights=(-1.0, 0.1))
     with pytest.raises(ValueError, match="compiled"):
         ClosedLoop(vehicle, allocation="rule", compile=False).fly(ref, 0.01, allocation_weights=(1.0, 0.1))
+
+
+def test_plot_flight_draws_each_angle_beside_its_labelled_reference(roll_flight):
+    import matplotlib.pyplot as plt
+
+    import lavctl
+
+    fig = lavctl.plot_flight(roll_flight)
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["pitch", "pitch reference", "roll", "roll reference", "yaw", "yaw reference"]
+    assert ax.get_title() == "step to pitch 0, roll 5, yaw 0 deg"
+    plt.close(fig)

@@ -298,6 +298,9 @@ def test_the_three_routes_tune_the_same_roll_gains_by_one_criterion(report, desi
     for route in (by_cli["in_flight"]["chosen"], by_python.to_dict()):
         assert (route["kp"], route["kd"], route["tf"]) == (by_report["chosen"]["kp"], by_report["chosen"]["kd"],
                                                             by_report["chosen"]["tf"])
+    # A kp below the rest-band floor the linear design keeps is said so, with what the flights measured.
+    below = by_report["chosen"]["kp"] < designer.limits("roll").kp_min
+    assert ("note: its kp is below the servos' rest-band floor" in by_report["message"]) == below
     # The CLI's check flight of the tuned gains is the chosen candidate's flight: the same tail error.
     tuned = by_cli["gain_sets"][-1]
     assert tuned["flight"]["metrics"]["max_tail_error_deg"] == pytest.approx(by_report["chosen"]["max_tail_error_deg"],
