@@ -191,6 +191,34 @@ def _num(v, digits=3, *, none="none"):
     return f"{v:.{digits}f}"
 
 
+def _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows) -> list[dict]:
+    """One row per axis and gain set: the sampled loop's verdict and margins, then its flight on the axis's
+    Table 4 pattern (section 9's), for the findings' table."""
+    from .tuning import AXIS_PATTERN
+
+    rows = []
+    for axis in AXES:
+        for label, a in ((base_label, base_analysis[axis]), ("tuned", tuned_analysis[axis])):
+            if label == "tuned" and axis not in changed:
+                rows.append({"axis": axis, "label": label, "linear": f"as {base_label}", "gm": "", "pm": "",
+                             "flight": "", "effort": "", "bad": False, "sat": False})
+                continue
+            flown = next((r for r in tuning_rows if r["axis"] == axis and r["label"] == label
+                          and r["pattern"] == AXIS_PATTERN[axis]), None)
+            gm = ("unbounded" if math.isinf(a.gain_margin_db) else f"{a.gain_margin_db:.1f} dB") if a.stable else ""
+            pm = f"{a.phase_margin_deg:.1f} deg at {a.crossover_rad_s:.3g} rad/s" if a.stable and math.isfinite(
+                a.phase_margin_deg) else ""
+            rows.append({"axis": axis, "label": label, "linear": "stable" if a.stable else "UNSTABLE", "gm": gm,
+                         "pm": pm, "bad": not a.stable,
+                         "flight": "" if flown is None else (
+                             f"pattern {flown['pattern']}: tail error {flown['tail']} deg, "
+                             + (flown["settle"] if flown["settle"].startswith("not") else
+                                f"settled in {flown['settle']} s")),
+                         "effort": "" if flown is None else f"{flown['verdict']}; at the voltage limit {flown['vlim']}",
+                         "sat": bool(flown and flown["saturated"])})
+    return rows
+
+
 def _metric_row(m):
     return {"rise": _num(m.rise_time_s, 2, none="not reached"), "os": _num(m.overshoot_pct, 1),
             "settle": _num(m.settling_time_s, 2, none="not settled"), "tail": _num(m.max_tail_error_deg, 3),
@@ -291,11 +319,12 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
                          comparison_cycle, prediction, measured_cycle)
     summary["findings"] = findings
+    verdict_rows = _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows)
     context = {
         "vehicle": params.name, "description": params.description, "model_path": model_label(params.path),
         "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
         "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
-        "axes": axes_ctx, "findings": findings, "cycle_figures": cycle_figures,
+        "axes": axes_ctx, "findings": findings, "verdict_rows": verdict_rows, "cycle_figures": cycle_figures,
         "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
                   "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
         "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,

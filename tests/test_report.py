@@ -396,3 +396,17 @@ def test_a_documented_figure_changed_by_hand_fails_the_check(report):
     unknown = text.replace("<!--fig axes.pitch.table3.disk_margin-->", "<!--fig axes.pitch.table3.disk_margn-->")
     assert figure_problems(unknown, summary, "page") == ["page: axes.pitch.table3.disk_margn: the report has no "
                                                          "number there (None)"]
+
+
+def test_the_findings_open_with_a_verdict_table_per_axis_and_gain_set(report):
+    import html as html_lib
+
+    page = (report / "index.html").read_text(encoding="utf-8")
+    findings = page[page.index('<section id="findings">'):page.index("</section>", page.index('id="findings"'))]
+    rows = re.findall(r"<tr><td class=\"l\">(\w+)</td><td class=\"l\">([^<]+)</td><td class=\"l[^\"]*\">([^<]+)</td>",
+                      findings)
+    assert [(a, g) for a, g, _ in rows] == [(a, g) for a in ("pitch", "roll", "yaw") for g in ("Table 3", "tuned")]
+    verdict = {(a, g): html_lib.unescape(v) for a, g, v in rows}
+    # Table 3's roll loop is unstable in the sampled loop (section 5); the tuned ones are stable.
+    assert verdict[("roll", "Table 3")] == "UNSTABLE" and verdict[("roll", "tuned")] == "stable"
+    assert "pattern 2: tail error" in findings and "not saturated" in findings
