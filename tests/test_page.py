@@ -147,3 +147,23 @@ def test_a_flight_or_gain_set_named_with_dollars_is_drawn_as_written():
         fig.canvas.draw()  # raises on a math-text parse error
         assert fig.axes[0].get_title() == r"cost \$x^\$"  # shown as written: the dollars escaped
         plt.close(fig)
+
+
+def test_the_scatter_shows_a_parameter_in_the_units_the_spec_wrote():
+    import matplotlib.pyplot as plt
+
+    from lavctl.exploration.page import display_units, plot_parameter_scatter
+
+    spec = ('[parameters."leg.link_b.mass"]\nrange = [40, 50]\nunit = "g"\n'
+            '[parameters."body.cog_offset_x"]\ndistribution = "normal"\nmean = 0\nsd = 0.3\nunit = "mm"\n'
+            '[parameters."body.mass"]\nrelative = 0.1\n')
+    units = display_units(spec)
+    assert units == {"leg.link_b.mass": ("g", pytest.approx(1e-3)), "body.cog_offset_x": ("mm", pytest.approx(1e-3))}
+    assert display_units("not = [toml") == {}  # unreadable: SI
+    rows = {"status": np.array(["ok"] * 3), "flight": np.array(["f"] * 3), "gain_set": np.array(["g"] * 3),
+            "leg.link_b.mass": np.array([0.040, 0.045, 0.050]), "m": np.array([1.0, 2.0, 3.0])}
+    fig = plot_parameter_scatter(rows, "leg.link_b.mass", "m", unit=units["leg.link_b.mass"])
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "leg.link_b.mass [g]"
+    assert np.allclose(ax.get_lines()[0].get_xdata(), [40.0, 45.0, 50.0])
+    plt.close(fig)

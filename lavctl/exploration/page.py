@@ -128,7 +128,33 @@ def plot_metric_histogram(rows, metric: str, *, flight=None, ax=None):
     return ax.figure
 
 
-def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax=None):
+def display_units(spec_text: str) -> dict[str, tuple[str, float]]:
+    """Each varied parameter's unit as the spec wrote it, and its size in SI: ``{"leg.link_b.mass": ("g", 1e-3)}``.
+
+    Parameters without a ``unit`` (SI, or a relative spread) are left out; so is everything when the
+    text does not parse (the page then shows SI).
+    """
+    import tomllib
+
+    from .. import units
+    from .spec import unit_kind
+
+    try:
+        table = tomllib.loads(spec_text).get("parameters", {})
+    except (tomllib.TOMLDecodeError, AttributeError):
+        return {}
+    out = {}
+    for name, entry in table.items() if isinstance(table, dict) else ():
+        unit = entry.get("unit") if isinstance(entry, dict) else None
+        if isinstance(unit, str):
+            try:
+                out[name] = (unit, units.to_si(1.0, unit, unit_kind(name)))
+            except (ValueError, KeyError):
+                continue
+    return out
+
+
+def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, unit=None, ax=None):
     """One parameter against one metric, a colour per gain set.
 
     Parameters
@@ -137,6 +163,8 @@ def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax
     parameter, metric : str
         Columns of ``rows`` (the parameter in SI units).
     flight : str, optional
+    unit : (str, float), optional
+        The unit to show the parameter in and its size in SI (:func:`display_units`); default SI.
     ax : matplotlib.axes.Axes, optional
 
     Returns
@@ -149,7 +177,8 @@ def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax
     ok = np.asarray(rows["status"]) == "ok"
     if flight is not None:
         ok &= rows["flight"] == flight
-    x_all = np.asarray(rows[parameter], dtype=float)
+    unit_name, factor = unit if unit is not None else ("SI", 1.0)
+    x_all = np.asarray(rows[parameter], dtype=float) / factor
     y_all = np.asarray(rows[metric], dtype=float)
     for g in gain_sets:
         m = ok & (rows["gain_set"] == g) & np.isfinite(x_all) & np.isfinite(y_all)
@@ -157,7 +186,8 @@ def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, ax
             ax.plot(x_all[m], y_all[m], ".", ms=4, alpha=0.6, color=colors[g], label=_plain(g))
     if len(gain_sets) > 1:
         ax.legend(loc="best", fontsize=8)
-    ax.set_xlabel(f"{parameter} (SI)")
+    ax.set_xlabel(f"{parameter} [{unit_name}]")
+    ax.tick_params(axis="x", labelsize=7)  # long tick labels (0.0405 kg) no longer run into each other
     ax.set_ylabel(metric)
     ax.set_title(_plain(flight or "every flight"), fontsize=9)
     ax.grid(True, alpha=0.3)
@@ -263,7 +293,7 @@ def _probability_tables(probabilities, gain_sets, flights) -> list[dict]:
     return out
 
 
-def _metric_section(rows, metric, parameters, gain_sets, flights):
+def _metric_section(rows, metric, parameters, gain_sets, flights, shown_units=None):
     """Figures and ranking table of one metric (None if it has no finite value anywhere)."""
     ok = np.asarray(rows["status"]) == "ok"
     y = np.asarray(rows[metric], dtype=float)
@@ -321,7 +351,7 @@ def _metric_section(rows, metric, parameters, gain_sets, flights):
                                  layout="constrained", squeeze=False)
         for i, f in enumerate(shown):
             for j, p in enumerate(top):
-                plot_parameter_scatter(rows, p, metric, flight=f, ax=axes[i][j])
+                plot_parameter_scatter(rows, p, metric, flight=f, unit=(shown_units or {}).get(p), ax=axes[i][j])
         scatter = _embed(fig, f"scatter_{metric}")
     section = {"metric": metric, "constant": None, "hist": hist, "scatter": scatter, "top": top,
                "scatter_flights": defined_flights[:MAX_SCATTER_FLIGHTS],
@@ -386,9 +416,10 @@ def write_page(folder, rows, *, parameters, requirements, title: str, spec_text:
         sorted(s for s in statuses if s not in ("ok", "diverged", "envelope", "infeasible", "error"))
 
     sections, sensitivities, empty = [], [], []
+    shown_units = display_units(spec_text)  # the scatter's axes in the spec's units (g, mm), not SI
     if n and statuses.get("ok", 0):
         for m in metrics:
-            section, sens = _metric_section(rows, m, list(parameters), gain_sets, flights)
+            section, sens = _metric_section(rows, m, list(parameters), gain_sets, flights, shown_units)
             if section is None:
                 empty.append(m)
             else:
