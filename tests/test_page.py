@@ -167,3 +167,21 @@ def test_the_scatter_shows_a_parameter_in_the_units_the_spec_wrote():
     assert ax.get_xlabel() == "leg.link_b.mass [g]"
     assert np.allclose(ax.get_lines()[0].get_xdata(), [40.0, 45.0, 50.0])
     plt.close(fig)
+
+
+def test_the_worst_cases_are_those_failing_most_requirements_with_a_command_that_re_flies_each():
+    from lavctl.exploration.page import worst_cases
+    from lavctl.exploration.spec import Requirement
+
+    reqs = [Requirement("step.max_tail_error_deg", None, 0.5, "tail"), Requirement("saturated", None, 0.0, "sat")]
+    rows = {"key": np.array(["a" * 16, "b" * 16, "c" * 16, "d" * 16]), "flight": np.array(["f"] * 4),
+            "gain_set": np.array(["g"] * 4), "status": np.array(["ok", "ok", "ok", "diverged"]),
+            "body.mass": np.array([0.5, 0.6, 0.7, 0.8]),
+            "step.max_tail_error_deg": np.array([0.1, 0.9, 2.0, np.nan]),
+            "saturated": np.array([0.0, 1.0, 0.0, np.nan])}
+    worst = worst_cases(rows, reqs, ["body.mass"], {"body.mass": ("g", 1e-3)}, "spec.toml")
+    # d (not flown: both fail, metric undefined), b (both fail), c (the tail only, 1.5 past its bound); a passes.
+    assert [w["key"][0] for w in worst] == ["d", "b", "c"]
+    assert [w["failed"] for w in worst] == [2, 2, 1]
+    assert worst[1]["values"] == "body.mass = 600 g" and worst[0]["status"] == "diverged"
+    assert worst[2]["command"] == f"lavctl simulate --case {'c' * 16} --spec spec.toml"

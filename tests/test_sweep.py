@@ -135,6 +135,30 @@ def test_sweep_writes_one_ok_row_per_case_the_page_and_the_probability(reference
     assert stdout.splitlines()[-1] == f"wrote {out / 'results.parquet'} and {out / 'index.html'}"
 
 
+def test_a_case_flown_again_from_its_key_gives_its_row(reference, tmp_path):
+    import json
+
+    spec, out, _ = reference
+    rows = read_table(out / "results.parquet").to_pydict()
+    i = 3
+    key = rows["key"][i]
+    code, stdout, err = _cli(["simulate", "--case", key, "--spec", spec, "--json", "--out", tmp_path / "c.csv"])
+    assert code == 0, err
+    data = json.loads(stdout)
+    assert (data["key"], data["flight"], data["sample"]) == (key, rows["flight"][i], rows["sample"][i])
+    # The same loop, values and gains: the sweep's row to the last bit.
+    for m in METRICS:
+        a, b = data["metrics"][m], rows[m][i]
+        assert (a is None and math.isnan(b)) or a == b or (math.isnan(a) and math.isnan(b)), m
+    assert (tmp_path / "c.csv").stat().st_size > 0
+    code, _, err = _cli(["simulate", "--case", "0" * 16, "--spec", spec])
+    assert code == 1 and err.startswith("lavctl: error: ") and "no case has the key '0000000000000000'" in err
+    code, _, err = _cli(["simulate", "--case", key])
+    assert code == 1 and "name its sweep spec with --spec" in err
+    code, _, err = _cli(["simulate", "--case", key, "--spec", spec, "--dt", "0.002"])
+    assert code == 1 and "--dt cannot change them" in err
+
+
 def test_resume_after_an_interruption_flies_only_the_missing_cases(reference, tmp_path):
     spec, ref, _ = reference
     out = tmp_path / "out"

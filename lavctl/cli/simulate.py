@@ -19,7 +19,7 @@ from ..bounds import check_flight
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
 from ._args import (check_writable, finite_float, gains_argument, json_argument, model_argument,
-                    positive_float, positive_int, add_subcommand)
+                    path_arg, positive_float, positive_int, add_subcommand)
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
 from ._text import AXES_ORDER, print_json
 
@@ -46,11 +46,16 @@ def _simulate_parser(sub) -> argparse.ArgumentParser:
         actuators.
         """, """
         lavctl simulate --pattern 2 --duration 10
-        lavctl simulate --ref pitch=5,yaw=-10 --allocation rule --out flight.csv""")
+        lavctl simulate --ref pitch=5,yaw=-10 --allocation rule --out flight.csv
+        lavctl simulate --case 530861f85f281449 --spec spec.toml --out case.csv""")
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--pattern", type=int, choices=range(1, 9), metavar="N", help="Table 4 pattern, 1-8")
     which.add_argument("--ref", type=_parse_ref, metavar="pitch=DEG,roll=DEG,yaw=DEG",
                        help="attitude reference, deg; any subset of the three axes, the others 0")
+    which.add_argument("--case", metavar="KEY", default=None,
+                       help="fly a sweep's case again (its key: the results' key column, the sweep page's worst "
+                            "cases); needs --spec, which sets its flight, model, gains, values, dt and allocation")
+    p.add_argument("--spec", type=path_arg, metavar="SPEC.toml", default=None, help="the sweep spec of --case")
     p.add_argument("--duration", type=positive_float, default=10.0, metavar="S", help="flight time, s")
     p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S", help="control period, s")
     model_argument(p)
@@ -63,6 +68,51 @@ def _simulate_parser(sub) -> argparse.ArgumentParser:
                    help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
     json_argument(p, "print the metrics as JSON")
     return p
+
+
+def _refly(args) -> int:
+    """``lavctl simulate --case KEY --spec SPEC``: one case of a sweep flown again, as the sweep flew it."""
+    from ..exploration.batch import flight_metrics
+    from ..exploration.sweep import refly_case
+
+    if args.case is None:
+        raise LavctlError("--spec names the sweep of --case KEY: give the case's key too")
+    if args.spec is None:
+        raise LavctlError(f"--case {args.case}: name its sweep spec with --spec SPEC.toml")
+    given = [flag for flag, value, default in (("--model", args.model, None), ("--gains", args.gains, None),
+                                                ("--duration", args.duration, 10.0), ("--dt", args.dt, 1e-3),
+                                                ("--allocation", args.allocation, "nlp"),
+                                                ("--verify-allocation", args.verify_allocation, None))
+             if value != default]
+    if given:
+        raise LavctlError(f"--case: the spec sets the case's flight, model, gains, dt and allocation; "
+                          f"{', '.join(given)} cannot change them")
+    if args.out is not None:
+        check_writable(args.out, inputs=(args.spec,))
+    announce_compiles()
+    case, result = refly_case(args.spec, args.case)
+    if args.out is not None:
+        result.to_csv(args.out)
+    metrics = flight_metrics(result)
+    values = dict(case.values)
+    if args.json:
+        print_json({"spec": str(args.spec), "key": case.key, "sample": case.sample, "flight": case.flight.name,
+                    "gain_set": case.gain_set, "values": values, "metrics": metrics,
+                    "allocation_summary": result.allocation_summary(),
+                    "actuators": result.actuator_metrics().to_dict(), "wrote": args.out})
+        return EXIT_OK
+    print(f"case {case.key} of {args.spec}: sample {case.sample}, flight {case.flight.name} "
+          f"({case.flight.duration_s:g} s), gain set {case.gain_set}")
+    if values:
+        print("values (SI): " + ", ".join(f"{k} = {v:.6g}" for k, v in values.items()))
+    print(result.allocation_text())
+    table = result.metrics_table()
+    if table:
+        print(table)
+    print(result.actuator_metrics().summary())
+    if args.out is not None:
+        print(f"wrote {args.out}")
+    return EXIT_OK
 
 
 def _parse_ref(text: str) -> tuple[float, float, float]:
@@ -94,6 +144,8 @@ def run_simulate(args) -> int:
     from ..closed_loop import TABLE4, simulate
     from ..params import load_gains
 
+    if args.case is not None or args.spec is not None:
+        return _refly(args)
     check_flight(args.duration, args.dt, duration_name="--duration", dt_name="--dt")
     announce_compiles()
     vehicle = load_vehicle(args.model)

@@ -14,8 +14,8 @@ Entry points: :func:`load_spec` -> :class:`SweepSpec` (refusals as :class:`SpecE
 
 from .robust import RobustResult, robust_tune
 from .spec import Requirement, SpecError, SweepSpec, load_spec
-from .sweep import SweepResult, run_sweep
+from .sweep import SweepResult, refly_case, run_sweep
 from .table import read_table
 
 __all__ = ["Requirement", "RobustResult", "SpecError", "SweepResult", "SweepSpec", "load_spec", "read_table",
-           "robust_tune", "run_sweep"]
+           "refly_case", "robust_tune", "run_sweep"]

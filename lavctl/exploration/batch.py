@@ -31,7 +31,7 @@ from ..errors import LavctlError, LavctlWarning, ModelFileError, SimulationError
 from ..params import Gains, load_params
 from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, Case
 
-__all__ = ["SweepContext", "warm_cache", "flight_metrics", "evaluate_cases"]
+__all__ = ["SweepContext", "warm_cache", "flight_metrics", "evaluate_cases", "fly_case"]
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,32 @@ def flight_metrics(result) -> dict[str, float]:
     return out
 
 
+def _fly(loop, params, gain_sets, case):
+    """One case flown on the process's loop: its gain set with its varied gains, its plant values, its
+    allocation weights."""
+    values = dict(case.values)
+    gains = _with_gain_values(gain_sets[case.gain_set], values)
+    physical = {k: v for k, v in values.items() if k in TUNABLE_PARAMETERS}
+    plant = with_values(params, physical) if physical else params
+    weights = None
+    if any(k in values for k in ALLOCATION_PARAMETERS):
+        motion, nominal = loop.allocation_weights
+        weights = (values.get("allocation.motion_weight", motion), values.get("allocation.nominal_weight", nominal))
+    return loop.fly(np.asarray(case.flight.reference_rad, dtype=float), case.flight.duration_s,
+                    gains=gains, params=plant, allocation_weights=weights)
+
+
+def fly_case(context: SweepContext, case: Case):
+    """One case of a sweep flown again, as :func:`evaluate_cases` flew it: its :class:`lavctl.FlightResult`.
+
+    The same loop, values and gains give the same flight, so its metrics are the case's row.
+    """
+    if not isinstance(case, Case):
+        raise TypeError(f"expected a Case, got {type(case).__name__}")
+    loop, params, gain_sets = _loop(context)
+    return _fly(loop, params, gain_sets, case)
+
+
 def evaluate_cases(context: SweepContext, cases) -> list[dict]:
     """Fly ``cases`` one after another on the process's loop; one row per case, in order.
 
@@ -161,17 +187,7 @@ def evaluate_cases(context: SweepContext, cases) -> list[dict]:
                **{k: float(v) for k, v in values.items()}, "status": "ok", "message": ""}
         metrics = dict.fromkeys(METRICS, float("nan"))
         try:
-            gains = _with_gain_values(gain_sets[case.gain_set], values)
-            physical = {k: v for k, v in values.items() if k in TUNABLE_PARAMETERS}
-            plant = with_values(params, physical) if physical else params
-            weights = None
-            if any(k in values for k in ALLOCATION_PARAMETERS):
-                motion, nominal = loop.allocation_weights
-                weights = (values.get("allocation.motion_weight", motion),
-                           values.get("allocation.nominal_weight", nominal))
-            result = loop.fly(np.asarray(case.flight.reference_rad, dtype=float), case.flight.duration_s,
-                              gains=gains, params=plant, allocation_weights=weights)
-            metrics = flight_metrics(result)
+            metrics = flight_metrics(_fly(loop, params, gain_sets, case))
         except SimulationError as exc:
             row["status"] = "diverged" if "diverged" in str(exc) else "envelope"
             row["message"] = str(exc)

@@ -363,8 +363,46 @@ def _metric_section(rows, metric, parameters, gain_sets, flights, shown_units=No
     return section, sens
 
 
+#: Rows of the page's worst-cases table.
+WORST_CASES = 8
+
+
+def worst_cases(rows, requirements, parameters, shown_units=None, spec_name: str = "SPEC.toml",
+                count: int = WORST_CASES) -> list[dict]:
+    """The cases that failed most requirements (then by the first requirement's distance past its bound),
+    each with its values in the spec's units, its requirements' metrics and the command that re-flies it."""
+    n = len(rows["key"]) if "key" in rows else 0
+    if not requirements or n == 0:
+        return []
+    failed = np.zeros(n, dtype=int)
+    for r in requirements:
+        values = np.asarray(rows[r.metric], dtype=float) if r.metric in rows else np.full(n, np.nan)
+        failed += np.array([not r.met(v) for v in values], dtype=int)
+    first = requirements[0]
+    v0 = np.asarray(rows[first.metric], dtype=float) if first.metric in rows else np.full(n, np.nan)
+    past = np.where(np.isnan(v0), np.inf, np.maximum(v0 - (first.max if first.max is not None else np.inf),
+                                                      (first.min if first.min is not None else -np.inf) - v0))
+    order = np.lexsort((-past, -failed))[:count]
+    units = shown_units or {}
+    out = []
+    for i in order:
+        if failed[i] == 0:
+            break
+        vals = []
+        for p in parameters:
+            unit, factor = units.get(p, ("SI", 1.0))
+            vals.append(f"{p} = {float(rows[p][i]) / factor:.4g} {unit}")
+        out.append({"key": str(rows["key"][i]), "flight": _plain(rows["flight"][i]),
+                    "gain_set": _plain(rows["gain_set"][i]), "status": str(rows["status"][i]),
+                    "failed": int(failed[i]), "values": "; ".join(vals),
+                    "metrics": "; ".join(f"{r.metric} = {float(rows[r.metric][i]):.4g}" if r.metric in rows else
+                                         f"{r.metric}: n/a" for r in requirements),
+                    "command": f"lavctl simulate --case {rows['key'][i]} --spec {spec_name}"})
+    return out
+
+
 def write_page(folder, rows, *, parameters, requirements, title: str, spec_text: str = "", summary=None,
-               confidence: float = 0.95, metrics=None) -> PageResult:
+               confidence: float = 0.95, metrics=None, spec_name: str = "SPEC.toml") -> PageResult:
     """Write a sweep's page, ``folder/index.html``, and its numbers, ``folder/statistics.json``.
 
     Parameters
@@ -387,6 +425,8 @@ def write_page(folder, rows, *, parameters, requirements, title: str, spec_text:
         Level of every interval.
     metrics : sequence of str, optional
         The metric columns to show (default :data:`lavctl.exploration.cases.METRICS` present in ``rows``).
+    spec_name : str
+        How the worst cases' re-fly command names the spec (``lavctl simulate --case KEY --spec NAME``).
 
     Returns
     -------
@@ -444,6 +484,7 @@ def write_page(folder, rows, *, parameters, requirements, title: str, spec_text:
         "statuses": statuses, "status_names": status_names, "status_rows": status_rows,
         "not_flown": n - statuses.get("ok", 0), "messages": st.failure_messages(rows, limit=8),
         "sections": sections, "empty_metrics": empty, "top_count": TOP_PARAMETERS, "spec_text": spec_text,
+        "worst": worst_cases(rows, list(requirements), list(parameters), shown_units, spec_name),
     }
     result = PageResult(folder / "index.html", tuple(probabilities), tuple(sensitivities), statuses)
     folder.mkdir(exist_ok=True)

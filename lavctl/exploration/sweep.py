@@ -17,8 +17,8 @@ from pathlib import Path
 from .. import __version__
 from ..bounds import check_workers
 from ..errors import LavctlError
-from ..vehicle import resolve_model_path
-from .batch import SweepContext, evaluate_cases, warm_cache
+from ..vehicle import model_label, resolve_model_path
+from .batch import SweepContext, evaluate_cases, fly_case, warm_cache
 from .cases import Case
 from .page import write_page
 from .runner import RunSummary, check_scheduler, run_cases
@@ -27,7 +27,7 @@ from .spec import SweepSpec, load_spec
 from .statistics import Probability, all_requirements, labels
 from .table import numpy_columns, open_table, read_table
 
-__all__ = ["SweepResult", "context_for", "run_sweep"]
+__all__ = ["SweepResult", "context_for", "refly_case", "run_sweep"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,36 @@ def context_for(spec: SweepSpec) -> SweepContext:
     model = Path(spec.model) if spec.model else resolve_model_path()
     return SweepContext(model_text=model.read_text(encoding="utf-8-sig"), model_name=str(model), dt_s=spec.dt_s,
                         allocation=spec.allocation, gain_sets=tuple(spec.gain_sets))
+
+
+def refly_case(spec, key: str):
+    """Fly one case of a sweep again, by the key its results row and page give it.
+
+    Parameters
+    ----------
+    spec : str, pathlib.Path or SweepSpec
+        The sweep's spec (its cases are drawn again from it: the same spec and seed give the same cases).
+    key : str
+        The case's key (16 hex digits, the ``key`` column of ``results.parquet``).
+
+    Returns
+    -------
+    (lavctl.exploration.cases.Case, lavctl.FlightResult)
+        The case (its sample, flight, gain set and values) and its flight, whose metrics are its row's.
+
+    Raises
+    ------
+    LavctlError
+        A key that is none of the spec's cases.
+    """
+    spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
+    if not isinstance(key, str):
+        raise LavctlError(f"key: expected a case key (16 hex digits), got {type(key).__name__}")
+    found = next((c for c in spec_cases(spec) if c.key == key.strip()), None)
+    if found is None:
+        raise LavctlError(f"{spec.path}: no case has the key {key!r} (a case key is the 16 hex digits of the "
+                          "results' key column and the sweep page's worst cases)")
+    return found, fly_case(context_for(spec), found)
 
 
 def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
@@ -148,7 +178,8 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
         facts = {"cases": summary.total, "flown now": summary.done, "resumed (already in the table)": summary.skipped,
                  "sampler": f"{spec.sampler}, seed {spec.seed}", "samples": spec.samples, "ran on": where,
                  "wall time": f"{time.perf_counter() - start:.1f} s", "lavctl": __version__,
-                 "model file": context.model_name}
+                 "model file": model_label(context.model_name)}
         page_path = write_page(out, rows, parameters=list(spec.varied), requirements=spec.requirements,
-                               title=f"Sweep {Path(spec.path).name}", spec_text=spec.text, summary=facts).path
+                               title=f"Sweep {Path(spec.path).name}", spec_text=spec.text, summary=facts,
+                               spec_name=Path(spec.path).name).path
     return SweepResult(spec, summary, summary.table_path, page_path, probabilities)
