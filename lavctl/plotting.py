@@ -16,7 +16,7 @@ from .leg_response import LegResponse
 
 __all__ = ["RPM_PER_RAD_S", "plot_rotor_curves", "plot_leg_step", "save_figure", "plot_reachable_sets",
     "plot_loop_bode", "plot_pole_zero", "plot_steps", "plot_flight", "GAIN_SET_COLORS", "gain_set_color",
-    "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot"]
+    "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot", "plot_servo_voltage"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
@@ -258,11 +258,41 @@ def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):
     for k, (label, y) in enumerate(curves.items()):
         style = {"color": gain_set_color(label)} if any(label.startswith(g) for g in GAIN_SET_COLORS) else {}
         ax.plot(t, y, lw=1.2, label=label, ls="-" if k % 2 == 0 else "--", **style)
-    ax.axhline(reference_deg, color="0.4", ls="--", lw=0.8)
+    ax.axhline(reference_deg, color="0.4", ls="--", lw=0.8, label=f"reference, {reference_deg:g} deg")
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
+    return ax.figure
+
+
+def plot_servo_voltage(t, voltages, supply_V: float, *, servo: str, ax=None):
+    """One servo's command voltage (V) against time (s) per gain set, with its supply clip; returns the figure.
+
+    Parameters
+    ----------
+    t : ndarray
+        s.
+    voltages : dict of str to ndarray
+        The servo's voltage per gain set label.
+    supply_V : float
+        The supply the PD output is clipped at (+-), V: a trace along it is a saturated servo.
+    servo : str
+        Its name (``FL_roll``), for the label.
+    ax : Axes, optional
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 2.6), layout="constrained")
+    for label, v in voltages.items():
+        ax.plot(t, v, lw=0.9, color=gain_set_color(label), label=f"{servo} voltage, {label}")
+    for sign in (1, -1):
+        ax.axhline(sign * supply_V, color="C3", ls=":", lw=0.9, label="supply clip" if sign > 0 else None)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("voltage [V]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
     return ax.figure
 
 

@@ -514,7 +514,7 @@ def _axis_notes(axis, base_label, diff, pair, base_analysis):
     if diff is None:
         step_note = (f"The sampled linear loop with {base_label}'s gains is unstable, so its step diverges and is "
                      "not drawn. The nonlinear flight stays bounded only because the servos' voltage limit and "
-                     "friction cap the legs' motion: see the actuator effort in the flights below.")
+                     "friction cap the legs' motion: see each flight's servo voltage against its supply in section 9.")
     else:
         step_note = f"Largest difference between the linear and the nonlinear 1 deg step: {diff:.3f} deg."
     bound = None
@@ -596,7 +596,6 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
 def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, summary):
     """The given against the tuned gains in flight; returns the table's rows and the figures."""
     from .closed_loop import TABLE4
-    from .plotting import plot_steps
     from .tuning import CRITERION
 
     tunings, in_flight, tuned_gains = tuning.tunings, tuning.in_flight, tuning.tuned_gains
@@ -614,7 +613,7 @@ def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_
                  "in_flight": None if axis not in in_flight else in_flight[axis].to_dict(), "flights": {}}
         if axis in changed:
             for p in compare_patterns[axis]:
-                curves, flown = {}, {}
+                curves, flown, flights = {}, {}, {}
                 for lb, lp in ((base_label, base_loop), ("tuned", tuned_loop)):
                     # Flown and measured as the in-flight tuner judged them (one criterion).
                     r = lp.fly(np.radians(TABLE4[p]), CRITERION.duration_s, x0=x0)
@@ -628,12 +627,35 @@ def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_
                                         **_metric_row(m), **_effort_row(eff)})
                     curves[lb] = np.degrees(r.attitude[:, AXES.index(axis)])
                     flown[lb] = {"metrics": m.to_dict(), "actuators": eff.to_dict()}
+                    flights[lb] = (r, eff)
                     t_axis = r.t
                 entry["flights"][str(p)] = flown
-                tuning_figures.append(w.figure(plot_steps(t_axis, curves, reference_deg=TABLE4[p][AXES.index(axis)],
-                                                          ylabel=f"{axis} [deg], pattern {p}"), f"tuning_{axis}_{p}"))
+                tuning_figures.append(w.figure(_step_and_effort(vehicle, axis, p, t_axis, curves, flights, base_label),
+                                               f"tuning_{axis}_{p}"))
         summary["tuning"][axis] = entry
     return tuning_rows, tuning_figures
+
+
+def _step_and_effort(vehicle, axis, pattern, t, curves, flights, base_label):
+    """A pattern's step for both gain sets, and below it the voltage of the servo the given gains drove hardest,
+    with its supply clip: the effort the table beside it counts."""
+    import matplotlib.pyplot as plt
+
+    from .closed_loop import TABLE4
+    from .controllers.allocation.nlp import JOINT_NAMES
+    from .plotting import plot_servo_voltage, plot_steps
+
+    fig, (step_ax, volt_ax) = plt.subplots(2, 1, figsize=(7.0, 5.4), sharex=True, layout="constrained",
+                                           height_ratios=(3, 2))
+    plot_steps(t, curves, reference_deg=TABLE4[pattern][AXES.index(axis)], ylabel=f"{axis} [deg], pattern {pattern}",
+               ax=step_ax)
+    servo = max(flights[base_label][1].servos, key=lambda s: s.voltage_limit_fraction).name
+    j = JOINT_NAMES.index(servo)
+    supply = getattr(vehicle.params.servo, servo.split("_")[1]).supply_voltage
+    plot_servo_voltage(t, {lb: r.servo_voltage[:, j] for lb, (r, _) in flights.items()}, supply, servo=servo,
+                       ax=volt_ax)
+    step_ax.set_xlabel("")
+    return fig
 
 
 def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):

@@ -410,3 +410,12 @@ def test_the_findings_open_with_a_verdict_table_per_axis_and_gain_set(report):
     # Table 3's roll loop is unstable in the sampled loop (section 5); the tuned ones are stable.
     assert verdict[("roll", "Table 3")] == "UNSTABLE" and verdict[("roll", "tuned")] == "stable"
     assert "pattern 2: tail error" in findings and "not saturated" in findings
+
+
+def test_each_tuning_flight_shows_the_servo_voltage_it_paid_and_the_references_are_in_the_legends(report):
+    summary = json.loads((report / "summary.json").read_text(encoding="utf-8"))
+    flown = [(a, p) for a, e in summary["tuning"].items() for p in e["flights"]]
+    assert flown and all((report / "figures" / f"tuning_{a}_{p}.svg").is_file() for a, p in flown)
+    svg = (report / "figures" / "tuning_roll_2.svg").read_text(encoding="utf-8")
+    # Its lower panel: the servo the given gains drove hardest, against the supply clip.
+    assert "voltage, Table 3" in svg and "supply clip" in svg and "reference, 5 deg" in svg
