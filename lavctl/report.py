@@ -267,7 +267,7 @@ def _margin_rows(label, a):
     pm = "no gain crossover" if m.phase_margin_deg is None else \
         f"{m.phase_margin_deg:.1f} deg at {m.crossover_rad_s:.4g} rad/s"
     delay = "none" if m.delay_margin_s is None else \
-        f"{m.delay_margin_s * 1e3:.1f} ms ({m.delay_margin_samples:.0f} samples)"
+        f"{m.delay_margin_s * 1e3:.1f} ms ({m.delay_margin_samples:.0f} samples) at {m.delay_margin_rad_s:.4g} rad/s"
     disk = "not computed" if m.disk_margin is None else \
         f"{m.disk_margin:.3g} (gain {m.disk_gain_margin_db:.1f} dB, phase {m.disk_phase_margin_deg:.1f} deg)"
     crossings = [f"|L| = 1 at {c.frequency_rad_s:.4g} rad/s: {c.margin_text()}" for c in m.gain_crossovers]
@@ -580,7 +580,9 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
                          "gm_down": _num(c.lower_gain_margin_db, 1, none="none"),
                          "pm": _num(c.phase_margin_deg, 1, none="no crossover")
                          + (f" at {c.crossover_rad_s:.4g}" if math.isfinite(c.crossover_rad_s) else ""),
-                         "delay": "none" if not math.isfinite(c.delay_margin_s) else f"{c.delay_margin_s * 1e3:.2f} ms",
+                         # Each delay margin with the crossover that sets it (not always the phase margin's).
+                         "delay": "none" if not math.isfinite(c.delay_margin_s) else
+                         f"{c.delay_margin_s * 1e3:.2f} ms at {c.delay_margin_rad_s:.4g}",
                          "noise": "" if noise is None else (
                              f"{math.degrees(noise.servo_rms_rad[ACTUATORS.index(c.actuator)]):.3f} deg"
                              if ACTUATORS.index(c.actuator) < 8 else

@@ -101,6 +101,8 @@ def test_a_decoupled_loop_at_its_actuator_has_the_siso_margins():
         assert c.crossover_rad_s == pytest.approx(wc, rel=1e-6)
         assert c.phase_margin_deg == pytest.approx(pm, abs=1e-4)
         assert c.delay_margin_s == pytest.approx(math.radians(pm) / wc, rel=1e-6)
+        assert c.delay_margin_rad_s == pytest.approx(wc, rel=1e-6)  # one crossover: it sets both
+        assert c.to_dict()["delay_margin_rad_s"] == c.delay_margin_rad_s
         # And a root scan of the gain finds the instability where the margin says (bisection to 1e-9).
         assert root_scan_gain(channel_loop(loops, i)) == pytest.approx(c.gain_margin, rel=1e-6)
 

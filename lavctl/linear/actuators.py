@@ -184,6 +184,8 @@ class ChannelMargins:
     crossover_rad_s = _from_margins("crossover_rad_s", math.nan, "That crossover, rad/s.")
     delay_margin_s = _from_margins("delay_margin_s", math.inf, "Least over the crossovers, s; inf: no crossover.")
     delay_margin_samples = _from_margins("delay_margin_samples", math.inf, "The same in samples.")
+    delay_margin_rad_s = _from_margins("delay_margin_rad_s", math.nan,
+                                       "The crossover that sets it, rad/s (not always the phase margin's).")
 
     @property
     def crossovers_rad_s(self) -> tuple:
@@ -220,6 +222,7 @@ class ChannelMargins:
             "crossover_rad_s": finite_or_none(self.crossover_rad_s),
             "delay_margin_s": finite_or_none(self.delay_margin_s),
             "delay_margin_samples": finite_or_none(self.delay_margin_samples),
+            "delay_margin_rad_s": finite_or_none(self.delay_margin_rad_s),
             "disk_margin": finite_or_none(self.disk_margin),
             "disk_gain_range": [finite_or_none(v) for v in self.disk_gain_range],
             "disk_phase_margin_deg": finite_or_none(self.disk_phase_margin_deg),
