@@ -191,6 +191,13 @@ def _num(v, digits=3, *, none="none"):
     return f"{v:.{digits}f}"
 
 
+def tuning_criterion() -> str:
+    """The in-flight tuner's criterion in words (:data:`lavctl.tuning.CRITERION`), as section 9 states it."""
+    from .tuning import CRITERION
+
+    return CRITERION.describe()
+
+
 def _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows) -> list[dict]:
     """One row per axis and gain set: the sampled loop's verdict and margins, then its flight on the axis's
     Table 4 pattern (section 9's), for the findings' table."""
@@ -318,19 +325,27 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
 
     findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
                          comparison_cycle, prediction, measured_cycle)
+    assumed = [r.name for r in params.records if r.source.lower().startswith("assumed")]
+    by_section = {}
+    for k in assumed:
+        by_section[k.split(".")[0]] = by_section.get(k.split(".")[0], 0) + 1
+    findings.append(f"{len(assumed)} of the model file's {len(params.records)} values are assumed, not given by the "
+                    "paper (" + ", ".join(f"{n} in [{sec}]" for sec, n in by_section.items())
+                    + "; each source says why, section 3): every figure here rests on them as much as on the paper's.")
     summary["findings"] = findings
+    summary["assumed_parameters"] = assumed
     verdict_rows = _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows)
     context = {
         "vehicle": params.name, "description": params.description, "model_path": model_label(params.path),
         "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
         "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
         "axes": axes_ctx, "findings": findings, "verdict_rows": verdict_rows, "cycle_figures": cycle_figures,
+        "tuning_criterion": tuning_criterion(),
         "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
                   "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
         "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,
         "changed": changed, "tuning_rows": tuning_rows, "tuning_figures": tuning_figures,
-        "in_flight": [f.message for f in in_flight.values()]
-                     + ([f"criterion: {next(iter(in_flight.values())).criterion.describe()}"] if in_flight else []),
+        "in_flight": [f.message for f in in_flight.values()],
         "tuning_notes": [f"{a}: {base_label}'s gains kept. {tunings[a].error}" for a in AXES if tunings[a].error],
         "unchanged": [a for a in AXES if a not in changed], "allocation": "nlp",
         "table4_rows": table4_rows, "table4_figures": table4_figures, "reach_rows": reach_rows,

@@ -419,3 +419,37 @@ def test_each_tuning_flight_shows_the_servo_voltage_it_paid_and_the_references_a
     svg = (report / "figures" / "tuning_roll_2.svg").read_text(encoding="utf-8")
     # Its lower panel: the servo the given gains drove hardest, against the supply clip.
     assert "voltage, Table 3" in svg and "supply clip" in svg and "reference, 5 deg" in svg
+
+
+def test_every_table_row_has_as_many_cells_as_its_header(report):
+    """A header with no cells under it (the flights table once had two) widens a table past the page."""
+    from html.parser import HTMLParser
+
+    class Tables(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.tables, self.row = [], None
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "table":
+                self.tables.append([])
+            elif tag == "tr" and self.tables:
+                self.row = []
+                self.tables[-1].append(self.row)
+            elif tag in ("td", "th") and self.row is not None:
+                self.row.append(int(dict(attrs).get("colspan", 1)))
+
+    parser = Tables()
+    parser.feed((report / "index.html").read_text(encoding="utf-8"))
+    assert len(parser.tables) >= 8
+    for k, table in enumerate(parser.tables):
+        widths = {sum(row) for row in table if row}
+        assert len(widths) == 1, f"table {k}: rows of {sorted(widths)} cells"
+
+
+def test_a_finding_counts_the_assumed_values(report, params):
+    summary = json.loads((report / "summary.json").read_text(encoding="utf-8"))
+    assumed = [r.name for r in params.records if r.source.lower().startswith("assumed")]
+    assert summary["assumed_parameters"] == assumed and len(assumed) > len(params.records) / 2
+    assert any(f.startswith(f"{len(assumed)} of the model file's {len(params.records)} values are assumed")
+               for f in summary["findings"])
