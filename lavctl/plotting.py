@@ -16,7 +16,8 @@ from .leg_response import LegResponse
 
 __all__ = ["RPM_PER_RAD_S", "plot_rotor_curves", "plot_leg_step", "save_figure", "plot_reachable_sets",
     "plot_loop_bode", "plot_pole_zero", "plot_steps", "plot_flight", "GAIN_SET_COLORS", "gain_set_color",
-    "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot", "plot_servo_voltage"]
+    "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot", "plot_servo_voltage",
+    "plot_vehicle_sketch"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
@@ -293,6 +294,51 @@ def plot_servo_voltage(t, voltages, supply_V: float, *, servo: str, ax=None):
     ax.set_ylabel("voltage [V]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
+    return ax.figure
+
+
+def plot_vehicle_sketch(params, *, ax=None):
+    """The vehicle seen from above, to scale: body frame axes, hips, legs at the nominal pose, rotors and
+    their spin, and the sign of each attitude angle; returns the figure.
+
+    Parameters
+    ----------
+    params : lavctl.VehicleParams
+    ax : Axes, optional
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, FancyArrowPatch
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.0, 5.0), layout="constrained")
+    leg, rotor = params.leg, params.rotor
+    reach = leg.roll_axis_offset + leg.tip_distance
+    for sx, sy, name in ((1, 1, "FL"), (1, -1, "FR"), (-1, 1, "RL"), (-1, -1, "RR")):
+        hx, hy = sx * leg.hip_x, sy * leg.hip_y
+        ax.plot([0, hx], [0, hy], color="0.6", lw=1.0)
+        ax.plot([hx, hx], [hy, hy + sy * reach], color="C0", lw=2.5)  # theta_yaw = 0: straight outwards
+        ax.plot([hx], [hy], "ko", ms=4)
+        ax.text(hx, hy + sy * (reach + 0.03), name, ha="center", va="center", fontsize=8)
+    for r, label in ((rotor.front, "front rotor"), (rotor.rear, "rear rotor")):
+        ax.add_patch(Circle((r.x, 0.0), rotor.radius, fill=False, color="C1", lw=1.2))
+        turn = "counter-clockwise" if r.spin > 0 else "clockwise"
+        ax.text(r.x, -0.6 * rotor.radius, f"{label}\n{turn}", ha="center", va="center", fontsize=7, color="C1")
+    for dx, dy, text in ((0.12, 0.0, "x (forward)"), (0.0, 0.12, "y (left)")):
+        ax.add_patch(FancyArrowPatch((0, 0), (dx, dy), arrowstyle="-|>", mutation_scale=12, color="k"))
+        ax.text(dx * 1.15, dy * 1.15 + (0.01 if dy else -0.02), text, fontsize=8)
+    ax.plot([0], [0], "k+", ms=8)
+    ax.text(0.01, 0.02, "CoG\n(z up)", fontsize=7, ha="left", va="bottom")
+    span_x = max(leg.hip_x, abs(rotor.front.x) + rotor.radius, abs(rotor.rear.x) + rotor.radius) + 0.05
+    span_y = leg.hip_y + reach + 0.06
+    ax.set_xlim(-span_x, span_x)
+    ax.set_ylim(-span_y, span_y)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("seen from above, legs at the nominal pose (yaw and roll joints at 0)\n"
+                 "+pitch: nose DOWN (right-handed about +y); +roll: left side UP (about +x); "
+                 "+yaw: nose LEFT (about +z)", fontsize=8)
+    ax.grid(True, alpha=0.2)
     return ax.figure
 
 

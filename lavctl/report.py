@@ -379,11 +379,12 @@ def _parameters_section(w, params, summary):
 def _components_section(vehicle, w, tick):
     """The control chain, the rotor curves and the servo steps; returns the chain's and the components' figures."""
     from .leg_response import rest_offset_band, simulate_leg
-    from .plotting import plot_control_chain, plot_leg_step, plot_rotor_curves
+    from .plotting import plot_control_chain, plot_leg_step, plot_rotor_curves, plot_vehicle_sketch
 
     # 2. Components.
     tick(0.0, "servo and rotor components")
-    chain = [w.figure(plot_control_chain(), "control_chain")]
+    chain = [w.figure(plot_control_chain(), "control_chain"),
+             w.figure(plot_vehicle_sketch(vehicle.params), "vehicle_sketch")]
     component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model,
                                                     hover_rpm=float(vehicle.hover_trim().speed_rpm[0])),
                                   "rotor_curves")]

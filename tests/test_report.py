@@ -54,7 +54,8 @@ def test_the_report_result_has_a_short_repr(report):
 
 def test_the_report_has_its_page_figures_data_and_summary(report):
     html = (report / "index.html").read_text()
-    names = ["control_chain", "rotor_curves", "servo_step_yaw", "servo_step_roll", "limit_cycle_pitch", "pose_sweep",
+    names = ["control_chain", "vehicle_sketch", "rotor_curves", "servo_step_yaw", "servo_step_roll",
+             "limit_cycle_pitch", "pose_sweep",
              "actuator_margins_base", "actuator_margins_tuned", "reachable_cog", *[f"pattern_{p}" for p in range(1, 9)]]
     names += [f"{kind}_{axis}" for kind in ("bode", "pole_zero", "step") for axis in ("pitch", "roll", "yaw")]
     for name in names:
