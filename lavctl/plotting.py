@@ -440,19 +440,6 @@ def plot_control_chain(ax=None):
 # --------------------------------------------------------------------------- any SISO loop
 
 
-def _loop_grid(L, margins) -> np.ndarray:
-    """Frequencies for a loop's plots, rad/s: three decades either side of its crossings, up to the
-    Nyquist frequency of a sampled loop, the crossings themselves included."""
-    dt = margins.dt
-    marks = [c.frequency_rad_s for c in margins.gain_crossovers] + [
-        c.frequency_rad_s for c in margins.phase_crossings]
-    marks = [w for w in marks if 0 < w < np.inf]
-    hi = np.pi / dt if dt else max([*marks, 1.0]) * 1e3
-    lo = min([*marks, hi / 1e3, 1.0]) / 1e3
-    w = np.unique(np.concatenate([np.geomspace(lo, hi, 3000), marks]))
-    return w[w <= np.pi / dt] if dt else w
-
-
 def _response(L, w, dt) -> np.ndarray:
     return np.ravel(L(np.exp(1j * w * dt) if dt else 1j * w))
 
@@ -484,11 +471,13 @@ def bode_plot(L, *, margins=None, title=None, axes=None):
     """
     import matplotlib.pyplot as plt
 
+    from .linear.loops import loop_frequency_grid
+
     L, m, title = _loop_and_margins(L, margins, title)
     if axes is None:
         _, axes = plt.subplots(2, 1, figsize=(7.2, 5.6), sharex=True, layout="constrained")
     mag_ax, ph_ax = axes
-    w = _loop_grid(L, m)
+    w = loop_frequency_grid(m, 3000)
     resp = _response(L, w, m.dt)
     mag = 20 * np.log10(np.abs(resp))
     phase = np.degrees(np.unwrap(np.angle(resp)))
@@ -551,10 +540,12 @@ def nyquist_plot(L, *, margins=None, title=None, radius: float = 3.0, ax=None):
     """
     import matplotlib.pyplot as plt
 
+    from .linear.loops import loop_frequency_grid
+
     L, m, title = _loop_and_margins(L, margins, title)
     if ax is None:
         _, ax = plt.subplots(figsize=(5.6, 5.6), layout="constrained")
-    w = _loop_grid(L, m)
+    w = loop_frequency_grid(m, 3000)
     resp = _response(L, w, m.dt)
     inside = np.abs(resp) < 10 * radius
     ax.plot(resp.real[inside], resp.imag[inside], color="C0", label="L(jw), w > 0")

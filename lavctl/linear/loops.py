@@ -38,7 +38,7 @@ from ..params import AxisGains
 from .axis_loops import axis_gains, axis_margins, closed_loop, controller, loop
 from .margins import LoopMargins, loop_margins
 
-__all__ = ["AxisLoop", "axis_loop", "margin", "stability_margins"]
+__all__ = ["AxisLoop", "axis_loop", "loop_frequency_grid", "margin", "stability_margins"]
 
 
 @dataclass(frozen=True)
@@ -133,17 +133,24 @@ def axis_loop(source, axis: str, gains=None, *, dt: float = CONTROL_DT) -> AxisL
 
 # --------------------------------------------------------------------------- drop-ins for python-control
 
+def loop_frequency_grid(margins: LoopMargins, points: int = 4000) -> np.ndarray:
+    """Frequencies to draw or search a loop on, rad/s: three decades either side of its crossings (from
+    ``margins``), up to the Nyquist frequency of a sampled loop, the crossings themselves included."""
+    dt = margins.dt
+    marks = [c.frequency_rad_s for c in margins.gain_crossovers] + [
+        c.frequency_rad_s for c in margins.phase_crossings]
+    marks = [w for w in marks if 0 < w < math.inf]
+    hi = math.pi / dt if dt else max([*marks, 1.0]) * 1e3
+    lo = min([*marks, hi / 1e3, 1.0]) / 1e3
+    w = np.unique(np.concatenate([np.geomspace(lo, hi, points), marks]))
+    return w[w <= math.pi / dt] if dt else w
+
+
 def _frequency_of_min_return_difference(L, m: LoopMargins, returnall: bool):
     """Local minima of ``|1 + L(jw)|`` (the stability margin ``sm``) and where, refined by a bounded search;
     ``(inf, nan)`` without one."""
     dt = m.dt
-    marks = [c.frequency_rad_s for c in m.gain_crossovers] + [c.frequency_rad_s for c in m.phase_crossings]
-    marks = [w for w in marks if 0 < w < math.inf]
-    hi = math.pi / dt if dt else max([*marks, 1.0]) * 1e3
-    lo = min([*marks, hi / 1e3, 1.0]) / 1e3
-    w = np.unique(np.concatenate([np.geomspace(lo, hi, 4000), marks]))
-    if dt:
-        w = w[w <= math.pi / dt]
+    w = loop_frequency_grid(m)
 
     def at(x):
         return np.exp(1j * x * dt) if dt else 1j * x
