@@ -165,7 +165,7 @@ HEAVY_TESTS = frozenset({
 #: ran the 28 s test_fit_coverage last, 22 s after the other worker had finished). A module not
 #: listed counts 0.1 s per test. Re-measure when a module's time changes by more than a few seconds.
 MODULE_SECONDS = {
-    "tests/test_docs.py": 62, "tests/test_cli.py": 62, "tests/test_report.py": 57,
+    "tests/test_report.py": 95, "tests/test_docs.py": 75, "tests/test_cli.py": 62,
     "tests/test_fit_coverage.py": 28, "tests/test_servo.py": 28, "tests/test_closed_loop.py": 26,
     "tests/test_sweep.py": 23, "tests/test_reachable.py": 23, "tests/test_identification.py": 22,
     "tests/test_identifiability.py": 22, "tests/test_tuning.py": 19, "tests/test_actuators.py": 18,
