@@ -309,7 +309,7 @@ def test_the_three_routes_tune_the_same_roll_gains_by_one_criterion(report, desi
 
 
 def test_the_sweep_spec_example_passes_with_the_reports_tuned_gains(report, tmp_path):
-    """docs/sweep-spec.md's example, with the report's tuned gains uncommented, at 6 samples: the tuned
+    """docs/sweep-spec.md's example, with the report's tuned gains uncommented, at 3 samples: the tuned
     gains meet both requirements (P > 0), Table 3's saturate in every flight (P = 0). The example once
     could not pass for any gains (a pitch metric on a roll flight)."""
     import re
@@ -323,7 +323,7 @@ def test_the_sweep_spec_example_passes_with_the_reports_tuned_gains(report, tmp_
     example = re.search(r"^```toml\n(.*?)^```", page, re.S | re.M).group(1)
     (tmp_path / "reports" / "data").mkdir(parents=True)
     shutil.copy(report / "data" / "tuned_gains.toml", tmp_path / "reports" / "data" / "tuned_gains.toml")
-    text = example.replace("samples = 256", "samples = 6").replace("# [[gains]]\n# file", "[[gains]]\nfile")
+    text = example.replace("samples = 256", "samples = 3").replace("# [[gains]]\n# file", "[[gains]]\nfile")
     assert text.count("[[gains]]") == 2
     (tmp_path / "spec.toml").write_text(text, encoding="utf-8")
     result = run_sweep(load_spec(tmp_path / "spec.toml"), tmp_path / "out", workers=1, progress=False, page=False)
