@@ -642,6 +642,8 @@ def test_tune_an_impossible_gain_margin_names_the_bound(capsys):
     err = captured.err.strip().splitlines()
     assert captured.out == "" and len(err) == 1 and "Traceback" not in captured.err
     assert err[0].startswith("lavctl: error: roll: no stable PD keeps") and "(the servos' rest band)" in err[0]
+    # docs/cli.md quotes this refusal: it is this line, word for word.
+    assert f"$ lavctl tune roll --gm 60\n{err[0]}\n" in (REPO / "docs" / "cli.md").read_text(encoding="utf-8")
     # Beyond the range, refused before any tuning.
     assert main(["tune", "roll", "--gm", "200"]) == 1
     assert capsys.readouterr().err.startswith("lavctl: error: --gm 200: must be in [0, 60] dB")
