@@ -191,13 +191,6 @@ def _num(v, digits=3, *, none="none"):
     return f"{v:.{digits}f}"
 
 
-def tuning_criterion() -> str:
-    """The in-flight tuner's criterion in words (:data:`lavctl.tuning.CRITERION`), as section 9 states it."""
-    from .tuning import CRITERION
-
-    return CRITERION.describe()
-
-
 def _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows) -> list[dict]:
     """One row per axis and gain set: the sampled loop's verdict and margins, then its flight on the axis's
     Table 4 pattern (section 9's), for the findings' table."""
@@ -297,6 +290,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     """The report's sections in reading order: the summary (for ``summary.json``) and the page's context."""
     from . import __version__
     from .linear import LINEAR_POSE_ROLL_DEG
+    from .tuning import CRITERION
 
     def tick(f, stage):
         if progress is not None:
@@ -340,7 +334,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         "gains_source": source, "base_label": base_label, "version": __version__, "parameters": records,
         "chain_figures": chain, "component_figures": component_figures, "pose_roll_deg": LINEAR_POSE_ROLL_DEG,
         "axes": axes_ctx, "findings": findings, "verdict_rows": verdict_rows, "cycle_figures": cycle_figures,
-        "tuning_criterion": tuning_criterion(),
+        "tuning_criterion": CRITERION.describe(),
         "cycle": {"predicted": prediction.message, "measured": measured_cycle.message,
                   "comparison": comparison_cycle.message if hasattr(comparison_cycle, "message") else ""},
         "pose_figures": pose_figures, "actuators": actuator_ctx, "actuator_figures": actuator_figures,

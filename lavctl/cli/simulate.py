@@ -36,6 +36,11 @@ def run(args) -> int:
     return {"simulate": run_simulate, "allocate": run_allocate}[args.command](args)
 
 
+#: simulate's defaults of the options a sweep's case sets itself (``--case`` refuses them changed).
+_DEFAULTS = {"duration": 10.0, "dt": 1e-3, "allocation": "nlp", "model": None, "gains": None,
+             "verify_allocation": None}
+
+
 def _simulate_parser(sub) -> argparse.ArgumentParser:
     """``lavctl simulate``: a Table 4 pattern or any reference, flown."""
     p = add_subcommand(sub, "simulate",
@@ -56,15 +61,15 @@ def _simulate_parser(sub) -> argparse.ArgumentParser:
                        help="fly a sweep's case again (its key: the results' key column, the sweep page's worst "
                             "cases); needs --spec, which sets its flight, model, gains, values, dt and allocation")
     p.add_argument("--spec", type=path_arg, metavar="SPEC.toml", default=None, help="the sweep spec of --case")
-    p.add_argument("--duration", type=positive_float, default=10.0, metavar="S", help="flight time, s")
-    p.add_argument("--dt", type=positive_float, default=1e-3, metavar="S", help="control period, s")
+    p.add_argument("--duration", type=positive_float, default=_DEFAULTS["duration"], metavar="S", help="flight time, s")
+    p.add_argument("--dt", type=positive_float, default=_DEFAULTS["dt"], metavar="S", help="control period, s")
     model_argument(p)
     p.add_argument("--out", metavar="FILE.csv", default=None,
                    help="write every sample to this CSV file (its header names each column with its unit)")
-    p.add_argument("--allocation", choices=("nlp", "rule"), default="nlp",
+    p.add_argument("--allocation", choices=("nlp", "rule"), default=_DEFAULTS["allocation"],
                    help="CoG-to-leg-angle allocation: the NLP or the paper's rules (Eqs. 15-17)")
     gains_argument(p)
-    p.add_argument("--verify-allocation", type=positive_int, default=None, metavar="N",
+    p.add_argument("--verify-allocation", type=positive_int, default=_DEFAULTS["verify_allocation"], metavar="N",
                    help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
     json_argument(p, "print the metrics as JSON")
     return p
@@ -79,11 +84,7 @@ def _refly(args) -> int:
         raise LavctlError("--spec names the sweep of --case KEY: give the case's key too")
     if args.spec is None:
         raise LavctlError(f"--case {args.case}: name its sweep spec with --spec SPEC.toml")
-    given = [flag for flag, value, default in (("--model", args.model, None), ("--gains", args.gains, None),
-                                                ("--duration", args.duration, 10.0), ("--dt", args.dt, 1e-3),
-                                                ("--allocation", args.allocation, "nlp"),
-                                                ("--verify-allocation", args.verify_allocation, None))
-             if value != default]
+    given = ["--" + dest.replace("_", "-") for dest, default in _DEFAULTS.items() if getattr(args, dest) != default]
     if given:
         raise LavctlError(f"--case: the spec sets the case's flight, model, gains, dt and allocation; "
                           f"{', '.join(given)} cannot change them")

@@ -61,8 +61,6 @@ class AxisLoop:
         Reference angle to angle (rad/rad): ``u = kp r - [kp, kd F] y``.
     S : control.StateSpace
         Sensitivity at the plant input, ``1 / (1 + L)``.
-    dt : float
-        Sampling period, s.
     """
 
     axis: str
@@ -72,7 +70,11 @@ class AxisLoop:
     L: control.StateSpace = field(repr=False)
     T: control.StateSpace = field(repr=False)
     S: control.StateSpace = field(repr=False)
-    dt: float = CONTROL_DT
+
+    @property
+    def dt(self) -> float:
+        """Sampling period, s: the plant's (every system here shares it)."""
+        return float(self.plant.dt)
 
     @cached_property
     def margins(self) -> LoopMargins:
@@ -128,7 +130,7 @@ def axis_loop(source, axis: str, gains=None, *, dt: float = CONTROL_DT) -> AxisL
     plant = model.axis_plant(axis, dt=dt)
     L = loop(plant, g)
     return AxisLoop(axis=axis, gains=g, plant=plant, C=controller(g, plant.dt), L=L, T=closed_loop(plant, g),
-                    S=control.feedback(control.ss([], [], [], [[1.0]], dt=plant.dt), L), dt=float(plant.dt))
+                    S=control.feedback(control.ss([], [], [], [[1.0]], dt=plant.dt), L))
 
 
 # --------------------------------------------------------------------------- drop-ins for python-control

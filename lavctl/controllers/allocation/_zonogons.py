@@ -417,14 +417,14 @@ class WorkBudget:
     """
 
     def __init__(self, boxes: int | None = None):
-        self.left = BNB_TOTAL_BOXES if boxes is None else int(boxes)
+        self.limit = BNB_TOTAL_BOXES if boxes is None else int(boxes)
         self.spent = 0
 
     def spend(self, boxes: int) -> None:
         """Take ``boxes`` evaluations; RuntimeError once the budget is gone."""
         self.spent += int(boxes)
-        if self.spent > self.left:
-            raise RuntimeError(f"branch and bound needs more than {self.left:.3g} box evaluations over the set")
+        if self.spent > self.limit:
+            raise RuntimeError(f"branch and bound needs more than {self.limit:.3g} box evaluations over the set")
 
 
 def _raise_reach(best, best_y, ray, reach, y):
