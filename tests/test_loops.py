@@ -2,7 +2,7 @@
 
 The drop-ins are checked against the reference values of python-control's own margin tests
 (``control/tests/margin_test.py``, four significant figures there) wherever the reference loop's
-closed loop is stable, and against MATLAB's figures for python-control's issue 465; the axis
+closed loop is stable, and against MATLAB's figures for python-control's issues 465 and 947; the axis
 loop against lavctl's own analysis (the root scan) and the identities that define T and S.
 """
 
@@ -74,6 +74,23 @@ def test_matlabs_margin_of_python_controls_issue_465():
     L = control.c2d(control.ss(control.tf([2], [1, 3, 2, 0])), 0.05, "zoh")
     gm, pm, wcg, wcp = margin(L)
     assert (gm, pm, wcg, wcp) == pytest.approx((2.79, 31.5, 1.36, 0.749), rel=0.01)
+
+
+def test_the_gain_reduction_margin_of_python_controls_issue_947():
+    # (s^2 + 0.5 s + 0.05) / s^3, a conditionally stable loop (closed-loop poles -0.129, -0.436 +- 0.445j):
+    # its phase crosses -180 deg where w^2 = 0.05 and L = -0.5 / w^2 = -10, so the gain may fall to 0.1
+    # (-20 dB, the figure python-control and MATLAB give) before the loop goes unstable; PM 63.84 deg
+    # at 1.065 rad/s, where |L| = 1: (0.05 - w^2)^2 + 0.25 w^2 = w^6.
+    L = control.tf([1, 0.5, 0.05], [1, 0, 0, 0])
+    x = np.roots([1, -1, -0.15, -0.0025])  # w^2: x^3 - (0.05 - x)^2 - 0.25 x = 0
+    w_gc = math.sqrt(max(r.real for r in x if abs(r.imag) < 1e-12 and r.real > 0))
+    L_gc = complex(L(1j * w_gc))
+    gm, pm, wcg, wcp = margin(L)
+    assert (gm, wcg) == pytest.approx((0.1, math.sqrt(0.05)), rel=1e-9)
+    assert (pm, wcp) == pytest.approx((180 + math.degrees(np.angle(L_gc)), w_gc), rel=1e-9)
+    assert (pm, wcp) == pytest.approx((63.84, 1.065), rel=2e-4)
+    gms, _, _, wpcs, _, _ = stability_margins(L, returnall=True)
+    assert gms == [pytest.approx(0.1, rel=1e-9)] and wpcs == [pytest.approx(math.sqrt(0.05), rel=1e-9)]
 
 
 @pytest.fixture(scope="module")

@@ -182,8 +182,10 @@ def stability_margins(L, returnall: bool = False, **kwargs):
     gain margin (factor), phase margin (deg), stability margin (the least ``|1 + L|``),
     and the frequencies (rad/s) of each. The margins are
     :func:`~lavctl.linear.margins.loop_margins`'s: every gain crossover and phase
-    crossing, the Nyquist frequency of a sampled loop included, the gain margin the
-    smallest factor that destabilises the loop. Where python-control writes ``inf``
+    crossing, the Nyquist frequency of a sampled loop included. As python-control and
+    MATLAB choose, ``gm`` is the phase crossing's factor nearest 1 on a log scale: above 1
+    the gain increase, below 1 the gain reduction (a conditionally stable loop) that
+    destabilises the loop; ``pm`` is the crossover's margin nearest 0. Where python-control writes ``inf``
     (no crossing) so does this, with ``nan`` for its frequency. Unlike python-control,
     a loop whose closed loop is not stable has no margins: ``gm`` and ``pm`` are
     ``nan`` (``loop_margins(L).gain_range`` says which gain scales would stabilise it).
@@ -193,8 +195,8 @@ def stability_margins(L, returnall: bool = False, **kwargs):
     L : control.LTI
         A SISO loop transfer (continuous, or sampled with a positive ``dt``).
     returnall : bool
-        Lists of every margin instead: the upward gain margin of each phase crossing
-        above unit gain, the phase margin of each gain crossover, every local minimum
+        Lists of every margin instead: the gain factor of each phase crossing (above
+        and below 1), the phase margin of each gain crossover, every local minimum
         of ``|1 + L|``.
     **kwargs
         Passed to :func:`~lavctl.linear.margins.loop_margins` (``frequencies``, ``check``).
@@ -209,14 +211,19 @@ def stability_margins(L, returnall: bool = False, **kwargs):
         sms, wms = _frequency_of_min_return_difference(L, m, True)
         if not m.stable:
             return [], [], sms, [], [c.frequency_rad_s for c in m.gain_crossovers], wms
-        up = [c for c in m.phase_crossings if c.factor > 1.0]
-        return ([c.factor for c in up], [c.phase_margin_deg for c in m.gain_crossovers], sms,
-                [c.frequency_rad_s for c in up], [c.frequency_rad_s for c in m.gain_crossovers], wms)
+        cross = [c for c in m.phase_crossings if 0.0 < c.factor < math.inf]
+        return ([c.factor for c in cross], [c.phase_margin_deg for c in m.gain_crossovers], sms,
+                [c.frequency_rad_s for c in cross], [c.frequency_rad_s for c in m.gain_crossovers], wms)
     sm, wms = _frequency_of_min_return_difference(L, m, False)
     if not m.stable:
         return (math.nan, math.nan, sm, math.nan, math.nan, wms)
-    gm = math.inf if m.gain_margin is None else float(m.gain_margin)
-    wpc = math.nan if m.gain_margin is None else float(m.gain_margin_rad_s)
+    # python-control's and MATLAB's choice among the phase crossings: the factor nearest 1 on a log
+    # scale, upward (the loop destabilised by more gain) or downward (by less: a conditionally stable loop).
+    sides = [(f, w) for f, w in ((m.gain_margin, m.gain_margin_rad_s),
+                                 (m.downward_gain_margin, m.downward_gain_margin_rad_s)) if f is not None]
+    nearest = min(sides, key=lambda p: abs(math.log(p[0])), default=None)
+    gm = math.inf if nearest is None else float(nearest[0])
+    wpc = math.nan if nearest is None else float(nearest[1])
     pm = math.inf if m.phase_margin_deg is None else float(m.phase_margin_deg)
     wgc = math.nan if m.phase_margin_deg is None else float(m.crossover_rad_s)
     return gm, pm, sm, wpc, wgc, wms
