@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lavctl.exploration.cases import METRICS, Case, FlightSpec
+from lavctl.exploration.cases import METRICS, RESPONSE_POINTS, RESPONSES, Case, FlightSpec, no_responses
 
 SPEC_TEXT = "# a fake sweep spec\nsamples = 1\n"
 SPEC_HASH = "0123456789abcdef"
@@ -79,8 +79,12 @@ def fake_row(case: Case) -> dict:
     if v[0] > 2.9:  # some cases leave the envelope: metrics undefined
         row.update({"status": "envelope", "message": "pitch left the envelope at t = 1.25 s"})
         row.update({m: math.nan for m in METRICS})
+        row.update(no_responses())
         return row
     row.update({"status": "ok", "message": ""})
+    t = np.linspace(0.0, case.flight.duration_s, RESPONSE_POINTS)
+    for name, r in zip(RESPONSES, np.degrees(ref)):  # a first-order step of time constant v[1] + 0.1 s
+        row[name] = (r * (1.0 - np.exp(-t / (abs(v[1]) + 0.1)))).tolist()
     for i, m in enumerate(METRICS):
         row[m] = float(np.sin((i + 1) * v[0] + 7.0 * v[1]) * np.exp(-np.sum(ref)) + i * case.flight.duration_s)
     row["yaw.rise_time_s"] = math.nan  # an axis not stepped

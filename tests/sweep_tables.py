@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lavctl.exploration.cases import METRICS
+from lavctl.exploration.cases import METRICS, RESPONSE_POINTS, RESPONSES
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ def make_table(*, samples=200, flights=("pattern 1",), gain_sets=("model",), see
     a, b, c = rng.random(samples), rng.random(samples), rng.random(samples)
     noise = rng.normal(0.0, 0.1, (len(gain_sets), len(flights), samples))
     cols = {name: [] for name in ("key", "sample", "flight", "gain_set", "status", "message", "a", "b", "c",
-                                  "body.mass", *METRICS)}
+                                  "body.mass", *METRICS, *RESPONSES)}
     for gi, g in enumerate(gain_sets):
         for fi, f in enumerate(flights):
             for s in range(samples):
@@ -51,7 +51,12 @@ def make_table(*, samples=200, flights=("pattern 1",), gain_sets=("model",), see
                     cols[name].append(v)
                 for m in METRICS:
                     cols[m].append(math.nan)
+                for name in RESPONSES:  # pitch steps 5 deg with time constant 0.2 + a s; roll, yaw stay 0
+                    cols[name].append(np.full(RESPONSE_POINTS, math.nan))
                 if flown:
+                    time_s = np.linspace(0.0, 10.0, RESPONSE_POINTS)
+                    cols["response.pitch_deg"][-1] = 5.0 * (1.0 - np.exp(-time_s / (0.2 + a[s])))
+                    cols["response.roll_deg"][-1] = cols["response.yaw_deg"][-1] = np.zeros(RESPONSE_POINTS)
                     cols["tracking.iae_deg_s"][-1] = 3 * a[s] + 0.1 * b[s] + noise[gi, fi, s] + gi
                     cols["pitch.settling_time_s"][-1] = 1.0 + a[s]
                     cols["saturated"][-1] = float(a[s] > 0.9)

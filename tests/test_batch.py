@@ -10,7 +10,7 @@ import pytest
 from lavctl import TABLE4, AxisGains, ClosedLoop
 from lavctl.dynamics.tunable import with_values
 from lavctl.exploration.batch import SweepContext, evaluate_cases, flight_metrics
-from lavctl.exploration.cases import METRICS, Case, FlightSpec
+from lavctl.exploration.cases import METRICS, RESPONSE_POINTS, RESPONSES, Case, FlightSpec
 from lavctl.vehicle import resolve_model_path
 
 
@@ -33,10 +33,19 @@ def test_a_row_is_the_metrics_of_the_flight_it_names(context, vehicle):
     loop = ClosedLoop(vehicle, allocation="rule")
     gains = vehicle.params.gains
     gains = type(gains)(gains.pitch, AxisGains(1.5, gains.roll.kd, gains.roll.tf), gains.yaw)
-    by_hand = flight_metrics(loop.fly(np.radians(TABLE4[2]), 0.6, gains=gains, params=with_values(
-        vehicle.params, {"body.mass": 0.6, "servo.roll.a2": 0.05})))
+    flight = loop.fly(np.radians(TABLE4[2]), 0.6, gains=gains, params=with_values(
+        vehicle.params, {"body.mass": 0.6, "servo.roll.a2": 0.05}))
+    by_hand = flight_metrics(flight)
     for name in METRICS:
         assert row[name] == by_hand[name] or (math.isnan(row[name]) and math.isnan(by_hand[name])), name
+    # The responses: the attitude (deg) at 201 instants from the first sample to the last (0.599 s), both
+    # ends exact, between them linear between the two neighbouring 1 ms samples.
+    at = np.linspace(flight.t[0], flight.t[-1], RESPONSE_POINTS)
+    for i, name in enumerate(RESPONSES):
+        deg = np.degrees(flight.attitude[:, i])
+        assert (row[name][0], row[name][-1]) == (deg[0], deg[-1]), name
+        k = np.searchsorted(flight.t, at[100])  # 0.2995 s: halfway between samples 299 and 300
+        assert row[name][100] == pytest.approx(0.5 * (deg[k - 1] + deg[k]), rel=1e-9, abs=1e-12), name
     assert math.isnan(row["pitch.overshoot_pct"])  # a roll step: pitch has no step metrics
     assert row["step.overshoot_pct"] == row["roll.overshoot_pct"]  # the worst (only) stepped axis
 
@@ -61,6 +70,7 @@ def test_a_case_that_does_not_finish_is_a_row_with_its_status(context):
     assert rows[1]["status"] == "envelope" and "roll" in rows[1]["message"]
     for row in rows:
         assert all(math.isnan(row[m]) for m in METRICS)  # no figure of a flight that did not finish
+        assert all(len(row[r]) == RESPONSE_POINTS and np.isnan(row[r]).all() for r in RESPONSES)
 
 
 def test_the_context_key_follows_what_the_loop_is_built_from(context):

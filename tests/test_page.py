@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from lavctl.exploration import statistics as st
-from lavctl.exploration.page import plot_metric_histogram, plot_parameter_scatter, plot_probabilities, write_page
+from lavctl.exploration.cases import FlightSpec
+from lavctl.exploration.page import (plot_metric_histogram, plot_parameter_scatter, plot_probabilities,
+                                     plot_response_envelope, stepped_axes, write_page)
 
 from .sweep_tables import Requirement, make_table
 
@@ -69,9 +71,9 @@ def test_page_shows_the_probabilities_with_their_intervals(rows, written):
 def test_page_figures_and_rankings(written):
     folder, result, html = written
     images = PNG.findall(html)
-    # The probability figure, and a histogram and a scatter for each metric that varies
-    # (pitch.settling_time_s, tracking.iae_deg_s, saturated); servo.voltage_limit_fraction is constant.
-    assert len(images) == 1 + 3 * 2
+    # The probability figure, the response envelopes, and a histogram and a scatter for each metric that
+    # varies (pitch.settling_time_s, tracking.iae_deg_s, saturated); servo.voltage_limit_fraction is constant.
+    assert len(images) == 2 + 3 * 2
     assert all(base64.b64decode(d)[:8] == b"\x89PNG\r\n\x1a\n" for d in images)
     text = page_text(html)
     assert "servo.voltage_limit_fraction is 0.02 in every one of the" in text
@@ -185,3 +187,34 @@ def test_the_worst_cases_are_those_failing_most_requirements_with_a_command_that
     assert [w["failed"] for w in worst] == [2, 2, 1]
     assert worst[1]["values"] == "body.mass = 600 g" and worst[0]["status"] == "diverged"
     assert worst[2]["command"] == f"lavctl simulate --case {'c' * 16} --spec spec.toml"
+
+
+def test_the_response_envelope_is_the_cases_median_and_band_against_the_reference(rows):
+    import math
+
+    # make_table's pitch: 5 (1 - exp(-t / (0.2 + a))) deg over 10 s, falling in a at every instant, so the
+    # median over the 117 flown cases (odd) is that curve at the median of their a.
+    spec = FlightSpec("pattern 1", (math.radians(5.0), 0.0, 0.0), 10.0)
+    assert stepped_axes(spec) == ["pitch"] and stepped_axes(FlightSpec("hover", (0.0,) * 3, 5.0)) == ["pitch", "roll",
+                                                                                                       "yaw"]
+    fig = plot_response_envelope(rows, "pattern 1", "pitch", flight_spec=spec)
+    ax = fig.axes[0]
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    median = lines["table3: median of 117"]
+    t = median.get_xdata()
+    assert (t[0], t[-1], len(t)) == (0.0, 10.0, 201)
+    a = np.median(rows["a"][3:])
+    assert median.get_ydata() == pytest.approx(5.0 * (1.0 - np.exp(-t / (0.2 + a))), rel=1e-6, abs=1e-6)
+    assert lines["reference 5 deg"].get_ydata()[0] == pytest.approx(5.0)
+    # The band (5-95 %) lies between the extremes and holds the median; the fastest case is the upper extreme.
+    band = next(c for c in ax.collections if c.get_label() == "table3: 5-95 %")
+    lo, hi = band.get_paths()[0].vertices[:, 1].min(), band.get_paths()[0].vertices[:, 1].max()
+    assert lines["table3: extremes"].get_ydata()[-1] >= hi - 1e-9 and lo >= -1e-9
+    fastest = 5.0 * (1.0 - np.exp(-t / (0.2 + rows["a"][3:].min())))
+    assert lines["table3: extremes"].get_ydata() == pytest.approx(fastest, rel=1e-6, abs=1e-6)
+    # Without the flight: time as the share of it, no reference.
+    bare = plot_response_envelope(rows, "pattern 1", "pitch").axes[0]
+    assert bare.get_lines()[0].get_xdata()[-1] == 1.0 and not any("reference" in ln.get_label()
+                                                                  for ln in bare.get_lines())
+    with pytest.raises(ValueError, match="axis must be one of pitch, roll, yaw"):
+        plot_response_envelope(rows, "pattern 1", "heave")

@@ -9,7 +9,7 @@ import pyarrow as pa
 import pytest
 
 from lavctl import LavctlError
-from lavctl.exploration.cases import METRICS
+from lavctl.exploration.cases import METRICS, RESPONSE_POINTS, RESPONSES, no_responses
 from lavctl.exploration.table import (numpy_columns, open_table, parameter_names, read_table, rows_to_table,
                                       table_metadata)
 
@@ -29,10 +29,18 @@ def test_columns_have_the_fixed_types_and_order(rows):
     table = rows_to_table(rows)
     assert table.column_names[:4] == ["key", "sample", "flight", "gain_set"]
     assert parameter_names(table) == ["body.mass", "servo.roll.kt"]
-    assert table.column_names[-len(METRICS):] == list(METRICS)
+    assert table.column_names[-len(METRICS) - len(RESPONSES):] == list(METRICS) + list(RESPONSES)
     assert table.schema.field("sample").type == pa.int64()
     assert all(table.schema.field(n).type == pa.string() for n in ("key", "flight", "gain_set", "status", "message"))
     assert all(table.schema.field(n).type == pa.float64() for n in list(METRICS) + ["body.mass"])
+    # The responses: float32 lists (attitude in deg needs no more), 2-D arrays of RESPONSE_POINTS per row.
+    assert all(table.schema.field(n).type == pa.list_(pa.float32()) for n in RESPONSES)
+    responses = numpy_columns(table, list(RESPONSES))
+    assert all(responses[n].shape == (len(rows), RESPONSE_POINTS) for n in RESPONSES)
+    assert np.allclose(responses["response.pitch_deg"], [r["response.pitch_deg"] for r in rows], rtol=1e-7,
+                       atol=1e-6)  # float32: 7 digits
+    not_flown = numpy_columns(rows_to_table([dict(rows[0], **no_responses())]), [RESPONSES[1]])[RESPONSES[1]]
+    assert not_flown.shape == (1, RESPONSE_POINTS) and np.isnan(not_flown).all()
     cols = numpy_columns(table, ["sample", "body.mass", "status"])
     assert cols["sample"].dtype == np.int64 and cols["body.mass"].dtype == np.float64
     assert cols["status"].dtype == object and set(cols["status"]) <= {"ok", "envelope"}
@@ -47,6 +55,11 @@ def test_a_row_with_a_bad_status_or_a_missing_metric_is_refused(rows):
     missing = {k: v for k, v in rows[0].items() if k != METRICS[3]}
     with pytest.raises(ValueError, match=f"no column '{METRICS[3]}'"):
         rows_to_table([missing])
+    short = dict(rows[0], **{RESPONSES[0]: [0.0] * (RESPONSE_POINTS - 1)})
+    with pytest.raises(ValueError, match=f"'{RESPONSES[0]}' has {RESPONSE_POINTS - 1} samples, not {RESPONSE_POINTS}"):
+        rows_to_table([short])
+    with pytest.raises(ValueError, match=f"'{RESPONSES[1]}' is not a list of numbers"):
+        rows_to_table([dict(rows[0], **{RESPONSES[1]: 3.0})])
 
 
 def test_consolidation_keeps_each_case_once_in_a_fixed_order(tmp_path, rows):

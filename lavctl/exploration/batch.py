@@ -29,9 +29,9 @@ import numpy as np
 from ..dynamics.tunable import TUNABLE_PARAMETERS, with_values
 from ..errors import LavctlError, LavctlWarning, ModelFileError, SimulationError
 from ..params import Gains, load_params
-from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, Case
+from .cases import ALLOCATION_PARAMETERS, AXES, GAIN_FIELDS, METRICS, RESPONSE_POINTS, RESPONSES, Case, no_responses
 
-__all__ = ["SweepContext", "warm_cache", "flight_metrics", "evaluate_cases", "fly_case"]
+__all__ = ["SweepContext", "warm_cache", "flight_metrics", "flight_responses", "evaluate_cases", "fly_case"]
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,15 @@ def flight_metrics(result) -> dict[str, float]:
     return out
 
 
+def flight_responses(result) -> dict[str, list[float]]:
+    """The :data:`RESPONSES` of one finished flight: each axis's attitude, deg, at :data:`RESPONSE_POINTS`
+    instants evenly spaced from 0 to the flight's end (linear interpolation between its samples)."""
+    t = np.asarray(result.t, dtype=float)
+    at = np.linspace(t[0], t[-1], RESPONSE_POINTS)
+    deg = np.degrees(np.asarray(result.attitude, dtype=float))
+    return {name: np.interp(at, t, deg[:, i]).tolist() for i, name in enumerate(RESPONSES)}
+
+
 def _fly(loop, params, gain_sets, case):
     """One case flown on the process's loop: its gain set with its varied gains, its plant values, its
     allocation weights."""
@@ -173,7 +182,8 @@ def evaluate_cases(context: SweepContext, cases) -> list[dict]:
     """Fly ``cases`` one after another on the process's loop; one row per case, in order.
 
     Each row: ``key``, ``sample``, ``flight``, ``gain_set``, the case's values
-    (SI, by name), ``status``, ``message`` and every name of :data:`METRICS`.
+    (SI, by name), ``status``, ``message``, every name of :data:`METRICS` and the
+    attitude responses :data:`RESPONSES`.
     A row depends only on its case and the context (not on the other cases or
     the process), so any split of the cases over workers gives the same rows.
     """
@@ -185,9 +195,10 @@ def evaluate_cases(context: SweepContext, cases) -> list[dict]:
         values = dict(case.values)
         row = {"key": case.key, "sample": int(case.sample), "flight": case.flight.name, "gain_set": case.gain_set,
                **{k: float(v) for k, v in values.items()}, "status": "ok", "message": ""}
-        metrics = dict.fromkeys(METRICS, float("nan"))
+        metrics = {**dict.fromkeys(METRICS, float("nan")), **no_responses()}
         try:
-            metrics = flight_metrics(_fly(loop, params, gain_sets, case))
+            result = _fly(loop, params, gain_sets, case)
+            metrics = {**flight_metrics(result), **flight_responses(result)}
         except SimulationError as exc:
             row["status"] = "diverged" if "diverged" in str(exc) else "envelope"
             row["message"] = str(exc)

@@ -7,7 +7,8 @@ import json
 import math
 from dataclasses import dataclass
 
-__all__ = ["AXES", "METRICS", "GAIN_FIELDS", "GAIN_PARAMETERS", "ALLOCATION_PARAMETERS", "STATUSES", "FlightSpec",
+__all__ = ["AXES", "METRICS", "RESPONSE_POINTS", "RESPONSES", "no_responses",
+    "GAIN_FIELDS", "GAIN_PARAMETERS", "ALLOCATION_PARAMETERS", "STATUSES", "FlightSpec",
     "Case", "case_key"]
 
 AXES = ("pitch", "roll", "yaw")
@@ -31,6 +32,18 @@ METRICS: tuple[str, ...] = tuple(
        "allocation.unreachable_fraction",  # references out of the vehicle's reach
        "allocation.not_converged_fraction"]  # reachable references the solver missed
 )
+
+#: Samples of each case's attitude response kept in its row, evenly spaced over the flight (both ends in):
+#: enough for the page's envelopes (a 25 s flight every 0.125 s), a few kB per row.
+RESPONSE_POINTS = 201
+#: The response columns, one per axis: the attitude, deg (float32 lists of RESPONSE_POINTS; NaN if not flown).
+RESPONSES: tuple[str, ...] = tuple(f"response.{a}_deg" for a in AXES)
+
+
+def no_responses() -> dict[str, list[float]]:
+    """The :data:`RESPONSES` of a case that did not fly: NaN throughout."""
+    return {name: [math.nan] * RESPONSE_POINTS for name in RESPONSES}
+
 
 #: The gains a sweep may vary, per axis (SI: N*m/rad, N*m*s/rad, s), and their names.
 GAIN_FIELDS = ("kp", "kd", "tf")

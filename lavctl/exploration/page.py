@@ -24,10 +24,11 @@ import numpy as np
 
 from .. import fileio
 from . import statistics as st
-from .cases import METRICS
+from .cases import AXES, METRICS, RESPONSES
 
-__all__ = ["TOP_PARAMETERS", "MAX_SCATTER_FLIGHTS", "PANELS_PER_ROW", "PageResult", "plot_metric_histogram",
-    "plot_parameter_scatter", "plot_probabilities", "write_page"]
+__all__ = ["TOP_PARAMETERS", "MAX_SCATTER_FLIGHTS", "PANELS_PER_ROW", "ENVELOPE_QUANTILES", "PageResult",
+    "plot_metric_histogram", "plot_parameter_scatter", "plot_probabilities", "plot_response_envelope",
+    "stepped_axes", "write_page"]
 
 #: Parameters drawn against each metric (the top of its ranking).
 TOP_PARAMETERS = 3
@@ -35,6 +36,10 @@ TOP_PARAMETERS = 3
 MAX_SCATTER_FLIGHTS = 4
 #: Panels per row of a figure.
 PANELS_PER_ROW = 4
+#: The band of a response envelope: these quantiles of the flown cases at each instant (the extremes drawn
+#: beside it); with fewer than :data:`ENVELOPE_MIN_CASES` cases the band is their whole range.
+ENVELOPE_QUANTILES = (0.05, 0.95)
+ENVELOPE_MIN_CASES = 20
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,90 @@ def plot_parameter_scatter(rows, parameter: str, metric: str, *, flight=None, un
     ax.set_title(_plain(flight or "every flight"), fontsize=9)
     ax.grid(True, alpha=0.3)
     return ax.figure
+
+
+def stepped_axes(flight_spec) -> list[str]:
+    """The axes a flight steps (a nonzero reference), or all three when it steps none (a hover)."""
+    stepped = [a for a, r in zip(AXES, flight_spec.reference_rad) if r != 0.0]
+    return stepped or list(AXES)
+
+
+def plot_response_envelope(rows, flight: str, axis: str, *, flight_spec=None, ax=None):
+    """One axis's attitude over one flight's cases: per gain set the median and a band, against the reference.
+
+    Parameters
+    ----------
+    rows : dict of str -> numpy.ndarray
+        The results table, with its response columns (:data:`lavctl.exploration.cases.RESPONSES`).
+    flight : str
+        The flight's name.
+    axis : {"pitch", "roll", "yaw"}
+    flight_spec : lavctl.exploration.cases.FlightSpec, optional
+        The flight: its duration puts time in seconds on the x axis (else the share of the flight) and its
+        reference is drawn dashed.
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Per gain set: the median over the flown cases, the :data:`ENVELOPE_QUANTILES` band (the whole range
+        below :data:`ENVELOPE_MIN_CASES` cases) shaded, and the extremes dotted; the legend counts the cases.
+    """
+    ax = _new_ax(ax)
+    name = f"response.{axis}_deg"
+    if axis not in AXES or name not in rows:
+        raise ValueError(f"axis must be one of {', '.join(AXES)} with a response column, got {axis!r}")
+    gain_sets = st.labels(rows, "gain_set")
+    colors = _colors(gain_sets)
+    y_all = np.asarray(rows[name], dtype=float)
+    chosen = (np.asarray(rows["status"]) == "ok") & (rows["flight"] == flight)
+    points = y_all.shape[1]
+    if flight_spec is not None:
+        x, xlabel = np.linspace(0.0, float(flight_spec.duration_s), points), "time [s]"
+    else:
+        x, xlabel = np.linspace(0.0, 1.0, points), "share of the flight"
+    drawn = False
+    for g in gain_sets:
+        y = y_all[chosen & (rows["gain_set"] == g)]
+        y = y[np.all(np.isfinite(y), axis=1)]
+        if not len(y):
+            continue
+        drawn = True
+        c = colors[g]
+        if len(y) >= ENVELOPE_MIN_CASES:
+            lo, hi = np.quantile(y, ENVELOPE_QUANTILES, axis=0)
+            band = f"{100 * ENVELOPE_QUANTILES[0]:g}-{100 * ENVELOPE_QUANTILES[1]:g} %"
+        else:
+            lo, hi = y.min(axis=0), y.max(axis=0)
+            band = "range"
+        ax.fill_between(x, lo, hi, color=c, alpha=0.25, lw=0, label=f"{_plain(g)}: {band}")
+        ax.plot(x, np.median(y, axis=0), color=c, lw=1.6, label=f"{_plain(g)}: median of {len(y)}")
+        if len(y) >= ENVELOPE_MIN_CASES:
+            ax.plot(x, y.min(axis=0), ":", color=c, lw=0.8)
+            ax.plot(x, y.max(axis=0), ":", color=c, lw=0.8, label=f"{_plain(g)}: extremes")
+    if flight_spec is not None:
+        ref = math.degrees(flight_spec.reference_rad[AXES.index(axis)])
+        ax.axhline(ref, color="k", ls="--", lw=1.0, label=f"reference {ref:g} deg")
+    if not drawn:
+        ax.text(0.5, 0.5, "no case flew", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(f"{axis} [deg]")
+    ax.set_title(f"{_plain(flight)}: {axis}", fontsize=9)
+    ax.legend(loc="best", fontsize=7)
+    ax.grid(True, alpha=0.3)
+    return ax.figure
+
+
+def _envelopes(rows, flights, flight_specs) -> dict | None:
+    """The envelope figure of every flight's stepped axes, one panel each (None without responses)."""
+    if RESPONSES[0] not in rows or not np.any(np.asarray(rows["status"]) == "ok"):
+        return None
+    specs = flight_specs or {}
+    panels = [(f, a) for f in flights for a in (stepped_axes(specs[f]) if f in specs else AXES)]
+    fig, axes = _grid(len(panels))
+    for (f, a), ax in zip(panels, axes):
+        plot_response_envelope(rows, f, a, flight_spec=specs.get(f), ax=ax)
+    return _embed(fig, "envelopes")
 
 
 def plot_probabilities(probabilities, *, ax=None):
@@ -402,7 +491,8 @@ def worst_cases(rows, requirements, parameters, shown_units=None, spec_name: str
 
 
 def write_page(folder, rows, *, parameters, requirements, title: str, spec_text: str = "", summary=None,
-               confidence: float = 0.95, metrics=None, spec_name: str = "SPEC.toml") -> PageResult:
+               confidence: float = 0.95, metrics=None, spec_name: str = "SPEC.toml",
+               flight_specs=None) -> PageResult:
     """Write a sweep's page, ``folder/index.html``, and its numbers, ``folder/statistics.json``.
 
     Parameters
@@ -427,6 +517,9 @@ def write_page(folder, rows, *, parameters, requirements, title: str, spec_text:
         The metric columns to show (default :data:`lavctl.exploration.cases.METRICS` present in ``rows``).
     spec_name : str
         How the worst cases' re-fly command names the spec (``lavctl simulate --case KEY --spec NAME``).
+    flight_specs : mapping of str -> lavctl.exploration.cases.FlightSpec, optional
+        The flights by name: the response envelopes then show time in seconds, the reference, and only
+        the axes each flight steps.
 
     Returns
     -------
@@ -485,6 +578,9 @@ def write_page(folder, rows, *, parameters, requirements, title: str, spec_text:
         "not_flown": n - statuses.get("ok", 0), "messages": st.failure_messages(rows, limit=8),
         "sections": sections, "empty_metrics": empty, "top_count": TOP_PARAMETERS, "spec_text": spec_text,
         "worst": worst_cases(rows, list(requirements), list(parameters), shown_units, spec_name),
+        "envelopes": _envelopes(rows, flights, flight_specs) if n else None,
+        "envelope_band": f"{100 * ENVELOPE_QUANTILES[0]:g}-{100 * ENVELOPE_QUANTILES[1]:g} %",
+        "envelope_min": ENVELOPE_MIN_CASES,
     }
     result = PageResult(folder / "index.html", tuple(probabilities), tuple(sensitivities), statuses)
     folder.mkdir(exist_ok=True)

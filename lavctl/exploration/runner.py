@@ -37,7 +37,7 @@ from typing import Callable
 
 from ..bounds import check_workers
 from ..errors import LavctlError
-from .cases import METRICS, Case
+from .cases import METRICS, Case, no_responses
 from .table import ResultsTable
 
 __all__ = ["MAX_GROUP", "GROUPS_PER_WORKER", "CONNECT_TIMEOUT_S", "RunSummary", "error_row", "default_group_size",
@@ -83,11 +83,12 @@ class RunSummary:
 
 
 def error_row(case: Case, message: str) -> dict:
-    """The row of a case that could not be flown: status ``"error"``, the message, every metric NaN."""
+    """The row of a case that could not be flown: status ``"error"``, the message, every metric and response NaN."""
     row = {"key": case.key, "sample": int(case.sample), "flight": case.flight.name, "gain_set": case.gain_set}
     row.update({name: float(v) for name, v in case.values})
     row.update({"status": "error", "message": " ".join(message.split())})
     row.update({m: math.nan for m in METRICS})
+    row.update(no_responses())
     return row
 
 

@@ -181,5 +181,6 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
                  "model file": model_label(context.model_name)}
         page_path = write_page(out, rows, parameters=list(spec.varied), requirements=spec.requirements,
                                title=f"Sweep {Path(spec.path).name}", spec_text=spec.text, summary=facts,
-                               spec_name=Path(spec.path).name).path
+                               spec_name=Path(spec.path).name,
+                               flight_specs={f.name: f for f in spec.flights}).path
     return SweepResult(spec, summary, summary.table_path, page_path, probabilities)

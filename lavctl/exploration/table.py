@@ -35,7 +35,7 @@ import pyarrow.parquet as pq
 
 from .. import fileio
 from ..errors import LavctlError
-from .cases import METRICS, STATUSES
+from .cases import METRICS, RESPONSE_POINTS, RESPONSES, STATUSES
 
 __all__ = ["RESULTS_NAME", "MANIFEST_NAME", "PARTS_NAME", "LOCK_NAME", "TABLE_FORMAT", "LEADING", "TRAILING",
     "SORT_KEYS", "ResultsTable", "open_table", "column_order", "rows_to_table", "merge_tables", "read_table",
@@ -46,13 +46,15 @@ MANIFEST_NAME = "table.json"
 PARTS_NAME = "parts"
 LOCK_NAME = ".table.lock"
 #: Bumped when the layout or the columns change incompatibly; a folder of another format is refused.
-TABLE_FORMAT = 1
+TABLE_FORMAT = 2
 
 #: Columns every row has, in table order, before the varied parameters (str, except ``sample``).
 LEADING = ("key", "sample", "flight", "gain_set")
 #: Columns after the varied parameters and before the metrics.
 TRAILING = ("status", "message")
 _STRINGS = frozenset(("key", "flight", "gain_set", "status", "message"))
+_LISTS = frozenset(RESPONSES)
+_FIXED = frozenset(LEADING) | frozenset(TRAILING) | frozenset(METRICS) | _LISTS
 #: The consolidated table's row order: by sample, then flight and gain set; the key breaks any tie.
 SORT_KEYS = (("sample", "ascending"), ("flight", "ascending"), ("gain_set", "ascending"), ("key", "ascending"))
 
@@ -278,15 +280,29 @@ def _check_identity(folder: Path, stored: dict, spec_hash: str, lavctl_version: 
 # --- rows and Arrow tables -------------------------------------------------------------------------
 
 def column_order(names) -> list[str]:
-    """The table's column order: :data:`LEADING`, the varied parameters sorted, :data:`TRAILING`, METRICS."""
-    fixed = set(LEADING) | set(TRAILING) | set(METRICS)
-    return list(LEADING) + sorted(n for n in names if n not in fixed) + list(TRAILING) + list(METRICS)
+    """The table's column order: :data:`LEADING`, the varied parameters sorted, :data:`TRAILING`, METRICS,
+    the responses."""
+    fixed = _FIXED
+    return list(LEADING) + sorted(n for n in names if n not in fixed) + list(TRAILING) + list(METRICS) + \
+        list(RESPONSES)
 
 
 def _type(name: str) -> pa.DataType:
     if name in _STRINGS:
         return pa.string()
+    if name in _LISTS:
+        return pa.list_(pa.float32())
     return pa.int64() if name == "sample" else pa.float64()
+
+
+def _response(value, key: str, name: str) -> list[float]:
+    try:
+        values = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise ValueError(f"case {key}: column {name!r} is not a list of numbers") from None
+    if len(values) != RESPONSE_POINTS:
+        raise ValueError(f"case {key}: column {name!r} has {len(values)} samples, not {RESPONSE_POINTS}")
+    return values
 
 
 def _float(value, key: str, name: str) -> float:
@@ -302,7 +318,8 @@ def rows_to_table(rows: list[dict], metadata: dict | None = None) -> pa.Table:
     """Case rows (dicts, see :mod:`lavctl.exploration.cases`) as an Arrow table with the fixed column types.
 
     str columns for key, flight, gain set, status and message, int64 for the sample, float64 for the
-    varied parameters (SI) and the metrics (None becomes NaN). A row lacking a column others have gets NaN
+    varied parameters (SI) and the metrics (None becomes NaN), float32 lists of RESPONSE_POINTS for the
+    responses. A row lacking a column others have gets NaN
     there (a parameter) or is refused (a required column).
 
     Raises
@@ -313,7 +330,7 @@ def rows_to_table(rows: list[dict], metadata: dict | None = None) -> pa.Table:
     """
     names = column_order({n for row in rows for n in row})
     columns = {n: [] for n in names}
-    required = set(LEADING) | set(TRAILING) | set(METRICS)
+    required = _FIXED
     for row in rows:
         key = row.get("key", "?")
         for name in names:
@@ -325,6 +342,8 @@ def rows_to_table(rows: list[dict], metadata: dict | None = None) -> pa.Table:
                     raise ValueError(f"case {key}: column {name!r} is {value!r}, not a string")
                 if name == "status" and value not in STATUSES:
                     raise ValueError(f"case {key}: status {value!r} is not one of {', '.join(STATUSES)}")
+            elif name in _LISTS:
+                value = _response(value, key, name)
             elif name == "sample":
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ValueError(f"case {key}: column 'sample' is {value!r}, not an integer")
@@ -445,12 +464,15 @@ def table_metadata(table: pa.Table) -> dict[str, str]:
 
 
 def numpy_columns(table: pa.Table, names=None) -> dict[str, np.ndarray]:
-    """Columns as numpy arrays: float64 (metrics, parameters, SI), int64 (sample), object arrays of str."""
+    """Columns as numpy arrays: float64 (metrics, parameters, SI), int64 (sample), object arrays of str, and
+    float64 arrays of shape (rows, RESPONSE_POINTS) for the responses."""
     out = {}
     for name in (table.column_names if names is None else names):
         col = table.column(name)
         if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             out[name] = np.asarray(col.to_pylist(), dtype=object)
+        elif pa.types.is_list(col.type):  # a response: (rows, RESPONSE_POINTS)
+            out[name] = np.asarray(col.to_pylist(), dtype=float).reshape(len(col), RESPONSE_POINTS)
         else:
             out[name] = col.to_numpy()
     return out
@@ -458,5 +480,4 @@ def numpy_columns(table: pa.Table, names=None) -> dict[str, np.ndarray]:
 
 def parameter_names(table: pa.Table) -> list[str]:
     """The varied parameters' columns of a results table (neither the fixed columns nor a metric)."""
-    fixed = set(LEADING) | set(TRAILING) | set(METRICS)
-    return [n for n in table.column_names if n not in fixed]
+    return [n for n in table.column_names if n not in _FIXED]
