@@ -209,8 +209,10 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
         Closed-loop poles (the other axes' integrators left out); unstable
         poles are ringed in red.
     radius_rad_s : float
-        The map shows ``|s| <= radius_rad_s`` (where the attitude loop's poles and
+        The map draws ``|s| <= radius_rad_s`` (where the attitude loop's poles and
         the reaction zeros are); poles and zeros beyond it are counted in the legend.
+        The view is fitted to what is drawn (15 % beyond its extremes, the origin
+        included), so a cluster a few rad/s across fills the map.
     """
     import matplotlib.pyplot as plt
 
@@ -218,6 +220,7 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
         _, ax = plt.subplots(figsize=(7.0, 4.0), layout="constrained")
     z = np.asarray(zeros_rad_s, dtype=complex)
     near = np.abs(z) <= radius_rad_s
+    drawn = [z[near]]
     far = int(np.count_nonzero(~near))
     ax.plot(z[near].real, z[near].imag, "o", mfc="none", mec="k", ms=8,
             label="plant zeros (torque to angle)" + (f"; {far} beyond {radius_rad_s:g} rad/s" if far else ""))
@@ -229,6 +232,7 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
         pts = np.array(pts, dtype=complex)
         near = np.abs(pts) <= radius_rad_s
         far = int(np.count_nonzero(~near))
+        drawn.append(pts[near])
         ax.plot(pts[near].real, pts[near].imag, "x", color=color, ms=7,
                 label=f"closed-loop poles, {label}" + (f"; {far} beyond {radius_rad_s:g} rad/s" if far else ""))
         for p in summary.unstable:
@@ -239,8 +243,9 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
                     transform=ax.transAxes, fontsize=7, color="r", va="top")
     ax.axvline(0, color="0.5", lw=0.6)
     ax.axhline(0, color="0.5", lw=0.6)
-    ax.set_xlim(-radius_rad_s, 0.2 * radius_rad_s)
-    ax.set_ylim(-radius_rad_s, radius_rad_s)
+    x0, x1, y = pole_zero_view(np.concatenate(drawn + [np.zeros(1, complex)]))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(-y, y)
     ax.set_xlabel("Re s [1/s]")
     ax.set_ylabel("Im s [rad/s]")
     if title:
@@ -248,6 +253,23 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
     return ax.figure
+
+
+def pole_zero_view(points, margin: float = 0.15, least_rad_s: float = 0.5):
+    """Limits of a pole-zero map around ``points`` (complex, rad/s): ``(re_min, re_max, im_half)``.
+
+    The extremes of the points widened by ``margin`` of the span (at least
+    ``least_rad_s``), symmetric in the imaginary part (conjugates), with room right
+    of the imaginary axis for a pole that crosses it.
+    """
+    p = np.asarray(points, dtype=complex)
+    span = max(float(np.ptp(p.real)) if p.size else 0.0, float(np.max(np.abs(p.imag))) if p.size else 0.0,
+               least_rad_s)
+    pad = margin * span
+    re_min = float(np.min(p.real)) - pad if p.size else -span
+    re_max = max(float(np.max(p.real)) + pad if p.size else 0.0, pad)
+    im_half = max(float(np.max(np.abs(p.imag))) if p.size else 0.0, 0.5 * span) + pad
+    return re_min, re_max, im_half
 
 
 def plot_steps(t, curves, *, reference_deg, ylabel, ax=None):

@@ -1,0 +1,40 @@
+"""lavctl.plotting: figures whose layout is a claim (what a map shows and what it counts beyond its view)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from lavctl.linear.poles_zeros import Pole, PoleSummary  # noqa: E402
+from lavctl.plotting import plot_pole_zero, pole_zero_view  # noqa: E402
+
+
+def _summary(*poles):
+    return PoleSummary(dt=0.0, poles=tuple(Pole(complex(s), None, complex(s).imag != 0) for s in poles),
+                       unstable=(), hidden_integrators=0, hidden_other=0, hidden_unstable=())
+
+
+def test_a_pole_zero_map_fits_its_cluster_and_counts_what_lies_beyond():
+    # The roll loop's case: zeros at +-4.6j near the axis, poles within 2 rad/s, two beyond 60 rad/s. A fixed
+    # 60 rad/s view put them all in one corner; the fitted view spans the cluster with 15 % to spare.
+    zeros = [0.05 + 4.6j, 0.05 - 4.6j, -900.0]
+    fig = plot_pole_zero(zeros, {"Table 3": _summary(-1.5, -0.3 + 4.0j, -200.0 + 300.0j)}, radius_rad_s=60.0)
+    ax = fig.axes[0]
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    span = 4.6  # the largest |Im| and more than the real spread (1.55)
+    assert (x0, x1) == pytest.approx((-1.5 - 0.15 * span, 0.05 + 0.15 * span))
+    assert (y0, y1) == pytest.approx((-(4.6 + 0.15 * span), 4.6 + 0.15 * span))
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["plant zeros (torque to angle); 1 beyond 60 rad/s",
+                      "closed-loop poles, Table 3; 2 beyond 60 rad/s"]  # the pair counts twice
+    matplotlib.pyplot.close(fig)
+
+
+def test_the_view_keeps_the_origin_and_room_right_of_the_axis():
+    x0, x1, y = pole_zero_view(np.array([-3.0, -2.0, 0.0]))
+    assert x0 == pytest.approx(-3.45) and x1 == pytest.approx(0.45) and y == pytest.approx(1.5 + 0.45)
+    assert pole_zero_view(np.zeros(1, complex)) == pytest.approx((-0.075, 0.075, 0.325))  # nothing: 0.5 rad/s
