@@ -224,6 +224,7 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
     far = int(np.count_nonzero(~near))
     ax.plot(z[near].real, z[near].imag, "o", mfc="none", mec="k", ms=8,
             label="plant zeros (torque to angle)" + (f"; {far} beyond {radius_rad_s:g} rad/s" if far else ""))
+    unstable_notes = 0
     for label, summary in poles_by_label.items():
         color = gain_set_color(label)
         pts = []
@@ -239,8 +240,10 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
             if abs(p.s) <= radius_rad_s:
                 ax.plot([p.s.real], [p.s.imag], "o", mfc="none", mec="r", ms=13)
         if summary.unstable:
-            ax.text(0.02, 0.95, f"{label}: UNSTABLE, " + "; ".join(p.describe() for p in summary.unstable),
-                    transform=ax.transAxes, fontsize=7, color="r", va="top")
+            # Above the map, under the title: inside it the note covered the poles it fitted to.
+            ax.text(0.0, 1.01 + 0.05 * unstable_notes, f"{label}: UNSTABLE, " + "; ".join(
+                p.describe() for p in summary.unstable), transform=ax.transAxes, fontsize=7, color="r", va="bottom")
+            unstable_notes += 1
     ax.axvline(0, color="0.5", lw=0.6)
     ax.axhline(0, color="0.5", lw=0.6)
     x0, x1, y = pole_zero_view(np.concatenate(drawn + [np.zeros(1, complex)]))
@@ -249,7 +252,7 @@ def plot_pole_zero(zeros_rad_s, poles_by_label, *, title=None, radius_rad_s: flo
     ax.set_xlabel("Re s [1/s]")
     ax.set_ylabel("Im s [rad/s]")
     if title:
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=10, pad=6 + 10 * unstable_notes)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
     return ax.figure

@@ -56,16 +56,54 @@ def _commands(block: Block) -> str:
     return "\n".join(line[2:] for line in block.code.splitlines() if line.startswith("$ "))
 
 
+#: A ``print(...)`` line whose comment ends in a bracketed list of numbers states what it prints: the docs
+#: test checks each printed number against the list's, to half a unit in the last digit shown (an integer 0:
+#: exactly 0, to 1e-12).
+STATED_PRINT = re.compile(r"^(\s*)print\((.*)\)(\s*#.*?(\[[-+\d.,e ]+\]))\s*$")
+NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?")
+
+#: The page script's checker of stated prints (prints as ``print`` would, then compares).
+CHECK_PRINT = '''
+def _stated_print(stated, where, *args):
+    import io, re
+    buf = io.StringIO()
+    print(*args, file=buf)
+    text = buf.getvalue()
+    sys.stdout.write(text)
+    number = re.compile(NUMBER)
+    shown, got = number.findall(stated), number.findall(text)
+    if len(shown) != len(got):
+        raise AssertionError(f"{where}: the page says it prints {stated}, it printed {text.strip()}")
+    for s, g in zip(shown, got):
+        decimals = len(s.split("e")[0].split(".")[1]) if "." in s else 0
+        scale = 10.0 ** int(s.split("e")[1]) if "e" in s else 1.0
+        tol = 1e-12 if float(s) == 0 and "." not in s else 0.5 * 10.0 ** -decimals * scale * (1 + 1e-9)
+        if abs(float(g) - float(s)) > tol:
+            raise AssertionError(f"{where}: the page says it prints {stated}, it printed {text.strip()}")
+'''
+
+
+def stated_prints(code: str, where: str) -> str:
+    """``code`` with each stated print (:data:`STATED_PRINT`) turned into a call of the checker."""
+    out = []
+    for i, line in enumerate(code.splitlines(), 1):
+        m = STATED_PRINT.match(line)
+        out.append(f"{m.group(1)}_stated_print({m.group(4)!r}, {where + f', line {i}'!r}, {m.group(2)}){m.group(3)}"
+                   if m else line)
+    return "\n".join(out) + "\n"
+
+
 def page_script(page: Path) -> str:
     """One Python script that runs the page's blocks in order, naming each block as it starts."""
-    parts = ["import subprocess, sys", "namespace = {'__name__': '__main__'}"]
+    parts = ["import subprocess, sys", f"NUMBER = {NUMBER.pattern!r}", CHECK_PRINT,
+             "namespace = {'__name__': '__main__', '_stated_print': _stated_print}"]
     for b in blocks(page):
         if b.no_run is not None:
             continue
         where = f"{page.name}, block at line {b.line}"
         if b.language == "python":
             parts.append(f"print({where!r}, file=sys.stderr, flush=True)")
-            parts.append(f"exec(compile({b.code!r}, {where!r}, 'exec'), namespace)")
+            parts.append(f"exec(compile({stated_prints(b.code, where)!r}, {where!r}, 'exec'), namespace)")
         elif b.language in ("bash", "console"):
             # The commands' own output goes to stderr: stdout is the Python blocks' prints.
             parts.append(f"print({where!r}, file=sys.stderr, flush=True)")
@@ -147,6 +185,25 @@ def test_page_script_keeps_order_and_honours_no_run(tmp_path):
     proc = run_page(page, tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "1 hello"
+
+
+@pytest.mark.parametrize("stated, passes", [("[0.333, 0, 2.0e+01]", True), ("[0.334, 0, 20]", False),
+                                            ("[0.333, 0]", False), ("[0.333, 1e-3, 20]", False)])
+def test_a_stated_print_is_checked_to_the_digits_it_shows(tmp_path, stated, passes):
+    # 1/3 shown as 0.333 passes and as 0.334 fails; 0 means 0 (not 0 +- 0.5); a missing number fails.
+    page = tmp_path / "page.md"
+    page.write_text(f"```python\nprint([1 / 3, 0, 20.0])  # the values: {stated}\n```\n", encoding="utf-8")
+    proc = run_page(page, tmp_path)
+    assert (proc.returncode == 0) == passes, proc.stderr
+    assert proc.stdout.strip().endswith("[0.3333333333333333, 0, 20.0]")
+    if not passes:
+        assert f"page.md, block at line 1, line 1: the page says it prints {stated}" in proc.stderr
+
+
+def test_the_readmes_stated_prints_are_checked():
+    stated = [line for b in blocks(REPO / "README.md") if b.language == "python"
+              for line in b.code.splitlines() if STATED_PRINT.match(line)]
+    assert len(stated) >= 2, stated  # the CoG and the hover speeds
 
 
 def _slug(heading: str) -> str:
