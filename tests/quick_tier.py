@@ -90,6 +90,7 @@ HEAVY_TESTS = frozenset({
     "tests/test_closed_loop.py::test_plant_parameters_given_at_run_time_fly_as_the_same_values_compiled_in",
     "tests/test_closed_loop.py::test_positive_pitch_reference_pitches_positive_and_symmetrically",
     "tests/test_docs.py::test_python_blocks_run_as_written",
+    "tests/test_docs.py::test_the_cli_examples_print_what_the_page_shows",
     "tests/test_faults.py::test_an_unusable_compile_cache_falls_back_with_one_warning_line",
     "tests/test_faults.py::test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary",
     "tests/test_faults.py::test_sigterm_during_the_compile_leaves_no_generated_code",
@@ -165,7 +166,7 @@ HEAVY_TESTS = frozenset({
 #: ran the 28 s test_fit_coverage last, 22 s after the other worker had finished). A module not
 #: listed counts 0.1 s per test. Re-measure when a module's time changes by more than a few seconds.
 MODULE_SECONDS = {
-    "tests/test_report.py": 95, "tests/test_docs.py": 75, "tests/test_cli.py": 62,
+    "tests/test_report.py": 95, "tests/test_docs.py": 93, "tests/test_cli.py": 62,
     "tests/test_fit_coverage.py": 28, "tests/test_servo.py": 28, "tests/test_closed_loop.py": 26,
     "tests/test_sweep.py": 23, "tests/test_reachable.py": 23, "tests/test_identification.py": 22,
     "tests/test_identifiability.py": 22, "tests/test_tuning.py": 19, "tests/test_actuators.py": 18,

@@ -276,3 +276,83 @@ def test_cli_reference_gains_example_loads(tmp_path):
     path.write_text(toml.group(2), encoding="utf-8")
     gains = load_gains(path)
     assert gains.roll.tf == pytest.approx(0.167, abs=1e-12)  # read back exactly as written
+
+
+# ------------------------------------------------------------------ the CLI examples' output
+
+#: A ``$ lavctl ...`` example: a bare fenced block whose first line is the command, the rest its output.
+CLI_EXAMPLE = re.compile(r"^```\n\$ (lavctl [^\n]*)\n(.*?)^```\s*$", re.S | re.M)
+#: Where the page abridges a line: the rest of it, or a part of it, left out.
+ELISION = re.compile(r"\s*\(\.\.\.\)|\s*\.\.\.")
+
+
+def cli_examples(page: Path) -> list[tuple[str, list[str]]]:
+    text = page.read_text(encoding="utf-8")
+    return [(m.group(1), [line for line in m.group(2).splitlines() if line.strip()])
+            for m in CLI_EXAMPLE.finditer(text)]
+
+
+def shown_line_fits(shown: str, line: str) -> bool:
+    """Whether an output ``line`` is what the page ``shows`` of it: the same text, where the page's ``...`` and
+    ``(...)`` stand for any text (the line's end, or a part between two shown parts)."""
+    parts = [p for p in ELISION.split(shown) if p]
+    if not parts or not line.startswith(parts[0]):
+        return False
+    at = len(parts[0])
+    for p in parts[1:]:
+        k = line.find(p.strip(), at)
+        if k < 0:
+            return False
+        at = k + len(p.strip())
+    return at == len(line) or bool(re.search(r"(\(\.\.\.\)|\.\.\.)$", shown.rstrip()))
+
+
+def output_problems(shown: list[str], output: str) -> list[str]:
+    """The shown lines the output does not have, in order (each shown line fits a later output line)."""
+    lines, at, missing = output.splitlines(), 0, []
+    for s in shown:
+        hit = next((k for k in range(at, len(lines)) if shown_line_fits(s, lines[k])), None)
+        if hit is None:
+            missing.append(s)
+        else:
+            at = hit + 1
+    return missing
+
+
+def _broken_model(folder: Path) -> None:
+    from .conftest import PROTOTYPE
+
+    text = PROTOTYPE.read_text(encoding="utf-8")
+    at = text.index("mass = { value = 45,", text.index("[leg.link_b]"))
+    (folder / "broken.toml").write_text(text[:at] + "mass = { value = -45," + text[at + len("mass = { value = 45,"):],
+                                        encoding="utf-8")
+
+
+#: Files an example needs, made in its folder first.
+CLI_EXAMPLE_SETUP = {"lavctl params --model broken.toml": _broken_model}
+
+
+@pytest.mark.parametrize("command, shown", cli_examples(REPO / "docs" / "cli.md"), ids=lambda v: v
+                         if isinstance(v, str) else "")
+def test_the_cli_examples_print_what_the_page_shows(command, shown, tmp_path):
+    # Each figure of an example's output is the command's, as printed (its rounding); an abridged line
+    # matches on the parts it shows. Timings are elided in the page ("(... 0 not converged)").
+    if command in CLI_EXAMPLE_SETUP:
+        CLI_EXAMPLE_SETUP[command](tmp_path)
+    env = {**os.environ, "PYTHONPATH": str(REPO), "COLUMNS": "200"}
+    proc = subprocess.run([sys.executable, "-m", *command.split()], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=600)
+    missing = output_problems(shown, proc.stdout + proc.stderr)
+    assert not missing, f"docs/cli.md, `{command}`: not in its output:\n" + "\n".join(missing) + \
+        f"\n--- the output:\n{proc.stdout}{proc.stderr}"
+
+
+def test_an_abridged_line_fits_only_the_text_it_shows():
+    assert shown_line_fits("IPOPT check (... 0 not converged): largest ...", "IPOPT check (2.3 s, 0 not converged): "
+                           "largest CoG difference 7.9e-09 um")
+    assert not shown_line_fits("IPOPT check (... 1 not converged): largest ...", "IPOPT check (2.3 s, 0 not "
+                               "converged): largest")
+    assert shown_line_fits("stable below 0.178 (...)", "stable below 0.178 (down to 0.0001)")
+    assert not shown_line_fits("stable below 0.178", "stable below 0.178 (down to 0.0001)")  # not abridged: whole
+    assert not shown_line_fits("outside: 30.8 % of samples", "outside: 26.5 % of samples")
+    assert output_problems(["b", "a"], "a\nb\n") == ["a"]  # in order
