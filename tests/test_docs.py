@@ -356,3 +356,17 @@ def test_an_abridged_line_fits_only_the_text_it_shows():
     assert not shown_line_fits("stable below 0.178", "stable below 0.178 (down to 0.0001)")  # not abridged: whole
     assert not shown_line_fits("outside: 30.8 % of samples", "outside: 26.5 % of samples")
     assert output_problems(["b", "a"], "a\nb\n") == ["a"]  # in order
+
+
+def test_the_readmes_counts_are_the_codes(request):
+    import lavctl
+
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    assert int(re.search(r"`lavctl\.__all__` lists (\d+)", text).group(1)) == len(lavctl.__all__)
+    stated = int(re.search(r"about ([\d,]+) tests in", text).group(1).replace(",", ""))
+    items = request.session.items
+    if len(items) < 1500:
+        pytest.skip(f"{len(items)} tests collected: the quick tier's count needs the whole suite")
+    quick = sum(1 for item in items if item.get_closest_marker("quick") is not None)
+    # "about": within 5 %, so that a handful of new tests does not need the README edited.
+    assert abs(quick / stated - 1) < 0.05, f"the quick tier has {quick} tests, the README says about {stated}"

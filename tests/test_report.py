@@ -345,29 +345,60 @@ def test_the_page_names_the_model_as_the_user_knows_it(report, tmp_path, monkeyp
     assert model_label(copy) == "sub/mine.toml"  # under it: relative, as typed
 
 
-#: A documented figure checked against the report: ``NUMBER<!--fig PATH[*FACTOR]-->``, PATH a dotted path
-#: into summary.json (list items by index). The figure must equal the report's value rounded to the
-#: digits the text shows (half a unit in its last digit: a page quotes what it rounds).
-FIGURE = re.compile(r"(-?\d+(?:\.\d+)?)<!--fig ([\w.]+)(?:\*([\d.e+-]+))?-->")
+#: A documented figure checked against the report: ``NUMBER<!--fig [max |min ]PATH[*FACTOR]-->``, PATH a path
+#: into summary.json, its keys joined by "." (or by "/" where a key has a space or a dot: ``table4/2/...``),
+#: list items by index, ``[]`` every item (or every value of a mapping) for ``max``/``min`` to take the
+#: extreme of. The figure must equal the report's value rounded to the digits the text shows (half a unit
+#: in its last digit: a page quotes what it rounds). ``<!--none PATH-->`` after a word ("not settled")
+#: states that the report has no number there (null).
+FIGURE = re.compile(r"(-?\d+(?:\.\d+)?)<!--fig (?:(max|min) )?([^*>]+?)(?:\*([\d.e+-]+))?-->")
+NONE = re.compile(r"<!--none ([^>]+?)-->")
+
+
+class _Missing:
+    def __repr__(self):
+        return "no such key"
+
+
+MISSING = _Missing()
+
+
+def _lookup(summary, path: str) -> list:
+    """The values at ``path`` (several where a part is ``[]``); :data:`MISSING` where a key or item is absent."""
+    values = [summary]
+    for part in path.split("/" if "/" in path else "."):
+        out = []
+        for value in values:
+            if part == "[]" and isinstance(value, (dict, list)):
+                out += list(value.values()) if isinstance(value, dict) else list(value)
+            elif isinstance(value, list):
+                i = int(part) if part.lstrip("-").isdigit() else None
+                out.append(value[i] if i is not None and -len(value) <= i < len(value) else MISSING)
+            else:
+                out.append(value.get(part, MISSING) if isinstance(value, dict) else MISSING)
+        values = out
+    return values
 
 
 def figure_problems(text: str, summary: dict, where: str) -> list[str]:
     """Each marked figure of ``text`` that the report does not give, as ``where: PATH: text X, report Y``."""
     problems = []
     for m in FIGURE.finditer(text):
-        shown, path, factor = m.group(1), m.group(2), float(m.group(3) or 1.0)
-        value = summary
-        for part in path.split("."):
-            if isinstance(value, list):
-                value = value[int(part)]
-            else:
-                value = value.get(part) if isinstance(value, dict) else None
-        if not isinstance(value, (int, float)):
-            problems.append(f"{where}: {path}: the report has no number there ({value!r})")
+        shown, op, path, factor = m.group(1), m.group(2), m.group(3), float(m.group(4) or 1.0)
+        values = _lookup(summary, path)
+        numbers = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if not values or len(numbers) != len(values) or (len(values) > 1 and op is None):
+            found = values[0] if len(values) == 1 else values
+            problems.append(f"{where}: {path}: the report has no number there ({found!r})")
             continue
+        value = max(numbers) if op == "max" else min(numbers) if op == "min" else numbers[0]
         decimals = len(shown.split(".")[1]) if "." in shown else 0
         if abs(float(shown) - value * factor) > 0.5 * 10.0 ** -decimals * (1 + 1e-9):
             problems.append(f"{where}: {path}: the text says {shown}, the report {value * factor:.{decimals + 2}f}")
+    for m in NONE.finditer(text):
+        values = _lookup(summary, m.group(1))
+        if len(values) != 1 or values[0] is not None:
+            problems.append(f"{where}: {m.group(1)}: the text says there is none, the report has {values!r}")
     return problems
 
 
@@ -396,7 +427,25 @@ def test_a_documented_figure_changed_by_hand_fails_the_check(report):
         f"{summary['axes']['pitch']['table3']['gain_margin_db']:.3f}"]
     unknown = text.replace("<!--fig axes.pitch.table3.disk_margin-->", "<!--fig axes.pitch.table3.disk_margn-->")
     assert figure_problems(unknown, summary, "page") == ["page: axes.pitch.table3.disk_margn: the report has no "
-                                                         "number there (None)"]
+                                                         "number there (no such key)"]
+
+
+def test_figure_markers_take_keys_with_spaces_the_extreme_of_many_and_a_stated_none():
+    summary = {"t": {"Table 3": {"servos": {"FL": {"x": 1.234}, "FR": {"x": 1.5}}, "settling": None},
+                     "Eqs. 15-17": [0.25, 0.5]}}
+    good = ("1.50<!--fig max t/Table 3/servos/[]/x-->, 1.23<!--fig min t/Table 3/servos/[]/x-->, 50<!--fig "
+            "t/Eqs. 15-17/1*100--> %, not settled<!--none t/Table 3/settling-->")
+    assert figure_problems(good, summary, "p") == []
+    assert figure_problems("1.4<!--fig max t/Table 3/servos/[]/x-->", summary, "p") == [
+        "p: t/Table 3/servos/[]/x: the text says 1.4, the report 1.500"]
+    # Many values without max or min: which one the text means is not said, so it is refused.
+    assert figure_problems("1.5<!--fig t/Table 3/servos/[]/x-->", summary, "p") == [
+        "p: t/Table 3/servos/[]/x: the report has no number there ([1.234, 1.5])"]
+    # A none whose key is misspelt is not a none: a missing key is not the report's null.
+    assert figure_problems("never<!--none t/Table 3/setling-->", summary, "p") == [
+        "p: t/Table 3/setling: the text says there is none, the report has [no such key]"]
+    assert figure_problems("never<!--none t/Table 3/servos/FL/x-->", summary, "p") == [
+        "p: t/Table 3/servos/FL/x: the text says there is none, the report has [1.234]"]
 
 
 def test_the_findings_open_with_a_verdict_table_per_axis_and_gain_set(report):

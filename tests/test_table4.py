@@ -17,6 +17,7 @@ the final 5 s of the 30 s flight, like the others.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -214,3 +215,35 @@ def test_pattern_4_drives_the_yaw_joints_to_their_limit(flights, params):
     worst = max(s.flight_limit_fraction for s in a.servos[:4])
     assert 0.99 < worst < 1.05
     assert math.degrees(params.leg.yaw_max) == pytest.approx(30.0)
+
+
+#: A figure of docs/closed-loop.md checked against these flights: ``NUMBER<!--table4 ALLOCATION PATTERN
+#: AXIS.METRIC-->``, METRIC a field of lavctl.metrics.StepMetrics, to half a unit in the figure's last digit;
+#: ``<!--table4-none ALLOCATION PATTERN AXIS.METRIC-->`` after a word ("not reached") states it is undefined.
+TABLE4_FIGURE = re.compile(r"([-+]?\d+(?:\.\d+)?)<!--table4 (rule|nlp) (\d) (pitch|roll|yaw)\.(\w+)-->")
+TABLE4_NONE = re.compile(r"<!--table4-none (rule|nlp) (\d) (pitch|roll|yaw)\.(\w+)-->")
+
+
+def test_the_docs_table4_figures_are_these_flights(flights, request):
+    from .conftest import REPO
+
+    text = (REPO / "docs" / "closed-loop.md").read_text(encoding="utf-8")
+    allocation = request.node.callspec.params["flights"]
+    marked = [m for m in TABLE4_FIGURE.finditer(text) if m.group(2) == allocation]
+    if allocation == "rule":
+        assert len(marked) >= 50  # the rules' Table 4 (8 rows of 6-7 figures) and the prose under it
+    problems = []
+    for m in marked:
+        shown, pattern, axis, name = m.group(1), int(m.group(3)), m.group(4), m.group(5)
+        value = float(getattr(flights[pattern].metrics()[axis], name))
+        decimals = len(shown.split(".")[1]) if "." in shown else 0
+        if not abs(float(shown) - value) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9):
+            problems.append(f"pattern {pattern} {axis}.{name}: the page says {shown}, "
+                            f"the flight {value:.{decimals + 2}f}")
+    for m in TABLE4_NONE.finditer(text):
+        if m.group(1) == allocation:
+            value = float(getattr(flights[int(m.group(2))].metrics()[m.group(3)], m.group(4)))
+            if math.isfinite(value):
+                problems.append(f"pattern {m.group(2)} {m.group(3)}.{m.group(4)}: the page says none, "
+                                f"the flight {value}")
+    assert not problems, "docs/closed-loop.md:\n" + "\n".join(problems)
