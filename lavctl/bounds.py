@@ -356,7 +356,7 @@ MODEL_RANGES: dict[str, Range] = {
     "gains.*.kd": GAIN_RANGES["kd"],
     "gains.*.tf": GAIN_RANGES["tf"],
     "allocation.*_weight": Range(0, 1e6, "1/rad^2", "the allocation's weights per rad^2 of joint angle (default "
-                                 "1 and 0.01); beyond 1e6 one term swamps the other's rounding"),
+                                 "1 and 0.1); beyond 1e6 one term swamps the other's rounding"),
 }
 
 

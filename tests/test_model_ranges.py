@@ -113,3 +113,12 @@ def test_docs_model_file_md_holds_the_table_of_ranges():
 
     text = (REPO / "docs" / "model-file.md").read_text(encoding="utf-8")
     assert model_ranges_table() in text, "docs/model-file.md's table differs from lavctl.bounds.model_ranges_table()"
+
+
+def test_the_allocation_weights_range_names_the_defaults_the_allocation_has():
+    # bounds.py sits below the allocation in the layers, so its text cannot read the defaults: this holds it.
+    from lavctl import AllocationOptions
+    from lavctl.bounds import MODEL_RANGES
+
+    o = AllocationOptions()
+    assert f"default {o.motion_weight:g} and {o.nominal_weight:g})" in MODEL_RANGES["allocation.*_weight"].why
