@@ -370,3 +370,54 @@ def test_the_readmes_counts_are_the_codes(request):
     quick = sum(1 for item in items if item.get_closest_marker("quick") is not None)
     # "about": within 5 %, so that a handful of new tests does not need the README edited.
     assert abs(quick / stated - 1) < 0.05, f"the quick tier has {quick} tests, the README says about {stated}"
+
+
+# ------------------------------------------------------------------ figures computed from the model
+
+#: A figure the built-in vehicle gives: ``NUMBER<!--py EXPRESSION-->``, the expression evaluated with
+#: ``vehicle`` (lavctl.load_vehicle()), ``params``, ``hover`` (its hover trim), ``np`` and ``math``. The figure
+#: must equal it to half a unit in its last digit (so a model file edited without the page fails).
+PY_FIGURE = re.compile(r"([-+]?\d[\d,]*(?:\.\d+)?)<!--py (.+?)-->")
+
+
+def py_figure_problems(text: str, where: str, namespace: dict) -> list[str]:
+    problems = []
+    for m in PY_FIGURE.finditer(text):
+        shown = m.group(1).replace(",", "")
+        try:
+            value = float(eval(m.group(2), dict(namespace)))  # noqa: S307 - the page's own expression
+        except Exception as exc:  # noqa: BLE001 - a broken expression is a finding, named
+            problems.append(f"{where}: {m.group(2)}: {type(exc).__name__}: {exc}")
+            continue
+        decimals = len(shown.split(".")[1]) if "." in shown else 0
+        if not abs(float(shown) - value) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9):
+            problems.append(f"{where}: {m.group(2)}: the page says {m.group(1)}, the model {value:.{decimals + 2}f}")
+    return problems
+
+
+@pytest.fixture(scope="module")
+def model_namespace():
+    import math
+
+    import numpy as np
+
+    import lavctl
+
+    vehicle = lavctl.load_vehicle()
+    return {"vehicle": vehicle, "params": vehicle.params, "hover": vehicle.hover_trim(), "np": np, "math": math,
+            "lavctl": lavctl}
+
+
+def test_the_pages_model_figures_are_the_models(model_namespace):
+    found = {p.name: len(PY_FIGURE.findall(p.read_text(encoding="utf-8"))) for p in PAGES}
+    assert found["readings.md"] >= 10 and found["model-file.md"] >= 5, found
+    problems = [q for p in PAGES for q in py_figure_problems(p.read_text(encoding="utf-8"), p.name, model_namespace)]
+    assert not problems, "\n".join(problems)
+
+
+def test_a_model_figure_edited_by_hand_or_misspelt_fails(model_namespace):
+    assert py_figure_problems("3,667<!--py hover.speed_rpm[0]-->", "p", model_namespace) == []
+    assert py_figure_problems("3,668<!--py hover.speed_rpm[0]-->", "p", model_namespace) == [
+        "p: hover.speed_rpm[0]: the page says 3,668, the model 3667.33"]
+    assert py_figure_problems("1<!--py hover.sped_rpm[0]-->", "p", model_namespace)[0].startswith(
+        "p: hover.sped_rpm[0]: AttributeError")
