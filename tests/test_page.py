@@ -85,6 +85,17 @@ def test_page_figures_and_rankings(written):
     assert stats["status_counts"] == {"diverged": 12, "ok": 468}
 
 
+def test_the_worst_cases_table_shows_each_cases_values(written, rows):
+    # Jinja's w.values was the dict's method: the page showed "<built-in method values ...>" in the column.
+    from lavctl.exploration.page import worst_cases
+
+    _, _, html = written
+    text = page_text(html)
+    worst = worst_cases(rows, REQS, PARAMS)
+    assert worst and "built-in method" not in text
+    assert all(w["values"] in text and w["values"].startswith("a = ") for w in worst)
+
+
 def test_page_says_why_cases_did_not_fly_and_escapes_the_spec(written):
     _, _, html = written
     text = page_text(html)
