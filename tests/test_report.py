@@ -420,7 +420,7 @@ def test_a_documented_figure_changed_by_hand_fails_the_check(report):
     text = (REPO / "docs" / "linear-analysis.md").read_text(encoding="utf-8")
     assert figure_problems(text, summary, "page") == []
     marker = "<!--fig axes.pitch.table3.gain_margin_db-->"
-    edited = text.replace(f"34.9{marker}", f"35.9{marker}")
+    edited = text.replace(f"34.9{marker}", f"35.9{marker}", 1)  # the margins table's; the flights table has it too
     assert edited != text
     assert figure_problems(edited, summary, "page") == [
         f"page: axes.pitch.table3.gain_margin_db: the text says 35.9, the report "
