@@ -66,26 +66,93 @@ def check_output_dir(out_dir, *, inputs=(), option: str = "") -> Path:
     return fileio.check_output_dir(out_dir, inputs=inputs, option=option, replace=True)
 
 
-class _Writer:
-    """Collects figures (PNG and SVG files, base64 for the page) and CSV files in a folder."""
+def _save_figure_files(fig, folder: Path, name: str) -> str:
+    """``folder/name.png`` and ``.svg`` of ``fig``; the PNG as base64 for the page."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    (folder / f"{name}.png").write_bytes(buf.getvalue())
+    # The PNG's draw laid the figure out; the SVG keeps that layout rather than solving it again
+    # (the constrained layout was over a third of the report's figure time, each format solving it).
+    fig.set_layout_engine("none")
+    fig.savefig(folder / f"{name}.svg", format="svg")
+    return base64.b64encode(buf.getvalue()).decode("ascii")
 
-    def __init__(self, folder: Path):
+
+def _render_pickled_figure(payload: bytes, folder: str, name: str) -> str:
+    """A figure pickled by the report, drawn in a worker process (:func:`_save_figure_files`)."""
+    import pickle
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = pickle.loads(payload)
+    try:
+        return _save_figure_files(fig, Path(folder), name)
+    finally:
+        plt.close(fig)
+
+
+def _figure_pool():
+    """One worker process that draws the report's figures while the report computes the next ones (drawing
+    was 40 % of a report's time, on one core of two), or None on a single core.
+
+    The worker is forked at once, before the report computes anything: a forked child needs no
+    ``if __name__ == "__main__":`` guard in the caller's script (a spawned one re-ran the script), and
+    no CasADi evaluation has started a thread yet (OpenBLAS's idle threads are handled by its own fork
+    handlers). It only unpickles and draws figures.
+    """
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
+    pool.submit(int).result()  # fork now
+    return pool
+
+
+class _Writer:
+    """Collects figures (PNG and SVG files, base64 for the page) and CSV files in a folder.
+
+    With a ``pool`` (:func:`_figure_pool`), a figure is pickled and drawn there; its entry's ``data`` is
+    filled in by :meth:`finish`, which the page must wait for. A figure that does not pickle is drawn here.
+    """
+
+    def __init__(self, folder: Path, pool=None):
         self.folder = folder
+        self.pool = pool
+        self._pending = []
         (folder / "figures").mkdir(parents=True)
         (folder / "data").mkdir()
 
     def figure(self, fig, name: str) -> dict:
+        import pickle
+
         import matplotlib.pyplot as plt
 
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        (self.folder / "figures" / f"{name}.png").write_bytes(buf.getvalue())
-        # The PNG's draw laid the figure out; the SVG keeps that layout rather than solving it again
-        # (the constrained layout was over a third of the report's figure time, each format solving it).
-        fig.set_layout_engine("none")
-        fig.savefig(self.folder / "figures" / f"{name}.svg", format="svg")
+        entry = {"name": name, "data": ""}
+        payload = None
+        if self.pool is not None:
+            try:
+                payload = pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL)
+            except (pickle.PicklingError, TypeError, AttributeError):
+                payload = None  # e.g. a formatter holding a lambda: drawn here instead
+        if payload is not None:
+            self._pending.append((entry, self.pool.submit(_render_pickled_figure, payload,
+                                                          str(self.folder / "figures"), name)))
+        else:
+            entry["data"] = _save_figure_files(fig, self.folder / "figures", name)
         plt.close(fig)
-        return {"name": name, "data": base64.b64encode(buf.getvalue()).decode("ascii")}
+        return entry
+
+    def finish(self) -> None:
+        """Wait for the figures drawn in the pool (a worker's error is raised here)."""
+        for entry, future in self._pending:
+            entry["data"] = future.result()
+        self._pending = []
 
     def csv(self, name: str, header, rows) -> None:
         with open(self.folder / "data" / f"{name}.csv", "w", newline="", encoding="utf-8") as fh:
@@ -122,8 +189,11 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     start = time.perf_counter()
     fileio.recover_folder(out)  # what a killed run left beside it
     tmp = fileio.make_temp_dir(out.parent, out.name)
+    pool = _figure_pool()
     try:
-        summary, context = _write_all(vehicle, _Writer(tmp), gains, gains_source, progress, flight_s)
+        writer = _Writer(tmp, pool)
+        summary, context = _write_all(vehicle, writer, gains, gains_source, progress, flight_s)
+        writer.finish()
         elapsed = time.perf_counter() - start
         context["elapsed_s"] = elapsed
         summary["elapsed_s"] = elapsed
@@ -131,8 +201,12 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         (tmp / "index.html").write_text(_render(context), encoding="utf-8")
         _swap_into_place(tmp, out)
     except BaseException:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)  # no worker left writing into tmp
         fileio.remove_path(tmp)
         raise
+    if pool is not None:
+        pool.shutdown(wait=True)
     if progress is not None:
         progress(1.0, "done")
     return ReportResult(Path(out_dir), summary, elapsed)

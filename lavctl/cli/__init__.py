@@ -30,9 +30,15 @@ the shared options, and :mod:`._text` the output several commands print.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import warnings
+
+# One BLAS thread: lavctl's matrices are tens of rows, too small for threads to pay, and the report's
+# figure worker and a sweep's processes already fill the cores (two BLAS threads beside the figure worker
+# made the report's linear tuning 1.6x slower). Set before anything imports NumPy; a user's own value wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .. import __version__
 from ..errors import LavctlWarning
