@@ -94,14 +94,25 @@ def _render_pickled_figure(payload: bytes, folder: str, name: str) -> str:
         plt.close(fig)
 
 
-def _figure_pool():
-    """One worker process that draws the report's figures while the report computes the next ones (drawing
-    was 40 % of a report's time, on one core of two), or None on a single core.
+#: What the report's worker processes inherit when they are forked: the vehicle, its Designer (linearised
+#: once, in the parent) and the queue on which they name the stages they start. Set only while a report runs.
+_FORKED: dict = {}
 
-    The worker is forked at once, before the report computes anything: a forked child needs no
-    ``if __name__ == "__main__":`` guard in the caller's script (a spawned one re-ran the script), and
-    no CasADi evaluation has started a thread yet (OpenBLAS's idle threads are handled by its own fork
-    handlers). It only unpickles and draws figures.
+
+def _designer(vehicle):
+    from .tuning import Designer
+
+    return Designer(vehicle)
+
+
+def _worker_pool(vehicle, designer):
+    """Two worker processes beside the report (None on a single core): they fly and draw the sections that
+    need only the given gains, then draw the figures the report pickles, while the report tunes and analyses.
+
+    The workers are forked (a forked child needs no ``if __name__ == "__main__":`` guard in the caller's
+    script; a spawned one re-ran the script) with the vehicle and its Designer in :data:`_FORKED`, after
+    the linearisation and before any CasADi evaluation could start a thread (OpenBLAS's idle threads are
+    handled by its own fork handlers).
     """
     import multiprocessing
     import os
@@ -109,9 +120,70 @@ def _figure_pool():
 
     if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return None
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
-    pool.submit(int).result()  # fork now
-    return pool
+    context = multiprocessing.get_context("fork")
+    _FORKED.update(vehicle=vehicle, designer=designer, queue=context.SimpleQueue())
+    return ProcessPoolExecutor(max_workers=2, mp_context=context)
+
+
+def _figure_pool():
+    """A pool for :class:`_Writer` alone (one worker; tests and callers that draw figures only)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
+
+
+def _worker_tick(_fraction, stage):
+    """A worker's progress: its stage's name, relayed by the report's own ticks (:func:`_relay`)."""
+    _FORKED["queue"].put(stage)
+
+
+def _relay(tick) -> None:
+    """Pass the stages the workers have started to ``tick(fraction, stage)``."""
+    queue = _FORKED.get("queue")
+    while queue is not None and not queue.empty():
+        tick(None, queue.get())
+
+
+def _wait_relaying(future, tick):
+    """``future``'s result, the workers' stages relayed while waiting."""
+    from concurrent.futures import TimeoutError as FutureTimeout
+
+    while True:
+        try:
+            result = future.result(timeout=0.1)
+        except FutureTimeout:
+            _relay(tick)
+            continue
+        _relay(tick)
+        return result
+
+
+def _job_measured_responses(base) -> dict:
+    """In a worker: each axis's closed-loop response measured in nonlinear flights, at the analysis point."""
+    from .tuning import axis_frequencies, measured_response
+
+    designer = _FORKED["designer"]
+    loop = designer.flight_loop(base)
+    x0 = designer.flight_setup()["x0"]
+    _worker_tick(None, "frequency responses measured in flight (pitch, roll, yaw)")
+    return {a: measured_response(loop, a, axis_frequencies(a), x0=x0) for a in AXES}
+
+
+def _job_base_sections(folder: str, base, base_label, flight_s) -> dict:
+    """In a worker: the sections that need only the given gains (poses, Table 4, the reachable set), their
+    files written into the report's folder; what the page and the summary need of them."""
+    vehicle = _FORKED["vehicle"]
+    w = _Writer(Path(folder), make=False)
+    summary = {}
+    pose_figures = _pose_section(vehicle, w, base, summary, _worker_tick)
+    table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, _worker_tick)
+    reach_rows, reach_figures = _reachable_section(w, vehicle.params, summary, _worker_tick)
+    return {"summary": summary, "pose_figures": pose_figures, "table4_rows": table4_rows,
+            "table4_figures": table4_figures, "reach_rows": reach_rows, "reach_figures": reach_figures}
 
 
 class _Writer:
@@ -121,12 +193,13 @@ class _Writer:
     filled in by :meth:`finish`, which the page must wait for. A figure that does not pickle is drawn here.
     """
 
-    def __init__(self, folder: Path, pool=None):
+    def __init__(self, folder: Path, pool=None, *, make: bool = True):
         self.folder = folder
         self.pool = pool
         self._pending = []
-        (folder / "figures").mkdir(parents=True)
-        (folder / "data").mkdir()
+        if make:
+            (folder / "figures").mkdir(parents=True)
+            (folder / "data").mkdir()
 
     def figure(self, fig, name: str) -> dict:
         import pickle
@@ -162,7 +235,7 @@ class _Writer:
 
 
 def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str | None = None,
-                 progress=None, flight_s: float = 30.0) -> ReportResult:
+                 progress=None, flight_s: float = 30.0, workers: bool = True) -> ReportResult:
     """Build the whole report for ``vehicle`` into ``out_dir`` (replaced only once complete).
 
     Parameters
@@ -180,6 +253,9 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         ``progress(1.0, "done")`` at the end. A callback of one argument gets the fraction alone.
     flight_s : float
         Length of each Table 4 flight, s.
+    workers : bool
+        Fly and draw in two worker processes beside this one (on a machine of two cores or more), which
+        gives the same report; ``False`` computes everything here, one stage after another.
     """
     import matplotlib
 
@@ -189,7 +265,7 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     start = time.perf_counter()
     fileio.recover_folder(out)  # what a killed run left beside it
     tmp = fileio.make_temp_dir(out.parent, out.name)
-    pool = _figure_pool()
+    pool = _worker_pool(vehicle, _designer(vehicle)) if workers else None
     try:
         writer = _Writer(tmp, pool)
         summary, context = _write_all(vehicle, writer, gains, gains_source, progress, flight_s)
@@ -205,6 +281,8 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
             pool.shutdown(wait=True, cancel_futures=True)  # no worker left writing into tmp
         fileio.remove_path(tmp)
         raise
+    finally:
+        _FORKED.clear()
     if pool is not None:
         pool.shutdown(wait=True)
     if progress is not None:
@@ -368,6 +446,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
 
     def tick(f, stage):
         if progress is not None:
+            _relay(lambda _f, s: progress(f, s))  # the workers' stages so far, at this fraction
             progress(f, stage)
 
     params = vehicle.params
@@ -377,19 +456,40 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary = {"model": str(params.path), "vehicle": params.name, "gains_source": source, "lavctl": __version__}
 
     records = _parameters_section(w, params, summary)
+    designer = _FORKED.get("designer") or _designer(vehicle)
+    jobs = None
+    if w.pool is not None:
+        # The sections that need only the given gains fly and draw in the workers meanwhile: the nonlinear
+        # frequency responses (the yaw's are 10 minutes of flight), the pose sweep, Table 4, the reachable set.
+        jobs = (w.pool.submit(_job_measured_responses, base),
+                w.pool.submit(_job_base_sections, str(w.folder), base, base_label, flight_s))
     chain, component_figures = _components_section(vehicle, w, tick)
-    tuning = _tuning_section(vehicle, w, params, base, source, tick)
+    tuning = _tuning_section(vehicle, w, params, base, source, tick, designer)
     tunings, in_flight, changed = tuning.tunings, tuning.in_flight, tuning.changed
     base_analysis, tuned_analysis = tuning.base_analysis, tuning.tuned_analysis
-    base_loop, x0, axes_ctx, flights_1deg = _axes_section(vehicle, w, tuning, base, base_label, summary, tick)
+    measured = jobs[0] if jobs else None
+    base_loop, x0, axes_ctx, flights_1deg = _axes_section(vehicle, w, tuning, base, base_label, summary, tick,
+                                                          measured)
     prediction, measured_cycle, comparison_cycle, cycle_figures = _limit_cycle_section(
         vehicle, w, tuning.designer, base, flights_1deg, summary, tick)
-    pose_figures = _pose_section(vehicle, w, base, summary, tick)
+    if jobs is None:
+        pose_figures = _pose_section(vehicle, w, base, summary, tick)
     actuator_ctx, actuator_figures = _actuators_section(w, tuning, base, base_label, summary, tick)
+    tick(0.6, "given against tuned gains in flight")
     tuning_rows, tuning_figures = _tuning_flights_section(vehicle, w, tuning, base, base_label, base_loop, x0,
                                                           summary)
-    table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
-    reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
+    if jobs is None:
+        table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
+        reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
+    else:
+        done = _wait_relaying(jobs[1], lambda _f, s: tick(0.9, s))
+        summary.update(done["summary"])
+        pose_figures, table4_rows, table4_figures = done["pose_figures"], done["table4_rows"], done["table4_figures"]
+        reach_rows, reach_figures = done["reach_rows"], done["reach_figures"]
+    tick(0.97, "writing the page")
+    order = ["model", "vehicle", "gains_source", "lavctl", "parameters", "axes", "limit_cycle_pitch", "pose_sweep",
+             "actuators", "tuning", "table4", "reachable"]
+    summary = {**{k: summary[k] for k in order if k in summary}, **summary}
 
     findings = _findings(base_label, base_analysis, tuned_analysis, changed, axes_ctx, summary, in_flight,
                          comparison_cycle, prediction, measured_cycle)
@@ -467,16 +567,15 @@ def _components_section(vehicle, w, tick):
     return chain, component_figures
 
 
-def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
+def _tuning_section(vehicle, w, params, base, source, tick, designer) -> _Tuning:
     """Tune the gains, write ``data/tuned_gains.toml`` and analyse the given and the tuned gains."""
     from . import __version__
     from .linear import LINEAR_POSE_ROLL_DEG
     from .params import gains_to_toml
-    from .tuning import CRITERION, Designer, with_axis
+    from .tuning import CRITERION, with_axis
 
     # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
     #    refined in flight (their friction limit cycles are what the linear model misses).
-    designer = Designer(vehicle)
     setup = designer.flight_setup()
     tunings = {a: designer.tune(a, base=base, raise_on_impossible=False) for a in AXES}
     in_flight = {}
@@ -503,7 +602,7 @@ def _tuning_section(vehicle, w, params, base, source, tick) -> _Tuning:
     return _Tuning(designer, setup, tunings, in_flight, tuned_gains, changed, base_analysis, tuned_analysis)
 
 
-def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick):
+def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick, measured_job=None):
     """Per axis the margins, Bode, poles and zeros, and the 1 deg steps.
 
     Returns the given gains' closed loop, its initial state, the page's per-axis context and the 1 deg flights.
@@ -535,7 +634,8 @@ def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick):
         loops = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in loop_sys.items()}
         closed = {lb: np.ravel(s.frequency_response(FREQUENCIES_RAD_S).complex) for lb, s in closed_sys.items()}
         wm = axis_frequencies(axis)
-        measured = measured_response(base_loop, axis, wm, x0=x0)
+        measured = (measured_job.result()[axis] if measured_job is not None
+                    else measured_response(base_loop, axis, wm, x0=x0))
         bode = plot_loop_bode(sets, FREQUENCIES_RAD_S, loops, closed, measured=(wm, measured))
         bode.axes[0].set_title(f"{axis}: loop L = [kp, kd F] P and closed loop T (black: measured in flight, "
                                f"{base_label})", fontsize=9)
@@ -624,7 +724,6 @@ def _limit_cycle_section(vehicle, w, designer, base, flights_1deg, summary, tick
                               "limit_cycle_pitch")]
     summary["limit_cycle_pitch"] = {"prediction": prediction.to_dict(), "measured": measured_cycle.to_dict(),
                                     "comparison": comparison_cycle.to_dict()}
-    tick(0.5, "linear analysis across poses")
     return prediction, measured_cycle, comparison_cycle, cycle_figures
 
 
@@ -633,10 +732,10 @@ def _pose_section(vehicle, w, base, summary, tick):
     from .linear import plot_pose_sweep, sweep_poses
 
     # 6. Across poses.
+    tick(0.5, "linear analysis across poses")
     sweep = sweep_poses(vehicle, cog_offset_mm=((0.0, 0.0), (0.0, 1.0)), gains=base)
     pose_figures = [w.figure(plot_pose_sweep(sweep), "pose_sweep")]
     summary["pose_sweep"] = sweep.to_dict()
-    tick(0.55, "actuator loops and command noise")
     return pose_figures
 
 
@@ -646,6 +745,7 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
 
     designer, tuned_gains, changed = tuning.designer, tuning.tuned_gains, tuning.changed
     # 7. At the actuators.
+    tick(0.55, "actuator loops and command noise")
     actuator_ctx = []
     summary["actuators"] = {}
     actuator_figures = []
@@ -675,7 +775,6 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
         actuator_ctx.append({"label": lb, "stable": al.stable, "message": al.message, "rows": rows, "disk": disk,
                              "noise": None if noise is None else noise.message})
         summary["actuators"][lb] = {"loops": al.to_dict(), "noise": None if noise is None else noise.to_dict()}
-    tick(0.6, "given against tuned gains in flight")
     return actuator_ctx, actuator_figures
 
 
@@ -808,7 +907,6 @@ def _reachable_section(w, params, summary, tick):
         summary["reachable"][reach_sets[0].label]["exact"] = exact.to_dict()
         reach_rows[0]["area"] = (f"{exact.area_m2 * 1e6:.2f} (exact; the rays' polygon "
                                  f"{reach_sets[0].area_m2 * 1e6:.1f})")
-    tick(0.97, "writing the page")
     return reach_rows, reach_figures
 
 
