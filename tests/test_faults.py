@@ -303,6 +303,28 @@ def test_sigterm_during_the_report_keeps_the_old_report(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+def test_ctrl_c_to_the_reports_process_group_ends_it_and_its_workers_without_a_traceback(tmp_path):
+    # The report forks two workers; Ctrl-C in a terminal signals the whole group. The workers ignore it and
+    # are killed by the report, which exits 130 with its one line and keeps the old report.
+    rep = tmp_path / "rep"
+    rep.mkdir()
+    (rep / "index.html").write_text("the previous report")
+    before = _tree(rep)
+    proc = subprocess.Popen(_lavctl("report", "--out", str(rep)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=_env(tmp_path), start_new_session=True)
+    _wait_for(lambda: any(tmp_path.glob(".rep.lavctl-*/figures")), proc, "the report's temporary folder")
+    time.sleep(3.0)  # the workers forked and flying
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=REACH_S)
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1] == "lavctl: interrupted" and "Traceback" not in err, err
+    assert _tree(rep) == before
+    assert _leftovers(tmp_path) == []
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):  # no process of the group is left
+        os.killpg(proc.pid, 0)
+
+
 def test_an_unusable_compile_cache_falls_back_with_one_warning_line(tmp_path):
     afile = tmp_path / "cache-is-a-file"
     afile.write_text("")

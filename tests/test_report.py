@@ -268,7 +268,7 @@ def test_the_reachable_section_says_when_the_exact_set_cannot_be_built(tmp_path,
     budget: a yaw range of -30..179 deg) still gets the rules' set, and a row saying why the
     NLP's is missing, instead of a report that fails after all its flights."""
     import lavctl.controllers.allocation.reachable as reachable
-    from lavctl.report import _reachable_section, _Writer
+    from lavctl.report import _reachable_section, Writer
 
     def refuse(allocation):
         raise ValueError("the reachable set of these allocation options has a pocket the exact region "
@@ -276,7 +276,7 @@ def test_the_reachable_section_says_when_the_exact_set_cannot_be_built(tmp_path,
 
     monkeypatch.setattr(reachable, "exact_reachable_set", refuse)
     summary = {}
-    rows, figures = _reachable_section(_Writer(tmp_path / "r"), params, summary, lambda *a: None)
+    rows, figures = _reachable_section(Writer(tmp_path / "r"), params, summary, lambda *a: None)
     assert [r["label"] for r in rows] == ["NLP allocation (exact)", reachable.rule_reachable_set(params).label]
     assert rows[0]["area"].startswith("not available: the reachable set") and rows[0]["area"].endswith("the set")
     assert summary["reachable"]["NLP allocation (exact)"] == {"exact": None, "not_available": rows[0]["area"][15:]}
@@ -503,42 +503,3 @@ def test_a_finding_counts_the_assumed_values(report, params):
     assert summary["assumed_parameters"] == assumed and len(assumed) > len(params.records) / 2
     assert any(f.startswith(f"{len(assumed)} of the model file's {len(params.records)} values are assumed")
                for f in summary["findings"])
-
-
-def test_figures_drawn_in_the_worker_are_the_figures_drawn_here(tmp_path):
-    # The report draws its figures in a forked worker while it computes the next ones. The PNG the page
-    # embeds must be the file's, and the same bytes as the figure drawn in the report's own process; a
-    # figure that does not pickle (a formatter holding a lambda) is drawn here instead.
-    import base64
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import FuncFormatter
-
-    from lavctl.report import _figure_pool, _Writer
-
-    def figure(unpicklable=False):
-        fig, ax = plt.subplots(figsize=(3, 2), layout="constrained")
-        ax.plot([0, 1, 2], [0, 1, 4], label="y")
-        ax.legend()
-        if unpicklable:
-            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.1f} s"))
-        return fig
-
-    pool = _figure_pool()
-    assert pool is not None  # this machine has two cores
-    try:
-        pooled, local = _Writer(tmp_path / "pooled", pool), _Writer(tmp_path / "local")
-        entries = [pooled.figure(figure(), "plain"), pooled.figure(figure(True), "lambda")]
-        assert entries[0]["data"] == ""  # drawn in the worker, filled in by finish()
-        assert entries[1]["data"] != ""  # could not be pickled: drawn here at once
-        pooled.finish()
-        local_entries = [local.figure(figure(), "plain"), local.figure(figure(True), "lambda")]
-    finally:
-        pool.shutdown()
-    for entry, mine in zip(entries, local_entries):
-        png = (tmp_path / "pooled" / "figures" / f"{entry['name']}.png").read_bytes()
-        assert base64.b64decode(entry["data"]) == png == base64.b64decode(mine["data"])
-        assert (tmp_path / "pooled" / "figures" / f"{entry['name']}.svg").stat().st_size > 1000

@@ -40,8 +40,8 @@ from ..errors import LavctlError
 from .cases import METRICS, Case, no_responses
 from .table import ResultsTable
 
-__all__ = ["MAX_GROUP", "GROUPS_PER_WORKER", "CONNECT_TIMEOUT_S", "RunSummary", "error_row", "default_group_size",
-    "run_cases", "connect", "check_scheduler"]
+__all__ = ["kill_pool", "MAX_GROUP", "GROUPS_PER_WORKER", "CONNECT_TIMEOUT_S", "RunSummary", "error_row",
+    "default_group_size", "run_cases", "connect", "check_scheduler"]
 
 #: Largest default group: a few seconds of ten-second flights on one core.
 MAX_GROUP = 16
@@ -257,7 +257,7 @@ def new_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
 
 
-def _kill_pool(pool: ProcessPoolExecutor) -> None:
+def kill_pool(pool: ProcessPoolExecutor) -> None:
     """Shut the pool down without waiting for the groups in flight (their workers are killed)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # Python < 3.14 has no public way
     pool.shutdown(wait=False, cancel_futures=True)
@@ -283,7 +283,7 @@ def _check_workers_start() -> None:
         raise LavctlError("local worker processes die before running anything (see the messages above); "
                           "no case is recorded as failed") from None
     finally:
-        _kill_pool(pool)
+        kill_pool(pool)
 
 
 def _run_local(evaluate, context, groups, workers: int, retries: int, recorder: _Recorder) -> int:
@@ -339,10 +339,10 @@ def _run_local(evaluate, context, groups, workers: int, retries: int, recorder: 
                         retried += 1
                 inflight.clear()
         except BaseException:
-            _kill_pool(pool)
+            kill_pool(pool)
             raise
         if broken:
-            _kill_pool(pool)
+            kill_pool(pool)
         else:
             pool.shutdown(wait=True)
     return retried

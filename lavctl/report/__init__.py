@@ -21,9 +21,6 @@ actuator effort; the reachable CoG sets.
 
 from __future__ import annotations
 
-import base64
-import csv
-import io
 import json
 import math
 import shutil
@@ -34,10 +31,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import fileio
-from .conventions import AXES
-from .fileio import json_ready
-from .vehicle import model_label
+from .. import fileio
+from ..conventions import AXES
+from ..fileio import json_ready
+from ..vehicle import model_label
+from .workers import FORKED, designer_for, wait_relaying, worker_pool, worker_tick, relay, Writer
 
 __all__ = ["DEFAULT_OUT", "ReportResult", "check_output_dir", "build_report"]
 
@@ -66,172 +64,28 @@ def check_output_dir(out_dir, *, inputs=(), option: str = "") -> Path:
     return fileio.check_output_dir(out_dir, inputs=inputs, option=option, replace=True)
 
 
-def _save_figure_files(fig, folder: Path, name: str) -> str:
-    """``folder/name.png`` and ``.svg`` of ``fig``; the PNG as base64 for the page."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    (folder / f"{name}.png").write_bytes(buf.getvalue())
-    # The PNG's draw laid the figure out; the SVG keeps that layout rather than solving it again
-    # (the constrained layout was over a third of the report's figure time, each format solving it).
-    fig.set_layout_engine("none")
-    fig.savefig(folder / f"{name}.svg", format="svg")
-    return base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def _render_pickled_figure(payload: bytes, folder: str, name: str) -> str:
-    """A figure pickled by the report, drawn in a worker process (:func:`_save_figure_files`)."""
-    import pickle
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = pickle.loads(payload)
-    try:
-        return _save_figure_files(fig, Path(folder), name)
-    finally:
-        plt.close(fig)
-
-
-#: What the report's worker processes inherit when they are forked: the vehicle, its Designer (linearised
-#: once, in the parent) and the queue on which they name the stages they start. Set only while a report runs.
-_FORKED: dict = {}
-
-
-def _designer(vehicle):
-    from .tuning import Designer
-
-    return Designer(vehicle)
-
-
-def _worker_pool(vehicle, designer):
-    """Two worker processes beside the report (None on a single core): they fly and draw the sections that
-    need only the given gains, then draw the figures the report pickles, while the report tunes and analyses.
-
-    The workers are forked (a forked child needs no ``if __name__ == "__main__":`` guard in the caller's
-    script; a spawned one re-ran the script) with the vehicle and its Designer in :data:`_FORKED`, after
-    the linearisation and before any CasADi evaluation could start a thread (OpenBLAS's idle threads are
-    handled by its own fork handlers).
-    """
-    import multiprocessing
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return None
-    context = multiprocessing.get_context("fork")
-    _FORKED.update(vehicle=vehicle, designer=designer, queue=context.SimpleQueue())
-    return ProcessPoolExecutor(max_workers=2, mp_context=context)
-
-
-def _figure_pool():
-    """A pool for :class:`_Writer` alone (one worker; tests and callers that draw figures only)."""
-    import multiprocessing
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return None
-    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
-
-
-def _worker_tick(_fraction, stage):
-    """A worker's progress: its stage's name, relayed by the report's own ticks (:func:`_relay`)."""
-    _FORKED["queue"].put(stage)
-
-
-def _relay(tick) -> None:
-    """Pass the stages the workers have started to ``tick(fraction, stage)``."""
-    queue = _FORKED.get("queue")
-    while queue is not None and not queue.empty():
-        tick(None, queue.get())
-
-
-def _wait_relaying(future, tick):
-    """``future``'s result, the workers' stages relayed while waiting."""
-    from concurrent.futures import TimeoutError as FutureTimeout
-
-    while True:
-        try:
-            result = future.result(timeout=0.1)
-        except FutureTimeout:
-            _relay(tick)
-            continue
-        _relay(tick)
-        return result
-
-
 def _job_measured_responses(base) -> dict:
     """In a worker: each axis's closed-loop response measured in nonlinear flights, at the analysis point."""
-    from .tuning import axis_frequencies, measured_response
+    from ..tuning import axis_frequencies, measured_response
 
-    designer = _FORKED["designer"]
+    designer = FORKED["designer"]
     loop = designer.flight_loop(base)
     x0 = designer.flight_setup()["x0"]
-    _worker_tick(None, "frequency responses measured in flight (pitch, roll, yaw)")
+    worker_tick(None, "frequency responses measured in flight (pitch, roll, yaw)")
     return {a: measured_response(loop, a, axis_frequencies(a), x0=x0) for a in AXES}
 
 
 def _job_base_sections(folder: str, base, base_label, flight_s) -> dict:
     """In a worker: the sections that need only the given gains (poses, Table 4, the reachable set), their
     files written into the report's folder; what the page and the summary need of them."""
-    vehicle = _FORKED["vehicle"]
-    w = _Writer(Path(folder), make=False)
+    vehicle = FORKED["vehicle"]
+    w = Writer(Path(folder), make=False)
     summary = {}
-    pose_figures = _pose_section(vehicle, w, base, summary, _worker_tick)
-    table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, _worker_tick)
-    reach_rows, reach_figures = _reachable_section(w, vehicle.params, summary, _worker_tick)
+    pose_figures = _pose_section(vehicle, w, base, summary, worker_tick)
+    table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, worker_tick)
+    reach_rows, reach_figures = _reachable_section(w, vehicle.params, summary, worker_tick)
     return {"summary": summary, "pose_figures": pose_figures, "table4_rows": table4_rows,
             "table4_figures": table4_figures, "reach_rows": reach_rows, "reach_figures": reach_figures}
-
-
-class _Writer:
-    """Collects figures (PNG and SVG files, base64 for the page) and CSV files in a folder.
-
-    With a ``pool`` (:func:`_figure_pool`), a figure is pickled and drawn there; its entry's ``data`` is
-    filled in by :meth:`finish`, which the page must wait for. A figure that does not pickle is drawn here.
-    """
-
-    def __init__(self, folder: Path, pool=None, *, make: bool = True):
-        self.folder = folder
-        self.pool = pool
-        self._pending = []
-        if make:
-            (folder / "figures").mkdir(parents=True)
-            (folder / "data").mkdir()
-
-    def figure(self, fig, name: str) -> dict:
-        import pickle
-
-        import matplotlib.pyplot as plt
-
-        entry = {"name": name, "data": ""}
-        payload = None
-        if self.pool is not None:
-            try:
-                payload = pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL)
-            except (pickle.PicklingError, TypeError, AttributeError):
-                payload = None  # e.g. a formatter holding a lambda: drawn here instead
-        if payload is not None:
-            self._pending.append((entry, self.pool.submit(_render_pickled_figure, payload,
-                                                          str(self.folder / "figures"), name)))
-        else:
-            entry["data"] = _save_figure_files(fig, self.folder / "figures", name)
-        plt.close(fig)
-        return entry
-
-    def finish(self) -> None:
-        """Wait for the figures drawn in the pool (a worker's error is raised here)."""
-        for entry, future in self._pending:
-            entry["data"] = future.result()
-        self._pending = []
-
-    def csv(self, name: str, header, rows) -> None:
-        with open(self.folder / "data" / f"{name}.csv", "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            w.writerows(rows)
 
 
 def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str | None = None,
@@ -265,9 +119,19 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     start = time.perf_counter()
     fileio.recover_folder(out)  # what a killed run left beside it
     tmp = fileio.make_temp_dir(out.parent, out.name)
-    pool = _worker_pool(vehicle, _designer(vehicle)) if workers else None
+    pool = None
+    if workers:
+        designer = designer_for(vehicle)
+        # Compiled (or loaded from the cache) before the fork, so that the workers inherit it: each would
+        # otherwise compile the same loop for itself from a cold cache. Table 4's loop is the same code.
+        designer.flight_loop()
+        from ..closed_loop import ClosedLoop
+
+        table4_loop = ClosedLoop(vehicle, gains=gains or vehicle.params.gains)
+        pool = worker_pool(vehicle, designer)
+        FORKED.update(designer=designer, table4_loop=table4_loop)
     try:
-        writer = _Writer(tmp, pool)
+        writer = Writer(tmp, pool)
         summary, context = _write_all(vehicle, writer, gains, gains_source, progress, flight_s)
         writer.finish()
         elapsed = time.perf_counter() - start
@@ -278,11 +142,13 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
         _swap_into_place(tmp, out)
     except BaseException:
         if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)  # no worker left writing into tmp
+            from ..exploration.runner import kill_pool
+
+            kill_pool(pool)  # at once (an interrupt must not wait for a worker's flights), none left writing
         fileio.remove_path(tmp)
         raise
     finally:
-        _FORKED.clear()
+        FORKED.clear()
     if pool is not None:
         pool.shutdown(wait=True)
     if progress is not None:
@@ -346,7 +212,7 @@ def _num(v, digits=3, *, none="none"):
 def _verdict_rows(base_label, base_analysis, tuned_analysis, changed, tuning_rows) -> list[dict]:
     """One row per axis and gain set: the sampled loop's verdict and margins, then its flight on the axis's
     Table 4 pattern (section 9's), for the findings' table."""
-    from .tuning import AXIS_PATTERN
+    from ..tuning import AXIS_PATTERN
 
     rows = []
     for axis in AXES:
@@ -438,15 +304,15 @@ def _reaction_pair(zeros):
     return float(np.min(imag.imag)) if imag.size else None
 
 
-def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
+def _write_all(vehicle, w: Writer, gains, gains_source, progress, flight_s):
     """The report's sections in reading order: the summary (for ``summary.json``) and the page's context."""
-    from . import __version__
-    from .linear import LINEAR_POSE_ROLL_DEG
-    from .tuning import CRITERION
+    from .. import __version__
+    from ..linear import LINEAR_POSE_ROLL_DEG
+    from ..tuning import CRITERION
 
     def tick(f, stage):
         if progress is not None:
-            _relay(lambda _f, s: progress(f, s))  # the workers' stages so far, at this fraction
+            relay(lambda _f, s: progress(f, s))  # the workers' stages so far, at this fraction
             progress(f, stage)
 
     params = vehicle.params
@@ -456,8 +322,9 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
     summary = {"model": str(params.path), "vehicle": params.name, "gains_source": source, "lavctl": __version__}
 
     records = _parameters_section(w, params, summary)
-    designer = _FORKED.get("designer") or _designer(vehicle)
+    designer = FORKED.get("designer") or designer_for(vehicle)
     jobs = None
+    tick(0.0, "servo and rotor components")  # the first stage named, before any worker can name one
     if w.pool is not None:
         # The sections that need only the given gains fly and draw in the workers meanwhile: the nonlinear
         # frequency responses (the yaw's are 10 minutes of flight), the pose sweep, Table 4, the reachable set.
@@ -482,7 +349,7 @@ def _write_all(vehicle, w: _Writer, gains, gains_source, progress, flight_s):
         table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
         reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
     else:
-        done = _wait_relaying(jobs[1], lambda _f, s: tick(0.9, s))
+        done = wait_relaying(jobs[1], lambda _f, s: tick(0.9, s))
         summary.update(done["summary"])
         pose_figures, table4_rows, table4_figures = done["pose_figures"], done["table4_rows"], done["table4_figures"]
         reach_rows, reach_figures = done["reach_rows"], done["reach_figures"]
@@ -546,11 +413,10 @@ def _parameters_section(w, params, summary):
 
 def _components_section(vehicle, w, tick):
     """The control chain, the rotor curves and the servo steps; returns the chain's and the components' figures."""
-    from .leg_response import rest_offset_band, simulate_leg
-    from .plotting import plot_control_chain, plot_leg_step, plot_rotor_curves, plot_vehicle_sketch
+    from ..leg_response import rest_offset_band, simulate_leg
+    from ..plotting import plot_control_chain, plot_leg_step, plot_rotor_curves, plot_vehicle_sketch
 
-    # 2. Components.
-    tick(0.0, "servo and rotor components")
+    # 2. Components (the stage named by the caller).
     chain = [w.figure(plot_control_chain(), "control_chain"),
              w.figure(plot_vehicle_sketch(vehicle.params), "vehicle_sketch")]
     component_figures = [w.figure(plot_rotor_curves(vehicle.rotor_model,
@@ -569,10 +435,10 @@ def _components_section(vehicle, w, tick):
 
 def _tuning_section(vehicle, w, params, base, source, tick, designer) -> _Tuning:
     """Tune the gains, write ``data/tuned_gains.toml`` and analyse the given and the tuned gains."""
-    from . import __version__
-    from .linear import LINEAR_POSE_ROLL_DEG
-    from .params import gains_to_toml
-    from .tuning import CRITERION, with_axis
+    from .. import __version__
+    from ..linear import LINEAR_POSE_ROLL_DEG
+    from ..params import gains_to_toml
+    from ..tuning import CRITERION, with_axis
 
     # 3. Tuning: kp, kd and the rate filter on the linear model; pitch and roll then
     #    refined in flight (their friction limit cycles are what the linear model misses).
@@ -607,9 +473,9 @@ def _axes_section(vehicle, w, tuning: _Tuning, base, base_label, summary, tick, 
 
     Returns the given gains' closed loop, its initial state, the page's per-axis context and the 1 deg flights.
     """
-    from .linear import FREQUENCIES_RAD_S, closed_loop, loop, transmission_zeros
-    from .plotting import plot_loop_bode, plot_pole_zero, plot_steps
-    from .tuning import axis_frequencies, measured_response
+    from ..linear import FREQUENCIES_RAD_S, closed_loop, loop, transmission_zeros
+    from ..plotting import plot_loop_bode, plot_pole_zero, plot_steps
+    from ..tuning import axis_frequencies, measured_response
 
     import control
 
@@ -713,7 +579,7 @@ def _axis_notes(axis, base_label, diff, pair, base_analysis):
 
 def _limit_cycle_section(vehicle, w, designer, base, flights_1deg, summary, tick):
     """The pitch limit cycle; returns its prediction, measurement, comparison and figures."""
-    from .linear import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
+    from ..linear import compare_limit_cycle, measure_limit_cycle, plot_limit_cycle, predict_limit_cycle
 
     # 5. The pitch friction limit cycle against its describing-function prediction.
     tick(0.45, "the pitch friction limit cycle")
@@ -729,7 +595,7 @@ def _limit_cycle_section(vehicle, w, designer, base, flights_1deg, summary, tick
 
 def _pose_section(vehicle, w, base, summary, tick):
     """The loops across leg poses; returns the figures."""
-    from .linear import plot_pose_sweep, sweep_poses
+    from ..linear import plot_pose_sweep, sweep_poses
 
     # 6. Across poses.
     tick(0.5, "linear analysis across poses")
@@ -741,7 +607,7 @@ def _pose_section(vehicle, w, base, summary, tick):
 
 def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
     """The loops broken at each actuator, the disk margin and the command noise; returns the context and figures."""
-    from .linear import ACTUATORS, actuator_loops, command_noise, plot_actuator_margins
+    from ..linear import ACTUATORS, actuator_loops, command_noise, plot_actuator_margins
 
     designer, tuned_gains, changed = tuning.designer, tuning.tuned_gains, tuning.changed
     # 7. At the actuators.
@@ -780,8 +646,8 @@ def _actuators_section(w, tuning: _Tuning, base, base_label, summary, tick):
 
 def _tuning_flights_section(vehicle, w, tuning: _Tuning, base, base_label, base_loop, x0, summary):
     """The given against the tuned gains in flight; returns the table's rows and the figures."""
-    from .closed_loop import TABLE4
-    from .tuning import CRITERION
+    from ..closed_loop import TABLE4
+    from ..tuning import CRITERION
 
     tunings, in_flight, tuned_gains = tuning.tunings, tuning.in_flight, tuning.tuned_gains
     changed, base_analysis, tuned_analysis = tuning.changed, tuning.base_analysis, tuning.tuned_analysis
@@ -826,9 +692,9 @@ def _step_and_effort(vehicle, axis, pattern, t, curves, flights, base_label):
     with its supply clip: the effort the table beside it counts."""
     import matplotlib.pyplot as plt
 
-    from .closed_loop import TABLE4
-    from .controllers.allocation.nlp import JOINT_NAMES
-    from .plotting import plot_servo_voltage, plot_steps
+    from ..closed_loop import TABLE4
+    from ..controllers.allocation.nlp import JOINT_NAMES
+    from ..plotting import plot_servo_voltage, plot_steps
 
     fig, (step_ax, volt_ax) = plt.subplots(2, 1, figsize=(7.0, 5.4), sharex=True, layout="constrained",
                                            height_ratios=(3, 2))
@@ -846,11 +712,11 @@ def _step_and_effort(vehicle, axis, pattern, t, curves, flights, base_label):
 def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
     """The eight Table 4 patterns, with actuator effort; writes ``data/table4_metrics.csv``, returns rows and
     figures."""
-    from .closed_loop import TABLE4, ClosedLoop
-    from .plotting import plot_flight
+    from ..closed_loop import TABLE4, ClosedLoop
+    from ..plotting import plot_flight
 
     # 9. Table 4, as the paper flies it: the model's gains, NLP allocation, level nominal pose.
-    default_loop = ClosedLoop(vehicle, gains=base)
+    default_loop = FORKED.get("table4_loop") or ClosedLoop(vehicle, gains=base)
     table4_rows, table4_figures = [], []
     summary["table4"] = {}
     metric_rows = []
@@ -880,10 +746,10 @@ def _table4_section(vehicle, w, base, base_label, flight_s, summary, tick):
 
 def _reachable_section(w, params, summary, tick):
     """The reachable CoG sets; returns the table's rows and the figure."""
-    from .controllers.allocation.nlp import NlpAllocation
-    from .controllers.allocation.reachable import (exact_reachable_set, nlp_reachable_set, rule_reachable_set,
+    from ..controllers.allocation.nlp import NlpAllocation
+    from ..controllers.allocation.reachable import (exact_reachable_set, nlp_reachable_set, rule_reachable_set,
                                                    torque_authority)
-    from .plotting import plot_reachable_sets
+    from ..plotting import plot_reachable_sets
 
     # 10. Reachable CoG set.
     tick(0.95, "the reachable CoG set")
