@@ -286,3 +286,15 @@ def test_a_negative_dc_gain_is_a_phase_crossing_at_zero_frequency_and_undamped_l
     assert not m.stable and m.closed_loop_unstable == 0 and m.phase_margin_deg is None
     assert "marginally stable" in m.summary()
     json.dumps(m.to_dict(), allow_nan=False)
+
+
+def test_the_crossings_cross_check_on_l_itself_runs_with_check_only():
+    # A realisation that is not L's (its gain 10 % higher): the full analysis finds the mismatch at the
+    # crossings; a tuner's check=False evaluation (thousands of them) skips that python-control evaluation.
+    L = control.c2d(control.ss(control.tf([2], [1, 3, 2, 0])), 0.05, "zoh")
+    wrong = realization_of(1.1 * L)
+    checked = loop_margins(L, realization=wrong, check=True, disk=False)
+    assert any("at the crossings L and its minimal realisation differ by 1.0e-01" in m for m in checked.messages)
+    unchecked = loop_margins(L, realization=wrong, check=False, disk=False)
+    assert not any("at the crossings" in m for m in unchecked.messages)
+    assert unchecked.phase_margin_deg == pytest.approx(checked.phase_margin_deg, rel=1e-12)

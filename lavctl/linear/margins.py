@@ -594,9 +594,9 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
     scan : (float, float)
         Range of the root scan's gain factors.
     check : bool
-        Run the cross-checks (Nyquist count, root scan); ``False`` (for a
-        tuner's many evaluations) leaves ``nyquist_*`` None and ``gain_range``
-        None.
+        Run the cross-checks (Nyquist count, root scan, ``L`` itself at each
+        crossing against its minimal realisation); ``False`` (for a tuner's many
+        evaluations) leaves ``nyquist_*`` None and ``gain_range`` None.
     realization : lavctl.linear.Realization, optional
         ``L``'s minimal realisation if already known (with its hidden modes),
         e.g. :func:`lavctl.linear.axis_loops.loop_realization`, composed from a
@@ -616,7 +616,7 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
     hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable, tol = \
         _closed_loop_stability(r, dt, messages)
     n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages, tol)
-    w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages, tol)
+    w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages, tol, check)
 
     if check and tuple(scan) == GAIN_SCAN:  # the default scan reaches past the two margins it checks
         above = [c.factor for c in crossings if 1.0 < c.factor < math.inf]
@@ -713,11 +713,14 @@ def _nyquist_count(r: Realization, check: bool, p_unstable: int, z_unstable: int
     return n_cw, agrees
 
 
-def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages, tol: float = MARGINAL_RATE):
+def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages, tol: float = MARGINAL_RATE,
+               check: bool = True):
     """The gain crossovers' frequencies and the phase crossings, refined on a grid.
 
     Returns the grid, ``r``'s response as a function of the frequency, the crossovers' frequencies
-    and the sorted phase crossings.
+    and the sorted phase crossings. With ``check``, ``L`` itself is evaluated at each crossing against
+    the minimal realisation (python-control's evaluation, 0.7 ms a point: a tuner's thousands of
+    evaluations leave it to the final analysis).
     """
     # Crossings, on the minimal realisation, values checked on L itself.
     w = _frequency_grid(r, frequencies, tol)
@@ -756,7 +759,7 @@ def _crossings(L, r: Realization, dt, frequencies, p_marginal: int, messages, to
             crossings.append(PhaseCrossing(0.0, 1.0 / abs(v.real), "dc"))
     crossings.sort(key=lambda c: c.frequency_rad_s)
     checked = [x for x in list(crossovers) + [c.frequency_rad_s for c in crossings] if 0 < x < math.inf]
-    if checked:
+    if checked and check:
         x = np.array(checked)
         ours = r.response(x)[:, 0, 0]
         theirs = np.array([complex(np.ravel(L(complex(p)))[0]) for p in (np.exp(1j * x * dt) if dt else 1j * x)])
