@@ -286,14 +286,21 @@ def test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary(tmp_path
     assert out.read_text() == "the previous flight\n"
 
 
-def test_sigterm_during_the_report_keeps_the_old_report(tmp_path):
+def _start_report_over_an_old_one(tmp_path, **popen):
+    """A ``lavctl report`` into ``tmp_path/rep`` (holding an old report), once its temporary folder exists:
+    the folder, its old tree and the process."""
     rep = tmp_path / "rep"
     rep.mkdir()
     (rep / "index.html").write_text("the previous report")
     before = _tree(rep)
     proc = subprocess.Popen(_lavctl("report", "--out", str(rep)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=_env(tmp_path))
+                            text=True, env=_env(tmp_path), **popen)
     _wait_for(lambda: any(tmp_path.glob(".rep.lavctl-*/figures")), proc, "the report's temporary folder")
+    return rep, before, proc
+
+
+def test_sigterm_during_the_report_keeps_the_old_report(tmp_path):
+    rep, before, proc = _start_report_over_an_old_one(tmp_path)
     time.sleep(1.0)  # into the work
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=REACH_S)
@@ -306,13 +313,7 @@ def test_sigterm_during_the_report_keeps_the_old_report(tmp_path):
 def test_ctrl_c_to_the_reports_process_group_ends_it_and_its_workers_without_a_traceback(tmp_path):
     # The report forks two workers; Ctrl-C in a terminal signals the whole group. The workers ignore it and
     # are killed by the report, which exits 130 with its one line and keeps the old report.
-    rep = tmp_path / "rep"
-    rep.mkdir()
-    (rep / "index.html").write_text("the previous report")
-    before = _tree(rep)
-    proc = subprocess.Popen(_lavctl("report", "--out", str(rep)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=_env(tmp_path), start_new_session=True)
-    _wait_for(lambda: any(tmp_path.glob(".rep.lavctl-*/figures")), proc, "the report's temporary folder")
+    rep, before, proc = _start_report_over_an_old_one(tmp_path, start_new_session=True)
     time.sleep(3.0)  # the workers forked and flying
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=REACH_S)
