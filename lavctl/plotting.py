@@ -17,7 +17,7 @@ from .leg_response import LegResponse
 __all__ = ["RPM_PER_RAD_S", "plot_rotor_curves", "plot_leg_step", "save_figure", "plot_reachable_sets",
     "plot_loop_bode", "plot_pole_zero", "plot_steps", "plot_flight", "GAIN_SET_COLORS", "gain_set_color",
     "plot_control_chain", "bode_plot", "nyquist_plot", "step_plot", "plot_servo_voltage",
-    "plot_vehicle_sketch"]
+    "plot_vehicle_sketch", "THIN_BUCKETS", "thin_lines"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * np.pi)
 
@@ -86,6 +86,42 @@ def plot_leg_step(response: LegResponse, *, band=None, ax=None):
         ax.axhspan(final_ref - hi, final_ref - lo, color="C2", alpha=0.15, label="rest band (no I action)")
         ax.legend(loc="best")
     return fig
+
+
+#: Buckets of :func:`thin_lines`: 2,000 across an axis's x range, over twice the pixel columns of a 7 inch
+#: wide figure at the report's 110 dpi.
+THIN_BUCKETS = 2000
+
+
+def thin_lines(fig, buckets: int = THIN_BUCKETS) -> int:
+    """Thin every long time series of ``fig`` to the points that draw the same: in each of ``buckets``
+    equal runs of samples, the smallest and the largest value (in their order), with the first and last
+    point kept. A 30 s flight's 30,000 samples become at most 4,002 points, whose drawing at the report's
+    resolution is the same envelope, so drawing, SVG and the legend's placement cost a seventh.
+
+    Lines with markers, with x not increasing, with non-finite values or already short are left alone.
+
+    Returns
+    -------
+    int
+        How many lines were thinned.
+    """
+    thinned = 0
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            x, y = np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
+            n = x.size
+            if (n <= 2 * buckets + 2 or y.shape != x.shape or line.get_marker() not in ("None", None, "", " ")
+                    or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))) or np.any(np.diff(x) < 0)):
+                continue
+            k = n // buckets
+            body = y[: buckets * k].reshape(buckets, k)
+            base = np.arange(buckets) * k
+            lo, hi = base + np.argmin(body, axis=1), base + np.argmax(body, axis=1)
+            keep = np.unique(np.concatenate([[0], lo, hi, np.arange(buckets * k, n)[-1:], [n - 1]]))
+            line.set_data(x[keep], y[keep])
+            thinned += 1
+    return thinned
 
 
 def save_figure(fig, path, **kwargs) -> Path:

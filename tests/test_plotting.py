@@ -38,3 +38,25 @@ def test_the_view_keeps_the_origin_and_room_right_of_the_axis():
     x0, x1, y = pole_zero_view(np.array([-3.0, -2.0, 0.0]))
     assert x0 == pytest.approx(-3.45) and x1 == pytest.approx(0.45) and y == pytest.approx(1.5 + 0.45)
     assert pole_zero_view(np.zeros(1, complex)) == pytest.approx((-0.075, 0.075, 0.325))  # nothing: 0.5 rad/s
+
+
+def test_thinning_a_time_series_keeps_its_envelope_and_leaves_the_rest_alone():
+    import matplotlib.pyplot as plt
+
+    from lavctl.plotting import thin_lines
+
+    t = np.arange(30_000) * 1e-3  # a 30 s flight at 1 kHz
+    y = np.sin(2 * np.pi * 1.0 * t) + 0.3 * np.sign(np.sin(2 * np.pi * 120.0 * t))  # a cycle with chatter
+    fig, ax = plt.subplots()
+    long_line, = ax.plot(t, y)
+    marked, = ax.plot(t, y, ".")  # markers: each point is drawn, so none may go
+    short, = ax.plot(t[:500], y[:500])
+    assert thin_lines(fig, buckets=2000) == 1
+    x2, y2 = long_line.get_xdata(), long_line.get_ydata()
+    assert len(x2) <= 4002 and x2[0] == t[0] and x2[-1] == t[-1] and np.all(np.diff(x2) > 0)
+    # Every 15-sample run's extremes are kept, so the envelope over any whole number of runs is exact.
+    for a, b in ((0, 15), (1200, 4500), (29_985, 30_000)):
+        inside = (x2 >= t[a]) & (x2 <= t[b - 1])
+        assert y2[inside].max() == y[a:b].max() and y2[inside].min() == y[a:b].min()
+    assert len(marked.get_xdata()) == 30_000 and len(short.get_xdata()) == 500
+    plt.close(fig)

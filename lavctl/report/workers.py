@@ -142,6 +142,9 @@ class Writer:
 
         import matplotlib.pyplot as plt
 
+        from ..plotting import thin_lines
+
+        thin_lines(fig)  # before pickling: the worker gets, and draws, what draws the same
         entry = {"name": name, "data": ""}
         payload = None
         if self.pool is not None:
