@@ -482,7 +482,7 @@ class ClosedLoop:
         samples = samples[:n]
         return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples, params)
 
-    def fly_batch(self, references, duration: float, *, gains=None, params=None,
+    def fly_batch(self, references, duration: float, *, gains=None, params=None, x0=None,
                   threads: int = 2) -> list[FlightResult]:
         """Fly many constant references, gain sets and plants at once, across ``threads`` threads.
 
@@ -503,6 +503,9 @@ class ClosedLoop:
             Default the loop's gains for every flight.
         params : sequence of n lavctl.params.VehicleParams, optional
             The plant of each flight (see :meth:`fly`); default the vehicle's.
+        x0 : array_like (N_STATES,) or (n, N_STATES), optional
+            The initial state of every flight, or of each (as :meth:`fly`'s ``x0``); default each
+            plant's hover trim.
         threads : int
             Threads the map runs on.
 
@@ -530,9 +533,15 @@ class ClosedLoop:
         if key not in self._batch_functions:
             self._batch_functions[key] = self._chunk.map(m, "thread", threads)
         batch = self._batch_functions[key]
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float)
+            if x0.shape == (N_STATES,):
+                x0 = np.broadcast_to(x0, (m, N_STATES))
+            if x0.shape != (m, N_STATES) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"x0 must be {N_STATES} finite numbers, or {m} rows of them, got shape {x0.shape}")
         rows = []
-        for p, _ in physical:
-            x = self.initial_state(p)
+        for i, (p, _) in enumerate(physical):
+            x = self.initial_state(p) if x0 is None else x0[i].copy()
             rates0 = np.asarray(self._rates(x)).ravel()
             rows.append(np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0]))
         carried = np.stack(rows)

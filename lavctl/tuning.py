@@ -337,11 +337,20 @@ class Designer:
         # One loop for every candidate: the gains are a run-time input of its code, so none recompiles.
         loop_ = self.flight_loop(base, compile=compile)
         candidates, departed = [], []
-        for i, (kp, kd, tf) in enumerate(chosen):
-            gains = with_axis(base, axis, kp, kd, tf)
+        gain_sets = [with_axis(base, axis, kp, kd, tf) for kp, kd, tf in chosen]
+        try:
+            # Every candidate of a pattern in one call of the compiled chunk, mapped over the cores
+            # (each flight bit for bit the one fly() flies).
+            by_pattern = [loop_.fly_batch(np.tile(np.radians(TABLE4[p]), (len(chosen), 1)), duration_s,
+                                          gains=gain_sets, x0=setup["x0"], threads=FLIGHT_THREADS)
+                          for p in patterns]
+        except SimulationError:  # a candidate left the envelope: fly them one by one to name it
+            by_pattern = None
+        for i, ((kp, kd, tf), gains) in enumerate(zip(chosen, gain_sets)):
             try:
-                flights = [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"], gains=gains)
-                           for p in patterns]
+                flights = ([flown[i] for flown in by_pattern] if by_pattern is not None else
+                           [loop_.fly(np.radians(TABLE4[p]), duration_s, x0=setup["x0"], gains=gains)
+                            for p in patterns])
             except SimulationError as exc:  # left the flight envelope: this candidate loses, the others go on
                 departed.append(f"kp {kp:.4g}, kd {kd:.4g}: {exc}")
             else:
@@ -370,6 +379,9 @@ class Designer:
                    + (f"; {len(departed)} left the flight envelope and lost" if departed else ""))
         return FlightTuning(axis, best, analysis, tuple(candidates), linear, criterion, message)
 
+
+#: Threads the in-flight refinement's candidates fly on (one batch per pattern; :meth:`ClosedLoop.fly_batch`).
+FLIGHT_THREADS = 2
 
 #: Table 4 pattern of each axis: its smallest step (pitch 5 deg, roll 5 deg, yaw 10 deg), the one
 #: its authority bound is taken for (:func:`axis_limits`) and its in-flight refinement flies.

@@ -479,6 +479,22 @@ def test_a_batch_of_flights_equals_the_flights_one_at_a_time(loop, vehicle):
     assert np.max(np.abs(batch[0].states - batch[2].states)) > 0  # the flights differ
 
 
+def test_a_batch_starts_from_the_states_given_as_fly_does(loop, vehicle):
+    # One state for every flight, or one per flight: each flight is fly's from that x0, bit for bit.
+    x_a = loop.initial_state()
+    x_a[4] += 0.01  # a small initial roll (the quaternion's x part)
+    x_a[3:7] /= np.linalg.norm(x_a[3:7])
+    x_b = loop.initial_state()
+    refs = np.radians([[0.0, 5.0, 0.0], [5.0, 0.0, 0.0]])
+    shared = loop.fly_batch(refs, 0.5, x0=x_a, threads=2)
+    each = loop.fly_batch(refs, 0.5, x0=np.stack([x_a, x_b]), threads=2)
+    for ref, flight in zip(refs, shared):
+        np.testing.assert_array_equal(flight.states, loop.fly(ref, 0.5, x0=x_a).states)
+    np.testing.assert_array_equal(each[1].states, loop.fly(refs[1], 0.5, x0=x_b).states)
+    with pytest.raises(ValueError, match="x0 must be"):
+        loop.fly_batch(refs, 0.5, x0=np.stack([x_a, x_b, x_b]))
+
+
 def _varied_plant(params):
     """A plant unlike the model file in every group of tunable parameters (masses, CoG, servos, rotor)."""
     from lavctl.dynamics.tunable import with_values

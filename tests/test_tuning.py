@@ -121,6 +121,12 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
             raise SimulationError("attitude left the flight envelope at t = 1 s: roll 81 deg is beyond 80 deg")
         return fly(self, *args, **kwargs)
 
+    def batch_departs(self, *args, **kwargs):
+        # The candidates fly as one batch per pattern; one candidate leaving the envelope fails the batch,
+        # and they are flown again one by one so that only that one loses.
+        raise SimulationError("attitude left the flight envelope at t = 1 s: roll 81 deg is beyond 80 deg")
+
+    monkeypatch.setattr(ClosedLoop, "fly_batch", batch_departs)
     monkeypatch.setattr(ClosedLoop, "fly", first_departs)
     f = designer.tune_in_flight("pitch", linear=pitch_tuning,
                                 criterion=FlightCriterion(max_flights=2, duration_s=2.0, tail_s=0.5))
@@ -134,6 +140,24 @@ def test_a_candidate_that_leaves_the_flight_envelope_loses_and_the_others_fly_on
     with pytest.raises(SimulationError, match=r"^pitch: every candidate left the flight envelope \(kp .*roll 81 deg"):
         designer.tune_in_flight("pitch", linear=pitch_tuning,
                                 criterion=FlightCriterion(max_flights=2, duration_s=2.0, tail_s=0.5))
+
+
+def test_the_candidates_fly_as_one_batch_per_pattern_and_as_fly_would(designer, pitch_tuning, monkeypatch):
+    from lavctl import ClosedLoop, SimulationError
+
+    criterion = FlightCriterion(max_flights=3, duration_s=2.0, tail_s=0.5)
+    batched = designer.tune_in_flight("pitch", linear=pitch_tuning, criterion=criterion)
+    calls = []
+
+    def no_batch(self, *args, **kwargs):
+        calls.append(1)
+        raise SimulationError("forces the one-by-one path")
+
+    monkeypatch.setattr(ClosedLoop, "fly_batch", no_batch)
+    one_by_one = designer.tune_in_flight("pitch", linear=pitch_tuning, criterion=criterion)
+    assert calls == [1]  # one pattern: one batch
+    # The same compiled chunk mapped over the candidates: the same flights, bit for bit.
+    assert batched.candidates == one_by_one.candidates and len(batched.candidates) == 3
 
 
 def test_a_gain_margin_target_is_kept_both_ways_and_an_impossible_one_names_its_bound(designer):
