@@ -91,6 +91,7 @@ HEAVY_TESTS = frozenset({
     "tests/test_closed_loop.py::test_positive_pitch_reference_pitches_positive_and_symmetrically",
     "tests/test_docs.py::test_python_blocks_run_as_written",
     "tests/test_docs.py::test_the_cli_examples_print_what_the_page_shows",
+    "tests/test_faults.py::test_ctrl_c_to_the_reports_process_group_ends_it_and_its_workers_without_a_traceback",
     "tests/test_faults.py::test_an_unusable_compile_cache_falls_back_with_one_warning_line",
     "tests/test_faults.py::test_sigint_mid_flight_keeps_the_old_output_and_leaves_no_temporary",
     "tests/test_faults.py::test_sigterm_during_the_compile_leaves_no_generated_code",
