@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import REPO
+from .figures import decimals, rounds_to
 
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 #: Pages whose blocks fly, fit or compile for more than a few seconds.
@@ -70,16 +71,12 @@ def _stated_print(stated, where, *args):
     print(*args, file=buf)
     text = buf.getvalue()
     sys.stdout.write(text)
+    from tests.figures import rounds_to  # the page runs with the checkout on its path
+
     number = re.compile(NUMBER)
     shown, got = number.findall(stated), number.findall(text)
-    if len(shown) != len(got):
+    if len(shown) != len(got) or not all(rounds_to(s, float(g), exact_zero=True) for s, g in zip(shown, got)):
         raise AssertionError(f"{where}: the page says it prints {stated}, it printed {text.strip()}")
-    for s, g in zip(shown, got):
-        decimals = len(s.split("e")[0].split(".")[1]) if "." in s else 0
-        scale = 10.0 ** int(s.split("e")[1]) if "e" in s else 1.0
-        tol = 1e-12 if float(s) == 0 and "." not in s else 0.5 * 10.0 ** -decimals * scale * (1 + 1e-9)
-        if abs(float(g) - float(s)) > tol:
-            raise AssertionError(f"{where}: the page says it prints {stated}, it printed {text.strip()}")
 '''
 
 
@@ -389,9 +386,9 @@ def py_figure_problems(text: str, where: str, namespace: dict) -> list[str]:
         except Exception as exc:  # noqa: BLE001 - a broken expression is a finding, named
             problems.append(f"{where}: {m.group(2)}: {type(exc).__name__}: {exc}")
             continue
-        decimals = len(shown.split(".")[1]) if "." in shown else 0
-        if not abs(float(shown) - value) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9):
-            problems.append(f"{where}: {m.group(2)}: the page says {m.group(1)}, the model {value:.{decimals + 2}f}")
+        if not rounds_to(shown, value):
+            problems.append(f"{where}: {m.group(2)}: the page says {m.group(1)}, the model "
+                            f"{value:.{decimals(shown) + 2}f}")
     return problems
 
 

@@ -10,6 +10,8 @@ import pytest
 
 from lavctl.cli import main
 
+from .figures import decimals, rounds_to
+
 
 @pytest.fixture(scope="module")
 def report_run(tmp_path_factory):
@@ -392,9 +394,9 @@ def figure_problems(text: str, summary: dict, where: str) -> list[str]:
             problems.append(f"{where}: {path}: the report has no number there ({found!r})")
             continue
         value = max(numbers) if op == "max" else min(numbers) if op == "min" else numbers[0]
-        decimals = len(shown.split(".")[1]) if "." in shown else 0
-        if abs(float(shown) - value * factor) > 0.5 * 10.0 ** -decimals * (1 + 1e-9):
-            problems.append(f"{where}: {path}: the text says {shown}, the report {value * factor:.{decimals + 2}f}")
+        if not rounds_to(shown, value * factor):
+            problems.append(f"{where}: {path}: the text says {shown}, the report "
+                            f"{value * factor:.{decimals(shown) + 2}f}")
     for m in NONE.finditer(text):
         values = _lookup(summary, m.group(1))
         if len(values) != 1 or values[0] is not None:

@@ -15,7 +15,7 @@ def test_figures_drawn_in_the_worker_are_the_figures_drawn_here(tmp_path):
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
 
-    from lavctl.report.workers import figure_pool, Writer
+    from lavctl.report.workers import FORKED, Writer, worker_pool
 
     def figure(unpicklable=False):
         fig, ax = plt.subplots(figsize=(3, 2), layout="constrained")
@@ -25,7 +25,7 @@ def test_figures_drawn_in_the_worker_are_the_figures_drawn_here(tmp_path):
             ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.1f} s"))
         return fig
 
-    pool = figure_pool()
+    pool = worker_pool(workers=1)
     assert pool is not None  # this machine has two cores
     try:
         pooled, local = Writer(tmp_path / "pooled", pool), Writer(tmp_path / "local")
@@ -36,6 +36,7 @@ def test_figures_drawn_in_the_worker_are_the_figures_drawn_here(tmp_path):
         local_entries = [local.figure(figure(), "plain"), local.figure(figure(True), "lambda")]
     finally:
         pool.shutdown()
+        FORKED.clear()
     for entry, mine in zip(entries, local_entries):
         png = (tmp_path / "pooled" / "figures" / f"{entry['name']}.png").read_bytes()
         assert base64.b64decode(entry["data"]) == png == base64.b64decode(mine["data"])

@@ -24,6 +24,8 @@ import pytest
 
 from lavctl import TABLE4, ClosedLoop
 
+from .figures import decimals, rounds_to
+
 DURATION_S = 30.0
 TAIL_S = 5.0
 TOLERANCE_DEG = 0.5  # the paper's own figure for "reaches" and "stays within"
@@ -236,10 +238,9 @@ def test_the_docs_table4_figures_are_these_flights(flights, request):
     for m in marked:
         shown, pattern, axis, name = m.group(1), int(m.group(3)), m.group(4), m.group(5)
         value = float(getattr(flights[pattern].metrics()[axis], name))
-        decimals = len(shown.split(".")[1]) if "." in shown else 0
-        if not abs(float(shown) - value) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9):
+        if not rounds_to(shown, value):
             problems.append(f"pattern {pattern} {axis}.{name}: the page says {shown}, "
-                            f"the flight {value:.{decimals + 2}f}")
+                            f"the flight {value:.{decimals(shown) + 2}f}")
     for m in TABLE4_NONE.finditer(text):
         if m.group(1) == allocation:
             value = float(getattr(flights[int(m.group(2))].metrics()[m.group(3)], m.group(4)))

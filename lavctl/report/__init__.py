@@ -122,8 +122,8 @@ def build_report(vehicle, out_dir=DEFAULT_OUT, *, gains=None, gains_source: str 
     pool = None
     if workers:
         designer = designer_for(vehicle)
-        # Compiled (or loaded from the cache) before the fork, so that the workers inherit it: each would
-        # otherwise compile the same loop for itself from a cold cache. Table 4's loop is the same code.
+        # Both loops the workers fly, compiled (or loaded from the cache) before the fork so that the
+        # workers inherit them: each would otherwise compile its own from a cold cache.
         designer.flight_loop()
         from ..closed_loop import ClosedLoop
 
@@ -349,7 +349,7 @@ def _write_all(vehicle, w: Writer, gains, gains_source, progress, flight_s):
         table4_rows, table4_figures = _table4_section(vehicle, w, base, base_label, flight_s, summary, tick)
         reach_rows, reach_figures = _reachable_section(w, params, summary, tick)
     else:
-        done = wait_relaying(jobs[1], lambda _f, s: tick(0.9, s))
+        done = wait_relaying(jobs[1], lambda _f, s: progress(0.9, s) if progress is not None else None)
         summary.update(done["summary"])
         pose_figures, table4_rows, table4_figures = done["pose_figures"], done["table4_rows"], done["table4_figures"]
         reach_rows, reach_figures = done["reach_rows"], done["reach_figures"]

@@ -12,7 +12,7 @@ import csv
 import io
 from pathlib import Path
 
-__all__ = ["FORKED", "Writer", "designer_for", "figure_pool", "relay", "render_pickled_figure", "save_figure_files",
+__all__ = ["FORKED", "Writer", "designer_for", "relay", "render_pickled_figure", "save_figure_files",
     "wait_relaying", "worker_pool", "worker_signals", "worker_tick"]
 
 
@@ -55,14 +55,15 @@ def designer_for(vehicle):
     return Designer(vehicle)
 
 
-def worker_pool(vehicle, designer):
-    """Two worker processes beside the report (None on a single core): they fly and draw the sections that
-    need only the given gains, then draw the figures the report pickles, while the report tunes and analyses.
+def worker_pool(vehicle=None, designer=None, *, workers: int = 2):
+    """``workers`` worker processes beside the report (None on a single core or without ``fork``): they fly
+    and draw the sections that need only the given gains, then draw the figures the report pickles, while
+    the report tunes and analyses. A pool for :class:`Writer` alone needs neither argument.
 
     The workers are forked (a forked child needs no ``if __name__ == "__main__":`` guard in the caller's
     script; a spawned one re-ran the script) with the vehicle and its Designer in :data:`FORKED`, after
     the linearisation and before any CasADi evaluation could start a thread (OpenBLAS's idle threads are
-    handled by its own fork handlers).
+    handled by its own fork handlers). The caller clears :data:`FORKED` when done.
     """
     import multiprocessing
     import os
@@ -72,7 +73,7 @@ def worker_pool(vehicle, designer):
         return None
     context = multiprocessing.get_context("fork")
     FORKED.update(vehicle=vehicle, designer=designer, queue=context.SimpleQueue())
-    return ProcessPoolExecutor(max_workers=2, mp_context=context, initializer=worker_signals)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=worker_signals)
 
 
 def worker_signals() -> None:
@@ -84,25 +85,14 @@ def worker_signals() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def figure_pool():
-    """A pool for :class:`Writer` alone (one worker; tests and callers that draw figures only)."""
-    import multiprocessing
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    if (os.cpu_count() or 1) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return None
-    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"),
-                               initializer=worker_signals)
-
-
 def worker_tick(_fraction, stage):
     """A worker's progress: its stage's name, relayed by the report's own ticks (:func:`relay`)."""
     FORKED["queue"].put(stage)
 
 
 def relay(tick) -> None:
-    """Pass the stages the workers have started to ``tick(fraction, stage)``."""
+    """Pass the stages the workers have started to ``tick(fraction, stage)``, in the order they started
+    (``tick`` must not relay in turn: it would pass the later stages before the one it was given)."""
     queue = FORKED.get("queue")
     while queue is not None and not queue.empty():
         tick(None, queue.get())
@@ -125,7 +115,7 @@ def wait_relaying(future, tick):
 class Writer:
     """Collects figures (PNG and SVG files, base64 for the page) and CSV files in a folder.
 
-    With a ``pool`` (:func:`figure_pool`), a figure is pickled and drawn there; its entry's ``data`` is
+    With a ``pool`` (:func:`worker_pool`), a figure is pickled and drawn there; its entry's ``data`` is
     filled in by :meth:`finish`, which the page must wait for. A figure that does not pickle is drawn here.
     """
 
