@@ -361,6 +361,10 @@ MODEL_RANGES: dict[str, Range] = {
     "stops.stiffness": Range(1e-3, 1e7, "N*m/rad", _UNIT_SLIP),
     "stops.damping": Range(0, 1e4, "N*m*s/rad", _UNIT_SLIP),
     "sensors.gyro_lowpass_hz": Range(0.1, 1e5, "Hz", _UNIT_SLIP),
+    "servo_pwm.frame_rate": Range(1, 1e4, "Hz", "analogue servos take 50 Hz, digital ones up to 333 Hz (560 Hz for "
+                                  "a few); " + _UNIT_SLIP),
+    "servo_pwm.resolution": Range(0, 5, "deg", "a hobby servo's 1 us of pulse is about 0.1 deg"),
+    "servo_pwm.deadband": Range(0, 5, "deg", "hobby servos' deadbands are 1-8 us of pulse, about 0.1-0.8 deg"),
     "timing.computation_delay": Range(0, 100, "", "a tenth of a second at 1 kHz; more is no flight controller"),
     "allocation.*_weight": Range(0, 1e6, "1/rad^2", "the allocation's weights per rad^2 of joint angle (default "
                                  "1 and 0.1); beyond 1e6 one term swamps the other's rounding"),

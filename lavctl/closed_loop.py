@@ -37,7 +37,7 @@ from .dynamics.plant import N_INPUTS, N_STATES, OMEGA_B, QUAT, STATE_NAMES, THET
 from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
 from .dynamics.tunable import TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector, with_values
 from .dynamics.servo import pd_voltage
-from .errors import SimulationError
+from .errors import ModelFileError, SimulationError
 from .flight import FlightResult
 from .integrator import apply_stops, build_deferred_step
 from .vehicle import check_hover_supply, check_hover_thrusts, hover_thrusts
@@ -90,6 +90,9 @@ CHUNK = 1000
 #: computation delay carries its queue of commands after these (:attr:`ClosedLoop.n_carried`).
 N_CARRIED = N_STATES + 27
 
+
+#: Servo commands a frame carries: the eight angle references, then the eight rate references.
+N_SERVO_COMMANDS = 16
 
 def _with_weights(nlp: NlpAllocation, weights):
     """``nlp`` as the controller calls an allocation, its weights the symbols ``weights`` (16: motion, nominal)."""
@@ -226,7 +229,8 @@ class ClosedLoop:
         theta_prev = carried[N_STATES + 16:N_STATES + 24]
         rates_prev = carried[N_STATES + 24:N_CARRIED]
         queue = carried[N_CARRIED:N_CARRIED + n_queue]
-        gyro = carried[N_CARRIED + n_queue:]
+        gyro = carried[N_CARRIED + n_queue:N_CARRIED + n_queue + (3 if self.gyro_pole is not None else 0)]
+        frame = carried[N_CARRIED + n_queue + gyro.numel():]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
         gain_in = [ca.SX.sym("gains", N_GAINS)] if self.tunable_gains else []
@@ -234,14 +238,16 @@ class ClosedLoop:
         x_read = x if self.gyro_pole is None else ca.vertcat(x[:OMEGA_B.start], gyro, x[OMEGA_B.stop:])
         u, att, rates, torque, g_ref, _, _, g_alloc, failed, rates_f = controller(x_read, ref, theta_prev,
                                                                                     rates_prev, *gain_in)
-        applied = queue[:N_INPUTS] if self.delay_samples else u  # what the servos and rotors are sent now
+        # What the servos and rotors are sent now: the oldest in the delay's queue, through the servos' frames.
+        applied, frame_next = self._servo_link(queue[:N_INPUTS] if self.delay_samples else u, frame)
         x_next, stop_next, fixed_next = advance(x, fixed, applied)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         # The CoG and voltages logged are the plant's, as it is.
         cog = build_mass_properties(plant_params).cog(theta) if plant_params is not params \
             else vehicle.mass_properties.cog(theta)
         servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
-        volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], applied[j], applied[8 + j])
+        deadband = 0.0 if plant_params.servo_pwm is None else plant_params.servo_pwm.deadband
+        volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], applied[j], applied[8 + j], deadband)
                              for j in range(8)])
         # The speed controller's voltage at the sample, as the plant's first stage sees it.
         rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, applied[16 + k], x[29 + k])
@@ -250,7 +256,7 @@ class ClosedLoop:
         self.n_diag = diag.shape[0]
         gyro_next = [] if self.gyro_pole is None else [self.gyro_pole * gyro + (1 - self.gyro_pole) * x[OMEGA_B]]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f,
-                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *gyro_next)
+                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *gyro_next, *frame_next)
         loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in], [carried_next, diag],
                            ["carried", "ref", *(["gains"] if gain_in else []), *(["plant"] if plant_in else [])],
                            ["carried_next", "y"], {"cse": True})
@@ -279,8 +285,39 @@ class ClosedLoop:
         sensors = params.sensors
         self.gyro_pole = None if sensors is None else math.exp(-2 * math.pi * sensors.gyro_lowpass_hz * self.dt)
         n_queue = self.delay_samples * N_INPUTS
-        self.n_carried = N_CARRIED + n_queue + (3 if self.gyro_pole is not None else 0)
+        self.servo_pwm = params.servo_pwm
+        self.frame_periods = 1 if self.servo_pwm is None else self._frame_periods(params)
+        n_frame = N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0
+        self.n_carried = N_CARRIED + n_queue + (3 if self.gyro_pole is not None else 0) + n_frame
         return n_queue
+
+    def _frame_periods(self, params) -> int:
+        """Control periods per servo frame; a frame rate no whole number of periods makes is refused."""
+        try:
+            return params.servo_pwm.frame_periods(self.dt)
+        except ValueError as exc:
+            raise ModelFileError(params.path, "servo_pwm.frame_rate", str(exc)) from None
+
+    def _servo_link(self, commands, frame):
+        """The servos' references as sent (:class:`lavctl.params.ServoPwm`) and the frame state carried on.
+
+        The angle references are rounded to the pulse's resolution; a frame starts every
+        :attr:`frame_periods` samples (the first at the first sample) and the servos hold its
+        references until the next. The rotors' commands pass as they are.
+        """
+        pwm = self.servo_pwm
+        if pwm is None:
+            return commands, []
+        angles = commands[:8]
+        if pwm.resolution > 0:
+            angles = pwm.resolution * ca.floor(angles / pwm.resolution + 0.5)
+        refs = ca.vertcat(angles, commands[8:N_SERVO_COMMANDS])
+        if self.frame_periods == 1:
+            return ca.vertcat(refs, commands[N_SERVO_COMMANDS:]), []
+        held, count = frame[:N_SERVO_COMMANDS], frame[N_SERVO_COMMANDS]
+        refs = ca.if_else(count < 0.5, refs, held)
+        count_next = ca.if_else(count > self.frame_periods - 1.5, 0.0, count + 1.0)
+        return ca.vertcat(refs, commands[N_SERVO_COMMANDS:]), [refs, count_next]
 
     def _compiled(self, chunk: ca.Function, backend: str) -> None:
         """A :class:`~lavctl.codegen.CompileBatch` hands back the compiled chunk."""
@@ -610,18 +647,20 @@ class ClosedLoop:
     def _initial_carried(self, x: np.ndarray, gain_block, plant_values) -> np.ndarray:
         """What the first sample carries in from ``x``: nothing to stop, joints with a zero rate at rest, the
         allocation's warm start the legs' pose, the derivative filters settled at the initial rates, the
-        delay's queue (if any) full of the commands that hold the hover (those for a zero reference), and the
-        gyro's filter (if any) settled at the initial body rates."""
+        delay's queue (if any) full of the commands that hold the hover (those for a zero reference), the
+        gyro's filter (if any) settled at the initial body rates, and the servos' frame (if any) to start."""
         rates0 = np.asarray(self._rates(x)).ravel()
         carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0])
         gyro = x[OMEGA_B] if self.gyro_pole is not None else np.zeros(0)  # the gyro's filter, settled
+        # The servos' frame (if any): the first sample starts one, so what is held before it is never sent.
+        tail = np.concatenate([gyro, np.zeros(N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0)])
         if not self.delay_samples:
-            return np.concatenate([carried, gyro])
-        probe = np.concatenate([carried, np.zeros(self.delay_samples * N_INPUTS), gyro])
+            return np.concatenate([carried, tail])
+        probe = np.concatenate([carried, np.zeros(self.delay_samples * N_INPUTS), tail])
         args = [probe, np.zeros(3), *([np.atleast_2d(gain_block)[0]] if self.tunable_gains else []),
                 *([plant_values] if self.parameter_names else [])]
         hover = np.asarray(self.step_function(*args)[1], dtype=float).ravel()[N_STATES:N_STATES + N_INPUTS]
-        return np.concatenate([carried, np.tile(hover, self.delay_samples), gyro])
+        return np.concatenate([carried, np.tile(hover, self.delay_samples), tail])
 
     def _check(self, xs: np.ndarray, start: int) -> None:
         bad = ~np.all(np.isfinite(xs), axis=0)

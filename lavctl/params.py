@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from . import units
+from .fields import param as _param
+from .hardware_sections import Aero, Sensors, ServoPwm, Stops, Timing
 from .bounds import GAIN_RANGES, model_value_problem, number_problem
 from .conventions import AXES
 from .errors import LavctlError, ModelFileError
@@ -35,24 +37,11 @@ from .plausibility import warn_implausible
 from .model_files import with_base
 from .strict_toml import read_toml, show_key, suggest
 
-__all__ = ["Aero", "Sensors", "Stops", "Timing", "Environment", "Body", "Link", "Leg", "Servo", "RotorPlacement",
-           "Rotor",
+__all__ = ["Aero", "Sensors", "ServoPwm", "Stops", "Timing", "Environment", "Body", "Link", "Leg", "Servo",
+           "RotorPlacement", "Rotor",
            "AxisGains", "Gains", "ServoPair",
-           "ParameterRecord", "VehicleParams", "GAIN_KEYS", "load_gains", "gains_to_toml", "write_gains", "load_params",
-           "write_params"]
-
-# ---------------------------------------------------------------------------
-# field helpers
-
-
-def _param(kind: str, check: str = "any", doc: str = "", **default):
-    """A numeric parameter field: ``kind`` names its unit kind, ``check`` its constraint.
-
-    ``default=value`` gives the Python constructor a default; the model file
-    must still state the value (the loader is strict).
-    """
-    return field(metadata={"kind": kind, "check": check, "doc": doc}, **default)
-
+           "ParameterRecord", "VehicleParams", "OPTIONAL_SECTIONS", "GAIN_KEYS", "load_gains", "gains_to_toml",
+           "write_gains", "load_params", "write_params"]
 
 _CHECKS = {
     "any": (lambda v: True, "any finite number"),
@@ -238,64 +227,6 @@ class Rotor:
 
 
 @dataclass(frozen=True)
-class Aero:
-    """Air forces beyond the paper's model (optional ``[aero]`` section; the paper has none).
-
-    Each rotor's in-plane drag (the H-force, induced drag proportional to the rotor's
-    speed and the hub's in-plane airspeed) and the body's quadratic drag, in still
-    air (:mod:`lavctl.dynamics.aero`).
-    """
-
-    air_density: float = _param("density", "positive", "rho, kg/m^3")
-    rotor_drag: float = _param("rotor_drag", "nonnegative",
-                               "k_H: in-plane force on each hub -k_H psi v_inplane, N*s^2/m")
-    body_drag_area_x: float = _param("area", "nonnegative", "Cd*A along body x, m^2: F = -rho/2 CdA |v| v")
-    body_drag_area_y: float = _param("area", "nonnegative", "Cd*A along body y, m^2")
-    body_drag_area_z: float = _param("area", "nonnegative", "Cd*A along body z, m^2")
-
-
-@dataclass(frozen=True)
-class Stops:
-    """Hard joint stops at the ``[leg]`` joint limits (optional ``[stops]`` section; the paper's joints turn freely).
-
-    A stiff, damped contact: past a limit by d, ``tau = -max(0, k d + c d')``
-    (:mod:`lavctl.dynamics.mechanics`).
-    """
-
-    stiffness: float = _param("angular_stiffness", "positive", "k, N*m/rad")
-    damping: float = _param("rotary_damping", "nonnegative", "c, N*m*s/rad")
-
-
-@dataclass(frozen=True)
-class Timing:
-    """The flight software's timing (optional ``[timing]`` section; the paper's controller acts at once).
-
-    ``computation_delay``: control periods between reading the sensors and the
-    commands reaching the servos and rotors (one: the commands computed from
-    sample k are applied from sample k + 1). The sampled linear loops carry the
-    same delay (:meth:`lavctl.linear.LinearModel.axis_plant`).
-    """
-
-    computation_delay: float = _param("dimensionless", "count", "control periods, a whole number")
-
-    @property
-    def delay_samples(self) -> int:
-        return int(self.computation_delay)
-
-
-@dataclass(frozen=True)
-class Sensors:
-    """The sensors the flight software reads (optional ``[sensors]`` section; the paper reads the true state).
-
-    ``gyro_lowpass_hz``: the gyro's digital low-pass (the MPU-6000 class's DLPF), first
-    order with its pole at ``exp(-2 pi f dt)``; a read returns the filter's output of the
-    sample before, ``g[k] = b g[k-1] + (1 - b) omega[k-1]``.
-    """
-
-    gyro_lowpass_hz: float = _param("frequency", "positive", "cut-off of the gyro's first-order low-pass, Hz")
-
-
-@dataclass(frozen=True)
 class AxisGains:
     """Attitude PD gains of one axis (Eq. 18), with an optional filter on the measured rate.
 
@@ -422,6 +353,9 @@ class VehicleParams:
     sensors : Sensors or None
         What the flight software reads (the optional ``[sensors]`` section); None: the
         true state, as in the paper.
+    servo_pwm : ServoPwm or None
+        The servos' command frames (the optional ``[servo_pwm]`` section); None: the
+        servos take every sample's reference, as in the paper.
     path : str
         The file read.
     records : tuple of ParameterRecord
@@ -442,6 +376,7 @@ class VehicleParams:
     stops: Stops | None = None
     timing: Timing | None = None
     sensors: Sensors | None = None
+    servo_pwm: ServoPwm | None = None
 
     @property
     def total_mass(self) -> float:
@@ -487,11 +422,12 @@ _TOP_SECTIONS: dict[str, type] = {
     "gains": Gains,
 }
 #: Optional sections: absent, the model leaves out what they describe (each class's docstring).
-_OPTIONAL_SECTIONS: dict[str, type] = {
+OPTIONAL_SECTIONS: dict[str, type] = {
     "aero": Aero,
     "stops": Stops,
     "timing": Timing,
     "sensors": Sensors,
+    "servo_pwm": ServoPwm,
 }
 _ENTRY_KEYS = ("value", "unit", "source")
 #: Optional keys of an entry, written by a fit (:attr:`ParameterRecord.uncertainty`): each a check and its words.
@@ -758,7 +694,7 @@ def load_params(path) -> VehicleParams:
     data = with_base(read_toml(path, "model file", lambda p, problem: ModelFileError(p, None, problem)), path)
 
     allowed = ("vehicle", *_TOP_SECTIONS)
-    _check_keys({k: v for k, v in data.items() if k not in _OPTIONAL_SECTIONS}, allowed, path, "")
+    _check_keys({k: v for k, v in data.items() if k not in OPTIONAL_SECTIONS}, allowed, path, "")
     meta = data["vehicle"]
     if not isinstance(meta, dict):
         raise ModelFileError(path, "vehicle", "expected a table with name and description")
@@ -772,7 +708,7 @@ def load_params(path) -> VehicleParams:
         name: _load_section(cls, data[name], path, name, records) for name, cls in _TOP_SECTIONS.items()
     }
     sections.update({name: _load_section(cls, data[name], path, name, records)
-                     for name, cls in _OPTIONAL_SECTIONS.items() if name in data})
+                     for name, cls in OPTIONAL_SECTIONS.items() if name in data})
     params = VehicleParams(
         name=meta["name"], description=meta["description"], path=str(path), records=tuple(records), **sections
     )
@@ -788,7 +724,7 @@ def load_params(path) -> VehicleParams:
 def _field_kind(dotted: str) -> str:
     """Unit kind of the parameter at a dotted key (``"servo.roll.ksp"`` -> ``"voltage_per_angle"``)."""
     head, *rest = dotted.split(".")
-    cls = _TOP_SECTIONS.get(head) or _OPTIONAL_SECTIONS.get(head)
+    cls = _TOP_SECTIONS.get(head) or OPTIONAL_SECTIONS.get(head)
     for part in rest:
         fields = {f.name: f for f in dataclasses.fields(cls)} if cls else {}
         if part not in fields:

@@ -46,7 +46,7 @@ from .bounds import OPTION_RANGES
 from .conventions import AXES
 from .errors import LavctlError, SimulationError
 from .linear import COARSE_FREQUENCIES_RAD_S, AnalysisPoint, LoopAnalysis, analysis_point, analyze_axis
-from .linear.axis_loops import axis_margins, axis_step, check_filter, controller
+from .linear.axis_loops import axis_margins, axis_step, check_filter, plant_controller
 from .params import AxisGains, Gains
 
 __all__ = ["AXIS_PATTERN", "CRITERION", "DEFAULT_GM_DB", "FlightCriterion", "FALLBACK_PM_DEG", "MAX_DEFAULT_PM_DEG",
@@ -581,9 +581,9 @@ def analytic_pd(plant: control.StateSpace, wc: float, pm_deg: float, *,
     # times the angle only in the continuous limit, so solve on the two directly.
     p, p_rate = complex(resp[0]), complex(resp[1])
     tf = check_filter(derivative_filter_s)
-    if tf > 0:
-        f = controller(AxisGains(0.0, 1.0, tf), plant.dt)
-        p_rate *= complex(np.ravel(f(z))[1])
+    if tf > 0 or plant.noutputs > 2:  # kd's path: the filtered rate (over a servo frame's samples, if lifted)
+        f = np.ravel(plant_controller(AxisGains(0.0, 1.0, tf), plant)(z))
+        p_rate = complex(f @ resp)
     target = np.exp(1j * math.radians(pm_deg - 180.0))
     # kp p + kd p_rate = target: two real equations in two real unknowns.
     sol = np.linalg.solve(np.array([[p.real, p_rate.real], [p.imag, p_rate.imag]]), [target.real, target.imag])

@@ -79,8 +79,16 @@ TUNED_ROLL = (0.1094065862800657, 0.17555828911393925, 0.16735926842463228)
 
 def on_prototype(path: Path, section: str, key: str, value, unit: str) -> lavctl.Vehicle:
     """The prototype with one optional section of one entry (``vehicle.base``), written to ``path`` and loaded."""
-    path.write_text(f'[vehicle]\nname = "{path.stem}"\ndescription = "test"\nbase = "prototype"\n\n[{section}]\n'
-                    f'{key} = {{ value = {value}, unit = "{unit}", source = "test" }}\n', encoding="utf-8")
+    return write_on_prototype(path, {section: {key: (value, unit)}})
+
+
+def write_on_prototype(path: Path, sections: dict) -> lavctl.Vehicle:
+    """The prototype with optional ``sections`` ({section: {key: (value, unit)}}), written to ``path`` and loaded."""
+    text = f'[vehicle]\nname = "{path.stem}"\ndescription = "test"\nbase = "prototype"\n'
+    for section, entries in sections.items():
+        text += f"\n[{section}]\n" + "".join(f'{key} = {{ value = {value!r}, unit = "{unit}", source = "test" }}\n'
+                                              for key, (value, unit) in entries.items())
+    path.write_text(text, encoding="utf-8")
     return lavctl.load_vehicle(path)
 
 

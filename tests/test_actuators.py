@@ -5,16 +5,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from types import SimpleNamespace
 
 import control
 import numpy as np
 import pytest
 from scipy import linalg
 
+from lavctl.linear import LinearModel
 from lavctl.linear import actuators as act
-from lavctl.linear.actuators import (ACTUATORS, actuator_loops, channel_loop, command_noise, frequency_grid,
-                                     input_loop, noise_transfer, plot_actuator_margins)
+from lavctl.linear.command_noise import command_noise, noise_transfer
+from lavctl.linear.actuators import (ACTUATORS, actuator_loops, channel_loop, frequency_grid,
+                                     input_loop, plot_actuator_margins)
 
 DT = 1e-3
 INERTIA = (0.06, 0.08, 0.1)  # pitch, roll, yaw, kg*m^2
@@ -42,8 +43,8 @@ def decoupled_model(split_pitch=False):
         for i in inputs:
             b[3 + axis, i] = 1.0 / INERTIA[axis]
             tmap[i, axis] = 1.0 / len(inputs)
-    return SimpleNamespace(sys=control.ss(a, b, np.eye(6), np.zeros((6, 18))), torque_map=tmap, delay_samples=0,
-                           gyro_lowpass_hz=None)
+    # A linear model with no trim behind it (op None): the actuator loops read only the rest.
+    return LinearModel(sys=control.ss(a, b, np.eye(6), np.zeros((6, 18))), op=None, torque_map=tmap)
 
 
 def siso_loop(axis, kp, kd):

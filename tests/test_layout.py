@@ -25,7 +25,9 @@ REPO = PACKAGE.parent
 # The layers, first to last. A module belongs to the first entry that is its dotted name or
 # a prefix of it (``dynamics`` holds ``dynamics.servo``).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("conventions", "units", "errors", "strict_toml", "model_files", "bounds", "fileio", "plausibility", "codegen"),
+    ("conventions", "units", "errors", "strict_toml", "model_files", "bounds", "fileio", "plausibility", "codegen",
+     "fields"),
+    ("hardware_sections",),
     ("params",),
     ("dynamics",),
     ("controllers",),

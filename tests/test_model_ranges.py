@@ -11,6 +11,7 @@ from __future__ import annotations
 import fnmatch
 import math
 import re
+import dataclasses
 
 import pytest
 
@@ -19,6 +20,7 @@ from lavctl import LavctlError
 from lavctl.bounds import MODEL_RANGES, model_range
 from lavctl.dynamics.tunable import TUNABLE_PARAMETERS, with_values
 from lavctl.errors import ModelFileError
+from lavctl.params import OPTIONAL_SECTIONS
 from lavctl.exploration.spec import PARAMETER_NAMES
 from lavctl.plausibility import TYPICAL_RANGES
 
@@ -36,7 +38,9 @@ ANGLE_KEYS = {name for name, r in RECORDS.items() if r.si_unit == "rad"}
 
 
 def test_every_key_has_exactly_the_range_of_its_first_pattern_and_every_pattern_is_used():
-    names = set(KEYS) | set(TUNABLE_PARAMETERS) | set(PARAMETER_NAMES)
+    # Every key an optional section can hold, whether a built-in model writes it or not.
+    optional = {f"{name}.{f.name}" for name, cls in OPTIONAL_SECTIONS.items() for f in dataclasses.fields(cls)}
+    names = set(KEYS) | set(TUNABLE_PARAMETERS) | set(PARAMETER_NAMES) | optional
     for name in names:
         model_range(name)  # KeyError for a parameter added without its range
     for pattern in MODEL_RANGES:

@@ -140,7 +140,9 @@ def build_plant(params: VehicleParams, *, eps: float = DEFAULT_SMOOTHING) -> Pla
     theta_ref, omega_ref, psi_ref = u[0:8], u[8:16], u[16:18]
 
     # Servo electrics (Eqs. 2, 6) and rotor electrics with the speed controller (Eq. 7).
-    v_s = ca.vertcat(*[pd_voltage(servos[j], theta[j], theta_dot[j], theta_ref[j], omega_ref[j]) for j in range(8)])
+    deadband = 0.0 if params.servo_pwm is None else params.servo_pwm.deadband
+    v_s = ca.vertcat(*[pd_voltage(servos[j], theta[j], theta_dot[j], theta_ref[j], omega_ref[j], deadband)
+                       for j in range(8)])
     di_s = (v_s - vec("resistance") * i_s - vec("ke") * theta_dot) / vec("inductance")
     v_r = ca.vertcat(*[speed_controller_voltage(rotor, psi_ref[k], psi[k]) for k in range(2)])
     di_r = (v_r - rotor.resistance * i_r - rotor.ke * psi) / rotor.inductance

@@ -81,9 +81,16 @@ TRAJECTORY_CHUNK = 1000
 MAX_SUBSTEP_S = 1.25e-4
 
 
-def pd_voltage(servo: Servo, theta, omega, theta_ref, omega_ref):
-    """Servo PD output voltage, clipped to the supply (Eq. 6), V."""
-    v = servo.ksp * (theta_ref - theta) + servo.ksd * (omega_ref - omega)  # Eq. (6)
+def pd_voltage(servo: Servo, theta, omega, theta_ref, omega_ref, deadband: float = 0.0):
+    """Servo PD output voltage, clipped to the supply (Eq. 6), V.
+
+    ``deadband`` (rad, :class:`lavctl.params.ServoPwm`): the position error passes a
+    dead zone of half-width ``deadband / 2`` first (0: Eq. 6 as the paper's).
+    """
+    error = theta_ref - theta
+    if deadband > 0:
+        error = error - ca.fmin(ca.fmax(error, -deadband / 2), deadband / 2)
+    v = servo.ksp * error + servo.ksd * (omega_ref - omega)  # Eq. (6)
     return ca.fmin(ca.fmax(v, -servo.supply_voltage), servo.supply_voltage)
 
 

@@ -8,6 +8,8 @@ The modules, in the order the data flows:
 * :mod:`~lavctl.linear.realization`, :mod:`~lavctl.linear.margins`,
   :mod:`~lavctl.linear.poles_zeros`: margins, zeros and poles of any sampled
   (or continuous) SISO loop, on its minimal realisation.
+* :mod:`~lavctl.linear.multirate`: the servos' command frames, the loops
+  lifted to them (exact), and the periodic loop's own check.
 * :mod:`~lavctl.linear.axis_loops`: one attitude axis closed by Eq. 18's PD
   (and an optional rate filter), its margins, poles, zeros and step.
 * :mod:`~lavctl.linear.actuators`: the whole loop broken at each actuator,
@@ -61,17 +63,18 @@ Entry points:
   :func:`compare_limit_cycle` hold it against a flight.
 """
 
-from .actuators import (ACTUATORS, GYRO_NOISE_DENSITY_DEG_S, ActuatorLoops, CommandNoise, actuator_loops,
-                        command_noise, plot_actuator_margins)
+from .actuators import ACTUATORS, GYRO_NOISE_DENSITY_DEG_S, ActuatorLoops, actuator_loops, plot_actuator_margins
 from .axis_loops import (COARSE_FREQUENCIES_RAD_S, FREQUENCIES_RAD_S, LoopAnalysis, analyze_axis, axis_margins,
                          axis_step, bandwidth_limits, closed_loop, controller, loop, loop_realization,
-                         plant_realization)
+                         plant_controller, plant_realization)
+from .command_noise import CommandNoise, command_noise
 from .limit_cycle import (LimitCyclePrediction, MeasuredLimitCycle, compare_limit_cycle, leg_friction_bands,
                           measure_limit_cycle, plot_limit_cycle, predict_limit_cycle, simulate_backlash_loop)
 from .loops import AxisLoop, axis_loop, margin, stability_margins
 from .margins import GainCrossover, GainRange, LoopMargins, PhaseCrossing, loop_margins, stabilizing_gain_range
 from .model import (LINEAR_POSE_ROLL_DEG, AnalysisPoint, LinearModel, OperatingPoint, analysis_allocation,
                     analysis_point, hover_operating_point, linear_plant, linear_pose, linearize)
+from .multirate import frame_periods, lift_controller, lift_plant, periodic_spectral_radius
 from .poles_zeros import Pole, PoleSummary, pole_summary, transmission_zeros
 from .poses import PoseSweep, plot_pose_sweep, reaction_zero, sweep_poses
 from .realization import Realization, minimal_realization, realization_of, to_s
@@ -86,7 +89,10 @@ __all__ = [
     "transmission_zeros",
     # axis loops
     "COARSE_FREQUENCIES_RAD_S", "FREQUENCIES_RAD_S", "LoopAnalysis", "analyze_axis", "axis_margins", "axis_step",
-    "bandwidth_limits", "closed_loop", "controller", "loop", "loop_realization", "plant_realization",
+    "bandwidth_limits", "closed_loop", "controller", "loop", "loop_realization", "plant_controller",
+    "plant_realization",
+    # servo frames
+    "frame_periods", "lift_controller", "lift_plant", "periodic_spectral_radius",
     # python-control systems and drop-ins
     "AxisLoop", "axis_loop", "margin", "stability_margins",
     # actuator loops

@@ -1,4 +1,4 @@
-"""The attitude loop broken at the actuators: loop-at-a-time and disk margins, command noise.
+"""The attitude loop broken at the actuators: loop-at-a-time and disk margins.
 
 The per-axis analysis (:mod:`lavctl.linear.axis_loops`) breaks each loop at its
 torque command with the other axes open. A control engineer also breaks the
@@ -35,9 +35,9 @@ unit circle of every closed loop.
   once), the structured singular value of the balanced sensitivity over a
   diagonal complex perturbation, one per actuator, all at the same time
   (needs slycot's ``ab13md``).
-* **Command noise** (:func:`command_noise`): white gyro-rate and angle
-  measurement noise through the closed loop to the actuator commands, by the
-  discrete H2 norm.
+* **Command noise** (:mod:`lavctl.linear.command_noise`): white gyro-rate and
+  angle measurement noise through the same closed loop to the actuator
+  commands, by the discrete H2 norm.
 
 **Left and right yaw servos differ, by physics.** On the prototype at hover
 (roll gains 0.2, 0.13 so that the loop is stable) the left yaw servos (FL, RL)
@@ -80,13 +80,13 @@ from scipy import linalg
 from ..conventions import AXES, GYRO_NOISE_DENSITY_DEG_S, JOINT_NAMES, ROTORS
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
-from .model import input_delay, output_lowpass
+from .multirate import lift_controller, lift_plant
+from .model import check_single_rate, input_delay, output_lowpass
 
 __all__ = [
     "ACTUATORS", "ACTUATOR_INPUTS", "MEASUREMENTS", "GYRO_NOISE_DENSITY_DEG_S", "ChannelMargins", "DiskMargin",
-    "ActuatorLoops", "CommandNoise", "frequency_grid", "measured_plant", "pd_controller", "channel_loop",
-    "input_loop", "actuator_loops", "multiloop_disk_margin", "noise_transfer", "h2_variances", "command_noise",
-    "plot_actuator_margins",
+    "ActuatorLoops", "frequency_grid", "measured_plant", "pd_controller", "system_matrices", "closed_loop_a",
+    "channel_loop", "input_loop", "actuator_loops", "multiloop_disk_margin", "plot_actuator_margins",
 ]
 
 #: Plant inputs the paper's controller drives: 8 servo angle references, 2 rotor speed references.
@@ -280,7 +280,8 @@ class ActuatorLoops:
     derivative_filter_s : tuple of float
         Rate filter time constant per axis, s (0: none).
     dt : float
-        Sampling period, s.
+        The loop's period, s: the control period, or the servos' frame where the loop is
+        lifted to it (:mod:`lavctl.linear.multirate`).
     actuators : tuple of str
         :data:`ACTUATORS`.
     plant : control.StateSpace
@@ -299,6 +300,9 @@ class ActuatorLoops:
         Multiloop disk margin (None when unstable or not computed).
     message : str
         What the figures mean, or why there are none.
+    frame_periods : int
+        Control periods per servo frame (1: none): the plant and controller are lifted to
+        the frame, their measurements are those of each of its samples.
     """
 
     kp: tuple
@@ -314,6 +318,7 @@ class ActuatorLoops:
     channels: tuple
     disk: DiskMargin | None
     message: str
+    frame_periods: int = 1
 
     def channel(self, actuator: str) -> ChannelMargins:
         """The margins at the actuator named ``actuator`` (one of :data:`ACTUATORS`)."""
@@ -454,8 +459,11 @@ def measured_plant(model, dt: float) -> control.StateSpace:
     b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
     sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
                      inputs=list(ACTUATORS), outputs=list(MEASUREMENTS), name="vehicle_at_actuators")
-    return input_delay(output_lowpass(control.c2d(sub, dt, "zoh"), [3, 4, 5], model.gyro_lowpass_hz),
-                       model.delay_samples)
+    sampled = output_lowpass(control.c2d(sub, dt, "zoh"), [3, 4, 5], model.gyro_lowpass_hz)
+    n = model.frame_periods(dt)
+    if n > 1:
+        check_single_rate(np.asarray(model.torque_map), "the loop at the actuators")
+    return lift_plant(input_delay(sampled, model.delay_samples), n)
 
 
 def pd_controller(torque_map: np.ndarray, kp, kd, tf, dt: float) -> control.StateSpace:
@@ -482,14 +490,15 @@ def pd_controller(torque_map: np.ndarray, kp, kd, tf, dt: float) -> control.Stat
     return control.ss(af, bf, m @ cf, m @ d_tau, dt, inputs=list(MEASUREMENTS), name="pd")
 
 
-def _matrices(sys):
+def system_matrices(sys):
+    """(A, B, C, D) of a system as float arrays."""
     return tuple(np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
 
 
-def _closed_a(plant, controller, closed: np.ndarray) -> np.ndarray:
+def closed_loop_a(plant, controller, closed: np.ndarray) -> np.ndarray:
     """Closed-loop A with the loops at the actuators where ``closed`` (10,) is 1, open where 0."""
-    ap, bp, cp, _ = _matrices(plant)
-    ak, bk, ck, dk = _matrices(controller)
+    ap, bp, cp, _ = system_matrices(plant)
+    ak, bk, ck, dk = system_matrices(controller)
     bm = bp * closed  # the plant sees the controller's command only where the loop is closed
     return np.block([[ap - bm @ dk @ cp, -bm @ ck], [bk @ cp, ak]])
 
@@ -503,9 +512,9 @@ def channel_loop(loops: ActuatorLoops, actuator) -> control.StateSpace:
     i = _actuator_index(actuator)
     closed = np.ones(len(ACTUATORS))
     closed[i] = 0.0
-    a = _closed_a(loops.plant, loops.controller, closed)
-    ap, bp, cp, _ = _matrices(loops.plant)
-    ak, _, ck, dk = _matrices(loops.controller)
+    a = closed_loop_a(loops.plant, loops.controller, closed)
+    ap, bp, cp, _ = system_matrices(loops.plant)
+    ak, _, ck, dk = system_matrices(loops.controller)
     b = np.concatenate([bp[:, [i]], np.zeros((ak.shape[0], 1))])
     c = np.hstack([dk[[i]] @ cp, ck[[i]]])
     return control.ss(a, b, c, np.zeros((1, 1)), loops.dt, inputs=[f"{ACTUATORS[i]}_in"],
@@ -552,7 +561,7 @@ def _channel_margins(name: str, ell: control.StateSpace, omega: np.ndarray, *, c
 def _unstable_message(poles, plant, controller, dt) -> str:
     """Which poles are outside and which measurement their mode shows in most."""
     bad = poles[np.abs(poles) >= 1 - _UNIT_CIRCLE_TOL]
-    a = _closed_a(plant, controller, np.ones(len(ACTUATORS)))
+    a = closed_loop_a(plant, controller, np.ones(len(ACTUATORS)))
     vals, vecs = np.linalg.eig(a)
     cp = np.asarray(plant.C)
     parts = []
@@ -597,14 +606,17 @@ def actuator_loops(model, gains, *, dt: float = 1e-3, omega=None, disk: bool = T
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive period in s, got {dt!r}")
     kp, kd, tf = _gain_arrays(gains)
+    n = model.frame_periods(dt)
     plant = measured_plant(model, dt)
-    controller = pd_controller(np.asarray(model.torque_map)[list(ACTUATOR_INPUTS)], kp, kd, tf, dt)
-    poles = np.linalg.eigvals(_closed_a(plant, controller, np.ones(len(ACTUATORS))))
+    controller = lift_controller(pd_controller(np.asarray(model.torque_map)[list(ACTUATOR_INPUTS)], kp, kd, tf,
+                                               dt), n)
+    dt = n * dt  # the loop's period: the servos' frame, where it is lifted
+    poles = np.linalg.eigvals(closed_loop_a(plant, controller, np.ones(len(ACTUATORS))))
     radius = float(np.max(np.abs(poles)))
     stable = radius < 1 - _UNIT_CIRCLE_TOL
     common = dict(kp=tuple(map(float, kp)), kd=tuple(map(float, kd)), derivative_filter_s=tuple(map(float, tf)),
                   dt=float(dt), actuators=ACTUATORS, plant=plant, controller=controller, poles=poles,
-                  spectral_radius=radius, stable=stable)
+                  spectral_radius=radius, stable=stable, frame_periods=n)
     if not stable:
         return ActuatorLoops(**common, channels=(), disk=None,
                              message=_unstable_message(poles, plant, controller, dt))
@@ -691,163 +703,6 @@ def multiloop_disk_margin(ell: control.StateSpace, dt: float, *, omega=None) -> 
                       f"every one of the {n} loop gains may change within [{lo:.3g}, "
                       + (f"{hi:.3g}]" if math.isfinite(hi) else "inf)")
                       + f" or its phase by {dpm:.1f} deg, simultaneously (worst at {wbest:.4g} rad/s)")
-
-
-# --------------------------------------------------------------------------------------------
-# Command noise
-
-
-@dataclass(frozen=True)
-class CommandNoise:
-    """Predicted RMS actuator-command noise from white measurement noise (:func:`command_noise`).
-
-    Angles in rad (servo commands), rad/s (rotor commands), N*m (torque
-    commands); ``*_by_source`` columns follow :data:`MEASUREMENTS`, rows the
-    actuators (servos: the first eight of :data:`ACTUATORS`).
-
-    Attributes
-    ----------
-    gyro_noise_density_deg_s, angle_noise_density_deg : float
-        One-sided densities assumed, deg/s/sqrt(Hz) and deg/sqrt(Hz).
-    rate_sample_std_rad_s, angle_sample_std_rad : float
-        Per-sample standard deviation they give at the sampling rate.
-    gain_per_density : ndarray (13, 6)
-        RMS of each command (10 actuators, then the 3 torques) per unit
-        one-sided density of each measurement's noise (per rad/s/sqrt(Hz) or
-        rad/sqrt(Hz)): scale by any density.
-    servo_rms_rad : ndarray (8,)
-        Total, all sources together (independent: variances add).
-    servo_rms_by_source_rad : ndarray (8, 6)
-    servo_rms_by_axis_rad : ndarray (3, 8)
-        From each axis's sensors (its angle and rate noise) alone.
-    rotor_rms_rad_s : ndarray (2,)
-    torque_rms_N_m : ndarray (3,)
-        The PD's torque command noise per axis.
-    """
-
-    gyro_noise_density_deg_s: float
-    angle_noise_density_deg: float
-    rate_sample_std_rad_s: float
-    angle_sample_std_rad: float
-    gain_per_density: np.ndarray = field(repr=False)
-    servo_rms_rad: np.ndarray
-    servo_rms_by_source_rad: np.ndarray = field(repr=False)
-    servo_rms_by_axis_rad: np.ndarray = field(repr=False)
-    rotor_rms_rad_s: np.ndarray
-    torque_rms_N_m: np.ndarray
-    message: str
-
-    def to_dict(self) -> dict:
-        servos = ACTUATORS[:8]
-        return {
-            "gyro_noise_density_deg_s_per_sqrt_hz": self.gyro_noise_density_deg_s,
-            "angle_noise_density_deg_per_sqrt_hz": self.angle_noise_density_deg,
-            "rate_sample_std_deg_s": math.degrees(self.rate_sample_std_rad_s),
-            "angle_sample_std_deg": math.degrees(self.angle_sample_std_rad),
-            "servo_rms_deg": {s: math.degrees(v) for s, v in zip(servos, self.servo_rms_rad)},
-            "servo_rms_by_axis_deg": {a: {s: math.degrees(v) for s, v in zip(servos, row)}
-                                      for a, row in zip(AXES, self.servo_rms_by_axis_rad)},
-            "servo_rms_by_source_deg": {s: {m: math.degrees(v) for m, v in zip(MEASUREMENTS, row)}
-                                        for s, row in zip(servos, self.servo_rms_by_source_rad)},
-            "rotor_rms_rad_s": {s: float(v) for s, v in zip(ACTUATORS[8:], self.rotor_rms_rad_s)},
-            "torque_rms_N_m": {a: float(v) for a, v in zip(AXES, self.torque_rms_N_m)},
-            "message": self.message,
-        }
-
-
-def noise_transfer(loops: ActuatorLoops) -> control.StateSpace:
-    """Closed loop from measurement noise (6: angles rad, rates rad/s) to the commands.
-
-    Outputs: the ten actuator commands (:data:`ACTUATORS`), then the three
-    torque commands (N*m). Noise ``n`` adds to the measurement: ``u = -K (y + n)``.
-    """
-    ap, bp, cp, _ = _matrices(loops.plant)
-    ak, bk, ck, dk = _matrices(loops.controller)
-    a = _closed_a(loops.plant, loops.controller, np.ones(len(ACTUATORS)))
-    b = np.vstack([-bp @ dk, bk])
-    c = -np.hstack([dk @ cp, ck])
-    d = -dk
-    # The torque is the controller before the torque map: rebuild that 3-output part.
-    tau = pd_controller(np.eye(3), loops.kp, loops.kd, loops.derivative_filter_s, loops.dt)
-    _, _, ct, dt_ = _matrices(tau)
-    c = np.vstack([c, -np.hstack([dt_ @ cp, ct])])
-    d = np.vstack([d, -dt_])
-    return control.ss(a, b, c, d, loops.dt, inputs=[f"{m}_noise" for m in MEASUREMENTS],
-                      outputs=list(ACTUATORS) + [f"torque_{ax}" for ax in AXES], name="noise_to_commands")
-
-
-def h2_variances(sys: control.StateSpace) -> np.ndarray:
-    """Output variance of a stable discrete system per unit-variance white input, (outputs, inputs).
-
-    Entry (i, j) is ``sum_k h_ij[k]^2`` over the impulse response, from the
-    discrete Lyapunov equation ``W = A W A^T + b_j b_j^T``:
-    ``C W C^T + D D^T`` taken per input column.
-    """
-    a, b, c, d = _matrices(sys)
-    out = np.empty((c.shape[0], b.shape[1]))
-    for j in range(b.shape[1]):
-        w = linalg.solve_discrete_lyapunov(a, np.outer(b[:, j], b[:, j]))
-        out[:, j] = np.einsum("ij,jk,ik->i", c, w, c) + d[:, j] ** 2
-    # Paths that are structurally absent come out as +-1e-13 round-off, not as negative variances.
-    return np.maximum(out, 0.0)
-
-
-def command_noise(loops: ActuatorLoops, *, gyro_noise_density_deg_s: float = GYRO_NOISE_DENSITY_DEG_S,
-                  angle_noise_density_deg: float = 0.0) -> CommandNoise:
-    """Predicted RMS command noise for white gyro-rate and angle noise of given densities.
-
-    Convention: a density ``d`` is the one-sided spectral density of the
-    continuous noise, in units/sqrt(Hz): its variance in a band from 0 to
-    ``B`` is ``d^2 B``, so ``d sqrt(B)`` is the RMS in that band. (The
-    MPU-6000's datasheet pairs its 0.005 deg/s/sqrt(Hz) with about 0.05 deg/s
-    RMS in its 100 Hz filter setting: the same convention.) A sensor sampled
-    at ``fs = 1/dt`` behind an anti-alias filter at the Nyquist frequency
-    keeps the band 0 to ``fs / 2``, so
-
-        per-sample variance ``sigma^2 = d^2 fs / 2``
-
-    (the two-sided density ``d^2 / 2`` over ``-fs/2 .. fs/2`` gives the same),
-    and successive samples are uncorrelated: discrete white noise. At 1 kHz
-    the MPU-6000 figure is 0.11 deg/s per sample. A sensor whose own filter
-    cuts at ``B < fs / 2`` has ``sigma^2 = d^2 B`` and correlated samples;
-    the white model then overstates the noise.
-
-    Each command's variance is the sum over the (independent) sources of
-    ``sigma^2`` times the squared discrete H2 norm of that path, ``sum_k
-    h[k]^2`` over its impulse response (:func:`h2_variances`).
-
-    Parameters
-    ----------
-    loops : ActuatorLoops
-        A stable loop (the noise of an unstable one grows without bound).
-    gyro_noise_density_deg_s : float
-        Rate noise density of each of the three rate measurements,
-        deg/s/sqrt(Hz); default :data:`GYRO_NOISE_DENSITY_DEG_S`.
-    angle_noise_density_deg : float
-        Angle noise density, deg/sqrt(Hz), modelled as white. Default 0: the
-        paper's controller reads the attitude itself, and an estimator's angle
-        error is not white (it integrates the gyro noise at high frequency);
-        pass a value for a white-noise bound, or scale ``gain_per_density``.
-    """
-    for name, v in (("gyro_noise_density_deg_s", gyro_noise_density_deg_s),
-                    ("angle_noise_density_deg", angle_noise_density_deg)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite non-negative density, got {v!r}")
-    if not loops.stable:
-        raise ValueError("command_noise: the closed loop is unstable, so its noise grows without bound: "
-                         + loops.message)
-    fs = 1.0 / loops.dt
-    gain = np.sqrt(h2_variances(noise_transfer(loops)) * fs / 2)  # RMS per unit density
-    density = np.array([math.radians(angle_noise_density_deg)] * 3 + [math.radians(gyro_noise_density_deg_s)] * 3)
-    by_source = gain * density  # RMS of each output from each source alone (0 for a silent source)
-    total = np.sqrt(np.sum(by_source ** 2, axis=1))
-    servo_src = by_source[:8]
-    by_axis = np.sqrt(np.stack([servo_src[:, k] ** 2 + servo_src[:, 3 + k] ** 2 for k in range(3)]))
-    msg = (f"white measurement noise sampled at {fs:g} Hz (per-sample std = density * sqrt(fs / 2)); "
-           f"gyro {gyro_noise_density_deg_s:g} deg/s/sqrt(Hz), angle {angle_noise_density_deg:g} deg/sqrt(Hz)")
-    return CommandNoise(float(gyro_noise_density_deg_s), float(angle_noise_density_deg),
-                        float(density[3] * math.sqrt(fs / 2)), float(density[0] * math.sqrt(fs / 2)),
-                        gain, total[:8], servo_src, by_axis, total[8:10], total[10:13], msg)
 
 
 # --------------------------------------------------------------------------------------------

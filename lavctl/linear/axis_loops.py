@@ -55,6 +55,7 @@ from ..conventions import AXES
 from ..fileio import finite_or_none
 from ..params import AxisGains
 from .margins import GainRange, LoopMargins, loop_margins
+from .multirate import frame_periods, lift_controller
 from .poles_zeros import PoleSummary, pole_summary, transmission_zeros
 from .realization import Realization, minimal_realization, realization_of, to_s
 
@@ -354,6 +355,26 @@ def controller(gains: AxisGains, dt: float) -> control.StateSpace:
     return control.ss([[-1.0 / tf]], [[0.0, 1.0]], [[kd / tf]], [[kp, 0.0]])
 
 
+def plant_controller(gains: AxisGains, plant: control.StateSpace) -> control.StateSpace:
+    """:func:`controller` for ``plant``'s sampling: lifted to its servo frame where the plant is lifted.
+
+    Parameters
+    ----------
+    gains : lavctl.params.AxisGains
+    plant : control.StateSpace
+        One axis's sampled plant (:meth:`lavctl.linear.LinearModel.axis_plant`): ``2 N``
+        outputs, the angle and rate at each of a frame's ``N`` samples
+        (:mod:`lavctl.linear.multirate`; ``N = 1`` without frames).
+
+    Returns
+    -------
+    control.StateSpace
+        ``2 N`` inputs to the torque at the frame's start, sampled at the plant's period.
+    """
+    n = frame_periods(plant, 2)
+    return lift_controller(controller(gains, plant.dt / n if plant.dt else 0), n)
+
+
 def loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpace:
     """Loop transfer ``L = [kp, kd F] P`` (torque in, torque out), broken at the plant input.
 
@@ -368,7 +389,7 @@ def loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpace:
     -------
     control.StateSpace
     """
-    return control.series(plant, controller(gains, plant.dt))
+    return control.series(plant, plant_controller(gains, plant))
 
 
 def closed_loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpace:
@@ -386,7 +407,7 @@ def closed_loop(plant: control.StateSpace, gains: AxisGains) -> control.StateSpa
     control.StateSpace
     """
     g = axis_gains(gains)
-    cl = control.feedback(plant, controller(g, plant.dt))
+    cl = control.feedback(plant, plant_controller(g, plant))
     return g.kp * cl[0, 0]
 
 
@@ -433,10 +454,10 @@ def _series(plant: control.StateSpace, gains: AxisGains):
     States: the plant's minimal ones, then the controller's ``m`` (the rate filter's one, or none).
     """
     rp = plant_realization(plant)
-    k = controller(axis_gains(gains), rp.dt)
-    m = k.nstates
+    k = plant_controller(axis_gains(gains), plant)
+    m, q = k.nstates, k.ninputs
     ak, bk, ck, dk = (np.asarray(v, dtype=float).reshape(shape) for v, shape in
-                      ((k.A, (m, m)), (k.B, (m, 2)), (k.C, (1, m)), (k.D, (1, 2))))
+                      ((k.A, (m, m)), (k.B, (m, q)), (k.C, (1, m)), (k.D, (1, q))))
     # Series: u -> P -> (angle, rate) -> K -> torque.
     a = np.block([[rp.A, np.zeros((rp.order, m))], [bk @ rp.C, ak]])
     b = np.vstack([rp.B, bk @ rp.D])

@@ -35,7 +35,7 @@ from scipy import optimize
 
 from ..conventions import AXES, CONTROL_DT
 from ..params import AxisGains
-from .axis_loops import axis_gains, axis_margins, closed_loop, controller, loop
+from .axis_loops import axis_gains, axis_margins, closed_loop, loop, plant_controller
 from .margins import LoopMargins, loop_margins
 
 __all__ = ["AxisLoop", "axis_loop", "loop_frequency_grid", "margin", "stability_margins"]
@@ -129,7 +129,7 @@ def axis_loop(source, axis: str, gains=None, *, dt: float = CONTROL_DT) -> AxisL
     g = axis_gains(gains, axis)
     plant = model.axis_plant(axis, dt=dt)
     L = loop(plant, g)
-    return AxisLoop(axis=axis, gains=g, plant=plant, C=controller(g, plant.dt), L=L, T=closed_loop(plant, g),
+    return AxisLoop(axis=axis, gains=g, plant=plant, C=plant_controller(g, plant), L=L, T=closed_loop(plant, g),
                     S=control.feedback(control.ss([], [], [], [[1.0]], dt=plant.dt), L))
 
 

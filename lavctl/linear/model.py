@@ -46,6 +46,7 @@ all analyse, and what the flights that check them fly
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -59,10 +60,13 @@ from ..controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_
 from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
 from ..dynamics.servo import DEFAULT_SMOOTHING
+from ..hardware_sections import frame_periods
+from .multirate import lift_plant
 
 __all__ = ["FRICTION_EPS", "LINEAR_POSE_ROLL_DEG", "OUTPUT_NAMES", "REDUCED_INDEX", "REDUCED_NAMES", "AnalysisPoint",
            "LinearModel", "OperatingPoint", "allocation_jacobian", "analysis_allocation", "analysis_point",
-           "hover_operating_point", "linear_plant", "linear_pose", "linearize", "reduced_rates", "torque_map"]
+           "hover_operating_point", "linear_plant", "linear_pose", "linearize", "reduced_rates", "torque_map",
+           "check_single_rate", "input_delay", "output_lowpass"]
 
 #: Roll joints' angle at the linearization pose, deg below level (see the module docstring).
 LINEAR_POSE_ROLL_DEG = 30.0
@@ -78,9 +82,16 @@ FRICTION_EPS = {"sliding": 1e9, "rest": DEFAULT_SMOOTHING}
 
 
 def linear_plant(params, friction: str = "sliding"):
-    """The plant whose smooth friction stands in for stick-slip in the linear models."""
+    """The plant whose smooth friction stands in for stick-slip in the linear models.
+
+    The servos' deadband (:class:`lavctl.params.ServoPwm`) is left out: its slope at a
+    zero position error is zero, so the small-signal servo would not move at all. The
+    linear loops are those of a servo outside its deadband, as of one without friction's
+    stick (the describing functions of :mod:`lavctl.linear.limit_cycle` judge both)."""
     if friction not in FRICTION_EPS:
         raise ValueError(f"friction must be one of {', '.join(FRICTION_EPS)}, got {friction!r}")
+    if params.servo_pwm is not None and params.servo_pwm.deadband > 0:
+        params = dataclasses.replace(params, servo_pwm=dataclasses.replace(params.servo_pwm, deadband=0.0))
     return build_plant(params, eps=FRICTION_EPS[friction])
 
 
@@ -130,6 +141,10 @@ class LinearModel:
     gyro_lowpass_hz : float or None
         The gyro's low-pass (:class:`lavctl.params.Sensors`), which the sampled
         plants' rate outputs carry.
+    servo_frame_hz : float or None
+        The servos' PWM frame rate (:class:`lavctl.params.ServoPwm`): the sampled
+        plants hold their inputs for a frame and are lifted to it
+        (:mod:`lavctl.linear.multirate`).
     """
 
     sys: control.StateSpace
@@ -137,6 +152,7 @@ class LinearModel:
     torque_map: np.ndarray
     delay_samples: int = 0
     gyro_lowpass_hz: float | None = None
+    servo_frame_hz: float | None = None
 
     def __repr__(self) -> str:
         return (f"<LinearModel: {self.sys.ninputs} inputs, {self.sys.nstates} states, {self.sys.noutputs} outputs; "
@@ -149,7 +165,11 @@ class LinearModel:
         is exact for the linear model: lavctl's controller reads the state at a
         sample and holds its output until the next. The sampled plant carries the
         model's computation delay (:attr:`delay_samples` periods, ``z^-d`` on its
-        input), as the flight does. ``dt = 0`` gives the continuous plant.
+        input), the gyro's low-pass on its rate, and the servos' frames: with a
+        frame of ``N > 1`` periods the plant is lifted to it
+        (:func:`lavctl.linear.multirate.lift_plant`: sampled at ``N dt``, the angle
+        and rate at each of the frame's samples, ``2 N`` outputs). ``dt = 0`` gives
+        the continuous plant.
         """
         if axis not in AXES:
             raise ValueError(f"axis must be one of {', '.join(AXES)}, got {axis!r}")
@@ -161,7 +181,32 @@ class LinearModel:
         if not dt > 0:
             return siso
         sampled = output_lowpass(control.c2d(siso, dt, "zoh"), [1], self.gyro_lowpass_hz)
-        return input_delay(sampled, self.delay_samples)
+        n = self.frame_periods(dt)
+        if n > 1:
+            check_single_rate(self.torque_map[:, k], f"the {axis} loop")
+        return lift_plant(input_delay(sampled, self.delay_samples), n)
+
+    def frame_periods(self, dt: float = 1e-3) -> int:
+        """Control periods per servo frame at the period ``dt`` s (1: no frames)."""
+        return 1 if self.servo_frame_hz is None else frame_periods(self.servo_frame_hz, dt)
+
+
+def check_single_rate(commands: np.ndarray, what: str) -> None:
+    """Refuse a framed loop that also moves the rotors, whose commands the flight sends every period.
+
+    ``commands`` (18,) or (18, m): plant inputs per loop command. Such a loop has two rates
+    (servos per frame, rotors per period); lifted, it is a loop of many inputs, not one, and
+    holding the rotors for the frame instead changes its margins four-fold (Table 3's yaw with 333 Hz
+    frames: stable to a gain scale of 21.4 with the rotors commanded every period, as without frames,
+    and to 5.0 with them held; tests/test_servo_pwm.py), so no margin is printed for it.
+
+    Raises
+    ------
+    ValueError
+    """
+    if np.any(np.asarray(commands)[16:] != 0):
+        raise ValueError(f"{what} moves the rotors every control period and the servos once per PWM frame; "
+                         "lavctl's linear loops do not model a loop of two rates yet (fly it instead)")
 
 
 def output_lowpass(sys: control.StateSpace, rows, cutoff_hz: float | None) -> control.StateSpace:
@@ -308,9 +353,9 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
     a, b, c, d = (np.asarray(m) for m in jac(x0r, op.u))
     sys = control.ss(a, b, c, d, states=list(REDUCED_NAMES), inputs=list(INPUT_NAMES),
                      outputs=list(OUTPUT_NAMES), name="vehicle")
-    timing, sensors = vehicle.params.timing, vehicle.params.sensors
+    timing, sensors, pwm = vehicle.params.timing, vehicle.params.sensors, vehicle.params.servo_pwm
     return LinearModel(sys, op, torque_map(vehicle, op, allocation), 0 if timing is None else timing.delay_samples,
-                       None if sensors is None else sensors.gyro_lowpass_hz)
+                       None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate)
 
 
 def reduced_rates(plant) -> ca.Function:
