@@ -250,6 +250,8 @@ OPTION_RANGES: dict[str, dict[str, Range]] = {
         "--dt": Range(0, MAX_IDENTIFY_DT_S, "s", "a 20 Hz loop at the slowest, as the servos' own (50-333 Hz "
                       "in hobby servos); the paper's is 1 ms; with --duration, at most 1e6 periods", low_open=True),
         "--verify-allocation": Range(1, MAX_VERIFY_SOLVES, "", "IPOPT re-solves, about 5 ms each", integer=True),
+        "--seed": Range(0, 2 ** 63 - 1, "", "NumPy's generators take any whole number 0 or more; 2**63 - 1 keeps "
+                        "it a C int64", integer=True),
     },
     "allocate": {
         "--gx": _COG_REFERENCE,
@@ -365,6 +367,17 @@ MODEL_RANGES: dict[str, Range] = {
                                   "a few); " + _UNIT_SLIP),
     "servo_pwm.resolution": Range(0, 5, "deg", "a hobby servo's 1 us of pulse is about 0.1 deg"),
     "servo_pwm.deadband": Range(0, 5, "deg", "hobby servos' deadbands are 1-8 us of pulse, about 0.1-0.8 deg"),
+    "imu.gyro_noise_density": Range(0, 0.1, "rad/s/sqrt(Hz)", "5.7 deg/s/sqrt(Hz), a thousand MEMS gyros' worth"),
+    "imu.gyro_bias": Range(0, 1, "rad/s", "57 deg/s; an uncalibrated MEMS gyro is within 20 deg/s"),
+    "imu.gyro_bias_walk": Range(0, 0.1, "rad/s/sqrt(s)", _UNIT_SLIP),
+    "imu.gyro_scale_error": Range(0, 0.5, "", "a scale factor 50 % off is no gyro"),
+    "imu.accel_noise_density": Range(0, 1, "m/s^2/sqrt(Hz)", "0.1 g/sqrt(Hz); MEMS accelerometers are 1e-4 g"),
+    "imu.accel_bias": Range(0, 5, "m/s^2", "half a g"),
+    "imu.vibration_*": Range(0, 1, "rad/s", "57 deg/s of shake; a frame that shakes more is broken"),
+    "estimator.kp": Range(0, 100, "1/s", "a gravity correction faster than 100/s follows the accelerometer's noise"),
+    "estimator.ki": Range(0, 100, "1/s^2", _UNIT_SLIP),
+    "leg_sensors.noise": Range(0, 5, "deg", "a potentiometer noisier than 5 deg is broken"),
+    "leg_sensors.quantization": Range(0, 5, "deg", "an 8-bit converter over 270 deg steps 1.05 deg"),
     "timing.computation_delay": Range(0, 100, "", "a tenth of a second at 1 kHz; more is no flight controller"),
     "allocation.*_weight": Range(0, 1e6, "1/rad^2", "the allocation's weights per rad^2 of joint angle (default "
                                  "1 and 0.1); beyond 1e6 one term swamps the other's rounding"),

@@ -29,7 +29,7 @@ from .bounds import MAX_PLANT_SUBSTEPS, check_samples
 from .codegen import FAST_FLAGS, CompileBatch, compile_function
 from .controllers.allocation.nlp import NlpAllocation, check_weights
 from .controllers.allocation.rules import rule_allocation
-from .controllers.attitude import attitude_rates_pry
+from .controllers.attitude import attitude_pry, attitude_rates_pry
 from .controllers.sampled import N_GAINS, build_controller, gain_vector
 from .dynamics.cog import build_mass_properties
 from .dynamics.mechanics import check_stop_step
@@ -40,6 +40,7 @@ from .dynamics.servo import pd_voltage
 from .errors import ModelFileError, SimulationError
 from .flight import FlightResult
 from .integrator import apply_stops, build_deferred_step
+from .sensing import SensorChain
 from .vehicle import check_hover_supply, check_hover_thrusts, hover_thrusts
 from .params import VehicleParams
 
@@ -91,8 +92,23 @@ CHUNK = 1000
 N_CARRIED = N_STATES + 27
 
 
+#: Diagnostics per sample after the state (inputs to the rotors' voltages); the sensors' follow.
+N_SAMPLE_DIAG = 45
+
 #: Servo commands a frame carries: the eight angle references, then the eight rate references.
 N_SERVO_COMMANDS = 16
+
+def _actuator_volts(plant_params, x, applied):
+    """The servos' Eq. 6 voltages (through their deadband) and the rotors' speed-controller voltages at the
+    sample, as the plant's first stage sees them: (8,), (2,)."""
+    servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
+    deadband = 0.0 if plant_params.servo_pwm is None else plant_params.servo_pwm.deadband
+    volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], applied[j], applied[8 + j], deadband)
+                         for j in range(8)])
+    rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, applied[16 + k], x[29 + k])
+                               for k in range(2)])
+    return volts, rotor_volts
+
 
 def _with_weights(nlp: NlpAllocation, weights):
     """``nlp`` as the controller calls an allocation, its weights the symbols ``weights`` (16: motion, nominal)."""
@@ -229,13 +245,12 @@ class ClosedLoop:
         theta_prev = carried[N_STATES + 16:N_STATES + 24]
         rates_prev = carried[N_STATES + 24:N_CARRIED]
         queue = carried[N_CARRIED:N_CARRIED + n_queue]
-        gyro = carried[N_CARRIED + n_queue:N_CARRIED + n_queue + (3 if self.gyro_pole is not None else 0)]
-        frame = carried[N_CARRIED + n_queue + gyro.numel():]
+        sensed = carried[N_CARRIED + n_queue:N_CARRIED + n_queue + self.sensing.n_state]
+        frame = carried[N_CARRIED + n_queue + self.sensing.n_state:]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
         gain_in = [ca.SX.sym("gains", N_GAINS)] if self.tunable_gains else []
-        # What the flight software reads: the state, its body rates through the gyro's low-pass if any.
-        x_read = x if self.gyro_pole is None else ca.vertcat(x[:OMEGA_B.start], gyro, x[OMEGA_B.stop:])
+        noise_in, x_read, sensed_next, sensed_log = self._read_sensors(x, sensed)
         u, att, rates, torque, g_ref, _, _, g_alloc, failed, rates_f = controller(x_read, ref, theta_prev,
                                                                                     rates_prev, *gain_in)
         # What the servos and rotors are sent now: the oldest in the delay's queue, through the servos' frames.
@@ -245,24 +260,19 @@ class ClosedLoop:
         # The CoG and voltages logged are the plant's, as it is.
         cog = build_mass_properties(plant_params).cog(theta) if plant_params is not params \
             else vehicle.mass_properties.cog(theta)
-        servos = [plant_params.servo.yaw] * 4 + [plant_params.servo.roll] * 4
-        deadband = 0.0 if plant_params.servo_pwm is None else plant_params.servo_pwm.deadband
-        volts = ca.vertcat(*[pd_voltage(servos[j], x[7 + j], x[21 + j], applied[j], applied[8 + j], deadband)
-                             for j in range(8)])
-        # The speed controller's voltage at the sample, as the plant's first stage sees it.
-        rotor_volts = ca.vertcat(*[speed_controller_voltage(plant_params.rotor, applied[16 + k], x[29 + k])
-                                   for k in range(2)])
-        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed, rotor_volts)
+        volts, rotor_volts = _actuator_volts(plant_params, x, applied)
+        if self.sensing.estimator is not None:  # logged: the true attitude, not the estimate the controller used
+            att = attitude_pry(x[QUAT])
+        diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed, rotor_volts, *sensed_log)
         self.n_diag = diag.shape[0]
-        gyro_next = [] if self.gyro_pole is None else [self.gyro_pole * gyro + (1 - self.gyro_pole) * x[OMEGA_B]]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f,
-                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *gyro_next, *frame_next)
-        loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in], [carried_next, diag],
-                           ["carried", "ref", *(["gains"] if gain_in else []), *(["plant"] if plant_in else [])],
-                           ["carried_next", "y"], {"cse": True})
+                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *sensed_next, *frame_next)
+        loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in, *noise_in], [carried_next, diag],
+                           ["carried", "ref", *(["gains"] if gain_in else []), *(["plant"] if plant_in else []),
+                            *(["noise"] if noise_in else [])], ["carried_next", "y"], {"cse": True})
         xs = ca.SX.sym("x", N_STATES)
         self._rates = ca.Function("rates_pry", [xs], [attitude_rates_pry(xs[QUAT], xs[OMEGA_B])])
-        self.step_function = loop  # one period: (carried, ref[, gains][, plant]) -> (carried_next, sample)
+        self.step_function = loop  # one period: (carried, ref[, gains][, plant][, noise]) -> (carried_next, sample)
         chunk = loop.mapaccum("lavctl_flight", CHUNK)
         # FAST_FLAGS: -O3 for this processor, the same numbers as a portable build bit for bit, 1.3x the
         # speed of -O1 for 2 s more compile (codegen.FAST_FLAGS).
@@ -278,18 +288,32 @@ class ClosedLoop:
 
         The computation delay (params.Timing): the commands wait in a queue of ``delay_samples``
         periods, carried after the rest; the plant takes the oldest. The gyro's low-pass
-        (params.Sensors): its state, carried after the queue; a read gives the filter's output of the
-        sample before.
+        (params.Sensors), the sensors' errors and the estimator: lavctl.sensing's chain, its state
+        carried after the queue.
         """
         self.delay_samples = 0 if params.timing is None else params.timing.delay_samples
-        sensors = params.sensors
-        self.gyro_pole = None if sensors is None else math.exp(-2 * math.pi * sensors.gyro_lowpass_hz * self.dt)
+        self.sensing = SensorChain(params, self.dt)
+        self.gyro_pole = self.sensing.gyro_pole
         n_queue = self.delay_samples * N_INPUTS
         self.servo_pwm = params.servo_pwm
         self.frame_periods = 1 if self.servo_pwm is None else self._frame_periods(params)
         n_frame = N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0
-        self.n_carried = N_CARRIED + n_queue + (3 if self.gyro_pole is not None else 0) + n_frame
+        self.n_carried = N_CARRIED + n_queue + self.sensing.n_state + n_frame
         return n_queue
+
+    def _read_sensors(self, x, sensed):
+        """What the flight software reads (lavctl.sensing): ``(noise inputs, x_read, carried on, logged)``.
+
+        Logged after the rest of a sample: the gyro's reading (with an ``[imu]``), then the estimated
+        attitude (with an ``[estimator]``).
+        """
+        noise_in = [ca.SX.sym("noise", self.sensing.n_noise)] if self.sensing.n_noise else []
+        if self.sensing.reads_true_state:
+            return noise_in, x, [], []
+        x_read, sensed_next, gyro_read, quat_used = self.sensing.read(x, sensed, *(noise_in or [ca.SX.zeros(0)]))
+        logged = ([gyro_read] if self.sensing.imu is not None else []) + \
+            ([attitude_pry(quat_used)] if self.sensing.estimator is not None else [])
+        return noise_in, x_read, [sensed_next], logged
 
     def _frame_periods(self, params) -> int:
         """Control periods per servo frame; a frame rate no whole number of periods makes is refused."""
@@ -428,7 +452,7 @@ class ClosedLoop:
 
     def fly(self, reference, duration: float, *, x0=None,
             progress: Callable[[float], None] | None = None, gains=None, params=None,
-            allocation_weights=None) -> FlightResult:
+            allocation_weights=None, seed: int = 0) -> FlightResult:
         """Fly a constant attitude reference from hover.
 
         Parameters
@@ -451,6 +475,10 @@ class ClosedLoop:
         allocation_weights : (motion, nominal), optional
             The NLP allocation's weights, each a number or 8 (per joint), per
             rad^2; default its options' (:class:`AllocationOptions`); no compile.
+        seed : int
+            The sensors' noise and per-flight errors (:mod:`lavctl.sensing`), drawn from
+            ``numpy.random.default_rng(seed)``: one seed, one flight, bit for bit. A model
+            without noisy sensors ignores it.
 
         Raises
         ------
@@ -484,10 +512,10 @@ class ClosedLoop:
         check_samples(duration, self.dt)  # before any array is made
         n = max(1, int(round(duration / self.dt)))
         return self._fly(np.broadcast_to(ref, (n, 3)), x0, progress, ref, gains=gains, params=params,
-                         weights=allocation_weights)
+                         weights=allocation_weights, seed=seed)
 
     def fly_trajectory(self, references, *, x0=None, progress: Callable[[float], None] | None = None,
-                       gains=None, params=None, allocation_weights=None) -> FlightResult:
+                       gains=None, params=None, allocation_weights=None, seed: int = 0) -> FlightResult:
         """Fly a reference that changes from sample to sample.
 
         Parameters
@@ -499,6 +527,8 @@ class ClosedLoop:
         params : lavctl.params.VehicleParams, optional
             The plant flown (see :meth:`fly`).
         allocation_weights : (motion, nominal), optional
+            As for :meth:`fly`.
+        seed : int
             As for :meth:`fly`.
 
         Returns
@@ -514,17 +544,18 @@ class ClosedLoop:
         if np.max(np.abs(refs[:, 1])) >= ROLL_LIMIT_RAD:
             raise ValueError(f"a roll reference reaches the {math.degrees(ROLL_LIMIT_RAD):g} deg limit")
         return self._fly(refs, x0, progress, refs[-1].copy(), reference_samples=refs.copy(), gains=gains,
-                         params=params, weights=allocation_weights)
+                         params=params, weights=allocation_weights, seed=seed)
 
     def _fly(self, refs_all: np.ndarray, x0, progress, ref, reference_samples=None, gains=None,
-             params=None, weights=None) -> FlightResult:
+             params=None, weights=None, seed: int = 0) -> FlightResult:
         n = refs_all.shape[0]
+        rng = self._generator(seed)
         gain_block = self._gain_block(gains)
         params, plant_values = self._physical(params, weights)
         x = self.initial_state(params) if x0 is None else np.asarray(x0, dtype=float).copy()
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0 must be {N_STATES} finite numbers, got shape {x.shape}")
-        carried = self._initial_carried(x, gain_block, plant_values)
+        carried = self._initial_carried(x, gain_block, plant_values, rng)
         # CasADi stores matrices column-major, so an (n_out, CHUNK) output is a
         # C-ordered (CHUNK, n_out) array: the chunk writes its samples straight
         # into rows of `samples` through a buffer, with no DM conversion (which
@@ -540,10 +571,15 @@ class ClosedLoop:
         if self.parameter_names:
             plant_block = np.ascontiguousarray(np.broadcast_to(plant_values, (CHUNK, plant_values.size)))
             buf.set_arg(2 + self.tunable_gains, memoryview(plant_block))
+        noise = np.zeros((CHUNK, self.sensing.n_noise))
+        if self.sensing.n_noise:
+            buf.set_arg(2 + self.tunable_gains + bool(self.parameter_names), memoryview(noise))
         buf.set_res(0, memoryview(carried_out))
         for start in range(0, n, CHUNK):
             stop = min(start + CHUNK, n)
             refs[: stop - start] = refs_all[start:stop]
+            if self.sensing.n_noise:
+                noise[:] = self.sensing.noise(rng, CHUNK)  # a whole chunk's, so a flight's length changes no draw
             buf.set_arg(0, memoryview(carried))
             buf.set_res(1, memoryview(samples[start:start + CHUNK]))
             evaluate()
@@ -556,7 +592,7 @@ class ClosedLoop:
         return self._result(samples[:, :N_STATES], samples[:, N_STATES:], ref, reference_samples, params)
 
     def fly_batch(self, references, duration: float, *, gains=None, params=None, x0=None,
-                  threads: int = 2) -> list[FlightResult]:
+                  threads: int = 2, seeds=None) -> list[FlightResult]:
         """Fly many constant references, gain sets and plants at once, across ``threads`` threads.
 
         The compiled chunk is mapped over the flights (CasADi ``map`` with
@@ -581,6 +617,8 @@ class ClosedLoop:
             plant's hover trim.
         threads : int
             Threads the map runs on.
+        seeds : sequence of n int, optional
+            Each flight's seed (as :meth:`fly`'s); default 0 for every flight.
 
         Raises
         ------
@@ -612,10 +650,14 @@ class ClosedLoop:
                 x0 = np.broadcast_to(x0, (m, N_STATES))
             if x0.shape != (m, N_STATES) or not np.all(np.isfinite(x0)):
                 raise ValueError(f"x0 must be {N_STATES} finite numbers, or {m} rows of them, got shape {x0.shape}")
+        seeds = [0] * m if seeds is None else list(seeds)
+        if len(seeds) != m:
+            raise ValueError(f"give one seed per flight: {m} references, {len(seeds)} seeds")
+        rngs = [self._generator(seed) for seed in seeds]
         rows = []
         for i, ((p, values), g) in enumerate(zip(physical, gains)):
             x = self.initial_state(p) if x0 is None else x0[i].copy()
-            rows.append(self._initial_carried(x, self._gain_block(g), values))
+            rows.append(self._initial_carried(x, self._gain_block(g), values, rngs[i]))
         carried = np.stack(rows)
         # Column-major (rows, CHUNK * m) inputs and outputs are C-ordered (m, CHUNK, rows) arrays.
         refs_in = np.ascontiguousarray(np.repeat(refs[:, None, :], CHUNK, axis=1))
@@ -631,10 +673,15 @@ class ClosedLoop:
         if self.parameter_names:
             plant_in = np.ascontiguousarray(np.stack([np.broadcast_to(v, (CHUNK, v.size)) for _, v in physical]))
             buf.set_arg(2 + self.tunable_gains, memoryview(plant_in))
+        noise = np.zeros((m, CHUNK, self.sensing.n_noise))
+        if self.sensing.n_noise:
+            buf.set_arg(2 + self.tunable_gains + bool(self.parameter_names), memoryview(noise))
         buf.set_res(0, memoryview(carried_out))
         buf.set_res(1, memoryview(chunk_out))
         for start in range(0, n, CHUNK):
             k = min(start + CHUNK, n) - start
+            for i in range(m if self.sensing.n_noise else 0):
+                noise[i] = self.sensing.noise(rngs[i], CHUNK)
             buf.set_arg(0, memoryview(carried))
             evaluate()
             samples[:, start:start + CHUNK] = chunk_out
@@ -644,21 +691,28 @@ class ClosedLoop:
         return [self._result(samples[i, :n, :N_STATES], samples[i, :n, N_STATES:], refs[i].copy(), None,
                              physical[i][0]) for i in range(m)]
 
-    def _initial_carried(self, x: np.ndarray, gain_block, plant_values) -> np.ndarray:
+    def _generator(self, seed) -> np.random.Generator | None:
+        """The flight's random numbers (None for a model with no noisy sensor)."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a whole number, 0 or more, got {seed!r}")
+        return np.random.default_rng(int(seed)) if self.sensing.n_noise else None
+
+    def _initial_carried(self, x: np.ndarray, gain_block, plant_values, rng=None) -> np.ndarray:
         """What the first sample carries in from ``x``: nothing to stop, joints with a zero rate at rest, the
         allocation's warm start the legs' pose, the derivative filters settled at the initial rates, the
         delay's queue (if any) full of the commands that hold the hover (those for a zero reference), the
         gyro's filter (if any) settled at the initial body rates, and the servos' frame (if any) to start."""
         rates0 = np.asarray(self._rates(x)).ravel()
         carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0])
-        gyro = x[OMEGA_B] if self.gyro_pole is not None else np.zeros(0)  # the gyro's filter, settled
+        sensed = self.sensing.initial(x, rng)  # the filters settled, the flight's draws, the estimate
         # The servos' frame (if any): the first sample starts one, so what is held before it is never sent.
-        tail = np.concatenate([gyro, np.zeros(N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0)])
+        tail = np.concatenate([sensed, np.zeros(N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0)])
         if not self.delay_samples:
             return np.concatenate([carried, tail])
         probe = np.concatenate([carried, np.zeros(self.delay_samples * N_INPUTS), tail])
         args = [probe, np.zeros(3), *([np.atleast_2d(gain_block)[0]] if self.tunable_gains else []),
-                *([plant_values] if self.parameter_names else [])]
+                *([plant_values] if self.parameter_names else []),
+                *([np.zeros(self.sensing.n_noise)] if self.sensing.n_noise else [])]
         hover = np.asarray(self.step_function(*args)[1], dtype=float).ravel()[N_STATES:N_STATES + N_INPUTS]
         return np.concatenate([carried, np.tile(hover, self.delay_samples), tail])
 
@@ -714,11 +768,23 @@ class ClosedLoop:
             rotor_voltage=diags[:, 43:45],
             params=params,
             nlp_allocation=self.nlp_allocation,
+            gyro=diags[:, N_SAMPLE_DIAG:N_SAMPLE_DIAG + 3] if self.sensing.imu is not None else None,
+            attitude_estimate=self._estimate(diags),
         )
+
+    def _estimate(self, diags: np.ndarray) -> np.ndarray | None:
+        """The attitude the estimator gave the controller (yaw unwrapped), or None without one."""
+        if self.sensing.estimator is None:
+            return None
+        start = N_SAMPLE_DIAG + (3 if self.sensing.imu is not None else 0)
+        estimate = diags[:, start:start + 3].copy()
+        estimate[:, 2] = np.unwrap(estimate[:, 2])
+        return estimate
 
 
 def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: float = 5.0,
-             dt: float = 1e-3, allocation="nlp", gains=None, progress=None, compile: bool = True) -> FlightResult:
+             dt: float = 1e-3, allocation="nlp", gains=None, progress=None, compile: bool = True,
+             seed: int = 0) -> FlightResult:
     """Fly one attitude step with the paper's controller.
 
     Give either ``pattern`` (1-8, Table 4) or ``reference`` ((pitch, roll, yaw) in
@@ -743,6 +809,8 @@ def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: f
         ``progress(fraction)`` as the flight goes.
     compile : bool
         Compile the closed loop to C (cached) rather than run CasADi's virtual machine.
+    seed : int
+        The sensors' noise (:meth:`ClosedLoop.fly`).
 
     Returns
     -------
@@ -755,4 +823,4 @@ def simulate(vehicle, *, reference=None, pattern: int | None = None, duration: f
             raise ValueError(f"unknown pattern {pattern!r}: Table 4 has patterns 1-8")
         reference = np.radians(TABLE4[pattern])
     loop = ClosedLoop(vehicle, dt=dt, allocation=allocation, gains=gains, compile=compile)
-    return loop.fly(reference, duration, progress=progress)
+    return loop.fly(reference, duration, progress=progress, seed=seed)

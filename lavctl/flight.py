@@ -78,6 +78,12 @@ class FlightResult:
     reference_samples : ndarray (n, 3), optional
         The reference at every sample, rad, for a flight of a reference
         trajectory (:meth:`lavctl.ClosedLoop.fly_trajectory`); None for a step.
+    gyro : ndarray (n, 3), optional
+        The body rates the gyro gave the flight software (after its low-pass), rad/s,
+        for a model with an ``[imu]`` (:mod:`lavctl.sensing`); None otherwise.
+    attitude_estimate : ndarray (n, 3), optional
+        The attitude the controller used, rad, for a model with an ``[estimator]``;
+        ``attitude`` is then the true one. None otherwise (the controller read the truth).
     """
 
     t: np.ndarray
@@ -103,6 +109,8 @@ class FlightResult:
     rotor_voltage: np.ndarray | None = None
     params: VehicleParams | None = None
     nlp_allocation: NlpAllocation | None = field(default=None, repr=False, compare=False)
+    gyro: np.ndarray | None = None
+    attitude_estimate: np.ndarray | None = None
 
     def __repr__(self) -> str:
         # The arrays run to tens of thousands of numbers: a repr says what the flight was and where it ended.
@@ -320,6 +328,12 @@ class FlightResult:
         if self.rotor_voltage is not None:
             for k, rotor in enumerate(ROTORS):
                 cols[f"voltage_rotor_{rotor}_V"] = self.rotor_voltage[:, k]
+        if self.gyro is not None:
+            for k, c in enumerate("xyz"):
+                cols[f"gyro_{c}_deg_s"] = np.degrees(self.gyro[:, k])
+        if self.attitude_estimate is not None:
+            for k, axis in enumerate(AXES):
+                cols[f"{axis}_estimate_deg"] = np.degrees(self.attitude_estimate[:, k])
         return cols
 
     def to_csv(self, path) -> Path:

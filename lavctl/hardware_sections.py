@@ -1,8 +1,9 @@
 """The model file's optional sections: the hardware beyond the paper's ideal loop.
 
 Each class is one optional section of a model file (``[aero]``, ``[stops]``,
-``[timing]``, ``[sensors]``, ``[servo_pwm]``); a file without it leaves out what it
-describes, which is the paper's loop. :func:`lavctl.params.load_params` reads them
+``[timing]``, ``[sensors]``, ``[servo_pwm]``, ``[imu]``, ``[estimator]``,
+``[leg_sensors]``); a file without it leaves out what it describes, which is the
+paper's loop. :func:`lavctl.params.load_params` reads them
 as it reads the others (every key required, with its unit and source).
 """
 
@@ -12,7 +13,8 @@ from dataclasses import dataclass
 
 from .fields import param as _param
 
-__all__ = ["Aero", "Stops", "Timing", "Sensors", "ServoPwm", "FRAME_RATE_TOLERANCE", "frame_periods"]
+__all__ = ["Aero", "Stops", "Timing", "Sensors", "ServoPwm", "Imu", "Estimator", "LegSensors", "FRAME_RATE_TOLERANCE",
+           "frame_periods"]
 
 #: How far from a whole number of control periods a servo frame may be (333 Hz at 1 kHz: 0.1 %).
 FRAME_RATE_TOLERANCE = 0.01
@@ -117,3 +119,57 @@ class Sensors:
     """
 
     gyro_lowpass_hz: float = _param("frequency", "positive", "cut-off of the gyro's first-order low-pass, Hz")
+
+
+@dataclass(frozen=True)
+class Imu:
+    """The inertial sensor's errors (optional ``[imu]`` section; the paper's controller reads the true rates).
+
+    The gyro and the accelerometer sit at the base's reference point and are read at
+    every control period (the MPU-6000 class at 1 kHz), through the ``[sensors]``
+    low-pass where there is one. A *density* is one-sided (RMS in a band ``B`` is
+    ``density sqrt(B)``, the datasheets' convention): sampled at ``fs`` its white noise
+    has a per-sample standard deviation ``density sqrt(fs / 2)``. A *bias* or *scale
+    error* is the standard deviation of a constant each axis draws once per flight
+    (from the flight's seed). The gyro's bias also walks, ``b[k+1] = b[k] + walk
+    sqrt(dt) n[k]``. Each rotor shakes each gyro axis by ``vibration_1x sin(phi) +
+    vibration_2x sin(2 phi)``, ``phi`` the rotor's angle (once and twice per turn).
+    """
+
+    gyro_noise_density: float = _param("rate_noise_density", "nonnegative", "gyro white noise, rad/s/sqrt(Hz)")
+    gyro_bias: float = _param("angular_velocity", "nonnegative", "std of each axis's constant bias, rad/s")
+    gyro_bias_walk: float = _param("rate_random_walk", "nonnegative", "the bias's random walk, rad/s/sqrt(s)")
+    gyro_scale_error: float = _param("dimensionless", "nonnegative", "std of each axis's scale factor error")
+    accel_noise_density: float = _param("acceleration_noise_density", "nonnegative",
+                                        "accelerometer white noise, m/s^2/sqrt(Hz)")
+    accel_bias: float = _param("acceleration", "nonnegative", "std of each axis's constant bias, m/s^2")
+    vibration_1x: float = _param("angular_velocity", "nonnegative", "gyro shake per rotor at its speed, rad/s")
+    vibration_2x: float = _param("angular_velocity", "nonnegative", "gyro shake per rotor at twice it, rad/s")
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """The flight software's attitude estimator (optional ``[estimator]`` section; the paper reads the true one).
+
+    Mahony's explicit complementary filter (Mahony, Hamel and Pflimlin, IEEE TAC 2008):
+    the gyro's rates corrected by ``kp e + ki int(e)``, ``e`` the cross product of the
+    measured and the estimated gravity directions, integrated as a quaternion. The
+    accelerometer sees no yaw, so the yaw estimate follows the gyro alone. It starts at
+    the true attitude (a filter converged on the ground).
+    """
+
+    kp: float = _param("inverse_time", "nonnegative", "proportional gain on the gravity error, 1/s")
+    ki: float = _param("inverse_time_squared", "nonnegative", "integral gain (the gyro bias), 1/s^2")
+
+
+@dataclass(frozen=True)
+class LegSensors:
+    """The leg angles as the flight software reads them (optional ``[leg_sensors]`` section; the paper's are true).
+
+    Each joint's potentiometer adds white noise of standard deviation ``noise`` per
+    sample, and its converter rounds the angle to ``quantization``; the allocation's
+    warm start and Eq. 13's CoG read these.
+    """
+
+    noise: float = _param("angle", "nonnegative", "std of each reading's noise, rad")
+    quantization: float = _param("angle", "nonnegative", "step of the converter, rad (0: none)")

@@ -29,7 +29,7 @@ from typing import Any, get_type_hints
 
 from . import units
 from .fields import param as _param
-from .hardware_sections import Aero, Sensors, ServoPwm, Stops, Timing
+from .hardware_sections import Aero, Estimator, Imu, LegSensors, Sensors, ServoPwm, Stops, Timing
 from .bounds import GAIN_RANGES, model_value_problem, number_problem
 from .conventions import AXES
 from .errors import LavctlError, ModelFileError
@@ -37,7 +37,8 @@ from .plausibility import warn_implausible
 from .model_files import with_base
 from .strict_toml import read_toml, show_key, suggest
 
-__all__ = ["Aero", "Sensors", "ServoPwm", "Stops", "Timing", "Environment", "Body", "Link", "Leg", "Servo",
+__all__ = ["Aero", "Estimator", "Imu", "LegSensors", "Sensors", "ServoPwm", "Stops", "Timing", "Environment", "Body",
+           "Link", "Leg", "Servo",
            "RotorPlacement", "Rotor",
            "AxisGains", "Gains", "ServoPair",
            "ParameterRecord", "VehicleParams", "OPTIONAL_SECTIONS", "GAIN_KEYS", "load_gains", "gains_to_toml",
@@ -356,6 +357,10 @@ class VehicleParams:
     servo_pwm : ServoPwm or None
         The servos' command frames (the optional ``[servo_pwm]`` section); None: the
         servos take every sample's reference, as in the paper.
+    imu, estimator, leg_sensors : Imu, Estimator, LegSensors or None
+        The sensors' errors, the attitude estimator and the leg angles' readings (the
+        optional ``[imu]``, ``[estimator]``, ``[leg_sensors]`` sections); None: true
+        rates, attitude and angles, as in the paper.
     path : str
         The file read.
     records : tuple of ParameterRecord
@@ -377,6 +382,9 @@ class VehicleParams:
     timing: Timing | None = None
     sensors: Sensors | None = None
     servo_pwm: ServoPwm | None = None
+    imu: Imu | None = None
+    estimator: Estimator | None = None
+    leg_sensors: LegSensors | None = None
 
     @property
     def total_mass(self) -> float:
@@ -428,6 +436,9 @@ OPTIONAL_SECTIONS: dict[str, type] = {
     "timing": Timing,
     "sensors": Sensors,
     "servo_pwm": ServoPwm,
+    "imu": Imu,
+    "estimator": Estimator,
+    "leg_sensors": LegSensors,
 }
 _ENTRY_KEYS = ("value", "unit", "source")
 #: Optional keys of an entry, written by a fit (:attr:`ParameterRecord.uncertainty`): each a check and its words.

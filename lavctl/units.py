@@ -49,6 +49,12 @@ KINDS: dict[str, dict[str, float]] = {
     # A rotor's in-plane (H-force) drag per rotor speed and in-plane airspeed: H = k psi v.
     "rotor_drag": {"N*s^2/m": 1.0},
     "frequency": {"Hz": 1.0, "kHz": 1e3},
+    # Sensor noise: a one-sided density (the RMS in a band B is density * sqrt(B)), a bias's random walk.
+    "rate_noise_density": {"rad/s/sqrt(Hz)": 1.0, "deg/s/sqrt(Hz)": _DEG},
+    "rate_random_walk": {"rad/s/sqrt(s)": 1.0, "deg/s/sqrt(s)": _DEG},
+    "acceleration_noise_density": {"m/s^2/sqrt(Hz)": 1.0, "ug/sqrt(Hz)": 9.80665e-6},
+    "inverse_time": {"1/s": 1.0},
+    "inverse_time_squared": {"1/s^2": 1.0},
 }
 
 _REPLACEMENTS = (

@@ -34,6 +34,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("vehicle", "leg_response"),
     ("integrator",),
     ("flight", "metrics"),
+    ("sensing",),
     ("closed_loop",),
     ("linear",),
     ("tuning",),

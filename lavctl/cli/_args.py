@@ -80,15 +80,24 @@ def _number_type(test, what: str):
 positive_float = _number_type(lambda v: v > 0, "a positive finite number")
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number of at least 1, written as one ("3", not "3.0")."""
-    try:
-        value = int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
+def _whole_number(minimum: int, words: str):
+    """An argparse type: a whole number of at least ``minimum``, written as one ("3", not "3.0")."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 10)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"must be {words}, got {text!r}")
+        return value
+
+    return parse
+
+
+#: A whole number of at least 1.
+positive_int = _whole_number(1, "a positive integer")
+#: A random seed, a whole number of at least 0 (its upper end: :data:`lavctl.bounds.OPTION_RANGES`).
+seed_arg = _whole_number(0, "a whole number, 0 or more")
 
 
 nonnegative_float = _number_type(lambda v: v >= 0, "a finite number >= 0")

@@ -19,7 +19,7 @@ from ..bounds import check_flight
 from ..errors import LavctlError
 from ..vehicle import load_vehicle
 from ._args import (check_writable, finite_float, gains_argument, json_argument, model_argument,
-                    path_arg, positive_float, positive_int, add_subcommand)
+                    path_arg, positive_float, positive_int, seed_arg, add_subcommand)
 from ._runtime import EXIT_OK, announce_compiles, ProgressBar
 from ._text import AXES_ORDER, print_json
 
@@ -38,7 +38,7 @@ def run(args) -> int:
 
 #: simulate's defaults of the options a sweep's case sets itself (``--case`` refuses them changed).
 _DEFAULTS = {"duration": 10.0, "dt": 1e-3, "allocation": "nlp", "model": None, "gains": None,
-             "verify_allocation": None}
+             "verify_allocation": None, "seed": 0}
 
 
 def _simulate_parser(sub) -> argparse.ArgumentParser:
@@ -71,6 +71,9 @@ def _simulate_parser(sub) -> argparse.ArgumentParser:
     gains_argument(p)
     p.add_argument("--verify-allocation", type=positive_int, default=_DEFAULTS["verify_allocation"], metavar="N",
                    help="re-solve N evenly spaced samples with IPOPT and compare (NLP allocation only)")
+    p.add_argument("--seed", type=seed_arg, default=_DEFAULTS["seed"], metavar="N",
+                   help="the sensors' noise, for a model with noisy sensors ([imu], [leg_sensors]): one seed, one "
+                        "flight, bit for bit")
     json_argument(p, "print the metrics as JSON")
     return p
 
@@ -163,7 +166,7 @@ def run_simulate(args) -> int:
                          f"--allocation {args.allocation} has no NLP to check")
     progress = ProgressBar("flying", not args.json)
     result = simulate(vehicle, reference=reference, duration=args.duration, dt=args.dt,
-                      allocation=args.allocation, gains=gains, progress=progress)
+                      allocation=args.allocation, gains=gains, progress=progress, seed=args.seed)
     verification = None
     if args.verify_allocation is not None:
         from ..controllers.allocation.verify import verify_allocation
@@ -187,6 +190,7 @@ def run_simulate(args) -> int:
             "allocation_summary": result.allocation_summary(),
             **({} if verification is None else {"allocation_verification": verification.to_dict()}),
             "backend": result.backend,
+            "seed": args.seed,
             "final_attitude_deg": final,
             "metrics": metrics,
             "actuators": actuators.to_dict(),
@@ -196,6 +200,8 @@ def run_simulate(args) -> int:
     print(f"{vehicle.params.name}: reference {ref_deg}; {args.duration:g} s at dt = {args.dt:g} s; "
           f"allocation {result.allocation} ({result.backend})")
     print(f"gains: {gains_source}; {gains.describe()}")  # the rate filters too (they were left out)
+    if result.gyro is not None or vehicle.params.leg_sensors is not None:
+        print(f"sensor noise: seed {args.seed}")
     print("final attitude: " + ", ".join(f"{k} {v:+.3f} deg" for k, v in final.items()))
     print(result.allocation_text())
     if verification is not None:
