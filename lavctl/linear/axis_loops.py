@@ -512,6 +512,11 @@ def axis_margins(plant: control.StateSpace, gains: AxisGains, *, reduce: bool = 
     Returns
     -------
     lavctl.linear.LoopMargins
+        The loop's own verdict: a growing mode of the vehicle that this axis neither
+        moves nor sees (with drag, the other tilt axis's coupling to its drift) is the
+        other axis's to hold, so it is counted in ``hidden_unstable`` and said in the
+        messages, not made this loop's instability (``loop_margins(hidden_apart=True)``).
+        The whole vehicle's verdict, every loop closed, is :func:`lavctl.linear.actuator_loops`'.
     """
     if reduce:
         realization = loop_realization(plant, gains)
@@ -519,7 +524,8 @@ def axis_margins(plant: control.StateSpace, gains: AxisGains, *, reduce: bool = 
         rp, (a, b, c, d), _ = _series(plant, gains)
         realization = Realization(*(np.asarray(v, dtype=complex) for v in (a, b, c, d)), rp.dt, rp.hidden,
                                   rp.check_error)
-    return loop_margins(loop(plant, gains), realization=realization, **kwargs)
+    # One axis of three: a growing mode this loop neither moves nor sees is another axis's to hold.
+    return loop_margins(loop(plant, gains), realization=realization, hidden_apart=True, **kwargs)
 
 
 def _closed_matrices(plant: control.StateSpace, gains: AxisGains):

@@ -205,9 +205,9 @@ class LoopMargins:
         The stabilising range of the loop gain by a root scan; None when the
         cross-checks were skipped.
     closed_loop_poles : ndarray
-    hidden_modes, hidden_integrators : int
+    hidden_modes, hidden_integrators, hidden_unstable : int
         Modes of the realisation L cannot see (not moved by the loop), and of
-        those, the ones on the stability boundary.
+        those, the ones on the stability boundary and the growing ones.
     messages : tuple of str
         What the numbers mean where they are undefined or disagree.
     """
@@ -239,6 +239,7 @@ class LoopMargins:
     hidden_modes: int = 0  # modes of the realisation L cannot see (not moved by the loop)
     hidden_integrators: int = 0  # of which on the stability boundary
     messages: tuple = ()
+    hidden_unstable: int = 0  # of which growing (another loop's, where loop_margins(hidden_apart=True))
 
     @property
     def gain_margin_db(self) -> float | None:
@@ -578,7 +579,7 @@ def _winding_half(r: Realization, shift: float) -> float | None:
 
 
 def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, check: bool = True,
-                 realization: Realization | None = None) -> LoopMargins:
+                 realization: Realization | None = None, hidden_apart: bool = False) -> LoopMargins:
     """Stability and margins of ``feedback(L)`` (negative unity feedback; see the module docstring).
 
     Parameters
@@ -601,6 +602,11 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         ``L``'s minimal realisation if already known (with its hidden modes),
         e.g. :func:`lavctl.linear.axis_loops.loop_realization`, composed from a
         plant's; ``L`` is then still what the crossings are checked on.
+    hidden_apart : bool
+        The hidden modes are other loops' to hold (one axis of a vehicle whose other
+        axes have loops of their own): a growing one is counted in ``hidden_unstable``
+        and said, but the verdict and the margins are this loop's own. Default False:
+        a hidden growing mode makes the loop unstable, as it makes the system.
     """
     L, dt = _as_siso(L)
     if realization is not None and (realization.B.shape[1], realization.C.shape[0]) != (1, 1):
@@ -614,7 +620,7 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         messages.append(f"the minimal realisation's frequency response differs from L's by {r.check_error:.1e} "
                         "(relative); figures computed on it may be off by as much")
     hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable, tol = \
-        _closed_loop_stability(r, dt, messages)
+        _closed_loop_stability(r, dt, messages, hidden_apart)
     n_cw, agrees = _nyquist_count(r, check, p_unstable, z_unstable, messages, tol)
     w, value, crossovers, crossings = _crossings(L, r, dt, frequencies, p_marginal, messages, tol, check)
 
@@ -660,17 +666,17 @@ def loop_margins(L, *, frequencies=None, disk: bool = True, scan=GAIN_SCAN, chec
         messages.append("not stable: no phase, gain, delay or disk margin"
                         + ("; " + gain_range.describe() if check else ""))
     return LoopMargins(
-        dt=dt, stable=stable, closed_loop_unstable=z_unstable + hidden_unstable,
+        dt=dt, stable=stable, closed_loop_unstable=z_unstable + (0 if hidden_apart else hidden_unstable),
         open_loop_unstable=p_unstable, open_loop_marginal=p_marginal, nyquist_encirclements=n_cw,
         nyquist_agrees=agrees, gain_crossovers=tuple(gco), phase_crossings=tuple(crossings), phase_margin_deg=pm_deg,
         crossover_rad_s=crossover, gain_margin=gm, gain_margin_rad_s=gm_w, gain_margin_where=gm_where,
         downward_gain_margin=down, downward_gain_margin_rad_s=down_w, delay_margin_s=dm, delay_margin_samples=dm_n,
         delay_margin_rad_s=dm_w, disk_margin=dmar, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm,
         gain_range=gain_range, closed_loop_poles=cl, hidden_modes=int(r.hidden.size),
-        hidden_integrators=hidden_integrators, messages=tuple(messages))
+        hidden_integrators=hidden_integrators, hidden_unstable=hidden_unstable, messages=tuple(messages))
 
 
-def _closed_loop_stability(r: Realization, dt, messages):
+def _closed_loop_stability(r: Realization, dt, messages, hidden_apart: bool = False):
     """The closed loop's stability from its poles and the hidden modes, with what to say about it in ``messages``.
 
     Returns the hidden integrators and unstable modes, the open loop's unstable and marginal poles,
@@ -688,9 +694,12 @@ def _closed_loop_stability(r: Realization, dt, messages):
     cl_rates = _rates(cl, dt) if np.all(np.isfinite(cl)) else np.array([math.inf])
     z_unstable = int(np.sum(cl_rates > tol))
     z_marginal = int(np.sum(np.abs(cl_rates) <= tol))
-    stable = z_unstable == 0 and z_marginal == 0 and hidden_unstable == 0
+    stable = z_unstable == 0 and z_marginal == 0 and (hidden_unstable == 0 or hidden_apart)
     if hidden_unstable:
-        messages.append(f"{hidden_unstable} unstable mode(s) that this loop can neither move nor see")
+        shown = to_s(r.hidden[hidden_rates > tol], dt)
+        growing = ", ".join(f"s = {z.real:.4g}{z.imag:+.4g}j 1/s" for z in shown[np.imag(shown) >= 0][:3])
+        messages.append(f"{hidden_unstable} unstable mode(s) that this loop can neither move nor see ({growing})"
+                        + ("; other loops' to hold: this verdict is this loop's own" if hidden_apart else ""))
     if z_marginal and not z_unstable:
         messages.append(f"{z_marginal} closed-loop pole(s) on the stability boundary: marginally stable")
     return hidden_integrators, hidden_unstable, p_unstable, p_marginal, cl, z_unstable, stable, tol
