@@ -68,7 +68,7 @@ def pattern4(hardware):
 
 
 def test_a_tilted_hover_reaches_a_terminal_speed(pattern4):
-    """Pattern 4 (20 deg of pitch) on the hardware model: the ground speed levels off near 6.6 m/s.
+    """Pattern 4 (20 deg of pitch) on the hardware model: the ground speed levels off near 6.8 m/s.
 
     Without drag it grows without bound (80 m/s at 30 s, 16 m/s more every 5 s); with it, it gains under
     0.2 m/s in the last 5 s.

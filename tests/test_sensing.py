@@ -190,3 +190,17 @@ def test_bad_sensor_values_and_seeds_are_refused(tmp_path, noisy_loop, capsys):
     assert stop.value.code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].endswith("--seed: must be a whole number, 0 or more, "
                                                                      "got '-1'")
+
+
+def test_the_hardware_models_yaw_estimate_drifts_by_its_gyro_bias():
+    """The hardware model (docs/model-file.md): with no magnetometer the yaw estimate follows the gyro, so
+    after 30 s of each settling Table 4 flight (5 and 6 leave the envelope) the true yaw is 1.9-2.1 deg
+    from it: about 30 s of the seed-0 z bias's draw (0.1 deg/s std) and its walk."""
+    import lavctl
+
+    vehicle = lavctl.load_vehicle("prototype-hardware")
+    loop = ClosedLoop(vehicle)
+    drift = [float(np.degrees(abs(r.attitude[-1, 2] - r.attitude_estimate[-1, 2])))
+             for r in (loop.fly(np.radians(TABLE4[k]), 30.0) for k in (1, 2, 3, 4, 7, 8))]
+    assert max(drift) == pytest.approx(2.1, abs=0.05)
+    assert min(drift) > 1.8
