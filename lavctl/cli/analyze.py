@@ -35,6 +35,9 @@ def add_parser(sub, name: str) -> argparse.ArgumentParser:
     gains_argument(p)
     p.add_argument("--gyro-noise", type=nonnegative_float, default=GYRO_NOISE_DENSITY_DEG_S,
                    metavar="DEG_S_SQRT_HZ", help="gyro rate noise density, deg/s/sqrt(Hz), for the command noise")
+    p.add_argument("--sensitivity", action="store_true",
+                   help="also what decides each axis's verdict: the assumed parameters it is most sensitive to and "
+                        "the value at which it flips (a linearisation per parameter: about 30 s)")
     model_argument(p)
     json_argument(p)
     return p
@@ -60,6 +63,11 @@ def run(args) -> int:
     loops = actuator_loops(model, gains)
     noise = command_noise(loops, gyro_noise_density_deg_s=args.gyro_noise) if loops.stable else None
     pose = pose_text(designer.pose)
+    sensitivity = None
+    if args.sensitivity:
+        from ..linear.sensitivity import verdict_sensitivity
+
+        sensitivity = verdict_sensitivity(vehicle, gains)
     if args.json:
         print_json({
             "model": vehicle.params.path, "gains_source": source, "pose": pose_dict(designer.pose),
@@ -72,6 +80,7 @@ def run(args) -> int:
             "command_noise": None if noise is None else noise.to_dict(),
             "command_noise_message": (noise.message if noise is not None else
                                       "closed loop unstable: the command noise grows without bound"),
+            "sensitivity": None if sensitivity is None else sensitivity.to_dict(),
         })
         return EXIT_OK
     dt = model.axis_plant("pitch").dt
@@ -80,4 +89,6 @@ def run(args) -> int:
     for axis, (g, a, czeros) in axes.items():
         print(a.describe(continuous_zeros=czeros))
     print(loops.describe(noise, gyro_noise_density_deg_s=args.gyro_noise))
+    if sensitivity is not None:
+        print(sensitivity.describe())
     return EXIT_OK

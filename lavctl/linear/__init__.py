@@ -18,6 +18,8 @@ The modules, in the order the data flows:
   offsets, and the legs' reaction zeros.
 * :mod:`~lavctl.linear.limit_cycle`: the friction limit cycle the linear
   model cannot see, predicted by describing functions.
+* :mod:`~lavctl.linear.sensitivity`: what decides each axis's verdict, the
+  assumed parameters it is most sensitive to and where it flips.
 
 The design on top of these (the tuner) is :mod:`lavctl.tuning`, which imports
 this package; nothing here imports it.
@@ -78,6 +80,7 @@ from .multirate import frame_periods, lift_controller, lift_plant, periodic_spec
 from .poles_zeros import Pole, PoleSummary, pole_summary, transmission_zeros
 from .poses import PoseSweep, plot_pose_sweep, reaction_zero, sweep_poses
 from .realization import Realization, minimal_realization, realization_of, to_s
+from .sensitivity import VerdictSensitivity, stability_distance_db, verdict_sensitivity
 
 __all__ = [
     # model
@@ -103,4 +106,6 @@ __all__ = [
     # limit cycle
     "LimitCyclePrediction", "MeasuredLimitCycle", "compare_limit_cycle", "leg_friction_bands", "measure_limit_cycle",
     "plot_limit_cycle", "predict_limit_cycle", "simulate_backlash_loop",
+    # what decides a verdict
+    "VerdictSensitivity", "stability_distance_db", "verdict_sensitivity",
 ]
