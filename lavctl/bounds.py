@@ -363,6 +363,8 @@ MODEL_RANGES: dict[str, Range] = {
     "stops.stiffness": Range(1e-3, 1e7, "N*m/rad", _UNIT_SLIP),
     "stops.damping": Range(0, 1e4, "N*m*s/rad", _UNIT_SLIP),
     "sensors.gyro_lowpass_hz": Range(0.1, 1e5, "Hz", _UNIT_SLIP),
+    "sensors.gyro_lowpass_order": Range(1, 2, "", "first order, or the MPU-6000's second-order Butterworth",
+                                        integer=True),
     "servo_pwm.frame_rate": Range(1, 1e4, "Hz", "analogue servos take 50 Hz, digital ones up to 333 Hz (560 Hz for "
                                   "a few); " + _UNIT_SLIP),
     "servo_pwm.resolution": Range(0, 5, "deg", "a hobby servo's 1 us of pulse is about 0.1 deg"),

@@ -12,11 +12,14 @@ from dataclasses import field
 __all__ = ["param"]
 
 
-def param(kind: str, check: str = "any", doc: str = "", **default):
+def param(kind: str, check: str = "any", doc: str = "", *, optional: bool = False, **default):
     """A numeric parameter field: ``kind`` names its unit kind, ``check`` its constraint.
 
     ``check`` is one of ``"any"``, ``"positive"``, ``"nonnegative"``, ``"spin"``,
     ``"count"`` (the loader's checks). ``default=value`` gives the Python constructor
-    a default; the model file must still state the value (the loader is strict).
+    a default; the model file must still state the value (the loader is strict),
+    unless ``optional``: a key its section may leave out, which then takes the default.
     """
-    return field(metadata={"kind": kind, "check": check, "doc": doc}, **default)
+    if optional and "default" not in default:
+        raise ValueError("an optional parameter needs its default")
+    return field(metadata={"kind": kind, "check": check, "doc": doc, "optional": optional}, **default)

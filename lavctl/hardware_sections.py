@@ -113,12 +113,16 @@ class ServoPwm:
 class Sensors:
     """The sensors the flight software reads (optional ``[sensors]`` section; the paper reads the true state).
 
-    ``gyro_lowpass_hz``: the gyro's digital low-pass (the MPU-6000 class's DLPF), first
-    order with its pole at ``exp(-2 pi f dt)``; a read returns the filter's output of the
-    sample before, ``g[k] = b g[k-1] + (1 - b) omega[k-1]``.
+    ``gyro_lowpass_hz``: the gyro's digital low-pass (the MPU-6000 class's DLPF). A read
+    returns the filter's output of the sample before. ``gyro_lowpass_order`` (optional,
+    default 1): first order, its pole at ``exp(-2 pi f dt)``, ``g[k] = b g[k-1] + (1 - b)
+    omega[k-1]``; or 2, a second-order Butterworth, digital (the bilinear transform
+    prewarped to ``f``), as :func:`lavctl.sensing.gyro_filter` gives it.
     """
 
-    gyro_lowpass_hz: float = _param("frequency", "positive", "cut-off of the gyro's first-order low-pass, Hz")
+    gyro_lowpass_hz: float = _param("frequency", "positive", "cut-off of the gyro's low-pass, Hz")
+    gyro_lowpass_order: float = _param("dimensionless", "count", "1 (default) or 2 (Butterworth)", optional=True,
+                                       default=1.0)
 
 
 @dataclass(frozen=True)

@@ -464,7 +464,8 @@ def _check_keys(table: dict, allowed, path: Path, prefix: str) -> None:
             dotted = f"{prefix}.{shown}" if prefix else shown
             raise ModelFileError(path, dotted, f"unknown key{suggest(key, allowed)}")
     for key in allowed:
-        if key not in table:
+        optional = isinstance(allowed, dict) and allowed[key].metadata.get("optional", False)
+        if key not in table and not optional:
             dotted = f"{prefix}.{key}" if prefix else key
             raise ModelFileError(path, dotted, "missing")
 
@@ -525,7 +526,9 @@ def _load_section(cls: type, table: Any, path: Path, prefix: str, records: list)
     values = {}
     for name, fld in fields.items():
         key = f"{prefix}.{name}"
-        if "kind" in fld.metadata:
+        if name not in table:  # an optional key left out (_check_keys): its default, and no record
+            values[name] = fld.default
+        elif "kind" in fld.metadata:
             values[name] = _load_entry(
                 table[name], fld.metadata["kind"], fld.metadata["check"], path, key, records
             )

@@ -38,10 +38,36 @@ from .controllers.estimator import mahony_update
 from .dynamics.plant import OMEGA_B, PSI, QUAT, THETA, V_B
 from .dynamics.spatial import quat_to_rotation
 
-__all__ = ["N_NOISE", "SensorChain"]
+__all__ = ["N_NOISE", "SensorChain", "gyro_filter"]
 
 #: White noise per sample, standard normal: gyro (3), the gyro bias's walk (3), accelerometer (3), legs (8).
 N_NOISE = 17
+
+
+def gyro_filter(cutoff_hz: float, order: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``[sensors]`` low-pass of one axis as a strictly proper discrete system ``(A, B, C)``.
+
+    ``s[k+1] = A s[k] + B y[k]``, the read ``C s[k]``: the filter's output of the sample
+    before. First order: ``A = b``, ``B = 1 - b``, ``C = 1``, ``b = exp(-2 pi f dt)``. Second
+    order: scipy's digital Butterworth (the bilinear transform prewarped to ``f``) in its
+    controllable canonical form, then one sample's hold of its output.
+    """
+    if order == 1:
+        b = math.exp(-2 * math.pi * cutoff_hz * dt)
+        return np.array([[b]]), np.array([[1 - b]]), np.array([[1.0]])
+    from scipy import signal
+
+    fs = 1.0 / dt
+    if not cutoff_hz < fs / 2:
+        raise ValueError(f"sensors.gyro_lowpass_hz: {cutoff_hz:g} Hz is not below the {fs / 2:g} Hz Nyquist "
+                         f"frequency of the {dt * 1e3:g} ms period")
+    num, den = signal.butter(order, cutoff_hz, fs=fs)
+    a, b, c, d = signal.tf2ss(num, den)
+    n = a.shape[0]
+    big_a = np.block([[a, np.zeros((n, 1))], [c, np.zeros((1, 1))]])
+    big_b = np.vstack([b, d])
+    big_c = np.hstack([np.zeros((1, n)), np.ones((1, 1))])
+    return big_a, big_b, big_c
 
 
 class SensorChain:
@@ -62,12 +88,17 @@ class SensorChain:
         self.gravity = params.environment.gravity
         sensors = params.sensors
         self.gyro_pole = None if sensors is None else math.exp(-2 * math.pi * sensors.gyro_lowpass_hz * dt)
+        #: Second-order (or higher) low-pass: its (A, B, C) per axis (gyro_filter); None for first order.
+        self._filter = None if sensors is None or int(sensors.gyro_lowpass_order) == 1 else \
+            gyro_filter(sensors.gyro_lowpass_hz, int(sensors.gyro_lowpass_order), dt)
+        per_axis = 1 if self._filter is None else self._filter[0].shape[0]
         self.imu, self.estimator, self.legs = params.imu, params.estimator, params.leg_sensors
         self.n_noise = N_NOISE if (self.imu is not None or self.legs is not None) else 0
         # The layout carried: [gyro filter 3] [accel filter 3] [bias 3, scale 3, accel bias 3, phases 2]
         # [world velocity 3, estimate 4, integral 3]; each block only where its section is.
         filtered = self.gyro_pole is not None
-        self._sizes = {"gyro": 3 if filtered else 0, "accel": 3 if filtered and self.estimator else 0,
+        self._sizes = {"gyro": 3 * per_axis if filtered else 0,
+                       "accel": 3 * per_axis if filtered and self.estimator else 0,
                        "imu": 11 if self.imu is not None else 0, "estimator": 10 if self.estimator else 0}
         self.n_state = sum(self._sizes.values())
 
@@ -118,12 +149,9 @@ class SensorChain:
                 accel = accel + accel_bias + imu.accel_noise_density * sample * noise[6:9]
         gyro_read, accel_read = omega, accel
         if self.gyro_pole is not None:  # a read returns the filter's output of the sample before
-            beta = self.gyro_pole
-            gyro_read = b["gyro"]
-            nexts["gyro"] = beta * b["gyro"] + (1 - beta) * omega
+            gyro_read, nexts["gyro"] = self._lowpass(b["gyro"], omega)
             if accel is not None:
-                accel_read = b["accel"]
-                nexts["accel"] = beta * b["accel"] + (1 - beta) * accel
+                accel_read, nexts["accel"] = self._lowpass(b["accel"], accel)
         quat_used = x[QUAT]
         if self.estimator is not None:  # the controller uses the estimate so far; this sample's readings update it
             quat_used = quat
@@ -138,6 +166,25 @@ class SensorChain:
         x_read = ca.vertcat(x[:QUAT.start], quat_used, theta, gyro_read, x[OMEGA_B.stop:])
         state_next = ca.vertcat(*[nexts[name] for name, size in self._sizes.items() if size])
         return x_read, state_next, gyro_read, quat_used
+
+    def _lowpass(self, state, signal_now):
+        """The low-pass on three axes: ``(read, state_next)``; the read is the output of the sample before."""
+        if self._filter is None:  # first order: g[k] = beta g[k-1] + (1 - beta) y[k-1]
+            beta = self.gyro_pole
+            return state, beta * state + (1 - beta) * signal_now
+        a, b, c = (ca.DM(m) for m in self._filter)
+        n = a.shape[0]
+        axes = [state[k * n:(k + 1) * n] for k in range(3)]
+        read = ca.vertcat(*[c @ s for s in axes])
+        return read, ca.vertcat(*[a @ s + b * signal_now[k] for k, s in enumerate(axes)])
+
+    def _settled(self, value: np.ndarray) -> np.ndarray:
+        """The low-pass's state (three axes) settled at a constant ``value``: read = value."""
+        if self._filter is None:
+            return value
+        a, b, _ = self._filter
+        unit = np.linalg.solve(np.eye(a.shape[0]) - a, b).ravel()  # the steady state per unit input
+        return np.concatenate([unit * v for v in value])
 
     def initial(self, x: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         """The state the first sample carries in from ``x``: the filters settled at the readings of ``x``
@@ -154,7 +201,8 @@ class SensorChain:
         rotation = np.asarray(ca.DM(quat_to_rotation(ca.DM(x[QUAT]))), dtype=float)
         omega = (1 + scale) * x[OMEGA_B] + bias
         accel = rotation.T @ np.array([0.0, 0.0, self.gravity]) + accel_bias
-        parts = {"gyro": omega, "accel": accel, "imu": np.concatenate([bias, scale, accel_bias, phases]),
+        parts = {"gyro": self._settled(omega), "accel": self._settled(accel),
+                 "imu": np.concatenate([bias, scale, accel_bias, phases]),
                  "estimator": np.concatenate([rotation @ x[V_B], x[QUAT], np.zeros(3)])}
         return np.concatenate([parts[name] for name, size in self._sizes.items() if size]) if self.n_state \
             else np.zeros(0)

@@ -459,7 +459,7 @@ def measured_plant(model, dt: float) -> control.StateSpace:
     b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
     sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
                      inputs=list(ACTUATORS), outputs=list(MEASUREMENTS), name="vehicle_at_actuators")
-    sampled = output_lowpass(control.c2d(sub, dt, "zoh"), [3, 4, 5], model.gyro_lowpass_hz)
+    sampled = output_lowpass(control.c2d(sub, dt, "zoh"), [3, 4, 5], model.gyro_lowpass_hz, model.gyro_lowpass_order)
     n = model.frame_periods(dt)
     if n > 1:
         check_single_rate(np.asarray(model.torque_map), "the loop at the actuators")

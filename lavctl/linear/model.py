@@ -61,6 +61,7 @@ from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
 from ..dynamics.servo import DEFAULT_SMOOTHING
 from ..hardware_sections import frame_periods
+from ..sensing import gyro_filter
 from .multirate import lift_plant
 
 __all__ = ["FRICTION_EPS", "LINEAR_POSE_ROLL_DEG", "OUTPUT_NAMES", "REDUCED_INDEX", "REDUCED_NAMES", "AnalysisPoint",
@@ -141,6 +142,8 @@ class LinearModel:
     gyro_lowpass_hz : float or None
         The gyro's low-pass (:class:`lavctl.params.Sensors`), which the sampled
         plants' rate outputs carry.
+    gyro_lowpass_order : int
+        Its order (1, or 2: a Butterworth; :func:`lavctl.sensing.gyro_filter`).
     servo_frame_hz : float or None
         The servos' PWM frame rate (:class:`lavctl.params.ServoPwm`): the sampled
         plants hold their inputs for a frame and are lifted to it
@@ -153,6 +156,7 @@ class LinearModel:
     delay_samples: int = 0
     gyro_lowpass_hz: float | None = None
     servo_frame_hz: float | None = None
+    gyro_lowpass_order: int = 1
 
     def __repr__(self) -> str:
         return (f"<LinearModel: {self.sys.ninputs} inputs, {self.sys.nstates} states, {self.sys.noutputs} outputs; "
@@ -180,7 +184,7 @@ class LinearModel:
                           outputs=[f"{axis}_rad", f"{axis}_rate_rad_s"], name=f"{axis}_plant")
         if not dt > 0:
             return siso
-        sampled = output_lowpass(control.c2d(siso, dt, "zoh"), [1], self.gyro_lowpass_hz)
+        sampled = output_lowpass(control.c2d(siso, dt, "zoh"), [1], self.gyro_lowpass_hz, self.gyro_lowpass_order)
         n = self.frame_periods(dt)
         if n > 1:
             check_single_rate(self.torque_map[:, k], f"the {axis} loop")
@@ -209,13 +213,16 @@ def check_single_rate(commands: np.ndarray, what: str) -> None:
                          "lavctl's linear loops do not model a loop of two rates yet (fly it instead)")
 
 
-def output_lowpass(sys: control.StateSpace, rows, cutoff_hz: float | None) -> control.StateSpace:
-    """``sys`` (sampled) with its outputs ``rows`` read through the gyro's first-order low-pass of
-    :class:`lavctl.params.Sensors`: ``g[k] = b g[k-1] + (1 - b) y[k-1]``, ``b = exp(-2 pi f dt)``; names kept."""
+def output_lowpass(sys: control.StateSpace, rows, cutoff_hz: float | None, order: int = 1) -> control.StateSpace:
+    """``sys`` (sampled) with its outputs ``rows`` read through the gyro's low-pass of
+    :class:`lavctl.params.Sensors` (first order: ``g[k] = b g[k-1] + (1 - b) y[k-1]``,
+    ``b = exp(-2 pi f dt)``; higher: :func:`lavctl.sensing.gyro_filter`, the flight's); names kept."""
     if cutoff_hz is None:
         return sys
     a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     rows = list(rows)
+    if order != 1:
+        return _output_filter(sys, (a, b, c, d), rows, gyro_filter(cutoff_hz, order, sys.dt))
     pole = math.exp(-2 * math.pi * cutoff_hz * sys.dt)
     n, m_rows = a.shape[0], len(rows)
     a2 = np.block([[a, np.zeros((n, m_rows))], [(1 - pole) * c[rows], pole * np.eye(m_rows)]])
@@ -226,6 +233,23 @@ def output_lowpass(sys: control.StateSpace, rows, cutoff_hz: float | None) -> co
         c2[r] = 0.0
         c2[r, n + k] = 1.0
         d2[r] = 0.0
+    return control.ss(a2, b2, c2, d2, sys.dt, inputs=sys.input_labels, outputs=sys.output_labels, name=sys.name)
+
+
+def _output_filter(sys, matrices, rows, filt) -> control.StateSpace:
+    """``sys`` with each of ``rows`` read through the strictly proper filter ``filt = (Af, Bf, Cf)``."""
+    a, b, c, d = matrices
+    af, bf, cf = filt
+    n, nf = a.shape[0], af.shape[0]
+    total = n + nf * len(rows)
+    a2, b2 = np.zeros((total, total)), np.zeros((total, b.shape[1]))
+    a2[:n, :n], b2[:n] = a, b
+    c2, d2 = np.hstack([c, np.zeros((c.shape[0], total - n))]), d.copy()
+    for k, r in enumerate(rows):  # the filter's states take the row's output; the row reads the filter
+        s = slice(n + k * nf, n + (k + 1) * nf)
+        a2[s, :n], a2[s, s], b2[s] = bf @ c[[r]], af, bf @ d[[r]]
+        c2[r], d2[r] = 0.0, 0.0
+        c2[r, s] = cf.ravel()
     return control.ss(a2, b2, c2, d2, sys.dt, inputs=sys.input_labels, outputs=sys.output_labels, name=sys.name)
 
 
@@ -355,7 +379,8 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
                      outputs=list(OUTPUT_NAMES), name="vehicle")
     timing, sensors, pwm = vehicle.params.timing, vehicle.params.sensors, vehicle.params.servo_pwm
     return LinearModel(sys, op, torque_map(vehicle, op, allocation), 0 if timing is None else timing.delay_samples,
-                       None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate)
+                       None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate,
+                       1 if sensors is None else int(sensors.gyro_lowpass_order))
 
 
 def reduced_rates(plant) -> ca.Function:
