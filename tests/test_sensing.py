@@ -204,3 +204,27 @@ def test_the_hardware_models_yaw_estimate_drifts_by_its_gyro_bias():
              for r in (loop.fly(np.radians(TABLE4[k]), 30.0) for k in (1, 2, 3, 4, 7, 8))]
     assert max(drift) == pytest.approx(2.1, abs=0.05)
     assert min(drift) > 1.8
+
+
+def test_the_imus_noise_wakes_table3s_unstable_roll_on_the_hardware_model(tmp_path):
+    """Pattern 1 (pitch only) on the hardware model: without the [imu] section nothing moves the roll axis
+    (the vehicle is symmetric), and Table 3's roll, unstable in the linear loop, sleeps; with it, the noise
+    wakes it and the roll servos sit at their supply most of the last 5 s, their references swinging tens
+    of degrees (docs/model-file.md: 97 %, 41 deg std)."""
+    import lavctl
+    from lavctl.model_files import builtin_dir
+
+    text = (builtin_dir() / "prototype-hardware.toml").read_text(encoding="utf-8")
+    quiet = tmp_path / "quiet.toml"
+    quiet.write_text(text.split("\n[imu]\n")[0] + "\n", encoding="utf-8")  # [imu] and after cut
+    for path, noisy in ((quiet, False), (None, True)):
+        vehicle = lavctl.load_vehicle(path or "prototype-hardware")
+        assert (vehicle.params.imu is not None) == noisy
+        r = ClosedLoop(vehicle).fly(np.radians(TABLE4[1]), 10.0)
+        tail = slice(-5000, None)
+        at_supply = np.mean(np.abs(r.servo_voltage[tail, 4:]) >= 0.999 * vehicle.params.servo.roll.supply_voltage)
+        swing = float(np.degrees(np.mean(np.std(r.theta_ref[tail, 4:], axis=0))))
+        if noisy:
+            assert at_supply > 0.9 and swing > 30
+        else:
+            assert at_supply == 0 and swing < 1e-6
