@@ -380,6 +380,7 @@ MODEL_RANGES: dict[str, Range] = {
     "estimator.ki": Range(0, 100, "1/s^2", _UNIT_SLIP),
     "leg_sensors.noise": Range(0, 5, "deg", "a potentiometer noisier than 5 deg is broken"),
     "leg_sensors.quantization": Range(0, 5, "deg", "an 8-bit converter over 270 deg steps 1.05 deg"),
+    "esc.lag": Range(1e-5, 1, "s", "a speed controller slower than a second is no rotorcraft's"),
     "timing.computation_delay": Range(0, 100, "", "a tenth of a second at 1 kHz; more is no flight controller"),
     "allocation.*_weight": Range(0, 1e6, "1/rad^2", "the allocation's weights per rad^2 of joint angle (default "
                                  "1 and 0.1); beyond 1e6 one term swamps the other's rounding"),

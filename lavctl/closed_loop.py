@@ -33,7 +33,7 @@ from .controllers.attitude import attitude_pry, attitude_rates_pry
 from .controllers.sampled import N_GAINS, build_controller, gain_vector
 from .dynamics.cog import build_mass_properties
 from .dynamics.mechanics import check_stop_step
-from .dynamics.plant import N_INPUTS, N_STATES, OMEGA_B, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
+from .dynamics.plant import N_INPUTS, N_STATES, OMEGA_B, PSI, QUAT, STATE_NAMES, THETA, THETA_DOT, build_plant
 from .dynamics.rotor import speed_controller_voltage, trim as rotor_trim
 from .dynamics.tunable import TUNABLE_PARAMETERS, nominal_value, symbolic_params, value_vector, with_values
 from .dynamics.servo import pd_voltage
@@ -246,7 +246,8 @@ class ClosedLoop:
         rates_prev = carried[N_STATES + 24:N_CARRIED]
         queue = carried[N_CARRIED:N_CARRIED + n_queue]
         sensed = carried[N_CARRIED + n_queue:N_CARRIED + n_queue + self.sensing.n_state]
-        frame = carried[N_CARRIED + n_queue + self.sensing.n_state:]
+        frame = carried[N_CARRIED + n_queue + self.sensing.n_state:self.n_carried - self._n_esc]
+        esc = carried[self.n_carried - self._n_esc:]
         x = apply_stops(self.plant, carried[:N_STATES], stop, fixed)
         ref = ca.SX.sym("ref", 3)
         gain_in = [ca.SX.sym("gains", N_GAINS)] if self.tunable_gains else []
@@ -255,6 +256,7 @@ class ClosedLoop:
                                                                                     rates_prev, *gain_in)
         # What the servos and rotors are sent now: the oldest in the delay's queue, through the servos' frames.
         applied, frame_next = self._servo_link(queue[:N_INPUTS] if self.delay_samples else u, frame)
+        applied, esc_next = self._esc_link(applied, esc)
         x_next, stop_next, fixed_next = advance(x, fixed, applied)
         theta = ca.reshape(x[7:15], 4, 2).T  # rows yaw, roll (x holds yaw x 4, then roll x 4)
         # The CoG and voltages logged are the plant's, as it is.
@@ -266,7 +268,8 @@ class ClosedLoop:
         diag = ca.vertcat(x, u, att, rates, torque, g_ref, cog, volts, g_alloc, failed, rotor_volts, *sensed_log)
         self.n_diag = diag.shape[0]
         carried_next = ca.vertcat(x_next, stop_next, fixed_next, u[:8], rates_f,
-                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *sensed_next, *frame_next)
+                                  *([queue[N_INPUTS:], u] if self.delay_samples else []), *sensed_next, *frame_next,
+                                  *esc_next)
         loop = ca.Function("lavctl_closed_loop", [carried, ref, *gain_in, *plant_in, *noise_in], [carried_next, diag],
                            ["carried", "ref", *(["gains"] if gain_in else []), *(["plant"] if plant_in else []),
                             *(["noise"] if noise_in else [])], ["carried_next", "y"], {"cse": True})
@@ -298,7 +301,9 @@ class ClosedLoop:
         self.servo_pwm = params.servo_pwm
         self.frame_periods = 1 if self.servo_pwm is None else self._frame_periods(params)
         n_frame = N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0
-        self.n_carried = N_CARRIED + n_queue + self.sensing.n_state + n_frame
+        self.esc = params.esc
+        self._n_esc = 0 if self.esc is None else 2
+        self.n_carried = N_CARRIED + n_queue + self.sensing.n_state + n_frame + self._n_esc
         return n_queue
 
     def _read_sensors(self, x, sensed):
@@ -321,6 +326,15 @@ class ClosedLoop:
             return params.servo_pwm.frame_periods(self.dt)
         except ValueError as exc:
             raise ModelFileError(params.path, "servo_pwm.frame_rate", str(exc)) from None
+
+    def _esc_link(self, commands, esc):
+        """The rotors' speed references as their speed controllers act on them (:class:`lavctl.params.Esc`):
+        ``e[k] = c e[k-1] + (1 - c) r[k]``; and the lag's state carried on."""
+        if self.esc is None:
+            return commands, []
+        c = self.esc.pole(self.dt)
+        lagged = c * esc + (1 - c) * commands[N_SERVO_COMMANDS:]
+        return ca.vertcat(commands[:N_SERVO_COMMANDS], lagged), [lagged]
 
     def _servo_link(self, commands, frame):
         """The servos' references as sent (:class:`lavctl.params.ServoPwm`) and the frame state carried on.
@@ -701,12 +715,14 @@ class ClosedLoop:
         """What the first sample carries in from ``x``: nothing to stop, joints with a zero rate at rest, the
         allocation's warm start the legs' pose, the derivative filters settled at the initial rates, the
         delay's queue (if any) full of the commands that hold the hover (those for a zero reference), the
-        gyro's filter (if any) settled at the initial body rates, and the servos' frame (if any) to start."""
+        gyro's filter (if any) settled at the initial body rates, the servos' frame (if any) to start, and the
+        speed controllers' lag (if any) settled at the rotors' initial speeds."""
         rates0 = np.asarray(self._rates(x)).ravel()
         carried = np.concatenate([x, np.zeros(8), (x[THETA_DOT] == 0).astype(float), x[THETA], rates0])
         sensed = self.sensing.initial(x, rng)  # the filters settled, the flight's draws, the estimate
         # The servos' frame (if any): the first sample starts one, so what is held before it is never sent.
-        tail = np.concatenate([sensed, np.zeros(N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0)])
+        tail = np.concatenate([sensed, np.zeros(N_SERVO_COMMANDS + 1 if self.frame_periods > 1 else 0),
+                               x[PSI] if self.esc is not None else np.zeros(0)])  # the lag settled at the speeds
         if not self.delay_samples:
             return np.concatenate([carried, tail])
         probe = np.concatenate([carried, np.zeros(self.delay_samples * N_INPUTS), tail])

@@ -2,19 +2,20 @@
 
 Each class is one optional section of a model file (``[aero]``, ``[stops]``,
 ``[timing]``, ``[sensors]``, ``[servo_pwm]``, ``[imu]``, ``[estimator]``,
-``[leg_sensors]``); a file without it leaves out what it describes, which is the
+``[leg_sensors]``, ``[esc]``); a file without it leaves out what it describes, which is the
 paper's loop. :func:`lavctl.params.load_params` reads them
 as it reads the others (every key required, with its unit and source).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .fields import param as _param
 
-__all__ = ["Aero", "Stops", "Timing", "Sensors", "ServoPwm", "Imu", "Estimator", "LegSensors", "FRAME_RATE_TOLERANCE",
-           "frame_periods"]
+__all__ = ["Aero", "Stops", "Timing", "Sensors", "ServoPwm", "Imu", "Estimator", "LegSensors", "Esc",
+           "FRAME_RATE_TOLERANCE", "frame_periods"]
 
 #: How far from a whole number of control periods a servo frame may be (333 Hz at 1 kHz: 0.1 %).
 FRAME_RATE_TOLERANCE = 0.01
@@ -177,3 +178,21 @@ class LegSensors:
 
     noise: float = _param("angle", "nonnegative", "std of each reading's noise, rad")
     quantization: float = _param("angle", "nonnegative", "step of the converter, rad (0: none)")
+
+
+@dataclass(frozen=True)
+class Esc:
+    """The rotors' speed controllers' command input (optional ``[esc]`` section; the paper's act at once).
+
+    ``lag``: a first-order lag, time constant ``lag`` s, between the speed reference the
+    flight software sends and the one Eq. 7's speed loop acts on, sampled as
+    ``e[k] = c e[k-1] + (1 - c) r[k]``, ``c = exp(-dt / lag)``: how a speed controller's
+    input filtering, or the hold of its PWM frame at its mean delay (half the frame), enters.
+    The sampled linear loops carry the same filter on the rotors' inputs.
+    """
+
+    lag: float = _param("time", "positive", "time constant of the speed reference's lag, s")
+
+    def pole(self, dt: float) -> float:
+        """``c = exp(-dt / lag)`` at the control period ``dt`` s."""
+        return math.exp(-dt / self.lag)

@@ -29,7 +29,7 @@ from typing import Any, get_type_hints
 
 from . import units
 from .fields import param as _param
-from .hardware_sections import Aero, Estimator, Imu, LegSensors, Sensors, ServoPwm, Stops, Timing
+from .hardware_sections import Aero, Esc, Estimator, Imu, LegSensors, Sensors, ServoPwm, Stops, Timing
 from .bounds import GAIN_RANGES, model_value_problem, number_problem
 from .conventions import AXES
 from .errors import LavctlError, ModelFileError
@@ -37,9 +37,8 @@ from .plausibility import warn_implausible
 from .model_files import with_base
 from .strict_toml import read_toml, show_key, suggest
 
-__all__ = ["Aero", "Estimator", "Imu", "LegSensors", "Sensors", "ServoPwm", "Stops", "Timing", "Environment", "Body",
-           "Link", "Leg", "Servo",
-           "RotorPlacement", "Rotor",
+__all__ = ["Aero", "Esc", "Estimator", "Imu", "LegSensors", "Sensors", "ServoPwm", "Stops", "Timing", "Environment",
+           "Body", "Link", "Leg", "Servo", "RotorPlacement", "Rotor",
            "AxisGains", "Gains", "ServoPair",
            "ParameterRecord", "VehicleParams", "OPTIONAL_SECTIONS", "GAIN_KEYS", "load_gains", "gains_to_toml",
            "write_gains", "load_params", "write_params"]
@@ -357,6 +356,9 @@ class VehicleParams:
     servo_pwm : ServoPwm or None
         The servos' command frames (the optional ``[servo_pwm]`` section); None: the
         servos take every sample's reference, as in the paper.
+    esc : Esc or None
+        The speed controllers' input lag (the optional ``[esc]`` section); None: Eq. 7 acts on
+        the reference sent, as in the paper.
     imu, estimator, leg_sensors : Imu, Estimator, LegSensors or None
         The sensors' errors, the attitude estimator and the leg angles' readings (the
         optional ``[imu]``, ``[estimator]``, ``[leg_sensors]`` sections); None: true
@@ -385,6 +387,7 @@ class VehicleParams:
     imu: Imu | None = None
     estimator: Estimator | None = None
     leg_sensors: LegSensors | None = None
+    esc: Esc | None = None
 
     @property
     def total_mass(self) -> float:
@@ -439,6 +442,7 @@ OPTIONAL_SECTIONS: dict[str, type] = {
     "imu": Imu,
     "estimator": Estimator,
     "leg_sensors": LegSensors,
+    "esc": Esc,
 }
 _ENTRY_KEYS = ("value", "unit", "source")
 #: Optional keys of an entry, written by a fit (:attr:`ParameterRecord.uncertainty`): each a check and its words.

@@ -4,10 +4,10 @@ On the hardware model the tuned roll (kp 0.109, kd 0.176, tf 0.167 s) keeps a ga
 186.6 rad/s (30 Hz): the roll servos' reaction on the body, the path the issue names. Flown with its gains
 scaled 1 dB below and above that margin (a 2 deg roll step, 6 s), with the servos' Coulomb and Stribeck
 friction taken out (a1 = a2 = 0, the smooth friction the linear model stands on): 1 dB below, the 20-40 Hz
-ringing the step starts dies away (to 0.0016 deg/s peak to peak from 55); 1 dB above, it holds at a cycle
-of about 19 deg/s. With the friction in, the servo sticks through the cycle's small swings, and the ringing
-still dies 10 dB above the margin (41 to 14 deg/s; at +15 dB it holds): the margin is the smooth loop's, and
-the friction's stick adds to it.
+ringing the step starts dies away to the IMU noise's floor (to 1.3 deg/s peak to peak from 55); 1 dB
+above, it holds at a cycle of about 20 deg/s. With the friction in, the servo sticks through the cycle's
+small swings, and the ringing still dies 10 dB above the margin (43 to 15 deg/s; at +15 dB it holds): the
+margin is the smooth loop's, and the friction's stick adds to it.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def test_the_smooth_loop_starts_a_cycle_within_one_db_of_the_margin(hardware):
     vehicle, margins, loop = hardware
     smooth = with_values(vehicle.params, {f"servo.{s}.{a}": 0.0 for s in ("yaw", "roll") for a in ("a1", "a2")})
     first, last = _ringing(loop, vehicle, margins.gain_margin * 10 ** (-1 / 20), smooth)
-    assert last < 0.01 * first  # it dies
+    assert last < 0.1 * first  # it dies, to the noise's floor
     first, last = _ringing(loop, vehicle, margins.gain_margin * 10 ** (1 / 20), smooth)
     assert last > 0.2 * first  # it holds
 

@@ -81,7 +81,7 @@ from ..conventions import AXES, GYRO_NOISE_DENSITY_DEG_S, JOINT_NAMES, ROTORS
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
 from .multirate import lift_controller, lift_plant
-from .model import check_single_rate, input_delay, output_lowpass
+from .model import check_single_rate, input_delay, input_lag, output_lowpass
 
 __all__ = [
     "ACTUATORS", "ACTUATOR_INPUTS", "MEASUREMENTS", "GYRO_NOISE_DENSITY_DEG_S", "ChannelMargins", "DiskMargin",
@@ -459,7 +459,10 @@ def measured_plant(model, dt: float) -> control.StateSpace:
     b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
     sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
                      inputs=list(ACTUATORS), outputs=list(MEASUREMENTS), name="vehicle_at_actuators")
-    sampled = output_lowpass(control.c2d(sub, dt, "zoh"), [3, 4, 5], model.gyro_lowpass_hz, model.gyro_lowpass_order)
+    sampled = control.c2d(sub, dt, "zoh")
+    if model.esc_lag_s is not None:  # the rotors' inputs (the last two) through the speed controllers' lag
+        sampled = input_lag(sampled, [8, 9], math.exp(-dt / model.esc_lag_s))
+    sampled = output_lowpass(sampled, [3, 4, 5], model.gyro_lowpass_hz, model.gyro_lowpass_order)
     n = model.frame_periods(dt)
     if n > 1:
         check_single_rate(np.asarray(model.torque_map), "the loop at the actuators")

@@ -67,7 +67,7 @@ from .multirate import lift_plant
 __all__ = ["FRICTION_EPS", "LINEAR_POSE_ROLL_DEG", "OUTPUT_NAMES", "REDUCED_INDEX", "REDUCED_NAMES", "AnalysisPoint",
            "LinearModel", "OperatingPoint", "allocation_jacobian", "analysis_allocation", "analysis_point",
            "hover_operating_point", "linear_plant", "linear_pose", "linearize", "reduced_rates", "torque_map",
-           "check_single_rate", "input_delay", "output_lowpass"]
+           "check_single_rate", "input_delay", "input_lag", "output_lowpass"]
 
 #: Roll joints' angle at the linearization pose, deg below level (see the module docstring).
 LINEAR_POSE_ROLL_DEG = 30.0
@@ -144,6 +144,9 @@ class LinearModel:
         plants' rate outputs carry.
     gyro_lowpass_order : int
         Its order (1, or 2: a Butterworth; :func:`lavctl.sensing.gyro_filter`).
+    esc_lag_s : float or None
+        The speed controllers' input lag (:class:`lavctl.params.Esc`), which the sampled
+        plants' rotor inputs carry.
     servo_frame_hz : float or None
         The servos' PWM frame rate (:class:`lavctl.params.ServoPwm`): the sampled
         plants hold their inputs for a frame and are lifted to it
@@ -157,6 +160,7 @@ class LinearModel:
     gyro_lowpass_hz: float | None = None
     servo_frame_hz: float | None = None
     gyro_lowpass_order: int = 1
+    esc_lag_s: float | None = None
 
     def __repr__(self) -> str:
         return (f"<LinearModel: {self.sys.ninputs} inputs, {self.sys.nstates} states, {self.sys.noutputs} outputs; "
@@ -184,11 +188,24 @@ class LinearModel:
                           outputs=[f"{axis}_rad", f"{axis}_rate_rad_s"], name=f"{axis}_plant")
         if not dt > 0:
             return siso
-        sampled = output_lowpass(control.c2d(siso, dt, "zoh"), [1], self.gyro_lowpass_hz, self.gyro_lowpass_order)
+        sampled = self._rotors_lagged(s, k, siso, dt)
+        sampled = output_lowpass(sampled, [1], self.gyro_lowpass_hz, self.gyro_lowpass_order)
         n = self.frame_periods(dt)
         if n > 1:
             check_single_rate(self.torque_map[:, k], f"the {axis} loop")
         return lift_plant(input_delay(sampled, self.delay_samples), n)
+
+    def _rotors_lagged(self, s, k: int, siso: control.StateSpace, dt: float) -> control.StateSpace:
+        """The sampled axis plant, its rotors' share of the torque through the speed controllers' lag."""
+        column = np.asarray(self.torque_map[:, k])
+        if self.esc_lag_s is None or not np.any(column[16:] != 0):
+            return control.c2d(siso, dt, "zoh")
+        servo, rotor = column.copy(), column.copy()
+        servo[16:], rotor[:16] = 0.0, 0.0
+        two = control.ss(s.A, np.asarray(s.B) @ np.column_stack([servo, rotor]), siso.C, np.zeros((2, 2)))
+        lagged = input_lag(control.c2d(two, dt, "zoh"), [1], math.exp(-dt / self.esc_lag_s))
+        return control.ss(lagged.A, lagged.B @ np.ones((2, 1)), lagged.C, lagged.D @ np.ones((2, 1)), dt,
+                          inputs=siso.input_labels, outputs=siso.output_labels, name=siso.name)
 
     def frame_periods(self, dt: float = 1e-3) -> int:
         """Control periods per servo frame at the period ``dt`` s (1: no frames)."""
@@ -250,6 +267,24 @@ def _output_filter(sys, matrices, rows, filt) -> control.StateSpace:
         a2[s, :n], a2[s, s], b2[s] = bf @ c[[r]], af, bf @ d[[r]]
         c2[r], d2[r] = 0.0, 0.0
         c2[r, s] = cf.ravel()
+    return control.ss(a2, b2, c2, d2, sys.dt, inputs=sys.input_labels, outputs=sys.output_labels, name=sys.name)
+
+
+def input_lag(sys: control.StateSpace, columns, pole: float) -> control.StateSpace:
+    """``sys`` (sampled) with its inputs ``columns`` through ``e[k] = c e[k-1] + (1 - c) u[k]`` (``c = pole``):
+    the speed controllers' lag of :class:`lavctl.params.Esc`, proper (this sample's command enters); names kept."""
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    columns = list(columns)
+    n, m = a.shape[0], len(columns)
+    bl, dl = b[:, columns], d[:, columns]
+    # The plant takes u_eff = pole e + (1 - pole) u on those columns; e carries u_eff.
+    a2 = np.block([[a, pole * bl], [np.zeros((m, n)), pole * np.eye(m)]])
+    b2 = np.vstack([b, np.zeros((m, b.shape[1]))])
+    b2[:n, columns] = (1 - pole) * bl
+    b2[n + np.arange(m), columns] = 1 - pole
+    c2 = np.hstack([c, pole * dl])
+    d2 = d.copy()
+    d2[:, columns] = (1 - pole) * dl
     return control.ss(a2, b2, c2, d2, sys.dt, inputs=sys.input_labels, outputs=sys.output_labels, name=sys.name)
 
 
@@ -380,7 +415,8 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
     timing, sensors, pwm = vehicle.params.timing, vehicle.params.sensors, vehicle.params.servo_pwm
     return LinearModel(sys, op, torque_map(vehicle, op, allocation), 0 if timing is None else timing.delay_samples,
                        None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate,
-                       1 if sensors is None else int(sensors.gyro_lowpass_order))
+                       1 if sensors is None else int(sensors.gyro_lowpass_order),
+                       None if vehicle.params.esc is None else vehicle.params.esc.lag)
 
 
 def reduced_rates(plant) -> ca.Function:
