@@ -228,3 +228,15 @@ def test_the_imus_noise_wakes_table3s_unstable_roll_on_the_hardware_model(tmp_pa
             assert at_supply > 0.9 and swing > 30
         else:
             assert at_supply == 0 and swing < 1e-6
+
+
+def test_a_batch_flies_each_seed_as_fly_does(noisy_loop):
+    """fly_batch with seeds flies, bit for bit, what fly flies with each (the chunk's noise drawn per flight)."""
+    ref = np.radians(TABLE4[2])
+    batch = noisy_loop.fly_batch([ref, ref], 1.2, seeds=[7, 8])
+    for seed, r in zip((7, 8), batch):
+        alone = noisy_loop.fly(ref, 1.2, seed=seed)
+        assert np.array_equal(r.states, alone.states) and np.array_equal(r.gyro, alone.gyro)
+    assert not np.array_equal(batch[0].states, batch[1].states)
+    with pytest.raises(ValueError, match="one seed per flight"):
+        noisy_loop.fly_batch([ref, ref], 0.1, seeds=[1])
