@@ -1,13 +1,13 @@
 """The printed gain margin against the nonlinear flight, the gains scaled in flight (issue 27).
 
-On the hardware model the tuned roll (kp 0.109, kd 0.176, tf 0.167 s) keeps a gain margin of 5.90 dB, at
-186.6 rad/s (30 Hz): the roll servos' reaction on the body, the path the issue names. Flown with its gains
-scaled 1 dB below and above that margin (a 2 deg roll step, 6 s), with the servos' Coulomb and Stribeck
-friction taken out (a1 = a2 = 0, the smooth friction the linear model stands on): 1 dB below, the 20-40 Hz
-ringing the step starts dies away to the IMU noise's floor (to 1.3 deg/s peak to peak from 55); 1 dB
-above, it holds at a cycle of about 20 deg/s. With the friction in, the servo sticks through the cycle's
-small swings, and the ringing still dies 10 dB above the margin (43 to 15 deg/s; at +15 dB it holds): the
-margin is the smooth loop's, and the friction's stick adds to it.
+On the hardware model the tuned roll (kp 0.109, kd 0.176, tf 0.167 s) keeps a gain margin of 5.35 dB, at 180.8
+rad/s (29 Hz): the roll servos' reaction on the body, the path the issue names. Flown with its gains scaled 1
+dB below and above that margin (a 2 deg roll step, 6 s), with the servos' Coulomb and Stribeck friction taken
+out (a1 = a2 = 0, the smooth friction the linear model stands on): 1 dB below, the 20-40 Hz ringing the step
+starts dies away to the IMU noise's floor (to 0.54 deg/s peak to peak from 55; 0.61 at 0.5 dB below); 0.5 dB
+above it has grown to 4.4 and 1 dB above it holds at a cycle of about 17 deg/s. With the friction in, the
+servo sticks through the cycle's small swings, and the ringing still dies 10 dB above the margin (43 to 14
+deg/s; at +15 dB it holds): the margin is the smooth loop's, and the friction's stick adds to it.
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ def _ringing(loop, vehicle, scale, params=None):
 
 def test_the_tuned_rolls_margin_on_the_hardware_model_is_the_servo_reaction_paths(hardware):
     _, margins, _ = hardware
-    assert margins.stable and margins.gain_margin_db == pytest.approx(5.90, abs=0.01)
-    assert margins.gain_margin_rad_s == pytest.approx(186.6, rel=0.01)
+    assert margins.stable and margins.gain_margin_db == pytest.approx(5.35, abs=0.01)
+    assert margins.gain_margin_rad_s == pytest.approx(180.8, rel=0.01)
 
 
 def test_the_smooth_loop_starts_a_cycle_within_one_db_of_the_margin(hardware):

@@ -10,6 +10,8 @@ The modules, in the order the data flows:
   (or continuous) SISO loop, on its minimal realisation.
 * :mod:`~lavctl.linear.multirate`: the servos' command frames, the loops
   lifted to them (exact), and the periodic loop's own check.
+* :mod:`~lavctl.linear.estimator_loop`: the attitude estimator in the loops
+  (the controller reads the estimate).
 * :mod:`~lavctl.linear.axis_loops`: one attitude axis closed by Eq. 18's PD
   (and an optional rate filter), its margins, poles, zeros and step.
 * :mod:`~lavctl.linear.actuators`: the whole loop broken at each actuator,

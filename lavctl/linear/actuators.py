@@ -80,6 +80,7 @@ from scipy import linalg
 from ..conventions import AXES, GYRO_NOISE_DENSITY_DEG_S, JOINT_NAMES, ROTORS
 from ..fileio import finite_or_none
 from .margins import MARGINAL_RATE, LoopMargins, loop_margins
+from .estimator_loop import with_estimator
 from .multirate import lift_controller, lift_plant
 from .model import check_single_rate, input_delay, input_lag, output_lowpass
 
@@ -449,6 +450,9 @@ def measured_plant(model, dt: float) -> control.StateSpace:
     no drag feeds them back) are removed first, by the structure of the exact Jacobians."""
     s = model.sys
     a, c = np.asarray(s.A), np.asarray(s.C)
+    estimated = model.estimator is not None
+    if estimated:  # the accelerometer's x and y, which the estimator's pitch and roll errors read
+        c = np.vstack([c, np.asarray(model.force_c)[:2]])
     seen = np.any(c != 0, axis=0)
     while True:  # states that feed, through A, a state the outputs see
         grown = seen | np.any(a[seen] != 0, axis=0)
@@ -457,12 +461,16 @@ def measured_plant(model, dt: float) -> control.StateSpace:
         seen = grown
     keep = np.flatnonzero(seen)
     b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
+    names = list(MEASUREMENTS) + (["specific_force_x", "specific_force_y"] if estimated else [])
     sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
-                     inputs=list(ACTUATORS), outputs=list(MEASUREMENTS), name="vehicle_at_actuators")
+                     inputs=list(ACTUATORS), outputs=names, name="vehicle_at_actuators")
     sampled = control.c2d(sub, dt, "zoh")
     if model.esc_lag_s is not None:  # the rotors' inputs (the last two) through the speed controllers' lag
         sampled = input_lag(sampled, [8, 9], math.exp(-dt / model.esc_lag_s))
-    sampled = output_lowpass(sampled, [3, 4, 5], model.gyro_lowpass_hz, model.gyro_lowpass_order)
+    sampled = output_lowpass(sampled, [3, 4, 5, 6, 7] if estimated else [3, 4, 5], model.gyro_lowpass_hz,
+                             model.gyro_lowpass_order)
+    if estimated:  # the angles read are the estimator's (lavctl.linear.estimator_loop)
+        sampled = with_estimator(sampled, AXES, [0, 1, 2], [3, 4, 5], [6, 7, None], *model.estimator, model.gravity)
     n = model.frame_periods(dt)
     if n > 1:
         check_single_rate(np.asarray(model.torque_map), "the loop at the actuators")

@@ -60,8 +60,10 @@ from ..controllers.reference_cog import reference_cog, rotor_speeds_for, thrust_
 from ..conventions import AXES
 from ..dynamics.plant import INPUT_NAMES, N_STATES, STATE_NAMES, build_plant
 from ..dynamics.servo import DEFAULT_SMOOTHING
+from ..dynamics.spatial import quat_to_rotation
 from ..hardware_sections import frame_periods
 from ..sensing import gyro_filter
+from .estimator_loop import ESTIMATED_AXES, with_estimator
 from .multirate import lift_plant
 
 __all__ = ["FRICTION_EPS", "LINEAR_POSE_ROLL_DEG", "OUTPUT_NAMES", "REDUCED_INDEX", "REDUCED_NAMES", "AnalysisPoint",
@@ -147,6 +149,14 @@ class LinearModel:
     esc_lag_s : float or None
         The speed controllers' input lag (:class:`lavctl.params.Esc`), which the sampled
         plants' rotor inputs carry.
+    force_c, force_d : ndarray or None
+        The specific force at the base's reference point in body axes (3 rows), m/s^2,
+        over the states and inputs: what the accelerometer reads (:mod:`lavctl.sensing`).
+    estimator : (float, float) or None
+        The attitude estimator's ``(kp, ki)`` (:class:`lavctl.params.Estimator`): the sampled
+        plants' angles are then its estimates (:mod:`lavctl.linear.estimator_loop`).
+    gravity : float
+        m/s^2, for the estimator's accelerometer direction.
     servo_frame_hz : float or None
         The servos' PWM frame rate (:class:`lavctl.params.ServoPwm`): the sampled
         plants hold their inputs for a frame and are lifted to it
@@ -161,6 +171,10 @@ class LinearModel:
     servo_frame_hz: float | None = None
     gyro_lowpass_order: int = 1
     esc_lag_s: float | None = None
+    force_c: np.ndarray | None = None
+    force_d: np.ndarray | None = None
+    estimator: tuple | None = None
+    gravity: float = 9.81
 
     def __repr__(self) -> str:
         return (f"<LinearModel: {self.sys.ninputs} inputs, {self.sys.nstates} states, {self.sys.noutputs} outputs; "
@@ -188,8 +202,17 @@ class LinearModel:
                           outputs=[f"{axis}_rad", f"{axis}_rate_rad_s"], name=f"{axis}_plant")
         if not dt > 0:
             return siso
+        force = ESTIMATED_AXES[axis][0] if self.estimator is not None else None
+        if force is not None:  # the accelerometer's component the estimator's error reads, beside them
+            siso = control.ss(s.A, b, np.vstack([s.C[[k, 3 + k], :], self.force_c[[force]]]), np.zeros((3, 1)),
+                              inputs=siso.input_labels, outputs=[*siso.output_labels, "specific_force"],
+                              name=siso.name)
         sampled = self._rotors_lagged(s, k, siso, dt)
-        sampled = output_lowpass(sampled, [1], self.gyro_lowpass_hz, self.gyro_lowpass_order)
+        sampled = output_lowpass(sampled, [1] if force is None else [1, 2], self.gyro_lowpass_hz,
+                                 self.gyro_lowpass_order)
+        if self.estimator is not None:
+            sampled = with_estimator(sampled, [axis], [0], [1], [None if force is None else 2], *self.estimator,
+                                     self.gravity)
         n = self.frame_periods(dt)
         if n > 1:
             check_single_rate(self.torque_map[:, k], f"the {axis} loop")
@@ -407,16 +430,23 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
     xdot = plant.rates_smooth(x, u)
     f = xdot[list(REDUCED_INDEX)]
     y = ca.vertcat(attitude_pry(x[3:7]), attitude_rates_pry(x[3:7], x[15:18]))
-    jac = ca.Function("lin", [xr, u], [ca.jacobian(f, xr), ca.jacobian(f, u), ca.jacobian(y, xr), ca.jacobian(y, u)])
+    # The accelerometer's specific force at the base's point, body axes: dv_b/dt + omega x v_b + R^T g e_z.
+    omega_b, v_b = x[15:18], x[18:21]
+    up = ca.vertcat(0, 0, params.environment.gravity)
+    force = xdot[18:21] + ca.cross(omega_b, v_b) + quat_to_rotation(x[3:7]).T @ up
+    jac = ca.Function("lin", [xr, u], [ca.jacobian(f, xr), ca.jacobian(f, u), ca.jacobian(y, xr), ca.jacobian(y, u),
+                                       ca.jacobian(force, xr), ca.jacobian(force, u)])
     x0r = op.x[list(REDUCED_INDEX)]
-    a, b, c, d = (np.asarray(m) for m in jac(x0r, op.u))
+    a, b, c, d, force_c, force_d = (np.asarray(m) for m in jac(x0r, op.u))
     sys = control.ss(a, b, c, d, states=list(REDUCED_NAMES), inputs=list(INPUT_NAMES),
                      outputs=list(OUTPUT_NAMES), name="vehicle")
     timing, sensors, pwm = vehicle.params.timing, vehicle.params.sensors, vehicle.params.servo_pwm
     return LinearModel(sys, op, torque_map(vehicle, op, allocation), 0 if timing is None else timing.delay_samples,
                        None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate,
                        1 if sensors is None else int(sensors.gyro_lowpass_order),
-                       None if vehicle.params.esc is None else vehicle.params.esc.lag)
+                       None if vehicle.params.esc is None else vehicle.params.esc.lag, force_c, force_d,
+                       None if params.estimator is None else (params.estimator.kp, params.estimator.ki),
+                       params.environment.gravity)
 
 
 def reduced_rates(plant) -> ca.Function:
