@@ -453,13 +453,7 @@ def measured_plant(model, dt: float) -> control.StateSpace:
     estimated = model.estimator is not None
     if estimated:  # the accelerometer's x and y, which the estimator's pitch and roll errors read
         c = np.vstack([c, np.asarray(model.force_c)[:2]])
-    seen = np.any(c != 0, axis=0)
-    while True:  # states that feed, through A, a state the outputs see
-        grown = seen | np.any(a[seen] != 0, axis=0)
-        if np.array_equal(grown, seen):
-            break
-        seen = grown
-    keep = np.flatnonzero(seen)
+    keep = _seen_states(a, c)
     b = np.asarray(s.B)[np.ix_(keep, list(ACTUATOR_INPUTS))]
     names = list(MEASUREMENTS) + (["specific_force_x", "specific_force_y"] if estimated else [])
     sub = control.ss(a[np.ix_(keep, keep)], b, c[:, keep], np.zeros((c.shape[0], len(ACTUATOR_INPUTS))),
@@ -471,10 +465,26 @@ def measured_plant(model, dt: float) -> control.StateSpace:
                              model.gyro_lowpass_order)
     if estimated:  # the angles read are the estimator's (lavctl.linear.estimator_loop)
         sampled = with_estimator(sampled, AXES, [0, 1, 2], [3, 4, 5], [6, 7, None], *model.estimator, model.gravity)
+        # The true yaw is no longer read (only its estimate, from the gyro): drop it, and whatever else
+        # nothing read depends on; the estimate's offset from it, which nothing corrects, goes with it.
+        keep = _seen_states(np.asarray(sampled.A), np.asarray(sampled.C))
+        sampled = control.ss(np.asarray(sampled.A)[np.ix_(keep, keep)], np.asarray(sampled.B)[keep],
+                             np.asarray(sampled.C)[:, keep], sampled.D, sampled.dt, inputs=sampled.input_labels,
+                             outputs=sampled.output_labels, name=sampled.name)
     n = model.frame_periods(dt)
     if n > 1:
         check_single_rate(np.asarray(model.torque_map), "the loop at the actuators")
     return lift_plant(input_delay(sampled, model.delay_samples), n)
+
+
+def _seen_states(a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Indices of the states the outputs see, directly or through others (A's structure): the rest are removed."""
+    seen = np.any(c != 0, axis=0)
+    while True:  # states that feed, through A, a state the outputs see
+        grown = seen | np.any(a[seen] != 0, axis=0)
+        if np.array_equal(grown, seen):
+            return np.flatnonzero(seen)
+        seen = grown
 
 
 def pd_controller(torque_map: np.ndarray, kp, kd, tf, dt: float) -> control.StateSpace:

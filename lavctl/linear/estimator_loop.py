@@ -44,30 +44,32 @@ def with_estimator(sys: control.StateSpace, axes, angle_rows, rate_rows, force_r
     a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     dt = float(sys.dt)
     n, m_in = a.shape[0], b.shape[1]
-    k = len(axes)
-    # Per axis two states (the estimate, the integral), after the plant's.
-    a2 = np.zeros((n + 2 * k, n + 2 * k))
+    # Per axis its estimate, then its integral where an accelerometer error feeds one (not yaw's).
+    slots, extra = [], n
+    for r_force in force_rows:
+        slots.append((extra, extra + 1 if r_force is not None else None))
+        extra += 1 if r_force is None else 2
+    a2 = np.zeros((extra, extra))
     a2[:n, :n] = a
-    b2 = np.vstack([b, np.zeros((2 * k, m_in))])
-    c2, d2 = np.hstack([c, np.zeros((c.shape[0], 2 * k))]), d.copy()
-    for j, (axis, r_angle, r_rate, r_force) in enumerate(zip(axes, angle_rows, rate_rows, force_rows)):
-        est, integ = n + 2 * j, n + 2 * j + 1
+    b2 = np.vstack([b, np.zeros((extra - n, m_in))])
+    c2, d2 = np.hstack([c, np.zeros((c.shape[0], extra - n))]), d.copy()
+    for axis, r_angle, r_rate, r_force, (est, integ) in zip(axes, angle_rows, rate_rows, force_rows, slots):
         _, sign = ESTIMATED_AXES[axis]
         # e = sign f / g - theta_hat (yaw: 0), as rows over [x, estimator states] and the inputs.
-        e_x, e_u = np.zeros(n + 2 * k), np.zeros(m_in)
+        e_x, e_u = np.zeros(extra), np.zeros(m_in)
         if r_force is not None:
             e_x[:n], e_u = sign * c[r_force] / gravity, sign * d[r_force] / gravity
             e_x[est] = -1.0
-        # I+ = I + ki dt e
-        a2[integ] += ki * dt * e_x
-        a2[integ, integ] += 1.0
-        b2[integ] += ki * dt * e_u
+            # I+ = I + ki dt e
+            a2[integ] += ki * dt * e_x
+            a2[integ, integ] += 1.0
+            b2[integ] += ki * dt * e_u
+            a2[est, integ] += dt
         # theta_hat+ = theta_hat + dt (omega + kp e + I + ki dt e)
         gain = dt * (kp + ki * dt)
         a2[est, :n] += dt * c[r_rate] + gain * e_x[:n]
         a2[est, n:] += gain * e_x[n:]
         a2[est, est] += 1.0
-        a2[est, integ] += dt
         b2[est] += dt * d[r_rate] + gain * e_u
         c2[r_angle], d2[r_angle] = 0.0, 0.0
         c2[r_angle, est] = 1.0
