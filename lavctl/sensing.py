@@ -130,10 +130,10 @@ class SensorChain:
         b = self._blocks(state)
         imu, dt = self.imu, self.dt
         omega = x[OMEGA_B]
+        sample = math.sqrt(1.0 / (2 * dt))  # a one-sided density's per-sample std: density sqrt(fs / 2)
         nexts = {}
         if imu is not None:
             bias, scale, accel_bias, phases = b["imu"][0:3], b["imu"][3:6], b["imu"][6:9], b["imu"][9:11]
-            sample = math.sqrt(1.0 / (2 * dt))  # a one-sided density's per-sample std: density sqrt(fs / 2)
             shake = sum(imu.vibration_1x * ca.sin(phases[r]) + imu.vibration_2x * ca.sin(2 * phases[r])
                         for r in range(2))
             omega = (1 + scale) * omega + bias + imu.gyro_noise_density * sample * noise[0:3] + shake
@@ -145,7 +145,6 @@ class SensorChain:
             velocity_before, quat, integral = b["estimator"][0:3], b["estimator"][3:7], b["estimator"][7:10]
             accel, velocity = self._accel(x, velocity_before)
             if imu is not None:
-                sample = math.sqrt(1.0 / (2 * dt))
                 accel = accel + accel_bias + imu.accel_noise_density * sample * noise[6:9]
         gyro_read, accel_read = omega, accel
         if self.gyro_pole is not None:  # a read returns the filter's output of the sample before

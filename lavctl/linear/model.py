@@ -225,7 +225,8 @@ class LinearModel:
             return control.c2d(siso, dt, "zoh")
         servo, rotor = column.copy(), column.copy()
         servo[16:], rotor[:16] = 0.0, 0.0
-        two = control.ss(s.A, np.asarray(s.B) @ np.column_stack([servo, rotor]), siso.C, np.zeros((2, 2)))
+        two = control.ss(s.A, np.asarray(s.B) @ np.column_stack([servo, rotor]), siso.C,
+                         np.zeros((siso.noutputs, 2)))
         lagged = input_lag(control.c2d(two, dt, "zoh"), [1], math.exp(-dt / self.esc_lag_s))
         return control.ss(lagged.A, lagged.B @ np.ones((2, 1)), lagged.C, lagged.D @ np.ones((2, 1)), dt,
                           inputs=siso.input_labels, outputs=siso.output_labels, name=siso.name)
@@ -441,12 +442,15 @@ def linearize(vehicle, op: OperatingPoint | None = None, *, allocation: NlpAlloc
     sys = control.ss(a, b, c, d, states=list(REDUCED_NAMES), inputs=list(INPUT_NAMES),
                      outputs=list(OUTPUT_NAMES), name="vehicle")
     timing, sensors, pwm = vehicle.params.timing, vehicle.params.sensors, vehicle.params.servo_pwm
-    return LinearModel(sys, op, torque_map(vehicle, op, allocation), 0 if timing is None else timing.delay_samples,
-                       None if sensors is None else sensors.gyro_lowpass_hz, None if pwm is None else pwm.frame_rate,
-                       1 if sensors is None else int(sensors.gyro_lowpass_order),
-                       None if vehicle.params.esc is None else vehicle.params.esc.lag, force_c, force_d,
-                       None if params.estimator is None else (params.estimator.kp, params.estimator.ki),
-                       params.environment.gravity)
+    esc, estimator = params.esc, params.estimator
+    return LinearModel(
+        sys, op, torque_map(vehicle, op, allocation),
+        delay_samples=0 if timing is None else timing.delay_samples,
+        gyro_lowpass_hz=None if sensors is None else sensors.gyro_lowpass_hz,
+        servo_frame_hz=None if pwm is None else pwm.frame_rate,
+        gyro_lowpass_order=1 if sensors is None else int(sensors.gyro_lowpass_order),
+        esc_lag_s=None if esc is None else esc.lag, force_c=force_c, force_d=force_d,
+        estimator=None if estimator is None else (estimator.kp, estimator.ki), gravity=params.environment.gravity)
 
 
 def reduced_rates(plant) -> ca.Function:
